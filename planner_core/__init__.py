@@ -1,0 +1,38 @@
+"""The seed paper's method: information-theoretic quadtree abstractions for anytime planning.
+
+Larsson, Maity and Tsiotras, "Information-Theoretic Abstractions for Planning
+in Agents with Computational Constraints". A module per concept:
+
+- :mod:`planner_core.grid`: the occupancy grid, padding and the quadtree layout;
+- :mod:`planner_core.information`: Delta I_Y and Delta I_X per interior node;
+- :mod:`planner_core.qtree`: Q-tree search as a threshold cut in beta;
+- :mod:`planner_core.costs`: c(x), M, block costs and epsilon-obstacles;
+- :mod:`planner_core.graph`: the leaf graph G(T);
+- :mod:`planner_core.search`: optimal paths on G(T);
+- :mod:`planner_core.schedule`: the default beta schedule;
+- :mod:`planner_core.anytime`: the anytime loop;
+- :mod:`planner_core.map`: a grid prepared once for many plans.
+"""
+
+from planner_core.anytime import AnytimePlanner, PlanningProblem, Refinement, Termination, plan
+from planner_core.costs import BlockCosts, CostParameters, block_costs, cell_costs
+from planner_core.grid import Grid, make_grid
+from planner_core.map import PlanningMap, prepare_map
+from planner_core.search import Path
+
+__all__ = [
+    "AnytimePlanner",
+    "BlockCosts",
+    "CostParameters",
+    "Grid",
+    "Path",
+    "PlanningMap",
+    "PlanningProblem",
+    "Refinement",
+    "Termination",
+    "block_costs",
+    "cell_costs",
+    "make_grid",
+    "plan",
+    "prepare_map",
+]

@@ -1,0 +1,265 @@
+"""The anytime loop: abstract paths that improve until they are optimal.
+
+Paper, Sec. ``sec:planningOnAbstractions`` and DISCUSSION: for increasing
+beta, plan on T_beta; by Theorem ``thm:monotonicCost`` the abstract cost never
+rises, and by Prop. ``prop:epsFeasibleAbsPath`` a path with ``J < M`` is
+epsilon-feasible, so once feasible, every later path is too.
+
+Shaped after OMPL's anytime planners: a problem definition
+(:class:`PlanningProblem`), a planner that yields the best solution so far
+until a termination condition holds (:class:`Termination`), and solutions
+marked optimal (exact, on T_W) or not.
+
+Q-tree search never expands a node whose subtree carries no relevant
+information (uniform space), so the schedule's trees can stop short of T_W.
+From there the planner keeps expanding, the current path's blocks first, and
+finally every remaining block, so the last refinement is always T_W and its
+path the optimal finest-resolution path (eq. ``eq:FRPpathProblem``). Each
+expansion only splits leaves, so Theorem ``thm:monotonicCost`` still applies.
+Between steps the tree, its leaf raster and the search scratch space are
+reused, and the previous cost bounds the next search.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner_core.costs import BlockCosts, CostParameters
+from planner_core.graph import new_raster, paint_leaves
+from planner_core.grid import finest_leaves
+from planner_core.map import PlanningMap
+from planner_core.qtree import split_leaves
+from planner_core.schedule import default_schedule
+from planner_core.search import Path, SearchWorkspace, shortest_path
+
+__all__ = ["AnytimePlanner", "PlanningProblem", "Refinement", "Termination", "plan"]
+
+
+@dataclass(frozen=True)
+class PlanningProblem:
+    """Start and goal cells ``(row, col)`` and the cost parameters."""
+
+    start: tuple[int, int]
+    goal: tuple[int, int]
+    params: CostParameters = field(default_factory=CostParameters)
+
+
+@dataclass(frozen=True)
+class Termination:
+    """When the anytime loop stops early.
+
+    Attributes
+    ----------
+    deadline : float, optional
+        A ``time.monotonic()`` instant; checked before each refinement.
+    cancelled : callable, optional
+        Returns True once the caller has lost interest.
+    max_refinements : int, optional
+        Stop after this many refinements.
+    """
+
+    deadline: float | None = None
+    cancelled: Callable[[], bool] | None = None
+    max_refinements: int | None = None
+
+    def reason(self, refinements: int) -> str | None:
+        """Why to stop now ("cancelled", "max_refinements", "deadline"), or None."""
+        if self.cancelled is not None and self.cancelled():
+            return "cancelled"
+        if self.max_refinements is not None and refinements >= self.max_refinements:
+            return "max_refinements"
+        if self.deadline is not None and time.monotonic() >= self.deadline:
+            return "deadline"
+        return None
+
+
+@dataclass(frozen=True, eq=False)
+class Refinement:
+    """One abstract path and the tree it was planned on.
+
+    Attributes
+    ----------
+    beta : float or None
+        The trade-off whose tree T_beta this refinement grew from; None for
+        T_W reached directly.
+    vertices : int
+        Vertices of G(T): leaves holding a real cell.
+    compression : float
+        ``vertices / real cells``.
+    path : Path
+        The optimal path on G(T): blocks, cost J, feasibility.
+    epsilon_obstacles : int
+        Vertices that are epsilon-obstacles (Prop. ``prop:vEpsAndObs``).
+    elapsed : float
+        Seconds since the planner started.
+    optimal : bool
+        True only on T_W, where the path is the optimal finest-resolution path.
+    """
+
+    beta: float | None
+    vertices: int
+    compression: float
+    path: Path
+    epsilon_obstacles: int
+    elapsed: float
+    optimal: bool
+
+
+def _check_cell(pmap: PlanningMap, name: str, cell: tuple[int, int]) -> tuple[int, int]:
+    row, col = (int(v) for v in cell)
+    if not pmap.grid.contains((row, col)):
+        raise ValueError(
+            f"{name} {(row, col)} is outside the map of {pmap.grid.height} x {pmap.grid.width} "
+            "cells"
+        )
+    return row, col
+
+
+def _costs_for(pmap: PlanningMap, problem: PlanningProblem, costs: BlockCosts | None) -> BlockCosts:
+    if costs is None:
+        return pmap.block_costs(problem.params)
+    if costs.params != problem.params or costs.levels != pmap.grid.levels:
+        raise ValueError("costs were computed for other parameters or another map")
+    return costs
+
+
+class _Planning:
+    """What one start/goal pair needs on one map: raster, scratch space, search."""
+
+    def __init__(self, pmap: PlanningMap, problem: PlanningProblem, costs: BlockCosts | None):
+        self.pmap = pmap
+        self.start = _check_cell(pmap, "start", problem.start)
+        self.goal = _check_cell(pmap, "goal", problem.goal)
+        self.costs = _costs_for(pmap, problem, costs)
+        self.began = time.monotonic()
+        grid = pmap.grid
+        self.raster = new_raster(grid.height, grid.width)
+        self.workspace = SearchWorkspace(grid.height, grid.width)
+
+    def refine(
+        self, beta: float | None, leaves: np.ndarray, new: np.ndarray, bound: float
+    ) -> Refinement:
+        """Paint the new leaves and plan on the tree whose leaves are ``leaves``."""
+        grid = self.pmap.grid
+        paint_leaves(self.raster, new, grid.levels)
+
+        def search(limit: float) -> Path | None:
+            return shortest_path(
+                self.raster,
+                self.costs.cost,
+                self.costs.big_m,
+                grid.levels,
+                self.start,
+                self.goal,
+                bound=limit,
+                workspace=self.workspace,
+            )
+
+        # Theorem thm:monotonicCost puts the optimum at or below the last cost;
+        # rounding can lift it by an ulp, and then the unbounded search decides.
+        path = search(bound) or search(np.inf)
+        return Refinement(
+            beta=beta,
+            vertices=int(leaves.size),
+            compression=leaves.size / grid.real_cells,
+            path=path,
+            epsilon_obstacles=int(np.count_nonzero(self.costs.obstacle[leaves])),
+            elapsed=time.monotonic() - self.began,
+            optimal=leaves.size == grid.real_cells,
+        )
+
+
+class AnytimePlanner:
+    """Plans on a growing sequence of trees, yielding each improved path.
+
+    Parameters
+    ----------
+    pmap : PlanningMap
+    problem : PlanningProblem
+    costs : BlockCosts, optional
+        Block costs for ``problem.params``; computed when omitted.
+    schedule : iterable of float, optional
+        Increasing betas; :func:`planner_core.schedule.default_schedule` when
+        omitted. Betas that do not grow the tree are skipped.
+
+    Attributes
+    ----------
+    stop_reason : str or None
+        After iteration: "optimal", or why the termination condition stopped
+        it.
+    best : Refinement or None
+        The last refinement yielded.
+    """
+
+    def __init__(
+        self,
+        pmap: PlanningMap,
+        problem: PlanningProblem,
+        costs: BlockCosts | None = None,
+        schedule: Iterable[float] | None = None,
+    ) -> None:
+        self.pmap = pmap
+        self.problem = problem
+        self.costs = _costs_for(pmap, problem, costs)
+        _check_cell(pmap, "start", problem.start)
+        _check_cell(pmap, "goal", problem.goal)
+        self.schedule = default_schedule(pmap.thresholds) if schedule is None else schedule
+        self.stop_reason: str | None = None
+        self.best: Refinement | None = None
+
+    def refinements(self, termination: Termination | None = None) -> Iterator[Refinement]:
+        """Yield refinements until T_W is reached or ``termination`` holds."""
+        termination = termination or Termination()
+        planning = _Planning(self.pmap, self.problem, self.costs)
+        count = 0
+        for beta, leaves, new in self._trees():
+            reason = termination.reason(count)
+            if reason is not None:
+                self.stop_reason = reason
+                return
+            bound = np.inf if self.best is None else self.best.path.cost
+            self.best = planning.refine(beta, leaves, new, bound)
+            count += 1
+            yield self.best
+        self.stop_reason = "optimal"
+
+    def _trees(self) -> Iterator[tuple[float | None, np.ndarray, np.ndarray]]:
+        """The sequence of trees: (beta, all leaves, leaves new since the last)."""
+        grid = self.pmap.grid
+        n_interior = len(self.pmap.thresholds.beta_star)
+        leaves = np.zeros(1, dtype=np.int64)
+        beta: float | None = None
+        for candidate in self.schedule:
+            if not candidate > 0.0:
+                raise ValueError(f"schedule betas must be > 0, got {candidate!r}")
+            stay, new = self.pmap.thresholds.grow(leaves, candidate, grid)
+            if new.size:
+                beta = candidate
+                leaves = np.concatenate([stay, new])
+                yield beta, leaves, new
+        if beta is None:
+            yield None, leaves, leaves
+        while leaves.size < grid.real_cells:
+            on_path = np.isin(leaves, self.best.path.nodes) & (leaves < n_interior)
+            if on_path.any():
+                stay, new = split_leaves(leaves, on_path, grid)
+                leaves = np.concatenate([stay, new])
+            else:
+                leaves = new = finest_leaves(grid)
+            yield beta, leaves, new
+
+
+def plan(
+    pmap: PlanningMap,
+    problem: PlanningProblem,
+    beta: float | None = None,
+    costs: BlockCosts | None = None,
+) -> Refinement:
+    """Plan once, on T_beta, or on T_W (the optimal path) when ``beta`` is None."""
+    planning = _Planning(pmap, problem, costs)
+    leaves = pmap.leaves(beta)
+    return planning.refine(beta, leaves, leaves, np.inf)

@@ -1,0 +1,272 @@
+"""Q-tree search: the tree T_beta, as a threshold cut.
+
+Paper, eqs. ``eq:nodeWiseQfunction1`` and ``eq:nodeWiseQfunction2``: for an
+interior node, ``Q(n; beta) = max(Delta L(n; beta) + sum_c Q(c; beta), 0)`` with
+``Delta L(n; beta) = Delta I_Y(n) - Delta I_X(n) / beta`` (eq.
+``eq:node-wiseDeltaL``), and Q = 0 at the finest level. Q-tree search expands,
+from the root, every leaf whose Q is strictly positive.
+
+Unrolling the recursion, ``Q(n; beta)`` is the best total of ``Delta L`` over
+the rooted subtrees S of n (or 0), so ``Q(n; beta) > 0`` exactly when
+``beta > beta_n = min_S sum_S Delta I_X / sum_S Delta I_Y``. That minimum ratio
+is computed for all nodes at once, bottom-up, by merging each node with the
+densest subtrees hanging below it (Horn's merging rule, kept in pairing heaps).
+A node is expanded in T_beta exactly when beta exceeds ``beta*_n``, the largest
+``beta_n`` along its path from the root; ``beta*`` never decreases going down,
+so trees are nested in beta and the tree for any beta is a threshold cut that
+visits only the tree's own nodes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from planner_core.grid import Grid, level_offsets
+from planner_core.information import InformationTables
+
+__all__ = ["ExpansionThresholds", "expansion_thresholds", "split_leaves"]
+
+
+@numba.njit(cache=True)
+def _meld(a: int, b: int, key: np.ndarray, child: np.ndarray, sibling: np.ndarray) -> int:
+    if a < 0:
+        return b
+    if b < 0:
+        return a
+    if key[b] > key[a]:
+        a, b = b, a
+    sibling[b] = child[a]
+    child[a] = b
+    return a
+
+
+@numba.njit(cache=True)
+def _pop(root: int, key, child, sibling, buffer) -> int:
+    """Remove the root of a pairing heap; return the new root (two-pass pairing)."""
+    count = 0
+    node = child[root]
+    while node >= 0:
+        following = sibling[node]
+        sibling[node] = -1
+        buffer[count] = node
+        count += 1
+        node = following
+    if count == 0:
+        return -1
+    paired = 0
+    for i in range(0, count - 1, 2):
+        buffer[paired] = _meld(buffer[i], buffer[i + 1], key, child, sibling)
+        paired += 1
+    if count % 2 == 1:
+        buffer[paired] = buffer[count - 1]
+        paired += 1
+    merged = buffer[paired - 1]
+    for i in range(paired - 2, -1, -1):
+        merged = _meld(buffer[i], merged, key, child, sibling)
+    return merged
+
+
+@numba.njit(cache=True)
+def _node_betas(delta_y: np.ndarray, delta_x: np.ndarray, levels: int) -> np.ndarray:
+    """beta_n = min over rooted subtrees S of n of sum_S dI_X / sum_S dI_Y.
+
+    Bottom-up over nodes. Each processed node becomes the root of a pairing
+    heap of "blobs" keyed by density t = dI_Y / dI_X; the blob rooted at n is
+    n's densest rooted subtree, and its heap children are the blobs hanging
+    below it, none denser than n's. A node absorbs hanging blobs densest first
+    while they are denser than what it has gathered.
+    """
+    n_interior = delta_y.shape[0]
+    key = np.full(n_interior, -np.inf)
+    gathered_y = np.zeros(n_interior)
+    gathered_x = np.zeros(n_interior)
+    child = np.full(n_interior, -1, dtype=np.int64)
+    sibling = np.full(n_interior, -1, dtype=np.int64)
+    buffer = np.empty(n_interior, dtype=np.int64)
+    beta = np.full(n_interior, np.inf)
+
+    for depth in range(levels - 1, -1, -1):
+        first = (4**depth - 1) // 3
+        child_first = (4 ** (depth + 1) - 1) // 3
+        per_row = 1 << depth
+        has_interior_children = depth + 1 < levels
+        for local in range(4**depth):
+            node = first + local
+            y = delta_y[node]
+            x = delta_x[node]
+            heap = -1
+            if has_interior_children:
+                i = local // per_row
+                j = local % per_row
+                for di in range(2):
+                    for dj in range(2):
+                        c = child_first + (2 * i + di) * (2 * per_row) + 2 * j + dj
+                        if key[c] > -np.inf:
+                            heap = _meld(heap, c, key, child, sibling)
+            while heap >= 0 and (x <= 0.0 or key[heap] * x > y):
+                y += gathered_y[heap]
+                x += gathered_x[heap]
+                heap = _pop(heap, key, child, sibling, buffer)
+            if x > 0.0:
+                key[node] = y / x
+                if y > 0.0:
+                    beta[node] = x / y
+            gathered_y[node] = y
+            gathered_x[node] = x
+            child[node] = heap
+    return beta
+
+
+@dataclass(frozen=True, eq=False)
+class ExpansionThresholds:
+    """Per interior node, the beta above which Q-tree search expands it.
+
+    Attributes
+    ----------
+    beta_star : ndarray of float64, shape (n_interior,)
+        ``beta*_n``: node n is interior in T_beta exactly when
+        ``beta > beta*_n`` (inf: never). Indexed by node id; read-only.
+    sorted_finite : ndarray of float64
+        The finite values of ``beta_star``, ascending: the number of nodes
+        expanded at beta is ``searchsorted(sorted_finite, beta)``.
+    levels : int
+        l, the quadtree depth.
+    """
+
+    beta_star: np.ndarray
+    sorted_finite: np.ndarray
+    levels: int
+
+    def expanded_count(self, beta: float) -> int:
+        """Number of interior nodes of T_beta."""
+        return int(np.searchsorted(self.sorted_finite, beta, side="left"))
+
+    def grow(
+        self, leaves: np.ndarray, beta: float, grid: Grid
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Leaves of T_beta from the leaves of a smaller tree T_beta' (beta' <= beta).
+
+        Expands every leaf with ``beta > beta*`` and, below it, every node
+        that T_beta expands; the other leaves stay. Costs O(size of the
+        change). Only leaves holding a real cell are kept.
+
+        Parameters
+        ----------
+        leaves : ndarray of int64
+            Node ids of the current real leaves.
+        beta : float
+            The trade-off, > 0.
+        grid : Grid
+            The map, for which blocks are real.
+
+        Returns
+        -------
+        kept, created : ndarray of int64
+            The leaves that stay, and the new leaves; together the real
+            leaves of T_beta.
+        """
+        return _descend(leaves, lambda ids: self.beta_star[ids] < beta, grid)
+
+    def leaves(self, beta: float, grid: Grid) -> np.ndarray:
+        """Node ids of the real leaves of T_beta (the threshold cut)."""
+        return np.concatenate(self.grow(np.zeros(1, dtype=np.int64), beta, grid))
+
+
+def _children_ids(ids: np.ndarray, levels: int) -> tuple[np.ndarray, np.ndarray]:
+    """All four children of each node: ids and (padded) top-left rows/cols."""
+    offsets = level_offsets(levels)
+    depth = np.searchsorted(offsets, ids, side="right") - 1
+    local = ids - offsets[depth]
+    per_row = np.left_shift(1, depth)
+    i, j = local // per_row, local % per_row
+    di = np.array([0, 0, 1, 1])
+    dj = np.array([0, 1, 0, 1])
+    child_i = 2 * i[:, None] + di
+    child_j = 2 * j[:, None] + dj
+    child_depth = np.broadcast_to(depth[:, None] + 1, child_i.shape)
+    ids = offsets[child_depth] + child_i * (2 * per_row[:, None]) + child_j
+    size = np.left_shift(1, levels - child_depth)
+    return ids.ravel(), child_i.ravel() * size.ravel(), child_j.ravel() * size.ravel()
+
+
+def _descend(leaves: np.ndarray, expands, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
+    """Replace every leaf that ``expands`` by its real children, recursively."""
+    n_interior = int(level_offsets(grid.levels)[grid.levels])
+    frontier = np.asarray(leaves, dtype=np.int64)
+    opening = frontier < n_interior
+    opening[opening] = expands(frontier[opening])
+    kept = frontier[~opening]
+    created = []
+    frontier = frontier[opening]
+    while frontier.size:
+        ids, rows, cols = _children_ids(frontier, grid.levels)
+        frontier = ids[(rows < grid.height) & (cols < grid.width)]
+        opening = frontier < n_interior
+        opening[opening] = expands(frontier[opening])
+        created.append(frontier[~opening])
+        frontier = frontier[opening]
+    return kept, np.concatenate(created) if created else frontier
+
+
+def split_leaves(
+    leaves: np.ndarray, chosen: np.ndarray, grid: Grid
+) -> tuple[np.ndarray, np.ndarray]:
+    """Expand the chosen leaves one level: each is replaced by its real children.
+
+    Parameters
+    ----------
+    leaves : ndarray of int64
+        Node ids of the current real leaves.
+    chosen : ndarray of bool, same shape
+        Which leaves to expand; finest-level leaves are left as they are.
+    grid : Grid
+
+    Returns
+    -------
+    kept, created : ndarray of int64
+        The leaves that stay, and the children that replace the chosen ones.
+    """
+    n_interior = int(level_offsets(grid.levels)[grid.levels])
+    chosen = chosen & (leaves < n_interior)
+    ids, rows, cols = _children_ids(leaves[chosen], grid.levels)
+    return leaves[~chosen], ids[(rows < grid.height) & (cols < grid.width)]
+
+
+def expansion_thresholds(tables: InformationTables) -> ExpansionThresholds:
+    """Compute ``beta*_n`` for every interior node.
+
+    Parameters
+    ----------
+    tables : InformationTables
+        Delta I_Y and Delta I_X of the map.
+
+    Returns
+    -------
+    ExpansionThresholds
+
+    Notes
+    -----
+    ``beta_n`` (the beta above which Q(n; beta) > 0) is infinite when no
+    rooted subtree of n carries relevant information; since
+    ``JS_pi <= H(pi)``, every finite ``beta_n`` is at least 1, so beta <= 1
+    gives the root alone.
+    """
+    levels = tables.levels
+    node_beta = _node_betas(tables.delta_i_y, tables.delta_i_x, levels)
+    offsets = level_offsets(levels)
+    beta_star = np.empty_like(node_beta)
+    above = None
+    for depth in range(levels):
+        part = slice(offsets[depth], offsets[depth + 1])
+        level = node_beta[part].reshape(1 << depth, 1 << depth)
+        if above is not None:
+            level = np.maximum(level, np.repeat(np.repeat(above, 2, axis=0), 2, axis=1))
+        beta_star[part] = level.ravel()
+        above = level
+    beta_star.setflags(write=False)
+    finite = np.sort(beta_star[np.isfinite(beta_star)])
+    finite.setflags(write=False)
+    return ExpansionThresholds(beta_star=beta_star, sorted_finite=finite, levels=levels)

@@ -1,0 +1,51 @@
+"""The schedule beta(t): which trade-offs the anytime loop visits, in order.
+
+Paper, Sec. DISCUSSION: a strictly increasing map Gamma(t) = beta turns the
+sequence of trees T_beta into an anytime algorithm. Since ``beta*`` sorts the
+interior nodes in the order Q-tree search expands them, the default schedule
+is chosen on that order: it starts where the root first splits and then
+advances beta so that the number of expanded nodes, and so the number of
+vertices, grows by a steady factor per step. Each beta it yields is the largest
+that gives its tree, so the tree changes at every step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+
+from planner_core.qtree import ExpansionThresholds
+
+__all__ = ["DEFAULT_GROWTH", "default_schedule"]
+
+DEFAULT_GROWTH = 2.0
+"""Factor by which each step multiplies the expanded nodes."""
+
+
+def default_schedule(
+    thresholds: ExpansionThresholds, growth: float = DEFAULT_GROWTH
+) -> Iterator[float]:
+    """Increasing betas whose trees grow by ``growth`` per step.
+
+    Parameters
+    ----------
+    thresholds : ExpansionThresholds
+        The map's expansion thresholds.
+    growth : float, optional
+        Factor > 1 by which each tree's expanded-node count exceeds the last.
+
+    Yields
+    ------
+    float
+        beta values; the first expands the root, the last expands every node
+        that Q-tree search ever expands.
+    """
+    if growth <= 1.0:
+        raise ValueError(f"growth must be > 1, got {growth!r}")
+    ordered = thresholds.sorted_finite
+    target = 1
+    while target <= ordered.size:
+        expanded = int(np.searchsorted(ordered, ordered[target - 1], side="right"))
+        yield float(ordered[expanded]) if expanded < ordered.size else 2.0 * float(ordered[-1])
+        target = max(expanded + 1, int(np.ceil(growth * expanded)))

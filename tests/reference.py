@@ -1,0 +1,758 @@
+"""Slow, deliberately simple reference implementation used only by the tests.
+
+This module re-implements the method of Larsson, Maity and Tsiotras, "Information-Theoretic
+Abstractions for Planning in Agents with Computational Constraints", with plain Python loops,
+numpy and scipy. It does not import ``planner_core``: it is an independent oracle that the fast
+vectorised implementation is checked against. Clarity beats speed; grids are at most 32 x 32.
+
+Conventions
+-----------
+* ``occ`` is an ``(H, W)`` array of occupancy probabilities ``p(y=1 | cell)``. It is padded
+  (conceptually) to a ``2**l x 2**l`` square, ``l = max(0, ceil(log2(max(H, W))))``. Padding cells
+  (rows ``>= H`` or cols ``>= W``) are outside the world: zero prior mass, never a vertex, and
+  they never contribute to block costs.
+* A quadtree node is ``(k, i, j)``: depth ``k`` in ``0..l``, block side ``s = 2**(l - k)``,
+  covering padded rows ``[i*s, (i+1)*s)`` and cols ``[j*s, (j+1)*s)``.
+* A leaf / block is ``(row, col, size)``: top-left padded cell and side length.
+* Logarithms are base 2 (bits).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+Node = tuple[int, int, int]
+Block = tuple[int, int, int]
+Cell = tuple[int, int]
+
+GAMMA = 2.0
+"""The constant ``gamma`` in ``M = 2**(d*l) * (lambda1 + epsilon*lambda2) + gamma``."""
+
+
+# ----------------------------------------------------------------------------------------------
+# Grid and quadtree geometry
+# ----------------------------------------------------------------------------------------------
+
+
+def padded_level(height: int, width: int) -> int:
+    """Return the quadtree depth ``l`` of the padded ``2**l x 2**l`` square.
+
+    Parameters
+    ----------
+    height, width : int
+        Grid shape, both at least 1.
+
+    Returns
+    -------
+    int
+        The smallest ``l >= 0`` with ``2**l >= max(height, width)``.
+    """
+    if height < 1 or width < 1:
+        raise ValueError(f"grid shape must be at least 1 x 1, got {height} x {width}")
+    side = max(height, width)
+    level = 0
+    while 2**level < side:
+        level += 1
+    return level
+
+
+def node_block(node: Node, levels: int) -> Block:
+    """Return the block ``(row, col, size)`` covered by quadtree node ``(k, i, j)``.
+
+    Parameters
+    ----------
+    node : tuple of int
+        The node ``(k, i, j)``.
+    levels : int
+        The padded level ``l``.
+
+    Returns
+    -------
+    tuple of int
+        ``(row, col, size)`` with ``size = 2**(levels - k)``.
+    """
+    k, i, j = node
+    if not 0 <= k <= levels:
+        raise ValueError(f"depth {k} outside 0..{levels}")
+    size = 2 ** (levels - k)
+    return i * size, j * size, size
+
+
+def node_children(node: Node) -> list[Node]:
+    """Return the four children ``(k+1, 2i+di, 2j+dj)`` of a node.
+
+    Parameters
+    ----------
+    node : tuple of int
+        The node ``(k, i, j)``.
+
+    Returns
+    -------
+    list of tuple of int
+        The children in the order ``(di, dj) = (0,0), (0,1), (1,0), (1,1)``.
+    """
+    k, i, j = node
+    return [(k + 1, 2 * i + di, 2 * j + dj) for di in (0, 1) for dj in (0, 1)]
+
+
+def block_real_cells(block: Block, height: int, width: int) -> list[Cell]:
+    """Return the real cells of a block, i.e. the block intersected with the grid.
+
+    Parameters
+    ----------
+    block : tuple of int
+        ``(row, col, size)`` in padded coordinates.
+    height, width : int
+        Shape of the real grid.
+
+    Returns
+    -------
+    list of tuple of int
+        The cells ``(r, c)`` with ``r < height`` and ``c < width``, in row-major order.
+    """
+    row, col, size = block
+    cells = []
+    for r in range(row, row + size):
+        for c in range(col, col + size):
+            if r < height and c < width:
+                cells.append((r, c))
+    return cells
+
+
+def block_is_real(block: Block, height: int, width: int) -> bool:
+    """Return whether a block holds at least one real cell.
+
+    Parameters
+    ----------
+    block : tuple of int
+        ``(row, col, size)`` in padded coordinates.
+    height, width : int
+        Shape of the real grid.
+
+    Returns
+    -------
+    bool
+        True when the block intersects ``[0, height) x [0, width)``.
+    """
+    return len(block_real_cells(block, height, width)) > 0
+
+
+# ----------------------------------------------------------------------------------------------
+# Probabilities and information tables
+# ----------------------------------------------------------------------------------------------
+
+
+def _as_occ(occ: np.ndarray) -> np.ndarray:
+    """Validate an occupancy grid and return it as a float64 array.
+
+    Parameters
+    ----------
+    occ : numpy.ndarray
+        Candidate ``(H, W)`` occupancy grid.
+
+    Returns
+    -------
+    numpy.ndarray
+        The grid as float64.
+    """
+    arr = np.asarray(occ, dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[0] < 1 or arr.shape[1] < 1:
+        raise ValueError(f"occupancy grid must be a non-empty 2-D array, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)) or np.any(arr < 0.0) or np.any(arr > 1.0):
+        raise ValueError("occupancy probabilities must lie in [0, 1]")
+    return arr
+
+
+def reference_prior(occ: np.ndarray, prior: np.ndarray | None = None) -> np.ndarray:
+    """Return the cell prior ``p(x)`` on the real grid.
+
+    Parameters
+    ----------
+    occ : numpy.ndarray
+        ``(H, W)`` occupancy grid (only its shape is used).
+    prior : numpy.ndarray, optional
+        Non-negative ``(H, W)`` weights; normalised to sum 1. Uniform when omitted.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(H, W)`` float64 masses summing to 1.
+    """
+    grid = _as_occ(occ)
+    height, width = grid.shape
+    if prior is None:
+        return np.full((height, width), 1.0 / (height * width))
+    weights = np.asarray(prior, dtype=np.float64)
+    if weights.shape != grid.shape:
+        raise ValueError(f"prior shape {weights.shape} differs from grid shape {grid.shape}")
+    if not np.all(np.isfinite(weights)) or np.any(weights < 0.0):
+        raise ValueError("prior must be finite and non-negative")
+    total = 0.0
+    for r in range(height):
+        for c in range(width):
+            total += float(weights[r, c])
+    if total <= 0.0:
+        raise ValueError("prior must have positive total mass")
+    return weights / total
+
+
+def node_mass_and_occupancy(
+    occ: np.ndarray, mass: np.ndarray, node: Node, levels: int
+) -> tuple[float, float]:
+    """Return ``p(n)`` and ``p(y=1 | n)`` for a quadtree node.
+
+    Parameters
+    ----------
+    occ : numpy.ndarray
+        ``(H, W)`` occupancy grid.
+    mass : numpy.ndarray
+        ``(H, W)`` normalised prior.
+    node : tuple of int
+        The node ``(k, i, j)``.
+    levels : int
+        The padded level ``l``.
+
+    Returns
+    -------
+    tuple of float
+        ``(p(n), p(y=1|n))``; the occupancy is ``nan`` when ``p(n) = 0``.
+    """
+    height, width = occ.shape
+    total = 0.0
+    weighted = 0.0
+    for r, c in block_real_cells(node_block(node, levels), height, width):
+        total += float(mass[r, c])
+        weighted += float(mass[r, c]) * float(occ[r, c])
+    if total <= 0.0:
+        return 0.0, math.nan
+    return total, weighted / total
+
+
+def entropy(probs: Iterable[float]) -> float:
+    """Return the Shannon entropy in bits of a probability vector (``0 log 0 = 0``).
+
+    Parameters
+    ----------
+    probs : iterable of float
+        Probabilities summing to (about) 1.
+
+    Returns
+    -------
+    float
+        ``-sum p log2 p`` over the positive entries.
+    """
+    h = 0.0
+    for p in probs:
+        if p > 0.0:
+            h -= p * math.log2(p)
+    return h
+
+
+def bernoulli_entropy(q: float) -> float:
+    """Return the entropy in bits of a Bernoulli(q) distribution.
+
+    Parameters
+    ----------
+    q : float
+        Success probability; clipped into ``[0, 1]`` against rounding.
+
+    Returns
+    -------
+    float
+        ``H(q, 1 - q)``.
+    """
+    q = min(max(q, 0.0), 1.0)
+    return entropy([q, 1.0 - q])
+
+
+def reference_tables(
+    occ: np.ndarray, prior: np.ndarray | None = None
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Return the node-wise information gains ``DeltaI_Y`` and ``DeltaI_X``.
+
+    For an interior node ``n`` with positive-mass children ``c_i`` and weights
+    ``pi_i = p(c_i) / p(n)``: ``DeltaI_Y(n) = p(n) * JS_pi(Bern(q_1), ..., Bern(q_m))`` and
+    ``DeltaI_X(n) = p(n) * H(pi)``; zero-mass nodes get 0 for both.
+
+    Parameters
+    ----------
+    occ : numpy.ndarray
+        ``(H, W)`` occupancy grid.
+    prior : numpy.ndarray, optional
+        Non-negative ``(H, W)`` prior weights; uniform when omitted.
+
+    Returns
+    -------
+    tuple of list of numpy.ndarray
+        ``(Y, X)``, each a list over depths ``k = 0..l-1`` of ``(2**k, 2**k)`` arrays (bits).
+    """
+    grid = _as_occ(occ)
+    mass = reference_prior(grid, prior)
+    height, width = grid.shape
+    levels = padded_level(height, width)
+    y_tables: list[np.ndarray] = []
+    x_tables: list[np.ndarray] = []
+    for k in range(levels):
+        y_k = np.zeros((2**k, 2**k))
+        x_k = np.zeros((2**k, 2**k))
+        for i in range(2**k):
+            for j in range(2**k):
+                node_mass, _ = node_mass_and_occupancy(grid, mass, (k, i, j), levels)
+                if node_mass <= 0.0:
+                    continue
+                weights = []
+                params = []
+                for child in node_children((k, i, j)):
+                    child_mass, child_occ = node_mass_and_occupancy(grid, mass, child, levels)
+                    if child_mass > 0.0:
+                        weights.append(child_mass / node_mass)
+                        params.append(child_occ)
+                mixture = sum(w * q for w, q in zip(weights, params, strict=True))
+                js = bernoulli_entropy(mixture) - sum(
+                    w * bernoulli_entropy(q) for w, q in zip(weights, params, strict=True)
+                )
+                # JS >= 0 mathematically; clip tiny negative rounding noise.
+                y_k[i, j] = node_mass * max(js, 0.0)
+                x_k[i, j] = node_mass * entropy(weights)
+        y_tables.append(y_k)
+        x_tables.append(x_k)
+    return y_tables, x_tables
+
+
+def mutual_information(occ: np.ndarray, prior: np.ndarray | None = None) -> float:
+    """Return ``I(X; Y)`` in bits between the cell ``X`` and the occupancy ``Y``.
+
+    Parameters
+    ----------
+    occ : numpy.ndarray
+        ``(H, W)`` occupancy grid.
+    prior : numpy.ndarray, optional
+        Non-negative ``(H, W)`` prior weights; uniform when omitted.
+
+    Returns
+    -------
+    float
+        ``H(Y) - H(Y | X)``.
+    """
+    grid = _as_occ(occ)
+    mass = reference_prior(grid, prior)
+    marginal = 0.0
+    conditional = 0.0
+    for r in range(grid.shape[0]):
+        for c in range(grid.shape[1]):
+            marginal += float(mass[r, c]) * float(grid[r, c])
+            conditional += float(mass[r, c]) * bernoulli_entropy(float(grid[r, c]))
+    return bernoulli_entropy(marginal) - conditional
+
+
+# ----------------------------------------------------------------------------------------------
+# Q-tree search and leaves
+# ----------------------------------------------------------------------------------------------
+
+
+def _check_tables(y_tables: list[np.ndarray], x_tables: list[np.ndarray]) -> int:
+    """Check table shapes and return the padded level ``l``.
+
+    Parameters
+    ----------
+    y_tables, x_tables : list of numpy.ndarray
+        Tables as returned by :func:`reference_tables`.
+
+    Returns
+    -------
+    int
+        The number of interior depths ``l``.
+    """
+    if len(y_tables) != len(x_tables):
+        raise ValueError("Y and X tables have different numbers of levels")
+    for k, (y_k, x_k) in enumerate(zip(y_tables, x_tables, strict=True)):
+        if np.shape(y_k) != (2**k, 2**k) or np.shape(x_k) != (2**k, 2**k):
+            raise ValueError(f"tables at depth {k} must have shape {(2**k, 2**k)}")
+    return len(y_tables)
+
+
+def reference_q_value(
+    y_tables: list[np.ndarray], x_tables: list[np.ndarray], beta: float, node: Node
+) -> float:
+    """Return ``Q(n; beta)`` by direct recursion (paper eqs. nodeWiseQfunction1/2).
+
+    Parameters
+    ----------
+    y_tables, x_tables : list of numpy.ndarray
+        Tables as returned by :func:`reference_tables`.
+    beta : float
+        Trade-off parameter, ``beta > 0``.
+    node : tuple of int
+        The node ``(k, i, j)``.
+
+    Returns
+    -------
+    float
+        ``max(DeltaL(n) + sum_c Q(c), 0)`` for interior nodes, 0 at depth ``l``.
+    """
+    levels = len(y_tables)
+    k, i, j = node
+    if k >= levels:
+        return 0.0
+    delta_l = float(y_tables[k][i, j]) - float(x_tables[k][i, j]) / beta
+    total = delta_l
+    for child in node_children(node):
+        total += reference_q_value(y_tables, x_tables, beta, child)
+    return max(total, 0.0)
+
+
+def reference_qtree(
+    y_tables: list[np.ndarray], x_tables: list[np.ndarray], beta: float
+) -> set[Node]:
+    """Run Q-tree search and return the set of expanded (interior) nodes of ``T_beta``.
+
+    Starting from the root, every current leaf ``n`` with ``Q(n) > 0`` (strictly) is expanded,
+    until no leaf has positive ``Q``.
+
+    Parameters
+    ----------
+    y_tables, x_tables : list of numpy.ndarray
+        Tables as returned by :func:`reference_tables`.
+    beta : float
+        Trade-off parameter, ``beta > 0``.
+
+    Returns
+    -------
+    set of tuple of int
+        Expanded nodes ``(k, i, j)``; the empty set means the tree is the root only.
+    """
+    if not beta > 0.0:
+        raise ValueError(f"beta must be positive, got {beta}")
+    _check_tables(y_tables, x_tables)
+    expanded: set[Node] = set()
+    frontier: list[Node] = [(0, 0, 0)]
+    while frontier:
+        node = frontier.pop()
+        if reference_q_value(y_tables, x_tables, beta, node) > 0.0:
+            expanded.add(node)
+            frontier.extend(node_children(node))
+    return expanded
+
+
+def reference_leaves(expanded: Iterable[Node], levels: int, height: int, width: int) -> list[Block]:
+    """Return the real leaves of the tree with the given expanded set.
+
+    Parameters
+    ----------
+    expanded : iterable of tuple of int
+        Expanded nodes ``(k, i, j)``; must form a tree rooted at ``(0, 0, 0)`` with ``k < l``.
+    levels : int
+        The padded level ``l``.
+    height, width : int
+        Shape of the real grid.
+
+    Returns
+    -------
+    list of tuple of int
+        Sorted leaves ``(row, col, size)`` holding at least one real cell.
+    """
+    expanded_set = set(expanded)
+    visited: set[Node] = set()
+    leaves: list[Block] = []
+
+    def visit(node: Node) -> None:
+        if node in expanded_set:
+            if node[0] >= levels:
+                raise ValueError(f"node {node} at depth {node[0]} cannot be expanded")
+            visited.add(node)
+            for child in node_children(node):
+                visit(child)
+        else:
+            block = node_block(node, levels)
+            if block_is_real(block, height, width):
+                leaves.append(block)
+
+    visit((0, 0, 0))
+    if visited != expanded_set:
+        raise ValueError(f"expanded nodes not reachable from the root: {expanded_set - visited}")
+    return sorted(leaves)
+
+
+def _real_rect(block: Block, height: int, width: int) -> tuple[int, int, int, int]:
+    """Return the real part of a block as half-open bounds ``(r0, r1, c0, c1)``.
+
+    Parameters
+    ----------
+    block : tuple of int
+        ``(row, col, size)``.
+    height, width : int
+        Shape of the real grid.
+
+    Returns
+    -------
+    tuple of int
+        ``[r0, r1) x [c0, c1)``; empty when ``r0 >= r1`` or ``c0 >= c1``.
+    """
+    row, col, size = block
+    return row, min(row + size, height), col, min(col + size, width)
+
+
+def reference_leaf_edges(leaves: list[Block], height: int, width: int) -> set[frozenset[Block]]:
+    """Return the edges of the leaf graph by brute force over all pairs.
+
+    Two leaves are neighbours iff their real parts share a side of positive length (corner
+    contact does not count).
+
+    Parameters
+    ----------
+    leaves : list of tuple of int
+        Leaves ``(row, col, size)``.
+    height, width : int
+        Shape of the real grid.
+
+    Returns
+    -------
+    set of frozenset
+        Each edge as ``frozenset({leaf_a, leaf_b})``.
+    """
+    edges: set[frozenset[Block]] = set()
+    for a in range(len(leaves)):
+        for b in range(a + 1, len(leaves)):
+            ar0, ar1, ac0, ac1 = _real_rect(leaves[a], height, width)
+            br0, br1, bc0, bc1 = _real_rect(leaves[b], height, width)
+            if ar0 >= ar1 or ac0 >= ac1 or br0 >= br1 or bc0 >= bc1:
+                continue
+            row_overlap = min(ar1, br1) - max(ar0, br0)
+            col_overlap = min(ac1, bc1) - max(ac0, bc0)
+            touch_left_right = ac1 == bc0 or bc1 == ac0
+            touch_top_bottom = ar1 == br0 or br1 == ar0
+            if (touch_left_right and row_overlap > 0) or (touch_top_bottom and col_overlap > 0):
+                edges.add(frozenset((leaves[a], leaves[b])))
+    return edges
+
+
+# ----------------------------------------------------------------------------------------------
+# Costs and paths
+# ----------------------------------------------------------------------------------------------
+
+
+def reference_cell_costs(
+    occ: np.ndarray, epsilon: float, lambda1: float, lambda2: float
+) -> tuple[np.ndarray, float]:
+    """Return the finest-resolution cell costs (paper eq. FRPcost) and the penalty ``M``.
+
+    Parameters
+    ----------
+    occ : numpy.ndarray
+        ``(H, W)`` occupancy grid.
+    epsilon : float
+        Feasibility threshold in ``[0, 1]``.
+    lambda1 : float
+        Per-cell cost in ``(0, 1]``.
+    lambda2 : float
+        Occupancy weight in ``[0, 1]``.
+
+    Returns
+    -------
+    tuple
+        ``(c, M)``: ``c`` is ``(H, W)`` float64 with ``c = lambda1 + lambda2 * p`` where
+        ``p <= epsilon`` and ``M`` elsewhere; ``M = 4**l * (lambda1 + epsilon*lambda2) + 2``.
+    """
+    grid = _as_occ(occ)
+    if not 0.0 <= epsilon <= 1.0:
+        raise ValueError(f"epsilon must lie in [0, 1], got {epsilon}")
+    if not 0.0 < lambda1 <= 1.0:
+        raise ValueError(f"lambda1 must lie in (0, 1], got {lambda1}")
+    if not 0.0 <= lambda2 <= 1.0:
+        raise ValueError(f"lambda2 must lie in [0, 1], got {lambda2}")
+    height, width = grid.shape
+    levels = padded_level(height, width)
+    big_m = 4.0**levels * (lambda1 + epsilon * lambda2) + GAMMA
+    costs = np.zeros((height, width), dtype=np.float64)
+    for r in range(height):
+        for c in range(width):
+            p = float(grid[r, c])
+            costs[r, c] = lambda1 + lambda2 * p if p <= epsilon else big_m
+    return costs, big_m
+
+
+def reference_block_cost(c: np.ndarray, row: int, col: int, size: int) -> float:
+    """Return the sum of cell costs over the real cells of a block.
+
+    Parameters
+    ----------
+    c : numpy.ndarray
+        ``(H, W)`` cell costs.
+    row, col, size : int
+        The block in padded coordinates.
+
+    Returns
+    -------
+    float
+        ``sum`` of ``c`` over the block intersected with the grid.
+    """
+    height, width = np.shape(c)
+    total = 0.0
+    for r, cc in block_real_cells((row, col, size), height, width):
+        total += float(c[r, cc])
+    return total
+
+
+def _check_partition(leaves: list[Block], height: int, width: int) -> None:
+    """Raise ``ValueError`` unless the leaves cover every real cell exactly once.
+
+    Parameters
+    ----------
+    leaves : list of tuple of int
+        Leaves ``(row, col, size)``.
+    height, width : int
+        Shape of the real grid.
+    """
+    count = np.zeros((height, width), dtype=np.int64)
+    for leaf in leaves:
+        for r, c in block_real_cells(leaf, height, width):
+            count[r, c] += 1
+    if np.any(count != 1):
+        raise ValueError("leaves do not partition the real cells")
+
+
+def _leaf_index(leaves: list[Block], cell: Cell) -> int:
+    """Return the index of the leaf holding a cell.
+
+    Parameters
+    ----------
+    leaves : list of tuple of int
+        Leaves ``(row, col, size)``.
+    cell : tuple of int
+        A real cell ``(r, c)``.
+
+    Returns
+    -------
+    int
+        Index into ``leaves``.
+    """
+    r, c = cell
+    for index, (row, col, size) in enumerate(leaves):
+        if row <= r < row + size and col <= c < col + size:
+            return index
+    raise ValueError(f"no leaf holds cell {cell}")
+
+
+def _check_cell(cell: Cell, height: int, width: int) -> None:
+    """Raise ``ValueError`` unless ``cell`` is a real cell.
+
+    Parameters
+    ----------
+    cell : tuple of int
+        Candidate cell ``(r, c)``.
+    height, width : int
+        Shape of the real grid.
+    """
+    r, c = cell
+    if not (0 <= r < height and 0 <= c < width):
+        raise ValueError(f"cell {cell} outside the {height} x {width} grid")
+
+
+def reference_abstract_cost(leaves: list[Block], c: np.ndarray, start: Cell, goal: Cell) -> float:
+    """Return the optimal abstract path cost ``J`` on the leaf graph.
+
+    ``J`` is the sum of block costs of every vertex on the path, start and goal included; the
+    path is found by Dijkstra on the directed graph whose edge ``u -> v`` weighs the block cost
+    of ``v``, and the start block's cost is added.
+
+    Parameters
+    ----------
+    leaves : list of tuple of int
+        Leaves ``(row, col, size)`` partitioning the real cells.
+    c : numpy.ndarray
+        ``(H, W)`` cell costs.
+    start, goal : tuple of int
+        Real cells ``(r, c)``.
+
+    Returns
+    -------
+    float
+        The optimal cost (``inf`` if the goal leaf is unreachable).
+    """
+    height, width = np.shape(c)
+    _check_cell(start, height, width)
+    _check_cell(goal, height, width)
+    _check_partition(leaves, height, width)
+    costs = [reference_block_cost(c, *leaf) for leaf in leaves]
+    index = {leaf: n for n, leaf in enumerate(leaves)}
+    rows: list[int] = []
+    cols: list[int] = []
+    data: list[float] = []
+    for edge in reference_leaf_edges(leaves, height, width):
+        a, b = sorted(edge)
+        rows += [index[a], index[b]]
+        cols += [index[b], index[a]]
+        data += [costs[index[b]], costs[index[a]]]
+    graph = csr_matrix((data, (rows, cols)), shape=(len(leaves), len(leaves)))
+    source = _leaf_index(leaves, start)
+    target = _leaf_index(leaves, goal)
+    dist = dijkstra(graph, directed=True, indices=source)
+    return float(costs[source] + dist[target])
+
+
+def reference_finest_cost(c: np.ndarray, start: Cell, goal: Cell) -> float:
+    """Return the optimal finest-resolution path cost on the 4-connected grid.
+
+    Parameters
+    ----------
+    c : numpy.ndarray
+        ``(H, W)`` cell costs.
+    start, goal : tuple of int
+        Real cells ``(r, c)``.
+
+    Returns
+    -------
+    float
+        Sum of cell costs along the optimal path, start and goal included.
+    """
+    height, width = np.shape(c)
+    _check_cell(start, height, width)
+    _check_cell(goal, height, width)
+    rows: list[int] = []
+    cols: list[int] = []
+    data: list[float] = []
+    for r in range(height):
+        for col in range(width):
+            for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+                nr, nc = r + dr, col + dc
+                if 0 <= nr < height and 0 <= nc < width:
+                    rows.append(r * width + col)
+                    cols.append(nr * width + nc)
+                    data.append(float(c[nr, nc]))
+    n_cells = height * width
+    graph = csr_matrix((data, (rows, cols)), shape=(n_cells, n_cells))
+    source = start[0] * width + start[1]
+    target = goal[0] * width + goal[1]
+    dist = dijkstra(graph, directed=True, indices=source)
+    return float(c[start] + dist[target])
+
+
+def reference_is_eps_feasible(occ: np.ndarray, epsilon: float, blocks: Iterable[Block]) -> bool:
+    """Return whether every real cell of every block has ``p(y=1|x) <= epsilon``.
+
+    Parameters
+    ----------
+    occ : numpy.ndarray
+        ``(H, W)`` occupancy grid.
+    epsilon : float
+        Feasibility threshold.
+    blocks : iterable of tuple of int
+        Blocks ``(row, col, size)``.
+
+    Returns
+    -------
+    bool
+        True when all real cells of all blocks are epsilon-feasible.
+    """
+    grid = _as_occ(occ)
+    height, width = grid.shape
+    for block in blocks:
+        for r, c in block_real_cells(block, height, width):
+            if float(grid[r, c]) > epsilon:
+                return False
+    return True
