@@ -141,33 +141,28 @@ class _Planning:
         self.workspace = SearchWorkspace(grid.height, grid.width)
 
     def refine(
-        self, beta: float | None, leaves: np.ndarray, new: np.ndarray, bound: float
+        self,
+        beta: float | None,
+        leaves: np.ndarray,
+        new: np.ndarray,
+        bound: tuple[int, int] | None,
     ) -> Refinement:
         """Paint the new leaves and plan on the tree whose leaves are ``leaves``."""
         grid = self.pmap.grid
         paint_leaves(self.raster, new, grid.levels)
 
-        def search(limit: float) -> Path | None:
-            return shortest_path(
-                self.raster,
-                self.costs.cost,
-                self.costs.big_m,
-                grid.levels,
-                self.start,
-                self.goal,
-                bound=limit,
-                workspace=self.workspace,
-            )
-
-        # Theorem thm:monotonicCost puts the optimum at or below the last cost;
-        # rounding can lift it by an ulp, and then the unbounded search decides.
-        path = search(bound) or search(np.inf)
+        # Theorem thm:monotonicCost puts the optimum at or below the last cost.
+        path = shortest_path(
+            self.raster, self.costs, self.start, self.goal, bound=bound, workspace=self.workspace
+        )
+        if path is None:
+            raise RuntimeError("no path within the previous cost: Theorem 1 violated")
         return Refinement(
             beta=beta,
             vertices=int(leaves.size),
             compression=leaves.size / grid.real_cells,
             path=path,
-            epsilon_obstacles=int(np.count_nonzero(self.costs.obstacle[leaves])),
+            epsilon_obstacles=int(np.count_nonzero(self.costs.obstacle(leaves))),
             elapsed=time.monotonic() - self.began,
             optimal=leaves.size == grid.real_cells,
         )
@@ -215,15 +210,13 @@ class AnytimePlanner:
         """Yield refinements until T_W is reached or ``termination`` holds."""
         termination = termination or Termination()
         planning = _Planning(self.pmap, self.problem, self.costs)
-        count = 0
-        for beta, leaves, new in self._trees():
+        for count, (beta, leaves, new) in enumerate(self._trees()):
             reason = termination.reason(count)
             if reason is not None:
                 self.stop_reason = reason
                 return
-            bound = np.inf if self.best is None else self.best.path.cost
+            bound = None if self.best is None else self.best.path.exact_cost
             self.best = planning.refine(beta, leaves, new, bound)
-            count += 1
             yield self.best
         self.stop_reason = "optimal"
 
@@ -262,4 +255,4 @@ def plan(
     """Plan once, on T_beta, or on T_W (the optimal path) when ``beta`` is None."""
     planning = _Planning(pmap, problem, costs)
     leaves = pmap.leaves(beta)
-    return planning.refine(beta, leaves, leaves, np.inf)
+    return planning.refine(beta, leaves, leaves, None)

@@ -19,7 +19,14 @@ import numpy as np
 
 from planner_core.grid import Grid, level_offsets
 
-__all__ = ["GAMMA", "BlockCosts", "CostParameters", "block_costs", "cell_costs"]
+__all__ = [
+    "GAMMA",
+    "BlockCosts",
+    "CostParameters",
+    "block_costs",
+    "cell_costs",
+    "cost_quantum",
+]
 
 GAMMA = 2.0
 """The paper's gamma > 0 in M (it uses 2)."""
@@ -73,42 +80,66 @@ def cell_costs(grid: Grid, params: CostParameters) -> np.ndarray:
     )
 
 
+def cost_quantum(real_cells: int) -> float:
+    """The unit in which feasible cell costs are summed exactly.
+
+    A feasible cell costs at most 2, so any path's feasible part is below
+    ``2^(bit_length(real cells) + 1)``; a quantum of that over 2^62 keeps every
+    sum inside int64, exactly. For a 1024 x 1024 map it is 2^-41 (4.5e-13).
+    """
+    return 2.0 ** (int(real_cells).bit_length() + 1 - 62)
+
+
 @dataclass(frozen=True, eq=False)
 class BlockCosts:
     """Abstract costs of every node for one (grid, epsilon, lambda).
 
+    A block's cost ``2^(d r(n)) V(n)`` is held exactly as the pair
+    ``(infeasible cells, feasible cost in quanta)``: its value is
+    ``infeasible * M + units * quantum``. Integer sums are exact, so a path's
+    cost depends only on its cells, never on the order of summation, and
+    Theorem ``thm:monotonicCost`` and Prop. ``prop:epsFeasibleAbsPath`` hold to
+    the last bit. Feasible cell costs are rounded to the quantum
+    (:func:`cost_quantum`); M terms are exact.
+
     Attributes
     ----------
-    cost : ndarray of float64, shape (n_nodes,)
-        ``2^(d r(n)) V(n)``, the sum of c over the block's real cells, by
-        node id (see :mod:`planner_core.grid`); read-only.
-    obstacle : ndarray of bool, shape (n_nodes,)
-        ``V(n) > lambda1 + epsilon lambda2``; read-only.
+    infeasible : ndarray of int64, shape (n_nodes,)
+        Real cells with p > epsilon in each block, by node id.
+    units : ndarray of int64, shape (n_nodes,)
+        Sum of the feasible cells' costs, in quanta.
     params : CostParameters
     big_m : float
+    quantum : float
     levels : int
     """
 
-    cost: np.ndarray
-    obstacle: np.ndarray
+    infeasible: np.ndarray
+    units: np.ndarray
     params: CostParameters
     big_m: float
+    quantum: float
     levels: int
+
+    def cost(self, ids: np.ndarray | None = None) -> np.ndarray:
+        """``2^(d r(n)) V(n)`` as floats, for the given node ids (all by default)."""
+        infeasible = self.infeasible if ids is None else self.infeasible[ids]
+        units = self.units if ids is None else self.units[ids]
+        return infeasible * self.big_m + units * self.quantum
+
+    def obstacle(self, ids: np.ndarray | None = None) -> np.ndarray:
+        """Whether each block is an epsilon-obstacle (Prop. ``prop:vEpsAndObs``)."""
+        return (self.infeasible if ids is None else self.infeasible[ids]) > 0
 
     def value(self) -> np.ndarray:
         """V(n) of eq. ``eq:defOfAbstractV`` for every node."""
         offsets = level_offsets(self.levels)
         depth = np.repeat(np.arange(self.levels + 1), np.diff(offsets))
-        return self.cost / 4.0 ** (self.levels - depth)
+        return self.cost() / 4.0 ** (self.levels - depth)
 
 
 def block_costs(grid: Grid, params: CostParameters) -> BlockCosts:
-    """Sum the cell costs up the quadtree, level by level.
-
-    Sums of non-negative terms never fall below a term, so a block holding an
-    infeasible cell costs at least M in floating point too, which keeps
-    Prop. ``prop:epsFeasibleAbsPath`` (J < M exactly for epsilon-feasible
-    paths) exact.
+    """Sum the cell costs up the quadtree, level by level, exactly.
 
     Parameters
     ----------
@@ -121,18 +152,27 @@ def block_costs(grid: Grid, params: CostParameters) -> BlockCosts:
     """
     levels = grid.levels
     offsets = level_offsets(levels)
-    cost = np.empty(offsets[levels + 1])
-    level = np.zeros((grid.side, grid.side))
-    level[: grid.height, : grid.width] = cell_costs(grid, params)
-    for depth in range(levels, -1, -1):
-        cost[offsets[depth] : offsets[depth + 1]] = level.ravel()
-        if depth:
-            n = level.shape[0] // 2
-            level = level.reshape(n, 2, n, 2).sum(axis=(1, 3))
-    sizes = np.repeat(4.0 ** np.arange(levels, -1, -1), np.diff(offsets))
-    obstacle = cost > sizes * params.feasible_bound
-    cost.setflags(write=False)
-    obstacle.setflags(write=False)
+    quantum = cost_quantum(grid.real_cells)
+    feasible = grid.occupancy <= params.epsilon
+    infeasible = np.zeros(offsets[levels + 1], dtype=np.int64)
+    units = np.zeros(offsets[levels + 1], dtype=np.int64)
+    for total, cell_values in (
+        (infeasible, ~feasible),
+        (units, np.where(feasible, np.rint(cell_costs(grid, params) / quantum), 0.0)),
+    ):
+        level = np.zeros((grid.side, grid.side), dtype=np.int64)
+        level[: grid.height, : grid.width] = cell_values
+        for depth in range(levels, -1, -1):
+            total[offsets[depth] : offsets[depth + 1]] = level.ravel()
+            if depth:
+                n = level.shape[0] // 2
+                level = level.reshape(n, 2, n, 2).sum(axis=(1, 3))
+        total.setflags(write=False)
     return BlockCosts(
-        cost=cost, obstacle=obstacle, params=params, big_m=params.big_m(levels), levels=levels
+        infeasible=infeasible,
+        units=units,
+        params=params,
+        big_m=params.big_m(levels),
+        quantum=quantum,
+        levels=levels,
     )

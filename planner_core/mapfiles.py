@@ -194,6 +194,19 @@ def read_map(
     The stored probability is ``value / 100``, unknown -> ``unknown``. The
     picture is not flipped: row 0 stays the image's top row, which nav2 stores
     as the OccupancyGrid's last row.
+
+    The YAML must hold ``image``, ``resolution``, ``origin`` (3 numbers),
+    ``occupied_thresh`` and ``free_thresh``; ``mode`` defaults to trinary (any
+    case) as in nav2. Two deviations from nav2's ``loadMapYaml``: a missing
+    ``negate`` reads as 0 (nav2 refuses the file), and the thresholds must lie
+    in ``[0, 1]`` with ``free_thresh < occupied_thresh`` (nav2 checks that only
+    when saving).
+
+    nav2's development branch replaced the per-pixel loop in 2025
+    (ros-navigation/navigation2 PR #5071) by a vectorised one whose rules
+    differ at the edges (luminance grey instead of the channel mean, ``>=`` /
+    ``<=`` thresholds, any non-opaque pixel unknown, raw = the grey byte);
+    the rules above are those of the released map_server.
     """
     if not (isinstance(unknown, int | float) and 0.0 <= unknown <= 1.0):
         raise ValueError(f"unknown must be a probability in [0, 1], got {unknown!r}")
@@ -224,7 +237,7 @@ def read_map(
         return LoadedMap(_plain_image_occupancy(image, unknown), None, None, "image")
     if data.startswith(_NPY_MAGIC):
         return _read_npy(data, max_cells)
-    head = data.lstrip(b"\xef\xbb\xbf" + _WHITESPACE)[:16]
+    head = data[:4096].lstrip(b"\xef\xbb\xbf" + _WHITESPACE)[:16]
     if head.startswith(b"{"):
         return _read_occupancy_grid_json(data, unknown, max_cells)
     if re.match(rb"type[ \t]", head):
@@ -270,13 +283,30 @@ def _is_number(value: Any) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
 
 
+def _as_float(value: Any) -> float | None:
+    """A YAML scalar as a finite float, or None.
+
+    yaml-cpp's ``as<double>()`` (what nav2 uses) converts any scalar that reads as a
+    number, while PyYAML's YAML 1.1 resolver leaves e.g. ``1e-05`` or ``'0.25'`` as
+    strings: accept those too.
+    """
+    if isinstance(value, str):
+        try:
+            value = float(value.strip())
+        except ValueError:
+            return None
+    if not _is_number(value) or not math.isfinite(value):
+        return None
+    return float(value)
+
+
 def _yaml_number(doc: dict[str, Any], key: str) -> float:
     if key not in doc or doc[key] is None:
         raise MapFileError(f"map YAML: missing required key '{key}'", field="yaml")
-    value = doc[key]
-    if not _is_number(value) or not math.isfinite(value):
-        raise MapFileError(f"map YAML: '{key}' must be a number, got {value!r}", field="yaml")
-    return float(value)
+    value = _as_float(doc[key])
+    if value is None:
+        raise MapFileError(f"map YAML: '{key}' must be a number, got {doc[key]!r}", field="yaml")
+    return value
 
 
 def _parse_ros_yaml(yaml_text: bytes) -> _RosParams:
@@ -317,11 +347,8 @@ def _parse_ros_yaml(yaml_text: bytes) -> _RosParams:
     origin = doc.get("origin")
     if origin is None:
         raise MapFileError("map YAML: missing required key 'origin'", field="yaml")
-    if (
-        not isinstance(origin, list)
-        or len(origin) != 3
-        or not all(_is_number(v) and math.isfinite(v) for v in origin)
-    ):
+    origin_values = [_as_float(v) for v in origin] if isinstance(origin, list) else []
+    if len(origin_values) != 3 or any(v is None for v in origin_values):
         raise MapFileError(
             f"map YAML: 'origin' must be a list of 3 numbers [x, y, yaw], got {origin!r}",
             field="yaml",
@@ -343,6 +370,8 @@ def _parse_ros_yaml(yaml_text: bytes) -> _RosParams:
     negate = doc.get("negate", 0)
     if negate is None:
         negate = 0
+    if isinstance(negate, str) and negate.strip().lstrip("+-").isdigit():
+        negate = int(negate)
     if not isinstance(negate, int):
         raise MapFileError(
             f"map YAML: 'negate' must be 0/1 or true/false, got {negate!r}", field="yaml"
@@ -359,7 +388,7 @@ def _parse_ros_yaml(yaml_text: bytes) -> _RosParams:
 
     return _RosParams(
         resolution=resolution,
-        origin=(float(origin[0]), float(origin[1]), float(origin[2])),
+        origin=(float(origin_values[0]), float(origin_values[1]), float(origin_values[2])),
         negate=bool(negate),
         occupied_thresh=occupied,
         free_thresh=free,
@@ -418,7 +447,8 @@ def _pgm_token(data: bytes, pos: int, name: str) -> tuple[int, int]:
         while end < n and end - start < 12 and data[end : end + 1] not in _WHITESPACE:
             end += 1
         raise MapFileError(
-            f"PGM header: {name} must be a positive integer, found {data[start:end]!r} "
+            f"PGM header: {name} must be a positive integer, "
+            f"found {data[start:end].decode('latin-1')!r} "
             f"at byte {start}"
         )
     value = int(data[start:pos])
@@ -588,12 +618,16 @@ def _shade(image: _Image, with_alpha: bool) -> np.ndarray:
             shade += image.alpha
             shade /= 4.0
     else:
-        shade = np.sum(colour, axis=2, dtype=np.float64)
-        if with_alpha and image.alpha is not None:
-            shade += image.alpha
-            shade /= 4.0
-        else:
-            shade /= 3.0
+        # Exact integer channel sum (4 * 65535 fits in uint32), then one float copy.
+        total = colour[:, :, 0].astype(np.uint16 if image.maxval < 256 else np.uint32)
+        total += colour[:, :, 1]
+        total += colour[:, :, 2]
+        averaged = with_alpha and image.alpha is not None
+        if averaged:
+            total += image.alpha
+        shade = total.astype(np.float64)
+        del total
+        shade /= 4.0 if averaged else 3.0
     shade /= image.maxval
     return shade
 
@@ -616,7 +650,7 @@ def _ros_occupancy(image: _Image, params: _RosParams, unknown: float) -> np.ndar
         np.floor(out, out=out)
         bad = (out < 0.0) | (out > 100.0)
         out /= 100.0
-        out[bad] = unknown
+        np.copyto(out, unknown, where=bad)
         return out
 
     if not params.negate:
@@ -625,8 +659,8 @@ def _ros_occupancy(image: _Image, params: _RosParams, unknown: float) -> np.ndar
     free = out < params.free_thresh
     if mode == "trinary":
         out.fill(unknown)
-        out[occupied] = 1.0
-        out[free] = 0.0
+        np.copyto(out, 1.0, where=occupied)
+        np.copyto(out, 0.0, where=free)
         return out
 
     # scale: rint((occ - free) / (occupied - free) * 100) in the band.
@@ -635,12 +669,12 @@ def _ros_occupancy(image: _Image, params: _RosParams, unknown: float) -> np.ndar
     out /= params.occupied_thresh - params.free_thresh
     out *= 100.0
     np.rint(out, out=out)
-    out[occupied] = 100.0
-    out[free] = 0.0
+    np.copyto(out, 100.0, where=occupied)
+    np.copyto(out, 0.0, where=free)
     out /= 100.0
     if not_opaque is not None:
         np.logical_not(not_opaque, out=not_opaque)
-        out[not_opaque] = unknown
+        np.copyto(out, unknown, where=not_opaque)
     return out
 
 
@@ -651,7 +685,7 @@ def _plain_image_occupancy(image: _Image, unknown: float) -> np.ndarray:
     opaque = _opaque(image)
     if opaque is not None:
         np.logical_not(opaque, out=opaque)
-        out[opaque] = unknown
+        np.copyto(out, unknown, where=opaque)
     return out
 
 
@@ -767,7 +801,7 @@ def _read_occupancy_grid_json(data: bytes, unknown: float, max_cells: int | None
     grid = arr.reshape(height, width)[::-1]
     occupancy = grid.astype(np.float64)
     occupancy /= 100.0
-    occupancy[grid < 0] = unknown
+    np.copyto(occupancy, unknown, where=grid < 0)
     return LoadedMap(occupancy, resolution, (ox, oy, yaw), "occupancy_grid_json")
 
 
@@ -794,6 +828,8 @@ def _read_movingai(data: bytes, max_cells: int | None) -> LoadedMap:
     if data.startswith(b"\xef\xbb\xbf"):
         data = data[3:]
     lines = [line.rstrip() for line in data.split(b"\n")]
+    while lines and not lines[-1]:
+        lines.pop()
     first = 0
     while first < len(lines) and not lines[first]:
         first += 1

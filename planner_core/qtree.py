@@ -144,9 +144,7 @@ class ExpansionThresholds:
         """Number of interior nodes of T_beta."""
         return int(np.searchsorted(self.sorted_finite, beta, side="left"))
 
-    def grow(
-        self, leaves: np.ndarray, beta: float, grid: Grid
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def grow(self, leaves: np.ndarray, beta: float, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
         """Leaves of T_beta from the leaves of a smaller tree T_beta' (beta' <= beta).
 
         Expands every leaf with ``beta > beta*`` and, below it, every node

@@ -11,7 +11,8 @@ epsilon-feasible.
 The search is Dijkstra's algorithm on the implicit graph of
 :mod:`planner_core.graph`, compiled with numba, stopped when the goal is
 settled. An upper bound on J (a previous, coarser path's cost: Theorem
-``thm:monotonicCost``) prunes every label above it.
+``thm:monotonicCost``) prunes every label above it. Costs are summed exactly
+(:class:`planner_core.costs.BlockCosts`), so that bound is exact too.
 """
 
 from __future__ import annotations
@@ -21,8 +22,9 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from planner_core.grid import level_offsets, node_blocks
+from planner_core.costs import BlockCosts
 from planner_core.graph import block_of, neighbours
+from planner_core.grid import level_offsets, node_blocks
 
 __all__ = ["Path", "SearchWorkspace", "shortest_path"]
 
@@ -39,6 +41,9 @@ class Path:
         ``(row, col, size)`` of each block: its top-left cell and side.
     cost : float
         J, the sum of the blocks' costs, start and goal included.
+    exact_cost : tuple of int
+        J exactly, as ``(infeasible cells, feasible quanta)``
+        (:class:`planner_core.costs.BlockCosts`).
     feasible : bool
         ``J < M``: every cell of every block is epsilon-feasible.
     """
@@ -46,124 +51,145 @@ class Path:
     nodes: np.ndarray
     blocks: np.ndarray
     cost: float
+    exact_cost: tuple[int, int]
     feasible: bool
+
+
+_UNSET = np.iinfo(np.int64).max
 
 
 class SearchWorkspace:
     """Per-map scratch arrays for repeated searches (labels, predecessors).
 
-    Labels are reset after each search for the cells it touched only, so a
-    search on a small tree of a large map costs what the small tree costs.
+    A label is a path cost as the exact pair (infeasible cells, feasible
+    quanta) of :class:`planner_core.costs.BlockCosts`, compared
+    lexicographically: M exceeds every feasible path's cost, so that order is
+    the order of J. Labels are reset after each search for the cells it
+    touched only, so a search on a small tree of a large map costs what the
+    small tree costs.
     """
 
     def __init__(self, height: int, width: int) -> None:
-        self.dist = np.full(height * width, np.inf)
+        self.infeasible = np.full(height * width, _UNSET, dtype=np.int64)
+        self.units = np.zeros(height * width, dtype=np.int64)
         self.pred = np.empty(height * width, dtype=np.int32)
         self.touched = np.empty(height * width, dtype=np.int32)
 
 
+@numba.njit(cache=True, inline="always")
+def _below(k1: int, u1: int, k2: int, u2: int) -> bool:
+    return k1 < k2 or (k1 == k2 and u1 < u2)
+
+
 @numba.njit(cache=True)
-def _dijkstra(raster, cost, offsets, levels, start, goal, bound, dist, pred, touched):
+def _dijkstra(
+    raster, infeasible, units, offsets, levels, start, goal, bound_k, bound_u, labels, pred, touched
+):
+    label_k, label_u = labels
     height, width = raster.shape
     out = np.empty(4 * (height + width) + 4, dtype=np.int64)
-    keys = np.empty(1024)
+    heap_k = np.empty(1024, dtype=np.int64)
+    heap_u = np.empty(1024, dtype=np.int64)
     items = np.empty(1024, dtype=np.int64)
-    size = 0
 
     row, col, _ = block_of(start, offsets, levels)
     origin = row * width + col
-    dist[origin] = cost[start]
+    label_k[origin] = infeasible[start]
+    label_u[origin] = units[start]
     pred[origin] = -1
     touched[0] = origin
     n_touched = 1
-    keys[0] = cost[start]
+    heap_k[0] = infeasible[start]
+    heap_u[0] = units[start]
     items[0] = start
     size = 1
-    found = np.inf
+    found = False
+    found_k = 0
+    found_u = 0
 
     while size > 0:
-        label = keys[0]
-        node = items[0]
+        top_k, top_u, node = heap_k[0], heap_u[0], items[0]
         size -= 1
         if size > 0:  # sift the last item down from the root
-            k, v = keys[size], items[size]
+            k, u, v = heap_k[size], heap_u[size], items[size]
             i = 0
             while True:
                 child = 2 * i + 1
                 if child >= size:
                     break
-                if child + 1 < size and keys[child + 1] < keys[child]:
+                if child + 1 < size and _below(
+                    heap_k[child + 1], heap_u[child + 1], heap_k[child], heap_u[child]
+                ):
                     child += 1
-                if keys[child] >= k:
+                if not _below(heap_k[child], heap_u[child], k, u):
                     break
-                keys[i] = keys[child]
-                items[i] = items[child]
+                heap_k[i], heap_u[i], items[i] = heap_k[child], heap_u[child], items[child]
                 i = child
-            keys[i] = k
-            items[i] = v
+            heap_k[i], heap_u[i], items[i] = k, u, v
 
         row, col, _ = block_of(node, offsets, levels)
         here = row * width + col
-        if label > dist[here]:
-            continue
+        if _below(label_k[here], label_u[here], top_k, top_u):
+            continue  # stale entry
         if node == goal:
-            found = label
+            found, found_k, found_u = True, top_k, top_u
             break
         count = neighbours(node, raster, offsets, levels, out)
         for n in range(count):
             other = out[n]
             other_row, other_col, _ = block_of(other, offsets, levels)
             there = other_row * width + other_col
-            candidate = label + cost[other]
-            if candidate < dist[there] and candidate <= bound:
-                if dist[there] == np.inf:
-                    touched[n_touched] = there
-                    n_touched += 1
-                dist[there] = candidate
-                pred[there] = here
-                if size == keys.shape[0]:
-                    keys = np.concatenate((keys, np.empty(size)))
-                    items = np.concatenate((items, np.empty(size, dtype=np.int64)))
-                i = size
-                size += 1
-                while i > 0:  # sift up
-                    parent = (i - 1) // 2
-                    if keys[parent] <= candidate:
-                        break
-                    keys[i] = keys[parent]
-                    items[i] = items[parent]
-                    i = parent
-                keys[i] = candidate
-                items[i] = other
+            cand_k = top_k + infeasible[other]
+            cand_u = top_u + units[other]
+            if not _below(cand_k, cand_u, label_k[there], label_u[there]):
+                continue
+            if _below(bound_k, bound_u, cand_k, cand_u):
+                continue
+            if label_k[there] == _UNSET:
+                touched[n_touched] = there
+                n_touched += 1
+            label_k[there], label_u[there], pred[there] = cand_k, cand_u, here
+            if size == items.shape[0]:
+                heap_k = np.concatenate((heap_k, np.empty(size, dtype=np.int64)))
+                heap_u = np.concatenate((heap_u, np.empty(size, dtype=np.int64)))
+                items = np.concatenate((items, np.empty(size, dtype=np.int64)))
+            i = size
+            size += 1
+            while i > 0:  # sift up
+                parent = (i - 1) // 2
+                if not _below(cand_k, cand_u, heap_k[parent], heap_u[parent]):
+                    break
+                heap_k[i], heap_u[i], items[i] = heap_k[parent], heap_u[parent], items[parent]
+                i = parent
+            heap_k[i], heap_u[i], items[i] = cand_k, cand_u, other
 
     steps = 0
-    if found < np.inf:
+    if found:
         row, col, _ = block_of(goal, offsets, levels)
         cell = row * width + col
         while cell >= 0:
             steps += 1
             cell = pred[cell]
     route = np.empty(steps, dtype=np.int64)
-    if found < np.inf:
+    if found:
         row, col, _ = block_of(goal, offsets, levels)
         cell = row * width + col
         for s in range(steps - 1, -1, -1):
             route[s] = raster[cell // width, cell % width]
             cell = pred[cell]
     for t in range(n_touched):
-        dist[touched[t]] = np.inf
-    return found, route
+        label_k[touched[t]] = _UNSET
+    return found, found_k, found_u, route
+
 
 
 def shortest_path(
     raster: np.ndarray,
-    cost: np.ndarray,
-    big_m: float,
-    levels: int,
+    costs: BlockCosts,
     start: tuple[int, int],
     goal: tuple[int, int],
     *,
-    bound: float = np.inf,
+    bound: tuple[int, int] | None = None,
     workspace: SearchWorkspace | None = None,
 ) -> Path | None:
     """The optimal path on the leaf graph painted in ``raster``.
@@ -172,16 +198,13 @@ def shortest_path(
     ----------
     raster : ndarray of int32, shape (height, width)
         The leaf id of every real cell (:func:`planner_core.graph.paint_leaves`).
-    cost : ndarray of float64
-        Block cost of every node id (:class:`planner_core.costs.BlockCosts`).
-    big_m : float
-        M, for the feasibility flag.
-    levels : int
-        l, the quadtree depth.
+    costs : BlockCosts
+        Block costs of every node id.
     start, goal : tuple of int
         Real cells ``(row, col)``; the path runs between the leaves holding them.
-    bound : float, optional
-        Prune labels above it; if the optimum lies above it, return None.
+    bound : tuple of int, optional
+        An exact cost ``(infeasible, units)``; labels above it are pruned, and
+        if the optimum lies above it, None is returned.
     workspace : SearchWorkspace, optional
         Scratch arrays to reuse; made afresh when omitted.
 
@@ -193,26 +216,28 @@ def shortest_path(
     height, width = raster.shape
     if workspace is None:
         workspace = SearchWorkspace(height, width)
-    first = int(raster[start])
-    last = int(raster[goal])
-    found, route = _dijkstra(
+    bound_k, bound_u = (_UNSET, _UNSET) if bound is None else bound
+    found, found_k, found_u, route = _dijkstra(
         raster,
-        cost,
-        level_offsets(levels),
-        levels,
-        first,
-        last,
-        float(bound),
-        workspace.dist,
+        costs.infeasible,
+        costs.units,
+        level_offsets(costs.levels),
+        costs.levels,
+        int(raster[start]),
+        int(raster[goal]),
+        int(bound_k),
+        int(bound_u),
+        (workspace.infeasible, workspace.units),
         workspace.pred,
         workspace.touched,
     )
-    if not np.isfinite(found):
+    if not found:
         return None
-    rows, cols, sizes = node_blocks(route, levels)
+    rows, cols, sizes = node_blocks(route, costs.levels)
     return Path(
         nodes=route,
         blocks=np.stack([rows, cols, sizes], axis=1),
-        cost=float(found),
-        feasible=bool(found < big_m),
+        cost=float(found_k * costs.big_m + found_u * costs.quantum),
+        exact_cost=(int(found_k), int(found_u)),
+        feasible=bool(found_k == 0),
     )

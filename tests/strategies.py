@@ -1,0 +1,32 @@
+"""Hypothesis strategies shared by the planner_core property tests."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+# Values that make uniform blocks, exact thresholds (p == epsilon) and obstacles
+# common, mixed with arbitrary probabilities.
+_VALUES = st.one_of(
+    st.sampled_from([0.0, 0.0, 0.25, 0.5, 1.0]),
+    st.floats(min_value=0.0, max_value=1.0, allow_nan=False),
+)
+
+
+@st.composite
+def grids(draw: st.DrawFn, max_side: int = 12) -> np.ndarray:
+    """Occupancy grids of any shape from 1 x 1 to max_side x max_side."""
+    height = draw(st.integers(1, max_side))
+    width = draw(st.integers(1, max_side))
+    return draw(hnp.arrays(np.float64, (height, width), elements=_VALUES))
+
+
+@st.composite
+def cells(draw: st.DrawFn, occupancy: np.ndarray) -> tuple[int, int]:
+    """A real cell of the grid."""
+    height, width = occupancy.shape
+    return draw(st.integers(0, height - 1)), draw(st.integers(0, width - 1))
+
+
+betas = st.floats(min_value=0.5, max_value=1e9, allow_nan=False, allow_infinity=False)

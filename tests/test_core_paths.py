@@ -1,0 +1,224 @@
+"""Leaf graphs, abstract paths and the anytime loop against the paper's results.
+
+Cross-checks use ``tests/reference.py`` (brute-force graphs and
+scipy.sparse.csgraph.dijkstra), which shares no code with planner_core.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from reference import (
+    reference_abstract_cost,
+    reference_cell_costs,
+    reference_finest_cost,
+    reference_is_eps_feasible,
+    reference_leaf_edges,
+)
+from strategies import betas, cells, grids
+
+from planner_core import (
+    AnytimePlanner,
+    CostParameters,
+    PlanningProblem,
+    Termination,
+    plan,
+    prepare_map,
+)
+from planner_core.graph import leaf_edges, new_raster, paint_leaves
+from planner_core.grid import node_blocks
+
+PARAMS = st.builds(
+    CostParameters,
+    epsilon=st.sampled_from([0.0, 0.25, 0.5, 1.0]),
+    lambda1=st.sampled_from([0.001, 0.1, 1.0]),
+    lambda2=st.sampled_from([0.0, 1.0]),
+)
+
+
+def _as_tuples(blocks: np.ndarray) -> list[tuple[int, int, int]]:
+    return [tuple(int(v) for v in block) for block in blocks]
+
+
+def _shares_side(a: tuple[int, int, int], b: tuple[int, int, int], shape) -> bool:
+    height, width = shape
+    (r1, c1, s1), (r2, c2, s2) = a, b
+    top1, bottom1, left1, right1 = r1, min(r1 + s1, height), c1, min(c1 + s1, width)
+    top2, bottom2, left2, right2 = r2, min(r2 + s2, height), c2, min(c2 + s2, width)
+    rows = min(bottom1, bottom2) - max(top1, top2)
+    cols = min(right1, right2) - max(left1, left2)
+    vertical = (right1 == left2 or right2 == left1) and rows > 0
+    horizontal = (bottom1 == top2 or bottom2 == top1) and cols > 0
+    return vertical or horizontal
+
+
+def _check_path(occ, costs_c, path, start, goal) -> None:
+    """Blocks are distinct consecutive neighbours from start to goal, costs re-sum to J."""
+    blocks = _as_tuples(path.blocks)
+    height, width = occ.shape
+    assert len(set(blocks)) == len(blocks)
+    for row, col, _ in blocks:
+        assert row < height and col < width  # padding is never a vertex
+    r, c, s = blocks[0]
+    assert r <= start[0] < r + s and c <= start[1] < c + s
+    r, c, s = blocks[-1]
+    assert r <= goal[0] < r + s and c <= goal[1] < c + s
+    for a, b in itertools.pairwise(blocks):
+        assert _shares_side(a, b, occ.shape)
+    total = 0.0
+    for r, c, s in blocks:
+        total += costs_c[r : r + s, c : c + s].sum()
+    assert total == pytest.approx(path.cost, rel=1e-12)
+
+
+@settings(max_examples=80, deadline=None)
+@given(grids(), betas)
+def test_leaf_graph_edges_are_exactly_the_nodal_neighbours(occ: np.ndarray, beta: float) -> None:
+    pmap = prepare_map(occ)
+    ids = pmap.leaves(beta)
+    raster = new_raster(*occ.shape)
+    paint_leaves(raster, ids, pmap.grid.levels)
+    rows, cols, sizes = node_blocks(ids, pmap.grid.levels)
+    block = {
+        int(i): (int(r), int(c), int(s)) for i, r, c, s in zip(ids, rows, cols, sizes, strict=False)
+    }
+    edges = {frozenset((block[a], block[b])) for a, b in leaf_edges(raster, pmap.grid.levels)}
+    assert edges == reference_leaf_edges(list(block.values()), *occ.shape)
+
+
+@settings(max_examples=120, deadline=None)
+@given(grids(), betas | st.none(), PARAMS, st.data())
+def test_abstract_paths_are_optimal_valid_and_flag_feasibility(occ, beta, params, data) -> None:
+    pmap = prepare_map(occ)
+    start, goal = data.draw(cells(occ)), data.draw(cells(occ))
+    result = plan(pmap, PlanningProblem(start, goal, params), beta)
+    c, big_m = reference_cell_costs(occ, params.epsilon, params.lambda1, params.lambda2)
+    leaves = _as_tuples(np.stack(node_blocks(pmap.leaves(beta), pmap.grid.levels), axis=1))
+    expected = reference_abstract_cost(leaves, c, start, goal)
+    assert result.path.cost == pytest.approx(expected, rel=1e-9)
+    _check_path(occ, c, result.path, start, goal)
+    # Prop. prop:epsFeasibleAbsPath: J < M exactly when the path is epsilon-feasible.
+    blocks = _as_tuples(result.path.blocks)
+    assert result.path.feasible == (result.path.cost < big_m)
+    assert result.path.feasible == reference_is_eps_feasible(occ, params.epsilon, blocks)
+    assert result.vertices == len(leaves)
+    assert result.optimal == (len(leaves) == occ.size)
+
+
+@settings(max_examples=60, deadline=None)
+@given(grids(max_side=16), PARAMS, st.data())
+def test_finest_path_matches_scipy_dijkstra(occ, params, data) -> None:
+    pmap = prepare_map(occ)
+    start, goal = data.draw(cells(occ)), data.draw(cells(occ))
+    result = plan(pmap, PlanningProblem(start, goal, params))
+    c, _ = reference_cell_costs(occ, params.epsilon, params.lambda1, params.lambda2)
+    assert result.optimal
+    assert result.path.cost == pytest.approx(reference_finest_cost(c, start, goal), rel=1e-9)
+    assert np.all(result.path.blocks[:, 2] == 1)
+
+
+@settings(max_examples=80, deadline=None)
+@given(grids(max_side=16), PARAMS, st.data())
+def test_anytime_costs_never_rise_and_end_at_the_finest_optimum(occ, params, data) -> None:
+    """Theorem thm:monotonicCost over the whole anytime run, and convergence."""
+    pmap = prepare_map(occ)
+    start, goal = data.draw(cells(occ)), data.draw(cells(occ))
+    planner = AnytimePlanner(pmap, PlanningProblem(start, goal, params))
+    runs = list(planner.refinements())
+    assert planner.stop_reason == "optimal"
+    c, _ = reference_cell_costs(occ, params.epsilon, params.lambda1, params.lambda2)
+    costs = [r.path.cost for r in runs]
+    assert all(later <= earlier for earlier, later in itertools.pairwise(costs))
+    vertices = [r.vertices for r in runs]
+    assert all(later > earlier for earlier, later in itertools.pairwise(vertices))
+    assert [r.optimal for r in runs] == [False] * (len(runs) - 1) + [True]
+    assert runs[-1].path.cost == pytest.approx(reference_finest_cost(c, start, goal), rel=1e-9)
+    # Once feasible, always feasible.
+    feasible = [r.path.feasible for r in runs]
+    assert feasible == sorted(feasible)
+    for r in runs:
+        _check_path(occ, c, r.path, start, goal)
+        assert r.compression == r.vertices / occ.size
+
+
+@settings(max_examples=60, deadline=None)
+@given(grids(max_side=16), st.lists(betas, min_size=2, max_size=8), st.data())
+def test_abstract_cost_never_rises_with_beta(occ, beta_list, data) -> None:
+    pmap = prepare_map(occ)
+    problem = PlanningProblem(data.draw(cells(occ)), data.draw(cells(occ)))
+    costs = pmap.block_costs(problem.params)
+    values = [plan(pmap, problem, beta, costs).path.cost for beta in sorted(beta_list)]
+    assert all(later <= earlier for earlier, later in itertools.pairwise(values))
+
+
+def _ridge_map(side: int = 32) -> np.ndarray:
+    rng = np.random.default_rng(7)
+    occ = rng.random((side, side)) * 0.4
+    occ[side // 2, 2:] = 1.0
+    return occ
+
+
+@settings(max_examples=60, deadline=None)
+@given(grids(), betas, st.sampled_from([0.0, 0.25, 0.5]))
+def test_epsilon_obstacles_counts_the_obstacle_vertices(occ, beta, epsilon) -> None:
+    pmap = prepare_map(occ)
+    problem = PlanningProblem((0, 0), (occ.shape[0] - 1, occ.shape[1] - 1), CostParameters(epsilon))
+    result = plan(pmap, problem, beta)
+    rows, cols, sizes = node_blocks(pmap.leaves(beta), pmap.grid.levels)
+    expected = sum(
+        bool((occ[a : a + s, b : b + s] > epsilon).any())
+        for a, b, s in zip(rows, cols, sizes, strict=True)
+    )
+    assert result.epsilon_obstacles == expected
+
+
+def test_default_schedule_starts_where_the_root_splits() -> None:
+    pmap = prepare_map(_ridge_map())
+    first = next(AnytimePlanner(pmap, PlanningProblem((0, 0), (31, 31))).refinements())
+    root = float(pmap.thresholds.beta_star[0])
+    assert pmap.leaves(root).tolist() == [0]
+    assert first.beta > root
+    assert first.vertices == pmap.leaves(np.nextafter(root, np.inf)).size > 1
+
+
+def test_custom_schedule_skips_betas_that_do_not_grow_the_tree() -> None:
+    pmap = prepare_map(_ridge_map())
+    root_split = float(pmap.thresholds.beta_star[0])
+    schedule = [0.5, 1.0, root_split * 1.0001, root_split * 1.0002, 1e12]
+    runs = list(
+        AnytimePlanner(pmap, PlanningProblem((0, 0), (31, 31)), schedule=schedule).refinements()
+    )
+    assert runs[0].beta == root_split * 1.0001
+    assert runs[-1].optimal
+
+
+def test_termination_conditions_stop_the_loop() -> None:
+    pmap = prepare_map(_ridge_map())
+    problem = PlanningProblem((0, 0), (31, 31))
+
+    planner = AnytimePlanner(pmap, problem)
+    assert len(list(planner.refinements(Termination(max_refinements=2)))) == 2
+    assert planner.stop_reason == "max_refinements"
+
+    planner = AnytimePlanner(pmap, problem)
+    assert list(planner.refinements(Termination(cancelled=lambda: True))) == []
+    assert planner.stop_reason == "cancelled"
+
+    planner = AnytimePlanner(pmap, problem)
+    assert list(planner.refinements(Termination(deadline=time.monotonic() - 1.0))) == []
+    assert planner.stop_reason == "deadline"
+
+
+def test_start_or_goal_outside_the_map_or_in_padding_is_refused() -> None:
+    pmap = prepare_map(np.zeros((3, 5)))  # padded to 8 x 8
+    with pytest.raises(ValueError, match=r"^start \(3, 0\) is outside"):
+        plan(pmap, PlanningProblem((3, 0), (0, 0)))
+    with pytest.raises(ValueError, match=r"^goal \(0, 5\) is outside"):
+        AnytimePlanner(pmap, PlanningProblem((0, 0), (0, 5)))
+    with pytest.raises(ValueError, match="beta must be > 0"):
+        plan(pmap, PlanningProblem((0, 0), (0, 1)), beta=0.0)

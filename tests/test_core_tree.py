@@ -1,0 +1,201 @@
+"""Grid, information tables, Q-tree thresholds and costs against the paper's definitions.
+
+Every comparison is with the brute-force reference in ``tests/reference.py``,
+which shares no code with planner_core.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from reference import (
+    reference_block_cost,
+    reference_cell_costs,
+    reference_leaves,
+    reference_qtree,
+    reference_tables,
+)
+from strategies import betas, grids
+
+from planner_core import CostParameters, block_costs, make_grid, prepare_map
+from planner_core.grid import level_offsets, node_blocks
+from planner_core.information import information_tables
+
+
+def _blocks(ids: np.ndarray, levels: int) -> list[tuple[int, int, int]]:
+    rows, cols, sizes = node_blocks(ids, levels)
+    return sorted(zip(rows.tolist(), cols.tolist(), sizes.tolist(), strict=True))
+
+
+@pytest.mark.parametrize(
+    ("value", "where"),
+    [(np.nan, (1, 2)), (1.5, (0, 3)), (-0.1, (2, 0)), (np.inf, (2, 3))],
+)
+def test_bad_values_name_the_first_offending_cell(value: float, where: tuple[int, int]) -> None:
+    occ = np.zeros((3, 4))
+    occ[where] = value
+    occ[2, 3] = value  # a later offender must not be the one named
+    with pytest.raises(ValueError, match=rf"\(row {where[0]}, col {where[1]}\)"):
+        make_grid(occ)
+
+
+@pytest.mark.parametrize("shape", [(0, 3), (3, 0), (4,), (2, 2, 2)])
+def test_empty_or_not_two_dimensional_grids_are_refused(shape: tuple[int, ...]) -> None:
+    with pytest.raises(ValueError, match="non-empty 2-D"):
+        make_grid(np.zeros(shape))
+
+
+def test_prior_is_validated_and_normalised() -> None:
+    with pytest.raises(ValueError, match="no mass"):
+        make_grid(np.zeros((2, 2)), prior=np.zeros((2, 2)))
+    with pytest.raises(ValueError, match=r"prior at \(row 0, col 1\)"):
+        make_grid(np.zeros((2, 2)), prior=[[1, -1], [1, 1]])
+    with pytest.raises(ValueError, match="shape"):
+        make_grid(np.zeros((2, 2)), prior=np.ones((2, 3)))
+    grid = make_grid(np.zeros((2, 2)), prior=[[1, 3], [0, 4]])
+    assert grid.prior.sum() == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize(
+    ("shape", "levels"), [((1, 1), 0), ((1, 2), 1), ((3, 5), 3), ((8, 8), 3), ((9, 2), 4)]
+)
+def test_padding_is_the_smallest_power_of_two_square(shape: tuple[int, int], levels: int) -> None:
+    assert make_grid(np.zeros(shape)).levels == levels
+
+
+@settings(max_examples=80, deadline=None)
+@given(grids(), st.booleans(), st.data())
+def test_information_tables_match_the_definition(occ: np.ndarray, custom: bool, data) -> None:
+    prior = None
+    if custom:
+        prior = data.draw(
+            st.lists(st.sampled_from([0.0, 1.0, 2.5]), min_size=occ.size, max_size=occ.size)
+        )
+        prior = np.reshape(prior, occ.shape)
+        if not prior.any():
+            prior[0, 0] = 1.0
+    grid = make_grid(occ, prior)
+    tables = information_tables(grid)
+    expected_y, expected_x = reference_tables(occ, prior)
+    for depth in range(grid.levels):
+        y, x = tables.at_depth(depth)
+        np.testing.assert_allclose(y, expected_y[depth], rtol=1e-9, atol=1e-13)
+        np.testing.assert_allclose(x, expected_x[depth], rtol=1e-9, atol=1e-13)
+    # JS_pi <= H(pi): the relevant information never exceeds the split's entropy.
+    assert np.all(tables.delta_i_y <= tables.delta_i_x * (1 + 1e-9) + 1e-15)
+
+
+@settings(max_examples=100, deadline=None)
+@given(grids(), st.lists(betas, min_size=1, max_size=6))
+def test_threshold_cut_equals_recursive_q_tree_search(occ: np.ndarray, beta_list) -> None:
+    pmap = prepare_map(occ)
+    delta_y = [pmap.tables.at_depth(k)[0] for k in range(pmap.grid.levels)]
+    delta_x = [pmap.tables.at_depth(k)[1] for k in range(pmap.grid.levels)]
+    for beta in beta_list:
+        expanded = reference_qtree(delta_y, delta_x, beta)
+        expected = reference_leaves(expanded, pmap.grid.levels, *occ.shape)
+        assert _blocks(pmap.leaves(beta), pmap.grid.levels) == expected
+        assert pmap.thresholds.expanded_count(beta) == len(expanded)
+
+
+@settings(max_examples=60, deadline=None)
+@given(grids(), st.lists(betas, min_size=2, max_size=6))
+def test_trees_are_nested_in_beta(occ: np.ndarray, beta_list) -> None:
+    pmap = prepare_map(occ)
+    previous: set[tuple[int, int, int]] | None = None
+    for beta in sorted(beta_list):
+        leaves = _blocks(pmap.leaves(beta), pmap.grid.levels)
+        if previous is not None:
+            # Every leaf of the larger tree lies inside a leaf of the smaller.
+            for row, col, size in leaves:
+                assert any(
+                    r <= row and c <= col and row + size <= r + s and col + size <= c + s
+                    for r, c, s in previous
+                )
+        previous = set(leaves)
+
+
+@settings(max_examples=60, deadline=None)
+@given(grids())
+def test_beta_at_most_one_gives_the_root_alone(occ: np.ndarray) -> None:
+    pmap = prepare_map(occ)
+    assert pmap.leaves(1.0).tolist() == [0]
+    finite = pmap.thresholds.sorted_finite
+    assert finite.size == 0 or finite[0] >= 1.0
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.integers(0, 3), st.data())
+def test_q_tree_reaches_t_w_iff_every_depth_l_minus_1_node_is_informative(levels, data) -> None:
+    """Prop. thm:convQtreeSearch on unpadded 2^l x 2^l grids."""
+    side = 1 << levels
+    values = st.lists(st.sampled_from([0.0, 0.3, 1.0]), min_size=side * side, max_size=side * side)
+    occ = np.reshape(data.draw(values), (side, side))
+    pmap = prepare_map(occ)
+    finite = pmap.thresholds.sorted_finite
+    huge = 2.0 * finite[-1] if finite.size else 2.0
+    reaches = pmap.leaves(huge).size == side * side
+    if levels == 0:
+        assert reaches
+        return
+    informative = bool(np.all(pmap.tables.at_depth(levels - 1)[0] > 0.0))
+    assert reaches == informative
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    grids(),
+    st.sampled_from([0.0, 0.25, 0.5, 1.0]),
+    st.sampled_from([0.001, 0.5, 1.0]),
+    st.sampled_from([0.0, 0.3, 1.0]),
+)
+def test_costs_match_the_definitions(occ, epsilon, lambda1, lambda2) -> None:
+    grid = make_grid(occ)
+    params = CostParameters(epsilon, lambda1, lambda2)
+    costs = block_costs(grid, params)
+    expected_c, expected_m = reference_cell_costs(occ, epsilon, lambda1, lambda2)
+    assert costs.big_m == expected_m
+    offsets = level_offsets(grid.levels)
+    ids = np.arange(offsets[-1])
+    rows, cols, sizes = node_blocks(ids, grid.levels)
+    real = (rows < grid.height) & (cols < grid.width)
+    value = costs.value()
+    for node in ids[real]:
+        r, c, s = int(rows[node]), int(cols[node]), int(sizes[node])
+        block = expected_c[r : r + s, c : c + s]
+        assert costs.cost(node) == pytest.approx(
+            reference_block_cost(expected_c, r, c, s), rel=1e-12
+        )
+        # Prop. prop:vEpsAndObs, with the exactly rounded block sum: V(n) exceeds
+        # lambda1 + epsilon lambda2 iff the block holds a cell with p > epsilon.
+        holds_obstacle = bool((occ[r : r + s, c : c + s] > epsilon).any())
+        assert (math.fsum(block.ravel()) / s**2 > params.feasible_bound) == holds_obstacle
+        assert costs.obstacle(node) == holds_obstacle
+    # Fact fact:vLeafsRelation: the recursive average of eq:defOfAbstractV equals
+    # the block sum over 4^r(n).
+    for depth in range(grid.levels):
+        part = value[offsets[depth] : offsets[depth + 1]].reshape(1 << depth, 1 << depth)
+        below = value[offsets[depth + 1] : offsets[depth + 2]]
+        n = 1 << depth
+        recursive = below.reshape(n, 2, n, 2).sum(axis=(1, 3)) / 4.0
+        np.testing.assert_allclose(part, recursive, rtol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("field", "kwargs"),
+    [
+        ("epsilon", {"epsilon": -0.1}),
+        ("epsilon", {"epsilon": 1.5}),
+        ("lambda1", {"lambda1": 0.0}),
+        ("lambda1", {"lambda1": 1.1}),
+        ("lambda2", {"lambda2": -1.0}),
+        ("lambda2", {"lambda2": float("nan")}),
+    ],
+)
+def test_cost_parameters_outside_problem_1_are_refused(field: str, kwargs: dict) -> None:
+    with pytest.raises(ValueError, match=f"^{field} must be in"):
+        CostParameters(**kwargs)
