@@ -1,4 +1,4 @@
-"""The seed paper's method: information-theoretic quadtree abstractions for anytime planning.
+"""The seed paper's method: information-theoretic quadtree abstractions, planned anytime.
 
 Larsson, Maity and Tsiotras, "Information-Theoretic Abstractions for Planning
 in Agents with Computational Constraints". A module per concept:

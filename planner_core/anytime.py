@@ -12,10 +12,11 @@ marked optimal (exact, on T_W) or not.
 
 Q-tree search never expands a node whose subtree carries no relevant
 information (uniform space), so the schedule's trees can stop short of T_W.
-From there the planner keeps expanding, the current path's blocks first, and
-finally every remaining block, so the last refinement is always T_W and its
-path the optimal finest-resolution path (eq. ``eq:FRPpathProblem``). Each
-expansion only splits leaves, so Theorem ``thm:monotonicCost`` still applies.
+From there the planner keeps expanding: the current path's blocks down to
+cells, as long as the path has coarse blocks, and then every remaining
+block, so the last refinement is always T_W and its path the optimal
+finest-resolution path (eq. ``eq:FRPpathProblem``). Each expansion only
+splits leaves, so Theorem ``thm:monotonicCost`` still applies.
 Between steps the tree, its leaf raster and the search scratch space are
 reused, and the previous cost bounds the next search.
 """

@@ -108,6 +108,8 @@ class BlockCosts:
         Real cells with p > epsilon in each block, by node id.
     units : ndarray of int64, shape (n_nodes,)
         Sum of the feasible cells' costs, in quanta.
+    unit_floor : int
+        The cheapest feasible cell, in quanta (0 when no cell is feasible).
     params : CostParameters
     big_m : float
     quantum : float
@@ -116,6 +118,7 @@ class BlockCosts:
 
     infeasible: np.ndarray
     units: np.ndarray
+    unit_floor: int
     params: CostParameters
     big_m: float
     quantum: float
@@ -156,10 +159,8 @@ def block_costs(grid: Grid, params: CostParameters) -> BlockCosts:
     feasible = grid.occupancy <= params.epsilon
     infeasible = np.zeros(offsets[levels + 1], dtype=np.int64)
     units = np.zeros(offsets[levels + 1], dtype=np.int64)
-    for total, cell_values in (
-        (infeasible, ~feasible),
-        (units, np.where(feasible, np.rint(cell_costs(grid, params) / quantum), 0.0)),
-    ):
+    cell_units = np.where(feasible, np.rint(cell_costs(grid, params) / quantum), 0.0)
+    for total, cell_values in ((infeasible, ~feasible), (units, cell_units)):
         level = np.zeros((grid.side, grid.side), dtype=np.int64)
         level[: grid.height, : grid.width] = cell_values
         for depth in range(levels, -1, -1):
@@ -171,6 +172,7 @@ def block_costs(grid: Grid, params: CostParameters) -> BlockCosts:
     return BlockCosts(
         infeasible=infeasible,
         units=units,
+        unit_floor=int(cell_units[feasible].min()) if feasible.any() else 0,
         params=params,
         big_m=params.big_m(levels),
         quantum=quantum,

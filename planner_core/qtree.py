@@ -212,25 +212,25 @@ def _descend(leaves: np.ndarray, expands, grid: Grid) -> tuple[np.ndarray, np.nd
 def split_leaves(
     leaves: np.ndarray, chosen: np.ndarray, grid: Grid
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Expand the chosen leaves one level: each is replaced by its real children.
+    """Expand the chosen leaves all the way: each is replaced by its real cells.
 
     Parameters
     ----------
     leaves : ndarray of int64
         Node ids of the current real leaves.
     chosen : ndarray of bool, same shape
-        Which leaves to expand; finest-level leaves are left as they are.
+        Which leaves to expand.
     grid : Grid
 
     Returns
     -------
     kept, created : ndarray of int64
-        The leaves that stay, and the children that replace the chosen ones.
+        The leaves that stay, and the cells that replace the chosen ones.
     """
-    n_interior = int(level_offsets(grid.levels)[grid.levels])
-    chosen = chosen & (leaves < n_interior)
-    ids, rows, cols = _children_ids(leaves[chosen], grid.levels)
-    return leaves[~chosen], ids[(rows < grid.height) & (cols < grid.width)]
+    cells_already, created = _descend(
+        leaves[chosen], lambda ids: np.ones(ids.size, dtype=bool), grid
+    )
+    return leaves[~chosen], np.concatenate([cells_already, created])
 
 
 def expansion_thresholds(tables: InformationTables) -> ExpansionThresholds:

@@ -8,9 +8,12 @@ every leaf is a cell, this is the finest-resolution path problem
 By Prop. ``prop:epsFeasibleAbsPath``, ``J < M`` exactly when the path is
 epsilon-feasible.
 
-The search is Dijkstra's algorithm on the implicit graph of
-:mod:`planner_core.graph`, compiled with numba, stopped when the goal is
-settled. An upper bound on J (a previous, coarser path's cost: Theorem
+The search is A* on the implicit graph of :mod:`planner_core.graph`,
+compiled with numba, stopped when the goal is settled. Its heuristic is the
+cheapest feasible cell cost times the L1 distance from a block to the goal
+cell: the blocks after a vertex hold a 4-connected chain of at least that many
+cells, so it is admissible and consistent, and the path found is optimal.
+An upper bound on J (a previous, coarser path's cost: Theorem
 ``thm:monotonicCost``) prunes every label above it. Costs are summed exactly
 (:class:`planner_core.costs.BlockCosts`), so that bound is exact too.
 """
@@ -81,9 +84,33 @@ def _below(k1: int, u1: int, k2: int, u2: int) -> bool:
     return k1 < k2 or (k1 == k2 and u1 < u2)
 
 
+@numba.njit(cache=True, inline="always")
+def _distance_to(row: int, col: int, size: int, height: int, width: int, target: int) -> int:
+    """L1 distance in cells from a block's real part to the target cell."""
+    target_row, target_col = target // width, target % width
+    last_row = min(row + size, height) - 1
+    last_col = min(col + size, width) - 1
+    return max(0, row - target_row, target_row - last_row) + max(
+        0, col - target_col, target_col - last_col
+    )
+
+
 @numba.njit(cache=True)
-def _dijkstra(
-    raster, infeasible, units, offsets, levels, start, goal, bound_k, bound_u, labels, pred, touched
+def _astar(
+    raster,
+    infeasible,
+    units,
+    offsets,
+    levels,
+    start,
+    goal,
+    goal_cell,
+    unit_floor,
+    bound_k,
+    bound_u,
+    labels,
+    pred,
+    touched,
 ):
     label_k, label_u = labels
     height, width = raster.shape
@@ -100,9 +127,11 @@ def _dijkstra(
     touched[0] = origin
     n_touched = 1
     heap_k[0] = infeasible[start]
-    heap_u[0] = units[start]
+    heap_u[0] = units[start] + unit_floor * _distance_to(
+        row, col, block_of(start, offsets, levels)[2], height, width, goal_cell
+    )
     items[0] = start
-    size = 1
+    size = 1  # of the heap
     found = False
     found_k = 0
     found_u = 0
@@ -127,23 +156,33 @@ def _dijkstra(
                 i = child
             heap_k[i], heap_u[i], items[i] = k, u, v
 
-        row, col, _ = block_of(node, offsets, levels)
+        row, col, side = block_of(node, offsets, levels)
         here = row * width + col
-        if _below(label_k[here], label_u[here], top_k, top_u):
+        g_u = label_u[here]
+        if _below(
+            label_k[here],
+            g_u + unit_floor * _distance_to(row, col, side, height, width, goal_cell),
+            top_k,
+            top_u,
+        ):
             continue  # stale entry
         if node == goal:
-            found, found_k, found_u = True, top_k, top_u
+            found, found_k, found_u = True, label_k[here], g_u
             break
+        g_k = label_k[here]
         count = neighbours(node, raster, offsets, levels, out)
         for n in range(count):
             other = out[n]
-            other_row, other_col, _ = block_of(other, offsets, levels)
+            other_row, other_col, other_size = block_of(other, offsets, levels)
             there = other_row * width + other_col
-            cand_k = top_k + infeasible[other]
-            cand_u = top_u + units[other]
+            cand_k = g_k + infeasible[other]
+            cand_u = g_u + units[other]
             if not _below(cand_k, cand_u, label_k[there], label_u[there]):
                 continue
-            if _below(bound_k, bound_u, cand_k, cand_u):
+            key_u = cand_u + unit_floor * _distance_to(
+                other_row, other_col, other_size, height, width, goal_cell
+            )
+            if _below(bound_k, bound_u, cand_k, key_u):
                 continue
             if label_k[there] == _UNSET:
                 touched[n_touched] = there
@@ -157,11 +196,11 @@ def _dijkstra(
             size += 1
             while i > 0:  # sift up
                 parent = (i - 1) // 2
-                if not _below(cand_k, cand_u, heap_k[parent], heap_u[parent]):
+                if not _below(cand_k, key_u, heap_k[parent], heap_u[parent]):
                     break
                 heap_k[i], heap_u[i], items[i] = heap_k[parent], heap_u[parent], items[parent]
                 i = parent
-            heap_k[i], heap_u[i], items[i] = cand_k, cand_u, other
+            heap_k[i], heap_u[i], items[i] = cand_k, key_u, other
 
     steps = 0
     if found:
@@ -217,7 +256,7 @@ def shortest_path(
     if workspace is None:
         workspace = SearchWorkspace(height, width)
     bound_k, bound_u = (_UNSET, _UNSET) if bound is None else bound
-    found, found_k, found_u, route = _dijkstra(
+    found, found_k, found_u, route = _astar(
         raster,
         costs.infeasible,
         costs.units,
@@ -225,6 +264,8 @@ def shortest_path(
         costs.levels,
         int(raster[start]),
         int(raster[goal]),
+        goal[0] * width + goal[1],
+        costs.unit_floor,
         int(bound_k),
         int(bound_u),
         (workspace.infeasible, workspace.units),
