@@ -32,9 +32,9 @@ def new_raster(height: int, width: int) -> np.ndarray:
 @numba.njit(cache=True, inline="always")
 def block_of(node: int, offsets: np.ndarray, levels: int) -> tuple[int, int, int]:
     """Top-left row, column and side of a node's block."""
-    depth = 0
-    while offsets[depth + 1] <= node:
-        depth += 1
+    # Depth k holds the ids with 4^k <= 3 id + 1 < 4^(k+1); log2 is exact at
+    # powers of two and the gap below them is far above its rounding.
+    depth = int(np.log2(3.0 * node + 1.0)) >> 1
     local = node - offsets[depth]
     per_row = 1 << depth
     size = 1 << (levels - depth)

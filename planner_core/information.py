@@ -21,15 +21,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
-from scipy.special import entr, xlogy
 
 from planner_core.grid import Grid, level_offsets
 
 __all__ = ["InformationTables", "information_tables"]
-
-_LN2 = np.log(2.0)
-
 
 @dataclass(frozen=True, eq=False)
 class InformationTables:
@@ -55,14 +52,89 @@ class InformationTables:
         return self.delta_i_y[part].reshape(shape), self.delta_i_x[part].reshape(shape)
 
 
-def _blocks(a: np.ndarray) -> np.ndarray:
-    """View a (2n, 2n) level as (n, 2, n, 2): axes 1 and 3 run over children."""
-    n = a.shape[0] // 2
-    return a.reshape(n, 2, n, 2)
+@numba.njit(cache=True, inline="always")
+def _binary_entropy(q: float) -> float:
+    if q <= 0.0 or q >= 1.0:
+        return 0.0
+    return -(q * np.log2(q) + (1.0 - q) * np.log2(1.0 - q))
 
 
-def _binary_entropy(q: np.ndarray) -> np.ndarray:
-    return (entr(q) + entr(1.0 - q)) / _LN2
+@numba.njit(cache=True, inline="always")
+def _mass_entropy(m: float) -> float:
+    return -m * np.log2(m) if m > 0.0 else 0.0
+
+
+@numba.njit(cache=True, inline="always")
+def _store(stats, k, delta_y, delta_x, node, mass, occupied, info, spread, lo, hi):
+    """Finish a node from its children's sums; keep its own statistics."""
+    q = min(max(occupied / mass, 0.0), 1.0) if mass > 0.0 else 0.0
+    own_info = mass * _binary_entropy(q)
+    own_spread = _mass_entropy(mass)
+    relevant = own_info - info
+    if lo == hi or relevant < 0.0:
+        relevant = 0.0  # uniform blocks carry no relevant information
+    delta_y[node] = relevant
+    delta_x[node] = max(spread - own_spread, 0.0)
+    stats[0, k] = mass
+    stats[1, k] = occupied
+    stats[2, k] = own_info
+    stats[3, k] = own_spread
+    stats[4, k] = lo
+    stats[5, k] = hi
+
+
+@numba.njit(cache=True)
+def _from_cells(occupancy, prior, cell_mass, levels, delta_y, delta_x):
+    """Depth l-1: each node's statistics from its four cells."""
+    height, width = occupancy.shape
+    per_row = 1 << (levels - 1)
+    first = (4 ** (levels - 1) - 1) // 3
+    uniform = prior.shape[0] == 0
+    cell_spread = _mass_entropy(cell_mass)
+    stats = np.empty((6, per_row * per_row))
+    for i in range(per_row):
+        for j in range(per_row):
+            mass = occupied = info = spread = 0.0
+            lo = np.inf
+            hi = -np.inf
+            for r in range(2 * i, min(2 * i + 2, height)):
+                for c in range(2 * j, min(2 * j + 2, width)):
+                    p = occupancy[r, c]
+                    w = cell_mass if uniform else prior[r, c]
+                    mass += w
+                    occupied += w * p
+                    info += w * _binary_entropy(p)
+                    spread += cell_spread if uniform else _mass_entropy(w)
+                    lo = min(lo, p)
+                    hi = max(hi, p)
+            k = i * per_row + j
+            _store(stats, k, delta_y, delta_x, first + k, mass, occupied, info, spread, lo, hi)
+    return stats
+
+
+@numba.njit(cache=True)
+def _from_children(below, depth, delta_y, delta_x):
+    """Depth k < l-1: each node's statistics from its four children's."""
+    per_row = 1 << depth
+    first = (4**depth - 1) // 3
+    stats = np.empty((6, per_row * per_row))
+    for i in range(per_row):
+        for j in range(per_row):
+            mass = occupied = info = spread = 0.0
+            lo = np.inf
+            hi = -np.inf
+            for di in range(2):
+                for dj in range(2):
+                    c = (2 * i + di) * (2 * per_row) + 2 * j + dj
+                    mass += below[0, c]
+                    occupied += below[1, c]
+                    info += below[2, c]
+                    spread += below[3, c]
+                    lo = min(lo, below[4, c])
+                    hi = max(hi, below[5, c])
+            k = i * per_row + j
+            _store(stats, k, delta_y, delta_x, first + k, mass, occupied, info, spread, lo, hi)
+    return stats
 
 
 def information_tables(grid: Grid) -> InformationTables:
@@ -79,49 +151,21 @@ def information_tables(grid: Grid) -> InformationTables:
 
     Notes
     -----
-    With ``E(n) = p(n) h(p(y | n))`` (h the binary entropy), the definition
-    reduces to ``Delta I_Y(n) = E(n) - sum_i E(c_i)``, and
-    ``Delta I_X(n) = -sum_i p(c_i) log2 pi_i``. One pass per level, bottom-up.
+    With ``E(n) = p(n) h(p(y | n))`` (h the binary entropy) and
+    ``F(n) = -p(n) log2 p(n)``, the definitions reduce to
+    ``Delta I_Y(n) = E(n) - sum_i E(c_i)`` and
+    ``Delta I_X(n) = sum_i F(c_i) - F(n)``: one pass over the nodes, bottom-up,
+    each reading its four children (compiled with numba).
     """
     levels = grid.levels
-    offsets = level_offsets(levels)
-    delta_y = np.zeros(offsets[levels])
-    delta_x = np.zeros(offsets[levels])
-
-    side = grid.side
-    occ = np.zeros((side, side))
-    occ[: grid.height, : grid.width] = grid.occupancy
-    mass = grid.cell_mass()
-    # Per-block min and max occupancy over real cells tell uniform blocks exactly.
-    lo = np.full((side, side), np.inf)
-    hi = np.full((side, side), -np.inf)
-    lo[: grid.height, : grid.width] = grid.occupancy
-    hi[: grid.height, : grid.width] = grid.occupancy
-    occupied = mass * occ
-    info = mass * _binary_entropy(occ)
-
-    for depth in range(levels - 1, -1, -1):
-        child_mass = _blocks(mass)
-        child_info = _blocks(info)
-        mass = child_mass.sum(axis=(1, 3))
-        occupied = _blocks(occupied).sum(axis=(1, 3))
-        lo = _blocks(lo).min(axis=(1, 3))
-        hi = _blocks(hi).max(axis=(1, 3))
-        has_mass = mass > 0.0
-        q = np.divide(occupied, mass, out=np.zeros_like(mass), where=has_mass)
-        np.clip(q, 0.0, 1.0, out=q)
-        info = mass * _binary_entropy(q)
-
-        relevant = info - child_info.sum(axis=(1, 3))
-        relevant[(lo == hi) | ~has_mass] = 0.0
-        np.maximum(relevant, 0.0, out=relevant)
-        parent_mass = np.where(has_mass, mass, 1.0)[:, None, :, None]
-        split = -xlogy(child_mass, child_mass / parent_mass).sum(axis=(1, 3)) / _LN2
-
-        part = slice(offsets[depth], offsets[depth + 1])
-        delta_y[part] = relevant.ravel()
-        delta_x[part] = split.ravel()
-
+    n_interior = int(level_offsets(levels)[levels])
+    delta_y = np.zeros(n_interior)
+    delta_x = np.zeros(n_interior)
+    prior = np.empty((0, 0)) if grid.prior is None else grid.prior
+    if levels:
+        stats = _from_cells(grid.occupancy, prior, 1.0 / grid.real_cells, levels, delta_y, delta_x)
+        for depth in range(levels - 2, -1, -1):
+            stats = _from_children(stats, depth, delta_y, delta_x)
     delta_y.setflags(write=False)
     delta_x.setflags(write=False)
     return InformationTables(delta_i_y=delta_y, delta_i_x=delta_x, levels=levels)

@@ -222,3 +222,16 @@ def test_start_or_goal_outside_the_map_or_in_padding_is_refused() -> None:
         AnytimePlanner(pmap, PlanningProblem((0, 0), (0, 5)))
     with pytest.raises(ValueError, match="beta must be > 0"):
         plan(pmap, PlanningProblem((0, 0), (0, 1)), beta=0.0)
+
+
+def test_block_decoding_matches_the_numbering_at_every_depth_boundary() -> None:
+    from planner_core.graph import block_of
+    from planner_core.grid import level_offsets
+
+    levels = 15
+    offsets = level_offsets(levels)
+    ids = np.unique(np.concatenate([offsets[:-1], offsets[1:] - 1, offsets[:-1] + 1]))
+    ids = ids[ids < offsets[-1]]
+    rows, cols, sizes = node_blocks(ids, levels)
+    for node, row, col, size in zip(ids, rows, cols, sizes, strict=True):
+        assert block_of(int(node), offsets, levels) == (row, col, size)
