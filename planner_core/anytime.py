@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planner_core.costs import BlockCosts, CostParameters
-from planner_core.graph import new_raster, paint_leaves
+from planner_core.graph import LeafRaster, paint_leaves
 from planner_core.grid import finest_leaves
 from planner_core.map import PlanningMap
 from planner_core.qtree import split_leaves
@@ -138,7 +138,7 @@ class _Planning:
         self.costs = _costs_for(pmap, problem, costs)
         self.began = time.monotonic()
         grid = pmap.grid
-        self.raster = new_raster(grid.height, grid.width)
+        self.raster = LeafRaster(grid.height, grid.width)
         self.workspace = SearchWorkspace(grid.height, grid.width)
 
     def refine(

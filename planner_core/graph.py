@@ -6,9 +6,9 @@ share a side of positive length (touching corners do not count). Here a
 vertex is a leaf holding at least one real cell, and blocks are compared by
 their real parts, so padding never joins or separates anything.
 
-The graph is never stored: a raster holds, for every real cell, the id of the
-leaf containing it, and a leaf's neighbours are read off the cells just
-outside its four sides. Walking a side jumps a whole neighbour at a time, so
+The graph is never stored: a raster holds, for every real cell, the id and
+the side of the leaf containing it, and a leaf's neighbours are read off the
+cells just outside its four sides. Walking a side jumps a whole neighbour at a time, so
 listing a leaf's neighbours costs O(its degree). Expanding a leaf repaints
 only its own block, which is how the anytime loop reuses the graph between
 trees.
@@ -21,12 +21,28 @@ import numpy as np
 
 from planner_core.grid import level_offsets
 
-__all__ = ["leaf_edges", "new_raster", "paint_leaves"]
+__all__ = ["LeafRaster", "block_of", "leaf_edges", "neighbours", "paint_leaves"]
 
 
-def new_raster(height: int, width: int) -> np.ndarray:
-    """An unpainted leaf raster: one int32 leaf id per real cell."""
-    return np.full((height, width), -1, dtype=np.int32)
+class LeafRaster:
+    """The leaves of a tree, painted over the real cells.
+
+    Attributes
+    ----------
+    ids : ndarray of int32, shape (height, width)
+        The node id of the leaf holding each cell (-1: unpainted).
+    log_sizes : ndarray of uint8, shape (height, width)
+        log2 of that leaf's side: with it, a cell gives its leaf's top-left
+        cell by masking, since blocks sit at multiples of their side.
+    """
+
+    def __init__(self, height: int, width: int) -> None:
+        self.ids = np.full((height, width), -1, dtype=np.int32)
+        self.log_sizes = np.zeros((height, width), dtype=np.uint8)
+
+    def leaf_at(self, cell: tuple[int, int]) -> int:
+        """Node id of the leaf holding a real cell."""
+        return int(self.ids[cell])
 
 
 @numba.njit(cache=True, inline="always")
@@ -42,27 +58,33 @@ def block_of(node: int, offsets: np.ndarray, levels: int) -> tuple[int, int, int
 
 
 @numba.njit(cache=True)
-def _paint(raster: np.ndarray, leaves: np.ndarray, offsets: np.ndarray, levels: int) -> None:
-    height, width = raster.shape
+def _paint(ids, log_sizes, leaves, offsets, levels) -> None:
+    height, width = ids.shape
     for node in leaves:
         row, col, size = block_of(node, offsets, levels)
+        depth_log = levels - (int(np.log2(3.0 * node + 1.0)) >> 1)
         for r in range(row, min(row + size, height)):
             for c in range(col, min(col + size, width)):
-                raster[r, c] = node
+                ids[r, c] = node
+                log_sizes[r, c] = depth_log
 
 
-def paint_leaves(raster: np.ndarray, leaves: np.ndarray, levels: int) -> None:
-    """Write each leaf's id over the real cells of its block, in place."""
-    _paint(raster, np.asarray(leaves, dtype=np.int64), level_offsets(levels), levels)
+def paint_leaves(raster: LeafRaster, leaves: np.ndarray, levels: int) -> None:
+    """Write each leaf over the real cells of its block, in place."""
+    leaves = np.asarray(leaves, dtype=np.int64)
+    _paint(raster.ids, raster.log_sizes, leaves, level_offsets(levels), levels)
 
 
 @numba.njit(cache=True, inline="always")
-def neighbours(
-    node: int, raster: np.ndarray, offsets: np.ndarray, levels: int, out: np.ndarray
-) -> int:
-    """Write the nodal neighbours of a leaf into ``out``; return how many."""
-    height, width = raster.shape
-    row, col, size = block_of(node, offsets, levels)
+def neighbours(cell: int, log_sizes: np.ndarray, height: int, width: int, out: np.ndarray) -> int:
+    """Write the top-left cells of a leaf's nodal neighbours into ``out``.
+
+    ``cell`` is the leaf's top-left cell (flat index) and ``log_sizes`` the
+    flat raster of log2 sides. Returns how many neighbours were written.
+    """
+    row = cell // width
+    col = cell - row * width
+    size = 1 << log_sizes[cell]
     row_end = min(row + size, height)
     col_end = min(col + size, width)
     count = 0
@@ -84,29 +106,33 @@ def neighbours(
                 continue
             fixed, along, end = col_end, row, row_end
         while along < end:
-            other = raster[fixed, along] if side < 2 else raster[along, fixed]
-            out[count] = other
+            if side < 2:
+                other_size = 1 << log_sizes[fixed * width + along]
+                mask = ~(other_size - 1)
+                out[count] = (fixed & mask) * width + (along & mask)
+            else:
+                other_size = 1 << log_sizes[along * width + fixed]
+                mask = ~(other_size - 1)
+                out[count] = (along & mask) * width + (fixed & mask)
             count += 1
-            other_row, other_col, other_size = block_of(other, offsets, levels)
-            along = (other_col if side < 2 else other_row) + other_size
+            along = (along & mask) + other_size
     return count
 
 
 @numba.njit(cache=True)
-def _edges(raster: np.ndarray, offsets: np.ndarray, levels: int) -> np.ndarray:
-    height, width = raster.shape
+def _edges(ids: np.ndarray, log_sizes: np.ndarray, height: int, width: int) -> np.ndarray:
     out = np.empty(4 * (height + width) + 4, dtype=np.int64)
     pairs = []
-    for r in range(height):
-        for c in range(width):
-            node = raster[r, c]
-            row, col, _ = block_of(node, offsets, levels)
-            if row != r or col != c:
-                continue
-            count = neighbours(node, raster, offsets, levels, out)
-            for k in range(count):
-                if node < out[k]:
-                    pairs.append((node, out[k]))
+    for cell in range(height * width):
+        size = 1 << log_sizes[cell]
+        row = cell // width
+        col = cell - row * width
+        if row % size or col % size:
+            continue  # not a leaf's top-left cell
+        count = neighbours(cell, log_sizes, height, width, out)
+        for k in range(count):
+            if ids[cell] < ids[out[k]]:
+                pairs.append((ids[cell], ids[out[k]]))
     result = np.empty((len(pairs), 2), dtype=np.int64)
     for k in range(len(pairs)):
         result[k, 0] = pairs[k][0]
@@ -114,9 +140,10 @@ def _edges(raster: np.ndarray, offsets: np.ndarray, levels: int) -> np.ndarray:
     return result
 
 
-def leaf_edges(raster: np.ndarray, levels: int) -> np.ndarray:
+def leaf_edges(raster: LeafRaster) -> np.ndarray:
     """Every edge of G(T) once, as an (n_edges, 2) array of node ids (smaller first).
 
     For inspection and tests; planning never materialises the edges.
     """
-    return _edges(raster, level_offsets(levels), levels)
+    height, width = raster.ids.shape
+    return _edges(raster.ids.ravel(), raster.log_sizes.ravel(), height, width)

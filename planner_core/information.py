@@ -28,6 +28,7 @@ from planner_core.grid import Grid, level_offsets
 
 __all__ = ["InformationTables", "information_tables"]
 
+
 @dataclass(frozen=True, eq=False)
 class InformationTables:
     """Delta I_Y and Delta I_X for every interior node, in bits.

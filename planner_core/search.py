@@ -26,8 +26,8 @@ import numba
 import numpy as np
 
 from planner_core.costs import BlockCosts
-from planner_core.graph import block_of, neighbours
-from planner_core.grid import level_offsets, node_blocks
+from planner_core.graph import LeafRaster, neighbours
+from planner_core.grid import node_blocks
 
 __all__ = ["Path", "SearchWorkspace", "shortest_path"]
 
@@ -97,13 +97,14 @@ def _distance_to(row: int, col: int, size: int, height: int, width: int, target:
 
 @numba.njit(cache=True)
 def _astar(
-    raster,
+    ids,
+    log_sizes,
+    height,
+    width,
     infeasible,
     units,
-    offsets,
-    levels,
-    start,
-    goal,
+    origin,
+    target,
     goal_cell,
     unit_floor,
     bound_k,
@@ -112,32 +113,29 @@ def _astar(
     pred,
     touched,
 ):
+    """A* over leaves named by their top-left cells; labels are (k, u) pairs."""
     label_k, label_u = labels
-    height, width = raster.shape
     out = np.empty(4 * (height + width) + 4, dtype=np.int64)
     heap_k = np.empty(1024, dtype=np.int64)
     heap_u = np.empty(1024, dtype=np.int64)
     items = np.empty(1024, dtype=np.int64)
 
-    row, col, _ = block_of(start, offsets, levels)
-    origin = row * width + col
-    label_k[origin] = infeasible[start]
-    label_u[origin] = units[start]
+    node = ids[origin]
+    label_k[origin] = infeasible[node]
+    label_u[origin] = units[node]
     pred[origin] = -1
     touched[0] = origin
     n_touched = 1
-    heap_k[0] = infeasible[start]
-    heap_u[0] = units[start] + unit_floor * _distance_to(
-        row, col, block_of(start, offsets, levels)[2], height, width, goal_cell
+    heap_k[0] = infeasible[node]
+    heap_u[0] = units[node] + unit_floor * _distance_to(
+        origin // width, origin % width, 1 << log_sizes[origin], height, width, goal_cell
     )
-    items[0] = start
+    items[0] = origin
     size = 1  # of the heap
     found = False
-    found_k = 0
-    found_u = 0
 
     while size > 0:
-        top_k, top_u, node = heap_k[0], heap_u[0], items[0]
+        top_k, top_u, here = heap_k[0], heap_u[0], items[0]
         size -= 1
         if size > 0:  # sift the last item down from the root
             k, u, v = heap_k[size], heap_u[size], items[size]
@@ -156,31 +154,34 @@ def _astar(
                 i = child
             heap_k[i], heap_u[i], items[i] = k, u, v
 
-        row, col, side = block_of(node, offsets, levels)
-        here = row * width + col
-        g_u = label_u[here]
-        if _below(
-            label_k[here],
-            g_u + unit_floor * _distance_to(row, col, side, height, width, goal_cell),
-            top_k,
-            top_u,
-        ):
-            continue  # stale entry
-        if node == goal:
-            found, found_k, found_u = True, label_k[here], g_u
-            break
         g_k = label_k[here]
-        count = neighbours(node, raster, offsets, levels, out)
+        g_u = label_u[here]
+        row = here // width
+        col = here - row * width
+        estimate = unit_floor * _distance_to(
+            row, col, 1 << log_sizes[here], height, width, goal_cell
+        )
+        if _below(g_k, g_u + estimate, top_k, top_u):
+            continue  # stale entry
+        if here == target:
+            found = True
+            break
+        count = neighbours(here, log_sizes, height, width, out)
         for n in range(count):
-            other = out[n]
-            other_row, other_col, other_size = block_of(other, offsets, levels)
-            there = other_row * width + other_col
+            there = out[n]
+            other = ids[there]
             cand_k = g_k + infeasible[other]
             cand_u = g_u + units[other]
             if not _below(cand_k, cand_u, label_k[there], label_u[there]):
                 continue
+            other_row = there // width
             key_u = cand_u + unit_floor * _distance_to(
-                other_row, other_col, other_size, height, width, goal_cell
+                other_row,
+                there - other_row * width,
+                1 << log_sizes[there],
+                height,
+                width,
+                goal_cell,
             )
             if _below(bound_k, bound_u, cand_k, key_u):
                 continue
@@ -200,30 +201,27 @@ def _astar(
                     break
                 heap_k[i], heap_u[i], items[i] = heap_k[parent], heap_u[parent], items[parent]
                 i = parent
-            heap_k[i], heap_u[i], items[i] = cand_k, key_u, other
+            heap_k[i], heap_u[i], items[i] = cand_k, key_u, there
 
+    found_k = label_k[target] if found else 0
+    found_u = label_u[target] if found else 0
     steps = 0
-    if found:
-        row, col, _ = block_of(goal, offsets, levels)
-        cell = row * width + col
-        while cell >= 0:
-            steps += 1
-            cell = pred[cell]
+    cell = target if found else -1
+    while cell >= 0:
+        steps += 1
+        cell = pred[cell]
     route = np.empty(steps, dtype=np.int64)
-    if found:
-        row, col, _ = block_of(goal, offsets, levels)
-        cell = row * width + col
-        for s in range(steps - 1, -1, -1):
-            route[s] = raster[cell // width, cell % width]
-            cell = pred[cell]
+    cell = target
+    for s in range(steps - 1, -1, -1):
+        route[s] = ids[cell]
+        cell = pred[cell]
     for t in range(n_touched):
         label_k[touched[t]] = _UNSET
     return found, found_k, found_u, route
 
 
-
 def shortest_path(
-    raster: np.ndarray,
+    raster: LeafRaster,
     costs: BlockCosts,
     start: tuple[int, int],
     goal: tuple[int, int],
@@ -235,8 +233,8 @@ def shortest_path(
 
     Parameters
     ----------
-    raster : ndarray of int32, shape (height, width)
-        The leaf id of every real cell (:func:`planner_core.graph.paint_leaves`).
+    raster : LeafRaster
+        The tree's leaves, painted (:func:`planner_core.graph.paint_leaves`).
     costs : BlockCosts
         Block costs of every node id.
     start, goal : tuple of int
@@ -252,18 +250,25 @@ def shortest_path(
     Path or None
         None only when ``bound`` cuts every path.
     """
-    height, width = raster.shape
+    height, width = raster.ids.shape
     if workspace is None:
         workspace = SearchWorkspace(height, width)
     bound_k, bound_u = (_UNSET, _UNSET) if bound is None else bound
+    log_sizes = raster.log_sizes.ravel()
+
+    def top_left(cell: tuple[int, int]) -> int:
+        mask = ~((1 << int(raster.log_sizes[cell])) - 1)
+        return (cell[0] & mask) * width + (cell[1] & mask)
+
     found, found_k, found_u, route = _astar(
-        raster,
+        raster.ids.ravel(),
+        log_sizes,
+        height,
+        width,
         costs.infeasible,
         costs.units,
-        level_offsets(costs.levels),
-        costs.levels,
-        int(raster[start]),
-        int(raster[goal]),
+        top_left(start),
+        top_left(goal),
         goal[0] * width + goal[1],
         costs.unit_floor,
         int(bound_k),

@@ -30,7 +30,7 @@ from planner_core import (
     plan,
     prepare_map,
 )
-from planner_core.graph import leaf_edges, new_raster, paint_leaves
+from planner_core.graph import LeafRaster, leaf_edges, paint_leaves
 from planner_core.grid import node_blocks
 
 PARAMS = st.builds(
@@ -81,13 +81,13 @@ def _check_path(occ, costs_c, path, start, goal) -> None:
 def test_leaf_graph_edges_are_exactly_the_nodal_neighbours(occ: np.ndarray, beta: float) -> None:
     pmap = prepare_map(occ)
     ids = pmap.leaves(beta)
-    raster = new_raster(*occ.shape)
+    raster = LeafRaster(*occ.shape)
     paint_leaves(raster, ids, pmap.grid.levels)
     rows, cols, sizes = node_blocks(ids, pmap.grid.levels)
     block = {
         int(i): (int(r), int(c), int(s)) for i, r, c, s in zip(ids, rows, cols, sizes, strict=False)
     }
-    edges = {frozenset((block[a], block[b])) for a, b in leaf_edges(raster, pmap.grid.levels)}
+    edges = {frozenset((block[a], block[b])) for a, b in leaf_edges(raster)}
     assert edges == reference_leaf_edges(list(block.values()), *occ.shape)
 
 
