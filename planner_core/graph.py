@@ -57,7 +57,7 @@ def block_of(node: int, offsets: np.ndarray, levels: int) -> tuple[int, int, int
     return (local // per_row) * size, (local % per_row) * size, size
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _paint(ids, log_sizes, leaves, offsets, levels) -> None:
     height, width = ids.shape
     for node in leaves:
@@ -119,7 +119,7 @@ def neighbours(cell: int, log_sizes: np.ndarray, height: int, width: int, out: n
     return count
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _edges(ids: np.ndarray, log_sizes: np.ndarray, height: int, width: int) -> np.ndarray:
     out = np.empty(4 * (height + width) + 4, dtype=np.int64)
     pairs = []

@@ -84,7 +84,7 @@ def _store(stats, k, delta_y, delta_x, node, mass, occupied, info, spread, lo, h
     stats[5, k] = hi
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _from_cells(occupancy, prior, cell_mass, levels, delta_y, delta_x):
     """Depth l-1: each node's statistics from its four cells."""
     height, width = occupancy.shape
@@ -113,7 +113,7 @@ def _from_cells(occupancy, prior, cell_mass, levels, delta_y, delta_x):
     return stats
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _from_children(below, depth, delta_y, delta_x):
     """Depth k < l-1: each node's statistics from its four children's."""
     per_row = 1 << depth

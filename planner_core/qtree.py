@@ -69,7 +69,7 @@ def _pop(root: int, key, child, sibling, buffer) -> int:
     return merged
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _node_betas(delta_y: np.ndarray, delta_x: np.ndarray, levels: int) -> np.ndarray:
     """beta_n = min over rooted subtrees S of n of sum_S dI_X / sum_S dI_Y.
 

@@ -95,7 +95,7 @@ def _distance_to(row: int, col: int, size: int, height: int, width: int, target:
     )
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _astar(
     ids,
     log_sizes,

@@ -1,0 +1,1 @@
+"""qtree-planner HTTP service: anytime path planning over quadtree abstractions."""

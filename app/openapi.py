@@ -1,0 +1,84 @@
+"""The OpenAPI document: problem bodies for errors, and the models routes reference by hand."""
+
+from typing import Any
+
+from fastapi import FastAPI
+from fastapi.openapi.utils import get_openapi
+from pydantic.json_schema import models_json_schema
+
+from app.problems import PROBLEM_MEDIA_TYPE
+from app.schemas import FieldError, MapUpload, Problem, StreamDone, StreamRefinement
+
+_REF = "#/components/schemas/{model}"
+
+
+def install_openapi(app: FastAPI) -> None:
+    """Make ``app.openapi()`` document problem+json errors and the SSE event models."""
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema:
+            return app.openapi_schema
+        schema = get_openapi(
+            title=app.title,
+            version=app.version,
+            description=app.description,
+            routes=app.routes,
+        )
+        schemas = schema.setdefault("components", {}).setdefault("schemas", {})
+        _, extra = models_json_schema(
+            [
+                (MapUpload, "validation"),
+                (StreamRefinement, "serialization"),
+                (StreamDone, "serialization"),
+                (Problem, "serialization"),
+                (FieldError, "serialization"),
+            ],
+            ref_template=_REF,
+        )
+        schemas.update(extra.get("$defs", {}))
+        for name in ("HTTPValidationError", "ValidationError"):
+            schemas.pop(name, None)
+        events = _sse_item_schema()
+        problem_content = {PROBLEM_MEDIA_TYPE: {"schema": {"$ref": _REF.format(model="Problem")}}}
+        for path_item in schema.get("paths", {}).values():
+            for operation in path_item.values():
+                for code, response in operation.get("responses", {}).items():
+                    stream = response.get("content", {}).get("text/event-stream")
+                    if stream is not None:
+                        stream["itemSchema"] = events
+                    if code[0] in "45":
+                        response["content"] = problem_content
+                        response.setdefault("description", "A problem.")
+        app.openapi_schema = schema
+        return schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
+
+
+def _sse_item_schema() -> dict[str, Any]:
+    """The events of a plan stream: each names its type and its JSON data's schema."""
+
+    def event(name: str, model: str, with_id: bool) -> dict[str, Any]:
+        properties: dict[str, Any] = {
+            "event": {"const": name},
+            "data": {
+                "type": "string",
+                "contentMediaType": "application/json",
+                "contentSchema": {"$ref": _REF.format(model=model)},
+            },
+        }
+        if with_id:
+            properties["id"] = {"type": "string", "description": "The refinement's seq."}
+        return {
+            "type": "object",
+            "properties": properties,
+            "required": ["event", "data", *(["id"] if with_id else [])],
+        }
+
+    return {
+        "oneOf": [
+            event("refinement", "StreamRefinement", True),
+            event("done", "StreamDone", False),
+            event("error", "Problem", False),
+        ]
+    }

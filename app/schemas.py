@@ -1,0 +1,483 @@
+"""The API contract: request and response bodies, each with an OpenAPI example.
+
+Coordinates are ``[row, col]`` of the uploaded array, row 0 first. A block
+``{"row", "col", "size"}`` is a quadtree node: the square of side ``size``
+whose top-left cell is ``(row, col)``; only its cells inside the map are real
+(the grid is padded to a power-of-two square).
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, PlainValidator, ValidationInfo, WithJsonSchema
+from pydantic_core import PydanticCustomError
+
+from planner_core import Refinement
+
+EXAMPLE_START = (4, 4)
+EXAMPLE_GOAL = (123, 123)
+
+
+class Health(BaseModel):
+    """Liveness answer of the service."""
+
+    status: Literal["ok"] = Field(
+        description="Always 'ok' while the service runs.", examples=["ok"]
+    )
+
+
+# --------------------------------------------------------------------------- maps
+
+
+class GridTooLargeError(Exception):
+    """An uploaded grid has more cells than the service accepts (answered with 413)."""
+
+    def __init__(self, height: int, width: int, limit: int) -> None:
+        super().__init__(
+            f"the grid has {height} x {width} = {height * width} cells; "
+            f"this service accepts at most {limit}"
+        )
+
+
+def _grid_error(kind: str, message: str, row: int | None = None, col: int | None = None):
+    """A validation error on the grid; ``row``/``col`` go to its context for the pointer."""
+    ctx = {key: value for key, value in (("row", row), ("col", col)) if value is not None}
+    return PydanticCustomError(kind, message, ctx)
+
+
+def _json_kind(value: Any) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, str):
+        return "a string"
+    if isinstance(value, list):
+        return "a list"
+    if isinstance(value, dict):
+        return "an object"
+    return type(value).__name__
+
+
+def parse_grid(value: Any, info: ValidationInfo) -> np.ndarray:
+    """Validate an occupancy grid given as JSON rows; return it as a float64 array.
+
+    Checks, in order: a non-empty list of non-empty lists, the cell limit
+    (``context["max_cells"]``, raising :class:`GridTooLargeError`), equal row
+    lengths, JSON numbers only (no strings, booleans or nulls), and values in
+    [0, 1]. Each error names the first offending row (and column), and carries
+    them in its context as ``row`` and ``col``.
+    """
+    if not isinstance(value, list) or not value:
+        raise _grid_error("grid_empty", "the grid must be a non-empty list of rows")
+    for r, row in enumerate(value):
+        if not isinstance(row, list) or not row:
+            raise _grid_error("grid_row", f"row {r} must be a non-empty list of numbers", r)
+    height, width = len(value), len(value[0])
+    limit = (info.context or {}).get("max_cells")
+    if limit is not None and height * width > limit:
+        raise GridTooLargeError(height, width, limit)
+    for r, row in enumerate(value):
+        if len(row) != width:
+            raise _grid_error(
+                "grid_ragged",
+                f"row {r} has {len(row)} values but row 0 has {width}: rows must have equal length",
+                r,
+            )
+        if not set(map(type, row)) <= {float, int}:
+            c = next(i for i, v in enumerate(row) if type(v) not in (float, int))
+            raise _grid_error(
+                "grid_value",
+                f"cell (row {r}, col {c}) is {_json_kind(row[c])}: probabilities must be numbers",
+                r,
+                c,
+            )
+    try:
+        grid = np.array(value, dtype=np.float64)
+    except OverflowError:  # a JSON integer beyond float range
+        r, c = next((r, c) for r, row in enumerate(value) for c, v in enumerate(row) if abs(v) > 1)
+        message = f"cell (row {r}, col {c}) is out of range: probabilities must be in [0, 1]"
+        raise _grid_error("grid_range", message, r, c) from None
+    bad = ~np.isfinite(grid) | (grid < 0.0) | (grid > 1.0)
+    if bad.any():
+        r, c = (int(i) for i in np.unravel_index(int(np.argmax(bad)), bad.shape))
+        raise _grid_error(
+            "grid_range",
+            f"cell (row {r}, col {c}) is {grid[r, c]!r}: probabilities must be in [0, 1]",
+            r,
+            c,
+        )
+    return grid
+
+
+Occupancy = Annotated[
+    Any,
+    PlainValidator(parse_grid),
+    WithJsonSchema(
+        {
+            "type": "array",
+            "minItems": 1,
+            "items": {
+                "type": "array",
+                "minItems": 1,
+                "items": {"type": "number", "minimum": 0, "maximum": 1},
+            },
+            "description": "p(occupied) per cell, row by row; rows of equal length.",
+        }
+    ),
+]
+
+
+class MapUpload(BaseModel):
+    """A probabilistic occupancy grid to store."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "name": "corridor",
+                    "occupancy": [
+                        [0.0, 0.0, 0.1, 0.0],
+                        [0.9, 1.0, 0.2, 0.0],
+                        [0.0, 0.0, 0.0, 0.0],
+                    ],
+                }
+            ]
+        },
+    )
+
+    name: str | None = Field(None, max_length=200, description="A label for people; optional.")
+    occupancy: Occupancy = Field(
+        description="p(occupied | cell) in [0, 1], a list of rows of equal length (row 0 first)."
+    )
+
+
+_EXAMPLE_MAP_INFO = {
+    "id": "demo",
+    "name": "demo",
+    "height": 128,
+    "width": 128,
+    "levels": 7,
+    "created_at": "2025-01-01T12:00:00Z",
+}
+
+
+class MapInfo(BaseModel):
+    """A stored map."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [_EXAMPLE_MAP_INFO]})
+
+    id: str = Field(description="The map's id, as in /maps/{id}.")
+    name: str | None = Field(description="The label given at upload, or null.")
+    height: int = Field(description="Rows of the grid.")
+    width: int = Field(description="Columns of the grid.")
+    levels: int = Field(description="Depth l of the quadtree: the grid is padded to 2^l x 2^l.")
+    created_at: datetime = Field(description="When the map was stored (UTC).")
+
+
+class MapList(BaseModel):
+    """The stored maps, oldest first."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [{"maps": [_EXAMPLE_MAP_INFO]}]})
+
+    maps: list[MapInfo]
+
+
+# ------------------------------------------------------------------------- requests
+
+Cell = Annotated[
+    tuple[Annotated[int, Field(strict=True, ge=0)], Annotated[int, Field(strict=True, ge=0)]],
+    Field(description="[row, col] of a cell of the map."),
+]
+
+Epsilon = Annotated[
+    float,
+    Field(ge=0.0, le=1.0, description="Occupancy above which a cell is an obstacle."),
+]
+Lambda1 = Annotated[
+    float, Field(gt=0.0, le=1.0, description="Weight of path length in a cell's cost.")
+]
+Lambda2 = Annotated[float, Field(ge=0.0, le=1.0, description="Weight of occupancy in a cost.")]
+
+
+class PlanRequest(BaseModel):
+    """One plan: start and goal cells, Problem 1's parameters, and the tree's beta."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "start": list(EXAMPLE_START),
+                    "goal": list(EXAMPLE_GOAL),
+                    "epsilon": 0.5,
+                    "lambda1": 0.001,
+                    "lambda2": 1.0,
+                    "beta": None,
+                }
+            ]
+        },
+    )
+
+    start: Cell
+    goal: Cell
+    epsilon: Epsilon = 0.5
+    lambda1: Lambda1 = 0.001
+    lambda2: Lambda2 = 1.0
+    beta: float | None = Field(
+        None,
+        gt=0.0,
+        description="Plan on T_beta; null or absent plans on the finest tree T_W (optimal).",
+    )
+
+
+class StreamRequest(BaseModel):
+    """A plan stream: the plan body, without a beta, plus an optional deadline."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "start": list(EXAMPLE_START),
+                    "goal": list(EXAMPLE_GOAL),
+                    "epsilon": 0.5,
+                    "lambda1": 0.001,
+                    "lambda2": 1.0,
+                    "deadline": 2.5,
+                }
+            ]
+        },
+    )
+
+    start: Cell
+    goal: Cell
+    epsilon: Epsilon = 0.5
+    lambda1: Lambda1 = 0.001
+    lambda2: Lambda2 = 1.0
+    beta: None = Field(
+        None,
+        description="Must be null or absent: a stream follows the planner's beta(t) schedule.",
+    )
+    deadline: float | None = Field(
+        None,
+        gt=0.0,
+        description="Seconds after which the stream ends with the best path so far.",
+    )
+
+
+# ------------------------------------------------------------------------ responses
+
+
+class Block(BaseModel):
+    """A quadtree block on a path: top-left cell and side."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [{"row": 0, "col": 0, "size": 8}]})
+
+    row: int
+    col: int
+    size: int
+
+
+_EXAMPLE_PLAN = {
+    "beta": None,
+    "vertices": 16384,
+    "compression": 1.0,
+    "cost": 5.005,
+    "feasible": True,
+    "optimal": True,
+    "epsilon_obstacles": 3091,
+    "path": [{"row": 4, "col": 4, "size": 1}, {"row": 4, "col": 5, "size": 1}],
+}
+
+
+class Plan(BaseModel):
+    """An optimal path on one tree of the map."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [_EXAMPLE_PLAN]})
+
+    beta: float | None = Field(
+        description="The beta of the tree T_beta; null for the finest tree T_W."
+    )
+    vertices: int = Field(description="Vertices of the leaf graph: leaves holding a real cell.")
+    compression: float = Field(description="vertices / cells of the map.")
+    cost: float = Field(description="J: the sum of the path's block costs.")
+    feasible: bool = Field(description="J < M: the path avoids every epsilon-obstacle cell.")
+    optimal: bool = Field(
+        description="True on T_W: the optimal finest-resolution path and its cost."
+    )
+    epsilon_obstacles: int = Field(description="Vertices that are epsilon-obstacles.")
+    path: list[Block] = Field(description="The path's blocks, start first.")
+
+    @classmethod
+    def fields_from(cls, ref: Refinement) -> dict[str, Any]:
+        """The Plan fields of a planner refinement."""
+        blocks = ref.path.blocks.tolist()
+        return {
+            "beta": ref.beta,
+            "vertices": ref.vertices,
+            "compression": ref.compression,
+            "cost": ref.path.cost,
+            "feasible": ref.path.feasible,
+            "optimal": ref.optimal,
+            "epsilon_obstacles": ref.epsilon_obstacles,
+            "path": [{"row": r, "col": c, "size": s} for r, c, s in blocks],
+        }
+
+    @classmethod
+    def from_refinement(cls, ref: Refinement) -> Plan:
+        return cls(**cls.fields_from(ref))
+
+
+class StreamRefinement(Plan):
+    """Data of an ``event: refinement``: a Plan, its sequence number and when it came."""
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    **_EXAMPLE_PLAN,
+                    "beta": 34.538,
+                    "vertices": 115,
+                    "compression": 0.007,
+                    "cost": 4475616.623,
+                    "feasible": False,
+                    "optimal": False,
+                    "epsilon_obstacles": 71,
+                    "seq": 1,
+                    "elapsed_ms": 12.5,
+                }
+            ]
+        }
+    )
+
+    seq: int = Field(description="Sequence number, counting from 1; also the event's id.")
+    elapsed_ms: float = Field(description="Milliseconds since the stream began.")
+
+
+class StreamDone(BaseModel):
+    """Data of the final ``event: done``."""
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [{"reason": "optimal", "refinements": 12, "elapsed_ms": 84.2}]
+        }
+    )
+
+    reason: Literal["optimal", "deadline"] = Field(
+        description="optimal: the last refinement is T_W's optimum; deadline: time ran out."
+    )
+    refinements: int = Field(
+        description="Sequence number of the last refinement (counting any skipped on resume)."
+    )
+    elapsed_ms: float = Field(description="Milliseconds since the stream began.")
+
+
+class Leaf(BaseModel):
+    """A leaf of the tree with its block cost and epsilon-obstacle flag."""
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [{"row": 0, "col": 0, "size": 16, "cost": 0.256, "obstacle": False}]
+        }
+    )
+
+    row: int
+    col: int
+    size: int
+    cost: float = Field(description="The block's cost: the sum of c(x) over its real cells.")
+    obstacle: bool = Field(description="Whether the block holds a cell with p > epsilon.")
+
+
+class Abstraction(BaseModel):
+    """The tree T_beta of a map, leaf by leaf, for drawing."""
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "beta": 34.5,
+                    "vertices": 2,
+                    "compression": 0.5,
+                    "leaves": [
+                        {"row": 0, "col": 0, "size": 1, "cost": 0.001, "obstacle": False},
+                        {"row": 0, "col": 1, "size": 1, "cost": 2.0, "obstacle": True},
+                    ],
+                }
+            ]
+        }
+    )
+
+    beta: float | None = Field(description="The tree's beta; null for the finest tree T_W.")
+    vertices: int
+    compression: float
+    leaves: list[Leaf]
+
+
+# --------------------------------------------------------------------------- errors
+
+
+class FieldError(BaseModel):
+    """One invalid input."""
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "field": "occupancy",
+                    "location": "body",
+                    "pointer": "/occupancy/1/2",
+                    "reason": "cell (row 1, col 2) is 1.5: probabilities must be in [0, 1]",
+                }
+            ]
+        }
+    )
+
+    field: str = Field(description="The request field at fault (body field, query or header).")
+    location: Literal["body", "query", "path", "header"]
+    pointer: str | None = Field(
+        None, description="JSON pointer into the body, down to the offending element."
+    )
+    reason: str
+
+
+class Problem(BaseModel):
+    """An RFC 9457 problem detail (``application/problem+json``)."""
+
+    model_config = ConfigDict(
+        extra="allow",
+        json_schema_extra={
+            "examples": [
+                {
+                    "type": "about:blank",
+                    "title": "Unprocessable Content",
+                    "status": 422,
+                    "detail": "goal (200, 5) is outside the map of 128 x 128 cells",
+                    "field": "goal",
+                    "reason": "goal (200, 5) is outside the map of 128 x 128 cells",
+                    "errors": [
+                        {
+                            "field": "goal",
+                            "location": "body",
+                            "pointer": "/goal",
+                            "reason": "goal (200, 5) is outside the map of 128 x 128 cells",
+                        }
+                    ],
+                }
+            ]
+        },
+    )
+
+    type: str = Field("about:blank", description="'about:blank': the status says it all.")
+    title: str = Field(description="The HTTP status phrase.")
+    status: int
+    detail: str = Field(description="What went wrong, for people.")
+    field: str | None = Field(None, description="Validation errors: the (first) field at fault.")
+    reason: str | None = Field(None, description="Validation errors: why it is invalid.")
+    errors: list[FieldError] | None = Field(
+        None, description="Validation errors: every invalid input found (at most 20)."
+    )

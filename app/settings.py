@@ -1,0 +1,36 @@
+"""Typed service settings, read from ``QTREE_*`` environment variables."""
+
+from typing import Literal
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+LogLevel = Literal["critical", "error", "warning", "info", "debug"]
+
+
+class Settings(BaseSettings):
+    """Every knob of the service; ``QTREE_<NAME>`` sets ``<name>``.
+
+    Example: ``QTREE_MAX_CONCURRENT_STREAMS=8 qtree-planner``.
+    """
+
+    model_config = SettingsConfigDict(env_prefix="QTREE_", extra="ignore", frozen=True)
+
+    host: str = Field("127.0.0.1", description="Bind address of `qtree-planner` (the CLI).")
+    port: int = Field(8000, ge=1, le=65535, description="TCP port of `qtree-planner` (the CLI).")
+    max_cells_per_map: int = Field(
+        2048 * 2048, ge=1, description="Largest grid accepted, in cells (height x width)."
+    )
+    max_body_bytes: int = Field(
+        64 * 1024 * 1024, ge=1, description="Largest request body accepted, in bytes."
+    )
+    max_concurrent_streams: int = Field(
+        4, ge=1, description="Plan streams that may run at once; more get 503."
+    )
+    stream_retry_after_seconds: int = Field(
+        2, ge=0, description="Retry-After of the 503 sent past the stream cap."
+    )
+    cost_cache_size: int = Field(
+        8, ge=1, description="Cost tables kept per map, one per (epsilon, lambda1, lambda2)."
+    )
+    log_level: LogLevel = Field("info", description="Level of the service's JSON logs.")

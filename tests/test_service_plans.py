@@ -1,0 +1,364 @@
+"""Plans, abstractions and the stream's refusals and failure events, through the ASGI app."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import fastapi.routing
+import numpy as np
+import pytest
+from reference import reference_cell_costs, reference_finest_cost
+from test_service_maps import Client, assert_invalid, assert_problem, serve
+
+import app.streaming
+from app.demo import demo_occupancy
+from app.settings import Settings
+
+START, GOAL = [4, 4], [123, 123]
+
+
+@pytest.fixture(scope="module")
+def client() -> Iterator[Client]:
+    with serve() as c:
+        yield c
+
+
+def parse_sse(text: str) -> list[dict[str, Any]]:
+    """Events of an SSE body, as dicts of their fields; comment lines as {"comment": ...}."""
+    events = []
+    for block in text.replace("\r\n", "\n").split("\n\n"):
+        event: dict[str, Any] = {}
+        for line in block.split("\n"):
+            if not line:
+                continue
+            name, _, value = line.partition(":")
+            value = value[1:] if value.startswith(" ") else value
+            if name == "":
+                event["comment"] = value
+            else:
+                event[name] = event[name] + "\n" + value if name in event else value
+        if event:
+            events.append(event)
+    return events
+
+
+def demo_reference_cost(epsilon: float = 0.5, lambda1: float = 0.001, lambda2: float = 1.0):
+    c, _ = reference_cell_costs(demo_occupancy(), epsilon, lambda1, lambda2)
+    return c, reference_finest_cost(c, tuple(START), tuple(GOAL))
+
+
+def contains(block: dict[str, int], cell: list[int]) -> bool:
+    return (
+        block["row"] <= cell[0] < block["row"] + block["size"]
+        and block["col"] <= cell[1] < block["col"] + block["size"]
+    )
+
+
+# ---------------------------------------------------------------------------- plans
+
+
+def test_plan_on_the_finest_tree_is_the_optimum(client: Client) -> None:
+    response = client.post("/maps/demo/plan", json={"start": START, "goal": GOAL})
+    assert response.status_code == 200, response.text
+    plan = response.json()
+    assert set(plan) == {
+        "beta",
+        "vertices",
+        "compression",
+        "cost",
+        "feasible",
+        "optimal",
+        "epsilon_obstacles",
+        "path",
+    }
+    assert plan["beta"] is None
+    assert plan["optimal"] is True and plan["feasible"] is True
+    assert plan["vertices"] == 128 * 128 and plan["compression"] == 1.0
+    c, optimum = demo_reference_cost()
+    assert plan["cost"] == pytest.approx(optimum, rel=1e-9)
+    path = plan["path"]
+    assert all(block["size"] == 1 for block in path)
+    assert [path[0]["row"], path[0]["col"]] == START
+    assert [path[-1]["row"], path[-1]["col"]] == GOAL
+    for a, b in itertools.pairwise(path):
+        assert abs(a["row"] - b["row"]) + abs(a["col"] - b["col"]) == 1
+    assert sum(c[b["row"], b["col"]] for b in path) == pytest.approx(plan["cost"], rel=1e-9)
+    assert plan["epsilon_obstacles"] == int(np.count_nonzero(demo_occupancy() > 0.5))
+
+
+def test_plan_with_other_parameters_matches_the_reference(client: Client) -> None:
+    body = {"start": START, "goal": GOAL, "epsilon": 0.3, "lambda1": 0.5, "lambda2": 0.2}
+    plan = client.post("/maps/demo/plan", json=body).json()
+    _, optimum = demo_reference_cost(0.3, 0.5, 0.2)
+    assert plan["optimal"] is True
+    assert plan["cost"] == pytest.approx(optimum, rel=1e-9)
+
+
+def test_plan_on_a_coarser_tree(client: Client) -> None:
+    finest = client.post("/maps/demo/plan", json={"start": START, "goal": GOAL}).json()
+    plan = client.post("/maps/demo/plan", json={"start": START, "goal": GOAL, "beta": 100.0})
+    assert plan.status_code == 200, plan.text
+    coarse = plan.json()
+    assert coarse["beta"] == 100.0
+    assert coarse["optimal"] is False
+    assert 1 <= coarse["vertices"] < 128 * 128
+    assert coarse["compression"] == pytest.approx(coarse["vertices"] / 128**2)
+    assert coarse["cost"] >= finest["cost"]
+    assert contains(coarse["path"][0], START) and contains(coarse["path"][-1], GOAL)
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [
+        ({"start": [128, 0]}, "start"),
+        ({"goal": [0, 500]}, "goal"),
+        ({"start": [-1, 0]}, "start"),
+        ({"start": [1]}, "start"),
+        ({"start": [1, 2, 3]}, "start"),
+        ({"goal": ["1", 2]}, "goal"),
+        ({"goal": [1.5, 2]}, "goal"),
+        ({"goal": None}, "goal"),
+        ({"epsilon": 1.5}, "epsilon"),
+        ({"epsilon": -0.1}, "epsilon"),
+        ({"lambda1": 0.0}, "lambda1"),
+        ({"lambda1": 2.0}, "lambda1"),
+        ({"lambda2": -1.0}, "lambda2"),
+        ({"lambda2": 1.01}, "lambda2"),
+        ({"beta": 0.0}, "beta"),
+        ({"beta": -3.0}, "beta"),
+        ({"beta": "big"}, "beta"),
+        ({"gamma": 1.0}, "gamma"),
+    ],
+)
+def test_invalid_plan_requests_are_422_naming_the_field(
+    client: Client, change: dict[str, Any], field: str
+) -> None:
+    body = {"start": START, "goal": GOAL, **change}
+    problem = assert_invalid(client.post("/maps/demo/plan", json=body), field)
+    assert problem["errors"][0]["location"] == "body"
+    assert problem["errors"][0]["pointer"].startswith(f"/{field}")
+
+
+def test_missing_start_is_422(client: Client) -> None:
+    assert_invalid(client.post("/maps/demo/plan", json={"goal": GOAL}), "start")
+
+
+def test_start_or_goal_in_the_padding_is_422(client: Client) -> None:
+    created = client.post("/maps", json={"occupancy": np.zeros((5, 3)).tolist()}).json()
+    assert created["levels"] == 3  # padded to 8 x 8
+    url = f"/maps/{created['id']}/plan"
+    assert client.post(url, json={"start": [0, 0], "goal": [4, 2]}).status_code == 200
+    problem = assert_invalid(client.post(url, json={"start": [0, 0], "goal": [4, 3]}), "goal")
+    assert "outside the map of 5 x 3" in problem["reason"]
+    assert_invalid(client.post(url, json={"start": [5, 0], "goal": [0, 0]}), "start")
+    assert_invalid(client.post(url, json={"start": [7, 7], "goal": [0, 0]}), "start")
+
+
+def test_plan_on_an_unknown_map_is_404(client: Client) -> None:
+    assert_problem(client.post("/maps/nope/plan", json={"start": START, "goal": GOAL}), 404)
+
+
+def test_failing_requests_leave_the_stored_map_unchanged(client: Client) -> None:
+    info = client.get("/maps/demo").json()
+    entry = client.app.state.store.get("demo")
+    occupancy = entry.pmap.grid.occupancy.copy()
+    before = client.post("/maps/demo/plan", json={"start": START, "goal": GOAL}).json()
+    for body in (
+        {"start": START, "goal": [999, 0]},
+        {"start": START, "goal": GOAL, "epsilon": 7},
+        {"start": START, "goal": GOAL, "beta": -1},
+        {"start": START},
+    ):
+        assert client.post("/maps/demo/plan", json=body).status_code == 422
+    assert client.get("/maps/demo/abstraction", params={"beta": 0}).status_code == 422
+    assert client.get("/maps/demo").json() == info
+    assert client.app.state.store.get("demo") is entry
+    np.testing.assert_array_equal(entry.pmap.grid.occupancy, occupancy)
+    after = client.post("/maps/demo/plan", json={"start": START, "goal": GOAL}).json()
+    assert after == before
+
+
+# ---------------------------------------------------------------------- abstraction
+
+
+def test_abstraction_leaves_partition_the_map_with_their_costs(client: Client) -> None:
+    response = client.get("/maps/demo/abstraction", params={"beta": 200.0, "epsilon": 0.4})
+    assert response.status_code == 200, response.text
+    tree = response.json()
+    assert set(tree) == {"beta", "vertices", "compression", "leaves"}
+    assert tree["beta"] == 200.0
+    leaves = tree["leaves"]
+    assert tree["vertices"] == len(leaves)
+    assert tree["compression"] == pytest.approx(len(leaves) / 128**2)
+    occ = demo_occupancy()
+    c, _ = reference_cell_costs(occ, 0.4, 0.001, 1.0)
+    covered = np.zeros(occ.shape, dtype=int)
+    for leaf in leaves:
+        assert set(leaf) == {"row", "col", "size", "cost", "obstacle"}
+        rows = slice(leaf["row"], leaf["row"] + leaf["size"])
+        cols = slice(leaf["col"], leaf["col"] + leaf["size"])
+        covered[rows, cols] += 1
+        assert leaf["cost"] == pytest.approx(c[rows, cols].sum(), rel=1e-9)
+        assert leaf["obstacle"] == bool((occ[rows, cols] > 0.4).any())
+    assert (covered == 1).all()
+
+
+def test_abstraction_without_beta_is_the_finest_tree(client: Client) -> None:
+    tree = client.get("/maps/demo/abstraction").json()
+    assert tree["beta"] is None
+    assert tree["vertices"] == 128 * 128 and tree["compression"] == 1.0
+    assert {leaf["size"] for leaf in tree["leaves"]} == {1}
+
+
+def test_abstraction_of_a_tiny_beta_is_the_root(client: Client) -> None:
+    tree = client.get("/maps/demo/abstraction", params={"beta": 0.5}).json()
+    (root,) = tree["leaves"]
+    assert (root["row"], root["col"], root["size"], root["obstacle"]) == (0, 0, 128, True)
+    c, _ = demo_reference_cost()
+    assert root["cost"] == pytest.approx(c.sum(), rel=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("params", "field"),
+    [
+        ({"beta": 0}, "beta"),
+        ({"beta": -1}, "beta"),
+        ({"beta": "x"}, "beta"),
+        ({"epsilon": 2}, "epsilon"),
+        ({"lambda1": 0}, "lambda1"),
+        ({"lambda2": 9}, "lambda2"),
+    ],
+)
+def test_invalid_abstraction_requests_are_422(
+    client: Client, params: dict[str, Any], field: str
+) -> None:
+    problem = assert_invalid(client.get("/maps/demo/abstraction", params=params), field)
+    assert problem["errors"][0]["location"] == "query"
+
+
+def test_abstraction_of_an_unknown_map_is_404(client: Client) -> None:
+    assert_problem(client.get("/maps/nope/abstraction"), 404)
+
+
+# --------------------------------------------------------------- stream refusals
+
+
+@pytest.mark.parametrize(
+    ("params", "headers", "field", "location"),
+    [
+        ({"start": "4;4", "goal": "123,123"}, {}, "start", "query"),
+        ({"start": "4,4,4", "goal": "123,123"}, {}, "start", "query"),
+        ({"goal": "123,123"}, {}, "start", "query"),
+        ({"start": "4,4", "goal": "200,5"}, {}, "goal", "query"),
+        ({"start": "4,4", "goal": "123,123", "epsilon": 2}, {}, "epsilon", "query"),
+        ({"start": "4,4", "goal": "123,123", "lambda1": 0}, {}, "lambda1", "query"),
+        ({"start": "4,4", "goal": "123,123", "lambda2": -1}, {}, "lambda2", "query"),
+        ({"start": "4,4", "goal": "123,123", "deadline": 0}, {}, "deadline", "query"),
+        ({"start": "4,4", "goal": "123,123"}, {"Last-Event-ID": "x"}, "Last-Event-ID", "header"),
+        ({"start": "4,4", "goal": "123,123"}, {"Last-Event-ID": "-2"}, "Last-Event-ID", "header"),
+    ],
+)
+def test_invalid_stream_queries_are_422_before_the_stream_starts(
+    client: Client, params: dict, headers: dict, field: str, location: str
+) -> None:
+    response = client.get("/maps/demo/plan/stream", params=params, headers=headers)
+    problem = assert_invalid(response, field)
+    assert problem["errors"][0]["location"] == location
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [
+        ({"beta": 10.0}, "beta"),
+        ({"deadline": -1}, "deadline"),
+        ({"start": [1]}, "start"),
+        ({"goal": [128, 128]}, "goal"),
+        ({"epsilon": 3}, "epsilon"),
+    ],
+)
+def test_invalid_stream_bodies_are_422(client: Client, change: dict, field: str) -> None:
+    body = {"start": START, "goal": GOAL, **change}
+    assert_invalid(client.post("/maps/demo/plan/stream", json=body), field)
+
+
+def test_stream_on_an_unknown_map_is_404(client: Client) -> None:
+    params = {"start": "4,4", "goal": "123,123"}
+    assert_problem(client.get("/maps/nope/plan/stream", params=params), 404)
+    assert_problem(client.post("/maps/nope/plan/stream", json={"start": START, "goal": GOAL}), 404)
+
+
+def test_streams_past_the_cap_get_503_with_retry_after() -> None:
+    with serve(Settings(max_concurrent_streams=2, stream_retry_after_seconds=3)) as c:
+        streams = c.app.state.streams
+        held = [streams.acquire(), streams.acquire()]
+        params = {"start": "4,4", "goal": "123,123"}
+        busy = c.get("/maps/demo/plan/stream", params=params)
+        assert_problem(busy, 503)
+        assert busy.headers["retry-after"] == "3"
+        busy = c.post("/maps/demo/plan/stream", json={"start": START, "goal": GOAL})
+        assert_problem(busy, 503)
+        held.pop().release()
+        response = c.get("/maps/demo/plan/stream", params=params)
+        assert response.status_code == 200
+        assert parse_sse(response.text)[-1]["event"] == "done"
+        held.pop().release()
+        deadline = time.monotonic() + 30
+        while streams.in_use and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert streams.in_use == 0
+
+
+# --------------------------------------------------------------- stream failures
+
+
+class _Wrapped:
+    """Delegates to the real planner; subclasses change what the stream sees."""
+
+    real = app.streaming.AnytimePlanner
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        self.inner = self.real(*args, **kwargs)
+
+    @property
+    def stop_reason(self) -> str | None:
+        return self.inner.stop_reason
+
+
+class _FailsAfterOne(_Wrapped):
+    def refinements(self, termination):
+        for ref in self.inner.refinements(termination):
+            yield ref
+            raise RuntimeError("the planner broke")
+
+
+class _SlowStart(_Wrapped):
+    def refinements(self, termination):
+        time.sleep(0.4)
+        yield from self.inner.refinements(termination)
+
+
+def test_a_failure_mid_stream_sends_an_error_event_and_ends(
+    client: Client, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(app.streaming, "AnytimePlanner", _FailsAfterOne)
+    response = client.get("/maps/demo/plan/stream", params={"start": "4,4", "goal": "123,123"})
+    assert response.status_code == 200
+    events = parse_sse(response.text)
+    assert [e.get("event") for e in events] == ["refinement", "error"]
+    assert events[0]["id"] == "1"
+    problem = json.loads(events[1]["data"])
+    assert problem["status"] == 500 and problem["type"] == "about:blank"
+    assert problem["title"] and problem["detail"]
+
+
+def test_idle_streams_get_keep_alive_pings(client: Client, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(fastapi.routing, "_PING_INTERVAL", 0.05)
+    monkeypatch.setattr(app.streaming, "AnytimePlanner", _SlowStart)
+    response = client.get("/maps/demo/plan/stream", params={"start": "4,4", "goal": "123,123"})
+    events = parse_sse(response.text)
+    assert events[0] == {"comment": "ping"}
+    assert [e.get("event") for e in events if "event" in e][-1] == "done"

@@ -1,0 +1,439 @@
+"""Plan streams over real HTTP against a uvicorn process (httpx with httpx-sse).
+
+The server's JSON log lines (stderr) tell when a stream's planner thread
+starts and stops, and why; that is how these tests see that a disconnect or a
+deadline really stops the work.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import pytest
+from httpx_sse import connect_sse
+from reference import reference_cell_costs, reference_finest_cost
+
+import app
+from app.demo import demo_occupancy
+
+# Where this process imported the service from: the server imports the same code.
+SOURCE_ROOT = Path(app.__file__).parent.parent
+STARTUP_TIMEOUT_S = 120
+LOG_TIMEOUT_S = 60
+CLIENT_TIMEOUT = httpx.Timeout(120.0)
+BIG = 1024
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@dataclass
+class Server:
+    url: str
+    process: subprocess.Popen
+    logs: list[dict[str, Any]] = field(default_factory=list)
+    raw: list[str] = field(default_factory=list)
+    changed: threading.Condition = field(default_factory=threading.Condition)
+
+    def read_stderr(self) -> None:
+        assert self.process.stderr is not None
+        for line in self.process.stderr:
+            with self.changed:
+                self.raw.append(line)
+                if line.startswith("{"):
+                    self.logs.append(json.loads(line))
+                self.changed.notify_all()
+
+    def wait_log(
+        self, match: Callable[[dict[str, Any]], bool], after: int = 0, timeout: float = 60
+    ) -> dict[str, Any]:
+        """The first log entry from index ``after`` on that ``match`` accepts."""
+        deadline = time.monotonic() + timeout
+        with self.changed:
+            while True:
+                for entry in self.logs[after:]:
+                    if match(entry):
+                        return entry
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    tail = "".join(self.raw[-30:])
+                    pytest.fail(f"no matching log line within {timeout} s; log tail:\n{tail}")
+                self.changed.wait(left)
+
+    def planner_stopped(self, after: int) -> dict[str, Any]:
+        """The "planner stopped" entry of the first planner started from log index ``after``."""
+        started = self.wait_log(lambda e: e.get("msg") == "planner started", after=after)
+        number = started["stream"]
+        return self.wait_log(
+            lambda e: e.get("msg") == "planner stopped" and e["stream"] == number,
+            after=after,
+            timeout=LOG_TIMEOUT_S,
+        )
+
+    def wait_idle(self) -> None:
+        """Wait until every planner thread started so far has stopped."""
+        deadline = time.monotonic() + LOG_TIMEOUT_S
+        while True:
+            with self.changed:
+                started = {e["stream"] for e in self.logs if e.get("msg") == "planner started"}
+                stopped = {e["stream"] for e in self.logs if e.get("msg") == "planner stopped"}
+            if started <= stopped:
+                return
+            assert time.monotonic() < deadline, f"planners still running: {started - stopped}"
+            time.sleep(0.05)
+
+
+@pytest.fixture(scope="module")
+def server() -> Iterator[Server]:
+    port = free_port()
+    env = {
+        **os.environ,
+        "PYTHONPATH": str(SOURCE_ROOT),
+        "QTREE_MAX_CONCURRENT_STREAMS": "4",
+        "QTREE_LOG_LEVEL": "info",
+    }
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "uvicorn",
+            "app.main:app",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--no-access-log",
+            "--timeout-graceful-shutdown",
+            "3",
+        ],
+        cwd=SOURCE_ROOT,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    srv = Server(url=f"http://127.0.0.1:{port}", process=process)
+    threading.Thread(target=srv.read_stderr, daemon=True).start()
+    try:
+        deadline = time.monotonic() + STARTUP_TIMEOUT_S
+        while True:
+            assert process.poll() is None, "server exited:\n" + "".join(srv.raw)
+            try:
+                if httpx.get(f"{srv.url}/maps/demo", timeout=2).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            assert time.monotonic() < deadline, "server never came up:\n" + "".join(srv.raw)
+            time.sleep(0.2)
+        yield srv
+    finally:
+        process.terminate()
+        try:
+            process.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+
+
+@pytest.fixture
+def client(server: Server) -> Iterator[httpx.Client]:
+    with httpx.Client(base_url=server.url, timeout=CLIENT_TIMEOUT) as c:
+        yield c
+
+
+def big_occupancy() -> np.ndarray:
+    """A deterministic 1024 x 1024 grid: 60 soft Gaussian obstacles, free corners."""
+    rng = np.random.default_rng(20240611)
+    rows, cols = np.mgrid[0:BIG, 0:BIG].astype(np.float64)
+    occ = np.zeros((BIG, BIG))
+    for _ in range(60):
+        r, c, s = rng.uniform(0, BIG), rng.uniform(0, BIG), rng.uniform(10, 60)
+        occ += np.exp(-((rows - r) ** 2 + (cols - c) ** 2) / (2 * s * s))
+    occ = np.round(np.clip(occ, 0.0, 1.0), 2)
+    occ[:8, :8] = 0.0
+    occ[-8:, -8:] = 0.0
+    return occ
+
+
+@pytest.fixture(scope="module")
+def big_map(server: Server) -> str:
+    body = json.dumps({"name": "big", "occupancy": big_occupancy().tolist()})
+    with httpx.Client(base_url=server.url, timeout=CLIENT_TIMEOUT) as c:
+        response = c.post("/maps", content=body, headers={"content-type": "application/json"})
+    assert response.status_code == 201, response.text
+    return response.json()["id"]
+
+
+BIG_QUERY = {"start": "0,0", "goal": f"{BIG - 1},{BIG - 1}"}
+DEMO_QUERY = {"start": "4,4", "goal": "123,123"}
+DEMO_BODY = {"start": [4, 4], "goal": [123, 123]}
+
+
+@dataclass
+class Event:
+    event: str
+    id: str
+    data: dict[str, Any]
+
+
+def stream(
+    client: httpx.Client, method: str, url: str, **kwargs: Any
+) -> tuple[list[Event], httpx.Response]:
+    """Every event of a stream, read to its end."""
+    events = []
+    with connect_sse(client, method, url, **kwargs) as source:
+        response = source.response
+        assert response.status_code == 200, response.read()
+        assert response.headers["content-type"].startswith("text/event-stream")
+        for sse in source.iter_sse():
+            events.append(Event(sse.event, sse.id, json.loads(sse.data)))
+    return events, response
+
+
+def split(events: list[Event]) -> tuple[list[Event], Event]:
+    """The refinements and the final event; nothing may follow ``done``."""
+    assert events, "the stream sent no event"
+    *refinements, last = events
+    assert all(e.event == "refinement" for e in refinements), [e.event for e in events]
+    assert last.event == "done", last
+    return refinements, last
+
+
+def comparable(event: Event) -> dict[str, Any]:
+    return {k: v for k, v in event.data.items() if k != "elapsed_ms"}
+
+
+def check_refinements(refinements: list[Event], first_seq: int = 1) -> None:
+    """Ids count up from ``first_seq``, data carries the same seq, costs never rise."""
+    assert [e.id for e in refinements] == [
+        str(k) for k in range(first_seq, first_seq + len(refinements))
+    ]
+    assert [e.data["seq"] for e in refinements] == [int(e.id) for e in refinements]
+    costs = [e.data["cost"] for e in refinements]
+    assert all(b <= a for a, b in itertools.pairwise(costs)), costs
+    times = [e.data["elapsed_ms"] for e in refinements]
+    assert times == sorted(times)
+    for e in refinements:
+        plan_keys = {"beta", "vertices", "compression", "cost", "feasible", "optimal"}
+        assert plan_keys | {"epsilon_obstacles", "path", "seq", "elapsed_ms"} == set(e.data)
+
+
+# ------------------------------------------------------------------------ the stream
+
+
+@pytest.fixture(scope="module")
+def demo_run(server: Server) -> list[Event]:
+    with httpx.Client(base_url=server.url, timeout=CLIENT_TIMEOUT) as c:
+        events, _ = stream(c, "GET", "/maps/demo/plan/stream", params=DEMO_QUERY)
+    return events
+
+
+def test_stream_sends_refinements_in_order_with_falling_costs_to_the_optimum(
+    demo_run: list[Event], client: httpx.Client
+) -> None:
+    refinements, done = split(demo_run)
+    assert len(refinements) >= 2
+    check_refinements(refinements)
+    assert all(not e.data["optimal"] for e in refinements[:-1])
+    last = refinements[-1].data
+    assert last["optimal"] is True
+    assert done.data["reason"] == "optimal"
+    assert done.data["refinements"] == len(refinements)
+    assert done.data["elapsed_ms"] >= refinements[-1].data["elapsed_ms"]
+
+    c, _ = reference_cell_costs(demo_occupancy(), 0.5, 0.001, 1.0)
+    optimum = reference_finest_cost(c, (4, 4), (123, 123))
+    assert last["cost"] == pytest.approx(optimum, rel=1e-9)
+    once = client.post("/maps/demo/plan", json=DEMO_BODY).json()
+    assert last["cost"] == once["cost"]
+    # Ties: an equally cheap path may be found; both run from start to goal.
+    for path in (last["path"], once["path"]):
+        assert (path[0]["row"], path[0]["col"], path[-1]["row"], path[-1]["col"]) == (
+            4,
+            4,
+            123,
+            123,
+        )
+
+
+def test_post_stream_sends_the_same_refinements(
+    demo_run: list[Event], client: httpx.Client
+) -> None:
+    events, _ = stream(client, "POST", "/maps/demo/plan/stream", json=DEMO_BODY)
+    assert [comparable(e) for e in events[:-1]] == [comparable(e) for e in demo_run[:-1]]
+    assert events[-1].data["reason"] == "optimal"
+
+
+def test_stream_with_other_parameters(client: httpx.Client) -> None:
+    query = {**DEMO_QUERY, "epsilon": 0.3, "lambda1": 0.5, "lambda2": 0.2}
+    refinements, done = split(stream(client, "GET", "/maps/demo/plan/stream", params=query)[0])
+    check_refinements(refinements)
+    c, _ = reference_cell_costs(demo_occupancy(), 0.3, 0.5, 0.2)
+    optimum = reference_finest_cost(c, (4, 4), (123, 123))
+    assert refinements[-1].data["cost"] == pytest.approx(optimum, rel=1e-9)
+    assert done.data["reason"] == "optimal"
+
+
+def test_resume_with_last_event_id_sends_the_refinements_after_it(
+    demo_run: list[Event], client: httpx.Client
+) -> None:
+    full, _ = split(demo_run)
+    n = len(full)
+    for k in sorted({1, n // 2, n - 1}):
+        events, _ = stream(
+            client,
+            "GET",
+            "/maps/demo/plan/stream",
+            params=DEMO_QUERY,
+            headers={"Last-Event-ID": str(k)},
+        )
+        refinements, done = split(events)
+        check_refinements(refinements, first_seq=k + 1)
+        assert [comparable(e) for e in refinements] == [comparable(e) for e in full[k:]]
+        assert done.data == {**done.data, "reason": "optimal", "refinements": n}
+    # After the last one there is nothing left but done.
+    events, _ = stream(
+        client,
+        "POST",
+        "/maps/demo/plan/stream",
+        json=DEMO_BODY,
+        headers={"Last-Event-ID": str(n)},
+    )
+    assert [e.event for e in events] == ["done"]
+    assert events[0].data["refinements"] == n
+
+
+# ------------------------------------------------------------------- a large map
+
+
+@pytest.fixture(scope="module")
+def big_run(server: Server, big_map: str) -> list[Event]:
+    with httpx.Client(base_url=server.url, timeout=CLIENT_TIMEOUT) as c:
+        events, _ = stream(c, "GET", f"/maps/{big_map}/plan/stream", params=BIG_QUERY)
+    return events
+
+
+def test_large_map_stream_reaches_the_optimum(big_run: list[Event]) -> None:
+    refinements, done = split(big_run)
+    check_refinements(refinements)
+    assert refinements[-1].data["optimal"] is True
+    assert refinements[-1].data["vertices"] == BIG * BIG
+    assert done.data["reason"] == "optimal"
+
+
+def test_deadline_ends_the_stream_with_the_best_so_far(
+    server: Server, client: httpx.Client, big_map: str, big_run: list[Event]
+) -> None:
+    server.wait_idle()
+    mark = len(server.logs)
+    full, full_done = split(big_run)
+    # A quarter of what the whole plan took, so the deadline falls mid-plan.
+    deadline = max(0.02, full_done.data["elapsed_ms"] / 4000)
+    began = time.monotonic()
+    events, _ = stream(
+        client,
+        "GET",
+        f"/maps/{big_map}/plan/stream",
+        params={**BIG_QUERY, "deadline": deadline},
+    )
+    took = time.monotonic() - began
+    refinements, done = split(events)
+    check_refinements(refinements)
+    assert done.data["reason"] == "deadline"
+    assert done.data["refinements"] == len(refinements) < len(full)
+    assert done.data["elapsed_ms"] >= deadline * 1000
+    assert not any(e.data["optimal"] for e in refinements)
+    # The best so far: the same refinements the full run started with.
+    assert [comparable(e) for e in refinements] == [comparable(e) for e in full[: len(refinements)]]
+    assert took < deadline + 30  # generous: the requirement is "ends on time", not speed
+    stopped = server.planner_stopped(after=mark)
+    assert stopped["reason"] in ("deadline", "cancelled")
+    assert stopped["refinements"] < len(full)
+
+
+def test_disconnect_stops_the_planner(server: Server, big_map: str, big_run: list[Event]) -> None:
+    """After the client goes away, the planner thread stops without finishing the plan.
+
+    The whole plan takes about a second here; a machine stalled for longer than
+    that between the client's close and the server noticing it could let the
+    planner finish first, so a run that finished is retried, twice at most. A
+    service that never stops its planner fails all three.
+    """
+    full, _ = split(big_run)
+    outcomes = []
+    for _ in range(3):
+        server.wait_idle()
+        mark = len(server.logs)
+        with (
+            httpx.Client(base_url=server.url, timeout=CLIENT_TIMEOUT) as c,
+            connect_sse(c, "GET", f"/maps/{big_map}/plan/stream", params=BIG_QUERY) as source,
+        ):
+            first = next(source.iter_sse())
+            assert first.event == "refinement" and first.id == "1"
+        stopped = server.planner_stopped(after=mark)
+        outcomes.append((stopped["reason"], stopped["refinements"]))
+        if stopped["reason"] == "cancelled":
+            assert stopped["refinements"] < len(full)
+            return
+    pytest.fail(f"the planner kept running after the client left: {outcomes}")
+
+
+def test_healthz_and_uploads_answer_while_a_stream_runs_on_a_large_map(
+    server: Server, client: httpx.Client, big_map: str
+) -> None:
+    server.wait_idle()
+    mark = len(server.logs)
+    done = threading.Event()
+    events: list[Event] = []
+
+    def run_stream() -> None:
+        try:
+            with httpx.Client(base_url=server.url, timeout=CLIENT_TIMEOUT) as c:
+                events.extend(stream(c, "GET", f"/maps/{big_map}/plan/stream", params=BIG_QUERY)[0])
+        finally:
+            done.set()
+
+    worker = threading.Thread(target=run_stream)
+    worker.start()
+    try:
+        server.wait_log(lambda e: e.get("msg") == "planner started", after=mark)
+        answered_during_stream = 0
+        latencies = []
+        uploaded = None
+        during_upload = False
+        while not done.is_set():
+            began = time.monotonic()
+            response = client.get("/healthz", timeout=10)
+            latencies.append(time.monotonic() - began)
+            assert response.status_code == 200
+            assert response.json() == {"status": "ok"}
+            if not done.is_set():
+                answered_during_stream += 1
+            if uploaded is None:
+                uploaded = client.post("/maps", json={"occupancy": [[0.0, 0.5], [0.2, 0.1]]})
+                assert uploaded.status_code == 201
+                during_upload = not done.is_set()
+    finally:
+        worker.join(timeout=120)
+    assert answered_during_stream >= 1
+    assert uploaded is not None and during_upload
+    # Generous: the stream plans in another thread, so /healthz never waits for a
+    # whole refinement; only for the GIL, which the planner's kernels hold briefly.
+    assert max(latencies) < 5.0, latencies
+    assert split(events)[1].data["reason"] == "optimal"
