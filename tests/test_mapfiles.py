@@ -36,7 +36,6 @@ from planner_core.mapfiles import (
 )
 
 MAPS = Path(__file__).resolve().parents[2] / "shared" / "maps"
-needs_maps = pytest.mark.skipif(not MAPS.is_dir(), reason=f"shared maps not found at {MAPS}")
 
 U = DEFAULT_UNKNOWN
 
@@ -138,7 +137,6 @@ def load_ros(name: str) -> tuple[LoadedMap, np.ndarray]:
     return loaded, pixels
 
 
-@needs_maps
 def test_turtlebot3_map():
     m, pixels = load_ros("turtlebot3_map")
     assert m.source_format == "ros_map_server"
@@ -157,7 +155,6 @@ def test_turtlebot3_map():
     assert set(np.unique(pixels)) == {0, 205, 254}
 
 
-@needs_maps
 def test_depot_grey_205_loads_as_free():
     m, pixels = load_ros("depot")
     assert m.occupancy.shape == (307, 604)  # the PGM says 604 wide, 307 high
@@ -172,7 +169,6 @@ def test_depot_grey_205_loads_as_free():
     np.testing.assert_array_equal(m.occupancy == 1.0, pixels == 0)
 
 
-@needs_maps
 def test_lse_arena():
     m, pixels = load_ros("lse_arena")
     assert m.occupancy.shape == (60, 80)
@@ -185,7 +181,6 @@ def test_lse_arena():
     np.testing.assert_array_equal(m.occupancy, (pixels == 0).astype(float))
 
 
-@needs_maps
 def test_ros_map_row_zero_is_top_of_picture():
     """No flip for images: the picture's top row stays row 0 (the map's max y)."""
     m, pixels = load_ros("turtlebot3_map")
@@ -193,7 +188,6 @@ def test_ros_map_row_zero_is_top_of_picture():
     assert np.flatnonzero(m.occupancy.max(axis=1) == 1.0)[0] == top_black
 
 
-@needs_maps
 def test_real_pgm_as_png_and_plain_image():
     m, pixels = load_ros("turtlebot3_map")
     yaml_text = (MAPS / "ros" / "turtlebot3_map.yaml").read_bytes()
@@ -218,7 +212,6 @@ def scen_problems(name: str) -> np.ndarray:
     return np.array([[int(v) for v in r[2:8]] for r in rows])
 
 
-@needs_maps
 @pytest.mark.parametrize(
     ("map_name", "scen", "shape", "blocked", "free"),
     [
@@ -244,7 +237,6 @@ def test_movingai_real(map_name, scen, shape, blocked, free):
         assert np.all(m.occupancy[problems[:, 5], problems[:, 4]] == 0.0)
 
 
-@needs_maps
 def test_movingai_arena_counts_match_text():
     text = (MAPS / "movingai" / "arena.map").read_text().splitlines()[4 : 4 + 49]
     m = read_map((MAPS / "movingai" / "arena.map").read_bytes())
@@ -938,7 +930,6 @@ def test_world_to_cell_rejects_yaw():
         cell_center(0, 0, 4, 1.0, (0.0, 0.0, 0.1))
 
 
-@needs_maps
 def test_world_frame_on_turtlebot3():
     m, _ = load_ros("turtlebot3_map")
     h, w = m.occupancy.shape
