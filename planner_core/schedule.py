@@ -44,8 +44,14 @@ def default_schedule(
     if growth <= 1.0:
         raise ValueError(f"growth must be > 1, got {growth!r}")
     ordered = thresholds.sorted_finite
+    if ordered.size == 0:
+        return
     target = 1
-    while target <= ordered.size:
+    while True:
+        target = min(target, ordered.size)
         expanded = int(np.searchsorted(ordered, ordered[target - 1], side="right"))
-        yield float(ordered[expanded]) if expanded < ordered.size else 2.0 * float(ordered[-1])
+        if expanded == ordered.size:
+            yield 2.0 * float(ordered[-1])
+            return
+        yield float(ordered[expanded])
         target = max(expanded + 1, int(np.ceil(growth * expanded)))

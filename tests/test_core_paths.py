@@ -32,6 +32,7 @@ from planner_core import (
 )
 from planner_core.graph import LeafRaster, leaf_edges, paint_leaves
 from planner_core.grid import node_blocks
+from planner_core.schedule import default_schedule
 
 PARAMS = st.builds(
     CostParameters,
@@ -235,3 +236,22 @@ def test_block_decoding_matches_the_numbering_at_every_depth_boundary() -> None:
     rows, cols, sizes = node_blocks(ids, levels)
     for node, row, col, size in zip(ids, rows, cols, sizes, strict=True):
         assert block_of(int(node), offsets, levels) == (row, col, size)
+
+
+@settings(max_examples=60, deadline=None)
+@given(grids(max_side=16), st.sampled_from([1.5, 2.0, 4.0, 100.0]))
+def test_default_schedule_grows_steadily_and_ends_with_every_q_tree_expansion(occ, growth):
+    pmap = prepare_map(occ)
+    betas_ = list(default_schedule(pmap.thresholds, growth))
+    finite = pmap.thresholds.sorted_finite
+    if finite.size == 0:
+        assert betas_ == []
+        return
+    counts = [pmap.thresholds.expanded_count(beta) for beta in betas_]
+    assert counts[0] >= 1 and counts[-1] == finite.size
+    assert all(later > earlier for earlier, later in itertools.pairwise(counts))
+    # Each step asks for at least `growth` times the last count (ties may add more).
+    assert all(
+        later >= min(finite.size, np.ceil(growth * earlier))
+        for earlier, later in itertools.pairwise(counts)
+    )
