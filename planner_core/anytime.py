@@ -138,7 +138,7 @@ class _Planning:
         self.costs = _costs_for(pmap, problem, costs)
         self.began = time.monotonic()
         grid = pmap.grid
-        self.raster = LeafRaster(grid.height, grid.width)
+        self.raster = LeafRaster(grid.height, grid.width, marked=(self.start, self.goal))
         self.workspace = SearchWorkspace(grid.height, grid.width)
 
     def refine(

@@ -25,24 +25,30 @@ __all__ = ["LeafRaster", "block_of", "leaf_edges", "neighbours", "paint_leaves"]
 
 
 class LeafRaster:
-    """The leaves of a tree, painted over the real cells.
+    """The leaves of a tree, painted over the cells the graph reads.
+
+    Only each leaf's rim is painted (its first and last row and column): the
+    neighbour walk reads only cells just outside a leaf's sides, which lie on
+    the neighbours' rims, and a split repaints the children's rims, which cover
+    the parent's. So painting a tree costs its leaves' perimeters, not its
+    area. The ``marked`` cells (a plan's start and goal) are painted wherever
+    they lie. Other cells hold stale values and are never read.
 
     Attributes
     ----------
     ids : ndarray of int32, shape (height, width)
-        The node id of the leaf holding each cell (-1: unpainted).
+        The node id of the leaf holding each painted cell.
     log_sizes : ndarray of uint8, shape (height, width)
         log2 of that leaf's side: with it, a cell gives its leaf's top-left
         cell by masking, since blocks sit at multiples of their side.
+    marked : ndarray of int64
+        Flat indices of the cells painted wherever they lie.
     """
 
-    def __init__(self, height: int, width: int) -> None:
-        self.ids = np.full((height, width), -1, dtype=np.int32)
-        self.log_sizes = np.zeros((height, width), dtype=np.uint8)
-
-    def leaf_at(self, cell: tuple[int, int]) -> int:
-        """Node id of the leaf holding a real cell."""
-        return int(self.ids[cell])
+    def __init__(self, height: int, width: int, marked: tuple[tuple[int, int], ...] = ()):
+        self.ids = np.empty((height, width), dtype=np.int32)
+        self.log_sizes = np.empty((height, width), dtype=np.uint8)
+        self.marked = np.array([r * width + c for r, c in marked], dtype=np.int64)
 
 
 @numba.njit(cache=True, inline="always")
@@ -58,21 +64,33 @@ def block_of(node: int, offsets: np.ndarray, levels: int) -> tuple[int, int, int
 
 
 @numba.njit(cache=True, nogil=True)
-def _paint(ids, log_sizes, leaves, offsets, levels) -> None:
+def _paint(ids, log_sizes, marked, leaves, offsets, levels) -> None:
     height, width = ids.shape
     for node in leaves:
         row, col, size = block_of(node, offsets, levels)
-        depth_log = levels - (int(np.log2(3.0 * node + 1.0)) >> 1)
-        for r in range(row, min(row + size, height)):
-            for c in range(col, min(col + size, width)):
+        log_size = levels - (int(np.log2(3.0 * node + 1.0)) >> 1)
+        row_end = min(row + size, height)
+        col_end = min(col + size, width)
+        for r in (row, row_end - 1):
+            for c in range(col, col_end):
                 ids[r, c] = node
-                log_sizes[r, c] = depth_log
+                log_sizes[r, c] = log_size
+        for r in range(row + 1, row_end - 1):
+            for c in (col, col_end - 1):
+                ids[r, c] = node
+                log_sizes[r, c] = log_size
+        for cell in marked:
+            r = cell // width
+            c = cell % width
+            if row <= r < row_end and col <= c < col_end:
+                ids[r, c] = node
+                log_sizes[r, c] = log_size
 
 
 def paint_leaves(raster: LeafRaster, leaves: np.ndarray, levels: int) -> None:
-    """Write each leaf over the real cells of its block, in place."""
+    """Paint new leaves (their rims and the marked cells inside them), in place."""
     leaves = np.asarray(leaves, dtype=np.int64)
-    _paint(raster.ids, raster.log_sizes, leaves, level_offsets(levels), levels)
+    _paint(raster.ids, raster.log_sizes, raster.marked, leaves, level_offsets(levels), levels)
 
 
 @numba.njit(cache=True, inline="always")
@@ -119,20 +137,17 @@ def neighbours(cell: int, log_sizes: np.ndarray, height: int, width: int, out: n
     return count
 
 
-@numba.njit(cache=True, nogil=True)
-def _edges(ids: np.ndarray, log_sizes: np.ndarray, height: int, width: int) -> np.ndarray:
+@numba.njit(cache=True)
+def _edges(ids, log_sizes, leaves, offsets, levels, height, width) -> np.ndarray:
     out = np.empty(4 * (height + width) + 4, dtype=np.int64)
     pairs = []
-    for cell in range(height * width):
-        size = 1 << log_sizes[cell]
-        row = cell // width
-        col = cell - row * width
-        if row % size or col % size:
-            continue  # not a leaf's top-left cell
-        count = neighbours(cell, log_sizes, height, width, out)
+    for node in leaves:
+        row, col, _ = block_of(node, offsets, levels)
+        count = neighbours(row * width + col, log_sizes, height, width, out)
         for k in range(count):
-            if ids[cell] < ids[out[k]]:
-                pairs.append((ids[cell], ids[out[k]]))
+            other = ids[out[k]]
+            if node < other:
+                pairs.append((node, other))
     result = np.empty((len(pairs), 2), dtype=np.int64)
     for k in range(len(pairs)):
         result[k, 0] = pairs[k][0]
@@ -140,10 +155,12 @@ def _edges(ids: np.ndarray, log_sizes: np.ndarray, height: int, width: int) -> n
     return result
 
 
-def leaf_edges(raster: LeafRaster) -> np.ndarray:
+def leaf_edges(raster: LeafRaster, leaves: np.ndarray, levels: int) -> np.ndarray:
     """Every edge of G(T) once, as an (n_edges, 2) array of node ids (smaller first).
 
     For inspection and tests; planning never materialises the edges.
     """
     height, width = raster.ids.shape
-    return _edges(raster.ids.ravel(), raster.log_sizes.ravel(), height, width)
+    leaves = np.asarray(leaves, dtype=np.int64)
+    ids, log_sizes = raster.ids.ravel(), raster.log_sizes.ravel()
+    return _edges(ids, log_sizes, leaves, level_offsets(levels), levels, height, width)

@@ -40,6 +40,7 @@ __all__ = [
     "LoadedMap",
     "MapFileError",
     "MapTooLargeError",
+    "block_centers",
     "cell_center",
     "read_map",
     "world_to_cell",
@@ -1080,3 +1081,65 @@ def world_to_cell(
         size = f"{width}x{height}" if width is not None else f"{height}-row"
         raise ValueError(f"point ({x}, {y}) is outside the {size} map")
     return row, col
+
+
+def block_centers(
+    blocks: np.ndarray,
+    height: int,
+    width: int,
+    resolution: float,
+    origin: tuple[float, float, float],
+) -> tuple[np.ndarray, np.ndarray]:
+    """World coordinates of the centres of quadtree blocks, clipped to the map.
+
+    A block ``(row, col, size)`` is the square of side ``size`` whose top-left
+    cell is ``(row, col)``; on a map padded to a power-of-two square only its
+    part inside the map, rows ``row .. min(row + size, height) - 1`` and columns
+    ``col .. min(col + size, width) - 1``, is real. The centre returned is that
+    real part's centre, so it always lies on the map:
+    ``x = ox + (col + min(col + size, width)) / 2 * res`` and
+    ``y = oy + (height - (row + min(row + size, height)) / 2) * res``.
+    For a single cell this is exactly :func:`cell_center`.
+
+    Parameters
+    ----------
+    blocks
+        Integer array of shape ``(n, 3)``: row, col and size of each block, row
+        0 being the top row.
+    height, width
+        Size of the map in cells.
+    resolution
+        Metres per cell.
+    origin
+        ``(x, y, yaw)``; only ``yaw == 0`` is supported.
+
+    Returns
+    -------
+    tuple of ndarray
+        ``(x, y)``, float64 arrays of length ``n``.
+
+    Raises
+    ------
+    ValueError
+        If the yaw is not zero, the array is not ``(n, 3)``, a size is not
+        positive or a block's top-left cell is outside the map.
+    """
+    _check_frame(height, resolution, origin)
+    if width < 1:
+        raise ValueError(f"width must be positive, got {width}")
+    blocks = np.asarray(blocks)
+    if blocks.ndim != 2 or blocks.shape[1] != 3 or blocks.dtype.kind not in "iu":
+        raise ValueError(f"blocks must be an integer array of shape (n, 3), got {blocks.shape}")
+    rows, cols, sizes = (blocks[:, k].astype(np.int64) for k in range(3))
+    bad = (sizes < 1) | (rows < 0) | (rows >= height) | (cols < 0) | (cols >= width)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise ValueError(
+            f"block {i} (row {rows[i]}, col {cols[i]}, size {sizes[i]}) does not start on "
+            f"the {width}x{height} map"
+        )
+    col_end = np.minimum(cols + sizes, width)
+    row_end = np.minimum(rows + sizes, height)
+    x = float(origin[0]) + (cols + col_end) / 2.0 * resolution
+    y = float(origin[1]) + (height - (rows + row_end) / 2.0) * resolution
+    return x, y

@@ -88,7 +88,8 @@ def test_leaf_graph_edges_are_exactly_the_nodal_neighbours(occ: np.ndarray, beta
     block = {
         int(i): (int(r), int(c), int(s)) for i, r, c, s in zip(ids, rows, cols, sizes, strict=False)
     }
-    edges = {frozenset((block[a], block[b])) for a, b in leaf_edges(raster)}
+    pairs = leaf_edges(raster, ids, pmap.grid.levels)
+    edges = {frozenset((block[a], block[b])) for a, b in pairs}
     assert edges == reference_leaf_edges(list(block.values()), *occ.shape)
 
 
