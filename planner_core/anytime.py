@@ -31,7 +31,7 @@ import numpy as np
 
 from planner_core.costs import BlockCosts, CostParameters
 from planner_core.graph import LeafRaster, paint_leaves
-from planner_core.grid import finest_leaves
+from planner_core.grid import finest_leaves, real_area
 from planner_core.map import PlanningMap
 from planner_core.qtree import split_leaves
 from planner_core.schedule import default_schedule
@@ -224,7 +224,6 @@ class AnytimePlanner:
     def _trees(self) -> Iterator[tuple[float | None, np.ndarray, np.ndarray]]:
         """The sequence of trees: (beta, all leaves, leaves new since the last)."""
         grid = self.pmap.grid
-        n_interior = len(self.pmap.thresholds.beta_star)
         leaves = np.zeros(1, dtype=np.int64)
         beta: float | None = None
         for candidate in self.schedule:
@@ -238,7 +237,10 @@ class AnytimePlanner:
         if beta is None:
             yield None, leaves, leaves
         while leaves.size < grid.real_cells:
-            on_path = np.isin(leaves, self.best.path.nodes) & (leaves < n_interior)
+            path_blocks = self.best.path.blocks
+            # Blocks holding one real cell (padding aside) are cells already.
+            coarse = self.best.path.nodes[real_area(path_blocks, grid) > 1]
+            on_path = np.isin(leaves, coarse)
             if on_path.any():
                 stay, new = split_leaves(leaves, on_path, grid)
                 leaves = np.concatenate([stay, new])

@@ -32,6 +32,7 @@ __all__ = [
     "level_offsets",
     "make_grid",
     "node_blocks",
+    "real_area",
     "real_node_mask",
 ]
 
@@ -189,6 +190,14 @@ def real_node_mask(grid: Grid, depth: int) -> np.ndarray:
     mask = np.zeros((1 << depth, 1 << depth), dtype=bool)
     mask[:rows, :cols] = True
     return mask
+
+
+def real_area(blocks: np.ndarray, grid: Grid) -> np.ndarray:
+    """Real cells in each ``(row, col, size)`` block (padding excluded)."""
+    rows, cols, sizes = blocks[:, 0], blocks[:, 1], blocks[:, 2]
+    return (np.minimum(rows + sizes, grid.height) - rows) * (
+        np.minimum(cols + sizes, grid.width) - cols
+    )
 
 
 def finest_leaves(grid: Grid) -> np.ndarray:
