@@ -2,11 +2,15 @@
 
 Every call into planner_core runs off the event loop: sync routes run in
 FastAPI's thread pool, uploads hand their parsing to it, and streams run the
-planner in a thread of their own (:mod:`app.streaming`).
+planner in a thread of their own (:mod:`app.streaming`). Multipart uploads are
+read by Starlette (python-multipart; file parts over 1 MiB spill to a temporary
+file, written from the thread pool) and decoded by
+:func:`planner_core.mapfiles.read_map` in a worker thread.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import re
 from collections.abc import AsyncIterable, AsyncIterator
@@ -14,28 +18,35 @@ from contextlib import aclosing
 from dataclasses import dataclass
 from typing import Annotated, Any
 
+import numpy as np
 import pydantic_core
 from fastapi import APIRouter, Depends, Header, HTTPException, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 from pydantic import ValidationError
+from starlette.datastructures import UploadFile
 
 from app.deps import EntryDep, SettingsDep, StoreDep, StreamsDep
 from app.problems import InputError, Location, field_errors, planner_inputs
 from app.schemas import (
     Abstraction,
+    FieldError,
+    GridTooLargeError,
     Health,
+    MapFileUpload,
     MapInfo,
     MapList,
     MapUpload,
     Plan,
     PlanRequest,
     StreamRequest,
+    WorldPoint,
 )
 from app.store import MapEntry, MapStore
 from app.streaming import StreamLease, StreamRegistry, StreamSpec, plan_events
 from planner_core import CostParameters, PlanningProblem, plan, prepare_map
 from planner_core.grid import node_blocks
+from planner_core.mapfiles import MapFileError, MapTooLargeError, read_map, world_to_cell
 
 router = APIRouter()
 
@@ -72,10 +83,87 @@ def _store_upload(body: bytes, store: MapStore, max_cells: int) -> MapEntry:
     try:
         upload = MapUpload.model_validate(document, context={"max_cells": max_cells})
     except ValidationError as exc:
+        if isinstance(document, dict) and {"info", "data"} <= document.keys():
+            raise InputError.at(
+                "body",
+                "this looks like a nav_msgs/OccupancyGrid: upload it as a file "
+                "(multipart/form-data, field 'file'; curl -F file=@grid.json), or send "
+                '{"occupancy": [[...], ...]} as JSON',
+                pointer="",
+            ) from None
         raise InputError(field_errors(exc.errors(), "body")) from None
     with planner_inputs("body"):
         pmap = prepare_map(upload.occupancy)
     return store.add(pmap, upload.name)
+
+
+FILE_PARTS = ("file", "yaml")
+"""Form fields that carry bytes; ``yaml`` may also be a text field."""
+
+
+def _form_error(field: str, reason: str) -> InputError:
+    """An invalid multipart field (no JSON pointer: the body is not JSON)."""
+    return InputError([FieldError(field=field, location="body", reason=reason)])
+
+
+async def _read_form(request: Request) -> dict[str, Any]:
+    """The upload's form fields, file parts read to bytes (on the event loop, I/O only)."""
+    fields: dict[str, Any] = {}
+    file_name: str | None = None
+    # Bounds past the four known fields leave room to name an unexpected one.
+    async with request.form(max_files=4, max_fields=8) as form:
+        for key, value in form.multi_items():
+            if key in fields:
+                raise _form_error(key, f"is given more than once; send one {key!r} part")
+            if isinstance(value, UploadFile):
+                if key not in FILE_PARTS:
+                    raise _form_error(key, "must be a text field, not a file part")
+                fields[key] = await value.read()
+                if key == "file":
+                    file_name = value.filename
+            elif key == "file":
+                raise _form_error(
+                    "file", "must be a file part (curl: -F file=@map.pgm), not a text field"
+                )
+            else:
+                fields[key] = value.encode() if key == "yaml" else value
+    if "name" not in fields and file_name:
+        fields["name"] = file_name[:200]
+    return fields
+
+
+def _store_map_file(fields: dict[str, Any], store: MapStore, max_cells: int) -> MapEntry:
+    """Decode, validate and prepare an uploaded map file, then store it (in a worker thread)."""
+    try:
+        upload = MapFileUpload.model_validate(fields)
+    except ValidationError as exc:
+        errors = [
+            e.model_copy(update={"pointer": None}) for e in field_errors(exc.errors(), "body")
+        ]
+        raise InputError(errors) from None
+    name = upload.name
+    try:
+        loaded = read_map(upload.file, upload.yaml, unknown=upload.unknown, max_cells=max_cells)
+    except MapTooLargeError as exc:
+        raise GridTooLargeError(exc.height, exc.width, exc.max_cells) from None
+    except MapFileError as exc:
+        raise _form_error(exc.field, str(exc)) from None
+    # Drop the file's bytes before the tables are computed: the fields are ours.
+    del upload
+    fields.clear()
+    with planner_inputs("body"):
+        pmap = prepare_map(loaded.occupancy)
+    return store.add(
+        pmap,
+        name,
+        resolution=loaded.resolution,
+        origin=loaded.origin,
+        source_format=loaded.source_format,  # type: ignore[arg-type]
+    )
+
+
+def _schema(model: str) -> dict[str, str]:
+    return {"$ref": f"#/components/schemas/{model}"}
 
 
 @router.post(
@@ -86,7 +174,16 @@ def _store_upload(body: bytes, store: MapStore, max_cells: int) -> MapEntry:
     openapi_extra={
         "requestBody": {
             "required": True,
-            "content": {"application/json": {"schema": {"$ref": "#/components/schemas/MapUpload"}}},
+            "content": {
+                "application/json": {"schema": _schema("MapUpload")},
+                "multipart/form-data": {
+                    "schema": _schema("MapFileUpload"),
+                    "encoding": {
+                        "file": {"contentType": "application/octet-stream"},
+                        "yaml": {"contentType": "application/yaml, text/plain"},
+                    },
+                },
+            },
         }
     },
     responses={
@@ -96,28 +193,45 @@ def _store_upload(body: bytes, store: MapStore, max_cells: int) -> MapEntry:
                 "Location": {"schema": {"type": "string"}, "example": "/maps/3f9c2a1b7d4e"}
             },
         },
+        400: _problem("The multipart body is malformed (no boundary, too many parts)."),
         413: _problem("The body or the grid is over the configured limits."),
-        415: _problem("The body is not JSON."),
-        422: _problem("The grid is malformed; the problem names the row and column."),
+        415: _problem("The body is neither JSON nor multipart/form-data."),
+        422: _problem(
+            "The grid or the map file is malformed; the problem names the field (occupancy, "
+            "file, yaml, name, unknown) and says what is wrong and where (row and column, "
+            "line, byte, header field)."
+        ),
     },
 )
 async def create_map(
     request: Request, response: Response, store: StoreDep, settings: SettingsDep
 ) -> MapInfo:
-    """Store a probabilistic occupancy grid (body: **MapUpload**).
+    """Store a probabilistic occupancy grid (JSON body: **MapUpload**) or a map file
+    (multipart/form-data: **MapFileUpload**).
 
-    The grid is validated and its information tables (Delta I_Y, Delta I_X)
-    and expansion thresholds are computed here, off the event loop, with the
-    cost table of the default parameters; the map is immutable afterwards.
+    A map file's format is detected from its content; its grid is stored with
+    row 0 the top row of the picture, and its `resolution` and `origin` are
+    kept (`GET /maps/{id}/grid.npy` returns the grid as parsed). The grid is
+    validated and its information tables (Delta I_Y, Delta I_X) and expansion
+    thresholds are computed here, off the event loop, with the cost table of
+    the default parameters; the map is immutable afterwards. Nothing is
+    stored when anything fails.
     """
     content_type = request.headers.get("content-type", "application/json")
     media = content_type.split(";", 1)[0].strip().lower()
-    if media != "application/json" and not media.endswith("+json"):
+    max_cells = settings.max_cells_per_map
+    if media == "multipart/form-data":
+        fields = await _read_form(request)
+        entry = await run_in_threadpool(_store_map_file, fields, store, max_cells)
+    elif media == "application/json" or media.endswith("+json"):
+        body = await request.body()
+        entry = await run_in_threadpool(_store_upload, body, store, max_cells)
+    else:
         raise HTTPException(
-            415, f"the map must be sent as JSON (Content-Type: application/json), not {media!r}"
+            415,
+            "the map must be sent as JSON (Content-Type: application/json) or as a file "
+            f"upload (multipart/form-data, field 'file'), not {media!r}",
         )
-    body = await request.body()
-    entry = await run_in_threadpool(_store_upload, body, store, settings.max_cells_per_map)
     response.headers["Location"] = f"/maps/{entry.info.id}"
     return entry.info
 
@@ -134,6 +248,35 @@ async def get_map(entry: EntryDep) -> MapInfo:
     return entry.info
 
 
+def _npy(entry: MapEntry) -> bytes:
+    buffer = io.BytesIO()
+    np.save(buffer, entry.pmap.grid.occupancy.astype(np.float32), allow_pickle=False)
+    return buffer.getvalue()
+
+
+@router.get(
+    "/maps/{map_id}/grid.npy",
+    response_class=Response,
+    tags=["maps"],
+    responses={
+        200: {
+            "description": "A NumPy `.npy` file: float32, shape (height, width), row 0 first.",
+            "content": {
+                "application/octet-stream": {"schema": {"type": "string", "format": "binary"}}
+            },
+        },
+        **MAP_ERRORS,
+    },
+)
+def map_grid(entry: EntryDep) -> Response:
+    """The stored grid of p(occupied), as parsed, for checking an upload (`np.load`)."""
+    return Response(
+        _npy(entry),
+        media_type="application/octet-stream",
+        headers={"Content-Disposition": f'attachment; filename="{entry.info.id}.npy"'},
+    )
+
+
 @router.delete("/maps/{map_id}", status_code=204, tags=["maps"], responses=MAP_ERRORS)
 async def delete_map(map_id: str, store: StoreDep) -> Response:
     """Forget a map and free its memory (streams already running on it finish first)."""
@@ -144,30 +287,62 @@ async def delete_map(map_id: str, store: StoreDep) -> Response:
 # ----------------------------------------------------------------------------- plans
 
 
-def _inside(entry: MapEntry, name: str, cell: tuple[int, int], location: Location) -> None:
+Endpoint = tuple[int, int] | WorldPoint
+"""A start or goal as the request gave it: a cell, or a point in metres."""
+
+
+def _world_cell(info: MapInfo, name: str, point: WorldPoint, location: Location) -> tuple[int, int]:
+    """The cell holding a point in metres; 422 naming ``name`` if it has none."""
+    problem = info.frame_problem()
+    if problem is not None:
+        raise InputError.at(name, f"{name} is given in metres, but {problem}", location)
+    assert info.resolution is not None and info.origin is not None
+    try:
+        return world_to_cell(
+            point.x, point.y, info.height, info.resolution, info.origin, width=info.width
+        )
+    except ValueError:
+        (ox, oy, _), res = info.origin, info.resolution
+        raise InputError.at(
+            name,
+            f"{name} ({point.x:g}, {point.y:g}) m is outside the map, which covers "
+            f"x in [{ox:g}, {ox + info.width * res:g}) and y in [{oy:g}, "
+            f"{oy + info.height * res:g}) m",
+            location,
+        ) from None
+
+
+def _cell(entry: MapEntry, name: str, point: Endpoint, location: Location) -> tuple[int, int]:
+    """A start or goal as a cell of the map (422 naming ``name`` when it is off the map)."""
+    if isinstance(point, WorldPoint):
+        return _world_cell(entry.info, name, point, location)
     grid = entry.pmap.grid
+    cell = (int(point[0]), int(point[1]))
     if not grid.contains(cell):
         raise InputError.at(
             name,
-            f"{name} {tuple(cell)} is outside the map of {grid.height} x {grid.width} cells",
+            f"{name} {cell} is outside the map of {grid.height} x {grid.width} cells",
             location,
         )
+    return cell
 
 
 def _problem_for(
     entry: MapEntry,
-    start: tuple[int, int],
-    goal: tuple[int, int],
+    start: Endpoint,
+    goal: Endpoint,
     epsilon: float,
     lambda1: float,
     lambda2: float,
     location: Location,
+    names: tuple[str, str] = ("start", "goal"),
 ) -> PlanningProblem:
-    _inside(entry, "start", start, location)
-    _inside(entry, "goal", goal, location)
+    """The planning problem of a request; ``names`` are the fields start and goal came in."""
+    start_cell = _cell(entry, names[0], start, location)
+    goal_cell = _cell(entry, names[1], goal, location)
     with planner_inputs(location):
         params = CostParameters(epsilon=epsilon, lambda1=lambda1, lambda2=lambda2)
-    return PlanningProblem(start=tuple(start), goal=tuple(goal), params=params)
+    return PlanningProblem(start=start_cell, goal=goal_cell, params=params)
 
 
 @router.post("/maps/{map_id}/plan", response_model=Plan, tags=["plans"], responses=INPUT_ERRORS)
@@ -182,13 +357,15 @@ def plan_once(body: PlanRequest, entry: EntryDep) -> Plan:
     costs = entry.costs(problem.params)
     with planner_inputs("body"):
         refinement = plan(entry.pmap, problem, beta=body.beta, costs=costs)
-    return Plan.from_refinement(refinement)
+    return Plan.from_refinement(refinement, entry.info)
 
 
 # ---------------------------------------------------------------------------- streams
 
 CELL_PATTERN = r"^\s*\d+\s*,\s*\d+\s*$"
 _CELL_QUERY = re.compile(r"\s*(\d+)\s*,\s*(\d+)\s*")
+_NUMBER = r"[-+]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][-+]?\d+)?"
+POINT_PATTERN = rf"^\s*{_NUMBER}\s*,\s*{_NUMBER}\s*$"
 
 STREAM_RESPONSES: dict[int | str, dict[str, Any]] = {
     200: {
@@ -232,16 +409,64 @@ def _open(
     return OpenStream(spec=spec, lease=streams.acquire())
 
 
+def _query_endpoint(name: str, cell: str | None, xy: str | None) -> tuple[str, Endpoint]:
+    """The start or goal of a stream's query: ``name=row,col`` or ``name_xy=x,y``."""
+    if cell is not None and xy is not None:
+        raise InputError.at(
+            f"{name}_xy",
+            f"{name} is given twice: as a cell ({name}={cell}) and in metres ({name}_xy={xy}); "
+            "give one of them",
+            "query",
+        )
+    if xy is not None:
+        x, y = (float(v) for v in xy.split(","))
+        try:
+            return f"{name}_xy", WorldPoint(x=x, y=y)
+        except ValidationError:
+            raise InputError.at(
+                f"{name}_xy", f"{name}_xy ({xy}) must be finite numbers (metres)", "query"
+            ) from None
+    if cell is None:
+        raise InputError.at(
+            name,
+            f"{name} is required: give {name}=row,col (a cell) or {name}_xy=x,y (metres)",
+            "query",
+        )
+    match = _CELL_QUERY.fullmatch(cell)
+    assert match is not None  # the Query pattern checked it
+    return name, (int(match[1]), int(match[2]))
+
+
+_XY_HELP = " Maps with a resolution only; not together with `{name}`."
+
+
 async def open_query_stream(
     entry: EntryDep,
     streams: StreamsDep,
     start: Annotated[
-        str, Query(pattern=CELL_PATTERN, description="Start cell as `row,col`.", examples=["4,4"])
-    ],
+        str | None,
+        Query(pattern=CELL_PATTERN, description="Start cell as `row,col`.", examples=["4,4"]),
+    ] = None,
     goal: Annotated[
-        str,
+        str | None,
         Query(pattern=CELL_PATTERN, description="Goal cell as `row,col`.", examples=["123,123"]),
-    ],
+    ] = None,
+    start_xy: Annotated[
+        str | None,
+        Query(
+            pattern=POINT_PATTERN,
+            description="Start in metres as `x,y`." + _XY_HELP.format(name="start"),
+            examples=["-2,-0.5"],
+        ),
+    ] = None,
+    goal_xy: Annotated[
+        str | None,
+        Query(
+            pattern=POINT_PATTERN,
+            description="Goal in metres as `x,y`." + _XY_HELP.format(name="goal"),
+            examples=["1.5,-1.5"],
+        ),
+    ] = None,
     last_event_id: LastEventId = None,
     epsilon: Annotated[float, Query(ge=0.0, le=1.0)] = 0.5,
     lambda1: Annotated[float, Query(gt=0.0, le=1.0)] = 0.001,
@@ -250,9 +475,18 @@ async def open_query_stream(
         float | None, Query(gt=0.0, description="Seconds; the stream then ends with the best.")
     ] = None,
 ) -> AsyncIterator[OpenStream]:
-    cells = [_CELL_QUERY.fullmatch(value) for value in (start, goal)]
-    (r0, c0), (r1, c1) = ((int(m[1]), int(m[2])) for m in cells)
-    problem = _problem_for(entry, (r0, c0), (r1, c1), epsilon, lambda1, lambda2, "query")
+    start_name, start_point = _query_endpoint("start", start, start_xy)
+    goal_name, goal_point = _query_endpoint("goal", goal, goal_xy)
+    problem = _problem_for(
+        entry,
+        start_point,
+        goal_point,
+        epsilon,
+        lambda1,
+        lambda2,
+        "query",
+        names=(start_name, goal_name),
+    )
     opened = _open(entry, problem, deadline, last_event_id, streams)
     try:
         yield opened
@@ -294,7 +528,8 @@ async def stream_plan(
 ) -> AsyncIterable[ServerSentEvent]:
     """Stream progressively refined paths while the planner's beta(t) schedule advances.
 
-    EventSource-friendly: `new EventSource('/maps/demo/plan/stream?start=4,4&goal=123,123')`.
+    EventSource-friendly: `new EventSource('/maps/demo/plan/stream?start=4,4&goal=123,123')`;
+    on a map with a resolution, `?start_xy=-2,-0.5&goal_xy=1.5,-1.5` gives them in metres.
     Costs never rise from one refinement to the next; without a deadline the
     last refinement is the optimum on T_W (`optimal: true`). Close the
     EventSource on `done`, or it reconnects (and gets only `done` again).

@@ -24,16 +24,20 @@ from planner_core import prepare_map
 DESCRIPTION = """\
 Anytime path planning on information-theoretic quadtree abstractions.
 
-Upload a probabilistic occupancy grid, then plan on it once or stream
+Upload a probabilistic occupancy grid (JSON) or the map file you already
+have (multipart: ROS map_server YAML + PGM/PNG, OccupancyGrid JSON, Moving AI
+`.map`, a grayscale image, a NumPy `.npy`), then plan on it once or stream
 progressively refined abstract paths over server-sent events. Coordinates
-are `[row, col]` of the uploaded array, row 0 first. Every error is an
-RFC 9457 problem (`application/problem+json`). A demo map (id `demo`) is
-loaded on start.
+are `[row, col]` of the stored grid, row 0 first (the top row of the
+picture). On maps with a resolution, start and goal may be given in metres
+(`{"x": .., "y": ..}`) and every path block carries its centre `x`, `y` in the
+map frame of ROS map_server. Every error is an RFC 9457 problem
+(`application/problem+json`). A demo map (id `demo`) is loaded on start.
 """
 
 
 def _load_demo(store: MapStore) -> None:
-    store.add(prepare_map(demo_occupancy()), name=DEMO_NAME, map_id=DEMO_ID)
+    store.add(prepare_map(demo_occupancy()), name=DEMO_NAME, map_id=DEMO_ID, source_format="npy")
 
 
 @asynccontextmanager

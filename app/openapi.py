@@ -7,7 +7,14 @@ from fastapi.openapi.utils import get_openapi
 from pydantic.json_schema import models_json_schema
 
 from app.problems import PROBLEM_MEDIA_TYPE
-from app.schemas import FieldError, MapUpload, Problem, StreamDone, StreamRefinement
+from app.schemas import (
+    FieldError,
+    MapFileUpload,
+    MapUpload,
+    Problem,
+    StreamDone,
+    StreamRefinement,
+)
 
 _REF = "#/components/schemas/{model}"
 
@@ -28,6 +35,7 @@ def install_openapi(app: FastAPI) -> None:
         _, extra = models_json_schema(
             [
                 (MapUpload, "validation"),
+                (MapFileUpload, "validation"),
                 (StreamRefinement, "serialization"),
                 (StreamDone, "serialization"),
                 (Problem, "serialization"),

@@ -24,7 +24,7 @@ from starlette.datastructures import Headers
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from app.schemas import FieldError, GridTooLargeError, Problem
+from app.schemas import POINT_TAGS, FieldError, GridTooLargeError, Problem
 from app.store import MapNotFoundError
 
 PROBLEM_MEDIA_TYPE = "application/problem+json"
@@ -40,6 +40,7 @@ _TITLES = {413: "Content Too Large", 422: "Unprocessable Content"}
 # planner_core's ValueErrors start with the name of the input at fault.
 _PLANNER_FIELDS = ("start", "goal", "epsilon", "lambda1", "lambda2", "beta", "occupancy")
 _CELL_IN_MESSAGE = re.compile(r"\(row (\d+), col (\d+)\)")
+_POINT_FIELDS = ("start", "goal")
 
 
 def title_for(status: int) -> str:
@@ -113,6 +114,11 @@ def planner_inputs(location: Location) -> Iterator[None]:
         raise InputError.at(name, message, location, pointer) from exc
 
 
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
 def field_errors(errors: Sequence[Any], location: Location | None = None) -> list[FieldError]:
     """FieldErrors from pydantic errors.
 
@@ -124,6 +130,8 @@ def field_errors(errors: Sequence[Any], location: Location | None = None) -> lis
     for error in errors:
         loc = list(error.get("loc", ()))
         where: Location = location or (loc.pop(0) if loc else "body")
+        if len(loc) > 1 and loc[0] in _POINT_FIELDS and loc[1] in POINT_TAGS:
+            del loc[1]  # the member of the cell-or-metres union, not part of the body
         names = [part for part in loc if isinstance(part, str)]
         pointer = None
         if where == "body":
@@ -133,8 +141,16 @@ def field_errors(errors: Sequence[Any], location: Location | None = None) -> lis
             pointer = "" if pointer == "/" else pointer
         field = names[0] if names else where
         reason = str(error.get("msg", "invalid"))
-        if error.get("type") == "string_pattern_mismatch" and field in ("start", "goal"):
+        kind = error.get("type")
+        if kind == "string_pattern_mismatch" and field in _POINT_FIELDS:
             reason = f"expected row,col (two non-negative integers), got {error.get('input')!r}"
+        elif kind == "string_pattern_mismatch" and field in ("start_xy", "goal_xy"):
+            reason = f"expected x,y (two numbers, metres), got {error.get('input')!r}"
+        elif kind == "tuple_type" and field in _POINT_FIELDS and len(loc) == 1:
+            reason = (
+                'expected [row, col] (two non-negative integers) or {"x": .., "y": ..} '
+                f"(metres), got {_short(error.get('input'))}"
+            )
         result.append(FieldError(field=field, location=where, pointer=pointer, reason=reason))
     return result
 

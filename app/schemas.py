@@ -1,9 +1,15 @@
 """The API contract: request and response bodies, each with an OpenAPI example.
 
-Coordinates are ``[row, col]`` of the uploaded array, row 0 first. A block
-``{"row", "col", "size"}`` is a quadtree node: the square of side ``size``
-whose top-left cell is ``(row, col)``; only its cells inside the map are real
-(the grid is padded to a power-of-two square).
+Coordinates are ``[row, col]`` of the stored grid, row 0 first (the top row of
+the picture for map files). A block ``{"row", "col", "size"}`` is a quadtree
+node: the square of side ``size`` whose top-left cell is ``(row, col)``; only
+its cells inside the map are real (the grid is padded to a power-of-two square).
+
+Maps read from files with a world frame (ROS map_server, OccupancyGrid JSON)
+keep their ``resolution`` and ``origin``; on them start and goal may be given
+in metres (``{"x": .., "y": ..}``) and path blocks carry their centre ``x``,
+``y`` in the map frame of ROS map_server: the origin is the lower-left corner
+of the bottom-left cell, x grows with col, y grows upward.
 """
 
 from __future__ import annotations
@@ -12,10 +18,20 @@ from datetime import datetime
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, PlainValidator, ValidationInfo, WithJsonSchema
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    PlainValidator,
+    Tag,
+    ValidationInfo,
+    WithJsonSchema,
+)
 from pydantic_core import PydanticCustomError
 
 from planner_core import Refinement
+from planner_core.mapfiles import DEFAULT_UNKNOWN, block_centers
 
 EXAMPLE_START = (4, 4)
 EXAMPLE_GOAL = (123, 123)
@@ -156,33 +172,142 @@ class MapUpload(BaseModel):
     )
 
 
+BinaryPart = Annotated[
+    Any,
+    WithJsonSchema(
+        {"type": "string", "format": "binary", "contentMediaType": "application/octet-stream"}
+    ),
+]
+
+
+class MapFileUpload(BaseModel):
+    """A map file to store, sent as ``multipart/form-data``.
+
+    The format is detected from the file's content (magic bytes, header), never
+    from its name: a PGM (P2/P5) or PNG image with its ROS map_server YAML
+    (nav2's rules: trinary, scale or raw mode, negate, thresholds); an image
+    alone (p = 1 - shade, dark is occupied); a ``nav_msgs/OccupancyGrid`` as
+    JSON (its rows run from the bottom: they are flipped); a Moving AI ``.map``;
+    a NumPy ``.npy`` 2-D array (floats in [0, 1], booleans, or integers 0/1).
+    Row 0 of the stored grid is always the top row of the picture.
+    """
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "file": "(the bytes of turtlebot3_map.pgm)",
+                    "yaml": "(the bytes of turtlebot3_map.yaml)",
+                    "name": "turtlebot3",
+                    "unknown": DEFAULT_UNKNOWN,
+                }
+            ]
+        },
+    )
+
+    file: BinaryPart = Field(description="The map file, as a file part (curl: `-F file=@map.pgm`).")
+    yaml: BinaryPart | None = Field(
+        None,
+        description=(
+            "The ROS map_server YAML of the image in `file` (its `image:` key is not "
+            "followed: the image is `file`). A file part or a text field."
+        ),
+    )
+    name: str | None = Field(
+        None,
+        max_length=200,
+        description="A label for people; defaults to the file part's file name.",
+    )
+    unknown: float = Field(
+        DEFAULT_UNKNOWN,
+        ge=0.0,
+        le=1.0,
+        allow_inf_nan=False,
+        description=(
+            "p(occupied) given to cells the file marks unknown (ROS -1 or the band between "
+            "the thresholds, non-opaque pixels). The default 0.5 is the maximum-entropy "
+            "belief about a cell nobody observed: at the default epsilon 0.5 such cells stay "
+            "traversable but cost more than known free space, like nav2's planners with "
+            "`allow_unknown: true`. Formats without unknown cells ignore it."
+        ),
+    )
+
+
+SourceFormat = Literal["json", "ros_map_server", "occupancy_grid_json", "image", "movingai", "npy"]
+
 _EXAMPLE_MAP_INFO = {
     "id": "demo",
     "name": "demo",
     "height": 128,
     "width": 128,
     "levels": 7,
+    "resolution": None,
+    "origin": None,
+    "source_format": "npy",
     "created_at": "2025-01-01T12:00:00Z",
+}
+_EXAMPLE_ROS_MAP_INFO = {
+    "id": "3f9c2a1b7d4e",
+    "name": "turtlebot3_map.pgm",
+    "height": 384,
+    "width": 384,
+    "levels": 9,
+    "resolution": 0.05,
+    "origin": [-10.0, -10.0, 0.0],
+    "source_format": "ros_map_server",
+    "created_at": "2025-01-01T12:05:00Z",
 }
 
 
 class MapInfo(BaseModel):
     """A stored map."""
 
-    model_config = ConfigDict(json_schema_extra={"examples": [_EXAMPLE_MAP_INFO]})
+    model_config = ConfigDict(
+        json_schema_extra={"examples": [_EXAMPLE_ROS_MAP_INFO, _EXAMPLE_MAP_INFO]}
+    )
 
     id: str = Field(description="The map's id, as in /maps/{id}.")
     name: str | None = Field(description="The label given at upload, or null.")
     height: int = Field(description="Rows of the grid.")
     width: int = Field(description="Columns of the grid.")
     levels: int = Field(description="Depth l of the quadtree: the grid is padded to 2^l x 2^l.")
+    resolution: float | None = Field(
+        description="Metres per cell; null when the map has no world frame (JSON grids, "
+        "bare images, Moving AI maps, .npy arrays).",
+    )
+    origin: tuple[float, float, float] | None = Field(
+        description="[x, y, yaw] of the lower-left corner of the bottom-left cell, as in ROS "
+        "map_server (metres, radians), or null. A map whose yaw is not 0 is stored, but "
+        "coordinates in metres are refused on it (422) and its path blocks have null x, y.",
+    )
+    source_format: SourceFormat = Field(
+        description="How the map was read: json (the JSON body of POST /maps), "
+        "ros_map_server (image + YAML), occupancy_grid_json, image, movingai or npy.",
+    )
     created_at: datetime = Field(description="When the map was stored (UTC).")
+
+    def frame_problem(self) -> str | None:
+        """Why coordinates in metres cannot be used on this map; None when they can."""
+        if self.resolution is None or self.origin is None:
+            return (
+                f"map {self.id!r} ({self.source_format}) has no world frame (no resolution); "
+                "give cells as row, col"
+            )
+        if self.origin[2] != 0:
+            return (
+                f"map {self.id!r} has an origin yaw of {self.origin[2]:g} rad and only yaw 0 "
+                "is supported for coordinates in metres; give cells as row, col"
+            )
+        return None
 
 
 class MapList(BaseModel):
     """The stored maps, oldest first."""
 
-    model_config = ConfigDict(json_schema_extra={"examples": [{"maps": [_EXAMPLE_MAP_INFO]}]})
+    model_config = ConfigDict(
+        json_schema_extra={"examples": [{"maps": [_EXAMPLE_MAP_INFO, _EXAMPLE_ROS_MAP_INFO]}]}
+    )
 
     maps: list[MapInfo]
 
@@ -192,6 +317,35 @@ class MapList(BaseModel):
 Cell = Annotated[
     tuple[Annotated[int, Field(strict=True, ge=0)], Annotated[int, Field(strict=True, ge=0)]],
     Field(description="[row, col] of a cell of the map."),
+]
+
+
+class WorldPoint(BaseModel):
+    """A point in metres in the map's frame (maps with a resolution and yaw 0 only)."""
+
+    model_config = ConfigDict(
+        extra="forbid", json_schema_extra={"examples": [{"x": -2.0, "y": -0.5}]}
+    )
+
+    x: float = Field(allow_inf_nan=False, description="Metres; grows with col.")
+    y: float = Field(allow_inf_nan=False, description="Metres; grows upward (towards row 0).")
+
+
+def _point_kind(value: Any) -> str:
+    return "xy" if isinstance(value, dict | WorldPoint) else "cell"
+
+
+# Tags name the union's members; app.problems drops them from error locations.
+POINT_TAGS = ("cell", "xy")
+
+Point = Annotated[
+    Annotated[Cell, Tag("cell")] | Annotated[WorldPoint, Tag("xy")],
+    Discriminator(_point_kind),
+    Field(
+        description='A cell as [row, col], or a point in metres as {"x": .., "y": ..} '
+        "on maps with a world frame (the cell containing it; a cell owns its left and "
+        "bottom edges)."
+    ),
 ]
 
 Epsilon = Annotated[
@@ -204,8 +358,12 @@ Lambda1 = Annotated[
 Lambda2 = Annotated[float, Field(ge=0.0, le=1.0, description="Weight of occupancy in a cost.")]
 
 
+EXAMPLE_START_XY = {"x": -2.0, "y": -0.5}
+EXAMPLE_GOAL_XY = {"x": 1.5, "y": -1.5}
+
+
 class PlanRequest(BaseModel):
-    """One plan: start and goal cells, Problem 1's parameters, and the tree's beta."""
+    """One plan: start and goal (cells, or metres), Problem 1's parameters, the tree's beta."""
 
     model_config = ConfigDict(
         extra="forbid",
@@ -218,13 +376,14 @@ class PlanRequest(BaseModel):
                     "lambda1": 0.001,
                     "lambda2": 1.0,
                     "beta": None,
-                }
+                },
+                {"start": EXAMPLE_START_XY, "goal": EXAMPLE_GOAL_XY},
             ]
         },
     )
 
-    start: Cell
-    goal: Cell
+    start: Point
+    goal: Point
     epsilon: Epsilon = 0.5
     lambda1: Lambda1 = 0.001
     lambda2: Lambda2 = 1.0
@@ -249,13 +408,14 @@ class StreamRequest(BaseModel):
                     "lambda1": 0.001,
                     "lambda2": 1.0,
                     "deadline": 2.5,
-                }
+                },
+                {"start": EXAMPLE_START_XY, "goal": EXAMPLE_GOAL_XY, "deadline": 2.5},
             ]
         },
     )
 
-    start: Cell
-    goal: Cell
+    start: Point
+    goal: Point
     epsilon: Epsilon = 0.5
     lambda1: Lambda1 = 0.001
     lambda2: Lambda2 = 1.0
@@ -274,13 +434,34 @@ class StreamRequest(BaseModel):
 
 
 class Block(BaseModel):
-    """A quadtree block on a path: top-left cell and side."""
+    """A quadtree block on a path: top-left cell and side, and its centre in metres.
 
-    model_config = ConfigDict(json_schema_extra={"examples": [{"row": 0, "col": 0, "size": 8}]})
+    ``x``, ``y`` are the centre of the block's part inside the map (a block
+    over the padding is clipped to the map's last row and column), in the map
+    frame: ``x = ox + (col + min(col + size, width)) / 2 * res``,
+    ``y = oy + (height - (row + min(row + size, height)) / 2) * res``; for a
+    cell that is ``ox + (col + 0.5) res``, ``oy + (height - row - 0.5) res``.
+    """
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {"row": 0, "col": 0, "size": 8, "x": -9.8, "y": 9.0},
+                {"row": 4, "col": 4, "size": 1, "x": None, "y": None},
+            ]
+        }
+    )
 
     row: int
     col: int
     size: int
+    x: float | None = Field(
+        description="Metres: centre of the block's real part; null when the map has no world "
+        "frame (no resolution, or a yaw other than 0).",
+    )
+    y: float | None = Field(
+        description="Metres: centre of the block's real part (y grows upward); or null."
+    )
 
 
 _EXAMPLE_PLAN = {
@@ -291,7 +472,10 @@ _EXAMPLE_PLAN = {
     "feasible": True,
     "optimal": True,
     "epsilon_obstacles": 3091,
-    "path": [{"row": 4, "col": 4, "size": 1}, {"row": 4, "col": 5, "size": 1}],
+    "path": [
+        {"row": 4, "col": 4, "size": 1, "x": None, "y": None},
+        {"row": 4, "col": 5, "size": 1, "x": None, "y": None},
+    ],
 }
 
 
@@ -314,9 +498,15 @@ class Plan(BaseModel):
     path: list[Block] = Field(description="The path's blocks, start first.")
 
     @classmethod
-    def fields_from(cls, ref: Refinement) -> dict[str, Any]:
-        """The Plan fields of a planner refinement."""
-        blocks = ref.path.blocks.tolist()
+    def fields_from(cls, ref: Refinement, info: MapInfo | None = None) -> dict[str, Any]:
+        """The Plan fields of a planner refinement on the map ``info`` describes."""
+        blocks = ref.path.blocks
+        if info is not None and len(blocks) and info.frame_problem() is None:
+            assert info.resolution is not None and info.origin is not None
+            xs, ys = block_centers(blocks, info.height, info.width, info.resolution, info.origin)
+            centres = zip(xs.tolist(), ys.tolist(), strict=True)
+        else:
+            centres = ((None, None) for _ in range(len(blocks)))
         return {
             "beta": ref.beta,
             "vertices": ref.vertices,
@@ -325,12 +515,15 @@ class Plan(BaseModel):
             "feasible": ref.path.feasible,
             "optimal": ref.optimal,
             "epsilon_obstacles": ref.epsilon_obstacles,
-            "path": [{"row": r, "col": c, "size": s} for r, c, s in blocks],
+            "path": [
+                {"row": r, "col": c, "size": s, "x": x, "y": y}
+                for (r, c, s), (x, y) in zip(blocks.tolist(), centres, strict=True)
+            ],
         }
 
     @classmethod
-    def from_refinement(cls, ref: Refinement) -> Plan:
-        return cls(**cls.fields_from(ref))
+    def from_refinement(cls, ref: Refinement, info: MapInfo | None = None) -> Plan:
+        return cls(**cls.fields_from(ref, info))
 
 
 class StreamRefinement(Plan):

@@ -19,7 +19,7 @@ from datetime import UTC, datetime
 
 import numpy as np
 
-from app.schemas import MapInfo
+from app.schemas import MapInfo, SourceFormat
 from planner_core import BlockCosts, CostParameters, PlanningMap
 
 
@@ -101,11 +101,22 @@ class MapStore:
         self._entries: dict[str, MapEntry] = {}
         self._lock = threading.Lock()
 
-    def add(self, pmap: PlanningMap, name: str | None, map_id: str | None = None) -> MapEntry:
+    def add(
+        self,
+        pmap: PlanningMap,
+        name: str | None,
+        map_id: str | None = None,
+        *,
+        resolution: float | None = None,
+        origin: tuple[float, float, float] | None = None,
+        source_format: SourceFormat = "json",
+    ) -> MapEntry:
         """Store a prepared map under ``map_id`` (a fresh random id when omitted).
 
-        The default cost table (the paper's parameters) is computed here, so
-        the first plan with the defaults finds it cached.
+        ``resolution`` and ``origin`` are the map's world frame (ROS
+        map_server's), when its file had one. The default cost table (the
+        paper's parameters) is computed here, so the first plan with the
+        defaults finds it cached.
         """
         grid = pmap.grid
         cache = CostCache(self.cost_cache_size)
@@ -123,6 +134,9 @@ class MapStore:
                 height=grid.height,
                 width=grid.width,
                 levels=grid.levels,
+                resolution=resolution,
+                origin=origin,
+                source_format=source_format,
                 created_at=datetime.now(UTC),
             )
             entry = MapEntry(info=info, pmap=pmap, cost_cache=cache)

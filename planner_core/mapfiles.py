@@ -62,6 +62,8 @@ _NPY_MAGIC = b"\x93NUMPY"
 _WHITESPACE = b" \t\n\r\v\f"
 _DIGITS = b"0123456789"
 _NEWLINE = re.compile(rb"[\r\n]")
+_ROS_YAML_IMAGE = re.compile(rb"^[ \t]*image[ \t]*:[ \t]*(\S[^\r\n]*)", re.MULTILINE)
+_ROS_YAML_RESOLUTION = re.compile(rb"^[ \t]*resolution[ \t]*:", re.MULTILINE)
 
 
 class MapFileError(ValueError):
@@ -247,6 +249,13 @@ def read_map(
         raise MapFileError("unrecognised map format: the file is empty")
     if not data.strip():
         raise MapFileError("unrecognised map format: the file holds only whitespace")
+    image = _ROS_YAML_IMAGE.search(data[:65536])
+    if image is not None and _ROS_YAML_RESOLUTION.search(data[:65536]):
+        named = image[1].decode("utf-8", "replace").strip().strip("'\"")[:80]
+        raise MapFileError(
+            "the file is a ROS map_server YAML (it has 'image:' and 'resolution:' keys), not a "
+            f"map: send it as the YAML and the image it names ({named!r}) as the map file"
+        )
     raise MapFileError(
         f"unrecognised map format: the file {_describe_start(data)}; expected a PGM or PNG "
         "image (with or without its ROS YAML), OccupancyGrid JSON, a Moving AI .map or a "

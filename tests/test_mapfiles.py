@@ -30,6 +30,7 @@ from planner_core.mapfiles import (
     LoadedMap,
     MapFileError,
     MapTooLargeError,
+    block_centers,
     cell_center,
     read_map,
     world_to_cell,
@@ -811,6 +812,14 @@ def test_empty_bytes():
     assert "unrecognised map format" in str(error(b"  \n\t"))
 
 
+def test_a_ros_yaml_given_as_the_map_says_so():
+    err = error((MAPS / "ros" / "turtlebot3_map.yaml").read_bytes())
+    assert "the file is a ROS map_server YAML" in str(err)
+    assert "'turtlebot3_map.pgm'" in str(err)
+    assert err.field == "file"
+    assert "unrecognised map format" in str(error(b"image: a.pgm\nnot: a map yaml\n"))
+
+
 def test_text_that_is_no_map():
     assert "unrecognised map format" in str(error(b"hello, world\n"))
 
@@ -938,3 +947,38 @@ def test_world_frame_on_turtlebot3():
     assert (row, col) == (h - 1 - 200, 200)
     x, y = cell_center(row, col, h, m.resolution, m.origin)
     assert (x, y) == pytest.approx((0.025, 0.025))
+
+
+def test_block_centers_of_cells_are_cell_centers():
+    origin = (-10.0, -10.0, 0.0)
+    height, width, res = 384, 384, 0.05
+    cells = np.array([[0, 0, 1], [193, 160, 1], [383, 383, 1], [17, 250, 1]])
+    xs, ys = block_centers(cells, height, width, res, origin)
+    for (row, col, _), x, y in zip(cells, xs, ys, strict=True):
+        assert (x, y) == cell_center(int(row), int(col), height, res, origin)  # bit for bit
+
+
+def test_block_centers_are_clipped_to_the_map():
+    origin = (1.0, 2.0, 0.0)
+    # 3 rows x 5 cols of 1 m, padded to 8 x 8
+    blocks = np.array([[0, 0, 8], [0, 4, 4], [2, 0, 2], [0, 0, 2]])
+    xs, ys = block_centers(blocks, 3, 5, 1.0, origin)
+    # root: the real part is the whole map, centre (1 + 2.5, 2 + 1.5)
+    # (0, 4, 4): col 4 only, rows 0..2 -> x = 1 + 4.5, y = 2 + 1.5
+    # (2, 0, 2): row 2 only (the bottom row), cols 0..1 -> x = 1 + 1, y = 2 + 0.5
+    # (0, 0, 2): all real -> x = 1 + 1, y = 2 + (3 - 1)
+    np.testing.assert_array_equal(xs, [3.5, 5.5, 2.0, 2.0])
+    np.testing.assert_array_equal(ys, [3.5, 3.5, 2.5, 4.0])
+
+
+def test_block_centers_empty_and_errors():
+    xs, ys = block_centers(np.zeros((0, 3), dtype=np.int64), 4, 4, 1.0, (0.0, 0.0, 0.0))
+    assert xs.shape == ys.shape == (0,)
+    with pytest.raises(ValueError, match="non-zero yaw is not supported"):
+        block_centers(np.array([[0, 0, 1]]), 4, 4, 1.0, (0.0, 0.0, 0.2))
+    with pytest.raises(ValueError, match="does not start on the 4x4 map"):
+        block_centers(np.array([[0, 0, 1], [4, 0, 1]]), 4, 4, 1.0, (0.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="does not start on"):
+        block_centers(np.array([[0, 0, 0]]), 4, 4, 1.0, (0.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="shape"):
+        block_centers(np.array([[0.0, 0.0, 1.0]]), 4, 4, 1.0, (0.0, 0.0, 0.0))

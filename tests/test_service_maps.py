@@ -140,10 +140,21 @@ def test_upload_get_list_and_delete(client: Client) -> None:
     created = client.post("/maps", json={"name": "tiny", "occupancy": grid})
     assert created.status_code == 201, created.text
     info = created.json()
-    assert set(info) == {"id", "name", "height", "width", "levels", "created_at"}
+    assert set(info) == {
+        "id",
+        "name",
+        "height",
+        "width",
+        "levels",
+        "resolution",
+        "origin",
+        "source_format",
+        "created_at",
+    }
     assert created.headers["location"] == f"/maps/{info['id']}"
     assert info["name"] == "tiny"
     assert (info["height"], info["width"], info["levels"]) == (2, 3, 2)
+    assert (info["resolution"], info["origin"], info["source_format"]) == (None, None, "json")
 
     assert client.get(f"/maps/{info['id']}").json() == info
     assert info in client.get("/maps").json()["maps"]
@@ -417,6 +428,8 @@ def test_openapi_documents_every_model_with_an_example(client: Client) -> None:
         "Leaf",
         "Problem",
         "FieldError",
+        "MapFileUpload",
+        "WorldPoint",
     }
     assert expected <= set(components)
     for name in expected - {"Health"}:
