@@ -31,6 +31,11 @@ class Settings(BaseSettings):
         2, ge=0, description="Retry-After of the 503 sent past the stream cap."
     )
     cost_cache_size: int = Field(
-        8, ge=1, description="Cost tables kept per map, one per (epsilon, lambda1, lambda2)."
+        4,
+        ge=1,
+        description=(
+            "Cost tables kept per map, one per (epsilon, lambda1, lambda2); each holds "
+            "16 bytes per cell."
+        ),
     )
     log_level: LogLevel = Field("info", description="Level of the service's JSON logs.")

@@ -104,7 +104,7 @@ class BlockCosts:
 
     Attributes
     ----------
-    infeasible : ndarray of int64, shape (n_nodes,)
+    infeasible : ndarray of int32, shape (n_nodes,)
         Real cells with p > epsilon in each block, by node id.
     units : ndarray of int64, shape (n_nodes,)
         Sum of the feasible cells' costs, in quanta.
@@ -157,7 +157,7 @@ def block_costs(grid: Grid, params: CostParameters) -> BlockCosts:
     offsets = level_offsets(levels)
     quantum = cost_quantum(grid.real_cells)
     feasible = grid.occupancy <= params.epsilon
-    infeasible = np.zeros(offsets[levels + 1], dtype=np.int64)
+    infeasible = np.zeros(offsets[levels + 1], dtype=np.int32)
     units = np.zeros(offsets[levels + 1], dtype=np.int64)
     cell_units = np.where(feasible, np.rint(cell_costs(grid, params) / quantum), 0.0)
     for total, cell_values in ((infeasible, ~feasible), (units, cell_units)):
