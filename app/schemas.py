@@ -362,11 +362,22 @@ EXAMPLE_START_XY = {"x": -2.0, "y": -0.5}
 EXAMPLE_GOAL_XY = {"x": 1.5, "y": -1.5}
 
 
-class PlanRequest(BaseModel):
+class _Problem(BaseModel):
+    """Start and goal (cells, or metres) and Problem 1's parameters."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    start: Point
+    goal: Point
+    epsilon: Epsilon = 0.5
+    lambda1: Lambda1 = 0.001
+    lambda2: Lambda2 = 1.0
+
+
+class PlanRequest(_Problem):
     """One plan: start and goal (cells, or metres), Problem 1's parameters, the tree's beta."""
 
     model_config = ConfigDict(
-        extra="forbid",
         json_schema_extra={
             "examples": [
                 {
@@ -382,11 +393,6 @@ class PlanRequest(BaseModel):
         },
     )
 
-    start: Point
-    goal: Point
-    epsilon: Epsilon = 0.5
-    lambda1: Lambda1 = 0.001
-    lambda2: Lambda2 = 1.0
     beta: float | None = Field(
         None,
         gt=0.0,
@@ -394,11 +400,10 @@ class PlanRequest(BaseModel):
     )
 
 
-class StreamRequest(BaseModel):
+class StreamRequest(_Problem):
     """A plan stream: the plan body, without a beta, plus an optional deadline."""
 
     model_config = ConfigDict(
-        extra="forbid",
         json_schema_extra={
             "examples": [
                 {
@@ -414,11 +419,6 @@ class StreamRequest(BaseModel):
         },
     )
 
-    start: Point
-    goal: Point
-    epsilon: Epsilon = 0.5
-    lambda1: Lambda1 = 0.001
-    lambda2: Lambda2 = 1.0
     beta: None = Field(
         None,
         description="Must be null or absent: a stream follows the planner's beta(t) schedule.",
