@@ -9,7 +9,9 @@ Synthetic grids (:func:`synthetic_grid`)
     obstacles (p = 1), and in between p rises linearly: blobs of obstacles with
     probabilistic rims in free space. The features scale with the side, so
     grids of different sizes look alike. The same (side, seed) always gives
-    the same grid.
+    the same grid. :func:`noise_grid` is the same recipe with the smoothing
+    ``sigma`` given directly (``synthetic_grid`` uses ``side / 64``), for
+    grids with coarser or finer features.
 
 Real maps (:func:`real_maps`)
     turtlebot3_map and depot, ROS map_server maps read from ``shared/maps/ros``
@@ -19,7 +21,9 @@ Real maps (:func:`real_maps`)
     ``ceil(size / max(height, width))``, so that its longer side covers
     ``size``, then cropped to at most ``size`` on each axis (centred) and padded
     to a ``size x size`` square (centred) with occupied cells (p = 1): nothing
-    outside a map is known to be traversable.
+    outside a map is known to be traversable. :func:`crop_known` cuts a map to
+    the bounding box of its known cells (p != 0.5), e.g. turtlebot3_map's
+    arena out of its wide unknown margin.
 
 Start/goal pairs (:func:`random_pairs`)
     Cells with ``p <= 0.5`` (epsilon-feasible at the default epsilon) in the
@@ -42,7 +46,11 @@ __all__ = [
     "FEASIBLE",
     "MAPS_DIR",
     "REAL_MAPS",
+    "UNKNOWN",
+    "crop_known",
+    "describe_machine",
     "load_ros_map",
+    "noise_grid",
     "random_pairs",
     "real_maps",
     "scale_to_square",
@@ -58,14 +66,22 @@ REAL_MAPS = ("turtlebot3_map", "depot")
 FEASIBLE = 0.5
 """Occupancy at or below which a cell may be a start or goal (the default epsilon)."""
 
+UNKNOWN = 0.5
+"""Occupancy that :func:`planner_core.mapfiles.read_map` gives unknown cells."""
 
-def synthetic_grid(side: int, seed: int = 0) -> np.ndarray:
-    """A ``side x side`` probabilistic occupancy grid by the recipe in the module docstring."""
+
+def noise_grid(side: int, seed: int, sigma: float) -> np.ndarray:
+    """The recipe of the module docstring with smoothing ``sigma`` (in cells) given."""
     noise = np.random.default_rng(seed).random((side, side))
-    field = ndimage.gaussian_filter(noise, sigma=side / 64)
+    field = ndimage.gaussian_filter(noise, sigma=sigma)
     low, high = field.min(), field.max()
     field = (field - low) / (high - low)
     return np.clip((field - 0.45) * 3.0, 0.0, 1.0)
+
+
+def synthetic_grid(side: int, seed: int = 0) -> np.ndarray:
+    """A ``side x side`` probabilistic occupancy grid by the recipe in the module docstring."""
+    return noise_grid(side, seed, side / 64)
 
 
 def load_ros_map(name: str) -> np.ndarray:
@@ -73,6 +89,16 @@ def load_ros_map(name: str) -> np.ndarray:
     folder = MAPS_DIR / "ros"
     loaded = read_map((folder / f"{name}.pgm").read_bytes(), (folder / f"{name}.yaml").read_bytes())
     return loaded.occupancy
+
+
+def crop_known(occ: np.ndarray, margin: int = 1) -> np.ndarray:
+    """Crop to the bounding box of the known cells (p != 0.5), plus ``margin`` cells a side."""
+    known = np.argwhere(occ != UNKNOWN)
+    if known.size == 0:
+        return occ
+    low = np.maximum(known.min(axis=0) - margin, 0)
+    high = np.minimum(known.max(axis=0) + 1 + margin, occ.shape)
+    return occ[low[0] : high[0], low[1] : high[1]]
 
 
 def scale_to_square(occ: np.ndarray, size: int, fill: float = 1.0) -> np.ndarray:
@@ -126,3 +152,41 @@ def random_pairs(occ: np.ndarray, n: int, seed: int = 0) -> list[tuple[tuple[int
             if len(pairs) == n:
                 return pairs
     raise ValueError(f"found only {len(pairs)} of {n} pairs at L1 distance >= {min_l1}")
+
+
+def describe_machine() -> list[str]:
+    """Lines naming the machine: CPU model, cores, OS, Python and library versions, load."""
+    import os
+    import platform
+    import subprocess
+
+    import numba
+    import scipy
+
+    model = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as info:
+            names = [line.split(":", 1)[1] for line in info if line.startswith("model name")]
+        model = names[0].strip() if names else model
+    except OSError:
+        pass
+    lines = [
+        f"machine: {model}, cpu_count={os.cpu_count()}, {platform.system()} {platform.release()}",
+        f"python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, "
+        f"numba {numba.__version__}",
+    ]
+    try:
+        describe = ["git", "-C", str(Path(__file__).parent), "describe", "--always", "--dirty"]
+        status = ["git", "-C", str(Path(__file__).parents[1]), "status", "--short", "planner_core"]
+        rev = subprocess.run(describe, capture_output=True, text=True, check=True).stdout.strip()
+        changed = subprocess.run(status, capture_output=True, text=True, check=True).stdout.split()
+        changed = [name for name in changed if name.endswith(".py")]
+        lines.append(f"code: git {rev}" + (f", modified: {' '.join(changed)}" if changed else ""))
+    except (OSError, subprocess.CalledProcessError):
+        pass
+    try:
+        load = os.getloadavg()
+        lines.append(f"load average at start: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+    except OSError:
+        pass
+    return lines
