@@ -190,3 +190,17 @@ def describe_machine() -> list[str]:
     except OSError:
         pass
     return lines
+
+
+class Report:
+    """Prints lines and keeps them, to save the report next to the results."""
+
+    def __init__(self) -> None:
+        self.lines: list[str] = []
+
+    def __call__(self, text: str = "") -> None:
+        print(text, flush=True)
+        self.lines.append(text)
+
+    def save(self, path: Path) -> None:
+        path.write_text("\n".join(self.lines) + "\n")

@@ -93,6 +93,7 @@ from pathlib import Path
 import matplotlib
 import numpy as np
 from maps import (
+    Report,
     crop_known,
     describe_machine,
     load_ros_map,
@@ -125,20 +126,6 @@ PAPER_WITHIN = "about 70 %"
 PAPER_BEATS_512 = "about 65 %"
 REPEATS = 5
 """Repeats (median) of the pair-independent pieces of the timing figure."""
-
-
-class Report:
-    """Prints lines and keeps them, to save the report next to the figures."""
-
-    def __init__(self) -> None:
-        self.lines: list[str] = []
-
-    def __call__(self, text: str = "") -> None:
-        print(text, flush=True)
-        self.lines.append(text)
-
-    def save(self, path: Path) -> None:
-        path.write_text("\n".join(self.lines) + "\n")
 
 
 @dataclass(frozen=True)

@@ -73,7 +73,7 @@ from pathlib import Path
 
 import numpy as np
 import pyastar2d
-from maps import describe_machine, random_pairs, real_maps, synthetic_grid
+from maps import Report, describe_machine, random_pairs, real_maps, synthetic_grid
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 from skimage.graph import MCP
@@ -97,20 +97,6 @@ BYTES_PER_CELL = 400
 """A generous bound on the memory one grid's race needs per cell (grids run one at a time)."""
 SOLVERS = ("pyastar2d", "skimage MCP", "scipy dijkstra", "planner first", "planner optimal")
 PER_MAP = ("planner tables", "MCP construction", "scipy graph build", "pyastar2d weights")
-
-
-class Report:
-    """Prints lines and keeps them, to save the report next to the results."""
-
-    def __init__(self) -> None:
-        self.lines: list[str] = []
-
-    def __call__(self, text: str = "") -> None:
-        print(text, flush=True)
-        self.lines.append(text)
-
-    def save(self, path: Path) -> None:
-        path.write_text("\n".join(self.lines) + "\n")
 
 
 # --------------------------------------------------------------------------- memory
