@@ -73,15 +73,6 @@ class Grid:
     def real_cells(self) -> int:
         return self.height * self.width
 
-    def cell_mass(self) -> np.ndarray:
-        """p(x) on the padded square (zero on padding), shape (2^l, 2^l)."""
-        mass = np.zeros((self.side, self.side))
-        if self.prior is None:
-            mass[: self.height, : self.width] = 1.0 / self.real_cells
-        else:
-            mass[: self.height, : self.width] = self.prior
-        return mass
-
     def contains(self, cell: tuple[int, int]) -> bool:
         """Whether ``(row, col)`` is a real cell of the map."""
         row, col = cell
