@@ -19,7 +19,7 @@ from app.problems import BodySizeLimit, install_problem_handlers
 from app.settings import Settings
 from app.store import MapStore
 from app.streaming import StreamRegistry
-from planner_core import prepare_map
+from planner_core import PlanningProblem, plan, prepare_map
 
 DESCRIPTION = """\
 Anytime path planning on information-theoretic quadtree abstractions.
@@ -37,7 +37,11 @@ map frame of ROS map_server. Every error is an RFC 9457 problem
 
 
 def _load_demo(store: MapStore) -> None:
-    store.add(prepare_map(demo_occupancy()), name=DEMO_NAME, map_id=DEMO_ID, source_format="npy")
+    pmap = prepare_map(demo_occupancy())
+    store.add(pmap, name=DEMO_NAME, map_id=DEMO_ID, source_format="npy")
+    # One plan compiles (or loads from numba's cache) the search kernels now,
+    # so the first client's stream is not the one that waits for them.
+    plan(pmap, PlanningProblem((0, 0), (pmap.grid.height - 1, pmap.grid.width - 1)))
 
 
 @asynccontextmanager
