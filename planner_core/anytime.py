@@ -120,22 +120,33 @@ def _check_cell(pmap: PlanningMap, name: str, cell: tuple[int, int]) -> tuple[in
     return row, col
 
 
-def _costs_for(pmap: PlanningMap, problem: PlanningProblem, costs: BlockCosts | None) -> BlockCosts:
+def _validated(
+    pmap: PlanningMap, problem: PlanningProblem, costs: BlockCosts | None
+) -> tuple[tuple[int, int], tuple[int, int], BlockCosts]:
+    """Start, goal and block costs of a problem, checked against the map."""
+    start = _check_cell(pmap, "start", problem.start)
+    goal = _check_cell(pmap, "goal", problem.goal)
     if costs is None:
-        return pmap.block_costs(problem.params)
-    if costs.params != problem.params or costs.levels != pmap.grid.levels:
+        costs = pmap.block_costs(problem.params)
+    elif costs.params != problem.params or costs.levels != pmap.grid.levels:
         raise ValueError("costs were computed for other parameters or another map")
-    return costs
+    return start, goal, costs
 
 
 class _Planning:
     """What one start/goal pair needs on one map: raster, scratch space, search."""
 
-    def __init__(self, pmap: PlanningMap, problem: PlanningProblem, costs: BlockCosts | None):
+    def __init__(
+        self,
+        pmap: PlanningMap,
+        start: tuple[int, int],
+        goal: tuple[int, int],
+        costs: BlockCosts,
+    ) -> None:
         self.pmap = pmap
-        self.start = _check_cell(pmap, "start", problem.start)
-        self.goal = _check_cell(pmap, "goal", problem.goal)
-        self.costs = _costs_for(pmap, problem, costs)
+        self.start = start
+        self.goal = goal
+        self.costs = costs
         self.began = time.monotonic()
         grid = pmap.grid
         self.raster = LeafRaster(grid.height, grid.width, marked=(self.start, self.goal))
@@ -199,10 +210,7 @@ class AnytimePlanner:
         schedule: Iterable[float] | None = None,
     ) -> None:
         self.pmap = pmap
-        self.problem = problem
-        self.costs = _costs_for(pmap, problem, costs)
-        _check_cell(pmap, "start", problem.start)
-        _check_cell(pmap, "goal", problem.goal)
+        self.start, self.goal, self.costs = _validated(pmap, problem, costs)
         self.schedule = default_schedule(pmap.thresholds) if schedule is None else schedule
         self.stop_reason: str | None = None
         self.best: Refinement | None = None
@@ -210,7 +218,7 @@ class AnytimePlanner:
     def refinements(self, termination: Termination | None = None) -> Iterator[Refinement]:
         """Yield refinements until T_W is reached or ``termination`` holds."""
         termination = termination or Termination()
-        planning = _Planning(self.pmap, self.problem, self.costs)
+        planning = _Planning(self.pmap, self.start, self.goal, self.costs)
         for count, (beta, leaves, new) in enumerate(self._trees()):
             reason = termination.reason(count)
             if reason is not None:
@@ -256,6 +264,6 @@ def plan(
     costs: BlockCosts | None = None,
 ) -> Refinement:
     """Plan once, on T_beta, or on T_W (the optimal path) when ``beta`` is None."""
-    planning = _Planning(pmap, problem, costs)
+    planning = _Planning(pmap, *_validated(pmap, problem, costs))
     leaves = pmap.leaves(beta)
     return planning.refine(beta, leaves, leaves, None)
