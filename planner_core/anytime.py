@@ -13,9 +13,10 @@ marked optimal (exact, on T_W) or not.
 Q-tree search never expands a node whose subtree carries no relevant
 information (uniform space), so the schedule's trees can stop short of T_W.
 From there the planner keeps expanding: the current path's blocks down to
-cells, as long as the path has coarse blocks, and then every remaining
-block, so the last refinement is always T_W and its path the optimal
-finest-resolution path (eq. ``eq:FRPpathProblem``). Each expansion only
+cells, as long as the path has coarse blocks and the tree is well short of
+T_W (:data:`SPLIT_LIMIT`), and then every remaining block, so the last
+refinement is always T_W and its path the optimal finest-resolution path
+(eq. ``eq:FRPpathProblem``). Each expansion only
 splits leaves, so Theorem ``thm:monotonicCost`` still applies.
 Between steps the tree, its leaf raster and the search scratch space are
 reused, and the previous cost bounds the next search.
@@ -38,6 +39,10 @@ from planner_core.schedule import default_schedule
 from planner_core.search import Path, SearchWorkspace, shortest_path
 
 __all__ = ["AnytimePlanner", "PlanningProblem", "Refinement", "Termination", "plan"]
+
+SPLIT_LIMIT = 0.5
+"""Past the schedule, the path's blocks are split to cells only while the tree
+holds at most this fraction of the real cells; then the planner goes to T_W."""
 
 
 @dataclass(frozen=True)
@@ -150,7 +155,7 @@ class _Planning:
         self.began = time.monotonic()
         grid = pmap.grid
         self.raster = LeafRaster(grid.height, grid.width, marked=(self.start, self.goal))
-        self.workspace = SearchWorkspace(grid.height, grid.width)
+        self.workspace = SearchWorkspace(grid.levels)
 
     def refine(
         self,
@@ -249,7 +254,9 @@ class AnytimePlanner:
             # Blocks holding one real cell (padding aside) are cells already.
             coarse = self.best.path.nodes[real_area(path_blocks, grid) > 1]
             on_path = np.isin(leaves, coarse)
-            if on_path.any():
+            # A search costs about its tree's size, so splitting pays only
+            # while the tree is well below T_W.
+            if on_path.any() and leaves.size <= SPLIT_LIMIT * grid.real_cells:
                 stay, new = split_leaves(leaves, on_path, grid)
                 leaves = np.concatenate([stay, new])
             else:

@@ -6,12 +6,12 @@ share a side of positive length (touching corners do not count). Here a
 vertex is a leaf holding at least one real cell, and blocks are compared by
 their real parts, so padding never joins or separates anything.
 
-The graph is never stored: a raster holds, for every real cell, the id and
-the side of the leaf containing it, and a leaf's neighbours are read off the
-cells just outside its four sides. Walking a side jumps a whole neighbour at a time, so
-listing a leaf's neighbours costs O(its degree). Expanding a leaf repaints
-only its own block, which is how the anytime loop reuses the graph between
-trees.
+The graph is never stored: a raster holds, for every real cell, the side of
+the leaf containing it (which gives the leaf's top-left cell and id), and a
+leaf's neighbours are read off the cells just outside its four sides.
+Walking a side jumps a whole neighbour at a time, so listing a leaf's
+neighbours costs O(its degree). Expanding a leaf repaints only its own block,
+which is how the anytime loop reuses the graph between trees.
 """
 
 from __future__ import annotations
@@ -21,34 +21,38 @@ import numpy as np
 
 from planner_core.grid import level_offsets
 
-__all__ = ["LeafRaster", "block_of", "leaf_edges", "neighbours", "paint_leaves"]
+__all__ = ["LeafRaster", "block_of", "leaf_edges", "neighbours", "node_at", "paint_leaves"]
 
 
 class LeafRaster:
     """The leaves of a tree, painted over the cells the graph reads.
 
+    A cell holds the log2 side of the leaf containing it. Since blocks sit at
+    multiples of their side, that gives the leaf's top-left cell by masking,
+    and from it the leaf's node id (:func:`node_at`), so no id is stored.
     Only each leaf's rim is painted (its first and last row and column): the
     neighbour walk reads only cells just outside a leaf's sides, which lie on
-    the neighbours' rims, and a split repaints the children's rims, which cover
-    the parent's. So painting a tree costs its leaves' perimeters, not its
-    area. The ``marked`` cells (a plan's start and goal) are painted wherever
-    they lie. Other cells hold stale values and are never read.
+    the neighbours' rims, and a split repaints the children's rims, which
+    cover the parent's. So painting a tree costs its leaves' perimeters, not
+    its area. The ``marked`` cells (a plan's start and goal) are painted
+    wherever they lie. Other cells hold stale values and are never read.
 
     Attributes
     ----------
-    ids : ndarray of int32, shape (height, width)
-        The node id of the leaf holding each painted cell.
     log_sizes : ndarray of uint8, shape (height, width)
-        log2 of that leaf's side: with it, a cell gives its leaf's top-left
-        cell by masking, since blocks sit at multiples of their side.
+        log2 of the side of the leaf holding each painted cell.
     marked : ndarray of int64
         Flat indices of the cells painted wherever they lie.
     """
 
     def __init__(self, height: int, width: int, marked: tuple[tuple[int, int], ...] = ()):
-        self.ids = np.empty((height, width), dtype=np.int32)
         self.log_sizes = np.empty((height, width), dtype=np.uint8)
         self.marked = np.array([r * width + c for r, c in marked], dtype=np.int64)
+
+    def top_left(self, cell: tuple[int, int]) -> int:
+        """Flat index of the top-left cell of the leaf holding a painted cell."""
+        mask = ~((1 << int(self.log_sizes[cell])) - 1)
+        return (cell[0] & mask) * self.log_sizes.shape[1] + (cell[1] & mask)
 
 
 @numba.njit(cache=True, inline="always")
@@ -63,34 +67,44 @@ def block_of(node: int, offsets: np.ndarray, levels: int) -> tuple[int, int, int
     return (local // per_row) * size, (local % per_row) * size, size
 
 
+@numba.njit(cache=True, inline="always")
+def node_at(cell: int, log_size: int, width: int, levels: int) -> int:
+    """Node id of the block of side ``2^log_size`` whose top-left cell is ``cell``."""
+    row = cell // width
+    col = cell - row * width
+    depth = levels - log_size
+    return ((1 << (2 * depth)) - 1) // 3 + (row >> log_size) * (1 << depth) + (col >> log_size)
+
+
 @numba.njit(cache=True, nogil=True)
-def _paint(ids, log_sizes, marked, leaves, offsets, levels) -> None:
-    height, width = ids.shape
+def _paint(log_sizes, marked, leaves, offsets, levels) -> None:
+    height, width = log_sizes.shape
     for node in leaves:
+        if node >= offsets[levels]:  # a cell: its own rim and mark
+            cell = node - offsets[levels]
+            log_sizes[cell >> levels, cell & ((1 << levels) - 1)] = 0
+            continue
         row, col, size = block_of(node, offsets, levels)
         log_size = levels - (int(np.log2(3.0 * node + 1.0)) >> 1)
         row_end = min(row + size, height)
         col_end = min(col + size, width)
         for r in (row, row_end - 1):
             for c in range(col, col_end):
-                ids[r, c] = node
                 log_sizes[r, c] = log_size
         for r in range(row + 1, row_end - 1):
             for c in (col, col_end - 1):
-                ids[r, c] = node
                 log_sizes[r, c] = log_size
         for cell in marked:
             r = cell // width
             c = cell % width
             if row <= r < row_end and col <= c < col_end:
-                ids[r, c] = node
                 log_sizes[r, c] = log_size
 
 
 def paint_leaves(raster: LeafRaster, leaves: np.ndarray, levels: int) -> None:
     """Paint new leaves (their rims and the marked cells inside them), in place."""
     leaves = np.asarray(leaves, dtype=np.int64)
-    _paint(raster.ids, raster.log_sizes, raster.marked, leaves, level_offsets(levels), levels)
+    _paint(raster.log_sizes, raster.marked, leaves, level_offsets(levels), levels)
 
 
 @numba.njit(cache=True, inline="always")
@@ -138,14 +152,14 @@ def neighbours(cell: int, log_sizes: np.ndarray, height: int, width: int, out: n
 
 
 @numba.njit(cache=True)
-def _edges(ids, log_sizes, leaves, offsets, levels, height, width) -> np.ndarray:
+def _edges(log_sizes, leaves, offsets, levels, height, width) -> np.ndarray:
     out = np.empty(4 * (height + width) + 4, dtype=np.int64)
     pairs = []
     for node in leaves:
         row, col, _ = block_of(node, offsets, levels)
         count = neighbours(row * width + col, log_sizes, height, width, out)
         for k in range(count):
-            other = ids[out[k]]
+            other = node_at(out[k], log_sizes[out[k]], width, levels)
             if node < other:
                 pairs.append((node, other))
     result = np.empty((len(pairs), 2), dtype=np.int64)
@@ -160,7 +174,6 @@ def leaf_edges(raster: LeafRaster, leaves: np.ndarray, levels: int) -> np.ndarra
 
     For inspection and tests; planning never materialises the edges.
     """
-    height, width = raster.ids.shape
     leaves = np.asarray(leaves, dtype=np.int64)
-    ids, log_sizes = raster.ids.ravel(), raster.log_sizes.ravel()
-    return _edges(ids, log_sizes, leaves, level_offsets(levels), levels, height, width)
+    height, width = raster.log_sizes.shape
+    return _edges(raster.log_sizes.ravel(), leaves, level_offsets(levels), levels, height, width)

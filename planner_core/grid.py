@@ -194,5 +194,5 @@ def real_area(blocks: np.ndarray, grid: Grid) -> np.ndarray:
 def finest_leaves(grid: Grid) -> np.ndarray:
     """Node ids of the real cells: the leaves of T_W."""
     first = (4**grid.levels - 1) // 3
-    rows, cols = np.divmod(np.arange(grid.real_cells, dtype=np.int64), grid.width)
-    return first + rows * grid.side + cols
+    rows = np.arange(grid.height, dtype=np.int64)[:, None]
+    return (first + rows * grid.side + np.arange(grid.width, dtype=np.int64)).ravel()

@@ -166,47 +166,73 @@ class ExpansionThresholds:
             The leaves that stay, and the new leaves; together the real
             leaves of T_beta.
         """
-        return _descend(leaves, lambda ids: self.beta_star[ids] < beta, grid)
+        return _descend(leaves, self.beta_star, beta, False, grid)
 
     def leaves(self, beta: float, grid: Grid) -> np.ndarray:
         """Node ids of the real leaves of T_beta (the threshold cut)."""
         return np.concatenate(self.grow(np.zeros(1, dtype=np.int64), beta, grid))
 
 
-def _children_ids(ids: np.ndarray, levels: int) -> tuple[np.ndarray, np.ndarray]:
-    """All four children of each node: ids and (padded) top-left rows/cols."""
-    offsets = level_offsets(levels)
-    depth = np.searchsorted(offsets, ids, side="right") - 1
-    local = ids - offsets[depth]
-    per_row = np.left_shift(1, depth)
-    i, j = local // per_row, local % per_row
-    di = np.array([0, 0, 1, 1])
-    dj = np.array([0, 1, 0, 1])
-    child_i = 2 * i[:, None] + di
-    child_j = 2 * j[:, None] + dj
-    child_depth = np.broadcast_to(depth[:, None] + 1, child_i.shape)
-    ids = offsets[child_depth] + child_i * (2 * per_row[:, None]) + child_j
-    size = np.left_shift(1, levels - child_depth)
-    return ids.ravel(), child_i.ravel() * size.ravel(), child_j.ravel() * size.ravel()
+@numba.njit(cache=True, nogil=True)
+def _descend_kernel(leaves, beta_star, beta, expand_all, levels, height, width):
+    """Replace every leaf that opens by its real children, recursively.
+
+    A node opens when it is interior and ``beta > beta*`` (or always, with
+    ``expand_all``). Breadth-first: the kept leaves in their order, then the
+    new leaves, level by level.
+    """
+    n_interior = ((1 << (2 * levels)) - 1) // 3
+    kept = np.empty(leaves.shape[0], dtype=np.int64)
+    n_kept = 0
+    created = np.empty(1024, dtype=np.int64)
+    n_created = 0
+    frontier = leaves
+    first_pass = True
+    while frontier.shape[0]:
+        children = np.empty(4 * frontier.shape[0], dtype=np.int64)
+        n_children = 0
+        for node in frontier:
+            if node < n_interior and (expand_all or beta > beta_star[node]):
+                # Depth k holds the ids with 4^k <= 3 id + 1 < 4^(k+1).
+                depth = int(np.log2(3.0 * node + 1.0)) >> 1
+                local = node - ((1 << (2 * depth)) - 1) // 3
+                per_row = 1 << depth
+                i = local // per_row
+                j = local % per_row
+                child_first = ((1 << (2 * depth + 2)) - 1) // 3
+                child_size = 1 << (levels - depth - 1)
+                for di in range(2):
+                    for dj in range(2):
+                        if (2 * i + di) * child_size < height and (2 * j + dj) * child_size < width:
+                            children[n_children] = (
+                                child_first + (2 * i + di) * (2 * per_row) + 2 * j + dj
+                            )
+                            n_children += 1
+            elif first_pass:
+                kept[n_kept] = node
+                n_kept += 1
+            else:
+                if n_created == created.shape[0]:
+                    created = np.concatenate((created, np.empty(n_created, dtype=np.int64)))
+                created[n_created] = node
+                n_created += 1
+        frontier = children[:n_children]
+        first_pass = False
+    return kept[:n_kept].copy(), created[:n_created].copy()
 
 
-def _descend(leaves: np.ndarray, expands, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
-    """Replace every leaf that ``expands`` by its real children, recursively."""
-    n_interior = int(level_offsets(grid.levels)[grid.levels])
-    frontier = np.asarray(leaves, dtype=np.int64)
-    opening = frontier < n_interior
-    opening[opening] = expands(frontier[opening])
-    kept = frontier[~opening]
-    created = []
-    frontier = frontier[opening]
-    while frontier.size:
-        ids, rows, cols = _children_ids(frontier, grid.levels)
-        frontier = ids[(rows < grid.height) & (cols < grid.width)]
-        opening = frontier < n_interior
-        opening[opening] = expands(frontier[opening])
-        created.append(frontier[~opening])
-        frontier = frontier[opening]
-    return kept, np.concatenate(created) if created else frontier
+def _descend(
+    leaves: np.ndarray, beta_star: np.ndarray, beta: float, expand_all: bool, grid: Grid
+) -> tuple[np.ndarray, np.ndarray]:
+    return _descend_kernel(
+        np.asarray(leaves, dtype=np.int64),
+        beta_star,
+        float(beta),
+        expand_all,
+        grid.levels,
+        grid.height,
+        grid.width,
+    )
 
 
 def split_leaves(
@@ -227,9 +253,7 @@ def split_leaves(
     kept, created : ndarray of int64
         The leaves that stay, and the cells that replace the chosen ones.
     """
-    cells_already, created = _descend(
-        leaves[chosen], lambda ids: np.ones(ids.size, dtype=bool), grid
-    )
+    cells_already, created = _descend(leaves[chosen], np.empty(0), 0.0, True, grid)
     return leaves[~chosen], np.concatenate([cells_already, created])
 
 

@@ -5,7 +5,9 @@ sequence of trees T_beta into an anytime algorithm. Since ``beta*`` sorts the
 interior nodes in the order Q-tree search expands them, the default schedule
 is chosen on that order: it starts where the root first splits and then
 advances beta so that the number of expanded nodes, and so the number of
-vertices, grows by a steady factor per step. Each beta it yields is the largest
+vertices, grows by a steady factor per step, ending with every node Q-tree
+search ever expands (the steps are counted back from that end, so the last
+step is a full factor too, not a sliver). Each beta it yields is the largest
 that gives its tree, so the tree changes at every step.
 """
 
@@ -46,12 +48,20 @@ def default_schedule(
     ordered = thresholds.sorted_finite
     if ordered.size == 0:
         return
-    target = 1
-    while True:
-        target = min(target, ordered.size)
-        expanded = int(np.searchsorted(ordered, ordered[target - 1], side="right"))
+    # Node counts anchored at both ends: every node, and down from it by the
+    # growth factor to the root alone, so no step is a sliver of the last.
+    counts = [int(ordered.size)]
+    while counts[-1] >= growth:
+        counts.append(int(counts[-1] // growth))
+    if len(counts) == 1:
+        counts.append(1)
+    counts[-1] = 1
+    expanded = 0
+    for count in reversed(counts):
+        if count < min(ordered.size, np.ceil(growth * expanded)):
+            continue  # ties at the last beta already expanded this many
+        expanded = int(np.searchsorted(ordered, ordered[count - 1], side="right"))
         if expanded == ordered.size:
             yield 2.0 * float(ordered[-1])
             return
         yield float(ordered[expanded])
-        target = max(expanded + 1, int(np.ceil(growth * expanded)))

@@ -26,8 +26,8 @@ import numba
 import numpy as np
 
 from planner_core.costs import BlockCosts
-from planner_core.graph import LeafRaster, neighbours
-from planner_core.grid import node_blocks
+from planner_core.graph import LeafRaster, neighbours, node_at
+from planner_core.grid import level_offsets, node_blocks
 
 __all__ = ["Path", "SearchWorkspace", "shortest_path"]
 
@@ -62,21 +62,24 @@ _UNSET = np.iinfo(np.int64).max
 
 
 class SearchWorkspace:
-    """Per-map scratch arrays for repeated searches (labels, predecessors).
+    """Per-map scratch arrays for repeated searches, indexed by node id.
 
     A label is a path cost as the exact pair (infeasible cells, feasible
     quanta) of :class:`planner_core.costs.BlockCosts`, compared
     lexicographically: M exceeds every feasible path's cost, so that order is
-    the order of J. Labels are reset after each search for the cells it
-    touched only, so a search on a small tree of a large map costs what the
-    small tree costs.
+    the order of J. ``infeasible`` holds the count plus one, so that zero,
+    which fresh pages already hold, means "no label". Coarse nodes have small
+    ids, so a search on a coarse tree touches only the start of the arrays,
+    and labels are reset after each search for the nodes it touched only: a
+    search on a small tree of a large map costs what the small tree costs.
     """
 
-    def __init__(self, height: int, width: int) -> None:
-        self.infeasible = np.full(height * width, _UNSET, dtype=np.int64)
-        self.units = np.zeros(height * width, dtype=np.int64)
-        self.pred = np.empty(height * width, dtype=np.int32)
-        self.touched = np.empty(height * width, dtype=np.int32)
+    def __init__(self, levels: int) -> None:
+        n_nodes = int(level_offsets(levels)[levels + 1])
+        self.infeasible = np.zeros(n_nodes, dtype=np.int32)
+        self.units = np.empty(n_nodes, dtype=np.int64)
+        self.pred = np.empty(n_nodes, dtype=np.int32)
+        self.touched = np.empty(n_nodes, dtype=np.int32)
 
 
 @numba.njit(cache=True, inline="always")
@@ -97,10 +100,10 @@ def _distance_to(row: int, col: int, size: int, height: int, width: int, target:
 
 @numba.njit(cache=True, nogil=True)
 def _astar(
-    ids,
     log_sizes,
     height,
     width,
+    levels,
     infeasible,
     units,
     origin,
@@ -113,18 +116,19 @@ def _astar(
     pred,
     touched,
 ):
-    """A* over leaves named by their top-left cells; labels are (k, u) pairs."""
+    """A* over leaves; the heap holds top-left cells, labels are (k + 1, u) by node id."""
     label_k, label_u = labels
     out = np.empty(4 * (height + width) + 4, dtype=np.int64)
     heap_k = np.empty(1024, dtype=np.int64)
     heap_u = np.empty(1024, dtype=np.int64)
     items = np.empty(1024, dtype=np.int64)
 
-    node = ids[origin]
-    label_k[origin] = infeasible[node]
-    label_u[origin] = units[node]
-    pred[origin] = -1
-    touched[0] = origin
+    node = node_at(origin, log_sizes[origin], width, levels)
+    target_node = node_at(target, log_sizes[target], width, levels)
+    label_k[node] = infeasible[node] + 1
+    label_u[node] = units[node]
+    pred[node] = -1
+    touched[0] = node
     n_touched = 1
     heap_k[0] = infeasible[node]
     heap_u[0] = units[node] + unit_floor * _distance_to(
@@ -154,41 +158,38 @@ def _astar(
                 i = child
             heap_k[i], heap_u[i], items[i] = k, u, v
 
-        g_k = label_k[here]
-        g_u = label_u[here]
+        here_log = log_sizes[here]
+        here_node = node_at(here, here_log, width, levels)
+        g_k = label_k[here_node] - 1
+        g_u = label_u[here_node]
         row = here // width
         col = here - row * width
-        estimate = unit_floor * _distance_to(
-            row, col, 1 << log_sizes[here], height, width, goal_cell
-        )
+        estimate = unit_floor * _distance_to(row, col, 1 << here_log, height, width, goal_cell)
         if _below(g_k, g_u + estimate, top_k, top_u):
             continue  # stale entry
-        if here == target:
+        if here_node == target_node:
             found = True
             break
         count = neighbours(here, log_sizes, height, width, out)
         for n in range(count):
             there = out[n]
-            other = ids[there]
+            there_log = log_sizes[there]
+            other = node_at(there, there_log, width, levels)
             cand_k = g_k + infeasible[other]
             cand_u = g_u + units[other]
-            if not _below(cand_k, cand_u, label_k[there], label_u[there]):
+            known = label_k[other]
+            if known and not _below(cand_k, cand_u, known - 1, label_u[other]):
                 continue
             other_row = there // width
             key_u = cand_u + unit_floor * _distance_to(
-                other_row,
-                there - other_row * width,
-                1 << log_sizes[there],
-                height,
-                width,
-                goal_cell,
+                other_row, there - other_row * width, 1 << there_log, height, width, goal_cell
             )
             if _below(bound_k, bound_u, cand_k, key_u):
                 continue
-            if label_k[there] == _UNSET:
-                touched[n_touched] = there
+            if not known:
+                touched[n_touched] = other
                 n_touched += 1
-            label_k[there], label_u[there], pred[there] = cand_k, cand_u, here
+            label_k[other], label_u[other], pred[other] = cand_k + 1, cand_u, here_node
             if size == items.shape[0]:
                 heap_k = np.concatenate((heap_k, np.empty(size, dtype=np.int64)))
                 heap_u = np.concatenate((heap_u, np.empty(size, dtype=np.int64)))
@@ -203,20 +204,20 @@ def _astar(
                 i = parent
             heap_k[i], heap_u[i], items[i] = cand_k, key_u, there
 
-    found_k = label_k[target] if found else 0
-    found_u = label_u[target] if found else 0
+    found_k = label_k[target_node] - 1 if found else 0
+    found_u = label_u[target_node] if found else 0
     steps = 0
-    cell = target if found else -1
-    while cell >= 0:
+    node = target_node if found else -1
+    while node >= 0:
         steps += 1
-        cell = pred[cell]
+        node = pred[node]
     route = np.empty(steps, dtype=np.int64)
-    cell = target
+    node = target_node
     for s in range(steps - 1, -1, -1):
-        route[s] = ids[cell]
-        cell = pred[cell]
+        route[s] = node
+        node = pred[node]
     for t in range(n_touched):
-        label_k[touched[t]] = _UNSET
+        label_k[touched[t]] = 0
     return found, found_k, found_u, route
 
 
@@ -250,25 +251,19 @@ def shortest_path(
     Path or None
         None only when ``bound`` cuts every path.
     """
-    height, width = raster.ids.shape
+    height, width = raster.log_sizes.shape
     if workspace is None:
-        workspace = SearchWorkspace(height, width)
+        workspace = SearchWorkspace(costs.levels)
     bound_k, bound_u = (_UNSET, _UNSET) if bound is None else bound
-    log_sizes = raster.log_sizes.ravel()
-
-    def top_left(cell: tuple[int, int]) -> int:
-        mask = ~((1 << int(raster.log_sizes[cell])) - 1)
-        return (cell[0] & mask) * width + (cell[1] & mask)
-
     found, found_k, found_u, route = _astar(
-        raster.ids.ravel(),
-        log_sizes,
+        raster.log_sizes.ravel(),
         height,
         width,
+        costs.levels,
         costs.infeasible,
         costs.units,
-        top_left(start),
-        top_left(goal),
+        raster.top_left(start),
+        raster.top_left(goal),
         goal[0] * width + goal[1],
         costs.unit_floor,
         int(bound_k),
