@@ -36,7 +36,7 @@ from planner_core.grid import finest_leaves, real_area
 from planner_core.map import PlanningMap
 from planner_core.qtree import split_leaves
 from planner_core.schedule import default_schedule
-from planner_core.search import Path, SearchWorkspace, shortest_path
+from planner_core.search import Path, SearchWorkspace, finest_path, shortest_path
 
 __all__ = ["AnytimePlanner", "PlanningProblem", "Refinement", "Termination", "plan"]
 
@@ -166,12 +166,30 @@ class _Planning:
     ) -> Refinement:
         """Paint the new leaves and plan on the tree whose leaves are ``leaves``."""
         grid = self.pmap.grid
-        paint_leaves(self.raster, new, grid.levels)
-
+        optimal = leaves.size == grid.real_cells
         # Theorem thm:monotonicCost puts the optimum at or below the last cost.
-        path = shortest_path(
-            self.raster, self.costs, self.start, self.goal, bound=bound, workspace=self.workspace
-        )
+        if optimal and bound is not None and bound[0] == 0:
+            path = finest_path(
+                self.costs,
+                (grid.height, grid.width),
+                self.start,
+                self.goal,
+                bound[1],
+                self.workspace,
+            )
+            # On T_W every infeasible cell is an obstacle leaf: the root's count.
+            obstacles = int(self.costs.infeasible[0])
+        else:
+            paint_leaves(self.raster, new, grid.levels)
+            path = shortest_path(
+                self.raster,
+                self.costs,
+                self.start,
+                self.goal,
+                bound=bound,
+                workspace=self.workspace,
+            )
+            obstacles = int(np.count_nonzero(self.costs.obstacle(leaves)))
         if path is None:
             raise RuntimeError("no path within the previous cost: Theorem 1 violated")
         return Refinement(
@@ -179,9 +197,9 @@ class _Planning:
             vertices=int(leaves.size),
             compression=leaves.size / grid.real_cells,
             path=path,
-            epsilon_obstacles=int(np.count_nonzero(self.costs.obstacle(leaves))),
+            epsilon_obstacles=obstacles,
             elapsed=time.monotonic() - self.began,
-            optimal=leaves.size == grid.real_cells,
+            optimal=optimal,
         )
 
 

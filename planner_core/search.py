@@ -29,7 +29,7 @@ from planner_core.costs import BlockCosts
 from planner_core.graph import LeafRaster, neighbours, node_at
 from planner_core.grid import level_offsets, node_blocks
 
-__all__ = ["Path", "SearchWorkspace", "shortest_path"]
+__all__ = ["Path", "SearchWorkspace", "finest_path", "shortest_path"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -221,6 +221,137 @@ def _astar(
     return found, found_k, found_u, route
 
 
+@numba.njit(cache=True, nogil=True)
+def _finest_astar(
+    height,
+    width,
+    levels,
+    infeasible,
+    units,
+    origin,
+    target,
+    unit_floor,
+    bound_u,
+    labels,
+    pred,
+    touched,
+):
+    """A* on T_W under a feasible bound: cells, 4 neighbours, one integer key.
+
+    Every path within a feasible bound is feasible, so infeasible cells are
+    never entered and a label is its feasible quanta alone.
+    """
+    label_set, label_u = labels
+    first = ((1 << (2 * levels)) - 1) // 3
+    side = 1 << levels
+    heap_key = np.empty(1024, dtype=np.int64)
+    items = np.empty(1024, dtype=np.int64)
+    target_row, target_col = target // width, target % width
+
+    origin_node = first + (origin // width) * side + origin % width
+    origin_key = units[origin_node] + unit_floor * (
+        abs(origin // width - target_row) + abs(origin % width - target_col)
+    )
+    if infeasible[origin_node] or origin_key > bound_u:
+        return False, 0, np.empty(0, dtype=np.int64)
+    label_set[origin_node] = 1
+    label_u[origin_node] = units[origin_node]
+    pred[origin_node] = -1
+    touched[0] = origin_node
+    n_touched = 1
+    heap_key[0] = origin_key
+    items[0] = origin
+    size = 1
+    found = False
+    while size > 0:
+        key, here = heap_key[0], items[0]
+        size -= 1
+        if size > 0:  # sift the last item down from the root
+            k, v = heap_key[size], items[size]
+            i = 0
+            while True:
+                child = 2 * i + 1
+                if child >= size:
+                    break
+                if child + 1 < size and heap_key[child + 1] < heap_key[child]:
+                    child += 1
+                if heap_key[child] >= k:
+                    break
+                heap_key[i], items[i] = heap_key[child], items[child]
+                i = child
+            heap_key[i], items[i] = k, v
+
+        row = here // width
+        col = here - row * width
+        here_node = first + row * side + col
+        g = label_u[here_node]
+        if g + unit_floor * (abs(row - target_row) + abs(col - target_col)) < key:
+            continue  # stale entry
+        if here == target:
+            found = True
+            break
+        for direction in range(4):
+            if direction == 0:
+                if row == 0:
+                    continue
+                there_row, there_col = row - 1, col
+            elif direction == 1:
+                if row == height - 1:
+                    continue
+                there_row, there_col = row + 1, col
+            elif direction == 2:
+                if col == 0:
+                    continue
+                there_row, there_col = row, col - 1
+            else:
+                if col == width - 1:
+                    continue
+                there_row, there_col = row, col + 1
+            other = first + there_row * side + there_col
+            if infeasible[other]:
+                continue
+            cand = g + units[other]
+            known = label_set[other]
+            if known and cand >= label_u[other]:
+                continue
+            key_u = cand + unit_floor * (abs(there_row - target_row) + abs(there_col - target_col))
+            if key_u > bound_u:
+                continue
+            if not known:
+                label_set[other] = 1
+                touched[n_touched] = other
+                n_touched += 1
+            label_u[other], pred[other] = cand, here_node
+            if size == items.shape[0]:
+                heap_key = np.concatenate((heap_key, np.empty(size, dtype=np.int64)))
+                items = np.concatenate((items, np.empty(size, dtype=np.int64)))
+            i = size
+            size += 1
+            while i > 0:  # sift up
+                parent = (i - 1) // 2
+                if heap_key[parent] <= key_u:
+                    break
+                heap_key[i], items[i] = heap_key[parent], items[parent]
+                i = parent
+            heap_key[i], items[i] = key_u, there_row * width + there_col
+
+    target_node = first + target_row * side + target_col
+    found_u = label_u[target_node] if found else 0
+    steps = 0
+    node = target_node if found else -1
+    while node >= 0:
+        steps += 1
+        node = pred[node]
+    route = np.empty(steps, dtype=np.int64)
+    node = target_node
+    for s in range(steps - 1, -1, -1):
+        route[s] = node
+        node = pred[node]
+    for t in range(n_touched):
+        label_set[touched[t]] = 0
+    return found, found_u, route
+
+
 def shortest_path(
     raster: LeafRaster,
     costs: BlockCosts,
@@ -274,6 +405,63 @@ def shortest_path(
     )
     if not found:
         return None
+    return _path(route, found_k, found_u, costs)
+
+
+def finest_path(
+    costs: BlockCosts,
+    shape: tuple[int, int],
+    start: tuple[int, int],
+    goal: tuple[int, int],
+    bound_units: int,
+    workspace: SearchWorkspace | None = None,
+) -> Path | None:
+    """The optimal finest-resolution path (eq. ``eq:FRPpathProblem``) under a feasible bound.
+
+    The same path and cost as :func:`shortest_path` on T_W with the bound
+    ``(0, bound_units)``, without a raster: on T_W the leaf graph is the
+    4-connected grid itself.
+
+    Parameters
+    ----------
+    costs : BlockCosts
+    shape : tuple of int
+        The map's ``(height, width)``.
+    start, goal : tuple of int
+        Real cells ``(row, col)``.
+    bound_units : int
+        The feasible cost, in quanta, of a known path; costlier labels are
+        pruned.
+    workspace : SearchWorkspace, optional
+
+    Returns
+    -------
+    Path or None
+        None when no path costs at most the bound.
+    """
+    height, width = shape
+    if workspace is None:
+        workspace = SearchWorkspace(costs.levels)
+    found, found_u, route = _finest_astar(
+        height,
+        width,
+        costs.levels,
+        costs.infeasible,
+        costs.units,
+        start[0] * width + start[1],
+        goal[0] * width + goal[1],
+        costs.unit_floor,
+        int(bound_units),
+        (workspace.infeasible, workspace.units),
+        workspace.pred,
+        workspace.touched,
+    )
+    if not found:
+        return None
+    return _path(route, 0, found_u, costs)
+
+
+def _path(route: np.ndarray, found_k: int, found_u: int, costs: BlockCosts) -> Path:
     rows, cols, sizes = node_blocks(route, costs.levels)
     return Path(
         nodes=route,

@@ -33,6 +33,7 @@ from planner_core import (
 from planner_core.graph import LeafRaster, leaf_edges, paint_leaves
 from planner_core.grid import node_blocks
 from planner_core.schedule import default_schedule
+from planner_core.search import finest_path
 
 PARAMS = st.builds(
     CostParameters,
@@ -124,6 +125,25 @@ def test_finest_path_matches_scipy_dijkstra(occ, params, data) -> None:
     assert np.all(result.path.blocks[:, 2] == 1)
 
 
+@settings(max_examples=60, deadline=None)
+@given(grids(max_side=16), PARAMS, st.data())
+def test_finest_path_under_a_feasible_bound_is_the_optimum_or_none(occ, params, data) -> None:
+    pmap = prepare_map(occ)
+    costs = pmap.block_costs(params)
+    start, goal = data.draw(cells(occ)), data.draw(cells(occ))
+    exact = plan(pmap, PlanningProblem(start, goal, params), costs=costs).path
+    if not exact.feasible:
+        assert finest_path(costs, occ.shape, start, goal, 2**62) is None
+        return
+    units = exact.exact_cost[1]
+    path = finest_path(costs, occ.shape, start, goal, units)
+    c, _ = reference_cell_costs(occ, params.epsilon, params.lambda1, params.lambda2)
+    assert path.exact_cost == exact.exact_cost
+    assert path.cost == pytest.approx(reference_finest_cost(c, start, goal), rel=1e-9)
+    _check_path(occ, c, path, start, goal)
+    assert finest_path(costs, occ.shape, start, goal, units - 1) is None
+
+
 @settings(max_examples=80, deadline=None)
 @given(grids(max_side=16), PARAMS, st.data())
 def test_anytime_costs_never_rise_and_end_at_the_finest_optimum(occ, params, data) -> None:
@@ -140,6 +160,7 @@ def test_anytime_costs_never_rise_and_end_at_the_finest_optimum(occ, params, dat
     assert all(later > earlier for earlier, later in itertools.pairwise(vertices))
     assert [r.optimal for r in runs] == [False] * (len(runs) - 1) + [True]
     assert runs[-1].path.cost == pytest.approx(reference_finest_cost(c, start, goal), rel=1e-9)
+    assert runs[-1].epsilon_obstacles == np.count_nonzero(occ > params.epsilon)
     # Once feasible, always feasible.
     feasible = [r.path.feasible for r in runs]
     assert feasible == sorted(feasible)
