@@ -110,6 +110,7 @@ from planner_core import (
     plan,
     prepare_map,
 )
+from planner_core.graph import uniform_blocks
 from planner_core.grid import level_offsets, real_node_mask
 from planner_core.information import information_tables
 from planner_core.qtree import expansion_thresholds
@@ -501,7 +502,8 @@ def time_grid(side: int, n_pairs: int, n_samples: int, seed: int) -> TimeGrid:
     pieces["make_grid"], grid = median_time(lambda: make_grid(occ))
     pieces["information_tables"], tables = median_time(lambda: information_tables(grid))
     pieces["expansion_thresholds"], thresholds = median_time(lambda: expansion_thresholds(tables))
-    pmap = PlanningMap(grid=grid, tables=tables, thresholds=thresholds)
+    pieces["uniform_blocks"], uniform = median_time(lambda: uniform_blocks(grid, tables.uniform))
+    pmap = PlanningMap(grid=grid, tables=tables, thresholds=thresholds, uniform=uniform)
     pieces["block_costs"], costs = median_time(lambda: pmap.block_costs(PARAMS))
     trees = Trees.of(pmap)
     picks = trees.sample(n_samples)

@@ -31,8 +31,8 @@ for its float32 weights only, hence the tolerance; the largest relative
 difference is reported.
 
 Then, on a 4096 x 4096 synthetic grid (skipped with ``--quick``): the per-map
-precompute time, ``make_grid``, ``information_tables`` and
-``expansion_thresholds`` separately and in total (target <= 1 s); the memory a
+precompute time, ``make_grid``, ``information_tables``, ``expansion_thresholds``
+and ``uniform_blocks`` separately and in total (target <= 1 s); the memory a
 prepared map holds, ``PlanningMap.nbytes`` per cell (target <= 24 bytes); and,
 for comparison, the time of one pyastar2d search on that grid (one pair).
 
@@ -64,6 +64,7 @@ from planner_core import (
     make_grid,
     prepare_map,
 )
+from planner_core.graph import uniform_blocks
 from planner_core.information import information_tables
 from planner_core.qtree import expansion_thresholds
 
@@ -250,11 +251,14 @@ def bench_precompute(seed: int) -> None:
     t_tables = time.perf_counter()
     thresholds = expansion_thresholds(tables)
     t_thresholds = time.perf_counter()
-    pmap = PlanningMap(grid=grid, tables=tables, thresholds=thresholds)
-    total = t_thresholds - began
+    uniform = uniform_blocks(grid, tables.uniform)
+    t_uniform = time.perf_counter()
+    pmap = PlanningMap(grid=grid, tables=tables, thresholds=thresholds, uniform=uniform)
+    total = t_uniform - began
     print(f"  make_grid              {t_grid - began:7.3f} s")
     print(f"  information_tables     {t_tables - t_grid:7.3f} s")
     print(f"  expansion_thresholds   {t_thresholds - t_tables:7.3f} s")
+    print(f"  uniform_blocks         {t_uniform - t_thresholds:7.3f} s")
     print(
         f"  total                  {total:7.3f} s   target <= {PRECOMPUTE_TARGET} s: "
         f"{verdict(total, PRECOMPUTE_TARGET)}"

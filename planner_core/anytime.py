@@ -13,8 +13,8 @@ marked optimal (exact, on T_W) or not.
 Q-tree search never expands a node whose subtree carries no relevant
 information (uniform space), so the schedule's trees can stop short of T_W.
 From there the planner keeps expanding: the current path's blocks down to
-cells, as long as the path has coarse blocks and the tree is well short of
-T_W (:data:`SPLIT_LIMIT`), and then every remaining block, so the last
+cells, as long as the path has coarse blocks and that costs well under the
+final search (:data:`SPLIT_LIMIT`), and then every remaining block, so the last
 refinement is always T_W and its path the optimal finest-resolution path
 (eq. ``eq:FRPpathProblem``). Each expansion only
 splits leaves, so Theorem ``thm:monotonicCost`` still applies.
@@ -41,8 +41,10 @@ from planner_core.search import Path, SearchWorkspace, finest_path, shortest_pat
 __all__ = ["AnytimePlanner", "PlanningProblem", "Refinement", "Termination", "plan"]
 
 SPLIT_LIMIT = 0.5
-"""Past the schedule, the path's blocks are split to cells only while the tree
-holds at most this fraction of the real cells; then the planner goes to T_W."""
+"""Past the schedule, the path's blocks are split to cells only while the split
+tree has at most this fraction of the vertices the final search on T_W visits
+at most (:attr:`planner_core.graph.UniformBlocks.rim_cells`); then the planner
+goes to T_W."""
 
 
 @dataclass(frozen=True)
@@ -170,12 +172,7 @@ class _Planning:
         # Theorem thm:monotonicCost puts the optimum at or below the last cost.
         if optimal and bound is not None and bound[0] == 0:
             path = finest_path(
-                self.costs,
-                (grid.height, grid.width),
-                self.start,
-                self.goal,
-                bound[1],
-                self.workspace,
+                self.costs, self.pmap.uniform.sides, self.start, self.goal, bound[1], self.workspace
             )
             # On T_W every infeasible cell is an obstacle leaf: the root's count.
             obstacles = int(self.costs.infeasible[0])
@@ -272,13 +269,15 @@ class AnytimePlanner:
             # Blocks holding one real cell (padding aside) are cells already.
             coarse = self.best.path.nodes[real_area(path_blocks, grid) > 1]
             on_path = np.isin(leaves, coarse)
-            # A search costs about its tree's size, so splitting pays only
-            # while the tree is well below T_W.
-            if on_path.any() and leaves.size <= SPLIT_LIMIT * grid.real_cells:
+            if on_path.any():
                 stay, new = split_leaves(leaves, on_path, grid)
-                leaves = np.concatenate([stay, new])
-            else:
-                leaves = new = finest_leaves(grid)
+                # A search costs about its graph's size: a split tree is worth
+                # searching only while well below the final search's graph.
+                if stay.size + new.size <= SPLIT_LIMIT * self.pmap.uniform.rim_cells:
+                    leaves = np.concatenate([stay, new])
+                    yield beta, leaves, new
+                    continue
+            leaves = new = finest_leaves(grid)
             yield beta, leaves, new
 
 

@@ -12,16 +12,34 @@ leaf's neighbours are read off the cells just outside its four sides.
 Walking a side jumps a whole neighbour at a time, so listing a leaf's
 neighbours costs O(its degree). Expanding a leaf repaints only its own block,
 which is how the anytime loop reuses the graph between trees.
+
+On T_W the graph is the 4-connected grid, but its shortest paths need not
+visit every cell: inside a block whose real cells all have the same
+occupancy (so the same cost), a cheapest crossing follows its rim and
+straight lines between opposite sides. :func:`uniform_blocks` gives each
+cell the largest such block around it, which
+:func:`planner_core.search.finest_path` searches through.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numba
 import numpy as np
 
-from planner_core.grid import level_offsets
+from planner_core.grid import Grid, level_offsets
 
-__all__ = ["LeafRaster", "block_of", "leaf_edges", "neighbours", "node_at", "paint_leaves"]
+__all__ = [
+    "LeafRaster",
+    "UniformBlocks",
+    "block_of",
+    "leaf_edges",
+    "neighbours",
+    "node_at",
+    "paint_leaves",
+    "uniform_blocks",
+]
 
 
 class LeafRaster:
@@ -177,3 +195,85 @@ def leaf_edges(raster: LeafRaster, leaves: np.ndarray, levels: int) -> np.ndarra
     leaves = np.asarray(leaves, dtype=np.int64)
     height, width = raster.log_sizes.shape
     return _edges(raster.log_sizes.ravel(), leaves, level_offsets(levels), levels, height, width)
+
+
+@numba.njit(cache=True, nogil=True)
+def _uniform_sides(uniform, levels, height, width):
+    """Depth-first from the root: paint each maximal uniform block with its log2 side.
+
+    Also counts the rim cells, uniform blocks' and lone cells'.
+    """
+    sides = np.zeros((height, width), dtype=np.uint8)
+    rim_cells = height * width
+    stack = np.empty(4 * levels + 4, dtype=np.int64)
+    stack[0] = 0
+    size = 1
+    while size > 0:
+        size -= 1
+        node = stack[size]
+        depth = int(np.log2(3.0 * node + 1.0)) >> 1
+        if not uniform[node]:
+            local = node - ((1 << (2 * depth)) - 1) // 3
+            i = local // (1 << depth)
+            j = local % (1 << depth)
+            child_size = 1 << (levels - depth - 1)
+            child_first = ((1 << (2 * depth + 2)) - 1) // 3
+            for di in range(2):
+                for dj in range(2):
+                    row, col = (2 * i + di) * child_size, (2 * j + dj) * child_size
+                    if row < height and col < width and child_size > 1:
+                        stack[size] = child_first + (2 * i + di) * (2 << depth) + 2 * j + dj
+                        size += 1
+            continue
+        log_size = levels - depth
+        local = node - ((1 << (2 * depth)) - 1) // 3
+        row = (local // (1 << depth)) << log_size
+        col = (local % (1 << depth)) << log_size
+        rows = min(row + (1 << log_size), height) - row
+        cols = min(col + (1 << log_size), width) - col
+        rim_cells -= max(rows - 2, 0) * max(cols - 2, 0)
+        for r in range(row, row + rows):
+            for c in range(col, col + cols):
+                sides[r, c] = log_size
+    return sides, rim_cells
+
+
+@dataclass(frozen=True, eq=False)
+class UniformBlocks:
+    """The largest blocks of uniform occupancy, painted over the cells.
+
+    A block is uniform when all its real cells have the same occupancy;
+    padding is ignored. Blocks are quadtree nodes, so a cell's side gives the
+    block's top-left cell by masking, as in :class:`LeafRaster`.
+
+    Attributes
+    ----------
+    sides : ndarray of uint8, shape (height, width)
+        log2 side of the uniform block holding each cell (0: a lone cell).
+    rim_cells : int
+        Cells on the rim of their block: the vertices of the T_W search.
+    """
+
+    sides: np.ndarray
+    rim_cells: int
+
+
+def uniform_blocks(grid: Grid, uniform: np.ndarray) -> UniformBlocks:
+    """Paint every cell with the largest uniform block holding it.
+
+    Parameters
+    ----------
+    grid : Grid
+    uniform : ndarray of bool, shape (n_interior,)
+        Per interior node, whether its real cells share one occupancy
+        (:attr:`planner_core.information.InformationTables.uniform`).
+
+    Returns
+    -------
+    UniformBlocks
+    """
+    if grid.levels == 0:
+        return UniformBlocks(sides=np.zeros((1, 1), dtype=np.uint8), rim_cells=1)
+    sides, rim_cells = _uniform_sides(uniform, grid.levels, grid.height, grid.width)
+    sides.setflags(write=False)
+    return UniformBlocks(sides=sides, rim_cells=int(rim_cells))

@@ -37,12 +37,16 @@ class InformationTables:
     ----------
     delta_i_y, delta_i_x : ndarray of float64, shape (n_interior,)
         Indexed by node id (see :mod:`planner_core.grid`); read-only.
+    uniform : ndarray of bool, shape (n_interior,)
+        Whether all the node's real cells have the same occupancy (a by-product
+        of the pass: such nodes get ``Delta I_Y = 0``); read-only.
     levels : int
         l, the quadtree depth.
     """
 
     delta_i_y: np.ndarray
     delta_i_x: np.ndarray
+    uniform: np.ndarray
     levels: int
 
     def at_depth(self, depth: int) -> tuple[np.ndarray, np.ndarray]:
@@ -66,7 +70,7 @@ def _mass_entropy(m: float) -> float:
 
 
 @numba.njit(cache=True, inline="always")
-def _store(stats, k, delta_y, delta_x, node, mass, occupied, info, spread, lo, hi):
+def _store(stats, k, delta_y, delta_x, same, node, mass, occupied, info, spread, lo, hi):
     """Finish a node from its children's sums; keep its own statistics."""
     q = min(max(occupied / mass, 0.0), 1.0) if mass > 0.0 else 0.0
     own_info = mass * _binary_entropy(q)
@@ -76,6 +80,7 @@ def _store(stats, k, delta_y, delta_x, node, mass, occupied, info, spread, lo, h
         relevant = 0.0  # uniform blocks carry no relevant information
     delta_y[node] = relevant
     delta_x[node] = max(spread - own_spread, 0.0)
+    same[node] = lo == hi
     stats[0, k] = mass
     stats[1, k] = occupied
     stats[2, k] = own_info
@@ -85,7 +90,7 @@ def _store(stats, k, delta_y, delta_x, node, mass, occupied, info, spread, lo, h
 
 
 @numba.njit(cache=True, nogil=True)
-def _from_cells(occupancy, prior, cell_mass, levels, delta_y, delta_x):
+def _from_cells(occupancy, prior, cell_mass, levels, delta_y, delta_x, same):
     """Depth l-1: each node's statistics from its four cells."""
     height, width = occupancy.shape
     per_row = 1 << (levels - 1)
@@ -109,12 +114,14 @@ def _from_cells(occupancy, prior, cell_mass, levels, delta_y, delta_x):
                     lo = min(lo, p)
                     hi = max(hi, p)
             k = i * per_row + j
-            _store(stats, k, delta_y, delta_x, first + k, mass, occupied, info, spread, lo, hi)
+            _store(
+                stats, k, delta_y, delta_x, same, first + k, mass, occupied, info, spread, lo, hi
+            )
     return stats
 
 
 @numba.njit(cache=True, nogil=True)
-def _from_children(below, depth, delta_y, delta_x):
+def _from_children(below, depth, delta_y, delta_x, same):
     """Depth k < l-1: each node's statistics from its four children's."""
     per_row = 1 << depth
     first = (4**depth - 1) // 3
@@ -134,7 +141,9 @@ def _from_children(below, depth, delta_y, delta_x):
                     lo = min(lo, below[4, c])
                     hi = max(hi, below[5, c])
             k = i * per_row + j
-            _store(stats, k, delta_y, delta_x, first + k, mass, occupied, info, spread, lo, hi)
+            _store(
+                stats, k, delta_y, delta_x, same, first + k, mass, occupied, info, spread, lo, hi
+            )
     return stats
 
 
@@ -162,11 +171,14 @@ def information_tables(grid: Grid) -> InformationTables:
     n_interior = int(level_offsets(levels)[levels])
     delta_y = np.zeros(n_interior)
     delta_x = np.zeros(n_interior)
+    uniform = np.zeros(n_interior, dtype=np.bool_)
     prior = np.empty((0, 0)) if grid.prior is None else grid.prior
     if levels:
-        stats = _from_cells(grid.occupancy, prior, 1.0 / grid.real_cells, levels, delta_y, delta_x)
+        stats = _from_cells(
+            grid.occupancy, prior, 1.0 / grid.real_cells, levels, delta_y, delta_x, uniform
+        )
         for depth in range(levels - 2, -1, -1):
-            stats = _from_children(stats, depth, delta_y, delta_x)
-    delta_y.setflags(write=False)
-    delta_x.setflags(write=False)
-    return InformationTables(delta_i_y=delta_y, delta_i_x=delta_x, levels=levels)
+            stats = _from_children(stats, depth, delta_y, delta_x, uniform)
+    for table in (delta_y, delta_x, uniform):
+        table.setflags(write=False)
+    return InformationTables(delta_i_y=delta_y, delta_i_x=delta_x, uniform=uniform, levels=levels)

@@ -1,8 +1,10 @@
 """A map prepared for planning: the grid with its beta-independent tables.
 
 Everything here is computed once per grid and shared by every plan on it: the
-information tables (:mod:`planner_core.information`) and the expansion
-thresholds of Q-tree search (:mod:`planner_core.qtree`). Block costs depend on
+information tables (:mod:`planner_core.information`), the expansion
+thresholds of Q-tree search (:mod:`planner_core.qtree`) and the uniform
+blocks the finest-resolution search crosses in straight lines
+(:func:`planner_core.graph.uniform_blocks`). Block costs depend on
 (epsilon, lambda) and are computed on demand; callers that plan repeatedly
 with the same parameters keep them (the service caches them per map).
 """
@@ -14,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner_core.costs import BlockCosts, CostParameters, block_costs
+from planner_core.graph import UniformBlocks, uniform_blocks
 from planner_core.grid import Grid, finest_leaves, make_grid
 from planner_core.information import InformationTables, information_tables
 from planner_core.qtree import ExpansionThresholds, expansion_thresholds
@@ -23,11 +26,12 @@ __all__ = ["PlanningMap", "prepare_map"]
 
 @dataclass(frozen=True, eq=False)
 class PlanningMap:
-    """A grid with its information tables and expansion thresholds."""
+    """A grid with its information tables, expansion thresholds and uniform blocks."""
 
     grid: Grid
     tables: InformationTables
     thresholds: ExpansionThresholds
+    uniform: UniformBlocks
 
     def block_costs(self, params: CostParameters) -> BlockCosts:
         """Block costs and epsilon-obstacle flags for one (epsilon, lambda)."""
@@ -49,6 +53,8 @@ class PlanningMap:
             self.grid.prior,
             self.tables.delta_i_y,
             self.tables.delta_i_x,
+            self.tables.uniform,
+            self.uniform.sides,
             self.thresholds.beta_star,
             self.thresholds.sorted_finite,
         ]
@@ -71,4 +77,9 @@ def prepare_map(occupancy: np.ndarray, prior: np.ndarray | None = None) -> Plann
     """
     grid = make_grid(occupancy, prior)
     tables = information_tables(grid)
-    return PlanningMap(grid=grid, tables=tables, thresholds=expansion_thresholds(tables))
+    return PlanningMap(
+        grid=grid,
+        tables=tables,
+        thresholds=expansion_thresholds(tables),
+        uniform=uniform_blocks(grid, tables.uniform),
+    )

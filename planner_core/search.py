@@ -221,10 +221,74 @@ def _astar(
     return found, found_k, found_u, route
 
 
+@numba.njit(cache=True, inline="always")
+def _moves(here, origin, target, sides, height, width, cells, steps) -> int:
+    """The moves out of a cell on T_W through uniform blocks: (cell, cells walked).
+
+    In a uniform block (every cell the same cost) a cheapest path between two
+    of its cells walks their L1 distance, and one between rim cells can follow
+    the rim and straight lines across, so only the rim cells (and the start and
+    goal) are vertices: grid steps along the rim and out of the block, a
+    straight line to the opposite side, and from the start a straight line to
+    each side. Every cell of the goal's block also moves to the goal, straight
+    or along one column and then one row.
+    """
+    row = here // width
+    col = here - row * width
+    log_size = sides[row, col]
+    mask = ~((1 << log_size) - 1)
+    top, left = row & mask, col & mask
+    bottom = min(top + (1 << log_size), height) - 1
+    right = min(left + (1 << log_size), width) - 1
+    on_rim = row in (top, bottom) or col in (left, right)
+    count = 0
+    for direction in range(4):
+        r, c = row, col
+        if direction == 0:
+            r -= 1
+        elif direction == 1:
+            r += 1
+        elif direction == 2:
+            c -= 1
+        else:
+            c += 1
+        if r < 0 or r >= height or c < 0 or c >= width:
+            continue
+        inside = top <= r <= bottom and left <= c <= right
+        if inside and not (r in (top, bottom) or c in (left, right)):
+            continue  # block interior: crossed by the straight moves
+        cells[count] = r * width + c
+        steps[count] = 1
+        count += 1
+    if on_rim:
+        if bottom - top > 1 and row in (top, bottom):
+            other = bottom if row == top else top
+            cells[count] = other * width + col
+            steps[count] = bottom - top
+            count += 1
+        if right - left > 1 and col in (left, right):
+            other = right if col == left else left
+            cells[count] = row * width + other
+            steps[count] = right - left
+            count += 1
+    elif here == origin:
+        for r, c in ((top, col), (bottom, col), (row, left), (row, right)):
+            cells[count] = r * width + c
+            steps[count] = abs(r - row) + abs(c - col)
+            count += 1
+    target_row = target // width
+    target_col = target - target_row * width
+    distance = abs(target_row - row) + abs(target_col - col)
+    if top <= target_row <= bottom and left <= target_col <= right and distance > 0:
+        cells[count] = target
+        steps[count] = distance
+        count += 1
+    return count
+
+
 @numba.njit(cache=True, nogil=True)
 def _finest_astar(
-    height,
-    width,
+    sides,
     levels,
     infeasible,
     units,
@@ -236,16 +300,20 @@ def _finest_astar(
     pred,
     touched,
 ):
-    """A* on T_W under a feasible bound: cells, 4 neighbours, one integer key.
+    """A* on T_W under a feasible bound, through uniform blocks, one integer key.
 
     Every path within a feasible bound is feasible, so infeasible cells are
-    never entered and a label is its feasible quanta alone.
+    never entered and a label is its feasible quanta alone. Labels and
+    predecessors are by the cells' node ids.
     """
+    height, width = sides.shape
     label_set, label_u = labels
     first = ((1 << (2 * levels)) - 1) // 3
     side = 1 << levels
     heap_key = np.empty(1024, dtype=np.int64)
     items = np.empty(1024, dtype=np.int64)
+    cells = np.empty(12, dtype=np.int64)
+    steps = np.empty(12, dtype=np.int64)
     target_row, target_col = target // width, target % width
 
     origin_node = first + (origin // width) * side + origin % width
@@ -290,27 +358,16 @@ def _finest_astar(
         if here == target:
             found = True
             break
-        for direction in range(4):
-            if direction == 0:
-                if row == 0:
-                    continue
-                there_row, there_col = row - 1, col
-            elif direction == 1:
-                if row == height - 1:
-                    continue
-                there_row, there_col = row + 1, col
-            elif direction == 2:
-                if col == 0:
-                    continue
-                there_row, there_col = row, col - 1
-            else:
-                if col == width - 1:
-                    continue
-                there_row, there_col = row, col + 1
+        count = _moves(here, origin, target, sides, height, width, cells, steps)
+        for n in range(count):
+            there = cells[n]
+            there_row = there // width
+            there_col = there - there_row * width
             other = first + there_row * side + there_col
             if infeasible[other]:
                 continue
-            cand = g + units[other]
+            # Within a uniform block every cell walked costs what the last does.
+            cand = g + steps[n] * units[other]
             known = label_set[other]
             if known and cand >= label_u[other]:
                 continue
@@ -333,20 +390,37 @@ def _finest_astar(
                     break
                 heap_key[i], items[i] = heap_key[parent], items[parent]
                 i = parent
-            heap_key[i], items[i] = key_u, there_row * width + there_col
+            heap_key[i], items[i] = key_u, there
 
     target_node = first + target_row * side + target_col
     found_u = label_u[target_node] if found else 0
-    steps = 0
-    node = target_node if found else -1
-    while node >= 0:
-        steps += 1
-        node = pred[node]
-    route = np.empty(steps, dtype=np.int64)
-    node = target_node
-    for s in range(steps - 1, -1, -1):
-        route[s] = node
-        node = pred[node]
+    route = np.empty(0, dtype=np.int64)
+    if found:
+        # The vertices' cells, with the straight (or row-then-column) walks
+        # between them filled in.
+        n_cells = 1
+        node = target_node
+        while pred[node] >= 0:
+            a, b = node - first, pred[node] - first
+            n_cells += abs(a // side - b // side) + abs(a % side - b % side)
+            node = pred[node]
+        route = np.empty(n_cells, dtype=np.int64)
+        at = n_cells - 1
+        node = target_node
+        route[at] = node
+        while pred[node] >= 0:
+            a, b = node - first, pred[node] - first
+            r, c = a // side, a % side
+            br, bc = b // side, b % side
+            while c != bc:  # back along a's row, then b's column
+                c += 1 if bc > c else -1
+                at -= 1
+                route[at] = first + r * side + c
+            while r != br:
+                r += 1 if br > r else -1
+                at -= 1
+                route[at] = first + r * side + c
+            node = pred[node]
     for t in range(n_touched):
         label_set[touched[t]] = 0
     return found, found_u, route
@@ -410,7 +484,7 @@ def shortest_path(
 
 def finest_path(
     costs: BlockCosts,
-    shape: tuple[int, int],
+    uniform_sides: np.ndarray,
     start: tuple[int, int],
     goal: tuple[int, int],
     bound_units: int,
@@ -418,15 +492,17 @@ def finest_path(
 ) -> Path | None:
     """The optimal finest-resolution path (eq. ``eq:FRPpathProblem``) under a feasible bound.
 
-    The same path and cost as :func:`shortest_path` on T_W with the bound
+    The same cost as :func:`shortest_path` on T_W with the bound
     ``(0, bound_units)``, without a raster: on T_W the leaf graph is the
-    4-connected grid itself.
+    4-connected grid, searched through its uniform blocks along their rims
+    and straight across (:func:`planner_core.graph.uniform_blocks`), which
+    visits far fewer cells where the map has large uniform areas.
 
     Parameters
     ----------
     costs : BlockCosts
-    shape : tuple of int
-        The map's ``(height, width)``.
+    uniform_sides : ndarray of uint8, shape (height, width)
+        The map's :attr:`planner_core.graph.UniformBlocks.sides`.
     start, goal : tuple of int
         Real cells ``(row, col)``.
     bound_units : int
@@ -439,12 +515,11 @@ def finest_path(
     Path or None
         None when no path costs at most the bound.
     """
-    height, width = shape
+    width = uniform_sides.shape[1]
     if workspace is None:
         workspace = SearchWorkspace(costs.levels)
     found, found_u, route = _finest_astar(
-        height,
-        width,
+        uniform_sides,
         costs.levels,
         costs.infeasible,
         costs.units,

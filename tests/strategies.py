@@ -23,6 +23,29 @@ def grids(draw: st.DrawFn, max_side: int = 12) -> np.ndarray:
 
 
 @st.composite
+def blocky_grids(draw: st.DrawFn, max_side: int = 40) -> np.ndarray:
+    """Piecewise-constant grids: a few values, each repeated over a square patch.
+
+    The patches are shifted against the quadtree and cropped, so the map has
+    large uniform blocks of every size, cut by padding and by their neighbours.
+    """
+    factor = draw(st.integers(2, 8))
+    coarse = draw(
+        hnp.arrays(
+            np.float64,
+            (draw(st.integers(1, 6)), draw(st.integers(1, 6))),
+            elements=st.sampled_from([0.0, 0.0, 0.1, 0.5, 0.9, 1.0]),
+        )
+    )
+    fine = np.repeat(np.repeat(coarse, factor, axis=0), factor, axis=1)
+    top = draw(st.integers(0, factor - 1))
+    left = draw(st.integers(0, factor - 1))
+    height = draw(st.integers(1, min(max_side, fine.shape[0] - top)))
+    width = draw(st.integers(1, min(max_side, fine.shape[1] - left)))
+    return fine[top : top + height, left : left + width].copy()
+
+
+@st.composite
 def cells(draw: st.DrawFn, occupancy: np.ndarray) -> tuple[int, int]:
     """A real cell of the grid."""
     height, width = occupancy.shape

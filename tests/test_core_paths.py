@@ -20,7 +20,7 @@ from reference import (
     reference_is_eps_feasible,
     reference_leaf_edges,
 )
-from strategies import betas, cells, grids
+from strategies import betas, blocky_grids, cells, grids
 
 from planner_core import (
     AnytimePlanner,
@@ -125,27 +125,51 @@ def test_finest_path_matches_scipy_dijkstra(occ, params, data) -> None:
     assert np.all(result.path.blocks[:, 2] == 1)
 
 
-@settings(max_examples=60, deadline=None)
-@given(grids(max_side=16), PARAMS, st.data())
+@settings(max_examples=100, deadline=None)
+@given(grids(max_side=16) | blocky_grids())
+def test_uniform_sides_are_the_largest_uniform_blocks(occ) -> None:
+    pmap = prepare_map(occ)
+    height, width = occ.shape
+    expected = np.zeros(occ.shape, dtype=np.uint8)
+    for log_size in range(pmap.grid.levels + 1):
+        size = 1 << log_size
+        for row in range(0, height, size):
+            for col in range(0, width, size):
+                block = occ[row : row + size, col : col + size]
+                if np.all(block == block[0, 0]):
+                    expected[row : row + size, col : col + size] = log_size
+    np.testing.assert_array_equal(pmap.uniform.sides, expected)
+    rows, cols = np.indices(occ.shape)
+    mask = ~((1 << expected.astype(np.int64)) - 1)
+    top, left = rows & mask, cols & mask
+    bottom = np.minimum(top + (1 << expected), height) - 1
+    right = np.minimum(left + (1 << expected), width) - 1
+    on_rim = (rows == top) | (rows == bottom) | (cols == left) | (cols == right)
+    assert pmap.uniform.rim_cells == np.count_nonzero(on_rim)
+
+
+@settings(max_examples=150, deadline=None)
+@given(grids(max_side=16) | blocky_grids(), PARAMS, st.data())
 def test_finest_path_under_a_feasible_bound_is_the_optimum_or_none(occ, params, data) -> None:
+    """The T_W search through uniform blocks against scipy on the whole grid."""
     pmap = prepare_map(occ)
     costs = pmap.block_costs(params)
     start, goal = data.draw(cells(occ)), data.draw(cells(occ))
     exact = plan(pmap, PlanningProblem(start, goal, params), costs=costs).path
     if not exact.feasible:
-        assert finest_path(costs, occ.shape, start, goal, 2**62) is None
+        assert finest_path(costs, pmap.uniform.sides, start, goal, 2**62) is None
         return
     units = exact.exact_cost[1]
-    path = finest_path(costs, occ.shape, start, goal, units)
+    path = finest_path(costs, pmap.uniform.sides, start, goal, units)
     c, _ = reference_cell_costs(occ, params.epsilon, params.lambda1, params.lambda2)
     assert path.exact_cost == exact.exact_cost
     assert path.cost == pytest.approx(reference_finest_cost(c, start, goal), rel=1e-9)
     _check_path(occ, c, path, start, goal)
-    assert finest_path(costs, occ.shape, start, goal, units - 1) is None
+    assert finest_path(costs, pmap.uniform.sides, start, goal, units - 1) is None
 
 
 @settings(max_examples=80, deadline=None)
-@given(grids(max_side=16), PARAMS, st.data())
+@given(grids(max_side=16) | blocky_grids(), PARAMS, st.data())
 def test_anytime_costs_never_rise_and_end_at_the_finest_optimum(occ, params, data) -> None:
     """Theorem thm:monotonicCost over the whole anytime run, and convergence."""
     pmap = prepare_map(occ)
