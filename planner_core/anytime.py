@@ -13,11 +13,12 @@ marked optimal (exact, on T_W) or not.
 Q-tree search never expands a node whose subtree carries no relevant
 information (uniform space), so the schedule's trees can stop short of T_W.
 From there the planner keeps expanding: the current path's blocks down to
-cells, as long as the path has coarse blocks and that costs well under the
-final search (:data:`SPLIT_LIMIT`), and then every remaining block, so the last
-refinement is always T_W and its path the optimal finest-resolution path
-(eq. ``eq:FRPpathProblem``). Each expansion only
-splits leaves, so Theorem ``thm:monotonicCost`` still applies.
+cells, as long as the path has coarse blocks, and then every remaining
+block, so the last refinement is always T_W and its path the optimal
+finest-resolution path (eq. ``eq:FRPpathProblem``). Each expansion only
+splits leaves, so Theorem ``thm:monotonicCost`` still applies. A tree whose
+search would cost about as much as the final one (:data:`SEARCH_LIMIT`) is
+not searched: the planner goes to T_W instead.
 Between steps the tree, its leaf raster and the search scratch space are
 reused, and the previous cost bounds the next search.
 """
@@ -40,11 +41,11 @@ from planner_core.search import Path, SearchWorkspace, finest_path, shortest_pat
 
 __all__ = ["AnytimePlanner", "PlanningProblem", "Refinement", "Termination", "plan"]
 
-SPLIT_LIMIT = 0.5
-"""Past the schedule, the path's blocks are split to cells only while the split
-tree has at most this fraction of the vertices the final search on T_W visits
-at most (:attr:`planner_core.graph.UniformBlocks.rim_cells`); then the planner
-goes to T_W."""
+SEARCH_LIMIT = 0.5
+"""After the first refinement, a tree is searched only while it has at most this
+fraction of the vertices of the final search on T_W
+(:attr:`planner_core.graph.UniformBlocks.rim_cells`); the first tree past it
+is skipped for T_W, whose search costs about as much and ends the run."""
 
 
 @dataclass(frozen=True)
@@ -252,33 +253,41 @@ class AnytimePlanner:
     def _trees(self) -> Iterator[tuple[float | None, np.ndarray, np.ndarray]]:
         """The sequence of trees: (beta, all leaves, leaves new since the last)."""
         grid = self.pmap.grid
+        # A search costs about its graph's size: a tree is searched only while
+        # its graph is well below the final search's.
+        limit = SEARCH_LIMIT * self.pmap.uniform.rim_cells
         leaves = np.zeros(1, dtype=np.int64)
         beta: float | None = None
+        too_big = False
         for candidate in self.schedule:
             if not candidate > 0.0:
                 raise ValueError(f"schedule betas must be > 0, got {candidate!r}")
             stay, new = self.pmap.thresholds.grow(leaves, candidate, grid)
-            if new.size:
-                beta = candidate
-                leaves = np.concatenate([stay, new])
-                yield beta, leaves, new
-        if beta is None:
+            if not new.size:
+                continue
+            if self.best is not None and stay.size + new.size > limit:
+                too_big = True
+                break
+            beta = candidate
+            leaves = np.concatenate([stay, new])
+            yield beta, leaves, new
+        if self.best is None:
             yield None, leaves, leaves
-        while leaves.size < grid.real_cells:
+        while not too_big and leaves.size < grid.real_cells:
             path_blocks = self.best.path.blocks
             # Blocks holding one real cell (padding aside) are cells already.
             coarse = self.best.path.nodes[real_area(path_blocks, grid) > 1]
             on_path = np.isin(leaves, coarse)
-            if on_path.any():
-                stay, new = split_leaves(leaves, on_path, grid)
-                # A search costs about its graph's size: a split tree is worth
-                # searching only while well below the final search's graph.
-                if stay.size + new.size <= SPLIT_LIMIT * self.pmap.uniform.rim_cells:
-                    leaves = np.concatenate([stay, new])
-                    yield beta, leaves, new
-                    continue
-            leaves = new = finest_leaves(grid)
+            if not on_path.any():
+                break
+            stay, new = split_leaves(leaves, on_path, grid)
+            if stay.size + new.size > limit:
+                break
+            leaves = np.concatenate([stay, new])
             yield beta, leaves, new
+        if leaves.size < grid.real_cells:
+            cells = finest_leaves(grid)
+            yield beta, cells, cells
 
 
 def plan(

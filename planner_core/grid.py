@@ -110,9 +110,9 @@ def make_grid(occupancy: np.ndarray, prior: np.ndarray | None = None) -> Grid:
     occ = np.array(occupancy, dtype=np.float64)
     if occ.ndim != 2 or occ.shape[0] < 1 or occ.shape[1] < 1:
         raise ValueError(f"occupancy must be a non-empty 2-D array, got shape {occ.shape}")
-    bad = ~np.isfinite(occ) | (occ < 0.0) | (occ > 1.0)
-    if bad.any():
-        row, col = _first_offender(bad)
+    # min and max are NaN if any value is, so one pass each finds every bad value.
+    if not (occ.min() >= 0.0 and occ.max() <= 1.0):
+        row, col = _first_offender(~((occ >= 0.0) & (occ <= 1.0)))
         raise ValueError(
             f"occupancy at (row {row}, col {col}) is {occ[row, col]!r}; "
             "probabilities must be finite and in [0, 1]"

@@ -25,6 +25,7 @@ import numba
 import numpy as np
 
 from planner_core.grid import Grid, level_offsets
+from planner_core.parallel import KERNEL_LOCK
 
 __all__ = ["InformationTables", "information_tables"]
 
@@ -89,7 +90,7 @@ def _store(stats, k, delta_y, delta_x, same, node, mass, occupied, info, spread,
     stats[5, k] = hi
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, parallel=True)
 def _from_cells(occupancy, prior, cell_mass, levels, delta_y, delta_x, same):
     """Depth l-1: each node's statistics from its four cells."""
     height, width = occupancy.shape
@@ -98,7 +99,7 @@ def _from_cells(occupancy, prior, cell_mass, levels, delta_y, delta_x, same):
     uniform = prior.shape[0] == 0
     cell_spread = _mass_entropy(cell_mass)
     stats = np.empty((6, per_row * per_row))
-    for i in range(per_row):
+    for i in numba.prange(per_row):
         for j in range(per_row):
             mass = occupied = info = spread = 0.0
             lo = np.inf
@@ -120,13 +121,13 @@ def _from_cells(occupancy, prior, cell_mass, levels, delta_y, delta_x, same):
     return stats
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, parallel=True)
 def _from_children(below, depth, delta_y, delta_x, same):
     """Depth k < l-1: each node's statistics from its four children's."""
     per_row = 1 << depth
     first = (4**depth - 1) // 3
     stats = np.empty((6, per_row * per_row))
-    for i in range(per_row):
+    for i in numba.prange(per_row):
         for j in range(per_row):
             mass = occupied = info = spread = 0.0
             lo = np.inf
@@ -165,7 +166,8 @@ def information_tables(grid: Grid) -> InformationTables:
     ``F(n) = -p(n) log2 p(n)``, the definitions reduce to
     ``Delta I_Y(n) = E(n) - sum_i E(c_i)`` and
     ``Delta I_X(n) = sum_i F(c_i) - F(n)``: one pass over the nodes, bottom-up,
-    each reading its four children (compiled with numba).
+    each reading its four children (compiled with numba, the nodes of a depth
+    in parallel).
     """
     levels = grid.levels
     n_interior = int(level_offsets(levels)[levels])
@@ -174,11 +176,12 @@ def information_tables(grid: Grid) -> InformationTables:
     uniform = np.zeros(n_interior, dtype=np.bool_)
     prior = np.empty((0, 0)) if grid.prior is None else grid.prior
     if levels:
-        stats = _from_cells(
-            grid.occupancy, prior, 1.0 / grid.real_cells, levels, delta_y, delta_x, uniform
-        )
-        for depth in range(levels - 2, -1, -1):
-            stats = _from_children(stats, depth, delta_y, delta_x, uniform)
+        with KERNEL_LOCK:
+            stats = _from_cells(
+                grid.occupancy, prior, 1.0 / grid.real_cells, levels, delta_y, delta_x, uniform
+            )
+            for depth in range(levels - 2, -1, -1):
+                stats = _from_children(stats, depth, delta_y, delta_x, uniform)
     for table in (delta_y, delta_x, uniform):
         table.setflags(write=False)
     return InformationTables(delta_i_y=delta_y, delta_i_x=delta_x, uniform=uniform, levels=levels)

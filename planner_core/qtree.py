@@ -10,7 +10,8 @@ Unrolling the recursion, ``Q(n; beta)`` is the best total of ``Delta L`` over
 the rooted subtrees S of n (or 0), so ``Q(n; beta) > 0`` exactly when
 ``beta > beta_n = min_S sum_S Delta I_X / sum_S Delta I_Y``. That minimum ratio
 is computed for all nodes at once, bottom-up, by merging each node with the
-densest subtrees hanging below it (Horn's merging rule, kept in pairing heaps).
+densest subtrees hanging below it (Horn's merging rule, kept in pairing heaps;
+the nodes of one depth merge disjoint subtrees, so they run in parallel).
 A node is expanded in T_beta exactly when beta exceeds ``beta*_n``, the largest
 ``beta_n`` along its path from the root; ``beta*`` never decreases going down,
 so trees are nested in beta and the tree for any beta is a threshold cut that
@@ -26,6 +27,7 @@ import numpy as np
 
 from planner_core.grid import Grid, level_offsets
 from planner_core.information import InformationTables
+from planner_core.parallel import KERNEL_LOCK
 
 __all__ = ["ExpansionThresholds", "expansion_thresholds", "split_leaves"]
 
@@ -44,32 +46,43 @@ def _meld(a: int, b: int, key: np.ndarray, child: np.ndarray, sibling: np.ndarra
 
 
 @numba.njit(cache=True)
-def _pop(root: int, key, child, sibling, buffer) -> int:
-    """Remove the root of a pairing heap; return the new root (two-pass pairing)."""
-    count = 0
+def _pop(root: int, key, child, sibling) -> int:
+    """Remove the root of a pairing heap; return the new root (two-pass pairing).
+
+    The passes keep their lists in the sibling links, so the heaps of
+    different nodes share no scratch space and can be merged in parallel.
+    """
+    # Left to right: meld pairs, stacking each result (last on top).
+    stack = -1
     node = child[root]
     while node >= 0:
-        following = sibling[node]
+        other = sibling[node]
+        if other < 0:
+            sibling[node] = stack
+            stack = node
+            break
+        following = sibling[other]
         sibling[node] = -1
-        buffer[count] = node
-        count += 1
+        sibling[other] = -1
+        paired = _meld(node, other, key, child, sibling)
+        sibling[paired] = stack
+        stack = paired
         node = following
-    if count == 0:
+    if stack < 0:
         return -1
-    paired = 0
-    for i in range(0, count - 1, 2):
-        buffer[paired] = _meld(buffer[i], buffer[i + 1], key, child, sibling)
-        paired += 1
-    if count % 2 == 1:
-        buffer[paired] = buffer[count - 1]
-        paired += 1
-    merged = buffer[paired - 1]
-    for i in range(paired - 2, -1, -1):
-        merged = _meld(buffer[i], merged, key, child, sibling)
+    # Right to left: meld each into the result.
+    merged = stack
+    stack = sibling[merged]
+    sibling[merged] = -1
+    while stack >= 0:
+        following = sibling[stack]
+        sibling[stack] = -1
+        merged = _meld(stack, merged, key, child, sibling)
+        stack = following
     return merged
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, parallel=True)
 def _node_betas(delta_y: np.ndarray, delta_x: np.ndarray, levels: int) -> np.ndarray:
     """beta_n = min over rooted subtrees S of n of sum_S dI_X / sum_S dI_Y.
 
@@ -85,7 +98,6 @@ def _node_betas(delta_y: np.ndarray, delta_x: np.ndarray, levels: int) -> np.nda
     gathered_x = np.zeros(n_interior)
     child = np.full(n_interior, -1, dtype=np.int64)
     sibling = np.full(n_interior, -1, dtype=np.int64)
-    buffer = np.empty(n_interior, dtype=np.int64)
     beta = np.full(n_interior, np.inf)
 
     for depth in range(levels - 1, -1, -1):
@@ -93,7 +105,8 @@ def _node_betas(delta_y: np.ndarray, delta_x: np.ndarray, levels: int) -> np.nda
         child_first = (4 ** (depth + 1) - 1) // 3
         per_row = 1 << depth
         has_interior_children = depth + 1 < levels
-        for local in range(4**depth):
+        # Nodes of one depth merge disjoint subtrees' heaps: independent.
+        for local in numba.prange(4**depth):
             node = first + local
             y = delta_y[node]
             x = delta_x[node]
@@ -109,7 +122,7 @@ def _node_betas(delta_y: np.ndarray, delta_x: np.ndarray, levels: int) -> np.nda
             while heap >= 0 and (x <= 0.0 or key[heap] * x > y):
                 y += gathered_y[heap]
                 x += gathered_x[heap]
-                heap = _pop(heap, key, child, sibling, buffer)
+                heap = _pop(heap, key, child, sibling)
             if x > 0.0:
                 key[node] = y / x
                 if y > 0.0:
@@ -277,7 +290,8 @@ def expansion_thresholds(tables: InformationTables) -> ExpansionThresholds:
     gives the root alone.
     """
     levels = tables.levels
-    node_beta = _node_betas(tables.delta_i_y, tables.delta_i_x, levels)
+    with KERNEL_LOCK:
+        node_beta = _node_betas(tables.delta_i_y, tables.delta_i_x, levels)
     offsets = level_offsets(levels)
     beta_star = np.empty_like(node_beta)
     above = None

@@ -30,6 +30,7 @@ from planner_core import (
     plan,
     prepare_map,
 )
+from planner_core.anytime import SEARCH_LIMIT
 from planner_core.graph import LeafRaster, leaf_edges, paint_leaves
 from planner_core.grid import node_blocks
 from planner_core.schedule import default_schedule
@@ -182,6 +183,8 @@ def test_anytime_costs_never_rise_and_end_at_the_finest_optimum(occ, params, dat
     assert all(later <= earlier for earlier, later in itertools.pairwise(costs))
     vertices = [r.vertices for r in runs]
     assert all(later > earlier for earlier, later in itertools.pairwise(vertices))
+    # Between the first and the last, no tree costs about what T_W does.
+    assert all(v <= SEARCH_LIMIT * pmap.uniform.rim_cells for v in vertices[1:-1])
     assert [r.optimal for r in runs] == [False] * (len(runs) - 1) + [True]
     assert runs[-1].path.cost == pytest.approx(reference_finest_cost(c, start, goal), rel=1e-9)
     assert runs[-1].epsilon_obstacles == np.count_nonzero(occ > params.epsilon)
@@ -249,8 +252,13 @@ def test_termination_conditions_stop_the_loop() -> None:
     problem = PlanningProblem((0, 0), (31, 31))
 
     planner = AnytimePlanner(pmap, problem)
-    assert len(list(planner.refinements(Termination(max_refinements=2)))) == 2
+    assert len(list(planner.refinements(Termination(max_refinements=1)))) == 1
     assert planner.stop_reason == "max_refinements"
+
+    count = len(list(AnytimePlanner(pmap, problem).refinements()))
+    planner = AnytimePlanner(pmap, problem)
+    assert len(list(planner.refinements(Termination(max_refinements=count)))) == count
+    assert planner.stop_reason == "optimal"
 
     planner = AnytimePlanner(pmap, problem)
     assert list(planner.refinements(Termination(cancelled=lambda: True))) == []

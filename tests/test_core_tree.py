@@ -7,6 +7,9 @@ which shares no code with planner_core.
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -199,3 +202,38 @@ def test_costs_match_the_definitions(occ, epsilon, lambda1, lambda2) -> None:
 def test_cost_parameters_outside_problem_1_are_refused(field: str, kwargs: dict) -> None:
     with pytest.raises(ValueError, match=f"^{field} must be in"):
         CostParameters(**kwargs)
+
+
+_CONCURRENT_PREPARE = """
+from concurrent.futures import ThreadPoolExecutor
+import numpy as np
+from planner_core import prepare_map
+rng = np.random.default_rng(3)
+grids = [rng.random((97, 130)) for _ in range(6)]
+alone = [prepare_map(occ) for occ in grids]
+with ThreadPoolExecutor(max_workers=6) as pool:
+    together = list(pool.map(prepare_map, grids))
+for a, b in zip(alone, together, strict=True):
+    np.testing.assert_array_equal(a.tables.delta_i_y, b.tables.delta_i_y)
+    np.testing.assert_array_equal(a.thresholds.beta_star, b.thresholds.beta_star)
+    np.testing.assert_array_equal(a.uniform.sides, b.uniform.sides)
+"""
+
+
+def test_maps_prepared_in_threads_at_once_equal_those_prepared_alone() -> None:
+    """Concurrent preparations are safe and exact, even on numba's workqueue layer.
+
+    workqueue (what numba falls back to without OpenMP, as in slim images)
+    aborts the process on concurrent parallel kernels unless they are
+    serialised, so the check runs in a child process on that layer.
+    """
+    env = {**os.environ, "NUMBA_THREADING_LAYER": "workqueue"}
+    done = subprocess.run(
+        [sys.executable, "-c", _CONCURRENT_PREPARE],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
