@@ -42,7 +42,7 @@ from planner_core.search import Path, SearchWorkspace, finest_path, shortest_pat
 __all__ = ["AnytimePlanner", "PlanningProblem", "Refinement", "Termination", "plan"]
 
 SEARCH_LIMIT = 0.5
-"""After the first refinement, a tree is searched only while it has at most this
+"""Once the path is feasible, a tree is searched only while it has at most this
 fraction of the vertices of the final search on T_W
 (:attr:`planner_core.graph.UniformBlocks.rim_cells`); the first tree past it
 is skipped for T_W, whose search costs about as much and ends the run."""
@@ -253,9 +253,14 @@ class AnytimePlanner:
     def _trees(self) -> Iterator[tuple[float | None, np.ndarray, np.ndarray]]:
         """The sequence of trees: (beta, all leaves, leaves new since the last)."""
         grid = self.pmap.grid
-        # A search costs about its graph's size: a tree is searched only while
-        # its graph is well below the final search's.
         limit = SEARCH_LIMIT * self.pmap.uniform.rim_cells
+
+        def costs_like_the_end(size: int) -> bool:
+            # A search costs about its graph's size. Until a path is feasible
+            # the trees short of T_W are the cheap way to one (T_W would be
+            # searched without the feasible shortcut), so they are kept.
+            return self.best is not None and self.best.path.feasible and size > limit
+
         leaves = np.zeros(1, dtype=np.int64)
         beta: float | None = None
         too_big = False
@@ -265,7 +270,7 @@ class AnytimePlanner:
             stay, new = self.pmap.thresholds.grow(leaves, candidate, grid)
             if not new.size:
                 continue
-            if self.best is not None and stay.size + new.size > limit:
+            if costs_like_the_end(stay.size + new.size):
                 too_big = True
                 break
             beta = candidate
@@ -281,7 +286,7 @@ class AnytimePlanner:
             if not on_path.any():
                 break
             stay, new = split_leaves(leaves, on_path, grid)
-            if stay.size + new.size > limit:
+            if costs_like_the_end(stay.size + new.size):
                 break
             leaves = np.concatenate([stay, new])
             yield beta, leaves, new

@@ -183,8 +183,10 @@ def test_anytime_costs_never_rise_and_end_at_the_finest_optimum(occ, params, dat
     assert all(later <= earlier for earlier, later in itertools.pairwise(costs))
     vertices = [r.vertices for r in runs]
     assert all(later > earlier for earlier, later in itertools.pairwise(vertices))
-    # Between the first and the last, no tree costs about what T_W does.
-    assert all(v <= SEARCH_LIMIT * pmap.uniform.rim_cells for v in vertices[1:-1])
+    # Once a path is feasible, no tree but T_W costs about what T_W does.
+    first_feasible = next((i for i, r in enumerate(runs) if r.path.feasible), len(runs))
+    limit = SEARCH_LIMIT * pmap.uniform.rim_cells
+    assert all(v <= limit for v in vertices[first_feasible + 1 : -1])
     assert [r.optimal for r in runs] == [False] * (len(runs) - 1) + [True]
     assert runs[-1].path.cost == pytest.approx(reference_finest_cost(c, start, goal), rel=1e-9)
     assert runs[-1].epsilon_obstacles == np.count_nonzero(occ > params.epsilon)
