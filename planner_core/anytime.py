@@ -41,6 +41,9 @@ from planner_core.search import Path, SearchWorkspace, finest_path, shortest_pat
 
 __all__ = ["AnytimePlanner", "PlanningProblem", "Refinement", "Termination", "plan"]
 
+ANY_FEASIBLE = 2**62 - 1
+"""A bound in quanta above every feasible path's cost (:func:`planner_core.costs.cost_quantum`)."""
+
 SEARCH_LIMIT = 0.5
 """Once the path is feasible, a tree is searched only while it has at most this
 fraction of the vertices of the final search on T_W
@@ -170,11 +173,20 @@ class _Planning:
         """Paint the new leaves and plan on the tree whose leaves are ``leaves``."""
         grid = self.pmap.grid
         optimal = leaves.size == grid.real_cells
+        path = None
         # Theorem thm:monotonicCost puts the optimum at or below the last cost.
-        if optimal and bound is not None and bound[0] == 0:
+        if optimal and (bound is None or bound[0] == 0):
+            # The lexicographic optimum is the feasible one whenever a
+            # feasible path exists, and a feasible bound says one does.
             path = finest_path(
-                self.costs, self.pmap.uniform.sides, self.start, self.goal, bound[1], self.workspace
+                self.costs,
+                self.pmap.uniform.sides,
+                self.start,
+                self.goal,
+                ANY_FEASIBLE if bound is None else bound[1],
+                self.workspace,
             )
+        if path is not None:
             # On T_W every infeasible cell is an obstacle leaf: the root's count.
             obstacles = int(self.costs.infeasible[0])
         else:
