@@ -205,9 +205,14 @@ def test_cost_parameters_outside_problem_1_are_refused(field: str, kwargs: dict)
 
 
 _CONCURRENT_PREPARE = """
+import multiprocessing
 from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 from planner_core import prepare_map
+
+def betas(occ):
+    return prepare_map(occ).thresholds.beta_star
+
 rng = np.random.default_rng(3)
 grids = [rng.random((97, 130)) for _ in range(6)]
 alone = [prepare_map(occ) for occ in grids]
@@ -217,23 +222,27 @@ for a, b in zip(alone, together, strict=True):
     np.testing.assert_array_equal(a.tables.delta_i_y, b.tables.delta_i_y)
     np.testing.assert_array_equal(a.thresholds.beta_star, b.thresholds.beta_star)
     np.testing.assert_array_equal(a.uniform.sides, b.uniform.sides)
+with multiprocessing.get_context("fork").Pool(1) as pool:
+    forked = pool.map(betas, grids[:2])
+for a, b in zip(alone, forked):
+    np.testing.assert_array_equal(a.thresholds.beta_star, b)
 """
 
 
-def test_maps_prepared_in_threads_at_once_equal_those_prepared_alone() -> None:
-    """Concurrent preparations are safe and exact, even on numba's workqueue layer.
+def test_maps_prepared_in_threads_and_forks_equal_those_prepared_alone() -> None:
+    """Concurrent and forked preparations are safe and exact.
 
-    workqueue (what numba falls back to without OpenMP, as in slim images)
-    aborts the process on concurrent parallel kernels unless they are
-    serialised, so the check runs in a child process on that layer.
+    In a child process, so that an abort (numba's workqueue layer on
+    concurrent parallel kernels, libgomp in a forked child) fails the test
+    rather than the run.
     """
-    env = {**os.environ, "NUMBA_THREADING_LAYER": "workqueue"}
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_THREADING_LAYER"}
     done = subprocess.run(
         [sys.executable, "-c", _CONCURRENT_PREPARE],
         env=env,
         capture_output=True,
         text=True,
-        timeout=300,
+        timeout=120,
         check=False,
     )
     assert done.returncode == 0, done.stderr[-2000:]
