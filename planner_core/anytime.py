@@ -44,11 +44,14 @@ __all__ = ["AnytimePlanner", "PlanningProblem", "Refinement", "Termination", "pl
 ANY_FEASIBLE = 2**62 - 1
 """A bound in quanta above every feasible path's cost (:func:`planner_core.costs.cost_quantum`)."""
 
-SEARCH_LIMIT = 0.5
+SEARCH_LIMIT = 0.25
 """Once the path is feasible, a tree is searched only while it has at most this
 fraction of the vertices of the final search on T_W
-(:attr:`planner_core.graph.UniformBlocks.rim_cells`); the first tree past it
-is skipped for T_W, whose search costs about as much and ends the run."""
+(:attr:`planner_core.graph.UniformBlocks.rim_cells`); past it the planner goes
+to T_W. Trees roughly double per step and a search costs about its graph's
+size, so the refinements after the first feasible one cost at most about
+twice this fraction of the final search: the optimum comes within about 1.5 x
+the final search's time."""
 
 
 @dataclass(frozen=True)
