@@ -75,11 +75,23 @@ class SearchWorkspace:
     """
 
     def __init__(self, levels: int) -> None:
-        n_nodes = int(level_offsets(levels)[levels + 1])
-        self.infeasible = np.zeros(n_nodes, dtype=np.int32)
-        self.units = np.empty(n_nodes, dtype=np.int64)
-        self.pred = np.empty(n_nodes, dtype=np.int32)
-        self.touched = np.empty(n_nodes, dtype=np.int32)
+        self.n_nodes = int(level_offsets(levels)[levels + 1])
+        self.infeasible = np.zeros(self.n_nodes, dtype=np.int32)
+        self.units = np.empty(self.n_nodes, dtype=np.int64)
+        self.pred = np.empty(self.n_nodes, dtype=np.int32)
+        self.touched = np.empty(self.n_nodes, dtype=np.int32)
+        self._backward: tuple[np.ndarray, ...] | None = None
+
+    def backward(self) -> tuple[np.ndarray, ...]:
+        """Labels, predecessors and touched list of the search from the goal (made once)."""
+        if self._backward is None:
+            self._backward = (
+                np.zeros(self.n_nodes, dtype=np.int32),
+                np.empty(self.n_nodes, dtype=np.int64),
+                np.empty(self.n_nodes, dtype=np.int32),
+                np.empty(self.n_nodes, dtype=np.int32),
+            )
+        return self._backward
 
 
 @numba.njit(cache=True, inline="always")
@@ -222,24 +234,34 @@ def _astar(
 
 
 @numba.njit(cache=True, inline="always")
-def _moves(here, origin, target, sides, height, width, cells, steps) -> int:
+def _block(cell, sides, width):
+    """The real part of the uniform block holding a cell: top, left, bottom, right."""
+    row = cell // width
+    col = cell - row * width
+    log_size = sides[row, col]
+    mask = ~((1 << log_size) - 1)
+    top, left = row & mask, col & mask
+    height = sides.shape[0]
+    return top, left, min(top + (1 << log_size), height) - 1, min(left + (1 << log_size), width) - 1
+
+
+@numba.njit(cache=True, inline="always")
+def _moves(here, ends, sides, width, cells, steps) -> int:
     """The moves out of a cell on T_W through uniform blocks: (cell, cells walked).
 
     In a uniform block (every cell the same cost) a cheapest path between two
     of its cells walks their L1 distance, and one between rim cells can follow
-    the rim and straight lines across, so only the rim cells (and the start and
-    goal) are vertices: grid steps along the rim and out of the block, a
-    straight line to the opposite side, and from the start a straight line to
-    each side. Every cell of the goal's block also moves to the goal, straight
-    or along one column and then one row.
+    the rim and straight lines across, so only the rim cells and the two ends
+    (start and goal) are vertices: grid steps along the rim and out of the
+    block, straight lines to the opposite side, between an end inside a block
+    and the four rim cells in line with it, and between the ends when they
+    share a block (along one column, then one row). Every move goes both
+    ways, so searches from either end walk the same graph.
     """
+    height = sides.shape[0]
     row = here // width
     col = here - row * width
-    log_size = sides[row, col]
-    mask = ~((1 << log_size) - 1)
-    top, left = row & mask, col & mask
-    bottom = min(top + (1 << log_size), height) - 1
-    right = min(left + (1 << log_size), width) - 1
+    top, left, bottom, right = _block(here, sides, width)
     on_rim = row in (top, bottom) or col in (left, right)
     count = 0
     for direction in range(4):
@@ -262,103 +284,157 @@ def _moves(here, origin, target, sides, height, width, cells, steps) -> int:
         count += 1
     if on_rim:
         if bottom - top > 1 and row in (top, bottom):
-            other = bottom if row == top else top
-            cells[count] = other * width + col
+            cells[count] = (bottom if row == top else top) * width + col
             steps[count] = bottom - top
             count += 1
         if right - left > 1 and col in (left, right):
-            other = right if col == left else left
-            cells[count] = row * width + other
+            cells[count] = row * width + (right if col == left else left)
             steps[count] = right - left
             count += 1
-    elif here == origin:
+    else:  # an end inside its block: straight to each side
         for r, c in ((top, col), (bottom, col), (row, left), (row, right)):
             cells[count] = r * width + c
             steps[count] = abs(r - row) + abs(c - col)
             count += 1
-    target_row = target // width
-    target_col = target - target_row * width
-    distance = abs(target_row - row) + abs(target_col - col)
-    if top <= target_row <= bottom and left <= target_col <= right and distance > 0:
-        cells[count] = target
-        steps[count] = distance
-        count += 1
+    for end in ends:
+        if end == here:
+            continue
+        end_row = end // width
+        end_col = end - end_row * width
+        if not (top <= end_row <= bottom and left <= end_col <= right):
+            continue
+        end_inside = end_row not in (top, bottom) and end_col not in (left, right)
+        if (end_inside and (end_row == row or end_col == col)) or not on_rim:
+            cells[count] = end
+            steps[count] = abs(end_row - row) + abs(end_col - col)
+            count += 1
     return count
 
 
+@numba.njit(cache=True, inline="always")
+def _heap_push(keys, items, size, key, item):
+    if size == keys.shape[0]:
+        keys = np.concatenate((keys, np.empty(size, dtype=np.int64)))
+        items = np.concatenate((items, np.empty(size, dtype=np.int64)))
+    i = size
+    while i > 0:  # sift up
+        parent = (i - 1) // 2
+        if keys[parent] <= key:
+            break
+        keys[i], items[i] = keys[parent], items[parent]
+        i = parent
+    keys[i], items[i] = key, item
+    return keys, items, size + 1
+
+
+@numba.njit(cache=True, inline="always")
+def _heap_pop(keys, items, size):
+    key, item = keys[0], items[0]
+    size -= 1
+    if size > 0:  # sift the last item down from the root
+        k, v = keys[size], items[size]
+        i = 0
+        while True:
+            child = 2 * i + 1
+            if child >= size:
+                break
+            if child + 1 < size and keys[child + 1] < keys[child]:
+                child += 1
+            if keys[child] >= k:
+                break
+            keys[i], items[i] = keys[child], items[child]
+            i = child
+        keys[i], items[i] = k, v
+    return key, item, size
+
+
 @numba.njit(cache=True, nogil=True)
-def _finest_astar(
+def _finest_search(
     sides,
     levels,
     infeasible,
     units,
-    origin,
-    target,
+    start,
+    goal,
     unit_floor,
     bound_u,
-    labels,
-    pred,
-    touched,
+    forward,
+    backward,
 ):
-    """A* on T_W under a feasible bound, through uniform blocks, one integer key.
+    """Bidirectional A* on T_W under a feasible bound, through uniform blocks.
 
     Every path within a feasible bound is feasible, so infeasible cells are
-    never entered and a label is its feasible quanta alone. Labels and
-    predecessors are by the cells' node ids.
+    never entered and a label is its feasible quanta alone. ``forward`` labels
+    hold the cost from the start to a cell, both included; ``backward`` labels
+    the cost after a cell to the goal, goal included. Both searches use the
+    average of the two L1 heuristics as potential (keys doubled to stay in
+    integers), so each is Dijkstra on the same non-negative reduced costs,
+    and they stop once the two smallest keys reach the best meeting: the
+    optimum. Labels are by the cells' node ids.
     """
-    height, width = sides.shape
-    label_set, label_u = labels
+    width = sides.shape[1]
     first = ((1 << (2 * levels)) - 1) // 3
     side = 1 << levels
-    heap_key = np.empty(1024, dtype=np.int64)
-    items = np.empty(1024, dtype=np.int64)
     cells = np.empty(12, dtype=np.int64)
     steps = np.empty(12, dtype=np.int64)
-    target_row, target_col = target // width, target % width
+    ends = np.array([start, goal], dtype=np.int64)
+    start_row, start_col = start // width, start % width
+    goal_row, goal_col = goal // width, goal % width
+    no_route = np.empty(0, dtype=np.int64)
 
-    origin_node = first + (origin // width) * side + origin % width
-    origin_key = units[origin_node] + unit_floor * (
-        abs(origin // width - target_row) + abs(origin % width - target_col)
+    start_node = first + start_row * side + start_col
+    goal_node = first + goal_row * side + goal_col
+    start_cost = units[start_node]
+    total_floor = unit_floor * (abs(goal_row - start_row) + abs(goal_col - start_col))
+    if infeasible[start_node] or infeasible[goal_node] or start_cost + total_floor > bound_u:
+        return False, 0, no_route
+    if start == goal:
+        return True, start_cost, np.array([start_node], dtype=np.int64)
+
+    keys_f, items_f, size_f = np.empty(1024, dtype=np.int64), np.empty(1024, dtype=np.int64), 0
+    keys_b, items_b, size_b = np.empty(1024, dtype=np.int64), np.empty(1024, dtype=np.int64), 0
+    set_f, units_f, pred_f, touched_f = forward
+    set_b, units_b, pred_b, touched_b = backward
+    set_f[start_node] = 1
+    units_f[start_node] = start_cost
+    pred_f[start_node] = -1
+    touched_f[0] = start_node
+    n_touched_f = 1
+    set_b[goal_node] = 1
+    units_b[goal_node] = 0
+    pred_b[goal_node] = -1
+    touched_b[0] = goal_node
+    n_touched_b = 1
+    # Doubled keys: 2 g + (h_goal - h_start) forward, 2 g + (h_start - h_goal) backward.
+    keys_f, items_f, size_f = _heap_push(
+        keys_f, items_f, size_f, 2 * start_cost + total_floor, start
     )
-    if infeasible[origin_node] or origin_key > bound_u:
-        return False, 0, np.empty(0, dtype=np.int64)
-    label_set[origin_node] = 1
-    label_u[origin_node] = units[origin_node]
-    pred[origin_node] = -1
-    touched[0] = origin_node
-    n_touched = 1
-    heap_key[0] = origin_key
-    items[0] = origin
-    size = 1
-    found = False
-    while size > 0:
-        key, here = heap_key[0], items[0]
-        size -= 1
-        if size > 0:  # sift the last item down from the root
-            k, v = heap_key[size], items[size]
-            i = 0
-            while True:
-                child = 2 * i + 1
-                if child >= size:
-                    break
-                if child + 1 < size and heap_key[child + 1] < heap_key[child]:
-                    child += 1
-                if heap_key[child] >= k:
-                    break
-                heap_key[i], items[i] = heap_key[child], items[child]
-                i = child
-            heap_key[i], items[i] = k, v
-
+    keys_b, items_b, size_b = _heap_push(keys_b, items_b, size_b, total_floor, goal)
+    best = bound_u + 1
+    meeting = -1
+    while size_f > 0 and size_b > 0:
+        # Keys are in [0, 2^63) and best <= bound < 2^62: compare without overflow.
+        if meeting >= 0 and keys_f[0] >= 2 * best - keys_b[0]:
+            break
+        is_forward = keys_f[0] <= keys_b[0]
+        if is_forward:
+            key, here, size_f = _heap_pop(keys_f, items_f, size_f)
+            mine_set, mine_u, mine_pred = set_f, units_f, pred_f
+            other_set, other_u = set_b, units_b
+        else:
+            key, here, size_b = _heap_pop(keys_b, items_b, size_b)
+            mine_set, mine_u, mine_pred = set_b, units_b, pred_b
+            other_set, other_u = set_f, units_f
         row = here // width
         col = here - row * width
         here_node = first + row * side + col
-        g = label_u[here_node]
-        if g + unit_floor * (abs(row - target_row) + abs(col - target_col)) < key:
+        g = mine_u[here_node]
+        to_goal = unit_floor * (abs(goal_row - row) + abs(goal_col - col))
+        to_start = unit_floor * (abs(start_row - row) + abs(start_col - col))
+        potential = to_goal - to_start if is_forward else to_start - to_goal
+        if 2 * g + potential < key:
             continue  # stale entry
-        if here == target:
-            found = True
-            break
-        count = _moves(here, origin, target, sides, height, width, cells, steps)
+        count = _moves(here, ends, sides, width, cells, steps)
         for n in range(count):
             there = cells[n]
             there_row = there // width
@@ -366,64 +442,78 @@ def _finest_astar(
             other = first + there_row * side + there_col
             if infeasible[other]:
                 continue
-            # Within a uniform block every cell walked costs what the last does.
-            cand = g + steps[n] * units[other]
-            known = label_set[other]
-            if known and cand >= label_u[other]:
+            # Every cell a move walks costs what the cell it enters last does
+            # (one uniform block); backwards, that is the cell moved from.
+            cand = g + steps[n] * (units[other] if is_forward else units[here_node])
+            there_goal = unit_floor * (abs(goal_row - there_row) + abs(goal_col - there_col))
+            there_start = unit_floor * (abs(start_row - there_row) + abs(start_col - there_col))
+            if is_forward:
+                if cand + there_goal > bound_u:
+                    continue
+            elif cand + there_start + units[other] > bound_u:
                 continue
-            key_u = cand + unit_floor * (abs(there_row - target_row) + abs(there_col - target_col))
-            if key_u > bound_u:
+            known = mine_set[other]
+            if known and cand >= mine_u[other]:
                 continue
             if not known:
-                label_set[other] = 1
-                touched[n_touched] = other
-                n_touched += 1
-            label_u[other], pred[other] = cand, here_node
-            if size == items.shape[0]:
-                heap_key = np.concatenate((heap_key, np.empty(size, dtype=np.int64)))
-                items = np.concatenate((items, np.empty(size, dtype=np.int64)))
-            i = size
-            size += 1
-            while i > 0:  # sift up
-                parent = (i - 1) // 2
-                if heap_key[parent] <= key_u:
-                    break
-                heap_key[i], items[i] = heap_key[parent], items[parent]
-                i = parent
-            heap_key[i], items[i] = key_u, there
+                mine_set[other] = 1
+                if is_forward:
+                    touched_f[n_touched_f] = other
+                    n_touched_f += 1
+                else:
+                    touched_b[n_touched_b] = other
+                    n_touched_b += 1
+            mine_u[other], mine_pred[other] = cand, here_node
+            if other_set[other] and cand + other_u[other] < best:
+                best = cand + other_u[other]
+                meeting = other
+            if is_forward:
+                keys_f, items_f, size_f = _heap_push(
+                    keys_f, items_f, size_f, 2 * cand + there_goal - there_start, there
+                )
+            else:
+                keys_b, items_b, size_b = _heap_push(
+                    keys_b, items_b, size_b, 2 * cand + there_start - there_goal, there
+                )
 
-    target_node = first + target_row * side + target_col
-    found_u = label_u[target_node] if found else 0
-    route = np.empty(0, dtype=np.int64)
+    route = no_route
+    found = meeting >= 0
     if found:
-        # The vertices' cells, with the straight (or row-then-column) walks
-        # between them filled in.
-        n_cells = 1
-        node = target_node
-        while pred[node] >= 0:
-            a, b = node - first, pred[node] - first
-            n_cells += abs(a // side - b // side) + abs(a % side - b % side)
-            node = pred[node]
-        route = np.empty(n_cells, dtype=np.int64)
-        at = n_cells - 1
-        node = target_node
-        route[at] = node
-        while pred[node] >= 0:
-            a, b = node - first, pred[node] - first
-            r, c = a // side, a % side
-            br, bc = b // side, b % side
-            while c != bc:  # back along a's row, then b's column
-                c += 1 if bc > c else -1
-                at -= 1
-                route[at] = first + r * side + c
-            while r != br:
-                r += 1 if br > r else -1
-                at -= 1
-                route[at] = first + r * side + c
-            node = pred[node]
-    for t in range(n_touched):
-        label_set[touched[t]] = 0
-    return found, found_u, route
+        # The vertices' cells with the walks between them filled in: from the
+        # meeting back to the start, and from it on to the goal.
+        lengths = np.zeros(2, dtype=np.int64)
+        for half in range(2):
+            pred = pred_f if half == 0 else pred_b
+            node = meeting
+            while pred[node] >= 0:
+                a, b = node - first, pred[node] - first
+                lengths[half] += abs(a // side - b // side) + abs(a % side - b % side)
+                node = pred[node]
+        route = np.empty(lengths[0] + lengths[1] + 1, dtype=np.int64)
+        route[lengths[0]] = meeting
+        for half in range(2):
+            pred = pred_f if half == 0 else pred_b
+            sign = -1 if half == 0 else 1
+            at = lengths[0]
+            node = meeting
+            while pred[node] >= 0:
+                a, b = node - first, pred[node] - first
+                r, c = a // side, a % side
+                target_row, target_col = b // side, b % side
+                while c != target_col:  # along this vertex's row, then the next one's column
+                    c += 1 if target_col > c else -1
+                    at += sign
+                    route[at] = first + r * side + c
+                while r != target_row:
+                    r += 1 if target_row > r else -1
+                    at += sign
+                    route[at] = first + r * side + c
+                node = pred[node]
+    for t in range(n_touched_f):
+        set_f[touched_f[t]] = 0
+    for t in range(n_touched_b):
+        set_b[touched_b[t]] = 0
+    return found, best if found else 0, route
 
 
 def shortest_path(
@@ -518,7 +608,7 @@ def finest_path(
     width = uniform_sides.shape[1]
     if workspace is None:
         workspace = SearchWorkspace(costs.levels)
-    found, found_u, route = _finest_astar(
+    found, found_u, route = _finest_search(
         uniform_sides,
         costs.levels,
         costs.infeasible,
@@ -527,9 +617,8 @@ def finest_path(
         goal[0] * width + goal[1],
         costs.unit_floor,
         int(bound_units),
-        (workspace.infeasible, workspace.units),
-        workspace.pred,
-        workspace.touched,
+        (workspace.infeasible, workspace.units, workspace.pred, workspace.touched),
+        workspace.backward(),
     )
     if not found:
         return None
