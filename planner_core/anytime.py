@@ -16,9 +16,9 @@ From there the planner keeps expanding: the current path's blocks down to
 cells, as long as the path has coarse blocks, and then every remaining
 block, so the last refinement is always T_W and its path the optimal
 finest-resolution path (eq. ``eq:FRPpathProblem``). Each expansion only
-splits leaves, so Theorem ``thm:monotonicCost`` still applies. A tree whose
-search would cost about as much as the final one (:data:`SEARCH_LIMIT`) is
-not searched: the planner goes to T_W instead.
+splits leaves, so Theorem ``thm:monotonicCost`` still applies. Once the path
+is feasible, a tree whose search would cost a good part of the final one
+(:data:`SEARCH_LIMIT`) is not searched: the planner goes to T_W instead.
 Between steps the tree, its leaf raster and the search scratch space are
 reused, and the previous cost bounds the next search.
 """
