@@ -16,6 +16,11 @@ cells, so it is admissible and consistent, and the path found is optimal.
 An upper bound on J (a previous, coarser path's cost: Theorem
 ``thm:monotonicCost``) prunes every label above it. Costs are summed exactly
 (:class:`planner_core.costs.BlockCosts`), so that bound is exact too.
+
+:func:`finest_path` solves eq. ``eq:FRPpathProblem`` faster when a feasible
+path is known (every path within its cost is then feasible, so costs are one
+integer): its vertices are the rim cells of the map's uniform blocks, which a
+cheapest path crosses in L1-shortest walks, and it searches from both ends.
 """
 
 from __future__ import annotations
