@@ -11,7 +11,8 @@ in Agents with Computational Constraints". A module per concept:
 - :mod:`planner_core.search`: optimal paths on G(T);
 - :mod:`planner_core.schedule`: the default beta schedule;
 - :mod:`planner_core.anytime`: the anytime loop;
-- :mod:`planner_core.map`: a grid prepared once for many plans.
+- :mod:`planner_core.map`: a grid prepared once for many plans;
+- :mod:`planner_core.parallel`: how numba's parallel kernels are run.
 """
 
 from planner_core.anytime import AnytimePlanner, PlanningProblem, Refinement, Termination, plan
