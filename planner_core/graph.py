@@ -38,6 +38,7 @@ __all__ = [
     "neighbours",
     "node_at",
     "paint_leaves",
+    "real_children",
     "uniform_blocks",
 ]
 
@@ -83,6 +84,25 @@ def block_of(node: int, offsets: np.ndarray, levels: int) -> tuple[int, int, int
     per_row = 1 << depth
     size = 1 << (levels - depth)
     return (local // per_row) * size, (local % per_row) * size, size
+
+
+@numba.njit(cache=True, inline="always")
+def real_children(node: int, levels: int, height: int, width: int, out: np.ndarray) -> int:
+    """Write the ids of an interior node's children that hold a real cell; return how many."""
+    depth = int(np.log2(3.0 * node + 1.0)) >> 1
+    local = node - ((1 << (2 * depth)) - 1) // 3
+    per_row = 1 << depth
+    i = local // per_row
+    j = local % per_row
+    child_first = ((1 << (2 * depth + 2)) - 1) // 3
+    child_size = 1 << (levels - depth - 1)
+    count = 0
+    for di in range(2):
+        for dj in range(2):
+            if (2 * i + di) * child_size < height and (2 * j + dj) * child_size < width:
+                out[count] = child_first + (2 * i + di) * (2 * per_row) + 2 * j + dj
+                count += 1
+    return count
 
 
 @numba.njit(cache=True, inline="always")
@@ -198,7 +218,7 @@ def leaf_edges(raster: LeafRaster, leaves: np.ndarray, levels: int) -> np.ndarra
 
 
 @numba.njit(cache=True, nogil=True)
-def _uniform_sides(uniform, levels, height, width):
+def _uniform_sides(uniform, offsets, levels, height, width):
     """Depth-first from the root: paint each maximal uniform block with its log2 side.
 
     Also counts the rim cells, uniform blocks' and lone cells'.
@@ -211,27 +231,16 @@ def _uniform_sides(uniform, levels, height, width):
     while size > 0:
         size -= 1
         node = stack[size]
-        depth = int(np.log2(3.0 * node + 1.0)) >> 1
         if not uniform[node]:
-            local = node - ((1 << (2 * depth)) - 1) // 3
-            i = local // (1 << depth)
-            j = local % (1 << depth)
-            child_size = 1 << (levels - depth - 1)
-            child_first = ((1 << (2 * depth + 2)) - 1) // 3
-            for di in range(2):
-                for dj in range(2):
-                    row, col = (2 * i + di) * child_size, (2 * j + dj) * child_size
-                    if row < height and col < width and child_size > 1:
-                        stack[size] = child_first + (2 * i + di) * (2 << depth) + 2 * j + dj
-                        size += 1
+            # Children that are cells are lone cells already (side 0).
+            if node < offsets[levels - 1]:
+                size += real_children(node, levels, height, width, stack[size:])
             continue
-        log_size = levels - depth
-        local = node - ((1 << (2 * depth)) - 1) // 3
-        row = (local // (1 << depth)) << log_size
-        col = (local % (1 << depth)) << log_size
-        rows = min(row + (1 << log_size), height) - row
-        cols = min(col + (1 << log_size), width) - col
+        row, col, block = block_of(node, offsets, levels)
+        rows = min(row + block, height) - row
+        cols = min(col + block, width) - col
         rim_cells -= max(rows - 2, 0) * max(cols - 2, 0)
+        log_size = levels - (int(np.log2(3.0 * node + 1.0)) >> 1)
         for r in range(row, row + rows):
             for c in range(col, col + cols):
                 sides[r, c] = log_size
@@ -274,6 +283,8 @@ def uniform_blocks(grid: Grid, uniform: np.ndarray) -> UniformBlocks:
     """
     if grid.levels == 0:
         return UniformBlocks(sides=np.zeros((1, 1), dtype=np.uint8), rim_cells=1)
-    sides, rim_cells = _uniform_sides(uniform, grid.levels, grid.height, grid.width)
+    sides, rim_cells = _uniform_sides(
+        uniform, level_offsets(grid.levels), grid.levels, grid.height, grid.width
+    )
     sides.setflags(write=False)
     return UniformBlocks(sides=sides, rim_cells=int(rim_cells))

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from planner_core.graph import real_children
 from planner_core.grid import Grid, level_offsets
 from planner_core.information import InformationTables
 from planner_core.parallel import KERNEL_LOCK
@@ -206,21 +207,7 @@ def _descend_kernel(leaves, beta_star, beta, expand_all, levels, height, width):
         n_children = 0
         for node in frontier:
             if node < n_interior and (expand_all or beta > beta_star[node]):
-                # Depth k holds the ids with 4^k <= 3 id + 1 < 4^(k+1).
-                depth = int(np.log2(3.0 * node + 1.0)) >> 1
-                local = node - ((1 << (2 * depth)) - 1) // 3
-                per_row = 1 << depth
-                i = local // per_row
-                j = local % per_row
-                child_first = ((1 << (2 * depth + 2)) - 1) // 3
-                child_size = 1 << (levels - depth - 1)
-                for di in range(2):
-                    for dj in range(2):
-                        if (2 * i + di) * child_size < height and (2 * j + dj) * child_size < width:
-                            children[n_children] = (
-                                child_first + (2 * i + di) * (2 * per_row) + 2 * j + dj
-                            )
-                            n_children += 1
+                n_children += real_children(node, levels, height, width, children[n_children:])
             elif first_pass:
                 kept[n_kept] = node
                 n_kept += 1
