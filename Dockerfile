@@ -8,6 +8,7 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 WORKDIR /src
 COPY pyproject.toml README.md ./
 COPY app/ ./app/
+COPY mapio/ ./mapio/
 COPY planner_core/ ./planner_core/
 RUN pip install --no-cache-dir . \
     && useradd --create-home --no-log-init --uid 10001 --user-group --shell /usr/sbin/nologin qtree

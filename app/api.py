@@ -5,7 +5,7 @@ FastAPI's thread pool, uploads hand their parsing to it, and streams run the
 planner in a thread of their own (:mod:`app.streaming`). Multipart uploads are
 read by Starlette (python-multipart; file parts over 1 MiB spill to a temporary
 file, written from the thread pool) and decoded by
-:func:`planner_core.mapfiles.read_map` in a worker thread.
+:func:`mapio.read_map` in a worker thread.
 """
 
 from __future__ import annotations
@@ -44,9 +44,9 @@ from app.schemas import (
 )
 from app.store import MapEntry, MapStore
 from app.streaming import StreamLease, StreamRegistry, StreamSpec, plan_events
+from mapio import MapFileError, MapTooLargeError, read_map, world_to_cell
 from planner_core import CostParameters, PlanningProblem, plan, prepare_map
 from planner_core.grid import node_blocks
-from planner_core.mapfiles import MapFileError, MapTooLargeError, read_map, world_to_cell
 
 router = APIRouter()
 

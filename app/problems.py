@@ -11,7 +11,6 @@ where it applies, and the ``reason``.
 from __future__ import annotations
 
 import logging
-import re
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from http import HTTPStatus
@@ -26,6 +25,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.schemas import POINT_TAGS, FieldError, GridTooLargeError, Problem
 from app.store import MapNotFoundError
+from planner_core import InvalidInputError
 
 PROBLEM_MEDIA_TYPE = "application/problem+json"
 MAX_LISTED_ERRORS = 20
@@ -37,9 +37,6 @@ log = logging.getLogger("qtree.errors")
 # RFC 9110 names; Python's http module still has the older 413 and 422 phrases.
 _TITLES = {413: "Content Too Large", 422: "Unprocessable Content"}
 
-# planner_core's ValueErrors start with the name of the input at fault.
-_PLANNER_FIELDS = ("start", "goal", "epsilon", "lambda1", "lambda2", "beta", "occupancy")
-_CELL_IN_MESSAGE = re.compile(r"\(row (\d+), col (\d+)\)")
 _POINT_FIELDS = ("start", "goal")
 
 
@@ -92,26 +89,20 @@ class StreamsBusyError(Exception):
 
 @contextmanager
 def planner_inputs(location: Location) -> Iterator[None]:
-    """Turn planner_core's ValueErrors about an input into :class:`InputError`.
+    """Turn planner_core's :class:`~planner_core.InvalidInputError` into :class:`InputError`.
 
-    planner_core names the input first (``"goal (200, 5) is outside the map
-    ..."``, ``"epsilon must be in [0, 1] ..."``); a ValueError that names no
-    input is a bug and propagates (500).
+    The error carries the input's name (``field``) and, for a grid, the first
+    offending cell, which becomes the JSON pointer of a body field.
     """
     try:
         yield
-    except ValueError as exc:
-        message = str(exc)
-        name = message.split(" ", 1)[0]
-        if name not in _PLANNER_FIELDS:
-            raise
+    except InvalidInputError as exc:
         pointer = None
         if location == "body":
-            pointer = f"/{name}"
-            cell = _CELL_IN_MESSAGE.search(message)
-            if name == "occupancy" and cell:
-                pointer += f"/{cell[1]}/{cell[2]}"
-        raise InputError.at(name, message, location, pointer) from exc
+            pointer = f"/{exc.field}"
+            if exc.cell is not None:
+                pointer += f"/{exc.cell[0]}/{exc.cell[1]}"
+        raise InputError.at(exc.field, exc.reason, location, pointer) from exc
 
 
 def _short(value: Any) -> str:

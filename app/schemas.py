@@ -30,8 +30,8 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 
+from mapio import DEFAULT_UNKNOWN, block_centers
 from planner_core import Refinement
-from planner_core.mapfiles import DEFAULT_UNKNOWN, block_centers
 
 EXAMPLE_START = (4, 4)
 EXAMPLE_GOAL = (123, 123)

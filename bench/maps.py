@@ -16,7 +16,7 @@ Synthetic grids (:func:`synthetic_grid`)
 Real maps (:func:`real_maps`)
     turtlebot3_map and depot, ROS map_server maps read from ``shared/maps/ros``
     (next to the repository, see its SOURCES.md) with
-    :func:`planner_core.mapfiles.read_map` (unknown cells -> 0.5). Each is
+    :func:`mapio.read_map` (unknown cells -> 0.5). Each is
     scaled up by nearest-neighbour repetition by the integer factor
     ``ceil(size / max(height, width))``, so that its longer side covers
     ``size``, then cropped to at most ``size`` on each axis (centred) and padded
@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
-from planner_core.mapfiles import read_map
+from mapio import read_map
 
 __all__ = [
     "FEASIBLE",
@@ -67,7 +67,7 @@ FEASIBLE = 0.5
 """Occupancy at or below which a cell may be a start or goal (the default epsilon)."""
 
 UNKNOWN = 0.5
-"""Occupancy that :func:`planner_core.mapfiles.read_map` gives unknown cells."""
+"""Occupancy that :func:`mapio.read_map` gives unknown cells."""
 
 
 def noise_grid(side: int, seed: int, sigma: float) -> np.ndarray:

@@ -13,10 +13,12 @@ in Agents with Computational Constraints". A module per concept:
 - :mod:`planner_core.anytime`: the anytime loop;
 - :mod:`planner_core.map`: a grid prepared once for many plans;
 - :mod:`planner_core.parallel`: how numba's parallel kernels are run.
+- :mod:`planner_core.errors`: the error a bad input raises, naming the input.
 """
 
 from planner_core.anytime import AnytimePlanner, PlanningProblem, Refinement, Termination, plan
 from planner_core.costs import BlockCosts, CostParameters, block_costs, cell_costs
+from planner_core.errors import InvalidInputError
 from planner_core.grid import Grid, make_grid
 from planner_core.map import PlanningMap, prepare_map
 from planner_core.search import Path
@@ -26,6 +28,7 @@ __all__ = [
     "BlockCosts",
     "CostParameters",
     "Grid",
+    "InvalidInputError",
     "Path",
     "PlanningMap",
     "PlanningProblem",

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planner_core.costs import BlockCosts, CostParameters
+from planner_core.errors import InvalidInputError
 from planner_core.graph import LeafRaster, paint_leaves
 from planner_core.grid import finest_leaves, real_area
 from planner_core.map import PlanningMap
@@ -127,9 +128,10 @@ class Refinement:
 def _check_cell(pmap: PlanningMap, name: str, cell: tuple[int, int]) -> tuple[int, int]:
     row, col = (int(v) for v in cell)
     if not pmap.grid.contains((row, col)):
-        raise ValueError(
+        raise InvalidInputError(
+            name,
             f"{name} {(row, col)} is outside the map of {pmap.grid.height} x {pmap.grid.width} "
-            "cells"
+            "cells",
         )
     return row, col
 
@@ -143,7 +145,7 @@ def _validated(
     if costs is None:
         costs = pmap.block_costs(problem.params)
     elif costs.params != problem.params or costs.levels != pmap.grid.levels:
-        raise ValueError("costs were computed for other parameters or another map")
+        raise InvalidInputError("costs", "costs were computed for other parameters or another map")
     return start, goal, costs
 
 
@@ -281,7 +283,9 @@ class AnytimePlanner:
         too_big = False
         for candidate in self.schedule:
             if not candidate > 0.0:
-                raise ValueError(f"schedule betas must be > 0, got {candidate!r}")
+                raise InvalidInputError(
+                    "schedule", f"schedule betas must be > 0, got {candidate!r}"
+                )
             stay, new = self.pmap.thresholds.grow(leaves, candidate, grid)
             if not new.size:
                 continue

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner_core.errors import InvalidInputError
 from planner_core.grid import Grid, level_offsets
 
 __all__ = [
@@ -40,9 +41,9 @@ class CostParameters:
 
     Raises
     ------
-    ValueError
+    InvalidInputError
         If epsilon is outside [0, 1], lambda1 outside (0, 1] or lambda2
-        outside [0, 1]; the message starts with the parameter's name.
+        outside [0, 1] (or not a number); ``field`` names the parameter.
     """
 
     epsilon: float = 0.5
@@ -55,11 +56,13 @@ class CostParameters:
             ("lambda1", self.lambda1, True),
             ("lambda2", self.lambda2, False),
         ):
+            if isinstance(value, bool) or not isinstance(value, int | float | np.floating):
+                raise InvalidInputError(name, f"{name} must be a number, got {value!r}")
             value = float(value)
             low_ok = value > 0.0 if low_open else value >= 0.0
             if not (np.isfinite(value) and low_ok and value <= 1.0):
                 interval = "(0, 1]" if low_open else "[0, 1]"
-                raise ValueError(f"{name} must be in {interval}, got {value!r}")
+                raise InvalidInputError(name, f"{name} must be in {interval}, got {value!r}")
             object.__setattr__(self, name, value)
 
     @property

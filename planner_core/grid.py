@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner_core.errors import InvalidInputError
+
 __all__ = [
     "Grid",
     "finest_leaves",
@@ -101,7 +103,7 @@ def make_grid(occupancy: np.ndarray, prior: np.ndarray | None = None) -> Grid:
 
     Raises
     ------
-    ValueError
+    InvalidInputError
         If the grid is not 2-D or is empty, if a value is NaN, infinite or
         outside [0, 1] (the message names the first offending (row, col)), or
         if the prior has the wrong shape, a negative or non-finite value, or
@@ -109,13 +111,17 @@ def make_grid(occupancy: np.ndarray, prior: np.ndarray | None = None) -> Grid:
     """
     occ = np.array(occupancy, dtype=np.float64)
     if occ.ndim != 2 or occ.shape[0] < 1 or occ.shape[1] < 1:
-        raise ValueError(f"occupancy must be a non-empty 2-D array, got shape {occ.shape}")
+        raise InvalidInputError(
+            "occupancy", f"occupancy must be a non-empty 2-D array, got shape {occ.shape}"
+        )
     # min and max are NaN if any value is, so one pass each finds every bad value.
     if not (occ.min() >= 0.0 and occ.max() <= 1.0):
         row, col = _first_offender(~((occ >= 0.0) & (occ <= 1.0)))
-        raise ValueError(
-            f"occupancy at (row {row}, col {col}) is {occ[row, col]!r}; "
-            "probabilities must be finite and in [0, 1]"
+        raise InvalidInputError(
+            "occupancy",
+            f"occupancy at (row {row}, col {col}) is {float(occ[row, col])!r}; "
+            "probabilities must be finite and in [0, 1]",
+            cell=(row, col),
         )
     occ.setflags(write=False)
 
@@ -123,17 +129,23 @@ def make_grid(occupancy: np.ndarray, prior: np.ndarray | None = None) -> Grid:
     if prior is not None:
         weights = np.array(prior, dtype=np.float64)
         if weights.shape != occ.shape:
-            raise ValueError(f"prior has shape {weights.shape}, the grid has {occ.shape}")
+            raise InvalidInputError(
+                "prior", f"prior has shape {weights.shape}, the grid has {occ.shape}"
+            )
         bad = ~np.isfinite(weights) | (weights < 0.0)
         if bad.any():
             row, col = _first_offender(bad)
-            raise ValueError(
-                f"prior at (row {row}, col {col}) is {weights[row, col]!r}; "
-                "it must be finite and non-negative"
+            raise InvalidInputError(
+                "prior",
+                f"prior at (row {row}, col {col}) is {float(weights[row, col])!r}; "
+                "it must be finite and non-negative",
+                cell=(row, col),
             )
         total = weights.sum()
         if total <= 0.0:
-            raise ValueError("prior has no mass: at least one cell must be positive")
+            raise InvalidInputError(
+                "prior", "prior has no mass: at least one cell must be positive"
+            )
         weights /= total
         weights.setflags(write=False)
 

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner_core.costs import BlockCosts, CostParameters, block_costs
+from planner_core.errors import InvalidInputError
 from planner_core.graph import UniformBlocks, uniform_blocks
 from planner_core.grid import Grid, finest_leaves, make_grid
 from planner_core.information import InformationTables, information_tables
@@ -42,7 +43,7 @@ class PlanningMap:
         if beta is None:
             return finest_leaves(self.grid)
         if not beta > 0.0:
-            raise ValueError(f"beta must be > 0, got {beta!r}")
+            raise InvalidInputError("beta", f"beta must be > 0, got {beta!r}")
         return self.thresholds.leaves(beta, self.grid)
 
     @property

@@ -157,11 +157,12 @@ def test_wheel_ships_both_packages(build_context: Path, tmp_path: Path) -> None:
     assert "app/main.py" in names
     assert "app/cli.py" in names
     assert "planner_core/__init__.py" in names
+    assert "mapio/__init__.py" in names
     assert not any(name.startswith("tests/") for name in names)
-    # Every module of both packages ships (a subfolder without __init__.py would not).
+    # Every module of the packages ships (a subfolder without __init__.py would not).
     sources = {
         path.relative_to(build_context).as_posix()
-        for package in ("app", "planner_core")
+        for package in ("app", "mapio", "planner_core")
         for path in (build_context / package).rglob("*.py")
     }
     assert sources <= names, f"missing from the wheel: {sorted(sources - names)}"

@@ -1,4 +1,4 @@
-"""Tests for planner_core.mapfiles: map files -> probabilistic occupancy grids.
+"""Tests for mapio: map files -> probabilistic occupancy grids.
 
 Expected values for the ROS map_server rules are worked out by hand from nav2's
 ``nav2_map_server/src/map_io.cpp`` (``loadMapFromFile``, per-pixel version):
@@ -25,7 +25,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from PIL import Image
 
-from planner_core.mapfiles import (
+from mapio import (
     DEFAULT_UNKNOWN,
     LoadedMap,
     MapFileError,

@@ -33,7 +33,7 @@ from test_service_plans import contains, parse_sse
 
 import app.api
 from app.settings import Settings
-from planner_core.mapfiles import DEFAULT_UNKNOWN, read_map
+from mapio import DEFAULT_UNKNOWN, read_map
 
 ROS = MAPS / "ros"
 MOVINGAI = MAPS / "movingai"
