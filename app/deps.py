@@ -1,12 +1,14 @@
-"""Dependencies: the settings, the map store and the stream registry of the app."""
+"""Dependencies: the settings, the map store, the stream registry, a map, cost parameters."""
 
 from typing import Annotated
 
 from fastapi import Depends, Path, Request
 
+from app.inputs import cost_query
 from app.settings import Settings
 from app.store import MapEntry, MapStore
 from app.streaming import StreamRegistry
+from planner_core import CostParameters
 
 
 def get_settings(request: Request) -> Settings:
@@ -33,3 +35,4 @@ SettingsDep = Annotated[Settings, Depends(get_settings)]
 StoreDep = Annotated[MapStore, Depends(get_store)]
 StreamsDep = Annotated[StreamRegistry, Depends(get_streams)]
 EntryDep = Annotated[MapEntry, Depends(get_entry)]
+CostQueryDep = Annotated[CostParameters, Depends(cost_query)]

@@ -11,11 +11,11 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 from fastapi.concurrency import run_in_threadpool
 
-from app.api import router
 from app.demo import DEMO_ID, DEMO_NAME, demo_occupancy
 from app.logs import AccessLogMiddleware, configure_logging
 from app.openapi import install_openapi
 from app.problems import BodySizeLimit, install_problem_handlers
+from app.routers import ROUTERS
 from app.settings import Settings
 from app.store import MapStore
 from app.streaming import StreamRegistry
@@ -68,7 +68,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         retry_after=settings.stream_retry_after_seconds,
     )
     install_problem_handlers(app)
-    app.include_router(router)
+    for router in ROUTERS:
+        app.include_router(router)
     # Added last, so they run first: log every request, refuse big bodies unread.
     app.add_middleware(BodySizeLimit, max_body_bytes=settings.max_body_bytes)
     app.add_middleware(AccessLogMiddleware)

@@ -40,6 +40,18 @@ _TITLES = {413: "Content Too Large", 422: "Unprocessable Content"}
 _POINT_FIELDS = ("start", "goal")
 
 
+def problem_doc(description: str) -> dict[str, Any]:
+    """An OpenAPI response entry for an error (its body is documented as a Problem)."""
+    return {"description": description}
+
+
+MAP_ERRORS: dict[int | str, dict[str, Any]] = {404: problem_doc("No map has this id.")}
+INPUT_ERRORS: dict[int | str, dict[str, Any]] = {
+    **MAP_ERRORS,
+    422: problem_doc("An input is invalid; the problem names the field and the reason."),
+}
+
+
 def title_for(status: int) -> str:
     try:
         return _TITLES.get(status) or HTTPStatus(status).phrase

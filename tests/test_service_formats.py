@@ -31,7 +31,7 @@ from test_mapfiles import (
 from test_service_maps import Client, assert_invalid, assert_problem, serve
 from test_service_plans import contains, parse_sse
 
-import app.api
+import app.routers.maps
 from app.settings import Settings
 from mapio import DEFAULT_UNKNOWN, read_map
 
@@ -528,13 +528,13 @@ def test_an_upload_holds_few_copies_of_the_grid(
     grid_bytes = pixels.size * 8
     data, yaml_text = pgm_p5(pixels), ros_yaml(mode="scale")
     seen: dict[str, int] = {}
-    real_prepare_map = app.api.prepare_map
+    real_prepare_map = app.routers.maps.prepare_map
 
     def spy(occupancy: np.ndarray) -> Any:
         seen["current"], seen["peak"] = tracemalloc.get_traced_memory()
         return real_prepare_map(occupancy)
 
-    monkeypatch.setattr(app.api, "prepare_map", spy)
+    monkeypatch.setattr(app.routers.maps, "prepare_map", spy)
     tracemalloc.start()
     try:
         response = upload(client, data, yaml_text)

@@ -1,0 +1,94 @@
+"""Request inputs turned into planner inputs: cells from points, cost parameters.
+
+Every route that plans takes a start and a goal (cells, or points in metres on
+maps with a world frame) and the cost parameters of Problem 1; this module is
+the one place that checks them against a map.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import Query
+
+from app.problems import InputError, Location, planner_inputs
+from app.schemas import MapInfo, WorldPoint
+from app.store import MapEntry
+from mapio import world_to_cell
+from planner_core import CostParameters, PlanningProblem
+
+Endpoint = tuple[int, int] | WorldPoint
+"""A start or goal as the request gave it: a cell, or a point in metres."""
+
+
+def _world_cell(info: MapInfo, name: str, point: WorldPoint, location: Location) -> tuple[int, int]:
+    """The cell holding a point in metres; 422 naming ``name`` if it has none."""
+    problem = info.frame_problem()
+    if problem is not None:
+        raise InputError.at(name, f"{name} is given in metres, but {problem}", location)
+    assert info.resolution is not None and info.origin is not None
+    try:
+        return world_to_cell(
+            point.x, point.y, info.height, info.resolution, info.origin, width=info.width
+        )
+    except ValueError:
+        (ox, oy, _), res = info.origin, info.resolution
+        raise InputError.at(
+            name,
+            f"{name} ({point.x:g}, {point.y:g}) m is outside the map, which covers "
+            f"x in [{ox:g}, {ox + info.width * res:g}) and y in [{oy:g}, "
+            f"{oy + info.height * res:g}) m",
+            location,
+        ) from None
+
+
+def cell_of(entry: MapEntry, name: str, point: Endpoint, location: Location) -> tuple[int, int]:
+    """A start or goal as a cell of the map (422 naming ``name`` when it is off the map)."""
+    if isinstance(point, WorldPoint):
+        return _world_cell(entry.info, name, point, location)
+    grid = entry.pmap.grid
+    cell = (int(point[0]), int(point[1]))
+    if not grid.contains(cell):
+        raise InputError.at(
+            name,
+            f"{name} {cell} is outside the map of {grid.height} x {grid.width} cells",
+            location,
+        )
+    return cell
+
+
+def planning_problem(
+    entry: MapEntry,
+    start: Endpoint,
+    goal: Endpoint,
+    params: CostParameters,
+    location: Location,
+    names: tuple[str, str] = ("start", "goal"),
+) -> PlanningProblem:
+    """The planning problem of a request; ``names`` are the fields start and goal came in."""
+    start_cell = cell_of(entry, names[0], start, location)
+    goal_cell = cell_of(entry, names[1], goal, location)
+    return PlanningProblem(start=start_cell, goal=goal_cell, params=params)
+
+
+def cost_parameters(
+    epsilon: float, lambda1: float, lambda2: float, location: Location
+) -> CostParameters:
+    """Problem 1's parameters, checked by planner_core (422 naming the one at fault)."""
+    with planner_inputs(location):
+        return CostParameters(epsilon=epsilon, lambda1=lambda1, lambda2=lambda2)
+
+
+def cost_query(
+    epsilon: Annotated[
+        float, Query(ge=0.0, le=1.0, description="Occupancy above which a cell is an obstacle.")
+    ] = 0.5,
+    lambda1: Annotated[
+        float, Query(gt=0.0, le=1.0, description="Weight of path length in a cell's cost.")
+    ] = 0.001,
+    lambda2: Annotated[
+        float, Query(ge=0.0, le=1.0, description="Weight of occupancy in a cell's cost.")
+    ] = 1.0,
+) -> CostParameters:
+    """The cost parameters of a query string (a dependency)."""
+    return cost_parameters(epsilon, lambda1, lambda2, "query")

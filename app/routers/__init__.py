@@ -1,0 +1,8 @@
+"""The service's routes, one router per resource: health, maps, plans, streams, abstraction."""
+
+from app.routers import abstraction, health, maps, plans, streams
+
+ROUTERS = (health.router, maps.router, plans.router, streams.router, abstraction.router)
+"""Every router of the service, in the order the OpenAPI document lists them."""
+
+__all__ = ["ROUTERS"]

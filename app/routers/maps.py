@@ -1,0 +1,236 @@
+"""Maps: upload (a JSON grid or a map file), list, describe, download the grid, delete.
+
+Uploads are read on the event loop (I/O only: Starlette's multipart parser,
+file parts over 1 MiB spill to a temporary file) and decoded, validated and
+prepared in FastAPI's thread pool (:func:`mapio.read_map`, then
+:func:`planner_core.prepare_map`).
+"""
+
+from __future__ import annotations
+
+import io
+from typing import Any
+
+import numpy as np
+import pydantic_core
+from fastapi import APIRouter, HTTPException, Request, Response
+from fastapi.concurrency import run_in_threadpool
+from pydantic import ValidationError
+from starlette.datastructures import UploadFile
+
+from app.deps import EntryDep, SettingsDep, StoreDep
+from app.problems import MAP_ERRORS, InputError, field_errors, planner_inputs, problem_doc
+from app.schemas import FieldError, GridTooLargeError, MapFileUpload, MapInfo, MapList, MapUpload
+from app.store import MapEntry, MapStore
+from mapio import MapFileError, MapTooLargeError, read_map
+from planner_core import prepare_map
+
+router = APIRouter(tags=["maps"])
+
+
+def _store_upload(body: bytes, store: MapStore, max_cells: int) -> MapEntry:
+    """Parse, validate and prepare an uploaded map, then store it (in a worker thread)."""
+    try:
+        document = pydantic_core.from_json(body)
+    except ValueError as exc:
+        raise InputError.at("body", f"the body is not valid JSON: {exc}", pointer="") from None
+    try:
+        upload = MapUpload.model_validate(document, context={"max_cells": max_cells})
+    except ValidationError as exc:
+        if isinstance(document, dict) and {"info", "data"} <= document.keys():
+            raise InputError.at(
+                "body",
+                "this looks like a nav_msgs/OccupancyGrid: upload it as a file "
+                "(multipart/form-data, field 'file'; curl -F file=@grid.json), or send "
+                '{"occupancy": [[...], ...]} as JSON',
+                pointer="",
+            ) from None
+        raise InputError(field_errors(exc.errors(), "body")) from None
+    with planner_inputs("body"):
+        pmap = prepare_map(upload.occupancy)
+    return store.add(pmap, upload.name)
+
+
+FILE_PARTS = ("file", "yaml")
+"""Form fields that carry bytes; ``yaml`` may also be a text field."""
+
+
+def _form_error(field: str, reason: str) -> InputError:
+    """An invalid multipart field (no JSON pointer: the body is not JSON)."""
+    return InputError([FieldError(field=field, location="body", reason=reason)])
+
+
+async def _read_form(request: Request) -> dict[str, Any]:
+    """The upload's form fields, file parts read to bytes (on the event loop, I/O only)."""
+    fields: dict[str, Any] = {}
+    file_name: str | None = None
+    # Bounds past the four known fields leave room to name an unexpected one.
+    async with request.form(max_files=4, max_fields=8) as form:
+        for key, value in form.multi_items():
+            if key in fields:
+                raise _form_error(key, f"is given more than once; send one {key!r} part")
+            if isinstance(value, UploadFile):
+                if key not in FILE_PARTS:
+                    raise _form_error(key, "must be a text field, not a file part")
+                fields[key] = await value.read()
+                if key == "file":
+                    file_name = value.filename
+            elif key == "file":
+                raise _form_error(
+                    "file", "must be a file part (curl: -F file=@map.pgm), not a text field"
+                )
+            else:
+                fields[key] = value.encode() if key == "yaml" else value
+    if "name" not in fields and file_name:
+        fields["name"] = file_name[:200]
+    return fields
+
+
+def _store_map_file(fields: dict[str, Any], store: MapStore, max_cells: int) -> MapEntry:
+    """Decode, validate and prepare an uploaded map file, then store it (in a worker thread)."""
+    try:
+        upload = MapFileUpload.model_validate(fields)
+    except ValidationError as exc:
+        errors = [
+            e.model_copy(update={"pointer": None}) for e in field_errors(exc.errors(), "body")
+        ]
+        raise InputError(errors) from None
+    name = upload.name
+    try:
+        loaded = read_map(upload.file, upload.yaml, unknown=upload.unknown, max_cells=max_cells)
+    except MapTooLargeError as exc:
+        raise GridTooLargeError(exc.height, exc.width, exc.max_cells) from None
+    except MapFileError as exc:
+        raise _form_error(exc.field, str(exc)) from None
+    # Drop the file's bytes before the tables are computed: the fields are ours.
+    del upload
+    fields.clear()
+    with planner_inputs("body"):
+        pmap = prepare_map(loaded.occupancy)
+    return store.add(
+        pmap,
+        name,
+        resolution=loaded.resolution,
+        origin=loaded.origin,
+        source_format=loaded.source_format,  # type: ignore[arg-type]
+    )
+
+
+def _schema(model: str) -> dict[str, str]:
+    return {"$ref": f"#/components/schemas/{model}"}
+
+
+@router.post(
+    "/maps",
+    status_code=201,
+    response_model=MapInfo,
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {
+                "application/json": {"schema": _schema("MapUpload")},
+                "multipart/form-data": {
+                    "schema": _schema("MapFileUpload"),
+                    "encoding": {
+                        "file": {"contentType": "application/octet-stream"},
+                        "yaml": {"contentType": "application/yaml, text/plain"},
+                    },
+                },
+            },
+        }
+    },
+    responses={
+        201: {
+            "description": "Stored; `Location` is the map's URL.",
+            "headers": {
+                "Location": {"schema": {"type": "string"}, "example": "/maps/3f9c2a1b7d4e"}
+            },
+        },
+        400: problem_doc("The multipart body is malformed (no boundary, too many parts)."),
+        413: problem_doc("The body or the grid is over the configured limits."),
+        415: problem_doc("The body is neither JSON nor multipart/form-data."),
+        422: problem_doc(
+            "The grid or the map file is malformed; the problem names the field (occupancy, "
+            "file, yaml, name, unknown) and says what is wrong and where (row and column, "
+            "line, byte, header field)."
+        ),
+    },
+)
+async def create_map(
+    request: Request, response: Response, store: StoreDep, settings: SettingsDep
+) -> MapInfo:
+    """Store a probabilistic occupancy grid (JSON body: **MapUpload**) or a map file
+    (multipart/form-data: **MapFileUpload**).
+
+    A map file's format is detected from its content; its grid is stored with
+    row 0 the top row of the picture, and its `resolution` and `origin` are
+    kept (`GET /maps/{id}/grid.npy` returns the grid as parsed). The grid is
+    validated and its information tables (Delta I_Y, Delta I_X) and expansion
+    thresholds are computed here, off the event loop, with the cost table of
+    the default parameters; the map is immutable afterwards. Nothing is
+    stored when anything fails.
+    """
+    content_type = request.headers.get("content-type", "application/json")
+    media = content_type.split(";", 1)[0].strip().lower()
+    max_cells = settings.max_cells_per_map
+    if media == "multipart/form-data":
+        fields = await _read_form(request)
+        entry = await run_in_threadpool(_store_map_file, fields, store, max_cells)
+    elif media == "application/json" or media.endswith("+json"):
+        body = await request.body()
+        entry = await run_in_threadpool(_store_upload, body, store, max_cells)
+    else:
+        raise HTTPException(
+            415,
+            "the map must be sent as JSON (Content-Type: application/json) or as a file "
+            f"upload (multipart/form-data, field 'file'), not {media!r}",
+        )
+    response.headers["Location"] = f"/maps/{entry.info.id}"
+    return entry.info
+
+
+@router.get("/maps", response_model=MapList)
+async def list_maps(store: StoreDep) -> MapList:
+    """Every stored map, oldest first."""
+    return MapList(maps=[entry.info for entry in store.list()])
+
+
+@router.get("/maps/{map_id}", response_model=MapInfo, responses=MAP_ERRORS)
+async def get_map(entry: EntryDep) -> MapInfo:
+    """One stored map."""
+    return entry.info
+
+
+def _npy(entry: MapEntry) -> bytes:
+    buffer = io.BytesIO()
+    np.save(buffer, entry.pmap.grid.occupancy.astype(np.float32), allow_pickle=False)
+    return buffer.getvalue()
+
+
+@router.get(
+    "/maps/{map_id}/grid.npy",
+    response_class=Response,
+    responses={
+        200: {
+            "description": "A NumPy `.npy` file: float32, shape (height, width), row 0 first.",
+            "content": {
+                "application/octet-stream": {"schema": {"type": "string", "format": "binary"}}
+            },
+        },
+        **MAP_ERRORS,
+    },
+)
+def map_grid(entry: EntryDep) -> Response:
+    """The stored grid of p(occupied), as parsed, for checking an upload (`np.load`)."""
+    return Response(
+        _npy(entry),
+        media_type="application/octet-stream",
+        headers={"Content-Disposition": f'attachment; filename="{entry.info.id}.npy"'},
+    )
+
+
+@router.delete("/maps/{map_id}", status_code=204, responses=MAP_ERRORS)
+async def delete_map(map_id: str, store: StoreDep) -> Response:
+    """Forget a map and free its memory (streams already running on it finish first)."""
+    store.delete(map_id)
+    return Response(status_code=204)

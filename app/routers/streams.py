@@ -1,0 +1,200 @@
+"""Plan streams: progressively refined paths as server-sent events (GET or POST)."""
+
+from __future__ import annotations
+
+import re
+from collections.abc import AsyncIterable, AsyncIterator
+from contextlib import aclosing
+from dataclasses import dataclass
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, Header, Query, Request
+from fastapi.sse import EventSourceResponse, ServerSentEvent
+from pydantic import ValidationError
+
+from app.deps import CostQueryDep, EntryDep, StreamsDep
+from app.inputs import Endpoint, cost_parameters, planning_problem
+from app.problems import INPUT_ERRORS, InputError, problem_doc
+from app.schemas import StreamRequest, WorldPoint
+from app.store import MapEntry
+from app.streaming import StreamLease, StreamRegistry, StreamSpec, plan_events
+from planner_core import PlanningProblem
+
+CELL_PATTERN = r"^\s*\d+\s*,\s*\d+\s*$"
+_CELL_QUERY = re.compile(r"\s*(\d+)\s*,\s*(\d+)\s*")
+_NUMBER = r"[-+]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][-+]?\d+)?"
+POINT_PATTERN = rf"^\s*{_NUMBER}\s*,\s*{_NUMBER}\s*$"
+
+STREAM_RESPONSES: dict[int | str, dict[str, Any]] = {
+    200: {
+        "description": (
+            "`text/event-stream`: one `event: refinement` per refinement (`id:` its sequence "
+            "number from 1, data: **StreamRefinement**), then one `event: done` (data: "
+            "**StreamDone**); a failure sends `event: error` (data: **Problem**) and ends "
+            "the stream. Comment lines (`: ping`) keep idle connections open."
+        ),
+    },
+    **INPUT_ERRORS,
+    503: problem_doc("Every stream slot is busy; retry after `Retry-After` seconds."),
+}
+
+router = APIRouter(tags=["plans"], responses=STREAM_RESPONSES)
+
+LastEventId = Annotated[
+    int | None,
+    Header(
+        alias="Last-Event-ID",
+        ge=0,
+        description="Resume: the id of the last refinement received; the stream sends k+1 first.",
+    ),
+]
+
+
+@dataclass(frozen=True)
+class OpenStream:
+    spec: StreamSpec
+    lease: StreamLease
+
+
+def _open(
+    entry: MapEntry,
+    problem: PlanningProblem,
+    deadline: float | None,
+    last_event_id: int | None,
+    streams: StreamRegistry,
+) -> OpenStream:
+    spec = StreamSpec(
+        entry=entry, problem=problem, deadline=deadline, resume_after=last_event_id or 0
+    )
+    return OpenStream(spec=spec, lease=streams.acquire())
+
+
+def _query_endpoint(name: str, cell: str | None, xy: str | None) -> tuple[str, Endpoint]:
+    """The start or goal of a stream's query: ``name=row,col`` or ``name_xy=x,y``."""
+    if cell is not None and xy is not None:
+        raise InputError.at(
+            f"{name}_xy",
+            f"{name} is given twice: as a cell ({name}={cell}) and in metres ({name}_xy={xy}); "
+            "give one of them",
+            "query",
+        )
+    if xy is not None:
+        x, y = (float(v) for v in xy.split(","))
+        try:
+            return f"{name}_xy", WorldPoint(x=x, y=y)
+        except ValidationError:
+            raise InputError.at(
+                f"{name}_xy", f"{name}_xy ({xy}) must be finite numbers (metres)", "query"
+            ) from None
+    if cell is None:
+        raise InputError.at(
+            name,
+            f"{name} is required: give {name}=row,col (a cell) or {name}_xy=x,y (metres)",
+            "query",
+        )
+    match = _CELL_QUERY.fullmatch(cell)
+    assert match is not None  # the Query pattern checked it
+    return name, (int(match[1]), int(match[2]))
+
+
+_XY_HELP = " Maps with a resolution only; not together with `{name}`."
+
+
+async def open_query_stream(
+    entry: EntryDep,
+    params: CostQueryDep,
+    streams: StreamsDep,
+    start: Annotated[
+        str | None,
+        Query(pattern=CELL_PATTERN, description="Start cell as `row,col`.", examples=["4,4"]),
+    ] = None,
+    goal: Annotated[
+        str | None,
+        Query(pattern=CELL_PATTERN, description="Goal cell as `row,col`.", examples=["123,123"]),
+    ] = None,
+    start_xy: Annotated[
+        str | None,
+        Query(
+            pattern=POINT_PATTERN,
+            description="Start in metres as `x,y`." + _XY_HELP.format(name="start"),
+            examples=["-2,-0.5"],
+        ),
+    ] = None,
+    goal_xy: Annotated[
+        str | None,
+        Query(
+            pattern=POINT_PATTERN,
+            description="Goal in metres as `x,y`." + _XY_HELP.format(name="goal"),
+            examples=["1.5,-1.5"],
+        ),
+    ] = None,
+    last_event_id: LastEventId = None,
+    deadline: Annotated[
+        float | None, Query(gt=0.0, description="Seconds; the stream then ends with the best.")
+    ] = None,
+) -> AsyncIterator[OpenStream]:
+    start_name, start_point = _query_endpoint("start", start, start_xy)
+    goal_name, goal_point = _query_endpoint("goal", goal, goal_xy)
+    problem = planning_problem(
+        entry, start_point, goal_point, params, "query", names=(start_name, goal_name)
+    )
+    opened = _open(entry, problem, deadline, last_event_id, streams)
+    try:
+        yield opened
+    finally:
+        opened.lease.release()
+
+
+async def open_body_stream(
+    body: StreamRequest, entry: EntryDep, streams: StreamsDep, last_event_id: LastEventId = None
+) -> AsyncIterator[OpenStream]:
+    params = cost_parameters(body.epsilon, body.lambda1, body.lambda2, "body")
+    problem = planning_problem(entry, body.start, body.goal, params, "body")
+    opened = _open(entry, problem, body.deadline, last_event_id, streams)
+    try:
+        yield opened
+    finally:
+        opened.lease.release()
+
+
+async def _events(
+    opened: OpenStream, streams: StreamRegistry, request: Request
+) -> AsyncIterator[ServerSentEvent]:
+    async with aclosing(plan_events(opened.spec, opened.lease, streams, request)) as events:
+        async for event in events:
+            yield event
+
+
+@router.get(
+    "/maps/{map_id}/plan/stream",
+    response_class=EventSourceResponse,
+)
+async def stream_plan(
+    request: Request,
+    opened: Annotated[OpenStream, Depends(open_query_stream)],
+    streams: StreamsDep,
+) -> AsyncIterable[ServerSentEvent]:
+    """Stream progressively refined paths while the planner's beta(t) schedule advances.
+
+    EventSource-friendly: `new EventSource('/maps/demo/plan/stream?start=4,4&goal=123,123')`;
+    on a map with a resolution, `?start_xy=-2,-0.5&goal_xy=1.5,-1.5` gives them in metres.
+    Costs never rise from one refinement to the next; without a deadline the
+    last refinement is the optimum on T_W (`optimal: true`). Close the
+    EventSource on `done`, or it reconnects (and gets only `done` again).
+    """
+    async for event in _events(opened, streams, request):
+        yield event
+
+
+@router.post(
+    "/maps/{map_id}/plan/stream",
+    response_class=EventSourceResponse,
+)
+async def stream_plan_post(
+    request: Request,
+    opened: Annotated[OpenStream, Depends(open_body_stream)],
+    streams: StreamsDep,
+) -> AsyncIterable[ServerSentEvent]:
+    """The plan stream, with the plan body plus an optional `deadline` (see the GET)."""
+    async for event in _events(opened, streams, request):
+        yield event
