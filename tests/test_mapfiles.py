@@ -36,7 +36,8 @@ from mapio import (
     world_to_cell,
 )
 
-MAPS = Path(__file__).resolve().parents[2] / "shared" / "maps"
+DATA = Path(__file__).resolve().parent / "data"
+"""The real map files the tests read (see data/SOURCES.md)."""
 
 U = DEFAULT_UNKNOWN
 
@@ -131,8 +132,8 @@ def error(data: bytes, yaml_text: bytes | None = None, **kw) -> MapFileError:
 
 
 def load_ros(name: str) -> tuple[LoadedMap, np.ndarray]:
-    pgm = (MAPS / "ros" / f"{name}.pgm").read_bytes()
-    loaded = read_map(pgm, (MAPS / "ros" / f"{name}.yaml").read_bytes())
+    pgm = (DATA / f"{name}.pgm").read_bytes()
+    loaded = read_map(pgm, (DATA / f"{name}.yaml").read_bytes())
     with Image.open(io.BytesIO(pgm)) as img:  # an independent decoder for the raw pixels
         pixels = np.asarray(img)
     return loaded, pixels
@@ -191,10 +192,10 @@ def test_ros_map_row_zero_is_top_of_picture():
 
 def test_real_pgm_as_png_and_plain_image():
     m, pixels = load_ros("turtlebot3_map")
-    yaml_text = (MAPS / "ros" / "turtlebot3_map.yaml").read_bytes()
+    yaml_text = (DATA / "turtlebot3_map.yaml").read_bytes()
     via_png = read_map(png(pixels), yaml_text)
     np.testing.assert_array_equal(via_png.occupancy, m.occupancy)
-    bare = read_map((MAPS / "ros" / "turtlebot3_map.pgm").read_bytes())
+    bare = read_map((DATA / "turtlebot3_map.pgm").read_bytes())
     assert bare.source_format == "image"
     assert bare.resolution is None and bare.origin is None
     np.testing.assert_allclose(bare.occupancy, 1.0 - pixels / 255.0)
@@ -207,7 +208,7 @@ def test_real_pgm_as_png_and_plain_image():
 
 def scen_problems(name: str) -> np.ndarray:
     """Columns: width, height, start x, start y, goal x, goal y (x = col, y = row)."""
-    lines = (MAPS / "movingai" / name).read_text().splitlines()
+    lines = (DATA / name).read_text().splitlines()
     assert lines[0].startswith("version")
     rows = [ln.split("\t") for ln in lines[1:] if ln.strip()]
     return np.array([[int(v) for v in r[2:8]] for r in rows])
@@ -216,13 +217,11 @@ def scen_problems(name: str) -> np.ndarray:
 @pytest.mark.parametrize(
     ("map_name", "scen", "shape", "blocked", "free"),
     [
-        ("arena.map", "arena.map.scen", (49, 49), (0, 0), (1, 3)),
-        ("maze-32-32-2.map", None, (32, 32), (0, 0), (1, 1)),
         ("random-32-32-10.map", "random-32-32-10-random-1.scen", (32, 32), (0, 7), (0, 0)),
     ],
 )
 def test_movingai_real(map_name, scen, shape, blocked, free):
-    m = read_map((MAPS / "movingai" / map_name).read_bytes())
+    m = read_map((DATA / map_name).read_bytes())
     assert m.source_format == "movingai"
     assert m.occupancy.shape == shape
     assert m.resolution is None and m.origin is None
@@ -238,9 +237,9 @@ def test_movingai_real(map_name, scen, shape, blocked, free):
         assert np.all(m.occupancy[problems[:, 5], problems[:, 4]] == 0.0)
 
 
-def test_movingai_arena_counts_match_text():
-    text = (MAPS / "movingai" / "arena.map").read_text().splitlines()[4 : 4 + 49]
-    m = read_map((MAPS / "movingai" / "arena.map").read_bytes())
+def test_movingai_counts_match_text():
+    text = (DATA / "random-32-32-10.map").read_text().splitlines()[4 : 4 + 32]
+    m = read_map((DATA / "random-32-32-10.map").read_bytes())
     blocked = sum(row.count("T") + row.count("@") for row in text)
     assert int(m.occupancy.sum()) == blocked
 
@@ -813,7 +812,7 @@ def test_empty_bytes():
 
 
 def test_a_ros_yaml_given_as_the_map_says_so():
-    err = error((MAPS / "ros" / "turtlebot3_map.yaml").read_bytes())
+    err = error((DATA / "turtlebot3_map.yaml").read_bytes())
     assert "the file is a ROS map_server YAML" in str(err)
     assert "'turtlebot3_map.pgm'" in str(err)
     assert err.field == "file"

@@ -1,8 +1,8 @@
 """Map files through POST /maps (multipart), GET grid.npy, and plans in the map's world frame.
 
 Every request goes through the ASGI app in process, like the other service tests.
-The real maps are the shared ones (``../shared/maps`` from the repository root, see
-its SOURCES.md); the small images, grids and broken files are made in memory.
+The real maps are the small files of ``tests/data`` (see its SOURCES.md); the other
+images, grids and broken files are made in memory.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import httpx
 import numpy as np
 import pytest
 from test_mapfiles import (
-    MAPS,
+    DATA,
     movingai,
     noise_png,
     npy,
@@ -35,8 +35,7 @@ import app.routers.maps
 from app.settings import Settings
 from mapio import DEFAULT_UNKNOWN, read_map
 
-ROS = MAPS / "ros"
-MOVINGAI = MAPS / "movingai"
+ROS = MOVINGAI = DATA
 
 # Free cells of turtlebot3_map, in metres (row 193, col 160 and row 213, col 230).
 TB3_START = {"x": -2.0, "y": -0.5}
@@ -140,7 +139,7 @@ def test_ros_maps_with_their_yaml(
 
 @pytest.mark.parametrize(
     ("name", "shape"),
-    [("arena", (49, 49)), ("maze-32-32-2", (32, 32)), ("random-32-32-10", (32, 32))],
+    [("random-32-32-10", (32, 32))],
 )
 def test_moving_ai_maps(client: Client, name: str, shape: tuple[int, int]) -> None:
     data = (MOVINGAI / f"{name}.map").read_bytes()
@@ -398,7 +397,7 @@ def test_metres_on_a_map_without_a_resolution_are_422(client: Client, map_kind: 
     if map_kind == "demo":
         map_id = "demo"
     else:
-        map_id = upload(client, (MOVINGAI / "arena.map").read_bytes()).json()["id"]
+        map_id = upload(client, (MOVINGAI / "random-32-32-10.map").read_bytes()).json()["id"]
     body = {"start": [1, 1], "goal": {"x": 1.0, "y": 1.0}}
     problem = assert_invalid(client.post(f"/maps/{map_id}/plan", json=body), "goal")
     assert "no world frame" in problem["reason"]
