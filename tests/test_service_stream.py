@@ -9,14 +9,10 @@ from __future__ import annotations
 
 import itertools
 import json
-import os
-import socket
-import subprocess
-import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +20,7 @@ import httpx
 import numpy as np
 import pytest
 from httpx_sse import connect_sse
+from live import Server, live_server
 from reference import reference_cell_costs, reference_finest_cost
 
 import app
@@ -37,118 +34,10 @@ CLIENT_TIMEOUT = httpx.Timeout(120.0)
 BIG = 1024
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-@dataclass
-class Server:
-    url: str
-    process: subprocess.Popen
-    logs: list[dict[str, Any]] = field(default_factory=list)
-    raw: list[str] = field(default_factory=list)
-    changed: threading.Condition = field(default_factory=threading.Condition)
-
-    def read_stderr(self) -> None:
-        assert self.process.stderr is not None
-        for line in self.process.stderr:
-            with self.changed:
-                self.raw.append(line)
-                if line.startswith("{"):
-                    self.logs.append(json.loads(line))
-                self.changed.notify_all()
-
-    def wait_log(
-        self, match: Callable[[dict[str, Any]], bool], after: int = 0, timeout: float = 60
-    ) -> dict[str, Any]:
-        """The first log entry from index ``after`` on that ``match`` accepts."""
-        deadline = time.monotonic() + timeout
-        with self.changed:
-            while True:
-                for entry in self.logs[after:]:
-                    if match(entry):
-                        return entry
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    tail = "".join(self.raw[-30:])
-                    pytest.fail(f"no matching log line within {timeout} s; log tail:\n{tail}")
-                self.changed.wait(left)
-
-    def planner_stopped(self, after: int) -> dict[str, Any]:
-        """The "planner stopped" entry of the first planner started from log index ``after``."""
-        started = self.wait_log(lambda e: e.get("msg") == "planner started", after=after)
-        number = started["stream"]
-        return self.wait_log(
-            lambda e: e.get("msg") == "planner stopped" and e["stream"] == number,
-            after=after,
-            timeout=LOG_TIMEOUT_S,
-        )
-
-    def wait_idle(self) -> None:
-        """Wait until every planner thread started so far has stopped."""
-        deadline = time.monotonic() + LOG_TIMEOUT_S
-        while True:
-            with self.changed:
-                started = {e["stream"] for e in self.logs if e.get("msg") == "planner started"}
-                stopped = {e["stream"] for e in self.logs if e.get("msg") == "planner stopped"}
-            if started <= stopped:
-                return
-            assert time.monotonic() < deadline, f"planners still running: {started - stopped}"
-            time.sleep(0.05)
-
-
 @pytest.fixture(scope="module")
 def server() -> Iterator[Server]:
-    port = free_port()
-    env = {
-        **os.environ,
-        "PYTHONPATH": str(SOURCE_ROOT),
-        "QTREE_MAX_CONCURRENT_STREAMS": "4",
-        "QTREE_LOG_LEVEL": "info",
-    }
-    process = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "uvicorn",
-            "app.main:app",
-            "--host",
-            "127.0.0.1",
-            "--port",
-            str(port),
-            "--no-access-log",
-            "--timeout-graceful-shutdown",
-            "3",
-        ],
-        cwd=SOURCE_ROOT,
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    srv = Server(url=f"http://127.0.0.1:{port}", process=process)
-    threading.Thread(target=srv.read_stderr, daemon=True).start()
-    try:
-        deadline = time.monotonic() + STARTUP_TIMEOUT_S
-        while True:
-            assert process.poll() is None, "server exited:\n" + "".join(srv.raw)
-            try:
-                if httpx.get(f"{srv.url}/maps/demo", timeout=2).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            assert time.monotonic() < deadline, "server never came up:\n" + "".join(srv.raw)
-            time.sleep(0.2)
+    with live_server(QTREE_MAX_CONCURRENT_STREAMS="4") as srv:
         yield srv
-    finally:
-        process.terminate()
-        try:
-            process.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
 
 
 @pytest.fixture

@@ -1,0 +1,140 @@
+"""A real service process for the tests: started, watched through its JSON logs, stopped.
+
+One place says how the service is started, so every test that needs a real
+server (streams over HTTP, the browser viewer, clients) starts it the same way.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+import app
+
+# Where this process imported the service from: the server imports the same code.
+SOURCE_ROOT = Path(app.__file__).parent.parent
+STARTUP_TIMEOUT_S = 120
+LOG_TIMEOUT_S = 60
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@dataclass
+class Server:
+    url: str
+    process: subprocess.Popen
+    logs: list[dict[str, Any]] = field(default_factory=list)
+    raw: list[str] = field(default_factory=list)
+    changed: threading.Condition = field(default_factory=threading.Condition)
+
+    def read_stderr(self) -> None:
+        assert self.process.stderr is not None
+        for line in self.process.stderr:
+            with self.changed:
+                self.raw.append(line)
+                if line.startswith("{"):
+                    self.logs.append(json.loads(line))
+                self.changed.notify_all()
+
+    def wait_log(
+        self, match: Callable[[dict[str, Any]], bool], after: int = 0, timeout: float = 60
+    ) -> dict[str, Any]:
+        """The first log entry from index ``after`` on that ``match`` accepts."""
+        deadline = time.monotonic() + timeout
+        with self.changed:
+            while True:
+                for entry in self.logs[after:]:
+                    if match(entry):
+                        return entry
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    tail = "".join(self.raw[-30:])
+                    pytest.fail(f"no matching log line within {timeout} s; log tail:\n{tail}")
+                self.changed.wait(left)
+
+    def planner_stopped(self, after: int) -> dict[str, Any]:
+        """The "planner stopped" entry of the first planner started from log index ``after``."""
+        started = self.wait_log(lambda e: e.get("msg") == "planner started", after=after)
+        number = started["stream"]
+        return self.wait_log(
+            lambda e: e.get("msg") == "planner stopped" and e["stream"] == number,
+            after=after,
+            timeout=LOG_TIMEOUT_S,
+        )
+
+    def wait_idle(self) -> None:
+        """Wait until every planner thread started so far has stopped."""
+        deadline = time.monotonic() + LOG_TIMEOUT_S
+        while True:
+            with self.changed:
+                started = {e["stream"] for e in self.logs if e.get("msg") == "planner started"}
+                stopped = {e["stream"] for e in self.logs if e.get("msg") == "planner stopped"}
+            if started <= stopped:
+                return
+            assert time.monotonic() < deadline, f"planners still running: {started - stopped}"
+            time.sleep(0.05)
+
+
+@contextmanager
+def live_server(**settings: str) -> Iterator[Server]:
+    """A service on a free loopback port, ready (demo map loaded); ``settings`` are env vars."""
+    port = free_port()
+    env = {**os.environ, "PYTHONPATH": str(SOURCE_ROOT), "QTREE_LOG_LEVEL": "info", **settings}
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "uvicorn",
+            "app.main:app",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--no-access-log",
+            "--timeout-graceful-shutdown",
+            "3",
+        ],
+        cwd=SOURCE_ROOT,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    srv = Server(url=f"http://127.0.0.1:{port}", process=process)
+    threading.Thread(target=srv.read_stderr, daemon=True).start()
+    try:
+        deadline = time.monotonic() + STARTUP_TIMEOUT_S
+        while True:
+            assert process.poll() is None, "server exited:\n" + "".join(srv.raw)
+            try:
+                if httpx.get(f"{srv.url}/maps/demo", timeout=2).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            assert time.monotonic() < deadline, "server never came up:\n" + "".join(srv.raw)
+            time.sleep(0.2)
+        yield srv
+    finally:
+        process.terminate()
+        try:
+            process.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
