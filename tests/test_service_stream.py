@@ -13,7 +13,6 @@ import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import httpx
@@ -23,13 +22,8 @@ from httpx_sse import connect_sse
 from live import Server, live_server
 from reference import reference_cell_costs, reference_finest_cost
 
-import app
 from app.demo import demo_occupancy
 
-# Where this process imported the service from: the server imports the same code.
-SOURCE_ROOT = Path(app.__file__).parent.parent
-STARTUP_TIMEOUT_S = 120
-LOG_TIMEOUT_S = 60
 CLIENT_TIMEOUT = httpx.Timeout(120.0)
 BIG = 1024
 
