@@ -1,37 +1,48 @@
-"""Command line entry point ``qtree-planner``: runs the service with uvicorn."""
+"""Command line entry point ``qtree-planner``.
+
+``qtree-planner`` alone, or ``qtree-planner serve``, runs the service.
+"""
+
+from __future__ import annotations
 
 import argparse
 from collections.abc import Sequence
 
-import uvicorn
-
+from app.server import serve
 from app.settings import Settings
 
 
-def main(argv: Sequence[str] | None = None) -> None:
-    """Parse ``--host``/``--port`` and serve ``app.main:app`` with one worker.
-
-    The defaults come from the settings (``QTREE_HOST``, ``QTREE_PORT``); the
-    service writes its own JSON access log, so uvicorn's is off.
-    """
-    settings = Settings()
-    parser = argparse.ArgumentParser(
-        prog="qtree-planner", description="Run the qtree-planner HTTP service with uvicorn."
+def _server_options(settings: Settings) -> argparse.ArgumentParser:
+    options = argparse.ArgumentParser(add_help=False)
+    options.add_argument(
+        "--host", default=settings.host, help="bind address (default: %(default)s)"
     )
-    parser.add_argument("--host", default=settings.host, help="bind address (default: %(default)s)")
-    parser.add_argument(
+    options.add_argument(
         "--port", type=int, default=settings.port, help="TCP port (default: %(default)s)"
     )
-    args = parser.parse_args(argv)
-    uvicorn.run(
-        "app.main:app",
-        host=args.host,
-        port=args.port,
-        workers=1,
-        timeout_graceful_shutdown=5,
-        log_level=settings.log_level,
-        access_log=False,
+    return options
+
+
+def build_parser(settings: Settings) -> argparse.ArgumentParser:
+    """The ``qtree-planner`` parser; the defaults come from the settings (``QTREE_*``)."""
+    server_options = _server_options(settings)
+    parser = argparse.ArgumentParser(
+        prog="qtree-planner",
+        description="Anytime path planning on quadtree abstractions. Without a command, serve.",
+        parents=[server_options],
     )
+    commands = parser.add_subparsers(dest="command", metavar="COMMAND")
+    commands.add_parser(
+        "serve", parents=[server_options], help="run the HTTP service (the default)"
+    )
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Run the command the arguments name."""
+    settings = Settings()
+    args = build_parser(settings).parse_args(argv)
+    serve(args.host, args.port, settings)
 
 
 if __name__ == "__main__":

@@ -1,15 +1,21 @@
-"""Structured logs: one JSON object per line on stderr.
+"""Structured logs: one JSON object per line on stderr, the service's and uvicorn's.
 
 Every logger of the service lives under ``qtree`` (``qtree.access`` for the
 access log, ``qtree.stream`` for plan streams). Fields passed as
-``extra={"fields": {...}}`` become keys of the JSON object.
+``extra={"fields": {...}}`` become keys of the JSON object. uvicorn's own
+loggers (start, stop, errors with their tracebacks), Python warnings and
+uncaught exceptions in any thread go through the same formatter
+(:func:`log_config`, handed to uvicorn), so every line on stderr parses as JSON.
 """
 
 import json
 import logging
+import logging.config
 import sys
+import threading
 import time
 from datetime import UTC, datetime
+from typing import Any
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -34,16 +40,50 @@ class JsonFormatter(logging.Formatter):
         return json.dumps(entry, default=str)
 
 
+def log_config(level: str) -> dict[str, Any]:
+    """A :func:`logging.config.dictConfig` for uvicorn: every logger writes JSON lines.
+
+    The root logger catches what other libraries log (and Python warnings,
+    captured by :func:`configure_logging`); uvicorn's and the service's
+    loggers log at ``level``.
+    """
+    level = level.upper()
+    handler = {"class": "logging.StreamHandler", "formatter": "json", "stream": "ext://sys.stderr"}
+    own = {"handlers": ["stderr"], "level": level, "propagate": False}
+    return {
+        "version": 1,
+        "disable_existing_loggers": False,
+        "formatters": {"json": {"()": JsonFormatter}},
+        "handlers": {"stderr": handler},
+        "loggers": {"uvicorn": own, "uvicorn.access": own, ROOT: own},
+        "root": {"handlers": ["stderr"], "level": "WARNING"},
+    }
+
+
+def _log_uncaught(kind: type[BaseException], value: BaseException, tb: Any) -> None:
+    logging.getLogger(ROOT).critical("uncaught exception", exc_info=(kind, value, tb))
+
+
+def _log_uncaught_in_thread(args: threading.ExceptHookArgs) -> None:
+    if args.exc_type is SystemExit:
+        return
+    logging.getLogger(ROOT).critical(
+        "uncaught exception in a thread",
+        exc_info=(args.exc_type, args.exc_value, args.exc_traceback),  # type: ignore[arg-type]
+        extra={"fields": {"thread": args.thread.name if args.thread else None}},
+    )
+
+
 def configure_logging(level: str) -> None:
-    """Send the ``qtree`` loggers to stderr as JSON lines, at ``level`` (idempotent)."""
-    logger = logging.getLogger(ROOT)
-    logger.setLevel(level.upper())
-    if not any(getattr(h, "_qtree", False) for h in logger.handlers):
-        handler = logging.StreamHandler(sys.stderr)
-        handler.setFormatter(JsonFormatter())
-        handler._qtree = True  # type: ignore[attr-defined]
-        logger.addHandler(handler)
-    logger.propagate = False
+    """JSON lines on stderr at ``level``, for the service's loggers and the root (idempotent).
+
+    Also routes Python warnings and uncaught exceptions (main thread and
+    others) through logging, so nothing reaches stderr as plain text.
+    """
+    logging.config.dictConfig({**log_config(level), "incremental": False})
+    logging.captureWarnings(True)
+    sys.excepthook = _log_uncaught
+    threading.excepthook = _log_uncaught_in_thread
 
 
 class AccessLogMiddleware:

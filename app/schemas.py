@@ -45,6 +45,15 @@ class Health(BaseModel):
     )
 
 
+class Ready(BaseModel):
+    """Readiness answer of the service."""
+
+    status: Literal["ready"] = Field(
+        description="'ready' once the demo map is loaded and the kernels are compiled.",
+        examples=["ready"],
+    )
+
+
 # --------------------------------------------------------------------------- maps
 
 

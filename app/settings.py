@@ -1,9 +1,9 @@
 """Typed service settings, read from ``QTREE_*`` environment variables."""
 
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import Field
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 LogLevel = Literal["critical", "error", "warning", "info", "debug"]
 
@@ -39,3 +39,20 @@ class Settings(BaseSettings):
         ),
     )
     log_level: LogLevel = Field("info", description="Level of the service's JSON logs.")
+    cors_origins: Annotated[tuple[str, ...], NoDecode] = Field(
+        (),
+        description=(
+            "Origins allowed to call the API from a browser (CORS), comma-separated, e.g. "
+            "`https://lab.example,http://localhost:5173`; empty: no CORS headers at all."
+        ),
+    )
+    shutdown_grace_seconds: int = Field(
+        5, ge=1, description="Seconds open requests get to finish after SIGTERM or SIGINT."
+    )
+
+    @field_validator("cors_origins", mode="before")
+    @classmethod
+    def _comma_separated(cls, value: object) -> object:
+        if isinstance(value, str):
+            return tuple(origin.strip() for origin in value.split(",") if origin.strip())
+        return value

@@ -44,14 +44,36 @@ class Server:
     raw: list[str] = field(default_factory=list)
     changed: threading.Condition = field(default_factory=threading.Condition)
 
+    started_at: float = field(default_factory=time.monotonic)
+    not_json: list[str] = field(default_factory=list)
+
     def read_stderr(self) -> None:
         assert self.process.stderr is not None
         for line in self.process.stderr:
             with self.changed:
                 self.raw.append(line)
-                if line.startswith("{"):
-                    self.logs.append(json.loads(line))
+                try:
+                    entry = json.loads(line)
+                except ValueError:
+                    self.not_json.append(line)
+                else:
+                    self.logs.append(entry)
                 self.changed.notify_all()
+
+    def wait_status(self, path: str, status: int, timeout: float = STARTUP_TIMEOUT_S) -> float:
+        """Poll ``path`` until it answers ``status``; return seconds since the process started."""
+        deadline = time.monotonic() + timeout
+        while True:
+            assert self.process.poll() is None, "server exited:\n" + "".join(self.raw)
+            try:
+                if httpx.get(f"{self.url}{path}", timeout=2).status_code == status:
+                    return time.monotonic() - self.started_at
+            except httpx.TransportError:
+                pass
+            assert time.monotonic() < deadline, f"{path} never answered {status}:\n" + "".join(
+                self.raw[-30:]
+            )
+            time.sleep(0.02)
 
     def wait_log(
         self, match: Callable[[dict[str, Any]], bool], after: int = 0, timeout: float = 60
@@ -93,43 +115,34 @@ class Server:
 
 
 @contextmanager
-def live_server(**settings: str) -> Iterator[Server]:
-    """A service on a free loopback port, ready (demo map loaded); ``settings`` are env vars."""
+def live_server(ready: bool = True, **settings: str) -> Iterator[Server]:
+    """A service on a free loopback port; ``settings`` are its environment variables.
+
+    With ``ready`` (the default) it is yielded once ``/readyz`` answers 200,
+    otherwise as soon as the process runs.
+    """
     port = free_port()
-    env = {**os.environ, "PYTHONPATH": str(SOURCE_ROOT), "QTREE_LOG_LEVEL": "info", **settings}
+    env = {
+        **os.environ,
+        "PYTHONPATH": str(SOURCE_ROOT),
+        "QTREE_LOG_LEVEL": "info",
+        "QTREE_SHUTDOWN_GRACE_SECONDS": "3",
+        **settings,
+    }
+    started_at = time.monotonic()
     process = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "uvicorn",
-            "app.main:app",
-            "--host",
-            "127.0.0.1",
-            "--port",
-            str(port),
-            "--no-access-log",
-            "--timeout-graceful-shutdown",
-            "3",
-        ],
+        [sys.executable, "-m", "app.cli", "serve", "--host", "127.0.0.1", "--port", str(port)],
         cwd=SOURCE_ROOT,
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
     )
-    srv = Server(url=f"http://127.0.0.1:{port}", process=process)
+    srv = Server(url=f"http://127.0.0.1:{port}", process=process, started_at=started_at)
     threading.Thread(target=srv.read_stderr, daemon=True).start()
     try:
-        deadline = time.monotonic() + STARTUP_TIMEOUT_S
-        while True:
-            assert process.poll() is None, "server exited:\n" + "".join(srv.raw)
-            try:
-                if httpx.get(f"{srv.url}/maps/demo", timeout=2).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            assert time.monotonic() < deadline, "server never came up:\n" + "".join(srv.raw)
-            time.sleep(0.2)
+        if ready:
+            srv.wait_status("/readyz", 200)
         yield srv
     finally:
         process.terminate()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import gc
 import json
 import logging
+import time
 import weakref
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -47,9 +48,12 @@ class Client:
         return self.request("DELETE", url, **kwargs)
 
 
+READY_TIMEOUT_S = 300
+
+
 @contextmanager
 def serve(settings: Settings | None = None, raise_app_exceptions: bool = True) -> Iterator[Client]:
-    """A fresh app with its lifespan running (so the demo map is loaded)."""
+    """A fresh app with its lifespan running, once ready (the demo map is loaded)."""
     app = create_app(settings or Settings())
     transport = httpx.ASGITransport(app=app, raise_app_exceptions=raise_app_exceptions)
     client = httpx.AsyncClient(transport=transport, base_url="http://127.0.0.1")
@@ -58,6 +62,10 @@ def serve(settings: Settings | None = None, raise_app_exceptions: bool = True) -
         portal.wrap_async_context_manager(app.router.lifespan_context(app)),
         portal.wrap_async_context_manager(client),
     ):
+        deadline = time.monotonic() + READY_TIMEOUT_S
+        while not app.state.readiness.ready:
+            assert time.monotonic() < deadline, f"not ready: {app.state.readiness.waiting_for}"
+            time.sleep(0.05)
         yield Client(portal, client, app)
 
 

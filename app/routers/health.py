@@ -1,8 +1,9 @@
-"""Liveness: does the process answer."""
+"""Liveness (does the process answer) and readiness (is it warm and loaded)."""
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request, Response
 
-from app.schemas import Health
+from app.problems import problem_doc, problem_response
+from app.schemas import Health, Ready
 
 router = APIRouter(tags=["health"])
 
@@ -11,3 +12,21 @@ router = APIRouter(tags=["health"])
 async def healthz() -> Health:
     """Liveness probe: answers 200 while the process serves requests (on the event loop)."""
     return Health(status="ok")
+
+
+@router.get(
+    "/readyz",
+    response_model=Ready,
+    responses={503: problem_doc("Still starting: the detail says what it waits for.")},
+)
+async def readyz(request: Request) -> Ready | Response:
+    """Readiness probe: 200 once the demo map is loaded and the planner's kernels are compiled.
+
+    Until then 503, and the problem's `detail` names what start-up still waits for.
+    """
+    waiting = request.app.state.readiness.waiting_for
+    if waiting:
+        return problem_response(
+            503, "starting: waiting for " + " and ".join(waiting), headers={"Retry-After": "1"}
+        )
+    return Ready(status="ready")

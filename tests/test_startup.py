@@ -1,0 +1,109 @@
+"""A real service process from its first moment: liveness at once, readiness when warm, JSON logs.
+
+The server is started with an empty numba cache, so its kernels compile while
+it runs: ``/healthz`` must answer meanwhile, ``/readyz`` must say what it
+waits for, and once ready the first stream must not wait for a compile. Every
+line the process writes to stderr (the service's, uvicorn's, warnings) must be
+one JSON object.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+from live import Server, live_server
+
+pytestmark = pytest.mark.slow
+
+COLD_READY_TIMEOUT_S = 300
+FIRST_REFINEMENT_MS = 100
+"""Server-side elapsed_ms of a warm service's first refinement on the demo map is a few ms;
+a compile inside the stream (what the warm-up prevents) takes seconds."""
+
+
+@pytest.fixture(scope="module")
+def cold(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict]:
+    """A service started on an empty numba cache, observed from its first moment."""
+    cache = tmp_path_factory.mktemp("numba-cache")
+    with live_server(ready=False, NUMBA_CACHE_DIR=str(cache)) as server:
+        alive_s = server.wait_status("/healthz", 200)
+        while_compiling = httpx.get(f"{server.url}/readyz", timeout=5)
+        health_while_compiling = httpx.get(f"{server.url}/healthz", timeout=5)
+        ready_s = server.wait_status("/readyz", 200, timeout=COLD_READY_TIMEOUT_S)
+        yield {
+            "server": server,
+            "cache": Path(cache),
+            "alive_s": alive_s,
+            "ready_s": ready_s,
+            "readyz_while_compiling": while_compiling,
+            "healthz_while_compiling": health_while_compiling,
+        }
+
+
+def test_healthz_answers_while_the_kernels_compile(cold: dict) -> None:
+    alive, ready = cold["alive_s"], cold["ready_s"]
+    print(f"cold start: /healthz 200 after {alive:.2f} s, ready after {ready:.1f} s")
+    assert cold["healthz_while_compiling"].status_code == 200
+    assert cold["healthz_while_compiling"].json() == {"status": "ok"}
+    readyz = cold["readyz_while_compiling"]
+    assert readyz.status_code == 503, readyz.text
+    assert readyz.headers["content-type"].startswith("application/problem+json")
+    problem = readyz.json()
+    assert problem["status"] == 503
+    assert problem["detail"].startswith("starting: waiting for ")
+    assert "kernels" in problem["detail"]
+    assert readyz.headers["retry-after"] == "1"
+    assert cold["alive_s"] < cold["ready_s"]
+
+
+def test_ready_answers_ready_and_the_log_says_so(cold: dict) -> None:
+    server: Server = cold["server"]
+    response = httpx.get(f"{server.url}/readyz", timeout=5)
+    assert response.status_code == 200
+    assert response.json() == {"status": "ready"}
+    compiling = server.wait_log(lambda e: e.get("msg") == "compiling planner kernels")
+    ready = server.wait_log(lambda e: str(e.get("msg", "")).startswith("ready in "))
+    assert ready["msg"] == f"ready in {ready['ready_s']:.1f} s"
+    assert server.logs.index(compiling) < server.logs.index(ready)
+
+
+def test_first_stream_after_ready_is_warm(cold: dict) -> None:
+    server: Server = cold["server"]
+    params = {"start": "4,4", "goal": "123,123"}
+    with httpx.stream(
+        "GET", f"{server.url}/maps/demo/plan/stream", params=params, timeout=60
+    ) as response:
+        assert response.status_code == 200
+        for line in response.iter_lines():
+            if line.startswith("data:"):
+                first = json.loads(line[len("data:") :])
+                break
+    print(f"first refinement after ready: elapsed_ms {first['elapsed_ms']}")
+    assert first["seq"] == 1
+    assert first["elapsed_ms"] < FIRST_REFINEMENT_MS
+
+
+def test_every_stderr_line_is_json_uvicorn_included(cold: dict) -> None:
+    server: Server = cold["server"]
+    host, port = server.url.removeprefix("http://").split(":")
+    # A malformed request: uvicorn itself logs a warning about it.
+    with socket.create_connection((host, int(port)), timeout=5) as sock:
+        sock.sendall(b"NOT HTTP AT ALL\r\n\r\n")
+        sock.recv(1024)
+    server.wait_log(lambda e: e.get("logger") == "uvicorn.error" and "Invalid HTTP" in e["msg"])
+    server.process.send_signal(signal.SIGTERM)
+    server.process.wait(timeout=30)
+    server.wait_log(lambda e: e.get("msg") == "Application shutdown complete.")
+    assert not server.not_json, f"plain-text lines on stderr: {server.not_json[:5]}"
+    loggers = {entry["logger"] for entry in server.logs}
+    assert {"uvicorn.error", "qtree.start", "qtree.access"} <= loggers
+    messages = [entry["msg"] for entry in server.logs]
+    assert any(m.startswith("Started server process") for m in messages)
+    for entry in server.logs:
+        assert {"ts", "level", "logger", "msg"} <= entry.keys()
