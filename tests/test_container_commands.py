@@ -24,6 +24,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow
+
 REPO = Path(__file__).resolve().parents[1]
 DOCKERFILE = REPO / "Dockerfile"
 
@@ -168,27 +170,44 @@ def test_wheel_ships_both_packages(build_context: Path, tmp_path: Path) -> None:
     assert sources <= names, f"missing from the wheel: {sorted(sources - names)}"
 
 
-def test_dockerfile_cmd_serves_healthz_and_stops_on_sigterm(
+def image_run_commands() -> list[str]:
+    """The RUN instructions after the install (the first RUN), as shell commands."""
+    runs = [args for keyword, args in dockerfile_instructions() if keyword == "RUN"]
+    assert runs and runs[0].startswith("pip install"), runs
+    return runs[1:]
+
+
+def cache_files(cache: Path) -> dict[str, float]:
+    """Every file in a numba cache directory, with its modification time."""
+    return {str(path.relative_to(cache)): path.stat().st_mtime for path in cache.rglob("*.nb*")}
+
+
+def test_dockerfile_warms_the_cache_and_its_cmd_serves_and_stops_on_sigterm(
     installed_venv: Path, tmp_path: Path
 ) -> None:
     bin_dir = installed_venv / "bin"
     assert (bin_dir / "qtree-planner").exists(), "console script not installed"
-
-    cmd = json.loads(instruction("CMD"))
-    assert cmd[0] == "uvicorn", cmd
-    assert cmd[1] == "app.main:app", cmd
-    port = free_port()
-    cmd = [str(bin_dir / "uvicorn"), *cmd[1:]]
-    cmd[cmd.index("--host") + 1] = "127.0.0.1"
-    assert cmd[cmd.index("--port") + 1] == "8000", "EXPOSE/HEALTHCHECK assume port 8000"
-    cmd[cmd.index("--port") + 1] = str(port)
-
     workdir = tmp_path / "workdir"  # outside the checkout: no local app/ to import
     workdir.mkdir()
+    cache = tmp_path / "numba-cache"
     env = {k: v for k, v in os.environ.items() if k not in {"PYTHONPATH", "VIRTUAL_ENV"}}
     env.update(dockerfile_env())
-    env["NUMBA_CACHE_DIR"] = str(tmp_path / "numba-cache")
+    assert env["NUMBA_CACHE_DIR"].startswith("/opt/"), "the image keeps its cache in the image"
+    env["NUMBA_CACHE_DIR"] = str(cache)
     env["PATH"] = f"{bin_dir}{os.pathsep}{env.get('PATH', '')}"
+
+    # The build's warm-up step, as the image runs it.
+    (warm_up,) = image_run_commands()
+    run(shlex.split(warm_up), timeout=INSTALL_TIMEOUT_S, cwd=workdir, env=env)
+    compiled = cache_files(cache)
+    assert compiled, "the warm-up wrote nothing to NUMBA_CACHE_DIR"
+
+    cmd = json.loads(instruction("CMD"))
+    assert cmd == ["qtree-planner", "serve"], cmd
+    assert env["QTREE_PORT"] == "8000", "EXPOSE/HEALTHCHECK assume port 8000"
+    port = free_port()
+    env["QTREE_PORT"] = str(port)  # as docker run -p maps it
+    env["QTREE_HOST"] = "127.0.0.1"
 
     log_path = tmp_path / "server.log"
     with log_path.open("w") as log:
@@ -201,20 +220,9 @@ def test_dockerfile_cmd_serves_healthz_and_stops_on_sigterm(
             preexec_fn=as_container_init,
         )
     try:
-        url = f"http://127.0.0.1:{port}/healthz"
-        deadline = time.monotonic() + STARTUP_TIMEOUT_S
-        body = None
-        while time.monotonic() < deadline:
-            assert server.poll() is None, f"server exited early:\n{log_path.read_text()}"
-            try:
-                with urllib.request.urlopen(url, timeout=2) as response:
-                    if response.status == 200:
-                        body = json.loads(response.read())
-                        break
-            except (urllib.error.URLError, ConnectionError, TimeoutError):
-                pass
-            time.sleep(0.25)
-        assert body == {"status": "ok"}, f"/healthz never answered:\n{log_path.read_text()}"
+        base = f"http://127.0.0.1:{port}"
+        assert wait_for(f"{base}/healthz", server, log_path) == {"status": "ok"}
+        assert wait_for(f"{base}/readyz", server, log_path) == {"status": "ready"}
 
         # The image's HEALTHCHECK command, pointed at this port.
         health_args = instruction("HEALTHCHECK")
@@ -226,6 +234,11 @@ def test_dockerfile_cmd_serves_healthz_and_stops_on_sigterm(
         ]
         run(health_cmd, timeout=10, cwd=workdir, env=env)
 
+        url = f"{base}/maps/demo/plan/stream?start=4,4&goal=123,123"
+        with urllib.request.urlopen(url, timeout=60) as response:
+            body = response.read().decode()
+        assert "event: done" in body and '"reason":"optimal"' in body
+
         server.send_signal(signal.SIGTERM)
         try:
             returncode = server.wait(timeout=SHUTDOWN_TIMEOUT_S)
@@ -233,8 +246,25 @@ def test_dockerfile_cmd_serves_healthz_and_stops_on_sigterm(
             pytest.fail(f"server still running {SHUTDOWN_TIMEOUT_S} s after SIGTERM")
         log_text = log_path.read_text()
         assert returncode == 0, f"exit code {returncode}:\n{log_text}"
-        assert "Application shutdown complete." in log_text, log_text
+        messages = [json.loads(line)["msg"] for line in log_text.splitlines()]
+        assert "Application shutdown complete." in messages, log_text
+        # Start-up and a whole stream compiled nothing the build had not: warm.
+        assert cache_files(cache) == compiled, "the service compiled kernels the warm-up missed"
     finally:
         if server.poll() is None:
             server.kill()
             server.wait()
+
+
+def wait_for(url: str, server: subprocess.Popen, log_path: Path) -> object:
+    """The JSON body of the first 200 from ``url``, polling while the server starts."""
+    deadline = time.monotonic() + STARTUP_TIMEOUT_S
+    while time.monotonic() < deadline:
+        assert server.poll() is None, f"server exited early:\n{log_path.read_text()}"
+        try:
+            with urllib.request.urlopen(url, timeout=2) as response:
+                return json.loads(response.read())
+        except (urllib.error.URLError, ConnectionError, TimeoutError):
+            pass
+        time.sleep(0.25)
+    pytest.fail(f"{url} never answered 200:\n{log_path.read_text()}")
