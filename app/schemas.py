@@ -19,6 +19,7 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
     Discriminator,
@@ -35,6 +36,29 @@ from planner_core import Refinement
 
 EXAMPLE_START = (4, 4)
 EXAMPLE_GOAL = (123, 123)
+
+COST_DIGITS = 12
+"""Significant digits of a cost in a response. Costs are summed exactly in
+binary quanta (:func:`planner_core.costs.cost_quantum`), so the digits past the
+12th are the quanta's binary expansion, not information."""
+
+METRE_DECIMALS = 9
+"""Decimal places of a coordinate in metres (a nanometre): enough for any
+map's resolution, and no ``-1.9749999999999996`` for -1.975."""
+
+
+def clean_cost(value: float) -> float:
+    """A cost rounded to :data:`COST_DIGITS` significant digits."""
+    return float(f"{value:.{COST_DIGITS}g}")
+
+
+def clean_metres(value: float) -> float:
+    """A coordinate in metres rounded to :data:`METRE_DECIMALS` decimal places."""
+    return round(value, METRE_DECIMALS)
+
+
+Cost = Annotated[float, AfterValidator(clean_cost)]
+Metres = Annotated[float, AfterValidator(clean_metres)]
 
 
 class Health(BaseModel):
@@ -464,11 +488,11 @@ class Block(BaseModel):
     row: int
     col: int
     size: int
-    x: float | None = Field(
+    x: Metres | None = Field(
         description="Metres: centre of the block's real part; null when the map has no world "
         "frame (no resolution, or a yaw other than 0).",
     )
-    y: float | None = Field(
+    y: Metres | None = Field(
         description="Metres: centre of the block's real part (y grows upward); or null."
     )
 
@@ -498,7 +522,7 @@ class Plan(BaseModel):
     )
     vertices: int = Field(description="Vertices of the leaf graph: leaves holding a real cell.")
     compression: float = Field(description="vertices / cells of the map.")
-    cost: float = Field(description="J: the sum of the path's block costs.")
+    cost: Cost = Field(description="J: the sum of the path's block costs.")
     feasible: bool = Field(description="J < M: the path avoids every epsilon-obstacle cell.")
     optimal: bool = Field(
         description="True on T_W: the optimal finest-resolution path and its cost."
@@ -591,7 +615,7 @@ class Leaf(BaseModel):
     row: int
     col: int
     size: int
-    cost: float = Field(description="The block's cost: the sum of c(x) over its real cells.")
+    cost: Cost = Field(description="The block's cost: the sum of c(x) over its real cells.")
     obstacle: bool = Field(description="Whether the block holds a cell with p > epsilon.")
 
 

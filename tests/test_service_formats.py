@@ -10,6 +10,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import re
 import tracemalloc
 from collections.abc import Iterator
 from typing import Any
@@ -278,6 +279,19 @@ def test_plan_in_metres_on_turtlebot3(client: Client, tb3: dict[str, Any]) -> No
     # The same plan as cells.
     as_cells = client.post(f"/maps/{tb3['id']}/plan", json={"start": start, "goal": goal}).json()
     assert as_cells == plan
+
+
+def test_numbers_carry_no_float_noise(client: Client, tb3: dict[str, Any]) -> None:
+    response = client.post(f"/maps/{tb3['id']}/plan", json={"start": TB3_START, "goal": TB3_GOAL})
+    path = response.json()["path"]
+    # Cell (193, 160): x = -10 + 160.5 * 0.05, y = -10 + (384 - 193.5) * 0.05, to the nanometre.
+    assert (path[0]["x"], path[0]["y"]) == (-1.975, -0.475)
+    assert '"x":-1.975,"y":-0.475' in response.text
+    numbers = re.findall(r'"(?:x|y|cost)":(-?[0-9.e+-]+)', response.text)
+    assert numbers
+    for number in numbers:
+        mantissa = number.split("e")[0].lstrip("-").replace(".", "").strip("0")
+        assert len(mantissa) <= 12, number
 
 
 def test_cells_and_metres_may_be_mixed(client: Client, tb3: dict[str, Any]) -> None:

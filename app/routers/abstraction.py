@@ -9,7 +9,7 @@ from fastapi import APIRouter, Query, Response
 
 from app.deps import CostQueryDep, EntryDep
 from app.problems import INPUT_ERRORS, planner_inputs
-from app.schemas import Abstraction
+from app.schemas import Abstraction, clean_cost
 from app.store import MapEntry
 from planner_core import CostParameters
 from planner_core.grid import node_blocks
@@ -32,7 +32,7 @@ def _abstraction_json(entry: MapEntry, beta: float | None, params: CostParameter
                 rows.tolist(),
                 cols.tolist(),
                 sizes.tolist(),
-                costs.cost(leaves).tolist(),
+                map(clean_cost, costs.cost(leaves).tolist()),
                 costs.obstacle(leaves).tolist(),
                 strict=True,
             )
