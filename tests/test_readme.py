@@ -1,0 +1,55 @@
+"""The README's promises: its first commands, and its code examples run as printed."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import re
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from live import Server, live_server
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def code_blocks(language: str) -> list[str]:
+    return re.findall(rf"```{language}\n(.*?)```", README.read_text(), flags=re.S)
+
+
+def section(title: str) -> str:
+    text = README.read_text()
+    start = text.index(f"\n### {title}\n")
+    end = text.find("\n#", start + 1)
+    return text[start:end]
+
+
+def test_the_first_two_commands_install_serve_and_test() -> None:
+    first, second = code_blocks("bash")[:2]
+    assert first.strip() == "pip install . && qtree-planner"
+    assert second.strip() == "pip install '.[test]' && pytest"
+    before = README.read_text().split("```bash")[0]
+    assert before.count("\n") < 10, "the two commands come first"
+
+
+@pytest.fixture(scope="module")
+def server() -> Iterator[Server]:
+    with live_server() as srv:
+        yield srv
+
+
+def test_the_python_stream_example_prints_every_refinement_and_done(server: Server) -> None:
+    (example,) = re.findall(r"```python\n(.*?)```", section("The stream from Python"), re.S)
+    assert "http://127.0.0.1:8000" in example
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        exec(example.replace("http://127.0.0.1:8000", server.url), {})
+    lines = printed.getvalue().splitlines()
+    *refinements, done = lines
+    assert done.startswith("done {'reason': 'optimal'")
+    seqs = [int(line.split()[0]) for line in refinements]
+    assert seqs == list(range(1, len(seqs) + 1))
+    costs = [float(line.split()[1]) for line in refinements]
+    assert costs == sorted(costs, reverse=True)
+    assert refinements[-1].endswith("True True")
