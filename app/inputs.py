@@ -12,40 +12,54 @@ from typing import Annotated
 from fastapi import Query
 
 from app.problems import InputError, Location, planner_inputs
-from app.schemas import MapInfo, WorldPoint
+from app.schemas import WorldPoint
 from app.store import MapEntry
-from mapio import world_to_cell
 from planner_core import CostParameters, PlanningProblem
 
 Endpoint = tuple[int, int] | WorldPoint
 """A start or goal as the request gave it: a cell, or a point in metres."""
 
 
-def _world_cell(info: MapInfo, name: str, point: WorldPoint, location: Location) -> tuple[int, int]:
+def metres_problem(entry: MapEntry) -> str | None:
+    """Why points in metres cannot be used on a map; None when they can."""
+    frame = entry.frame
+    if frame is None:
+        return (
+            f"map {entry.info.id!r} ({entry.info.source_format}) has no world frame (no "
+            "resolution); give cells as row, col"
+        )
+    if not frame.converts_points:
+        return (
+            f"map {entry.info.id!r} has an origin yaw of {frame.origin[2]:g} rad and only yaw 0 "
+            "is supported for coordinates in metres; give cells as row, col"
+        )
+    return None
+
+
+def _world_cell(
+    entry: MapEntry, name: str, point: WorldPoint, location: Location
+) -> tuple[int, int]:
     """The cell holding a point in metres; 422 naming ``name`` if it has none."""
-    problem = info.frame_problem()
+    problem = metres_problem(entry)
     if problem is not None:
         raise InputError.at(name, f"{name} is given in metres, but {problem}", location)
-    assert info.resolution is not None and info.origin is not None
-    try:
-        return world_to_cell(
-            point.x, point.y, info.height, info.resolution, info.origin, width=info.width
-        )
-    except ValueError:
-        (ox, oy, _), res = info.origin, info.resolution
+    assert entry.frame is not None
+    cell = entry.frame.to_cell(point.x, point.y)
+    if cell is None:
+        x0, x1, y0, y1 = entry.frame.extent
         raise InputError.at(
             name,
             f"{name} ({point.x:g}, {point.y:g}) m is outside the map, which covers "
-            f"x in [{ox:g}, {ox + info.width * res:g}) and y in [{oy:g}, "
-            f"{oy + info.height * res:g}) m",
+            f"x in [{x0:g}, {x1:g}) and y in [{y0:g}, {y1:g}) m",
             location,
-        ) from None
+        )
+    return cell
 
 
 def cell_of(entry: MapEntry, name: str, point: Endpoint, location: Location) -> tuple[int, int]:
     """A start or goal as a cell of the map (422 naming ``name`` when it is off the map)."""
     if isinstance(point, WorldPoint):
-        return _world_cell(entry.info, name, point, location)
+        return _world_cell(entry, name, point, location)
     grid = entry.pmap.grid
     cell = (int(point[0]), int(point[1]))
     if not grid.contains(cell):

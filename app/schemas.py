@@ -31,7 +31,7 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 
-from mapio import DEFAULT_UNKNOWN, block_centers
+from mapio import DEFAULT_UNKNOWN, WorldFrame
 from planner_core import Refinement
 
 EXAMPLE_START = (4, 4)
@@ -320,20 +320,6 @@ class MapInfo(BaseModel):
     )
     created_at: datetime = Field(description="When the map was stored (UTC).")
 
-    def frame_problem(self) -> str | None:
-        """Why coordinates in metres cannot be used on this map; None when they can."""
-        if self.resolution is None or self.origin is None:
-            return (
-                f"map {self.id!r} ({self.source_format}) has no world frame (no resolution); "
-                "give cells as row, col"
-            )
-        if self.origin[2] != 0:
-            return (
-                f"map {self.id!r} has an origin yaw of {self.origin[2]:g} rad and only yaw 0 "
-                "is supported for coordinates in metres; give cells as row, col"
-            )
-        return None
-
 
 class MapList(BaseModel):
     """The stored maps, oldest first."""
@@ -531,12 +517,11 @@ class Plan(BaseModel):
     path: list[Block] = Field(description="The path's blocks, start first.")
 
     @classmethod
-    def fields_from(cls, ref: Refinement, info: MapInfo | None = None) -> dict[str, Any]:
-        """The Plan fields of a planner refinement on the map ``info`` describes."""
+    def fields_from(cls, ref: Refinement, frame: WorldFrame | None = None) -> dict[str, Any]:
+        """The Plan fields of a planner refinement on a map with the world frame ``frame``."""
         blocks = ref.path.blocks
-        if info is not None and len(blocks) and info.frame_problem() is None:
-            assert info.resolution is not None and info.origin is not None
-            xs, ys = block_centers(blocks, info.height, info.width, info.resolution, info.origin)
+        if frame is not None and frame.converts_points and len(blocks):
+            xs, ys = frame.block_centres(blocks[:, 0], blocks[:, 1], blocks[:, 2])
             centres = zip(xs.tolist(), ys.tolist(), strict=True)
         else:
             centres = ((None, None) for _ in range(len(blocks)))
@@ -555,8 +540,8 @@ class Plan(BaseModel):
         }
 
     @classmethod
-    def from_refinement(cls, ref: Refinement, info: MapInfo | None = None) -> Plan:
-        return cls(**cls.fields_from(ref, info))
+    def from_refinement(cls, ref: Refinement, frame: WorldFrame | None = None) -> Plan:
+        return cls(**cls.fields_from(ref, frame))
 
 
 class StreamRefinement(Plan):

@@ -20,6 +20,7 @@ from datetime import UTC, datetime
 import numpy as np
 
 from app.schemas import MapInfo, SourceFormat
+from mapio import WorldFrame
 from planner_core import BlockCosts, CostParameters, PlanningMap
 
 
@@ -81,6 +82,7 @@ class MapEntry:
 
     info: MapInfo
     pmap: PlanningMap
+    frame: WorldFrame | None
     cost_cache: CostCache = field(repr=False)
 
     def costs(self, params: CostParameters) -> BlockCosts:
@@ -107,14 +109,13 @@ class MapStore:
         name: str | None,
         map_id: str | None = None,
         *,
-        resolution: float | None = None,
-        origin: tuple[float, float, float] | None = None,
+        frame: WorldFrame | None = None,
         source_format: SourceFormat = "json",
     ) -> MapEntry:
         """Store a prepared map under ``map_id`` (a fresh random id when omitted).
 
-        ``resolution`` and ``origin`` are the map's world frame (ROS
-        map_server's), when its file had one. The default cost table (the
+        ``frame`` is the map's world frame (ROS map_server's), when its file
+        had one. The default cost table (the
         paper's parameters) is computed here, so the first plan with the
         defaults finds it cached.
         """
@@ -134,12 +135,12 @@ class MapStore:
                 height=grid.height,
                 width=grid.width,
                 levels=grid.levels,
-                resolution=resolution,
-                origin=origin,
+                resolution=None if frame is None else frame.resolution,
+                origin=None if frame is None else frame.origin,
                 source_format=source_format,
                 created_at=datetime.now(UTC),
             )
-            entry = MapEntry(info=info, pmap=pmap, cost_cache=cache)
+            entry = MapEntry(info=info, pmap=pmap, frame=frame, cost_cache=cache)
             self._entries[map_id] = entry
         return entry
 

@@ -170,7 +170,7 @@ def _run_planner(
                 continue
             now = time.monotonic()
             event = StreamRefinement(
-                **Plan.fields_from(ref, spec.entry.info), seq=produced, elapsed_ms=_ms(now - began)
+                **Plan.fields_from(ref, spec.entry.frame), seq=produced, elapsed_ms=_ms(now - began)
             )
             post(_Item("refinement", now, seq=produced, data=event.model_dump_json()))
         reason = planner.stop_reason or "error"

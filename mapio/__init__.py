@@ -1,29 +1,37 @@
 """Map files in, the world frame out: the formats robotics people already have.
 
-Not the paper's method (that is :mod:`planner_core`): this package reads ROS
-map_server maps, images, ``nav_msgs/OccupancyGrid`` JSON, Moving AI ``.map``
-files and NumPy ``.npy`` arrays into probabilistic occupancy grids, and maps
+Not the paper's method (that is :mod:`planner_core`): this package reads map
+files into probabilistic occupancy grids, one module per format, and maps
 points between cells and metres.
+
+- :mod:`mapio.read`: :func:`read_map`, which detects the format from the content;
+- :mod:`mapio.ros`: ROS map_server YAML and nav2's pixel rules;
+- :mod:`mapio.images`: PGM and PNG decoding;
+- :mod:`mapio.occupancy_grid`: ``nav_msgs/OccupancyGrid`` as JSON;
+- :mod:`mapio.movingai`: Moving AI ``.map`` grids;
+- :mod:`mapio.npy`: NumPy ``.npy`` arrays;
+- :mod:`mapio.frame`: :class:`WorldFrame`, metres to cells and back;
+- :mod:`mapio.parsers`: the number parsers every reader and request parameter uses;
+- :mod:`mapio.errors`: the errors, each naming its field.
 """
 
-from mapio.files import (
-    DEFAULT_UNKNOWN,
-    LoadedMap,
-    MapFileError,
-    MapTooLargeError,
-    block_centers,
-    cell_center,
-    read_map,
-    world_to_cell,
-)
+from mapio.errors import InvalidValueError, MapFileError, MapTooLargeError, excerpt
+from mapio.frame import WorldFrame
+from mapio.parsers import checked_float, checked_int, parse_float, parse_int
+from mapio.read import DEFAULT_UNKNOWN, SOURCE_FORMATS, LoadedMap, read_map
 
 __all__ = [
     "DEFAULT_UNKNOWN",
+    "SOURCE_FORMATS",
+    "InvalidValueError",
     "LoadedMap",
     "MapFileError",
     "MapTooLargeError",
-    "block_centers",
-    "cell_center",
+    "WorldFrame",
+    "checked_float",
+    "checked_int",
+    "excerpt",
+    "parse_float",
+    "parse_int",
     "read_map",
-    "world_to_cell",
 ]

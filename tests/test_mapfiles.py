@@ -1,4 +1,4 @@
-"""Tests for mapio: map files -> probabilistic occupancy grids.
+"""Tests for mapio.read_map: map files -> probabilistic occupancy grids.
 
 Expected values for the ROS map_server rules are worked out by hand from nav2's
 ``nav2_map_server/src/map_io.cpp`` (``loadMapFromFile``, per-pixel version):
@@ -30,10 +30,7 @@ from mapio import (
     LoadedMap,
     MapFileError,
     MapTooLargeError,
-    block_centers,
-    cell_center,
     read_map,
-    world_to_cell,
 )
 
 DATA = Path(__file__).resolve().parent / "data"
@@ -144,8 +141,8 @@ def test_turtlebot3_map():
     assert m.source_format == "ros_map_server"
     assert m.occupancy.shape == (384, 384)
     assert m.occupancy.dtype == np.float64
-    assert m.resolution == pytest.approx(0.05)
-    assert m.origin == (-10.0, -10.0, 0.0)
+    assert m.frame.resolution == pytest.approx(0.05)
+    assert m.frame.origin == (-10.0, -10.0, 0.0)
     # free_thresh 0.196, occupied_thresh 0.65:
     # 0 -> occ 1.0 occupied; 254 -> occ 0.0039 free;
     # 205 -> occ 1 - 205/255 = 0.19608, not < 0.196, so unknown.
@@ -160,8 +157,8 @@ def test_turtlebot3_map():
 def test_depot_grey_205_loads_as_free():
     m, pixels = load_ros("depot")
     assert m.occupancy.shape == (307, 604)  # the PGM says 604 wide, 307 high
-    assert m.resolution == pytest.approx(0.05)
-    assert m.origin == (0.0, 0.0, 0.0)
+    assert m.frame.resolution == pytest.approx(0.05)
+    assert m.frame.origin == (0.0, 0.0, 0.0)
     # The documented nav2 pitfall: free_thresh 0.25 > 1 - 205/255 = 0.196,
     # so the picture's grey "unknown" pixels are free.
     assert pixels[0, 0] == 205 and m.occupancy[0, 0] == 0.0
@@ -174,8 +171,8 @@ def test_depot_grey_205_loads_as_free():
 def test_lse_arena():
     m, pixels = load_ros("lse_arena")
     assert m.occupancy.shape == (60, 80)
-    assert m.resolution == pytest.approx(0.05)
-    assert m.origin == (0.0, 0.0, 0.0)
+    assert m.frame.resolution == pytest.approx(0.05)
+    assert m.frame.origin == (0.0, 0.0, 0.0)
     assert pixels[0, 0] == 0 and m.occupancy[0, 0] == 1.0
     assert pixels[1, 1] == 255 and m.occupancy[1, 1] == 0.0
     # 239 -> occ 0.0627 < 0.196: free
@@ -197,7 +194,7 @@ def test_real_pgm_as_png_and_plain_image():
     np.testing.assert_array_equal(via_png.occupancy, m.occupancy)
     bare = read_map((DATA / "turtlebot3_map.pgm").read_bytes())
     assert bare.source_format == "image"
-    assert bare.resolution is None and bare.origin is None
+    assert bare.frame is None
     np.testing.assert_allclose(bare.occupancy, 1.0 - pixels / 255.0)
 
 
@@ -224,7 +221,7 @@ def test_movingai_real(map_name, scen, shape, blocked, free):
     m = read_map((DATA / map_name).read_bytes())
     assert m.source_format == "movingai"
     assert m.occupancy.shape == shape
-    assert m.resolution is None and m.origin is None
+    assert m.frame is None
     assert m.occupancy[blocked] == 1.0
     assert m.occupancy[free] == 0.0
     assert set(np.unique(m.occupancy)) <= {0.0, 1.0}
@@ -264,8 +261,8 @@ NEGATE_EXPECTED = [0.0, 0.0, U, U, 1.0, 1.0]
 def test_trinary_8bit(encode):
     m = read_map(encode(grey_row(TRINARY_VALUES)), ros_yaml())
     np.testing.assert_array_equal(m.occupancy, [TRINARY_EXPECTED])
-    assert m.resolution == pytest.approx(0.1)
-    assert m.origin == (1.5, -2.0, 0.0)
+    assert m.frame.resolution == pytest.approx(0.1)
+    assert m.frame.origin == (1.5, -2.0, 0.0)
     assert m.source_format == "ros_map_server"
 
 
@@ -489,7 +486,7 @@ def test_plain_image_dark_is_occupied():
     for data in (pgm_p5(grey), pgm_p2(grey), png(grey)):
         m = read_map(data)
         assert m.source_format == "image"
-        assert m.resolution is None and m.origin is None
+        assert m.frame is None
         np.testing.assert_allclose(m.occupancy, [[1.0, 0.8, 0.0]])
 
 
@@ -522,8 +519,8 @@ def test_occupancy_grid_json_flips_rows_and_maps_unknown():
     m = read_map(occupancy_json(3, 2, data))
     assert m.source_format == "occupancy_grid_json"
     np.testing.assert_array_equal(m.occupancy, [[0.5, 0.0, 1.0], [0.0, 1.0, U]])
-    assert m.resolution == pytest.approx(0.05)
-    assert m.origin == (-3.0, 4.0, 0.0)
+    assert m.frame.resolution == pytest.approx(0.05)
+    assert m.frame.origin == (-3.0, 4.0, 0.0)
     m = read_map(occupancy_json(3, 2, data), unknown=0.9)
     assert m.occupancy[1, 2] == 0.9
 
@@ -535,11 +532,11 @@ def test_occupancy_grid_json_yaw_from_quaternion():
         "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(yaw / 2), "w": math.cos(yaw / 2)},
     }
     m = read_map(occupancy_json(1, 1, [0], origin=origin))
-    assert m.origin[:2] == (1.0, 2.0)
-    assert m.origin[2] == pytest.approx(yaw)
+    assert m.frame.origin[:2] == (1.0, 2.0)
+    assert m.frame.origin[2] == pytest.approx(yaw)
     # w = -1 is the identity too: yaw wraps to 0
     origin["orientation"] = {"x": 0.0, "y": 0.0, "z": 0.0, "w": -1.0}
-    assert read_map(occupancy_json(1, 1, [0], origin=origin)).origin[2] == pytest.approx(0.0)
+    assert read_map(occupancy_json(1, 1, [0], origin=origin)).frame.origin[2] == pytest.approx(0.0)
 
 
 def test_occupancy_grid_json_round_trip_with_ros_image():
@@ -560,8 +557,11 @@ def test_occupancy_grid_json_round_trip_with_ros_image():
         (occupancy_json(2, 1, [-2, 0]), "data[0] = -2 is outside -1..100"),
         (occupancy_json(2, 1, [0, "a"]), "data[1] = 'a'"),
         (occupancy_json(2, 1, [0, 0.5]), "data[1] = 0.5"),
-        (occupancy_json(0, 1, []), "'info.width' must be a positive integer"),
-        (occupancy_json(2, 1, [0, 0], resolution=-1), "'info.resolution' must be positive"),
+        (occupancy_json(0, 1, []), "'info.width' must be at least 1, got 0"),
+        (
+            occupancy_json(2, 1, [0, 0], resolution=-1),
+            "info.resolution (metres per cell) must be in [1e-09, 1e+06], got -1",
+        ),
         (b'{"data": [0]}', "missing 'info'"),
         (b'{"info": {"width": 1}, "data": [0]}', "missing 'info.height'"),
         (b'{"info": {"width": 1, "height": 1, "resolution": 1}, "data": [0]}', "info.origin"),
@@ -611,7 +611,10 @@ def test_movingai_text_after_blank_line_is_ignored():
         (movingai(["....", "...", "...."]), "line 6: expected 4 columns, found 3"),
         (movingai(["....", "....."]), "line 6: expected 4 columns, found 5"),
         (movingai(["....", "..x."]), "line 6 (row 1, col 2): unknown character 'x'"),
-        (b"type octile\nheight 2\nwidth two\nmap\n..\n..\n", "line 3: width must be a positive"),
+        (
+            b"type octile\nheight 2\nwidth two\nmap\n..\n..\n",
+            "line 3: width must be an integer of at most 18 decimal digits",
+        ),
         (b"type octile\nwidth 2\nmap\n..\n", "line 3: the header has no 'height' line"),
         (b"type octile\nwidth 2\nsize 2\nmap\n..\n", "line 3: expected 'height N'"),
         (b"type hex\nheight 1\nwidth 1\nmap\n.\n", "line 1: expected 'type octile'"),
@@ -632,7 +635,7 @@ def test_movingai_errors(text, fragment):
 def test_npy_float_bool_uint8():
     f = np.array([[0.0, 0.25], [1.0, 0.5]])
     m = read_map(npy(f))
-    assert m.source_format == "npy" and m.resolution is None and m.origin is None
+    assert m.source_format == "npy" and m.frame is None
     np.testing.assert_array_equal(m.occupancy, f)
     np.testing.assert_array_equal(read_map(npy(f.astype(np.float32))).occupancy, f)
     b = np.array([[True, False, True]])
@@ -689,7 +692,7 @@ def noise_png(size: int = 64) -> bytes:
 def test_truncated_png():
     data = noise_png()
     err = error(data[: len(data) // 2])
-    assert "PNG data: corrupt or truncated 64x64 image" in str(err)
+    assert "PNG data: truncated 64x64 image" in str(err)
     assert err.field == "file"
     assert "PNG header" in str(error(data[:30]))
     assert "PNG header: truncated or missing IHDR" in str(error(data[:12]))
@@ -760,10 +763,19 @@ def test_pgm_comments_in_header():
         (ros_yaml(occupied=1.5), "'occupied_thresh' must be in [0, 1], got 1.5"),
         (ros_yaml(free=-0.1), "'free_thresh' must be in [0, 1], got -0.1"),
         (ros_yaml(mode="bogus"), "unsupported mode 'bogus'"),
-        (ros_yaml(resolution=0), "'resolution' must be positive"),
-        (ros_yaml(origin="[1, 2]"), "'origin' must be a list of 3 numbers"),
-        (ros_yaml().replace(b"resolution: 0.1", b"resolution: fast"), "must be a number"),
-        (ros_yaml().replace(b"negate: 0", b"negate: maybe"), "'negate' must be 0/1"),
+        (ros_yaml(resolution=0), "resolution (metres per cell) must be in [1e-09, 1e+06], got 0"),
+        (
+            ros_yaml(origin="[1, 2]"),
+            "origin must be a list of 3 numbers [x, y, yaw], got a list of 2 items",
+        ),
+        (
+            ros_yaml().replace(b"resolution: 0.1", b"resolution: fast"),
+            "must be a decimal number, got 'fast'",
+        ),
+        (
+            ros_yaml().replace(b"negate: 0", b"negate: maybe"),
+            "'negate' (0/1 or true/false) must be an integer, got 'maybe'",
+        ),
         (b"image: [unclosed\n", "map YAML: cannot parse at line"),
         (b"- just\n- a list\n", "expected a mapping"),
         (b"", "expected a mapping"),
@@ -783,7 +795,7 @@ def test_yaml_numbers_as_yaml_cpp_reads_them():
     )
     m = read_map(pgm_p5(grey_row(TRINARY_VALUES)), yaml_text)
     np.testing.assert_array_equal(m.occupancy, [TRINARY_EXPECTED])
-    assert m.resolution == 0.1 and m.origin == (1.0, -2.0, 0.0)
+    assert m.frame.resolution == 0.1 and m.frame.origin == (1.0, -2.0, 0.0)
 
 
 def test_yaml_without_negate_defaults_to_zero():
@@ -864,7 +876,7 @@ def test_max_cells_is_checked_before_decoding():
 
 @pytest.mark.parametrize("bad", [-0.1, 1.1, float("nan")])
 def test_unknown_must_be_a_probability(bad):
-    with pytest.raises(ValueError, match="unknown must be a probability") as exc_info:
+    with pytest.raises(ValueError, match=r"unknown must be (in \[0, 1\]|finite)") as exc_info:
         read_map(pgm_p5(grey_row([0])), unknown=bad)
     assert not isinstance(exc_info.value, MapFileError)
 
@@ -897,87 +909,4 @@ def test_parsing_holds_few_copies():
 def test_loaded_map_is_frozen():
     m = read_map(pgm_p5(grey_row([0])))
     with pytest.raises(AttributeError):
-        m.resolution = 1.0  # type: ignore[misc]
-
-
-# --------------------------------------------------------------------------- #
-# World frame helpers
-# --------------------------------------------------------------------------- #
-
-
-def test_cell_center_follows_map_server_frame():
-    origin = (-10.0, -5.0, 0.0)
-    # bottom-left cell of a 4-row map is row 3, col 0
-    assert cell_center(3, 0, 4, 0.5, origin) == pytest.approx((-9.75, -4.75))
-    assert cell_center(0, 0, 4, 0.5, origin) == pytest.approx((-9.75, -3.25))
-    assert cell_center(0, 2, 4, 0.5, origin) == pytest.approx((-8.75, -3.25))
-
-
-def test_world_to_cell_inverts_cell_center():
-    origin = (1.25, -3.5, 0.0)
-    height, width, res = 7, 9, 0.05
-    for row in range(height):
-        for col in range(width):
-            x, y = cell_center(row, col, height, res, origin)
-            assert world_to_cell(x, y, height, res, origin, width=width) == (row, col)
-
-
-def test_world_to_cell_edges_and_outside():
-    origin = (0.0, 0.0, 0.0)
-    assert world_to_cell(0.0, 0.0, 4, 1.0, origin, width=3) == (3, 0)  # lower-left corner
-    assert world_to_cell(2.999, 3.999, 4, 1.0, origin, width=3) == (0, 2)
-    for x, y in [(-0.001, 1.0), (1.0, -0.001), (1.0, 4.0), (3.0, 1.0)]:
-        with pytest.raises(ValueError, match="outside"):
-            world_to_cell(x, y, 4, 1.0, origin, width=3)
-
-
-def test_world_to_cell_rejects_yaw():
-    with pytest.raises(ValueError, match="non-zero yaw is not supported"):
-        world_to_cell(0.5, 0.5, 4, 1.0, (0.0, 0.0, 0.1))
-    with pytest.raises(ValueError, match="non-zero yaw is not supported"):
-        cell_center(0, 0, 4, 1.0, (0.0, 0.0, 0.1))
-
-
-def test_world_frame_on_turtlebot3():
-    m, _ = load_ros("turtlebot3_map")
-    h, w = m.occupancy.shape
-    # the map's world origin (0, 0) is 10 m right of and 10 m above the lower-left corner
-    row, col = world_to_cell(0.0, 0.0, h, m.resolution, m.origin, width=w)
-    assert (row, col) == (h - 1 - 200, 200)
-    x, y = cell_center(row, col, h, m.resolution, m.origin)
-    assert (x, y) == pytest.approx((0.025, 0.025))
-
-
-def test_block_centers_of_cells_are_cell_centers():
-    origin = (-10.0, -10.0, 0.0)
-    height, width, res = 384, 384, 0.05
-    cells = np.array([[0, 0, 1], [193, 160, 1], [383, 383, 1], [17, 250, 1]])
-    xs, ys = block_centers(cells, height, width, res, origin)
-    for (row, col, _), x, y in zip(cells, xs, ys, strict=True):
-        assert (x, y) == cell_center(int(row), int(col), height, res, origin)  # bit for bit
-
-
-def test_block_centers_are_clipped_to_the_map():
-    origin = (1.0, 2.0, 0.0)
-    # 3 rows x 5 cols of 1 m, padded to 8 x 8
-    blocks = np.array([[0, 0, 8], [0, 4, 4], [2, 0, 2], [0, 0, 2]])
-    xs, ys = block_centers(blocks, 3, 5, 1.0, origin)
-    # root: the real part is the whole map, centre (1 + 2.5, 2 + 1.5)
-    # (0, 4, 4): col 4 only, rows 0..2 -> x = 1 + 4.5, y = 2 + 1.5
-    # (2, 0, 2): row 2 only (the bottom row), cols 0..1 -> x = 1 + 1, y = 2 + 0.5
-    # (0, 0, 2): all real -> x = 1 + 1, y = 2 + (3 - 1)
-    np.testing.assert_array_equal(xs, [3.5, 5.5, 2.0, 2.0])
-    np.testing.assert_array_equal(ys, [3.5, 3.5, 2.5, 4.0])
-
-
-def test_block_centers_empty_and_errors():
-    xs, ys = block_centers(np.zeros((0, 3), dtype=np.int64), 4, 4, 1.0, (0.0, 0.0, 0.0))
-    assert xs.shape == ys.shape == (0,)
-    with pytest.raises(ValueError, match="non-zero yaw is not supported"):
-        block_centers(np.array([[0, 0, 1]]), 4, 4, 1.0, (0.0, 0.0, 0.2))
-    with pytest.raises(ValueError, match="does not start on the 4x4 map"):
-        block_centers(np.array([[0, 0, 1], [4, 0, 1]]), 4, 4, 1.0, (0.0, 0.0, 0.0))
-    with pytest.raises(ValueError, match="does not start on"):
-        block_centers(np.array([[0, 0, 0]]), 4, 4, 1.0, (0.0, 0.0, 0.0))
-    with pytest.raises(ValueError, match="shape"):
-        block_centers(np.array([[0.0, 0.0, 1.0]]), 4, 4, 1.0, (0.0, 0.0, 0.0))
+        m.frame = None  # type: ignore[misc]

@@ -451,7 +451,7 @@ GOOD_PGM = pgm_p5(np.array([[0, 255]], dtype=np.uint8))
 
 BAD_FILES = [
     # (file, yaml, field, fragment of the detail)
-    (noise_png()[:300], None, "file", "PNG data: corrupt or truncated 64x64 image"),
+    (noise_png()[:300], None, "file", "PNG data: truncated 64x64 image"),
     (noise_png()[:30], None, "file", "PNG header"),
     (corrupt_png(), None, "file", "PNG"),
     (b"P5\n4 4\n300\n" + bytes(16), None, "file", "maxval 300 but the data holds 8-bit"),

@@ -101,7 +101,7 @@ def _store_map_file(fields: dict[str, Any], store: MapStore, max_cells: int) -> 
     except MapTooLargeError as exc:
         raise GridTooLargeError(exc.height, exc.width, exc.max_cells) from None
     except MapFileError as exc:
-        raise _form_error(exc.field, str(exc)) from None
+        raise _form_error(exc.field, exc.reason) from None
     # Drop the file's bytes before the tables are computed: the fields are ours.
     del upload
     fields.clear()
@@ -110,8 +110,7 @@ def _store_map_file(fields: dict[str, Any], store: MapStore, max_cells: int) -> 
     return store.add(
         pmap,
         name,
-        resolution=loaded.resolution,
-        origin=loaded.origin,
+        frame=loaded.frame,
         source_format=loaded.source_format,  # type: ignore[arg-type]
     )
 

@@ -23,4 +23,4 @@ def plan_once(body: PlanRequest, entry: EntryDep) -> Plan:
     problem = planning_problem(entry, body.start, body.goal, params, "body")
     with planner_inputs("body"):
         refinement = plan(entry.pmap, problem, beta=body.beta, costs=entry.costs(params))
-    return Plan.from_refinement(refinement, entry.info)
+    return Plan.from_refinement(refinement, entry.frame)

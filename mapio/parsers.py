@@ -1,0 +1,163 @@
+"""The one set of number parsers: file headers, map metadata and request parameters.
+
+Python's ``int()`` and ``float()`` accept more than a number field should
+(non-ASCII digits such as ``'٣'``, over 4300 digits raise instead of parse,
+``'inf'``, ``'nan'``, booleans as 0 and 1), so every number read from an
+input goes through these, and anything else is an :class:`InvalidValueError`
+naming the field: never an exception a caller did not expect.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+from mapio.errors import InvalidValueError, excerpt
+
+__all__ = [
+    "MAX_INT_DIGITS",
+    "checked_float",
+    "checked_int",
+    "parse_float",
+    "parse_int",
+]
+
+MAX_INT_DIGITS = 18
+"""Digits an integer field may have: every such value fits in int64."""
+
+_INT = re.compile(rf"[+-]?[0-9]{{1,{MAX_INT_DIGITS}}}")
+_FLOAT = re.compile(r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]{1,4})?")
+_MAX_FLOAT_CHARS = 64
+
+
+def _in_range(
+    value: float, field: str, what: str, minimum: float | None, maximum: float | None
+) -> None:
+    below = minimum is not None and value < minimum
+    above = maximum is not None and value > maximum
+    if minimum is not None and maximum is not None and (below or above):
+        raise InvalidValueError(
+            field, f"{what} must be in [{minimum:g}, {maximum:g}], got {value:g}"
+        )
+    if below:
+        raise InvalidValueError(field, f"{what} must be at least {minimum:g}, got {value:g}")
+    if above:
+        raise InvalidValueError(field, f"{what} must be at most {maximum:g}, got {value:g}")
+
+
+def parse_int(
+    text: str | bytes,
+    field: str,
+    *,
+    what: str | None = None,
+    minimum: int | None = None,
+    maximum: int | None = None,
+) -> int:
+    """An integer written in ASCII decimal digits (an optional sign), in range.
+
+    Parameters
+    ----------
+    text : str or bytes
+        The characters as the input has them (surrounding whitespace is
+        allowed).
+    field : str
+        The input the number belongs to, named by the error.
+    what : str, optional
+        How the message names the number (default: ``field``).
+    minimum, maximum : int, optional
+        Inclusive bounds.
+
+    Raises
+    ------
+    InvalidValueError
+        If it is not such an integer or is out of range.
+    """
+    what = what or field
+    if isinstance(text, bytes):
+        text = text.decode("latin-1")
+    stripped = text.strip()
+    if not _INT.fullmatch(stripped):
+        raise InvalidValueError(
+            field,
+            f"{what} must be an integer of at most {MAX_INT_DIGITS} decimal digits, "
+            f"got {excerpt(text)}",
+        )
+    value = int(stripped)
+    _in_range(value, field, what, minimum, maximum)
+    return value
+
+
+def parse_float(
+    text: str | bytes,
+    field: str,
+    *,
+    what: str | None = None,
+    minimum: float | None = None,
+    maximum: float | None = None,
+) -> float:
+    """A finite decimal number (``12``, ``-0.5``, ``1e-3``), in range.
+
+    ``inf``, ``nan``, hexadecimal and non-ASCII digits are refused.
+
+    Raises
+    ------
+    InvalidValueError
+        If it is not such a number, is not finite or is out of range.
+    """
+    what = what or field
+    if isinstance(text, bytes):
+        text = text.decode("latin-1")
+    stripped = text.strip()
+    if len(stripped) > _MAX_FLOAT_CHARS or not _FLOAT.fullmatch(stripped):
+        raise InvalidValueError(field, f"{what} must be a decimal number, got {excerpt(text)}")
+    value = float(stripped)
+    if not math.isfinite(value):
+        raise InvalidValueError(field, f"{what} must be finite, got {excerpt(text)}")
+    _in_range(value, field, what, minimum, maximum)
+    return value
+
+
+def checked_int(
+    value: object,
+    field: str,
+    *,
+    what: str | None = None,
+    minimum: int | None = None,
+    maximum: int | None = None,
+) -> int:
+    """An integer already decoded (from JSON or YAML): a real int, not a bool, in range."""
+    what = what or field
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise InvalidValueError(field, f"{what} must be an integer, got {excerpt(value)}")
+    if abs(value) >= 10**MAX_INT_DIGITS:
+        raise InvalidValueError(field, f"{what} has more than {MAX_INT_DIGITS} digits")
+    _in_range(value, field, what, minimum, maximum)
+    return value
+
+
+def checked_float(
+    value: object,
+    field: str,
+    *,
+    what: str | None = None,
+    minimum: float | None = None,
+    maximum: float | None = None,
+    text_allowed: bool = False,
+) -> float:
+    """A number already decoded: an int or a float (not a bool), finite, in range.
+
+    With ``text_allowed``, a string holding a decimal number is read with
+    :func:`parse_float` (YAML leaves ``1e-05`` and quoted numbers as strings).
+    """
+    what = what or field
+    if text_allowed and isinstance(value, str):
+        return parse_float(value, field, what=what, minimum=minimum, maximum=maximum)
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise InvalidValueError(field, f"{what} must be a number, got {excerpt(value)}")
+    if isinstance(value, int) and abs(value) >= 10**MAX_INT_DIGITS:
+        raise InvalidValueError(field, f"{what} has more than {MAX_INT_DIGITS} digits")
+    number = float(value)
+    if not math.isfinite(number):
+        raise InvalidValueError(field, f"{what} must be finite, got {excerpt(value)}")
+    _in_range(number, field, what, minimum, maximum)
+    return number
