@@ -12,7 +12,15 @@ from typing import Annotated
 from fastapi import Query
 
 from app.problems import InputError, Location, planner_inputs
-from app.schemas import WorldPoint
+from app.schemas import (
+    EPSILON_DOC,
+    LAMBDA1_DOC,
+    LAMBDA2_DOC,
+    Epsilon,
+    Lambda1,
+    Lambda2,
+    WorldPoint,
+)
 from app.store import MapEntry
 from planner_core import CostParameters, PlanningProblem
 
@@ -94,15 +102,9 @@ def cost_parameters(
 
 
 def cost_query(
-    epsilon: Annotated[
-        float, Query(ge=0.0, le=1.0, description="Occupancy above which a cell is an obstacle.")
-    ] = 0.5,
-    lambda1: Annotated[
-        float, Query(gt=0.0, le=1.0, description="Weight of path length in a cell's cost.")
-    ] = 0.001,
-    lambda2: Annotated[
-        float, Query(ge=0.0, le=1.0, description="Weight of occupancy in a cell's cost.")
-    ] = 1.0,
+    epsilon: Annotated[Epsilon, Query(description=EPSILON_DOC)] = 0.5,
+    lambda1: Annotated[Lambda1, Query(description=LAMBDA1_DOC)] = 0.001,
+    lambda2: Annotated[Lambda2, Query(description=LAMBDA2_DOC)] = 1.0,
 ) -> CostParameters:
     """The cost parameters of a query string (a dependency)."""
     return cost_parameters(epsilon, lambda1, lambda2, "query")

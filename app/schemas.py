@@ -18,9 +18,12 @@ from datetime import datetime
 from typing import Annotated, Any, Literal
 
 import numpy as np
+from annotated_types import Ge, Gt, Le
 from pydantic import (
     AfterValidator,
+    AllowInfNan,
     BaseModel,
+    BeforeValidator,
     ConfigDict,
     Discriminator,
     Field,
@@ -31,7 +34,7 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 
-from mapio import DEFAULT_UNKNOWN, WorldFrame
+from mapio import DEFAULT_UNKNOWN, InvalidValueError, WorldFrame, parse_float
 from planner_core import Refinement
 
 EXAMPLE_START = (4, 4)
@@ -59,6 +62,32 @@ def clean_metres(value: float) -> float:
 
 Cost = Annotated[float, AfterValidator(clean_cost)]
 Metres = Annotated[float, AfterValidator(clean_metres)]
+
+
+def _number(value: Any) -> Any:
+    """A number as the API reads it: a JSON number, or decimal text (a query, a form field).
+
+    Booleans are not numbers, and text goes through :func:`mapio.parse_float`
+    (no ``inf``, ``nan`` or non-ASCII digits), like every number of a map file.
+    """
+    if isinstance(value, bool):
+        raise PydanticCustomError("number_type", "must be a number, not a boolean")
+    if isinstance(value, str):
+        try:
+            return parse_float(value, "value", what="the value")
+        except InvalidValueError as exc:
+            raise PydanticCustomError("number_parsing", exc.reason) from None
+    return value
+
+
+Number = Annotated[float, BeforeValidator(_number), AllowInfNan(False)]
+"""A finite number in a request (JSON body, query or form)."""
+Probability = Annotated[Number, Ge(0.0), Le(1.0)]
+Epsilon = Probability
+Lambda1 = Annotated[Number, Gt(0.0), Le(1.0)]
+Lambda2 = Probability
+Beta = Annotated[Number, Gt(0.0)]
+Seconds = Annotated[Number, Gt(0.0)]
 
 
 class Health(BaseModel):
@@ -252,11 +281,8 @@ class MapFileUpload(BaseModel):
         max_length=200,
         description="A label for people; defaults to the file part's file name.",
     )
-    unknown: float = Field(
+    unknown: Probability = Field(
         DEFAULT_UNKNOWN,
-        ge=0.0,
-        le=1.0,
-        allow_inf_nan=False,
         description=(
             "p(occupied) given to cells the file marks unknown (ROS -1 or the band between "
             "the thresholds, non-opaque pixels). The default 0.5 is the maximum-entropy "
@@ -346,8 +372,8 @@ class WorldPoint(BaseModel):
         extra="forbid", json_schema_extra={"examples": [{"x": -2.0, "y": -0.5}]}
     )
 
-    x: float = Field(allow_inf_nan=False, description="Metres; grows with col.")
-    y: float = Field(allow_inf_nan=False, description="Metres; grows upward (towards row 0).")
+    x: Number = Field(description="Metres; grows with col.")
+    y: Number = Field(description="Metres; grows upward (towards row 0).")
 
 
 def _point_kind(value: Any) -> str:
@@ -367,14 +393,10 @@ Point = Annotated[
     ),
 ]
 
-Epsilon = Annotated[
-    float,
-    Field(ge=0.0, le=1.0, description="Occupancy above which a cell is an obstacle."),
-]
-Lambda1 = Annotated[
-    float, Field(gt=0.0, le=1.0, description="Weight of path length in a cell's cost.")
-]
-Lambda2 = Annotated[float, Field(ge=0.0, le=1.0, description="Weight of occupancy in a cost.")]
+EPSILON_DOC = "Occupancy above which a cell is an obstacle."
+LAMBDA1_DOC = "Weight of path length in a cell's cost."
+LAMBDA2_DOC = "Weight of occupancy in a cell's cost."
+DEADLINE_DOC = "Seconds after which the stream ends with the best path so far."
 
 
 EXAMPLE_START_XY = {"x": -2.0, "y": -0.5}
@@ -388,9 +410,9 @@ class _Problem(BaseModel):
 
     start: Point
     goal: Point
-    epsilon: Epsilon = 0.5
-    lambda1: Lambda1 = 0.001
-    lambda2: Lambda2 = 1.0
+    epsilon: Epsilon = Field(0.5, description=EPSILON_DOC)
+    lambda1: Lambda1 = Field(0.001, description=LAMBDA1_DOC)
+    lambda2: Lambda2 = Field(1.0, description=LAMBDA2_DOC)
 
 
 class PlanRequest(_Problem):
@@ -412,10 +434,10 @@ class PlanRequest(_Problem):
         },
     )
 
-    beta: float | None = Field(
+    beta: Beta | None = Field(
         None,
-        gt=0.0,
-        description="Plan on T_beta; null or absent plans on the finest tree T_W (optimal).",
+        description="Plan on T_beta (a finite beta > 0); null or absent plans on the finest "
+        "tree T_W (optimal).",
     )
 
 
@@ -442,11 +464,7 @@ class StreamRequest(_Problem):
         None,
         description="Must be null or absent: a stream follows the planner's beta(t) schedule.",
     )
-    deadline: float | None = Field(
-        None,
-        gt=0.0,
-        description="Seconds after which the stream ends with the best path so far.",
-    )
+    deadline: Seconds | None = Field(None, description=DEADLINE_DOC)
 
 
 # ------------------------------------------------------------------------ responses

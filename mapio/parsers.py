@@ -108,6 +108,8 @@ def parse_float(
     if isinstance(text, bytes):
         text = text.decode("latin-1")
     stripped = text.strip()
+    if stripped.lower().lstrip("+-") in ("inf", "infinity", "nan"):
+        raise InvalidValueError(field, f"{what} must be finite, got {excerpt(text)}")
     if len(stripped) > _MAX_FLOAT_CHARS or not _FLOAT.fullmatch(stripped):
         raise InvalidValueError(field, f"{what} must be a decimal number, got {excerpt(text)}")
     value = float(stripped)

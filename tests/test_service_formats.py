@@ -505,7 +505,7 @@ def form(client: Client, files: list[tuple[str, Any]], data: dict[str, str]) -> 
         ([("file", ("m.pgm", GOOD_PGM))], {"unknown": "1.5"}, "unknown", "less than or equal to 1"),
         ([("file", ("m.pgm", GOOD_PGM))], {"unknown": "-0.1"}, "unknown", "greater than"),
         ([("file", ("m.pgm", GOOD_PGM))], {"unknown": "nan"}, "unknown", "finite"),
-        ([("file", ("m.pgm", GOOD_PGM))], {"unknown": "often"}, "unknown", "valid number"),
+        ([("file", ("m.pgm", GOOD_PGM))], {"unknown": "often"}, "unknown", "decimal number"),
         ([("file", ("m.pgm", GOOD_PGM))], {"name": "n" * 201}, "name", "200"),
         ([("file", ("m.pgm", GOOD_PGM))], {"prior": "uniform"}, "prior", "not permitted"),
         ([("yaml", ("m.yaml", ros_yaml()))], {}, "file", "required"),

@@ -9,7 +9,7 @@ from fastapi import APIRouter, Query, Response
 
 from app.deps import CostQueryDep, EntryDep
 from app.problems import INPUT_ERRORS, planner_inputs
-from app.schemas import Abstraction, clean_cost
+from app.schemas import Abstraction, Beta, clean_cost
 from app.store import MapEntry
 from planner_core import CostParameters
 from planner_core.grid import node_blocks
@@ -49,7 +49,7 @@ def abstraction(
     entry: EntryDep,
     params: CostQueryDep,
     beta: Annotated[
-        float | None, Query(gt=0.0, description="The tree's beta; absent: the finest tree T_W.")
+        Beta | None, Query(description="The tree's beta (> 0); absent: the finest tree T_W.")
     ] = None,
 ) -> Response:
     """The leaves of T_beta with their block costs and epsilon-obstacle flags, for drawing."""

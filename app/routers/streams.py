@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import re
 from collections.abc import AsyncIterable, AsyncIterator
 from contextlib import aclosing
 from dataclasses import dataclass
@@ -10,20 +9,21 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Header, Query, Request
 from fastapi.sse import EventSourceResponse, ServerSentEvent
-from pydantic import ValidationError
+from pydantic import BeforeValidator
 
 from app.deps import CostQueryDep, EntryDep, StreamsDep
 from app.inputs import Endpoint, cost_parameters, planning_problem
 from app.problems import INPUT_ERRORS, InputError, problem_doc
-from app.schemas import StreamRequest, WorldPoint
+from app.schemas import DEADLINE_DOC, Seconds, StreamRequest, WorldPoint
 from app.store import MapEntry
 from app.streaming import StreamLease, StreamRegistry, StreamSpec, plan_events
+from mapio import InvalidValueError, excerpt, parse_float, parse_int
 from planner_core import PlanningProblem
 
-CELL_PATTERN = r"^\s*\d+\s*,\s*\d+\s*$"
-_CELL_QUERY = re.compile(r"\s*(\d+)\s*,\s*(\d+)\s*")
-_NUMBER = r"[-+]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][-+]?\d+)?"
+CELL_PATTERN = r"^\s*[0-9]{1,18}\s*,\s*[0-9]{1,18}\s*$"
+_NUMBER = r"[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][-+]?[0-9]{1,4})?"
 POINT_PATTERN = rf"^\s*{_NUMBER}\s*,\s*{_NUMBER}\s*$"
+QUERY_POINT_CHARS = 100
 
 STREAM_RESPONSES: dict[int | str, dict[str, Any]] = {
     200: {
@@ -40,8 +40,15 @@ STREAM_RESPONSES: dict[int | str, dict[str, Any]] = {
 
 router = APIRouter(tags=["plans"], responses=STREAM_RESPONSES)
 
+
+def _event_id(value: object) -> object:
+    """A Last-Event-ID header through mapio's integer parser (ASCII digits, int64)."""
+    return value if value is None else parse_int(str(value), "Last-Event-ID", minimum=0)
+
+
 LastEventId = Annotated[
     int | None,
+    BeforeValidator(_event_id),
     Header(
         alias="Last-Event-ID",
         ge=0,
@@ -70,31 +77,33 @@ def _open(
 
 
 def _query_endpoint(name: str, cell: str | None, xy: str | None) -> tuple[str, Endpoint]:
-    """The start or goal of a stream's query: ``name=row,col`` or ``name_xy=x,y``."""
+    """The start or goal of a stream's query: ``name=row,col`` or ``name_xy=x,y``.
+
+    The patterns of the query parameters admit only ASCII digits; the numbers
+    are read by mapio's parsers, like every number of a map file.
+    """
     if cell is not None and xy is not None:
         raise InputError.at(
             f"{name}_xy",
-            f"{name} is given twice: as a cell ({name}={cell}) and in metres ({name}_xy={xy}); "
-            "give one of them",
+            f"{name} is given twice: as a cell ({name}={excerpt(cell)}) and in metres "
+            f"({name}_xy={excerpt(xy)}); give one of them",
             "query",
         )
-    if xy is not None:
-        x, y = (float(v) for v in xy.split(","))
-        try:
-            return f"{name}_xy", WorldPoint(x=x, y=y)
-        except ValidationError:
-            raise InputError.at(
-                f"{name}_xy", f"{name}_xy ({xy}) must be finite numbers (metres)", "query"
-            ) from None
-    if cell is None:
+    if cell is None and xy is None:
         raise InputError.at(
             name,
             f"{name} is required: give {name}=row,col (a cell) or {name}_xy=x,y (metres)",
             "query",
         )
-    match = _CELL_QUERY.fullmatch(cell)
-    assert match is not None  # the Query pattern checked it
-    return name, (int(match[1]), int(match[2]))
+    field = name if xy is None else f"{name}_xy"
+    parse = parse_int if xy is None else parse_float
+    try:
+        first, second = (parse(part, field) for part in (cell or xy or "").split(","))
+    except InvalidValueError as exc:
+        raise InputError.at(exc.field, exc.reason, "query") from None
+    if xy is None:
+        return field, (int(first), int(second))
+    return field, WorldPoint(x=first, y=second)
 
 
 _XY_HELP = " Maps with a resolution only; not together with `{name}`."
@@ -106,16 +115,27 @@ async def open_query_stream(
     streams: StreamsDep,
     start: Annotated[
         str | None,
-        Query(pattern=CELL_PATTERN, description="Start cell as `row,col`.", examples=["4,4"]),
+        Query(
+            pattern=CELL_PATTERN,
+            max_length=QUERY_POINT_CHARS,
+            description="Start cell as `row,col`.",
+            examples=["4,4"],
+        ),
     ] = None,
     goal: Annotated[
         str | None,
-        Query(pattern=CELL_PATTERN, description="Goal cell as `row,col`.", examples=["123,123"]),
+        Query(
+            pattern=CELL_PATTERN,
+            max_length=QUERY_POINT_CHARS,
+            description="Goal cell as `row,col`.",
+            examples=["123,123"],
+        ),
     ] = None,
     start_xy: Annotated[
         str | None,
         Query(
             pattern=POINT_PATTERN,
+            max_length=QUERY_POINT_CHARS,
             description="Start in metres as `x,y`." + _XY_HELP.format(name="start"),
             examples=["-2,-0.5"],
         ),
@@ -124,14 +144,13 @@ async def open_query_stream(
         str | None,
         Query(
             pattern=POINT_PATTERN,
+            max_length=QUERY_POINT_CHARS,
             description="Goal in metres as `x,y`." + _XY_HELP.format(name="goal"),
             examples=["1.5,-1.5"],
         ),
     ] = None,
     last_event_id: LastEventId = None,
-    deadline: Annotated[
-        float | None, Query(gt=0.0, description="Seconds; the stream then ends with the best.")
-    ] = None,
+    deadline: Annotated[Seconds | None, Query(description=DEADLINE_DOC)] = None,
 ) -> AsyncIterator[OpenStream]:
     start_name, start_point = _query_endpoint("start", start, start_xy)
     goal_name, goal_point = _query_endpoint("goal", goal, goal_xy)
