@@ -91,10 +91,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.state.readiness = Readiness(DEMO_MAP, KERNELS)
-    app.state.store = MapStore(cost_cache_size=settings.cost_cache_size)
+    app.state.store = MapStore(
+        cost_cache_size=settings.cost_cache_size, max_bytes=settings.max_store_bytes
+    )
     app.state.streams = StreamRegistry(
-        capacity=settings.max_concurrent_streams,
-        retry_after=settings.stream_retry_after_seconds,
+        capacity=settings.max_concurrent_plans,
+        retry_after=settings.busy_retry_after_seconds,
     )
     install_problem_handlers(app)
     for router in ROUTERS:

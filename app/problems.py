@@ -21,10 +21,12 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.datastructures import Headers
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.schemas import POINT_TAGS, FieldError, GridTooLargeError, Problem
-from app.store import MapNotFoundError
+from app.store import MapNotFoundError, StoreFullError
+from mapio import excerpt
 from planner_core import InvalidInputError
 
 PROBLEM_MEDIA_TYPE = "application/problem+json"
@@ -49,6 +51,13 @@ MAP_ERRORS: dict[int | str, dict[str, Any]] = {404: problem_doc("No map has this
 INPUT_ERRORS: dict[int | str, dict[str, Any]] = {
     **MAP_ERRORS,
     422: problem_doc("An input is invalid; the problem names the field and the reason."),
+}
+BODY_ERRORS: dict[int | str, dict[str, Any]] = {
+    400: problem_doc("The body cannot be read (not UTF-8 text)."),
+    413: problem_doc("The body is larger than the service accepts."),
+}
+BUSY: dict[int | str, dict[str, Any]] = {
+    503: problem_doc("Every planning slot is busy; retry after `Retry-After` seconds."),
 }
 
 
@@ -91,11 +100,13 @@ class InputError(Exception):
         return cls([FieldError(field=field, location=location, pointer=pointer, reason=reason)])
 
 
-class StreamsBusyError(Exception):
-    """Every plan-stream slot is taken (answered with 503 and Retry-After)."""
+class PlannersBusyError(Exception):
+    """Every planning slot (streams and plans) is taken (answered with 503 and Retry-After)."""
 
     def __init__(self, capacity: int, retry_after: int) -> None:
-        super().__init__(f"all {capacity} plan streams are busy; retry in {retry_after} s")
+        super().__init__(
+            f"all {capacity} planning slots (streams and plans) are busy; retry in {retry_after} s"
+        )
         self.retry_after = retry_after
 
 
@@ -115,11 +126,6 @@ def planner_inputs(location: Location) -> Iterator[None]:
             if exc.cell is not None:
                 pointer += f"/{exc.cell[0]}/{exc.cell[1]}"
         raise InputError.at(exc.field, exc.reason, location, pointer) from exc
-
-
-def _short(value: Any) -> str:
-    text = repr(value)
-    return text if len(text) <= 40 else text[:37] + "..."
 
 
 def field_errors(errors: Sequence[Any], location: Location | None = None) -> list[FieldError]:
@@ -146,13 +152,14 @@ def field_errors(errors: Sequence[Any], location: Location | None = None) -> lis
         reason = str(error.get("msg", "invalid"))
         kind = error.get("type")
         if kind == "string_pattern_mismatch" and field in _POINT_FIELDS:
-            reason = f"expected row,col (two non-negative integers), got {error.get('input')!r}"
+            shown = excerpt(error.get("input"))
+            reason = f"expected row,col (two non-negative integers), got {shown}"
         elif kind == "string_pattern_mismatch" and field in ("start_xy", "goal_xy"):
-            reason = f"expected x,y (two numbers, metres), got {error.get('input')!r}"
+            reason = f"expected x,y (two numbers, metres), got {excerpt(error.get('input'))}"
         elif kind == "tuple_type" and field in _POINT_FIELDS and len(loc) == 1:
             reason = (
                 'expected [row, col] (two non-negative integers) or {"x": .., "y": ..} '
-                f"(metres), got {_short(error.get('input'))}"
+                f"(metres), got {excerpt(error.get('input'))}"
             )
         result.append(FieldError(field=field, location=where, pointer=pointer, reason=reason))
     return result
@@ -221,6 +228,26 @@ class BodySizeLimit:
         await self.app(scope, counted_receive, send)
 
 
+HTTP_METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS")
+
+
+def allowed_methods(app: FastAPI, scope: Scope) -> list[str]:
+    """Every method some route of ``app`` takes on the request's path (a 405's ``Allow``).
+
+    Starlette answers a 405 from the first route whose path matches, so its
+    ``Allow`` names that route's methods only, while a path such as ``/maps``
+    has a GET route and a POST route: each method is tried against every route.
+    """
+    return [
+        method
+        for method in HTTP_METHODS
+        if any(
+            route.matches({**scope, "method": method})[0] is Match.FULL
+            for route in app.router.routes
+        )
+    ]
+
+
 def install_problem_handlers(app: FastAPI) -> None:
     """Answer every error with a problem body."""
 
@@ -228,6 +255,13 @@ def install_problem_handlers(app: FastAPI) -> None:
     async def http_error(request: Request, exc: StarletteHTTPException) -> ProblemResponse:
         if exc.status_code == 413:
             return body_too_large_response(request.app.state.settings.max_body_bytes)
+        if exc.status_code == 405:
+            allowed = allowed_methods(request.app, request.scope)
+            return problem_response(
+                405,
+                f"{request.method} is not allowed here; this path takes {', '.join(allowed)}",
+                headers={"Allow": ", ".join(allowed)},
+            )
         detail = exc.detail if isinstance(exc.detail, str) else title_for(exc.status_code)
         return problem_response(exc.status_code, detail, headers=exc.headers)
 
@@ -247,8 +281,12 @@ def install_problem_handlers(app: FastAPI) -> None:
     async def grid_too_large(request: Request, exc: GridTooLargeError) -> ProblemResponse:
         return problem_response(413, str(exc))
 
-    @app.exception_handler(StreamsBusyError)
-    async def streams_busy(request: Request, exc: StreamsBusyError) -> ProblemResponse:
+    @app.exception_handler(StoreFullError)
+    async def store_full(request: Request, exc: StoreFullError) -> ProblemResponse:
+        return problem_response(507, str(exc))
+
+    @app.exception_handler(PlannersBusyError)
+    async def streams_busy(request: Request, exc: PlannersBusyError) -> ProblemResponse:
         return problem_response(503, str(exc), headers={"Retry-After": str(exc.retry_after)})
 
     @app.exception_handler(Exception)

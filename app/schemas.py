@@ -110,13 +110,25 @@ class Ready(BaseModel):
 # --------------------------------------------------------------------------- maps
 
 
+MAX_NAME_CHARS = 200
+"""The longest name a map may have."""
+
+
 class GridTooLargeError(Exception):
     """An uploaded grid has more cells than the service accepts (answered with 413)."""
 
-    def __init__(self, height: int, width: int, limit: int) -> None:
-        super().__init__(
+    @classmethod
+    def sized(cls, height: int, width: int, limit: int) -> GridTooLargeError:
+        return cls(
             f"the grid has {height} x {width} = {height * width} cells; "
             f"this service accepts at most {limit}"
+        )
+
+    @classmethod
+    def counted(cls, at_least: int, limit: int) -> GridTooLargeError:
+        return cls(
+            f"the JSON grid holds at least {at_least} cells (counted by its commas, before "
+            f"parsing); this service accepts at most {limit}"
         )
 
 
@@ -157,7 +169,7 @@ def parse_grid(value: Any, info: ValidationInfo) -> np.ndarray:
     height, width = len(value), len(value[0])
     limit = (info.context or {}).get("max_cells")
     if limit is not None and height * width > limit:
-        raise GridTooLargeError(height, width, limit)
+        raise GridTooLargeError.sized(height, width, limit)
     for r, row in enumerate(value):
         if len(row) != width:
             raise _grid_error(
@@ -184,7 +196,7 @@ def parse_grid(value: Any, info: ValidationInfo) -> np.ndarray:
         r, c = (int(i) for i in np.unravel_index(int(np.argmax(bad)), bad.shape))
         raise _grid_error(
             "grid_range",
-            f"cell (row {r}, col {c}) is {grid[r, c]!r}: probabilities must be in [0, 1]",
+            f"cell (row {r}, col {c}) is {float(grid[r, c])!r}: probabilities must be in [0, 1]",
             r,
             c,
         )
@@ -228,7 +240,9 @@ class MapUpload(BaseModel):
         },
     )
 
-    name: str | None = Field(None, max_length=200, description="A label for people; optional.")
+    name: str | None = Field(
+        None, max_length=MAX_NAME_CHARS, description="A label for people; optional."
+    )
     occupancy: Occupancy = Field(
         description="p(occupied | cell) in [0, 1], a list of rows of equal length (row 0 first)."
     )
@@ -278,7 +292,7 @@ class MapFileUpload(BaseModel):
     )
     name: str | None = Field(
         None,
-        max_length=200,
+        max_length=MAX_NAME_CHARS,
         description="A label for people; defaults to the file part's file name.",
     )
     unknown: Probability = Field(

@@ -11,7 +11,7 @@ LogLevel = Literal["critical", "error", "warning", "info", "debug"]
 class Settings(BaseSettings):
     """Every knob of the service; ``QTREE_<NAME>`` sets ``<name>``.
 
-    Example: ``QTREE_MAX_CONCURRENT_STREAMS=8 qtree-planner``.
+    Example: ``QTREE_MAX_CONCURRENT_PLANS=8 qtree-planner``.
     """
 
     model_config = SettingsConfigDict(env_prefix="QTREE_", extra="ignore", frozen=True)
@@ -24,11 +24,19 @@ class Settings(BaseSettings):
     max_body_bytes: int = Field(
         64 * 1024 * 1024, ge=1, description="Largest request body accepted, in bytes."
     )
-    max_concurrent_streams: int = Field(
-        4, ge=1, description="Plan streams that may run at once; more get 503."
+    max_concurrent_plans: int = Field(
+        4,
+        ge=1,
+        description="Planning jobs (streams and one-shot plans) running at once; more get 503.",
     )
-    stream_retry_after_seconds: int = Field(
-        2, ge=0, description="Retry-After of the 503 sent past the stream cap."
+    busy_retry_after_seconds: int = Field(
+        2, ge=0, description="Retry-After of the 503 sent when every planning slot is taken."
+    )
+    max_store_bytes: int = Field(
+        4 * 1024**3,
+        ge=1,
+        description="Memory the stored maps (prepared tables and cost tables) may hold; an "
+        "upload past it gets 507 and nothing is stored.",
     )
     cost_cache_size: int = Field(
         4,

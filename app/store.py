@@ -20,15 +20,25 @@ from datetime import UTC, datetime
 import numpy as np
 
 from app.schemas import MapInfo, SourceFormat
-from mapio import WorldFrame
+from mapio import WorldFrame, excerpt
 from planner_core import BlockCosts, CostParameters, PlanningMap
+
+
+class StoreFullError(Exception):
+    """A map that would take the store past its byte limit (answered with 507)."""
+
+    def __init__(self, needed: int, held: int, limit: int) -> None:
+        super().__init__(
+            f"the map needs {needed} bytes and the store holds {held} of its {limit}; "
+            "delete maps (DELETE /maps/{id}) or upload a smaller one"
+        )
 
 
 class MapNotFoundError(LookupError):
     """No stored map has this id (answered with 404)."""
 
     def __init__(self, map_id: str) -> None:
-        super().__init__(f"no map with id {map_id!r}")
+        super().__init__(f"no map with id {excerpt(map_id)}")
         self.map_id = map_id
 
 
@@ -98,8 +108,9 @@ class MapEntry:
 class MapStore:
     """Maps by id, in memory. Deleting a map drops the store's references to it."""
 
-    def __init__(self, cost_cache_size: int) -> None:
+    def __init__(self, cost_cache_size: int, max_bytes: int) -> None:
         self.cost_cache_size = cost_cache_size
+        self.max_bytes = max_bytes
         self._entries: dict[str, MapEntry] = {}
         self._lock = threading.Lock()
 
@@ -115,14 +126,22 @@ class MapStore:
         """Store a prepared map under ``map_id`` (a fresh random id when omitted).
 
         ``frame`` is the map's world frame (ROS map_server's), when its file
-        had one. The default cost table (the
-        paper's parameters) is computed here, so the first plan with the
-        defaults finds it cached.
+        had one. The default cost table (the paper's parameters) is computed
+        here, so the first plan with the defaults finds it cached.
+
+        Raises
+        ------
+        StoreFullError
+            If the map would take the store past ``max_bytes``; nothing is stored.
         """
         grid = pmap.grid
         cache = CostCache(self.cost_cache_size)
         cache.get(CostParameters(), pmap.block_costs)
+        needed = pmap.nbytes + cache.nbytes
         with self._lock:
+            held = sum(entry.nbytes for entry in self._entries.values())
+            if held + needed > self.max_bytes:
+                raise StoreFullError(needed, held, self.max_bytes)
             if map_id is None:
                 map_id = secrets.token_hex(6)
                 while map_id in self._entries:

@@ -33,7 +33,7 @@ from typing import Any
 from fastapi import Request
 from fastapi.sse import ServerSentEvent
 
-from app.problems import StreamsBusyError, problem
+from app.problems import PlannersBusyError, problem
 from app.schemas import Plan, StreamDone, StreamRefinement
 from app.store import MapEntry
 from planner_core import AnytimePlanner, PlanningProblem, Termination
@@ -82,10 +82,10 @@ class StreamRegistry:
         self._lock = threading.Lock()
 
     def acquire(self) -> StreamLease:
-        """A slot for a new stream; :class:`StreamsBusyError` when all are taken."""
+        """A slot for a new stream; :class:`PlannersBusyError` when all are taken."""
         with self._lock:
             if self._in_use >= self.capacity:
-                raise StreamsBusyError(self.capacity, self.retry_after)
+                raise PlannersBusyError(self.capacity, self.retry_after)
             self._in_use += 1
         return StreamLease(self)
 

@@ -9,7 +9,7 @@ What it does
 ------------
 1. Starts the service itself, ``python -m uvicorn app.main:app --host 127.0.0.1
    --port P --no-access-log``, on a free loopback port (127.0.0.1 only), with
-   ``QTREE_MAX_CONCURRENT_STREAMS`` set to ``--cap`` (default: the largest
+   ``QTREE_MAX_CONCURRENT_PLANS`` set to ``--cap`` (default: the largest
    client count). The server's own log goes to a temporary file, whose tail is
    printed if something fails. It waits for ``GET /healthz``.
 2. Uploads (``POST /maps``, JSON) the ``--size`` x ``--size`` synthetic
@@ -108,7 +108,7 @@ def free_port() -> int:
 
 def start_server(port: int, cap: int, log_file) -> subprocess.Popen:
     """``uvicorn app.main:app`` on 127.0.0.1:port, with the stream cap set."""
-    env = dict(os.environ, QTREE_MAX_CONCURRENT_STREAMS=str(cap))
+    env = dict(os.environ, QTREE_MAX_CONCURRENT_PLANS=str(cap))
     command = [
         sys.executable, "-m", "uvicorn", "app.main:app",
         "--host", HOST, "--port", str(port), "--no-access-log",
@@ -458,7 +458,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--size", type=int, default=512, help="side of the synthetic grid")
     parser.add_argument("--seed", type=int, default=0, help="seed of the grid and of the pairs")
     parser.add_argument(
-        "--cap", type=int, default=None, help="QTREE_MAX_CONCURRENT_STREAMS (default: max N)"
+        "--cap", type=int, default=None, help="QTREE_MAX_CONCURRENT_PLANS (default: max N)"
     )
     parser.add_argument("--stream-timeout", type=float, default=60.0, help="seconds per stream")
     parser.add_argument("--total-timeout", type=float, default=240.0, help="seconds, whole run")
@@ -491,7 +491,7 @@ async def run(args: argparse.Namespace, say) -> list[Row]:
     )
     say(
         f"server: {sys.executable} -m uvicorn app.main:app --host {HOST} --port {port} "
-        f"--no-access-log, QTREE_MAX_CONCURRENT_STREAMS={cap}"
+        f"--no-access-log, QTREE_MAX_CONCURRENT_PLANS={cap}"
     )
     say(
         f"clients: {' '.join(map(str, args.clients))} x {per_client} streams each; "

@@ -354,17 +354,17 @@ def test_settings_come_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> 
     monkeypatch.setenv("QTREE_PORT", "9001")
     monkeypatch.setenv("QTREE_MAX_CELLS_PER_MAP", "1000")
     monkeypatch.setenv("QTREE_MAX_BODY_BYTES", "5000")
-    monkeypatch.setenv("QTREE_MAX_CONCURRENT_STREAMS", "7")
+    monkeypatch.setenv("QTREE_MAX_CONCURRENT_PLANS", "7")
     monkeypatch.setenv("QTREE_COST_CACHE_SIZE", "3")
     monkeypatch.setenv("QTREE_LOG_LEVEL", "debug")
     settings = Settings()
     assert (settings.host, settings.port) == ("0.0.0.0", 9001)
     assert settings.max_cells_per_map == 1000
     assert settings.max_body_bytes == 5000
-    assert settings.max_concurrent_streams == 7
+    assert settings.max_concurrent_plans == 7
     assert settings.cost_cache_size == 3
     assert settings.log_level == "debug"
-    monkeypatch.setenv("QTREE_MAX_CONCURRENT_STREAMS", "none")
+    monkeypatch.setenv("QTREE_MAX_CONCURRENT_PLANS", "none")
     with pytest.raises(ValidationError):
         Settings()
 

@@ -292,7 +292,7 @@ def test_stream_on_an_unknown_map_is_404(client: Client) -> None:
 
 
 def test_streams_past_the_cap_get_503_with_retry_after() -> None:
-    with serve(Settings(max_concurrent_streams=2, stream_retry_after_seconds=3)) as c:
+    with serve(Settings(max_concurrent_plans=2, busy_retry_after_seconds=3)) as c:
         streams = c.app.state.streams
         held = [streams.acquire(), streams.acquire()]
         params = {"start": "4,4", "goal": "123,123"}

@@ -30,7 +30,7 @@ BIG = 1024
 
 @pytest.fixture(scope="module")
 def server() -> Iterator[Server]:
-    with live_server(QTREE_MAX_CONCURRENT_STREAMS="4") as srv:
+    with live_server(QTREE_MAX_CONCURRENT_PLANS="4") as srv:
         yield srv
 
 

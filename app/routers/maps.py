@@ -20,12 +20,39 @@ from starlette.datastructures import UploadFile
 
 from app.deps import EntryDep, SettingsDep, StoreDep
 from app.problems import MAP_ERRORS, InputError, field_errors, planner_inputs, problem_doc
-from app.schemas import FieldError, GridTooLargeError, MapFileUpload, MapInfo, MapList, MapUpload
+from app.schemas import (
+    MAX_NAME_CHARS,
+    FieldError,
+    GridTooLargeError,
+    MapFileUpload,
+    MapInfo,
+    MapList,
+    MapUpload,
+)
 from app.store import MapEntry, MapStore
-from mapio import MapFileError, MapTooLargeError, read_map
+from mapio import MapFileError, MapTooLargeError, excerpt, read_map
 from planner_core import prepare_map
 
 router = APIRouter(tags=["maps"])
+
+
+async def _read_json_grid(request: Request, max_cells: int) -> bytes:
+    """The JSON body, refused (413) as soon as it holds more numbers than the cell limit.
+
+    A grid of H x W cells has H W - 1 commas inside ``occupancy``; the rest of
+    a valid body adds at most one per other key and name character. Counting
+    commas as the chunks arrive bounds the cells from below without parsing,
+    so a body far over the limit never becomes millions of Python objects.
+    """
+    slack = MAX_NAME_CHARS + len(MapUpload.model_fields)
+    chunks = []
+    commas = 0
+    async for chunk in request.stream():
+        commas += chunk.count(b",")
+        if commas + 1 - slack > max_cells:
+            raise GridTooLargeError.counted(commas + 1 - slack, max_cells)
+        chunks.append(chunk)
+    return b"".join(chunks)
 
 
 def _store_upload(body: bytes, store: MapStore, max_cells: int) -> MapEntry:
@@ -68,7 +95,7 @@ async def _read_form(request: Request) -> dict[str, Any]:
     async with request.form(max_files=4, max_fields=8) as form:
         for key, value in form.multi_items():
             if key in fields:
-                raise _form_error(key, f"is given more than once; send one {key!r} part")
+                raise _form_error(key, f"is given more than once; send one {excerpt(key)} part")
             if isinstance(value, UploadFile):
                 if key not in FILE_PARTS:
                     raise _form_error(key, "must be a text field, not a file part")
@@ -82,7 +109,7 @@ async def _read_form(request: Request) -> dict[str, Any]:
             else:
                 fields[key] = value.encode() if key == "yaml" else value
     if "name" not in fields and file_name:
-        fields["name"] = file_name[:200]
+        fields["name"] = file_name[:MAX_NAME_CHARS]
     return fields
 
 
@@ -99,7 +126,7 @@ def _store_map_file(fields: dict[str, Any], store: MapStore, max_cells: int) -> 
     try:
         loaded = read_map(upload.file, upload.yaml, unknown=upload.unknown, max_cells=max_cells)
     except MapTooLargeError as exc:
-        raise GridTooLargeError(exc.height, exc.width, exc.max_cells) from None
+        raise GridTooLargeError.sized(exc.height, exc.width, exc.max_cells) from None
     except MapFileError as exc:
         raise _form_error(exc.field, exc.reason) from None
     # Drop the file's bytes before the tables are computed: the fields are ours.
@@ -148,6 +175,7 @@ def _schema(model: str) -> dict[str, str]:
         400: problem_doc("The multipart body is malformed (no boundary, too many parts)."),
         413: problem_doc("The body or the grid is over the configured limits."),
         415: problem_doc("The body is neither JSON nor multipart/form-data."),
+        507: problem_doc("The store has no room for the map (`QTREE_MAX_STORE_BYTES`)."),
         422: problem_doc(
             "The grid or the map file is malformed; the problem names the field (occupancy, "
             "file, yaml, name, unknown) and says what is wrong and where (row and column, "
@@ -176,13 +204,13 @@ async def create_map(
         fields = await _read_form(request)
         entry = await run_in_threadpool(_store_map_file, fields, store, max_cells)
     elif media == "application/json" or media.endswith("+json"):
-        body = await request.body()
+        body = await _read_json_grid(request, max_cells)
         entry = await run_in_threadpool(_store_upload, body, store, max_cells)
     else:
         raise HTTPException(
             415,
             "the map must be sent as JSON (Content-Type: application/json) or as a file "
-            f"upload (multipart/form-data, field 'file'), not {media!r}",
+            f"upload (multipart/form-data, field 'file'), not {excerpt(media)}",
         )
     response.headers["Location"] = f"/maps/{entry.info.id}"
     return entry.info

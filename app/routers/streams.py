@@ -13,7 +13,7 @@ from pydantic import BeforeValidator
 
 from app.deps import CostQueryDep, EntryDep, StreamsDep
 from app.inputs import Endpoint, cost_parameters, planning_problem
-from app.problems import INPUT_ERRORS, InputError, problem_doc
+from app.problems import BODY_ERRORS, BUSY, INPUT_ERRORS, InputError
 from app.schemas import DEADLINE_DOC, Seconds, StreamRequest, WorldPoint
 from app.store import MapEntry
 from app.streaming import StreamLease, StreamRegistry, StreamSpec, plan_events
@@ -35,7 +35,7 @@ STREAM_RESPONSES: dict[int | str, dict[str, Any]] = {
         ),
     },
     **INPUT_ERRORS,
-    503: problem_doc("Every stream slot is busy; retry after `Retry-After` seconds."),
+    **BUSY,
 }
 
 router = APIRouter(tags=["plans"], responses=STREAM_RESPONSES)
@@ -206,8 +206,7 @@ async def stream_plan(
 
 
 @router.post(
-    "/maps/{map_id}/plan/stream",
-    response_class=EventSourceResponse,
+    "/maps/{map_id}/plan/stream", response_class=EventSourceResponse, responses=BODY_ERRORS
 )
 async def stream_plan_post(
     request: Request,
