@@ -80,14 +80,22 @@ def _number(value: Any) -> Any:
     return value
 
 
-Number = Annotated[float, BeforeValidator(_number), AllowInfNan(False)]
-"""A finite number in a request (JSON body, query or form)."""
-Probability = Annotated[Number, Ge(0.0), Le(1.0)]
+def _finite_number(*constraints: Any) -> Any:
+    """The type of a finite number in a request (JSON body, query or form) with constraints.
+
+    The constraints come before the validator, so the JSON Schema carries them
+    as ``minimum`` / ``maximum`` (clients and fuzzers read them).
+    """
+    return Annotated[(float, AllowInfNan(False), *constraints, BeforeValidator(_number))]
+
+
+Number = _finite_number()
+Probability = _finite_number(Ge(0.0), Le(1.0))
 Epsilon = Probability
-Lambda1 = Annotated[Number, Gt(0.0), Le(1.0)]
+Lambda1 = _finite_number(Gt(0.0), Le(1.0))
 Lambda2 = Probability
-Beta = Annotated[Number, Gt(0.0)]
-Seconds = Annotated[Number, Gt(0.0)]
+Beta = _finite_number(Gt(0.0))
+Seconds = _finite_number(Gt(0.0))
 
 
 class Health(BaseModel):
@@ -349,10 +357,12 @@ class MapInfo(BaseModel):
         description="Metres per cell; null when the map has no world frame (JSON grids, "
         "bare images, Moving AI maps, .npy arrays).",
     )
-    origin: tuple[float, float, float] | None = Field(
-        description="[x, y, yaw] of the lower-left corner of the bottom-left cell, as in ROS "
-        "map_server (metres, radians), or null. A map whose yaw is not 0 is stored, but "
-        "coordinates in metres are refused on it (422) and its path blocks have null x, y.",
+    origin: Annotated[tuple[float, float, float], _pair_schema({"type": "number"}, 3)] | None = (
+        Field(
+            description="[x, y, yaw] of the lower-left corner of the bottom-left cell, as in ROS "
+            "map_server (metres, radians), or null. A map whose yaw is not 0 is stored, but "
+            "coordinates in metres are refused on it (422) and its path blocks have null x, y.",
+        )
     )
     source_format: SourceFormat = Field(
         description="How the map was read: json (the JSON body of POST /maps), "
@@ -373,8 +383,16 @@ class MapList(BaseModel):
 
 # ------------------------------------------------------------------------- requests
 
+
+def _pair_schema(items: dict[str, Any], length: int) -> WithJsonSchema:
+    """A fixed-length array of one item type, as JSON Schema's ``items`` (not ``prefixItems``:
+    some OpenAPI tools still read tuple forms wrongly)."""
+    return WithJsonSchema({"type": "array", "items": items, "minItems": length, "maxItems": length})
+
+
 Cell = Annotated[
     tuple[Annotated[int, Field(strict=True, ge=0)], Annotated[int, Field(strict=True, ge=0)]],
+    _pair_schema({"type": "integer", "minimum": 0}, 2),
     Field(description="[row, col] of a cell of the map."),
 ]
 
