@@ -248,15 +248,19 @@ def png_chunk(kind: bytes, body: bytes) -> bytes:
     return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
 
 
-def test_a_png_whose_data_stops_early_is_refused_not_filled_with_obstacles():
-    # 64 x 64 grey, its IDAT holding a complete zlib stream of only 10 rows, then IEND.
+def truncated_png() -> bytes:
+    """64 x 64 grey, its IDAT a complete zlib stream of only 10 rows, then IEND."""
     rows = b"".join(b"\x00" + bytes([200]) * 64 for _ in range(10))
-    data = (
+    return (
         b"\x89PNG\r\n\x1a\n"
         + png_chunk(b"IHDR", struct.pack(">IIBBBBB", 64, 64, 8, 0, 0, 0, 0))
         + png_chunk(b"IDAT", zlib.compress(rows))
         + png_chunk(b"IEND", b"")
     )
+
+
+def test_a_png_whose_data_stops_early_is_refused_not_filled_with_obstacles():
+    data = truncated_png()
     err = read_error(data)
     assert err.field == "file"
     assert err.reason == (

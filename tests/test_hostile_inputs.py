@@ -1,0 +1,226 @@
+"""Hostile and malformed requests: each refused with a clear 4xx, cheaply, and nothing stored.
+
+One test per kind of input a probe of the service found ending in a 500 or in
+exhausted memory; through the ASGI app in process.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+from test_mapfiles import pgm_p5, ros_yaml
+from test_mapio import BILLION_LAUGHS, truncated_png
+from test_service_maps import Client, assert_invalid, assert_problem, serve
+
+from app.settings import Settings
+
+PLAN = "/maps/demo/plan"
+GOOD_PGM = pgm_p5(np.full((4, 6), 254, dtype=np.uint8))
+
+
+@pytest.fixture(scope="module")
+def client() -> Iterator[Client]:
+    with serve() as c:
+        yield c
+
+
+def map_count(client: Client) -> int:
+    return len(client.get("/maps").json()["maps"])
+
+
+def upload(client: Client, data: bytes, yaml_text: bytes | None = None):
+    files = {"file": ("m.bin", data, "application/octet-stream")}
+    if yaml_text is not None:
+        files["yaml"] = ("m.yaml", yaml_text, "application/yaml")
+    return client.post("/maps", files=files)
+
+
+def test_a_billion_laughs_yaml_is_a_small_422_naming_the_key(client: Client) -> None:
+    before = map_count(client)
+    response = upload(client, GOOD_PGM, BILLION_LAUGHS)
+    problem = assert_invalid(response, "yaml")
+    assert problem["reason"] == "map YAML: anchors (&a) are not accepted (at 'a')"
+    assert len(response.content) < 1000
+    assert map_count(client) == before
+
+
+@pytest.mark.parametrize(
+    ("data", "yaml_text", "field"),
+    [
+        (b"type octile\nheight " + b"9" * 5000 + b"\nwidth 2\nmap\n..\n", None, "file"),
+        ("type octile\nheight \u00b2\nwidth 2\nmap\n..\n".encode(), None, "file"),
+        (b"P5\n" + b"9" * 5000 + b" 2\n255\n\x00\x00", None, "file"),
+        (b'{"info": {"width": ' + b"9" * 5000 + b', "height": 1}, "data": []}', None, "file"),
+        (GOOD_PGM, ros_yaml().replace(b"negate: 0", b"negate: " + b"9" * 5000), "yaml"),
+    ],
+)
+def test_numbers_python_cannot_read_are_422_naming_the_part(
+    client: Client, data: bytes, yaml_text: bytes | None, field: str
+) -> None:
+    before = map_count(client)
+    problem = assert_invalid(upload(client, data, yaml_text), field)
+    assert len(problem["detail"]) < 300
+    assert map_count(client) == before
+
+
+@pytest.mark.parametrize("start", ["9" * 5000 + ",1", "\u0663,1", "\u00b2,1", "1,2,3", " ,1"])
+def test_a_stream_start_that_is_not_a_cell_is_422(client: Client, start: str) -> None:
+    response = client.get(f"{PLAN}/stream", params={"start": start, "goal": "1,1"})
+    problem = assert_invalid(response, "start")
+    assert len(problem["detail"]) < 300
+
+
+def test_a_stream_point_in_metres_beyond_float_is_422(client: Client) -> None:
+    response = client.get(f"{PLAN}/stream", params={"start_xy": "1e400,1", "goal": "1,1"})
+    problem = assert_invalid(response, "start_xy")
+    assert "finite" in problem["reason"]
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "fragment"),
+    [
+        ("resolution", "5e-324", "resolution (metres per cell) must be in [1e-09, 1e+06]"),
+        ("origin", "[1e308, 0.0, 0.0]", "origin x must be in [-1e+09, 1e+09]"),
+        ("origin", "[0.0, -1e308, 0.0]", "origin y must be in [-1e+09, 1e+09]"),
+    ],
+)
+def test_a_world_frame_no_map_has_is_refused_at_upload(
+    client: Client, key: str, value: str, fragment: str
+) -> None:
+    yaml_text = b"\n".join(
+        f"{key}: {value}".encode() if line.startswith(key.encode()) else line
+        for line in ros_yaml().splitlines()
+    )
+    before = map_count(client)
+    problem = assert_invalid(upload(client, GOOD_PGM, yaml_text), "yaml")
+    assert fragment in problem["reason"]
+    assert map_count(client) == before
+
+
+def test_abstraction_with_an_infinite_beta_is_422(client: Client) -> None:
+    assert_invalid(client.get("/maps/demo/abstraction", params={"beta": "inf"}), "beta")
+
+
+def test_a_png_whose_data_stops_early_is_422(client: Client) -> None:
+    data = truncated_png()
+    before = map_count(client)
+    problem = assert_invalid(upload(client, data), "file")
+    assert problem["reason"].startswith("PNG data: truncated 64x64 image")
+    assert map_count(client) == before
+
+
+def test_a_body_that_is_not_utf8_is_a_documented_400(client: Client) -> None:
+    response = client.post(
+        PLAN,
+        content=b'{"start": [1, 1], "goal": "\xff\xfe"}',
+        headers={"content-type": "application/json"},
+    )
+    assert_problem(response, 400)
+    documented = client.get("/openapi.json").json()["paths"]["/maps/{map_id}/plan"]["post"]
+    assert "400" in documented["responses"]
+
+
+@pytest.mark.parametrize("field", ["epsilon", "lambda1", "lambda2"])
+@pytest.mark.parametrize("value", [False, True])
+def test_booleans_are_not_numbers(client: Client, field: str, value: bool) -> None:
+    body = {"start": [4, 4], "goal": [5, 5], field: value}
+    problem = assert_invalid(client.post(PLAN, json=body), field)
+    assert "boolean" in problem["reason"]
+
+
+@pytest.mark.parametrize("beta", ["Infinity", "-Infinity", "NaN", "1e999"])
+def test_beta_is_a_finite_positive_number_or_null(client: Client, beta: str) -> None:
+    response = client.post(
+        PLAN,
+        content=f'{{"start": [4, 4], "goal": [5, 5], "beta": {beta}}}'.encode(),
+        headers={"content-type": "application/json"},
+    )
+    assert_invalid(response, "beta")
+    assert client.post(PLAN, json={"start": [4, 4], "goal": [5, 5], "beta": None}).json()["optimal"]
+
+
+@pytest.mark.parametrize(
+    ("path", "allow"),
+    [
+        ("/maps", "GET, POST"),
+        ("/maps/demo", "GET, DELETE"),
+        ("/maps/demo/plan/stream", "GET, POST"),
+        ("/maps/demo/plan", "POST"),
+    ],
+)
+def test_a_405_allows_every_method_of_the_path(client: Client, path: str, allow: str) -> None:
+    response = client.request("OPTIONS", path)
+    assert_problem(response, 405)
+    assert response.headers["allow"] == allow
+
+
+def test_error_details_carry_no_numpy_reprs(client: Client) -> None:
+    body = json.dumps({"occupancy": [[0.0, 0.5], [2.5, 0.0]]})
+    problem = assert_invalid(
+        client.post("/maps", content=body, headers={"content-type": "application/json"}),
+        "occupancy",
+    )
+    assert problem["reason"] == "cell (row 1, col 0) is 2.5: probabilities must be in [0, 1]"
+    buffer = io.BytesIO()
+    np.save(buffer, np.array([[0.0, np.nan]]))
+    problem = assert_invalid(upload(client, buffer.getvalue()), "file")
+    assert "np." not in problem["detail"] and "nan" in problem["detail"]
+
+
+# ----------------------------------------------------------------- limits on work
+
+
+@pytest.fixture
+def small() -> Iterator[Client]:
+    with serve(Settings(max_cells_per_map=100, max_concurrent_plans=1)) as c:
+        yield c
+
+
+def test_a_json_grid_over_the_cell_limit_is_413_before_it_is_parsed(small: Client) -> None:
+    row = ",".join(["0"] * 1000)
+    body = ('{"occupancy": [' + ",".join(f"[{row}]" for _ in range(1000)) + "]}").encode()
+    response = small.post("/maps", content=body, headers={"content-type": "application/json"})
+    problem = assert_problem(response, 413)
+    assert "counted by its commas, before parsing" in problem["detail"]
+
+
+def test_a_chunked_json_grid_over_the_limit_is_413_as_it_arrives(small: Client) -> None:
+    sent = []
+
+    async def chunks():
+        yield b'{"occupancy": [['
+        for _ in range(10_000):  # far more than the limit, unless refused on the way
+            sent.append(1)
+            yield b"0," * 100
+        yield b"0]]}"
+
+    response = small.post("/maps", content=chunks(), headers={"content-type": "application/json"})
+    assert_problem(response, 413)
+    assert len(sent) < 10_000
+
+
+def test_plans_take_the_planning_slots_streams_take(small: Client) -> None:
+    lease = small.app.state.streams.acquire()  # the one slot, as a running stream holds it
+    try:
+        response = small.post(PLAN, json={"start": [4, 4], "goal": [5, 5]})
+        problem = assert_problem(response, 503)
+        assert response.headers["retry-after"] == "2"
+        assert "planning slots" in problem["detail"]
+    finally:
+        lease.release()
+    assert small.post(PLAN, json={"start": [4, 4], "goal": [5, 5]}).status_code == 200
+
+
+def test_an_upload_past_the_store_limit_is_507_and_stores_nothing() -> None:
+    with serve(Settings(max_store_bytes=2_000_000)) as c:
+        before = map_count(c)
+        grid = np.zeros((256, 256)).tolist()
+        response = c.post("/maps", json={"occupancy": grid})
+        problem = assert_problem(response, 507)
+        assert "delete maps" in problem["detail"]
+        assert map_count(c) == before
+        assert c.post("/maps", json={"occupancy": [[0, 1], [1, 0]]}).status_code == 201
