@@ -46,7 +46,6 @@ from app.store import MapEntry, MapStore
 from app.streaming import StreamLease, StreamRegistry, StreamSpec, plan_events
 from mapio import MapFileError, MapTooLargeError, read_map, world_to_cell
 from planner_core import CostParameters, PlanningProblem, plan, prepare_map
-from planner_core.grid import node_blocks
 
 router = APIRouter()
 
@@ -561,7 +560,7 @@ def _abstraction_json(entry: MapEntry, beta: float | None, params: CostParameter
     with planner_inputs("query"):
         leaves = entry.pmap.leaves(beta)
     costs = entry.costs(params)
-    rows, cols, sizes = node_blocks(leaves, entry.pmap.grid.levels)
+    rows, cols, sizes = entry.pmap.blocks(leaves)
     document = {
         "beta": beta,
         "vertices": int(leaves.size),

@@ -111,8 +111,9 @@ from planner_core import (
     prepare_map,
 )
 from planner_core.graph import uniform_blocks
-from planner_core.grid import level_offsets, real_node_mask
+from planner_core.grid import real_node_mask
 from planner_core.information import information_tables
+from planner_core.numbering import level_offsets
 from planner_core.qtree import expansion_thresholds
 
 matplotlib.use("Agg")
@@ -464,12 +465,13 @@ def q_tree_leaves(pmap: PlanningMap, beta: float) -> np.ndarray:
         delta_y, delta_x = tables.at_depth(depth)
         q = delta_y - delta_x / beta
         if below is not None:
-            n = q.shape[0]
-            q = q + below.reshape(n, 2, n, 2).sum(axis=(1, 3))
+            rows, cols = q.shape
+            q = q + below.reshape(rows, 2, cols, 2).sum(axis=(1, 3))
         q_values[depth] = below = np.maximum(q, 0.0)
-    offsets = level_offsets(levels)
+    offsets = level_offsets(grid.layout)
     leaves = []
-    opened = np.ones((1, 1), dtype=bool)  # "the parent is expanded", for the root
+    # "The parent is expanded", for the tile roots (the levels above them always are).
+    opened = np.ones((grid.layout.tile_rows, grid.layout.tile_cols), dtype=bool)
     for depth in range(levels + 1):
         here = opened if depth == 0 else np.repeat(np.repeat(opened, 2, axis=0), 2, axis=1)
         opened = here & (q_values[depth] > 0.0) if depth < levels else np.zeros_like(here)

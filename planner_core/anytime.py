@@ -34,7 +34,7 @@ import numpy as np
 from planner_core.costs import BlockCosts, CostParameters
 from planner_core.errors import InvalidInputError
 from planner_core.graph import LeafRaster, paint_leaves
-from planner_core.grid import finest_leaves, real_area
+from planner_core.grid import finest_leaves, real_area, tile_roots
 from planner_core.map import PlanningMap
 from planner_core.qtree import split_leaves
 from planner_core.schedule import default_schedule
@@ -144,7 +144,7 @@ def _validated(
     goal = _check_cell(pmap, "goal", problem.goal)
     if costs is None:
         costs = pmap.block_costs(problem.params)
-    elif costs.params != problem.params or costs.levels != pmap.grid.levels:
+    elif costs.params != problem.params or costs.layout != pmap.grid.layout:
         raise InvalidInputError("costs", "costs were computed for other parameters or another map")
     return start, goal, costs
 
@@ -166,7 +166,7 @@ class _Planning:
         self.began = time.monotonic()
         grid = pmap.grid
         self.raster = LeafRaster(grid.height, grid.width, marked=(self.start, self.goal))
-        self.workspace = SearchWorkspace(grid.levels)
+        self.workspace = SearchWorkspace(grid.layout)
 
     def refine(
         self,
@@ -192,10 +192,10 @@ class _Planning:
                 self.workspace,
             )
         if path is not None:
-            # On T_W every infeasible cell is an obstacle leaf: the root's count.
-            obstacles = int(self.costs.infeasible[0])
+            # On T_W every infeasible cell is an obstacle leaf: the tile roots' count.
+            obstacles = int(self.costs.infeasible[tile_roots(grid)].sum())
         else:
-            paint_leaves(self.raster, new, grid.levels)
+            paint_leaves(self.raster, new, grid.layout)
             path = shortest_path(
                 self.raster,
                 self.costs,
@@ -278,7 +278,7 @@ class AnytimePlanner:
             # searched without the feasible shortcut), so they are kept.
             return self.best is not None and self.best.path.feasible and size > limit
 
-        leaves = np.zeros(1, dtype=np.int64)
+        leaves = tile_roots(grid)
         beta: float | None = None
         too_big = False
         for candidate in self.schedule:

@@ -18,7 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner_core.errors import InvalidInputError
-from planner_core.grid import Grid, level_offsets
+from planner_core.grid import Grid
+from planner_core.numbering import Layout, level_offsets
 
 __all__ = [
     "GAMMA",
@@ -70,17 +71,23 @@ class CostParameters:
         """``lambda1 + epsilon lambda2``: the most an epsilon-feasible cell costs."""
         return self.lambda1 + self.epsilon * self.lambda2
 
-    def big_m(self, levels: int) -> float:
-        """M of eq. ``eq:FRPcost`` for a 2^l x 2^l quadtree."""
-        return 4.0**levels * self.feasible_bound + GAMMA
+    def big_m(self, forest_cells: int) -> float:
+        """M of eq. ``eq:FRPcost``: ``(cells of the forest) (lambda1 + epsilon lambda2) + gamma``.
+
+        The paper's ``2^(d l)`` is the number of cells of its one quadtree;
+        for a forest of tiles it is ``TR TC 4^l``
+        (:attr:`planner_core.grid.Grid.forest_cells`), at least the real
+        cells, so M still exceeds every feasible path's cost (a path visits
+        each real cell at most once).
+        """
+        return float(forest_cells) * self.feasible_bound + GAMMA
 
 
 def cell_costs(grid: Grid, params: CostParameters) -> np.ndarray:
     """c(x) for every real cell (eq. ``eq:FRPcost``), shape (height, width)."""
     occ = grid.occupancy
-    return np.where(
-        occ <= params.epsilon, params.lambda1 + params.lambda2 * occ, params.big_m(grid.levels)
-    )
+    feasible_cost = params.lambda1 + params.lambda2 * occ
+    return np.where(occ <= params.epsilon, feasible_cost, params.big_m(grid.forest_cells))
 
 
 def cost_quantum(real_cells: int) -> float:
@@ -116,7 +123,7 @@ class BlockCosts:
     params : CostParameters
     big_m : float
     quantum : float
-    levels : int
+    layout : Layout
     """
 
     infeasible: np.ndarray
@@ -125,7 +132,7 @@ class BlockCosts:
     params: CostParameters
     big_m: float
     quantum: float
-    levels: int
+    layout: Layout
 
     def cost(self, ids: np.ndarray | None = None) -> np.ndarray:
         """``2^(d r(n)) V(n)`` as floats, for the given node ids (all by default)."""
@@ -139,9 +146,9 @@ class BlockCosts:
 
     def value(self) -> np.ndarray:
         """V(n) of eq. ``eq:defOfAbstractV`` for every node."""
-        offsets = level_offsets(self.levels)
-        depth = np.repeat(np.arange(self.levels + 1), np.diff(offsets))
-        return self.cost() / 4.0 ** (self.levels - depth)
+        levels = self.layout.levels
+        depth = np.repeat(np.arange(levels + 1), np.diff(level_offsets(self.layout)))
+        return self.cost() / 4.0 ** (levels - depth)
 
 
 def block_costs(grid: Grid, params: CostParameters) -> BlockCosts:
@@ -157,27 +164,27 @@ def block_costs(grid: Grid, params: CostParameters) -> BlockCosts:
     BlockCosts
     """
     levels = grid.levels
-    offsets = level_offsets(levels)
+    offsets = level_offsets(grid.layout)
     quantum = cost_quantum(grid.real_cells)
     feasible = grid.occupancy <= params.epsilon
     infeasible = np.zeros(offsets[levels + 1], dtype=np.int32)
     units = np.zeros(offsets[levels + 1], dtype=np.int64)
     cell_units = np.where(feasible, np.rint(cell_costs(grid, params) / quantum), 0.0)
     for total, cell_values in ((infeasible, ~feasible), (units, cell_units)):
-        level = np.zeros((grid.side, grid.side), dtype=np.int64)
+        level = np.zeros((grid.padded_height, grid.padded_width), dtype=np.int64)
         level[: grid.height, : grid.width] = cell_values
         for depth in range(levels, -1, -1):
             total[offsets[depth] : offsets[depth + 1]] = level.ravel()
             if depth:
-                n = level.shape[0] // 2
-                level = level.reshape(n, 2, n, 2).sum(axis=(1, 3))
+                rows, cols = level.shape[0] // 2, level.shape[1] // 2
+                level = level.reshape(rows, 2, cols, 2).sum(axis=(1, 3))
         total.setflags(write=False)
     return BlockCosts(
         infeasible=infeasible,
         units=units,
         unit_floor=int(cell_units[feasible].min()) if feasible.any() else 0,
         params=params,
-        big_m=params.big_m(levels),
+        big_m=params.big_m(grid.forest_cells),
         quantum=quantum,
-        levels=levels,
+        layout=grid.layout,
     )

@@ -28,17 +28,15 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from planner_core.grid import Grid, level_offsets
+from planner_core.grid import Grid, tile_roots
+from planner_core.numbering import Layout, block_of, depth_of, first_id, node_at, real_children
 
 __all__ = [
     "LeafRaster",
     "UniformBlocks",
-    "block_of",
     "leaf_edges",
     "neighbours",
-    "node_at",
     "paint_leaves",
-    "real_children",
     "uniform_blocks",
 ]
 
@@ -74,56 +72,16 @@ class LeafRaster:
         return (cell[0] & mask) * self.log_sizes.shape[1] + (cell[1] & mask)
 
 
-@numba.njit(cache=True, inline="always")
-def block_of(node: int, offsets: np.ndarray, levels: int) -> tuple[int, int, int]:
-    """Top-left row, column and side of a node's block."""
-    # Depth k holds the ids with 4^k <= 3 id + 1 < 4^(k+1); log2 is exact at
-    # powers of two and the gap below them is far above its rounding.
-    depth = int(np.log2(3.0 * node + 1.0)) >> 1
-    local = node - offsets[depth]
-    per_row = 1 << depth
-    size = 1 << (levels - depth)
-    return (local // per_row) * size, (local % per_row) * size, size
-
-
-@numba.njit(cache=True, inline="always")
-def real_children(node: int, levels: int, height: int, width: int, out: np.ndarray) -> int:
-    """Write the ids of an interior node's children that hold a real cell; return how many."""
-    depth = int(np.log2(3.0 * node + 1.0)) >> 1
-    local = node - ((1 << (2 * depth)) - 1) // 3
-    per_row = 1 << depth
-    i = local // per_row
-    j = local % per_row
-    child_first = ((1 << (2 * depth + 2)) - 1) // 3
-    child_size = 1 << (levels - depth - 1)
-    count = 0
-    for di in range(2):
-        for dj in range(2):
-            if (2 * i + di) * child_size < height and (2 * j + dj) * child_size < width:
-                out[count] = child_first + (2 * i + di) * (2 * per_row) + 2 * j + dj
-                count += 1
-    return count
-
-
-@numba.njit(cache=True, inline="always")
-def node_at(cell: int, log_size: int, width: int, levels: int) -> int:
-    """Node id of the block of side ``2^log_size`` whose top-left cell is ``cell``."""
-    row = cell // width
-    col = cell - row * width
-    depth = levels - log_size
-    return ((1 << (2 * depth)) - 1) // 3 + (row >> log_size) * (1 << depth) + (col >> log_size)
-
-
 @numba.njit(cache=True, nogil=True)
-def _paint(log_sizes, marked, leaves, offsets, levels) -> None:
+def _paint(log_sizes, marked, leaves, layout) -> None:
     height, width = log_sizes.shape
+    cells_from = first_id(layout.levels, layout)
     for node in leaves:
-        if node >= offsets[levels]:  # a cell: its own rim and mark
-            cell = node - offsets[levels]
-            log_sizes[cell >> levels, cell & ((1 << levels) - 1)] = 0
+        row, col, size = block_of(node, layout)
+        if node >= cells_from:  # a cell: its own rim and mark
+            log_sizes[row, col] = 0
             continue
-        row, col, size = block_of(node, offsets, levels)
-        log_size = levels - (int(np.log2(3.0 * node + 1.0)) >> 1)
+        log_size = layout.levels - depth_of(node, layout)
         row_end = min(row + size, height)
         col_end = min(col + size, width)
         for r in (row, row_end - 1):
@@ -139,10 +97,9 @@ def _paint(log_sizes, marked, leaves, offsets, levels) -> None:
                 log_sizes[r, c] = log_size
 
 
-def paint_leaves(raster: LeafRaster, leaves: np.ndarray, levels: int) -> None:
+def paint_leaves(raster: LeafRaster, leaves: np.ndarray, layout: Layout) -> None:
     """Paint new leaves (their rims and the marked cells inside them), in place."""
-    leaves = np.asarray(leaves, dtype=np.int64)
-    _paint(raster.log_sizes, raster.marked, leaves, level_offsets(levels), levels)
+    _paint(raster.log_sizes, raster.marked, np.asarray(leaves, dtype=np.int64), layout)
 
 
 @numba.njit(cache=True, inline="always")
@@ -190,14 +147,14 @@ def neighbours(cell: int, log_sizes: np.ndarray, height: int, width: int, out: n
 
 
 @numba.njit(cache=True)
-def _edges(log_sizes, leaves, offsets, levels, height, width) -> np.ndarray:
+def _edges(log_sizes, leaves, layout, height, width) -> np.ndarray:
     out = np.empty(4 * (height + width) + 4, dtype=np.int64)
     pairs = []
     for node in leaves:
-        row, col, _ = block_of(node, offsets, levels)
+        row, col, _ = block_of(node, layout)
         count = neighbours(row * width + col, log_sizes, height, width, out)
         for k in range(count):
-            other = node_at(out[k], log_sizes[out[k]], width, levels)
+            other = node_at(out[k], log_sizes[out[k]], width, layout)
             if node < other:
                 pairs.append((node, other))
     result = np.empty((len(pairs), 2), dtype=np.int64)
@@ -207,43 +164,46 @@ def _edges(log_sizes, leaves, offsets, levels, height, width) -> np.ndarray:
     return result
 
 
-def leaf_edges(raster: LeafRaster, leaves: np.ndarray, levels: int) -> np.ndarray:
+def leaf_edges(raster: LeafRaster, leaves: np.ndarray, layout: Layout) -> np.ndarray:
     """Every edge of G(T) once, as an (n_edges, 2) array of node ids (smaller first).
 
     For inspection and tests; planning never materialises the edges.
     """
     leaves = np.asarray(leaves, dtype=np.int64)
     height, width = raster.log_sizes.shape
-    return _edges(raster.log_sizes.ravel(), leaves, level_offsets(levels), levels, height, width)
+    return _edges(raster.log_sizes.ravel(), leaves, layout, height, width)
 
 
 @numba.njit(cache=True, nogil=True)
-def _uniform_sides(uniform, offsets, levels, height, width):
-    """Depth-first from the root: paint each maximal uniform block with its log2 side.
+def _uniform_sides(uniform, roots, layout, height, width):
+    """Depth-first from each tile root: paint each maximal uniform block with its log2 side.
 
     Also counts the rim cells, uniform blocks' and lone cells'.
     """
+    levels = layout.levels
     sides = np.zeros((height, width), dtype=np.uint8)
     rim_cells = height * width
     stack = np.empty(4 * levels + 4, dtype=np.int64)
-    stack[0] = 0
-    size = 1
-    while size > 0:
-        size -= 1
-        node = stack[size]
-        if not uniform[node]:
-            # Children that are cells are lone cells already (side 0).
-            if node < offsets[levels - 1]:
-                size += real_children(node, levels, height, width, stack[size:])
-            continue
-        row, col, block = block_of(node, offsets, levels)
-        rows = min(row + block, height) - row
-        cols = min(col + block, width) - col
-        rim_cells -= max(rows - 2, 0) * max(cols - 2, 0)
-        log_size = levels - (int(np.log2(3.0 * node + 1.0)) >> 1)
-        for r in range(row, row + rows):
-            for c in range(col, col + cols):
-                sides[r, c] = log_size
+    lone_children_from = first_id(levels - 1, layout)
+    for root in roots:
+        stack[0] = root
+        size = 1
+        while size > 0:
+            size -= 1
+            node = stack[size]
+            if not uniform[node]:
+                # Children that are cells are lone cells already (side 0).
+                if node < lone_children_from:
+                    size += real_children(node, layout, height, width, stack[size:])
+                continue
+            row, col, block = block_of(node, layout)
+            rows = min(row + block, height) - row
+            cols = min(col + block, width) - col
+            rim_cells -= max(rows - 2, 0) * max(cols - 2, 0)
+            log_size = levels - depth_of(node, layout)
+            for r in range(row, row + rows):
+                for c in range(col, col + cols):
+                    sides[r, c] = log_size
     return sides, rim_cells
 
 
@@ -282,9 +242,11 @@ def uniform_blocks(grid: Grid, uniform: np.ndarray) -> UniformBlocks:
     UniformBlocks
     """
     if grid.levels == 0:
-        return UniformBlocks(sides=np.zeros((1, 1), dtype=np.uint8), rim_cells=1)
+        return UniformBlocks(
+            sides=np.zeros((grid.height, grid.width), dtype=np.uint8), rim_cells=grid.real_cells
+        )
     sides, rim_cells = _uniform_sides(
-        uniform, level_offsets(grid.levels), grid.levels, grid.height, grid.width
+        uniform, tile_roots(grid), grid.layout, grid.height, grid.width
     )
     sides.setflags(write=False)
     return UniformBlocks(sides=sides, rim_cells=int(rim_cells))

@@ -1,23 +1,19 @@
-"""The world W as a probabilistic occupancy grid on a 2^l x 2^l quadtree.
+"""The world W as a probabilistic occupancy grid, covered by quadtree tiles.
 
 Paper, Sec. PRELIMINARIES: the environment is contained in a square of side 2^l
 (Def. ``def:nodeHyperCube``); a node at depth k has r-value r(n) = l - k and
 covers a block of side 2^r(n). The occupancy grid gives p(y = 1 | x) per cell
 and p(x) is a prior over cells (uniform in the paper's example).
 
-A grid of any height x width is padded to the smallest 2^l x 2^l square.
-Padding is outside the world: it has no prior mass, it is never a vertex of
-any graph and block costs count only real cells. Real cells occupy rows
-``[0, height)`` and columns ``[0, width)``, so a block holds a real cell exactly
-when its top-left cell is real.
-
-Node layout
------------
-Node (k, i, j) is the block of side ``s = 2^(l-k)`` whose top-left padded cell
-is ``(i s, j s)``. Nodes are numbered level by level, row-major inside a level:
-``id = (4^k - 1) / 3 + i 2^k + j``. Interior nodes (k < l) are exactly the ids
-below ``(4^l - 1) / 3``, so tables over interior nodes and tables over all
-nodes share one numbering.
+A grid of height x width cells is covered by a ``TR x TC`` grid of square
+tiles of side ``s = 2^l`` (:class:`planner_core.numbering.Layout`), each a
+quadtree of depth l; together they are the paper's tree with the levels
+above the tile roots always expanded. The tile side is chosen in
+:func:`make_grid`. Padding (the last tile row and column past the map) is
+outside the world: it has no prior mass, it is never a vertex of any graph
+and block costs count only real cells. Real cells occupy rows ``[0, height)``
+and columns ``[0, width)``, so a block holds a real cell exactly when its
+top-left cell is real.
 """
 
 from __future__ import annotations
@@ -27,21 +23,21 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner_core.errors import InvalidInputError
+from planner_core.numbering import Layout, level_offsets
 
 __all__ = [
     "Grid",
     "finest_leaves",
-    "level_offsets",
     "make_grid",
-    "node_blocks",
     "real_area",
     "real_node_mask",
+    "tile_roots",
 ]
 
 
 @dataclass(frozen=True, eq=False)
 class Grid:
-    """A validated occupancy grid with its prior, and its quadtree depth.
+    """A validated occupancy grid with its prior, and its tiles.
 
     Attributes
     ----------
@@ -50,13 +46,13 @@ class Grid:
     prior : ndarray of float64, shape (height, width), or None
         p(x), normalised to sum 1, read-only; None means uniform over the real
         cells.
-    levels : int
-        l, the depth of the quadtree: the padded side is ``2**levels``.
+    layout : Layout
+        Tile depth l and the ``tile_rows x tile_cols`` grid of tiles.
     """
 
     occupancy: np.ndarray
     prior: np.ndarray | None
-    levels: int
+    layout: Layout
 
     @property
     def height(self) -> int:
@@ -67,9 +63,29 @@ class Grid:
         return int(self.occupancy.shape[1])
 
     @property
-    def side(self) -> int:
-        """Side of the padded square, 2^l."""
-        return 1 << self.levels
+    def levels(self) -> int:
+        """l, the depth of each tile's quadtree."""
+        return self.layout.levels
+
+    @property
+    def tile_side(self) -> int:
+        """s = 2^l, the side of a tile."""
+        return 1 << self.layout.levels
+
+    @property
+    def padded_width(self) -> int:
+        """Columns of the forest, ``TC s``: cells per row in the numbering at depth l."""
+        return self.layout.tile_cols << self.layout.levels
+
+    @property
+    def padded_height(self) -> int:
+        """Rows of the forest, ``TR s``."""
+        return self.layout.tile_rows << self.layout.levels
+
+    @property
+    def forest_cells(self) -> int:
+        """Cells of the forest, padding included: ``TR TC 4^l``."""
+        return self.padded_height * self.padded_width
 
     @property
     def real_cells(self) -> int:
@@ -149,50 +165,13 @@ def make_grid(occupancy: np.ndarray, prior: np.ndarray | None = None) -> Grid:
         weights /= total
         weights.setflags(write=False)
 
-    levels = int(max(occ.shape) - 1).bit_length()
-    return Grid(occupancy=occ, prior=weights, levels=levels)
+    return Grid(occupancy=occ, prior=weights, layout=tile_layout(*occ.shape))
 
 
-def level_offsets(levels: int) -> np.ndarray:
-    """First node id of each depth 0..l+1: ``(4^k - 1) / 3``.
-
-    ``offsets[l]`` is the number of interior nodes and ``offsets[l + 1]`` the
-    number of all nodes.
-    """
-    return np.array([(4**k - 1) // 3 for k in range(levels + 2)], dtype=np.int64)
-
-
-def node_blocks(ids: np.ndarray, levels: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Blocks of nodes: top-left padded row and column, and side length.
-
-    Parameters
-    ----------
-    ids : ndarray of int
-        Node ids in the level-by-level numbering.
-    levels : int
-        l, the depth of the quadtree.
-
-    Returns
-    -------
-    row, col, size : ndarray of int64
-    """
-    ids = np.asarray(ids, dtype=np.int64)
-    offsets = level_offsets(levels)
-    depth = np.searchsorted(offsets, ids, side="right") - 1
-    local = ids - offsets[depth]
-    per_row = np.left_shift(1, depth)
-    size = np.left_shift(1, levels - depth)
-    return (local // per_row) * size, (local % per_row) * size, size
-
-
-def real_node_mask(grid: Grid, depth: int) -> np.ndarray:
-    """Which nodes of a depth hold at least one real cell, shape (2^k, 2^k)."""
-    size = 1 << (grid.levels - depth)
-    rows = -(-grid.height // size)
-    cols = -(-grid.width // size)
-    mask = np.zeros((1 << depth, 1 << depth), dtype=bool)
-    mask[:rows, :cols] = True
-    return mask
+def tile_layout(height: int, width: int) -> Layout:
+    """The tiles covering a ``height x width`` grid: one padded 2^l x 2^l square."""
+    levels = int(max(height, width) - 1).bit_length()
+    return Layout(levels, 1, 1)
 
 
 def real_area(blocks: np.ndarray, grid: Grid) -> np.ndarray:
@@ -203,8 +182,21 @@ def real_area(blocks: np.ndarray, grid: Grid) -> np.ndarray:
     )
 
 
+def tile_roots(grid: Grid) -> np.ndarray:
+    """Node ids of the tile roots: the coarsest tree, T_beta for beta <= 1."""
+    return np.arange(grid.layout.tile_rows * grid.layout.tile_cols, dtype=np.int64)
+
+
 def finest_leaves(grid: Grid) -> np.ndarray:
     """Node ids of the real cells: the leaves of T_W."""
-    first = (4**grid.levels - 1) // 3
+    first = level_offsets(grid.layout)[grid.levels]
     rows = np.arange(grid.height, dtype=np.int64)[:, None]
-    return (first + rows * grid.side + np.arange(grid.width, dtype=np.int64)).ravel()
+    return (first + rows * grid.padded_width + np.arange(grid.width, dtype=np.int64)).ravel()
+
+
+def real_node_mask(grid: Grid, depth: int) -> np.ndarray:
+    """Which nodes of a depth hold at least one real cell, shape (TR 2^k, TC 2^k)."""
+    size = 1 << (grid.levels - depth)
+    mask = np.zeros((grid.layout.tile_rows << depth, grid.layout.tile_cols << depth), dtype=bool)
+    mask[: -(-grid.height // size), : -(-grid.width // size)] = True
+    return mask

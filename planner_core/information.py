@@ -24,7 +24,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from planner_core.grid import Grid, level_offsets
+from planner_core.grid import Grid
+from planner_core.numbering import Layout, level_offsets, node_id
 from planner_core.parallel import KERNEL_LOCK
 
 __all__ = ["InformationTables", "information_tables"]
@@ -41,20 +42,20 @@ class InformationTables:
     uniform : ndarray of bool, shape (n_interior,)
         Whether all the node's real cells have the same occupancy (a by-product
         of the pass: such nodes get ``Delta I_Y = 0``); read-only.
-    levels : int
-        l, the quadtree depth.
+    layout : Layout
+        The forest's tiles (:mod:`planner_core.numbering`).
     """
 
     delta_i_y: np.ndarray
     delta_i_x: np.ndarray
     uniform: np.ndarray
-    levels: int
+    layout: Layout
 
     def at_depth(self, depth: int) -> tuple[np.ndarray, np.ndarray]:
-        """Both tables at one depth as (2^k, 2^k) arrays (views)."""
-        offsets = level_offsets(self.levels)
+        """Both tables at one depth as (TR 2^k, TC 2^k) arrays (views)."""
+        offsets = level_offsets(self.layout)
         part = slice(offsets[depth], offsets[depth + 1])
-        shape = (1 << depth, 1 << depth)
+        shape = (self.layout.tile_rows << depth, self.layout.tile_cols << depth)
         return self.delta_i_y[part].reshape(shape), self.delta_i_x[part].reshape(shape)
 
 
@@ -71,7 +72,7 @@ def _mass_entropy(m: float) -> float:
 
 
 @numba.njit(cache=True, inline="always")
-def _store(stats, k, delta_y, delta_x, same, node, mass, occupied, info, spread, lo, hi):
+def _store(stats, i, j, delta_y, delta_x, same, node, mass, occupied, info, spread, lo, hi):
     """Finish a node from its children's sums; keep its own statistics."""
     q = min(max(occupied / mass, 0.0), 1.0) if mass > 0.0 else 0.0
     own_info = mass * _binary_entropy(q)
@@ -82,24 +83,25 @@ def _store(stats, k, delta_y, delta_x, same, node, mass, occupied, info, spread,
     delta_y[node] = relevant
     delta_x[node] = max(spread - own_spread, 0.0)
     same[node] = lo == hi
-    stats[0, k] = mass
-    stats[1, k] = occupied
-    stats[2, k] = own_info
-    stats[3, k] = own_spread
-    stats[4, k] = lo
-    stats[5, k] = hi
+    stats[0, i, j] = mass
+    stats[1, i, j] = occupied
+    stats[2, i, j] = own_info
+    stats[3, i, j] = own_spread
+    stats[4, i, j] = lo
+    stats[5, i, j] = hi
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _from_cells(occupancy, prior, cell_mass, levels, delta_y, delta_x, same):
+def _from_cells(occupancy, prior, cell_mass, layout, delta_y, delta_x, same):
     """Depth l-1: each node's statistics from its four cells."""
     height, width = occupancy.shape
-    per_row = 1 << (levels - 1)
-    first = (4 ** (levels - 1) - 1) // 3
+    depth = layout.levels - 1
+    per_col = layout.tile_rows << depth
+    per_row = layout.tile_cols << depth
     uniform = prior.shape[0] == 0
     cell_spread = _mass_entropy(cell_mass)
-    stats = np.empty((6, per_row * per_row))
-    for i in numba.prange(per_row):
+    stats = np.empty((6, per_col, per_row))
+    for i in numba.prange(per_col):
         for j in range(per_row):
             mass = occupied = info = spread = 0.0
             lo = np.inf
@@ -114,37 +116,33 @@ def _from_cells(occupancy, prior, cell_mass, levels, delta_y, delta_x, same):
                     spread += cell_spread if uniform else _mass_entropy(w)
                     lo = min(lo, p)
                     hi = max(hi, p)
-            k = i * per_row + j
-            _store(
-                stats, k, delta_y, delta_x, same, first + k, mass, occupied, info, spread, lo, hi
-            )
+            node = node_id(depth, i, j, layout)
+            _store(stats, i, j, delta_y, delta_x, same, node, mass, occupied, info, spread, lo, hi)
     return stats
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _from_children(below, depth, delta_y, delta_x, same):
+def _from_children(below, depth, layout, delta_y, delta_x, same):
     """Depth k < l-1: each node's statistics from its four children's."""
-    per_row = 1 << depth
-    first = (4**depth - 1) // 3
-    stats = np.empty((6, per_row * per_row))
-    for i in numba.prange(per_row):
+    per_col = layout.tile_rows << depth
+    per_row = layout.tile_cols << depth
+    stats = np.empty((6, per_col, per_row))
+    for i in numba.prange(per_col):
         for j in range(per_row):
             mass = occupied = info = spread = 0.0
             lo = np.inf
             hi = -np.inf
             for di in range(2):
                 for dj in range(2):
-                    c = (2 * i + di) * (2 * per_row) + 2 * j + dj
-                    mass += below[0, c]
-                    occupied += below[1, c]
-                    info += below[2, c]
-                    spread += below[3, c]
-                    lo = min(lo, below[4, c])
-                    hi = max(hi, below[5, c])
-            k = i * per_row + j
-            _store(
-                stats, k, delta_y, delta_x, same, first + k, mass, occupied, info, spread, lo, hi
-            )
+                    r, c = 2 * i + di, 2 * j + dj
+                    mass += below[0, r, c]
+                    occupied += below[1, r, c]
+                    info += below[2, r, c]
+                    spread += below[3, r, c]
+                    lo = min(lo, below[4, r, c])
+                    hi = max(hi, below[5, r, c])
+            node = node_id(depth, i, j, layout)
+            _store(stats, i, j, delta_y, delta_x, same, node, mass, occupied, info, spread, lo, hi)
     return stats
 
 
@@ -169,8 +167,9 @@ def information_tables(grid: Grid) -> InformationTables:
     each reading its four children (compiled with numba, the nodes of a depth
     in parallel).
     """
-    levels = grid.levels
-    n_interior = int(level_offsets(levels)[levels])
+    layout = grid.layout
+    levels = layout.levels
+    n_interior = int(level_offsets(layout)[levels])
     delta_y = np.zeros(n_interior)
     delta_x = np.zeros(n_interior)
     uniform = np.zeros(n_interior, dtype=np.bool_)
@@ -178,10 +177,10 @@ def information_tables(grid: Grid) -> InformationTables:
     if levels:
         with KERNEL_LOCK:
             stats = _from_cells(
-                grid.occupancy, prior, 1.0 / grid.real_cells, levels, delta_y, delta_x, uniform
+                grid.occupancy, prior, 1.0 / grid.real_cells, layout, delta_y, delta_x, uniform
             )
             for depth in range(levels - 2, -1, -1):
-                stats = _from_children(stats, depth, delta_y, delta_x, uniform)
+                stats = _from_children(stats, depth, layout, delta_y, delta_x, uniform)
     for table in (delta_y, delta_x, uniform):
         table.setflags(write=False)
-    return InformationTables(delta_i_y=delta_y, delta_i_x=delta_x, uniform=uniform, levels=levels)
+    return InformationTables(delta_i_y=delta_y, delta_i_x=delta_x, uniform=uniform, layout=layout)

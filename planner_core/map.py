@@ -20,6 +20,7 @@ from planner_core.errors import InvalidInputError
 from planner_core.graph import UniformBlocks, uniform_blocks
 from planner_core.grid import Grid, finest_leaves, make_grid
 from planner_core.information import InformationTables, information_tables
+from planner_core.numbering import node_blocks
 from planner_core.qtree import ExpansionThresholds, expansion_thresholds
 
 __all__ = ["PlanningMap", "prepare_map"]
@@ -37,6 +38,10 @@ class PlanningMap:
     def block_costs(self, params: CostParameters) -> BlockCosts:
         """Block costs and epsilon-obstacle flags for one (epsilon, lambda)."""
         return block_costs(self.grid, params)
+
+    def blocks(self, node_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Top-left cell ``(row, col)`` and side of each node's block, as int64 arrays."""
+        return node_blocks(node_ids, self.grid.layout)
 
     def leaves(self, beta: float | None) -> np.ndarray:
         """Node ids of the real leaves of T_beta; T_W for ``beta=None``."""

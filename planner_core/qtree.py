@@ -25,9 +25,9 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from planner_core.graph import real_children
-from planner_core.grid import Grid, level_offsets
+from planner_core.grid import Grid, tile_roots
 from planner_core.information import InformationTables
+from planner_core.numbering import Layout, first_id, level_offsets, node_id, real_children
 from planner_core.parallel import KERNEL_LOCK
 
 __all__ = ["ExpansionThresholds", "expansion_thresholds", "split_leaves"]
@@ -84,7 +84,7 @@ def _pop(root: int, key, child, sibling) -> int:
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _node_betas(delta_y: np.ndarray, delta_x: np.ndarray, levels: int) -> np.ndarray:
+def _node_betas(delta_y: np.ndarray, delta_x: np.ndarray, layout: Layout) -> np.ndarray:
     """beta_n = min over rooted subtrees S of n of sum_S dI_X / sum_S dI_Y.
 
     Bottom-up over nodes. Each processed node becomes the root of a pairing
@@ -101,13 +101,13 @@ def _node_betas(delta_y: np.ndarray, delta_x: np.ndarray, levels: int) -> np.nda
     sibling = np.full(n_interior, -1, dtype=np.int64)
     beta = np.full(n_interior, np.inf)
 
+    levels = layout.levels
     for depth in range(levels - 1, -1, -1):
-        first = (4**depth - 1) // 3
-        child_first = (4 ** (depth + 1) - 1) // 3
-        per_row = 1 << depth
+        first = first_id(depth, layout)
+        per_row = layout.tile_cols << depth
         has_interior_children = depth + 1 < levels
         # Nodes of one depth merge disjoint subtrees' heaps: independent.
-        for local in numba.prange(4**depth):
+        for local in numba.prange(first_id(depth + 1, layout) - first):
             node = first + local
             y = delta_y[node]
             x = delta_x[node]
@@ -117,7 +117,7 @@ def _node_betas(delta_y: np.ndarray, delta_x: np.ndarray, levels: int) -> np.nda
                 j = local % per_row
                 for di in range(2):
                     for dj in range(2):
-                        c = child_first + (2 * i + di) * (2 * per_row) + 2 * j + dj
+                        c = node_id(depth + 1, 2 * i + di, 2 * j + dj, layout)
                         if key[c] > -np.inf:
                             heap = _meld(heap, c, key, child, sibling)
             while heap >= 0 and (x <= 0.0 or key[heap] * x > y):
@@ -146,13 +146,13 @@ class ExpansionThresholds:
     sorted_finite : ndarray of float64
         The finite values of ``beta_star``, ascending: the number of nodes
         expanded at beta is ``searchsorted(sorted_finite, beta)``.
-    levels : int
-        l, the quadtree depth.
+    layout : Layout
+        The forest's tiles.
     """
 
     beta_star: np.ndarray
     sorted_finite: np.ndarray
-    levels: int
+    layout: Layout
 
     def expanded_count(self, beta: float) -> int:
         """Number of interior nodes of T_beta."""
@@ -184,18 +184,18 @@ class ExpansionThresholds:
 
     def leaves(self, beta: float, grid: Grid) -> np.ndarray:
         """Node ids of the real leaves of T_beta (the threshold cut)."""
-        return np.concatenate(self.grow(np.zeros(1, dtype=np.int64), beta, grid))
+        return np.concatenate(self.grow(tile_roots(grid), beta, grid))
 
 
 @numba.njit(cache=True, nogil=True)
-def _descend_kernel(leaves, beta_star, beta, expand_all, levels, height, width):
+def _descend_kernel(leaves, beta_star, beta, expand_all, layout, height, width):
     """Replace every leaf that opens by its real children, recursively.
 
     A node opens when it is interior and ``beta > beta*`` (or always, with
     ``expand_all``). Breadth-first: the kept leaves in their order, then the
     new leaves, level by level.
     """
-    n_interior = ((1 << (2 * levels)) - 1) // 3
+    n_interior = first_id(layout.levels, layout)
     kept = np.empty(leaves.shape[0], dtype=np.int64)
     n_kept = 0
     created = np.empty(1024, dtype=np.int64)
@@ -207,7 +207,7 @@ def _descend_kernel(leaves, beta_star, beta, expand_all, levels, height, width):
         n_children = 0
         for node in frontier:
             if node < n_interior and (expand_all or beta > beta_star[node]):
-                n_children += real_children(node, levels, height, width, children[n_children:])
+                n_children += real_children(node, layout, height, width, children[n_children:])
             elif first_pass:
                 kept[n_kept] = node
                 n_kept += 1
@@ -229,7 +229,7 @@ def _descend(
         beta_star,
         float(beta),
         expand_all,
-        grid.levels,
+        grid.layout,
         grid.height,
         grid.width,
     )
@@ -276,15 +276,15 @@ def expansion_thresholds(tables: InformationTables) -> ExpansionThresholds:
     ``JS_pi <= H(pi)``, every finite ``beta_n`` is at least 1, so beta <= 1
     gives the root alone.
     """
-    levels = tables.levels
+    layout = tables.layout
     with KERNEL_LOCK:
-        node_beta = _node_betas(tables.delta_i_y, tables.delta_i_x, levels)
-    offsets = level_offsets(levels)
+        node_beta = _node_betas(tables.delta_i_y, tables.delta_i_x, layout)
+    offsets = level_offsets(layout)
     beta_star = np.empty_like(node_beta)
     above = None
-    for depth in range(levels):
+    for depth in range(layout.levels):
         part = slice(offsets[depth], offsets[depth + 1])
-        level = node_beta[part].reshape(1 << depth, 1 << depth)
+        level = node_beta[part].reshape(layout.tile_rows << depth, layout.tile_cols << depth)
         if above is not None:
             level = np.maximum(level, np.repeat(np.repeat(above, 2, axis=0), 2, axis=1))
         beta_star[part] = level.ravel()
@@ -292,4 +292,4 @@ def expansion_thresholds(tables: InformationTables) -> ExpansionThresholds:
     beta_star.setflags(write=False)
     finite = np.sort(beta_star[np.isfinite(beta_star)])
     finite.setflags(write=False)
-    return ExpansionThresholds(beta_star=beta_star, sorted_finite=finite, levels=levels)
+    return ExpansionThresholds(beta_star=beta_star, sorted_finite=finite, layout=layout)

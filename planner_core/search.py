@@ -31,8 +31,15 @@ import numba
 import numpy as np
 
 from planner_core.costs import BlockCosts
-from planner_core.graph import LeafRaster, neighbours, node_at
-from planner_core.grid import level_offsets, node_blocks
+from planner_core.graph import LeafRaster, neighbours
+from planner_core.numbering import (
+    Layout,
+    block_of,
+    cell_node,
+    level_offsets,
+    node_at,
+    node_blocks,
+)
 
 __all__ = ["Path", "SearchWorkspace", "finest_path", "shortest_path"]
 
@@ -79,8 +86,8 @@ class SearchWorkspace:
     search on a small tree of a large map costs what the small tree costs.
     """
 
-    def __init__(self, levels: int) -> None:
-        self.n_nodes = int(level_offsets(levels)[levels + 1])
+    def __init__(self, layout: Layout) -> None:
+        self.n_nodes = int(level_offsets(layout)[-1])
         self.infeasible = np.zeros(self.n_nodes, dtype=np.int32)
         self.units = np.empty(self.n_nodes, dtype=np.int64)
         self.pred = np.empty(self.n_nodes, dtype=np.int32)
@@ -105,6 +112,49 @@ def _below(k1: int, u1: int, k2: int, u2: int) -> bool:
 
 
 @numba.njit(cache=True, inline="always")
+def _heap_push(heap: np.ndarray, size: int, major: int, minor: int, item: int):
+    """Push onto a binary min-heap of rows ``(major, minor, item)``, keys compared in order.
+
+    Returns the heap (a larger copy when it was full) and its new size.
+    """
+    if size == heap.shape[0]:
+        heap = np.concatenate((heap, np.empty_like(heap)))
+    i = size
+    while i > 0:  # sift up
+        parent = (i - 1) // 2
+        if not _below(major, minor, heap[parent, 0], heap[parent, 1]):
+            break
+        heap[i, 0], heap[i, 1], heap[i, 2] = heap[parent, 0], heap[parent, 1], heap[parent, 2]
+        i = parent
+    heap[i, 0], heap[i, 1], heap[i, 2] = major, minor, item
+    return heap, size + 1
+
+
+@numba.njit(cache=True, inline="always")
+def _heap_pop(heap: np.ndarray, size: int):
+    """Pop the smallest row of the heap; returns ``major, minor, item`` and the new size."""
+    major, minor, item = heap[0, 0], heap[0, 1], heap[0, 2]
+    size -= 1
+    if size > 0:  # sift the last row down from the root
+        k, u, v = heap[size, 0], heap[size, 1], heap[size, 2]
+        i = 0
+        while True:
+            child = 2 * i + 1
+            if child >= size:
+                break
+            if child + 1 < size and _below(
+                heap[child + 1, 0], heap[child + 1, 1], heap[child, 0], heap[child, 1]
+            ):
+                child += 1
+            if not _below(heap[child, 0], heap[child, 1], k, u):
+                break
+            heap[i, 0], heap[i, 1], heap[i, 2] = heap[child, 0], heap[child, 1], heap[child, 2]
+            i = child
+        heap[i, 0], heap[i, 1], heap[i, 2] = k, u, v
+    return major, minor, item, size
+
+
+@numba.njit(cache=True, inline="always")
 def _distance_to(row: int, col: int, size: int, height: int, width: int, target: int) -> int:
     """L1 distance in cells from a block's real part to the target cell."""
     target_row, target_col = target // width, target % width
@@ -120,7 +170,7 @@ def _astar(
     log_sizes,
     height,
     width,
-    levels,
+    layout,
     infeasible,
     units,
     origin,
@@ -136,47 +186,25 @@ def _astar(
     """A* over leaves; the heap holds top-left cells, labels are (k + 1, u) by node id."""
     label_k, label_u = labels
     out = np.empty(4 * (height + width) + 4, dtype=np.int64)
-    heap_k = np.empty(1024, dtype=np.int64)
-    heap_u = np.empty(1024, dtype=np.int64)
-    items = np.empty(1024, dtype=np.int64)
+    heap = np.empty((1024, 3), dtype=np.int64)
 
-    node = node_at(origin, log_sizes[origin], width, levels)
-    target_node = node_at(target, log_sizes[target], width, levels)
+    node = node_at(origin, log_sizes[origin], width, layout)
+    target_node = node_at(target, log_sizes[target], width, layout)
     label_k[node] = infeasible[node] + 1
     label_u[node] = units[node]
     pred[node] = -1
     touched[0] = node
     n_touched = 1
-    heap_k[0] = infeasible[node]
-    heap_u[0] = units[node] + unit_floor * _distance_to(
+    estimate = unit_floor * _distance_to(
         origin // width, origin % width, 1 << log_sizes[origin], height, width, goal_cell
     )
-    items[0] = origin
-    size = 1  # of the heap
+    heap, size = _heap_push(heap, 0, infeasible[node], units[node] + estimate, origin)
     found = False
 
     while size > 0:
-        top_k, top_u, here = heap_k[0], heap_u[0], items[0]
-        size -= 1
-        if size > 0:  # sift the last item down from the root
-            k, u, v = heap_k[size], heap_u[size], items[size]
-            i = 0
-            while True:
-                child = 2 * i + 1
-                if child >= size:
-                    break
-                if child + 1 < size and _below(
-                    heap_k[child + 1], heap_u[child + 1], heap_k[child], heap_u[child]
-                ):
-                    child += 1
-                if not _below(heap_k[child], heap_u[child], k, u):
-                    break
-                heap_k[i], heap_u[i], items[i] = heap_k[child], heap_u[child], items[child]
-                i = child
-            heap_k[i], heap_u[i], items[i] = k, u, v
-
+        top_k, top_u, here, size = _heap_pop(heap, size)
         here_log = log_sizes[here]
-        here_node = node_at(here, here_log, width, levels)
+        here_node = node_at(here, here_log, width, layout)
         g_k = label_k[here_node] - 1
         g_u = label_u[here_node]
         row = here // width
@@ -191,7 +219,7 @@ def _astar(
         for n in range(count):
             there = out[n]
             there_log = log_sizes[there]
-            other = node_at(there, there_log, width, levels)
+            other = node_at(there, there_log, width, layout)
             cand_k = g_k + infeasible[other]
             cand_u = g_u + units[other]
             known = label_k[other]
@@ -207,19 +235,7 @@ def _astar(
                 touched[n_touched] = other
                 n_touched += 1
             label_k[other], label_u[other], pred[other] = cand_k + 1, cand_u, here_node
-            if size == items.shape[0]:
-                heap_k = np.concatenate((heap_k, np.empty(size, dtype=np.int64)))
-                heap_u = np.concatenate((heap_u, np.empty(size, dtype=np.int64)))
-                items = np.concatenate((items, np.empty(size, dtype=np.int64)))
-            i = size
-            size += 1
-            while i > 0:  # sift up
-                parent = (i - 1) // 2
-                if not _below(cand_k, key_u, heap_k[parent], heap_u[parent]):
-                    break
-                heap_k[i], heap_u[i], items[i] = heap_k[parent], heap_u[parent], items[parent]
-                i = parent
-            heap_k[i], heap_u[i], items[i] = cand_k, key_u, there
+            heap, size = _heap_push(heap, size, cand_k, key_u, there)
 
     found_k = label_k[target_node] - 1 if found else 0
     found_u = label_u[target_node] if found else 0
@@ -316,47 +332,10 @@ def _moves(here, ends, sides, width, cells, steps) -> int:
     return count
 
 
-@numba.njit(cache=True, inline="always")
-def _heap_push(keys, items, size, key, item):
-    if size == keys.shape[0]:
-        keys = np.concatenate((keys, np.empty(size, dtype=np.int64)))
-        items = np.concatenate((items, np.empty(size, dtype=np.int64)))
-    i = size
-    while i > 0:  # sift up
-        parent = (i - 1) // 2
-        if keys[parent] <= key:
-            break
-        keys[i], items[i] = keys[parent], items[parent]
-        i = parent
-    keys[i], items[i] = key, item
-    return keys, items, size + 1
-
-
-@numba.njit(cache=True, inline="always")
-def _heap_pop(keys, items, size):
-    key, item = keys[0], items[0]
-    size -= 1
-    if size > 0:  # sift the last item down from the root
-        k, v = keys[size], items[size]
-        i = 0
-        while True:
-            child = 2 * i + 1
-            if child >= size:
-                break
-            if child + 1 < size and keys[child + 1] < keys[child]:
-                child += 1
-            if keys[child] >= k:
-                break
-            keys[i], items[i] = keys[child], items[child]
-            i = child
-        keys[i], items[i] = k, v
-    return key, item, size
-
-
 @numba.njit(cache=True, nogil=True)
 def _finest_search(
     sides,
-    levels,
+    layout,
     infeasible,
     units,
     start,
@@ -378,8 +357,6 @@ def _finest_search(
     optimum. Labels are by the cells' node ids.
     """
     width = sides.shape[1]
-    first = ((1 << (2 * levels)) - 1) // 3
-    side = 1 << levels
     cells = np.empty(12, dtype=np.int64)
     steps = np.empty(12, dtype=np.int64)
     ends = np.array([start, goal], dtype=np.int64)
@@ -387,8 +364,8 @@ def _finest_search(
     goal_row, goal_col = goal // width, goal % width
     no_route = np.empty(0, dtype=np.int64)
 
-    start_node = first + start_row * side + start_col
-    goal_node = first + goal_row * side + goal_col
+    start_node = cell_node(start_row, start_col, layout)
+    goal_node = cell_node(goal_row, goal_col, layout)
     start_cost = units[start_node]
     total_floor = unit_floor * (abs(goal_row - start_row) + abs(goal_col - start_col))
     if infeasible[start_node] or infeasible[goal_node] or start_cost + total_floor > bound_u:
@@ -396,8 +373,8 @@ def _finest_search(
     if start == goal:
         return True, start_cost, np.array([start_node], dtype=np.int64)
 
-    keys_f, items_f, size_f = np.empty(1024, dtype=np.int64), np.empty(1024, dtype=np.int64), 0
-    keys_b, items_b, size_b = np.empty(1024, dtype=np.int64), np.empty(1024, dtype=np.int64), 0
+    heap_f = np.empty((1024, 3), dtype=np.int64)
+    heap_b = np.empty((1024, 3), dtype=np.int64)
     set_f, units_f, pred_f, touched_f = forward
     set_b, units_b, pred_b, touched_b = backward
     set_f[start_node] = 1
@@ -411,28 +388,26 @@ def _finest_search(
     touched_b[0] = goal_node
     n_touched_b = 1
     # Doubled keys: 2 g + (h_goal - h_start) forward, 2 g + (h_start - h_goal) backward.
-    keys_f, items_f, size_f = _heap_push(
-        keys_f, items_f, size_f, 2 * start_cost + total_floor, start
-    )
-    keys_b, items_b, size_b = _heap_push(keys_b, items_b, size_b, total_floor, goal)
+    heap_f, size_f = _heap_push(heap_f, 0, 0, 2 * start_cost + total_floor, start)
+    heap_b, size_b = _heap_push(heap_b, 0, 0, total_floor, goal)
     best = bound_u + 1
     meeting = -1
     while size_f > 0 and size_b > 0:
         # Keys are in [0, 2^63) and best <= bound < 2^62: compare without overflow.
-        if meeting >= 0 and keys_f[0] >= 2 * best - keys_b[0]:
+        if meeting >= 0 and heap_f[0, 1] >= 2 * best - heap_b[0, 1]:
             break
-        is_forward = keys_f[0] <= keys_b[0]
+        is_forward = heap_f[0, 1] <= heap_b[0, 1]
         if is_forward:
-            key, here, size_f = _heap_pop(keys_f, items_f, size_f)
+            _, key, here, size_f = _heap_pop(heap_f, size_f)
             mine_set, mine_u, mine_pred = set_f, units_f, pred_f
             other_set, other_u = set_b, units_b
         else:
-            key, here, size_b = _heap_pop(keys_b, items_b, size_b)
+            _, key, here, size_b = _heap_pop(heap_b, size_b)
             mine_set, mine_u, mine_pred = set_b, units_b, pred_b
             other_set, other_u = set_f, units_f
         row = here // width
         col = here - row * width
-        here_node = first + row * side + col
+        here_node = cell_node(row, col, layout)
         g = mine_u[here_node]
         to_goal = unit_floor * (abs(goal_row - row) + abs(goal_col - col))
         to_start = unit_floor * (abs(start_row - row) + abs(start_col - col))
@@ -444,7 +419,7 @@ def _finest_search(
             there = cells[n]
             there_row = there // width
             there_col = there - there_row * width
-            other = first + there_row * side + there_col
+            other = cell_node(there_row, there_col, layout)
             if infeasible[other]:
                 continue
             # Every cell a move walks costs what the cell it enters last does
@@ -473,12 +448,12 @@ def _finest_search(
                 best = cand + other_u[other]
                 meeting = other
             if is_forward:
-                keys_f, items_f, size_f = _heap_push(
-                    keys_f, items_f, size_f, 2 * cand + there_goal - there_start, there
+                heap_f, size_f = _heap_push(
+                    heap_f, size_f, 0, 2 * cand + there_goal - there_start, there
                 )
             else:
-                keys_b, items_b, size_b = _heap_push(
-                    keys_b, items_b, size_b, 2 * cand + there_start - there_goal, there
+                heap_b, size_b = _heap_push(
+                    heap_b, size_b, 0, 2 * cand + there_start - there_goal, there
                 )
 
     route = no_route
@@ -491,8 +466,9 @@ def _finest_search(
             pred = pred_f if half == 0 else pred_b
             node = meeting
             while pred[node] >= 0:
-                a, b = node - first, pred[node] - first
-                lengths[half] += abs(a // side - b // side) + abs(a % side - b % side)
+                a_row, a_col, _ = block_of(node, layout)
+                b_row, b_col, _ = block_of(pred[node], layout)
+                lengths[half] += abs(a_row - b_row) + abs(a_col - b_col)
                 node = pred[node]
         route = np.empty(lengths[0] + lengths[1] + 1, dtype=np.int64)
         route[lengths[0]] = meeting
@@ -502,17 +478,16 @@ def _finest_search(
             at = lengths[0]
             node = meeting
             while pred[node] >= 0:
-                a, b = node - first, pred[node] - first
-                r, c = a // side, a % side
-                target_row, target_col = b // side, b % side
+                r, c, _ = block_of(node, layout)
+                target_row, target_col, _ = block_of(pred[node], layout)
                 while c != target_col:  # along this vertex's row, then the next one's column
                     c += 1 if target_col > c else -1
                     at += sign
-                    route[at] = first + r * side + c
+                    route[at] = cell_node(r, c, layout)
                 while r != target_row:
                     r += 1 if target_row > r else -1
                     at += sign
-                    route[at] = first + r * side + c
+                    route[at] = cell_node(r, c, layout)
                 node = pred[node]
     for t in range(n_touched_f):
         set_f[touched_f[t]] = 0
@@ -553,13 +528,13 @@ def shortest_path(
     """
     height, width = raster.log_sizes.shape
     if workspace is None:
-        workspace = SearchWorkspace(costs.levels)
+        workspace = SearchWorkspace(costs.layout)
     bound_k, bound_u = (_UNSET, _UNSET) if bound is None else bound
     found, found_k, found_u, route = _astar(
         raster.log_sizes.ravel(),
         height,
         width,
-        costs.levels,
+        costs.layout,
         costs.infeasible,
         costs.units,
         raster.top_left(start),
@@ -612,10 +587,10 @@ def finest_path(
     """
     width = uniform_sides.shape[1]
     if workspace is None:
-        workspace = SearchWorkspace(costs.levels)
+        workspace = SearchWorkspace(costs.layout)
     found, found_u, route = _finest_search(
         uniform_sides,
-        costs.levels,
+        costs.layout,
         costs.infeasible,
         costs.units,
         start[0] * width + start[1],
@@ -631,7 +606,7 @@ def finest_path(
 
 
 def _path(route: np.ndarray, found_k: int, found_u: int, costs: BlockCosts) -> Path:
-    rows, cols, sizes = node_blocks(route, costs.levels)
+    rows, cols, sizes = node_blocks(route, costs.layout)
     return Path(
         nodes=route,
         blocks=np.stack([rows, cols, sizes], axis=1),

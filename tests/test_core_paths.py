@@ -32,7 +32,7 @@ from planner_core import (
 )
 from planner_core.anytime import SEARCH_LIMIT
 from planner_core.graph import LeafRaster, leaf_edges, paint_leaves
-from planner_core.grid import node_blocks
+from planner_core.numbering import Layout, block_of, level_offsets, node_blocks
 from planner_core.schedule import default_schedule
 from planner_core.search import finest_path
 
@@ -85,12 +85,12 @@ def test_leaf_graph_edges_are_exactly_the_nodal_neighbours(occ: np.ndarray, beta
     pmap = prepare_map(occ)
     ids = pmap.leaves(beta)
     raster = LeafRaster(*occ.shape)
-    paint_leaves(raster, ids, pmap.grid.levels)
-    rows, cols, sizes = node_blocks(ids, pmap.grid.levels)
+    paint_leaves(raster, ids, pmap.grid.layout)
+    rows, cols, sizes = node_blocks(ids, pmap.grid.layout)
     block = {
         int(i): (int(r), int(c), int(s)) for i, r, c, s in zip(ids, rows, cols, sizes, strict=False)
     }
-    pairs = leaf_edges(raster, ids, pmap.grid.levels)
+    pairs = leaf_edges(raster, ids, pmap.grid.layout)
     edges = {frozenset((block[a], block[b])) for a, b in pairs}
     assert edges == reference_leaf_edges(list(block.values()), *occ.shape)
 
@@ -102,7 +102,7 @@ def test_abstract_paths_are_optimal_valid_and_flag_feasibility(occ, beta, params
     start, goal = data.draw(cells(occ)), data.draw(cells(occ))
     result = plan(pmap, PlanningProblem(start, goal, params), beta)
     c, big_m = reference_cell_costs(occ, params.epsilon, params.lambda1, params.lambda2)
-    leaves = _as_tuples(np.stack(node_blocks(pmap.leaves(beta), pmap.grid.levels), axis=1))
+    leaves = _as_tuples(np.stack(node_blocks(pmap.leaves(beta), pmap.grid.layout), axis=1))
     expected = reference_abstract_cost(leaves, c, start, goal)
     assert result.path.cost == pytest.approx(expected, rel=1e-9)
     _check_path(occ, c, result.path, start, goal)
@@ -221,7 +221,7 @@ def test_epsilon_obstacles_counts_the_obstacle_vertices(occ, beta, epsilon) -> N
     pmap = prepare_map(occ)
     problem = PlanningProblem((0, 0), (occ.shape[0] - 1, occ.shape[1] - 1), CostParameters(epsilon))
     result = plan(pmap, problem, beta)
-    rows, cols, sizes = node_blocks(pmap.leaves(beta), pmap.grid.levels)
+    rows, cols, sizes = node_blocks(pmap.leaves(beta), pmap.grid.layout)
     expected = sum(
         bool((occ[a : a + s, b : b + s] > epsilon).any())
         for a, b, s in zip(rows, cols, sizes, strict=True)
@@ -281,17 +281,14 @@ def test_start_or_goal_outside_the_map_or_in_padding_is_refused() -> None:
         plan(pmap, PlanningProblem((0, 0), (0, 1)), beta=0.0)
 
 
-def test_block_decoding_matches_the_numbering_at_every_depth_boundary() -> None:
-    from planner_core.graph import block_of
-    from planner_core.grid import level_offsets
-
-    levels = 15
-    offsets = level_offsets(levels)
+@pytest.mark.parametrize("layout", [Layout(15, 1, 1), Layout(9, 3, 5), Layout(0, 1, 7)])
+def test_block_decoding_matches_the_numbering_at_every_depth_boundary(layout: Layout) -> None:
+    offsets = level_offsets(layout)
     ids = np.unique(np.concatenate([offsets[:-1], offsets[1:] - 1, offsets[:-1] + 1]))
     ids = ids[ids < offsets[-1]]
-    rows, cols, sizes = node_blocks(ids, levels)
+    rows, cols, sizes = node_blocks(ids, layout)
     for node, row, col, size in zip(ids, rows, cols, sizes, strict=True):
-        assert block_of(int(node), offsets, levels) == (row, col, size)
+        assert block_of(int(node), layout) == (row, col, size)
 
 
 @settings(max_examples=60, deadline=None)

@@ -25,12 +25,12 @@ from reference import (
 from strategies import betas, grids
 
 from planner_core import CostParameters, block_costs, make_grid, prepare_map
-from planner_core.grid import level_offsets, node_blocks
 from planner_core.information import information_tables
+from planner_core.numbering import level_offsets, node_blocks
 
 
-def _blocks(ids: np.ndarray, levels: int) -> list[tuple[int, int, int]]:
-    rows, cols, sizes = node_blocks(ids, levels)
+def _blocks(ids: np.ndarray, layout) -> list[tuple[int, int, int]]:
+    rows, cols, sizes = node_blocks(ids, layout)
     return sorted(zip(rows.tolist(), cols.tolist(), sizes.tolist(), strict=True))
 
 
@@ -101,7 +101,7 @@ def test_threshold_cut_equals_recursive_q_tree_search(occ: np.ndarray, beta_list
     for beta in beta_list:
         expanded = reference_qtree(delta_y, delta_x, beta)
         expected = reference_leaves(expanded, pmap.grid.levels, *occ.shape)
-        assert _blocks(pmap.leaves(beta), pmap.grid.levels) == expected
+        assert _blocks(pmap.leaves(beta), pmap.grid.layout) == expected
         assert pmap.thresholds.expanded_count(beta) == len(expanded)
 
 
@@ -111,7 +111,7 @@ def test_trees_are_nested_in_beta(occ: np.ndarray, beta_list) -> None:
     pmap = prepare_map(occ)
     previous: set[tuple[int, int, int]] | None = None
     for beta in sorted(beta_list):
-        leaves = _blocks(pmap.leaves(beta), pmap.grid.levels)
+        leaves = _blocks(pmap.leaves(beta), pmap.grid.layout)
         if previous is not None:
             # Every leaf of the larger tree lies inside a leaf of the smaller.
             for row, col, size in leaves:
@@ -162,9 +162,9 @@ def test_costs_match_the_definitions(occ, epsilon, lambda1, lambda2) -> None:
     costs = block_costs(grid, params)
     expected_c, expected_m = reference_cell_costs(occ, epsilon, lambda1, lambda2)
     assert costs.big_m == expected_m
-    offsets = level_offsets(grid.levels)
+    offsets = level_offsets(grid.layout)
     ids = np.arange(offsets[-1])
-    rows, cols, sizes = node_blocks(ids, grid.levels)
+    rows, cols, sizes = node_blocks(ids, grid.layout)
     real = (rows < grid.height) & (cols < grid.width)
     value = costs.value()
     for node in ids[real]:
@@ -181,10 +181,10 @@ def test_costs_match_the_definitions(occ, epsilon, lambda1, lambda2) -> None:
     # Fact fact:vLeafsRelation: the recursive average of eq:defOfAbstractV equals
     # the block sum over 4^r(n).
     for depth in range(grid.levels):
-        part = value[offsets[depth] : offsets[depth + 1]].reshape(1 << depth, 1 << depth)
+        rows_k, cols_k = grid.layout.tile_rows << depth, grid.layout.tile_cols << depth
+        part = value[offsets[depth] : offsets[depth + 1]].reshape(rows_k, cols_k)
         below = value[offsets[depth + 1] : offsets[depth + 2]]
-        n = 1 << depth
-        recursive = below.reshape(n, 2, n, 2).sum(axis=(1, 3)) / 4.0
+        recursive = below.reshape(rows_k, 2, cols_k, 2).sum(axis=(1, 3)) / 4.0
         np.testing.assert_allclose(part, recursive, rtol=1e-12)
 
 

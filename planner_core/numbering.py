@@ -1,0 +1,154 @@
+"""Node numbering of the quadtree forest: one place for every formula.
+
+Paper, Def. ``def:nodeHyperCube``: a node at depth k of a quadtree of depth l
+has r-value ``r(n) = l - k`` and covers a block of side ``2^r(n)``; its
+children partition the block. The map is covered by a ``TR x TC`` grid of
+such trees (tiles) of side ``s = 2^l``; the forest is the paper's tree with
+the levels above the tile roots always expanded, so every result about one
+tree holds for each tile, and for the forest.
+
+Numbering
+---------
+Depth k holds a ``(TR 2^k) x (TC 2^k)`` row-major grid of nodes; node
+``(k, i, j)`` is the block of side ``2^(l-k)`` whose top-left padded cell is
+``(i 2^(l-k), j 2^(l-k))``, and its id is ``first(k) + i (TC 2^k) + j`` with
+``first(k) = TR TC (4^k - 1) / 3``. The children of ``(k, i, j)`` are
+``(k+1, 2i+di, 2j+dj)``. With ``TR = TC = 1`` this is the classic
+level-by-level numbering of one quadtree. Interior nodes (k < l) are exactly
+the ids below ``first(l)``, so tables over interior nodes and over all nodes
+share one numbering, and coarse nodes have small ids.
+
+The compiled helpers (numba, inlined) and their numpy counterparts below are
+the only code that knows these formulas.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numba
+import numpy as np
+
+__all__ = [
+    "Layout",
+    "block_of",
+    "cell_node",
+    "depth_of",
+    "first_id",
+    "level_offsets",
+    "node_at",
+    "node_blocks",
+    "node_depths",
+    "node_id",
+    "real_children",
+]
+
+
+class Layout(NamedTuple):
+    """The forest's shape: tile depth l and the grid of ``tile_rows x tile_cols`` tiles."""
+
+    levels: int
+    tile_rows: int
+    tile_cols: int
+
+
+@numba.njit(cache=True, inline="always")
+def first_id(depth: int, layout: Layout) -> int:
+    """``first(k) = TR TC (4^k - 1) / 3``: the first id at a depth."""
+    return layout.tile_rows * layout.tile_cols * (((1 << (2 * depth)) - 1) // 3)
+
+
+@numba.njit(cache=True, inline="always")
+def node_id(depth: int, i: int, j: int, layout: Layout) -> int:
+    """Id of node (k, i, j): ``first(k) + i (TC 2^k) + j``."""
+    return first_id(depth, layout) + i * (layout.tile_cols << depth) + j
+
+
+@numba.njit(cache=True, inline="always")
+def depth_of(node: int, layout: Layout) -> int:
+    """The depth of a node id."""
+    # first(k) is TR TC times the one-tree offset (4^k - 1) / 3, so the depth
+    # is that of node // (TR TC) in one tree: 4^k <= 3 q + 1 < 4^(k+1). log2
+    # is exact at powers of two and the gap below them is far above its
+    # rounding.
+    q = node // (layout.tile_rows * layout.tile_cols)
+    return int(np.log2(3.0 * q + 1.0)) >> 1
+
+
+@numba.njit(cache=True, inline="always")
+def block_of(node: int, layout: Layout) -> tuple[int, int, int]:
+    """Top-left padded row, column and side of a node's block."""
+    depth = depth_of(node, layout)
+    local = node - first_id(depth, layout)
+    per_row = layout.tile_cols << depth
+    size = 1 << (layout.levels - depth)
+    return (local // per_row) * size, (local % per_row) * size, size
+
+
+@numba.njit(cache=True, inline="always")
+def node_at(cell: int, log_size: int, width: int, layout: Layout) -> int:
+    """Id of the block of side ``2^log_size`` holding ``cell`` (flat index, row-major)."""
+    row = cell // width
+    col = cell - row * width
+    return node_id(layout.levels - log_size, row >> log_size, col >> log_size, layout)
+
+
+@numba.njit(cache=True, inline="always")
+def cell_node(row: int, col: int, layout: Layout) -> int:
+    """Id of a cell, a node at depth l."""
+    return node_id(layout.levels, row, col, layout)
+
+
+@numba.njit(cache=True, inline="always")
+def real_children(node: int, layout: Layout, height: int, width: int, out: np.ndarray) -> int:
+    """Write the ids of an interior node's children that hold a real cell; return how many."""
+    depth = depth_of(node, layout)
+    per_row = layout.tile_cols << depth
+    local = node - first_id(depth, layout)
+    i = local // per_row
+    j = local % per_row
+    child_size = 1 << (layout.levels - depth - 1)
+    count = 0
+    for di in range(2):
+        for dj in range(2):
+            if (2 * i + di) * child_size < height and (2 * j + dj) * child_size < width:
+                out[count] = node_id(depth + 1, 2 * i + di, 2 * j + dj, layout)
+                count += 1
+    return count
+
+
+def level_offsets(layout: Layout) -> np.ndarray:
+    """``first(k)`` for every depth 0..l+1.
+
+    ``offsets[l]`` is the number of interior nodes and ``offsets[l + 1]`` the
+    number of all nodes.
+    """
+    tiles = layout.tile_rows * layout.tile_cols
+    return np.array([tiles * ((4**k - 1) // 3) for k in range(layout.levels + 2)], dtype=np.int64)
+
+
+def node_depths(ids: np.ndarray, layout: Layout) -> np.ndarray:
+    """Depth of each node id (numpy counterpart of :func:`depth_of`)."""
+    return np.searchsorted(level_offsets(layout), ids, side="right") - 1
+
+
+def node_blocks(ids: np.ndarray, layout: Layout) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Blocks of nodes (numpy counterpart of :func:`block_of`).
+
+    Parameters
+    ----------
+    ids : ndarray of int
+        Node ids.
+    layout : Layout
+
+    Returns
+    -------
+    row, col, size : ndarray of int64
+        Top-left padded cell and side of each block.
+    """
+    ids = np.asarray(ids, dtype=np.int64)
+    depth = node_depths(ids, layout)
+    local = ids - level_offsets(layout)[depth]
+    per_row = np.left_shift(layout.tile_cols, depth)
+    size = np.left_shift(1, layout.levels - depth)
+    return (local // per_row) * size, (local % per_row) * size, size
