@@ -30,11 +30,12 @@ goal included, as in the planner's J) to a relative 1e-6: pyastar2d is optimal
 for its float32 weights only, hence the tolerance; the largest relative
 difference is reported.
 
-Then, on a 4096 x 4096 synthetic grid (skipped with ``--quick``): the per-map
-precompute time, ``make_grid``, ``information_tables``, ``expansion_thresholds``
-and ``uniform_blocks`` separately and in total (target <= 1 s); the memory a
-prepared map holds, ``PlanningMap.nbytes`` per cell (target <= 24 bytes); and,
-for comparison, the time of one pyastar2d search on that grid (one pair).
+Then, for maps of 4096 x 4096, 1 x 8192 and 64 x 16384 cells (the synthetic
+recipe on each shape): the per-map precompute time (``make_grid``,
+``information_tables``, ``expansion_thresholds``, ``uniform_blocks`` and one
+cost table separately and in total) and the memory held, ``PlanningMap.nbytes
++ BlockCosts.nbytes`` per real cell, beside an estimate of what the single
+padded 2^l x 2^l square that maps were padded to before tiles would hold.
 
 numba functions are compiled (or loaded from their cache) by a warm-up plan on
 a small grid before anything is timed. Times are ``time.perf_counter`` wall
@@ -53,6 +54,7 @@ import numba
 import numpy as np
 import pyastar2d
 from maps import random_pairs, real_maps, synthetic_grid
+from scipy import ndimage
 
 from planner_core import (
     AnytimePlanner,
@@ -72,13 +74,10 @@ FIRST_TARGET = 0.10
 """Target for (time to the first epsilon-feasible refinement) / (pyastar2d time)."""
 OPTIMAL_TARGET = 1.0
 """Target for (time of the whole anytime run) / (pyastar2d time)."""
-PRECOMPUTE_TARGET = 1.0
-"""Target for the per-map precompute of a 4096^2 grid, in seconds."""
-BYTES_TARGET = 24.0
-"""Target for the memory a prepared map holds, in bytes per cell."""
 COST_RTOL = 1e-6
 """Relative tolerance between the planner's optimal cost and pyastar2d's."""
-BIG_SIDE = 4096
+SHAPES = ((4096, 4096), (1, 8192), (64, 16384))
+"""Map shapes whose precompute and memory are measured: square first (one tile)."""
 PARAMS = CostParameters()
 
 
@@ -239,39 +238,67 @@ def print_table(rows: list[tuple[str, list[PairResult], float]]) -> None:
     )
 
 
-def bench_precompute(seed: int) -> None:
-    """Per-map precompute and memory on a 4096^2 grid, and one pyastar2d search on it."""
+def shaped_grid(shape: tuple[int, int], seed: int) -> np.ndarray:
+    """The synthetic recipe of ``bench/maps.py`` on any shape (smoothing by the shorter side)."""
+    noise = np.random.default_rng(seed).random(shape)
+    field = ndimage.gaussian_filter(noise, sigma=max(min(shape) / 64, 1.0))
+    field = (field - field.min()) / (field.max() - field.min())
+    return np.clip((field - 0.45) * 3.0, 0.0, 1.0)
+
+
+def padded_square_cells(shape: tuple[int, int]) -> int:
+    """Cells of the single 2^l x 2^l square that maps were padded to before tiles."""
+    side = 1 << int(max(shape) - 1).bit_length()
+    return side * side
+
+
+def bench_shapes(seed: int) -> None:
+    """Per-map precompute time and memory per real cell, for square and strip shapes."""
     print()
-    print(f"per-map precompute, synthetic {BIG_SIDE} x {BIG_SIDE} (seed {seed})")
-    occ = synthetic_grid(BIG_SIDE, seed)
-    began = time.perf_counter()
-    grid = make_grid(occ)
-    t_grid = time.perf_counter()
-    tables = information_tables(grid)
-    t_tables = time.perf_counter()
-    thresholds = expansion_thresholds(tables)
-    t_thresholds = time.perf_counter()
-    uniform = uniform_blocks(grid, tables.uniform)
-    t_uniform = time.perf_counter()
-    pmap = PlanningMap(grid=grid, tables=tables, thresholds=thresholds, uniform=uniform)
-    total = t_uniform - began
-    print(f"  make_grid              {t_grid - began:7.3f} s")
-    print(f"  information_tables     {t_tables - t_grid:7.3f} s")
-    print(f"  expansion_thresholds   {t_thresholds - t_tables:7.3f} s")
-    print(f"  uniform_blocks         {t_uniform - t_thresholds:7.3f} s")
-    print(
-        f"  total                  {total:7.3f} s   target <= {PRECOMPUTE_TARGET} s: "
-        f"{verdict(total, PRECOMPUTE_TARGET)}"
+    print("per-map precompute and memory: prepared map + one cost table, per real cell")
+    header = (
+        f"  {'shape':<13} {'tiles':<16} {'make_grid':>9} {'tables':>7} {'thresh':>7} "
+        f"{'uniform':>7} {'costs':>6} {'total s':>7}  {'bytes/cell':>10}  "
+        f"{'padded square (before), estimated':>33}"
     )
-    per_cell = pmap.nbytes / occ.size
+    print(header)
+    per_forest_cell = None
+    for shape in SHAPES:
+        occ = shaped_grid(shape, seed)
+        began = time.perf_counter()
+        grid = make_grid(occ)
+        t_grid = time.perf_counter()
+        tables = information_tables(grid)
+        t_tables = time.perf_counter()
+        thresholds = expansion_thresholds(tables)
+        t_thresholds = time.perf_counter()
+        uniform = uniform_blocks(grid, tables.uniform)
+        t_uniform = time.perf_counter()
+        pmap = PlanningMap(grid=grid, tables=tables, thresholds=thresholds, uniform=uniform)
+        costs = pmap.block_costs(PARAMS)
+        t_costs = time.perf_counter()
+        held = pmap.nbytes + costs.nbytes
+        if grid.forest_cells == padded_square_cells(shape):
+            per_forest_cell = held / grid.forest_cells  # one tile: the same as before
+        before = (
+            "n/a"
+            if per_forest_cell is None
+            else f"{per_forest_cell * padded_square_cells(shape) / occ.size:.0f} bytes/cell, "
+            f"{per_forest_cell * padded_square_cells(shape) / 2**30:.2f} GiB"
+        )
+        layout = grid.layout
+        tiles = f"{layout.tile_rows}x{layout.tile_cols} of {grid.tile_side}"
+        print(
+            f"  {shape[0]}x{shape[1]:<{12 - len(str(shape[0]))}} {tiles:<16} "
+            f"{t_grid - began:9.3f} {t_tables - t_grid:7.3f} {t_thresholds - t_tables:7.3f} "
+            f"{t_uniform - t_thresholds:7.3f} {t_costs - t_uniform:6.3f} {t_costs - began:7.3f}  "
+            f"{held / occ.size:10.2f}  {before:>33}"
+        )
     print(
-        f"  memory held per map    {pmap.nbytes / 2**20:7.1f} MiB = {per_cell:.2f} bytes/cell"
-        f"   target <= {BYTES_TARGET:.0f}: {verdict(per_cell, BYTES_TARGET)}"
+        "  bytes/cell = (PlanningMap.nbytes + BlockCosts.nbytes) / real cells; the padded-square\n"
+        "  figure is the bytes per forest cell measured on the square map above times the cells\n"
+        "  of the 2^l x 2^l square the map used to be padded to (not allocated here)."
     )
-    c = cell_costs(grid, PARAMS)
-    ((start, goal),) = random_pairs(occ, 1, seed)
-    astar_s, _ = astar(astar_weights(c), c, start, goal)
-    print(f"  one pyastar2d search   {astar_s:7.3f} s   ({start} -> {goal})")
 
 
 def print_machine() -> None:
@@ -314,8 +341,7 @@ def main(argv: list[str] | None = None) -> None:
         rows.append((name, results, prepare))
     print_table(rows)
 
-    if not args.quick:
-        bench_precompute(args.seed)
+    bench_shapes(args.seed)
     print()
     print(f"total benchmark time {time.perf_counter() - began:.1f} s")
 

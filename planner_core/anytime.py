@@ -292,9 +292,11 @@ class AnytimePlanner:
             if costs_like_the_end(stay.size + new.size):
                 too_big = True
                 break
+            # The first tree paints every leaf: tile roots that stay were never painted.
+            fresh = new if beta is not None else np.concatenate([stay, new])
             beta = candidate
             leaves = np.concatenate([stay, new])
-            yield beta, leaves, new
+            yield beta, leaves, fresh
         if self.best is None:
             yield None, leaves, leaves
         while not too_big and leaves.size < grid.real_cells:

@@ -1,10 +1,13 @@
 """Cell costs c(x), the big M, and abstract block costs.
 
-Paper, Problem ``prob:frp_approx``, eq. ``eq:FRPcost``: a cell costs
+Paper, Problem ``prob:frp_approx``, eq. 3 (``eq:FRPcost``): a cell costs
 ``lambda1 + lambda2 p(y = 1 | x)`` when it is epsilon-feasible (p <= epsilon)
 and ``M = 2^(d l) (lambda1 + epsilon lambda2) + gamma`` otherwise, with d = 2 and
-gamma = 2. Eq. ``eq:defOfAbstractV`` averages costs up the tree, and eq.
-``eq:abstractObjectiveFunction`` charges a leaf ``2^(d r(n)) V(n)``, which by
+gamma = 2; on a forest of ``TR x TC`` tiles ``2^(d l)`` becomes the forest's
+``TR TC 4^l`` cells, which still exceed the cells of any path, so M exceeds
+every feasible path's cost and Prop. ``prop:epsFeasibleAbsPath`` holds
+unchanged. Eq. 14 (``eq:defOfAbstractV``) averages costs up the tree, and eq. 15
+(``eq:abstractObjectiveFunction``) charges a leaf ``2^(d r(n)) V(n)``, which by
 Fact ``fact:vLeafsRelation`` is the sum of c over the block's cells; padding
 costs nothing, so a block costs the sum over its real cells. A block is an
 epsilon-obstacle when ``V(n) > lambda1 + epsilon lambda2`` (Prop.
@@ -133,6 +136,11 @@ class BlockCosts:
     big_m: float
     quantum: float
     layout: Layout
+
+    @property
+    def nbytes(self) -> int:
+        """Memory held by the tables."""
+        return self.infeasible.nbytes + self.units.nbytes
 
     def cost(self, ids: np.ndarray | None = None) -> np.ndarray:
         """``2^(d r(n)) V(n)`` as floats, for the given node ids (all by default)."""

@@ -4,7 +4,9 @@ Paper, Sec. PRELIMINARIES: the vertices of G(T) are the leaves of T, and two
 vertices are joined when their nodes are nodal neighbours, i.e. their blocks
 share a side of positive length (touching corners do not count). Here a
 vertex is a leaf holding at least one real cell, and blocks are compared by
-their real parts, so padding never joins or separates anything.
+their real parts, so padding never joins or separates anything. Leaves of
+neighbouring tiles are nodal neighbours like any others: the forest is one
+tree whose levels above the tile roots are expanded.
 
 The graph is never stored: a raster holds, for every real cell, the side of
 the leaf containing it (which gives the leaf's top-left cell and id), and a

@@ -31,6 +31,7 @@ __all__ = [
     "make_grid",
     "real_area",
     "real_node_mask",
+    "tile_layout",
     "tile_roots",
 ]
 
@@ -169,9 +170,19 @@ def make_grid(occupancy: np.ndarray, prior: np.ndarray | None = None) -> Grid:
 
 
 def tile_layout(height: int, width: int) -> Layout:
-    """The tiles covering a ``height x width`` grid: one padded 2^l x 2^l square."""
-    levels = int(max(height, width) - 1).bit_length()
-    return Layout(levels, 1, 1)
+    """The tiles covering a ``height x width`` grid.
+
+    The tile side is ``s = 2^floor(log2(min(height, width)))``, the largest
+    power of two that fits the shorter side, and ``ceil(height / s) x
+    ceil(width / s)`` tiles cover the map. Each padded dimension is below
+    twice the real one, so the forest has fewer than ``4 height width``
+    cells, and memory and time follow the real cells: a 1 x N strip is N
+    tiles of one cell. A square power-of-two map is one tile, the paper's
+    single quadtree.
+    """
+    levels = int(min(height, width)).bit_length() - 1
+    side = 1 << levels
+    return Layout(levels, -(-height // side), -(-width // side))
 
 
 def real_area(blocks: np.ndarray, grid: Grid) -> np.ndarray:

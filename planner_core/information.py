@@ -80,8 +80,11 @@ def _store(stats, i, j, delta_y, delta_x, same, node, mass, occupied, info, spre
     relevant = own_info - info
     if lo == hi or relevant < 0.0:
         relevant = 0.0  # uniform blocks carry no relevant information
-    delta_y[node] = relevant
-    delta_x[node] = max(spread - own_spread, 0.0)
+    split = max(spread - own_spread, 0.0)
+    # JS_pi <= H(pi), with equality for a split into cells of occupancy 0 and 1;
+    # clipping keeps rounding from putting a beta_n below 1.
+    delta_y[node] = min(relevant, split)
+    delta_x[node] = split
     same[node] = lo == hi
     stats[0, i, j] = mass
     stats[1, i, j] = occupied

@@ -52,6 +52,36 @@ class PlanningMap:
         return self.thresholds.leaves(beta, self.grid)
 
     @property
+    def height(self) -> int:
+        return self.grid.height
+
+    @property
+    def width(self) -> int:
+        return self.grid.width
+
+    @property
+    def real_cells(self) -> int:
+        return self.grid.real_cells
+
+    @property
+    def levels(self) -> int:
+        """l, the depth of each tile's quadtree."""
+        return self.grid.levels
+
+    @property
+    def tile_side(self) -> int:
+        """s = 2^l, the side of a tile."""
+        return self.grid.tile_side
+
+    @property
+    def tile_rows(self) -> int:
+        return self.grid.layout.tile_rows
+
+    @property
+    def tile_cols(self) -> int:
+        return self.grid.layout.tile_cols
+
+    @property
     def nbytes(self) -> int:
         """Memory held by the grid and its tables."""
         arrays = [

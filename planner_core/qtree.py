@@ -16,6 +16,11 @@ A node is expanded in T_beta exactly when beta exceeds ``beta*_n``, the largest
 ``beta_n`` along its path from the root; ``beta*`` never decreases going down,
 so trees are nested in beta and the tree for any beta is a threshold cut that
 visits only the tree's own nodes.
+
+On a map of several tiles (:mod:`planner_core.numbering`) the search runs from
+every tile root: the forest is the paper's tree with the levels above the
+tile roots always expanded, each tile's Q values are its own, and the
+propositions about Q-tree search (``thm:convQtreeSearch``) hold per tile.
 """
 
 from __future__ import annotations

@@ -7,12 +7,15 @@ vectorised implementation is checked against. Clarity beats speed; grids are at 
 
 Conventions
 -----------
-* ``occ`` is an ``(H, W)`` array of occupancy probabilities ``p(y=1 | cell)``. It is padded
-  (conceptually) to a ``2**l x 2**l`` square, ``l = max(0, ceil(log2(max(H, W))))``. Padding cells
-  (rows ``>= H`` or cols ``>= W``) are outside the world: zero prior mass, never a vertex, and
-  they never contribute to block costs.
+* ``occ`` is an ``(H, W)`` array of occupancy probabilities ``p(y=1 | cell)``. It is covered
+  (conceptually) by ``TR x TC`` square tiles of side ``2**l``, the largest power of two with
+  ``2**l <= min(H, W)``, ``TR = ceil(H / 2**l)``, ``TC = ceil(W / 2**l)``; each tile is one
+  quadtree, planned as the paper says, and the tile roots are always expanded from the whole
+  map. Padding cells (rows ``>= H`` or cols ``>= W``) are outside the world: zero prior mass,
+  never a vertex, and they never contribute to block costs.
 * A quadtree node is ``(k, i, j)``: depth ``k`` in ``0..l``, block side ``s = 2**(l - k)``,
-  covering padded rows ``[i*s, (i+1)*s)`` and cols ``[j*s, (j+1)*s)``.
+  covering padded rows ``[i*s, (i+1)*s)`` and cols ``[j*s, (j+1)*s)``; the tile roots are the
+  nodes ``(0, i, j)``.
 * A leaf / block is ``(row, col, size)``: top-left padded cell and side length.
 * Logarithms are base 2 (bits).
 """
@@ -39,8 +42,11 @@ GAMMA = 2.0
 # ----------------------------------------------------------------------------------------------
 
 
-def padded_level(height: int, width: int) -> int:
-    """Return the quadtree depth ``l`` of the padded ``2**l x 2**l`` square.
+def reference_layout(height: int, width: int) -> tuple[int, int, int]:
+    """Return the tiles covering a grid: ``(l, tile_rows, tile_cols)``.
+
+    The tile side ``2**l`` is the largest power of two that fits the shorter side; as many
+    tiles as needed, side by side, cover the grid.
 
     Parameters
     ----------
@@ -49,16 +55,33 @@ def padded_level(height: int, width: int) -> int:
 
     Returns
     -------
-    int
-        The smallest ``l >= 0`` with ``2**l >= max(height, width)``.
+    tuple of int
+        ``l`` and the number of tile rows and columns.
     """
     if height < 1 or width < 1:
         raise ValueError(f"grid shape must be at least 1 x 1, got {height} x {width}")
-    side = max(height, width)
     level = 0
-    while 2**level < side:
+    while 2 ** (level + 1) <= min(height, width):
         level += 1
-    return level
+    side = 2**level
+    return level, math.ceil(height / side), math.ceil(width / side)
+
+
+def tile_roots(height: int, width: int) -> list[Node]:
+    """Return the roots ``(0, i, j)`` of the tiles covering a grid.
+
+    Parameters
+    ----------
+    height, width : int
+        Grid shape.
+
+    Returns
+    -------
+    list of tuple of int
+        One root per tile, row by row.
+    """
+    _, rows, cols = reference_layout(height, width)
+    return [(0, i, j) for i in range(rows) for j in range(cols)]
 
 
 def node_block(node: Node, levels: int) -> Block:
@@ -289,19 +312,20 @@ def reference_tables(
     Returns
     -------
     tuple of list of numpy.ndarray
-        ``(Y, X)``, each a list over depths ``k = 0..l-1`` of ``(2**k, 2**k)`` arrays (bits).
+        ``(Y, X)``, each a list over depths ``k = 0..l-1`` of ``(TR 2**k, TC 2**k)`` arrays
+        (bits).
     """
     grid = _as_occ(occ)
     mass = reference_prior(grid, prior)
     height, width = grid.shape
-    levels = padded_level(height, width)
+    levels, tile_rows, tile_cols = reference_layout(height, width)
     y_tables: list[np.ndarray] = []
     x_tables: list[np.ndarray] = []
     for k in range(levels):
-        y_k = np.zeros((2**k, 2**k))
-        x_k = np.zeros((2**k, 2**k))
-        for i in range(2**k):
-            for j in range(2**k):
+        y_k = np.zeros((tile_rows * 2**k, tile_cols * 2**k))
+        x_k = np.zeros((tile_rows * 2**k, tile_cols * 2**k))
+        for i in range(tile_rows * 2**k):
+            for j in range(tile_cols * 2**k):
                 node_mass, _ = node_mass_and_occupancy(grid, mass, (k, i, j), levels)
                 if node_mass <= 0.0:
                     continue
@@ -370,9 +394,13 @@ def _check_tables(y_tables: list[np.ndarray], x_tables: list[np.ndarray]) -> int
     """
     if len(y_tables) != len(x_tables):
         raise ValueError("Y and X tables have different numbers of levels")
+    if not y_tables:
+        return 0
+    tile_rows, tile_cols = np.shape(y_tables[0])
     for k, (y_k, x_k) in enumerate(zip(y_tables, x_tables, strict=True)):
-        if np.shape(y_k) != (2**k, 2**k) or np.shape(x_k) != (2**k, 2**k):
-            raise ValueError(f"tables at depth {k} must have shape {(2**k, 2**k)}")
+        shape = (tile_rows * 2**k, tile_cols * 2**k)
+        if np.shape(y_k) != shape or np.shape(x_k) != shape:
+            raise ValueError(f"tables at depth {k} must have shape {shape}")
     return len(y_tables)
 
 
@@ -411,8 +439,8 @@ def reference_qtree(
 ) -> set[Node]:
     """Run Q-tree search and return the set of expanded (interior) nodes of ``T_beta``.
 
-    Starting from the root, every current leaf ``n`` with ``Q(n) > 0`` (strictly) is expanded,
-    until no leaf has positive ``Q``.
+    Starting from every tile root, every current leaf ``n`` with ``Q(n) > 0`` (strictly) is
+    expanded, until no leaf has positive ``Q``.
 
     Parameters
     ----------
@@ -424,13 +452,15 @@ def reference_qtree(
     Returns
     -------
     set of tuple of int
-        Expanded nodes ``(k, i, j)``; the empty set means the tree is the root only.
+        Expanded nodes ``(k, i, j)``; the empty set means the tree is the tile roots only.
     """
     if not beta > 0.0:
         raise ValueError(f"beta must be positive, got {beta}")
-    _check_tables(y_tables, x_tables)
+    if not _check_tables(y_tables, x_tables):
+        return set()
+    tile_rows, tile_cols = np.shape(y_tables[0])
     expanded: set[Node] = set()
-    frontier: list[Node] = [(0, 0, 0)]
+    frontier: list[Node] = [(0, i, j) for i in range(tile_rows) for j in range(tile_cols)]
     while frontier:
         node = frontier.pop()
         if reference_q_value(y_tables, x_tables, beta, node) > 0.0:
@@ -445,9 +475,9 @@ def reference_leaves(expanded: Iterable[Node], levels: int, height: int, width: 
     Parameters
     ----------
     expanded : iterable of tuple of int
-        Expanded nodes ``(k, i, j)``; must form a tree rooted at ``(0, 0, 0)`` with ``k < l``.
+        Expanded nodes ``(k, i, j)``; must form trees rooted at the tile roots with ``k < l``.
     levels : int
-        The padded level ``l``.
+        The tile depth ``l``.
     height, width : int
         Shape of the real grid.
 
@@ -472,7 +502,10 @@ def reference_leaves(expanded: Iterable[Node], levels: int, height: int, width: 
             if block_is_real(block, height, width):
                 leaves.append(block)
 
-    visit((0, 0, 0))
+    if levels != reference_layout(height, width)[0]:
+        raise ValueError(f"a {height} x {width} grid has tiles of depth other than {levels}")
+    for root in tile_roots(height, width):
+        visit(root)
     if visited != expanded_set:
         raise ValueError(f"expanded nodes not reachable from the root: {expanded_set - visited}")
     return sorted(leaves)
@@ -556,7 +589,9 @@ def reference_cell_costs(
     -------
     tuple
         ``(c, M)``: ``c`` is ``(H, W)`` float64 with ``c = lambda1 + lambda2 * p`` where
-        ``p <= epsilon`` and ``M`` elsewhere; ``M = 4**l * (lambda1 + epsilon*lambda2) + 2``.
+        ``p <= epsilon`` and ``M`` elsewhere; ``M = n * (lambda1 + epsilon*lambda2) + 2`` with
+        ``n = TR TC 4**l`` the cells of the tiles, padding included (the paper's ``2**(d l)``
+        for one tile), so that M exceeds the cost of any feasible path.
     """
     grid = _as_occ(occ)
     if not 0.0 <= epsilon <= 1.0:
@@ -566,8 +601,8 @@ def reference_cell_costs(
     if not 0.0 <= lambda2 <= 1.0:
         raise ValueError(f"lambda2 must lie in [0, 1], got {lambda2}")
     height, width = grid.shape
-    levels = padded_level(height, width)
-    big_m = 4.0**levels * (lambda1 + epsilon * lambda2) + GAMMA
+    levels, tile_rows, tile_cols = reference_layout(height, width)
+    big_m = tile_rows * tile_cols * 4.0**levels * (lambda1 + epsilon * lambda2) + GAMMA
     costs = np.zeros((height, width), dtype=np.float64)
     for r in range(height):
         for c in range(width):

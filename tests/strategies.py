@@ -15,11 +15,25 @@ _VALUES = st.one_of(
 
 
 @st.composite
+def shapes(draw: st.DrawFn, max_side: int = 12) -> tuple[int, int]:
+    """Grid shapes: any up to max_side x max_side, and long strips (1 x N, N x 1, 3 x 17, ...).
+
+    Strips cover the map with many tiles side by side, some ending in padding.
+    """
+    long_side = 3 * max_side
+    height, width = draw(
+        st.one_of(
+            st.tuples(st.integers(1, max_side), st.integers(1, max_side)),
+            st.tuples(st.integers(1, 4), st.integers(max_side, long_side)),
+        )
+    )
+    return (height, width) if draw(st.booleans()) else (width, height)
+
+
+@st.composite
 def grids(draw: st.DrawFn, max_side: int = 12) -> np.ndarray:
-    """Occupancy grids of any shape from 1 x 1 to max_side x max_side."""
-    height = draw(st.integers(1, max_side))
-    width = draw(st.integers(1, max_side))
-    return draw(hnp.arrays(np.float64, (height, width), elements=_VALUES))
+    """Occupancy grids of the :func:`shapes` up to max_side (and strips of 3 max_side)."""
+    return draw(hnp.arrays(np.float64, draw(shapes(max_side)), elements=_VALUES))
 
 
 @st.composite

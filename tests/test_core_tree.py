@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 from reference import (
     reference_block_cost,
     reference_cell_costs,
+    reference_layout,
     reference_leaves,
     reference_qtree,
     reference_tables,
@@ -64,10 +65,14 @@ def test_prior_is_validated_and_normalised() -> None:
 
 
 @pytest.mark.parametrize(
-    ("shape", "levels"), [((1, 1), 0), ((1, 2), 1), ((3, 5), 3), ((8, 8), 3), ((9, 2), 4)]
+    "shape", [(1, 1), (1, 2), (3, 5), (8, 8), (9, 2), (3, 17), (1, 8192), (64, 16384), (4096, 7)]
 )
-def test_padding_is_the_smallest_power_of_two_square(shape: tuple[int, int], levels: int) -> None:
-    assert make_grid(np.zeros(shape)).levels == levels
+def test_tiles_match_the_reference_and_pad_less_than_four_times(shape: tuple[int, int]) -> None:
+    grid = make_grid(np.zeros(shape))
+    assert tuple(grid.layout) == reference_layout(*shape)
+    assert grid.forest_cells < 4 * grid.real_cells or grid.real_cells == 1
+    # Memory follows the real cells: fewer than 16/3 nodes per real cell.
+    assert level_offsets(grid.layout)[-1] <= 16 / 3 * grid.real_cells
 
 
 @settings(max_examples=80, deadline=None)
@@ -124,9 +129,9 @@ def test_trees_are_nested_in_beta(occ: np.ndarray, beta_list) -> None:
 
 @settings(max_examples=60, deadline=None)
 @given(grids())
-def test_beta_at_most_one_gives_the_root_alone(occ: np.ndarray) -> None:
+def test_beta_at_most_one_gives_the_tile_roots_alone(occ: np.ndarray) -> None:
     pmap = prepare_map(occ)
-    assert pmap.leaves(1.0).tolist() == [0]
+    assert pmap.leaves(1.0).tolist() == list(range(pmap.tile_rows * pmap.tile_cols))
     finite = pmap.thresholds.sorted_finite
     assert finite.size == 0 or finite[0] >= 1.0
 

@@ -13,12 +13,12 @@ from reference import (  # tests/reference.py; pytest puts tests/ on sys.path
     bernoulli_entropy,
     mutual_information,
     node_block,
-    padded_level,
     reference_abstract_cost,
     reference_block_cost,
     reference_cell_costs,
     reference_finest_cost,
     reference_is_eps_feasible,
+    reference_layout,
     reference_leaf_edges,
     reference_leaves,
     reference_prior,
@@ -49,9 +49,12 @@ def _random_prior(seed: int, shape: tuple[int, int]) -> np.ndarray:
     return weights
 
 
-def _all_interior(levels: int) -> set[Node]:
-    """Return every node with depth ``k < l`` (the fully expanded tree)."""
-    return {(k, i, j) for k in range(levels) for i in range(2**k) for j in range(2**k)}
+def _all_interior(height: int, width: int) -> set[Node]:
+    """Return every node with depth ``k < l`` of every tile (the fully expanded forest)."""
+    levels, rows, cols = reference_layout(height, width)
+    return {
+        (k, i, j) for k in range(levels) for i in range(rows * 2**k) for j in range(cols * 2**k)
+    }
 
 
 def _h(*probs: float) -> float:
@@ -66,10 +69,25 @@ def _h(*probs: float) -> float:
 
 @pytest.mark.parametrize(
     ("shape", "expected"),
-    [((1, 1), 0), ((1, 2), 1), ((2, 2), 1), ((3, 5), 3), ((5, 3), 3), ((8, 8), 3), ((9, 1), 4)],
+    [
+        ((1, 1), (0, 1, 1)),
+        ((1, 2), (0, 1, 2)),
+        ((2, 2), (1, 1, 1)),
+        ((3, 5), (1, 2, 3)),
+        ((5, 3), (1, 3, 2)),
+        ((8, 8), (3, 1, 1)),
+        ((9, 1), (0, 9, 1)),
+        ((3, 17), (1, 2, 9)),
+        ((1, 8192), (0, 1, 8192)),
+        ((64, 16384), (6, 1, 256)),
+    ],
 )
-def test_padded_level(shape: tuple[int, int], expected: int) -> None:
-    assert padded_level(*shape) == expected
+def test_reference_layout(shape: tuple[int, int], expected: tuple[int, int, int]) -> None:
+    assert reference_layout(*shape) == expected
+    levels, rows, cols = expected
+    # Tiles cover the grid, and no tile row or column is padding alone.
+    assert (rows - 1) * 2**levels < shape[0] <= rows * 2**levels
+    assert (cols - 1) * 2**levels < shape[1] <= cols * 2**levels
 
 
 def test_node_block() -> None:
@@ -101,7 +119,7 @@ def test_uniform_grid_has_no_information_and_never_expands(
 ) -> None:
     occ = np.full(shape, value)
     y_tables, x_tables = reference_tables(occ)
-    assert len(y_tables) == padded_level(*shape)
+    assert len(y_tables) == reference_layout(*shape)[0]
     for y_k in y_tables:
         np.testing.assert_allclose(y_k, 0.0, atol=1e-12)
     for beta in BETAS:
@@ -199,7 +217,7 @@ def test_q_lookahead_expands_root_with_negative_delta_l() -> None:
     assert reference_q_value(y_tables, x_tables, beta_mid, (1, 0, 0)) > 0.0
     assert reference_q_value(y_tables, x_tables, beta_mid, (0, 0, 0)) == 0.0
     assert reference_qtree(y_tables, x_tables, beta_mid) == set()
-    full = _all_interior(2)
+    full = _all_interior(4, 4)
     assert reference_qtree(y_tables, x_tables, root_threshold * 1.01) == full
     assert reference_leaves(full, 2, 4, 4) == [(r, c, 1) for r in range(4) for c in range(4)]
 
@@ -210,18 +228,29 @@ def test_q_lookahead_expands_root_with_negative_delta_l() -> None:
 def test_tables_sum_to_mutual_information_and_entropy(
     seed: int, shape: tuple[int, int], use_prior: bool
 ) -> None:
-    # Telescoping from the root (Z constant) to the finest tree (Z = X):
-    # sum of DeltaI_Y = I(X;Y) and sum of DeltaI_X = H(X).
+    # Telescoping from the tile roots (Z = the tile T) to the finest tree (Z = X):
+    # sum of DeltaI_Y = I(X;Y) - I(T;Y) and sum of DeltaI_X = H(X) - H(T).
     occ = _random_grid(seed, shape)
     prior = _random_prior(seed, shape) if use_prior else None
     y_tables, x_tables = reference_tables(occ, prior)
     total_y = sum(float(y_k.sum()) for y_k in y_tables)
     total_x = sum(float(x_k.sum()) for x_k in x_tables)
     mass = reference_prior(occ, prior)
-    assert total_y == pytest.approx(mutual_information(occ, prior), abs=1e-10)
-    assert total_x == pytest.approx(_h(*mass.ravel()), abs=1e-10)
-    if not use_prior:
-        assert total_x == pytest.approx(math.log2(shape[0] * shape[1]), abs=1e-10)
+    levels, _, _ = reference_layout(*shape)
+    side = 2**levels
+    tile_mass, tile_occupied = [], []
+    for row in range(0, shape[0], side):
+        for col in range(0, shape[1], side):
+            m = mass[row : row + side, col : col + side]
+            tile_mass.append(float(m.sum()))
+            tile_occupied.append(float((m * occ[row : row + side, col : col + side]).sum()))
+    tile_info = bernoulli_entropy(sum(tile_occupied)) - sum(
+        m * bernoulli_entropy(o / m) for m, o in zip(tile_mass, tile_occupied, strict=True) if m
+    )
+    assert total_y == pytest.approx(mutual_information(occ, prior) - tile_info, abs=1e-10)
+    assert total_x == pytest.approx(_h(*mass.ravel()) - _h(*tile_mass), abs=1e-10)
+    if not use_prior and shape[0] % side == 0 and shape[1] % side == 0:
+        assert total_x == pytest.approx(math.log2(side * side), abs=1e-10)  # whole tiles
 
 
 @pytest.mark.parametrize("use_prior", [False, True])
@@ -248,9 +277,9 @@ def test_qtrees_are_nested_and_valid(seed: int, shape: tuple[int, int], use_prio
     prior = _random_prior(seed, shape) if use_prior else None
     mass = reference_prior(occ, prior)
     y_tables, x_tables = reference_tables(occ, prior)
-    levels = padded_level(*shape)
+    levels, rows, cols = reference_layout(*shape)
     previous: set[Node] = set()
-    previous_leaf_count = 1
+    previous_leaf_count = rows * cols
     for beta in BETAS:
         expanded = reference_qtree(y_tables, x_tables, beta)
         assert previous <= expanded
@@ -272,29 +301,28 @@ def test_large_beta_recovers_finest_tree(seed: int, shape: tuple[int, int]) -> N
     # returns the finest tree as beta -> infinity. Generic random occupancies satisfy this.
     occ = np.random.default_rng(seed).uniform(0.05, 0.95, size=shape)
     y_tables, x_tables = reference_tables(occ)
-    levels = padded_level(*shape)
+    levels = reference_layout(*shape)[0]
     assert np.all(y_tables[-1] > 0.0)
     expanded = reference_qtree(y_tables, x_tables, 1e9)
-    assert expanded == _all_interior(levels)
+    assert expanded == _all_interior(*shape)
     leaves = reference_leaves(expanded, levels, *shape)
     assert leaves == [(r, c, 1) for r in range(shape[0]) for c in range(shape[1])]
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
 def test_non_power_of_two_grid_pads_and_padding_never_appears(seed: int) -> None:
-    height, width = 3, 5
+    height, width = 5, 9
     occ = _random_grid(seed, (height, width))
-    levels = padded_level(height, width)
-    assert levels == 3  # padded to 8 x 8
+    levels = reference_layout(height, width)[0]
+    assert reference_layout(height, width) == (2, 2, 3)  # six 4 x 4 tiles, 8 x 12 in all
     y_tables, x_tables = reference_tables(occ)
-    assert [t.shape for t in y_tables] == [(1, 1), (2, 2), (4, 4)]
-    assert [t.shape for t in x_tables] == [(1, 1), (2, 2), (4, 4)]
-    # Depth 1 (side 4): the bottom row of nodes is all padding. Depth 2 (side 2): rows i >= 2 and
-    # cols j >= 3 are all padding. Zero-mass nodes carry no information.
+    assert [t.shape for t in y_tables] == [(2, 3), (4, 6)]
+    assert [t.shape for t in x_tables] == [(2, 3), (4, 6)]
+    # Depth 1 (side 2): row i = 3 (rows 6-7) and column j = 5 (cols 10-11) are all padding.
+    # Zero-mass nodes carry no information.
     for tables in (y_tables, x_tables):
-        assert np.all(tables[1][1, :] == 0.0)
-        assert np.all(tables[2][2:, :] == 0.0)
-        assert np.all(tables[2][:, 3:] == 0.0)
+        assert np.all(tables[1][3, :] == 0.0)
+        assert np.all(tables[1][:, 5] == 0.0)
     for beta in [*BETAS, 1e9]:
         expanded = reference_qtree(y_tables, x_tables, beta)
         for node in expanded:
@@ -307,7 +335,7 @@ def test_non_power_of_two_grid_pads_and_padding_never_appears(seed: int) -> None
             covered[row : row + size, col : col + size] += 1
         assert np.all(covered == 1)
     # The fully expanded tree has exactly one leaf per real cell.
-    assert reference_leaves(_all_interior(levels), levels, height, width) == [
+    assert reference_leaves(_all_interior(height, width), levels, height, width) == [
         (r, c, 1) for r in range(height) for c in range(width)
     ]
 
@@ -359,9 +387,9 @@ def test_leaf_edges_hand_drawn_tree() -> None:
 
 
 def test_leaf_edges_with_padding() -> None:
-    # 3x3 grid padded to 4x4, root expanded: four quadrants whose real parts are
-    # 2x2, 2x1, 1x2 and 1x1; they form a 4-cycle (the diagonals only touch at corners).
-    leaves = reference_leaves({(0, 0, 0)}, 2, 3, 3)
+    # 3x3 grid: four 2x2 tiles (4x4 in all) whose real parts are 2x2, 2x1, 1x2 and 1x1;
+    # they form a 4-cycle (the diagonals only touch at corners).
+    leaves = reference_leaves(set(), 1, 3, 3)
     assert leaves == [(0, 0, 2), (0, 2, 2), (2, 0, 2), (2, 2, 2)]
     assert reference_leaf_edges(leaves, 3, 3) == {
         _edge((0, 0, 2), (0, 2, 2)),
@@ -369,17 +397,26 @@ def test_leaf_edges_with_padding() -> None:
         _edge((0, 2, 2), (2, 2, 2)),
         _edge((2, 0, 2), (2, 2, 2)),
     }
-    # 3x5 grid padded to 8x8: the bottom quadrants are pure padding and disappear.
-    leaves = reference_leaves({(0, 0, 0)}, 3, 3, 5)
-    assert leaves == [(0, 0, 4), (0, 4, 4)]
-    assert reference_leaf_edges(leaves, 3, 5) == {_edge((0, 0, 4), (0, 4, 4))}
+    # 5x9 grid: six 4x4 tiles; expanding the bottom-right one leaves only its real top-left
+    # child (the others are pure padding and disappear).
+    leaves = reference_leaves({(0, 1, 2)}, 2, 5, 9)
+    assert leaves == [(0, 0, 4), (0, 4, 4), (0, 8, 4), (4, 0, 4), (4, 4, 4), (4, 8, 2)]
+    assert reference_leaf_edges(leaves, 5, 9) == {
+        _edge((0, 0, 4), (0, 4, 4)),
+        _edge((0, 4, 4), (0, 8, 4)),
+        _edge((4, 0, 4), (4, 4, 4)),
+        _edge((4, 4, 4), (4, 8, 2)),
+        _edge((0, 0, 4), (4, 0, 4)),
+        _edge((0, 4, 4), (4, 4, 4)),
+        _edge((0, 8, 4), (4, 8, 2)),
+    }
 
 
 @pytest.mark.parametrize("shape", [(1, 1), (1, 5), (3, 5), (4, 4), (6, 2)])
 def test_finest_leaf_graph_is_four_connected_grid(shape: tuple[int, int]) -> None:
     height, width = shape
-    levels = padded_level(height, width)
-    leaves = reference_leaves(_all_interior(levels), levels, height, width)
+    levels = reference_layout(height, width)[0]
+    leaves = reference_leaves(_all_interior(height, width), levels, height, width)
     edges = reference_leaf_edges(leaves, height, width)
     assert len(edges) == height * (width - 1) + width * (height - 1)
     for edge in edges:
@@ -395,26 +432,26 @@ def test_finest_leaf_graph_is_four_connected_grid(shape: tuple[int, int]) -> Non
 def test_cell_costs_and_block_costs() -> None:
     occ = np.array([[0.0, 0.9, 0.0], [0.0, 0.2, 0.5]])
     c, big_m = reference_cell_costs(occ, 0.5, 1.0, 1.0)
-    # l = 2 for a 2x3 grid, so M = 4**2 * (1 + 0.5) + 2 = 26.
-    assert big_m == pytest.approx(26.0)
-    np.testing.assert_allclose(c, [[1.0, 26.0, 1.0], [1.0, 1.2, 1.5]])  # p = eps is feasible
+    # A 2x3 grid is two 2x2 tiles, 8 cells with the padding, so M = 8 * (1 + 0.5) + 2 = 14.
+    assert big_m == pytest.approx(14.0)
+    np.testing.assert_allclose(c, [[1.0, 14.0, 1.0], [1.0, 1.2, 1.5]])  # p = eps is feasible
     assert c.dtype == np.float64
-    assert reference_block_cost(c, 0, 0, 4) == pytest.approx(31.7)  # padding costs nothing
-    assert reference_block_cost(c, 0, 2, 2) == pytest.approx(2.5)
+    assert reference_block_cost(c, 0, 0, 2) == pytest.approx(17.2)
+    assert reference_block_cost(c, 0, 2, 2) == pytest.approx(2.5)  # padding costs nothing
     assert reference_block_cost(c, 2, 0, 2) == 0.0
     c, big_m = reference_cell_costs(occ, 0.0, 0.5, 0.25)
-    assert big_m == pytest.approx(16 * 0.5 + 2.0)
-    np.testing.assert_allclose(c, [[0.5, 10.0, 0.5], [0.5, 10.0, 10.0]])
+    assert big_m == pytest.approx(8 * 0.5 + 2.0)
+    np.testing.assert_allclose(c, [[0.5, 6.0, 0.5], [0.5, 6.0, 6.0]])
 
 
 def test_finest_cost_by_hand() -> None:
     occ = np.array([[0.0, 0.9, 0.0], [0.0, 0.2, 0.0]])
     c, big_m = reference_cell_costs(occ, 0.5, 1.0, 1.0)
-    # Costs [[1, 26, 1], [1, 1.2, 1]]: go around the obstacle, 1 + 1 + 1.2 + 1 + 1 = 5.2
-    # (straight through would be 1 + 26 + 1 = 28).
+    # Costs [[1, 14, 1], [1, 1.2, 1]]: go around the obstacle, 1 + 1 + 1.2 + 1 + 1 = 5.2
+    # (straight through would be 1 + 14 + 1 = 16).
     assert reference_finest_cost(c, (0, 0), (0, 2)) == pytest.approx(5.2)
     assert reference_finest_cost(c, (0, 0), (0, 2)) < big_m
-    assert reference_finest_cost(c, (0, 0), (0, 1)) == pytest.approx(27.0)
+    assert reference_finest_cost(c, (0, 0), (0, 1)) == pytest.approx(15.0)
     assert reference_finest_cost(c, (1, 1), (1, 1)) == pytest.approx(1.2)
     assert reference_finest_cost(c, (0, 0), (1, 0)) == pytest.approx(2.0)
 
@@ -422,19 +459,16 @@ def test_finest_cost_by_hand() -> None:
 def test_abstract_cost_by_hand() -> None:
     occ = np.array([[0.0, 0.9, 0.0], [0.0, 0.2, 0.0]])
     c, _ = reference_cell_costs(occ, 0.5, 1.0, 1.0)
-    levels = padded_level(2, 3)
+    levels = reference_layout(2, 3)[0]
     start, goal = (0, 0), (0, 2)
-    # Root only: a single vertex holding both cells, J = total real cost.
+    # The tile roots alone: (0,0,2) costs 1 + 14 + 1 + 1.2 = 17.2 and (0,2,2) costs 2.
     root_leaves = reference_leaves(set(), levels, 2, 3)
-    assert root_leaves == [(0, 0, 4)]
-    assert reference_abstract_cost(root_leaves, c, start, goal) == pytest.approx(31.2)
-    # Root expanded: (0,0,2) costs 29.2 and (0,2,2) costs 2.
+    assert root_leaves == [(0, 0, 2), (0, 2, 2)]
+    assert reference_abstract_cost(root_leaves, c, start, goal) == pytest.approx(19.2)
+    assert reference_abstract_cost(root_leaves, c, (1, 2), goal) == pytest.approx(2.0)
+    # Expanding the first tile lets the path skirt the obstacle: 1 + 1 + 1.2 + 2.
     leaves = reference_leaves({(0, 0, 0)}, levels, 2, 3)
-    assert leaves == [(0, 0, 2), (0, 2, 2)]
-    assert reference_abstract_cost(leaves, c, start, goal) == pytest.approx(31.2)
-    assert reference_abstract_cost(leaves, c, (1, 2), goal) == pytest.approx(2.0)
-    # Also expanding the top-left quadrant lets the path skirt the obstacle: 1 + 1 + 1.2 + 2.
-    leaves = reference_leaves({(0, 0, 0), (1, 0, 0)}, levels, 2, 3)
+    assert leaves == [(0, 0, 1), (0, 1, 1), (0, 2, 2), (1, 0, 1), (1, 1, 1)]
     assert reference_abstract_cost(leaves, c, start, goal) == pytest.approx(5.2)
     assert reference_finest_cost(c, start, goal) == pytest.approx(5.2)
 
@@ -479,7 +513,7 @@ def test_abstract_cost_monotone_converges_and_flags_feasibility(
     rng = np.random.default_rng(seed + 7)
     start = (int(rng.integers(height)), int(rng.integers(width)))
     goal = (int(rng.integers(height)), int(rng.integers(width)))
-    levels = padded_level(height, width)
+    levels = reference_layout(height, width)[0]
     y_tables, x_tables = reference_tables(occ)
     previous = math.inf
     for beta in [*BETAS, 1e9]:
@@ -495,9 +529,8 @@ def test_abstract_cost_monotone_converges_and_flags_feasibility(
         assert (cost < big_m) == feasible
     finest = reference_finest_cost(c, start, goal)
     assert previous >= finest - 1e-9
-    full_leaves = reference_leaves(_all_interior(levels), levels, height, width)
+    full_leaves = reference_leaves(_all_interior(height, width), levels, height, width)
     assert reference_abstract_cost(full_leaves, c, start, goal) == pytest.approx(finest)
-    assert reference_abstract_cost([(0, 0, 2**levels)], c, start, goal) == pytest.approx(c.sum())
     assert (finest < big_m) == _feasible_path_exists(
         occ, epsilon, full_leaves, (*start, 1), (*goal, 1)
     )

@@ -91,7 +91,7 @@ def check_stored(
     info = response.json()
     assert response.headers["location"] == f"/maps/{info['id']}"
     assert (info["height"], info["width"]) == expected.shape
-    assert info["levels"] == (max(expected.shape) - 1).bit_length()
+    assert info["levels"] == min(expected.shape).bit_length() - 1  # tiles of side 2^l
     assert info["source_format"] == source_format
     assert info["resolution"] == resolution
     assert info["origin"] == origin
@@ -288,22 +288,19 @@ def test_cells_and_metres_may_be_mixed(client: Client, tb3: dict[str, Any]) -> N
     assert contains(response.json()["path"][-1], list(cell_of(tb3, TB3_GOAL)))
 
 
-@pytest.mark.parametrize(
-    ("name", "centre"),
-    [("turtlebot3_map", (-0.4, -0.4)), ("depot", (15.1, 7.675))],
-)
+@pytest.mark.parametrize("name", ["turtlebot3_map", "depot"])
 def test_a_block_over_the_padding_is_centred_on_its_part_in_the_map(
-    client: Client, name: str, centre: tuple[float, float]
+    client: Client, name: str
 ) -> None:
     info = upload_ros(client, name).json()
     h, w = info["height"], info["width"]
-    start, goal = [h // 2, w // 2], [h // 2, w // 2 + 1]
-    body = {"start": start, "goal": goal, "beta": 1e-9}  # a tiny beta: the root alone
+    start, goal = [h - 1, w - 1], [h - 1, w - 2]  # in the last tile, which ends in padding
+    body = {"start": start, "goal": goal, "beta": 1e-9}  # a tiny beta: the tile roots alone
     plan = client.post(f"/maps/{info['id']}/plan", json=body).json()
     [root] = plan["path"]
-    assert root["size"] == 1 << info["levels"] > max(h, w)
-    assert (root["x"], root["y"]) == pytest.approx(centre)  # not the padded square's centre
-    check_path_frame(info, plan["path"])
+    assert root["size"] == 1 << info["levels"]
+    assert root["row"] + root["size"] > h or root["col"] + root["size"] > w
+    check_path_frame(info, plan["path"])  # not the padded block's centre
 
 
 def test_stream_in_metres(client: Client, tb3: dict[str, Any]) -> None:

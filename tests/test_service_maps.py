@@ -153,7 +153,7 @@ def test_upload_get_list_and_delete(client: Client) -> None:
     }
     assert created.headers["location"] == f"/maps/{info['id']}"
     assert info["name"] == "tiny"
-    assert (info["height"], info["width"], info["levels"]) == (2, 3, 2)
+    assert (info["height"], info["width"], info["levels"]) == (2, 3, 1)
     assert (info["resolution"], info["origin"], info["source_format"]) == (None, None, "json")
 
     assert client.get(f"/maps/{info['id']}").json() == info

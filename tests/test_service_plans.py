@@ -149,7 +149,7 @@ def test_missing_start_is_422(client: Client) -> None:
 
 def test_start_or_goal_in_the_padding_is_422(client: Client) -> None:
     created = client.post("/maps", json={"occupancy": np.zeros((5, 3)).tolist()}).json()
-    assert created["levels"] == 3  # padded to 8 x 8
+    assert created["levels"] == 1  # 2 x 2 tiles, padded to 6 x 4
     url = f"/maps/{created['id']}/plan"
     assert client.post(url, json={"start": [0, 0], "goal": [4, 2]}).status_code == 200
     problem = assert_invalid(client.post(url, json={"start": [0, 0], "goal": [4, 3]}), "goal")
