@@ -508,7 +508,7 @@ class Plan(BaseModel):
         else:
             centres = ((None, None) for _ in range(len(blocks)))
         return {
-            "beta": ref.beta,
+            "beta": ref.tree.beta,
             "vertices": ref.vertices,
             "compression": ref.compression,
             "cost": ref.path.cost,

@@ -3,7 +3,8 @@
 Larsson, Maity and Tsiotras, "Information-Theoretic Abstractions for Planning
 in Agents with Computational Constraints". A module per concept:
 
-- :mod:`planner_core.grid`: the occupancy grid, padding and the quadtree layout;
+- :mod:`planner_core.numbering`: the node numbering of the forest of tiles;
+- :mod:`planner_core.grid`: the occupancy grid, its tiles and padding;
 - :mod:`planner_core.information`: Delta I_Y and Delta I_X per interior node;
 - :mod:`planner_core.qtree`: Q-tree search as a threshold cut in beta;
 - :mod:`planner_core.costs`: c(x), M, block costs and epsilon-obstacles;
@@ -12,11 +13,22 @@ in Agents with Computational Constraints". A module per concept:
 - :mod:`planner_core.schedule`: the default beta schedule;
 - :mod:`planner_core.anytime`: the anytime loop;
 - :mod:`planner_core.map`: a grid prepared once for many plans;
-- :mod:`planner_core.parallel`: how numba's parallel kernels are run.
+- :mod:`planner_core.arrays`: tables read back from plain (memory-mapped) arrays;
+- :mod:`planner_core.parallel`: how numba's parallel kernels are run;
 - :mod:`planner_core.errors`: the error a bad input raises, naming the input.
 """
 
-from planner_core.anytime import AnytimePlanner, PlanningProblem, Refinement, Termination, plan
+from planner_core.anytime import (
+    AnytimePlanner,
+    PlanningProblem,
+    Progress,
+    Refinement,
+    StopReason,
+    Termination,
+    TreeKind,
+    TreeLabel,
+    plan,
+)
 from planner_core.costs import BlockCosts, CostParameters, block_costs, cell_costs
 from planner_core.errors import InvalidInputError
 from planner_core.grid import Grid, make_grid
@@ -32,8 +44,12 @@ __all__ = [
     "Path",
     "PlanningMap",
     "PlanningProblem",
+    "Progress",
     "Refinement",
+    "StopReason",
     "Termination",
+    "TreeKind",
+    "TreeLabel",
     "block_costs",
     "cell_costs",
     "make_grid",

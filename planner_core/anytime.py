@@ -1,22 +1,28 @@
 """The anytime loop: abstract paths that improve until they are optimal.
 
 Paper, Sec. ``sec:planningOnAbstractions`` and DISCUSSION: for increasing
-beta, plan on T_beta; by Theorem ``thm:monotonicCost`` the abstract cost never
-rises, and by Prop. ``prop:epsFeasibleAbsPath`` a path with ``J < M`` is
-epsilon-feasible, so once feasible, every later path is too.
+beta, plan on T_beta (eq. 16, ``eq:abstractPathProblem``); by Theorem
+``thm:monotonicCost`` the abstract cost never rises from a tree to any tree
+that refines it (leaves only split), and by Prop. ``prop:epsFeasibleAbsPath``
+a path with ``J < M`` is epsilon-feasible, so once feasible, every later path
+is too. Both hold on a forest of tiles (:mod:`planner_core.numbering`), the
+paper's tree with the levels above the tile roots expanded.
 
 Shaped after OMPL's anytime planners: a problem definition
 (:class:`PlanningProblem`), a planner that yields the best solution so far
-until a termination condition holds (:class:`Termination`), and solutions
-marked optimal (exact, on T_W) or not.
+until a termination condition holds (:class:`Termination`, composable like
+``ompl::base::PlannerTerminationCondition``), why it stopped
+(:class:`StopReason`), and solutions marked optimal (exact, on T_W) or not.
 
-Q-tree search never expands a node whose subtree carries no relevant
-information (uniform space), so the schedule's trees can stop short of T_W.
-From there the planner keeps expanding: the current path's blocks down to
-cells, as long as the path has coarse blocks, and then every remaining
-block, so the last refinement is always T_W and its path the optimal
-finest-resolution path (eq. ``eq:FRPpathProblem``). Each expansion only
-splits leaves, so Theorem ``thm:monotonicCost`` still applies. Once the path
+The trees (:class:`TreeSequence`): the schedule's T_beta, then refinements
+of the last T_beta the planner chooses, then T_W, each refining the last.
+Every refinement says which it is (:class:`TreeLabel`). Q-tree search never
+expands a node whose subtree carries no relevant information (uniform
+space), so the schedule's trees can stop short of T_W; from there the
+planner splits the current path's blocks down to cells (rule
+:data:`PATH_CELLS`) while the path has coarse blocks, and then every
+remaining block, so the last refinement is always T_W and its path the
+optimal finest-resolution path (eq. 1, ``eq:FRPpathProblem``). Once the path
 is feasible, a tree whose search would cost a good part of the final one
 (:data:`SEARCH_LIMIT`) is not searched: the planner goes to T_W instead.
 Between steps the tree, its leaf raster and the search scratch space are
@@ -25,6 +31,7 @@ reused, and the previous cost bounds the next search.
 
 from __future__ import annotations
 
+import enum
 import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
@@ -40,7 +47,19 @@ from planner_core.qtree import split_leaves
 from planner_core.schedule import default_schedule
 from planner_core.search import Path, SearchWorkspace, finest_path, shortest_path
 
-__all__ = ["AnytimePlanner", "PlanningProblem", "Refinement", "Termination", "plan"]
+__all__ = [
+    "PATH_CELLS",
+    "AnytimePlanner",
+    "PlanningProblem",
+    "Progress",
+    "Refinement",
+    "StopReason",
+    "Termination",
+    "TreeKind",
+    "TreeLabel",
+    "TreeSequence",
+    "plan",
+]
 
 ANY_FEASIBLE = 2**62 - 1
 """A bound in quanta above every feasible path's cost (:func:`planner_core.costs.cost_quantum`)."""
@@ -54,6 +73,9 @@ size, so the refinements after the first feasible one cost at most about
 twice this fraction of the final search: the optimum comes within about 1.5 x
 the final search's time."""
 
+PATH_CELLS = "path blocks to cells"
+"""Rule: every coarse block on the current path is split down to its cells."""
+
 
 @dataclass(frozen=True)
 class PlanningProblem:
@@ -64,33 +86,46 @@ class PlanningProblem:
     params: CostParameters = field(default_factory=CostParameters)
 
 
+class StopReason(enum.StrEnum):
+    """Why a planner's refinements ended."""
+
+    OPTIMAL = "optimal"
+    """The last refinement was on T_W: its path is the optimum."""
+    FIRST_FEASIBLE = "first_feasible"
+    """A refinement was epsilon-feasible and the termination asked for no more."""
+    DEADLINE = "deadline"
+    CANCELLED = "cancelled"
+    MAX_REFINEMENTS = "max_refinements"
+
+
+class TreeKind(enum.StrEnum):
+    """What a refinement's tree is."""
+
+    T_BETA = "T_beta"
+    """A tree of the schedule: Q-tree search at the label's beta."""
+    REFINED = "refined"
+    """A refinement of T_beta (the label's beta) that the planner chose by the label's rule."""
+    T_W = "T_W"
+    """The finest tree: every real cell a leaf."""
+
+
 @dataclass(frozen=True)
-class Termination:
-    """When the anytime loop stops early.
+class TreeLabel:
+    """What a refinement's tree is: its kind, its beta and, for chosen refinements, the rule.
 
     Attributes
     ----------
-    deadline : float, optional
-        A ``time.monotonic()`` instant; checked before each refinement.
-    cancelled : callable, optional
-        Returns True once the caller has lost interest.
-    max_refinements : int, optional
-        Stop after this many refinements.
+    kind : TreeKind
+    beta : float or None
+        For ``T_beta``, its beta; for ``refined``, the beta of the T_beta it
+        refines; None for ``T_W``.
+    rule : str or None
+        For ``refined``, the rule that chose the leaves to split.
     """
 
-    deadline: float | None = None
-    cancelled: Callable[[], bool] | None = None
-    max_refinements: int | None = None
-
-    def reason(self, refinements: int) -> str | None:
-        """Why to stop now ("cancelled", "max_refinements", "deadline"), or None."""
-        if self.cancelled is not None and self.cancelled():
-            return "cancelled"
-        if self.max_refinements is not None and refinements >= self.max_refinements:
-            return "max_refinements"
-        if self.deadline is not None and time.monotonic() >= self.deadline:
-            return "deadline"
-        return None
+    kind: TreeKind
+    beta: float | None = None
+    rule: str | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -99,9 +134,8 @@ class Refinement:
 
     Attributes
     ----------
-    beta : float or None
-        The trade-off whose tree T_beta this refinement grew from; None for
-        T_W reached directly.
+    tree : TreeLabel
+        What the tree is.
     vertices : int
         Vertices of G(T): leaves holding a real cell.
     compression : float
@@ -114,15 +148,111 @@ class Refinement:
         Seconds since the planner started.
     optimal : bool
         True only on T_W, where the path is the optimal finest-resolution path.
+    leaves : ndarray of int64
+        Node ids of the tree's real leaves; read-only, shared with the planner.
     """
 
-    beta: float | None
+    tree: TreeLabel
     vertices: int
     compression: float
     path: Path
     epsilon_obstacles: int
     elapsed: float
     optimal: bool
+    leaves: np.ndarray
+
+
+@dataclass(frozen=True)
+class Progress:
+    """What a termination condition sees before each refinement."""
+
+    refinements: int
+    """Refinements yielded so far."""
+    best: Refinement | None
+    """The last refinement yielded (the best path so far), or None."""
+
+
+_Check = Callable[[Progress], StopReason | None]
+
+
+class Termination:
+    """When the anytime loop stops early; checked before each refinement.
+
+    The keywords build the condition "any of these holds"; conditions compose
+    with ``|`` (any holds) and ``&`` (all hold), or :meth:`any_of` and
+    :meth:`all_of`, as OMPL's ``PlannerTerminationCondition`` does. With no
+    condition the loop runs to the optimum.
+
+    Parameters
+    ----------
+    deadline : float, optional
+        A ``time.monotonic()`` instant.
+    cancelled : callable, optional
+        Returns True once the caller has lost interest.
+    max_refinements : int, optional
+        Stop after this many refinements.
+    first_feasible : bool, optional
+        Stop once a refinement is epsilon-feasible.
+    """
+
+    def __init__(
+        self,
+        *,
+        deadline: float | None = None,
+        cancelled: Callable[[], bool] | None = None,
+        max_refinements: int | None = None,
+        first_feasible: bool = False,
+    ) -> None:
+        checks: list[_Check] = []
+        if cancelled is not None:
+            checks.append(lambda _: StopReason.CANCELLED if cancelled() else None)
+        if max_refinements is not None:
+            checks.append(
+                lambda p: StopReason.MAX_REFINEMENTS if p.refinements >= max_refinements else None
+            )
+        if first_feasible:
+            checks.append(
+                lambda p: (
+                    StopReason.FIRST_FEASIBLE
+                    if p.best is not None and p.best.path.feasible
+                    else None
+                )
+            )
+        if deadline is not None:
+            checks.append(lambda _: StopReason.DEADLINE if time.monotonic() >= deadline else None)
+        self._checks = tuple(checks)
+        self._every = False
+
+    @classmethod
+    def any_of(cls, *conditions: Termination) -> Termination:
+        """Stop when any of the conditions holds (its reason)."""
+        combined = cls()
+        combined._checks = tuple(c.reason for c in conditions)
+        return combined
+
+    @classmethod
+    def all_of(cls, *conditions: Termination) -> Termination:
+        """Stop when all the conditions hold (the first one's reason)."""
+        combined = cls.any_of(*conditions)
+        combined._every = True
+        return combined
+
+    def __or__(self, other: Termination) -> Termination:
+        return Termination.any_of(self, other)
+
+    def __and__(self, other: Termination) -> Termination:
+        return Termination.all_of(self, other)
+
+    def reason(self, progress: Progress) -> StopReason | None:
+        """Why to stop now, or None to go on."""
+        if self._every:
+            reasons = [check(progress) for check in self._checks]
+            return reasons[0] if reasons and all(reasons) else None
+        for check in self._checks:
+            reason = check(progress)
+            if reason is not None:
+                return reason
+        return None
 
 
 def _check_cell(pmap: PlanningMap, name: str, cell: tuple[int, int]) -> tuple[int, int]:
@@ -149,6 +279,15 @@ def _validated(
     return start, goal, costs
 
 
+@dataclass(frozen=True, eq=False)
+class _Tree:
+    """A tree to plan on: its label, its real leaves, and the leaves new since the last tree."""
+
+    label: TreeLabel
+    leaves: np.ndarray
+    new: np.ndarray
+
+
 class _Planning:
     """What one start/goal pair needs on one map: raster, scratch space, search."""
 
@@ -168,15 +307,10 @@ class _Planning:
         self.raster = LeafRaster(grid.height, grid.width, marked=(self.start, self.goal))
         self.workspace = SearchWorkspace(grid.layout)
 
-    def refine(
-        self,
-        beta: float | None,
-        leaves: np.ndarray,
-        new: np.ndarray,
-        bound: tuple[int, int] | None,
-    ) -> Refinement:
-        """Paint the new leaves and plan on the tree whose leaves are ``leaves``."""
+    def refine(self, tree: _Tree, bound: tuple[int, int] | None) -> Refinement:
+        """Paint the tree's new leaves and plan on it, within ``bound``."""
         grid = self.pmap.grid
+        leaves = tree.leaves
         optimal = leaves.size == grid.real_cells
         path = None
         # Theorem thm:monotonicCost puts the optimum at or below the last cost.
@@ -195,7 +329,7 @@ class _Planning:
             # On T_W every infeasible cell is an obstacle leaf: the tile roots' count.
             obstacles = int(self.costs.infeasible[tile_roots(grid)].sum())
         else:
-            paint_leaves(self.raster, new, grid.layout)
+            paint_leaves(self.raster, tree.new, grid.layout)
             path = shortest_path(
                 self.raster,
                 self.costs,
@@ -207,37 +341,128 @@ class _Planning:
             obstacles = int(np.count_nonzero(self.costs.obstacle(leaves)))
         if path is None:
             raise RuntimeError("no path within the previous cost: Theorem 1 violated")
+        leaves.setflags(write=False)
         return Refinement(
-            beta=beta,
+            tree=tree.label,
             vertices=int(leaves.size),
             compression=leaves.size / grid.real_cells,
             path=path,
             epsilon_obstacles=obstacles,
             elapsed=time.monotonic() - self.began,
             optimal=optimal,
+            leaves=leaves,
         )
+
+
+class TreeSequence:
+    """The trees of one run, each refining the last, the next chosen from the last path.
+
+    First the schedule's trees T_beta (betas that do not grow the tree are
+    skipped), then the current path's coarse blocks split to cells
+    (:data:`PATH_CELLS`) while that grows the tree, then T_W. Once the path is
+    feasible, a tree above :data:`SEARCH_LIMIT` of the final search's size is
+    skipped for T_W.
+
+    Parameters
+    ----------
+    pmap : PlanningMap
+    schedule : iterable of float
+        Increasing betas.
+    """
+
+    def __init__(self, pmap: PlanningMap, schedule: Iterable[float]) -> None:
+        self.pmap = pmap
+        self.schedule = iter(schedule)
+        self.limit = SEARCH_LIMIT * pmap.uniform.rim_cells
+        self.leaves = tile_roots(pmap.grid)
+        self.beta: float | None = None
+        self.painted = False
+        self.in_schedule = True
+        self.done = False
+
+    def _tree(self, label: TreeLabel, stay: np.ndarray, new: np.ndarray) -> _Tree:
+        leaves = np.concatenate([stay, new])
+        # The first tree paints every leaf: tile roots that stay were never painted.
+        fresh = new if self.painted else leaves
+        self.leaves, self.painted = leaves, True
+        if leaves.size == self.pmap.grid.real_cells:
+            label = TreeLabel(TreeKind.T_W)
+            self.done = True
+        return _Tree(label, leaves, fresh)
+
+    def _final(self) -> _Tree:
+        cells = finest_leaves(self.pmap.grid)
+        self.done = True
+        self.leaves = cells
+        return _Tree(TreeLabel(TreeKind.T_W), cells, cells)
+
+    def next_tree(self, last: Refinement | None) -> _Tree | None:
+        """The tree after the one ``last`` was planned on (the first for None); None at the end."""
+        if self.done:
+            return None
+        grid = self.pmap.grid
+        feasible = last is not None and last.path.feasible
+
+        def too_big(size: int) -> bool:
+            # A search costs about its graph's size. Until a path is feasible
+            # the trees short of T_W are the cheap way to one (T_W would be
+            # searched without the feasible shortcut), so they are kept.
+            return feasible and size > self.limit
+
+        while self.in_schedule:
+            candidate = next(self.schedule, None)
+            if candidate is None:
+                self.in_schedule = False
+                break
+            if not candidate > 0.0:
+                raise InvalidInputError(
+                    "schedule", f"schedule betas must be > 0, got {candidate!r}"
+                )
+            stay, new = self.pmap.thresholds.grow(self.leaves, candidate, grid)
+            if not new.size:
+                continue
+            if too_big(stay.size + new.size):
+                return self._final()
+            self.beta = candidate
+            return self._tree(TreeLabel(TreeKind.T_BETA, candidate), stay, new)
+        if last is None:
+            # No beta grew the tree: plan on the tile roots, T_beta for every beta <= 1.
+            self.beta = 1.0
+            return self._tree(
+                TreeLabel(TreeKind.T_BETA, 1.0), self.leaves, np.empty(0, dtype=np.int64)
+            )
+        # Blocks holding one real cell (padding aside) are cells already.
+        coarse = last.path.nodes[real_area(last.path.blocks, grid) > 1]
+        on_path = np.isin(self.leaves, coarse)
+        if on_path.any():
+            stay, new = split_leaves(self.leaves, on_path, grid)
+            if not too_big(stay.size + new.size):
+                return self._tree(TreeLabel(TreeKind.REFINED, self.beta, PATH_CELLS), stay, new)
+        return self._final()
 
 
 class AnytimePlanner:
     """Plans on a growing sequence of trees, yielding each improved path.
+
+    A planner runs once: a second call to :meth:`refinements` raises. Planning
+    is deterministic, so a new planner on the same problem yields the same
+    refinements.
 
     Parameters
     ----------
     pmap : PlanningMap
     problem : PlanningProblem
     costs : BlockCosts, optional
-        Block costs for ``problem.params``; computed when omitted.
+        Block costs for ``problem.params``; the map's cached table
+        (:meth:`PlanningMap.block_costs`) when omitted.
     schedule : iterable of float, optional
         Increasing betas; :func:`planner_core.schedule.default_schedule` when
         omitted. Betas that do not grow the tree are skipped.
 
     Attributes
     ----------
-    stop_reason : str or None
-        After iteration: "optimal", or why the termination condition stopped
-        it.
-    best : Refinement or None
-        The last refinement yielded.
+    stop_reason : StopReason or None
+        After iteration: why it ended.
     """
 
     def __init__(
@@ -250,70 +475,42 @@ class AnytimePlanner:
         self.pmap = pmap
         self.start, self.goal, self.costs = _validated(pmap, problem, costs)
         self.schedule = default_schedule(pmap.thresholds) if schedule is None else schedule
-        self.stop_reason: str | None = None
-        self.best: Refinement | None = None
+        self.stop_reason: StopReason | None = None
+        self._started = False
 
     def refinements(self, termination: Termination | None = None) -> Iterator[Refinement]:
-        """Yield refinements until T_W is reached or ``termination`` holds."""
-        termination = termination or Termination()
+        """Yield refinements until T_W is reached or ``termination`` holds.
+
+        Raises
+        ------
+        RuntimeError
+            If the planner has run before.
+        """
+        if self._started:
+            raise RuntimeError("an AnytimePlanner runs once: make a new one to plan again")
+        self._started = True
+        return self._run(termination or Termination())
+
+    def _run(self, termination: Termination) -> Iterator[Refinement]:
         planning = _Planning(self.pmap, self.start, self.goal, self.costs)
-        for count, (beta, leaves, new) in enumerate(self._trees()):
-            reason = termination.reason(count)
+        trees = TreeSequence(self.pmap, self.schedule)
+        best: Refinement | None = None
+        count = 0
+        while True:
+            reason = termination.reason(Progress(count, best))
             if reason is not None:
                 self.stop_reason = reason
                 return
-            bound = None if self.best is None else self.best.path.exact_cost
-            self.best = planning.refine(beta, leaves, new, bound)
-            yield self.best
-        self.stop_reason = "optimal"
-
-    def _trees(self) -> Iterator[tuple[float | None, np.ndarray, np.ndarray]]:
-        """The sequence of trees: (beta, all leaves, leaves new since the last)."""
-        grid = self.pmap.grid
-        limit = SEARCH_LIMIT * self.pmap.uniform.rim_cells
-
-        def costs_like_the_end(size: int) -> bool:
-            # A search costs about its graph's size. Until a path is feasible
-            # the trees short of T_W are the cheap way to one (T_W would be
-            # searched without the feasible shortcut), so they are kept.
-            return self.best is not None and self.best.path.feasible and size > limit
-
-        leaves = tile_roots(grid)
-        beta: float | None = None
-        too_big = False
-        for candidate in self.schedule:
-            if not candidate > 0.0:
-                raise InvalidInputError(
-                    "schedule", f"schedule betas must be > 0, got {candidate!r}"
-                )
-            stay, new = self.pmap.thresholds.grow(leaves, candidate, grid)
-            if not new.size:
-                continue
-            if costs_like_the_end(stay.size + new.size):
-                too_big = True
-                break
-            # The first tree paints every leaf: tile roots that stay were never painted.
-            fresh = new if beta is not None else np.concatenate([stay, new])
-            beta = candidate
-            leaves = np.concatenate([stay, new])
-            yield beta, leaves, fresh
-        if self.best is None:
-            yield None, leaves, leaves
-        while not too_big and leaves.size < grid.real_cells:
-            path_blocks = self.best.path.blocks
-            # Blocks holding one real cell (padding aside) are cells already.
-            coarse = self.best.path.nodes[real_area(path_blocks, grid) > 1]
-            on_path = np.isin(leaves, coarse)
-            if not on_path.any():
-                break
-            stay, new = split_leaves(leaves, on_path, grid)
-            if costs_like_the_end(stay.size + new.size):
-                break
-            leaves = np.concatenate([stay, new])
-            yield beta, leaves, new
-        if leaves.size < grid.real_cells:
-            cells = finest_leaves(grid)
-            yield beta, cells, cells
+            tree = trees.next_tree(best)
+            if tree is None:
+                self.stop_reason = StopReason.OPTIMAL
+                return
+            best = planning.refine(tree, None if best is None else best.path.exact_cost)
+            count += 1
+            yield best
+            if best.optimal:
+                self.stop_reason = StopReason.OPTIMAL
+                return
 
 
 def plan(
@@ -325,4 +522,8 @@ def plan(
     """Plan once, on T_beta, or on T_W (the optimal path) when ``beta`` is None."""
     planning = _Planning(pmap, *_validated(pmap, problem, costs))
     leaves = pmap.leaves(beta)
-    return planning.refine(beta, leaves, leaves, None)
+    if leaves.size == pmap.grid.real_cells:
+        label = TreeLabel(TreeKind.T_W)
+    else:
+        label = TreeLabel(TreeKind.T_BETA, beta)
+    return planning.refine(_Tree(label, leaves, leaves), None)

@@ -16,10 +16,12 @@ epsilon-obstacle when ``V(n) > lambda1 + epsilon lambda2`` (Prop.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
+from planner_core.arrays import stored_array
 from planner_core.errors import InvalidInputError
 from planner_core.grid import Grid
 from planner_core.numbering import Layout, level_offsets
@@ -141,6 +143,52 @@ class BlockCosts:
     def nbytes(self) -> int:
         """Memory held by the tables."""
         return self.infeasible.nbytes + self.units.nbytes
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """The tables as named arrays (scalars as 0-d arrays), for :meth:`from_arrays`."""
+        return {
+            "infeasible": self.infeasible,
+            "units": self.units,
+            "unit_floor": np.array(self.unit_floor),
+            "epsilon": np.array(self.params.epsilon),
+            "lambda1": np.array(self.params.lambda1),
+            "lambda2": np.array(self.params.lambda2),
+            "big_m": np.array(self.big_m),
+            "quantum": np.array(self.quantum),
+            "levels": np.array(self.layout.levels),
+            "tile_rows": np.array(self.layout.tile_rows),
+            "tile_cols": np.array(self.layout.tile_cols),
+        }
+
+    @classmethod
+    def from_arrays(cls, arrays: Mapping[str, np.ndarray]) -> BlockCosts:
+        """Rebuild from :meth:`to_arrays`, without copying (read-only memory maps welcome).
+
+        Raises
+        ------
+        InvalidInputError
+            ``field="arrays"`` if an array is missing or has another dtype or
+            shape; the parameter's name if a cost parameter is out of range.
+        """
+        try:
+            layout = Layout(
+                int(arrays["levels"]), int(arrays["tile_rows"]), int(arrays["tile_cols"])
+            )
+            n_nodes = (int(level_offsets(layout)[-1]),)
+            params = CostParameters(
+                float(arrays["epsilon"]), float(arrays["lambda1"]), float(arrays["lambda2"])
+            )
+            return cls(
+                infeasible=stored_array(arrays, "infeasible", np.int32, n_nodes),
+                units=stored_array(arrays, "units", np.int64, n_nodes),
+                unit_floor=int(arrays["unit_floor"]),
+                params=params,
+                big_m=float(arrays["big_m"]),
+                quantum=float(arrays["quantum"]),
+                layout=layout,
+            )
+        except KeyError as missing:
+            raise InvalidInputError("arrays", f"a cost table has {missing}") from None
 
     def cost(self, ids: np.ndarray | None = None) -> np.ndarray:
         """``2^(d r(n)) V(n)`` as floats, for the given node ids (all by default)."""

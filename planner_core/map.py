@@ -5,39 +5,94 @@ information tables (:mod:`planner_core.information`), the expansion
 thresholds of Q-tree search (:mod:`planner_core.qtree`) and the uniform
 blocks the finest-resolution search crosses in straight lines
 (:func:`planner_core.graph.uniform_blocks`). Block costs depend on
-(epsilon, lambda) and are computed on demand; callers that plan repeatedly
-with the same parameters keep them (the service caches them per map).
+(epsilon, lambda): the map computes them on demand and keeps the last few
+parameter sets (:meth:`PlanningMap.block_costs`), so planning with the same
+parameters again costs no table.
+
+A prepared map is plain arrays (:meth:`PlanningMap.to_arrays`), so it can be
+written once and memory-mapped into several processes
+(:meth:`PlanningMap.from_arrays` takes read-only memory maps as they are).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import threading
+from collections import OrderedDict
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner_core.arrays import stored_array
 from planner_core.costs import BlockCosts, CostParameters, block_costs
 from planner_core.errors import InvalidInputError
 from planner_core.graph import UniformBlocks, uniform_blocks
-from planner_core.grid import Grid, finest_leaves, make_grid
+from planner_core.grid import Grid, finest_leaves, make_grid, tile_layout
 from planner_core.information import InformationTables, information_tables
-from planner_core.numbering import node_blocks
+from planner_core.numbering import Layout, level_offsets, node_blocks
 from planner_core.qtree import ExpansionThresholds, expansion_thresholds
 
-__all__ = ["PlanningMap", "prepare_map"]
+__all__ = ["COST_CACHE_SIZE", "PlanningMap", "prepare_map"]
+
+COST_CACHE_SIZE = 4
+"""Cost tables a map keeps by default, least recently used first out."""
+
+
+class _CostCache:
+    """Block costs per parameter set, the least recently used dropped past a bound; thread-safe."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self._tables: OrderedDict[CostParameters, BlockCosts] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, grid: Grid, params: CostParameters) -> BlockCosts:
+        with self._lock:
+            costs = self._tables.get(params)
+            if costs is not None:
+                self._tables.move_to_end(params)
+                return costs
+        # Computed outside the lock so that other parameters are not held up;
+        # two threads asking for the same new table both compute it, equally.
+        costs = block_costs(grid, params)
+        with self._lock:
+            self._tables[params] = costs
+            self._tables.move_to_end(params)
+            while len(self._tables) > self.size:
+                self._tables.popitem(last=False)
+        return costs
+
+    @property
+    def nbytes(self) -> int:
+        with self._lock:
+            return sum(costs.nbytes for costs in self._tables.values())
 
 
 @dataclass(frozen=True, eq=False)
 class PlanningMap:
-    """A grid with its information tables, expansion thresholds and uniform blocks."""
+    """A grid with its information tables, expansion thresholds and uniform blocks.
+
+    Attributes
+    ----------
+    grid, tables, thresholds, uniform
+        The grid and its beta-independent tables.
+    cost_cache_size : int
+        Cost tables kept by :meth:`block_costs` (:data:`COST_CACHE_SIZE`).
+    """
 
     grid: Grid
     tables: InformationTables
     thresholds: ExpansionThresholds
     uniform: UniformBlocks
+    cost_cache_size: int = COST_CACHE_SIZE
+    _costs: _CostCache = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_costs", _CostCache(self.cost_cache_size))
 
     def block_costs(self, params: CostParameters) -> BlockCosts:
-        """Block costs and epsilon-obstacle flags for one (epsilon, lambda)."""
-        return block_costs(self.grid, params)
+        """Block costs and epsilon-obstacle flags for one (epsilon, lambda), cached."""
+        return self._costs.get(self.grid, params)
 
     def blocks(self, node_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Top-left cell ``(row, col)`` and side of each node's block, as int64 arrays."""
@@ -83,18 +138,77 @@ class PlanningMap:
 
     @property
     def nbytes(self) -> int:
-        """Memory held by the grid and its tables."""
-        arrays = [
-            self.grid.occupancy,
-            self.grid.prior,
-            self.tables.delta_i_y,
-            self.tables.delta_i_x,
-            self.tables.uniform,
-            self.uniform.sides,
-            self.thresholds.beta_star,
-            self.thresholds.sorted_finite,
-        ]
-        return sum(a.nbytes for a in arrays if a is not None)
+        """Memory held by the grid and its tables (cached cost tables excluded)."""
+        return sum(a.nbytes for a in self.to_arrays().values())
+
+    @property
+    def cached_costs_nbytes(self) -> int:
+        """Memory held by the cached cost tables."""
+        return self._costs.nbytes
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """The map as named arrays (scalars as 0-d arrays), for :meth:`from_arrays`.
+
+        The arrays are the map's own (read-only), not copies; the prior is
+        absent when it is uniform.
+        """
+        arrays = {
+            "occupancy": self.grid.occupancy,
+            "levels": np.array(self.grid.layout.levels),
+            "tile_rows": np.array(self.grid.layout.tile_rows),
+            "tile_cols": np.array(self.grid.layout.tile_cols),
+            "delta_i_y": self.tables.delta_i_y,
+            "delta_i_x": self.tables.delta_i_x,
+            "uniform": self.tables.uniform,
+            "beta_star": self.thresholds.beta_star,
+            "sorted_finite": self.thresholds.sorted_finite,
+            "uniform_sides": self.uniform.sides,
+            "rim_cells": np.array(self.uniform.rim_cells),
+        }
+        if self.grid.prior is not None:
+            arrays["prior"] = self.grid.prior
+        return arrays
+
+    @classmethod
+    def from_arrays(cls, arrays: Mapping[str, np.ndarray]) -> PlanningMap:
+        """Rebuild a map from :meth:`to_arrays`, without copying (read-only memory maps welcome).
+
+        Raises
+        ------
+        InvalidInputError
+            ``field="arrays"``, if an array is missing or has another dtype or
+            shape than a prepared map's.
+        """
+        try:
+            layout = Layout(
+                int(arrays["levels"]), int(arrays["tile_rows"]), int(arrays["tile_cols"])
+            )
+            occupancy = stored_array(arrays, "occupancy", np.float64, None)
+            if occupancy.ndim != 2 or layout != tile_layout(*occupancy.shape):
+                raise InvalidInputError("arrays", f"layout {layout} does not fit the occupancy")
+            prior = arrays.get("prior")
+            if prior is not None:
+                prior = stored_array(arrays, "prior", np.float64, occupancy.shape)
+            n_interior = int(level_offsets(layout)[layout.levels])
+            tables = InformationTables(
+                delta_i_y=stored_array(arrays, "delta_i_y", np.float64, (n_interior,)),
+                delta_i_x=stored_array(arrays, "delta_i_x", np.float64, (n_interior,)),
+                uniform=stored_array(arrays, "uniform", np.bool_, (n_interior,)),
+                layout=layout,
+            )
+            thresholds = ExpansionThresholds(
+                beta_star=stored_array(arrays, "beta_star", np.float64, (n_interior,)),
+                sorted_finite=stored_array(arrays, "sorted_finite", np.float64, None),
+                layout=layout,
+            )
+            uniform = UniformBlocks(
+                sides=stored_array(arrays, "uniform_sides", np.uint8, occupancy.shape),
+                rim_cells=int(arrays["rim_cells"]),
+            )
+        except KeyError as missing:
+            raise InvalidInputError("arrays", f"a prepared map has {missing}") from None
+        grid = Grid(occupancy=occupancy, prior=prior, layout=layout)
+        return cls(grid=grid, tables=tables, thresholds=thresholds, uniform=uniform)
 
 
 def prepare_map(occupancy: np.ndarray, prior: np.ndarray | None = None) -> PlanningMap:

@@ -26,7 +26,10 @@ from planner_core import (
     AnytimePlanner,
     CostParameters,
     PlanningProblem,
+    StopReason,
     Termination,
+    TreeKind,
+    TreeLabel,
     plan,
     prepare_map,
 )
@@ -196,6 +199,43 @@ def test_anytime_costs_never_rise_and_end_at_the_finest_optimum(occ, params, dat
     for r in runs:
         _check_path(occ, c, r.path, start, goal)
         assert r.compression == r.vertices / occ.size
+    _check_trees(pmap, runs, c, start, goal)
+
+
+def _leaf_blocks(pmap, leaves: np.ndarray) -> list[tuple[int, int, int]]:
+    return _as_tuples(np.stack(pmap.blocks(leaves), axis=1))
+
+
+def _check_trees(pmap, runs, c, start, goal) -> None:
+    """Every refinement is the optimum of its tree, each tree refines the last, labels say what.
+
+    The optimum is the brute-force reference's on the refinement's own leaves,
+    whatever kind of tree they make.
+    """
+    previous = None
+    last_beta = None
+    for r in runs:
+        leaves = _leaf_blocks(pmap, r.leaves)
+        assert not r.leaves.flags.writeable
+        assert len(leaves) == r.vertices
+        assert r.path.cost == pytest.approx(
+            reference_abstract_cost(leaves, c, start, goal), rel=1e-9
+        )
+        if previous is not None:  # leaves only split
+            for row, col, size in leaves:
+                assert any(
+                    a <= row and b <= col and row + size <= a + s and col + size <= b + s
+                    for a, b, s in previous
+                )
+        previous = leaves
+        if r.tree.kind == TreeKind.T_BETA:
+            assert sorted(leaves) == sorted(_leaf_blocks(pmap, pmap.leaves(r.tree.beta)))
+            last_beta = r.tree.beta
+        elif r.tree.kind == TreeKind.REFINED:
+            assert r.tree.beta == last_beta and r.tree.rule
+        else:
+            assert r.tree == TreeLabel(TreeKind.T_W) and r.optimal
+    assert runs[-1].tree.kind == TreeKind.T_W
 
 
 @settings(max_examples=60, deadline=None)
@@ -234,7 +274,8 @@ def test_default_schedule_starts_where_the_root_splits() -> None:
     first = next(AnytimePlanner(pmap, PlanningProblem((0, 0), (31, 31))).refinements())
     root = float(pmap.thresholds.beta_star[0])
     assert pmap.leaves(root).tolist() == [0]
-    assert first.beta > root
+    assert first.tree == TreeLabel(TreeKind.T_BETA, first.tree.beta)
+    assert first.tree.beta > root
     assert first.vertices == pmap.leaves(np.nextafter(root, np.inf)).size > 1
 
 
@@ -245,7 +286,7 @@ def test_custom_schedule_skips_betas_that_do_not_grow_the_tree() -> None:
     runs = list(
         AnytimePlanner(pmap, PlanningProblem((0, 0), (31, 31)), schedule=schedule).refinements()
     )
-    assert runs[0].beta == root_split * 1.0001
+    assert runs[0].tree == TreeLabel(TreeKind.T_BETA, root_split * 1.0001)
     assert runs[-1].optimal
 
 
@@ -268,7 +309,40 @@ def test_termination_conditions_stop_the_loop() -> None:
 
     planner = AnytimePlanner(pmap, problem)
     assert list(planner.refinements(Termination(deadline=time.monotonic() - 1.0))) == []
-    assert planner.stop_reason == "deadline"
+    assert planner.stop_reason == StopReason.DEADLINE
+
+    runs = list(AnytimePlanner(pmap, problem).refinements())
+    first_feasible = next(i for i, r in enumerate(runs) if r.path.feasible)
+    planner = AnytimePlanner(pmap, problem)
+    got = list(planner.refinements(Termination(first_feasible=True)))
+    assert [r.path.cost for r in got] == [r.path.cost for r in runs[: first_feasible + 1]]
+    assert planner.stop_reason == StopReason.FIRST_FEASIBLE
+
+    either = Termination(max_refinements=1) | Termination(first_feasible=True)
+    planner = AnytimePlanner(pmap, problem)
+    assert len(list(planner.refinements(either))) == 1
+    assert planner.stop_reason == StopReason.MAX_REFINEMENTS
+
+    both = Termination(max_refinements=1) & Termination(first_feasible=True)
+    planner = AnytimePlanner(pmap, problem)
+    assert len(list(planner.refinements(both))) == max(1, first_feasible + 1)
+    assert planner.stop_reason == StopReason.MAX_REFINEMENTS
+    never = Termination.all_of()
+    assert len(list(AnytimePlanner(pmap, problem).refinements(never))) == len(runs)
+
+
+def test_a_planner_runs_once_and_a_new_one_repeats_it() -> None:
+    pmap = prepare_map(_ridge_map())
+    problem = PlanningProblem((0, 0), (31, 31))
+    planner = AnytimePlanner(pmap, problem)
+    first = [(r.tree, r.path.exact_cost, r.leaves.tolist()) for r in planner.refinements()]
+    with pytest.raises(RuntimeError, match="runs once"):
+        planner.refinements()
+    again = [
+        (r.tree, r.path.exact_cost, r.leaves.tolist())
+        for r in AnytimePlanner(pmap, problem).refinements()
+    ]
+    assert again == first
 
 
 def test_start_or_goal_outside_the_map_or_in_padding_is_refused() -> None:

@@ -10,6 +10,7 @@ import math
 import os
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -25,7 +26,17 @@ from reference import (
 )
 from strategies import betas, grids
 
-from planner_core import CostParameters, block_costs, make_grid, prepare_map
+from planner_core import (
+    AnytimePlanner,
+    BlockCosts,
+    CostParameters,
+    InvalidInputError,
+    PlanningMap,
+    PlanningProblem,
+    block_costs,
+    make_grid,
+    prepare_map,
+)
 from planner_core.information import information_tables
 from planner_core.numbering import level_offsets, node_blocks
 
@@ -251,3 +262,61 @@ def test_maps_prepared_in_threads_and_forks_equal_those_prepared_alone() -> None
         check=False,
     )
     assert done.returncode == 0, done.stderr[-2000:]
+
+
+def test_cost_tables_are_cached_per_parameter_set_and_bounded() -> None:
+    pmap = prepare_map(np.random.default_rng(2).random((9, 20)))
+    params = [CostParameters(epsilon) for epsilon in (0.1, 0.2, 0.3, 0.4, 0.5)]
+    first = pmap.block_costs(params[0])
+    assert pmap.block_costs(CostParameters(0.1)) is first
+    for p in params[1:4]:
+        pmap.block_costs(p)
+    assert pmap.block_costs(params[0]) is first  # used again: now the most recent
+    pmap.block_costs(params[4])  # evicts params[1], the least recently used
+    assert pmap.block_costs(params[0]) is first
+    again = pmap.block_costs(params[1])
+    assert again is not None and again.params == params[1]
+    assert pmap.cached_costs_nbytes == pmap.cost_cache_size * first.nbytes
+    expected = block_costs(pmap.grid, params[2])
+    with ThreadPoolExecutor(max_workers=8) as pool:
+        tables = list(pool.map(pmap.block_costs, [params[2]] * 16 + params * 3))
+    for table in tables[:16]:
+        np.testing.assert_array_equal(table.units, expected.units)
+        np.testing.assert_array_equal(table.infeasible, expected.infeasible)
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (37, 50), (3, 17), (64, 5)])
+def test_maps_and_cost_tables_round_trip_through_memory_mapped_files(tmp_path, shape) -> None:
+    rng = np.random.default_rng(5)
+    occ = rng.random(shape) * (rng.random(shape) < 0.7)
+    prior = rng.random(shape) + 0.1 if shape[0] == 3 else None
+    pmap = prepare_map(occ, prior)
+    costs = pmap.block_costs(CostParameters(0.4, 0.01, 0.5))
+    loaded = {}
+    for kind, arrays in (("map", pmap.to_arrays()), ("costs", costs.to_arrays())):
+        loaded[kind] = {}
+        for name, array in arrays.items():
+            path = tmp_path / f"{kind}-{name}.npy"
+            np.save(path, array)
+            loaded[kind][name] = np.load(path, mmap_mode="r")
+    pmap2 = PlanningMap.from_arrays(loaded["map"])
+    costs2 = BlockCosts.from_arrays(loaded["costs"])
+    # No copies: the tables are the memory maps' own memory.
+    assert np.shares_memory(pmap2.grid.occupancy, loaded["map"]["occupancy"])
+    assert np.shares_memory(costs2.units, loaded["costs"]["units"])
+    assert pmap2.nbytes == pmap.nbytes
+    problem = PlanningProblem((0, 0), (shape[0] - 1, shape[1] - 1), costs.params)
+    runs = [r.path.exact_cost for r in AnytimePlanner(pmap, problem, costs).refinements()]
+    again = [r.path.exact_cost for r in AnytimePlanner(pmap2, problem, costs2).refinements()]
+    assert again == runs
+
+
+def test_stored_arrays_of_the_wrong_kind_are_refused() -> None:
+    arrays = prepare_map(np.zeros((4, 6))).to_arrays()
+    with pytest.raises(InvalidInputError, match="beta_star") as error:
+        PlanningMap.from_arrays({**arrays, "beta_star": arrays["beta_star"].astype(np.float32)})
+    assert error.value.field == "arrays"
+    with pytest.raises(InvalidInputError, match="uniform_sides"):
+        PlanningMap.from_arrays({k: v for k, v in arrays.items() if k != "uniform_sides"})
+    with pytest.raises(InvalidInputError, match="layout"):
+        PlanningMap.from_arrays({**arrays, "tile_cols": np.array(3)})

@@ -1,0 +1,33 @@
+"""Tables read back as plain arrays: the one check for every stored array.
+
+Prepared maps and cost tables travel as dictionaries of named arrays
+(:meth:`planner_core.PlanningMap.to_arrays`,
+:meth:`planner_core.BlockCosts.to_arrays`) so that a service can write them to
+files once and memory-map them into several processes. Reading them back
+checks each array's dtype and shape and never copies it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from planner_core.errors import InvalidInputError
+
+__all__ = ["stored_array"]
+
+
+def stored_array(
+    arrays: Mapping[str, np.ndarray], name: str, dtype: type, shape: tuple[int, ...] | None
+) -> np.ndarray:
+    """One array of a stored map, as it is (a view, never a copy), checked and read-only."""
+    array = np.asarray(arrays[name])
+    if array.dtype != dtype or (shape is not None and array.shape != shape):
+        raise InvalidInputError(
+            "arrays", f"{name} is {array.dtype} {array.shape}, expected {np.dtype(dtype)} {shape}"
+        )
+    if array.flags.writeable:
+        array = array.view()
+        array.setflags(write=False)
+    return array
