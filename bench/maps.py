@@ -123,8 +123,13 @@ def real_maps(size: int = 1024) -> dict[str, np.ndarray]:
     return {name: scale_to_square(load_ros_map(name), size) for name in REAL_MAPS}
 
 
-def random_pairs(occ: np.ndarray, n: int, seed: int = 0) -> list[tuple[tuple[int, int], ...]]:
+def random_pairs(
+    occ: np.ndarray, n: int, seed: int = 0, min_l1: float | None = None
+) -> list[tuple[tuple[int, int], ...]]:
     """``n`` far-apart start/goal pairs of connected feasible cells, deterministic.
+
+    ``min_l1`` is the least L1 distance of a pair, half the longer side by
+    default; 0 gives random pairs of the component.
 
     Returns
     -------
@@ -141,7 +146,8 @@ def random_pairs(occ: np.ndarray, n: int, seed: int = 0) -> list[tuple[tuple[int
     sizes = np.bincount(labels.ravel())
     sizes[0] = 0
     rows, cols = np.nonzero(labels == int(np.argmax(sizes)))
-    min_l1 = max(occ.shape) / 2
+    if min_l1 is None:
+        min_l1 = max(occ.shape) / 2
     rng = np.random.default_rng(seed)
     pairs: list[tuple[tuple[int, int], ...]] = []
     for _ in range(1000):
