@@ -32,6 +32,8 @@ reused, and the previous cost bounds the next search.
 from __future__ import annotations
 
 import enum
+import itertools
+import math
 import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
@@ -41,14 +43,17 @@ import numpy as np
 from planner_core.costs import BlockCosts, CostParameters
 from planner_core.errors import InvalidInputError
 from planner_core.graph import LeafRaster, paint_leaves
-from planner_core.grid import finest_leaves, real_area, tile_roots
+from planner_core.grid import real_area, tile_roots
 from planner_core.map import PlanningMap
-from planner_core.qtree import split_leaves
+from planner_core.qtree import NEVER, split_leaves, split_once
 from planner_core.schedule import default_schedule
 from planner_core.search import Path, SearchWorkspace, finest_path, shortest_path
 
 __all__ = [
+    "JOINED",
     "PATH_CELLS",
+    "PATH_OBSTACLES",
+    "PREFIX",
     "AnytimePlanner",
     "PlanningProblem",
     "Progress",
@@ -58,23 +63,46 @@ __all__ = [
     "TreeKind",
     "TreeLabel",
     "TreeSequence",
+    "first_tree_budget",
     "plan",
 ]
 
 ANY_FEASIBLE = 2**62 - 1
 """A bound in quanta above every feasible path's cost (:func:`planner_core.costs.cost_quantum`)."""
 
-SEARCH_LIMIT = 0.25
-"""Once the path is feasible, a tree is searched only while it has at most this
-fraction of the vertices of the final search on T_W
-(:attr:`planner_core.graph.UniformBlocks.rim_cells`); past it the planner goes
-to T_W. Trees roughly double per step and a search costs about its graph's
-size, so the refinements after the first feasible one cost at most about
-twice this fraction of the final search: the optimum comes within about 1.5 x
-the final search's time."""
+SEARCH_LIMIT = 0.05
+"""Once the path is feasible, the trees before T_W are searched only while their
+vertices add up to at most this fraction of the vertices of the final search on
+T_W (:attr:`planner_core.graph.UniformBlocks.rim_cells`); past it the planner
+goes to T_W. A search costs about its graph's size, so the refinements between
+the first feasible path and the optimum cost at most about this fraction of
+the final search."""
 
 PATH_CELLS = "path blocks to cells"
 """Rule: every coarse block on the current path is split down to its cells."""
+
+PREFIX = "prefix of the expansion order under a vertex budget"
+"""Rule: the first nodes of the expansion order (:attr:`ExpansionThresholds.order`) that
+keep the first tree within :func:`first_tree_budget` vertices."""
+
+PATH_OBSTACLES = "epsilon-obstacle blocks on or beside the path split by one level"
+"""Rule, before the first feasible path: the path's multi-cell epsilon-obstacle blocks
+split into their children, or, when its only infeasible blocks are cells, the multi-cell
+epsilon-obstacle blocks within one cell of the path's blocks."""
+
+JOINED = "T_beta joined with the earlier splits"
+"""Rule: the smallest tree refining both T_beta (the label's beta) and the last tree,
+when that tree has splits outside T_beta."""
+
+_NO_LEAVES = np.empty(0, dtype=np.int64)
+
+
+def first_tree_budget(real_cells: int) -> int:
+    """Vertices the first tree may have: the square root of the real cells, at least 256.
+
+    About a map's side: a search on it costs a small part of one over the map.
+    """
+    return max(256, math.isqrt(real_cells))
 
 
 @dataclass(frozen=True)
@@ -354,31 +382,75 @@ class _Planning:
         )
 
 
+def _near(a: np.ndarray, b: np.ndarray, gap: int = 1, chunk: int = 1 << 20) -> np.ndarray:
+    """Which blocks of ``a`` (n, 4) lie within ``gap`` cells of some block of ``b`` (m, 4).
+
+    Blocks are real parts ``(top, left, bottom, right)``, half-open; the gap
+    is the larger of the row and column gaps (0 when they touch or overlap).
+    Pairs are compared in chunks of about ``chunk``, so memory stays bounded.
+    """
+    near = np.zeros(a.shape[0], dtype=bool)
+    step = max(1, chunk // max(b.shape[0], 1))
+    for first in range(0, a.shape[0], step):
+        part = a[first : first + step]
+        rows = np.maximum(b[None, :, 0] - part[:, None, 2], part[:, None, 0] - b[None, :, 2])
+        cols = np.maximum(b[None, :, 1] - part[:, None, 3], part[:, None, 1] - b[None, :, 3])
+        near[first : first + step] = (np.maximum(rows, cols) <= gap).any(axis=1)
+    return near
+
+
+def _real_rects(pmap: PlanningMap, nodes: np.ndarray) -> np.ndarray:
+    rows, cols, sizes = pmap.blocks(nodes)
+    bottom = np.minimum(rows + sizes, pmap.height)
+    right = np.minimum(cols + sizes, pmap.width)
+    return np.stack([rows, cols, bottom, right], axis=1)
+
+
 class TreeSequence:
     """The trees of one run, each refining the last, the next chosen from the last path.
 
-    First the schedule's trees T_beta (betas that do not grow the tree are
-    skipped), then the current path's coarse blocks split to cells
-    (:data:`PATH_CELLS`) while that grows the tree, then T_W. Once the path is
-    feasible, a tree above :data:`SEARCH_LIMIT` of the final search's size is
-    skipped for T_W.
+    Before the first epsilon-feasible path:
+
+    1. The first tree is the schedule's first T_beta, or, when that has more
+       than :func:`first_tree_budget` vertices (ties at the root's ``beta*``
+       expand many nodes at once), the prefix of the expansion order that
+       fits the budget (rule :data:`PREFIX`, a refinement of the tile roots,
+       which are T_beta for every beta <= 1).
+    2. While the path is infeasible: its multi-cell epsilon-obstacle blocks
+       split by one level or, when its only infeasible blocks are cells, the
+       multi-cell epsilon-obstacle blocks within one cell of its blocks
+       (rule :data:`PATH_OBSTACLES`); when there are none, the schedule's next
+       tree.
+
+    Then the schedule's trees, each joined with the splits made so far
+    (labelled T_beta when the splits lie inside it, else rule
+    :data:`JOINED`), then the path's coarse blocks split to cells
+    (:data:`PATH_CELLS`), then T_W. After the first feasible path the trees
+    before T_W are searched only while their vertices add up to at most
+    :data:`SEARCH_LIMIT` of the final search's size.
 
     Parameters
     ----------
     pmap : PlanningMap
+    costs : BlockCosts
+        The problem's block costs, for which blocks are epsilon-obstacles.
     schedule : iterable of float
         Increasing betas.
     """
 
-    def __init__(self, pmap: PlanningMap, schedule: Iterable[float]) -> None:
+    def __init__(self, pmap: PlanningMap, costs: BlockCosts, schedule: Iterable[float]) -> None:
         self.pmap = pmap
+        self.costs = costs
         self.schedule = iter(schedule)
-        self.limit = SEARCH_LIMIT * pmap.uniform.rim_cells
+        self.budget = SEARCH_LIMIT * pmap.uniform.rim_cells
         self.leaves = tile_roots(pmap.grid)
-        self.beta: float | None = None
+        self.count = 0  # nodes of the expansion order expanded
+        self.beyond = -1  # the largest rank of a node split outside that prefix
+        self.beta = 1.0  # of the last T_beta the tree refines
         self.painted = False
         self.in_schedule = True
         self.done = False
+        self.searched_after_feasible = 0
 
     def _tree(self, label: TreeLabel, stay: np.ndarray, new: np.ndarray) -> _Tree:
         leaves = np.concatenate([stay, new])
@@ -391,52 +463,114 @@ class TreeSequence:
         return _Tree(label, leaves, fresh)
 
     def _final(self) -> _Tree:
-        cells = finest_leaves(self.pmap.grid)
+        cells = self.pmap.finest_leaves
         self.done = True
         self.leaves = cells
         return _Tree(TreeLabel(TreeKind.T_W), cells, cells)
+
+    def _scheduled(self) -> tuple[TreeLabel, np.ndarray, np.ndarray] | None:
+        """The schedule's next tree that grows the current one, joined with it; None at its end.
+
+        Betas that expand no more of the order, or only nodes already split,
+        are skipped.
+        """
+        thresholds, grid = self.pmap.thresholds, self.pmap.grid
+        while self.in_schedule:
+            beta = next(self.schedule, None)
+            if beta is None:
+                self.in_schedule = False
+                break
+            if not beta > 0.0:
+                raise InvalidInputError("schedule", f"schedule betas must be > 0, got {beta!r}")
+            count = thresholds.expanded_count(beta)
+            if count <= self.count:
+                continue
+            stay, new = thresholds.grow(self.leaves, count, grid)
+            self.count, self.beta = count, beta
+            if not new.size:
+                continue
+            if self.beyond < count:
+                return TreeLabel(TreeKind.T_BETA, beta), stay, new
+            return TreeLabel(TreeKind.REFINED, beta, JOINED), stay, new
+        return None
+
+    def _split_once(self, chosen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        self.beyond = max(self.beyond, int(self.pmap.thresholds.rank[self.leaves[chosen]].max()))
+        return split_once(self.leaves, chosen, self.pmap.grid)
 
     def next_tree(self, last: Refinement | None) -> _Tree | None:
         """The tree after the one ``last`` was planned on (the first for None); None at the end."""
         if self.done:
             return None
-        grid = self.pmap.grid
-        feasible = last is not None and last.path.feasible
-
-        def too_big(size: int) -> bool:
-            # A search costs about its graph's size. Until a path is feasible
-            # the trees short of T_W are the cheap way to one (T_W would be
-            # searched without the feasible shortcut), so they are kept.
-            return feasible and size > self.limit
-
-        while self.in_schedule:
-            candidate = next(self.schedule, None)
-            if candidate is None:
-                self.in_schedule = False
-                break
-            if not candidate > 0.0:
-                raise InvalidInputError(
-                    "schedule", f"schedule betas must be > 0, got {candidate!r}"
-                )
-            stay, new = self.pmap.thresholds.grow(self.leaves, candidate, grid)
-            if not new.size:
-                continue
-            if too_big(stay.size + new.size):
-                return self._final()
-            self.beta = candidate
-            return self._tree(TreeLabel(TreeKind.T_BETA, candidate), stay, new)
         if last is None:
-            # No beta grew the tree: plan on the tile roots, T_beta for every beta <= 1.
-            self.beta = 1.0
-            return self._tree(
-                TreeLabel(TreeKind.T_BETA, 1.0), self.leaves, np.empty(0, dtype=np.int64)
+            return self._first()
+        if not last.path.feasible:
+            return self._towards_feasible(last)
+        return self._improving(last)
+
+    def _first(self) -> _Tree:
+        thresholds, grid = self.pmap.thresholds, self.pmap.grid
+        fits = max(1, (first_tree_budget(grid.real_cells) - self.leaves.size) // 3)
+        first_beta = next(self.schedule, None)
+        if first_beta is not None:
+            self.schedule = itertools.chain([first_beta], self.schedule)
+            if first_beta > 0.0 and thresholds.expanded_count(first_beta) > fits:
+                # Ties at one beta* expand many nodes at once: the prefix that fits first.
+                self.count = fits
+                stay, new = thresholds.grow(self.leaves, fits, grid)
+                return self._tree(TreeLabel(TreeKind.REFINED, 1.0, PREFIX), stay, new)
+        scheduled = self._scheduled()
+        if scheduled is None:
+            # No beta grows the tree: the tile roots, T_beta for every beta <= 1.
+            return self._tree(TreeLabel(TreeKind.T_BETA, 1.0), self.leaves, _NO_LEAVES)
+        return self._tree(*scheduled)
+
+    def _towards_feasible(self, last: Refinement) -> _Tree:
+        pmap = self.pmap
+        leaves = self.leaves
+        multi = real_area(np.stack(pmap.blocks(leaves), axis=1), pmap.grid) > 1
+        candidates = self.costs.obstacle(leaves) & multi
+        chosen = candidates & np.isin(leaves, last.path.nodes)
+        if not chosen.any() and candidates.any():
+            chosen = candidates.copy()
+            chosen[candidates] = _near(
+                _real_rects(pmap, leaves[candidates]), _real_rects(pmap, last.path.nodes)
             )
+        if chosen.any():
+            stay, new = self._split_once(chosen)
+            return self._tree(TreeLabel(TreeKind.REFINED, self.beta, PATH_OBSTACLES), stay, new)
+        scheduled = self._scheduled()
+        if scheduled is not None:
+            return self._tree(*scheduled)
+        return self._improving(last)
+
+    def _improving(self, last: Refinement) -> _Tree:
+        grid = self.pmap.grid
+        feasible = last.path.feasible
+
+        def affordable(size: int) -> bool:
+            # A search costs about its graph's size; until a path is feasible
+            # the trees short of T_W are the cheap way to one, so they are kept.
+            if not feasible:
+                return True
+            if self.searched_after_feasible + size > self.budget:
+                return False
+            self.searched_after_feasible += size
+            return True
+
+        scheduled = self._scheduled()
+        if scheduled is not None:
+            label, stay, new = scheduled
+            if not affordable(stay.size + new.size):
+                return self._final()
+            return self._tree(label, stay, new)
         # Blocks holding one real cell (padding aside) are cells already.
         coarse = last.path.nodes[real_area(last.path.blocks, grid) > 1]
         on_path = np.isin(self.leaves, coarse)
         if on_path.any():
             stay, new = split_leaves(self.leaves, on_path, grid)
-            if not too_big(stay.size + new.size):
+            if affordable(stay.size + new.size):
+                self.beyond = NEVER
                 return self._tree(TreeLabel(TreeKind.REFINED, self.beta, PATH_CELLS), stay, new)
         return self._final()
 
@@ -493,7 +627,7 @@ class AnytimePlanner:
 
     def _run(self, termination: Termination) -> Iterator[Refinement]:
         planning = _Planning(self.pmap, self.start, self.goal, self.costs)
-        trees = TreeSequence(self.pmap, self.schedule)
+        trees = TreeSequence(self.pmap, self.costs, self.schedule)
         best: Refinement | None = None
         count = 0
         while True:

@@ -16,6 +16,7 @@ written once and memory-mapped into several processes
 
 from __future__ import annotations
 
+import functools
 import threading
 from collections import OrderedDict
 from collections.abc import Mapping
@@ -98,10 +99,17 @@ class PlanningMap:
         """Top-left cell ``(row, col)`` and side of each node's block, as int64 arrays."""
         return node_blocks(node_ids, self.grid.layout)
 
+    @functools.cached_property
+    def finest_leaves(self) -> np.ndarray:
+        """Node ids of the real cells, the leaves of T_W: made on first use, then shared."""
+        cells = finest_leaves(self.grid)
+        cells.setflags(write=False)
+        return cells
+
     def leaves(self, beta: float | None) -> np.ndarray:
         """Node ids of the real leaves of T_beta; T_W for ``beta=None``."""
         if beta is None:
-            return finest_leaves(self.grid)
+            return self.finest_leaves
         if not beta > 0.0:
             raise InvalidInputError("beta", f"beta must be > 0, got {beta!r}")
         return self.thresholds.leaves(beta, self.grid)
@@ -142,9 +150,10 @@ class PlanningMap:
         return sum(a.nbytes for a in self.to_arrays().values())
 
     @property
-    def cached_costs_nbytes(self) -> int:
-        """Memory held by the cached cost tables."""
-        return self._costs.nbytes
+    def cached_nbytes(self) -> int:
+        """Memory held by what the map made on demand: cost tables and T_W's leaf ids."""
+        made = self.__dict__.get("finest_leaves")
+        return self._costs.nbytes + (0 if made is None else made.nbytes)
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """The map as named arrays (scalars as 0-d arrays), for :meth:`from_arrays`.
@@ -161,6 +170,8 @@ class PlanningMap:
             "delta_i_x": self.tables.delta_i_x,
             "uniform": self.tables.uniform,
             "beta_star": self.thresholds.beta_star,
+            "order": self.thresholds.order,
+            "rank": self.thresholds.rank,
             "sorted_finite": self.thresholds.sorted_finite,
             "uniform_sides": self.uniform.sides,
             "rim_cells": np.array(self.uniform.rim_cells),
@@ -198,6 +209,8 @@ class PlanningMap:
             )
             thresholds = ExpansionThresholds(
                 beta_star=stored_array(arrays, "beta_star", np.float64, (n_interior,)),
+                order=stored_array(arrays, "order", np.int32, None),
+                rank=stored_array(arrays, "rank", np.int32, (n_interior,)),
                 sorted_finite=stored_array(arrays, "sorted_finite", np.float64, None),
                 layout=layout,
             )

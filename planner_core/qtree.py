@@ -35,7 +35,7 @@ from planner_core.information import InformationTables
 from planner_core.numbering import Layout, first_id, level_offsets, node_id, real_children
 from planner_core.parallel import KERNEL_LOCK
 
-__all__ = ["ExpansionThresholds", "expansion_thresholds", "split_leaves"]
+__all__ = ["NEVER", "ExpansionThresholds", "expansion_thresholds", "split_leaves", "split_once"]
 
 
 @numba.njit(cache=True)
@@ -139,23 +139,37 @@ def _node_betas(delta_y: np.ndarray, delta_x: np.ndarray, layout: Layout) -> np.
     return beta
 
 
+NEVER = np.iinfo(np.int32).max
+"""The rank of a node Q-tree search never expands."""
+
+
 @dataclass(frozen=True, eq=False)
 class ExpansionThresholds:
-    """Per interior node, the beta above which Q-tree search expands it.
+    """Per interior node, the beta above which Q-tree search expands it, and the order it does.
 
     Attributes
     ----------
     beta_star : ndarray of float64, shape (n_interior,)
         ``beta*_n``: node n is interior in T_beta exactly when
         ``beta > beta*_n`` (inf: never). Indexed by node id; read-only.
+    order : ndarray of int32
+        The expansion order: the nodes with a finite ``beta*``, by ``beta*``
+        and, among equal values, by id (so parents before children, as
+        ``beta*`` never decreases going down). T_beta expands exactly the
+        first ``expanded_count(beta)`` nodes, and every prefix of the order is
+        a tree (its nodes' parents come before them).
+    rank : ndarray of int32, shape (n_interior,)
+        Each node's position in ``order`` (:data:`NEVER` if not in it).
     sorted_finite : ndarray of float64
-        The finite values of ``beta_star``, ascending: the number of nodes
-        expanded at beta is ``searchsorted(sorted_finite, beta)``.
+        ``beta_star[order]``, ascending: the number of nodes expanded at beta
+        is ``searchsorted(sorted_finite, beta)``.
     layout : Layout
         The forest's tiles.
     """
 
     beta_star: np.ndarray
+    order: np.ndarray
+    rank: np.ndarray
     sorted_finite: np.ndarray
     layout: Layout
 
@@ -163,40 +177,41 @@ class ExpansionThresholds:
         """Number of interior nodes of T_beta."""
         return int(np.searchsorted(self.sorted_finite, beta, side="left"))
 
-    def grow(self, leaves: np.ndarray, beta: float, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
-        """Leaves of T_beta from the leaves of a smaller tree T_beta' (beta' <= beta).
+    def grow(self, leaves: np.ndarray, count: int, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
+        """Expand a tree by the first ``count`` nodes of the expansion order.
 
-        Expands every leaf with ``beta > beta*`` and, below it, every node
-        that T_beta expands; the other leaves stay. Costs O(size of the
+        Every leaf among those nodes opens, and below it every node among
+        them; the other leaves stay. From T_beta' with ``count =
+        expanded_count(beta)`` this gives T_beta (beta' <= beta); from any
+        other tree, the smallest tree refining both. Costs O(size of the
         change). Only leaves holding a real cell are kept.
 
         Parameters
         ----------
         leaves : ndarray of int64
             Node ids of the current real leaves.
-        beta : float
-            The trade-off, > 0.
+        count : int
+            How many nodes of the expansion order to expand.
         grid : Grid
             The map, for which blocks are real.
 
         Returns
         -------
         kept, created : ndarray of int64
-            The leaves that stay, and the new leaves; together the real
-            leaves of T_beta.
+            The leaves that stay, and the new leaves.
         """
-        return _descend(leaves, self.beta_star, beta, False, grid)
+        return _descend(leaves, self.rank, count, False, grid)
 
     def leaves(self, beta: float, grid: Grid) -> np.ndarray:
         """Node ids of the real leaves of T_beta (the threshold cut)."""
-        return np.concatenate(self.grow(tile_roots(grid), beta, grid))
+        return np.concatenate(self.grow(tile_roots(grid), self.expanded_count(beta), grid))
 
 
 @numba.njit(cache=True, nogil=True)
-def _descend_kernel(leaves, beta_star, beta, expand_all, layout, height, width):
+def _descend_kernel(leaves, rank, count, expand_all, layout, height, width):
     """Replace every leaf that opens by its real children, recursively.
 
-    A node opens when it is interior and ``beta > beta*`` (or always, with
+    A node opens when it is interior and ``rank < count`` (or always, with
     ``expand_all``). Breadth-first: the kept leaves in their order, then the
     new leaves, level by level.
     """
@@ -211,7 +226,7 @@ def _descend_kernel(leaves, beta_star, beta, expand_all, layout, height, width):
         children = np.empty(4 * frontier.shape[0], dtype=np.int64)
         n_children = 0
         for node in frontier:
-            if node < n_interior and (expand_all or beta > beta_star[node]):
+            if node < n_interior and (expand_all or rank[node] < count):
                 n_children += real_children(node, layout, height, width, children[n_children:])
             elif first_pass:
                 kept[n_kept] = node
@@ -227,12 +242,12 @@ def _descend_kernel(leaves, beta_star, beta, expand_all, layout, height, width):
 
 
 def _descend(
-    leaves: np.ndarray, beta_star: np.ndarray, beta: float, expand_all: bool, grid: Grid
+    leaves: np.ndarray, rank: np.ndarray, count: int, expand_all: bool, grid: Grid
 ) -> tuple[np.ndarray, np.ndarray]:
     return _descend_kernel(
         np.asarray(leaves, dtype=np.int64),
-        beta_star,
-        float(beta),
+        rank,
+        int(count),
         expand_all,
         grid.layout,
         grid.height,
@@ -258,8 +273,37 @@ def split_leaves(
     kept, created : ndarray of int64
         The leaves that stay, and the cells that replace the chosen ones.
     """
-    cells_already, created = _descend(leaves[chosen], np.empty(0), 0.0, True, grid)
+    no_rank = np.empty(0, dtype=np.int32)
+    cells_already, created = _descend(leaves[chosen], no_rank, 0, True, grid)
     return leaves[~chosen], np.concatenate([cells_already, created])
+
+
+@numba.njit(cache=True, nogil=True)
+def _children_kernel(nodes, layout, height, width):
+    out = np.empty(4 * nodes.shape[0], dtype=np.int64)
+    count = 0
+    for node in nodes:
+        count += real_children(node, layout, height, width, out[count:])
+    return out[:count].copy()
+
+
+def split_once(leaves: np.ndarray, chosen: np.ndarray, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
+    """Split the chosen leaves (interior nodes) by one level: each into its real children.
+
+    Parameters
+    ----------
+    leaves : ndarray of int64
+        Node ids of the current real leaves.
+    chosen : ndarray of bool, same shape
+        Which leaves to split; each must be an interior node.
+    grid : Grid
+
+    Returns
+    -------
+    kept, created : ndarray of int64
+        The leaves that stay, and the children that replace the chosen ones.
+    """
+    return leaves[~chosen], _children_kernel(leaves[chosen], grid.layout, grid.height, grid.width)
 
 
 def expansion_thresholds(tables: InformationTables) -> ExpansionThresholds:
@@ -294,7 +338,14 @@ def expansion_thresholds(tables: InformationTables) -> ExpansionThresholds:
             level = np.maximum(level, np.repeat(np.repeat(above, 2, axis=0), 2, axis=1))
         beta_star[part] = level.ravel()
         above = level
-    beta_star.setflags(write=False)
-    finite = np.sort(beta_star[np.isfinite(beta_star)])
-    finite.setflags(write=False)
-    return ExpansionThresholds(beta_star=beta_star, sorted_finite=finite, layout=layout)
+    # Stable: equal betas keep id order, so parents come before their children.
+    order = np.argsort(beta_star, kind="stable")[: np.count_nonzero(np.isfinite(beta_star))]
+    order = order.astype(np.int32)
+    rank = np.full(beta_star.shape, NEVER, dtype=np.int32)
+    rank[order] = np.arange(order.size, dtype=np.int32)
+    finite = beta_star[order]
+    for table in (beta_star, order, rank, finite):
+        table.setflags(write=False)
+    return ExpansionThresholds(
+        beta_star=beta_star, order=order, rank=rank, sorted_finite=finite, layout=layout
+    )

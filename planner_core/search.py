@@ -17,10 +17,14 @@ An upper bound on J (a previous, coarser path's cost: Theorem
 ``thm:monotonicCost``) prunes every label above it. Costs are summed exactly
 (:class:`planner_core.costs.BlockCosts`), so that bound is exact too.
 
-:func:`finest_path` solves eq. ``eq:FRPpathProblem`` faster when a feasible
-path is known (every path within its cost is then feasible, so costs are one
-integer): its vertices are the rim cells of the map's uniform blocks, which a
-cheapest path crosses in L1-shortest walks, and it searches from both ends.
+:func:`finest_path` solves eq. 1 (``eq:FRPpathProblem``) faster when a
+feasible path is known (every path within its cost is then feasible, so costs
+are one integer): its vertices are the rim cells of the map's uniform blocks,
+which a cheapest path crosses in L1-shortest walks, and among equal estimates
+it expands the deepest label first.
+
+Both searches keep their queue in one binary heap (:func:`_heap_push`,
+:func:`_heap_pop`) of ``(major, minor, item)`` rows, keys compared in order.
 """
 
 from __future__ import annotations
@@ -92,18 +96,6 @@ class SearchWorkspace:
         self.units = np.empty(self.n_nodes, dtype=np.int64)
         self.pred = np.empty(self.n_nodes, dtype=np.int32)
         self.touched = np.empty(self.n_nodes, dtype=np.int32)
-        self._backward: tuple[np.ndarray, ...] | None = None
-
-    def backward(self) -> tuple[np.ndarray, ...]:
-        """Labels, predecessors and touched list of the search from the goal (made once)."""
-        if self._backward is None:
-            self._backward = (
-                np.zeros(self.n_nodes, dtype=np.int32),
-                np.empty(self.n_nodes, dtype=np.int64),
-                np.empty(self.n_nodes, dtype=np.int32),
-                np.empty(self.n_nodes, dtype=np.int32),
-            )
-        return self._backward
 
 
 @numba.njit(cache=True, inline="always")
@@ -333,87 +325,50 @@ def _moves(here, ends, sides, width, cells, steps) -> int:
 
 
 @numba.njit(cache=True, nogil=True)
-def _finest_search(
-    sides,
-    layout,
-    infeasible,
-    units,
-    start,
-    goal,
-    unit_floor,
-    bound_u,
-    forward,
-    backward,
-):
-    """Bidirectional A* on T_W under a feasible bound, through uniform blocks.
+def _finest_search(sides, layout, infeasible, units, start, goal, unit_floor, bound_u, labels):
+    """A* on T_W under a feasible bound, through uniform blocks.
 
     Every path within a feasible bound is feasible, so infeasible cells are
-    never entered and a label is its feasible quanta alone. ``forward`` labels
-    hold the cost from the start to a cell, both included; ``backward`` labels
-    the cost after a cell to the goal, goal included. Both searches use the
-    average of the two L1 heuristics as potential (keys doubled to stay in
-    integers), so each is Dijkstra on the same non-negative reduced costs,
-    and they stop once the two smallest keys reach the best meeting: the
-    optimum. Labels are by the cells' node ids.
+    never entered and a label is its feasible quanta alone (the cost from the
+    start to a cell, both included). Keys are ``(g + h, -g)``: among equal
+    estimates the deepest label first, so in open space, where the L1 bound
+    is tight, the search runs straight to the goal instead of filling the
+    rectangle of equally good paths. Labels are by the cells' node ids.
     """
     width = sides.shape[1]
     cells = np.empty(12, dtype=np.int64)
     steps = np.empty(12, dtype=np.int64)
     ends = np.array([start, goal], dtype=np.int64)
-    start_row, start_col = start // width, start % width
     goal_row, goal_col = goal // width, goal % width
     no_route = np.empty(0, dtype=np.int64)
 
-    start_node = cell_node(start_row, start_col, layout)
+    start_node = cell_node(start // width, start % width, layout)
     goal_node = cell_node(goal_row, goal_col, layout)
     start_cost = units[start_node]
-    total_floor = unit_floor * (abs(goal_row - start_row) + abs(goal_col - start_col))
-    if infeasible[start_node] or infeasible[goal_node] or start_cost + total_floor > bound_u:
+    estimate = unit_floor * (abs(goal_row - start // width) + abs(goal_col - start % width))
+    if infeasible[start_node] or infeasible[goal_node] or start_cost + estimate > bound_u:
         return False, 0, no_route
-    if start == goal:
-        return True, start_cost, np.array([start_node], dtype=np.int64)
 
-    heap_f = np.empty((1024, 3), dtype=np.int64)
-    heap_b = np.empty((1024, 3), dtype=np.int64)
-    set_f, units_f, pred_f, touched_f = forward
-    set_b, units_b, pred_b, touched_b = backward
-    set_f[start_node] = 1
-    units_f[start_node] = start_cost
-    pred_f[start_node] = -1
-    touched_f[0] = start_node
-    n_touched_f = 1
-    set_b[goal_node] = 1
-    units_b[goal_node] = 0
-    pred_b[goal_node] = -1
-    touched_b[0] = goal_node
-    n_touched_b = 1
-    # Doubled keys: 2 g + (h_goal - h_start) forward, 2 g + (h_start - h_goal) backward.
-    heap_f, size_f = _heap_push(heap_f, 0, 0, 2 * start_cost + total_floor, start)
-    heap_b, size_b = _heap_push(heap_b, 0, 0, total_floor, goal)
-    best = bound_u + 1
-    meeting = -1
-    while size_f > 0 and size_b > 0:
-        # Keys are in [0, 2^63) and best <= bound < 2^62: compare without overflow.
-        if meeting >= 0 and heap_f[0, 1] >= 2 * best - heap_b[0, 1]:
-            break
-        is_forward = heap_f[0, 1] <= heap_b[0, 1]
-        if is_forward:
-            _, key, here, size_f = _heap_pop(heap_f, size_f)
-            mine_set, mine_u, mine_pred = set_f, units_f, pred_f
-            other_set, other_u = set_b, units_b
-        else:
-            _, key, here, size_b = _heap_pop(heap_b, size_b)
-            mine_set, mine_u, mine_pred = set_b, units_b, pred_b
-            other_set, other_u = set_f, units_f
+    is_set, label, pred, touched = labels
+    heap = np.empty((1024, 3), dtype=np.int64)
+    is_set[start_node] = 1
+    label[start_node] = start_cost
+    pred[start_node] = -1
+    touched[0] = start_node
+    n_touched = 1
+    heap, size = _heap_push(heap, 0, start_cost + estimate, -start_cost, start)
+    found = False
+    while size > 0:
+        key, _, here, size = _heap_pop(heap, size)
         row = here // width
         col = here - row * width
         here_node = cell_node(row, col, layout)
-        g = mine_u[here_node]
-        to_goal = unit_floor * (abs(goal_row - row) + abs(goal_col - col))
-        to_start = unit_floor * (abs(start_row - row) + abs(start_col - col))
-        potential = to_goal - to_start if is_forward else to_start - to_goal
-        if 2 * g + potential < key:
+        g = label[here_node]
+        if g + unit_floor * (abs(goal_row - row) + abs(goal_col - col)) < key:
             continue  # stale entry
+        if here_node == goal_node:
+            found = True
+            break
         count = _moves(here, ends, sides, width, cells, steps)
         for n in range(count):
             there = cells[n]
@@ -423,77 +378,51 @@ def _finest_search(
             if infeasible[other]:
                 continue
             # Every cell a move walks costs what the cell it enters last does
-            # (one uniform block); backwards, that is the cell moved from.
-            cand = g + steps[n] * (units[other] if is_forward else units[here_node])
-            there_goal = unit_floor * (abs(goal_row - there_row) + abs(goal_col - there_col))
-            there_start = unit_floor * (abs(start_row - there_row) + abs(start_col - there_col))
-            if is_forward:
-                if cand + there_goal > bound_u:
-                    continue
-            elif cand + there_start + units[other] > bound_u:
+            # (one uniform block).
+            cand = g + steps[n] * units[other]
+            f = cand + unit_floor * (abs(goal_row - there_row) + abs(goal_col - there_col))
+            if f > bound_u:
                 continue
-            known = mine_set[other]
-            if known and cand >= mine_u[other]:
+            known = is_set[other]
+            if known and cand >= label[other]:
                 continue
             if not known:
-                mine_set[other] = 1
-                if is_forward:
-                    touched_f[n_touched_f] = other
-                    n_touched_f += 1
-                else:
-                    touched_b[n_touched_b] = other
-                    n_touched_b += 1
-            mine_u[other], mine_pred[other] = cand, here_node
-            if other_set[other] and cand + other_u[other] < best:
-                best = cand + other_u[other]
-                meeting = other
-            if is_forward:
-                heap_f, size_f = _heap_push(
-                    heap_f, size_f, 0, 2 * cand + there_goal - there_start, there
-                )
-            else:
-                heap_b, size_b = _heap_push(
-                    heap_b, size_b, 0, 2 * cand + there_start - there_goal, there
-                )
+                is_set[other] = 1
+                touched[n_touched] = other
+                n_touched += 1
+            label[other], pred[other] = cand, here_node
+            heap, size = _heap_push(heap, size, f, -cand, there)
 
     route = no_route
-    found = meeting >= 0
     if found:
-        # The vertices' cells with the walks between them filled in: from the
-        # meeting back to the start, and from it on to the goal.
-        lengths = np.zeros(2, dtype=np.int64)
-        for half in range(2):
-            pred = pred_f if half == 0 else pred_b
-            node = meeting
-            while pred[node] >= 0:
-                a_row, a_col, _ = block_of(node, layout)
-                b_row, b_col, _ = block_of(pred[node], layout)
-                lengths[half] += abs(a_row - b_row) + abs(a_col - b_col)
-                node = pred[node]
-        route = np.empty(lengths[0] + lengths[1] + 1, dtype=np.int64)
-        route[lengths[0]] = meeting
-        for half in range(2):
-            pred = pred_f if half == 0 else pred_b
-            sign = -1 if half == 0 else 1
-            at = lengths[0]
-            node = meeting
-            while pred[node] >= 0:
-                r, c, _ = block_of(node, layout)
-                target_row, target_col, _ = block_of(pred[node], layout)
-                while c != target_col:  # along this vertex's row, then the next one's column
-                    c += 1 if target_col > c else -1
-                    at += sign
-                    route[at] = cell_node(r, c, layout)
-                while r != target_row:
-                    r += 1 if target_row > r else -1
-                    at += sign
-                    route[at] = cell_node(r, c, layout)
-                node = pred[node]
-    for t in range(n_touched_f):
-        set_f[touched_f[t]] = 0
-    for t in range(n_touched_b):
-        set_b[touched_b[t]] = 0
-    return found, best if found else 0, route
+        # The vertices' cells with the walks between them filled in, from the goal back.
+        length = 0
+        node = goal_node
+        while pred[node] >= 0:
+            a_row, a_col, _ = block_of(node, layout)
+            b_row, b_col, _ = block_of(pred[node], layout)
+            length += abs(a_row - b_row) + abs(a_col - b_col)
+            node = pred[node]
+        route = np.empty(length + 1, dtype=np.int64)
+        at = length
+        route[at] = goal_node
+        node = goal_node
+        while pred[node] >= 0:
+            r, c, _ = block_of(node, layout)
+            target_row, target_col, _ = block_of(pred[node], layout)
+            while c != target_col:  # along this vertex's row, then the next one's column
+                c += 1 if target_col > c else -1
+                at -= 1
+                route[at] = cell_node(r, c, layout)
+            while r != target_row:
+                r += 1 if target_row > r else -1
+                at -= 1
+                route[at] = cell_node(r, c, layout)
+            node = pred[node]
+    found_u = label[goal_node] if found else 0
+    for t in range(n_touched):
+        is_set[touched[t]] = 0
+    return found, found_u, route
 
 
 def shortest_path(
@@ -598,7 +527,6 @@ def finest_path(
         costs.unit_floor,
         int(bound_units),
         (workspace.infeasible, workspace.units, workspace.pred, workspace.touched),
-        workspace.backward(),
     )
     if not found:
         return None

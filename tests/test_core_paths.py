@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import itertools
 import time
+from unittest import mock
 
 import numpy as np
 import pytest
@@ -33,7 +34,7 @@ from planner_core import (
     plan,
     prepare_map,
 )
-from planner_core.anytime import SEARCH_LIMIT
+from planner_core.anytime import JOINED, PATH_CELLS, PATH_OBSTACLES, PREFIX, SEARCH_LIMIT
 from planner_core.graph import LeafRaster, leaf_edges, paint_leaves
 from planner_core.numbering import Layout, block_of, level_offsets, node_blocks
 from planner_core.schedule import default_schedule
@@ -186,10 +187,9 @@ def test_anytime_costs_never_rise_and_end_at_the_finest_optimum(occ, params, dat
     assert all(later <= earlier for earlier, later in itertools.pairwise(costs))
     vertices = [r.vertices for r in runs]
     assert all(later > earlier for earlier, later in itertools.pairwise(vertices))
-    # Once a path is feasible, no tree but T_W costs about what T_W does.
+    # Once a path is feasible, the trees before T_W together cost a small part of T_W.
     first_feasible = next((i for i, r in enumerate(runs) if r.path.feasible), len(runs))
-    limit = SEARCH_LIMIT * pmap.uniform.rim_cells
-    assert all(v <= limit for v in vertices[first_feasible + 1 : -1])
+    assert sum(vertices[first_feasible + 1 : -1]) <= SEARCH_LIMIT * pmap.uniform.rim_cells
     assert [r.optimal for r in runs] == [False] * (len(runs) - 1) + [True]
     assert runs[-1].path.cost == pytest.approx(reference_finest_cost(c, start, goal), rel=1e-9)
     assert runs[-1].epsilon_obstacles == np.count_nonzero(occ > params.epsilon)
@@ -206,6 +206,17 @@ def _leaf_blocks(pmap, leaves: np.ndarray) -> list[tuple[int, int, int]]:
     return _as_tuples(np.stack(pmap.blocks(leaves), axis=1))
 
 
+def _inside(inner: list[tuple[int, int, int]], outer: list[tuple[int, int, int]]) -> bool:
+    """Every block of ``inner`` lies inside a block of ``outer``: the tree refines the other."""
+    return all(
+        any(
+            a <= row and b <= col and row + size <= a + s and col + size <= b + s
+            for a, b, s in outer
+        )
+        for row, col, size in inner
+    )
+
+
 def _check_trees(pmap, runs, c, start, goal) -> None:
     """Every refinement is the optimum of its tree, each tree refines the last, labels say what.
 
@@ -213,29 +224,64 @@ def _check_trees(pmap, runs, c, start, goal) -> None:
     whatever kind of tree they make.
     """
     previous = None
-    last_beta = None
+    last_beta = 1.0  # the tile roots are T_beta for beta <= 1
     for r in runs:
         leaves = _leaf_blocks(pmap, r.leaves)
         assert not r.leaves.flags.writeable
         assert len(leaves) == r.vertices
-        assert r.path.cost == pytest.approx(
-            reference_abstract_cost(leaves, c, start, goal), rel=1e-9
-        )
+        expected = reference_abstract_cost(leaves, c, start, goal)
+        assert r.path.cost == pytest.approx(expected, rel=1e-9)
         if previous is not None:  # leaves only split
-            for row, col, size in leaves:
-                assert any(
-                    a <= row and b <= col and row + size <= a + s and col + size <= b + s
-                    for a, b, s in previous
-                )
+            assert _inside(leaves, previous)
         previous = leaves
-        if r.tree.kind == TreeKind.T_BETA:
-            assert sorted(leaves) == sorted(_leaf_blocks(pmap, pmap.leaves(r.tree.beta)))
-            last_beta = r.tree.beta
-        elif r.tree.kind == TreeKind.REFINED:
-            assert r.tree.beta == last_beta and r.tree.rule
-        else:
+        if r.tree.kind == TreeKind.T_W:
             assert r.tree == TreeLabel(TreeKind.T_W) and r.optimal
+            continue
+        t_beta = _leaf_blocks(pmap, pmap.leaves(r.tree.beta))
+        if r.tree.kind == TreeKind.T_BETA:
+            assert sorted(leaves) == sorted(t_beta)
+        else:  # a refinement of T_beta, by a named rule
+            assert r.tree.rule in {JOINED, PATH_CELLS, PATH_OBSTACLES, PREFIX}
+            assert _inside(leaves, t_beta) and sorted(leaves) != sorted(t_beta)
+            if r.tree.rule != JOINED:  # refines the last T_beta, or a larger one it holds
+                assert r.tree.beta >= last_beta
+        last_beta = r.tree.beta
     assert runs[-1].tree.kind == TreeKind.T_W
+
+
+@settings(max_examples=80, deadline=None)
+@given(grids(max_side=12) | blocky_grids(max_side=16), PARAMS, st.integers(1, 40), st.data())
+def test_small_first_trees_and_path_splits_keep_theorem_1(occ, params, budget, data) -> None:
+    """With a small first-tree budget, every kind of tree appears; each is checked as above."""
+    pmap = prepare_map(occ)
+    start, goal = data.draw(cells(occ)), data.draw(cells(occ))
+    with mock.patch("planner_core.anytime.first_tree_budget", return_value=budget):
+        runs = list(AnytimePlanner(pmap, PlanningProblem(start, goal, params)).refinements())
+    c, _ = reference_cell_costs(occ, params.epsilon, params.lambda1, params.lambda2)
+    costs = [r.path.cost for r in runs]
+    assert all(later <= earlier for earlier, later in itertools.pairwise(costs))
+    assert [r.path.feasible for r in runs] == sorted(r.path.feasible for r in runs)
+    assert runs[-1].path.cost == pytest.approx(reference_finest_cost(c, start, goal), rel=1e-9)
+    for r in runs:
+        _check_path(occ, c, r.path, start, goal)
+    _check_trees(pmap, runs, c, start, goal)
+
+
+def test_every_rule_labels_a_tree_on_a_cluttered_map() -> None:
+    """On a ridge map with a small first-tree budget the run shows every kind of tree."""
+    rng = np.random.default_rng(11)
+    occ = rng.random((48, 48)) * 0.6
+    occ[24, 1:] = 1.0
+    occ[10:20, 30] = 0.8
+    pmap = prepare_map(occ)
+    problem = PlanningProblem((0, 0), (47, 47))
+    with mock.patch("planner_core.anytime.first_tree_budget", return_value=40):
+        runs = list(AnytimePlanner(pmap, problem).refinements())
+    rules = {r.tree.rule for r in runs}
+    assert {PREFIX, PATH_OBSTACLES} <= rules
+    assert {r.tree.kind for r in runs} >= {TreeKind.REFINED, TreeKind.T_W}
+    assert runs[0].tree == TreeLabel(TreeKind.REFINED, 1.0, PREFIX)
+    assert runs[0].vertices <= 40
 
 
 @settings(max_examples=60, deadline=None)

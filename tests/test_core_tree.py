@@ -276,7 +276,7 @@ def test_cost_tables_are_cached_per_parameter_set_and_bounded() -> None:
     assert pmap.block_costs(params[0]) is first
     again = pmap.block_costs(params[1])
     assert again is not None and again.params == params[1]
-    assert pmap.cached_costs_nbytes == pmap.cost_cache_size * first.nbytes
+    assert pmap.cached_nbytes == pmap.cost_cache_size * first.nbytes
     expected = block_costs(pmap.grid, params[2])
     with ThreadPoolExecutor(max_workers=8) as pool:
         tables = list(pool.map(pmap.block_costs, [params[2]] * 16 + params * 3))
