@@ -70,13 +70,14 @@ __all__ = [
 ANY_FEASIBLE = 2**62 - 1
 """A bound in quanta above every feasible path's cost (:func:`planner_core.costs.cost_quantum`)."""
 
-SEARCH_LIMIT = 0.05
+SEARCH_LIMIT = 0.01
 """Once the path is feasible, the trees before T_W are searched only while their
 vertices add up to at most this fraction of the vertices of the final search on
 T_W (:attr:`planner_core.graph.UniformBlocks.rim_cells`); past it the planner
-goes to T_W. A search costs about its graph's size, so the refinements between
-the first feasible path and the optimum cost at most about this fraction of
-the final search."""
+goes to T_W. A search costs about its graph's size, an abstract search about
+eight times more per vertex than the T_W search per rim cell (measured on the
+1024^2 smooth field), so the refinements between the first feasible path and
+the optimum cost at most about 8 % of the final search."""
 
 PATH_CELLS = "path blocks to cells"
 """Rule: every coarse block on the current path is split down to its cells."""
@@ -88,7 +89,8 @@ keep the first tree within :func:`first_tree_budget` vertices."""
 PATH_OBSTACLES = "epsilon-obstacle blocks on or beside the path split by one level"
 """Rule, before the first feasible path: the path's multi-cell epsilon-obstacle blocks
 split into their children, or, when its only infeasible blocks are cells, the multi-cell
-epsilon-obstacle blocks within one cell of the path's blocks."""
+epsilon-obstacle blocks within a reach of the path's blocks: one cell, doubled at each
+such step that leaves the path's infeasible cells as many as before."""
 
 JOINED = "T_beta joined with the earlier splits"
 """Rule: the smallest tree refining both T_beta (the label's beta) and the last tree,
@@ -451,6 +453,8 @@ class TreeSequence:
         self.in_schedule = True
         self.done = False
         self.searched_after_feasible = 0
+        self.reach = 1  # cells beside the path whose obstacle blocks split
+        self.infeasible_before = np.iinfo(np.int64).max
 
     def _tree(self, label: TreeLabel, stay: np.ndarray, new: np.ndarray) -> _Tree:
         leaves = np.concatenate([stay, new])
@@ -532,9 +536,16 @@ class TreeSequence:
         candidates = self.costs.obstacle(leaves) & multi
         chosen = candidates & np.isin(leaves, last.path.nodes)
         if not chosen.any() and candidates.any():
+            # Beside the path: a wider reach while its infeasible cells do not fall
+            # (the way round is further off).
+            infeasible = last.path.exact_cost[0]
+            self.reach = self.reach * 2 if infeasible >= self.infeasible_before else 1
+            self.infeasible_before = infeasible
             chosen = candidates.copy()
             chosen[candidates] = _near(
-                _real_rects(pmap, leaves[candidates]), _real_rects(pmap, last.path.nodes)
+                _real_rects(pmap, leaves[candidates]),
+                _real_rects(pmap, last.path.nodes),
+                self.reach,
             )
         if chosen.any():
             stay, new = self._split_once(chosen)
