@@ -1,22 +1,28 @@
 """The anytime loop: abstract paths that improve until they are optimal.
 
 Paper, Sec. ``sec:planningOnAbstractions`` and DISCUSSION: for increasing
-beta, plan on T_beta; by Theorem ``thm:monotonicCost`` the abstract cost never
-rises, and by Prop. ``prop:epsFeasibleAbsPath`` a path with ``J < M`` is
-epsilon-feasible, so once feasible, every later path is too.
+beta, plan on T_beta (eq. 16, ``eq:abstractPathProblem``); by Theorem
+``thm:monotonicCost`` the abstract cost never rises from a tree to any tree
+that refines it (leaves only split), and by Prop. ``prop:epsFeasibleAbsPath``
+a path with ``J < M`` is epsilon-feasible, so once feasible, every later path
+is too. Both hold on a forest of tiles (:mod:`planner_core.numbering`), the
+paper's tree with the levels above the tile roots expanded.
 
 Shaped after OMPL's anytime planners: a problem definition
 (:class:`PlanningProblem`), a planner that yields the best solution so far
-until a termination condition holds (:class:`Termination`), and solutions
-marked optimal (exact, on T_W) or not.
+until a termination condition holds (:class:`Termination`, composable like
+``ompl::base::PlannerTerminationCondition``), why it stopped
+(:class:`StopReason`), and solutions marked optimal (exact, on T_W) or not.
 
-Q-tree search never expands a node whose subtree carries no relevant
-information (uniform space), so the schedule's trees can stop short of T_W.
-From there the planner keeps expanding: the current path's blocks down to
-cells, as long as the path has coarse blocks, and then every remaining
-block, so the last refinement is always T_W and its path the optimal
-finest-resolution path (eq. ``eq:FRPpathProblem``). Each expansion only
-splits leaves, so Theorem ``thm:monotonicCost`` still applies. Once the path
+The trees (:class:`TreeSequence`): the schedule's T_beta, then refinements
+of the last T_beta the planner chooses, then T_W, each refining the last.
+Every refinement says which it is (:class:`TreeLabel`). Q-tree search never
+expands a node whose subtree carries no relevant information (uniform
+space), so the schedule's trees can stop short of T_W; from there the
+planner splits the current path's blocks down to cells (rule
+:data:`PATH_CELLS`) while the path has coarse blocks, and then every
+remaining block, so the last refinement is always T_W and its path the
+optimal finest-resolution path (eq. 1, ``eq:FRPpathProblem``). Once the path
 is feasible, a tree whose search would cost a good part of the final one
 (:data:`SEARCH_LIMIT`) is not searched: the planner goes to T_W instead.
 Between steps the tree, its leaf raster and the search scratch space are
@@ -25,6 +31,9 @@ reused, and the previous cost bounds the next search.
 
 from __future__ import annotations
 
+import enum
+import itertools
+import math
 import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
@@ -34,25 +43,68 @@ import numpy as np
 from planner_core.costs import BlockCosts, CostParameters
 from planner_core.errors import InvalidInputError
 from planner_core.graph import LeafRaster, paint_leaves
-from planner_core.grid import finest_leaves, real_area
+from planner_core.grid import real_area, tile_roots
 from planner_core.map import PlanningMap
-from planner_core.qtree import split_leaves
+from planner_core.qtree import NEVER, split_leaves, split_once
 from planner_core.schedule import default_schedule
 from planner_core.search import Path, SearchWorkspace, finest_path, shortest_path
 
-__all__ = ["AnytimePlanner", "PlanningProblem", "Refinement", "Termination", "plan"]
+__all__ = [
+    "JOINED",
+    "PATH_CELLS",
+    "PATH_OBSTACLES",
+    "PREFIX",
+    "AnytimePlanner",
+    "PlanningProblem",
+    "Progress",
+    "Refinement",
+    "StopReason",
+    "Termination",
+    "TreeKind",
+    "TreeLabel",
+    "TreeSequence",
+    "first_tree_budget",
+    "plan",
+]
 
 ANY_FEASIBLE = 2**62 - 1
 """A bound in quanta above every feasible path's cost (:func:`planner_core.costs.cost_quantum`)."""
 
-SEARCH_LIMIT = 0.25
-"""Once the path is feasible, a tree is searched only while it has at most this
-fraction of the vertices of the final search on T_W
-(:attr:`planner_core.graph.UniformBlocks.rim_cells`); past it the planner goes
-to T_W. Trees roughly double per step and a search costs about its graph's
-size, so the refinements after the first feasible one cost at most about
-twice this fraction of the final search: the optimum comes within about 1.5 x
-the final search's time."""
+SEARCH_LIMIT = 0.01
+"""Once the path is feasible, the trees before T_W are searched only while their
+vertices add up to at most this fraction of the vertices of the final search on
+T_W (:attr:`planner_core.graph.UniformBlocks.rim_cells`); past it the planner
+goes to T_W. A search costs about its graph's size, an abstract search about
+eight times more per vertex than the T_W search per rim cell (measured on the
+1024^2 smooth field), so the refinements between the first feasible path and
+the optimum cost at most about 8 % of the final search."""
+
+PATH_CELLS = "path blocks to cells"
+"""Rule: every coarse block on the current path is split down to its cells."""
+
+PREFIX = "prefix of the expansion order under a vertex budget"
+"""Rule: the first nodes of the expansion order (:attr:`ExpansionThresholds.order`) that
+keep the first tree within :func:`first_tree_budget` vertices."""
+
+PATH_OBSTACLES = "epsilon-obstacle blocks on or beside the path split by one level"
+"""Rule, before the first feasible path: the path's multi-cell epsilon-obstacle blocks
+split into their children, or, when its only infeasible blocks are cells, the multi-cell
+epsilon-obstacle blocks within a reach of the path's blocks: one cell, doubled at each
+such step that leaves the path's infeasible cells as many as before."""
+
+JOINED = "T_beta joined with the earlier splits"
+"""Rule: the smallest tree refining both T_beta (the label's beta) and the last tree,
+when that tree has splits outside T_beta."""
+
+_NO_LEAVES = np.empty(0, dtype=np.int64)
+
+
+def first_tree_budget(real_cells: int) -> int:
+    """Vertices the first tree may have: the square root of the real cells, at least 256.
+
+    About a map's side: a search on it costs a small part of one over the map.
+    """
+    return max(256, math.isqrt(real_cells))
 
 
 @dataclass(frozen=True)
@@ -64,33 +116,46 @@ class PlanningProblem:
     params: CostParameters = field(default_factory=CostParameters)
 
 
+class StopReason(enum.StrEnum):
+    """Why a planner's refinements ended."""
+
+    OPTIMAL = "optimal"
+    """The last refinement was on T_W: its path is the optimum."""
+    FIRST_FEASIBLE = "first_feasible"
+    """A refinement was epsilon-feasible and the termination asked for no more."""
+    DEADLINE = "deadline"
+    CANCELLED = "cancelled"
+    MAX_REFINEMENTS = "max_refinements"
+
+
+class TreeKind(enum.StrEnum):
+    """What a refinement's tree is."""
+
+    T_BETA = "T_beta"
+    """A tree of the schedule: Q-tree search at the label's beta."""
+    REFINED = "refined"
+    """A refinement of T_beta (the label's beta) that the planner chose by the label's rule."""
+    T_W = "T_W"
+    """The finest tree: every real cell a leaf."""
+
+
 @dataclass(frozen=True)
-class Termination:
-    """When the anytime loop stops early.
+class TreeLabel:
+    """What a refinement's tree is: its kind, its beta and, for chosen refinements, the rule.
 
     Attributes
     ----------
-    deadline : float, optional
-        A ``time.monotonic()`` instant; checked before each refinement.
-    cancelled : callable, optional
-        Returns True once the caller has lost interest.
-    max_refinements : int, optional
-        Stop after this many refinements.
+    kind : TreeKind
+    beta : float or None
+        For ``T_beta``, its beta; for ``refined``, the beta of the T_beta it
+        refines; None for ``T_W``.
+    rule : str or None
+        For ``refined``, the rule that chose the leaves to split.
     """
 
-    deadline: float | None = None
-    cancelled: Callable[[], bool] | None = None
-    max_refinements: int | None = None
-
-    def reason(self, refinements: int) -> str | None:
-        """Why to stop now ("cancelled", "max_refinements", "deadline"), or None."""
-        if self.cancelled is not None and self.cancelled():
-            return "cancelled"
-        if self.max_refinements is not None and refinements >= self.max_refinements:
-            return "max_refinements"
-        if self.deadline is not None and time.monotonic() >= self.deadline:
-            return "deadline"
-        return None
+    kind: TreeKind
+    beta: float | None = None
+    rule: str | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -99,9 +164,8 @@ class Refinement:
 
     Attributes
     ----------
-    beta : float or None
-        The trade-off whose tree T_beta this refinement grew from; None for
-        T_W reached directly.
+    tree : TreeLabel
+        What the tree is.
     vertices : int
         Vertices of G(T): leaves holding a real cell.
     compression : float
@@ -114,15 +178,111 @@ class Refinement:
         Seconds since the planner started.
     optimal : bool
         True only on T_W, where the path is the optimal finest-resolution path.
+    leaves : ndarray of int64
+        Node ids of the tree's real leaves; read-only, shared with the planner.
     """
 
-    beta: float | None
+    tree: TreeLabel
     vertices: int
     compression: float
     path: Path
     epsilon_obstacles: int
     elapsed: float
     optimal: bool
+    leaves: np.ndarray
+
+
+@dataclass(frozen=True)
+class Progress:
+    """What a termination condition sees before each refinement."""
+
+    refinements: int
+    """Refinements yielded so far."""
+    best: Refinement | None
+    """The last refinement yielded (the best path so far), or None."""
+
+
+_Check = Callable[[Progress], StopReason | None]
+
+
+class Termination:
+    """When the anytime loop stops early; checked before each refinement.
+
+    The keywords build the condition "any of these holds"; conditions compose
+    with ``|`` (any holds) and ``&`` (all hold), or :meth:`any_of` and
+    :meth:`all_of`, as OMPL's ``PlannerTerminationCondition`` does. With no
+    condition the loop runs to the optimum.
+
+    Parameters
+    ----------
+    deadline : float, optional
+        A ``time.monotonic()`` instant.
+    cancelled : callable, optional
+        Returns True once the caller has lost interest.
+    max_refinements : int, optional
+        Stop after this many refinements.
+    first_feasible : bool, optional
+        Stop once a refinement is epsilon-feasible.
+    """
+
+    def __init__(
+        self,
+        *,
+        deadline: float | None = None,
+        cancelled: Callable[[], bool] | None = None,
+        max_refinements: int | None = None,
+        first_feasible: bool = False,
+    ) -> None:
+        checks: list[_Check] = []
+        if cancelled is not None:
+            checks.append(lambda _: StopReason.CANCELLED if cancelled() else None)
+        if max_refinements is not None:
+            checks.append(
+                lambda p: StopReason.MAX_REFINEMENTS if p.refinements >= max_refinements else None
+            )
+        if first_feasible:
+            checks.append(
+                lambda p: (
+                    StopReason.FIRST_FEASIBLE
+                    if p.best is not None and p.best.path.feasible
+                    else None
+                )
+            )
+        if deadline is not None:
+            checks.append(lambda _: StopReason.DEADLINE if time.monotonic() >= deadline else None)
+        self._checks = tuple(checks)
+        self._every = False
+
+    @classmethod
+    def any_of(cls, *conditions: Termination) -> Termination:
+        """Stop when any of the conditions holds (its reason)."""
+        combined = cls()
+        combined._checks = tuple(c.reason for c in conditions)
+        return combined
+
+    @classmethod
+    def all_of(cls, *conditions: Termination) -> Termination:
+        """Stop when all the conditions hold (the first one's reason)."""
+        combined = cls.any_of(*conditions)
+        combined._every = True
+        return combined
+
+    def __or__(self, other: Termination) -> Termination:
+        return Termination.any_of(self, other)
+
+    def __and__(self, other: Termination) -> Termination:
+        return Termination.all_of(self, other)
+
+    def reason(self, progress: Progress) -> StopReason | None:
+        """Why to stop now, or None to go on."""
+        if self._every:
+            reasons = [check(progress) for check in self._checks]
+            return reasons[0] if reasons and all(reasons) else None
+        for check in self._checks:
+            reason = check(progress)
+            if reason is not None:
+                return reason
+        return None
 
 
 def _check_cell(pmap: PlanningMap, name: str, cell: tuple[int, int]) -> tuple[int, int]:
@@ -144,9 +304,18 @@ def _validated(
     goal = _check_cell(pmap, "goal", problem.goal)
     if costs is None:
         costs = pmap.block_costs(problem.params)
-    elif costs.params != problem.params or costs.levels != pmap.grid.levels:
+    elif costs.params != problem.params or costs.layout != pmap.grid.layout:
         raise InvalidInputError("costs", "costs were computed for other parameters or another map")
     return start, goal, costs
+
+
+@dataclass(frozen=True, eq=False)
+class _Tree:
+    """A tree to plan on: its label, its real leaves, and the leaves new since the last tree."""
+
+    label: TreeLabel
+    leaves: np.ndarray
+    new: np.ndarray
 
 
 class _Planning:
@@ -166,17 +335,12 @@ class _Planning:
         self.began = time.monotonic()
         grid = pmap.grid
         self.raster = LeafRaster(grid.height, grid.width, marked=(self.start, self.goal))
-        self.workspace = SearchWorkspace(grid.levels)
+        self.workspace = SearchWorkspace(grid.layout)
 
-    def refine(
-        self,
-        beta: float | None,
-        leaves: np.ndarray,
-        new: np.ndarray,
-        bound: tuple[int, int] | None,
-    ) -> Refinement:
-        """Paint the new leaves and plan on the tree whose leaves are ``leaves``."""
+    def refine(self, tree: _Tree, bound: tuple[int, int] | None) -> Refinement:
+        """Paint the tree's new leaves and plan on it, within ``bound``."""
         grid = self.pmap.grid
+        leaves = tree.leaves
         optimal = leaves.size == grid.real_cells
         path = None
         # Theorem thm:monotonicCost puts the optimum at or below the last cost.
@@ -192,10 +356,10 @@ class _Planning:
                 self.workspace,
             )
         if path is not None:
-            # On T_W every infeasible cell is an obstacle leaf: the root's count.
-            obstacles = int(self.costs.infeasible[0])
+            # On T_W every infeasible cell is an obstacle leaf: the tile roots' count.
+            obstacles = int(self.costs.infeasible[tile_roots(grid)].sum())
         else:
-            paint_leaves(self.raster, new, grid.levels)
+            paint_leaves(self.raster, tree.new, grid.layout)
             path = shortest_path(
                 self.raster,
                 self.costs,
@@ -207,37 +371,243 @@ class _Planning:
             obstacles = int(np.count_nonzero(self.costs.obstacle(leaves)))
         if path is None:
             raise RuntimeError("no path within the previous cost: Theorem 1 violated")
+        leaves.setflags(write=False)
         return Refinement(
-            beta=beta,
+            tree=tree.label,
             vertices=int(leaves.size),
             compression=leaves.size / grid.real_cells,
             path=path,
             epsilon_obstacles=obstacles,
             elapsed=time.monotonic() - self.began,
             optimal=optimal,
+            leaves=leaves,
         )
+
+
+def _near(a: np.ndarray, b: np.ndarray, gap: int = 1, chunk: int = 1 << 20) -> np.ndarray:
+    """Which blocks of ``a`` (n, 4) lie within ``gap`` cells of some block of ``b`` (m, 4).
+
+    Blocks are real parts ``(top, left, bottom, right)``, half-open; the gap
+    is the larger of the row and column gaps (0 when they touch or overlap).
+    Pairs are compared in chunks of about ``chunk``, so memory stays bounded.
+    """
+    near = np.zeros(a.shape[0], dtype=bool)
+    step = max(1, chunk // max(b.shape[0], 1))
+    for first in range(0, a.shape[0], step):
+        part = a[first : first + step]
+        rows = np.maximum(b[None, :, 0] - part[:, None, 2], part[:, None, 0] - b[None, :, 2])
+        cols = np.maximum(b[None, :, 1] - part[:, None, 3], part[:, None, 1] - b[None, :, 3])
+        near[first : first + step] = (np.maximum(rows, cols) <= gap).any(axis=1)
+    return near
+
+
+def _real_rects(pmap: PlanningMap, nodes: np.ndarray) -> np.ndarray:
+    rows, cols, sizes = pmap.blocks(nodes)
+    bottom = np.minimum(rows + sizes, pmap.height)
+    right = np.minimum(cols + sizes, pmap.width)
+    return np.stack([rows, cols, bottom, right], axis=1)
+
+
+class TreeSequence:
+    """The trees of one run, each refining the last, the next chosen from the last path.
+
+    Before the first epsilon-feasible path:
+
+    1. The first tree is the schedule's first T_beta, or, when that has more
+       than :func:`first_tree_budget` vertices (ties at the root's ``beta*``
+       expand many nodes at once), the prefix of the expansion order that
+       fits the budget (rule :data:`PREFIX`, a refinement of the tile roots,
+       which are T_beta for every beta <= 1).
+    2. While the path is infeasible: its multi-cell epsilon-obstacle blocks
+       split by one level or, when its only infeasible blocks are cells, the
+       multi-cell epsilon-obstacle blocks within one cell of its blocks
+       (rule :data:`PATH_OBSTACLES`); when there are none, the schedule's next
+       tree.
+
+    Then the schedule's trees, each joined with the splits made so far
+    (labelled T_beta when the splits lie inside it, else rule
+    :data:`JOINED`), then the path's coarse blocks split to cells
+    (:data:`PATH_CELLS`), then T_W. After the first feasible path the trees
+    before T_W are searched only while their vertices add up to at most
+    :data:`SEARCH_LIMIT` of the final search's size.
+
+    Parameters
+    ----------
+    pmap : PlanningMap
+    costs : BlockCosts
+        The problem's block costs, for which blocks are epsilon-obstacles.
+    schedule : iterable of float
+        Increasing betas.
+    """
+
+    def __init__(self, pmap: PlanningMap, costs: BlockCosts, schedule: Iterable[float]) -> None:
+        self.pmap = pmap
+        self.costs = costs
+        self.schedule = iter(schedule)
+        self.budget = SEARCH_LIMIT * pmap.uniform.rim_cells
+        self.leaves = tile_roots(pmap.grid)
+        self.count = 0  # nodes of the expansion order expanded
+        self.beyond = -1  # the largest rank of a node split outside that prefix
+        self.beta = 1.0  # of the last T_beta the tree refines
+        self.painted = False
+        self.in_schedule = True
+        self.done = False
+        self.searched_after_feasible = 0
+        self.reach = 1  # cells beside the path whose obstacle blocks split
+        self.infeasible_before = np.iinfo(np.int64).max
+
+    def _tree(self, label: TreeLabel, stay: np.ndarray, new: np.ndarray) -> _Tree:
+        leaves = np.concatenate([stay, new])
+        # The first tree paints every leaf: tile roots that stay were never painted.
+        fresh = new if self.painted else leaves
+        self.leaves, self.painted = leaves, True
+        if leaves.size == self.pmap.grid.real_cells:
+            label = TreeLabel(TreeKind.T_W)
+            self.done = True
+        return _Tree(label, leaves, fresh)
+
+    def _final(self) -> _Tree:
+        cells = self.pmap.finest_leaves
+        self.done = True
+        self.leaves = cells
+        return _Tree(TreeLabel(TreeKind.T_W), cells, cells)
+
+    def _scheduled(self) -> tuple[TreeLabel, np.ndarray, np.ndarray] | None:
+        """The schedule's next tree that grows the current one, joined with it; None at its end.
+
+        Betas that expand no more of the order, or only nodes already split,
+        are skipped.
+        """
+        thresholds, grid = self.pmap.thresholds, self.pmap.grid
+        while self.in_schedule:
+            beta = next(self.schedule, None)
+            if beta is None:
+                self.in_schedule = False
+                break
+            if not beta > 0.0:
+                raise InvalidInputError("schedule", f"schedule betas must be > 0, got {beta!r}")
+            count = thresholds.expanded_count(beta)
+            if count <= self.count:
+                continue
+            stay, new = thresholds.grow(self.leaves, count, grid)
+            self.count, self.beta = count, beta
+            if not new.size:
+                continue
+            if self.beyond < count:
+                return TreeLabel(TreeKind.T_BETA, beta), stay, new
+            return TreeLabel(TreeKind.REFINED, beta, JOINED), stay, new
+        return None
+
+    def _split_once(self, chosen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        self.beyond = max(self.beyond, int(self.pmap.thresholds.rank[self.leaves[chosen]].max()))
+        return split_once(self.leaves, chosen, self.pmap.grid)
+
+    def next_tree(self, last: Refinement | None) -> _Tree | None:
+        """The tree after the one ``last`` was planned on (the first for None); None at the end."""
+        if self.done:
+            return None
+        if last is None:
+            return self._first()
+        if not last.path.feasible:
+            return self._towards_feasible(last)
+        return self._improving(last)
+
+    def _first(self) -> _Tree:
+        thresholds, grid = self.pmap.thresholds, self.pmap.grid
+        fits = max(1, (first_tree_budget(grid.real_cells) - self.leaves.size) // 3)
+        first_beta = next(self.schedule, None)
+        if first_beta is not None:
+            self.schedule = itertools.chain([first_beta], self.schedule)
+            if first_beta > 0.0 and thresholds.expanded_count(first_beta) > fits:
+                # Ties at one beta* expand many nodes at once: the prefix that fits first.
+                self.count = fits
+                stay, new = thresholds.grow(self.leaves, fits, grid)
+                return self._tree(TreeLabel(TreeKind.REFINED, 1.0, PREFIX), stay, new)
+        scheduled = self._scheduled()
+        if scheduled is None:
+            # No beta grows the tree: the tile roots, T_beta for every beta <= 1.
+            return self._tree(TreeLabel(TreeKind.T_BETA, 1.0), self.leaves, _NO_LEAVES)
+        return self._tree(*scheduled)
+
+    def _towards_feasible(self, last: Refinement) -> _Tree:
+        pmap = self.pmap
+        leaves = self.leaves
+        multi = real_area(np.stack(pmap.blocks(leaves), axis=1), pmap.grid) > 1
+        candidates = self.costs.obstacle(leaves) & multi
+        chosen = candidates & np.isin(leaves, last.path.nodes)
+        if not chosen.any() and candidates.any():
+            # Beside the path: a wider reach while its infeasible cells do not fall
+            # (the way round is further off).
+            infeasible = last.path.exact_cost[0]
+            self.reach = self.reach * 2 if infeasible >= self.infeasible_before else 1
+            self.infeasible_before = infeasible
+            chosen = candidates.copy()
+            chosen[candidates] = _near(
+                _real_rects(pmap, leaves[candidates]),
+                _real_rects(pmap, last.path.nodes),
+                self.reach,
+            )
+        if chosen.any():
+            stay, new = self._split_once(chosen)
+            return self._tree(TreeLabel(TreeKind.REFINED, self.beta, PATH_OBSTACLES), stay, new)
+        scheduled = self._scheduled()
+        if scheduled is not None:
+            return self._tree(*scheduled)
+        return self._improving(last)
+
+    def _improving(self, last: Refinement) -> _Tree:
+        grid = self.pmap.grid
+        feasible = last.path.feasible
+
+        def affordable(size: int) -> bool:
+            # A search costs about its graph's size; until a path is feasible
+            # the trees short of T_W are the cheap way to one, so they are kept.
+            if not feasible:
+                return True
+            if self.searched_after_feasible + size > self.budget:
+                return False
+            self.searched_after_feasible += size
+            return True
+
+        scheduled = self._scheduled()
+        if scheduled is not None:
+            label, stay, new = scheduled
+            if not affordable(stay.size + new.size):
+                return self._final()
+            return self._tree(label, stay, new)
+        # Blocks holding one real cell (padding aside) are cells already.
+        coarse = last.path.nodes[real_area(last.path.blocks, grid) > 1]
+        on_path = np.isin(self.leaves, coarse)
+        if on_path.any():
+            stay, new = split_leaves(self.leaves, on_path, grid)
+            if affordable(stay.size + new.size):
+                self.beyond = NEVER
+                return self._tree(TreeLabel(TreeKind.REFINED, self.beta, PATH_CELLS), stay, new)
+        return self._final()
 
 
 class AnytimePlanner:
     """Plans on a growing sequence of trees, yielding each improved path.
+
+    A planner runs once: a second call to :meth:`refinements` raises. Planning
+    is deterministic, so a new planner on the same problem yields the same
+    refinements.
 
     Parameters
     ----------
     pmap : PlanningMap
     problem : PlanningProblem
     costs : BlockCosts, optional
-        Block costs for ``problem.params``; computed when omitted.
+        Block costs for ``problem.params``; the map's cached table
+        (:meth:`PlanningMap.block_costs`) when omitted.
     schedule : iterable of float, optional
         Increasing betas; :func:`planner_core.schedule.default_schedule` when
         omitted. Betas that do not grow the tree are skipped.
 
     Attributes
     ----------
-    stop_reason : str or None
-        After iteration: "optimal", or why the termination condition stopped
-        it.
-    best : Refinement or None
-        The last refinement yielded.
+    stop_reason : StopReason or None
+        After iteration: why it ended.
     """
 
     def __init__(
@@ -250,68 +620,42 @@ class AnytimePlanner:
         self.pmap = pmap
         self.start, self.goal, self.costs = _validated(pmap, problem, costs)
         self.schedule = default_schedule(pmap.thresholds) if schedule is None else schedule
-        self.stop_reason: str | None = None
-        self.best: Refinement | None = None
+        self.stop_reason: StopReason | None = None
+        self._started = False
 
     def refinements(self, termination: Termination | None = None) -> Iterator[Refinement]:
-        """Yield refinements until T_W is reached or ``termination`` holds."""
-        termination = termination or Termination()
+        """Yield refinements until T_W is reached or ``termination`` holds.
+
+        Raises
+        ------
+        RuntimeError
+            If the planner has run before.
+        """
+        if self._started:
+            raise RuntimeError("an AnytimePlanner runs once: make a new one to plan again")
+        self._started = True
+        return self._run(termination or Termination())
+
+    def _run(self, termination: Termination) -> Iterator[Refinement]:
         planning = _Planning(self.pmap, self.start, self.goal, self.costs)
-        for count, (beta, leaves, new) in enumerate(self._trees()):
-            reason = termination.reason(count)
+        trees = TreeSequence(self.pmap, self.costs, self.schedule)
+        best: Refinement | None = None
+        count = 0
+        while True:
+            reason = termination.reason(Progress(count, best))
             if reason is not None:
                 self.stop_reason = reason
                 return
-            bound = None if self.best is None else self.best.path.exact_cost
-            self.best = planning.refine(beta, leaves, new, bound)
-            yield self.best
-        self.stop_reason = "optimal"
-
-    def _trees(self) -> Iterator[tuple[float | None, np.ndarray, np.ndarray]]:
-        """The sequence of trees: (beta, all leaves, leaves new since the last)."""
-        grid = self.pmap.grid
-        limit = SEARCH_LIMIT * self.pmap.uniform.rim_cells
-
-        def costs_like_the_end(size: int) -> bool:
-            # A search costs about its graph's size. Until a path is feasible
-            # the trees short of T_W are the cheap way to one (T_W would be
-            # searched without the feasible shortcut), so they are kept.
-            return self.best is not None and self.best.path.feasible and size > limit
-
-        leaves = np.zeros(1, dtype=np.int64)
-        beta: float | None = None
-        too_big = False
-        for candidate in self.schedule:
-            if not candidate > 0.0:
-                raise InvalidInputError(
-                    "schedule", f"schedule betas must be > 0, got {candidate!r}"
-                )
-            stay, new = self.pmap.thresholds.grow(leaves, candidate, grid)
-            if not new.size:
-                continue
-            if costs_like_the_end(stay.size + new.size):
-                too_big = True
-                break
-            beta = candidate
-            leaves = np.concatenate([stay, new])
-            yield beta, leaves, new
-        if self.best is None:
-            yield None, leaves, leaves
-        while not too_big and leaves.size < grid.real_cells:
-            path_blocks = self.best.path.blocks
-            # Blocks holding one real cell (padding aside) are cells already.
-            coarse = self.best.path.nodes[real_area(path_blocks, grid) > 1]
-            on_path = np.isin(leaves, coarse)
-            if not on_path.any():
-                break
-            stay, new = split_leaves(leaves, on_path, grid)
-            if costs_like_the_end(stay.size + new.size):
-                break
-            leaves = np.concatenate([stay, new])
-            yield beta, leaves, new
-        if leaves.size < grid.real_cells:
-            cells = finest_leaves(grid)
-            yield beta, cells, cells
+            tree = trees.next_tree(best)
+            if tree is None:
+                self.stop_reason = StopReason.OPTIMAL
+                return
+            best = planning.refine(tree, None if best is None else best.path.exact_cost)
+            count += 1
+            yield best
+            if best.optimal:
+                self.stop_reason = StopReason.OPTIMAL
+                return
 
 
 def plan(
@@ -323,4 +667,8 @@ def plan(
     """Plan once, on T_beta, or on T_W (the optimal path) when ``beta`` is None."""
     planning = _Planning(pmap, *_validated(pmap, problem, costs))
     leaves = pmap.leaves(beta)
-    return planning.refine(beta, leaves, leaves, None)
+    if leaves.size == pmap.grid.real_cells:
+        label = TreeLabel(TreeKind.T_W)
+    else:
+        label = TreeLabel(TreeKind.T_BETA, beta)
+    return planning.refine(_Tree(label, leaves, leaves), None)

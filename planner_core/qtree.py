@@ -16,6 +16,11 @@ A node is expanded in T_beta exactly when beta exceeds ``beta*_n``, the largest
 ``beta_n`` along its path from the root; ``beta*`` never decreases going down,
 so trees are nested in beta and the tree for any beta is a threshold cut that
 visits only the tree's own nodes.
+
+On a map of several tiles (:mod:`planner_core.numbering`) the search runs from
+every tile root: the forest is the paper's tree with the levels above the
+tile roots always expanded, each tile's Q values are its own, and the
+propositions about Q-tree search (``thm:convQtreeSearch``) hold per tile.
 """
 
 from __future__ import annotations
@@ -25,12 +30,12 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from planner_core.graph import real_children
-from planner_core.grid import Grid, level_offsets
+from planner_core.grid import Grid, tile_roots
 from planner_core.information import InformationTables
+from planner_core.numbering import Layout, first_id, level_offsets, node_id, real_children
 from planner_core.parallel import KERNEL_LOCK
 
-__all__ = ["ExpansionThresholds", "expansion_thresholds", "split_leaves"]
+__all__ = ["NEVER", "ExpansionThresholds", "expansion_thresholds", "split_leaves", "split_once"]
 
 
 @numba.njit(cache=True)
@@ -84,7 +89,7 @@ def _pop(root: int, key, child, sibling) -> int:
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _node_betas(delta_y: np.ndarray, delta_x: np.ndarray, levels: int) -> np.ndarray:
+def _node_betas(delta_y: np.ndarray, delta_x: np.ndarray, layout: Layout) -> np.ndarray:
     """beta_n = min over rooted subtrees S of n of sum_S dI_X / sum_S dI_Y.
 
     Bottom-up over nodes. Each processed node becomes the root of a pairing
@@ -101,13 +106,13 @@ def _node_betas(delta_y: np.ndarray, delta_x: np.ndarray, levels: int) -> np.nda
     sibling = np.full(n_interior, -1, dtype=np.int64)
     beta = np.full(n_interior, np.inf)
 
+    levels = layout.levels
     for depth in range(levels - 1, -1, -1):
-        first = (4**depth - 1) // 3
-        child_first = (4 ** (depth + 1) - 1) // 3
-        per_row = 1 << depth
+        first = first_id(depth, layout)
+        per_row = layout.tile_cols << depth
         has_interior_children = depth + 1 < levels
         # Nodes of one depth merge disjoint subtrees' heaps: independent.
-        for local in numba.prange(4**depth):
+        for local in numba.prange(first_id(depth + 1, layout) - first):
             node = first + local
             y = delta_y[node]
             x = delta_x[node]
@@ -117,7 +122,7 @@ def _node_betas(delta_y: np.ndarray, delta_x: np.ndarray, levels: int) -> np.nda
                 j = local % per_row
                 for di in range(2):
                     for dj in range(2):
-                        c = child_first + (2 * i + di) * (2 * per_row) + 2 * j + dj
+                        c = node_id(depth + 1, 2 * i + di, 2 * j + dj, layout)
                         if key[c] > -np.inf:
                             heap = _meld(heap, c, key, child, sibling)
             while heap >= 0 and (x <= 0.0 or key[heap] * x > y):
@@ -134,68 +139,83 @@ def _node_betas(delta_y: np.ndarray, delta_x: np.ndarray, levels: int) -> np.nda
     return beta
 
 
+NEVER = np.iinfo(np.int32).max
+"""The rank of a node Q-tree search never expands."""
+
+
 @dataclass(frozen=True, eq=False)
 class ExpansionThresholds:
-    """Per interior node, the beta above which Q-tree search expands it.
+    """Per interior node, the beta above which Q-tree search expands it, and the order it does.
 
     Attributes
     ----------
     beta_star : ndarray of float64, shape (n_interior,)
         ``beta*_n``: node n is interior in T_beta exactly when
         ``beta > beta*_n`` (inf: never). Indexed by node id; read-only.
+    order : ndarray of int32
+        The expansion order: the nodes with a finite ``beta*``, by ``beta*``
+        and, among equal values, by id (so parents before children, as
+        ``beta*`` never decreases going down). T_beta expands exactly the
+        first ``expanded_count(beta)`` nodes, and every prefix of the order is
+        a tree (its nodes' parents come before them).
+    rank : ndarray of int32, shape (n_interior,)
+        Each node's position in ``order`` (:data:`NEVER` if not in it).
     sorted_finite : ndarray of float64
-        The finite values of ``beta_star``, ascending: the number of nodes
-        expanded at beta is ``searchsorted(sorted_finite, beta)``.
-    levels : int
-        l, the quadtree depth.
+        ``beta_star[order]``, ascending: the number of nodes expanded at beta
+        is ``searchsorted(sorted_finite, beta)``.
+    layout : Layout
+        The forest's tiles.
     """
 
     beta_star: np.ndarray
+    order: np.ndarray
+    rank: np.ndarray
     sorted_finite: np.ndarray
-    levels: int
+    layout: Layout
 
     def expanded_count(self, beta: float) -> int:
         """Number of interior nodes of T_beta."""
         return int(np.searchsorted(self.sorted_finite, beta, side="left"))
 
-    def grow(self, leaves: np.ndarray, beta: float, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
-        """Leaves of T_beta from the leaves of a smaller tree T_beta' (beta' <= beta).
+    def grow(self, leaves: np.ndarray, count: int, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
+        """Expand a tree by the first ``count`` nodes of the expansion order.
 
-        Expands every leaf with ``beta > beta*`` and, below it, every node
-        that T_beta expands; the other leaves stay. Costs O(size of the
+        Every leaf among those nodes opens, and below it every node among
+        them; the other leaves stay. From T_beta' with ``count =
+        expanded_count(beta)`` this gives T_beta (beta' <= beta); from any
+        other tree, the smallest tree refining both. Costs O(size of the
         change). Only leaves holding a real cell are kept.
 
         Parameters
         ----------
         leaves : ndarray of int64
             Node ids of the current real leaves.
-        beta : float
-            The trade-off, > 0.
+        count : int
+            How many nodes of the expansion order to expand.
         grid : Grid
             The map, for which blocks are real.
 
         Returns
         -------
         kept, created : ndarray of int64
-            The leaves that stay, and the new leaves; together the real
-            leaves of T_beta.
+            The leaves that stay, and the new leaves.
         """
-        return _descend(leaves, self.beta_star, beta, False, grid)
+        return _descend(leaves, self.rank, count, False, grid)
 
     def leaves(self, beta: float, grid: Grid) -> np.ndarray:
         """Node ids of the real leaves of T_beta (the threshold cut)."""
-        return np.concatenate(self.grow(np.zeros(1, dtype=np.int64), beta, grid))
+        return np.concatenate(self.grow(tile_roots(grid), self.expanded_count(beta), grid))
 
 
 @numba.njit(cache=True, nogil=True)
-def _descend_kernel(leaves, beta_star, beta, expand_all, levels, height, width):
+def _descend_kernel(leaves, rank, count, expand_all, layout, height, width):
     """Replace every leaf that opens by its real children, recursively.
 
-    A node opens when it is interior and ``beta > beta*`` (or always, with
+    A node opens when it is interior and ``rank < count`` (or always, with
     ``expand_all``). Breadth-first: the kept leaves in their order, then the
     new leaves, level by level.
     """
-    n_interior = ((1 << (2 * levels)) - 1) // 3
+    n_interior = first_id(layout.levels, layout)
     kept = np.empty(leaves.shape[0], dtype=np.int64)
     n_kept = 0
     created = np.empty(1024, dtype=np.int64)
@@ -206,8 +226,8 @@ def _descend_kernel(leaves, beta_star, beta, expand_all, levels, height, width):
         children = np.empty(4 * frontier.shape[0], dtype=np.int64)
         n_children = 0
         for node in frontier:
-            if node < n_interior and (expand_all or beta > beta_star[node]):
-                n_children += real_children(node, levels, height, width, children[n_children:])
+            if node < n_interior and (expand_all or rank[node] < count):
+                n_children += real_children(node, layout, height, width, children[n_children:])
             elif first_pass:
                 kept[n_kept] = node
                 n_kept += 1
@@ -222,14 +242,14 @@ def _descend_kernel(leaves, beta_star, beta, expand_all, levels, height, width):
 
 
 def _descend(
-    leaves: np.ndarray, beta_star: np.ndarray, beta: float, expand_all: bool, grid: Grid
+    leaves: np.ndarray, rank: np.ndarray, count: int, expand_all: bool, grid: Grid
 ) -> tuple[np.ndarray, np.ndarray]:
     return _descend_kernel(
         np.asarray(leaves, dtype=np.int64),
-        beta_star,
-        float(beta),
+        rank,
+        int(count),
         expand_all,
-        grid.levels,
+        grid.layout,
         grid.height,
         grid.width,
     )
@@ -253,8 +273,37 @@ def split_leaves(
     kept, created : ndarray of int64
         The leaves that stay, and the cells that replace the chosen ones.
     """
-    cells_already, created = _descend(leaves[chosen], np.empty(0), 0.0, True, grid)
+    no_rank = np.empty(0, dtype=np.int32)
+    cells_already, created = _descend(leaves[chosen], no_rank, 0, True, grid)
     return leaves[~chosen], np.concatenate([cells_already, created])
+
+
+@numba.njit(cache=True, nogil=True)
+def _children_kernel(nodes, layout, height, width):
+    out = np.empty(4 * nodes.shape[0], dtype=np.int64)
+    count = 0
+    for node in nodes:
+        count += real_children(node, layout, height, width, out[count:])
+    return out[:count].copy()
+
+
+def split_once(leaves: np.ndarray, chosen: np.ndarray, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
+    """Split the chosen leaves (interior nodes) by one level: each into its real children.
+
+    Parameters
+    ----------
+    leaves : ndarray of int64
+        Node ids of the current real leaves.
+    chosen : ndarray of bool, same shape
+        Which leaves to split; each must be an interior node.
+    grid : Grid
+
+    Returns
+    -------
+    kept, created : ndarray of int64
+        The leaves that stay, and the children that replace the chosen ones.
+    """
+    return leaves[~chosen], _children_kernel(leaves[chosen], grid.layout, grid.height, grid.width)
 
 
 def expansion_thresholds(tables: InformationTables) -> ExpansionThresholds:
@@ -276,20 +325,27 @@ def expansion_thresholds(tables: InformationTables) -> ExpansionThresholds:
     ``JS_pi <= H(pi)``, every finite ``beta_n`` is at least 1, so beta <= 1
     gives the root alone.
     """
-    levels = tables.levels
+    layout = tables.layout
     with KERNEL_LOCK:
-        node_beta = _node_betas(tables.delta_i_y, tables.delta_i_x, levels)
-    offsets = level_offsets(levels)
+        node_beta = _node_betas(tables.delta_i_y, tables.delta_i_x, layout)
+    offsets = level_offsets(layout)
     beta_star = np.empty_like(node_beta)
     above = None
-    for depth in range(levels):
+    for depth in range(layout.levels):
         part = slice(offsets[depth], offsets[depth + 1])
-        level = node_beta[part].reshape(1 << depth, 1 << depth)
+        level = node_beta[part].reshape(layout.tile_rows << depth, layout.tile_cols << depth)
         if above is not None:
             level = np.maximum(level, np.repeat(np.repeat(above, 2, axis=0), 2, axis=1))
         beta_star[part] = level.ravel()
         above = level
-    beta_star.setflags(write=False)
-    finite = np.sort(beta_star[np.isfinite(beta_star)])
-    finite.setflags(write=False)
-    return ExpansionThresholds(beta_star=beta_star, sorted_finite=finite, levels=levels)
+    # Stable: equal betas keep id order, so parents come before their children.
+    order = np.argsort(beta_star, kind="stable")[: np.count_nonzero(np.isfinite(beta_star))]
+    order = order.astype(np.int32)
+    rank = np.full(beta_star.shape, NEVER, dtype=np.int32)
+    rank[order] = np.arange(order.size, dtype=np.int32)
+    finite = beta_star[order]
+    for table in (beta_star, order, rank, finite):
+        table.setflags(write=False)
+    return ExpansionThresholds(
+        beta_star=beta_star, order=order, rank=rank, sorted_finite=finite, layout=layout
+    )

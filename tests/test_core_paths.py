@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import itertools
 import time
+from unittest import mock
 
 import numpy as np
 import pytest
@@ -26,13 +27,16 @@ from planner_core import (
     AnytimePlanner,
     CostParameters,
     PlanningProblem,
+    StopReason,
     Termination,
+    TreeKind,
+    TreeLabel,
     plan,
     prepare_map,
 )
-from planner_core.anytime import SEARCH_LIMIT
+from planner_core.anytime import JOINED, PATH_CELLS, PATH_OBSTACLES, PREFIX, SEARCH_LIMIT
 from planner_core.graph import LeafRaster, leaf_edges, paint_leaves
-from planner_core.grid import node_blocks
+from planner_core.numbering import Layout, block_of, level_offsets, node_blocks
 from planner_core.schedule import default_schedule
 from planner_core.search import finest_path
 
@@ -85,12 +89,12 @@ def test_leaf_graph_edges_are_exactly_the_nodal_neighbours(occ: np.ndarray, beta
     pmap = prepare_map(occ)
     ids = pmap.leaves(beta)
     raster = LeafRaster(*occ.shape)
-    paint_leaves(raster, ids, pmap.grid.levels)
-    rows, cols, sizes = node_blocks(ids, pmap.grid.levels)
+    paint_leaves(raster, ids, pmap.grid.layout)
+    rows, cols, sizes = node_blocks(ids, pmap.grid.layout)
     block = {
         int(i): (int(r), int(c), int(s)) for i, r, c, s in zip(ids, rows, cols, sizes, strict=False)
     }
-    pairs = leaf_edges(raster, ids, pmap.grid.levels)
+    pairs = leaf_edges(raster, ids, pmap.grid.layout)
     edges = {frozenset((block[a], block[b])) for a, b in pairs}
     assert edges == reference_leaf_edges(list(block.values()), *occ.shape)
 
@@ -102,7 +106,7 @@ def test_abstract_paths_are_optimal_valid_and_flag_feasibility(occ, beta, params
     start, goal = data.draw(cells(occ)), data.draw(cells(occ))
     result = plan(pmap, PlanningProblem(start, goal, params), beta)
     c, big_m = reference_cell_costs(occ, params.epsilon, params.lambda1, params.lambda2)
-    leaves = _as_tuples(np.stack(node_blocks(pmap.leaves(beta), pmap.grid.levels), axis=1))
+    leaves = _as_tuples(np.stack(node_blocks(pmap.leaves(beta), pmap.grid.layout), axis=1))
     expected = reference_abstract_cost(leaves, c, start, goal)
     assert result.path.cost == pytest.approx(expected, rel=1e-9)
     _check_path(occ, c, result.path, start, goal)
@@ -183,10 +187,9 @@ def test_anytime_costs_never_rise_and_end_at_the_finest_optimum(occ, params, dat
     assert all(later <= earlier for earlier, later in itertools.pairwise(costs))
     vertices = [r.vertices for r in runs]
     assert all(later > earlier for earlier, later in itertools.pairwise(vertices))
-    # Once a path is feasible, no tree but T_W costs about what T_W does.
+    # Once a path is feasible, the trees before T_W together cost a small part of T_W.
     first_feasible = next((i for i, r in enumerate(runs) if r.path.feasible), len(runs))
-    limit = SEARCH_LIMIT * pmap.uniform.rim_cells
-    assert all(v <= limit for v in vertices[first_feasible + 1 : -1])
+    assert sum(vertices[first_feasible + 1 : -1]) <= SEARCH_LIMIT * pmap.uniform.rim_cells
     assert [r.optimal for r in runs] == [False] * (len(runs) - 1) + [True]
     assert runs[-1].path.cost == pytest.approx(reference_finest_cost(c, start, goal), rel=1e-9)
     assert runs[-1].epsilon_obstacles == np.count_nonzero(occ > params.epsilon)
@@ -196,6 +199,89 @@ def test_anytime_costs_never_rise_and_end_at_the_finest_optimum(occ, params, dat
     for r in runs:
         _check_path(occ, c, r.path, start, goal)
         assert r.compression == r.vertices / occ.size
+    _check_trees(pmap, runs, c, start, goal)
+
+
+def _leaf_blocks(pmap, leaves: np.ndarray) -> list[tuple[int, int, int]]:
+    return _as_tuples(np.stack(pmap.blocks(leaves), axis=1))
+
+
+def _inside(inner: list[tuple[int, int, int]], outer: list[tuple[int, int, int]]) -> bool:
+    """Every block of ``inner`` lies inside a block of ``outer``: the tree refines the other."""
+    return all(
+        any(
+            a <= row and b <= col and row + size <= a + s and col + size <= b + s
+            for a, b, s in outer
+        )
+        for row, col, size in inner
+    )
+
+
+def _check_trees(pmap, runs, c, start, goal) -> None:
+    """Every refinement is the optimum of its tree, each tree refines the last, labels say what.
+
+    The optimum is the brute-force reference's on the refinement's own leaves,
+    whatever kind of tree they make.
+    """
+    previous = None
+    last_beta = 1.0  # the tile roots are T_beta for beta <= 1
+    for r in runs:
+        leaves = _leaf_blocks(pmap, r.leaves)
+        assert not r.leaves.flags.writeable
+        assert len(leaves) == r.vertices
+        expected = reference_abstract_cost(leaves, c, start, goal)
+        assert r.path.cost == pytest.approx(expected, rel=1e-9)
+        if previous is not None:  # leaves only split
+            assert _inside(leaves, previous)
+        previous = leaves
+        if r.tree.kind == TreeKind.T_W:
+            assert r.tree == TreeLabel(TreeKind.T_W) and r.optimal
+            continue
+        t_beta = _leaf_blocks(pmap, pmap.leaves(r.tree.beta))
+        if r.tree.kind == TreeKind.T_BETA:
+            assert sorted(leaves) == sorted(t_beta)
+        else:  # a refinement of T_beta, by a named rule
+            assert r.tree.rule in {JOINED, PATH_CELLS, PATH_OBSTACLES, PREFIX}
+            assert _inside(leaves, t_beta) and sorted(leaves) != sorted(t_beta)
+            if r.tree.rule != JOINED:  # refines the last T_beta, or a larger one it holds
+                assert r.tree.beta >= last_beta
+        last_beta = r.tree.beta
+    assert runs[-1].tree.kind == TreeKind.T_W
+
+
+@settings(max_examples=80, deadline=None)
+@given(grids(max_side=12) | blocky_grids(max_side=16), PARAMS, st.integers(1, 40), st.data())
+def test_small_first_trees_and_path_splits_keep_theorem_1(occ, params, budget, data) -> None:
+    """With a small first-tree budget, every kind of tree appears; each is checked as above."""
+    pmap = prepare_map(occ)
+    start, goal = data.draw(cells(occ)), data.draw(cells(occ))
+    with mock.patch("planner_core.anytime.first_tree_budget", return_value=budget):
+        runs = list(AnytimePlanner(pmap, PlanningProblem(start, goal, params)).refinements())
+    c, _ = reference_cell_costs(occ, params.epsilon, params.lambda1, params.lambda2)
+    costs = [r.path.cost for r in runs]
+    assert all(later <= earlier for earlier, later in itertools.pairwise(costs))
+    assert [r.path.feasible for r in runs] == sorted(r.path.feasible for r in runs)
+    assert runs[-1].path.cost == pytest.approx(reference_finest_cost(c, start, goal), rel=1e-9)
+    for r in runs:
+        _check_path(occ, c, r.path, start, goal)
+    _check_trees(pmap, runs, c, start, goal)
+
+
+def test_every_rule_labels_a_tree_on_a_cluttered_map() -> None:
+    """On a ridge map with a small first-tree budget the run shows every kind of tree."""
+    rng = np.random.default_rng(11)
+    occ = rng.random((48, 48)) * 0.6
+    occ[24, 1:] = 1.0
+    occ[10:20, 30] = 0.8
+    pmap = prepare_map(occ)
+    problem = PlanningProblem((0, 0), (47, 47))
+    with mock.patch("planner_core.anytime.first_tree_budget", return_value=40):
+        runs = list(AnytimePlanner(pmap, problem).refinements())
+    rules = {r.tree.rule for r in runs}
+    assert {PREFIX, PATH_OBSTACLES} <= rules
+    assert {r.tree.kind for r in runs} >= {TreeKind.REFINED, TreeKind.T_W}
+    assert runs[0].tree == TreeLabel(TreeKind.REFINED, 1.0, PREFIX)
+    assert runs[0].vertices <= 40
 
 
 @settings(max_examples=60, deadline=None)
@@ -221,7 +307,7 @@ def test_epsilon_obstacles_counts_the_obstacle_vertices(occ, beta, epsilon) -> N
     pmap = prepare_map(occ)
     problem = PlanningProblem((0, 0), (occ.shape[0] - 1, occ.shape[1] - 1), CostParameters(epsilon))
     result = plan(pmap, problem, beta)
-    rows, cols, sizes = node_blocks(pmap.leaves(beta), pmap.grid.levels)
+    rows, cols, sizes = node_blocks(pmap.leaves(beta), pmap.grid.layout)
     expected = sum(
         bool((occ[a : a + s, b : b + s] > epsilon).any())
         for a, b, s in zip(rows, cols, sizes, strict=True)
@@ -234,7 +320,8 @@ def test_default_schedule_starts_where_the_root_splits() -> None:
     first = next(AnytimePlanner(pmap, PlanningProblem((0, 0), (31, 31))).refinements())
     root = float(pmap.thresholds.beta_star[0])
     assert pmap.leaves(root).tolist() == [0]
-    assert first.beta > root
+    assert first.tree == TreeLabel(TreeKind.T_BETA, first.tree.beta)
+    assert first.tree.beta > root
     assert first.vertices == pmap.leaves(np.nextafter(root, np.inf)).size > 1
 
 
@@ -245,7 +332,7 @@ def test_custom_schedule_skips_betas_that_do_not_grow_the_tree() -> None:
     runs = list(
         AnytimePlanner(pmap, PlanningProblem((0, 0), (31, 31)), schedule=schedule).refinements()
     )
-    assert runs[0].beta == root_split * 1.0001
+    assert runs[0].tree == TreeLabel(TreeKind.T_BETA, root_split * 1.0001)
     assert runs[-1].optimal
 
 
@@ -268,7 +355,40 @@ def test_termination_conditions_stop_the_loop() -> None:
 
     planner = AnytimePlanner(pmap, problem)
     assert list(planner.refinements(Termination(deadline=time.monotonic() - 1.0))) == []
-    assert planner.stop_reason == "deadline"
+    assert planner.stop_reason == StopReason.DEADLINE
+
+    runs = list(AnytimePlanner(pmap, problem).refinements())
+    first_feasible = next(i for i, r in enumerate(runs) if r.path.feasible)
+    planner = AnytimePlanner(pmap, problem)
+    got = list(planner.refinements(Termination(first_feasible=True)))
+    assert [r.path.cost for r in got] == [r.path.cost for r in runs[: first_feasible + 1]]
+    assert planner.stop_reason == StopReason.FIRST_FEASIBLE
+
+    either = Termination(max_refinements=1) | Termination(first_feasible=True)
+    planner = AnytimePlanner(pmap, problem)
+    assert len(list(planner.refinements(either))) == 1
+    assert planner.stop_reason == StopReason.MAX_REFINEMENTS
+
+    both = Termination(max_refinements=1) & Termination(first_feasible=True)
+    planner = AnytimePlanner(pmap, problem)
+    assert len(list(planner.refinements(both))) == max(1, first_feasible + 1)
+    assert planner.stop_reason == StopReason.MAX_REFINEMENTS
+    never = Termination.all_of()
+    assert len(list(AnytimePlanner(pmap, problem).refinements(never))) == len(runs)
+
+
+def test_a_planner_runs_once_and_a_new_one_repeats_it() -> None:
+    pmap = prepare_map(_ridge_map())
+    problem = PlanningProblem((0, 0), (31, 31))
+    planner = AnytimePlanner(pmap, problem)
+    first = [(r.tree, r.path.exact_cost, r.leaves.tolist()) for r in planner.refinements()]
+    with pytest.raises(RuntimeError, match="runs once"):
+        planner.refinements()
+    again = [
+        (r.tree, r.path.exact_cost, r.leaves.tolist())
+        for r in AnytimePlanner(pmap, problem).refinements()
+    ]
+    assert again == first
 
 
 def test_start_or_goal_outside_the_map_or_in_padding_is_refused() -> None:
@@ -281,17 +401,14 @@ def test_start_or_goal_outside_the_map_or_in_padding_is_refused() -> None:
         plan(pmap, PlanningProblem((0, 0), (0, 1)), beta=0.0)
 
 
-def test_block_decoding_matches_the_numbering_at_every_depth_boundary() -> None:
-    from planner_core.graph import block_of
-    from planner_core.grid import level_offsets
-
-    levels = 15
-    offsets = level_offsets(levels)
+@pytest.mark.parametrize("layout", [Layout(15, 1, 1), Layout(9, 3, 5), Layout(0, 1, 7)])
+def test_block_decoding_matches_the_numbering_at_every_depth_boundary(layout: Layout) -> None:
+    offsets = level_offsets(layout)
     ids = np.unique(np.concatenate([offsets[:-1], offsets[1:] - 1, offsets[:-1] + 1]))
     ids = ids[ids < offsets[-1]]
-    rows, cols, sizes = node_blocks(ids, levels)
+    rows, cols, sizes = node_blocks(ids, layout)
     for node, row, col, size in zip(ids, rows, cols, sizes, strict=True):
-        assert block_of(int(node), offsets, levels) == (row, col, size)
+        assert block_of(int(node), layout) == (row, col, size)
 
 
 @settings(max_examples=60, deadline=None)

@@ -10,6 +10,7 @@ import math
 import os
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -18,19 +19,30 @@ from hypothesis import strategies as st
 from reference import (
     reference_block_cost,
     reference_cell_costs,
+    reference_layout,
     reference_leaves,
     reference_qtree,
     reference_tables,
 )
 from strategies import betas, grids
 
-from planner_core import CostParameters, block_costs, make_grid, prepare_map
-from planner_core.grid import level_offsets, node_blocks
+from planner_core import (
+    AnytimePlanner,
+    BlockCosts,
+    CostParameters,
+    InvalidInputError,
+    PlanningMap,
+    PlanningProblem,
+    block_costs,
+    make_grid,
+    prepare_map,
+)
 from planner_core.information import information_tables
+from planner_core.numbering import level_offsets, node_blocks
 
 
-def _blocks(ids: np.ndarray, levels: int) -> list[tuple[int, int, int]]:
-    rows, cols, sizes = node_blocks(ids, levels)
+def _blocks(ids: np.ndarray, layout) -> list[tuple[int, int, int]]:
+    rows, cols, sizes = node_blocks(ids, layout)
     return sorted(zip(rows.tolist(), cols.tolist(), sizes.tolist(), strict=True))
 
 
@@ -64,10 +76,14 @@ def test_prior_is_validated_and_normalised() -> None:
 
 
 @pytest.mark.parametrize(
-    ("shape", "levels"), [((1, 1), 0), ((1, 2), 1), ((3, 5), 3), ((8, 8), 3), ((9, 2), 4)]
+    "shape", [(1, 1), (1, 2), (3, 5), (8, 8), (9, 2), (3, 17), (1, 8192), (64, 16384), (4096, 7)]
 )
-def test_padding_is_the_smallest_power_of_two_square(shape: tuple[int, int], levels: int) -> None:
-    assert make_grid(np.zeros(shape)).levels == levels
+def test_tiles_match_the_reference_and_pad_less_than_four_times(shape: tuple[int, int]) -> None:
+    grid = make_grid(np.zeros(shape))
+    assert tuple(grid.layout) == reference_layout(*shape)
+    assert grid.forest_cells < 4 * grid.real_cells or grid.real_cells == 1
+    # Memory follows the real cells: fewer than 16/3 nodes per real cell.
+    assert level_offsets(grid.layout)[-1] <= 16 / 3 * grid.real_cells
 
 
 @settings(max_examples=80, deadline=None)
@@ -101,7 +117,7 @@ def test_threshold_cut_equals_recursive_q_tree_search(occ: np.ndarray, beta_list
     for beta in beta_list:
         expanded = reference_qtree(delta_y, delta_x, beta)
         expected = reference_leaves(expanded, pmap.grid.levels, *occ.shape)
-        assert _blocks(pmap.leaves(beta), pmap.grid.levels) == expected
+        assert _blocks(pmap.leaves(beta), pmap.grid.layout) == expected
         assert pmap.thresholds.expanded_count(beta) == len(expanded)
 
 
@@ -111,7 +127,7 @@ def test_trees_are_nested_in_beta(occ: np.ndarray, beta_list) -> None:
     pmap = prepare_map(occ)
     previous: set[tuple[int, int, int]] | None = None
     for beta in sorted(beta_list):
-        leaves = _blocks(pmap.leaves(beta), pmap.grid.levels)
+        leaves = _blocks(pmap.leaves(beta), pmap.grid.layout)
         if previous is not None:
             # Every leaf of the larger tree lies inside a leaf of the smaller.
             for row, col, size in leaves:
@@ -124,9 +140,9 @@ def test_trees_are_nested_in_beta(occ: np.ndarray, beta_list) -> None:
 
 @settings(max_examples=60, deadline=None)
 @given(grids())
-def test_beta_at_most_one_gives_the_root_alone(occ: np.ndarray) -> None:
+def test_beta_at_most_one_gives_the_tile_roots_alone(occ: np.ndarray) -> None:
     pmap = prepare_map(occ)
-    assert pmap.leaves(1.0).tolist() == [0]
+    assert pmap.leaves(1.0).tolist() == list(range(pmap.tile_rows * pmap.tile_cols))
     finite = pmap.thresholds.sorted_finite
     assert finite.size == 0 or finite[0] >= 1.0
 
@@ -162,9 +178,9 @@ def test_costs_match_the_definitions(occ, epsilon, lambda1, lambda2) -> None:
     costs = block_costs(grid, params)
     expected_c, expected_m = reference_cell_costs(occ, epsilon, lambda1, lambda2)
     assert costs.big_m == expected_m
-    offsets = level_offsets(grid.levels)
+    offsets = level_offsets(grid.layout)
     ids = np.arange(offsets[-1])
-    rows, cols, sizes = node_blocks(ids, grid.levels)
+    rows, cols, sizes = node_blocks(ids, grid.layout)
     real = (rows < grid.height) & (cols < grid.width)
     value = costs.value()
     for node in ids[real]:
@@ -181,10 +197,10 @@ def test_costs_match_the_definitions(occ, epsilon, lambda1, lambda2) -> None:
     # Fact fact:vLeafsRelation: the recursive average of eq:defOfAbstractV equals
     # the block sum over 4^r(n).
     for depth in range(grid.levels):
-        part = value[offsets[depth] : offsets[depth + 1]].reshape(1 << depth, 1 << depth)
+        rows_k, cols_k = grid.layout.tile_rows << depth, grid.layout.tile_cols << depth
+        part = value[offsets[depth] : offsets[depth + 1]].reshape(rows_k, cols_k)
         below = value[offsets[depth + 1] : offsets[depth + 2]]
-        n = 1 << depth
-        recursive = below.reshape(n, 2, n, 2).sum(axis=(1, 3)) / 4.0
+        recursive = below.reshape(rows_k, 2, cols_k, 2).sum(axis=(1, 3)) / 4.0
         np.testing.assert_allclose(part, recursive, rtol=1e-12)
 
 
@@ -246,3 +262,61 @@ def test_maps_prepared_in_threads_and_forks_equal_those_prepared_alone() -> None
         check=False,
     )
     assert done.returncode == 0, done.stderr[-2000:]
+
+
+def test_cost_tables_are_cached_per_parameter_set_and_bounded() -> None:
+    pmap = prepare_map(np.random.default_rng(2).random((9, 20)))
+    params = [CostParameters(epsilon) for epsilon in (0.1, 0.2, 0.3, 0.4, 0.5)]
+    first = pmap.block_costs(params[0])
+    assert pmap.block_costs(CostParameters(0.1)) is first
+    for p in params[1:4]:
+        pmap.block_costs(p)
+    assert pmap.block_costs(params[0]) is first  # used again: now the most recent
+    pmap.block_costs(params[4])  # evicts params[1], the least recently used
+    assert pmap.block_costs(params[0]) is first
+    again = pmap.block_costs(params[1])
+    assert again is not None and again.params == params[1]
+    assert pmap.cached_nbytes == pmap.cost_cache_size * first.nbytes
+    expected = block_costs(pmap.grid, params[2])
+    with ThreadPoolExecutor(max_workers=8) as pool:
+        tables = list(pool.map(pmap.block_costs, [params[2]] * 16 + params * 3))
+    for table in tables[:16]:
+        np.testing.assert_array_equal(table.units, expected.units)
+        np.testing.assert_array_equal(table.infeasible, expected.infeasible)
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (37, 50), (3, 17), (64, 5)])
+def test_maps_and_cost_tables_round_trip_through_memory_mapped_files(tmp_path, shape) -> None:
+    rng = np.random.default_rng(5)
+    occ = rng.random(shape) * (rng.random(shape) < 0.7)
+    prior = rng.random(shape) + 0.1 if shape[0] == 3 else None
+    pmap = prepare_map(occ, prior)
+    costs = pmap.block_costs(CostParameters(0.4, 0.01, 0.5))
+    loaded = {}
+    for kind, arrays in (("map", pmap.to_arrays()), ("costs", costs.to_arrays())):
+        loaded[kind] = {}
+        for name, array in arrays.items():
+            path = tmp_path / f"{kind}-{name}.npy"
+            np.save(path, array)
+            loaded[kind][name] = np.load(path, mmap_mode="r")
+    pmap2 = PlanningMap.from_arrays(loaded["map"])
+    costs2 = BlockCosts.from_arrays(loaded["costs"])
+    # No copies: the tables are the memory maps' own memory.
+    assert np.shares_memory(pmap2.grid.occupancy, loaded["map"]["occupancy"])
+    assert np.shares_memory(costs2.units, loaded["costs"]["units"])
+    assert pmap2.nbytes == pmap.nbytes
+    problem = PlanningProblem((0, 0), (shape[0] - 1, shape[1] - 1), costs.params)
+    runs = [r.path.exact_cost for r in AnytimePlanner(pmap, problem, costs).refinements()]
+    again = [r.path.exact_cost for r in AnytimePlanner(pmap2, problem, costs2).refinements()]
+    assert again == runs
+
+
+def test_stored_arrays_of_the_wrong_kind_are_refused() -> None:
+    arrays = prepare_map(np.zeros((4, 6))).to_arrays()
+    with pytest.raises(InvalidInputError, match="beta_star") as error:
+        PlanningMap.from_arrays({**arrays, "beta_star": arrays["beta_star"].astype(np.float32)})
+    assert error.value.field == "arrays"
+    with pytest.raises(InvalidInputError, match="uniform_sides"):
+        PlanningMap.from_arrays({k: v for k, v in arrays.items() if k != "uniform_sides"})
+    with pytest.raises(InvalidInputError, match="layout"):
+        PlanningMap.from_arrays({**arrays, "tile_cols": np.array(3)})

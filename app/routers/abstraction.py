@@ -12,7 +12,6 @@ from app.problems import INPUT_ERRORS, planner_inputs
 from app.schemas import Abstraction, Beta, clean_cost
 from app.store import MapEntry
 from planner_core import CostParameters
-from planner_core.grid import node_blocks
 
 router = APIRouter(tags=["plans"], responses=INPUT_ERRORS)
 
@@ -21,7 +20,7 @@ def _abstraction_json(entry: MapEntry, beta: float | None, params: CostParameter
     with planner_inputs("query"):
         leaves = entry.pmap.leaves(beta)
     costs = entry.costs(params)
-    rows, cols, sizes = node_blocks(leaves, entry.pmap.grid.levels)
+    rows, cols, sizes = entry.pmap.blocks(leaves)
     document = {
         "beta": beta,
         "vertices": int(leaves.size),
