@@ -10,12 +10,14 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 from fastapi.concurrency import run_in_threadpool
+from fastapi.staticfiles import StaticFiles
 
 from app.demo import DEMO_ID, DEMO_NAME, demo_occupancy
 from app.logs import AccessLogMiddleware, configure_logging
 from app.openapi import install_openapi
 from app.problems import BodySizeLimit, install_problem_handlers
 from app.routers import ROUTERS
+from app.routers.viewer import STATIC_DIR
 from app.settings import Settings
 from app.store import MapStore
 from app.streaming import StreamRegistry
@@ -70,6 +72,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_problem_handlers(app)
     for router in ROUTERS:
         app.include_router(router)
+    app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     # Added last, so they run first: log every request, refuse big bodies unread.
     app.add_middleware(BodySizeLimit, max_body_bytes=settings.max_body_bytes)
     app.add_middleware(AccessLogMiddleware)

@@ -611,6 +611,44 @@ class Abstraction(BaseModel):
     leaves: list[Leaf]
 
 
+class LeafColumns(BaseModel):
+    """The leaves of a tree as columns: entry i of every list is leaf i (as in **Leaf**)."""
+
+    row: list[int]
+    col: list[int]
+    size: list[int]
+    cost: list[float] = Field(description="Each block's cost: the sum of c(x) over its cells.")
+    obstacle: list[bool] = Field(description="Whether each block holds a cell with p > epsilon.")
+
+
+class AbstractionColumns(BaseModel):
+    """The tree T_beta of a map, its leaves as columns (``format=columns``): half the bytes."""
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "beta": 34.5,
+                    "vertices": 2,
+                    "compression": 0.5,
+                    "columns": {
+                        "row": [0, 0],
+                        "col": [0, 1],
+                        "size": [1, 1],
+                        "cost": [0.001, 2.0],
+                        "obstacle": [False, True],
+                    },
+                }
+            ]
+        }
+    )
+
+    beta: float | None = Field(description="The tree's beta; null for the finest tree T_W.")
+    vertices: int
+    compression: float
+    columns: LeafColumns
+
+
 # --------------------------------------------------------------------------- errors
 
 

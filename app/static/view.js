@@ -1,0 +1,347 @@
+// The map canvas: the grid picture, a tree's leaves, a path and its ends, with pan and zoom.
+//
+// The grid is decoded once into an ImageBitmap (one pixel per cell) and every
+// frame draws it with a transform, so a frame costs the canvas's pixels, not
+// the map's cells. Coordinates inside a frame are cells: x = col, y = row.
+
+import { niceStep } from "./ticks.js";
+
+const MARGIN = { left: 64, right: 12, top: 10, bottom: 34 };
+const MAX_PX_PER_CELL = 48;
+const MIN_ZOOM_OF_FIT = 0.5;
+const CLICK_SLOP_PX = 4;
+const MARKER_RADIUS_PX = 6;
+const PATH_WIDTH_PX = 3;
+const TICK_SPACING_PX = 90;
+
+export function colours() {
+  const style = getComputedStyle(document.documentElement);
+  const read = (name) => style.getPropertyValue(name).trim();
+  return {
+    path: read("--path"),
+    outline: read("--outline"),
+    obstacle: read("--obstacle"),
+    start: read("--start"),
+    goal: read("--goal"),
+  };
+}
+
+function formatTick(value, step) {
+  const digits = Math.max(0, -Math.floor(Math.log10(step)));
+  return value.toFixed(digits);
+}
+
+export class MapView {
+  constructor(canvas, { onPick, onHover, onFrame }) {
+    this.canvas = canvas;
+    this.ctx = canvas.getContext("2d");
+    this.onPick = onPick;
+    this.onHover = onHover;
+    this.onFrame = onFrame;
+    this.colours = colours();
+    this.info = null;
+    this.bitmap = null;
+    this.tree = null;
+    this.path = null;
+    this.ends = { start: null, goal: null };
+    this.label = null;
+    this.scale = 1;
+    this.offsetX = 0;
+    this.offsetY = 0;
+    this.frameRequested = false;
+    this.drag = null;
+    new ResizeObserver(() => this.resize()).observe(canvas.parentElement);
+    this.listen();
+  }
+
+  // ------------------------------------------------------------------ state
+
+  // A new map: nothing is drawn until its picture is here (setPicture).
+  setMap(info) {
+    this.info = info;
+    this.bitmap = null;
+    this.fit();
+  }
+
+  setPicture(bitmap) {
+    this.bitmap = bitmap;
+    this.requestRender();
+  }
+
+  // The tree layer, the path's blocks and the label onFrame reports once both are drawn.
+  show(tree, path, label) {
+    this.tree = tree;
+    this.path = path;
+    this.label = label;
+    this.requestRender();
+  }
+
+  setEnds(start, goal) {
+    this.ends = { start, goal };
+    this.requestRender();
+  }
+
+  region() {
+    const width = this.canvas.clientWidth;
+    const height = this.canvas.clientHeight;
+    return {
+      left: MARGIN.left,
+      top: MARGIN.top,
+      right: width - MARGIN.right,
+      bottom: height - MARGIN.bottom,
+    };
+  }
+
+  fit() {
+    if (!this.info) return;
+    const box = this.region();
+    const width = Math.max(box.right - box.left, 1);
+    const height = Math.max(box.bottom - box.top, 1);
+    this.fitScale = Math.min(width / this.info.width, height / this.info.height);
+    this.scale = this.fitScale;
+    this.offsetX = box.left + (width - this.info.width * this.scale) / 2;
+    this.offsetY = box.top + (height - this.info.height * this.scale) / 2;
+    this.requestRender();
+  }
+
+  resize() {
+    const ratio = window.devicePixelRatio || 1;
+    this.canvas.width = Math.round(this.canvas.clientWidth * ratio);
+    this.canvas.height = Math.round(this.canvas.clientHeight * ratio);
+    this.fit();
+    this.requestRender();
+  }
+
+  // The cell under a point of the canvas (CSS pixels), or null outside the map.
+  cellAt(x, y) {
+    if (!this.info) return null;
+    const col = Math.floor((x - this.offsetX) / this.scale);
+    const row = Math.floor((y - this.offsetY) / this.scale);
+    if (row < 0 || col < 0 || row >= this.info.height || col >= this.info.width) return null;
+    return [row, col];
+  }
+
+  // ----------------------------------------------------------------- input
+
+  listen() {
+    const canvas = this.canvas;
+    const local = (event) => {
+      const rect = canvas.getBoundingClientRect();
+      return [event.clientX - rect.left, event.clientY - rect.top];
+    };
+    canvas.addEventListener("pointerdown", (event) => {
+      const [x, y] = local(event);
+      this.drag = { x, y, offsetX: this.offsetX, offsetY: this.offsetY, moved: false };
+      canvas.setPointerCapture(event.pointerId);
+    });
+    canvas.addEventListener("pointermove", (event) => {
+      const [x, y] = local(event);
+      if (this.drag) {
+        const dx = x - this.drag.x;
+        const dy = y - this.drag.y;
+        if (Math.hypot(dx, dy) > CLICK_SLOP_PX) this.drag.moved = true;
+        if (this.drag.moved) {
+          this.offsetX = this.drag.offsetX + dx;
+          this.offsetY = this.drag.offsetY + dy;
+          this.requestRender();
+        }
+      }
+      this.onHover(this.cellAt(x, y));
+    });
+    canvas.addEventListener("pointerup", (event) => {
+      const drag = this.drag;
+      this.drag = null;
+      if (drag && !drag.moved) {
+        const cell = this.cellAt(...local(event));
+        if (cell) this.onPick(cell);
+      }
+    });
+    canvas.addEventListener("pointerleave", () => this.onHover(null));
+    canvas.addEventListener(
+      "wheel",
+      (event) => {
+        if (!this.info) return;
+        event.preventDefault();
+        const [x, y] = local(event);
+        const wanted = this.scale * Math.exp(-event.deltaY * 0.0015);
+        const scale = Math.min(
+          Math.max(wanted, this.fitScale * MIN_ZOOM_OF_FIT),
+          Math.max(MAX_PX_PER_CELL, this.fitScale),
+        );
+        this.offsetX = x - ((x - this.offsetX) * scale) / this.scale;
+        this.offsetY = y - ((y - this.offsetY) * scale) / this.scale;
+        this.scale = scale;
+        this.requestRender();
+      },
+      { passive: false },
+    );
+  }
+
+  // ---------------------------------------------------------------- frames
+
+  requestRender() {
+    if (this.frameRequested) return;
+    this.frameRequested = true;
+    requestAnimationFrame(() => {
+      this.frameRequested = false;
+      this.render();
+    });
+  }
+
+  render() {
+    const began = performance.now();
+    const ctx = this.ctx;
+    const ratio = this.canvas.width / Math.max(this.canvas.clientWidth, 1);
+    ctx.setTransform(1, 0, 0, 1, 0, 0);
+    ctx.clearRect(0, 0, this.canvas.width, this.canvas.height);
+    this.canvas.dataset.scale = String(this.scale);
+    this.canvas.dataset.offsetX = String(this.offsetX);
+    this.canvas.dataset.offsetY = String(this.offsetY);
+    if (!this.info || !this.bitmap) return;
+    const box = this.region();
+    ctx.save();
+    ctx.setTransform(ratio, 0, 0, ratio, 0, 0);
+    ctx.beginPath();
+    ctx.rect(box.left, box.top, box.right - box.left, box.bottom - box.top);
+    ctx.clip();
+    ctx.fillStyle = "#e4e4e4";
+    ctx.fillRect(box.left, box.top, box.right - box.left, box.bottom - box.top);
+    // From here on, units are cells.
+    const s = this.scale;
+    ctx.setTransform(ratio * s, 0, 0, ratio * s, ratio * this.offsetX, ratio * this.offsetY);
+    // Shrunk, a picture needs smoothing; enlarged, cells must stay sharp squares.
+    ctx.imageSmoothingEnabled = s < 1;
+    ctx.drawImage(this.bitmap, 0, 0);
+    const visible = {
+      top: (box.top - this.offsetY) / s,
+      bottom: (box.bottom - this.offsetY) / s,
+      left: (box.left - this.offsetX) / s,
+      right: (box.right - this.offsetX) / s,
+      pxPerCell: s,
+    };
+    if (this.tree) {
+      this.tree.drawObstacles(ctx);
+      this.tree.drawOutlines(ctx, visible, this.colours.outline);
+    }
+    if (this.path) this.drawPath(ctx, s);
+    ctx.restore();
+    ctx.save();
+    ctx.setTransform(ratio, 0, 0, ratio, 0, 0);
+    this.drawEnds(ctx);
+    this.drawAxes(ctx, box);
+    ctx.restore();
+    this.onFrame(this.label, performance.now() - began);
+  }
+
+  // A block's part inside the map: blocks over the padding are clipped to it.
+  clipped(block) {
+    const bottom = Math.min(block.row + block.size, this.info.height);
+    const right = Math.min(block.col + block.size, this.info.width);
+    return { top: block.row, left: block.col, bottom, right };
+  }
+
+  drawPath(ctx, s) {
+    const blocks = this.path;
+    ctx.fillStyle = this.colours.path;
+    ctx.globalAlpha = 0.18;
+    for (const block of blocks) {
+      // Single cells are covered by the line itself; shade only coarse blocks.
+      if (block.size === 1) continue;
+      const b = this.clipped(block);
+      ctx.fillRect(b.left, b.top, b.right - b.left, b.bottom - b.top);
+    }
+    ctx.globalAlpha = 1;
+    ctx.strokeStyle = this.colours.path;
+    ctx.lineWidth = PATH_WIDTH_PX / s;
+    ctx.lineJoin = "round";
+    ctx.lineCap = "round";
+    ctx.beginPath();
+    blocks.forEach((block, i) => {
+      const b = this.clipped(block);
+      const x = (b.left + b.right) / 2;
+      const y = (b.top + b.bottom) / 2;
+      if (i === 0) ctx.moveTo(x, y);
+      else ctx.lineTo(x, y);
+    });
+    ctx.stroke();
+  }
+
+  drawEnds(ctx) {
+    for (const [name, cell] of Object.entries(this.ends)) {
+      if (!cell) continue;
+      const x = this.offsetX + (cell[1] + 0.5) * this.scale;
+      const y = this.offsetY + (cell[0] + 0.5) * this.scale;
+      ctx.beginPath();
+      ctx.arc(x, y, MARKER_RADIUS_PX, 0, 2 * Math.PI);
+      ctx.fillStyle = this.colours[name];
+      ctx.fill();
+      ctx.lineWidth = 2;
+      ctx.strokeStyle = "white";
+      ctx.stroke();
+    }
+  }
+
+  // Ticks in metres on maps with a world frame (x with col, y upward), else in cells.
+  drawAxes(ctx, box) {
+    const info = this.info;
+    const frame = info.resolution !== null && info.origin !== null && info.origin[2] === 0;
+    const res = frame ? info.resolution : 1;
+    const toX = frame ? (col) => info.origin[0] + col * res : (col) => col;
+    const toY = frame ? (row) => info.origin[1] + (info.height - row) * res : (row) => row;
+    const fromX = frame ? (x) => (x - info.origin[0]) / res : (x) => x;
+    const fromY = frame ? (y) => info.height - (y - info.origin[1]) / res : (y) => y;
+    const col0 = Math.max(0, (box.left - this.offsetX) / this.scale);
+    const col1 = Math.min(info.width, (box.right - this.offsetX) / this.scale);
+    const row0 = Math.max(0, (box.top - this.offsetY) / this.scale);
+    const row1 = Math.min(info.height, (box.bottom - this.offsetY) / this.scale);
+    ctx.fillStyle = "#1b1b1b";
+    ctx.strokeStyle = "#1b1b1b";
+    ctx.lineWidth = 1;
+    ctx.font = "11px system-ui, sans-serif";
+    ctx.beginPath();
+    ctx.moveTo(box.left, box.bottom + 0.5);
+    ctx.lineTo(box.right, box.bottom + 0.5);
+    ctx.moveTo(box.left - 0.5, box.top);
+    ctx.lineTo(box.left - 0.5, box.bottom);
+    ctx.stroke();
+    if (col1 > col0) {
+      const [lo, hi] = [toX(col0), toX(col1)];
+      const step = niceStep(hi - lo, (box.right - box.left) / TICK_SPACING_PX);
+      ctx.textAlign = "center";
+      ctx.textBaseline = "top";
+      ctx.beginPath();
+      for (let v = Math.ceil(lo / step) * step; v <= hi; v += step) {
+        const px = this.offsetX + fromX(v) * this.scale;
+        ctx.moveTo(px, box.bottom);
+        ctx.lineTo(px, box.bottom + 5);
+        ctx.fillText(formatTick(v, step), px, box.bottom + 7);
+      }
+      ctx.stroke();
+    }
+    if (row1 > row0) {
+      const ends = [toY(row0), toY(row1)];
+      const [lo, hi] = [Math.min(...ends), Math.max(...ends)];
+      const step = niceStep(hi - lo, (box.bottom - box.top) / TICK_SPACING_PX);
+      ctx.textAlign = "right";
+      ctx.textBaseline = "middle";
+      ctx.beginPath();
+      for (let v = Math.ceil(lo / step) * step; v <= hi; v += step) {
+        const py = this.offsetY + fromY(v) * this.scale;
+        ctx.moveTo(box.left - 5, py);
+        ctx.lineTo(box.left, py);
+        ctx.fillText(formatTick(v, step), box.left - 7, py);
+      }
+      ctx.stroke();
+    }
+    ctx.textAlign = "right";
+    ctx.textBaseline = "bottom";
+    ctx.fillText(frame ? "x [m]" : "col", box.right, this.canvas.clientHeight - 2);
+    ctx.save();
+    ctx.translate(12, box.top);
+    ctx.rotate(-Math.PI / 2);
+    ctx.textAlign = "right";
+    ctx.textBaseline = "middle";
+    ctx.fillText(frame ? "y [m]" : "row", 0, 0);
+    ctx.restore();
+  }
+}

@@ -1,0 +1,497 @@
+// The live viewer: pick or upload a map, set start and goal, stream refinements and watch them.
+//
+// State readable from outside lives on #viewer: data-state (idle, streaming,
+// done, error), data-refinements (received), data-cost (the last refinement's
+// cost, as its event sent it), data-map (the map's id) and data-drawn-seq (the
+// seq of the refinement whose path and tree the canvas shows).
+
+import { leafSource } from "./leaves.js";
+import { CostPlot } from "./plot.js";
+import { TreeLayer } from "./tree.js";
+import { MapView } from "./view.js";
+
+const $ = (id) => document.getElementById(id);
+const root = $("viewer");
+
+const viewer = {
+  info: null,
+  maps: [],
+  start: null,
+  goal: null,
+  source: null,
+  refinements: [],
+  rawCosts: [],
+  shown: -1,
+  following: true,
+  leavesOf: null,
+  fetching: false,
+  layer: null,
+  drawnSeqs: new Set(),
+};
+
+const view = new MapView($("map-canvas"), {
+  onPick: pick,
+  onHover: hover,
+  onFrame: framed,
+});
+const plot = new CostPlot($("plot"));
+
+// ------------------------------------------------------------------- helpers
+
+function setState(state, message) {
+  root.dataset.state = state;
+  $("message").textContent = message;
+  const streaming = state === "streaming";
+  $("stop").disabled = !streaming;
+  $("plan").disabled = streaming;
+}
+
+async function problemDetail(response) {
+  try {
+    const problem = await response.json();
+    return problem.detail ?? `${response.status} ${response.statusText}`;
+  } catch {
+    return `${response.status} ${response.statusText}`;
+  }
+}
+
+function hasFrame(info) {
+  return info.resolution !== null && info.origin !== null && info.origin[2] === 0;
+}
+
+function cellCentre(info, [row, col]) {
+  return [
+    info.origin[0] + (col + 0.5) * info.resolution,
+    info.origin[1] + (info.height - row - 0.5) * info.resolution,
+  ];
+}
+
+// The cell holding a point in metres; a cell owns its left and bottom edges.
+function cellOf(info, [x, y]) {
+  const col = Math.floor((x - info.origin[0]) / info.resolution);
+  const row = info.height - 1 - Math.floor((y - info.origin[1]) / info.resolution);
+  return [row, col];
+}
+
+function formatMetres(value) {
+  return String(Math.round(value * 1000) / 1000);
+}
+
+function parsePair(text) {
+  const parts = text.split(",").map((part) => part.trim());
+  if (parts.length !== 2 || parts.some((part) => part === "" || !Number.isFinite(Number(part)))) {
+    return null;
+  }
+  return parts.map(Number);
+}
+
+function units() {
+  return $("units").value;
+}
+
+// ---------------------------------------------------------------------- maps
+
+function describe(info) {
+  const frame = info.resolution === null ? "no world frame" : `${info.resolution} m/cell`;
+  return `${info.name ?? info.id} · ${info.height}×${info.width} · ${info.source_format} · ${frame}`;
+}
+
+async function loadMaps(selected) {
+  const response = await fetch("/maps");
+  if (!response.ok) throw new Error(await problemDetail(response));
+  viewer.maps = (await response.json()).maps;
+  const select = $("map-select");
+  select.replaceChildren(
+    ...viewer.maps.map((info) => new Option(describe(info), info.id, false, info.id === selected)),
+  );
+}
+
+async function selectMap(id) {
+  stop("");
+  const info = viewer.maps.find((map) => map.id === id);
+  if (!info) throw new Error(`no map with id ${JSON.stringify(id)}`);
+  performance.mark("map selected");
+  viewer.info = info;
+  root.dataset.map = id;
+  $("map-select").value = id;
+  $("map-info").textContent = hasFrame(info)
+    ? `origin (${info.origin[0]}, ${info.origin[1]}) m, ${info.levels} levels`
+    : `${info.levels} levels; points in cells only`;
+  $("units").value = hasFrame(info) ? $("units").value : "cell";
+  $("units").disabled = !hasFrame(info);
+  view.setMap(info);
+  setEnd("start", null);
+  setEnd("goal", null);
+  resetStream();
+  const response = await fetch(`/maps/${encodeURIComponent(id)}/image.png`);
+  if (!response.ok) throw new Error(await problemDetail(response));
+  const bitmap = await createImageBitmap(await response.blob());
+  if (viewer.info !== info) return;
+  viewer.firstDrawPending = true;
+  view.setPicture(bitmap);
+}
+
+async function upload(event) {
+  event.preventDefault();
+  const form = new FormData();
+  const file = $("upload-file").files[0];
+  const yaml = $("upload-yaml").files[0];
+  const name = $("upload-name").value.trim();
+  if (!file) return;
+  form.append("file", file);
+  // Empty inputs are left out: an empty yaml part would be read as an empty YAML file.
+  if (yaml) form.append("yaml", yaml);
+  if (name) form.append("name", name);
+  $("upload-error").textContent = "";
+  $("upload-button").disabled = true;
+  try {
+    const response = await fetch("/maps", { method: "POST", body: form });
+    if (!response.ok) {
+      $("upload-error").textContent = await problemDetail(response);
+      return;
+    }
+    const info = await response.json();
+    await loadMaps(info.id);
+    await selectMap(info.id);
+  } finally {
+    $("upload-button").disabled = false;
+  }
+}
+
+// -------------------------------------------------------------- start, goal
+
+function pointText(cell) {
+  if (units() === "xy") return cellCentre(viewer.info, cell).map(formatMetres).join(",");
+  return cell.join(",");
+}
+
+function setEnd(name, cell) {
+  viewer[name] = cell;
+  $(name).value = cell ? pointText(cell) : "";
+  view.setEnds(viewer.start, viewer.goal);
+}
+
+function pick(cell) {
+  const radio = document.querySelector('input[name="click-sets"]:checked');
+  setEnd(radio.value, cell);
+  // Start, then goal, then start again: two clicks set both.
+  document.querySelector(
+    `input[name="click-sets"][value="${radio.value === "start" ? "goal" : "start"}"]`,
+  ).checked = true;
+}
+
+// A typed point: row,col or x,y by the units selector; the marker follows a valid one.
+function typed(name) {
+  const pair = parsePair($(name).value);
+  if (!pair || !viewer.info) {
+    viewer[name] = null;
+  } else {
+    const cell = units() === "xy" ? cellOf(viewer.info, pair) : pair.map(Math.trunc);
+    const inside =
+      cell[0] >= 0 && cell[1] >= 0 && cell[0] < viewer.info.height && cell[1] < viewer.info.width;
+    viewer[name] = inside ? cell : null;
+  }
+  view.setEnds(viewer.start, viewer.goal);
+}
+
+function hover(cell) {
+  const info = viewer.info;
+  if (!cell || !info) {
+    $("hover").textContent = info ? "outside the map" : "";
+    return;
+  }
+  let text = `row ${cell[0]}, col ${cell[1]}`;
+  if (hasFrame(info)) {
+    const [x, y] = cellCentre(info, cell);
+    text += ` · x ${formatMetres(x)} m, y ${formatMetres(y)} m`;
+  }
+  $("hover").textContent = text;
+}
+
+// ------------------------------------------------------------------ streams
+
+function params() {
+  return {
+    epsilon: $("epsilon").value,
+    lambda1: $("lambda1").value,
+    lambda2: $("lambda2").value,
+  };
+}
+
+function resetStream() {
+  viewer.refinements = [];
+  viewer.rawCosts = [];
+  viewer.shown = -1;
+  viewer.following = true;
+  viewer.leavesOf = null;
+  viewer.fetching = false;
+  viewer.layer = null;
+  viewer.drawnSeqs = new Set();
+  root.dataset.refinements = "0";
+  root.dataset.cost = "";
+  root.dataset.drawnSeq = "0";
+  $("replay").max = "1";
+  $("replay").value = "1";
+  $("replay").disabled = true;
+  $("replay-label").textContent = "";
+  showPanel(null);
+  if (viewer.info) {
+    plot.reset(viewer.info.height * viewer.info.width);
+    view.show(null, null, null);
+  }
+}
+
+function streamQuery() {
+  const query = new URLSearchParams();
+  for (const name of ["start", "goal"]) {
+    const text = $(name).value.trim();
+    if (!text) throw new Error(`set the ${name}: click the map or type ${units() === "xy" ? "x,y" : "row,col"}`);
+    query.set(units() === "xy" ? `${name}_xy` : name, text.replace(/\s+/g, ""));
+  }
+  for (const [name, value] of Object.entries(params())) query.set(name, value);
+  const deadline = $("deadline").value.trim();
+  if (deadline) query.set("deadline", deadline);
+  return query;
+}
+
+function plan() {
+  if (!viewer.info) return;
+  let query;
+  try {
+    query = streamQuery();
+  } catch (error) {
+    setState("error", error.message);
+    return;
+  }
+  stop("");
+  resetStream();
+  const id = viewer.info.id;
+  viewer.leavesOf = leafSource(id, params());
+  // The address bar shares the plan: opening it starts the same stream.
+  history.replaceState(null, "", `/?${new URLSearchParams({ map: id, ...Object.fromEntries(query) })}`);
+  const url = `/maps/${encodeURIComponent(id)}/plan/stream?${query}`;
+  const source = new EventSource(url);
+  viewer.source = source;
+  setState("streaming", "streaming…");
+  source.addEventListener("refinement", (event) => received(event));
+  source.addEventListener("done", (event) => {
+    // Closed at once: an EventSource left open reconnects when the stream ends.
+    source.close();
+    viewer.source = null;
+    const done = JSON.parse(event.data);
+    setState("done", `done: ${done.reason}, ${done.refinements} refinements in ${done.elapsed_ms} ms`);
+  });
+  source.addEventListener("error", (event) => {
+    if (event.data) {
+      // The service's own `event: error`, whose data is a problem.
+      source.close();
+      viewer.source = null;
+      setState("error", JSON.parse(event.data).detail);
+    } else if (source.readyState === EventSource.CLOSED) {
+      viewer.source = null;
+      refused(url);
+    } else {
+      $("message").textContent = "connection lost; reconnecting (the stream resumes)…";
+    }
+  });
+}
+
+// The service refused the stream (EventSource cannot read why): ask again for the problem.
+async function refused(url) {
+  const controller = new AbortController();
+  try {
+    const response = await fetch(url, { signal: controller.signal });
+    setState("error", response.ok ? "the stream failed" : await problemDetail(response));
+  } catch (error) {
+    setState("error", `the stream failed: ${error.message}`);
+  } finally {
+    controller.abort();
+  }
+}
+
+function stop(message) {
+  if (!viewer.source) return;
+  viewer.source.close();
+  viewer.source = null;
+  setState("idle", message);
+}
+
+function received(event) {
+  const refinement = JSON.parse(event.data);
+  // The cost as the event wrote it: the top-level "cost" (path blocks have none).
+  const rawCost = /"cost":([^,}]+)/.exec(event.data)[1];
+  performance.mark(`refinement ${refinement.seq}`);
+  viewer.refinements.push(refinement);
+  viewer.rawCosts.push(rawCost);
+  const count = viewer.refinements.length;
+  root.dataset.refinements = String(count);
+  root.dataset.cost = rawCost;
+  plot.add(refinement);
+  const replay = $("replay");
+  replay.max = String(count);
+  replay.disabled = count < 2;
+  if (viewer.following) {
+    replay.value = String(count);
+    show(count - 1);
+  } else {
+    replayLabel();
+  }
+}
+
+function replayLabel() {
+  const count = viewer.refinements.length;
+  $("replay-label").textContent = count ? `refinement ${viewer.shown + 1} of ${count}` : "";
+}
+
+function treeName(refinement, tree) {
+  if (refinement.optimal) return "T_W";
+  if (refinement.beta === null) return "not named (no beta)";
+  if (!tree) return "T_beta (loading…)";
+  if (tree.vertices === refinement.vertices) return "T_beta";
+  return `T_beta refined along the path (outlines: T_beta, ${tree.vertices} leaves)`;
+}
+
+function showPanel(refinement, tree) {
+  const set = (id, value) => {
+    $(id).textContent = value;
+  };
+  if (!refinement) {
+    for (const id of ["tree", "beta", "vertices", "compression", "cost", "feasible", "optimal", "seq", "elapsed"]) {
+      set(`panel-${id}`, "-");
+    }
+    return;
+  }
+  set("panel-tree", treeName(refinement, tree));
+  set("panel-beta", refinement.beta === null ? "null" : String(refinement.beta));
+  set("panel-vertices", String(refinement.vertices));
+  set("panel-compression", `${(refinement.compression * 100).toPrecision(3)} %`);
+  set("panel-cost", viewer.rawCosts[viewer.shown]);
+  set("panel-feasible", String(refinement.feasible));
+  set("panel-optimal", String(refinement.optimal));
+  set("panel-seq", String(refinement.seq));
+  set("panel-elapsed", String(refinement.elapsed_ms));
+}
+
+// Show refinement `index`: its path at once, its tree's leaves when they are here. One
+// tree is asked for at a time: refinements that come meanwhile are drawn, when it arrives,
+// only if they are still the one shown, so trees nobody sees are not fetched.
+function show(index) {
+  viewer.shown = index;
+  const refinement = viewer.refinements[index];
+  plot.select(index);
+  showPanel(refinement, null);
+  replayLabel();
+  // Until its tree is here the previous outlines stay, under the new path.
+  view.show(view.tree, refinement.path, null);
+  if (!viewer.fetching) drawTree(index);
+}
+
+function drawTree(index) {
+  const refinement = viewer.refinements[index];
+  const leavesOf = viewer.leavesOf;
+  viewer.fetching = true;
+  leavesOf(refinement)
+    .then(
+      (tree) => {
+        if (viewer.leavesOf !== leavesOf || viewer.shown !== index) return;
+        showPanel(refinement, tree);
+        view.show(layerOf(tree), refinement.path, refinement.seq);
+      },
+      (error) => {
+        if (viewer.leavesOf !== leavesOf || viewer.shown !== index) return;
+        $("message").textContent = `could not fetch the tree's leaves: ${error.message}`;
+        view.show(null, refinement.path, refinement.seq);
+      },
+    )
+    .finally(() => {
+      if (viewer.leavesOf !== leavesOf) return;
+      viewer.fetching = false;
+      if (viewer.shown !== index) drawTree(viewer.shown);
+    });
+}
+
+// One built layer is kept: a layer of a 4096² map holds a 64 MB obstacle mask.
+function layerOf(tree) {
+  if (!tree) return null;
+  if (viewer.layer?.tree !== tree) {
+    const began = performance.now();
+    const layer = new TreeLayer(tree.columns, viewer.info.height, viewer.info.width, view.colours.obstacle);
+    performance.measure(`tree build ${tree.vertices} leaves`, { start: began, end: performance.now() });
+    viewer.layer = { tree, layer };
+  }
+  return viewer.layer.layer;
+}
+
+// After each frame: the first draw of the map, and each refinement's first full draw.
+let frames = 0;
+function framed(seq, milliseconds) {
+  // Frame times are kept for the last few hundred frames only.
+  if ((frames += 1) % 500 === 0) performance.clearMeasures("frame");
+  performance.measure("frame", { start: performance.now() - milliseconds, duration: milliseconds });
+  if (viewer.firstDrawPending) {
+    viewer.firstDrawPending = false;
+    performance.measure("map first draw", "map selected");
+  }
+  if (seq === null) return;
+  root.dataset.drawnSeq = String(seq);
+  if (!viewer.drawnSeqs.has(seq)) {
+    viewer.drawnSeqs.add(seq);
+    performance.measure(`refinement ${seq} drawn`, `refinement ${seq}`);
+  }
+}
+
+// -------------------------------------------------------------------- wiring
+
+function wire() {
+  $("map-select").addEventListener("change", (event) => selectMap(event.target.value).catch(fail));
+  $("upload").addEventListener("submit", (event) => upload(event).catch(fail));
+  $("plan").addEventListener("click", plan);
+  $("stop").addEventListener("click", () =>
+    stop(`stopped after ${viewer.refinements.length} refinements`),
+  );
+  $("fit").addEventListener("click", () => view.fit());
+  for (const name of ["start", "goal"]) $(name).addEventListener("change", () => typed(name));
+  $("units").addEventListener("change", () => {
+    for (const name of ["start", "goal"]) $(name).value = viewer[name] ? pointText(viewer[name]) : "";
+    const hint = units() === "xy" ? "x,y (m)" : "row,col";
+    $("start").placeholder = hint;
+    $("goal").placeholder = hint;
+  });
+  $("replay").addEventListener("input", (event) => {
+    const index = Number(event.target.value) - 1;
+    viewer.following = index === viewer.refinements.length - 1;
+    show(index);
+  });
+}
+
+function fail(error) {
+  setState("error", error.message);
+}
+
+// ?map=ID&start=r,c&goal=r,c (or start_xy, goal_xy) [&epsilon&lambda1&lambda2&deadline]:
+// both ends given, the stream starts at once.
+async function fromAddress() {
+  const query = new URLSearchParams(location.search);
+  const wanted = query.get("map");
+  await loadMaps(wanted);
+  const id = wanted ?? viewer.maps.find((info) => info.id === "demo")?.id ?? viewer.maps[0]?.id;
+  if (!id) return;
+  const loading = selectMap(id);
+  for (const name of ["epsilon", "lambda1", "lambda2", "deadline"]) {
+    if (query.has(name)) $(name).value = query.get(name);
+  }
+  const metres = query.has("start_xy") || query.has("goal_xy");
+  if (metres) $("units").value = "xy";
+  for (const name of ["start", "goal"]) {
+    const text = query.get(metres ? `${name}_xy` : name);
+    if (text) {
+      $(name).value = text;
+      typed(name);
+    }
+  }
+  if ($("start").value && $("goal").value) plan();
+  await loading;
+}
+
+wire();
+fromAddress().catch(fail);
