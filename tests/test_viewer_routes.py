@@ -27,8 +27,10 @@ MEDIA_TYPES = {
     ".css": "text/css",
     ".png": "image/png",
 }
-# Static imports and dynamic import("...") of an ES module.
-JS_IMPORT = re.compile(r"""(?:\bfrom\s*|\bimport\s*\(?\s*)["']([^"']+)["']""")
+# Static imports, dynamic import("...") and module workers of a script.
+JS_REFERENCE = re.compile(
+    r"""(?:\bfrom\s*|\bimport\s*\(?\s*|\bnew\s+Worker\(\s*)["']([^"']+)["']"""
+)
 
 
 @pytest.fixture(scope="module")
@@ -54,7 +56,7 @@ def references(url: str, body: str, media_type: str) -> list[str]:
         parser.feed(body)
         found = parser.urls
     elif media_type == "text/javascript":
-        found = JS_IMPORT.findall(body)
+        found = JS_REFERENCE.findall(body)
     else:
         found = re.findall(r"url\(\s*['\"]?([^'\")]+)", body)
     return [urljoin(url, reference) for reference in found]
@@ -72,7 +74,8 @@ def test_the_page_is_served_at_the_root(client: Client) -> None:
 
 
 def test_every_file_the_page_needs_comes_from_the_service(client: Client) -> None:
-    """Crawl the page's references (HTML src/href, JS imports, CSS url()): all served here."""
+    """Crawl the page's references (HTML src/href, JS imports and workers, CSS url()): all
+    served here."""
     base = "http://127.0.0.1/"
     queue, seen = [base], set()
     while queue:

@@ -1,76 +1,47 @@
-// A tree's leaves, prepared for drawing many frames: outlines by size and tile, obstacles as a mask.
+// Trees' leaves, ready to draw in many frames: prepared by the tree worker, drawn here.
 //
-// Outlines of leaves smaller than MIN_OUTLINE_PX on screen are noise, so they
-// are grouped by leaf size and skipped at that zoom; within a size they are
-// grouped in tiles of TILE cells, so a zoomed-in frame strokes only the
-// tiles it sees. A group's Path2D is built the first time it is drawn.
-// Epsilon-obstacle leaves are painted once into a mask (one pixel per cell, at
-// most MASK_MAX_SIDE pixels a side) that every frame draws like the map.
+// Outlines of leaves smaller than MIN_OUTLINE_PX on screen are noise, so the
+// worker groups leaves by size (skipped at that zoom) and, within a size, by
+// tile, so a zoomed-in frame strokes only the tiles it sees; a group's Path2D
+// is built the first time it is drawn. Epsilon-obstacle leaves come painted in
+// a mask (one pixel per cell, at most 4096 a side) that each frame draws like the map.
 
-const TILE = 256;
 const MIN_OUTLINE_PX = 4;
-const MASK_MAX_SIDE = 4096;
 
 export class TreeLayer {
-  // columns: {row, col, size, cost, obstacle}, one entry per leaf (GET .../abstraction?format=columns);
-  // obstacleColour: the shade of epsilon-obstacle leaves (leaves are disjoint: painted once each).
-  constructor(columns, height, width, obstacleColour) {
+  constructor(tree, height, width) {
     this.height = height;
     this.width = width;
-    this.columns = columns;
-    this.groups = new Map();
-    const { row, col, size } = columns;
-    for (let i = 0; i < size.length; i += 1) {
-      const s = size[i];
-      let bySize = this.groups.get(s);
+    this.tree = tree;
+    this.bySize = new Map();
+    for (const g of tree.groups) {
+      let bySize = this.bySize.get(g.size);
       if (!bySize) {
-        bySize = { tile: Math.max(TILE, s), tiles: new Map() };
-        this.groups.set(s, bySize);
+        bySize = { tile: g.tile, tiles: new Map() };
+        this.bySize.set(g.size, bySize);
       }
-      const key = this.tileKey(Math.floor(row[i] / bySize.tile), Math.floor(col[i] / bySize.tile));
-      let group = bySize.tiles.get(key);
-      if (!group) {
-        group = { leaves: [], path: null };
-        bySize.tiles.set(key, group);
-      }
-      group.leaves.push(i);
+      bySize.tiles.set(this.tileKey(g.tileRow, g.tileCol), { ...g, path: null });
     }
-    this.mask = this.paintObstacles(obstacleColour);
   }
 
   tileKey(tileRow, tileCol) {
     return tileRow * 65536 + tileCol;
   }
 
-  paintObstacles(colour) {
-    const { row, col, size, obstacle } = this.columns;
-    if (!obstacle.some(Boolean)) return null;
-    const k = Math.min(1, MASK_MAX_SIDE / Math.max(this.height, this.width));
-    const mask = new OffscreenCanvas(
-      Math.ceil(this.width * k),
-      Math.ceil(this.height * k),
-    );
-    const ctx = mask.getContext("2d");
-    ctx.scale(k, k);
-    ctx.fillStyle = colour;
-    for (let i = 0; i < obstacle.length; i += 1) {
-      if (!obstacle[i]) continue;
-      const w = Math.min(col[i] + size[i], this.width) - col[i];
-      const h = Math.min(row[i] + size[i], this.height) - row[i];
-      ctx.fillRect(col[i], row[i], w, h);
-    }
-    return mask;
+  // Frees the mask at once rather than whenever the garbage collector runs.
+  close() {
+    this.tree.mask?.close();
   }
 
   drawObstacles(ctx) {
-    if (this.mask) ctx.drawImage(this.mask, 0, 0, this.width, this.height);
+    if (this.tree.mask) ctx.drawImage(this.tree.mask, 0, 0, this.width, this.height);
   }
 
   // visible: the cells in view ({top, bottom, left, right}) and the zoom (pxPerCell).
   drawOutlines(ctx, visible, colour) {
     ctx.strokeStyle = colour;
     ctx.lineWidth = 1 / visible.pxPerCell;
-    for (const [s, bySize] of this.groups) {
+    for (const [s, bySize] of this.bySize) {
       if (s * visible.pxPerCell < MIN_OUTLINE_PX) continue;
       const t = bySize.tile;
       const r0 = Math.max(0, Math.floor(visible.top / t));
@@ -88,9 +59,10 @@ export class TreeLayer {
 
   outlines(group) {
     if (!group.path) {
-      const { row, col, size } = this.columns;
+      const { row, col, size, order } = this.tree;
       const path = new Path2D();
-      for (const i of group.leaves) {
+      for (let k = group.start; k < group.end; k += 1) {
+        const i = order[k];
         const w = Math.min(col[i] + size[i], this.width) - col[i];
         const h = Math.min(row[i] + size[i], this.height) - row[i];
         path.rect(col[i], row[i], w, h);
@@ -98,5 +70,60 @@ export class TreeLayer {
       group.path = path;
     }
     return group.path;
+  }
+}
+
+// One tree worker per stream: closing it drops its kept columns and stops its fetches.
+export class TreeLoader {
+  constructor(info, obstacleColour) {
+    this.info = info;
+    this.obstacleColour = obstacleColour;
+    this.worker = new Worker("/static/tree-worker.js", { type: "module" });
+    this.pending = new Map();
+    this.asked = 0;
+    this.loading = null;
+    this.worker.onmessage = ({ data }) => {
+      const { resolve, reject } = this.pending.get(data.id);
+      this.pending.delete(data.id);
+      if (this.loading?.id === data.id) this.loading = null;
+      if (data.error !== undefined) reject(new Error(data.error));
+      else resolve(data.tree);
+    };
+  }
+
+  // source: {key, url} or {key, columns} (see leaves.js); resolves to a TreeLayer, or
+  // rejects when cancel() is called first.
+  async load(source) {
+    this.asked += 1;
+    const id = this.asked;
+    this.loading = { id, key: source.key };
+    const tree = await new Promise((resolve, reject) => {
+      this.pending.set(id, { resolve, reject });
+      const { key, ...where } = source;
+      this.worker.postMessage({
+        id,
+        key,
+        source: where,
+        height: this.info.height,
+        width: this.info.width,
+        obstacleColour: this.obstacleColour,
+      });
+    });
+    const now = performance.now();
+    performance.measure(`tree read ${tree.vertices} leaves`, { end: now, duration: tree.readMs });
+    performance.measure(`tree prepare ${tree.vertices} leaves`, {
+      end: now,
+      duration: tree.prepareMs,
+    });
+    return new TreeLayer(tree, this.info.height, this.info.width);
+  }
+
+  // Stops the fetch of the tree being loaded unless it is the tree of `key`.
+  cancelUnless(key) {
+    if (this.loading && this.loading.key !== key) this.worker.postMessage({ cancel: this.loading.id });
+  }
+
+  close() {
+    this.worker.terminate();
   }
 }

@@ -7,7 +7,7 @@
 
 import { leafSource } from "./leaves.js";
 import { CostPlot } from "./plot.js";
-import { TreeLayer } from "./tree.js";
+import { TreeLoader } from "./tree.js";
 import { MapView } from "./view.js";
 
 const $ = (id) => document.getElementById(id);
@@ -24,8 +24,8 @@ const viewer = {
   shown: -1,
   following: true,
   leavesOf: null,
-  fetching: false,
-  layer: null,
+  trees: null,
+  loading: false,
   drawnSeqs: new Set(),
 };
 
@@ -224,8 +224,9 @@ function resetStream() {
   viewer.shown = -1;
   viewer.following = true;
   viewer.leavesOf = null;
-  viewer.fetching = false;
-  viewer.layer = null;
+  viewer.trees?.close();
+  viewer.trees = null;
+  viewer.loading = false;
   viewer.drawnSeqs = new Set();
   root.dataset.refinements = "0";
   root.dataset.cost = "";
@@ -237,6 +238,7 @@ function resetStream() {
   showPanel(null);
   if (viewer.info) {
     plot.reset(viewer.info.height * viewer.info.width);
+    view.tree?.close();
     view.show(null, null, null);
   }
 }
@@ -267,6 +269,7 @@ function plan() {
   resetStream();
   const id = viewer.info.id;
   viewer.leavesOf = leafSource(id, params());
+  viewer.trees = new TreeLoader(viewer.info, view.colours.obstacle);
   // The address bar shares the plan: opening it starts the same stream.
   history.replaceState(null, "", `/?${new URLSearchParams({ map: id, ...Object.fromEntries(query) })}`);
   const url = `/maps/${encodeURIComponent(id)}/plan/stream?${query}`;
@@ -343,15 +346,16 @@ function replayLabel() {
   $("replay-label").textContent = count ? `refinement ${viewer.shown + 1} of ${count}` : "";
 }
 
-function treeName(refinement, tree) {
+// vertices: of the tree whose outlines are drawn; undefined while it is on its way.
+function treeName(refinement, vertices) {
   if (refinement.optimal) return "T_W";
   if (refinement.beta === null) return "not named (no beta)";
-  if (!tree) return "T_beta (loading…)";
-  if (tree.vertices === refinement.vertices) return "T_beta";
-  return `T_beta refined along the path (outlines: T_beta, ${tree.vertices} leaves)`;
+  if (vertices === undefined) return "T_beta (loading…)";
+  if (vertices === refinement.vertices) return "T_beta";
+  return `T_beta refined along the path (outlines: T_beta, ${vertices} leaves)`;
 }
 
-function showPanel(refinement, tree) {
+function showPanel(refinement, vertices) {
   const set = (id, value) => {
     $(id).textContent = value;
   };
@@ -361,7 +365,7 @@ function showPanel(refinement, tree) {
     }
     return;
   }
-  set("panel-tree", treeName(refinement, tree));
+  set("panel-tree", treeName(refinement, vertices));
   set("panel-beta", refinement.beta === null ? "null" : String(refinement.beta));
   set("panel-vertices", String(refinement.vertices));
   set("panel-compression", `${(refinement.compression * 100).toPrecision(3)} %`);
@@ -373,53 +377,63 @@ function showPanel(refinement, tree) {
 }
 
 // Show refinement `index`: its path at once, its tree's leaves when they are here. One
-// tree is asked for at a time: refinements that come meanwhile are drawn, when it arrives,
-// only if they are still the one shown, so trees nobody sees are not fetched.
+// tree is loaded at a time, and a load for a tree no longer shown is cancelled; when it
+// ends, the refinement shown then gets its tree. So trees nobody sees are not fetched.
 function show(index) {
   viewer.shown = index;
   const refinement = viewer.refinements[index];
   plot.select(index);
-  showPanel(refinement, null);
+  showPanel(refinement, undefined);
   replayLabel();
-  // Until its tree is here the previous outlines stay, under the new path.
-  view.show(view.tree, refinement.path, null);
-  if (!viewer.fetching) drawTree(index);
+  const source = viewer.leavesOf(refinement);
+  if (viewer.loading) viewer.trees.cancelUnless(source?.key);
+  if (!source) {
+    // T_W: no leaves to wait for.
+    showPanel(refinement, null);
+    showLayer(null, refinement);
+  } else if (!viewer.loading) {
+    drawTree(index);
+  } else {
+    // Until its tree is here the previous outlines stay, under the new path.
+    view.show(view.tree, refinement.path, null);
+  }
 }
 
 function drawTree(index) {
   const refinement = viewer.refinements[index];
-  const leavesOf = viewer.leavesOf;
-  viewer.fetching = true;
-  leavesOf(refinement)
+  const source = viewer.leavesOf(refinement);
+  view.show(view.tree, refinement.path, null);
+  const trees = viewer.trees;
+  viewer.loading = true;
+  trees
+    .load(source)
     .then(
-      (tree) => {
-        if (viewer.leavesOf !== leavesOf || viewer.shown !== index) return;
-        showPanel(refinement, tree);
-        view.show(layerOf(tree), refinement.path, refinement.seq);
+      (layer) => {
+        if (viewer.trees !== trees || viewer.shown !== index) {
+          layer.close();
+          return;
+        }
+        showPanel(refinement, layer.tree.vertices);
+        showLayer(layer, refinement);
       },
       (error) => {
-        if (viewer.leavesOf !== leavesOf || viewer.shown !== index) return;
-        $("message").textContent = `could not fetch the tree's leaves: ${error.message}`;
-        view.show(null, refinement.path, refinement.seq);
+        if (viewer.trees !== trees || viewer.shown !== index) return;
+        $("message").textContent = `could not get the tree's leaves: ${error.message}`;
+        showLayer(null, refinement);
       },
     )
     .finally(() => {
-      if (viewer.leavesOf !== leavesOf) return;
-      viewer.fetching = false;
-      if (viewer.shown !== index) drawTree(viewer.shown);
+      if (viewer.trees !== trees) return;
+      viewer.loading = false;
+      if (viewer.shown !== index) show(viewer.shown);
     });
 }
 
-// One built layer is kept: a layer of a 4096² map holds a 64 MB obstacle mask.
-function layerOf(tree) {
-  if (!tree) return null;
-  if (viewer.layer?.tree !== tree) {
-    const began = performance.now();
-    const layer = new TreeLayer(tree.columns, viewer.info.height, viewer.info.width, view.colours.obstacle);
-    performance.measure(`tree build ${tree.vertices} leaves`, { start: began, end: performance.now() });
-    viewer.layer = { tree, layer };
-  }
-  return viewer.layer.layer;
+// One layer lives at a time: a layer of a 4096² map holds a 64 MB obstacle mask.
+function showLayer(layer, refinement) {
+  const old = view.tree;
+  view.show(layer, refinement.path, refinement.seq);
+  if (old && old !== layer) old.close();
 }
 
 // After each frame: the first draw of the map, and each refinement's first full draw.

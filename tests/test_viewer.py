@@ -1,0 +1,414 @@
+"""The viewer in a real browser: headless Chromium (Playwright) against a real service.
+
+The page's state is read from its root element (data-state, data-refinements,
+data-cost, data-drawn-seq) and its canvas (data-scale, data-offset-x/-y: CSS
+pixels per cell and where cell (0, 0) starts), and checked against the
+service's own answers for the same requests.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import pytest
+from browser import chromium
+from httpx_sse import connect_sse
+from live import Server, live_server
+from PIL import Image
+from playwright.sync_api import Browser, ConsoleMessage, Page, Request
+from scipy import ndimage
+from test_service_stream import big_occupancy
+
+from mapio.render import occupancy_png
+
+DATA = Path(__file__).resolve().parent / "data"
+SCREENSHOT = Path(__file__).resolve().parent.parent / "docs" / "viewer.png"
+PATH_RGB = (230, 0, 126)  # --path in viewer.css
+MARKER_CLEARANCE_PX = 12  # start and goal markers (radius 6 + ring) cover the path there
+STREAM_TIMEOUT_MS = 90_000
+CLIENT_TIMEOUT = httpx.Timeout(120.0)
+VIEWPORT = {"width": 1400, "height": 900}
+ROOT = "document.getElementById('viewer').dataset"  # the page's state, in JS
+
+
+@pytest.fixture(scope="module")
+def server() -> Iterator[Server]:
+    with live_server() as srv:
+        yield srv
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Browser]:
+    with chromium() as b:
+        yield b
+
+
+@pytest.fixture
+def client(server: Server) -> Iterator[httpx.Client]:
+    with httpx.Client(base_url=server.url, timeout=CLIENT_TIMEOUT) as c:
+        yield c
+
+
+@dataclass
+class Watched:
+    """A page with everything it requested and every error it logged."""
+
+    page: Page
+    requests: list[str] = field(default_factory=list)
+    console_errors: list[str] = field(default_factory=list)
+    page_errors: list[str] = field(default_factory=list)
+
+    def attr(self, name: str) -> str:
+        value = self.page.locator("#viewer").get_attribute(f"data-{name}")
+        assert value is not None, name
+        return value
+
+    def canvas(self, name: str) -> float:
+        value = self.page.locator("#map-canvas").get_attribute(f"data-{name}")
+        assert value is not None, name
+        return float(value)
+
+
+@pytest.fixture
+def watched(browser: Browser) -> Iterator[Watched]:
+    context = browser.new_context(viewport=VIEWPORT, device_scale_factor=1)
+    page = context.new_page()
+    w = Watched(page)
+
+    def on_console(message: ConsoleMessage) -> None:
+        if message.type == "error":
+            w.console_errors.append(f"{message.text} at {message.location}")
+
+    def on_request(request: Request) -> None:
+        w.requests.append(request.url)
+
+    page.on("request", on_request)
+    page.on("console", on_console)
+    page.on("pageerror", lambda error: w.page_errors.append(str(error)))
+    try:
+        yield w
+    finally:
+        context.close()
+
+
+# ------------------------------------------------------------------- helpers
+
+
+def upload_files(client: httpx.Client, files: dict[str, tuple[str, bytes]]) -> dict[str, Any]:
+    response = client.post("/maps", files=files)
+    assert response.status_code == 201, response.text
+    return response.json()
+
+
+def turtlebot_files() -> dict[str, tuple[str, bytes]]:
+    return {
+        "file": ("turtlebot3_map.pgm", (DATA / "turtlebot3_map.pgm").read_bytes()),
+        "yaml": ("turtlebot3_map.yaml", (DATA / "turtlebot3_map.yaml").read_bytes()),
+    }
+
+
+def grid_of(client: httpx.Client, map_id: str) -> np.ndarray:
+    response = client.get(f"/maps/{map_id}/grid.npy")
+    assert response.status_code == 200
+    return np.load(io.BytesIO(response.content))
+
+
+def far_free_cells(grid: np.ndarray) -> tuple[tuple[int, int], tuple[int, int]]:
+    """Two known-free cells (p = 0) of the largest 4-connected free area, far apart."""
+    labels, count = ndimage.label(grid == 0.0)
+    assert count > 0
+    largest = 1 + int(np.argmax(np.bincount(labels.ravel())[1:]))
+    rows, cols = np.nonzero(labels == largest)
+    diagonal = rows + cols
+    first, last = int(np.argmin(diagonal)), int(np.argmax(diagonal))
+    return (int(rows[first]), int(cols[first])), (int(rows[last]), int(cols[last]))
+
+
+def last_refinement(
+    client: httpx.Client, map_id: str, params: dict[str, str]
+) -> tuple[dict[str, Any], str, int]:
+    """The stream's last refinement, its cost as the event wrote it, and how many came."""
+    last, count = None, 0
+    with connect_sse(client, "GET", f"/maps/{map_id}/plan/stream", params=params) as source:
+        assert source.response.status_code == 200
+        for sse in source.iter_sse():
+            if sse.event == "refinement":
+                last, count = sse.data, count + 1
+    assert last is not None
+    as_text = json.loads(last, parse_float=str)
+    return json.loads(last), as_text["cost"], count
+
+
+def optimal_cost(client: httpx.Client, map_id: str, body: dict[str, Any]) -> float:
+    response = client.post(f"/maps/{map_id}/plan", json=body)
+    assert response.status_code == 200, response.text
+    plan = response.json()
+    assert plan["optimal"] is True
+    return plan["cost"]
+
+
+def wait_drawn(w: Watched) -> None:
+    """Until the stream is done and the canvas shows its last refinement."""
+    w.page.wait_for_selector('#viewer[data-state="done"]', timeout=STREAM_TIMEOUT_MS)
+    w.page.wait_for_function(
+        f"() => {ROOT}.drawnSeq === {ROOT}.refinements",
+        timeout=STREAM_TIMEOUT_MS,
+    )
+
+
+def cell_in_canvas(w: Watched, cell: tuple[int, int]) -> tuple[float, float]:
+    """The centre of a cell, in CSS pixels from the canvas's top-left corner."""
+    scale = w.canvas("scale")
+    return (
+        w.canvas("offset-x") + (cell[1] + 0.5) * scale,
+        w.canvas("offset-y") + (cell[0] + 0.5) * scale,
+    )
+
+
+def cell_on_page(w: Watched, cell: tuple[int, int]) -> tuple[float, float]:
+    box = w.page.locator("#map-canvas").bounding_box()
+    assert box is not None
+    x, y = cell_in_canvas(w, cell)
+    return box["x"] + x, box["y"] + y
+
+
+def click_cell(w: Watched, cell: tuple[int, int]) -> None:
+    """Hover the cell (the readout must name it, so the page maps pixels to cells), click it."""
+    x, y = cell_on_page(w, cell)
+    w.page.mouse.move(x, y)
+    assert w.page.inner_text("#hover").startswith(f"row {cell[0]}, col {cell[1]} ")
+    w.page.mouse.click(x, y)
+
+
+def path_cells(blocks: list[dict[str, Any]]) -> list[tuple[int, int]]:
+    assert {b["size"] for b in blocks} == {1}
+    return [(b["row"], b["col"]) for b in blocks]
+
+
+def assert_only_the_service_was_asked(w: Watched, server: Server) -> None:
+    assert w.requests
+    elsewhere = [url for url in w.requests if not url.startswith(server.url + "/")]
+    assert elsewhere == []
+
+
+def assert_no_errors(w: Watched) -> None:
+    assert w.console_errors == []
+    assert w.page_errors == []
+
+
+# --------------------------------------------------------------------- tests
+
+
+def test_upload_click_and_stream_to_the_optimum(
+    watched: Watched, server: Server, client: httpx.Client
+) -> None:
+    w, page = watched, watched.page
+    page.goto(server.url + "/")
+    page.wait_for_selector('#viewer[data-map="demo"]')
+    page.set_input_files("#upload-file", str(DATA / "turtlebot3_map.pgm"))
+    page.set_input_files("#upload-yaml", str(DATA / "turtlebot3_map.yaml"))
+    page.click("#upload-button")
+    page.wait_for_function(f"() => !['', 'demo'].includes({ROOT}.map)")
+    map_id = w.attr("map")
+    info = client.get(f"/maps/{map_id}").json()
+    assert (info["name"], info["source_format"]) == ("turtlebot3_map.pgm", "ros_map_server")
+    assert page.input_value("#map-select") == map_id
+    # The map is drawn at its true aspect ratio: one scale for rows and columns.
+    page.wait_for_function("() => document.getElementById('map-canvas').dataset.scale > 0")
+
+    grid = grid_of(client, map_id)
+    start, goal = far_free_cells(grid)
+    click_cell(w, start)
+    click_cell(w, goal)
+    assert page.input_value("#start") == f"{start[0]},{start[1]}"
+    assert page.input_value("#goal") == f"{goal[0]},{goal[1]}"
+    page.click("#plan")
+    wait_drawn(w)
+
+    params = {"start": f"{start[0]},{start[1]}", "goal": f"{goal[0]},{goal[1]}"}
+    final, cost_text, count = last_refinement(client, map_id, params)
+    assert final["optimal"] is True
+    assert int(w.attr("refinements")) == count
+    assert w.attr("cost") == cost_text
+    assert float(w.attr("cost")) == optimal_cost(
+        client, map_id, {"start": list(start), "goal": list(goal)}
+    )
+    assert page.inner_text("#panel-optimal") == "true"
+    assert page.inner_text("#panel-seq") == str(count)
+
+    # The canvas shows the path's colour along the path, and not far from it.
+    shot = np.asarray(
+        Image.open(io.BytesIO(page.locator("#map-canvas").screenshot())).convert("RGB")
+    )
+    ends = [np.array(cell_in_canvas(w, cell)) for cell in (start, goal)]
+
+    def pixel(cell: tuple[int, int]) -> tuple[int, ...] | None:
+        at = np.array(cell_in_canvas(w, cell))
+        if min(np.hypot(*(at - end)) for end in ends) < MARKER_CLEARANCE_PX:
+            return None
+        return tuple(int(v) for v in shot[int(at[1]), int(at[0])])
+
+    on_path = [p for p in map(pixel, path_cells(final["path"])) if p is not None]
+    assert len(on_path) > 50
+    assert all(np.abs(np.subtract(p, PATH_RGB)).max() <= 3 for p in on_path), on_path[:10]
+    near = np.zeros(grid.shape, dtype=bool)
+    near[tuple(np.array(path_cells(final["path"])).T)] = True
+    near = ndimage.binary_dilation(near, np.ones((3, 3), bool), iterations=4)
+    rows, cols = np.nonzero((grid == 0.0) & ~near)
+    away = [pixel((int(r), int(c))) for r, c in zip(rows[::40], cols[::40], strict=True)]
+    away = [p for p in away if p is not None]
+    assert len(away) > 50
+    assert not any(np.abs(np.subtract(p, PATH_RGB)).max() <= 3 for p in away)
+
+    # Zoom into the arena and replay the refinement before the optimum: its tree's leaves.
+    scale = w.canvas("scale")
+    centre = cell_on_page(w, ((start[0] + goal[0]) // 2, (start[1] + goal[1]) // 2))
+    page.mouse.move(*centre)
+    for _ in range(3):
+        page.mouse.wheel(0, -300)
+    page.wait_for_function(f"() => document.getElementById('map-canvas').dataset.scale > {scale}")
+    assert count >= 2
+    page.locator("#replay").fill(str(count - 1))
+    page.wait_for_function(f"() => {ROOT}.drawnSeq === '{count - 1}'")
+    assert page.inner_text("#panel-seq") == str(count - 1)
+    assert page.inner_text("#panel-optimal") == "false"
+    assert page.inner_text("#replay-label") == f"refinement {count - 1} of {count}"
+    assert any("/abstraction?" in url and "format=columns" in url for url in w.requests)
+    page.screenshot(path=str(SCREENSHOT))
+
+    assert_only_the_service_was_asked(w, server)
+    assert_no_errors(w)
+
+
+@pytest.fixture(scope="module")
+def turtlebot(server: Server) -> dict[str, Any]:
+    with httpx.Client(base_url=server.url, timeout=CLIENT_TIMEOUT) as c:
+        return upload_files(c, turtlebot_files())
+
+
+def metres(info: dict[str, Any], cell: tuple[int, int]) -> tuple[float, float]:
+    """A cell's centre in the map frame (as the service computes it)."""
+    res, (ox, oy, _) = info["resolution"], info["origin"]
+    return ox + (cell[1] + 0.5) * res, oy + (info["height"] - cell[0] - 0.5) * res
+
+
+def test_a_link_with_both_cells_starts_the_stream(
+    watched: Watched, server: Server, client: httpx.Client
+) -> None:
+    w, page = watched, watched.page
+    page.goto(server.url + "/?map=demo&start=4,4&goal=123,123")
+    wait_drawn(w)
+    final, cost_text, count = last_refinement(client, "demo", {"start": "4,4", "goal": "123,123"})
+    assert final["optimal"] is True
+    assert int(w.attr("refinements")) == count
+    assert w.attr("cost") == cost_text
+    assert float(cost_text) == optimal_cost(client, "demo", {"start": [4, 4], "goal": [123, 123]})
+    assert (page.input_value("#start"), page.input_value("#goal")) == ("4,4", "123,123")
+    assert_only_the_service_was_asked(w, server)
+    assert_no_errors(w)
+
+
+def test_a_link_in_metres_with_parameters_starts_the_stream(
+    watched: Watched, server: Server, client: httpx.Client, turtlebot: dict[str, Any]
+) -> None:
+    w, page = watched, watched.page
+    start, goal = far_free_cells(grid_of(client, turtlebot["id"]))
+    start_xy, goal_xy = metres(turtlebot, start), metres(turtlebot, goal)
+    query = {
+        "map": turtlebot["id"],
+        "start_xy": f"{start_xy[0]:.3f},{start_xy[1]:.3f}",
+        "goal_xy": f"{goal_xy[0]:.3f},{goal_xy[1]:.3f}",
+        "epsilon": "0.4",
+        "deadline": "60",
+    }
+    page.goto(f"{server.url}/?{httpx.QueryParams(query)}")
+    wait_drawn(w)
+    assert page.input_value("#units") == "xy"
+    assert page.input_value("#epsilon") == "0.4"
+    assert page.input_value("#start") == query["start_xy"]
+    stream_params = {k: v for k, v in query.items() if k != "map"}
+    final, cost_text, count = last_refinement(client, turtlebot["id"], stream_params)
+    assert final["optimal"] is True
+    assert int(w.attr("refinements")) == count
+    assert w.attr("cost") == cost_text
+    body = {
+        "start": dict(zip("xy", start_xy, strict=True)),
+        "goal": dict(zip("xy", goal_xy, strict=True)),
+        "epsilon": 0.4,
+    }
+    assert float(cost_text) == optimal_cost(client, turtlebot["id"], body)
+    # The address bar keeps the plan, so the link can be shared.
+    shared = httpx.URL(page.url).params
+    assert {k: shared[k] for k in query} == query
+    assert_only_the_service_was_asked(w, server)
+    assert_no_errors(w)
+
+
+@pytest.fixture(scope="module")
+def big_map(server: Server) -> str:
+    """A 2048 x 2048 map (the 1024 stream test map, each cell 2 x 2), sent as a grey image."""
+    grid = np.kron(big_occupancy(), np.ones((2, 2)))
+    with httpx.Client(base_url=server.url, timeout=CLIENT_TIMEOUT) as c:
+        return upload_files(c, {"file": ("big.png", occupancy_png(grid))})["id"]
+
+
+def test_the_stop_button_ends_the_stream_and_the_planner(
+    watched: Watched, server: Server, client: httpx.Client, big_map: str
+) -> None:
+    """Stop closes the EventSource; the service then stops its planner before the optimum.
+
+    The planner stops after its current step; a machine that stalls longer than the
+    rest of the plan could let it finish first, so a finished run is retried, twice
+    at most, as in the stream tests. A page whose stop leaves the planner running
+    fails all three.
+    """
+    w, page = watched, watched.page
+    query = {"start": "0,0", "goal": "2047,2047"}
+    _, _, total = last_refinement(client, big_map, query)
+    outcomes = []
+    for _ in range(3):
+        server.wait_idle()
+        mark = len(server.logs)
+        page.goto(f"{server.url}/?{httpx.QueryParams({'map': big_map, **query})}")
+        page.wait_for_function(f"() => Number({ROOT}.refinements) >= 1")
+        page.click("#stop")
+        assert w.attr("state") == "idle"
+        assert page.locator("#stop").is_disabled()
+        stopped = server.planner_stopped(after=mark)
+        outcomes.append((stopped["reason"], stopped["refinements"], w.attr("refinements")))
+        if stopped["reason"] == "cancelled":
+            assert stopped["refinements"] < total
+            assert page.inner_text("#message").startswith("stopped after ")
+            assert_only_the_service_was_asked(w, server)
+            assert_no_errors(w)
+            return
+    pytest.fail(f"the planner kept running after the page stopped: {outcomes}")
+
+
+def test_a_broken_upload_shows_the_problems_detail(
+    watched: Watched, server: Server, client: httpx.Client
+) -> None:
+    w, page = watched, watched.page
+    truncated = b"P5\n10 10\n255\n" + bytes(50)
+    refused = client.post("/maps", files={"file": ("broken.pgm", truncated)})
+    assert refused.status_code == 422
+    detail = refused.json()["detail"]
+    page.goto(server.url + "/")
+    page.wait_for_selector('#viewer[data-map="demo"]')
+    page.set_input_files(
+        "#upload-file",
+        {"name": "broken.pgm", "mimeType": "application/octet-stream", "buffer": truncated},
+    )
+    page.click("#upload-button")
+    page.wait_for_function("() => document.getElementById('upload-error').textContent !== ''")
+    assert page.inner_text("#upload-error") == detail
+    assert w.attr("map") == "demo"
+    # The browser logs the refused request itself; the page's own code raised nothing.
+    assert w.page_errors == []
