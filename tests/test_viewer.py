@@ -412,3 +412,18 @@ def test_a_broken_upload_shows_the_problems_detail(
     assert w.attr("map") == "demo"
     # The browser logs the refused request itself; the page's own code raised nothing.
     assert w.page_errors == []
+
+
+def test_a_refused_stream_shows_the_problems_detail(
+    watched: Watched, server: Server, client: httpx.Client
+) -> None:
+    w, page = watched, watched.page
+    refused = client.get("/maps/demo/plan/stream", params={"start": "4,4", "goal": "500,5"})
+    assert refused.status_code == 422
+    page.goto(server.url + "/?map=demo&start=4,4&goal=500,5")
+    page.wait_for_selector('#viewer[data-state="error"]', timeout=STREAM_TIMEOUT_MS)
+    assert page.inner_text("#message") == refused.json()["detail"]
+    assert w.attr("refinements") == "0"
+    assert page.locator("#plan").is_enabled()
+    assert_only_the_service_was_asked(w, server)
+    assert w.page_errors == []

@@ -75,7 +75,8 @@ export class CostPlot {
     ctx.fillStyle = "#1b1b1b";
     ctx.strokeStyle = "#1b1b1b";
     ctx.lineWidth = 1;
-    ctx.strokeRect(box.left - 0.5, box.top - 0.5, box.right - box.left + 1, box.bottom - box.top + 1);
+    const [plotWidth, plotHeight] = [box.right - box.left, box.bottom - box.top];
+    ctx.strokeRect(box.left - 0.5, box.top - 0.5, plotWidth + 1, plotHeight + 1);
     ctx.textBaseline = "top";
     ctx.textAlign = "left";
     ctx.fillStyle = COST;

@@ -3,11 +3,12 @@
 // on the page's thread they would freeze it for seconds.
 //
 // Asked {id, key, source, height, width, obstacleColour}, where source is {url} (a
-// GET /maps/{id}/abstraction?format=columns) or {columns} (the columns themselves), it answers
-// {id, tree} or {id, error}; {cancel: id} aborts that request's fetch. A tree is {vertices, row, col, size: Int32Array, order: leaf
-// indices grouped, groups: [{size, tile, tileRow, tileCol, start, end}], mask: ImageBitmap of
-// the epsilon-obstacle leaves or null, readMs, prepareMs}. Columns are kept by key, so a tree
-// shown again is not fetched again.
+// GET /maps/{id}/abstraction?format=columns) or {columns} (the columns themselves), it
+// answers {id, tree} or {id, error}; {cancel: id} aborts that request's fetch. A tree is
+// {vertices; row, col, size: Int32Array; order: the leaf indices, grouped; groups: [{size,
+// tile, tileRow, tileCol, start, end}]; mask: an ImageBitmap of the epsilon-obstacle leaves,
+// or null; readMs; prepareMs}. Columns are kept by key, so a tree shown again is not fetched
+// again.
 
 const TILE = 256;
 const MASK_MAX_SIDE = 4096;

@@ -120,7 +120,9 @@ export class TreeLoader {
 
   // Stops the fetch of the tree being loaded unless it is the tree of `key`.
   cancelUnless(key) {
-    if (this.loading && this.loading.key !== key) this.worker.postMessage({ cancel: this.loading.id });
+    if (this.loading && this.loading.key !== key) {
+      this.worker.postMessage({ cancel: this.loading.id });
+    }
   }
 
   close() {

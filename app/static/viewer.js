@@ -27,6 +27,7 @@ const viewer = {
   trees: null,
   loading: false,
   drawnSeqs: new Set(),
+  firstDrawPending: false,
 };
 
 const view = new MapView($("map-canvas"), {
@@ -93,7 +94,8 @@ function units() {
 
 function describe(info) {
   const frame = info.resolution === null ? "no world frame" : `${info.resolution} m/cell`;
-  return `${info.name ?? info.id} · ${info.height}×${info.width} · ${info.source_format} · ${frame}`;
+  const size = `${info.height}×${info.width}`;
+  return `${info.name ?? info.id} · ${size} · ${info.source_format} · ${frame}`;
 }
 
 async function loadMaps(selected) {
@@ -180,17 +182,18 @@ function pick(cell) {
   ).checked = true;
 }
 
-// A typed point: row,col or x,y by the units selector; the marker follows a valid one.
+// A typed point: row,col or x,y by the units selector; the marker follows a valid one (the
+// service judges the text itself when the stream starts).
 function typed(name) {
   const pair = parsePair($(name).value);
-  if (!pair || !viewer.info) {
-    viewer[name] = null;
-  } else {
-    const cell = units() === "xy" ? cellOf(viewer.info, pair) : pair.map(Math.trunc);
-    const inside =
-      cell[0] >= 0 && cell[1] >= 0 && cell[0] < viewer.info.height && cell[1] < viewer.info.width;
-    viewer[name] = inside ? cell : null;
+  let cell = null;
+  if (pair && viewer.info) {
+    cell = units() === "xy" ? cellOf(viewer.info, pair) : pair;
+    const { height, width } = viewer.info;
+    const inside = cell[0] >= 0 && cell[1] >= 0 && cell[0] < height && cell[1] < width;
+    if (!inside || !cell.every(Number.isInteger)) cell = null;
   }
+  viewer[name] = cell;
   view.setEnds(viewer.start, viewer.goal);
 }
 
@@ -247,7 +250,10 @@ function streamQuery() {
   const query = new URLSearchParams();
   for (const name of ["start", "goal"]) {
     const text = $(name).value.trim();
-    if (!text) throw new Error(`set the ${name}: click the map or type ${units() === "xy" ? "x,y" : "row,col"}`);
+    if (!text) {
+      const form = units() === "xy" ? "x,y" : "row,col";
+      throw new Error(`set the ${name}: click the map or type ${form}`);
+    }
     query.set(units() === "xy" ? `${name}_xy` : name, text.replace(/\s+/g, ""));
   }
   for (const [name, value] of Object.entries(params())) query.set(name, value);
@@ -271,7 +277,8 @@ function plan() {
   viewer.leavesOf = leafSource(id, params());
   viewer.trees = new TreeLoader(viewer.info, view.colours.obstacle);
   // The address bar shares the plan: opening it starts the same stream.
-  history.replaceState(null, "", `/?${new URLSearchParams({ map: id, ...Object.fromEntries(query) })}`);
+  const address = new URLSearchParams({ map: id, ...Object.fromEntries(query) });
+  history.replaceState(null, "", `/?${address}`);
   const url = `/maps/${encodeURIComponent(id)}/plan/stream?${query}`;
   const source = new EventSource(url);
   viewer.source = source;
@@ -282,7 +289,8 @@ function plan() {
     source.close();
     viewer.source = null;
     const done = JSON.parse(event.data);
-    setState("done", `done: ${done.reason}, ${done.refinements} refinements in ${done.elapsed_ms} ms`);
+    const summary = `${done.refinements} refinements in ${done.elapsed_ms} ms`;
+    setState("done", `done: ${done.reason}, ${summary}`);
   });
   source.addEventListener("error", (event) => {
     if (event.data) {
@@ -360,9 +368,7 @@ function showPanel(refinement, vertices) {
     $(id).textContent = value;
   };
   if (!refinement) {
-    for (const id of ["tree", "beta", "vertices", "compression", "cost", "feasible", "optimal", "seq", "elapsed"]) {
-      set(`panel-${id}`, "-");
-    }
+    for (const dd of document.querySelectorAll("#panel dd")) dd.textContent = "-";
     return;
   }
   set("panel-tree", treeName(refinement, vertices));
@@ -466,7 +472,9 @@ function wire() {
   $("fit").addEventListener("click", () => view.fit());
   for (const name of ["start", "goal"]) $(name).addEventListener("change", () => typed(name));
   $("units").addEventListener("change", () => {
-    for (const name of ["start", "goal"]) $(name).value = viewer[name] ? pointText(viewer[name]) : "";
+    for (const name of ["start", "goal"]) {
+      $(name).value = viewer[name] ? pointText(viewer[name]) : "";
+    }
     const hint = units() === "xy" ? "x,y (m)" : "row,col";
     $("start").placeholder = hint;
     $("goal").placeholder = hint;
