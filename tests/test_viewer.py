@@ -271,7 +271,7 @@ def test_upload_click_and_stream_to_the_optimum(
     scale = w.canvas("scale")
     centre = cell_on_page(w, ((start[0] + goal[0]) // 2, (start[1] + goal[1]) // 2))
     page.mouse.move(*centre)
-    for _ in range(3):
+    for _ in range(2):
         page.mouse.wheel(0, -300)
     page.wait_for_function(f"() => document.getElementById('map-canvas').dataset.scale > {scale}")
     assert count >= 2
