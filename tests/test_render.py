@@ -24,8 +24,9 @@ def test_png_is_one_grey_pixel_per_cell_row_0_on_top() -> None:
     np.testing.assert_array_equal(np.asarray(image), [[255, 128, 0], [0, 204, 255]])
 
 
-def test_png_greys_follow_round_255_times_one_minus_p() -> None:
-    occupancy = np.random.default_rng(7).random((37, 61))
+@pytest.mark.parametrize("shape", [(37, 61), (200, 3)])
+def test_png_greys_follow_round_255_times_one_minus_p(shape: tuple[int, int]) -> None:
+    occupancy = np.random.default_rng(7).random(shape)
     greys = np.asarray(decode(occupancy_png(occupancy)))
     np.testing.assert_array_equal(greys, np.rint(255 * (1 - occupancy)).astype(np.uint8))
 
