@@ -275,16 +275,18 @@ def main() -> None:
     parser.add_argument("--draw-side", type=int, default=4096)
     parser.add_argument("--seed", type=int, default=1)
     args = parser.parse_args()
+    # Read before the report is rewritten: the report is in git, and would make the code "dirty".
+    machine = describe_machine()
     RESULTS.mkdir(exist_ok=True)
     with (
         open(RESULTS / "viewer_timing.txt", "w") as report,
         contextlib.redirect_stdout(Tee(sys.stdout, report)),
     ):
+        print("\n".join(machine))
         run(args)
 
 
 def run(args: argparse.Namespace) -> None:
-    print("\n".join(describe_machine()))
     cells = max(args.bytes_side, args.draw_side) ** 2
     with (
         live_server(QTREE_MAX_CELLS_PER_MAP=str(cells)) as server,
