@@ -14,6 +14,11 @@ const MARKER_RADIUS_PX = 6;
 const PATH_WIDTH_PX = 3;
 const TICK_SPACING_PX = 90;
 
+// Whether points on the map can be given in metres (a resolution and an origin yaw of 0).
+export function hasFrame(info) {
+  return info.resolution !== null && info.origin !== null && info.origin[2] === 0;
+}
+
 export function colours() {
   const style = getComputedStyle(document.documentElement);
   const read = (name) => style.getPropertyValue(name).trim();
@@ -284,7 +289,7 @@ export class MapView {
   // Ticks in metres on maps with a world frame (x with col, y upward), else in cells.
   drawAxes(ctx, box) {
     const info = this.info;
-    const frame = info.resolution !== null && info.origin !== null && info.origin[2] === 0;
+    const frame = hasFrame(info);
     const res = frame ? info.resolution : 1;
     const toX = frame ? (col) => info.origin[0] + col * res : (col) => col;
     const toY = frame ? (row) => info.origin[1] + (info.height - row) * res : (row) => row;

@@ -8,7 +8,7 @@
 import { leafSource } from "./leaves.js";
 import { CostPlot } from "./plot.js";
 import { TreeLoader } from "./tree.js";
-import { MapView } from "./view.js";
+import { hasFrame, MapView } from "./view.js";
 
 const $ = (id) => document.getElementById(id);
 const root = $("viewer");
@@ -54,10 +54,6 @@ async function problemDetail(response) {
   } catch {
     return `${response.status} ${response.statusText}`;
   }
-}
-
-function hasFrame(info) {
-  return info.resolution !== null && info.origin !== null && info.origin[2] === 0;
 }
 
 function cellCentre(info, [row, col]) {
