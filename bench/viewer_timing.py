@@ -28,9 +28,12 @@ What it does
    preparation included; a refinement superseded before its tree came is never
    drawn whole and has none), ``tree read`` and ``tree prepare`` (fetching and
    parsing a tree's columns, then grouping its leaves and painting its
-   obstacle mask, both in the page's tree worker), and ``frame`` (one render
-   on the page's thread). Long tasks (the page's thread busy over 50 ms,
-   PerformanceObserver ``longtask``) are recorded from the page's start. Then
+   obstacle mask, both in the page's tree worker), and ``frame`` (one render:
+   the page's drawing code, without the raster Chromium does after it). From
+   the page's start it also records long tasks (the page's thread busy over
+   50 ms, PerformanceObserver ``longtask``) and the time between animation
+   frames (``requestAnimationFrame``: 16.7 ms at 60 Hz when nothing is late,
+   raster included). Then
    the frame times of pan and zoom: replay to the refinement before the last
    (the tree with the most leaves short of T_W), zoom in 12 wheel steps at the
    centre, drag 12 times, zoom out again.
@@ -45,6 +48,7 @@ import argparse
 import contextlib
 import gzip
 import io
+import itertools
 import json
 import statistics
 import sys
@@ -68,11 +72,16 @@ from mapio.render import occupancy_png  # noqa: E402
 TIMEOUT = httpx.Timeout(600.0)
 VIEWPORT = {"width": 1400, "height": 900}
 RESULTS = Path(__file__).resolve().parent / "results"
-LONG_TASKS = """
+INSTRUMENTS = """
 window.longTasks = [];
 new PerformanceObserver((list) => {
   for (const entry of list.getEntries()) window.longTasks.push([entry.startTime, entry.duration]);
 }).observe({ type: "longtask", buffered: true });
+window.frameTimes = [];
+requestAnimationFrame(function tick(time) {
+  window.frameTimes.push(time);
+  requestAnimationFrame(tick);
+});
 """
 
 
@@ -166,6 +175,12 @@ def measures(page: Any, name: str | None = None) -> list[dict[str, Any]]:
     return [e for e in entries if name is None or e["name"] == name]
 
 
+def frame_intervals(page: Any) -> str:
+    """Time between animation frames: what the page shows at (16.7 ms at 60 Hz), raster included."""
+    times = page.evaluate("window.frameTimes")
+    return summary([b - a for a, b in itertools.pairwise(times)])
+
+
 def long_tasks(page: Any) -> str:
     tasks = [duration for _, duration in page.evaluate("window.longTasks")]
     return f"{len(tasks)}, longest {max(tasks, default=0):.0f} ms, total {sum(tasks):.0f} ms"
@@ -191,7 +206,7 @@ def drawing(server_url: str, map_id: str, start: Cell, goal: Cell, side: int) ->
         page.close()
 
         page = browser.new_page(viewport=VIEWPORT, device_scale_factor=1)
-        page.add_init_script(LONG_TASKS)
+        page.add_init_script(INSTRUMENTS)
         errors: list[str] = []
         page.on("pageerror", lambda error: errors.append(str(error)))
         query = httpx.QueryParams({"map": map_id, "start": cell(start), "goal": cell(goal)})
@@ -218,7 +233,8 @@ def drawing(server_url: str, map_id: str, start: Cell, goal: Cell, side: int) ->
         for name, size, duration in resources:
             print(f"    fetched {name}: {size / 1e6:.2f} MB in {duration:.0f} ms")
         stream_frames = [e["duration"] for e in measures(page, "frame")]
-        print(f"  frames while streaming: {summary(stream_frames)}")
+        print(f"  renders while streaming (the page's drawing code): {summary(stream_frames)}")
+        print(f"  frame intervals since the page opened: {frame_intervals(page)}")
         print(f"  long tasks (main thread busy > 50 ms) since the page opened: {long_tasks(page)}")
 
         # Pan and zoom on the refinement with the most leaves short of T_W.
@@ -229,6 +245,7 @@ def drawing(server_url: str, map_id: str, start: Cell, goal: Cell, side: int) ->
         box = page.locator("#map-canvas").bounding_box()
         cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
         page.evaluate("performance.clearMeasures('frame')")
+        page.evaluate("window.frameTimes = []")
         page.mouse.move(cx, cy)
         for _ in range(12):
             page.mouse.wheel(0, -250)
@@ -246,7 +263,7 @@ def drawing(server_url: str, map_id: str, start: Cell, goal: Cell, side: int) ->
         frames = [e["duration"] for e in measures(page, "frame")]
         print(
             f"  pan and zoom on refinement {refinements - 1} (zoomed to {zoomed:.2f} px per cell): "
-            f"frames {summary(frames)}"
+            f"renders {summary(frames)}; frame intervals {frame_intervals(page)}"
         )
         print(f"  long tasks during replay, pan and zoom: {long_tasks(page)}")
         if errors:
