@@ -17,6 +17,7 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
+from fastapi.staticfiles import StaticFiles
 from fastapi_offline import FastAPIOffline
 
 from app.demo import DEMO_ID, DEMO_NAME, demo_occupancy
@@ -25,6 +26,7 @@ from app.openapi import install_openapi
 from app.problems import BodySizeLimit, install_problem_handlers
 from app.readiness import Readiness
 from app.routers import ROUTERS
+from app.routers.viewer import STATIC_DIR
 from app.settings import Settings
 from app.store import MapStore
 from app.streaming import StreamRegistry
@@ -101,6 +103,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_problem_handlers(app)
     for router in ROUTERS:
         app.include_router(router)
+    app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     # Added last, so they run first: log every request, refuse big bodies unread,
     # and answer CORS preflights before anything else.
     app.add_middleware(BodySizeLimit, max_body_bytes=settings.max_body_bytes)
