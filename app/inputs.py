@@ -68,15 +68,13 @@ def cell_of(entry: MapEntry, name: str, point: Endpoint, location: Location) -> 
     """A start or goal as a cell of the map (422 naming ``name`` when it is off the map)."""
     if isinstance(point, WorldPoint):
         return _world_cell(entry, name, point, location)
-    grid = entry.pmap.grid
-    cell = (int(point[0]), int(point[1]))
-    if not grid.contains(cell):
+    height, width = entry.info.height, entry.info.width
+    row, col = int(point[0]), int(point[1])
+    if not (0 <= row < height and 0 <= col < width):
         raise InputError.at(
-            name,
-            f"{name} {cell} is outside the map of {grid.height} x {grid.width} cells",
-            location,
+            name, f"{name} {(row, col)} is outside the map of {height} x {width} cells", location
         )
-    return cell
+    return row, col
 
 
 def planning_problem(

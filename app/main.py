@@ -1,19 +1,25 @@
 """ASGI application of the qtree-planner service (``app.main:app``).
 
 :func:`create_app` builds the app from :class:`app.settings.Settings` (read
-from ``QTREE_*`` environment variables when not given). Its lifespan returns
-at once, so the process answers ``/healthz`` from its first moment, and
-starts a thread that loads the demo map (id ``demo``) and compiles the
-planner's kernels; ``/readyz`` turns 200 when that is done.
+from ``QTREE_*`` environment variables when not given). Its lifespan starts
+the planner processes (:class:`app.pool.PlannerPool`) and returns at once, so
+the process answers ``/healthz`` from its first moment; the workers compile
+the planner's kernels and the demo map (id ``demo``) is loaded meanwhile, and
+``/readyz`` turns 200 when both are done. On SIGTERM or SIGINT every open
+stream ends with ``done`` and reason ``shutdown`` before uvicorn stops.
 """
 
 from __future__ import annotations
 
+import asyncio
 import logging
+import signal
+import tempfile
 import threading
 import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from pathlib import Path
 
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
@@ -23,15 +29,16 @@ from fastapi_offline import FastAPIOffline
 from app.demo import DEMO_ID, DEMO_NAME, demo_occupancy
 from app.logs import AccessLogMiddleware, configure_logging
 from app.openapi import install_openapi
+from app.planning import Planning
+from app.pool import PlannerPool
+from app.prepared import PreparedFiles, content_key
 from app.problems import BodySizeLimit, install_problem_handlers
 from app.readiness import Readiness
 from app.routers import ROUTERS
 from app.routers.viewer import STATIC_DIR
 from app.settings import Settings
-from app.store import MapStore
-from app.streaming import StreamRegistry
-from app.warmup import warm_up
-from planner_core import prepare_map
+from app.store import MapNotFoundError, MapStore
+from planner_core.grid import tile_layout
 
 log = logging.getLogger("qtree.start")
 
@@ -49,32 +56,78 @@ map frame of ROS map_server. Every error is an RFC 9457 problem
 (`application/problem+json`). A demo map (id `demo`) is loaded on start.
 """
 
-DEMO_MAP = "the demo map"
-KERNELS = "the planner's kernels (numba compiles them on a cold cache)"
+READY_POLL_S = 0.05
 
 
-def _start_up(store: MapStore, readiness: Readiness) -> None:
-    """Load the demo map and compile the kernels (a thread of its own)."""
+async def _load_demo(planning: Planning) -> None:
+    """Store the demo map (unless the store has it) and make it ready in the workers."""
+    try:
+        entry = planning.store.get(DEMO_ID)
+    except MapNotFoundError:
+        occupancy = demo_occupancy()
+        height, width = occupancy.shape
+        entry = planning.store.add(
+            occupancy,
+            content_key(occupancy),
+            DEMO_NAME,
+            map_id=DEMO_ID,
+            source_format="npy",
+            levels=tile_layout(height, width).levels,
+        )
+    await planning.ensure_prepared(entry)
+
+
+async def _start_up(app: FastAPI) -> None:
+    """Load the demo map while the workers warm up; log when the service is ready."""
     log.info("compiling planner kernels")
     try:
-        pmap = prepare_map(demo_occupancy())
-        store.add(pmap, name=DEMO_NAME, map_id=DEMO_ID, source_format="npy")
-        readiness.done(DEMO_MAP)
-        warm_up(pmap)
-        readiness.done(KERNELS)
+        await _load_demo(app.state.planning)
+        app.state.demo_loaded = True
+        while not app.state.readiness.ready:
+            await asyncio.sleep(READY_POLL_S)
     except Exception:
         log.exception("start-up failed; the service stays unready")
         return
-    seconds = round(time.monotonic() - readiness.began, 3)
+    seconds = round(time.monotonic() - app.state.readiness.began, 3)
     log.info(f"ready in {seconds:.1f} s", extra={"fields": {"ready_s": seconds}})
+
+
+def _end_streams_on_signals(shutdown: asyncio.Event) -> None:
+    """On SIGTERM or SIGINT, tell the streams first, then let uvicorn's handler stop it.
+
+    uvicorn installs its handlers before the lifespan starts, and shuts down
+    by waiting for open connections: streams that learn of the shutdown end
+    with a ``done`` event a client can resume from, instead of being cut when
+    the grace period runs out. Signals can only be handled in the main thread
+    (not when the app runs inside a test's portal thread).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return
+    loop = asyncio.get_running_loop()
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        previous = signal.getsignal(signum)
+
+        def handler(number: int, frame: object, previous: object = previous) -> None:
+            loop.call_soon_threadsafe(shutdown.set)
+            if callable(previous):
+                previous(number, frame)
+
+        signal.signal(signum, handler)
 
 
 @asynccontextmanager
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-    threading.Thread(
-        target=_start_up, args=(app.state.store, app.state.readiness), name="start-up", daemon=True
-    ).start()
-    yield
+    planning: Planning = app.state.planning
+    planning.pool.start()
+    _end_streams_on_signals(app.state.shutdown)
+    starting = asyncio.create_task(_start_up(app))
+    try:
+        yield
+    finally:
+        app.state.shutdown.set()
+        starting.cancel()
+        await planning.pool.close()
+        app.state.scratch.cleanup()
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -92,13 +145,26 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         swagger_ui_parameters={"validatorUrl": None},
     )
     app.state.settings = settings
-    app.state.readiness = Readiness(DEMO_MAP, KERNELS)
-    app.state.store = MapStore(
-        cost_cache_size=settings.cost_cache_size, max_bytes=settings.max_store_bytes
-    )
-    app.state.streams = StreamRegistry(
-        capacity=settings.max_concurrent_plans,
+    app.state.scratch = tempfile.TemporaryDirectory(prefix="qtree-planner-")
+    pool = PlannerPool(
+        workers=settings.workers,
+        prepared_root=Path(app.state.scratch.name) / "prepared",
+        max_running=settings.max_concurrent_plans,
+        max_queued=settings.max_queued_plans,
         retry_after=settings.busy_retry_after_seconds,
+    )
+    store = MapStore(max_bytes=settings.max_store_bytes)
+    app.state.planning = Planning(store, PreparedFiles(pool.prepared_root), pool)
+    app.state.shutdown = asyncio.Event()
+    app.state.demo_loaded = False
+    app.state.readiness = Readiness(
+        lambda: (
+            None
+            if pool.ready_workers == pool.size
+            else f"the planner processes to compile their kernels ({pool.ready_workers} of "
+            f"{pool.size} ready)"
+        ),
+        lambda: None if app.state.demo_loaded else "the demo map",
     )
     install_problem_handlers(app)
     for router in ROUTERS:

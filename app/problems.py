@@ -105,7 +105,8 @@ class PlannersBusyError(Exception):
 
     def __init__(self, capacity: int, retry_after: int) -> None:
         super().__init__(
-            f"all {capacity} planning slots (streams and plans) are busy; retry in {retry_after} s"
+            f"all {capacity} planning slots (running and queued streams and plans) are busy; "
+            f"retry in {retry_after} s"
         )
         self.retry_after = retry_after
 

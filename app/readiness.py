@@ -2,33 +2,29 @@
 
 from __future__ import annotations
 
-import threading
 import time
+from collections.abc import Callable
+
+Condition = Callable[[], str | None]
+"""Says what is still awaited (for people), or None once it is not."""
 
 
 class Readiness:
-    """The things start-up still waits for; ready once there are none.
+    """The things start-up waits for; ready once no condition awaits anything.
 
     Liveness (``/healthz``) answers from the first moment; readiness
-    (``/readyz``) only once every awaited thing is done, so a load balancer
-    sends no client to a process whose first plan would wait for a compile.
+    (``/readyz``) only once every condition holds, so a load balancer sends no
+    client to a process whose first plan would wait for a compile.
     """
 
-    def __init__(self, *awaited: str) -> None:
-        self._awaited = list(awaited)
-        self._lock = threading.Lock()
+    def __init__(self, *conditions: Condition) -> None:
+        self._conditions = conditions
         self.began = time.monotonic()
-
-    def done(self, thing: str) -> None:
-        """Mark one awaited thing as done."""
-        with self._lock:
-            self._awaited.remove(thing)
 
     @property
     def waiting_for(self) -> list[str]:
-        """What is still awaited, in the order it was named; empty once ready."""
-        with self._lock:
-            return list(self._awaited)
+        """What is still awaited, in the order the conditions were given; empty once ready."""
+        return [awaited for condition in self._conditions if (awaited := condition())]
 
     @property
     def ready(self) -> bool:

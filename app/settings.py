@@ -1,5 +1,6 @@
 """Typed service settings, read from ``QTREE_*`` environment variables."""
 
+import os
 from typing import Annotated, Literal
 
 from pydantic import Field, field_validator
@@ -24,10 +25,26 @@ class Settings(BaseSettings):
     max_body_bytes: int = Field(
         64 * 1024 * 1024, ge=1, description="Largest request body accepted, in bytes."
     )
-    max_concurrent_plans: int = Field(
-        4,
+    workers: int = Field(
+        default_factory=lambda: len(os.sched_getaffinity(0)),
         ge=1,
-        description="Planning jobs (streams and one-shot plans) running at once; more get 503.",
+        description="Planner processes; by default one per CPU this process may use.",
+    )
+    max_concurrent_plans: int = Field(
+        32,
+        ge=1,
+        description="Planning jobs (streams, plans, abstractions) running in the planner "
+        "processes at once; each process interleaves its jobs, cheapest first.",
+    )
+    max_queued_plans: int = Field(
+        32,
+        ge=0,
+        description="Planning jobs that may wait for a running slot; past them, 503.",
+    )
+    max_abstraction_leaves: int = Field(
+        262144,
+        ge=1,
+        description="Most leaves GET /maps/{id}/abstraction sends; larger trees get 422.",
     )
     busy_retry_after_seconds: int = Field(
         2, ge=0, description="Retry-After of the 503 sent when every planning slot is taken."
@@ -35,16 +52,8 @@ class Settings(BaseSettings):
     max_store_bytes: int = Field(
         4 * 1024**3,
         ge=1,
-        description="Memory the stored maps (prepared tables and cost tables) may hold; an "
-        "upload past it gets 507 and nothing is stored.",
-    )
-    cost_cache_size: int = Field(
-        4,
-        ge=1,
-        description=(
-            "Cost tables kept per map, one per (epsilon, lambda1, lambda2); each holds "
-            "16 bytes per cell."
-        ),
+        description="Bytes the stored grids may take (8 per cell); an upload past it gets 507 "
+        "and nothing is stored.",
     )
     log_level: LogLevel = Field("info", description="Level of the service's JSON logs.")
     cors_origins: Annotated[tuple[str, ...], NoDecode] = Field(

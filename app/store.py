@@ -1,27 +1,30 @@
-"""The in-memory map store: prepared maps with their cached cost tables.
+"""The map store: each map's grid as uploaded, its description and its world frame.
 
-An entry is immutable: its grid, information tables and expansion thresholds
-are fixed at upload. Cost tables (:class:`planner_core.BlockCosts`) depend on
-(epsilon, lambda1, lambda2) and are derived on demand, kept per map in a small
-LRU. Every method is thread-safe; the slow parts (computing a cost table) run
-outside the locks, so a worker thread never blocks another on them.
+The store holds what a map is; what is derived from it (the prepared tables,
+the cost tables) lives in :class:`app.prepared.PreparedFiles` and in the
+planner processes, keyed by the grid's content (:func:`app.prepared.content_key`),
+and can always be made again from the store. Every method is thread-safe.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import secrets
 import threading
-from collections import OrderedDict
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from datetime import UTC, datetime
 
 import numpy as np
 
 from app.schemas import MapInfo, SourceFormat
 from mapio import WorldFrame, excerpt
-from planner_core import BlockCosts, CostParameters, PlanningMap
+
+
+class MapNotFoundError(LookupError):
+    """No stored map has this id (answered with 404)."""
+
+    def __init__(self, map_id: str) -> None:
+        super().__init__(f"no map with id {excerpt(map_id)}")
+        self.map_id = map_id
 
 
 class StoreFullError(Exception):
@@ -34,112 +37,58 @@ class StoreFullError(Exception):
         )
 
 
-class MapNotFoundError(LookupError):
-    """No stored map has this id (answered with 404)."""
-
-    def __init__(self, map_id: str) -> None:
-        super().__init__(f"no map with id {excerpt(map_id)}")
-        self.map_id = map_id
-
-
-def _arrays_nbytes(table: BlockCosts) -> int:
-    """Memory of the arrays a cost table holds."""
-    values = (getattr(table, f.name) for f in dataclasses.fields(table))
-    return sum(v.nbytes for v in values if isinstance(v, np.ndarray))
-
-
-class CostCache:
-    """An LRU of cost tables for one map, keyed by the cost parameters."""
-
-    def __init__(self, capacity: int) -> None:
-        self.capacity = capacity
-        self._tables: OrderedDict[CostParameters, BlockCosts] = OrderedDict()
-        self._lock = threading.Lock()
-
-    def get(
-        self, params: CostParameters, compute: Callable[[CostParameters], BlockCosts]
-    ) -> BlockCosts:
-        """The table for ``params``: cached, or computed (outside the lock) and cached."""
-        with self._lock:
-            table = self._tables.get(params)
-            if table is not None:
-                self._tables.move_to_end(params)
-                return table
-        table = compute(params)
-        with self._lock:
-            # Another thread may have computed it meanwhile: keep the first one.
-            table = self._tables.setdefault(params, table)
-            self._tables.move_to_end(params)
-            while len(self._tables) > self.capacity:
-                self._tables.popitem(last=False)
-        return table
-
-    def cached(self) -> list[CostParameters]:
-        """Cached parameters, least recently used first."""
-        with self._lock:
-            return list(self._tables)
-
-    @property
-    def nbytes(self) -> int:
-        with self._lock:
-            tables = list(self._tables.values())
-        return sum(_arrays_nbytes(table) for table in tables)
-
-
 @dataclass(frozen=True, eq=False)
 class MapEntry:
-    """A stored map: its description, the prepared map and its cost tables."""
+    """A stored map as the web process knows it: its description, frame and content key."""
 
     info: MapInfo
-    pmap: PlanningMap
     frame: WorldFrame | None
-    cost_cache: CostCache = field(repr=False)
+    key: str
 
-    def costs(self, params: CostParameters) -> BlockCosts:
-        """Cost tables for ``params``, from the map's LRU."""
-        return self.cost_cache.get(params, self.pmap.block_costs)
 
-    @property
-    def nbytes(self) -> int:
-        """Memory held by the prepared map and its cached cost tables."""
-        return self.pmap.nbytes + self.cost_cache.nbytes
+def grid_bytes(occupancy: np.ndarray) -> int:
+    """What a grid takes in a store: float64 cells."""
+    return int(occupancy.size) * 8
 
 
 class MapStore:
-    """Maps by id, in memory. Deleting a map drops the store's references to it."""
+    """Maps by id, in memory (``memory://``): gone when the process ends.
 
-    def __init__(self, cost_cache_size: int, max_bytes: int) -> None:
-        self.cost_cache_size = cost_cache_size
+    Parameters
+    ----------
+    max_bytes : int
+        The grids' bytes the store may hold; past it :meth:`add` refuses.
+    """
+
+    def __init__(self, max_bytes: int) -> None:
         self.max_bytes = max_bytes
         self._entries: dict[str, MapEntry] = {}
+        self._grids: dict[str, np.ndarray] = {}
         self._lock = threading.Lock()
 
     def add(
         self,
-        pmap: PlanningMap,
+        occupancy: np.ndarray,
+        key: str,
         name: str | None,
-        map_id: str | None = None,
         *,
+        map_id: str | None = None,
         frame: WorldFrame | None = None,
         source_format: SourceFormat = "json",
+        levels: int,
     ) -> MapEntry:
-        """Store a prepared map under ``map_id`` (a fresh random id when omitted).
-
-        ``frame`` is the map's world frame (ROS map_server's), when its file
-        had one. The default cost table (the paper's parameters) is computed
-        here, so the first plan with the defaults finds it cached.
+        """Store a grid under ``map_id`` (a fresh random id when omitted).
 
         Raises
         ------
         StoreFullError
-            If the map would take the store past ``max_bytes``; nothing is stored.
+            If the grid would take the store past ``max_bytes``; nothing is stored.
         """
-        grid = pmap.grid
-        cache = CostCache(self.cost_cache_size)
-        cache.get(CostParameters(), pmap.block_costs)
-        needed = pmap.nbytes + cache.nbytes
+        occupancy = np.ascontiguousarray(occupancy, dtype=np.float64)
+        occupancy.setflags(write=False)
+        needed = grid_bytes(occupancy)
         with self._lock:
-            held = sum(entry.nbytes for entry in self._entries.values())
+            held = sum(grid_bytes(grid) for grid in self._grids.values())
             if held + needed > self.max_bytes:
                 raise StoreFullError(needed, held, self.max_bytes)
             if map_id is None:
@@ -151,17 +100,25 @@ class MapStore:
             info = MapInfo(
                 id=map_id,
                 name=name,
-                height=grid.height,
-                width=grid.width,
-                levels=grid.levels,
+                height=int(occupancy.shape[0]),
+                width=int(occupancy.shape[1]),
+                levels=levels,
                 resolution=None if frame is None else frame.resolution,
                 origin=None if frame is None else frame.origin,
                 source_format=source_format,
                 created_at=datetime.now(UTC),
             )
-            entry = MapEntry(info=info, pmap=pmap, frame=frame, cost_cache=cache)
+            entry = MapEntry(info=info, frame=frame, key=key)
             self._entries[map_id] = entry
+            self._grids[map_id] = occupancy
         return entry
+
+    def check_room(self, needed: int) -> None:
+        """Refuse early (:class:`StoreFullError`) a grid of ``needed`` bytes that cannot fit."""
+        with self._lock:
+            held = sum(grid_bytes(grid) for grid in self._grids.values())
+        if held + needed > self.max_bytes:
+            raise StoreFullError(needed, held, self.max_bytes)
 
     def get(self, map_id: str) -> MapEntry:
         with self._lock:
@@ -170,21 +127,33 @@ class MapStore:
             except KeyError:
                 raise MapNotFoundError(map_id) from None
 
+    def occupancy(self, map_id: str) -> np.ndarray:
+        """The grid as uploaded (read-only)."""
+        with self._lock:
+            try:
+                return self._grids[map_id]
+            except KeyError:
+                raise MapNotFoundError(map_id) from None
+
     def list(self) -> list[MapEntry]:
         """Every entry, oldest first."""
         with self._lock:
             return list(self._entries.values())
 
-    def delete(self, map_id: str) -> None:
+    def delete(self, map_id: str) -> MapEntry:
+        """Forget a map; returns what it was."""
         with self._lock:
-            if self._entries.pop(map_id, None) is None:
+            entry = self._entries.pop(map_id, None)
+            if entry is None:
                 raise MapNotFoundError(map_id)
+            del self._grids[map_id]
+            return entry
+
+    def holds_key(self, key: str) -> bool:
+        """Whether some stored map has this content."""
+        with self._lock:
+            return any(entry.key == key for entry in self._entries.values())
 
     def __len__(self) -> int:
         with self._lock:
             return len(self._entries)
-
-    @property
-    def nbytes(self) -> int:
-        """Memory held by every stored map and its cost tables."""
-        return sum(entry.nbytes for entry in self.list())

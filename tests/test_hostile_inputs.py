@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from test_mapfiles import pgm_p5, ros_yaml
 from test_mapio import BILLION_LAUGHS, truncated_png
-from test_service_maps import Client, assert_invalid, assert_problem, serve
+from test_service_maps import Client, assert_invalid, assert_problem, every_slot_taken, serve
 
 from app.settings import Settings
 
@@ -176,7 +176,7 @@ def test_error_details_carry_no_numpy_reprs(client: Client) -> None:
 
 @pytest.fixture
 def small() -> Iterator[Client]:
-    with serve(Settings(max_cells_per_map=100, max_concurrent_plans=1)) as c:
+    with serve(Settings(max_cells_per_map=100, max_concurrent_plans=1, max_queued_plans=0)) as c:
         yield c
 
 
@@ -204,19 +204,18 @@ def test_a_chunked_json_grid_over_the_limit_is_413_as_it_arrives(small: Client) 
 
 
 def test_plans_take_the_planning_slots_streams_take(small: Client) -> None:
-    lease = small.app.state.streams.acquire()  # the one slot, as a running stream holds it
-    try:
+    with every_slot_taken(small):
         response = small.post(PLAN, json={"start": [4, 4], "goal": [5, 5]})
         problem = assert_problem(response, 503)
         assert response.headers["retry-after"] == "2"
         assert "planning slots" in problem["detail"]
-    finally:
-        lease.release()
+        stream = small.get(f"{PLAN}/stream", params={"start": "4,4", "goal": "5,5"})
+        assert_problem(stream, 503)
     assert small.post(PLAN, json={"start": [4, 4], "goal": [5, 5]}).status_code == 200
 
 
 def test_an_upload_past_the_store_limit_is_507_and_stores_nothing() -> None:
-    with serve(Settings(max_store_bytes=2_000_000)) as c:
+    with serve(Settings(max_store_bytes=600_000)) as c:  # the demo map takes 131072
         before = map_count(c)
         grid = np.zeros((256, 256)).tolist()
         response = c.post("/maps", json={"occupancy": grid})

@@ -32,7 +32,6 @@ from test_mapfiles import (
 from test_service_maps import Client, assert_invalid, assert_problem, serve
 from test_service_plans import contains, parse_sse
 
-import app.routers.maps
 from app.settings import Settings
 from mapio import DEFAULT_UNKNOWN, read_map
 
@@ -533,18 +532,19 @@ def test_yaml_may_be_a_text_field(client: Client) -> None:
 def test_an_upload_holds_few_copies_of_the_grid(
     client: Client, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """Up to prepare_map: the file's bytes and one float64 grid, plus a mask or two."""
+    """Up to its preparation: the file's bytes and one float64 grid, plus a mask or two."""
     pixels = np.random.default_rng(5).integers(0, 256, size=(1000, 1500), dtype=np.uint8)
     grid_bytes = pixels.size * 8
     data, yaml_text = pgm_p5(pixels), ros_yaml(mode="scale")
     seen: dict[str, int] = {}
-    real_prepare_map = app.routers.maps.prepare_map
+    planning = client.app.state.planning
+    real_prepare = planning.prepare
 
-    def spy(occupancy: np.ndarray) -> Any:
+    async def spy(key: str, occupancy: np.ndarray) -> None:
         seen["current"], seen["peak"] = tracemalloc.get_traced_memory()
-        return real_prepare_map(occupancy)
+        await real_prepare(key, occupancy)
 
-    monkeypatch.setattr(app.routers.maps, "prepare_map", spy)
+    monkeypatch.setattr(planning, "prepare", spy)
     tracemalloc.start()
     try:
         response = upload(client, data, yaml_text)

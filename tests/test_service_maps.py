@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import gc
 import json
 import logging
+import os
+import signal
 import time
-import weakref
 from collections.abc import Iterator
 from contextlib import contextmanager
 from functools import partial
@@ -20,9 +20,11 @@ from anyio.from_thread import start_blocking_portal
 from pydantic import ValidationError
 
 from app.demo import demo_occupancy
-from app.deps import get_store
+from app.deps import get_planning
 from app.main import create_app
 from app.settings import Settings
+from app.workers import PlanJob
+from planner_core import PlanningProblem
 
 PROBLEM = "application/problem+json"
 
@@ -67,6 +69,36 @@ def serve(settings: Settings | None = None, raise_app_exceptions: bool = True) -
             assert time.monotonic() < deadline, f"not ready: {app.state.readiness.waiting_for}"
             time.sleep(0.05)
         yield Client(portal, client, app)
+
+
+@contextmanager
+def paused_planners(client: Client) -> Iterator[None]:
+    """The app's planner processes stopped (SIGSTOP) for a while: their jobs wait."""
+    pids = client.app.state.planning.pool.pids()
+    for pid in pids:
+        os.kill(pid, signal.SIGSTOP)
+    try:
+        yield
+    finally:
+        for pid in pids:
+            os.kill(pid, signal.SIGCONT)
+
+
+@contextmanager
+def every_slot_taken(client: Client) -> Iterator[None]:
+    """Every running and queued planning slot held by a job the paused planners keep."""
+    pool = client.app.state.planning.pool
+    entry = client.app.state.planning.store.get("demo")
+    job = PlanJob(entry.key, PlanningProblem((0, 0), (1, 1)), None, None)
+    with paused_planners(client):
+        handles = [
+            client.portal.call(pool.submit, job) for _ in range(pool.max_running + pool.max_queued)
+        ]
+        try:
+            yield
+        finally:
+            for handle in handles:
+                client.portal.call(pool.cancel, handle)
 
 
 @pytest.fixture(scope="module")
@@ -181,19 +213,31 @@ def test_upload_without_name_and_with_integer_cells(client: Client) -> None:
     assert created.json()["name"] is None
 
 
-def test_delete_frees_the_map(client: Client) -> None:
-    store = client.app.state.store
+def test_delete_forgets_the_map_and_its_prepared_files(client: Client) -> None:
+    planning = client.app.state.planning
     created = client.post("/maps", json={"occupancy": np.full((64, 64), 0.3).tolist()})
     map_id = created.json()["id"]
-    entry = store.get(map_id)
-    pmap = weakref.ref(entry.pmap)
-    held = store.nbytes
-    assert entry.nbytes > 0
-    del entry
+    key = planning.store.get(map_id).key
+    assert planning.files.is_prepared(key) and planning.files.nbytes(key) > 0
+    maps = len(planning.store)
     assert client.delete(f"/maps/{map_id}").status_code == 204
-    gc.collect()
-    assert pmap() is None, "the store still references the deleted map"
-    assert store.nbytes < held
+    assert len(planning.store) == maps - 1
+    assert not planning.files.folder(key).exists()
+    assert_problem(client.post(f"/maps/{map_id}/plan", json={"start": [0, 0], "goal": [1, 1]}), 404)
+
+
+def test_a_map_uploaded_twice_keeps_its_files_until_both_are_deleted(client: Client) -> None:
+    planning = client.app.state.planning
+    grid = {"occupancy": np.full((32, 32), 0.2).tolist()}
+    first, second = (client.post("/maps", json=grid).json()["id"] for _ in range(2))
+    key = planning.store.get(first).key
+    assert planning.store.get(second).key == key  # the same content, one set of files
+    assert client.delete(f"/maps/{first}").status_code == 204
+    assert planning.files.is_prepared(key)
+    body = {"start": [0, 0], "goal": [31, 31]}
+    assert client.post(f"/maps/{second}/plan", json=body).json()["optimal"]
+    assert client.delete(f"/maps/{second}").status_code == 204
+    assert not planning.files.folder(key).exists()
 
 
 @pytest.mark.parametrize(
@@ -337,11 +381,11 @@ def test_unknown_map_and_unknown_route_are_404_problems(client: Client) -> None:
 
 
 def test_unexpected_failure_is_a_500_problem() -> None:
-    def broken_store() -> None:
+    def broken_planning() -> None:
         raise RuntimeError("the store is on fire")
 
     with serve(raise_app_exceptions=False) as c:
-        c.app.dependency_overrides[get_store] = broken_store
+        c.app.dependency_overrides[get_planning] = broken_planning
         body = assert_problem(c.get("/maps"), 500)
         assert "fire" not in body["detail"]
 
@@ -355,30 +399,29 @@ def test_settings_come_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> 
     monkeypatch.setenv("QTREE_MAX_CELLS_PER_MAP", "1000")
     monkeypatch.setenv("QTREE_MAX_BODY_BYTES", "5000")
     monkeypatch.setenv("QTREE_MAX_CONCURRENT_PLANS", "7")
-    monkeypatch.setenv("QTREE_COST_CACHE_SIZE", "3")
+    monkeypatch.setenv("QTREE_WORKERS", "3")
     monkeypatch.setenv("QTREE_LOG_LEVEL", "debug")
     settings = Settings()
     assert (settings.host, settings.port) == ("0.0.0.0", 9001)
     assert settings.max_cells_per_map == 1000
     assert settings.max_body_bytes == 5000
     assert settings.max_concurrent_plans == 7
-    assert settings.cost_cache_size == 3
+    assert settings.workers == 3
     assert settings.log_level == "debug"
     monkeypatch.setenv("QTREE_MAX_CONCURRENT_PLANS", "none")
     with pytest.raises(ValidationError):
         Settings()
 
 
-def test_cost_tables_are_cached_per_map_under_an_lru_bound() -> None:
-    with serve(Settings(cost_cache_size=2)) as c:
-        entry = c.app.state.store.get("demo")
-        for epsilon in (0.3, 0.4, 0.6):
-            body = {"start": [4, 4], "goal": [123, 123], "epsilon": epsilon}
-            assert c.post("/maps/demo/plan", json=body).status_code == 200
-        cached = [params.epsilon for params in entry.cost_cache.cached()]
-        assert cached == [0.4, 0.6]
-        table = entry.costs(entry.cost_cache.cached()[-1])
-        assert entry.costs(entry.cost_cache.cached()[-1]) is table
+def test_cost_tables_are_made_once_per_parameter_set_and_shared(client: Client) -> None:
+    planning = client.app.state.planning
+    key = planning.store.get("demo").key
+    before = {p.name for p in planning.files.folder(key).glob("costs-*")}
+    for epsilon in (0.3, 0.4, 0.3):
+        body = {"start": [4, 4], "goal": [123, 123], "epsilon": epsilon}
+        assert client.post("/maps/demo/plan", json=body).status_code == 200
+    made = {p.name for p in planning.files.folder(key).glob("costs-*")} - before
+    assert made == {"costs-0.3-0.001-1.0", "costs-0.4-0.001-1.0"}
 
 
 # ----------------------------------------------------------------------------- logs

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import asyncio
 import itertools
 import json
+import os
+import signal
 import time
 from collections.abc import Iterator
 from typing import Any
@@ -12,9 +15,15 @@ import fastapi.routing
 import numpy as np
 import pytest
 from reference import reference_cell_costs, reference_finest_cost
-from test_service_maps import Client, assert_invalid, assert_problem, serve
+from test_service_maps import (
+    Client,
+    assert_invalid,
+    assert_problem,
+    every_slot_taken,
+    paused_planners,
+    serve,
+)
 
-import app.streaming
 from app.demo import demo_occupancy
 from app.settings import Settings
 
@@ -164,8 +173,9 @@ def test_plan_on_an_unknown_map_is_404(client: Client) -> None:
 
 def test_failing_requests_leave_the_stored_map_unchanged(client: Client) -> None:
     info = client.get("/maps/demo").json()
-    entry = client.app.state.store.get("demo")
-    occupancy = entry.pmap.grid.occupancy.copy()
+    store = client.app.state.planning.store
+    entry = store.get("demo")
+    occupancy = store.occupancy("demo").copy()
     before = client.post("/maps/demo/plan", json={"start": START, "goal": GOAL}).json()
     for body in (
         {"start": START, "goal": [999, 0]},
@@ -176,8 +186,8 @@ def test_failing_requests_leave_the_stored_map_unchanged(client: Client) -> None
         assert client.post("/maps/demo/plan", json=body).status_code == 422
     assert client.get("/maps/demo/abstraction", params={"beta": 0}).status_code == 422
     assert client.get("/maps/demo").json() == info
-    assert client.app.state.store.get("demo") is entry
-    np.testing.assert_array_equal(entry.pmap.grid.occupancy, occupancy)
+    assert store.get("demo") is entry
+    np.testing.assert_array_equal(store.occupancy("demo"), occupancy)
     after = client.post("/maps/demo/plan", json={"start": START, "goal": GOAL}).json()
     assert after == before
 
@@ -291,74 +301,83 @@ def test_stream_on_an_unknown_map_is_404(client: Client) -> None:
     assert_problem(client.post("/maps/nope/plan/stream", json={"start": START, "goal": GOAL}), 404)
 
 
-def test_streams_past_the_cap_get_503_with_retry_after() -> None:
-    with serve(Settings(max_concurrent_plans=2, busy_retry_after_seconds=3)) as c:
-        streams = c.app.state.streams
-        held = [streams.acquire(), streams.acquire()]
+def test_streams_past_the_slots_get_503_with_retry_after() -> None:
+    settings = Settings(max_concurrent_plans=1, max_queued_plans=1, busy_retry_after_seconds=3)
+    with serve(settings) as c:
         params = {"start": "4,4", "goal": "123,123"}
-        busy = c.get("/maps/demo/plan/stream", params=params)
-        assert_problem(busy, 503)
-        assert busy.headers["retry-after"] == "3"
-        busy = c.post("/maps/demo/plan/stream", json={"start": START, "goal": GOAL})
-        assert_problem(busy, 503)
-        held.pop().release()
+        with every_slot_taken(c):
+            busy = c.get("/maps/demo/plan/stream", params=params)
+            assert_problem(busy, 503)
+            assert busy.headers["retry-after"] == "3"
+            busy = c.post("/maps/demo/plan/stream", json={"start": START, "goal": GOAL})
+            assert_problem(busy, 503)
         response = c.get("/maps/demo/plan/stream", params=params)
         assert response.status_code == 200
         assert parse_sse(response.text)[-1]["event"] == "done"
-        held.pop().release()
-        deadline = time.monotonic() + 30
-        while streams.in_use and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert streams.in_use == 0
+        pool = c.app.state.planning.pool
+        assert (pool.running, pool.queued) == (0, 0)
 
 
 # --------------------------------------------------------------- stream failures
 
 
-class _Wrapped:
-    """Delegates to the real planner; subclasses change what the stream sees."""
-
-    real = app.streaming.AnytimePlanner
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        self.inner = self.real(*args, **kwargs)
-
-    @property
-    def stop_reason(self) -> str | None:
-        return self.inner.stop_reason
-
-
-class _FailsAfterOne(_Wrapped):
-    def refinements(self, termination):
-        for ref in self.inner.refinements(termination):
-            yield ref
-            raise RuntimeError("the planner broke")
-
-
-class _SlowStart(_Wrapped):
-    def refinements(self, termination):
-        time.sleep(0.4)
-        yield from self.inner.refinements(termination)
-
-
-def test_a_failure_mid_stream_sends_an_error_event_and_ends(
-    client: Client, monkeypatch: pytest.MonkeyPatch
+def test_a_map_whose_prepared_files_vanish_is_prepared_again_from_the_store(
+    client: Client,
 ) -> None:
-    monkeypatch.setattr(app.streaming, "AnytimePlanner", _FailsAfterOne)
-    response = client.get("/maps/demo/plan/stream", params={"start": "4,4", "goal": "123,123"})
+    planning = client.app.state.planning
+    info = client.post("/maps", json={"occupancy": np.full((16, 16), 0.1).tolist()}).json()
+    key = planning.store.get(info["id"]).key
+    planning.files.remove(key)  # a disk wiped under the service: derived data only
+    params = {"start": "0,0", "goal": "15,15"}
+    response = client.get(f"/maps/{info['id']}/plan/stream", params=params)
     assert response.status_code == 200
-    events = parse_sse(response.text)
-    assert [e.get("event") for e in events] == ["refinement", "error"]
-    assert events[0]["id"] == "1"
-    problem = json.loads(events[1]["data"])
-    assert problem["status"] == 500 and problem["type"] == "about:blank"
-    assert problem["title"] and problem["detail"]
+    assert parse_sse(response.text)[-1]["event"] == "done"
+    assert planning.files.is_prepared(key)
+
+
+def test_a_planner_that_dies_mid_stream_ends_it_with_an_error_event(client: Client) -> None:
+    pool = client.app.state.planning.pool
+    deaths = pool.deaths
+    params = {"start": "4,4", "goal": "123,123"}
+
+    async def stream_then_kill() -> list[dict[str, Any]]:
+        with paused_planners(client):
+            request = asyncio.ensure_future(
+                client.client.get("/maps/demo/plan/stream", params=params)
+            )
+            while not pool.running:
+                await asyncio.sleep(0.01)
+            (worker,) = [w for w in pool._workers if w.jobs]
+            os.kill(worker.process.pid, signal.SIGKILL)
+        response = await request
+        return parse_sse(response.text)
+
+    events = client.portal.call(stream_then_kill)
+    assert [e.get("event") for e in events] == ["error"]
+    problem = json.loads(events[0]["data"])
+    assert problem["status"] == 500 and problem["last_seq"] == 0
+    assert "died" in problem["detail"]
+    assert pool.deaths == deaths + 1
+    # A replacement takes the next stream.
+    deadline = time.monotonic() + 60
+    while pool.ready_workers < pool.size:
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    response = client.get("/maps/demo/plan/stream", params=params)
+    assert parse_sse(response.text)[-1]["event"] == "done"
 
 
 def test_idle_streams_get_keep_alive_pings(client: Client, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(fastapi.routing, "_PING_INTERVAL", 0.05)
-    monkeypatch.setattr(app.streaming, "AnytimePlanner", _SlowStart)
-    response = client.get("/maps/demo/plan/stream", params={"start": "4,4", "goal": "123,123"})
-    events = parse_sse(response.text)
+
+    async def stream_while_paused() -> list[dict[str, Any]]:
+        with paused_planners(client):
+            request = asyncio.ensure_future(
+                client.client.get("/maps/demo/plan/stream", params={"start": "4,4", "goal": "9,9"})
+            )
+            await asyncio.sleep(0.4)
+        return parse_sse((await request).text)
+
+    events = client.portal.call(stream_while_paused)
     assert events[0] == {"comment": "ping"}
     assert [e.get("event") for e in events if "event" in e][-1] == "done"

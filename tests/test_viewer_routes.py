@@ -156,8 +156,9 @@ def test_the_picture_of_an_unknown_map_is_404(client: Client) -> None:
 def test_openapi_documents_the_picture_and_both_leaf_forms(client: Client) -> None:
     schema = client.get("/openapi.json").json()
     picture = schema["paths"]["/maps/{map_id}/image.png"]["get"]["responses"]
-    # FastAPI lists a 422 on every route with a parameter, as on the other map routes.
-    assert set(picture) == {"200", "404", "422"}
+    # FastAPI lists a 422 on every route with a parameter, as on the other map routes;
+    # the picture is made by a planner process, so it can be busy (503).
+    assert set(picture) == {"200", "404", "422", "503"}
     assert set(picture["200"]["content"]) == {"image/png"}
     assert set(picture["404"]["content"]) == {"application/problem+json"}
     assert "/" not in schema["paths"]

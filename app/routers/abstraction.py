@@ -2,49 +2,37 @@
 
 from __future__ import annotations
 
-import json
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
 from fastapi import APIRouter, Query, Response
 
-from app.deps import CostQueryDep, EntryDep
-from app.problems import INPUT_ERRORS, planner_inputs
-from app.schemas import Abstraction, AbstractionColumns, Beta, clean_cost
-from app.store import MapEntry
-from planner_core import CostParameters
+from app.deps import CostQueryDep, EntryDep, PlanningDep, SettingsDep
+from app.problems import BUSY, INPUT_ERRORS, InputError
+from app.schemas import Abstraction, AbstractionColumns, Beta
+from app.workers import AbstractionJob
+from mapio import InvalidValueError, parse_int
 
-router = APIRouter(tags=["plans"], responses=INPUT_ERRORS)
+router = APIRouter(tags=["plans"], responses={**INPUT_ERRORS, **BUSY})
 
 LeafFormat = Literal["objects", "columns"]
+REGION_PATTERN = r"^\s*[0-9]{1,18}(\s*,\s*[0-9]{1,18}){3}\s*$"
 
 
-def _abstraction_json(
-    entry: MapEntry, beta: float | None, params: CostParameters, leaf_format: LeafFormat
-) -> bytes:
-    with planner_inputs("query"):
-        leaves = entry.pmap.leaves(beta)
-    costs = entry.costs(params)
-    rows, cols, sizes = entry.pmap.blocks(leaves)
-    columns = {
-        "row": rows.tolist(),
-        "col": cols.tolist(),
-        "size": sizes.tolist(),
-        "cost": [clean_cost(cost) for cost in costs.cost(leaves).tolist()],
-        "obstacle": costs.obstacle(leaves).tolist(),
-    }
-    document: dict[str, Any] = {
-        "beta": beta,
-        "vertices": int(leaves.size),
-        "compression": leaves.size / entry.pmap.grid.real_cells,
-    }
-    if leaf_format == "columns":
-        document["columns"] = columns
-    else:
-        names = tuple(columns)
-        document["leaves"] = [
-            dict(zip(names, leaf, strict=True)) for leaf in zip(*columns.values(), strict=True)
-        ]
-    return json.dumps(document, allow_nan=False, separators=(",", ":")).encode()
+def _region(text: str | None) -> tuple[int, int, int, int] | None:
+    """``top,left,bottom,right`` (cells, inclusive) through mapio's integer parser."""
+    if text is None:
+        return None
+    try:
+        top, left, bottom, right = (parse_int(part, "region") for part in text.split(","))
+    except InvalidValueError as exc:
+        raise InputError.at(exc.field, exc.reason, "query") from None
+    if top > bottom or left > right:
+        raise InputError.at(
+            "region",
+            f"region {top},{left},{bottom},{right} is empty: top <= bottom and left <= right",
+            "query",
+        )
+    return top, left, bottom, right
 
 
 @router.get(
@@ -57,9 +45,11 @@ def _abstraction_json(
         }
     },
 )
-def abstraction(
+async def abstraction(
     entry: EntryDep,
     params: CostQueryDep,
+    planning: PlanningDep,
+    settings: SettingsDep,
     beta: Annotated[
         Beta | None, Query(description="The tree's beta (> 0); absent: the finest tree T_W.")
     ] = None,
@@ -71,7 +61,29 @@ def abstraction(
             "list per field (**AbstractionColumns**), about half the bytes.",
         ),
     ] = "objects",
+    region: Annotated[
+        str | None,
+        Query(
+            pattern=REGION_PATTERN,
+            max_length=100,
+            description="Only the leaves that overlap these cells: `top,left,bottom,right` "
+            "(inclusive); `vertices` still counts the whole tree.",
+            examples=["0,0,127,127"],
+        ),
+    ] = None,
 ) -> Response:
-    """The leaves of T_beta with their block costs and epsilon-obstacle flags, for drawing."""
-    document = _abstraction_json(entry, beta, params, leaf_format)
-    return Response(document, media_type="application/json")
+    """The leaves of T_beta with their block costs and epsilon-obstacle flags, for drawing.
+
+    A tree with more leaves than `QTREE_MAX_ABSTRACTION_LEAVES` (in the region
+    asked for) is refused with 422: ask for a smaller beta or a region.
+    """
+    await planning.ensure_prepared(entry)
+    job = AbstractionJob(
+        key=entry.key,
+        beta=beta,
+        params=params,
+        max_leaves=settings.max_abstraction_leaves,
+        region=_region(region),
+        columns=leaf_format == "columns",
+    )
+    return Response(await planning.answer(job, "query"), media_type="application/json")

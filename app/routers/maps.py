@@ -9,6 +9,7 @@ prepared in FastAPI's thread pool (:func:`mapio.read_map`, then
 from __future__ import annotations
 
 import io
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -18,8 +19,10 @@ from fastapi.concurrency import run_in_threadpool
 from pydantic import ValidationError
 from starlette.datastructures import UploadFile
 
-from app.deps import EntryDep, SettingsDep, StoreDep
-from app.problems import MAP_ERRORS, InputError, field_errors, planner_inputs, problem_doc
+from app.deps import EntryDep, PlanningDep, SettingsDep
+from app.planning import Planning
+from app.prepared import content_key
+from app.problems import MAP_ERRORS, InputError, field_errors, problem_doc
 from app.schemas import (
     MAX_NAME_CHARS,
     FieldError,
@@ -28,10 +31,11 @@ from app.schemas import (
     MapInfo,
     MapList,
     MapUpload,
+    SourceFormat,
 )
-from app.store import MapEntry, MapStore
-from mapio import MapFileError, MapTooLargeError, excerpt, read_map
-from planner_core import prepare_map
+from app.store import MapEntry, grid_bytes
+from mapio import MapFileError, MapTooLargeError, WorldFrame, excerpt, read_map
+from planner_core.grid import tile_layout
 
 router = APIRouter(tags=["maps"])
 
@@ -55,8 +59,18 @@ async def _read_json_grid(request: Request, max_cells: int) -> bytes:
     return b"".join(chunks)
 
 
-def _store_upload(body: bytes, store: MapStore, max_cells: int) -> MapEntry:
-    """Parse, validate and prepare an uploaded map, then store it (in a worker thread)."""
+@dataclass(frozen=True)
+class Parsed:
+    """An upload, parsed and validated: what the store keeps of it."""
+
+    occupancy: np.ndarray
+    name: str | None
+    frame: WorldFrame | None = None
+    source_format: SourceFormat = "json"
+
+
+def _parse_json_grid(body: bytes, max_cells: int) -> Parsed:
+    """Parse and validate a JSON grid upload (in a thread of the pool)."""
     try:
         document = pydantic_core.from_json(body)
     except ValueError as exc:
@@ -73,9 +87,7 @@ def _store_upload(body: bytes, store: MapStore, max_cells: int) -> MapEntry:
                 pointer="",
             ) from None
         raise InputError(field_errors(exc.errors(), "body")) from None
-    with planner_inputs("body"):
-        pmap = prepare_map(upload.occupancy)
-    return store.add(pmap, upload.name)
+    return Parsed(occupancy=upload.occupancy, name=upload.name)
 
 
 FILE_PARTS = ("file", "yaml")
@@ -113,8 +125,8 @@ async def _read_form(request: Request) -> dict[str, Any]:
     return fields
 
 
-def _store_map_file(fields: dict[str, Any], store: MapStore, max_cells: int) -> MapEntry:
-    """Decode, validate and prepare an uploaded map file, then store it (in a worker thread)."""
+def _parse_map_file(fields: dict[str, Any], max_cells: int) -> Parsed:
+    """Decode and validate an uploaded map file (in a thread of the pool)."""
     try:
         upload = MapFileUpload.model_validate(fields)
     except ValidationError as exc:
@@ -129,16 +141,31 @@ def _store_map_file(fields: dict[str, Any], store: MapStore, max_cells: int) -> 
         raise GridTooLargeError.sized(exc.height, exc.width, exc.max_cells) from None
     except MapFileError as exc:
         raise _form_error(exc.field, exc.reason) from None
-    # Drop the file's bytes before the tables are computed: the fields are ours.
+    # Drop the file's bytes before the map is prepared: the fields are ours.
     del upload
     fields.clear()
-    with planner_inputs("body"):
-        pmap = prepare_map(loaded.occupancy)
-    return store.add(
-        pmap,
-        name,
+    return Parsed(
+        occupancy=loaded.occupancy,
+        name=name,
         frame=loaded.frame,
         source_format=loaded.source_format,  # type: ignore[arg-type]
+    )
+
+
+async def _store(parsed: Parsed, planning: Planning) -> MapEntry:
+    """Prepare a parsed map in a planner process, then store it (nothing is stored on failure)."""
+    occupancy = parsed.occupancy
+    planning.store.check_room(grid_bytes(occupancy))
+    key = await run_in_threadpool(content_key, occupancy)
+    await planning.prepare(key, occupancy)
+    height, width = occupancy.shape
+    return planning.store.add(
+        occupancy,
+        key,
+        parsed.name,
+        frame=parsed.frame,
+        source_format=parsed.source_format,
+        levels=tile_layout(height, width).levels,
     )
 
 
@@ -184,7 +211,7 @@ def _schema(model: str) -> dict[str, str]:
     },
 )
 async def create_map(
-    request: Request, response: Response, store: StoreDep, settings: SettingsDep
+    request: Request, response: Response, planning: PlanningDep, settings: SettingsDep
 ) -> MapInfo:
     """Store a probabilistic occupancy grid (JSON body: **MapUpload**) or a map file
     (multipart/form-data: **MapFileUpload**).
@@ -202,24 +229,25 @@ async def create_map(
     max_cells = settings.max_cells_per_map
     if media == "multipart/form-data":
         fields = await _read_form(request)
-        entry = await run_in_threadpool(_store_map_file, fields, store, max_cells)
+        parsed = await run_in_threadpool(_parse_map_file, fields, max_cells)
     elif media == "application/json" or media.endswith("+json"):
         body = await _read_json_grid(request, max_cells)
-        entry = await run_in_threadpool(_store_upload, body, store, max_cells)
+        parsed = await run_in_threadpool(_parse_json_grid, body, max_cells)
     else:
         raise HTTPException(
             415,
             "the map must be sent as JSON (Content-Type: application/json) or as a file "
             f"upload (multipart/form-data, field 'file'), not {excerpt(media)}",
         )
+    entry = await _store(parsed, planning)
     response.headers["Location"] = f"/maps/{entry.info.id}"
     return entry.info
 
 
 @router.get("/maps", response_model=MapList)
-async def list_maps(store: StoreDep) -> MapList:
+async def list_maps(planning: PlanningDep) -> MapList:
     """Every stored map, oldest first."""
-    return MapList(maps=[entry.info for entry in store.list()])
+    return MapList(maps=[entry.info for entry in planning.store.list()])
 
 
 @router.get("/maps/{map_id}", response_model=MapInfo, responses=MAP_ERRORS)
@@ -228,9 +256,9 @@ async def get_map(entry: EntryDep) -> MapInfo:
     return entry.info
 
 
-def _npy(entry: MapEntry) -> bytes:
+def _npy(occupancy: np.ndarray) -> bytes:
     buffer = io.BytesIO()
-    np.save(buffer, entry.pmap.grid.occupancy.astype(np.float32), allow_pickle=False)
+    np.save(buffer, occupancy.astype(np.float32), allow_pickle=False)
     return buffer.getvalue()
 
 
@@ -247,17 +275,18 @@ def _npy(entry: MapEntry) -> bytes:
         **MAP_ERRORS,
     },
 )
-def map_grid(entry: EntryDep) -> Response:
+async def map_grid(entry: EntryDep, planning: PlanningDep) -> Response:
     """The stored grid of p(occupied), as parsed, for checking an upload (`np.load`)."""
+    occupancy = planning.store.occupancy(entry.info.id)
     return Response(
-        _npy(entry),
+        await run_in_threadpool(_npy, occupancy),
         media_type="application/octet-stream",
         headers={"Content-Disposition": f'attachment; filename="{entry.info.id}.npy"'},
     )
 
 
 @router.delete("/maps/{map_id}", status_code=204, responses=MAP_ERRORS)
-async def delete_map(map_id: str, store: StoreDep) -> Response:
+async def delete_map(map_id: str, planning: PlanningDep) -> Response:
     """Forget a map and free its memory (streams already running on it finish first)."""
-    store.delete(map_id)
+    await planning.delete(map_id)
     return Response(status_code=204)

@@ -2,19 +2,19 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Response
 
-from app.deps import EntryDep, StreamsDep
+from app.deps import EntryDep, PlanningDep
 from app.inputs import cost_parameters, planning_problem
-from app.problems import BODY_ERRORS, BUSY, INPUT_ERRORS, planner_inputs
+from app.problems import BODY_ERRORS, BUSY, INPUT_ERRORS
 from app.schemas import Plan, PlanRequest
-from planner_core import plan
+from app.workers import PlanJob
 
 router = APIRouter(tags=["plans"], responses={**INPUT_ERRORS, **BODY_ERRORS, **BUSY})
 
 
 @router.post("/maps/{map_id}/plan", response_model=Plan)
-def plan_once(body: PlanRequest, entry: EntryDep, streams: StreamsDep) -> Plan:
+async def plan_once(body: PlanRequest, entry: EntryDep, planning: PlanningDep) -> Response:
     """The optimal path on T_beta, or on the finest tree T_W when beta is null or absent.
 
     On T_W the path is the optimal finest-resolution path (`optimal: true`). A
@@ -22,10 +22,6 @@ def plan_once(body: PlanRequest, entry: EntryDep, streams: StreamsDep) -> Plan:
     """
     params = cost_parameters(body.epsilon, body.lambda1, body.lambda2, "body")
     problem = planning_problem(entry, body.start, body.goal, params, "body")
-    lease = streams.acquire()
-    try:
-        with planner_inputs("body"):
-            refinement = plan(entry.pmap, problem, beta=body.beta, costs=entry.costs(params))
-    finally:
-        lease.release()
-    return Plan.from_refinement(refinement, entry.frame)
+    await planning.ensure_prepared(entry)
+    job = PlanJob(key=entry.key, problem=problem, beta=body.beta, frame=entry.frame)
+    return Response(await planning.answer(job, "body"), media_type="application/json")

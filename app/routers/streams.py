@@ -2,21 +2,23 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import AsyncIterable, AsyncIterator
 from contextlib import aclosing
-from dataclasses import dataclass
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Header, Query, Request
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 from pydantic import BeforeValidator
 
-from app.deps import CostQueryDep, EntryDep, StreamsDep
+from app.deps import CostQueryDep, EntryDep, PlanningDep
 from app.inputs import Endpoint, cost_parameters, planning_problem
+from app.planning import Planning
 from app.problems import BODY_ERRORS, BUSY, INPUT_ERRORS, InputError
 from app.schemas import DEADLINE_DOC, Seconds, StreamRequest, WorldPoint
 from app.store import MapEntry
-from app.streaming import StreamLease, StreamRegistry, StreamSpec, plan_events
+from app.streaming import OpenStream, plan_events
+from app.workers import StreamJob
 from mapio import InvalidValueError, excerpt, parse_float, parse_int
 from planner_core import PlanningProblem
 
@@ -57,23 +59,25 @@ LastEventId = Annotated[
 ]
 
 
-@dataclass(frozen=True)
-class OpenStream:
-    spec: StreamSpec
-    lease: StreamLease
-
-
-def _open(
+async def _open(
     entry: MapEntry,
     problem: PlanningProblem,
     deadline: float | None,
     last_event_id: int | None,
-    streams: StreamRegistry,
+    planning: Planning,
 ) -> OpenStream:
-    spec = StreamSpec(
-        entry=entry, problem=problem, deadline=deadline, resume_after=last_event_id or 0
+    """Admit a stream: its map made ready, its job submitted (503 when no slot is free)."""
+    began = time.monotonic()
+    await planning.ensure_prepared(entry)
+    job = StreamJob(
+        key=entry.key,
+        problem=problem,
+        frame=entry.frame,
+        began=began,
+        deadline=None if deadline is None else began + deadline,
+        resume_after=last_event_id or 0,
     )
-    return OpenStream(spec=spec, lease=streams.acquire())
+    return OpenStream(handle=planning.pool.submit(job), job=job, map_id=entry.info.id)
 
 
 def _query_endpoint(name: str, cell: str | None, xy: str | None) -> tuple[str, Endpoint]:
@@ -112,7 +116,7 @@ _XY_HELP = " Maps with a resolution only; not together with `{name}`."
 async def open_query_stream(
     entry: EntryDep,
     params: CostQueryDep,
-    streams: StreamsDep,
+    planning: PlanningDep,
     start: Annotated[
         str | None,
         Query(
@@ -157,29 +161,30 @@ async def open_query_stream(
     problem = planning_problem(
         entry, start_point, goal_point, params, "query", names=(start_name, goal_name)
     )
-    opened = _open(entry, problem, deadline, last_event_id, streams)
+    opened = await _open(entry, problem, deadline, last_event_id, planning)
     try:
         yield opened
     finally:
-        opened.lease.release()
+        planning.pool.cancel(opened.handle)
 
 
 async def open_body_stream(
-    body: StreamRequest, entry: EntryDep, streams: StreamsDep, last_event_id: LastEventId = None
+    body: StreamRequest, entry: EntryDep, planning: PlanningDep, last_event_id: LastEventId = None
 ) -> AsyncIterator[OpenStream]:
     params = cost_parameters(body.epsilon, body.lambda1, body.lambda2, "body")
     problem = planning_problem(entry, body.start, body.goal, params, "body")
-    opened = _open(entry, problem, body.deadline, last_event_id, streams)
+    opened = await _open(entry, problem, body.deadline, last_event_id, planning)
     try:
         yield opened
     finally:
-        opened.lease.release()
+        planning.pool.cancel(opened.handle)
 
 
 async def _events(
-    opened: OpenStream, streams: StreamRegistry, request: Request
+    opened: OpenStream, planning: Planning, request: Request
 ) -> AsyncIterator[ServerSentEvent]:
-    async with aclosing(plan_events(opened.spec, opened.lease, streams, request)) as events:
+    shutdown = request.app.state.shutdown
+    async with aclosing(plan_events(opened, planning.pool, request, shutdown)) as events:
         async for event in events:
             yield event
 
@@ -191,7 +196,7 @@ async def _events(
 async def stream_plan(
     request: Request,
     opened: Annotated[OpenStream, Depends(open_query_stream)],
-    streams: StreamsDep,
+    planning: PlanningDep,
 ) -> AsyncIterable[ServerSentEvent]:
     """Stream progressively refined paths while the planner's beta(t) schedule advances.
 
@@ -201,7 +206,7 @@ async def stream_plan(
     last refinement is the optimum on T_W (`optimal: true`). Close the
     EventSource on `done`, or it reconnects (and gets only `done` again).
     """
-    async for event in _events(opened, streams, request):
+    async for event in _events(opened, planning, request):
         yield event
 
 
@@ -211,8 +216,8 @@ async def stream_plan(
 async def stream_plan_post(
     request: Request,
     opened: Annotated[OpenStream, Depends(open_body_stream)],
-    streams: StreamsDep,
+    planning: PlanningDep,
 ) -> AsyncIterable[ServerSentEvent]:
     """The plan stream, with the plan body plus an optional `deadline` (see the GET)."""
-    async for event in _events(opened, streams, request):
+    async for event in _events(opened, planning, request):
         yield event

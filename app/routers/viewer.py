@@ -7,9 +7,9 @@ from pathlib import Path
 from fastapi import APIRouter, Response
 from fastapi.responses import FileResponse
 
-from app.deps import EntryDep
-from app.problems import MAP_ERRORS
-from mapio.render import occupancy_png
+from app.deps import EntryDep, PlanningDep
+from app.problems import BUSY, MAP_ERRORS
+from app.workers import ImageJob
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 """The viewer's files (HTML, JS modules, CSS), served at ``/static`` by :mod:`app.main`."""
@@ -34,8 +34,19 @@ async def viewer_page() -> FileResponse:
             "content": {"image/png": {"schema": {"type": "string", "format": "binary"}}},
         },
         **MAP_ERRORS,
+        **BUSY,
     },
 )
-def map_image(entry: EntryDep) -> Response:
-    """The stored grid as a picture, for drawing it once (the viewer's background)."""
-    return Response(occupancy_png(entry.pmap.grid.occupancy), media_type="image/png")
+async def map_image(entry: EntryDep, planning: PlanningDep) -> FileResponse:
+    """The stored grid as a picture, for drawing it once (the viewer's background).
+
+    Made once per map by a planner process; a map never changes, so the
+    picture is cached by browsers for good (its ETag is the grid's content key).
+    """
+    await planning.ensure_prepared(entry)
+    path = await planning.answer(ImageJob(entry.key), "path")
+    return FileResponse(
+        path,
+        media_type="image/png",
+        headers={"ETag": f'"{entry.key}"', "Cache-Control": "public, max-age=31536000, immutable"},
+    )

@@ -1,0 +1,305 @@
+"""The pool of planner processes, seen from the web process: admission, dispatch, crashes.
+
+The web process parses, validates, admits and forwards; every job runs in a
+worker process (:mod:`app.workers`). Admission is one limit for all planning
+work: up to ``max_running`` jobs run in the workers (each worker interleaves
+its jobs, least attained CPU first), up to ``max_queued`` more wait here, and
+past that :class:`app.problems.PlannersBusyError` (503 with Retry-After).
+Nothing grows with the number of clients beyond those bounds.
+
+Each worker has a pipe; a thread per worker reads it (the read blocks outside
+the GIL) and hands each message to the event loop, and a thread per worker
+writes it, so the event loop never blocks on a pipe. A worker that dies (kill
+-9, a segfault, out of memory) ends only its own jobs, each with a ``died``
+item, and a replacement is started; the other workers' jobs go on.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import itertools
+import logging
+import multiprocessing
+import os
+import queue
+import threading
+from collections import deque
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
+from multiprocessing.process import BaseProcess
+from pathlib import Path
+from typing import Any
+
+from app.problems import PlannersBusyError
+from app.workers import END, FAILED, INVALID, RESULT, TOO_LARGE, Job, serve
+
+log = logging.getLogger("qtree.pool")
+
+DIED = "died"
+"""The item a job gets when its worker process dies."""
+
+FINAL_KINDS = frozenset({RESULT, END, INVALID, TOO_LARGE, FAILED, DIED})
+"""Items after which a job holds no slot."""
+
+WORKER_ENVIRONMENT = {"MALLOC_ARENA_MAX": "2"}
+"""glibc's per-thread arenas keep freed memory; two arenas keep a worker's memory near
+what it uses (a service at 1.7 GB with only its demo map left fell to about 0.6 GB)."""
+
+STOP_TIMEOUT_S = 5.0
+
+
+@dataclass(eq=False)
+class JobHandle:
+    """A submitted job: its items arrive on ``items`` (an asyncio queue), in order."""
+
+    id: int
+    job: Job
+    items: asyncio.Queue[tuple[Any, ...]] = field(default_factory=asyncio.Queue)
+    worker: _Worker | None = None
+    finished: bool = False
+
+
+@dataclass(eq=False)
+class _Worker:
+    number: int
+    process: BaseProcess
+    conn: Connection
+    outbox: queue.SimpleQueue[tuple[Any, ...] | None] = field(default_factory=queue.SimpleQueue)
+    ready: bool = False
+    jobs: dict[int, JobHandle] = field(default_factory=dict)
+
+    def send(self, message: tuple[Any, ...]) -> None:
+        self.outbox.put(message)
+
+
+class PlannerPool:
+    """Planner processes and the admission of planning work.
+
+    Parameters
+    ----------
+    workers : int
+        Planner processes.
+    prepared_root : Path
+        Where prepared maps live (:class:`app.prepared.PreparedFiles`).
+    max_running : int
+        Jobs that may run in the workers at once.
+    max_queued : int
+        Jobs that may wait for a slot; past it, submissions are refused.
+    retry_after : int
+        Seconds a refused client is told to wait.
+    warm : bool
+        Whether workers compile the planner's kernels before they take jobs.
+    """
+
+    def __init__(
+        self,
+        workers: int,
+        prepared_root: Path,
+        max_running: int,
+        max_queued: int,
+        retry_after: int,
+        warm: bool = True,
+    ) -> None:
+        self.size = workers
+        self.prepared_root = prepared_root
+        self.max_running = max_running
+        self.max_queued = max_queued
+        self.retry_after = retry_after
+        self.warm = warm
+        self._context = multiprocessing.get_context("spawn")
+        self._workers: list[_Worker] = []
+        self._waiting: deque[JobHandle] = deque()
+        self._running = 0
+        self._ids = itertools.count(1)
+        self._numbers = itertools.count(1)
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._closing = False
+        self.started = 0
+        self.deaths = 0
+
+    # ----------------------------------------------------------------- lifecycle
+
+    def start(self) -> None:
+        """Start the worker processes (they warm up on their own; see :attr:`ready_workers`)."""
+        self._loop = asyncio.get_running_loop()
+        for _ in range(self.size):
+            self._workers.append(self._spawn())
+
+    def _spawn(self) -> _Worker:
+        ours, theirs = self._context.Pipe(duplex=True)
+        saved = {name: os.environ.get(name) for name in WORKER_ENVIRONMENT}
+        os.environ.update(WORKER_ENVIRONMENT)
+        try:
+            process = self._context.Process(
+                target=serve,
+                args=(theirs, str(self.prepared_root), self.warm),
+                name="qtree-planner-worker",
+                daemon=True,
+            )
+            process.start()
+        finally:
+            for name, value in saved.items():
+                if value is None:
+                    os.environ.pop(name, None)
+                else:
+                    os.environ[name] = value
+        theirs.close()
+        worker = _Worker(number=next(self._numbers), process=process, conn=ours)
+        self.started += 1
+        threading.Thread(target=self._read, args=(worker,), daemon=True).start()
+        threading.Thread(target=self._write, args=(worker,), daemon=True).start()
+        log.info(
+            "planner worker started",
+            extra={"fields": {"worker": worker.number, "pid": process.pid}},
+        )
+        return worker
+
+    async def close(self) -> None:
+        """Stop every worker (their jobs end with ``died``)."""
+        self._closing = True
+        for worker in self._workers:
+            worker.send(("stop",))
+            worker.send(None)
+        for worker in self._workers:
+            await asyncio.to_thread(worker.process.join, STOP_TIMEOUT_S)
+            if worker.process.is_alive():
+                worker.process.kill()
+                await asyncio.to_thread(worker.process.join, STOP_TIMEOUT_S)
+        self._workers.clear()
+
+    @property
+    def ready_workers(self) -> int:
+        return sum(worker.ready for worker in self._workers)
+
+    @property
+    def running(self) -> int:
+        """Jobs holding a slot in a worker."""
+        return self._running
+
+    @property
+    def queued(self) -> int:
+        return len(self._waiting)
+
+    def pids(self) -> list[int]:
+        """Process ids of the live workers."""
+        return [w.process.pid for w in self._workers if w.process.pid is not None]
+
+    # ----------------------------------------------------------------- jobs
+
+    def submit(self, job: Job) -> JobHandle:
+        """Admit a job: run it, or queue it; :class:`PlannersBusyError` when both are full."""
+        if self._running + len(self._waiting) >= self.max_running + self.max_queued:
+            raise PlannersBusyError(self.max_running + self.max_queued, self.retry_after)
+        handle = JobHandle(id=next(self._ids), job=job)
+        self._waiting.append(handle)
+        self._dispatch()
+        return handle
+
+    async def run(self, job: Job) -> tuple[Any, ...]:
+        """Submit a one-step job and wait for its answer (the item, kind first)."""
+        handle = self.submit(job)
+        try:
+            return await handle.items.get()
+        finally:
+            self.cancel(handle)
+
+    def cancel(self, handle: JobHandle) -> None:
+        """Stop a job whose answer is no longer wanted (a no-op once it has finished)."""
+        if handle.finished:
+            return
+        handle.finished = True
+        if handle.worker is None:
+            self._waiting.remove(handle)
+            return
+        handle.worker.jobs.pop(handle.id, None)
+        handle.worker.send(("cancel", handle.id))
+        self._release()
+
+    def forget(self, key: str) -> None:
+        """Tell every worker to unmap a map (deleted, or evicted from disk)."""
+        for worker in self._workers:
+            worker.send(("forget", key))
+
+    def _dispatch(self) -> None:
+        ready = [worker for worker in self._workers if worker.ready]
+        while self._waiting and self._running < self.max_running and ready:
+            handle = self._waiting.popleft()
+            worker = min(ready, key=lambda w: len(w.jobs))
+            handle.worker = worker
+            worker.jobs[handle.id] = handle
+            self._running += 1
+            worker.send(("start", handle.id, handle.job))
+
+    def _release(self) -> None:
+        self._running -= 1
+        self._dispatch()
+
+    # ------------------------------------------------------- messages from workers
+
+    def _read(self, worker: _Worker) -> None:
+        """A reader thread: every message of a worker to the event loop, then its end."""
+        assert self._loop is not None
+        while True:
+            try:
+                message = worker.conn.recv()
+            except (EOFError, OSError):
+                break
+            self._post(self._on_message, worker, message)
+        self._post(self._on_exit, worker)
+
+    def _post(self, callback: Any, *args: Any) -> None:
+        assert self._loop is not None
+        with contextlib.suppress(RuntimeError):  # the loop has closed: the service is gone
+            self._loop.call_soon_threadsafe(callback, *args)
+
+    def _write(self, worker: _Worker) -> None:
+        """A writer thread: the event loop's messages to a worker, in order."""
+        while (message := worker.outbox.get()) is not None:
+            try:
+                worker.conn.send(message)
+            except (OSError, ValueError):
+                return
+
+    def _on_message(self, worker: _Worker, message: tuple[Any, ...]) -> None:
+        if message[0] == "ready":
+            worker.ready = True
+            log.info("planner worker ready", extra={"fields": {"worker": worker.number}})
+            self._dispatch()
+            return
+        _, job_id, kind, *payload = message
+        handle = worker.jobs.get(job_id)
+        if handle is None:  # cancelled meanwhile
+            return
+        handle.items.put_nowait((kind, *payload))
+        if kind in FINAL_KINDS:
+            handle.finished = True
+            del worker.jobs[job_id]
+            self._release()
+
+    def _on_exit(self, worker: _Worker) -> None:
+        worker.outbox.put(None)
+        if worker not in self._workers:
+            return
+        self._workers.remove(worker)
+        if self._closing:
+            return
+        worker.process.join(0)
+        self.deaths += 1
+        log.error(
+            "planner worker died",
+            extra={
+                "fields": {
+                    "worker": worker.number,
+                    "exitcode": worker.process.exitcode,
+                    "jobs": len(worker.jobs),
+                }
+            },
+        )
+        for handle in worker.jobs.values():
+            handle.finished = True
+            handle.items.put_nowait((DIED, worker.process.exitcode))
+            self._running -= 1
+        worker.jobs.clear()
+        self._workers.append(self._spawn())
+        self._dispatch()

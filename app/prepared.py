@@ -1,0 +1,166 @@
+"""Prepared maps on disk: written once per map, memory-mapped by every planner process.
+
+A prepared map (:meth:`planner_core.PlanningMap.to_arrays`: the grid, its
+information tables, thresholds and uniform blocks) and its cost tables
+(:meth:`planner_core.BlockCosts.to_arrays`) are folders of ``.npy`` files
+under one directory, named by the map's content key (:func:`content_key`).
+Planner processes open them with ``mmap_mode="r"``: the page cache holds one
+copy however many processes plan on the map, and a process that dies or
+forgets a map leaves nothing to free but its mappings.
+
+Every folder is written under a temporary name and renamed into place, so a
+reader never sees half a map, and two processes preparing the same map at
+once both succeed (the second rename finds the first's folder and drops its
+own). Keys are content hashes, so a folder never changes once written.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import os
+import secrets
+import shutil
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from planner_core import CostParameters
+
+__all__ = [
+    "GRID_FILE",
+    "PreparedFiles",
+    "content_key",
+    "read_arrays",
+    "write_arrays",
+    "write_file",
+]
+
+GRID_FILE = "grid.npy"
+"""The occupancy grid as uploaded, which a planner process prepares from."""
+
+IMAGE_FILE = "image.png"
+"""The grid as a grey picture (:func:`mapio.render.occupancy_png`), made on first request."""
+
+_MAP_DIR = "map"
+_COSTS_PREFIX = "costs-"
+
+
+def content_key(occupancy: np.ndarray) -> str:
+    """A name for a grid's content: the same grid, the same key, on every replica.
+
+    SHA-256 over the shape and the float64 values; 32 hex digits.
+    """
+    digest = hashlib.sha256()
+    digest.update(np.asarray(occupancy.shape, dtype=np.int64).tobytes())
+    digest.update(np.ascontiguousarray(occupancy, dtype=np.float64))  # its buffer, no copy
+    return digest.hexdigest()[:32]
+
+
+def write_arrays(folder: Path, arrays: Mapping[str, np.ndarray]) -> int:
+    """Write named arrays as ``.npy`` files into ``folder``, atomically; return their bytes.
+
+    The files are written (and fsynced) in a temporary sibling folder that is
+    then renamed to ``folder``; if ``folder`` already exists (another process
+    wrote the same content first), the temporary folder is dropped.
+    """
+    temporary = folder.with_name(f".{folder.name}.{secrets.token_hex(4)}.tmp")
+    temporary.mkdir(parents=True)
+    try:
+        for name, array in arrays.items():
+            with open(temporary / f"{name}.npy", "wb") as file:
+                np.save(file, np.asarray(array), allow_pickle=False)
+                file.flush()
+                os.fsync(file.fileno())
+        try:
+            temporary.rename(folder)
+        except OSError:
+            if not folder.is_dir():
+                raise
+            shutil.rmtree(temporary, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(temporary, ignore_errors=True)
+        raise
+    return sum(np.asarray(array).nbytes for array in arrays.values())
+
+
+def write_file(path: Path, data: bytes | memoryview) -> None:
+    """Write a file atomically: a temporary sibling, fsynced, renamed into place."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
+    try:
+        with open(temporary, "wb") as file:
+            file.write(data)
+            file.flush()
+            os.fsync(file.fileno())
+        temporary.replace(path)
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
+
+
+def read_arrays(folder: Path) -> dict[str, np.ndarray]:
+    """The arrays of a folder written by :func:`write_arrays`, as read-only memory maps."""
+    return {
+        path.stem: np.load(path, mmap_mode="r", allow_pickle=False)
+        for path in sorted(folder.glob("*.npy"))
+    }
+
+
+def _costs_name(params: CostParameters) -> str:
+    # repr of a float is exact and round-trips: one folder per parameter set.
+    return f"{_COSTS_PREFIX}{params.epsilon!r}-{params.lambda1!r}-{params.lambda2!r}"
+
+
+class PreparedFiles:
+    """Where the prepared maps of one service live: ``root/<key>/...``.
+
+    Layout of a map's folder: ``grid.npy`` (the grid to prepare from), ``map/``
+    (the prepared map's arrays), ``costs-<epsilon>-<lambda1>-<lambda2>/`` (one
+    cost table each) and ``image.png``.
+    """
+
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        root.mkdir(parents=True, exist_ok=True)
+
+    def folder(self, key: str) -> Path:
+        return self.root / key
+
+    def grid_path(self, key: str) -> Path:
+        return self.folder(key) / GRID_FILE
+
+    def map_folder(self, key: str) -> Path:
+        return self.folder(key) / _MAP_DIR
+
+    def costs_folder(self, key: str, params: CostParameters) -> Path:
+        return self.folder(key) / _costs_name(params)
+
+    def is_prepared(self, key: str) -> bool:
+        return self.map_folder(key).is_dir()
+
+    def image_path(self, key: str) -> Path:
+        return self.folder(key) / IMAGE_FILE
+
+    def write_grid(self, key: str, occupancy: np.ndarray) -> None:
+        """Put a grid where a planner process prepares it from (atomic, once per key)."""
+        path = self.grid_path(key)
+        if not path.exists():
+            buffer = io.BytesIO()
+            np.save(buffer, np.ascontiguousarray(occupancy, dtype=np.float64), allow_pickle=False)
+            write_file(path, buffer.getbuffer())
+
+    def nbytes(self, key: str) -> int:
+        """Bytes of a map's files on disk (0 when it has none)."""
+        folder = self.folder(key)
+        if not folder.is_dir():
+            return 0
+        return sum(path.stat().st_size for path in folder.rglob("*") if path.is_file())
+
+    def remove(self, key: str) -> None:
+        """Drop a map's files; processes that have them mapped keep their mappings."""
+        shutil.rmtree(self.folder(key), ignore_errors=True)
+
+    def keys(self) -> list[str]:
+        return sorted(path.name for path in self.root.iterdir() if not path.name.startswith("."))

@@ -1,0 +1,392 @@
+"""Planner processes: where every plan, stream, preparation and abstraction is computed.
+
+A worker is a process of its own (started by :class:`app.pool.PlannerPool`),
+so planning never holds the web process's GIL. It reads jobs from its pipe,
+keeps several running at once, and advances them one step at a time: a
+stream's step is one refinement, any other job is one step. It always steps
+the job that has used the least CPU so far (least attained service), so a
+stream's first refinement, which is cheap, is never queued behind other
+streams' later, larger ones, and short jobs finish first. Between steps it
+reads the pipe, so a cancellation or a new job waits at most one step.
+
+Prepared maps and cost tables come from :class:`app.prepared.PreparedFiles`
+as read-only memory maps, so workers share them through the page cache.
+Answers are made here, JSON already (the web process only forwards them).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import itertools
+import json
+import logging
+import os
+import time
+from collections import OrderedDict
+from collections.abc import Iterator
+from dataclasses import dataclass
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.demo import demo_occupancy
+from app.prepared import PreparedFiles, content_key, read_arrays, write_arrays, write_file
+from app.schemas import Plan, StreamRefinement, clean_cost
+from mapio import InvalidValueError, WorldFrame
+from mapio.render import occupancy_png
+from planner_core import (
+    AnytimePlanner,
+    BlockCosts,
+    CostParameters,
+    InvalidInputError,
+    PlanningMap,
+    PlanningProblem,
+    Termination,
+    plan,
+    prepare_map,
+)
+
+log = logging.getLogger("qtree.worker")
+
+WORKER_NICENESS = 5
+"""How much nicer than the web process a worker runs: under load the kernel lets the
+web process (which answers /healthz and forwards events) run first."""
+
+LOADED_MAPS = 8
+"""Prepared maps a worker keeps mapped; the least recently used are unmapped past it."""
+
+LOADED_COST_TABLES = 16
+"""Cost tables a worker keeps mapped, across its maps."""
+
+
+# ------------------------------------------------------------------------- the jobs
+
+
+@dataclass(frozen=True)
+class PrepareJob:
+    """Prepare a map from its grid file: tables, thresholds, and the default cost table."""
+
+    key: str
+
+
+@dataclass(frozen=True)
+class PlanJob:
+    """One plan on T_beta (T_W for ``beta=None``); the answer is a Plan's JSON."""
+
+    key: str
+    problem: PlanningProblem
+    beta: float | None
+    frame: WorldFrame | None
+
+
+@dataclass(frozen=True)
+class StreamJob:
+    """The anytime stream: a StreamRefinement's JSON per refinement, then how it ended.
+
+    ``began`` is the stream's ``time.monotonic()`` start in the web process
+    (the clock is the system's, shared by processes), ``deadline`` an instant
+    on the same clock, ``resume_after`` the refinements not to send again.
+    """
+
+    key: str
+    problem: PlanningProblem
+    frame: WorldFrame | None
+    began: float
+    deadline: float | None
+    resume_after: int
+
+
+@dataclass(frozen=True)
+class ImageJob:
+    """The map's grid as a grey PNG, written once next to its prepared files."""
+
+    key: str
+
+
+@dataclass(frozen=True)
+class AbstractionJob:
+    """The leaves of T_beta with their costs, as JSON (objects or columns)."""
+
+    key: str
+    beta: float | None
+    params: CostParameters
+    max_leaves: int
+    region: tuple[int, int, int, int] | None = None
+    columns: bool = False
+
+
+Job = PrepareJob | PlanJob | StreamJob | AbstractionJob | ImageJob
+
+# What a worker sends back: ("ready",) once warm, ("item", job_id, kind, *payload),
+# with kind one of:
+REFINEMENT = "refinement"  # seq, JSON bytes: a stream's refinement
+END = "end"  # reason, last seq: a stream ended
+RESULT = "result"  # payload: a one-step job's answer
+INVALID = "invalid"  # field, reason: an input planner_core or mapio refused
+TOO_LARGE = "too_large"  # leaves, limit: an abstraction over the leaf limit
+FAILED = "failed"  # a message: a bug, logged by the worker
+
+
+class TooManyLeavesError(Exception):
+    """An abstraction with more leaves than the service sends."""
+
+    def __init__(self, leaves: int, limit: int) -> None:
+        super().__init__(f"{leaves} leaves, over {limit}")
+        self.leaves = leaves
+        self.limit = limit
+
+
+# ------------------------------------------------------------- maps in a worker
+
+
+class LoadedMaps:
+    """The prepared maps and cost tables a worker has mapped, least recently used out."""
+
+    def __init__(self, files: PreparedFiles) -> None:
+        self.files = files
+        self._maps: OrderedDict[str, PlanningMap] = OrderedDict()
+        self._costs: OrderedDict[tuple[str, CostParameters], BlockCosts] = OrderedDict()
+
+    def prepare(self, key: str) -> int:
+        """Prepare a map from its grid file (unless prepared already); return its bytes."""
+        if not self.files.is_prepared(key):
+            pmap = prepare_map(np.load(self.files.grid_path(key), mmap_mode="r"))
+            write_arrays(self.files.map_folder(key), pmap.to_arrays())
+            del pmap
+        self.costs(key, CostParameters())
+        return self.files.nbytes(key)
+
+    def map(self, key: str) -> PlanningMap:
+        pmap = self._maps.get(key)
+        if pmap is None:
+            if not self.files.is_prepared(key):
+                self.prepare(key)
+            pmap = PlanningMap.from_arrays(read_arrays(self.files.map_folder(key)))
+            self._maps[key] = pmap
+            while len(self._maps) > LOADED_MAPS:
+                self._maps.popitem(last=False)
+        self._maps.move_to_end(key)
+        return pmap
+
+    def costs(self, key: str, params: CostParameters) -> BlockCosts:
+        """The cost table of ``params``: mapped from disk, or computed once and written."""
+        table = self._costs.get((key, params))
+        if table is None:
+            folder = self.files.costs_folder(key, params)
+            if not folder.is_dir():
+                write_arrays(folder, self.map(key).block_costs(params).to_arrays())
+            table = BlockCosts.from_arrays(read_arrays(folder))
+            self._costs[(key, params)] = table
+            while len(self._costs) > LOADED_COST_TABLES:
+                self._costs.popitem(last=False)
+        self._costs.move_to_end((key, params))
+        return table
+
+    def forget(self, key: str) -> None:
+        """Unmap a map and its cost tables (it was deleted or evicted)."""
+        self._maps.pop(key, None)
+        for cached in [k for k in self._costs if k[0] == key]:
+            del self._costs[cached]
+
+
+# ---------------------------------------------------------------- job steps
+
+
+def _ms(seconds: float) -> float:
+    return round(seconds * 1000.0, 3)
+
+
+def _stream_steps(job: StreamJob, maps: LoadedMaps, cancelled: list[bool]) -> Iterator[tuple]:
+    pmap = maps.map(job.key)
+    costs = maps.costs(job.key, job.problem.params)
+    planner = AnytimePlanner(pmap, job.problem, costs=costs)
+    termination = Termination(deadline=job.deadline, cancelled=lambda: cancelled[0])
+    seq = 0
+    for ref in planner.refinements(termination):
+        seq += 1
+        if seq <= job.resume_after:
+            continue
+        event = StreamRefinement(
+            **Plan.fields_from(ref, job.frame),
+            seq=seq,
+            elapsed_ms=_ms(time.monotonic() - job.began),
+        )
+        yield (REFINEMENT, seq, event.model_dump_json().encode())
+    yield (END, str(planner.stop_reason), seq)
+
+
+def _plan_step(job: PlanJob, maps: LoadedMaps) -> Iterator[tuple]:
+    costs = maps.costs(job.key, job.problem.params)
+    refinement = plan(maps.map(job.key), job.problem, beta=job.beta, costs=costs)
+    yield (RESULT, Plan.from_refinement(refinement, job.frame).model_dump_json().encode())
+
+
+def _abstraction_step(job: AbstractionJob, maps: LoadedMaps) -> Iterator[tuple]:
+    pmap = maps.map(job.key)
+    leaves = pmap.leaves(job.beta)
+    rows, cols, sizes = pmap.blocks(leaves)
+    if job.region is not None:
+        top, left, bottom, right = job.region
+        inside = (rows <= bottom) & (rows + sizes > top) & (cols <= right) & (cols + sizes > left)
+        leaves, rows, cols, sizes = leaves[inside], rows[inside], cols[inside], sizes[inside]
+    if leaves.size > job.max_leaves:
+        raise TooManyLeavesError(int(leaves.size), job.max_leaves)
+    costs = maps.costs(job.key, job.params)
+    values = [clean_cost(c) for c in costs.cost(leaves).tolist()]
+    obstacles = costs.obstacle(leaves).tolist()
+    document: dict[str, Any] = {
+        "beta": job.beta,
+        "vertices": int(pmap.leaves(job.beta).size) if job.region is not None else int(leaves.size),
+        "compression": 0.0,
+    }
+    document["compression"] = document["vertices"] / pmap.real_cells
+    if job.columns:
+        document["columns"] = {
+            "row": rows.tolist(),
+            "col": cols.tolist(),
+            "size": sizes.tolist(),
+            "cost": values,
+            "obstacle": obstacles,
+        }
+    else:
+        document["leaves"] = [
+            {"row": r, "col": c, "size": s, "cost": v, "obstacle": o}
+            for r, c, s, v, o in zip(
+                rows.tolist(), cols.tolist(), sizes.tolist(), values, obstacles, strict=True
+            )
+        ]
+    yield (RESULT, json.dumps(document, allow_nan=False, separators=(",", ":")).encode())
+
+
+def _steps(job: Job, maps: LoadedMaps, cancelled: list[bool]) -> Iterator[tuple]:
+    if isinstance(job, StreamJob):
+        return _stream_steps(job, maps, cancelled)
+    if isinstance(job, PlanJob):
+        return _plan_step(job, maps)
+    if isinstance(job, AbstractionJob):
+        return _abstraction_step(job, maps)
+    if isinstance(job, ImageJob):
+        return _image_step(job, maps)
+    return iter([(RESULT, maps.prepare(job.key))])
+
+
+def _image_step(job: ImageJob, maps: LoadedMaps) -> Iterator[tuple]:
+    path = maps.files.image_path(job.key)
+    if not path.exists():
+        occupancy = np.load(maps.files.grid_path(job.key), mmap_mode="r")
+        write_file(path, occupancy_png(occupancy))
+    yield (RESULT, str(path))
+
+
+# ------------------------------------------------------------- the worker loop
+
+
+def warm_up(files: PreparedFiles) -> None:
+    """Run every kind of job once on the demo map, so numba compiles what clients' jobs use.
+
+    The jobs go through the same steps as clients' (prepared files written,
+    then memory-mapped read-only: numba compiles read-only arrays apart), so
+    what they compile is what the service runs. The demo map's prepared files
+    are left in ``files``.
+    """
+    occupancy = demo_occupancy()
+    key = content_key(occupancy)
+    files.write_grid(key, occupancy)
+    maps = LoadedMaps(files)
+    maps.prepare(key)
+    pmap = maps.map(key)
+    problem = PlanningProblem((0, 0), (pmap.height - 1, pmap.width - 1))
+    beta = float(pmap.thresholds.sorted_finite[0])
+    jobs: list[Job] = [
+        StreamJob(key, problem, None, time.monotonic(), None, 0),
+        PlanJob(key, problem, None, None),
+        PlanJob(key, problem, beta, None),
+        AbstractionJob(key, beta, CostParameters(), max_leaves=pmap.real_cells),
+        ImageJob(key),
+    ]
+    for job in jobs:
+        for _ in _steps(job, maps, [False]):
+            pass
+
+
+@dataclass
+class _Running:
+    job_id: int
+    steps: Iterator[tuple]
+    cancelled: list[bool]
+    arrived: int
+    cpu: float = 0.0
+
+
+def _release_memory() -> None:
+    """Give freed heap back to the kernel (glibc keeps it otherwise)."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+
+
+def serve(conn: Connection, prepared_root: str, warm: bool = True) -> None:
+    """A worker's life: warm up, then run jobs until told to stop or the pipe closes.
+
+    The entry point of a worker process (``multiprocessing`` with ``spawn``).
+    """
+    with contextlib.suppress(OSError):
+        os.nice(WORKER_NICENESS)
+    files = PreparedFiles(Path(prepared_root))
+    if warm:
+        warm_up(files)
+    maps = LoadedMaps(files)
+    conn.send(("ready",))
+    running: dict[int, _Running] = {}
+    arrivals = itertools.count()
+    while True:
+        # Block for a message when idle; otherwise only drain what is there.
+        while not running or conn.poll():
+            try:
+                message = conn.recv()
+            except (EOFError, OSError):
+                return
+            kind = message[0]
+            if kind == "start":
+                _, job_id, job = message
+                cancelled = [False]
+                running[job_id] = _Running(
+                    job_id, _steps(job, maps, cancelled), cancelled, next(arrivals)
+                )
+            elif kind == "cancel":
+                job = running.pop(message[1], None)
+                if job is not None:
+                    job.cancelled[0] = True
+                    job.steps.close()
+                    _release_memory()
+            elif kind == "forget":
+                maps.forget(message[1])
+            elif kind == "stop":
+                return
+        job = min(running.values(), key=lambda r: (r.cpu, r.arrived))
+        began = time.thread_time()
+        finished = False
+        try:
+            item = next(job.steps)
+        except StopIteration:
+            finished = True
+            item = None
+        except (InvalidInputError, InvalidValueError) as exc:
+            finished = True
+            item = (INVALID, exc.field, exc.reason)
+        except TooManyLeavesError as exc:
+            finished = True
+            item = (TOO_LARGE, exc.leaves, exc.limit)
+        except Exception as exc:
+            log.exception("job failed", extra={"fields": {"job": job.job_id}})
+            finished = True
+            item = (FAILED, f"{type(exc).__name__}: {exc}"[:300])
+        job.cpu += time.thread_time() - began
+        if item is not None:
+            conn.send(("item", job.job_id, *item))
+            finished = finished or item[0] in (RESULT, END)
+        if finished:
+            del running[job.job_id]
+            _release_memory()
