@@ -55,7 +55,12 @@ def log_config(level: str) -> dict[str, Any]:
         "disable_existing_loggers": False,
         "formatters": {"json": {"()": JsonFormatter}},
         "handlers": {"stderr": handler},
-        "loggers": {"uvicorn": own, "uvicorn.access": own, ROOT: own},
+        # The service logs every request itself (AccessLogMiddleware).
+        "loggers": {
+            "uvicorn": own,
+            "uvicorn.access": {"handlers": [], "propagate": False},
+            ROOT: own,
+        },
         "root": {"handlers": ["stderr"], "level": "WARNING"},
     }
 

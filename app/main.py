@@ -28,6 +28,7 @@ from fastapi_offline import FastAPIOffline
 
 from app.demo import DEMO_ID, DEMO_NAME, demo_occupancy
 from app.logs import AccessLogMiddleware, configure_logging
+from app.memory import keep_memory_returnable
 from app.openapi import install_openapi
 from app.planning import Planning
 from app.pool import PlannerPool
@@ -134,6 +135,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     """A new service with an empty store (the lifespan adds the demo map)."""
     settings = settings or Settings()
     configure_logging(settings.log_level)
+    keep_memory_returnable()
     # Swagger UI and ReDoc from the service itself (fastapi-offline ships their
     # assets), so /docs works on an air-gapped network; no validator badge,
     # which Swagger UI would fetch from another host.
@@ -152,6 +154,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         max_running=settings.max_concurrent_plans,
         max_queued=settings.max_queued_plans,
         retry_after=settings.busy_retry_after_seconds,
+        log_level=settings.log_level,
     )
     store = MapStore(max_bytes=settings.max_store_bytes)
     app.state.planning = Planning(store, PreparedFiles(pool.prepared_root), pool)

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 from fastapi.concurrency import run_in_threadpool
 
+from app.memory import release_memory
 from app.pool import DIED, PlannerPool
 from app.prepared import PreparedFiles
 from app.problems import InputError, Location, PlannersBusyError
@@ -72,6 +73,7 @@ class Planning:
         if not self.store.holds_key(entry.key):
             self.pool.forget(entry.key)
             await run_in_threadpool(self.files.remove, entry.key)
+        release_memory()
 
     async def answer(self, job: Job, location: Location) -> Any:
         """Run a one-step job; its answer, or the HTTP error its failure means.

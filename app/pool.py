@@ -21,7 +21,6 @@ import contextlib
 import itertools
 import logging
 import multiprocessing
-import os
 import queue
 import threading
 from collections import deque
@@ -41,10 +40,6 @@ DIED = "died"
 
 FINAL_KINDS = frozenset({RESULT, END, INVALID, TOO_LARGE, FAILED, DIED})
 """Items after which a job holds no slot."""
-
-WORKER_ENVIRONMENT = {"MALLOC_ARENA_MAX": "2"}
-"""glibc's per-thread arenas keep freed memory; two arenas keep a worker's memory near
-what it uses (a service at 1.7 GB with only its demo map left fell to about 0.6 GB)."""
 
 STOP_TIMEOUT_S = 5.0
 
@@ -88,6 +83,8 @@ class PlannerPool:
         Jobs that may wait for a slot; past it, submissions are refused.
     retry_after : int
         Seconds a refused client is told to wait.
+    log_level : str
+        The workers' log level.
     warm : bool
         Whether workers compile the planner's kernels before they take jobs.
     """
@@ -99,9 +96,11 @@ class PlannerPool:
         max_running: int,
         max_queued: int,
         retry_after: int,
+        log_level: str,
         warm: bool = True,
     ) -> None:
         self.size = workers
+        self.log_level = log_level
         self.prepared_root = prepared_root
         self.max_running = max_running
         self.max_queued = max_queued
@@ -128,22 +127,13 @@ class PlannerPool:
 
     def _spawn(self) -> _Worker:
         ours, theirs = self._context.Pipe(duplex=True)
-        saved = {name: os.environ.get(name) for name in WORKER_ENVIRONMENT}
-        os.environ.update(WORKER_ENVIRONMENT)
-        try:
-            process = self._context.Process(
-                target=serve,
-                args=(theirs, str(self.prepared_root), self.warm),
-                name="qtree-planner-worker",
-                daemon=True,
-            )
-            process.start()
-        finally:
-            for name, value in saved.items():
-                if value is None:
-                    os.environ.pop(name, None)
-                else:
-                    os.environ[name] = value
+        process = self._context.Process(
+            target=serve,
+            args=(theirs, str(self.prepared_root), self.log_level, self.warm),
+            name="qtree-planner-worker",
+            daemon=True,
+        )
+        process.start()
         theirs.close()
         worker = _Worker(number=next(self._numbers), process=process, conn=ours)
         self.started += 1
@@ -156,12 +146,17 @@ class PlannerPool:
         return worker
 
     async def close(self) -> None:
-        """Stop every worker (their jobs end with ``died``)."""
+        """Stop every worker now: the service is stopping and has ended its streams.
+
+        A worker may be inside a long step, and reads its pipe only between
+        steps, so it is terminated rather than asked.
+        """
         self._closing = True
-        for worker in self._workers:
-            worker.send(("stop",))
+        workers = list(self._workers)  # a worker's end removes it from the list meanwhile
+        for worker in workers:
             worker.send(None)
-        for worker in self._workers:
+            worker.process.terminate()
+        for worker in workers:
             await asyncio.to_thread(worker.process.join, STOP_TIMEOUT_S)
             if worker.process.is_alive():
                 worker.process.kill()

@@ -629,11 +629,13 @@ class StreamDone(BaseModel):
         }
     )
 
-    reason: Literal["optimal", "deadline"] = Field(
-        description="optimal: the last refinement is T_W's optimum; deadline: time ran out."
+    reason: Literal["optimal", "deadline", "shutdown"] = Field(
+        description="optimal: the last refinement is T_W's optimum; deadline: time ran out; "
+        "shutdown: the service is stopping (resume elsewhere with `Last-Event-ID: "
+        "refinements`)."
     )
     refinements: int = Field(
-        description="Sequence number of the last refinement (counting any skipped on resume)."
+        description="Sequence number of the last refinement sent (counting any skipped on resume)."
     )
     elapsed_ms: float = Field(description="Milliseconds since the stream began.")
 

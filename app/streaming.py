@@ -110,7 +110,13 @@ async def plan_events(
     last_seq = job.resume_after
     reason = "cancelled"  # unless the loop says otherwise: the client left, or was cut off
     fields = {"stream": opened.handle.id, "map": opened.map_id}
-    log.info("planner started", extra={"fields": {**fields, "resume_after": job.resume_after}})
+    worker = opened.handle.worker
+    started = {
+        **fields,
+        "resume_after": job.resume_after,
+        "worker_pid": None if worker is None else worker.process.pid,  # None: queued
+    }
+    log.info("planner started", extra={"fields": started})
     try:
         while True:
             item = await _next_item(opened, request, shutdown)

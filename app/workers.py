@@ -18,10 +18,13 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import gc
 import itertools
 import json
 import logging
 import os
+import signal
+import sys
 import time
 from collections import OrderedDict
 from collections.abc import Iterator
@@ -33,6 +36,8 @@ from typing import Any
 import numpy as np
 
 from app.demo import demo_occupancy
+from app.logs import configure_logging
+from app.memory import keep_memory_returnable, release_memory
 from app.prepared import PreparedFiles, content_key, read_arrays, write_arrays, write_file
 from app.schemas import Plan, StreamRefinement, clean_cost
 from mapio import InvalidValueError, WorldFrame
@@ -54,6 +59,9 @@ log = logging.getLogger("qtree.worker")
 WORKER_NICENESS = 5
 """How much nicer than the web process a worker runs: under load the kernel lets the
 web process (which answers /healthz and forwards events) run first."""
+
+PR_SET_PDEATHSIG = 1
+"""prctl(2)'s option: the signal a process gets when its parent dies."""
 
 LOADED_MAPS = 8
 """Prepared maps a worker keeps mapped; the least recently used are unmapped past it."""
@@ -190,6 +198,8 @@ class LoadedMaps:
         self._maps.pop(key, None)
         for cached in [k for k in self._costs if k[0] == key]:
             del self._costs[cached]
+        gc.collect()  # a finished job's frames may hold the maps in a cycle
+        release_memory()
 
 
 # ---------------------------------------------------------------- job steps
@@ -270,7 +280,11 @@ def _steps(job: Job, maps: LoadedMaps, cancelled: list[bool]) -> Iterator[tuple]
         return _abstraction_step(job, maps)
     if isinstance(job, ImageJob):
         return _image_step(job, maps)
-    return iter([(RESULT, maps.prepare(job.key))])
+    return _prepare_step(job, maps)
+
+
+def _prepare_step(job: PrepareJob, maps: LoadedMaps) -> Iterator[tuple]:
+    yield (RESULT, maps.prepare(job.key))
 
 
 def _image_step(job: ImageJob, maps: LoadedMaps) -> Iterator[tuple]:
@@ -321,17 +335,32 @@ class _Running:
     cpu: float = 0.0
 
 
-def _release_memory() -> None:
-    """Give freed heap back to the kernel (glibc keeps it otherwise)."""
+def _die_with_the_parent() -> None:
+    """Ask Linux to kill this process when the web process dies, however it dies (kill -9)."""
     with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL("libc.so.6").malloc_trim(0)
+        ctypes.CDLL(None).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    if os.getppid() == 1:  # the parent died before the request took effect
+        os._exit(0)
 
 
-def serve(conn: Connection, prepared_root: str, warm: bool = True) -> None:
+def serve(conn: Connection, prepared_root: str, log_level: str, warm: bool = True) -> None:
     """A worker's life: warm up, then run jobs until told to stop or the pipe closes.
 
     The entry point of a worker process (``multiprocessing`` with ``spawn``).
+    Its logs are JSON lines on the inherited stderr, like the web process's,
+    and a failure of the worker itself is logged, not printed.
     """
+    configure_logging(log_level)
+    try:
+        _serve(conn, prepared_root, warm)
+    except Exception:
+        log.critical("planner worker failed", exc_info=True)
+        sys.exit(1)
+
+
+def _serve(conn: Connection, prepared_root: str, warm: bool) -> None:
+    _die_with_the_parent()
+    keep_memory_returnable()
     with contextlib.suppress(OSError):
         os.nice(WORKER_NICENESS)
     files = PreparedFiles(Path(prepared_root))
@@ -360,7 +389,7 @@ def serve(conn: Connection, prepared_root: str, warm: bool = True) -> None:
                 if job is not None:
                     job.cancelled[0] = True
                     job.steps.close()
-                    _release_memory()
+                    release_memory()
             elif kind == "forget":
                 maps.forget(message[1])
             elif kind == "stop":
@@ -388,5 +417,9 @@ def serve(conn: Connection, prepared_root: str, warm: bool = True) -> None:
             conn.send(("item", job.job_id, *item))
             finished = finished or item[0] in (RESULT, END)
         if finished:
+            # A stream's steps end suspended at their last yield, holding the map:
+            # close them, so a forgotten map is unmapped.
+            job.steps.close()
             del running[job.job_id]
-            _release_memory()
+            del job
+            release_memory()

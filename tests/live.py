@@ -6,6 +6,7 @@ server (streams over HTTP, the browser viewer, clients) starts it the same way.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import socket
@@ -59,6 +60,29 @@ class Server:
                 else:
                     self.logs.append(entry)
                 self.changed.notify_all()
+
+    def child_pids(self) -> list[int]:
+        """Process ids of the service's children: planner processes, multiprocessing's helper."""
+        pid = self.process.pid
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+
+    def worker_pids(self) -> list[int]:
+        """Process ids of the service's planner processes."""
+        return [
+            pid
+            for pid in self.child_pids()
+            if b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes()
+        ]
+
+    def resident_bytes(self) -> int:
+        """Resident memory of the whole service: the web process and its planner processes."""
+        total = 0
+        for pid in [self.process.pid, *self.child_pids()]:
+            with contextlib.suppress(FileNotFoundError):
+                for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+                    if line.startswith("VmRSS:"):
+                        total += int(line.split()[1]) * 1024
+        return total
 
     def wait_status(self, path: str, status: int, timeout: float = STARTUP_TIMEOUT_S) -> float:
         """Poll ``path`` until it answers ``status``; return seconds since the process started."""
