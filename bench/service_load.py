@@ -7,12 +7,14 @@ Run from the repository root::
 
 What it does
 ------------
-1. Starts the service itself, ``python -m uvicorn app.main:app --host 127.0.0.1
-   --port P --no-access-log``, on a free loopback port (127.0.0.1 only), with
-   ``QTREE_MAX_CONCURRENT_PLANS`` set to ``--cap`` (default: the largest
-   client count). The server's own log goes to a temporary file, whose tail is
-   printed if something fails. It waits for ``GET /healthz``.
-2. Uploads (``POST /maps``, JSON) the ``--size`` x ``--size`` synthetic
+1. Starts the service itself, ``python -m app.cli serve --host 127.0.0.1
+   --port P``, on a free loopback port (127.0.0.1 only), with
+   ``QTREE_MAX_CONCURRENT_PLANS`` and ``QTREE_MAX_QUEUED_PLANS`` set to
+   ``--cap`` (default: the largest client count) and ``QTREE_WORKERS`` to
+   ``--workers`` (default: the CPUs). The server's own log goes to a
+   temporary file, whose tail is printed if something fails. It waits for
+   ``GET /readyz``.
+2. Uploads (``POST /maps``, a ``.npy`` file) the ``--size`` x ``--size`` synthetic
    probabilistic grid ``maps.synthetic_grid(size, seed)`` (recipe in
    ``bench/maps.py``).
 3. Draws ``max(clients) * streams_per_client`` start/goal pairs with
@@ -45,8 +47,8 @@ the request is sent):
   at once if the last one outlasted its tick), so it does not add to the load;
   but then a stalled server gets fewer polls, and p50 counts polls, not time:
   compare ``hz n`` with wall / 50 ms, and see ``hz max`` and ``hz >1s``;
-* cpu: user + system CPU seconds during the phase of the server process
-  (``/proc/<pid>/stat``, Linux) and of this client process
+* cpu: user + system CPU seconds during the phase of the server (its web
+  process and planner processes, ``/proc/<pid>/stat``, Linux) and of this client process
   (``time.process_time``): with 2 cores, their sum against the wall time shows
   whether the planner threads use more than one core.
 
@@ -71,6 +73,7 @@ import argparse
 import asyncio
 import contextlib
 import csv
+import io
 import json
 import os
 import socket
@@ -106,13 +109,15 @@ def free_port() -> int:
         return int(sock.getsockname()[1])
 
 
-def start_server(port: int, cap: int, log_file) -> subprocess.Popen:
-    """``uvicorn app.main:app`` on 127.0.0.1:port, with the stream cap set."""
-    env = dict(os.environ, QTREE_MAX_CONCURRENT_PLANS=str(cap))
-    command = [
-        sys.executable, "-m", "uvicorn", "app.main:app",
-        "--host", HOST, "--port", str(port), "--no-access-log",
-    ]  # fmt: skip
+def start_server(port: int, cap: int, workers: int, log_file) -> subprocess.Popen:
+    """``qtree-planner serve`` on 127.0.0.1:port, with the planning slots and workers set."""
+    env = dict(
+        os.environ,
+        QTREE_MAX_CONCURRENT_PLANS=str(cap),
+        QTREE_MAX_QUEUED_PLANS=str(cap),
+        QTREE_WORKERS=str(workers),
+    )
+    command = [sys.executable, "-m", "app.cli", "serve", "--host", HOST, "--port", str(port)]
     return subprocess.Popen(
         command, cwd=ROOT, env=env, stdin=subprocess.DEVNULL, stdout=log_file, stderr=log_file
     )
@@ -130,18 +135,18 @@ def stop_server(proc: subprocess.Popen) -> int | None:
     return proc.returncode
 
 
-async def wait_healthy(client: httpx.AsyncClient, proc: subprocess.Popen) -> float:
-    """Seconds until ``/healthz`` answers 200; raises if the server exits or takes too long."""
+async def wait_ready(client: httpx.AsyncClient, proc: subprocess.Popen) -> float:
+    """Seconds until ``/readyz`` answers 200; raises if the server exits or takes too long."""
     began = time.perf_counter()
     while time.perf_counter() - began < STARTUP_TIMEOUT_S:
         if proc.poll() is not None:
             raise RuntimeError(f"the server exited with code {proc.returncode} while starting")
         with contextlib.suppress(httpx.TransportError):
-            response = await client.get("/healthz", timeout=2.0)
+            response = await client.get("/readyz", timeout=2.0)
             if response.status_code == 200:
                 return time.perf_counter() - began
         await asyncio.sleep(0.1)
-    raise RuntimeError(f"/healthz did not answer 200 within {STARTUP_TIMEOUT_S:.0f} s")
+    raise RuntimeError(f"/readyz did not answer 200 within {STARTUP_TIMEOUT_S:.0f} s")
 
 
 # --------------------------------------------------------------------------- streams
@@ -287,12 +292,22 @@ class Row:
 
 
 def process_cpu_s(pid: int) -> float:
-    """User + system CPU seconds of process ``pid`` so far (Linux /proc; NaN elsewhere)."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except (OSError, IndexError):
-        return float("nan")
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    """User + system CPU seconds of process ``pid`` and its live children so far (Linux /proc).
+
+    The service is a web process and its planner processes; a child that died
+    meanwhile takes its CPU with it (there are none in a run without errors).
+    """
+    total = 0.0
+    pids = [pid]
+    with contextlib.suppress(OSError):
+        pids += [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    for each in pids:
+        try:
+            fields = Path(f"/proc/{each}/stat").read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return total
 
 
 def p50_p99_ms(values_s: list[float]) -> tuple[float, float]:
@@ -460,6 +475,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--cap", type=int, default=None, help="QTREE_MAX_CONCURRENT_PLANS (default: max N)"
     )
+    parser.add_argument(
+        "--workers", type=int, default=len(os.sched_getaffinity(0)), help="QTREE_WORKERS"
+    )
     parser.add_argument("--stream-timeout", type=float, default=60.0, help="seconds per stream")
     parser.add_argument("--total-timeout", type=float, default=240.0, help="seconds, whole run")
     parser.add_argument("--health-interval", type=float, default=0.05, help="seconds")
@@ -490,8 +508,9 @@ async def run(args: argparse.Namespace, say) -> list[Row]:
         f"{len(pairs)} pairs (random_pairs, seed={args.seed}) + 1 warm-up"
     )
     say(
-        f"server: {sys.executable} -m uvicorn app.main:app --host {HOST} --port {port} "
-        f"--no-access-log, QTREE_MAX_CONCURRENT_PLANS={cap}"
+        f"server: {sys.executable} -m app.cli serve --host {HOST} --port {port}, "
+        f"QTREE_WORKERS={args.workers}, QTREE_MAX_CONCURRENT_PLANS={cap}, "
+        f"QTREE_MAX_QUEUED_PLANS={cap}"
     )
     say(
         f"clients: {' '.join(map(str, args.clients))} x {per_client} streams each; "
@@ -500,22 +519,23 @@ async def run(args: argparse.Namespace, say) -> list[Row]:
     )
     rows: list[Row] = []
     with tempfile.TemporaryFile("w+") as log_file:
-        proc = start_server(port, cap, log_file)
+        proc = start_server(port, cap, args.workers, log_file)
         try:
             async with httpx.AsyncClient(
                 base_url=base_url, timeout=REQUEST_TIMEOUT_S, trust_env=False
             ) as client:
-                say(f"server healthy after {await wait_healthy(client, proc):.2f} s")
-                body = json.dumps({"name": f"synthetic-{args.size}", "occupancy": occ.tolist()})
+                say(f"server ready after {await wait_ready(client, proc):.2f} s")
+                buffer = io.BytesIO()
+                np.save(buffer, occ)
                 began = time.perf_counter()
                 response = await client.post(
-                    "/maps", content=body, headers={"content-type": "application/json"}
+                    "/maps", files={"file": (f"synthetic-{args.size}.npy", buffer.getvalue())}
                 )
                 if response.status_code != 201:
                     raise RuntimeError(f"POST /maps: {response.status_code} {response.text}")
                 map_id = response.json()["id"]
                 say(
-                    f"uploaded map {map_id}: {len(body) / 1e6:.1f} MB JSON in "
+                    f"uploaded map {map_id}: {buffer.tell() / 1e6:.1f} MB .npy in "
                     f"{time.perf_counter() - began:.2f} s"
                 )
                 warm = await one_stream(client, map_id, warm_pair, args.stream_timeout)
