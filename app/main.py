@@ -12,6 +12,7 @@ stream ends with ``done`` and reason ``shutdown`` before uvicorn stops.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import signal
 import tempfile
@@ -38,8 +39,7 @@ from app.readiness import Readiness
 from app.routers import ROUTERS
 from app.routers.viewer import STATIC_DIR
 from app.settings import Settings
-from app.store import MapNotFoundError, MapStore
-from planner_core.grid import tile_layout
+from app.store import MapEntry, MapNotFoundError, MapStore, MemoryStore, open_store
 
 log = logging.getLogger("qtree.start")
 
@@ -60,21 +60,22 @@ map frame of ROS map_server. Every error is an RFC 9457 problem
 READY_POLL_S = 0.05
 
 
-async def _load_demo(planning: Planning) -> None:
-    """Store the demo map (unless the store has it) and make it ready in the workers."""
+def _demo_entry(store: MapStore) -> MapEntry:
+    """The demo map, stored unless the store has it (a restart, another replica)."""
     try:
-        entry = planning.store.get(DEMO_ID)
+        return store.get(DEMO_ID)
     except MapNotFoundError:
         occupancy = demo_occupancy()
-        height, width = occupancy.shape
-        entry = planning.store.add(
-            occupancy,
-            content_key(occupancy),
-            DEMO_NAME,
-            map_id=DEMO_ID,
-            source_format="npy",
-            levels=tile_layout(height, width).levels,
-        )
+        with contextlib.suppress(ValueError):  # another replica stored it meanwhile
+            return store.add(
+                occupancy, content_key(occupancy), DEMO_NAME, map_id=DEMO_ID, source_format="npy"
+            )
+        return store.get(DEMO_ID)
+
+
+async def _load_demo(planning: Planning) -> None:
+    """Store the demo map if needed and make it ready in the workers."""
+    entry = await asyncio.to_thread(_demo_entry, planning.store)
     await planning.ensure_prepared(entry)
 
 
@@ -128,7 +129,9 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         app.state.shutdown.set()
         starting.cancel()
         await planning.pool.close()
-        app.state.scratch.cleanup()
+        planning.store.close()
+        if app.state.scratch is not None:
+            app.state.scratch.cleanup()
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -147,17 +150,25 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         swagger_ui_parameters={"validatorUrl": None},
     )
     app.state.settings = settings
-    app.state.scratch = tempfile.TemporaryDirectory(prefix="qtree-planner-")
+    store = open_store(settings.store_url, settings.data_dir, settings.max_store_bytes)
+    # A throwaway store keeps throwaway prepared files; the others keep theirs across restarts.
+    app.state.scratch = (
+        tempfile.TemporaryDirectory(prefix="qtree-planner-")
+        if isinstance(store, MemoryStore)
+        else None
+    )
+    root = settings.data_dir if app.state.scratch is None else Path(app.state.scratch.name)
     pool = PlannerPool(
         workers=settings.workers,
-        prepared_root=Path(app.state.scratch.name) / "prepared",
+        prepared_root=root / "prepared",
         max_running=settings.max_concurrent_plans,
         max_queued=settings.max_queued_plans,
         retry_after=settings.busy_retry_after_seconds,
         log_level=settings.log_level,
     )
-    store = MapStore(max_bytes=settings.max_store_bytes)
-    app.state.planning = Planning(store, PreparedFiles(pool.prepared_root), pool)
+    app.state.planning = Planning(
+        store, PreparedFiles(pool.prepared_root), pool, settings.max_prepared_bytes
+    )
     app.state.shutdown = asyncio.Event()
     app.state.demo_loaded = False
     app.state.readiness = Readiness(

@@ -10,6 +10,8 @@ prepares it, once, however many requests ask at the same time.
 from __future__ import annotations
 
 import asyncio
+from collections import OrderedDict
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -19,6 +21,7 @@ from app.memory import release_memory
 from app.pool import DIED, PlannerPool
 from app.prepared import PreparedFiles
 from app.problems import InputError, Location, PlannersBusyError
+from app.schemas import MapInfo
 from app.store import MapEntry, MapStore
 from app.workers import FAILED, INVALID, RESULT, TOO_LARGE, Job, PrepareJob
 
@@ -36,19 +39,53 @@ class PlannerDiedError(PlannersBusyError):
 class Planning:
     """The store, the prepared files and the pool, as the routes use them together."""
 
-    def __init__(self, store: MapStore, files: PreparedFiles, pool: PlannerPool) -> None:
+    def __init__(
+        self, store: MapStore, files: PreparedFiles, pool: PlannerPool, max_prepared_bytes: int
+    ) -> None:
         self.store = store
         self.files = files
         self.pool = pool
+        self.max_prepared_bytes = max_prepared_bytes
         self._preparing: dict[str, asyncio.Future[None]] = {}
+        # The maps prepared on disk (kept across restarts), least recently used first.
+        self._prepared: OrderedDict[str, None] = OrderedDict.fromkeys(files.prepared_keys())
+
+    def _used(self, key: str) -> None:
+        self._prepared[key] = None
+        self._prepared.move_to_end(key)
+
+    def _evict(self) -> None:
+        """Drop the least recently used prepared maps past the byte budget.
+
+        A map a job is using or waiting for is kept: its worker reads its files.
+        Evicted maps are prepared again from the store when asked for.
+        """
+        sizes = {key: self.files.nbytes(key) for key in self._prepared}
+        held = sum(sizes.values())
+        in_use = self.pool.keys_in_use()
+        for key in list(self._prepared):
+            if held <= self.max_prepared_bytes:
+                return
+            if key in in_use:
+                continue
+            del self._prepared[key]
+            self.pool.forget(key)
+            self.files.remove(key)
+            held -= sizes[key]
+
+    def describe(self, entry: MapEntry) -> MapInfo:
+        """A map's description, saying whether this process has it prepared."""
+        return entry.info.model_copy(update={"prepared": self.files.is_prepared(entry.key)})
 
     async def ensure_prepared(self, entry: MapEntry) -> None:
-        """Make a stored map's prepared files if they are missing."""
+        """Make a stored map's prepared files if they are missing (read from the store)."""
         if not self.files.is_prepared(entry.key):
-            await self.prepare(entry.key, self.store.occupancy(entry.info.id))
+            await self.prepare(entry.key, lambda: self.store.occupancy(entry.info.id))
+        self._used(entry.key)
 
-    async def prepare(self, key: str, occupancy: np.ndarray) -> None:
-        """Prepare a grid in a planner process, once per key however many ask at a time.
+    async def prepare(self, key: str, occupancy: np.ndarray | Callable[[], np.ndarray]) -> None:
+        """Prepare a grid (or a grid read on demand) in a planner process, once per key
+        however many ask at a time.
 
         Raises
         ------
@@ -63,14 +100,20 @@ class Planning:
         # A client that goes away stops waiting, not the preparation others wait for.
         await asyncio.shield(task)
 
-    async def _prepare(self, key: str, occupancy: np.ndarray) -> None:
-        await run_in_threadpool(self.files.write_grid, key, occupancy)
+    async def _prepare(self, key: str, occupancy: np.ndarray | Callable[[], np.ndarray]) -> None:
+        def write_grid() -> None:
+            self.files.write_grid(key, occupancy() if callable(occupancy) else occupancy)
+
+        await run_in_threadpool(write_grid)
         await self.answer(PrepareJob(key), "body")
+        self._used(key)
+        await run_in_threadpool(self._evict)
 
     async def delete(self, map_id: str) -> None:
         """Forget a map; drop its prepared files unless another stored map has its content."""
-        entry = self.store.delete(map_id)
-        if not self.store.holds_key(entry.key):
+        entry = await run_in_threadpool(self.store.delete, map_id)
+        if not await run_in_threadpool(self.store.holds_key, entry.key):
+            self._prepared.pop(entry.key, None)
             self.pool.forget(entry.key)
             await run_in_threadpool(self.files.remove, entry.key)
         release_memory()

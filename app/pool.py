@@ -176,6 +176,11 @@ class PlannerPool:
     def queued(self) -> int:
         return len(self._waiting)
 
+    def keys_in_use(self) -> set[str]:
+        """The content keys of the maps that running and waiting jobs plan on."""
+        handles = [*self._waiting, *(h for w in self._workers for h in w.jobs.values())]
+        return {handle.job.key for handle in handles}
+
     def pids(self) -> list[int]:
         """Process ids of the live workers."""
         return [w.process.pid for w in self._workers if w.process.pid is not None]

@@ -162,5 +162,8 @@ class PreparedFiles:
         """Drop a map's files; processes that have them mapped keep their mappings."""
         shutil.rmtree(self.folder(key), ignore_errors=True)
 
-    def keys(self) -> list[str]:
-        return sorted(path.name for path in self.root.iterdir() if not path.name.startswith("."))
+    def prepared_keys(self) -> list[str]:
+        """The keys of the maps prepared here, oldest preparation first."""
+        folders = [p for p in self.root.iterdir() if not p.name.startswith(".") and p.is_dir()]
+        prepared = [p for p in folders if (p / _MAP_DIR).is_dir()]
+        return [p.name for p in sorted(prepared, key=lambda p: (p / _MAP_DIR).stat().st_mtime)]

@@ -323,21 +323,25 @@ _EXAMPLE_MAP_INFO = {
     "height": 128,
     "width": 128,
     "levels": 7,
+    "tiles": [1, 1],
     "resolution": None,
     "origin": None,
     "source_format": "npy",
     "created_at": "2025-01-01T12:00:00Z",
+    "prepared": True,
 }
 _EXAMPLE_ROS_MAP_INFO = {
     "id": "3f9c2a1b7d4e",
     "name": "turtlebot3_map.pgm",
     "height": 384,
     "width": 384,
-    "levels": 9,
+    "levels": 8,
+    "tiles": [2, 2],
     "resolution": 0.05,
     "origin": [-10.0, -10.0, 0.0],
     "source_format": "ros_map_server",
     "created_at": "2025-01-01T12:05:00Z",
+    "prepared": True,
 }
 
 
@@ -352,7 +356,13 @@ class MapInfo(BaseModel):
     name: str | None = Field(description="The label given at upload, or null.")
     height: int = Field(description="Rows of the grid.")
     width: int = Field(description="Columns of the grid.")
-    levels: int = Field(description="Depth l of the quadtree: the grid is padded to 2^l x 2^l.")
+    levels: int = Field(
+        description="Depth l of each quadtree tile: the map is covered by tiles of 2^l x 2^l "
+        "cells (the last row and column of tiles padded where the map ends)."
+    )
+    tiles: Annotated[tuple[int, int], _pair_schema({"type": "integer", "minimum": 1}, 2)] = Field(
+        description="[rows, cols] of the grid of tiles; [1, 1] for a square power-of-two map."
+    )
     resolution: float | None = Field(
         description="Metres per cell; null when the map has no world frame (JSON grids, "
         "bare images, Moving AI maps, .npy arrays).",
@@ -369,6 +379,12 @@ class MapInfo(BaseModel):
         "ros_map_server (image + YAML), occupancy_grid_json, image, movingai or npy.",
     )
     created_at: datetime = Field(description="When the map was stored (UTC).")
+    prepared: bool = Field(
+        False,
+        description="Whether this service process has the map's tables ready to plan on; a "
+        "map that is not is prepared again from the store on first use (after a restart, on "
+        "another replica, or once evicted by QTREE_MAX_PREPARED_BYTES).",
+    )
 
 
 class MapList(BaseModel):

@@ -1,8 +1,10 @@
 """Typed service settings, read from ``QTREE_*`` environment variables."""
 
 import os
+from pathlib import Path
 from typing import Annotated, Literal
 
+import platformdirs
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
@@ -54,6 +56,24 @@ class Settings(BaseSettings):
         ge=1,
         description="Bytes the stored grids may take (8 per cell); an upload past it gets 507 "
         "and nothing is stored.",
+    )
+    store_url: str | None = Field(
+        None,
+        description="Where maps are kept: unset, a directory under `data_dir` (kept across "
+        "restarts; one process per directory); `memory://`, this process only; "
+        "`redis://host:port/db`, one Redis shared by every replica.",
+    )
+    data_dir: Path = Field(
+        default_factory=lambda: Path(platformdirs.user_data_dir("qtree-planner")),
+        description="The directory store's maps (`maps/`) and this process's prepared maps "
+        "(`prepared/`); the container image sets `/data`, a volume.",
+    )
+    max_prepared_bytes: int = Field(
+        2 * 1024**3,
+        ge=1,
+        description="Bytes of prepared maps (tables and cost tables, on disk and memory-mapped "
+        "by the planner processes) this process keeps; the least recently used are evicted "
+        "and prepared again from the store when asked for.",
     )
     log_level: LogLevel = Field("info", description="Level of the service's JSON logs.")
     cors_origins: Annotated[tuple[str, ...], NoDecode] = Field(

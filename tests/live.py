@@ -12,6 +12,7 @@ import os
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -143,8 +144,18 @@ def live_server(ready: bool = True, **settings: str) -> Iterator[Server]:
     """A service on a free loopback port; ``settings`` are its environment variables.
 
     With ``ready`` (the default) it is yielded once ``/readyz`` answers 200,
-    otherwise as soon as the process runs.
+    otherwise as soon as the process runs. Unless ``settings`` name one, its
+    data directory is a fresh temporary one, removed afterwards.
     """
+    with contextlib.ExitStack() as stack:
+        if "QTREE_DATA_DIR" not in settings:
+            scratch = stack.enter_context(tempfile.TemporaryDirectory(prefix="qtree-live-"))
+            settings = {**settings, "QTREE_DATA_DIR": scratch}
+        yield stack.enter_context(_serve(settings, ready))
+
+
+@contextmanager
+def _serve(settings: dict[str, str], ready: bool) -> Iterator[Server]:
     port = free_port()
     env = {
         **os.environ,

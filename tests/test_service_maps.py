@@ -6,10 +6,12 @@ import json
 import logging
 import os
 import signal
+import tempfile
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from functools import partial
+from pathlib import Path
 from typing import Any
 
 import anyio
@@ -55,11 +57,18 @@ READY_TIMEOUT_S = 300
 
 @contextmanager
 def serve(settings: Settings | None = None, raise_app_exceptions: bool = True) -> Iterator[Client]:
-    """A fresh app with its lifespan running, once ready (the demo map is loaded)."""
-    app = create_app(settings or Settings())
+    """A fresh app with its lifespan running, once ready (the demo map is loaded).
+
+    Its data directory (the directory store and the prepared maps) is a fresh
+    temporary one, removed afterwards.
+    """
+    scratch = tempfile.TemporaryDirectory(prefix="qtree-test-")
+    settings = (settings or Settings()).model_copy(update={"data_dir": Path(scratch.name)})
+    app = create_app(settings)
     transport = httpx.ASGITransport(app=app, raise_app_exceptions=raise_app_exceptions)
     client = httpx.AsyncClient(transport=transport, base_url="http://127.0.0.1")
     with (
+        scratch,
         start_blocking_portal() as portal,
         portal.wrap_async_context_manager(app.router.lifespan_context(app)),
         portal.wrap_async_context_manager(client),
@@ -186,14 +195,17 @@ def test_upload_get_list_and_delete(client: Client) -> None:
         "height",
         "width",
         "levels",
+        "tiles",
         "resolution",
         "origin",
         "source_format",
         "created_at",
+        "prepared",
     }
     assert created.headers["location"] == f"/maps/{info['id']}"
     assert info["name"] == "tiny"
     assert (info["height"], info["width"], info["levels"]) == (2, 3, 1)
+    assert info["tiles"] == [1, 2] and info["prepared"] is True
     assert (info["resolution"], info["origin"], info["source_format"]) == (None, None, "json")
 
     assert client.get(f"/maps/{info['id']}").json() == info

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import io
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -35,7 +36,6 @@ from app.schemas import (
 )
 from app.store import MapEntry, grid_bytes
 from mapio import MapFileError, MapTooLargeError, WorldFrame, excerpt, read_map
-from planner_core.grid import tile_layout
 
 router = APIRouter(tags=["maps"])
 
@@ -158,14 +158,15 @@ async def _store(parsed: Parsed, planning: Planning) -> MapEntry:
     planning.store.check_room(grid_bytes(occupancy))
     key = await run_in_threadpool(content_key, occupancy)
     await planning.prepare(key, occupancy)
-    height, width = occupancy.shape
-    return planning.store.add(
-        occupancy,
-        key,
-        parsed.name,
-        frame=parsed.frame,
-        source_format=parsed.source_format,
-        levels=tile_layout(height, width).levels,
+    return await run_in_threadpool(
+        partial(
+            planning.store.add,
+            occupancy,
+            key,
+            parsed.name,
+            frame=parsed.frame,
+            source_format=parsed.source_format,
+        )
     )
 
 
@@ -241,19 +242,20 @@ async def create_map(
         )
     entry = await _store(parsed, planning)
     response.headers["Location"] = f"/maps/{entry.info.id}"
-    return entry.info
+    return planning.describe(entry)
 
 
 @router.get("/maps", response_model=MapList)
 async def list_maps(planning: PlanningDep) -> MapList:
     """Every stored map, oldest first."""
-    return MapList(maps=[entry.info for entry in planning.store.list()])
+    entries = await run_in_threadpool(planning.store.list)
+    return MapList(maps=[planning.describe(entry) for entry in entries])
 
 
 @router.get("/maps/{map_id}", response_model=MapInfo, responses=MAP_ERRORS)
-async def get_map(entry: EntryDep) -> MapInfo:
-    """One stored map."""
-    return entry.info
+async def get_map(entry: EntryDep, planning: PlanningDep) -> MapInfo:
+    """One stored map, and whether this service process has it prepared to plan on."""
+    return planning.describe(entry)
 
 
 def _npy(occupancy: np.ndarray) -> bytes:
@@ -277,7 +279,7 @@ def _npy(occupancy: np.ndarray) -> bytes:
 )
 async def map_grid(entry: EntryDep, planning: PlanningDep) -> Response:
     """The stored grid of p(occupied), as parsed, for checking an upload (`np.load`)."""
-    occupancy = planning.store.occupancy(entry.info.id)
+    occupancy = await run_in_threadpool(planning.store.occupancy, entry.info.id)
     return Response(
         await run_in_threadpool(_npy, occupancy),
         media_type="application/octet-stream",
