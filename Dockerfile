@@ -4,6 +4,7 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     NUMBA_CACHE_DIR=/opt/qtree/numba-cache \
+    QTREE_DATA_DIR=/data \
     QTREE_HOST=0.0.0.0 \
     QTREE_PORT=8000
 
@@ -14,8 +15,8 @@ COPY mapio/ ./mapio/
 COPY planner_core/ ./planner_core/
 RUN pip install --no-cache-dir . \
     && useradd --create-home --no-log-init --uid 10001 --user-group --shell /usr/sbin/nologin qtree \
-    && mkdir -p /opt/qtree/numba-cache \
-    && chown 10001:10001 /opt/qtree/numba-cache
+    && mkdir -p /opt/qtree/numba-cache /data \
+    && chown 10001:10001 /opt/qtree/numba-cache /data
 
 USER 10001:10001
 # Run from the home folder, so the installed package is imported, not /src.
@@ -24,6 +25,9 @@ WORKDIR /home/qtree
 # on a CPU like the builder's starts warm (and compiles anew, still alive at
 # once, where it does not).
 RUN python -m app.warmup
+
+# The directory store's maps and the prepared maps: keep them across containers.
+VOLUME /data
 
 EXPOSE 8000
 

@@ -194,6 +194,9 @@ def test_dockerfile_warms_the_cache_and_its_cmd_serves_and_stops_on_sigterm(
     env.update(dockerfile_env())
     assert env["NUMBA_CACHE_DIR"].startswith("/opt/"), "the image keeps its cache in the image"
     env["NUMBA_CACHE_DIR"] = str(cache)
+    assert env["QTREE_DATA_DIR"] == "/data", "the image keeps its maps in its volume"
+    assert instruction("VOLUME") == "/data"
+    env["QTREE_DATA_DIR"] = str(tmp_path / "data")  # as docker run -v mounts it
     env["PATH"] = f"{bin_dir}{os.pathsep}{env.get('PATH', '')}"
 
     # The build's warm-up step, as the image runs it.

@@ -1,0 +1,235 @@
+"""Maps that outlive a process, and replicas that share one store: real services, real Redis.
+
+Two service processes on one redis-server agree on every map; a service on
+the directory store restarted gets every map back bit for bit; one killed
+with SIGKILL in the middle of an upload leaves the store intact. The
+deployment file is checked for its structure (no container engine runs here).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import signal
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+import yaml
+from httpx_sse import connect_sse
+from live import Server, live_server
+from redis_server import redis_server
+
+REPO = Path(__file__).resolve().parents[1]
+CLIENT_TIMEOUT = httpx.Timeout(120.0)
+QUERY = {"start": "0,0", "goal": "255,255"}
+
+
+def npy(occupancy: np.ndarray) -> bytes:
+    buffer = io.BytesIO()
+    np.save(buffer, occupancy)
+    return buffer.getvalue()
+
+
+def field(side: int, seed: int) -> np.ndarray:
+    grid = np.random.default_rng(seed).uniform(0.0, 0.45, size=(side, side))
+    return np.round(grid, 3)
+
+
+def upload(client: httpx.Client, occupancy: np.ndarray, name: str) -> dict:
+    response = client.post("/maps", files={"file": (name, npy(occupancy))})
+    assert response.status_code == 201, response.text
+    return response.json()
+
+
+def events(client: httpx.Client, path: str, **kwargs) -> list[tuple[str, str, dict]]:
+    with connect_sse(client, "GET", path, **kwargs) as source:
+        return [(e.event, e.id, json.loads(e.data)) for e in source.iter_sse()]
+
+
+# ------------------------------------------------------------------------- replicas
+
+
+@pytest.fixture(scope="module")
+def replicas() -> Iterator[tuple[Server, Server]]:
+    with (
+        redis_server() as url,
+        live_server(QTREE_STORE_URL=url, QTREE_WORKERS="1") as a,
+        live_server(QTREE_STORE_URL=url, QTREE_WORKERS="1") as b,
+    ):
+        yield a, b
+
+
+def test_a_map_uploaded_through_one_replica_is_planned_through_the_other(
+    replicas: tuple[Server, Server],
+) -> None:
+    a, b = replicas
+    occupancy = field(256, 1)
+    with (
+        httpx.Client(base_url=a.url, timeout=CLIENT_TIMEOUT) as via_a,
+        httpx.Client(base_url=b.url, timeout=CLIENT_TIMEOUT) as via_b,
+    ):
+        info = upload(via_a, occupancy, "shared.npy")
+        map_id = info["id"]
+        assert info["prepared"] is True
+        assert map_id in [m["id"] for m in via_b.get("/maps").json()["maps"]]
+        on_b = via_b.get(f"/maps/{map_id}").json()
+        assert on_b == {**info, "prepared": False}  # b has not prepared it yet
+        grid = np.load(io.BytesIO(via_b.get(f"/maps/{map_id}/grid.npy").content))
+        np.testing.assert_array_equal(grid, occupancy.astype(np.float32))
+        body = {"start": [0, 0], "goal": [255, 255]}
+        plan_a = via_a.post(f"/maps/{map_id}/plan", json=body).json()
+        plan_b = via_b.post(f"/maps/{map_id}/plan", json=body).json()
+        assert plan_a == plan_b and plan_b["optimal"]
+        assert via_b.get(f"/maps/{map_id}").json()["prepared"] is True
+        streamed = events(via_b, f"/maps/{map_id}/plan/stream", params=QUERY)
+        assert streamed[-1][2]["reason"] == "optimal"
+        assert streamed[-2][2]["cost"] == plan_a["cost"]
+
+
+def test_a_stream_resumes_on_the_other_replica_without_gaps(
+    replicas: tuple[Server, Server],
+) -> None:
+    a, b = replicas
+    with (
+        httpx.Client(base_url=a.url, timeout=CLIENT_TIMEOUT) as via_a,
+        httpx.Client(base_url=b.url, timeout=CLIENT_TIMEOUT) as via_b,
+    ):
+        map_id = upload(via_a, field(256, 2), "resume.npy")["id"]
+        whole = events(via_a, f"/maps/{map_id}/plan/stream", params=QUERY)
+        refinements = [e for e in whole if e[0] == "refinement"]
+        assert len(refinements) >= 2
+        first_two = refinements[:2]
+        resumed = events(
+            via_b,
+            f"/maps/{map_id}/plan/stream",
+            params=QUERY,
+            headers={"Last-Event-ID": first_two[-1][1]},
+        )
+        rest = [e for e in resumed if e[0] == "refinement"]
+        assert [e[1] for e in first_two + rest] == [e[1] for e in refinements]
+        costs = [e[2]["cost"] for e in first_two + rest]
+        assert costs == [e[2]["cost"] for e in refinements]  # one deterministic planner
+        assert resumed[-1][2]["reason"] == "optimal"
+
+
+def test_after_a_delete_through_one_replica_no_replica_plans_on_the_map(
+    replicas: tuple[Server, Server],
+) -> None:
+    a, b = replicas
+    with (
+        httpx.Client(base_url=a.url, timeout=CLIENT_TIMEOUT) as via_a,
+        httpx.Client(base_url=b.url, timeout=CLIENT_TIMEOUT) as via_b,
+    ):
+        map_id = upload(via_b, field(64, 3), "doomed.npy")["id"]
+        body = {"start": [0, 0], "goal": [63, 63]}
+        assert via_a.post(f"/maps/{map_id}/plan", json=body).status_code == 200  # a prepared it
+        assert via_b.delete(f"/maps/{map_id}").status_code == 204
+        for client in (via_a, via_b):
+            assert client.get(f"/maps/{map_id}").status_code == 404
+            assert client.post(f"/maps/{map_id}/plan", json=body).status_code == 404
+            params = {"start": "0,0", "goal": "63,63"}
+            assert client.get(f"/maps/{map_id}/plan/stream", params=params).status_code == 404
+            assert map_id not in [m["id"] for m in client.get("/maps").json()["maps"]]
+        assert via_a.delete(f"/maps/{map_id}").status_code == 404
+
+
+# -------------------------------------------------------------------------- restart
+
+
+def test_a_restarted_service_has_every_map_back_bit_for_bit(tmp_path: Path) -> None:
+    data = str(tmp_path)
+    grids = [field(96, seed) for seed in (4, 5)]
+    body = {"start": [0, 0], "goal": [95, 95]}
+    with (
+        live_server(QTREE_DATA_DIR=data, QTREE_WORKERS="1") as first,
+        httpx.Client(base_url=first.url, timeout=CLIENT_TIMEOUT) as client,
+    ):
+        infos = [upload(client, g, f"{i}.npy") for i, g in enumerate(grids)]
+        listing = client.get("/maps").json()
+        plan = client.post(f"/maps/{infos[0]['id']}/plan", json=body).json()
+    with (
+        live_server(QTREE_DATA_DIR=data, QTREE_WORKERS="1") as second,
+        httpx.Client(base_url=second.url, timeout=CLIENT_TIMEOUT) as client,
+    ):
+        assert client.get("/maps").json() == listing  # prepared files kept on disk too
+        for info, occupancy in zip(infos, grids, strict=True):
+            assert client.get(f"/maps/{info['id']}").json() == info
+            stored = np.load(io.BytesIO(client.get(f"/maps/{info['id']}/grid.npy").content))
+            np.testing.assert_array_equal(stored, occupancy.astype(np.float32))
+        assert client.post(f"/maps/{infos[0]['id']}/plan", json=body).json() == plan
+    stored = np.load(tmp_path / "maps" / infos[1]["id"] / "grid.npy")
+    assert stored.dtype == np.float64
+    np.testing.assert_array_equal(stored, grids[1])  # float64, exactly as parsed
+
+
+def post_quietly(url: str, data: bytes) -> None:
+    """Upload a file; the server may be killed meanwhile (that is the point)."""
+    with contextlib.suppress(httpx.TransportError):
+        httpx.post(url, files={"file": ("big.npy", data)}, timeout=120)
+
+
+def test_a_kill_during_an_upload_leaves_the_store_intact(tmp_path: Path) -> None:
+    data = str(tmp_path)
+    maps = tmp_path / "maps"
+    big = npy(field(2048, 6))
+    with live_server(QTREE_DATA_DIR=data, QTREE_WORKERS="1", QTREE_LOG_LEVEL="warning") as server:
+        with httpx.Client(base_url=server.url, timeout=CLIENT_TIMEOUT) as client:
+            kept = upload(client, field(64, 7), "kept.npy")
+        # Upload big maps until one is caught half written, then kill the service there.
+        caught = False
+        for _ in range(10):
+            before = {p.name for p in maps.iterdir()}
+            sent = threading.Thread(target=post_quietly, args=(f"{server.url}/maps", big))
+            sent.start()
+            while sent.is_alive() and not caught:
+                caught = any(p.name.endswith(".tmp") for p in maps.iterdir())
+            if caught:
+                os.kill(server.process.pid, signal.SIGKILL)
+                sent.join()
+                break
+            sent.join()
+            for name in {p.name for p in maps.iterdir()} - before:  # it finished: undo it
+                with httpx.Client(base_url=server.url, timeout=CLIENT_TIMEOUT) as client:
+                    assert client.delete(f"/maps/{name}").status_code == 204
+        assert caught, "no upload was caught half written in ten tries"
+        server.process.wait(timeout=30)
+    with (
+        live_server(QTREE_DATA_DIR=data, QTREE_WORKERS="1") as restarted,
+        httpx.Client(base_url=restarted.url, timeout=CLIENT_TIMEOUT) as client,
+    ):
+        ids = sorted(m["id"] for m in client.get("/maps").json()["maps"])
+        assert ids == sorted(["demo", kept["id"]])
+        assert client.get(f"/maps/{kept['id']}").json() == kept
+    assert not any(p.name.startswith(".") for p in maps.iterdir())  # leftovers cleared
+
+
+# ----------------------------------------------------------------------- deployment
+
+
+def test_compose_runs_two_replicas_over_one_redis() -> None:
+    compose = yaml.safe_load((REPO / "compose.yaml").read_text())
+    services = compose["services"]
+    replicas = {name: s for name, s in services.items() if name != "redis"}
+    assert len(replicas) == 2
+    assert services["redis"]["image"].startswith("redis:")
+    assert services["redis"]["healthcheck"]["test"] == ["CMD", "redis-cli", "ping"]
+    assert "redis-data" in compose["volumes"]
+    published = set()
+    for service in replicas.values():
+        assert service["build"] == "."
+        assert service["environment"]["QTREE_STORE_URL"] == "redis://redis:6379/0"
+        assert service["depends_on"]["redis"]["condition"] == "service_healthy"
+        host, container = service["ports"][0].split(":")
+        assert container == "8000"
+        published.add(host)
+        probe = " ".join(service["healthcheck"]["test"])
+        assert "/readyz" in probe and ":8000/" in probe
+    assert len(published) == 2
+    dockerfile = (REPO / "Dockerfile").read_text()
+    assert "EXPOSE 8000" in dockerfile and "VOLUME /data" in dockerfile
