@@ -39,6 +39,26 @@ def upload(client: Client, data: bytes, yaml_text: bytes | None = None):
     return client.post("/maps", files=files)
 
 
+@pytest.mark.parametrize("shape", [(1, 8192), (8192, 1), (64, 4096)])
+def test_a_strip_costs_what_its_real_cells_cost(client: Client, shape: tuple[int, int]) -> None:
+    # Padded to one square quadtree, a 1 x 8192 strip held 1.6 GB; in tiles it holds its cells.
+    buffer = io.BytesIO()
+    np.save(buffer, np.full(shape, 0.2))
+    info = assert_created(upload(client, buffer.getvalue()))
+    planning = client.app.state.planning
+    prepared = planning.files.nbytes(planning.store.get(info["id"]).key)
+    assert prepared / (shape[0] * shape[1]) < 200  # bytes per real cell, cost tables included
+    goal = [shape[0] - 1, shape[1] - 1]
+    plan = client.post(f"/maps/{info['id']}/plan", json={"start": [0, 0], "goal": goal}).json()
+    assert plan["optimal"] and plan["feasible"]
+    assert len(plan["path"]) == shape[0] + shape[1] - 1
+
+
+def assert_created(response) -> dict:
+    assert response.status_code == 201, response.text
+    return response.json()
+
+
 def test_a_billion_laughs_yaml_is_a_small_422_naming_the_key(client: Client) -> None:
     before = map_count(client)
     response = upload(client, GOOD_PGM, BILLION_LAUGHS)

@@ -254,6 +254,39 @@ def test_abstraction_of_an_unknown_map_is_404(client: Client) -> None:
     assert_problem(client.get("/maps/nope/abstraction"), 404)
 
 
+def test_a_region_sends_only_the_leaves_that_overlap_it(client: Client) -> None:
+    whole = client.get("/maps/demo/abstraction", params={"beta": 200.0}).json()
+    region = {"beta": 200.0, "region": "10,20,40,30"}
+    part = client.get("/maps/demo/abstraction", params=region).json()
+    expected = [
+        leaf
+        for leaf in whole["leaves"]
+        if leaf["row"] <= 40
+        and leaf["row"] + leaf["size"] > 10
+        and leaf["col"] <= 30
+        and leaf["col"] + leaf["size"] > 20
+    ]
+    assert part["leaves"] == expected and 0 < len(expected) < len(whole["leaves"])
+    assert part["vertices"] == whole["vertices"]  # the whole tree's, still
+
+
+def test_a_tree_over_the_leaf_limit_is_refused_with_how_to_ask_for_less() -> None:
+    with serve(Settings(max_abstraction_leaves=1000)) as c:
+        problem = assert_invalid(c.get("/maps/demo/abstraction"), "beta")  # T_W: 16384 leaves
+        assert problem["reason"].startswith("the tree has 16384 leaves and this service sends")
+        assert "smaller beta" in problem["reason"] and "region=" in problem["reason"]
+        small = c.get("/maps/demo/abstraction", params={"region": "0,0,15,15"})
+        assert small.status_code == 200 and len(small.json()["leaves"]) == 256
+        columns = c.get("/maps/demo/abstraction", params={"beta": 100.0, "format": "columns"})
+        assert columns.status_code == 200 and len(columns.json()["columns"]["row"]) <= 1000
+
+
+@pytest.mark.parametrize("region", ["5,5,4,9", "0,0,1", "a,b,c,d", "0,0,1,99999999999999999999"])
+def test_a_region_that_is_not_one_is_422(client: Client, region: str) -> None:
+    response = client.get("/maps/demo/abstraction", params={"beta": 100.0, "region": region})
+    assert_invalid(response, "region")
+
+
 # --------------------------------------------------------------- stream refusals
 
 
