@@ -445,6 +445,10 @@ EPSILON_DOC = "Occupancy above which a cell is an obstacle."
 LAMBDA1_DOC = "Weight of path length in a cell's cost."
 LAMBDA2_DOC = "Weight of occupancy in a cell's cost."
 DEADLINE_DOC = "Seconds after which the stream ends with the best path so far."
+TREE_CHANGES_DOC = (
+    "Whether each refinement carries `tree_changes`: its tree's new and removed leaves, "
+    "to draw every tree (a viewer); costs a few bytes per leaf."
+)
 
 
 EXAMPLE_START_XY = {"x": -2.0, "y": -0.5}
@@ -513,6 +517,7 @@ class StreamRequest(_Problem):
         description="Must be null or absent: a stream follows the planner's beta(t) schedule.",
     )
     deadline: Seconds | None = Field(None, description=DEADLINE_DOC)
+    tree_changes: bool = Field(False, strict=True, description=TREE_CHANGES_DOC)
 
 
 # ------------------------------------------------------------------------ responses
@@ -551,6 +556,7 @@ class Block(BaseModel):
 
 _EXAMPLE_PLAN = {
     "beta": None,
+    "tree": {"kind": "T_W", "beta": None, "rule": None},
     "vertices": 16384,
     "compression": 1.0,
     "cost": 5.005,
@@ -564,14 +570,62 @@ _EXAMPLE_PLAN = {
 }
 
 
+class Tree(BaseModel):
+    """What a plan's tree is: a tree of the schedule, a refinement of one, or the finest."""
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {"kind": "T_beta", "beta": 171.94, "rule": None},
+                {"kind": "refined", "beta": 633.45, "rule": "path blocks to cells"},
+            ]
+        }
+    )
+
+    kind: Literal["T_beta", "refined", "T_W"] = Field(
+        description="T_beta: Q-tree search's tree at `beta`; refined: a refinement of T_beta "
+        "(leaves split further) the planner chose by `rule`; T_W: every cell a leaf."
+    )
+    beta: float | None = Field(description="The beta of T_beta, or of the T_beta refined.")
+    rule: str | None = Field(description="For refined trees: how the leaves to split were chosen.")
+
+
+class LeafBlocks(BaseModel):
+    """Blocks of a tree as one list per field: top-left cell and side."""
+
+    row: list[int]
+    col: list[int]
+    size: list[int]
+
+
+class NewLeaves(LeafBlocks):
+    """New leaves, with their epsilon-obstacle flags."""
+
+    obstacle: list[bool]
+
+
+class TreeChanges(BaseModel):
+    """How a refinement's tree differs from the last one sent: leaves only split, so the
+    new leaves cover exactly the removed ones. T_W sends none (every cell is a leaf)."""
+
+    complete: bool = Field(
+        description="True when `new` is every leaf of the tree (the first refinement a "
+        "connection sends, resumed or not): start from nothing."
+    )
+    new: NewLeaves
+    removed: LeafBlocks
+
+
 class Plan(BaseModel):
     """An optimal path on one tree of the map."""
 
     model_config = ConfigDict(json_schema_extra={"examples": [_EXAMPLE_PLAN]})
 
     beta: float | None = Field(
-        description="The beta of the tree T_beta; null for the finest tree T_W."
+        description="The beta of the tree T_beta, or of the T_beta a refined tree refines; "
+        "null for the finest tree T_W."
     )
+    tree: Tree
     vertices: int = Field(description="Vertices of the leaf graph: leaves holding a real cell.")
     compression: float = Field(description="vertices / cells of the map.")
     cost: Cost = Field(description="J: the sum of the path's block costs.")
@@ -591,8 +645,10 @@ class Plan(BaseModel):
             centres = zip(xs.tolist(), ys.tolist(), strict=True)
         else:
             centres = ((None, None) for _ in range(len(blocks)))
+        beta = None if ref.tree.kind == "T_W" else ref.tree.beta
         return {
-            "beta": ref.tree.beta,
+            "beta": beta,
+            "tree": {"kind": str(ref.tree.kind), "beta": beta, "rule": ref.tree.rule},
             "vertices": ref.vertices,
             "compression": ref.compression,
             "cost": ref.path.cost,
@@ -619,12 +675,14 @@ class StreamRefinement(Plan):
                 {
                     **_EXAMPLE_PLAN,
                     "beta": 34.538,
+                    "tree": {"kind": "T_beta", "beta": 34.538, "rule": None},
                     "vertices": 115,
                     "compression": 0.007,
                     "cost": 4475616.623,
                     "feasible": False,
                     "optimal": False,
                     "epsilon_obstacles": 71,
+                    "tree_changes": None,
                     "seq": 1,
                     "elapsed_ms": 12.5,
                 }
@@ -632,6 +690,11 @@ class StreamRefinement(Plan):
         }
     )
 
+    tree_changes: TreeChanges | None = Field(
+        None,
+        description="With `tree_changes=true` on the stream: the tree's leaves new and gone "
+        "since the last refinement sent, to draw every tree without fetching it; else null.",
+    )
     seq: int = Field(description="Sequence number, counting from 1; also the event's id.")
     elapsed_ms: float = Field(description="Milliseconds since the stream began.")
 

@@ -96,7 +96,8 @@ class StreamJob:
 
     ``began`` is the stream's ``time.monotonic()`` start in the web process
     (the clock is the system's, shared by processes), ``deadline`` an instant
-    on the same clock, ``resume_after`` the refinements not to send again.
+    on the same clock, ``resume_after`` the refinements not to send again;
+    with ``tree_changes`` each refinement says how its tree's leaves changed.
     """
 
     key: str
@@ -105,6 +106,7 @@ class StreamJob:
     began: float
     deadline: float | None
     resume_after: int
+    tree_changes: bool = False
 
 
 @dataclass(frozen=True)
@@ -215,17 +217,47 @@ def _stream_steps(job: StreamJob, maps: LoadedMaps, cancelled: list[bool]) -> It
     planner = AnytimePlanner(pmap, job.problem, costs=costs)
     termination = Termination(deadline=job.deadline, cancelled=lambda: cancelled[0])
     seq = 0
+    sent_leaves = np.empty(0, dtype=np.int64)  # the leaves of the last tree sent
     for ref in planner.refinements(termination):
         seq += 1
         if seq <= job.resume_after:
             continue
+        changes = None
+        if job.tree_changes and ref.tree.kind != "T_W":
+            changes = _tree_changes(pmap, costs, sent_leaves, ref.leaves)
+            sent_leaves = ref.leaves
         event = StreamRefinement(
             **Plan.fields_from(ref, job.frame),
+            tree_changes=changes,
             seq=seq,
             elapsed_ms=_ms(time.monotonic() - job.began),
         )
         yield (REFINEMENT, seq, event.model_dump_json().encode())
     yield (END, str(planner.stop_reason), seq)
+
+
+def _tree_changes(
+    pmap: PlanningMap, costs: BlockCosts, before: np.ndarray, after: np.ndarray
+) -> dict[str, dict[str, list]]:
+    """The leaves new in ``after`` and gone from ``before`` (leaf ids), as block columns."""
+    new = np.setdiff1d(after, before)
+    removed = np.setdiff1d(before, after)
+    new_rows, new_cols, new_sizes = pmap.blocks(new)
+    gone_rows, gone_cols, gone_sizes = pmap.blocks(removed)
+    return {
+        "complete": before.size == 0,
+        "new": {
+            "row": new_rows.tolist(),
+            "col": new_cols.tolist(),
+            "size": new_sizes.tolist(),
+            "obstacle": costs.obstacle(new).tolist(),
+        },
+        "removed": {
+            "row": gone_rows.tolist(),
+            "col": gone_cols.tolist(),
+            "size": gone_sizes.tolist(),
+        },
+    }
 
 
 def _plan_step(job: PlanJob, maps: LoadedMaps) -> Iterator[tuple]:

@@ -414,3 +414,57 @@ def test_idle_streams_get_keep_alive_pings(client: Client, monkeypatch: pytest.M
     events = client.portal.call(stream_while_paused)
     assert events[0] == {"comment": "ping"}
     assert [e.get("event") for e in events if "event" in e][-1] == "done"
+
+
+# ----------------------------------------------------------------- tree changes
+
+
+def apply_changes(leaves: set, changes: dict) -> set:
+    if changes["complete"]:
+        leaves = set()
+    gone = changes["removed"]
+    leaves = leaves - set(zip(gone["row"], gone["col"], gone["size"], strict=True))
+    new = changes["new"]
+    return leaves | set(zip(new["row"], new["col"], new["size"], strict=True))
+
+
+def test_tree_changes_rebuild_every_refinements_tree(client: Client) -> None:
+    params = {"start": "4,4", "goal": "123,123", "tree_changes": "true"}
+    events = parse_sse(client.get("/maps/demo/plan/stream", params=params).text)
+    refinements = [json.loads(e["data"]) for e in events if e.get("event") == "refinement"]
+    assert refinements[-1]["tree"]["kind"] == "T_W" and refinements[-1]["tree_changes"] is None
+    leaves: set = set()
+    for i, ref in enumerate(refinements[:-1]):
+        changes = ref["tree_changes"]
+        assert changes["complete"] is (i == 0)
+        before = leaves
+        leaves = apply_changes(leaves, changes)
+        assert len(leaves) == ref["vertices"]
+        covered = np.zeros((128, 128), dtype=int)
+        for row, col, size in leaves:
+            covered[row : row + size, col : col + size] += 1
+        assert (covered == 1).all()  # the leaves partition the map
+        removed = changes["removed"]
+        assert set(zip(removed["row"], removed["col"], removed["size"], strict=True)) <= before
+        if ref["tree"]["kind"] == "T_beta":
+            tree = client.get("/maps/demo/abstraction", params={"beta": ref["beta"]}).json()
+            assert leaves == {(x["row"], x["col"], x["size"]) for x in tree["leaves"]}
+    # Resumed, the first refinement sent carries its whole tree.
+    resumed = client.get("/maps/demo/plan/stream", params=params, headers={"Last-Event-ID": "1"})
+    first = json.loads(
+        next(e for e in parse_sse(resumed.text) if e.get("event") == "refinement")["data"]
+    )
+    assert first["seq"] == 2 and first["tree_changes"]["complete"]
+    whole = apply_changes(set(), first["tree_changes"])
+    assert whole == apply_changes(
+        apply_changes(set(), refinements[0]["tree_changes"]), refinements[1]["tree_changes"]
+    )
+
+
+def test_without_tree_changes_refinements_carry_none(client: Client) -> None:
+    events = parse_sse(
+        client.get("/maps/demo/plan/stream", params={"start": "4,4", "goal": "9,9"}).text
+    )
+    for event in events:
+        if event.get("event") == "refinement":
+            assert json.loads(event["data"])["tree_changes"] is None

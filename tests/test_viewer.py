@@ -279,7 +279,12 @@ def test_upload_click_and_stream_to_the_optimum(
     assert page.inner_text("#panel-seq") == str(count - 1)
     assert page.inner_text("#panel-optimal") == "false"
     assert page.inner_text("#replay-label") == f"refinement {count - 1} of {count}"
-    assert any("/abstraction?" in url and "format=columns" in url for url in w.requests)
+    # Every tree came with the stream (tree_changes), refined ones too: none was fetched.
+    assert any("/plan/stream?" in url and "tree_changes=true" in url for url in w.requests)
+    assert not any("/abstraction" in url for url in w.requests)
+    assert page.inner_text("#panel-tree") != "T_W" and "drawing" not in page.inner_text(
+        "#panel-tree"
+    )
     # The README's docs/viewer.png is this screenshot, from a run of this test.
     screenshot = tmp_path / "viewer.png"
     page.screenshot(path=str(screenshot))

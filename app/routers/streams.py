@@ -15,7 +15,7 @@ from app.deps import CostQueryDep, EntryDep, PlanningDep
 from app.inputs import Endpoint, cost_parameters, planning_problem
 from app.planning import Planning
 from app.problems import BODY_ERRORS, BUSY, INPUT_ERRORS, InputError
-from app.schemas import DEADLINE_DOC, Seconds, StreamRequest, WorldPoint
+from app.schemas import DEADLINE_DOC, TREE_CHANGES_DOC, Seconds, StreamRequest, WorldPoint
 from app.store import MapEntry
 from app.streaming import OpenStream, plan_events
 from app.workers import StreamJob
@@ -64,6 +64,7 @@ async def _open(
     problem: PlanningProblem,
     deadline: float | None,
     last_event_id: int | None,
+    tree_changes: bool,
     planning: Planning,
 ) -> OpenStream:
     """Admit a stream: its map made ready, its job submitted (503 when no slot is free)."""
@@ -76,6 +77,7 @@ async def _open(
         began=began,
         deadline=None if deadline is None else began + deadline,
         resume_after=last_event_id or 0,
+        tree_changes=tree_changes,
     )
     return OpenStream(handle=planning.pool.submit(job), job=job, map_id=entry.info.id)
 
@@ -155,13 +157,14 @@ async def open_query_stream(
     ] = None,
     last_event_id: LastEventId = None,
     deadline: Annotated[Seconds | None, Query(description=DEADLINE_DOC)] = None,
+    tree_changes: Annotated[bool, Query(description=TREE_CHANGES_DOC)] = False,
 ) -> AsyncIterator[OpenStream]:
     start_name, start_point = _query_endpoint("start", start, start_xy)
     goal_name, goal_point = _query_endpoint("goal", goal, goal_xy)
     problem = planning_problem(
         entry, start_point, goal_point, params, "query", names=(start_name, goal_name)
     )
-    opened = await _open(entry, problem, deadline, last_event_id, planning)
+    opened = await _open(entry, problem, deadline, last_event_id, tree_changes, planning)
     try:
         yield opened
     finally:
@@ -173,7 +176,7 @@ async def open_body_stream(
 ) -> AsyncIterator[OpenStream]:
     params = cost_parameters(body.epsilon, body.lambda1, body.lambda2, "body")
     problem = planning_problem(entry, body.start, body.goal, params, "body")
-    opened = await _open(entry, problem, body.deadline, last_event_id, planning)
+    opened = await _open(entry, problem, body.deadline, last_event_id, body.tree_changes, planning)
     try:
         yield opened
     finally:

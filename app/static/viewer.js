@@ -5,7 +5,7 @@
 // cost, as its event sent it), data-map (the map's id) and data-drawn-seq (the
 // seq of the refinement whose path and tree the canvas shows).
 
-import { leafSource } from "./leaves.js";
+import { leavesOf, StreamTree } from "./leaves.js";
 import { CostPlot } from "./plot.js";
 import { TreeLoader } from "./tree.js";
 import { hasFrame, MapView } from "./view.js";
@@ -23,7 +23,7 @@ const viewer = {
   rawCosts: [],
   shown: -1,
   following: true,
-  leavesOf: null,
+  streamTree: null,
   trees: null,
   loading: false,
   drawnSeqs: new Set(),
@@ -222,7 +222,7 @@ function resetStream() {
   viewer.rawCosts = [];
   viewer.shown = -1;
   viewer.following = true;
-  viewer.leavesOf = null;
+  viewer.streamTree = null;
   viewer.trees?.close();
   viewer.trees = null;
   viewer.loading = false;
@@ -255,6 +255,8 @@ function streamQuery() {
   for (const [name, value] of Object.entries(params())) query.set(name, value);
   const deadline = $("deadline").value.trim();
   if (deadline) query.set("deadline", deadline);
+  // Each refinement then brings its tree's changes: every tree drawn, nothing fetched.
+  query.set("tree_changes", "true");
   return query;
 }
 
@@ -270,7 +272,7 @@ function plan() {
   stop("");
   resetStream();
   const id = viewer.info.id;
-  viewer.leavesOf = leafSource(id, params());
+  viewer.streamTree = new StreamTree();
   viewer.trees = new TreeLoader(viewer.info, view.colours.obstacle);
   // The address bar shares the plan: opening it starts the same stream.
   const address = new URLSearchParams({ map: id, ...Object.fromEntries(query) });
@@ -325,6 +327,8 @@ function stop(message) {
 
 function received(event) {
   const refinement = JSON.parse(event.data);
+  refinement.columns = viewer.streamTree.apply(refinement);
+  delete refinement.tree_changes;
   // The cost as the event wrote it: the top-level "cost" (path blocks have none).
   const rawCost = /"cost":([^,}]+)/.exec(event.data)[1];
   performance.mark(`refinement ${refinement.seq}`);
@@ -352,11 +356,9 @@ function replayLabel() {
 
 // vertices: of the tree whose outlines are drawn; undefined while it is on its way.
 function treeName(refinement, vertices) {
-  if (refinement.optimal) return "T_W";
-  if (refinement.beta === null) return "not named (no beta)";
-  if (vertices === undefined) return "T_beta (loading…)";
-  if (vertices === refinement.vertices) return "T_beta";
-  return `T_beta refined along the path (outlines: T_beta, ${vertices} leaves)`;
+  const { kind, rule } = refinement.tree;
+  const name = kind === "refined" ? `T_beta refined: ${rule}` : kind;
+  return vertices === undefined && kind !== "T_W" ? `${name} (drawing…)` : name;
 }
 
 function showPanel(refinement, vertices) {
@@ -387,7 +389,7 @@ function show(index) {
   plot.select(index);
   showPanel(refinement, undefined);
   replayLabel();
-  const source = viewer.leavesOf(refinement);
+  const source = leavesOf(refinement);
   if (viewer.loading) viewer.trees.cancelUnless(source?.key);
   if (!source) {
     // T_W: no leaves to wait for.
@@ -403,7 +405,7 @@ function show(index) {
 
 function drawTree(index) {
   const refinement = viewer.refinements[index];
-  const source = viewer.leavesOf(refinement);
+  const source = leavesOf(refinement);
   view.show(view.tree, refinement.path, null);
   const trees = viewer.trees;
   viewer.loading = true;
