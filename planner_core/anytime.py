@@ -1,7 +1,8 @@
 """The anytime loop: abstract paths that improve until they are optimal.
 
 Paper, Sec. ``sec:planningOnAbstractions`` and DISCUSSION: for increasing
-beta, plan on T_beta (eq. 16, ``eq:abstractPathProblem``); by Theorem
+beta, plan on T_beta (eq. 16, ``eq:abstractPathProblem``, with the cost of
+eq. 15, ``eq:abstractObjectiveFunction``); by Theorem
 ``thm:monotonicCost`` the abstract cost never rises from a tree to any tree
 that refines it (leaves only split), and by Prop. ``prop:epsFeasibleAbsPath``
 a path with ``J < M`` is epsilon-feasible, so once feasible, every later path
@@ -14,19 +15,17 @@ until a termination condition holds (:class:`Termination`, composable like
 ``ompl::base::PlannerTerminationCondition``), why it stopped
 (:class:`StopReason`), and solutions marked optimal (exact, on T_W) or not.
 
-The trees (:class:`TreeSequence`): the schedule's T_beta, then refinements
-of the last T_beta the planner chooses, then T_W, each refining the last.
-Every refinement says which it is (:class:`TreeLabel`). Q-tree search never
-expands a node whose subtree carries no relevant information (uniform
-space), so the schedule's trees can stop short of T_W; from there the
-planner splits the current path's blocks down to cells (rule
-:data:`PATH_CELLS`) while the path has coarse blocks, and then every
-remaining block, so the last refinement is always T_W and its path the
-optimal finest-resolution path (eq. 1, ``eq:FRPpathProblem``). Once the path
-is feasible, a tree whose search would cost a good part of the final one
-(:data:`SEARCH_LIMIT`) is not searched: the planner goes to T_W instead.
-Between steps the tree, its leaf raster and the search scratch space are
-reused, and the previous cost bounds the next search.
+The trees (:class:`TreeSequence`), each refining the last (leaves only
+split), so Theorem 1 bounds every search by the previous cost: a first tree
+within a vertex budget (the schedule's first T_beta, or a prefix of Q-tree
+search's expansion order when that T_beta is large), path-guided splits of
+epsilon-obstacle blocks until the path is feasible (the rule issue 12
+measured), the schedule's T_beta joined with those splits, the path's
+coarse blocks split to cells, and T_W, whose path is the optimal
+finest-resolution path (eq. 1, ``eq:FRPpathProblem``). Every refinement says
+which it is (:class:`TreeLabel`). Once the path is feasible, the trees before
+T_W share a budget (:data:`SEARCH_LIMIT`) of the final search's size. Between
+steps the tree, its leaf raster and the search scratch space are reused.
 """
 
 from __future__ import annotations

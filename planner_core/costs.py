@@ -77,7 +77,7 @@ class CostParameters:
         return self.lambda1 + self.epsilon * self.lambda2
 
     def big_m(self, forest_cells: int) -> float:
-        """M of eq. ``eq:FRPcost``: ``(cells of the forest) (lambda1 + epsilon lambda2) + gamma``.
+        """M of eq. 3 (``eq:FRPcost``): forest cells x ``(lambda1 + epsilon lambda2) + gamma``.
 
         The paper's ``2^(d l)`` is the number of cells of its one quadtree;
         for a forest of tiles it is ``TR TC 4^l``
@@ -89,7 +89,7 @@ class CostParameters:
 
 
 def cell_costs(grid: Grid, params: CostParameters) -> np.ndarray:
-    """c(x) for every real cell (eq. ``eq:FRPcost``), shape (height, width)."""
+    """c(x) for every real cell (eq. 3, ``eq:FRPcost``), shape (height, width)."""
     occ = grid.occupancy
     feasible_cost = params.lambda1 + params.lambda2 * occ
     return np.where(occ <= params.epsilon, feasible_cost, params.big_m(grid.forest_cells))
@@ -201,7 +201,7 @@ class BlockCosts:
         return (self.infeasible if ids is None else self.infeasible[ids]) > 0
 
     def value(self) -> np.ndarray:
-        """V(n) of eq. ``eq:defOfAbstractV`` for every node."""
+        """V(n) of eq. 14 (``eq:defOfAbstractV``) for every node."""
         levels = self.layout.levels
         depth = np.repeat(np.arange(levels + 1), np.diff(level_offsets(self.layout)))
         return self.cost() / 4.0 ** (levels - depth)

@@ -1,6 +1,6 @@
 """Information tables Delta I_Y(n) and Delta I_X(n), the per-map cache.
 
-Paper, Sec. ``sec:ITIB_Abstractions``, eq. ``eq:node-wiseDeltaL``: expanding an
+Paper, Sec. ``sec:ITIB_Abstractions``, eq. 11 (``eq:node-wiseDeltaL``): expanding an
 interior node n into its children c_i changes the information bottleneck
 Lagrangian by ``Delta I_Y(n) - Delta I_X(n) / beta``, where, with weights
 ``pi_i = p(c_i) / p(n)`` and ``p(y | c)`` the p(x)-weighted mean occupancy of a

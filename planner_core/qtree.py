@@ -1,8 +1,8 @@
 """Q-tree search: the tree T_beta, as a threshold cut.
 
-Paper, eqs. ``eq:nodeWiseQfunction1`` and ``eq:nodeWiseQfunction2``: for an
+Paper, eqs. 12 and 13 (``eq:nodeWiseQfunction1``, ``eq:nodeWiseQfunction2``): for an
 interior node, ``Q(n; beta) = max(Delta L(n; beta) + sum_c Q(c; beta), 0)`` with
-``Delta L(n; beta) = Delta I_Y(n) - Delta I_X(n) / beta`` (eq.
+``Delta L(n; beta) = Delta I_Y(n) - Delta I_X(n) / beta`` (eq. 11,
 ``eq:node-wiseDeltaL``), and Q = 0 at the finest level. Q-tree search expands,
 from the root, every leaf whose Q is strictly positive.
 

@@ -1,10 +1,10 @@
 """Optimal paths on a leaf graph: abstract paths and the finest-resolution path.
 
-Paper, eq. ``eq:abstractPathProblem``: the abstract path minimises
-``J = sum_{z in path} 2^(d r(z)) V(z)`` (eq. ``eq:abstractObjectiveFunction``),
+Paper, eq. 16 (``eq:abstractPathProblem``): the abstract path minimises
+``J = sum_{z in path} 2^(d r(z)) V(z)`` (eq. 15, ``eq:abstractObjectiveFunction``),
 the block costs of every vertex on it, start and goal included. On T_W, where
 every leaf is a cell, this is the finest-resolution path problem
-(eq. ``eq:FRPpathProblem``): the optimal 4-connected, vertex-weighted grid path.
+(eq. 1, ``eq:FRPpathProblem``): the optimal 4-connected, vertex-weighted grid path.
 By Prop. ``prop:epsFeasibleAbsPath``, ``J < M`` exactly when the path is
 epsilon-feasible.
 
@@ -489,7 +489,7 @@ def finest_path(
     bound_units: int,
     workspace: SearchWorkspace | None = None,
 ) -> Path | None:
-    """The optimal finest-resolution path (eq. ``eq:FRPpathProblem``) under a feasible bound.
+    """The optimal finest-resolution path (eq. 1, ``eq:FRPpathProblem``) under a feasible bound.
 
     The same cost as :func:`shortest_path` on T_W with the bound
     ``(0, bound_units)``, without a raster: on T_W the leaf graph is the
