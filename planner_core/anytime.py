@@ -391,12 +391,17 @@ def _near(a: np.ndarray, b: np.ndarray, gap: int = 1, chunk: int = 1 << 20) -> n
     Pairs are compared in chunks of about ``chunk``, so memory stays bounded.
     """
     near = np.zeros(a.shape[0], dtype=bool)
+    # Only blocks within the gap of b's bounding box can be near one of b's blocks.
+    box = np.concatenate([b[:, :2].min(axis=0) - gap, b[:, 2:].max(axis=0) + gap])
+    (inside,) = np.nonzero(
+        (a[:, 0] <= box[2]) & (a[:, 2] >= box[0]) & (a[:, 1] <= box[3]) & (a[:, 3] >= box[1])
+    )
     step = max(1, chunk // max(b.shape[0], 1))
-    for first in range(0, a.shape[0], step):
-        part = a[first : first + step]
+    for first in range(0, inside.size, step):
+        part = a[inside[first : first + step]]
         rows = np.maximum(b[None, :, 0] - part[:, None, 2], part[:, None, 0] - b[None, :, 2])
         cols = np.maximum(b[None, :, 1] - part[:, None, 3], part[:, None, 1] - b[None, :, 3])
-        near[first : first + step] = (np.maximum(rows, cols) <= gap).any(axis=1)
+        near[inside[first : first + step]] = (np.maximum(rows, cols) <= gap).any(axis=1)
     return near
 
 

@@ -428,3 +428,25 @@ def test_default_schedule_grows_steadily_and_ends_with_every_q_tree_expansion(oc
         later >= min(finite.size, np.ceil(growth * earlier))
         for earlier, later in itertools.pairwise(counts)
     )
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(st.tuples(st.integers(0, 30), st.integers(0, 30), st.integers(1, 8)), min_size=1),
+    st.lists(st.tuples(st.integers(0, 30), st.integers(0, 30), st.integers(1, 8)), min_size=1),
+    st.integers(0, 5),
+    st.integers(1, 64),
+)
+def test_blocks_near_the_path_are_those_within_the_gap(a, b, gap, chunk) -> None:
+    from planner_core.anytime import _near
+
+    def rects(blocks):
+        return np.array([(r, c, r + s, c + s) for r, c, s in blocks], dtype=np.int64)
+
+    def gap_between(p, q) -> int:
+        rows = max(0, q[0] - p[2], p[0] - q[2])
+        cols = max(0, q[1] - p[3], p[1] - q[3])
+        return max(rows, cols)
+
+    expected = [any(gap_between(p, q) <= gap for q in rects(b)) for p in rects(a)]
+    assert _near(rects(a), rects(b), gap, chunk).tolist() == expected
