@@ -24,6 +24,7 @@ import numpy as np
 from planner_core.arrays import stored_array
 from planner_core.errors import InvalidInputError
 from planner_core.grid import Grid
+from planner_core.landmarks import Landmarks
 from planner_core.numbering import Layout, level_offsets
 
 __all__ = [
@@ -129,6 +130,10 @@ class BlockCosts:
     big_m : float
     quantum : float
     layout : Layout
+    landmarks : Landmarks or None
+        Distances from a few landmarks on T_W, the lower bounds of the T_W
+        search (:mod:`planner_core.landmarks`); :meth:`PlanningMap.block_costs`
+        adds them, :func:`block_costs` alone does not.
     """
 
     infeasible: np.ndarray
@@ -138,11 +143,13 @@ class BlockCosts:
     big_m: float
     quantum: float
     layout: Layout
+    landmarks: Landmarks | None = None
 
     @property
     def nbytes(self) -> int:
         """Memory held by the tables."""
-        return self.infeasible.nbytes + self.units.nbytes
+        held = self.infeasible.nbytes + self.units.nbytes
+        return held + (0 if self.landmarks is None else self.landmarks.nbytes)
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """The tables as named arrays (scalars as 0-d arrays), for :meth:`from_arrays`."""
@@ -158,6 +165,7 @@ class BlockCosts:
             "levels": np.array(self.layout.levels),
             "tile_rows": np.array(self.layout.tile_rows),
             "tile_cols": np.array(self.layout.tile_cols),
+            **({} if self.landmarks is None else self.landmarks.to_arrays()),
         }
 
     @classmethod
@@ -178,7 +186,12 @@ class BlockCosts:
             params = CostParameters(
                 float(arrays["epsilon"]), float(arrays["lambda1"]), float(arrays["lambda2"])
             )
+            landmarks = None
+            if "landmark_cells" in arrays:
+                shape = np.shape(arrays["landmark_distances"])[1:]
+                landmarks = Landmarks.from_arrays(arrays, shape)
             return cls(
+                landmarks=landmarks,
                 infeasible=stored_array(arrays, "infeasible", np.int32, n_nodes),
                 units=stored_array(arrays, "units", np.int64, n_nodes),
                 unit_floor=int(arrays["unit_floor"]),

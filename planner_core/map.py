@@ -16,10 +16,11 @@ written once and memory-mapped into several processes
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import threading
 from collections import OrderedDict
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,13 +31,18 @@ from planner_core.errors import InvalidInputError
 from planner_core.graph import UniformBlocks, uniform_blocks
 from planner_core.grid import Grid, finest_leaves, make_grid, tile_layout
 from planner_core.information import InformationTables, information_tables
+from planner_core.landmarks import landmark_distances
 from planner_core.numbering import Layout, level_offsets, node_blocks
 from planner_core.qtree import ExpansionThresholds, expansion_thresholds
 
-__all__ = ["COST_CACHE_SIZE", "PlanningMap", "prepare_map"]
+__all__ = ["COST_CACHE_SIZE", "LANDMARK_MAX_CELLS", "PlanningMap", "prepare_map"]
 
 COST_CACHE_SIZE = 4
 """Cost tables a map keeps by default, least recently used first out."""
+
+LANDMARK_MAX_CELLS = 1 << 22
+"""Maps of more real cells (2048^2) get no landmark distances: at 4096^2 the four
+floods took 13 s, more than the searches they would save on a few streams."""
 
 
 class _CostCache:
@@ -47,7 +53,9 @@ class _CostCache:
         self._tables: OrderedDict[CostParameters, BlockCosts] = OrderedDict()
         self._lock = threading.Lock()
 
-    def get(self, grid: Grid, params: CostParameters) -> BlockCosts:
+    def get(
+        self, params: CostParameters, make: Callable[[CostParameters], BlockCosts]
+    ) -> BlockCosts:
         with self._lock:
             costs = self._tables.get(params)
             if costs is not None:
@@ -55,7 +63,7 @@ class _CostCache:
                 return costs
         # Computed outside the lock so that other parameters are not held up;
         # two threads asking for the same new table both compute it, equally.
-        costs = block_costs(grid, params)
+        costs = make(params)
         with self._lock:
             self._tables[params] = costs
             self._tables.move_to_end(params)
@@ -92,8 +100,21 @@ class PlanningMap:
         object.__setattr__(self, "_costs", _CostCache(self.cost_cache_size))
 
     def block_costs(self, params: CostParameters) -> BlockCosts:
-        """Block costs and epsilon-obstacle flags for one (epsilon, lambda), cached."""
-        return self._costs.get(self.grid, params)
+        """Block costs, epsilon-obstacles and landmark bounds for one (epsilon, lambda), cached.
+
+        The landmark distances (:mod:`planner_core.landmarks`) make the T_W
+        search several times faster on cluttered maps; they cost four
+        Dijkstra floods when the table is made (1.2 s at 1024^2, 2.9 s at
+        2048^2 on 2 cores) and 16 bytes per cell, so maps above
+        :data:`LANDMARK_MAX_CELLS` get none (the L1 bound alone).
+        """
+        return self._costs.get(params, self._make_costs)
+
+    def _make_costs(self, params: CostParameters) -> BlockCosts:
+        costs = block_costs(self.grid, params)
+        if self.grid.real_cells > LANDMARK_MAX_CELLS:
+            return costs
+        return dataclasses.replace(costs, landmarks=landmark_distances(costs, self.uniform))
 
     def blocks(self, node_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Top-left cell ``(row, col)`` and side of each node's block, as int64 arrays."""

@@ -30,11 +30,11 @@ Both searches keep their queue in one binary heap (:func:`_heap_push`,
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
 
-from planner_core.costs import BlockCosts
 from planner_core.graph import LeafRaster, neighbours
 from planner_core.numbering import (
     Layout,
@@ -44,6 +44,9 @@ from planner_core.numbering import (
     node_at,
     node_blocks,
 )
+
+if TYPE_CHECKING:
+    from planner_core.costs import BlockCosts
 
 __all__ = ["Path", "SearchWorkspace", "finest_path", "shortest_path"]
 
@@ -324,16 +327,83 @@ def _moves(here, ends, sides, width, cells, steps) -> int:
     return count
 
 
+@numba.njit(cache=True)
+def _end_distances(distances, shift, sides, layout, units, cell):
+    """``floor(d(L, cell) / 2^shift)`` per landmark for a start or goal, within 2 units.
+
+    A rim cell has its stored distance; a cell inside a uniform block is
+    reached from one of the four rim cells in line with it, walking the
+    block's cost per cell. Each term is rounded down, so the result is at
+    most two units below the distance.
+    """
+    height, width = sides.shape
+    row, col = cell // width, cell % width
+    log_size = sides[row, col]
+    mask = ~((1 << log_size) - 1)
+    top, left = row & mask, col & mask
+    bottom = min(top + (1 << log_size), height) - 1
+    right = min(left + (1 << log_size), width) - 1
+    walk = units[cell_node(row, col, layout)]
+    out = np.full(distances.shape[0], -1, dtype=np.int64)
+    for k in range(distances.shape[0]):
+        if distances[k, row, col] >= 0:
+            out[k] = distances[k, row, col]
+            continue
+        for r, c in ((top, col), (bottom, col), (row, left), (row, right)):
+            stored = distances[k, r, c]
+            if stored < 0:
+                continue
+            via = stored + ((abs(r - row) + abs(c - col)) * walk >> shift)
+            if out[k] < 0 or via < out[k]:
+                out[k] = via
+    return out
+
+
+@numba.njit(cache=True, inline="always")
+def _one_landmark(here_d, goal_d, shift, here_cost, goal_cost):
+    """A lower bound on d(x, g) from one landmark's rounded distances (two units of slack)."""
+    ahead = (goal_d - here_d - 2) << shift
+    behind = ((here_d - goal_d - 2) << shift) - here_cost + goal_cost
+    return max(ahead, behind)
+
+
+@numba.njit(cache=True, inline="always")
+def _landmark_bound(here_d, goal_d, shift, here_cost, goal_cost):
+    bound = 0
+    for k in range(here_d.shape[0]):
+        if here_d[k] >= 0 and goal_d[k] >= 0:
+            bound = max(bound, _one_landmark(here_d[k], goal_d[k], shift, here_cost, goal_cost))
+    return bound
+
+
 @numba.njit(cache=True, nogil=True)
-def _finest_search(sides, layout, infeasible, units, start, goal, unit_floor, bound_u, labels):
+def _finest_search(
+    sides,
+    layout,
+    infeasible,
+    units,
+    start,
+    goal,
+    unit_floor,
+    bound_u,
+    labels,
+    landmarks,
+    shift,
+    start_d,
+    goal_d,
+):
     """A* on T_W under a feasible bound, through uniform blocks.
 
     Every path within a feasible bound is feasible, so infeasible cells are
     never entered and a label is its feasible quanta alone (the cost from the
-    start to a cell, both included). Keys are ``(g + h, -g)``: among equal
-    estimates the deepest label first, so in open space, where the L1 bound
-    is tight, the search runs straight to the goal instead of filling the
-    rectangle of equally good paths. Labels are by the cells' node ids.
+    start to a cell, both included). The heuristic is the larger of the L1
+    bound and the landmark bounds (:mod:`planner_core.landmarks`), each
+    lowered by two storage units for their rounding: admissible, so the
+    path found is optimal (a label that improves is searched again). Keys
+    are ``(g + h, -g)``: among equal estimates the deepest label first, so in
+    open space, where the L1 bound is tight, the search runs straight to the
+    goal instead of filling the rectangle of equally good paths. Labels are
+    by the cells' node ids.
     """
     width = sides.shape[1]
     cells = np.empty(12, dtype=np.int64)
@@ -350,22 +420,24 @@ def _finest_search(sides, layout, infeasible, units, start, goal, unit_floor, bo
         return False, 0, no_route
 
     is_set, label, pred, touched = labels
+    goal_cost = units[goal_node]
     heap = np.empty((1024, 3), dtype=np.int64)
     is_set[start_node] = 1
     label[start_node] = start_cost
     pred[start_node] = -1
     touched[0] = start_node
     n_touched = 1
+    estimate = max(estimate, _landmark_bound(start_d, goal_d, shift, start_cost, goal_cost))
     heap, size = _heap_push(heap, 0, start_cost + estimate, -start_cost, start)
     found = False
     while size > 0:
-        key, _, here, size = _heap_pop(heap, size)
+        _, minus_g, here, size = _heap_pop(heap, size)
         row = here // width
         col = here - row * width
         here_node = cell_node(row, col, layout)
         g = label[here_node]
-        if g + unit_floor * (abs(goal_row - row) + abs(goal_col - col)) < key:
-            continue  # stale entry
+        if -minus_g != g:
+            continue  # stale entry: the label improved since
         if here_node == goal_node:
             found = True
             break
@@ -380,11 +452,19 @@ def _finest_search(sides, layout, infeasible, units, start, goal, unit_floor, bo
             # Every cell a move walks costs what the cell it enters last does
             # (one uniform block).
             cand = g + steps[n] * units[other]
-            f = cand + unit_floor * (abs(goal_row - there_row) + abs(goal_col - there_col))
-            if f > bound_u:
-                continue
             known = is_set[other]
             if known and cand >= label[other]:
+                continue
+            h = unit_floor * (abs(goal_row - there_row) + abs(goal_col - there_col))
+            if there == start:
+                h = max(h, _landmark_bound(start_d, goal_d, shift, units[other], goal_cost))
+            elif there != goal:
+                for k in range(landmarks.shape[0]):
+                    stored = landmarks[k, there]
+                    if stored >= 0 and goal_d[k] >= 0:
+                        h = max(h, _one_landmark(stored, goal_d[k], shift, units[other], goal_cost))
+            f = cand + h
+            if f > bound_u:
                 continue
             if not known:
                 is_set[other] = 1
@@ -514,19 +594,33 @@ def finest_path(
     Path or None
         None when no path costs at most the bound.
     """
-    width = uniform_sides.shape[1]
+    height, width = uniform_sides.shape
     if workspace is None:
         workspace = SearchWorkspace(costs.layout)
+    start_cell, goal_cell = start[0] * width + start[1], goal[0] * width + goal[1]
+    landmarks = costs.landmarks
+    if landmarks is None:
+        distances, shift = np.empty((0, height, width), dtype=np.int32), 0
+    else:
+        distances, shift = landmarks.distances, landmarks.shift
+    ends = [
+        _end_distances(distances, shift, uniform_sides, costs.layout, costs.units, cell)
+        for cell in (start_cell, goal_cell)
+    ]
     found, found_u, route = _finest_search(
         uniform_sides,
         costs.layout,
         costs.infeasible,
         costs.units,
-        start[0] * width + start[1],
-        goal[0] * width + goal[1],
+        start_cell,
+        goal_cell,
         costs.unit_floor,
         int(bound_units),
         (workspace.infeasible, workspace.units, workspace.pred, workspace.touched),
+        distances.reshape(distances.shape[0], height * width),
+        shift,
+        ends[0],
+        ends[1],
     )
     if not found:
         return None

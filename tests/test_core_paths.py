@@ -450,3 +450,68 @@ def test_blocks_near_the_path_are_those_within_the_gap(a, b, gap, chunk) -> None
 
     expected = [any(gap_between(p, q) <= gap for q in rects(b)) for p in rects(a)]
     assert _near(rects(a), rects(b), gap, chunk).tolist() == expected
+
+
+def _grid_distances(c: np.ndarray, feasible: np.ndarray, source: int) -> np.ndarray:
+    """Cost from ``source`` to every cell over feasible cells (cells entered), by scipy."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    height, width = c.shape
+    index = np.arange(height * width).reshape(height, width)
+    pairs = [(index[:, :-1], index[:, 1:]), (index[:-1, :], index[1:, :])]
+    tails = np.concatenate([a.ravel() for a, b in pairs] + [b.ravel() for a, b in pairs])
+    heads = np.concatenate([b.ravel() for a, b in pairs] + [a.ravel() for a, b in pairs])
+    keep = feasible.ravel()[tails] & feasible.ravel()[heads]
+    graph = csr_matrix(
+        (c.ravel()[heads[keep]] + 1e-300, (tails[keep], heads[keep])), shape=(c.size, c.size)
+    )
+    return dijkstra(graph, directed=True, indices=source)
+
+
+@settings(max_examples=60, deadline=None)
+@given(grids(max_side=16) | blocky_grids(), PARAMS, st.data())
+def test_landmark_distances_are_exact_and_their_bounds_admissible(occ, params, data) -> None:
+    from planner_core.search import _end_distances, _landmark_bound
+
+    pmap = prepare_map(occ)
+    costs = pmap.block_costs(params)
+    marks = costs.landmarks
+    feasible = occ <= params.epsilon
+    if not feasible.any():
+        assert marks.cells.size == 0
+        return
+    units = costs.units[pmap.leaves(None)].reshape(occ.shape)  # the cells' quanta
+    unit = float(1 << marks.shift)
+    for k, source in enumerate(marks.cells):
+        # scipy sums in float64: exact to far below one storage unit.
+        exact = _grid_distances(units.astype(np.float64), feasible, int(source)) / unit
+        stored = marks.distances[k]
+        vertex = stored >= 0
+        assert np.all(np.abs(stored[vertex] - exact.reshape(occ.shape)[vertex]) <= 1.0 + 1e-5)
+        assert np.all(np.isfinite(exact.reshape(occ.shape)[vertex]))
+    width = occ.shape[1]
+    goal = data.draw(cells(occ))
+    here = data.draw(cells(occ))
+    if not (feasible[goal] and feasible[here]):
+        return
+    to_goal = _grid_distances(units.astype(np.float64), feasible, goal[0] * width + goal[1])
+    # d(here -> goal) in the search's convention: the cells after here, goal included.
+    exact = _grid_distances(units.astype(np.float64), feasible, here[0] * width + here[1])
+    truth = exact[goal[0] * width + goal[1]]
+    if not np.isfinite(truth):
+        return
+    ends = [
+        _end_distances(
+            marks.distances,
+            marks.shift,
+            pmap.uniform.sides,
+            costs.layout,
+            costs.units,
+            r * width + q,
+        )
+        for r, q in (here, goal)
+    ]
+    bound = _landmark_bound(ends[0], ends[1], marks.shift, int(units[here]), int(units[goal]))
+    assert bound <= truth * (1 + 1e-12)
+    assert np.isfinite(to_goal[here[0] * width + here[1]])
