@@ -31,6 +31,10 @@ planner's optimal cost is checked against pyastar2d's path cost (relative
 * synthetic cluttered maps at 1024^2 and 2048^2 (:func:`cluttered`): smooth
   fields (``maps.noise_grid`` with sigma = side/64, and a finer one with
   sigma = side/256), many small obstacles, and rooms joined by narrow doors.
+
+The per-map caches (``prepare_map`` and the map's cost table for the default
+parameters, with its landmark distances) are made before the runs, as the
+service makes them at upload, and reported in their own column.
 """
 
 from __future__ import annotations
@@ -199,7 +203,8 @@ def main(argv: list[str] | None = None) -> None:
     report()
     header = (
         f"{'map':<24} {'pairs':<7} {'n':>2} {'A* ms':>8} {'first/A*':>9} {'goal':>5} "
-        f"{'whole/A*':>9} {'goal':>5} {'first V':>8} {'refs':>4}  issue start (first, whole)"
+        f"{'whole/A*':>9} {'goal':>5} {'first V':>8} {'refs':>4} {'prep s':>6}  "
+        "issue start (first, whole)"
     )
     report(header)
     report("-" * len(header))
@@ -208,8 +213,10 @@ def main(argv: list[str] | None = None) -> None:
         if args.maps and not any(m in name for m in args.maps):
             continue
         occ = load()
+        began_prep = time.perf_counter()
         pmap = prepare_map(occ)
         pmap.block_costs(PARAMS)  # cached by the map, as the service's first plan does
+        prep = time.perf_counter() - began_prep
         c = cell_costs(pmap.grid, PARAMS)
         weights = (c / c.min()).astype(np.float32)
         for label, min_l1 in (("long", None), ("random", 0.0)):
@@ -224,7 +231,7 @@ def main(argv: list[str] | None = None) -> None:
                 f"{'ok' if first <= FIRST_GOAL else 'MISS':>5} {whole:9.3f} "
                 f"{'ok' if whole <= WHOLE_GOAL else 'MISS':>5} "
                 f"{np.median([t.first_vertices for t in times]):8.0f} "
-                f"{np.median([t.refinements for t in times]):4.0f}  "
+                f"{np.median([t.refinements for t in times]):4.0f} {prep:6.2f}  "
                 + (f"{start[0]:.2f}, {start[1]:.2f}" if start and label == "long" else "")
             )
             summary.append((first <= FIRST_GOAL, whole <= WHOLE_GOAL))
@@ -236,7 +243,9 @@ def main(argv: list[str] | None = None) -> None:
     )
     report(
         "columns: medians over the pairs of per-pair ratios; A* ms the median A* time; first V\n"
-        "  the vertices of the first feasible tree (median); refs the refinements of a run."
+        "  the vertices of the first feasible tree (median); refs the refinements of a run;\n"
+        "  prep s the per-map caches, not in the runs: prepare_map + block_costs (with the\n"
+        "  landmark floods up to 2048^2)."
     )
     if args.save:
         from pathlib import Path

@@ -37,6 +37,7 @@ import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from planner_core.costs import BlockCosts, CostParameters
@@ -383,26 +384,68 @@ class _Planning:
         )
 
 
-def _near(a: np.ndarray, b: np.ndarray, gap: int = 1, chunk: int = 1 << 20) -> np.ndarray:
+@numba.njit(cache=True, nogil=True)
+def _near_kernel(a, b, gap, side):
+    """``_near`` with b's blocks (grown by the gap) filed in square buckets of ``side`` cells."""
+    grow = gap + 1  # blocks that touch are 0 apart: a grown block must reach them
+    top = b[:, 0].min() - grow
+    left = b[:, 1].min() - grow
+    rows = (b[:, 2].max() + grow - top) // side + 1
+    cols = (b[:, 3].max() + grow - left) // side + 1
+    # Counting sort of b's blocks into the buckets they overlap (CSR: start, items).
+    start = np.zeros(rows * cols + 1, dtype=np.int64)
+    for pass_ in range(2):
+        if pass_ == 1:
+            for k in range(rows * cols):
+                start[k + 1] += start[k]
+            items = np.empty(start[rows * cols], dtype=np.int64)
+            fill = start[:-1].copy()
+        for i in range(b.shape[0]):
+            r0 = (b[i, 0] - grow - top) // side
+            r1 = (b[i, 2] + grow - 1 - top) // side
+            c0 = (b[i, 1] - grow - left) // side
+            c1 = (b[i, 3] + grow - 1 - left) // side
+            for r in range(r0, r1 + 1):
+                for c in range(c0, c1 + 1):
+                    if pass_ == 0:
+                        start[r * cols + c + 1] += 1
+                    else:
+                        items[fill[r * cols + c]] = i
+                        fill[r * cols + c] += 1
+    near = np.zeros(a.shape[0], dtype=np.bool_)
+    for j in range(a.shape[0]):
+        r0 = max((a[j, 0] - top) // side, 0)
+        r1 = min((a[j, 2] - 1 - top) // side, rows - 1)
+        c0 = max((a[j, 1] - left) // side, 0)
+        c1 = min((a[j, 3] - 1 - left) // side, cols - 1)
+        for r in range(r0, r1 + 1):
+            for c in range(c0, c1 + 1):
+                for k in range(start[r * cols + c], start[r * cols + c + 1]):
+                    i = items[k]
+                    row_gap = max(b[i, 0] - a[j, 2], a[j, 0] - b[i, 2])
+                    col_gap = max(b[i, 1] - a[j, 3], a[j, 1] - b[i, 3])
+                    if max(row_gap, col_gap) <= gap:
+                        near[j] = True
+                        break
+                if near[j]:
+                    break
+            if near[j]:
+                break
+    return near
+
+
+def _near(a: np.ndarray, b: np.ndarray, gap: int = 1) -> np.ndarray:
     """Which blocks of ``a`` (n, 4) lie within ``gap`` cells of some block of ``b`` (m, 4).
 
     Blocks are real parts ``(top, left, bottom, right)``, half-open; the gap
     is the larger of the row and column gaps (0 when they touch or overlap).
-    Pairs are compared in chunks of about ``chunk``, so memory stays bounded.
+    b's blocks are filed in buckets about the size of its largest block, so a
+    block of a is compared only with the few nearby.
     """
-    near = np.zeros(a.shape[0], dtype=bool)
-    # Only blocks within the gap of b's bounding box can be near one of b's blocks.
-    box = np.concatenate([b[:, :2].min(axis=0) - gap, b[:, 2:].max(axis=0) + gap])
-    (inside,) = np.nonzero(
-        (a[:, 0] <= box[2]) & (a[:, 2] >= box[0]) & (a[:, 1] <= box[3]) & (a[:, 3] >= box[1])
-    )
-    step = max(1, chunk // max(b.shape[0], 1))
-    for first in range(0, inside.size, step):
-        part = a[inside[first : first + step]]
-        rows = np.maximum(b[None, :, 0] - part[:, None, 2], part[:, None, 0] - b[None, :, 2])
-        cols = np.maximum(b[None, :, 1] - part[:, None, 3], part[:, None, 1] - b[None, :, 3])
-        near[inside[first : first + step]] = (np.maximum(rows, cols) <= gap).any(axis=1)
-    return near
+    if not (a.shape[0] and b.shape[0]):
+        return np.zeros(a.shape[0], dtype=bool)
+    side = int(max((b[:, 2] - b[:, 0]).max(), (b[:, 3] - b[:, 1]).max(), gap, 8))
+    return _near_kernel(a.astype(np.int64), b.astype(np.int64), int(gap), side)
 
 
 def _real_rects(pmap: PlanningMap, nodes: np.ndarray) -> np.ndarray:

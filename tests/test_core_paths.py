@@ -434,10 +434,9 @@ def test_default_schedule_grows_steadily_and_ends_with_every_q_tree_expansion(oc
 @given(
     st.lists(st.tuples(st.integers(0, 30), st.integers(0, 30), st.integers(1, 8)), min_size=1),
     st.lists(st.tuples(st.integers(0, 30), st.integers(0, 30), st.integers(1, 8)), min_size=1),
-    st.integers(0, 5),
-    st.integers(1, 64),
+    st.integers(0, 40),
 )
-def test_blocks_near_the_path_are_those_within_the_gap(a, b, gap, chunk) -> None:
+def test_blocks_near_the_path_are_those_within_the_gap(a, b, gap) -> None:
     from planner_core.anytime import _near
 
     def rects(blocks):
@@ -449,7 +448,7 @@ def test_blocks_near_the_path_are_those_within_the_gap(a, b, gap, chunk) -> None
         return max(rows, cols)
 
     expected = [any(gap_between(p, q) <= gap for q in rects(b)) for p in rects(a)]
-    assert _near(rects(a), rects(b), gap, chunk).tolist() == expected
+    assert _near(rects(a), rects(b), gap).tolist() == expected
 
 
 def _grid_distances(c: np.ndarray, feasible: np.ndarray, source: int) -> np.ndarray:
