@@ -519,11 +519,15 @@ class TreeSequence:
         self.leaves = cells
         return _Tree(TreeLabel(TreeKind.T_W), cells, cells)
 
-    def _scheduled(self) -> tuple[TreeLabel, np.ndarray, np.ndarray] | None:
+    def _scheduled(
+        self, limit: float = math.inf
+    ) -> tuple[TreeLabel, np.ndarray, np.ndarray] | None:
         """The schedule's next tree that grows the current one, joined with it; None at its end.
 
         Betas that expand no more of the order, or only nodes already split,
-        are skipped.
+        are skipped. A tree that may have more than ``limit`` vertices (each
+        node expanded adds at most three) is not made: None, and the schedule
+        ends.
         """
         thresholds, grid = self.pmap.thresholds, self.pmap.grid
         while self.in_schedule:
@@ -536,6 +540,9 @@ class TreeSequence:
             count = thresholds.expanded_count(beta)
             if count <= self.count:
                 continue
+            if self.leaves.size + 3 * (count - self.count) > limit:
+                self.in_schedule = False
+                break
             stay, new = thresholds.grow(self.leaves, count, grid)
             self.count, self.beta = count, beta
             if not new.size:
@@ -606,30 +613,27 @@ class TreeSequence:
         grid = self.pmap.grid
         feasible = last.path.feasible
 
-        def affordable(size: int) -> bool:
-            # A search costs about its graph's size; until a path is feasible
-            # the trees short of T_W are the cheap way to one, so they are kept.
-            if not feasible:
-                return True
-            if self.searched_after_feasible + size > self.budget:
-                return False
-            self.searched_after_feasible += size
-            return True
-
-        scheduled = self._scheduled()
+        # A search costs about its graph's size; until a path is feasible the
+        # trees short of T_W are the cheap way to one, so they are kept. Trees
+        # past the budget are not even made.
+        left = self.budget - self.searched_after_feasible if feasible else math.inf
+        scheduled = self._scheduled(left)
         if scheduled is not None:
             label, stay, new = scheduled
-            if not affordable(stay.size + new.size):
+            if stay.size + new.size > left:
                 return self._final()
+            self.searched_after_feasible += stay.size + new.size if feasible else 0
             return self._tree(label, stay, new)
         # Blocks holding one real cell (padding aside) are cells already.
-        coarse = last.path.nodes[real_area(last.path.blocks, grid) > 1]
+        area = real_area(last.path.blocks, grid)
+        coarse = last.path.nodes[area > 1]
         on_path = np.isin(self.leaves, coarse)
-        if on_path.any():
+        size = self.leaves.size + int(area[area > 1].sum()) - coarse.size
+        if on_path.any() and size <= left:
             stay, new = split_leaves(self.leaves, on_path, grid)
-            if affordable(stay.size + new.size):
-                self.beyond = NEVER
-                return self._tree(TreeLabel(TreeKind.REFINED, self.beta, PATH_CELLS), stay, new)
+            self.searched_after_feasible += stay.size + new.size if feasible else 0
+            self.beyond = NEVER
+            return self._tree(TreeLabel(TreeKind.REFINED, self.beta, PATH_CELLS), stay, new)
         return self._final()
 
 
