@@ -12,9 +12,9 @@ long start/goal pairs (L1 >= half the longer side) and as many random pairs
 * A*: ``pyastar2d.astar_path`` (4-connected) on ``c / c.min()`` as float32,
   c = :func:`planner_core.cell_costs` at the default :class:`CostParameters`,
   best of 3;
-* first: wall time from creating the :class:`AnytimePlanner` (cost tables
-  cached by the map, as in the service) to its first epsilon-feasible
-  refinement;
+* first: wall time from creating the :class:`AnytimePlanner` (with the map's
+  cost table for the default parameters, made once per map) to its first
+  epsilon-feasible refinement;
 * whole: wall time of the whole run, to the optimal refinement (T_W).
 
 Reported per map and pair kind: the median of the per-pair ratios first/A*
@@ -156,10 +156,10 @@ def astar_time(weights: np.ndarray, c: np.ndarray, start, goal) -> tuple[float, 
     return best, float(c[path[:, 0], path[:, 1]].sum())
 
 
-def run_pair(pmap, weights, c, start, goal) -> PairTimes:
+def run_pair(pmap, costs, weights, c, start, goal) -> PairTimes:
     astar, astar_cost = astar_time(weights, c, start, goal)
     began = time.perf_counter()
-    planner = AnytimePlanner(pmap, PlanningProblem(start, goal, PARAMS))
+    planner = AnytimePlanner(pmap, PlanningProblem(start, goal, PARAMS), costs=costs)
     first = first_vertices = None
     last = None
     count = 0
@@ -182,8 +182,9 @@ def warm_up() -> None:
     pmap = prepare_map(occ)
     c = cell_costs(pmap.grid, PARAMS)
     weights = (c / c.min()).astype(np.float32)
+    costs = pmap.block_costs(PARAMS)
     for start, goal in random_pairs(occ, 2, 1):
-        run_pair(pmap, weights, c, start, goal)
+        run_pair(pmap, costs, weights, c, start, goal)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -215,13 +216,13 @@ def main(argv: list[str] | None = None) -> None:
         occ = load()
         began_prep = time.perf_counter()
         pmap = prepare_map(occ)
-        pmap.block_costs(PARAMS)  # cached by the map, as the service's first plan does
+        costs = pmap.block_costs(PARAMS)  # made once per map, as the service does at upload
         prep = time.perf_counter() - began_prep
         c = cell_costs(pmap.grid, PARAMS)
         weights = (c / c.min()).astype(np.float32)
         for label, min_l1 in (("long", None), ("random", 0.0)):
             pairs = random_pairs(occ, args.pairs, args.seed, min_l1)
-            times = [run_pair(pmap, weights, c, s, g) for s, g in pairs]
+            times = [run_pair(pmap, costs, weights, c, s, g) for s, g in pairs]
             first = float(np.median([t.first / t.astar for t in times]))
             whole = float(np.median([t.whole / t.astar for t in times]))
             start = ISSUE_START.get(kind)

@@ -258,8 +258,8 @@ def bench_shapes(seed: int) -> None:
     print("per-map precompute and memory: prepared map + one cost table, per real cell")
     header = (
         f"  {'shape':<13} {'tiles':<16} {'make_grid':>9} {'tables':>7} {'thresh':>7} "
-        f"{'uniform':>7} {'costs':>6} {'total s':>7}  {'bytes/cell':>10}  "
-        f"{'padded square (before), estimated':>33}"
+        f"{'uniform':>7} {'costs':>6} {'total s':>7}  {'map B':>6} {'costs B':>7} "
+        f"{'landm. B':>8}  {'padded square (before), estimated':>33}"
     )
     print(header)
     per_forest_cell = None
@@ -277,7 +277,8 @@ def bench_shapes(seed: int) -> None:
         pmap = PlanningMap(grid=grid, tables=tables, thresholds=thresholds, uniform=uniform)
         costs = pmap.block_costs(PARAMS)
         t_costs = time.perf_counter()
-        held = pmap.nbytes + costs.nbytes
+        marks = 0 if costs.landmarks is None else costs.landmarks.nbytes
+        held = pmap.nbytes + costs.nbytes - marks  # as before: the map and one cost table
         if grid.forest_cells == padded_square_cells(shape):
             per_forest_cell = held / grid.forest_cells  # one tile: the same as before
         before = (
@@ -292,12 +293,15 @@ def bench_shapes(seed: int) -> None:
             f"  {shape[0]}x{shape[1]:<{12 - len(str(shape[0]))}} {tiles:<16} "
             f"{t_grid - began:9.3f} {t_tables - t_grid:7.3f} {t_thresholds - t_tables:7.3f} "
             f"{t_uniform - t_thresholds:7.3f} {t_costs - t_uniform:6.3f} {t_costs - began:7.3f}  "
-            f"{held / occ.size:10.2f}  {before:>33}"
+            f"{pmap.nbytes / occ.size:6.2f} {(costs.nbytes - marks) / occ.size:7.2f} "
+            f"{marks / occ.size:8.2f}  {before:>33}"
         )
     print(
-        "  bytes/cell = (PlanningMap.nbytes + BlockCosts.nbytes) / real cells; the padded-square\n"
-        "  figure is the bytes per forest cell measured on the square map above times the cells\n"
-        "  of the 2^l x 2^l square the map used to be padded to (not allocated here)."
+        "  bytes per real cell: map B = PlanningMap.nbytes, costs B = one cost table, landm. B =\n"
+        "  its landmark distances (maps up to 2^22 cells); costs includes the landmark floods'\n"
+        "  time. The padded-square figure is the map + cost-table bytes per forest cell\n"
+        "  measured on the square map above times the cells of the 2^l x 2^l square the map\n"
+        "  used to be padded to (not allocated here)."
     )
 
 
