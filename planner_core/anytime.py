@@ -460,11 +460,12 @@ class TreeSequence:
 
     Before the first epsilon-feasible path:
 
-    1. The first tree is the schedule's first T_beta, or, when that has more
-       than :func:`first_tree_budget` vertices (ties at the root's ``beta*``
-       expand many nodes at once), the prefix of the expansion order that
-       fits the budget (rule :data:`PREFIX`, a refinement of the tile roots,
-       which are T_beta for every beta <= 1).
+    1. The first tree is the schedule's largest T_beta within
+       :func:`first_tree_budget` vertices, or, when even its first T_beta is
+       larger (ties at the root's ``beta*`` expand many nodes at once), the
+       prefix of the expansion order that fits the budget (rule
+       :data:`PREFIX`, a refinement of the tile roots, which are T_beta for
+       every beta <= 1).
     2. While the path is infeasible: its multi-cell epsilon-obstacle blocks
        split by one level or, when its only infeasible blocks are cells, the
        multi-cell epsilon-obstacle blocks within one cell of its blocks
@@ -569,19 +570,33 @@ class TreeSequence:
     def _first(self) -> _Tree:
         thresholds, grid = self.pmap.thresholds, self.pmap.grid
         fits = max(1, (first_tree_budget(grid.real_cells) - self.leaves.size) // 3)
-        first_beta = next(self.schedule, None)
-        if first_beta is not None:
-            self.schedule = itertools.chain([first_beta], self.schedule)
-            if first_beta > 0.0 and thresholds.expanded_count(first_beta) > fits:
+        # The largest tree of the schedule within the budget (each node expanded
+        # adds at most three vertices); the next beta is kept for later.
+        chosen = None
+        for beta in self.schedule:
+            if not beta > 0.0:
+                raise InvalidInputError("schedule", f"schedule betas must be > 0, got {beta!r}")
+            count = thresholds.expanded_count(beta)
+            if count > fits:
+                self.schedule = itertools.chain([beta], self.schedule)
+                break
+            if count > (0 if chosen is None else chosen[1]):
+                chosen = beta, count
+        if chosen is None:
+            first = next(self.schedule, None)
+            if first is not None:
+                self.schedule = itertools.chain([first], self.schedule)
                 # Ties at one beta* expand many nodes at once: the prefix that fits first.
                 self.count = fits
                 stay, new = thresholds.grow(self.leaves, fits, grid)
                 return self._tree(TreeLabel(TreeKind.REFINED, 1.0, PREFIX), stay, new)
-        scheduled = self._scheduled()
-        if scheduled is None:
+        if chosen is None:
             # No beta grows the tree: the tile roots, T_beta for every beta <= 1.
             return self._tree(TreeLabel(TreeKind.T_BETA, 1.0), self.leaves, _NO_LEAVES)
-        return self._tree(*scheduled)
+        beta, count = chosen
+        stay, new = thresholds.grow(self.leaves, count, grid)
+        self.count, self.beta = count, beta
+        return self._tree(TreeLabel(TreeKind.T_BETA, beta), stay, new)
 
     def _towards_feasible(self, last: Refinement) -> _Tree:
         pmap = self.pmap

@@ -34,7 +34,14 @@ from planner_core import (
     plan,
     prepare_map,
 )
-from planner_core.anytime import JOINED, PATH_CELLS, PATH_OBSTACLES, PREFIX, SEARCH_LIMIT
+from planner_core.anytime import (
+    JOINED,
+    PATH_CELLS,
+    PATH_OBSTACLES,
+    PREFIX,
+    SEARCH_LIMIT,
+    first_tree_budget,
+)
 from planner_core.graph import LeafRaster, leaf_edges, paint_leaves
 from planner_core.numbering import Layout, block_of, level_offsets, node_blocks
 from planner_core.schedule import default_schedule
@@ -317,12 +324,22 @@ def test_epsilon_obstacles_counts_the_obstacle_vertices(occ, beta, epsilon) -> N
 
 def test_default_schedule_starts_where_the_root_splits() -> None:
     pmap = prepare_map(_ridge_map())
-    first = next(AnytimePlanner(pmap, PlanningProblem((0, 0), (31, 31))).refinements())
     root = float(pmap.thresholds.beta_star[0])
+    first_beta = next(default_schedule(pmap.thresholds))
     assert pmap.leaves(root).tolist() == [0]
-    assert first.tree == TreeLabel(TreeKind.T_BETA, first.tree.beta)
-    assert first.tree.beta > root
-    assert first.vertices == pmap.leaves(np.nextafter(root, np.inf)).size > 1
+    assert first_beta > root
+    assert pmap.leaves(first_beta).size == pmap.leaves(np.nextafter(root, np.inf)).size > 1
+
+
+def test_the_first_tree_is_the_largest_schedule_tree_within_the_budget() -> None:
+    pmap = prepare_map(_ridge_map())
+    budget = first_tree_budget(pmap.real_cells)
+    first = next(AnytimePlanner(pmap, PlanningProblem((0, 0), (31, 31))).refinements())
+    sizes = [pmap.leaves(b).size for b in default_schedule(pmap.thresholds)]
+    counts = [pmap.thresholds.expanded_count(b) for b in default_schedule(pmap.thresholds)]
+    fitting = [v for v, n in zip(sizes, counts, strict=True) if 1 + 3 * n <= budget]
+    assert first.tree.kind == TreeKind.T_BETA
+    assert first.vertices == max(fitting) <= budget
 
 
 def test_custom_schedule_skips_betas_that_do_not_grow_the_tree() -> None:
