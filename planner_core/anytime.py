@@ -344,15 +344,17 @@ class _Planning:
         optimal = leaves.size == grid.real_cells
         path = None
         # Theorem thm:monotonicCost puts the optimum at or below the last cost.
-        if optimal and (bound is None or bound[0] == 0):
-            # The lexicographic optimum is the feasible one whenever a
-            # feasible path exists, and a feasible bound says one does.
+        if optimal:
+            # The lexicographic optimum is the feasible one whenever a feasible
+            # path exists (M exceeds them all); only when none does is the
+            # search over infeasible cells below needed.
+            feasible_bound = bound is not None and bound[0] == 0
             path = finest_path(
                 self.costs,
                 self.pmap.uniform.sides,
                 self.start,
                 self.goal,
-                ANY_FEASIBLE if bound is None else bound[1],
+                bound[1] if feasible_bound else ANY_FEASIBLE,
                 self.workspace,
             )
         if path is not None:
