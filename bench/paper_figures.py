@@ -59,7 +59,9 @@ Synthetic grids 128, 256, 512 (``maps.synthetic_grid``), ``--time-pairs``
 (100, as the paper) pairs each, about 25 trees swept as above. Per tree, the
 mean time over the pairs to get an abstract path, divided by the mean time of
 the finest-resolution search ``plan(pmap, problem, None, costs)`` (A* with an
-L1 heuristic on T_W, tables and costs cached), for three ways of running:
+L1 heuristic on T_W, tables and costs cached; the cost table from
+``block_costs`` alone, without the landmark bounds the map's own table
+carries), for three ways of running:
 
 * ``service``: ``plan(pmap, problem, beta, costs)`` with the map's tables and
   block costs cached: the threshold cut of the cached beta* (the tree), its
@@ -106,6 +108,7 @@ from planner_core import (
     CostParameters,
     PlanningMap,
     PlanningProblem,
+    block_costs,
     make_grid,
     plan,
     prepare_map,
@@ -506,7 +509,9 @@ def time_grid(side: int, n_pairs: int, n_samples: int, seed: int) -> TimeGrid:
     pieces["expansion_thresholds"], thresholds = median_time(lambda: expansion_thresholds(tables))
     pieces["uniform_blocks"], uniform = median_time(lambda: uniform_blocks(grid, tables.uniform))
     pmap = PlanningMap(grid=grid, tables=tables, thresholds=thresholds, uniform=uniform)
-    pieces["block_costs"], costs = median_time(lambda: pmap.block_costs(PARAMS))
+    # The bare cost table: the paper's example has no per-map lower bounds, so
+    # the finest search here runs on the L1 bound alone (no landmarks).
+    pieces["block_costs"], costs = median_time(lambda: block_costs(pmap.grid, PARAMS))
     trees = Trees.of(pmap)
     picks = trees.sample(n_samples)
     betas = [float(trees.betas[k]) for k in picks]
