@@ -10,6 +10,7 @@ in Agents with Computational Constraints". A module per concept:
 - :mod:`planner_core.costs`: c(x), M, block costs and epsilon-obstacles;
 - :mod:`planner_core.graph`: the leaf graph G(T);
 - :mod:`planner_core.search`: optimal paths on G(T);
+- :mod:`planner_core.landmarks`: lower bounds for the T_W search (landmarks, ALT);
 - :mod:`planner_core.schedule`: the default beta schedule;
 - :mod:`planner_core.anytime`: the anytime loop;
 - :mod:`planner_core.map`: a grid prepared once for many plans;
