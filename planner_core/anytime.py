@@ -87,10 +87,10 @@ PREFIX = "prefix of the expansion order under a vertex budget"
 keep the first tree within :func:`first_tree_budget` vertices."""
 
 PATH_OBSTACLES = "epsilon-obstacle blocks on or beside the path split by one level"
-"""Rule, before the first feasible path: the path's multi-cell epsilon-obstacle blocks
-split into their children, or, when its only infeasible blocks are cells, the multi-cell
-epsilon-obstacle blocks within a reach of the path's blocks: one cell, doubled at each
-such step that leaves the path's infeasible cells as many as before."""
+"""Rule, before the first feasible path: the path's multi-cell epsilon-obstacle blocks and
+those touching its blocks split into their children, or, when its only infeasible blocks
+are cells, the multi-cell epsilon-obstacle blocks within a reach of the path's blocks: one
+cell, doubled at each such step that leaves the path's infeasible cells as many as before."""
 
 JOINED = "T_beta joined with the earlier splits"
 """Rule: the smallest tree refining both T_beta (the label's beta) and the last tree,
@@ -469,10 +469,10 @@ class TreeSequence:
        :data:`PREFIX`, a refinement of the tile roots, which are T_beta for
        every beta <= 1).
     2. While the path is infeasible: its multi-cell epsilon-obstacle blocks
-       split by one level or, when its only infeasible blocks are cells, the
-       multi-cell epsilon-obstacle blocks within one cell of its blocks
-       (rule :data:`PATH_OBSTACLES`); when there are none, the schedule's next
-       tree.
+       and those touching it split by one level or, when its only infeasible
+       blocks are cells, the multi-cell epsilon-obstacle blocks within a
+       reach of its blocks (rule :data:`PATH_OBSTACLES`); when there are
+       none, the schedule's next tree.
 
     Then the schedule's trees, each joined with the splits made so far
     (labelled T_beta when the splits lie inside it, else rule
@@ -606,7 +606,12 @@ class TreeSequence:
         multi = real_area(np.stack(pmap.blocks(leaves), axis=1), pmap.grid) > 1
         candidates = self.costs.obstacle(leaves) & multi
         chosen = candidates & np.isin(leaves, last.path.nodes)
-        if not chosen.any() and candidates.any():
+        if chosen.any():
+            # With them, the obstacle blocks touching the path: its way round.
+            chosen[candidates] |= _near(
+                _real_rects(pmap, leaves[candidates]), _real_rects(pmap, last.path.nodes), 0
+            )
+        elif candidates.any():
             # Beside the path: a wider reach while its infeasible cells do not fall
             # (the way round is further off).
             infeasible = last.path.exact_cost[0]
