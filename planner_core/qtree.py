@@ -339,8 +339,8 @@ def expansion_thresholds(tables: InformationTables) -> ExpansionThresholds:
         beta_star[part] = level.ravel()
         above = level
     # Stable: equal betas keep id order, so parents come before their children.
-    order = np.argsort(beta_star, kind="stable")[: np.count_nonzero(np.isfinite(beta_star))]
-    order = order.astype(np.int32)
+    finite_ids = np.flatnonzero(np.isfinite(beta_star))
+    order = finite_ids[np.argsort(beta_star[finite_ids], kind="stable")].astype(np.int32)
     rank = np.full(beta_star.shape, NEVER, dtype=np.int32)
     rank[order] = np.arange(order.size, dtype=np.int32)
     finite = beta_star[order]
