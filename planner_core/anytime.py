@@ -1,7 +1,8 @@
 """The anytime loop: abstract paths that improve until they are optimal.
 
 Paper, Sec. ``sec:planningOnAbstractions`` and DISCUSSION: for increasing
-beta, plan on T_beta (eq. 16, ``eq:abstractPathProblem``); by Theorem
+beta, plan on T_beta (eq. 16, ``eq:abstractPathProblem``, with the cost of
+eq. 15, ``eq:abstractObjectiveFunction``); by Theorem
 ``thm:monotonicCost`` the abstract cost never rises from a tree to any tree
 that refines it (leaves only split), and by Prop. ``prop:epsFeasibleAbsPath``
 a path with ``J < M`` is epsilon-feasible, so once feasible, every later path
@@ -14,19 +15,17 @@ until a termination condition holds (:class:`Termination`, composable like
 ``ompl::base::PlannerTerminationCondition``), why it stopped
 (:class:`StopReason`), and solutions marked optimal (exact, on T_W) or not.
 
-The trees (:class:`TreeSequence`): the schedule's T_beta, then refinements
-of the last T_beta the planner chooses, then T_W, each refining the last.
-Every refinement says which it is (:class:`TreeLabel`). Q-tree search never
-expands a node whose subtree carries no relevant information (uniform
-space), so the schedule's trees can stop short of T_W; from there the
-planner splits the current path's blocks down to cells (rule
-:data:`PATH_CELLS`) while the path has coarse blocks, and then every
-remaining block, so the last refinement is always T_W and its path the
-optimal finest-resolution path (eq. 1, ``eq:FRPpathProblem``). Once the path
-is feasible, a tree whose search would cost a good part of the final one
-(:data:`SEARCH_LIMIT`) is not searched: the planner goes to T_W instead.
-Between steps the tree, its leaf raster and the search scratch space are
-reused, and the previous cost bounds the next search.
+The trees (:class:`TreeSequence`), each refining the last (leaves only
+split), so Theorem 1 bounds every search by the previous cost: a first tree
+within a vertex budget (the schedule's first T_beta, or a prefix of Q-tree
+search's expansion order when that T_beta is large), path-guided splits of
+epsilon-obstacle blocks until the path is feasible (the rule issue 12
+measured), the schedule's T_beta joined with those splits, the path's
+coarse blocks split to cells, and T_W, whose path is the optimal
+finest-resolution path (eq. 1, ``eq:FRPpathProblem``). Every refinement says
+which it is (:class:`TreeLabel`). Once the path is feasible, the trees before
+T_W share a budget (:data:`SEARCH_LIMIT`) of the final search's size. Between
+steps the tree, its leaf raster and the search scratch space are reused.
 """
 
 from __future__ import annotations
@@ -38,6 +37,7 @@ import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from planner_core.costs import BlockCosts, CostParameters
@@ -87,10 +87,10 @@ PREFIX = "prefix of the expansion order under a vertex budget"
 keep the first tree within :func:`first_tree_budget` vertices."""
 
 PATH_OBSTACLES = "epsilon-obstacle blocks on or beside the path split by one level"
-"""Rule, before the first feasible path: the path's multi-cell epsilon-obstacle blocks
-split into their children, or, when its only infeasible blocks are cells, the multi-cell
-epsilon-obstacle blocks within a reach of the path's blocks: one cell, doubled at each
-such step that leaves the path's infeasible cells as many as before."""
+"""Rule, before the first feasible path: the path's multi-cell epsilon-obstacle blocks and
+those touching its blocks split into their children, or, when its only infeasible blocks
+are cells, the multi-cell epsilon-obstacle blocks within a reach of the path's blocks: one
+cell, doubled at each such step that leaves the path's infeasible cells as many as before."""
 
 JOINED = "T_beta joined with the earlier splits"
 """Rule: the smallest tree refining both T_beta (the label's beta) and the last tree,
@@ -344,15 +344,17 @@ class _Planning:
         optimal = leaves.size == grid.real_cells
         path = None
         # Theorem thm:monotonicCost puts the optimum at or below the last cost.
-        if optimal and (bound is None or bound[0] == 0):
-            # The lexicographic optimum is the feasible one whenever a
-            # feasible path exists, and a feasible bound says one does.
+        if optimal:
+            # The lexicographic optimum is the feasible one whenever a feasible
+            # path exists (M exceeds them all); only when none does is the
+            # search over infeasible cells below needed.
+            feasible_bound = bound is not None and bound[0] == 0
             path = finest_path(
                 self.costs,
                 self.pmap.uniform.sides,
                 self.start,
                 self.goal,
-                ANY_FEASIBLE if bound is None else bound[1],
+                bound[1] if feasible_bound else ANY_FEASIBLE,
                 self.workspace,
             )
         if path is not None:
@@ -384,21 +386,68 @@ class _Planning:
         )
 
 
-def _near(a: np.ndarray, b: np.ndarray, gap: int = 1, chunk: int = 1 << 20) -> np.ndarray:
+@numba.njit(cache=True, nogil=True)
+def _near_kernel(a, b, gap, side):
+    """``_near`` with b's blocks (grown by the gap) filed in square buckets of ``side`` cells."""
+    grow = gap + 1  # blocks that touch are 0 apart: a grown block must reach them
+    top = b[:, 0].min() - grow
+    left = b[:, 1].min() - grow
+    rows = (b[:, 2].max() + grow - top) // side + 1
+    cols = (b[:, 3].max() + grow - left) // side + 1
+    # Counting sort of b's blocks into the buckets they overlap (CSR: start, items).
+    start = np.zeros(rows * cols + 1, dtype=np.int64)
+    for pass_ in range(2):
+        if pass_ == 1:
+            for k in range(rows * cols):
+                start[k + 1] += start[k]
+            items = np.empty(start[rows * cols], dtype=np.int64)
+            fill = start[:-1].copy()
+        for i in range(b.shape[0]):
+            r0 = (b[i, 0] - grow - top) // side
+            r1 = (b[i, 2] + grow - 1 - top) // side
+            c0 = (b[i, 1] - grow - left) // side
+            c1 = (b[i, 3] + grow - 1 - left) // side
+            for r in range(r0, r1 + 1):
+                for c in range(c0, c1 + 1):
+                    if pass_ == 0:
+                        start[r * cols + c + 1] += 1
+                    else:
+                        items[fill[r * cols + c]] = i
+                        fill[r * cols + c] += 1
+    near = np.zeros(a.shape[0], dtype=np.bool_)
+    for j in range(a.shape[0]):
+        r0 = max((a[j, 0] - top) // side, 0)
+        r1 = min((a[j, 2] - 1 - top) // side, rows - 1)
+        c0 = max((a[j, 1] - left) // side, 0)
+        c1 = min((a[j, 3] - 1 - left) // side, cols - 1)
+        for r in range(r0, r1 + 1):
+            for c in range(c0, c1 + 1):
+                for k in range(start[r * cols + c], start[r * cols + c + 1]):
+                    i = items[k]
+                    row_gap = max(b[i, 0] - a[j, 2], a[j, 0] - b[i, 2])
+                    col_gap = max(b[i, 1] - a[j, 3], a[j, 1] - b[i, 3])
+                    if max(row_gap, col_gap) <= gap:
+                        near[j] = True
+                        break
+                if near[j]:
+                    break
+            if near[j]:
+                break
+    return near
+
+
+def _near(a: np.ndarray, b: np.ndarray, gap: int = 1) -> np.ndarray:
     """Which blocks of ``a`` (n, 4) lie within ``gap`` cells of some block of ``b`` (m, 4).
 
     Blocks are real parts ``(top, left, bottom, right)``, half-open; the gap
     is the larger of the row and column gaps (0 when they touch or overlap).
-    Pairs are compared in chunks of about ``chunk``, so memory stays bounded.
+    b's blocks are filed in buckets about the size of its largest block, so a
+    block of a is compared only with the few nearby.
     """
-    near = np.zeros(a.shape[0], dtype=bool)
-    step = max(1, chunk // max(b.shape[0], 1))
-    for first in range(0, a.shape[0], step):
-        part = a[first : first + step]
-        rows = np.maximum(b[None, :, 0] - part[:, None, 2], part[:, None, 0] - b[None, :, 2])
-        cols = np.maximum(b[None, :, 1] - part[:, None, 3], part[:, None, 1] - b[None, :, 3])
-        near[first : first + step] = (np.maximum(rows, cols) <= gap).any(axis=1)
-    return near
+    if not (a.shape[0] and b.shape[0]):
+        return np.zeros(a.shape[0], dtype=bool)
+    side = int(max((b[:, 2] - b[:, 0]).max(), (b[:, 3] - b[:, 1]).max(), gap, 8))
+    return _near_kernel(a.astype(np.int64), b.astype(np.int64), int(gap), side)
 
 
 def _real_rects(pmap: PlanningMap, nodes: np.ndarray) -> np.ndarray:
@@ -413,16 +462,17 @@ class TreeSequence:
 
     Before the first epsilon-feasible path:
 
-    1. The first tree is the schedule's first T_beta, or, when that has more
-       than :func:`first_tree_budget` vertices (ties at the root's ``beta*``
-       expand many nodes at once), the prefix of the expansion order that
-       fits the budget (rule :data:`PREFIX`, a refinement of the tile roots,
-       which are T_beta for every beta <= 1).
+    1. The first tree is the schedule's largest T_beta within
+       :func:`first_tree_budget` vertices, or, when even its first T_beta is
+       larger (ties at the root's ``beta*`` expand many nodes at once), the
+       prefix of the expansion order that fits the budget (rule
+       :data:`PREFIX`, a refinement of the tile roots, which are T_beta for
+       every beta <= 1).
     2. While the path is infeasible: its multi-cell epsilon-obstacle blocks
-       split by one level or, when its only infeasible blocks are cells, the
-       multi-cell epsilon-obstacle blocks within one cell of its blocks
-       (rule :data:`PATH_OBSTACLES`); when there are none, the schedule's next
-       tree.
+       and those touching it split by one level or, when its only infeasible
+       blocks are cells, the multi-cell epsilon-obstacle blocks within a
+       reach of its blocks (rule :data:`PATH_OBSTACLES`); when there are
+       none, the schedule's next tree.
 
     Then the schedule's trees, each joined with the splits made so far
     (labelled T_beta when the splits lie inside it, else rule
@@ -472,11 +522,15 @@ class TreeSequence:
         self.leaves = cells
         return _Tree(TreeLabel(TreeKind.T_W), cells, cells)
 
-    def _scheduled(self) -> tuple[TreeLabel, np.ndarray, np.ndarray] | None:
+    def _scheduled(
+        self, limit: float = math.inf
+    ) -> tuple[TreeLabel, np.ndarray, np.ndarray] | None:
         """The schedule's next tree that grows the current one, joined with it; None at its end.
 
         Betas that expand no more of the order, or only nodes already split,
-        are skipped.
+        are skipped. A tree that may have more than ``limit`` vertices (each
+        node expanded adds at most three) is not made: None, and the schedule
+        ends.
         """
         thresholds, grid = self.pmap.thresholds, self.pmap.grid
         while self.in_schedule:
@@ -489,6 +543,9 @@ class TreeSequence:
             count = thresholds.expanded_count(beta)
             if count <= self.count:
                 continue
+            if self.leaves.size + 3 * (count - self.count) > limit:
+                self.in_schedule = False
+                break
             stay, new = thresholds.grow(self.leaves, count, grid)
             self.count, self.beta = count, beta
             if not new.size:
@@ -515,19 +572,33 @@ class TreeSequence:
     def _first(self) -> _Tree:
         thresholds, grid = self.pmap.thresholds, self.pmap.grid
         fits = max(1, (first_tree_budget(grid.real_cells) - self.leaves.size) // 3)
-        first_beta = next(self.schedule, None)
-        if first_beta is not None:
-            self.schedule = itertools.chain([first_beta], self.schedule)
-            if first_beta > 0.0 and thresholds.expanded_count(first_beta) > fits:
+        # The largest tree of the schedule within the budget (each node expanded
+        # adds at most three vertices); the next beta is kept for later.
+        chosen = None
+        for beta in self.schedule:
+            if not beta > 0.0:
+                raise InvalidInputError("schedule", f"schedule betas must be > 0, got {beta!r}")
+            count = thresholds.expanded_count(beta)
+            if count > fits:
+                self.schedule = itertools.chain([beta], self.schedule)
+                break
+            if count > (0 if chosen is None else chosen[1]):
+                chosen = beta, count
+        if chosen is None:
+            first = next(self.schedule, None)
+            if first is not None:
+                self.schedule = itertools.chain([first], self.schedule)
                 # Ties at one beta* expand many nodes at once: the prefix that fits first.
                 self.count = fits
                 stay, new = thresholds.grow(self.leaves, fits, grid)
                 return self._tree(TreeLabel(TreeKind.REFINED, 1.0, PREFIX), stay, new)
-        scheduled = self._scheduled()
-        if scheduled is None:
+        if chosen is None:
             # No beta grows the tree: the tile roots, T_beta for every beta <= 1.
             return self._tree(TreeLabel(TreeKind.T_BETA, 1.0), self.leaves, _NO_LEAVES)
-        return self._tree(*scheduled)
+        beta, count = chosen
+        stay, new = thresholds.grow(self.leaves, count, grid)
+        self.count, self.beta = count, beta
+        return self._tree(TreeLabel(TreeKind.T_BETA, beta), stay, new)
 
     def _towards_feasible(self, last: Refinement) -> _Tree:
         pmap = self.pmap
@@ -535,7 +606,12 @@ class TreeSequence:
         multi = real_area(np.stack(pmap.blocks(leaves), axis=1), pmap.grid) > 1
         candidates = self.costs.obstacle(leaves) & multi
         chosen = candidates & np.isin(leaves, last.path.nodes)
-        if not chosen.any() and candidates.any():
+        if chosen.any():
+            # With them, the obstacle blocks touching the path: its way round.
+            chosen[candidates] |= _near(
+                _real_rects(pmap, leaves[candidates]), _real_rects(pmap, last.path.nodes), 0
+            )
+        elif candidates.any():
             # Beside the path: a wider reach while its infeasible cells do not fall
             # (the way round is further off).
             infeasible = last.path.exact_cost[0]
@@ -559,30 +635,27 @@ class TreeSequence:
         grid = self.pmap.grid
         feasible = last.path.feasible
 
-        def affordable(size: int) -> bool:
-            # A search costs about its graph's size; until a path is feasible
-            # the trees short of T_W are the cheap way to one, so they are kept.
-            if not feasible:
-                return True
-            if self.searched_after_feasible + size > self.budget:
-                return False
-            self.searched_after_feasible += size
-            return True
-
-        scheduled = self._scheduled()
+        # A search costs about its graph's size; until a path is feasible the
+        # trees short of T_W are the cheap way to one, so they are kept. Trees
+        # past the budget are not even made.
+        left = self.budget - self.searched_after_feasible if feasible else math.inf
+        scheduled = self._scheduled(left)
         if scheduled is not None:
             label, stay, new = scheduled
-            if not affordable(stay.size + new.size):
+            if stay.size + new.size > left:
                 return self._final()
+            self.searched_after_feasible += stay.size + new.size if feasible else 0
             return self._tree(label, stay, new)
         # Blocks holding one real cell (padding aside) are cells already.
-        coarse = last.path.nodes[real_area(last.path.blocks, grid) > 1]
+        area = real_area(last.path.blocks, grid)
+        coarse = last.path.nodes[area > 1]
         on_path = np.isin(self.leaves, coarse)
-        if on_path.any():
+        size = self.leaves.size + int(area[area > 1].sum()) - coarse.size
+        if on_path.any() and size <= left:
             stay, new = split_leaves(self.leaves, on_path, grid)
-            if affordable(stay.size + new.size):
-                self.beyond = NEVER
-                return self._tree(TreeLabel(TreeKind.REFINED, self.beta, PATH_CELLS), stay, new)
+            self.searched_after_feasible += stay.size + new.size if feasible else 0
+            self.beyond = NEVER
+            return self._tree(TreeLabel(TreeKind.REFINED, self.beta, PATH_CELLS), stay, new)
         return self._final()
 
 

@@ -24,6 +24,7 @@ import numpy as np
 from planner_core.arrays import stored_array
 from planner_core.errors import InvalidInputError
 from planner_core.grid import Grid
+from planner_core.landmarks import Landmarks
 from planner_core.numbering import Layout, level_offsets
 
 __all__ = [
@@ -77,7 +78,7 @@ class CostParameters:
         return self.lambda1 + self.epsilon * self.lambda2
 
     def big_m(self, forest_cells: int) -> float:
-        """M of eq. ``eq:FRPcost``: ``(cells of the forest) (lambda1 + epsilon lambda2) + gamma``.
+        """M of eq. 3 (``eq:FRPcost``): forest cells x ``(lambda1 + epsilon lambda2) + gamma``.
 
         The paper's ``2^(d l)`` is the number of cells of its one quadtree;
         for a forest of tiles it is ``TR TC 4^l``
@@ -89,7 +90,7 @@ class CostParameters:
 
 
 def cell_costs(grid: Grid, params: CostParameters) -> np.ndarray:
-    """c(x) for every real cell (eq. ``eq:FRPcost``), shape (height, width)."""
+    """c(x) for every real cell (eq. 3, ``eq:FRPcost``), shape (height, width)."""
     occ = grid.occupancy
     feasible_cost = params.lambda1 + params.lambda2 * occ
     return np.where(occ <= params.epsilon, feasible_cost, params.big_m(grid.forest_cells))
@@ -129,6 +130,10 @@ class BlockCosts:
     big_m : float
     quantum : float
     layout : Layout
+    landmarks : Landmarks or None
+        Distances from a few landmarks on T_W, the lower bounds of the T_W
+        search (:mod:`planner_core.landmarks`); :meth:`PlanningMap.block_costs`
+        adds them, :func:`block_costs` alone does not.
     """
 
     infeasible: np.ndarray
@@ -138,11 +143,13 @@ class BlockCosts:
     big_m: float
     quantum: float
     layout: Layout
+    landmarks: Landmarks | None = None
 
     @property
     def nbytes(self) -> int:
         """Memory held by the tables."""
-        return self.infeasible.nbytes + self.units.nbytes
+        held = self.infeasible.nbytes + self.units.nbytes
+        return held + (0 if self.landmarks is None else self.landmarks.nbytes)
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """The tables as named arrays (scalars as 0-d arrays), for :meth:`from_arrays`."""
@@ -158,6 +165,7 @@ class BlockCosts:
             "levels": np.array(self.layout.levels),
             "tile_rows": np.array(self.layout.tile_rows),
             "tile_cols": np.array(self.layout.tile_cols),
+            **({} if self.landmarks is None else self.landmarks.to_arrays()),
         }
 
     @classmethod
@@ -178,7 +186,12 @@ class BlockCosts:
             params = CostParameters(
                 float(arrays["epsilon"]), float(arrays["lambda1"]), float(arrays["lambda2"])
             )
+            landmarks = None
+            if "landmark_cells" in arrays:
+                shape = np.shape(arrays["landmark_distances"])[1:]
+                landmarks = Landmarks.from_arrays(arrays, shape)
             return cls(
+                landmarks=landmarks,
                 infeasible=stored_array(arrays, "infeasible", np.int32, n_nodes),
                 units=stored_array(arrays, "units", np.int64, n_nodes),
                 unit_floor=int(arrays["unit_floor"]),
@@ -201,7 +214,7 @@ class BlockCosts:
         return (self.infeasible if ids is None else self.infeasible[ids]) > 0
 
     def value(self) -> np.ndarray:
-        """V(n) of eq. ``eq:defOfAbstractV`` for every node."""
+        """V(n) of eq. 14 (``eq:defOfAbstractV``) for every node."""
         levels = self.layout.levels
         depth = np.repeat(np.arange(levels + 1), np.diff(level_offsets(self.layout)))
         return self.cost() / 4.0 ** (levels - depth)

@@ -1,8 +1,8 @@
 """Q-tree search: the tree T_beta, as a threshold cut.
 
-Paper, eqs. ``eq:nodeWiseQfunction1`` and ``eq:nodeWiseQfunction2``: for an
+Paper, eqs. 12 and 13 (``eq:nodeWiseQfunction1``, ``eq:nodeWiseQfunction2``): for an
 interior node, ``Q(n; beta) = max(Delta L(n; beta) + sum_c Q(c; beta), 0)`` with
-``Delta L(n; beta) = Delta I_Y(n) - Delta I_X(n) / beta`` (eq.
+``Delta L(n; beta) = Delta I_Y(n) - Delta I_X(n) / beta`` (eq. 11,
 ``eq:node-wiseDeltaL``), and Q = 0 at the finest level. Q-tree search expands,
 from the root, every leaf whose Q is strictly positive.
 
@@ -339,8 +339,8 @@ def expansion_thresholds(tables: InformationTables) -> ExpansionThresholds:
         beta_star[part] = level.ravel()
         above = level
     # Stable: equal betas keep id order, so parents come before their children.
-    order = np.argsort(beta_star, kind="stable")[: np.count_nonzero(np.isfinite(beta_star))]
-    order = order.astype(np.int32)
+    finite_ids = np.flatnonzero(np.isfinite(beta_star))
+    order = finite_ids[np.argsort(beta_star[finite_ids], kind="stable")].astype(np.int32)
     rank = np.full(beta_star.shape, NEVER, dtype=np.int32)
     rank[order] = np.arange(order.size, dtype=np.int32)
     finite = beta_star[order]

@@ -34,7 +34,14 @@ from planner_core import (
     plan,
     prepare_map,
 )
-from planner_core.anytime import JOINED, PATH_CELLS, PATH_OBSTACLES, PREFIX, SEARCH_LIMIT
+from planner_core.anytime import (
+    JOINED,
+    PATH_CELLS,
+    PATH_OBSTACLES,
+    PREFIX,
+    SEARCH_LIMIT,
+    first_tree_budget,
+)
 from planner_core.graph import LeafRaster, leaf_edges, paint_leaves
 from planner_core.numbering import Layout, block_of, level_offsets, node_blocks
 from planner_core.schedule import default_schedule
@@ -317,12 +324,22 @@ def test_epsilon_obstacles_counts_the_obstacle_vertices(occ, beta, epsilon) -> N
 
 def test_default_schedule_starts_where_the_root_splits() -> None:
     pmap = prepare_map(_ridge_map())
-    first = next(AnytimePlanner(pmap, PlanningProblem((0, 0), (31, 31))).refinements())
     root = float(pmap.thresholds.beta_star[0])
+    first_beta = next(default_schedule(pmap.thresholds))
     assert pmap.leaves(root).tolist() == [0]
-    assert first.tree == TreeLabel(TreeKind.T_BETA, first.tree.beta)
-    assert first.tree.beta > root
-    assert first.vertices == pmap.leaves(np.nextafter(root, np.inf)).size > 1
+    assert first_beta > root
+    assert pmap.leaves(first_beta).size == pmap.leaves(np.nextafter(root, np.inf)).size > 1
+
+
+def test_the_first_tree_is_the_largest_schedule_tree_within_the_budget() -> None:
+    pmap = prepare_map(_ridge_map())
+    budget = first_tree_budget(pmap.real_cells)
+    first = next(AnytimePlanner(pmap, PlanningProblem((0, 0), (31, 31))).refinements())
+    sizes = [pmap.leaves(b).size for b in default_schedule(pmap.thresholds)]
+    counts = [pmap.thresholds.expanded_count(b) for b in default_schedule(pmap.thresholds)]
+    fitting = [v for v, n in zip(sizes, counts, strict=True) if 1 + 3 * n <= budget]
+    assert first.tree.kind == TreeKind.T_BETA
+    assert first.vertices == max(fitting) <= budget
 
 
 def test_custom_schedule_skips_betas_that_do_not_grow_the_tree() -> None:
@@ -428,3 +445,89 @@ def test_default_schedule_grows_steadily_and_ends_with_every_q_tree_expansion(oc
         later >= min(finite.size, np.ceil(growth * earlier))
         for earlier, later in itertools.pairwise(counts)
     )
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(st.tuples(st.integers(0, 30), st.integers(0, 30), st.integers(1, 8)), min_size=1),
+    st.lists(st.tuples(st.integers(0, 30), st.integers(0, 30), st.integers(1, 8)), min_size=1),
+    st.integers(0, 40),
+)
+def test_blocks_near_the_path_are_those_within_the_gap(a, b, gap) -> None:
+    from planner_core.anytime import _near
+
+    def rects(blocks):
+        return np.array([(r, c, r + s, c + s) for r, c, s in blocks], dtype=np.int64)
+
+    def gap_between(p, q) -> int:
+        rows = max(0, q[0] - p[2], p[0] - q[2])
+        cols = max(0, q[1] - p[3], p[1] - q[3])
+        return max(rows, cols)
+
+    expected = [any(gap_between(p, q) <= gap for q in rects(b)) for p in rects(a)]
+    assert _near(rects(a), rects(b), gap).tolist() == expected
+
+
+def _grid_distances(c: np.ndarray, feasible: np.ndarray, source: int) -> np.ndarray:
+    """Cost from ``source`` to every cell over feasible cells (cells entered), by scipy."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    height, width = c.shape
+    index = np.arange(height * width).reshape(height, width)
+    pairs = [(index[:, :-1], index[:, 1:]), (index[:-1, :], index[1:, :])]
+    tails = np.concatenate([a.ravel() for a, b in pairs] + [b.ravel() for a, b in pairs])
+    heads = np.concatenate([b.ravel() for a, b in pairs] + [a.ravel() for a, b in pairs])
+    keep = feasible.ravel()[tails] & feasible.ravel()[heads]
+    graph = csr_matrix(
+        (c.ravel()[heads[keep]] + 1e-300, (tails[keep], heads[keep])), shape=(c.size, c.size)
+    )
+    return dijkstra(graph, directed=True, indices=source)
+
+
+@settings(max_examples=60, deadline=None)
+@given(grids(max_side=16) | blocky_grids(), PARAMS, st.data())
+def test_landmark_distances_are_exact_and_their_bounds_admissible(occ, params, data) -> None:
+    from planner_core.search import _end_distances, _landmark_bound
+
+    pmap = prepare_map(occ)
+    costs = pmap.block_costs(params)
+    marks = costs.landmarks
+    feasible = occ <= params.epsilon
+    if not feasible.any():
+        assert marks.cells.size == 0
+        return
+    units = costs.units[pmap.leaves(None)].reshape(occ.shape)  # the cells' quanta
+    unit = float(1 << marks.shift)
+    for k, source in enumerate(marks.cells):
+        # scipy sums in float64: exact to far below one storage unit.
+        exact = _grid_distances(units.astype(np.float64), feasible, int(source)) / unit
+        stored = marks.distances[k]
+        vertex = stored >= 0
+        assert np.all(np.abs(stored[vertex] - exact.reshape(occ.shape)[vertex]) <= 1.0 + 1e-5)
+        assert np.all(np.isfinite(exact.reshape(occ.shape)[vertex]))
+    width = occ.shape[1]
+    goal = data.draw(cells(occ))
+    here = data.draw(cells(occ))
+    if not (feasible[goal] and feasible[here]):
+        return
+    to_goal = _grid_distances(units.astype(np.float64), feasible, goal[0] * width + goal[1])
+    # d(here -> goal) in the search's convention: the cells after here, goal included.
+    exact = _grid_distances(units.astype(np.float64), feasible, here[0] * width + here[1])
+    truth = exact[goal[0] * width + goal[1]]
+    if not np.isfinite(truth):
+        return
+    ends = [
+        _end_distances(
+            marks.distances,
+            marks.shift,
+            pmap.uniform.sides,
+            costs.layout,
+            costs.units,
+            r * width + q,
+        )
+        for r, q in (here, goal)
+    ]
+    bound = _landmark_bound(ends[0], ends[1], marks.shift, int(units[here]), int(units[goal]))
+    assert bound <= truth * (1 + 1e-12)
+    assert np.isfinite(to_goal[here[0] * width + here[1]])
