@@ -174,7 +174,9 @@ class LoadedMaps:
         if pmap is None:
             if not self.files.is_prepared(key):
                 self.prepare(key)
-            pmap = PlanningMap.from_arrays(read_arrays(self.files.map_folder(key)))
+            # Cost tables live on disk and in self._costs, not in the map too.
+            arrays = read_arrays(self.files.map_folder(key))
+            pmap = PlanningMap.from_arrays(arrays, cost_cache_size=0)
             self._maps[key] = pmap
             while len(self._maps) > LOADED_MAPS:
                 self._maps.popitem(last=False)
@@ -187,7 +189,12 @@ class LoadedMaps:
         if table is None:
             folder = self.files.costs_folder(key, params)
             if not folder.is_dir():
-                write_arrays(folder, self.map(key).block_costs(params).to_arrays())
+                # The default table, made at upload, serves most searches: it gets
+                # the landmark bounds. Their floods cost about four T_W searches,
+                # more than a stream with other parameters usually needs.
+                landmarks = params == CostParameters()
+                table = self.map(key).block_costs(params, landmarks=landmarks)
+                write_arrays(folder, table.to_arrays())
             table = BlockCosts.from_arrays(read_arrays(folder))
             self._costs[(key, params)] = table
             while len(self._costs) > LOADED_COST_TABLES:

@@ -50,23 +50,25 @@ class _CostCache:
 
     def __init__(self, size: int) -> None:
         self.size = size
-        self._tables: OrderedDict[CostParameters, BlockCosts] = OrderedDict()
+        self._tables: OrderedDict[tuple[CostParameters, bool], BlockCosts] = OrderedDict()
         self._lock = threading.Lock()
 
     def get(
-        self, params: CostParameters, make: Callable[[CostParameters], BlockCosts]
+        self,
+        key: tuple[CostParameters, bool],
+        make: Callable[[CostParameters, bool], BlockCosts],
     ) -> BlockCosts:
         with self._lock:
-            costs = self._tables.get(params)
+            costs = self._tables.get(key)
             if costs is not None:
-                self._tables.move_to_end(params)
+                self._tables.move_to_end(key)
                 return costs
         # Computed outside the lock so that other parameters are not held up;
         # two threads asking for the same new table both compute it, equally.
-        costs = make(params)
+        costs = make(*key)
         with self._lock:
-            self._tables[params] = costs
-            self._tables.move_to_end(params)
+            self._tables[key] = costs
+            self._tables.move_to_end(key)
             while len(self._tables) > self.size:
                 self._tables.popitem(last=False)
         return costs
@@ -99,20 +101,22 @@ class PlanningMap:
     def __post_init__(self) -> None:
         object.__setattr__(self, "_costs", _CostCache(self.cost_cache_size))
 
-    def block_costs(self, params: CostParameters) -> BlockCosts:
+    def block_costs(self, params: CostParameters, *, landmarks: bool = True) -> BlockCosts:
         """Block costs, epsilon-obstacles and landmark bounds for one (epsilon, lambda), cached.
 
         The landmark distances (:mod:`planner_core.landmarks`) make the T_W
         search several times faster on cluttered maps; they cost four
         Dijkstra floods when the table is made (1.2 s at 1024^2, 2.9 s at
         2048^2 on 2 cores) and 16 bytes per cell, so maps above
-        :data:`LANDMARK_MAX_CELLS` get none (the L1 bound alone).
+        :data:`LANDMARK_MAX_CELLS` get none (the L1 bound alone). The floods
+        cost about four unbounded T_W searches, so a table for one or two
+        searches is cheaper without them: ``landmarks=False``.
         """
-        return self._costs.get(params, self._make_costs)
+        return self._costs.get((params, landmarks), self._make_costs)
 
-    def _make_costs(self, params: CostParameters) -> BlockCosts:
+    def _make_costs(self, params: CostParameters, landmarks: bool) -> BlockCosts:
         costs = block_costs(self.grid, params)
-        if self.grid.real_cells > LANDMARK_MAX_CELLS:
+        if not landmarks or self.grid.real_cells > LANDMARK_MAX_CELLS:
             return costs
         return dataclasses.replace(costs, landmarks=landmark_distances(costs, self.uniform))
 
@@ -202,8 +206,13 @@ class PlanningMap:
         return arrays
 
     @classmethod
-    def from_arrays(cls, arrays: Mapping[str, np.ndarray]) -> PlanningMap:
+    def from_arrays(
+        cls, arrays: Mapping[str, np.ndarray], cost_cache_size: int = COST_CACHE_SIZE
+    ) -> PlanningMap:
         """Rebuild a map from :meth:`to_arrays`, without copying (read-only memory maps welcome).
+
+        ``cost_cache_size`` bounds its cost tables kept, as in the constructor
+        (0 for a caller that keeps its own).
 
         Raises
         ------
@@ -242,7 +251,13 @@ class PlanningMap:
         except KeyError as missing:
             raise InvalidInputError("arrays", f"a prepared map has {missing}") from None
         grid = Grid(occupancy=occupancy, prior=prior, layout=layout)
-        return cls(grid=grid, tables=tables, thresholds=thresholds, uniform=uniform)
+        return cls(
+            grid=grid,
+            tables=tables,
+            thresholds=thresholds,
+            uniform=uniform,
+            cost_cache_size=cost_cache_size,
+        )
 
 
 def prepare_map(occupancy: np.ndarray, prior: np.ndarray | None = None) -> PlanningMap:

@@ -32,7 +32,7 @@ import numpy as np
 
 from planner_core.grid import Grid, tile_roots
 from planner_core.information import InformationTables
-from planner_core.numbering import Layout, first_id, level_offsets, node_id, real_children
+from planner_core.numbering import Layout, depth_of, first_id, level_offsets, node_id, real_children
 from planner_core.parallel import KERNEL_LOCK
 
 __all__ = ["NEVER", "ExpansionThresholds", "expansion_thresholds", "split_leaves", "split_once"]
@@ -283,12 +283,20 @@ def _children_kernel(nodes, layout, height, width):
     out = np.empty(4 * nodes.shape[0], dtype=np.int64)
     count = 0
     for node in nodes:
-        count += real_children(node, layout, height, width, out[count:])
+        found = real_children(node, layout, height, width, out[count:])
+        # A block whose real cells all lie in one child (at the map's edge) is
+        # that child as a vertex: split on until they divide, so the graph grows.
+        while found == 1 and depth_of(out[count], layout) < layout.levels:
+            found = real_children(out[count], layout, height, width, out[count:])
+        count += found
     return out[:count].copy()
 
 
 def split_once(leaves: np.ndarray, chosen: np.ndarray, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
     """Split the chosen leaves (interior nodes) by one level: each into its real children.
+
+    A leaf whose real cells lie in one child is split on until they divide, so
+    every chosen leaf adds vertices.
 
     Parameters
     ----------

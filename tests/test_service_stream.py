@@ -113,8 +113,11 @@ def check_refinements(refinements: list[Event], first_seq: int = 1) -> None:
     times = [e.data["elapsed_ms"] for e in refinements]
     assert times == sorted(times)
     for e in refinements:
-        plan_keys = {"beta", "vertices", "compression", "cost", "feasible", "optimal"}
-        assert plan_keys | {"epsilon_obstacles", "path", "seq", "elapsed_ms"} == set(e.data)
+        plan_keys = {"beta", "vertices", "compression", "cost", "feasible", "optimal", "tree"}
+        stream_keys = {"epsilon_obstacles", "path", "seq", "elapsed_ms", "tree_changes"}
+        assert plan_keys | stream_keys == set(e.data)
+        assert e.data["tree_changes"] is None
+        assert (e.data["tree"]["kind"] == "T_W") == e.data["optimal"]
 
 
 # ------------------------------------------------------------------------ the stream

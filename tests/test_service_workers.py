@@ -29,11 +29,16 @@ DEMO_QUERY = {"start": "4,4", "goal": "123,123"}
 
 
 def long_occupancy(side: int = SIDE) -> np.ndarray:
-    """A deterministic cluttered grid whose stream takes many refinements and seconds."""
+    """A deterministic cluttered grid whose stream takes many refinements and seconds.
+
+    A wall of obstacle cells splits it, so no epsilon-feasible path joins the
+    corners: the planner refines on up to T_W, whose search is unbounded.
+    """
     rng = np.random.default_rng(7)
     occ = rng.uniform(0.0, 0.4, size=(side // 8, side // 8))
     occ = np.kron(occ, np.ones((8, 8)))
     occ[rng.random((side, side)) < 0.04] = 1.0
+    occ[:, side // 2] = 1.0
     occ[:8, :8] = 0.0
     occ[-8:, -8:] = 0.0
     return np.round(occ, 2)
