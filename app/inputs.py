@@ -19,6 +19,8 @@ from app.schemas import (
     Epsilon,
     Lambda1,
     Lambda2,
+    PathFormat,
+    PathShape,
     WorldPoint,
 )
 from app.store import MapEntry
@@ -28,20 +30,25 @@ Endpoint = tuple[int, int] | WorldPoint
 """A start or goal as the request gave it: a cell, or a point in metres."""
 
 
-def metres_problem(entry: MapEntry) -> str | None:
-    """Why points in metres cannot be used on a map; None when they can."""
+def frame_problem(entry: MapEntry) -> str | None:
+    """Why a map has no positions in metres; None when it has them."""
     frame = entry.frame
     if frame is None:
         return (
-            f"map {entry.info.id!r} ({entry.info.source_format}) has no world frame (no "
-            "resolution); give cells as row, col"
+            f"map {entry.info.id!r} ({entry.info.source_format}) has no world frame (no resolution)"
         )
     if not frame.converts_points:
         return (
             f"map {entry.info.id!r} has an origin yaw of {frame.origin[2]:g} rad and only yaw 0 "
-            "is supported for coordinates in metres; give cells as row, col"
+            "is supported for coordinates in metres"
         )
     return None
+
+
+def metres_problem(entry: MapEntry) -> str | None:
+    """Why points in metres cannot be used on a map; None when they can."""
+    problem = frame_problem(entry)
+    return None if problem is None else f"{problem}; give cells as row, col"
 
 
 def _world_cell(
@@ -108,3 +115,27 @@ def cost_query(
 ) -> CostParameters:
     """The cost parameters of a query string (a dependency)."""
     return cost_parameters(epsilon, lambda1, lambda2, "query")
+
+
+FORMAT_DOC = (
+    "plan: each path a list of **Block**; nav_path: each path a nav_msgs/Path (**NavPath**: "
+    "a pose at each block's centre, frame 'map'), on maps with a world frame only."
+)
+WAYPOINTS_DOC = (
+    "Send each path as its waypoints: its ends and the blocks where it turns (the same path "
+    "and cost; the blocks between two waypoints run straight from one to the other)."
+)
+
+
+def path_shape(entry: MapEntry, path_format: PathFormat, waypoints: bool) -> PathShape:
+    """How the request wants its paths; 422 naming ``format`` for nav_path on a map without
+    a world frame."""
+    if path_format == "nav_path":
+        problem = frame_problem(entry)
+        if problem is not None:
+            raise InputError.at(
+                "format",
+                f"nav_path needs positions in metres, but {problem}; ask for format=plan",
+                "query",
+            )
+    return PathShape(format=path_format, waypoints=waypoints)

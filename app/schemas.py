@@ -36,6 +36,7 @@ from pydantic_core import PydanticCustomError
 
 from mapio import DEFAULT_UNKNOWN, InvalidValueError, WorldFrame, parse_float
 from planner_core import Refinement
+from planner_core.paths import waypoint_indices
 
 EXAMPLE_START = (4, 4)
 EXAMPLE_GOAL = (123, 123)
@@ -780,3 +781,148 @@ class Problem(BaseModel):
     errors: list[FieldError] | None = Field(
         None, description="Validation errors: every invalid input found (at most 20)."
     )
+
+
+# ------------------------------------------------------------------ ROS-shaped paths
+
+
+PathFormat = Literal["plan", "nav_path"]
+"""How a plan's path is sent: ``plan``, a list of **Block**; ``nav_path``, a **NavPath**."""
+
+MAP_FRAME_ID = "map"
+"""The ``frame_id`` of the path and of every pose: the map frame of Block ``x``, ``y``."""
+
+_EXAMPLE_HEADER = {"frame_id": MAP_FRAME_ID}
+_EXAMPLE_POSITION = {"x": -1.975, "y": -0.475, "z": 0.0}
+_IDENTITY = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+_EXAMPLE_POSE = {"position": _EXAMPLE_POSITION, "orientation": _IDENTITY}
+_EXAMPLE_POSE_STAMPED = {"header": _EXAMPLE_HEADER, "pose": _EXAMPLE_POSE}
+_EXAMPLE_NAV_PATH = {"header": _EXAMPLE_HEADER, "poses": [_EXAMPLE_POSE_STAMPED]}
+
+
+class RosHeader(BaseModel):
+    """A ``std_msgs/Header`` without a stamp: the frame of the poses."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [_EXAMPLE_HEADER]})
+
+    frame_id: Literal["map"] = Field(MAP_FRAME_ID, description="Always 'map'.")
+
+
+class RosPoint(BaseModel):
+    """A ``geometry_msgs/Point``: metres in the map frame, z 0."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [_EXAMPLE_POSITION]})
+
+    x: Metres
+    y: Metres
+    z: float = 0.0
+
+
+class RosQuaternion(BaseModel):
+    """A ``geometry_msgs/Quaternion``, always the identity: a path of blocks has no heading."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [_IDENTITY]})
+
+    x: float = 0.0
+    y: float = 0.0
+    z: float = 0.0
+    w: float = 1.0
+
+
+class RosPose(BaseModel):
+    """A ``geometry_msgs/Pose``: a block's centre, identity orientation."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [_EXAMPLE_POSE]})
+
+    position: RosPoint
+    orientation: RosQuaternion = Field(default_factory=RosQuaternion)
+
+
+class RosPoseStamped(BaseModel):
+    """A ``geometry_msgs/PoseStamped`` of a path."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [_EXAMPLE_POSE_STAMPED]})
+
+    header: RosHeader = Field(default_factory=RosHeader)
+    pose: RosPose
+
+
+class NavPath(BaseModel):
+    """A ``nav_msgs/Path``: a pose per path block, at the block's ``x``, ``y``.
+
+    That is the centre of the block's real part; for a cell ``x = ox + (col + 0.5) res``,
+    ``y = oy + (height - row - 0.5) res`` (see **Block**).
+    """
+
+    model_config = ConfigDict(json_schema_extra={"examples": [_EXAMPLE_NAV_PATH]})
+
+    header: RosHeader = Field(default_factory=RosHeader)
+    poses: list[RosPoseStamped] = Field(description="A pose per path block, start first.")
+
+
+_NAV_PATH_DOC = "The path as a nav_msgs/Path in the map frame."
+
+
+class NavPathPlan(Plan):
+    """A **Plan** with its path as a **NavPath** (``format=nav_path``)."""
+
+    model_config = ConfigDict(
+        json_schema_extra={"examples": [{**_EXAMPLE_PLAN, "path": _EXAMPLE_NAV_PATH}]}
+    )
+
+    path: NavPath = Field(description=_NAV_PATH_DOC)  # type: ignore[assignment]
+
+
+class NavPathStreamRefinement(StreamRefinement):
+    """A **StreamRefinement** with its path as a **NavPath** (``format=nav_path``)."""
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [{**_EXAMPLE_PLAN, "path": _EXAMPLE_NAV_PATH, "seq": 6, "elapsed_ms": 9.0}]
+        }
+    )
+
+    path: NavPath = Field(description=_NAV_PATH_DOC)  # type: ignore[assignment]
+
+
+def nav_path(blocks: list[Block]) -> NavPath:
+    """The ``nav_msgs/Path`` of a path's blocks: a pose at each block's ``x``, ``y``.
+
+    Raises
+    ------
+    ValueError
+        If a block has no position (its map has no world frame with yaw 0).
+    """
+    if any(block.x is None or block.y is None for block in blocks):
+        raise ValueError("a nav_msgs/Path needs the blocks' x, y; the map has no world frame")
+    return NavPath(
+        poses=[
+            RosPoseStamped(pose=RosPose(position=RosPoint(x=block.x, y=block.y)))
+            for block in blocks
+        ]
+    )
+
+
+class PathShape(BaseModel):
+    """How a plan's path is sent: its format, and whether it is reduced to its waypoints."""
+
+    model_config = ConfigDict(frozen=True)
+
+    format: PathFormat = "plan"
+    waypoints: bool = False
+
+    def apply(self, plan: Plan) -> Plan:
+        """``plan`` (a **Plan** or a **StreamRefinement**) with its path in this shape.
+
+        The waypoints are the path's ends and turns
+        (:func:`planner_core.paths.waypoint_indices`): the same path, so the
+        cost and the other fields stay as they are.
+        """
+        path = plan.path
+        if self.waypoints and path:
+            blocks = np.array([(block.row, block.col, block.size) for block in path])
+            path = [path[i] for i in waypoint_indices(blocks).tolist()]
+        if self.format == "plan":
+            return plan.model_copy(update={"path": path})
+        shaped = NavPathStreamRefinement if isinstance(plan, StreamRefinement) else NavPathPlan
+        return shaped(**{**dict(plan), "path": nav_path(path)})

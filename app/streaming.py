@@ -34,7 +34,7 @@ from fastapi import Request
 from fastapi.sse import ServerSentEvent
 
 from app.problems import PlannersBusyError, problem
-from app.schemas import Plan, StreamDone, StreamRefinement
+from app.schemas import PathShape, Plan, StreamDone, StreamRefinement
 from app.store import MapEntry
 from planner_core import AnytimePlanner, PlanningProblem, Termination
 
@@ -124,12 +124,14 @@ class StreamRegistry:
 
 @dataclass(frozen=True)
 class StreamSpec:
-    """What one stream plans: the map, the problem, the deadline and where to resume."""
+    """What one stream plans: the map, the problem, the deadline, where to resume, and the
+    shape of its paths."""
 
     entry: MapEntry
     problem: PlanningProblem
     deadline: float | None
     resume_after: int
+    shape: PathShape
 
 
 @dataclass(frozen=True)
@@ -172,6 +174,7 @@ def _run_planner(
             event = StreamRefinement(
                 **Plan.fields_from(ref, spec.entry.frame), seq=produced, elapsed_ms=_ms(now - began)
             )
+            event = spec.shape.apply(event)
             post(_Item("refinement", now, seq=produced, data=event.model_dump_json()))
         reason = planner.stop_reason or "error"
         post(_Item("end", time.monotonic(), seq=produced, reason=reason))

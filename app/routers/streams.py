@@ -11,10 +11,10 @@ from fastapi import APIRouter, Depends, Header, Query, Request
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 from pydantic import BeforeValidator
 
-from app.deps import CostQueryDep, EntryDep, StreamsDep
+from app.deps import CostQueryDep, EntryDep, PathShapeDep, StreamsDep
 from app.inputs import Endpoint, cost_parameters, planning_problem
 from app.problems import BODY_ERRORS, BUSY, INPUT_ERRORS, InputError
-from app.schemas import DEADLINE_DOC, Seconds, StreamRequest, WorldPoint
+from app.schemas import DEADLINE_DOC, PathShape, Seconds, StreamRequest, WorldPoint
 from app.store import MapEntry
 from app.streaming import StreamLease, StreamRegistry, StreamSpec, plan_events
 from mapio import InvalidValueError, excerpt, parse_float, parse_int
@@ -69,9 +69,14 @@ def _open(
     deadline: float | None,
     last_event_id: int | None,
     streams: StreamRegistry,
+    shape: PathShape,
 ) -> OpenStream:
     spec = StreamSpec(
-        entry=entry, problem=problem, deadline=deadline, resume_after=last_event_id or 0
+        entry=entry,
+        problem=problem,
+        deadline=deadline,
+        resume_after=last_event_id or 0,
+        shape=shape,
     )
     return OpenStream(spec=spec, lease=streams.acquire())
 
@@ -113,6 +118,7 @@ async def open_query_stream(
     entry: EntryDep,
     params: CostQueryDep,
     streams: StreamsDep,
+    shape: PathShapeDep,
     start: Annotated[
         str | None,
         Query(
@@ -157,7 +163,7 @@ async def open_query_stream(
     problem = planning_problem(
         entry, start_point, goal_point, params, "query", names=(start_name, goal_name)
     )
-    opened = _open(entry, problem, deadline, last_event_id, streams)
+    opened = _open(entry, problem, deadline, last_event_id, streams, shape)
     try:
         yield opened
     finally:
@@ -165,11 +171,15 @@ async def open_query_stream(
 
 
 async def open_body_stream(
-    body: StreamRequest, entry: EntryDep, streams: StreamsDep, last_event_id: LastEventId = None
+    body: StreamRequest,
+    entry: EntryDep,
+    streams: StreamsDep,
+    shape: PathShapeDep,
+    last_event_id: LastEventId = None,
 ) -> AsyncIterator[OpenStream]:
     params = cost_parameters(body.epsilon, body.lambda1, body.lambda2, "body")
     problem = planning_problem(entry, body.start, body.goal, params, "body")
-    opened = _open(entry, problem, body.deadline, last_event_id, streams)
+    opened = _open(entry, problem, body.deadline, last_event_id, streams, shape)
     try:
         yield opened
     finally:

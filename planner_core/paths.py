@@ -1,0 +1,76 @@
+"""Waypoints: a path reduced to the blocks where it turns, for path followers.
+
+A follower of an optimal path on T_W needs its corners, not its 2,000 cells:
+between two corners the path runs straight, so the cells in between follow
+from the corners alone. The same holds for abstract paths once "straight" is
+read on blocks: equal-size blocks side by side along a row or a column.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["waypoint_indices"]
+
+
+def waypoint_indices(blocks: np.ndarray) -> np.ndarray:
+    """Indices of a path's waypoints: its two ends and every block where it turns.
+
+    A path is a sequence of blocks ``(row, col, size)`` (top-left cell and
+    side, as :attr:`planner_core.search.Path.blocks`), each sharing a side
+    with the next. A *straight run* is a stretch of blocks of one size, each
+    one step from the last in the same direction; since blocks of side ``s``
+    sit on the ``s``-aligned grid, the step is ``s`` along a row or a column.
+    A block inside a straight run, of the same size as both neighbours and
+    reached by the same step it leaves by, is dropped; every other block is a
+    waypoint. On T_W (every block a cell) the waypoints are the start, the
+    goal and the cells where the path turns; on an abstract path a change of
+    block size is a turn too.
+
+    The path comes back from its waypoints: between consecutive waypoints
+    ``a`` and ``b``, when they have one size ``s`` and lie on one row or
+    column, the path's blocks are ``a``, ``a + d``, ..., ``b`` with ``d``
+    the step of length ``s`` from ``a`` towards ``b``; otherwise ``a`` and
+    ``b`` are neighbours on the path. So the waypoints have the path's cost
+    and its cells.
+
+    Parameters
+    ----------
+    blocks : ndarray of int, shape (n, 3)
+        The path's blocks, start first; ``n >= 1``.
+
+    Returns
+    -------
+    ndarray of int64, shape (m,)
+        Increasing indices into ``blocks``, ``0`` and ``n - 1`` included.
+
+    Raises
+    ------
+    ValueError
+        If ``blocks`` is not a non-empty ``(n, 3)`` array.
+
+    Examples
+    --------
+    An L-shaped path of cells: right along row 0, then down column 2.
+
+    >>> cells = np.array([[0, 0, 1], [0, 1, 1], [0, 2, 1], [1, 2, 1], [2, 2, 1]])
+    >>> waypoint_indices(cells).tolist()
+    [0, 2, 4]
+
+    On an abstract path, a change of size keeps both blocks.
+
+    >>> mixed = np.array([[0, 0, 2], [0, 2, 2], [0, 4, 1], [0, 5, 1], [0, 6, 1]])
+    >>> waypoint_indices(mixed).tolist()
+    [0, 1, 2, 4]
+    """
+    blocks = np.asarray(blocks)
+    if blocks.ndim != 2 or blocks.shape[1] != 3 or blocks.shape[0] == 0:
+        raise ValueError(f"blocks must be a non-empty (n, 3) array, got shape {blocks.shape}")
+    n = blocks.shape[0]
+    steps = np.diff(blocks[:, :2], axis=0)  # (n - 1, 2): from block i to block i + 1
+    sizes = blocks[:, 2]
+    same_size = (sizes[:-2] == sizes[1:-1]) & (sizes[1:-1] == sizes[2:])
+    same_step = (steps[:-1] == steps[1:]).all(axis=1)
+    keep = np.ones(n, dtype=bool)
+    keep[1:-1] = ~(same_size & same_step)
+    return np.flatnonzero(keep).astype(np.int64)
