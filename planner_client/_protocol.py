@@ -1,0 +1,230 @@
+"""What the blocking and the asyncio client share: request bodies, retries, stream resumption.
+
+Both clients do their I/O themselves and ask this module what to send, how
+long to wait and what an answer means, so the two behave the same.
+"""
+
+from __future__ import annotations
+
+import email.utils
+import io
+import operator
+import os
+import time
+from collections.abc import Mapping
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, Literal
+from urllib.parse import quote
+
+import httpx
+import numpy as np
+from httpx_sse import ServerSentEvent
+
+from planner_client.errors import ApiError
+from planner_client.models import XY, Done, Point, Refinement
+
+PathFormat = Literal["plan", "nav_path"]
+MapFile = str | os.PathLike[str] | bytes | np.ndarray
+"""A map to upload: a file's path, its bytes, or a grid of p(occupied) as a numpy array."""
+YamlFile = str | os.PathLike[str] | bytes
+
+BUSY_RETRIES = 5
+"""Times a request answered 503 with ``Retry-After`` is sent again before it fails."""
+MAX_RETRY_AFTER_S = 30.0
+"""The longest wait a ``Retry-After`` may ask for; longer ones are cut to it."""
+RECONNECTS = 8
+"""Attempts to get a dropped stream going again before it fails; reset by every refinement."""
+RECONNECT_DELAY_S = 0.25
+"""The wait before the first reconnection attempt; it doubles with each failed attempt."""
+MAX_RECONNECT_DELAY_S = 4.0
+"""The longest wait between reconnection attempts: eight attempts span about 20 s, a
+service restart on a warm compiler cache."""
+MIN_DEADLINE_S = 0.001
+"""The deadline a resumed stream sends once the caller's deadline has passed: the service
+then ends it with ``done`` (reason ``deadline``) at once."""
+
+
+def map_path(map_id: str, *rest: str) -> str:
+    """The URL path of a map or of one of its routes."""
+    return "/".join(["/maps", quote(map_id, safe=""), *rest])
+
+
+def point_json(point: Point, name: str) -> list[int] | dict[str, float]:
+    """A start or goal as the API's JSON: ``[row, col]`` or ``{"x": .., "y": ..}``.
+
+    Raises
+    ------
+    TypeError
+        If a cell's row or column is not an integer, or the point is neither form.
+    """
+    if isinstance(point, XY):
+        return {"x": float(point.x), "y": float(point.y)}
+    if isinstance(point, Mapping):
+        return {"x": float(point["x"]), "y": float(point["y"])}
+    try:
+        row, col = point
+        return [operator.index(row), operator.index(col)]
+    except (TypeError, ValueError):
+        raise TypeError(
+            f'{name} must be (row, col) with integers, XY(x, y) or {{"x": .., "y": ..}}, '
+            f"got {point!r}"
+        ) from None
+
+
+def problem_body(start: Point, goal: Point, **values: float | None) -> dict[str, Any]:
+    """A plan or stream body: start, goal, and the values given (None: the service's default)."""
+    body: dict[str, Any] = {"start": point_json(start, "start"), "goal": point_json(goal, "goal")}
+    body.update({key: value for key, value in values.items() if value is not None})
+    return body
+
+
+def shape_query(path_format: PathFormat, waypoints: bool) -> dict[str, str]:
+    """The query that asks for paths in a format, as waypoints or not (defaults omitted)."""
+    query = {}
+    if path_format != "plan":
+        query["format"] = path_format
+    if waypoints:
+        query["waypoints"] = "true"
+    return query
+
+
+def _file_part(file: MapFile | YamlFile, default_name: str) -> tuple[str, bytes]:
+    if isinstance(file, np.ndarray):
+        buffer = io.BytesIO()
+        np.save(buffer, file, allow_pickle=False)
+        return default_name, buffer.getvalue()
+    if isinstance(file, bytes | bytearray | memoryview):
+        return default_name, bytes(file)
+    path = Path(file)
+    return path.name, path.read_bytes()
+
+
+def upload_parts(
+    file: MapFile, yaml: YamlFile | None, name: str | None, unknown: float | None
+) -> tuple[dict[str, tuple[str, bytes]], dict[str, str]]:
+    """The multipart files and fields of ``POST /maps``.
+
+    A path is read; an array goes as a ``.npy`` file. The service names the
+    map after the file part when no name is given (``map.npy`` for an array,
+    ``map`` for bytes).
+    """
+    is_array = isinstance(file, np.ndarray)
+    files = {"file": _file_part(file, "map.npy" if is_array else "map")}
+    if yaml is not None:
+        files["yaml"] = _file_part(yaml, "map.yaml")
+    fields = {}
+    if name is not None:
+        fields["name"] = name
+    if unknown is not None:
+        fields["unknown"] = repr(float(unknown))
+    return files, fields
+
+
+def checked(response: httpx.Response) -> httpx.Response:
+    """The response, read, when its status is not an error; else :class:`ApiError`."""
+    if response.is_error:
+        raise ApiError.from_response(response)
+    return response
+
+
+def retry_after(response: httpx.Response, retries_done: int) -> float | None:
+    """Seconds to wait before sending a request again: for a 503 with ``Retry-After`` while
+    retries are left (:data:`BUSY_RETRIES`); None when the answer stands."""
+    if response.status_code != 503 or retries_done >= BUSY_RETRIES:
+        return None
+    value = response.headers.get("Retry-After", "").strip()
+    if value.isdigit():
+        seconds = float(value)
+    else:
+        try:
+            when = email.utils.parsedate_to_datetime(value)
+        except (TypeError, ValueError):
+            return None
+        seconds = (when - datetime.now(UTC)).total_seconds()
+    return min(max(seconds, 0.0), MAX_RETRY_AFTER_S)
+
+
+class StreamResume:
+    """The state of one plan stream across its connections.
+
+    It keeps the last refinement received, so a new connection sends
+    ``Last-Event-ID`` and the service resumes after it; it drops any
+    refinement already received and refuses a gap; it counts failed
+    attempts and says how long to wait before the next.
+
+    Parameters
+    ----------
+    body : dict
+        The ``POST .../plan/stream`` body, without the deadline.
+    query : dict
+        The query of the stream (the paths' shape).
+    deadline : float or None
+        Seconds from now; a resumed connection asks for the time that is left.
+    """
+
+    def __init__(self, body: dict[str, Any], query: dict[str, str], deadline: float | None) -> None:
+        self.body = body
+        self.query = query
+        self.deadline_at = None if deadline is None else time.monotonic() + deadline
+        self.last_seq = 0
+        self.failures = 0
+        self.busy_retries = 0
+
+    @property
+    def reconnecting(self) -> bool:
+        """Whether the last attempt failed (the next one waits for the service to be ready)."""
+        return self.failures > 0
+
+    def request(self) -> dict[str, Any]:
+        """The keyword arguments of the next connection's request."""
+        body = dict(self.body)
+        if self.deadline_at is not None:
+            body["deadline"] = max(self.deadline_at - time.monotonic(), MIN_DEADLINE_S)
+        headers = {"Last-Event-ID": str(self.last_seq)} if self.last_seq else {}
+        return {"json": body, "params": self.query, "headers": headers}
+
+    def accept(self, sse: ServerSentEvent, status: int) -> Refinement | Done | None:
+        """The event to hand on, or None for one to skip (a duplicate, an unknown event).
+
+        Raises
+        ------
+        ApiError
+            For an ``event: error``, or a refinement past the next one expected.
+        """
+        if sse.event == "refinement":
+            refinement = Refinement.from_json(sse.json())
+            if refinement.seq <= self.last_seq:
+                return None
+            if refinement.seq != self.last_seq + 1:
+                raise ApiError(
+                    status,
+                    f"the stream went from refinement {self.last_seq} to {refinement.seq}",
+                )
+            self.last_seq = refinement.seq
+            self.failures = 0
+            return refinement
+        if sse.event == "done":
+            return Done.from_json(sse.json())
+        if sse.event == "error":
+            raise ApiError.from_problem(sse.json(), 500)
+        return None
+
+    def failed(self, error: Exception) -> float:
+        """Seconds to wait after a failed attempt; raises ``error`` when no attempt is left."""
+        self.failures += 1
+        if self.failures > RECONNECTS:
+            raise error
+        return min(RECONNECT_DELAY_S * 2.0 ** (self.failures - 1), MAX_RECONNECT_DELAY_S)
+
+    def busy(self, response: httpx.Response) -> float | None:
+        """Seconds to wait after a 503 with ``Retry-After``; None when the answer stands."""
+        delay = retry_after(response, self.busy_retries)
+        if delay is not None:
+            self.busy_retries += 1
+        return delay
+
+
+def ended_early() -> httpx.RemoteProtocolError:
+    """The error of a stream that closed before its ``done`` event."""
+    return httpx.RemoteProtocolError("the plan stream closed before its done event")

@@ -1,0 +1,219 @@
+"""The API's bodies as dataclasses: maps, plans, stream events, and the points a request takes.
+
+Each class mirrors the schema of the same name in the service's OpenAPI
+document (``GET /openapi.json``), field for field and in the same order, so
+``dataclasses.asdict`` gives the JSON the service sent. ``from_json`` reads
+the fields it knows and ignores any the service adds later.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass
+from datetime import datetime
+from typing import Any, Literal, NamedTuple
+
+__all__ = [
+    "XY",
+    "Block",
+    "Cell",
+    "Done",
+    "Header",
+    "MapInfo",
+    "NavPath",
+    "Orientation",
+    "Plan",
+    "Point",
+    "Pose",
+    "PoseStamped",
+    "Position",
+    "Refinement",
+]
+
+
+class Cell(NamedTuple):
+    """A cell of the stored grid, ``(row, col)``, row 0 at the top."""
+
+    row: int
+    col: int
+
+
+@dataclass(frozen=True)
+class XY:
+    """A point in metres in the map frame (maps with a world frame only)."""
+
+    x: float
+    y: float
+
+
+Point = Cell | XY | tuple[int, int] | list[int] | Mapping[str, float]
+"""A start or goal: ``(row, col)`` (a :class:`Cell`, a tuple or a list), or metres as
+an :class:`XY` or ``{"x": .., "y": ..}``."""
+
+
+def _fields(cls: type, data: Mapping[str, Any]) -> dict[str, Any]:
+    """The values of ``cls``'s fields in ``data`` (other keys are ignored)."""
+    return {field.name: data[field.name] for field in dataclasses.fields(cls)}
+
+
+@dataclass(frozen=True)
+class Block:
+    """A quadtree block on a path: top-left cell, side, and its centre in metres (or None)."""
+
+    row: int
+    col: int
+    size: int
+    x: float | None
+    y: float | None
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> Block:
+        return cls(**_fields(cls, data))
+
+
+@dataclass(frozen=True)
+class Header:
+    """``std_msgs/Header`` without a stamp."""
+
+    frame_id: str
+
+
+@dataclass(frozen=True)
+class Position:
+    """``geometry_msgs/Point``, metres."""
+
+    x: float
+    y: float
+    z: float
+
+
+@dataclass(frozen=True)
+class Orientation:
+    """``geometry_msgs/Quaternion``."""
+
+    x: float
+    y: float
+    z: float
+    w: float
+
+
+@dataclass(frozen=True)
+class Pose:
+    """``geometry_msgs/Pose``."""
+
+    position: Position
+    orientation: Orientation
+
+
+@dataclass(frozen=True)
+class PoseStamped:
+    """``geometry_msgs/PoseStamped``."""
+
+    header: Header
+    pose: Pose
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> PoseStamped:
+        pose = data["pose"]
+        return cls(
+            header=Header(**_fields(Header, data["header"])),
+            pose=Pose(
+                position=Position(**_fields(Position, pose["position"])),
+                orientation=Orientation(**_fields(Orientation, pose["orientation"])),
+            ),
+        )
+
+
+@dataclass(frozen=True)
+class NavPath:
+    """``nav_msgs/Path``: a pose per path block (``format="nav_path"``)."""
+
+    header: Header
+    poses: list[PoseStamped]
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> NavPath:
+        return cls(
+            header=Header(**_fields(Header, data["header"])),
+            poses=[PoseStamped.from_json(pose) for pose in data["poses"]],
+        )
+
+
+def _path(data: Any) -> list[Block] | NavPath:
+    if isinstance(data, Mapping):
+        return NavPath.from_json(data)
+    return [Block.from_json(block) for block in data]
+
+
+@dataclass(frozen=True)
+class Plan:
+    """An optimal path on one tree of the map (``POST /maps/{id}/plan``).
+
+    ``path`` is a list of :class:`Block`, or a :class:`NavPath` when asked
+    for with ``format="nav_path"``.
+    """
+
+    beta: float | None
+    vertices: int
+    compression: float
+    cost: float
+    feasible: bool
+    optimal: bool
+    epsilon_obstacles: int
+    path: list[Block] | NavPath
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> Plan:
+        return cls(**{**_fields(cls, data), "path": _path(data["path"])})
+
+
+@dataclass(frozen=True)
+class Refinement(Plan):
+    """An ``event: refinement`` of a plan stream: a :class:`Plan`, its number and its time."""
+
+    seq: int
+    elapsed_ms: float
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> Refinement:
+        return cls(**{**_fields(cls, data), "path": _path(data["path"])})
+
+
+@dataclass(frozen=True)
+class Done:
+    """The ``event: done`` that ends a plan stream."""
+
+    reason: Literal["optimal", "deadline"]
+    refinements: int
+    elapsed_ms: float
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> Done:
+        return cls(**_fields(cls, data))
+
+
+@dataclass(frozen=True)
+class MapInfo:
+    """A stored map (``GET /maps/{id}``)."""
+
+    id: str
+    name: str | None
+    height: int
+    width: int
+    levels: int
+    resolution: float | None
+    origin: tuple[float, float, float] | None
+    source_format: str
+    created_at: datetime
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> MapInfo:
+        origin = data["origin"]
+        return cls(
+            **{
+                **_fields(cls, data),
+                "origin": None if origin is None else tuple(origin),
+                "created_at": datetime.fromisoformat(data["created_at"]),
+            }
+        )
