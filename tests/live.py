@@ -115,13 +115,14 @@ class Server:
 
 
 @contextmanager
-def live_server(ready: bool = True, **settings: str) -> Iterator[Server]:
-    """A service on a free loopback port; ``settings`` are its environment variables.
+def live_server(ready: bool = True, port: int | None = None, **settings: str) -> Iterator[Server]:
+    """A service on a loopback port; ``settings`` are its environment variables.
 
     With ``ready`` (the default) it is yielded once ``/readyz`` answers 200,
-    otherwise as soon as the process runs.
+    otherwise as soon as the process runs. ``port`` defaults to a free one;
+    giving the port of a service stopped before starts its successor there.
     """
-    port = free_port()
+    port = port or free_port()
     env = {
         **os.environ,
         "PYTHONPATH": str(SOURCE_ROOT),
