@@ -1,13 +1,16 @@
 """Command line entry point ``qtree-planner``.
 
-``qtree-planner`` alone, or ``qtree-planner serve``, runs the service.
+``qtree-planner`` alone, or ``qtree-planner serve``, runs the service;
+``qtree-planner plan`` and ``qtree-planner inspect`` are :mod:`app.commands`.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Sequence
 
+from app.commands import add_commands, run
 from app.server import serve
 from app.settings import Settings
 
@@ -35,6 +38,7 @@ def build_parser(settings: Settings) -> argparse.ArgumentParser:
     commands.add_parser(
         "serve", parents=[server_options], help="run the HTTP service (the default)"
     )
+    add_commands(commands)
     return parser
 
 
@@ -42,6 +46,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     """Run the command the arguments name."""
     settings = Settings()
     args = build_parser(settings).parse_args(argv)
+    if args.command not in (None, "serve"):
+        sys.exit(run(args))
     serve(args.host, args.port, settings)
 
 

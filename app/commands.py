@@ -1,0 +1,479 @@
+"""``qtree-planner plan`` and ``qtree-planner inspect``: a map file planned or described from
+the shell.
+
+``plan`` plans in this process with :mod:`planner_core` (the map read with
+:func:`mapio.read_map`), or on a service through :mod:`planner_client` with
+``--server``; either way it checks its inputs as the service does, shows a
+progress line per refinement on stderr and prints the last refinement as a
+plan on stdout, in the schema of ``POST /maps/{id}/plan``. ``inspect`` says
+what was read from a map file and what preparing it costs.
+
+Exit statuses: 0 done, 2 bad arguments or input (one line on stderr, the
+parser's message or the problem's detail), 1 any other failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import itertools
+import json
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TextIO
+
+import httpx
+import numpy as np
+
+import planner_client
+from app.drawing import plan_png
+from app.inputs import cost_parameters, path_shape, planning_problem
+from app.problems import InputError
+from app.schemas import Plan, WorldPoint
+from app.store import MapStore
+from mapio import (
+    InvalidValueError,
+    LoadedMap,
+    MapFileError,
+    WorldFrame,
+    parse_float,
+    parse_int,
+    read_map,
+)
+from planner_core import AnytimePlanner, CostParameters, Termination, prepare_map
+
+__all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "EXIT_OK", "CommandError", "add_commands"]
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_BAD_INPUT = 2
+
+FORMATS = {"plan": "plan", "nav-path": "nav_path"}
+"""``--format`` choices and the API's names for them."""
+
+HISTOGRAM_EDGES = np.linspace(0.0, 1.0, 11)
+"""Bins of ``inspect``'s occupancy histogram, each closed on the left as numpy's are; p = 0
+and p = 1 have bins of their own."""
+
+
+class CommandError(Exception):
+    """A failure reported in one line, with the exit status it ends the command with."""
+
+    def __init__(self, message: str, status: int) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+# ------------------------------------------------------------------------ arguments
+
+
+def _pair(text: str, parse: Callable[[str], float], shape: str) -> tuple[Any, Any]:
+    parts = text.split(",")
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"expected {shape}, got {text!r}")
+    try:
+        return parse(parts[0]), parse(parts[1])
+    except InvalidValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected {shape}: {exc.reason}") from None
+
+
+def cell_argument(text: str) -> tuple[int, int]:
+    """``row,col``: two non-negative integers."""
+    return _pair(text, lambda part: parse_int(part, "cell", minimum=0), "row,col")
+
+
+def xy_argument(text: str) -> tuple[float, float]:
+    """``x,y``: two numbers, metres."""
+    return _pair(text, lambda part: parse_float(part, "point"), "x,y (metres)")
+
+
+def number_argument(text: str) -> float:
+    """A finite decimal number (no ``inf`` or ``nan``)."""
+    try:
+        return parse_float(text, "value")
+    except InvalidValueError as exc:
+        raise argparse.ArgumentTypeError(exc.reason) from None
+
+
+def _map_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("map", metavar="MAP", type=Path, help="the map file (any format)")
+    parser.add_argument(
+        "--yaml", type=Path, help="the ROS map_server YAML of an image MAP (its world frame)"
+    )
+
+
+def _endpoint(parser: argparse.ArgumentParser, name: str) -> None:
+    group = parser.add_mutually_exclusive_group(required=True)
+    group.add_argument(f"--{name}", type=cell_argument, metavar="ROW,COL", help=f"{name} cell")
+    group.add_argument(
+        f"--{name}-xy",
+        type=xy_argument,
+        metavar="X,Y",
+        help=f"{name} in metres, on maps with a world frame (negative: --{name}-xy=-2,-0.5)",
+    )
+
+
+def add_commands(commands: argparse._SubParsersAction) -> None:
+    """Add ``plan`` and ``inspect`` to the ``qtree-planner`` parser's commands."""
+    plan = commands.add_parser(
+        "plan",
+        help="plan on a map file, in this process or on a service",
+        description="Plan on a map file and print the last plan as JSON (the schema of "
+        "POST /maps/{id}/plan) on stdout, a progress line per refinement on stderr.",
+    )
+    _map_arguments(plan)
+    _endpoint(plan, "start")
+    _endpoint(plan, "goal")
+    defaults = CostParameters()
+    for name, meaning in (
+        ("epsilon", "occupancy above which a cell is an obstacle"),
+        ("lambda1", "weight of path length"),
+        ("lambda2", "weight of occupancy"),
+    ):
+        plan.add_argument(
+            f"--{name}",
+            type=number_argument,
+            help=f"{meaning} (default {getattr(defaults, name):g})",
+        )
+    plan.add_argument(
+        "--deadline",
+        type=number_argument,
+        metavar="SECONDS",
+        help="stop with the best path so far after this long",
+    )
+    plan.add_argument(
+        "--server", metavar="URL", help="plan on this service (the map is uploaded, then deleted)"
+    )
+    plan.add_argument("--out", type=Path, metavar="PNG", help="draw the map, tree and path here")
+    plan.add_argument(
+        "--format",
+        choices=list(FORMATS),
+        default="plan",
+        help="the path as blocks (plan) or as a nav_msgs/Path (nav-path; maps with a world "
+        "frame only)",
+    )
+    plan.add_argument(
+        "--waypoints", action="store_true", help="the path reduced to its ends and turns"
+    )
+    plan.set_defaults(run=run_plan)
+
+    inspect = commands.add_parser(
+        "inspect",
+        help="what a map file holds and what preparing it costs",
+        description="Say what was read from a map file: size, format, world frame, "
+        "occupancy histogram, quadtree levels and tiles, preparation time and memory.",
+    )
+    _map_arguments(inspect)
+    inspect.set_defaults(run=run_inspect)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the command of ``args`` (from :func:`add_commands`); its exit status."""
+    try:
+        args.run(args)
+    except CommandError as exc:
+        print(f"qtree-planner {args.command}: error: {exc}", file=sys.stderr)
+        return exc.status
+    return EXIT_OK
+
+
+# ------------------------------------------------------------------------ map files
+
+
+def _read_bytes(path: Path, what: str) -> bytes:
+    try:
+        return path.read_bytes()
+    except OSError as exc:
+        raise CommandError(
+            f"cannot read {what} {str(path)!r}: {exc.strerror}", EXIT_BAD_INPUT
+        ) from None
+
+
+def _read_map(args: argparse.Namespace) -> LoadedMap:
+    data = _read_bytes(args.map, "MAP")
+    yaml_text = None if args.yaml is None else _read_bytes(args.yaml, "--yaml")
+    try:
+        return read_map(data, yaml_text)
+    except MapFileError as exc:
+        raise CommandError(f"{exc.field}: {exc.reason}", EXIT_BAD_INPUT) from None
+
+
+# ----------------------------------------------------------------------------- plan
+
+
+class ProgressLine:
+    """A line per refinement on ``out``; on a terminal, one line rewritten in place."""
+
+    def __init__(self, out: TextIO) -> None:
+        self.out = out
+        self.live = out.isatty()
+        self.shown = False
+
+    def refinement(
+        self, seq: int, cost: float, feasible: bool, optimal: bool, vertices: int, ms: float
+    ) -> None:
+        state = "optimal" if optimal else "feasible" if feasible else "infeasible"
+        line = f"refinement {seq}: cost {cost:.6g} ({state}), {vertices} vertices, {ms:.1f} ms"
+        self.out.write(f"\r\x1b[K{line}" if self.live else f"{line}\n")
+        self.out.flush()
+        self.shown = True
+
+    def done(self, reason: str, refinements: int, ms: float) -> None:
+        line = f"done: {reason} after {refinements} refinements, {ms:.1f} ms"
+        self.out.write(("\n" if self.live and self.shown else "") + line + "\n")
+        self.out.flush()
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanResult:
+    """What ``plan`` prints and draws."""
+
+    plan: dict[str, Any]
+    occupancy: np.ndarray | None
+    path: np.ndarray
+    start: tuple[int, int]
+    goal: tuple[int, int]
+    leaves: np.ndarray | None
+
+
+def run_plan(args: argparse.Namespace) -> None:
+    """``qtree-planner plan``."""
+    progress = ProgressLine(sys.stderr)
+    result = _plan_on_server(args, progress) if args.server else _plan_here(args, progress)
+    if args.out is not None:
+        assert result.occupancy is not None
+        picture = plan_png(result.occupancy, result.path, result.start, result.goal, result.leaves)
+        try:
+            args.out.write_bytes(picture)
+        except OSError as exc:
+            raise CommandError(
+                f"cannot write {str(args.out)!r}: {exc.strerror}", EXIT_FAILED
+            ) from None
+    print(json.dumps(result.plan))
+
+
+def _no_path(args: argparse.Namespace) -> CommandError:
+    return CommandError(
+        f"no path within the deadline of {args.deadline:g} s; give a longer --deadline",
+        EXIT_FAILED,
+    )
+
+
+def _world_point(
+    cell: tuple[int, int] | None, xy: tuple[float, float] | None
+) -> tuple[int, int] | WorldPoint:
+    if xy is None:
+        assert cell is not None
+        return cell
+    return WorldPoint(x=xy[0], y=xy[1])
+
+
+def _plan_here(args: argparse.Namespace, progress: ProgressLine) -> PlanResult:
+    loaded = _read_map(args)
+    defaults = CostParameters()
+    try:
+        pmap = prepare_map(loaded.occupancy)
+        entry = MapStore(cost_cache_size=1, max_bytes=sys.maxsize).add(
+            pmap,
+            args.map.name,
+            map_id=args.map.name,
+            frame=loaded.frame,
+            source_format=loaded.source_format,  # type: ignore[arg-type]
+        )
+        shape = path_shape(entry, FORMATS[args.format], args.waypoints)
+        params = cost_parameters(
+            defaults.epsilon if args.epsilon is None else args.epsilon,
+            defaults.lambda1 if args.lambda1 is None else args.lambda1,
+            defaults.lambda2 if args.lambda2 is None else args.lambda2,
+            "query",
+        )
+        start = _world_point(args.start, args.start_xy)
+        goal = _world_point(args.goal, args.goal_xy)
+        problem = planning_problem(entry, start, goal, params, "query")
+    except InputError as exc:
+        raise CommandError(str(exc), EXIT_BAD_INPUT) from None
+    began = time.monotonic()
+    deadline = None if args.deadline is None else began + args.deadline
+    planner = AnytimePlanner(pmap, problem, costs=entry.costs(params))
+    last = None
+    count = 0
+    for last in planner.refinements(Termination(deadline=deadline)):
+        count += 1
+        path = last.path
+        progress.refinement(
+            count, path.cost, path.feasible, last.optimal, last.vertices, last.elapsed * 1000
+        )
+    progress.done(str(planner.stop_reason), count, (time.monotonic() - began) * 1000)
+    if last is None:
+        raise _no_path(args)
+    plan = shape.apply(Plan.from_refinement(last, entry.frame))
+    return PlanResult(
+        plan=plan.model_dump(mode="json"),
+        occupancy=loaded.occupancy,
+        path=last.path.blocks,
+        start=problem.start,
+        goal=problem.goal,
+        leaves=np.stack(pmap.blocks(last.leaves), axis=1),
+    )
+
+
+def _client_point(cell: tuple[int, int] | None, xy: tuple[float, float] | None) -> Any:
+    return cell if xy is None else planner_client.XY(*xy)
+
+
+def _plan_on_server(args: argparse.Namespace, progress: ProgressLine) -> PlanResult:
+    data = _read_bytes(args.map, "MAP")
+    yaml_text = None if args.yaml is None else _read_bytes(args.yaml, "--yaml")
+    try:
+        with planner_client.Client(args.server) as client:
+            info = client.upload_map(data, yaml=yaml_text, name=args.map.name)
+            try:
+                last = _stream(client, info.id, args, progress)
+            finally:
+                _forget(client, info.id)
+    except planner_client.ApiError as exc:
+        status = EXIT_BAD_INPUT if 400 <= exc.status < 500 else EXIT_FAILED
+        raise CommandError(exc.detail, status) from None
+    except httpx.HTTPError as exc:
+        raise CommandError(f"cannot plan on {args.server}: {exc!r}", EXIT_FAILED) from None
+    plan = planner_client.Plan(
+        **{f.name: getattr(last, f.name) for f in dataclasses.fields(planner_client.Plan)}
+    )
+    frame = None
+    if info.resolution is not None and info.origin is not None:
+        frame = WorldFrame(info.resolution, info.origin, info.height, info.width)
+    return PlanResult(
+        plan=dataclasses.asdict(plan),
+        occupancy=read_map(data, yaml_text).occupancy if args.out is not None else None,
+        path=_path_blocks(last, frame),
+        start=_cell(args.start, args.start_xy, frame),
+        goal=_cell(args.goal, args.goal_xy, frame),
+        leaves=None,
+    )
+
+
+def _stream(
+    client: planner_client.Client, map_id: str, args: argparse.Namespace, progress: ProgressLine
+) -> planner_client.Refinement:
+    last = None
+    for event in client.stream(
+        map_id,
+        _client_point(args.start, args.start_xy),
+        _client_point(args.goal, args.goal_xy),
+        args.deadline,
+        epsilon=args.epsilon,
+        lambda1=args.lambda1,
+        lambda2=args.lambda2,
+        format=FORMATS[args.format],  # type: ignore[arg-type]
+        waypoints=args.waypoints,
+    ):
+        if isinstance(event, planner_client.Refinement):
+            last = event
+            progress.refinement(
+                event.seq,
+                event.cost,
+                event.feasible,
+                event.optimal,
+                event.vertices,
+                event.elapsed_ms,
+            )
+        else:
+            progress.done(event.reason, event.refinements, event.elapsed_ms)
+    if last is None:
+        raise _no_path(args)
+    return last
+
+
+def _forget(client: planner_client.Client, map_id: str) -> None:
+    """Delete the uploaded map; a failure only warns (a service forgets maps on restart)."""
+    try:
+        client.delete_map(map_id)
+    except (planner_client.ApiError, httpx.HTTPError) as exc:
+        print(f"qtree-planner plan: warning: map {map_id} not deleted: {exc!r}", file=sys.stderr)
+
+
+def _cell(
+    cell: tuple[int, int] | None, xy: tuple[float, float] | None, frame: WorldFrame | None
+) -> tuple[int, int]:
+    """The cell of a start or goal the service accepted (so a point in metres has one)."""
+    if xy is None:
+        assert cell is not None
+        return cell
+    assert frame is not None
+    held = frame.to_cell(*xy)
+    assert held is not None
+    return held
+
+
+def _path_blocks(refinement: planner_client.Refinement, frame: WorldFrame | None) -> np.ndarray:
+    """The path's blocks ``(row, col, size)``; for a nav_msgs/Path, the cells of its poses."""
+    if isinstance(refinement.path, planner_client.NavPath):
+        assert frame is not None
+        poses = [pose.pose.position for pose in refinement.path.poses]
+        cells = [frame.to_cell(position.x, position.y) for position in poses]
+        return np.array([(*cell, 1) for cell in cells if cell is not None], dtype=np.int64)
+    return np.array([(b.row, b.col, b.size) for b in refinement.path], dtype=np.int64)
+
+
+# -------------------------------------------------------------------------- inspect
+
+
+def _size(nbytes: int) -> str:
+    return f"{nbytes / 2**20:.1f} MiB" if nbytes >= 2**20 else f"{nbytes / 2**10:.1f} KiB"
+
+
+def _histogram(occupancy: np.ndarray) -> list[tuple[str, int]]:
+    """``(bin, cells)``: p = 0, ten bins of width 0.1 (0 and 1 apart), p = 1."""
+    inside = occupancy[(occupancy > 0.0) & (occupancy < 1.0)]
+    counts, _ = np.histogram(inside, bins=HISTOGRAM_EDGES)
+    bins = [("p = 0", int(np.count_nonzero(occupancy == 0.0)))]
+    for (low, high), count in zip(itertools.pairwise(HISTOGRAM_EDGES), counts, strict=True):
+        lower = "<" if low == 0.0 else "<="
+        bins.append((f"{low:.1f} {lower} p < {high:.1f}", int(count)))
+    bins.append(("p = 1", int(np.count_nonzero(occupancy == 1.0))))
+    return bins
+
+
+def run_inspect(args: argparse.Namespace) -> None:
+    """``qtree-planner inspect``."""
+    loaded = _read_map(args)
+    occupancy = loaded.occupancy
+    height, width = occupancy.shape
+    # Compile the kernels on a tiny map first, so the time below is the map's own.
+    prepare_map(np.zeros((2, 2))).block_costs(CostParameters())
+    began = time.perf_counter()
+    pmap = prepare_map(occupancy)
+    prepared = time.perf_counter() - began
+    costs = pmap.block_costs(CostParameters())
+    costed = time.perf_counter() - began - prepared
+    lines = [
+        f"map:        {args.map}" + ("" if args.yaml is None else f" with {args.yaml}"),
+        f"format:     {loaded.source_format}",
+        f"size:       {height} x {width} cells ({height * width})",
+    ]
+    frame = loaded.frame
+    if frame is None:
+        lines.append("frame:      none (cells only; no points in metres)")
+    else:
+        x0, x1, y0, y1 = frame.extent
+        ox, oy, yaw = frame.origin
+        lines.append(
+            f"frame:      {frame.resolution:g} m per cell, origin ({ox:g}, {oy:g}, {yaw:g}), "
+            f"x in [{x0:g}, {x1:g}) m, y in [{y0:g}, {y1:g}) m"
+        )
+        if not frame.converts_points:
+            lines.append("            (yaw is not 0: points in metres are refused)")
+    lines.append("occupancy:")
+    for label, count in _histogram(occupancy):
+        lines.append(f"  {label:<16} {count:>10}  {100.0 * count / occupancy.size:5.1f} %")
+    side = pmap.tile_side
+    lines += [
+        f"quadtree:   {pmap.levels} levels; {pmap.tile_rows} x {pmap.tile_cols} tiles of "
+        f"{side} x {side} cells ({pmap.tile_rows * side} x {pmap.tile_cols * side} with padding)",
+        f"prepare:    {prepared:.3f} s, {_size(pmap.nbytes)} (information tables, thresholds, "
+        "uniform blocks)",
+        f"cost table: {costed:.3f} s, {_size(costs.nbytes)} per (epsilon, lambda1, lambda2)",
+    ]
+    print("\n".join(lines))
