@@ -26,12 +26,13 @@ from typing import Any, TextIO
 
 import httpx
 import numpy as np
+from pydantic import ValidationError
 
 import planner_client
 from app.drawing import plan_png
 from app.inputs import cost_parameters, path_shape, planning_problem
-from app.problems import InputError
-from app.schemas import Plan, WorldPoint
+from app.problems import InputError, field_errors, validation_detail
+from app.schemas import Plan, StreamRequest
 from app.store import MapStore
 from mapio import (
     InvalidValueError,
@@ -261,18 +262,30 @@ def _no_path(args: argparse.Namespace) -> CommandError:
     )
 
 
-def _world_point(
-    cell: tuple[int, int] | None, xy: tuple[float, float] | None
-) -> tuple[int, int] | WorldPoint:
-    if xy is None:
-        assert cell is not None
-        return cell
-    return WorldPoint(x=xy[0], y=xy[1])
+def _point(cell: tuple[int, int] | None, xy: tuple[float, float] | None) -> Any:
+    """A start or goal as the API's JSON: ``[row, col]`` or ``{"x": .., "y": ..}``."""
+    return list(cell) if xy is None else {"x": xy[0], "y": xy[1]}
+
+
+def _stream_request(args: argparse.Namespace) -> StreamRequest:
+    """The arguments as the body of ``POST /maps/{id}/plan/stream``, checked as the service
+    checks it (so the errors read the same)."""
+    values = {name: getattr(args, name) for name in ("epsilon", "lambda1", "lambda2", "deadline")}
+    body = {
+        "start": _point(args.start, args.start_xy),
+        "goal": _point(args.goal, args.goal_xy),
+        **{name: value for name, value in values.items() if value is not None},
+    }
+    try:
+        return StreamRequest.model_validate(body)
+    except ValidationError as exc:
+        detail = validation_detail(field_errors(exc.errors(), "body"))
+        raise CommandError(detail, EXIT_BAD_INPUT) from None
 
 
 def _plan_here(args: argparse.Namespace, progress: ProgressLine) -> PlanResult:
     loaded = _read_map(args)
-    defaults = CostParameters()
+    request = _stream_request(args)
     try:
         pmap = prepare_map(loaded.occupancy)
         entry = MapStore(cost_cache_size=1, max_bytes=sys.maxsize).add(
@@ -283,19 +296,12 @@ def _plan_here(args: argparse.Namespace, progress: ProgressLine) -> PlanResult:
             source_format=loaded.source_format,  # type: ignore[arg-type]
         )
         shape = path_shape(entry, FORMATS[args.format], args.waypoints)
-        params = cost_parameters(
-            defaults.epsilon if args.epsilon is None else args.epsilon,
-            defaults.lambda1 if args.lambda1 is None else args.lambda1,
-            defaults.lambda2 if args.lambda2 is None else args.lambda2,
-            "query",
-        )
-        start = _world_point(args.start, args.start_xy)
-        goal = _world_point(args.goal, args.goal_xy)
-        problem = planning_problem(entry, start, goal, params, "query")
+        params = cost_parameters(request.epsilon, request.lambda1, request.lambda2, "body")
+        problem = planning_problem(entry, request.start, request.goal, params, "body")
     except InputError as exc:
-        raise CommandError(str(exc), EXIT_BAD_INPUT) from None
+        raise CommandError(validation_detail(exc.errors), EXIT_BAD_INPUT) from None
     began = time.monotonic()
-    deadline = None if args.deadline is None else began + args.deadline
+    deadline = None if request.deadline is None else began + request.deadline
     planner = AnytimePlanner(pmap, problem, costs=entry.costs(params))
     last = None
     count = 0
@@ -317,10 +323,6 @@ def _plan_here(args: argparse.Namespace, progress: ProgressLine) -> PlanResult:
         goal=problem.goal,
         leaves=np.stack(pmap.blocks(last.leaves), axis=1),
     )
-
-
-def _client_point(cell: tuple[int, int] | None, xy: tuple[float, float] | None) -> Any:
-    return cell if xy is None else planner_client.XY(*xy)
 
 
 def _plan_on_server(args: argparse.Namespace, progress: ProgressLine) -> PlanResult:
@@ -360,8 +362,8 @@ def _stream(
     last = None
     for event in client.stream(
         map_id,
-        _client_point(args.start, args.start_xy),
-        _client_point(args.goal, args.goal_xy),
+        _point(args.start, args.start_xy),
+        _point(args.goal, args.goal_xy),
         args.deadline,
         epsilon=args.epsilon,
         lambda1=args.lambda1,

@@ -165,12 +165,18 @@ def field_errors(errors: Sequence[Any], location: Location | None = None) -> lis
     return result
 
 
-def validation_problem(errors: list[FieldError]) -> ProblemResponse:
+def validation_detail(errors: list[FieldError]) -> str:
+    """The detail of a validation problem: the first invalid input, and how many more."""
     first = errors[0]
     more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+    return f"{first.field}: {first.reason}{more}"
+
+
+def validation_problem(errors: list[FieldError]) -> ProblemResponse:
+    first = errors[0]
     return problem_response(
         422,
-        f"{first.field}: {first.reason}{more}",
+        validation_detail(errors),
         field=first.field,
         reason=first.reason,
         errors=errors[:MAX_LISTED_ERRORS],

@@ -41,7 +41,7 @@ MAX_RECONNECT_DELAY_S = 4.0
 """The longest wait between reconnection attempts: eight attempts span about 20 s, a
 service restart on a warm compiler cache."""
 MIN_DEADLINE_S = 0.001
-"""The deadline a resumed stream sends once the caller's deadline has passed: the service
+"""The deadline a stream sends again once the caller's deadline has passed: the service
 then ends it with ``done`` (reason ``deadline``) at once."""
 
 
@@ -160,13 +160,15 @@ class StreamResume:
     query : dict
         The query of the stream (the paths' shape).
     deadline : float or None
-        Seconds from now; a resumed connection asks for the time that is left.
+        Seconds from now: the first request sends it as it is, later ones the time left.
     """
 
     def __init__(self, body: dict[str, Any], query: dict[str, str], deadline: float | None) -> None:
         self.body = body
         self.query = query
+        self.deadline = deadline
         self.deadline_at = None if deadline is None else time.monotonic() + deadline
+        self.requests = 0
         self.last_seq = 0
         self.failures = 0
         self.busy_retries = 0
@@ -180,7 +182,9 @@ class StreamResume:
         """The keyword arguments of the next connection's request."""
         body = dict(self.body)
         if self.deadline_at is not None:
-            body["deadline"] = max(self.deadline_at - time.monotonic(), MIN_DEADLINE_S)
+            left = max(self.deadline_at - time.monotonic(), MIN_DEADLINE_S)
+            body["deadline"] = left if self.requests else self.deadline
+        self.requests += 1
         headers = {"Last-Event-ID": str(self.last_seq)} if self.last_seq else {}
         return {"json": body, "params": self.query, "headers": headers}
 

@@ -408,6 +408,12 @@ def test_a_stream_problem_is_an_api_error(client: Any) -> None:
     with pytest.raises(ApiError) as caught:
         next(iter(client.stream("demo", DEMO_START, DEMO_GOAL, epsilon=2.0)))
     assert (caught.value.status, caught.value.field) == (422, "epsilon")
+    with pytest.raises(ApiError) as caught:
+        next(iter(client.stream("demo", DEMO_START, DEMO_GOAL, deadline=0)))
+    assert (caught.value.status, caught.value.detail) == (
+        422,
+        "deadline: Input should be greater than 0",
+    )
 
 
 # ----------------------------------------------------------------- reconnections
@@ -433,8 +439,8 @@ def test_a_cut_stream_resumes_after_the_last_refinement_received(
     first, second = proxy.stream_requests()
     assert "last-event-id" not in first.headers
     assert second.headers["last-event-id"] == str(cut_after)
-    assert json.loads(first.body)["deadline"] <= 3600
-    assert 0 < json.loads(second.body)["deadline"] < json.loads(first.body)["deadline"]
+    assert json.loads(first.body)["deadline"] == 3600
+    assert 0 < json.loads(second.body)["deadline"] < 3600
 
 
 def test_a_stream_resumes_on_a_restarted_service(

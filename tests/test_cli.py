@@ -1,0 +1,320 @@
+"""The command line as a shell user runs it: every command a subprocess, its exit status,
+its JSON on stdout, its lines on stderr, the PNG it writes.
+
+``plan`` in this process and ``plan --server`` must print the same plan, the
+last refinement of the service's own stream on the same map.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import pytest
+from httpx_sse import connect_sse
+from live import SOURCE_ROOT, Server, free_port, live_server
+from PIL import Image
+
+from app.drawing import START_COLOUR
+from mapio import WorldFrame, read_map
+from planner_core import CostParameters, prepare_map
+
+DATA = Path(__file__).parent / "data"
+TURTLEBOT = DATA / "turtlebot3_map.pgm"
+TURTLEBOT_YAML = DATA / "turtlebot3_map.yaml"
+MOVINGAI = DATA / "random-32-32-10.map"
+TURTLEBOT_ENDS = ["--start-xy=-2,-0.5", "--goal-xy=1.5,-1.5"]
+TURTLEBOT_BODY = {"start": {"x": -2.0, "y": -0.5}, "goal": {"x": 1.5, "y": -1.5}}
+CLI_TIMEOUT_S = 300
+
+
+def qtree_planner(*args: str | Path) -> subprocess.CompletedProcess[str]:
+    """``qtree-planner ARGS`` as a process of its own, run to its end."""
+    return subprocess.run(
+        [sys.executable, "-m", "app.cli", *map(str, args)],
+        cwd=SOURCE_ROOT,
+        env={**os.environ, "PYTHONPATH": str(SOURCE_ROOT)},
+        capture_output=True,
+        text=True,
+        timeout=CLI_TIMEOUT_S,
+    )
+
+
+def error_line(result: subprocess.CompletedProcess[str]) -> str:
+    """The last line on stderr: the error a command ends with."""
+    return result.stderr.strip().splitlines()[-1]
+
+
+@pytest.fixture(scope="module")
+def server() -> Iterator[Server]:
+    with live_server() as srv:
+        yield srv
+
+
+def last_refinement(server: Server, params: dict[str, str] | None = None) -> dict[str, Any]:
+    """The service's own stream on the turtlebot map: its last refinement, as a plan."""
+    files = {"file": TURTLEBOT.read_bytes(), "yaml": TURTLEBOT_YAML.read_bytes()}
+    with httpx.Client(base_url=server.url, timeout=60) as raw:
+        map_id = raw.post("/maps", files=files).json()["id"]
+        url = f"/maps/{map_id}/plan/stream"
+        with connect_sse(raw, "POST", url, json=TURTLEBOT_BODY, params=params) as source:
+            refinements = [sse.json() for sse in source.iter_sse() if sse.event == "refinement"]
+        raw.delete(f"/maps/{map_id}")
+    return {k: v for k, v in refinements[-1].items() if k not in ("seq", "elapsed_ms")}
+
+
+def check_progress(stderr: str, plan: dict[str, Any]) -> None:
+    """A line per refinement, numbered from 1, then done; the last line's numbers are the plan's."""
+    *lines, done = stderr.strip().splitlines()
+    assert [line.split(":")[0] for line in lines] == [
+        f"refinement {k}" for k in range(1, len(lines) + 1)
+    ]
+    assert done.startswith(f"done: optimal after {len(lines)} refinements, ")
+    assert f"cost {plan['cost']:.6g} (optimal), {plan['vertices']} vertices, " in lines[-1]
+
+
+# --------------------------------------------------------------------------- serve
+
+
+def test_no_command_serves() -> None:
+    port = free_port()
+    process = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "--port", str(port)],
+        cwd=SOURCE_ROOT,
+        env={**os.environ, "PYTHONPATH": str(SOURCE_ROOT)},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    srv = Server(url=f"http://127.0.0.1:{port}", process=process)
+    threading.Thread(target=srv.read_stderr, daemon=True).start()
+    try:
+        srv.wait_status("/healthz", 200)
+    finally:
+        process.terminate()
+        process.wait(timeout=30)
+
+
+# ---------------------------------------------------------------------------- plan
+
+
+def test_plan_in_process_prints_the_last_refinement_of_the_stream(server: Server) -> None:
+    result = qtree_planner("plan", TURTLEBOT, "--yaml", TURTLEBOT_YAML, *TURTLEBOT_ENDS)
+    assert result.returncode == 0, result.stderr
+    plan = json.loads(result.stdout)
+    assert plan == last_refinement(server)
+    assert plan["optimal"] and plan["path"][0]["x"] == -1.975
+    check_progress(result.stderr, plan)
+
+
+def test_plan_on_a_server_prints_the_same_plan_and_deletes_the_map(server: Server) -> None:
+    before = httpx.get(f"{server.url}/maps").json()
+    args = ["plan", TURTLEBOT, "--yaml", TURTLEBOT_YAML, *TURTLEBOT_ENDS, "--epsilon", "0.6"]
+    remote = qtree_planner(*args, "--server", server.url)
+    assert remote.returncode == 0, remote.stderr
+    local = qtree_planner(*args)
+    assert remote.stdout == local.stdout
+    plan = json.loads(remote.stdout)
+    assert plan == last_refinement(server, {"epsilon": "0.6"})
+    check_progress(remote.stderr, plan)
+    assert httpx.get(f"{server.url}/maps").json() == before
+
+
+def test_plan_as_nav_path_waypoints_at_the_cells_centres(server: Server) -> None:
+    args = ["plan", TURTLEBOT, "--yaml", TURTLEBOT_YAML, *TURTLEBOT_ENDS]
+    shaped = ["--format", "nav-path", "--waypoints"]
+    local = qtree_planner(*args, *shaped)
+    remote = qtree_planner(*args, *shaped, "--server", server.url)
+    assert local.returncode == remote.returncode == 0, local.stderr + remote.stderr
+    assert local.stdout == remote.stdout
+    nav = json.loads(local.stdout)
+    plan = json.loads(qtree_planner(*args).stdout)
+    assert {k: v for k, v in nav.items() if k != "path"} == {
+        k: v for k, v in plan.items() if k != "path"
+    }
+    cells = [(b["row"], b["col"]) for b in plan["path"]]
+    turns = [
+        cell
+        for before, cell, after in zip(cells, cells[1:], cells[2:], strict=False)
+        if (cell[0] - before[0], cell[1] - before[1]) != (after[0] - cell[0], after[1] - cell[1])
+    ]
+    frame = WorldFrame(0.05, (-10.0, -10.0, 0.0), 384, 384)
+    centres = [frame.cell_centre(*cell) for cell in [cells[0], *turns, cells[-1]]]
+    assert nav["path"]["header"] == {"frame_id": "map"}
+    poses = nav["path"]["poses"]
+    assert [p["header"] for p in poses] == [{"frame_id": "map"}] * len(poses)
+    identity = {"x": 0, "y": 0, "z": 0, "w": 1}
+    assert [p["pose"]["orientation"] for p in poses] == [identity] * len(poses)
+    positions = [(p["pose"]["position"]["x"], p["pose"]["position"]["y"]) for p in poses]
+    np.testing.assert_allclose(positions, centres, rtol=0, atol=1e-9)
+    assert {p["pose"]["position"]["z"] for p in poses} == {0}
+
+
+@pytest.mark.parametrize("where", ["here", "server"])
+def test_plan_draws_the_map_the_tree_and_the_path(
+    server: Server, tmp_path: Path, where: str
+) -> None:
+    out = tmp_path / "plan.png"
+    grid = np.zeros((64, 48))
+    grid[20:24, :40] = 1.0
+    np.save(tmp_path / "wall.npy", grid)
+    on_server = ["--server", server.url] if where == "server" else []
+    args = ["--start", "2,3", "--goal", "60,5", "--out", out, *on_server]
+    result = qtree_planner("plan", tmp_path / "wall.npy", *args)
+    assert result.returncode == 0, result.stderr
+    with Image.open(out) as picture:
+        picture.load()
+        assert (picture.format, picture.mode, picture.size) == ("PNG", "RGB", (48 * 16, 64 * 16))
+        assert picture.getpixel((3 * 16 + 8, 2 * 16 + 8)) == START_COLOUR[:3]
+        assert picture.getpixel((10 * 16 + 8, 21 * 16 + 8)) == (0, 0, 0)  # the wall, untouched
+    path = json.loads(result.stdout)["path"]
+    assert all(b["col"] >= 40 for b in path if 20 <= b["row"] < 24)
+
+
+def test_plan_problems_exit_2_with_the_same_line_here_and_on_a_server(
+    server: Server, tmp_path: Path
+) -> None:
+    cases = [
+        (
+            ["plan", MOVINGAI, "--start", "4,4", "--goal", "500,5"],
+            "goal: goal (500, 5) is outside the map of 32 x 32 cells",
+        ),
+        (
+            ["plan", MOVINGAI, "--start-xy", "1,1", "--goal", "5,5"],
+            "start: start is given in metres, but map '{id}' (movingai) has no world frame "
+            "(no resolution); give cells as row, col",
+        ),
+        (
+            ["plan", MOVINGAI, "--start", "0,0", "--goal", "5,5", "--format", "nav-path"],
+            "format: nav_path needs positions in metres, but map '{id}' (movingai) has no world "
+            "frame (no resolution); ask for format=plan",
+        ),
+        (
+            ["plan", MOVINGAI, "--start", "0,0", "--goal", "5,5", "--epsilon", "2"],
+            "epsilon: Input should be less than or equal to 1",
+        ),
+        (
+            ["plan", MOVINGAI, "--start", "0,0", "--goal", "5,5", "--deadline", "0"],
+            "deadline: Input should be greater than 0",
+        ),
+    ]
+    for args, line in cases:
+        here = qtree_planner(*args)
+        assert (here.returncode, here.stdout) == (2, ""), here.stderr
+        assert error_line(here) == "qtree-planner plan: error: " + line.format(id=MOVINGAI.name)
+        remote = qtree_planner(*args, "--server", server.url)
+        assert (remote.returncode, remote.stdout) == (2, ""), remote.stderr
+        prefix, _, rest = line.partition("{id}")
+        assert error_line(remote).startswith("qtree-planner plan: error: " + prefix)
+        assert error_line(remote).endswith(rest)
+
+
+def test_bad_map_files_exit_2(server: Server, tmp_path: Path) -> None:
+    truncated = tmp_path / "truncated.pgm"
+    truncated.write_bytes(TURTLEBOT.read_bytes()[:1000])
+    ends = ["--start", "0,0", "--goal", "1,1"]
+    for server_args in ([], ["--server", server.url]):
+        result = qtree_planner("plan", truncated, *ends, *server_args)
+        assert result.returncode == 2
+        assert error_line(result).startswith(
+            "qtree-planner plan: error: file: PGM data: a 384x384 image"
+        )
+    missing = qtree_planner("plan", tmp_path / "nothing.pgm", *ends)
+    assert missing.returncode == 2
+    assert error_line(missing) == (
+        f"qtree-planner plan: error: cannot read MAP '{tmp_path / 'nothing.pgm'}': "
+        "No such file or directory"
+    )
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--start", "4;4", "--goal", "5,5"], "argument --start: expected row,col, got '4;4'"),
+        (["--start", "4,-1", "--goal", "5,5"], "argument --start: expected row,col: "),
+        (["--start", "4,4"], "one of the arguments --goal --goal-xy is required"),
+        (["--start", "4,4", "--start-xy=1,1", "--goal", "5,5"], "not allowed with argument"),
+        (["--start", "4,4", "--goal", "5,5", "--deadline", "inf"], "argument --deadline: "),
+        (["--start", "4,4", "--goal", "5,5", "--format", "xml"], "argument --format: invalid"),
+    ],
+)
+def test_bad_arguments_exit_2_with_the_parsers_message(args: list[str], message: str) -> None:
+    result = qtree_planner("plan", MOVINGAI, *args)
+    assert (result.returncode, result.stdout) == (2, "")
+    assert error_line(result).startswith("qtree-planner plan: error: ")
+    assert message in error_line(result)
+
+
+def test_other_failures_exit_1(tmp_path: Path) -> None:
+    ends = ["--start", "0,0", "--goal", "5,5"]
+    unreachable = f"http://127.0.0.1:{free_port()}"
+    result = qtree_planner("plan", MOVINGAI, *ends, "--server", unreachable)
+    assert (result.returncode, result.stdout) == (1, "")
+    assert error_line(result).startswith(
+        f"qtree-planner plan: error: cannot plan on {unreachable}:"
+    )
+    unwritable = tmp_path / "no such folder" / "plan.png"
+    result = qtree_planner("plan", MOVINGAI, *ends, "--out", unwritable)
+    assert result.returncode == 1
+    assert error_line(result) == (
+        f"qtree-planner plan: error: cannot write '{unwritable}': No such file or directory"
+    )
+
+
+# ------------------------------------------------------------------------- inspect
+
+
+def test_inspect_says_what_was_read_and_what_preparing_costs() -> None:
+    result = qtree_planner("inspect", TURTLEBOT, "--yaml", TURTLEBOT_YAML)
+    assert result.returncode == 0, result.stderr
+    lines = result.stdout.splitlines()
+    loaded = read_map(TURTLEBOT.read_bytes(), TURTLEBOT_YAML.read_bytes())
+    pmap = prepare_map(loaded.occupancy)
+    table = pmap.block_costs(CostParameters()).nbytes
+    assert lines[:4] == [
+        f"map:        {TURTLEBOT} with {TURTLEBOT_YAML}",
+        "format:     ros_map_server",
+        "size:       384 x 384 cells (147456)",
+        "frame:      0.05 m per cell, origin (-10, -10, 0), x in [-10, 9.2) m, y in [-10, 9.2) m",
+    ]
+    histogram = dict(line.rsplit(maxsplit=2)[0].strip().rsplit(maxsplit=1) for line in lines[5:17])
+    assert histogram == {
+        "p = 0": "7939",
+        "0.0 < p < 0.1": "0",
+        **{f"{k / 10:.1f} <= p < {(k + 1) / 10:.1f}": "0" for k in range(1, 10) if k != 5},
+        "0.5 <= p < 0.6": "138722",
+        "p = 1": "795",
+    }
+    assert (
+        lines[17] == "quadtree:   8 levels; 2 x 2 tiles of 256 x 256 cells (512 x 512 with padding)"
+    )
+    assert lines[18].startswith("prepare:    ")
+    assert lines[18].endswith(
+        f" s, {pmap.nbytes / 2**20:.1f} MiB (information tables, thresholds, uniform blocks)"
+    )
+    assert lines[19].endswith(f" s, {table / 2**20:.1f} MiB per (epsilon, lambda1, lambda2)")
+    assert len(lines) == 20
+
+
+def test_inspect_a_map_without_a_frame_and_a_broken_one(tmp_path: Path) -> None:
+    result = qtree_planner("inspect", MOVINGAI)
+    assert result.returncode == 0, result.stderr
+    lines = result.stdout.splitlines()
+    assert lines[1:4] == [
+        "format:     movingai",
+        "size:       32 x 32 cells (1024)",
+        "frame:      none (cells only; no points in metres)",
+    ]
+    broken = tmp_path / "broken.map"
+    broken.write_text("type octile\nheight 2\nwidth 2\nmap\n..\n")
+    result = qtree_planner("inspect", broken)
+    assert (result.returncode, result.stdout) == (2, "")
+    assert error_line(result).startswith("qtree-planner inspect: error: file: ")
