@@ -11,6 +11,7 @@ WORKDIR /src
 COPY pyproject.toml README.md ./
 COPY app/ ./app/
 COPY mapio/ ./mapio/
+COPY planner_client/ ./planner_client/
 COPY planner_core/ ./planner_core/
 RUN pip install --no-cache-dir . \
     && useradd --create-home --no-log-init --uid 10001 --user-group --shell /usr/sbin/nologin qtree \
