@@ -135,7 +135,11 @@ class AsyncClient:
         waypoints: bool = False,
     ) -> AsyncIterator[Refinement | Done]:
         """The plan stream, resumed when dropped (see
-        :meth:`Client.stream <planner_client.Client.stream>`)."""
+        :meth:`Client.stream <planner_client.Client.stream>`).
+
+        To leave the loop early and close the connection at once, iterate
+        inside ``contextlib.aclosing(client.stream(...))``.
+        """
         body = problem_body(start, goal, epsilon=epsilon, lambda1=lambda1, lambda2=lambda2)
         resume = StreamResume(body, shape_query(format, waypoints), deadline)
         url = map_path(map_id, "plan", "stream")

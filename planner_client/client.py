@@ -164,9 +164,21 @@ class Client:
         epsilon, lambda1, lambda2 : float, optional
             Problem 1's parameters (None: the service's defaults).
         format : {"plan", "nav_path"}
-            The path as blocks, or as a :class:`~planner_client.NavPath`.
+            The path as blocks, or as a :class:`~planner_client.NavPath` (maps
+            with a world frame only).
         waypoints : bool
             The path reduced to its ends and turns (the same path and cost).
+
+        Returns
+        -------
+        Plan
+
+        Raises
+        ------
+        ApiError
+            422 naming the field at fault (a point off the map, a parameter out
+            of range, ``format`` on a map without a world frame), 404 for an
+            unknown map, 503 once the retries are spent.
         """
         body = problem_body(
             start, goal, beta=beta, epsilon=epsilon, lambda1=lambda1, lambda2=lambda2
@@ -195,11 +207,23 @@ class Client:
         service answers ``/readyz``, and the stream goes on after the last
         refinement received, without repeats or gaps (at most
         :data:`~planner_client._protocol.RECONNECTS` failed attempts in a
-        row). ``deadline`` counts from this call: a resumed stream asks for
-        the time that is left.
+        row, then the last ``httpx.TransportError`` is raised). A 503 with
+        ``Retry-After`` is waited out as in :meth:`plan`. Leaving the loop
+        early closes the connection.
 
-        Parameters are those of :meth:`plan`, with ``deadline`` (seconds)
-        instead of ``beta``. Leaving the loop early closes the connection.
+        Parameters
+        ----------
+        deadline : float, optional
+            Seconds from this call after which the service ends the stream
+            with the best path so far (``Done.reason == "deadline"``); a
+            resumed stream asks for the time that is left.
+        map_id, start, goal, epsilon, lambda1, lambda2, format, waypoints
+            As in :meth:`plan`.
+
+        Yields
+        ------
+        Refinement or Done
+            The refinements, each no costlier than the last, then one Done.
         """
         body = problem_body(start, goal, epsilon=epsilon, lambda1=lambda1, lambda2=lambda2)
         resume = StreamResume(body, shape_query(format, waypoints), deadline)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import pty
 import subprocess
 import sys
 import threading
@@ -156,6 +157,46 @@ def test_plan_as_nav_path_waypoints_at_the_cells_centres(server: Server) -> None
     positions = [(p["pose"]["position"]["x"], p["pose"]["position"]["y"]) for p in poses]
     np.testing.assert_allclose(positions, centres, rtol=0, atol=1e-9)
     assert {p["pose"]["position"]["z"] for p in poses} == {0}
+
+
+def test_on_a_terminal_the_progress_is_one_line_rewritten(tmp_path: Path) -> None:
+    np.save(tmp_path / "open.npy", np.zeros((64, 64)))
+    terminal, stderr = pty.openpty()
+    try:
+        result = subprocess.run(
+            [sys.executable, "-m", "app.cli", "plan", tmp_path / "open.npy"]
+            + ["--start", "0,0", "--goal", "63,63"],
+            cwd=SOURCE_ROOT,
+            env={**os.environ, "PYTHONPATH": str(SOURCE_ROOT)},
+            stdout=subprocess.PIPE,
+            stderr=stderr,
+            timeout=CLI_TIMEOUT_S,
+        )
+        os.close(stderr)
+        shown = read_terminal(terminal)
+    finally:
+        os.close(terminal)
+    assert result.returncode == 0 and json.loads(result.stdout)["optimal"]
+    refinements = shown.count("\r\x1b[Krefinement ")
+    rewritten, done, end = shown.split("\r\n")  # a terminal shows each newline as CR LF
+    assert rewritten.startswith("\r\x1b[Krefinement 1: ")
+    assert f"\r\x1b[Krefinement {refinements}: " in rewritten
+    assert done.startswith(f"done: optimal after {refinements} refinements, ")
+    assert end == ""
+
+
+def read_terminal(terminal: int) -> str:
+    """Everything written to a pseudo-terminal whose other side is closed."""
+    chunks = []
+    while True:
+        try:
+            chunk = os.read(terminal, 4096)
+        except OSError:  # EIO: nothing left, and no writer
+            break
+        if not chunk:
+            break
+        chunks.append(chunk)
+    return b"".join(chunks).decode()
 
 
 @pytest.mark.parametrize("where", ["here", "server"])
