@@ -18,6 +18,7 @@ import argparse
 import dataclasses
 import itertools
 import json
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -174,9 +175,14 @@ def run(args: argparse.Namespace) -> int:
     """Run the command of ``args`` (from :func:`add_commands`); its exit status."""
     try:
         args.run(args)
+        sys.stdout.flush()
     except CommandError as exc:
         print(f"qtree-planner {args.command}: error: {exc}", file=sys.stderr)
         return exc.status
+    except BrokenPipeError:
+        # The reader has gone (`| head`): stop without a traceback, as shell tools do.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_FAILED
     return EXIT_OK
 
 

@@ -310,6 +310,21 @@ def test_other_failures_exit_1(tmp_path: Path) -> None:
     )
 
 
+def test_a_reader_that_goes_away_ends_the_command_quietly() -> None:
+    process = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "inspect", MOVINGAI],
+        cwd=SOURCE_ROOT,
+        env={**os.environ, "PYTHONPATH": str(SOURCE_ROOT)},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert process.stdout is not None
+    process.stdout.close()  # like `| head` that has read what it wanted
+    _, stderr = process.communicate(timeout=CLI_TIMEOUT_S)
+    assert (process.returncode, stderr) == (1, "")
+
+
 # ------------------------------------------------------------------------- inspect
 
 
