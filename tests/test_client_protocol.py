@@ -1,0 +1,139 @@
+"""planner_client's decisions that a well-behaved service never provokes: a repeated or
+skipped refinement, an ``event: error``, a Retry-After given as a date, the end of the
+reconnection attempts, points that are not points.
+
+The client's behaviour against real services is tests/test_client.py.
+"""
+
+from __future__ import annotations
+
+import json
+from datetime import UTC, datetime, timedelta
+from email.utils import format_datetime
+
+import httpx
+import pytest
+from httpx_sse import ServerSentEvent
+
+from planner_client import XY, ApiError, Cell, Done, Refinement
+from planner_client._protocol import (
+    BUSY_RETRIES,
+    MAX_RETRY_AFTER_S,
+    RECONNECTS,
+    StreamResume,
+    point_json,
+    retry_after,
+)
+
+PLAN = {
+    "beta": None,
+    "vertices": 4,
+    "compression": 1.0,
+    "cost": 0.002,
+    "feasible": True,
+    "optimal": True,
+    "epsilon_obstacles": 0,
+    "path": [{"row": 0, "col": 0, "size": 1, "x": None, "y": None}],
+}
+
+
+def refinement(seq: int) -> ServerSentEvent:
+    data = json.dumps({**PLAN, "seq": seq, "elapsed_ms": 1.0, "added_later": True})
+    return ServerSentEvent(event="refinement", data=data, id=str(seq))
+
+
+def test_repeated_refinements_are_dropped_and_a_gap_is_an_error() -> None:
+    resume = StreamResume({"start": [0, 0], "goal": [1, 1]}, {}, None)
+    assert isinstance(resume.accept(refinement(1), 200), Refinement)
+    assert resume.accept(refinement(1), 200) is None
+    second = resume.accept(refinement(2), 200)
+    assert isinstance(second, Refinement) and second.seq == 2
+    assert resume.request()["headers"] == {"Last-Event-ID": "2"}
+    with pytest.raises(ApiError) as caught:
+        resume.accept(refinement(4), 200)
+    assert (caught.value.status, caught.value.detail) == (
+        200,
+        "the stream went from refinement 2 to 4",
+    )
+
+
+def test_an_error_event_is_an_api_error_and_unknown_events_are_skipped() -> None:
+    resume = StreamResume({}, {}, None)
+    assert resume.accept(ServerSentEvent(event="progress", data="{}"), 200) is None
+    problem = {"type": "about:blank", "title": "Internal Server Error", "status": 500}
+    problem["detail"] = "planning failed; see the service log"
+    with pytest.raises(ApiError) as caught:
+        resume.accept(ServerSentEvent(event="error", data=json.dumps(problem)), 200)
+    assert (caught.value.status, caught.value.detail, caught.value.field) == (
+        500,
+        "planning failed; see the service log",
+        None,
+    )
+    assert caught.value.problem == problem
+    done = resume.accept(
+        ServerSentEvent(event="done", data='{"reason":"deadline","refinements":0,"elapsed_ms":2}'),
+        200,
+    )
+    assert done == Done(reason="deadline", refinements=0, elapsed_ms=2)
+
+
+def test_reconnections_back_off_then_the_last_error_is_raised() -> None:
+    resume = StreamResume({}, {}, None)
+    error = httpx.ConnectError("refused")
+    delays = [resume.failed(error) for _ in range(RECONNECTS)]
+    assert delays == [0.25, 0.5, 1.0, 2.0, 4.0, 4.0, 4.0, 4.0]
+    with pytest.raises(httpx.ConnectError):
+        resume.failed(error)
+
+
+def test_a_refinement_resets_the_failures() -> None:
+    resume = StreamResume({}, {}, None)
+    resume.failed(httpx.ReadError("cut"))
+    assert resume.reconnecting
+    resume.accept(refinement(1), 200)
+    assert not resume.reconnecting
+
+
+def test_the_first_request_sends_the_deadline_as_given_later_ones_what_is_left() -> None:
+    resume = StreamResume({"start": [0, 0]}, {"format": "nav_path"}, 0)
+    first = resume.request()
+    assert first == {
+        "json": {"start": [0, 0], "deadline": 0},
+        "params": {"format": "nav_path"},
+        "headers": {},
+    }
+    assert resume.request()["json"]["deadline"] == 0.001
+
+
+def busy(headers: dict[str, str], status: int = 503) -> httpx.Response:
+    return httpx.Response(status, headers=headers)
+
+
+def test_retry_after_in_seconds_or_as_a_date_within_bounds() -> None:
+    assert retry_after(busy({"Retry-After": "3"}), 0) == 3.0
+    assert retry_after(busy({"Retry-After": "3"}), BUSY_RETRIES) is None
+    assert retry_after(busy({"Retry-After": "3"}, status=429), 0) is None
+    assert retry_after(busy({}), 0) is None
+    assert retry_after(busy({"Retry-After": "soon"}), 0) is None
+    assert retry_after(busy({"Retry-After": "86400"}), 0) == MAX_RETRY_AFTER_S
+    later = format_datetime(datetime.now(UTC) + timedelta(seconds=20), usegmt=True)
+    assert 15.0 < retry_after(busy({"Retry-After": later}), 0) <= 20.0
+    past = format_datetime(datetime.now(UTC) - timedelta(seconds=20), usegmt=True)
+    assert retry_after(busy({"Retry-After": past}), 0) == 0.0
+
+
+def test_points_as_the_api_takes_them() -> None:
+    assert point_json((4, 5), "start") == [4, 5]
+    assert point_json(Cell(row=4, col=5), "start") == [4, 5]
+    assert point_json(XY(-2, 0.5), "goal") == {"x": -2.0, "y": 0.5}
+    assert point_json({"x": 1, "y": 2}, "goal") == {"x": 1.0, "y": 2.0}
+    for wrong in ((4.5, 5), (4,), "4,5", 7):
+        with pytest.raises(TypeError, match="must be \\(row, col\\) with integers"):
+            point_json(wrong, "start")  # type: ignore[arg-type]
+
+
+def test_an_error_answer_that_is_not_a_problem() -> None:
+    response = httpx.Response(502, text="<html>\nBad Gateway</html>")
+    error = ApiError.from_response(response)
+    assert (error.status, error.detail, error.field, error.problem) == (502, "<html>", None, {})
+    assert repr(error) == "ApiError(status=502, field=None, detail='<html>')"
