@@ -34,7 +34,7 @@ from app.drawing import plan_png
 from app.inputs import cost_parameters, path_shape, planning_problem
 from app.problems import InputError, field_errors, validation_detail
 from app.schemas import Plan, StreamRequest
-from app.store import MapStore
+from app.store import MapEntry, MapStore
 from mapio import (
     InvalidValueError,
     LoadedMap,
@@ -44,7 +44,7 @@ from mapio import (
     parse_int,
     read_map,
 )
-from planner_core import AnytimePlanner, CostParameters, Termination, prepare_map
+from planner_core import AnytimePlanner, CostParameters, PlanningMap, Termination, prepare_map
 
 __all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "EXIT_OK", "CommandError", "add_commands"]
 
@@ -289,18 +289,20 @@ def _stream_request(args: argparse.Namespace) -> StreamRequest:
         raise CommandError(detail, EXIT_BAD_INPUT) from None
 
 
+def _entry(name: str, loaded: LoadedMap, pmap: PlanningMap) -> MapEntry:
+    """The map as the service would store it (named after its file), so the service's
+    checks of a request's inputs apply to it unchanged."""
+    store = MapStore(cost_cache_size=1, max_bytes=sys.maxsize)
+    source_format: Any = loaded.source_format
+    return store.add(pmap, name, map_id=name, frame=loaded.frame, source_format=source_format)
+
+
 def _plan_here(args: argparse.Namespace, progress: ProgressLine) -> PlanResult:
     loaded = _read_map(args)
     request = _stream_request(args)
+    pmap = prepare_map(loaded.occupancy)
     try:
-        pmap = prepare_map(loaded.occupancy)
-        entry = MapStore(cost_cache_size=1, max_bytes=sys.maxsize).add(
-            pmap,
-            args.map.name,
-            map_id=args.map.name,
-            frame=loaded.frame,
-            source_format=loaded.source_format,  # type: ignore[arg-type]
-        )
+        entry = _entry(args.map.name, loaded, pmap)
         shape = path_shape(entry, FORMATS[args.format], args.waypoints)
         params = cost_parameters(request.epsilon, request.lambda1, request.lambda2, "body")
         problem = planning_problem(entry, request.start, request.goal, params, "body")

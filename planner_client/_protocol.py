@@ -40,6 +40,8 @@ RECONNECT_DELAY_S = 0.25
 MAX_RECONNECT_DELAY_S = 4.0
 """The longest wait between reconnection attempts: eight attempts span about 20 s, a
 service restart on a warm compiler cache."""
+SHUTDOWN = "shutdown"
+"""The ``done`` reason of a stream its service ended because it is stopping."""
 MIN_DEADLINE_S = 0.001
 """The deadline a stream sends again once the caller's deadline has passed: the service
 then ends it with ``done`` (reason ``deadline``) at once."""
@@ -189,7 +191,8 @@ class StreamResume:
         return {"json": body, "params": self.query, "headers": headers}
 
     def accept(self, sse: ServerSentEvent, status: int) -> Refinement | Done | None:
-        """The event to hand on, or None for one to skip (a duplicate, an unknown event).
+        """The event to hand on, or None for one to skip: a duplicate, an unknown event, or
+        a ``done`` with reason ``shutdown`` (the connection then closes and is resumed).
 
         Raises
         ------
@@ -209,7 +212,9 @@ class StreamResume:
             self.failures = 0
             return refinement
         if sse.event == "done":
-            return Done.from_json(sse.json())
+            done = Done.from_json(sse.json())
+            # A service that is stopping ends its streams so: resume on the next one.
+            return None if done.reason == SHUTDOWN else done
         if sse.event == "error":
             raise ApiError.from_problem(sse.json(), 500)
         return None

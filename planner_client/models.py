@@ -182,7 +182,11 @@ class Refinement(Plan):
 
 @dataclass(frozen=True)
 class Done:
-    """The ``event: done`` that ends a plan stream."""
+    """The ``event: done`` that ends a plan stream: at the optimum, or at the deadline.
+
+    (A ``done`` with reason ``shutdown``, from a service that is stopping, is
+    not handed on: the client resumes the stream.)
+    """
 
     reason: Literal["optimal", "deadline"]
     refinements: int

@@ -77,6 +77,14 @@ def test_an_error_event_is_an_api_error_and_unknown_events_are_skipped() -> None
     assert done == Done(reason="deadline", refinements=0, elapsed_ms=2)
 
 
+def test_a_done_for_shutdown_is_not_the_end_of_the_stream() -> None:
+    resume = StreamResume({}, {}, None)
+    resume.accept(refinement(1), 200)
+    shutdown = '{"reason":"shutdown","refinements":1,"elapsed_ms":5}'
+    assert resume.accept(ServerSentEvent(event="done", data=shutdown), 200) is None
+    assert resume.request()["headers"] == {"Last-Event-ID": "1"}
+
+
 def test_reconnections_back_off_then_the_last_error_is_raised() -> None:
     resume = StreamResume({}, {}, None)
     error = httpx.ConnectError("refused")
