@@ -521,7 +521,10 @@ def held_slot(busy_server: Server, serpentine_map: str) -> Iterator[Callable[[],
     # The planner has finished, yet the slot stays taken: the stream is held open.
     assert busy_server.planner_stopped(after=mark)["reason"] == "optimal"
     answer = httpx.post(f"{busy_server.url}/maps/demo/plan", json={"start": [4, 4], "goal": [5, 5]})
-    assert (answer.status_code, answer.headers["retry-after"]) == (503, "1")
+    assert (answer.status_code, answer.headers.get("retry-after")) == (503, "1"), (
+        "the stream no longer holds its slot: the socket buffers took all of it; "
+        "a larger SERPENTINE outgrows them"
+    )
 
     def release() -> None:
         if holder.fileno() >= 0:
