@@ -1,11 +1,13 @@
-"""Dependencies: the settings, the planning services, a stored map, cost parameters."""
+"""Dependencies: the settings, the planning services, a stored map, cost parameters, the
+shape of the paths."""
 
 from typing import Annotated
 
-from fastapi import Depends, Path, Request
+from fastapi import Depends, Path, Query, Request
 
-from app.inputs import cost_query
+from app.inputs import FORMAT_DOC, WAYPOINTS_DOC, cost_query, path_shape
 from app.planning import Planning
+from app.schemas import PathFormat, PathShape
 from app.settings import Settings
 from app.store import MapEntry
 from planner_core import CostParameters
@@ -27,7 +29,17 @@ async def get_entry(
     return planning.store.get(map_id)
 
 
+def get_path_shape(
+    entry: Annotated[MapEntry, Depends(get_entry)],
+    path_format: Annotated[PathFormat, Query(alias="format", description=FORMAT_DOC)] = "plan",
+    waypoints: Annotated[bool, Query(description=WAYPOINTS_DOC)] = False,
+) -> PathShape:
+    """The shape of the paths a plan or a stream sends (``?format=``, ``?waypoints=``)."""
+    return path_shape(entry, path_format, waypoints)
+
+
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 PlanningDep = Annotated[Planning, Depends(get_planning)]
 EntryDep = Annotated[MapEntry, Depends(get_entry)]
 CostQueryDep = Annotated[CostParameters, Depends(cost_query)]
+PathShapeDep = Annotated[PathShape, Depends(get_path_shape)]

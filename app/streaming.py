@@ -8,8 +8,9 @@ refinement's JSON; this generator only forwards it. A stream ends
   while a refinement is being computed (the job is cancelled);
 - with ``event: done`` and reason ``shutdown`` when the service is stopping
   (SIGTERM): the client resumes elsewhere with ``Last-Event-ID``;
-- with ``event: error`` (a problem body with ``last_seq``) if the planner
-  fails or its process dies;
+- with ``event: error``, a problem body with ``last_seq``: status 503 if the
+  planner's process died (another takes over: resume with ``Last-Event-ID``),
+  500 if planning failed;
 - silently when the client goes away (the job is cancelled).
 
 Resuming (``Last-Event-ID: k``) re-runs the planner, which is deterministic,
@@ -63,8 +64,8 @@ def _done(reason: str, refinements: int, began: float) -> ServerSentEvent:
     return ServerSentEvent(event="done", raw_data=data.model_dump_json())
 
 
-def _error(detail: str, last_seq: int) -> ServerSentEvent:
-    body: dict[str, Any] = problem(500, detail, last_seq=last_seq).model_dump(
+def _error(status: int, detail: str, last_seq: int) -> ServerSentEvent:
+    body: dict[str, Any] = problem(status, detail, last_seq=last_seq).model_dump(
         mode="json", exclude_none=True
     )
     return ServerSentEvent(event="error", data=body)
@@ -137,11 +138,12 @@ async def plan_events(
                 return
             elif kind == DIED:
                 reason = "planner died"
-                yield _error("the planner process died during the stream", last_seq)
+                detail = "the planner process died during the stream; resume with Last-Event-ID"
+                yield _error(503, detail, last_seq)
                 return
             else:
                 reason = "error"
-                yield _error("planning failed; see the service log", last_seq)
+                yield _error(500, "planning failed; see the service log", last_seq)
                 return
     finally:
         pool.cancel(opened.handle)

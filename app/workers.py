@@ -28,7 +28,7 @@ import sys
 import time
 from collections import OrderedDict
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
@@ -39,7 +39,7 @@ from app.demo import demo_occupancy
 from app.logs import configure_logging
 from app.memory import keep_memory_returnable, release_memory
 from app.prepared import PreparedFiles, content_key, read_arrays, write_arrays, write_file
-from app.schemas import Plan, StreamRefinement, clean_cost
+from app.schemas import PathShape, Plan, StreamRefinement, clean_cost
 from mapio import InvalidValueError, WorldFrame
 from mapio.render import occupancy_png
 from planner_core import (
@@ -82,12 +82,14 @@ class PrepareJob:
 
 @dataclass(frozen=True)
 class PlanJob:
-    """One plan on T_beta (T_W for ``beta=None``); the answer is a Plan's JSON."""
+    """One plan on T_beta (T_W for ``beta=None``); the answer is a Plan's JSON, its path
+    in ``shape``."""
 
     key: str
     problem: PlanningProblem
     beta: float | None
     frame: WorldFrame | None
+    shape: PathShape = field(default_factory=PathShape)
 
 
 @dataclass(frozen=True)
@@ -97,7 +99,8 @@ class StreamJob:
     ``began`` is the stream's ``time.monotonic()`` start in the web process
     (the clock is the system's, shared by processes), ``deadline`` an instant
     on the same clock, ``resume_after`` the refinements not to send again;
-    with ``tree_changes`` each refinement says how its tree's leaves changed.
+    with ``tree_changes`` each refinement says how its tree's leaves changed;
+    ``shape`` is how its paths are sent.
     """
 
     key: str
@@ -107,6 +110,7 @@ class StreamJob:
     deadline: float | None
     resume_after: int
     tree_changes: bool = False
+    shape: PathShape = field(default_factory=PathShape)
 
 
 @dataclass(frozen=True)
@@ -152,6 +156,16 @@ class TooManyLeavesError(Exception):
 # ------------------------------------------------------------- maps in a worker
 
 
+def cost_table(pmap: PlanningMap, params: CostParameters) -> BlockCosts:
+    """The service's cost table for ``params``: with landmark bounds for the defaults only.
+
+    The default table, made at upload, serves most searches, so its landmark
+    floods pay back; they cost about four T_W searches, more than a stream
+    with other parameters usually needs.
+    """
+    return pmap.block_costs(params, landmarks=params == CostParameters())
+
+
 class LoadedMaps:
     """The prepared maps and cost tables a worker has mapped, least recently used out."""
 
@@ -189,12 +203,7 @@ class LoadedMaps:
         if table is None:
             folder = self.files.costs_folder(key, params)
             if not folder.is_dir():
-                # The default table, made at upload, serves most searches: it gets
-                # the landmark bounds. Their floods cost about four T_W searches,
-                # more than a stream with other parameters usually needs.
-                landmarks = params == CostParameters()
-                table = self.map(key).block_costs(params, landmarks=landmarks)
-                write_arrays(folder, table.to_arrays())
+                write_arrays(folder, cost_table(self.map(key), params).to_arrays())
             table = BlockCosts.from_arrays(read_arrays(folder))
             self._costs[(key, params)] = table
             while len(self._costs) > LOADED_COST_TABLES:
@@ -239,6 +248,7 @@ def _stream_steps(job: StreamJob, maps: LoadedMaps, cancelled: list[bool]) -> It
             seq=seq,
             elapsed_ms=_ms(time.monotonic() - job.began),
         )
+        event = job.shape.apply(event)
         yield (REFINEMENT, seq, event.model_dump_json().encode())
     yield (END, str(planner.stop_reason), seq)
 
@@ -270,7 +280,8 @@ def _tree_changes(
 def _plan_step(job: PlanJob, maps: LoadedMaps) -> Iterator[tuple]:
     costs = maps.costs(job.key, job.problem.params)
     refinement = plan(maps.map(job.key), job.problem, beta=job.beta, costs=costs)
-    yield (RESULT, Plan.from_refinement(refinement, job.frame).model_dump_json().encode())
+    answer = job.shape.apply(Plan.from_refinement(refinement, job.frame))
+    yield (RESULT, answer.model_dump_json().encode())
 
 
 def _abstraction_step(job: AbstractionJob, maps: LoadedMaps) -> Iterator[tuple]:
@@ -352,9 +363,12 @@ def warm_up(files: PreparedFiles) -> None:
     maps.prepare(key)
     pmap = maps.map(key)
     problem = PlanningProblem((0, 0), (pmap.height - 1, pmap.width - 1))
+    # Other parameters get a table without landmark bounds: other kernel types.
+    other = replace(problem, params=CostParameters(epsilon=0.3))
     beta = float(pmap.thresholds.sorted_finite[0])
     jobs: list[Job] = [
         StreamJob(key, problem, None, time.monotonic(), None, 0),
+        StreamJob(key, other, None, time.monotonic(), None, 0),
         PlanJob(key, problem, None, None),
         PlanJob(key, problem, beta, None),
         AbstractionJob(key, beta, CostParameters(), max_leaves=pmap.real_cells),

@@ -140,23 +140,24 @@ class Server:
 
 
 @contextmanager
-def live_server(ready: bool = True, **settings: str) -> Iterator[Server]:
-    """A service on a free loopback port; ``settings`` are its environment variables.
+def live_server(ready: bool = True, port: int | None = None, **settings: str) -> Iterator[Server]:
+    """A service on a loopback port; ``settings`` are its environment variables.
 
     With ``ready`` (the default) it is yielded once ``/readyz`` answers 200,
-    otherwise as soon as the process runs. Unless ``settings`` name one, its
-    data directory is a fresh temporary one, removed afterwards.
+    otherwise as soon as the process runs. ``port`` defaults to a free one;
+    giving the port of a service stopped before starts its successor there.
+    Unless ``settings`` name one, its data directory is a fresh temporary
+    one, removed afterwards.
     """
     with contextlib.ExitStack() as stack:
         if "QTREE_DATA_DIR" not in settings:
             scratch = stack.enter_context(tempfile.TemporaryDirectory(prefix="qtree-live-"))
             settings = {**settings, "QTREE_DATA_DIR": scratch}
-        yield stack.enter_context(_serve(settings, ready))
+        yield stack.enter_context(_serve(settings, ready, port or free_port()))
 
 
 @contextmanager
-def _serve(settings: dict[str, str], ready: bool) -> Iterator[Server]:
-    port = free_port()
+def _serve(settings: dict[str, str], ready: bool, port: int) -> Iterator[Server]:
     env = {
         **os.environ,
         "PYTHONPATH": str(SOURCE_ROOT),

@@ -390,7 +390,7 @@ def test_a_planner_that_dies_mid_stream_ends_it_with_an_error_event(client: Clie
     events = client.portal.call(stream_then_kill)
     assert [e.get("event") for e in events] == ["error"]
     problem = json.loads(events[0]["data"])
-    assert problem["status"] == 500 and problem["last_seq"] == 0
+    assert problem["status"] == 503 and problem["last_seq"] == 0
     assert "died" in problem["detail"]
     assert pool.deaths == deaths + 1
     # A replacement takes the next stream.

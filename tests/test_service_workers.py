@@ -153,7 +153,7 @@ def test_a_planner_process_that_dies_ends_only_its_own_streams(
         outcomes[kind] = data
     assert set(outcomes) == {"error", "done"}
     problem = outcomes["error"]
-    assert problem["status"] == 500 and "died" in problem["detail"]
+    assert problem["status"] == 503 and "died" in problem["detail"]
     assert problem["last_seq"] >= 1
     assert outcomes["done"]["reason"] == "optimal"
     server.wait_log(lambda e: e.get("msg") == "planner worker died", after=mark)

@@ -4,17 +4,19 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Response
 
-from app.deps import EntryDep, PlanningDep
+from app.deps import EntryDep, PathShapeDep, PlanningDep
 from app.inputs import cost_parameters, planning_problem
 from app.problems import BODY_ERRORS, BUSY, INPUT_ERRORS
-from app.schemas import Plan, PlanRequest
+from app.schemas import NavPathPlan, Plan, PlanRequest
 from app.workers import PlanJob
 
 router = APIRouter(tags=["plans"], responses={**INPUT_ERRORS, **BODY_ERRORS, **BUSY})
 
 
-@router.post("/maps/{map_id}/plan", response_model=Plan)
-async def plan_once(body: PlanRequest, entry: EntryDep, planning: PlanningDep) -> Response:
+@router.post("/maps/{map_id}/plan", response_model=Plan | NavPathPlan)
+async def plan_once(
+    body: PlanRequest, entry: EntryDep, planning: PlanningDep, shape: PathShapeDep
+) -> Response:
     """The optimal path on T_beta, or on the finest tree T_W when beta is null or absent.
 
     On T_W the path is the optimal finest-resolution path (`optimal: true`). A
@@ -23,5 +25,5 @@ async def plan_once(body: PlanRequest, entry: EntryDep, planning: PlanningDep) -
     params = cost_parameters(body.epsilon, body.lambda1, body.lambda2, "body")
     problem = planning_problem(entry, body.start, body.goal, params, "body")
     await planning.ensure_prepared(entry)
-    job = PlanJob(key=entry.key, problem=problem, beta=body.beta, frame=entry.frame)
+    job = PlanJob(key=entry.key, problem=problem, beta=body.beta, frame=entry.frame, shape=shape)
     return Response(await planning.answer(job, "body"), media_type="application/json")

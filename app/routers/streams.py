@@ -11,11 +11,18 @@ from fastapi import APIRouter, Depends, Header, Query, Request
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 from pydantic import BeforeValidator
 
-from app.deps import CostQueryDep, EntryDep, PlanningDep
+from app.deps import CostQueryDep, EntryDep, PathShapeDep, PlanningDep
 from app.inputs import Endpoint, cost_parameters, planning_problem
 from app.planning import Planning
 from app.problems import BODY_ERRORS, BUSY, INPUT_ERRORS, InputError
-from app.schemas import DEADLINE_DOC, TREE_CHANGES_DOC, Seconds, StreamRequest, WorldPoint
+from app.schemas import (
+    DEADLINE_DOC,
+    TREE_CHANGES_DOC,
+    PathShape,
+    Seconds,
+    StreamRequest,
+    WorldPoint,
+)
 from app.store import MapEntry
 from app.streaming import OpenStream, plan_events
 from app.workers import StreamJob
@@ -65,6 +72,7 @@ async def _open(
     deadline: float | None,
     last_event_id: int | None,
     tree_changes: bool,
+    shape: PathShape,
     planning: Planning,
 ) -> OpenStream:
     """Admit a stream: its map made ready, its job submitted (503 when no slot is free)."""
@@ -78,6 +86,7 @@ async def _open(
         deadline=None if deadline is None else began + deadline,
         resume_after=last_event_id or 0,
         tree_changes=tree_changes,
+        shape=shape,
     )
     return OpenStream(handle=planning.pool.submit(job), job=job, map_id=entry.info.id)
 
@@ -119,6 +128,7 @@ async def open_query_stream(
     entry: EntryDep,
     params: CostQueryDep,
     planning: PlanningDep,
+    shape: PathShapeDep,
     start: Annotated[
         str | None,
         Query(
@@ -164,7 +174,7 @@ async def open_query_stream(
     problem = planning_problem(
         entry, start_point, goal_point, params, "query", names=(start_name, goal_name)
     )
-    opened = await _open(entry, problem, deadline, last_event_id, tree_changes, planning)
+    opened = await _open(entry, problem, deadline, last_event_id, tree_changes, shape, planning)
     try:
         yield opened
     finally:
@@ -172,11 +182,17 @@ async def open_query_stream(
 
 
 async def open_body_stream(
-    body: StreamRequest, entry: EntryDep, planning: PlanningDep, last_event_id: LastEventId = None
+    body: StreamRequest,
+    entry: EntryDep,
+    planning: PlanningDep,
+    shape: PathShapeDep,
+    last_event_id: LastEventId = None,
 ) -> AsyncIterator[OpenStream]:
     params = cost_parameters(body.epsilon, body.lambda1, body.lambda2, "body")
     problem = planning_problem(entry, body.start, body.goal, params, "body")
-    opened = await _open(entry, problem, body.deadline, last_event_id, body.tree_changes, planning)
+    opened = await _open(
+        entry, problem, body.deadline, last_event_id, body.tree_changes, shape, planning
+    )
     try:
         yield opened
     finally:
