@@ -48,6 +48,7 @@ from planner_client.models import (
     PoseStamped,
     Position,
     Refinement,
+    Tree,
 )
 
 __all__ = [
@@ -68,4 +69,5 @@ __all__ = [
     "PoseStamped",
     "Position",
     "Refinement",
+    "Tree",
 ]

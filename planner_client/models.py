@@ -29,6 +29,7 @@ __all__ = [
     "PoseStamped",
     "Position",
     "Refinement",
+    "Tree",
 ]
 
 
@@ -147,6 +148,20 @@ def _path(data: Any) -> list[Block] | NavPath:
 
 
 @dataclass(frozen=True)
+class Tree:
+    """What a plan's tree is: ``T_beta`` of the schedule, a ``refined`` one (by ``rule``), or
+    the finest, ``T_W``."""
+
+    kind: Literal["T_beta", "refined", "T_W"]
+    beta: float | None
+    rule: str | None
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> Tree:
+        return cls(**_fields(cls, data))
+
+
+@dataclass(frozen=True)
 class Plan:
     """An optimal path on one tree of the map (``POST /maps/{id}/plan``).
 
@@ -155,6 +170,7 @@ class Plan:
     """
 
     beta: float | None
+    tree: Tree
     vertices: int
     compression: float
     cost: float
@@ -165,19 +181,32 @@ class Plan:
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> Plan:
-        return cls(**{**_fields(cls, data), "path": _path(data["path"])})
+        return cls(**_plan_fields(cls, data))
+
+
+def _plan_fields(cls: type, data: Mapping[str, Any]) -> dict[str, Any]:
+    return {
+        **_fields(cls, data),
+        "tree": Tree.from_json(data["tree"]),
+        "path": _path(data["path"]),
+    }
 
 
 @dataclass(frozen=True)
 class Refinement(Plan):
-    """An ``event: refinement`` of a plan stream: a :class:`Plan`, its number and its time."""
+    """An ``event: refinement`` of a plan stream: a :class:`Plan`, its number and its time.
 
+    ``tree_changes`` is the JSON the service sends when a stream asks for it (the
+    viewer does); this client's streams do not, so it is None.
+    """
+
+    tree_changes: Mapping[str, Any] | None
     seq: int
     elapsed_ms: float
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> Refinement:
-        return cls(**{**_fields(cls, data), "path": _path(data["path"])})
+        return cls(**_plan_fields(cls, data))
 
 
 @dataclass(frozen=True)
@@ -206,10 +235,12 @@ class MapInfo:
     height: int
     width: int
     levels: int
+    tiles: tuple[int, int]
     resolution: float | None
     origin: tuple[float, float, float] | None
     source_format: str
     created_at: datetime
+    prepared: bool
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> MapInfo:
@@ -217,6 +248,7 @@ class MapInfo:
         return cls(
             **{
                 **_fields(cls, data),
+                "tiles": tuple(data["tiles"]),
                 "origin": None if origin is None else tuple(origin),
                 "created_at": datetime.fromisoformat(data["created_at"]),
             }

@@ -15,8 +15,8 @@ import dataclasses
 import doctest
 import io
 import json
-import socket
-import struct
+import os
+import signal
 import subprocess
 import sys
 import threading
@@ -54,6 +54,7 @@ TURTLEBOT = DATA / "turtlebot3_map.pgm"
 TURTLEBOT_YAML = DATA / "turtlebot3_map.yaml"
 MOVINGAI = DATA / "random-32-32-10.map"
 DEMO_START, DEMO_GOAL = (4, 4), (123, 123)
+DEMO_QUERY = {"start": "4,4", "goal": "123,123"}
 TURTLEBOT_START, TURTLEBOT_GOAL = {"x": -2.0, "y": -0.5}, {"x": 1.5, "y": -1.5}
 
 
@@ -419,7 +420,7 @@ def test_a_stream_problem_is_an_api_error(client: Any) -> None:
 # ----------------------------------------------------------------- reconnections
 
 
-@pytest.mark.parametrize(("cut_after", "extra_bytes"), [(3, 0), (2, 40)])
+@pytest.mark.parametrize(("cut_after", "extra_bytes"), [(1, 0), (1, 40)])
 def test_a_cut_stream_resumes_after_the_last_refinement_received(
     server: Server,
     make_client: Callable[[str], Any],
@@ -478,63 +479,48 @@ def test_a_stream_resumes_on_a_restarted_service(
 # -------------------------------------------------------------------- 503, busy
 
 
-def serpentine(side: int) -> np.ndarray:
-    """A corridor that snakes down the map from (0, 0) to (side - 2, 0), the even rows
-    joined at alternate ends: the path between them covers half the cells."""
-    grid = np.zeros((side, side))
-    grid[1::2, :] = 1.0
-    grid[1::4, -1] = 0.0
-    grid[3::4, 0] = 0.0
-    return grid
-
-
-SERPENTINE = 512
-"""A side whose stream (about 6 MB) outgrows the socket buffers of a client that reads
-nothing, so the service's stream stays open and holds its planning slot."""
-
-
 @pytest.fixture(scope="module")
 def busy_server() -> Iterator[Server]:
-    with live_server(QTREE_MAX_CONCURRENT_PLANS="1", QTREE_BUSY_RETRY_AFTER_SECONDS="1") as srv:
+    with live_server(
+        QTREE_WORKERS="1",
+        QTREE_MAX_CONCURRENT_PLANS="1",
+        QTREE_MAX_QUEUED_PLANS="0",
+        QTREE_BUSY_RETRY_AFTER_SECONDS="1",
+    ) as srv:
         yield srv
 
 
-@pytest.fixture(scope="module")
-def serpentine_map(busy_server: Server) -> str:
-    with Client(busy_server.url) as setup:
-        return setup.upload_map(serpentine(SERPENTINE)).id
-
-
 @pytest.fixture
-def held_slot(busy_server: Server, serpentine_map: str) -> Iterator[Callable[[], None]]:
-    """The one planning slot, held by a stream whose client reads nothing; the function
-    yielded frees it (the client resets its connection)."""
+def held_slot(busy_server: Server) -> Iterator[Callable[[], None]]:
+    """The one planning slot, held by a stream whose planner process is stopped (SIGSTOP);
+    the function yielded lets the process go on (SIGCONT), and the stream ends."""
     busy_server.wait_idle()
     mark = len(busy_server.logs)
-    port = int(busy_server.url.rsplit(":", 1)[1])
-    holder = socket.socket()
-    holder.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
-    holder.connect(("127.0.0.1", port))
-    query = f"start=0,0&goal={SERPENTINE - 2},0"
-    request = f"GET /maps/{serpentine_map}/plan/stream?{query} HTTP/1.1\r\nHost: x\r\n\r\n"
-    holder.sendall(request.encode())
-    # The planner has finished, yet the slot stays taken: the stream is held open.
-    assert busy_server.planner_stopped(after=mark)["reason"] == "optimal"
-    answer = httpx.post(f"{busy_server.url}/maps/demo/plan", json={"start": [4, 4], "goal": [5, 5]})
-    assert (answer.status_code, answer.headers.get("retry-after")) == (503, "1"), (
-        "the stream no longer holds its slot: the socket buffers took all of it; "
-        "a larger SERPENTINE outgrows them"
+    (worker,) = busy_server.worker_pids()
+    os.kill(worker, signal.SIGSTOP)
+    url = f"{busy_server.url}/maps/demo/plan/stream"
+    holder = threading.Thread(
+        target=httpx.get, args=(url,), kwargs={"params": DEMO_QUERY, "timeout": 120}
     )
+    stopped = True
 
     def release() -> None:
-        if holder.fileno() >= 0:
-            holder.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
-            holder.close()
+        nonlocal stopped
+        if stopped:
+            os.kill(worker, signal.SIGCONT)
+            stopped = False
 
     try:
+        holder.start()
+        busy_server.wait_log(lambda e: e.get("msg") == "planner started", after=mark)
+        answer = httpx.post(
+            f"{busy_server.url}/maps/demo/plan", json={"start": [4, 4], "goal": [5, 5]}
+        )
+        assert (answer.status_code, answer.headers.get("retry-after")) == (503, "1")
         yield release
     finally:
         release()
+        holder.join(60)
         busy_server.wait_idle()
 
 
@@ -560,7 +546,7 @@ def test_a_busy_service_is_asked_again_after_retry_after_then_the_503_stands(
         client.plan("demo", DEMO_START, DEMO_GOAL)
     assert caught.value.status == 503
     assert caught.value.detail == (
-        "all 1 planning slots (streams and plans) are busy; retry in 1 s"
+        "all 1 planning slots (running and queued streams and plans) are busy; retry in 1 s"
     )
     statuses = answers_logged(busy_server, "/maps/demo/plan", mark, BUSY_RETRIES + 1)
     assert statuses == [503] * (BUSY_RETRIES + 1)
@@ -572,7 +558,11 @@ def test_a_stream_waits_out_a_busy_service(
     """The stream's first answer is a 503; the slot is freed meanwhile; the retry streams."""
     client = make_client(busy_server.url)
     mark = len(busy_server.logs)
-    path = "/maps/demo/plan/stream"
+
+    # The client POSTs its streams; the stream holding the slot is a GET.
+    def sent(entry: dict[str, Any]) -> bool:
+        return entry.get("path") == "/maps/demo/plan/stream" and entry.get("method") == "POST"
+
     events: list[Refinement | Done] = []
     failures: list[BaseException] = []
 
@@ -584,12 +574,43 @@ def test_a_stream_waits_out_a_busy_service(
 
     consumer = threading.Thread(target=consume)
     consumer.start()
-    busy_server.wait_log(lambda e: e.get("path") == path and e.get("status") == 503, after=mark)
+    busy_server.wait_log(lambda e: sent(e) and e.get("status") == 503, after=mark)
     held_slot()
     consumer.join(120)
     assert not consumer.is_alive() and not failures
     assert isinstance(events[-1], Done) and events[-1].reason == "optimal"
-    busy_server.wait_log(lambda e: e.get("path") == path and e.get("status") == 200, after=mark)
+    busy_server.wait_log(lambda e: sent(e) and e.get("status") == 200, after=mark)
     with busy_server.changed:
-        statuses = [e["status"] for e in busy_server.logs[mark:] if e.get("path") == path]
+        statuses = [e["status"] for e in busy_server.logs[mark:] if sent(e)]
     assert len(statuses) >= 2 and statuses == [503] * (len(statuses) - 1) + [200]
+
+
+def test_a_stream_whose_planner_process_dies_resumes_on_its_replacement(
+    busy_server: Server, make_client: Callable[[str], Any], demo_events: list[Refinement | Done]
+) -> None:
+    """The planner process is killed while the stream's job is in it: the service ends the
+    stream with a 503 error event, and the client resumes once a new process is ready."""
+    busy_server.wait_idle()
+    mark = len(busy_server.logs)
+    (worker,) = busy_server.worker_pids()
+    os.kill(worker, signal.SIGSTOP)  # the job stays in the process until it is killed
+    client = make_client(busy_server.url)
+    events: list[Refinement | Done] = []
+    failures: list[BaseException] = []
+
+    def consume() -> None:
+        try:
+            events.extend(client.stream("demo", DEMO_START, DEMO_GOAL))
+        except BaseException as error:
+            failures.append(error)
+
+    consumer = threading.Thread(target=consume)
+    consumer.start()
+    busy_server.wait_log(lambda e: e.get("msg") == "planner started", after=mark)
+    os.kill(worker, signal.SIGKILL)
+    consumer.join(120)
+    assert not consumer.is_alive() and not failures
+    assert_whole_stream(events, demo_events)
+    stopped = busy_server.wait_log(lambda e: e.get("msg") == "planner stopped", after=mark)
+    assert stopped["reason"] == "planner died"
+    assert worker not in busy_server.worker_pids()

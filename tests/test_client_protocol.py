@@ -27,6 +27,7 @@ from planner_client._protocol import (
 
 PLAN = {
     "beta": None,
+    "tree": {"kind": "T_W", "beta": None, "rule": None},
     "vertices": 4,
     "compression": 1.0,
     "cost": 0.002,
@@ -38,7 +39,8 @@ PLAN = {
 
 
 def refinement(seq: int) -> ServerSentEvent:
-    data = json.dumps({**PLAN, "seq": seq, "elapsed_ms": 1.0, "added_later": True})
+    data = {**PLAN, "tree_changes": None, "seq": seq, "elapsed_ms": 1.0, "added_later": True}
+    data = json.dumps(data)
     return ServerSentEvent(event="refinement", data=data, id=str(seq))
 
 
@@ -57,7 +59,7 @@ def test_repeated_refinements_are_dropped_and_a_gap_is_an_error() -> None:
     )
 
 
-def test_an_error_event_is_an_api_error_unless_its_planner_died_and_unknown_events_are_skipped() -> None:
+def test_error_events_are_api_errors_unless_the_planner_died_and_unknown_events_skip() -> None:
     resume = StreamResume({}, {}, None)
     assert resume.accept(ServerSentEvent(event="progress", data="{}"), 200) is None
     problem = {"type": "about:blank", "title": "Internal Server Error", "status": 500}
