@@ -40,17 +40,7 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = Path(__file__).resolve().parent / "results"
 MIB = 1024 * 1024
 
-BILLION_LAUGHS = b"""image: map.pgm
-resolution: 0.05
-a: &a [x, x, x, x, x, x, x, x, x]
-b: &b [*a, *a, *a, *a, *a, *a, *a, *a, *a]
-c: &c [*b, *b, *b, *b, *b, *b, *b, *b, *b]
-d: &d [*c, *c, *c, *c, *c, *c, *c, *c, *c]
-e: &e [*d, *d, *d, *d, *d, *d, *d, *d, *d]
-f: &f [*e, *e, *e, *e, *e, *e, *e, *e, *e]
-g: &g [*f, *f, *f, *f, *f, *f, *f, *f, *f]
-origin: [*g, *g, *g]
-"""
+BILLION_LAUGHS = (ROOT / "tests" / "data" / "billion_laughs.yaml").read_bytes()
 ROS_YAML = (
     "image: map.pgm\nresolution: {res}\norigin: [{ox}, 0.0, 0.0]\nnegate: 0\n"
     "occupied_thresh: 0.65\nfree_thresh: 0.25\n"

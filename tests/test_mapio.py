@@ -6,6 +6,7 @@ import struct
 import time
 import tracemalloc
 import zlib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -168,17 +169,8 @@ def test_checked_numbers_refuse_booleans_and_huge_integers():
 # Hostile files: refused before anything large is built
 # --------------------------------------------------------------------------- #
 
-BILLION_LAUGHS = b"""image: map.pgm
-resolution: 0.05
-a: &a [x, x, x, x, x, x, x, x, x]
-b: &b [*a, *a, *a, *a, *a, *a, *a, *a, *a]
-c: &c [*b, *b, *b, *b, *b, *b, *b, *b, *b]
-d: &d [*c, *c, *c, *c, *c, *c, *c, *c, *c]
-e: &e [*d, *d, *d, *d, *d, *d, *d, *d, *d]
-f: &f [*e, *e, *e, *e, *e, *e, *e, *e, *e]
-g: &g [*f, *f, *f, *f, *f, *f, *f, *f, *f]
-origin: [*g, *g, *g]
-"""
+BILLION_LAUGHS = (Path(__file__).parent / "data" / "billion_laughs.yaml").read_bytes()
+"""A map YAML whose aliases would expand to 9^7 * 3 strings (the bench reads it too)."""
 
 
 def read_error(data: bytes, yaml_text: bytes | None = None) -> MapFileError:

@@ -21,8 +21,8 @@ def code_blocks(language: str) -> list[str]:
 def section(title: str) -> str:
     text = README.read_text()
     start = text.index(f"\n### {title}\n")
-    end = text.find("\n#", start + 1)
-    return text[start:end]
+    after = re.search(r"\n##+ ", text[start + 1 :])  # the next heading; code comments have one #
+    return text[start : None if after is None else start + 1 + after.start()]
 
 
 def test_the_first_two_commands_install_serve_and_test() -> None:
@@ -53,3 +53,17 @@ def test_the_python_stream_example_prints_every_refinement_and_done(server: Serv
     costs = [float(line.split()[1]) for line in refinements]
     assert costs == sorted(costs, reverse=True)
     assert refinements[-1].endswith("True True")
+
+
+def test_the_python_client_example_prints_what_the_readme_shows(server: Server) -> None:
+    (example,) = re.findall(r"```python\n(.*?)```", section("The Python client"), re.S)
+    code = "\n".join(line for line in example.splitlines() if not line.startswith("# "))
+    shown = [line[2:] for line in example.splitlines() if line.startswith("# ")]
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        exec(code.replace("http://127.0.0.1:8000", server.url), {})
+
+    def untimed(lines: list[str]) -> list[str]:
+        return [re.sub(r"[\d.]+ ms", "_ ms", line) for line in lines]
+
+    assert untimed(printed.getvalue().splitlines()) == untimed(shown)
