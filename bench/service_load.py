@@ -1,33 +1,36 @@
-"""Load test of the plan-stream service: N concurrent SSE clients against one local server.
+"""Load test of the plan-stream service: N concurrent SSE clients against local servers.
 
 Run from the repository root::
 
     .venv/bin/python bench/service_load.py [--clients 1 8 32 64] [--streams-per-client 3]
-                                           [--size 512]
+                                           [--size 512] [--workers W] [--replicas R]
 
 What it does
 ------------
 1. Starts the service itself, ``python -m app.cli serve --host 127.0.0.1
    --port P``, on a free loopback port (127.0.0.1 only), with
    ``QTREE_MAX_CONCURRENT_PLANS`` and ``QTREE_MAX_QUEUED_PLANS`` set to
-   ``--cap`` (default: the largest client count) and ``QTREE_WORKERS`` to
-   ``--workers`` (default: the CPUs). The server's own log goes to a
-   temporary file, whose tail is printed if something fails. It waits for
-   ``GET /readyz``.
+   ``--cap`` (default: the largest client count), ``QTREE_WORKERS`` to
+   ``--workers`` (default: the CPUs over the replicas) and a fresh data
+   directory. With ``--replicas R`` > 1 it starts a redis-server (the tests'
+   ``tests/redis_server.py``) and R services sharing it
+   (``QTREE_STORE_URL``). Each server's log goes to a temporary file, whose
+   tail is printed if something fails. It waits for ``GET /readyz``.
 2. Uploads (``POST /maps``, a ``.npy`` file) the ``--size`` x ``--size`` synthetic
    probabilistic grid ``maps.synthetic_grid(size, seed)`` (recipe in
-   ``bench/maps.py``).
+   ``bench/maps.py``) to the first replica.
 3. Draws ``max(clients) * streams_per_client`` start/goal pairs with
    ``maps.random_pairs(occ, n, seed)``, plus one for a warm-up stream, which is
-   run (untimed in the table) first so the map's cost table and numba's
-   compiled code are ready before anything is measured.
+   run (untimed in the table) first on each replica, so the map is prepared
+   there and numba's compiled code is loaded before anything is measured.
 4. For each N in ``--clients``: N concurrent clients, each its own
    ``httpx.AsyncClient``, each streaming ``--streams-per-client`` plans one after
    the other with ``httpx_sse.aconnect_sse`` (``GET /maps/{id}/plan/stream``, no
-   deadline, so every stream should end with the optimum and ``done``). Client
-   i's stream j plans pair ``i * streams_per_client + j``, so a larger N plans
-   the smaller N's pairs plus more. A 503 is counted and not retried. Meanwhile
-   a separate task polls ``GET /healthz`` every ``--health-interval`` (50 ms).
+   deadline, so every stream should end with the optimum and ``done``), client
+   i on replica ``i % R``. Client i's stream j plans pair ``i *
+   streams_per_client + j``, so a larger N plans the smaller N's pairs plus
+   more. A 503 is counted and not retried. Meanwhile a separate task per
+   replica polls ``GET /healthz`` every ``--health-interval`` (50 ms).
 
 Measured per N (times are ``time.perf_counter`` on the client, from just before
 the request is sent):
@@ -73,6 +76,7 @@ import argparse
 import asyncio
 import contextlib
 import csv
+import functools
 import io
 import json
 import os
@@ -91,6 +95,9 @@ from httpx_sse import aconnect_sse
 from maps import describe_machine, random_pairs, synthetic_grid
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+from redis_server import redis_server  # noqa: E402  (the tests' real redis-server)
+
 RESULTS = Path(__file__).resolve().parent / "results"
 HOST = "127.0.0.1"
 REQUEST_TIMEOUT_S = 10.0
@@ -109,14 +116,19 @@ def free_port() -> int:
         return int(sock.getsockname()[1])
 
 
-def start_server(port: int, cap: int, workers: int, log_file) -> subprocess.Popen:
-    """``qtree-planner serve`` on 127.0.0.1:port, with the planning slots and workers set."""
+def start_server(
+    port: int, cap: int, workers: int, store_url: str | None, data_dir: Path, log_file
+) -> subprocess.Popen:
+    """``qtree-planner serve`` on 127.0.0.1:port, with the planning slots, workers and store set."""
     env = dict(
         os.environ,
         QTREE_MAX_CONCURRENT_PLANS=str(cap),
         QTREE_MAX_QUEUED_PLANS=str(cap),
         QTREE_WORKERS=str(workers),
+        QTREE_DATA_DIR=str(data_dir),
     )
+    if store_url is not None:
+        env["QTREE_STORE_URL"] = store_url
     command = [sys.executable, "-m", "app.cli", "serve", "--host", HOST, "--port", str(port)]
     return subprocess.Popen(
         command, cwd=ROOT, env=env, stdin=subprocess.DEVNULL, stdout=log_file, stderr=log_file
@@ -135,14 +147,14 @@ def stop_server(proc: subprocess.Popen) -> int | None:
     return proc.returncode
 
 
-async def wait_ready(client: httpx.AsyncClient, proc: subprocess.Popen) -> float:
+async def wait_ready(client: httpx.AsyncClient, url: str, proc: subprocess.Popen) -> float:
     """Seconds until ``/readyz`` answers 200; raises if the server exits or takes too long."""
     began = time.perf_counter()
     while time.perf_counter() - began < STARTUP_TIMEOUT_S:
         if proc.poll() is not None:
             raise RuntimeError(f"the server exited with code {proc.returncode} while starting")
         with contextlib.suppress(httpx.TransportError):
-            response = await client.get("/readyz", timeout=2.0)
+            response = await client.get(f"{url}/readyz", timeout=2.0)
             if response.status_code == 200:
                 return time.perf_counter() - began
         await asyncio.sleep(0.1)
@@ -165,7 +177,7 @@ class StreamResult:
 
 
 async def one_stream(
-    client: httpx.AsyncClient, map_id: str, pair: Pair, timeout_s: float
+    client: httpx.AsyncClient, map_id: str, pair: Pair, timeout_s: float, base_url: str = ""
 ) -> StreamResult:
     """Stream one plan; never raises (except cancellation), every failure is in ``error``."""
     (sr, sc), (gr, gc) = pair
@@ -176,7 +188,7 @@ async def one_stream(
     try:
         async with asyncio.timeout(timeout_s):
             async with aconnect_sse(
-                client, "GET", f"/maps/{map_id}/plan/stream", params=params
+                client, "GET", f"{base_url}/maps/{map_id}/plan/stream", params=params
             ) as source:
                 result.status = source.response.status_code
                 if result.status == 503:
@@ -318,7 +330,7 @@ def p50_p99_ms(values_s: list[float]) -> tuple[float, float]:
 
 
 async def run_phase(
-    base_url: str,
+    base_urls: list[str],
     map_id: str,
     n_clients: int,
     pairs: list[Pair],
@@ -326,18 +338,22 @@ async def run_phase(
     stream_timeout_s: float,
     health_interval_s: float,
     budget_s: float,
-    server_pid: int,
+    server_pids: list[int],
 ) -> Row:
-    """N concurrent clients plus the health poller; cancelled after ``budget_s``."""
+    """N concurrent clients spread over the replicas, plus a health poller on each; cancelled
+    after ``budget_s``."""
     row = Row(clients=n_clients)
     polls = HealthPolls()
     stop_polls = asyncio.Event()
-    poller = asyncio.create_task(poll_health(base_url, health_interval_s, polls, stop_polls))
+    pollers = [
+        asyncio.create_task(poll_health(url, health_interval_s, polls, stop_polls))
+        for url in base_urls
+    ]
     results: list[StreamResult] = []
     clients = [
         asyncio.create_task(
             run_client(
-                base_url,
+                base_urls[i % len(base_urls)],
                 map_id,
                 pairs[i * per_client : (i + 1) * per_client],
                 min(stream_timeout_s, budget_s),
@@ -346,17 +362,17 @@ async def run_phase(
         )
         for i in range(n_clients)
     ]
-    server_cpu = process_cpu_s(server_pid)
+    server_cpu = sum(process_cpu_s(pid) for pid in server_pids)
     client_cpu = time.process_time()
     began = time.perf_counter()
     _, pending = await asyncio.wait(clients, timeout=budget_s)
     row.wall_s = time.perf_counter() - began
-    row.server_cpu_s = process_cpu_s(server_pid) - server_cpu
+    row.server_cpu_s = sum(process_cpu_s(pid) for pid in server_pids) - server_cpu
     row.client_cpu_s = time.process_time() - client_cpu
     for task in pending:
         task.cancel()
     stop_polls.set()
-    await asyncio.gather(*pending, poller, return_exceptions=True)
+    await asyncio.gather(*pending, *pollers, return_exceptions=True)
     row.truncated = bool(pending)
 
     for task in clients:
@@ -476,7 +492,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--cap", type=int, default=None, help="QTREE_MAX_CONCURRENT_PLANS (default: max N)"
     )
     parser.add_argument(
-        "--workers", type=int, default=len(os.sched_getaffinity(0)), help="QTREE_WORKERS"
+        "--workers", type=int, default=None, help="QTREE_WORKERS (default: CPUs / replicas)"
+    )
+    parser.add_argument(
+        "--replicas",
+        type=int,
+        default=1,
+        help="services on one redis-server (QTREE_STORE_URL), the clients spread over them",
     )
     parser.add_argument("--stream-timeout", type=float, default=60.0, help="seconds per stream")
     parser.add_argument("--total-timeout", type=float, default=240.0, help="seconds, whole run")
@@ -484,8 +506,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--csv", type=Path, default=RESULTS / "service_load.csv")
     parser.add_argument("--txt", type=Path, default=RESULTS / "service_load.txt")
     args = parser.parse_args(argv)
-    if min(args.clients) < 1 or args.streams_per_client < 1:
-        parser.error("--clients and --streams-per-client must be >= 1")
+    if min(args.clients) < 1 or args.streams_per_client < 1 or args.replicas < 1:
+        parser.error("--clients, --streams-per-client and --replicas must be >= 1")
+    if args.workers is None:
+        args.workers = max(1, len(os.sched_getaffinity(0)) // args.replicas)
     return args
 
 
@@ -500,91 +524,111 @@ async def run(args: argparse.Namespace, say) -> list[Row]:
     per_client = args.streams_per_client
     pairs = random_pairs(occ, max(args.clients) * per_client + 1, args.seed)
     warm_pair, pairs = pairs[-1], pairs[:-1]
-    port = free_port()
-    base_url = f"http://{HOST}:{port}"
+    ports = [free_port() for _ in range(args.replicas)]
+    base_urls = [f"http://{HOST}:{port}" for port in ports]
     say(
         f"grid: synthetic_grid({args.size}, seed={args.seed}), "
         f"{float((occ > 0.5).mean()):.1%} cells with p > 0.5; "
         f"{len(pairs)} pairs (random_pairs, seed={args.seed}) + 1 warm-up"
     )
+    store = "one redis-server (QTREE_STORE_URL)" if args.replicas > 1 else "the directory store"
     say(
-        f"server: {sys.executable} -m app.cli serve --host {HOST} --port {port}, "
-        f"QTREE_WORKERS={args.workers}, QTREE_MAX_CONCURRENT_PLANS={cap}, "
-        f"QTREE_MAX_QUEUED_PLANS={cap}"
+        f"server: {args.replicas} x {sys.executable} -m app.cli serve --host {HOST} "
+        f"--port {' / '.join(map(str, ports))}, QTREE_WORKERS={args.workers}, "
+        f"QTREE_MAX_CONCURRENT_PLANS={cap}, QTREE_MAX_QUEUED_PLANS={cap}, {store}"
     )
     say(
-        f"clients: {' '.join(map(str, args.clients))} x {per_client} streams each; "
-        f"stream timeout {args.stream_timeout:.0f} s, run cap {args.total_timeout:.0f} s, "
+        f"clients: {' '.join(map(str, args.clients))} x {per_client} streams each"
+        + (", spread over the replicas" if args.replicas > 1 else "")
+        + f"; stream timeout {args.stream_timeout:.0f} s, run cap {args.total_timeout:.0f} s, "
         f"healthz every {args.health_interval * 1000:.0f} ms"
+        + (" on each replica" if args.replicas > 1 else "")
     )
     rows: list[Row] = []
-    with tempfile.TemporaryFile("w+") as log_file:
-        proc = start_server(port, cap, args.workers, log_file)
-        try:
-            async with httpx.AsyncClient(
-                base_url=base_url, timeout=REQUEST_TIMEOUT_S, trust_env=False
-            ) as client:
-                say(f"server ready after {await wait_ready(client, proc):.2f} s")
-                buffer = io.BytesIO()
-                np.save(buffer, occ)
-                began = time.perf_counter()
-                response = await client.post(
-                    "/maps", files={"file": (f"synthetic-{args.size}.npy", buffer.getvalue())}
-                )
-                if response.status_code != 201:
-                    raise RuntimeError(f"POST /maps: {response.status_code} {response.text}")
-                map_id = response.json()["id"]
-                say(
-                    f"uploaded map {map_id}: {buffer.tell() / 1e6:.1f} MB .npy in "
-                    f"{time.perf_counter() - began:.2f} s"
-                )
-                warm = await one_stream(client, map_id, warm_pair, args.stream_timeout)
+    with contextlib.ExitStack() as stack:
+        store_url = stack.enter_context(redis_server()) if args.replicas > 1 else None
+        procs = []
+        for port in ports:
+            data_dir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="qtree-")))
+            log_file = stack.enter_context(tempfile.TemporaryFile("w+"))
+            proc = start_server(port, cap, args.workers, store_url, data_dir, log_file)
+            stack.callback(stop_and_say, proc, say)
+            stack.push(functools.partial(tail_on_error, log_file, say))
+            procs.append(proc)
+        async with httpx.AsyncClient(timeout=REQUEST_TIMEOUT_S, trust_env=False) as client:
+            for url, proc in zip(base_urls, procs, strict=True):
+                say(f"server {url} ready after {await wait_ready(client, url, proc):.2f} s")
+            buffer = io.BytesIO()
+            np.save(buffer, occ)
+            began = time.perf_counter()
+            response = await client.post(
+                f"{base_urls[0]}/maps",
+                files={"file": (f"synthetic-{args.size}.npy", buffer.getvalue())},
+            )
+            if response.status_code != 201:
+                raise RuntimeError(f"POST /maps: {response.status_code} {response.text}")
+            map_id = response.json()["id"]
+            say(
+                f"uploaded map {map_id} to {base_urls[0]}: {buffer.tell() / 1e6:.1f} MB .npy "
+                f"in {time.perf_counter() - began:.2f} s (stored and prepared)"
+            )
+            for url in base_urls:
+                # On another replica the first stream prepares the map there first.
+                warm = await one_stream(client, map_id, warm_pair, args.stream_timeout, url)
                 if warm.error is not None:
-                    raise RuntimeError(f"the warm-up stream failed: {warm.error}")
+                    raise RuntimeError(f"the warm-up stream on {url} failed: {warm.error}")
                 say(
-                    f"warm-up stream {warm_pair}: {warm.events} refinements, "
+                    f"warm-up stream {warm_pair} on {url}: {warm.events} refinements, "
                     f"first {warm.first_s * 1000:.0f} ms, optimal {warm.optimal_s * 1000:.0f} ms"
                 )
-            for n in args.clients:
-                budget = remaining()
-                if budget <= 1.0:
-                    say(f"run cap of {args.total_timeout:.0f} s reached: N={n} and later skipped")
-                    break
-                row = await run_phase(
-                    base_url,
-                    map_id,
-                    n,
-                    pairs,
-                    per_client,
-                    args.stream_timeout,
-                    args.health_interval,
-                    budget,
-                    proc.pid,
-                )
-                rows.append(row)
-                kinds = ", ".join(f"{k}: {v}" for k, v in sorted(row.error_kinds.items()))
-                hz = ", ".join(f"{k}: {v}" for k, v in sorted(row.health_failures.items()))
-                load = " ".join(f"{x:.2f}" for x in os.getloadavg())
-                say(
-                    f"  N={n}: {row.ok}/{row.streams} ok, {row.busy} x 503, {row.errors} errors"
-                    + (f" ({kinds})" if kinds else "")
-                    + f", {row.wall_s:.1f} s, {row.data_bytes / 1e6:.1f} MB of refinements"
-                    + (f", healthz failures ({hz})" if hz else "")
-                    + f"; load average {load}"
-                )
+        for n in args.clients:
+            budget = remaining()
+            if budget <= 1.0:
+                say(f"run cap of {args.total_timeout:.0f} s reached: N={n} and later skipped")
+                break
+            row = await run_phase(
+                base_urls,
+                map_id,
+                n,
+                pairs,
+                per_client,
+                args.stream_timeout,
+                args.health_interval,
+                budget,
+                [proc.pid for proc in procs],
+            )
+            rows.append(row)
+            kinds = ", ".join(f"{k}: {v}" for k, v in sorted(row.error_kinds.items()))
+            hz = ", ".join(f"{k}: {v}" for k, v in sorted(row.health_failures.items()))
+            load = " ".join(f"{x:.2f}" for x in os.getloadavg())
+            say(
+                f"  N={n}: {row.ok}/{row.streams} ok, {row.busy} x 503, {row.errors} errors"
+                + (f" ({kinds})" if kinds else "")
+                + f", {row.wall_s:.1f} s, {row.data_bytes / 1e6:.1f} MB of refinements"
+                + (f", healthz failures ({hz})" if hz else "")
+                + f"; load average {load}"
+            )
+            for proc in procs:
                 if proc.poll() is not None:
-                    raise RuntimeError(f"the server exited with code {proc.returncode}")
-        except BaseException:
-            log_file.flush()
-            log_file.seek(0)
-            tail = log_file.read().splitlines()[-20:]
-            say("server log (last lines):\n" + "\n".join("  " + line for line in tail))
-            raise
-        finally:
-            code = stop_server(proc)
-            # uvicorn re-raises the SIGTERM it handled, so a clean stop is -15.
-            say(f"server stopped (exit code {code})")
+                    raise RuntimeError(f"a server exited with code {proc.returncode}")
     return rows
+
+
+def stop_and_say(proc: subprocess.Popen, say) -> None:
+    code = stop_server(proc)
+    # uvicorn re-raises the SIGTERM it handled, so a clean stop is -15.
+    say(f"server {proc.pid} stopped (exit code {code})")
+
+
+def tail_on_error(log_file, say, failure: type | None, *_: object) -> bool:
+    """Print the tail of a server's log when the run failed (an exit callback)."""
+    if failure is None:
+        return False
+    log_file.flush()
+    log_file.seek(0)
+    tail = log_file.read().splitlines()[-20:]
+    say("server log (last lines):\n" + "\n".join("  " + line for line in tail))
+    return False
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -429,11 +429,11 @@ def test_cost_tables_are_made_once_per_parameter_set_and_shared(client: Client) 
     planning = client.app.state.planning
     key = planning.store.get("demo").key
     before = {p.name for p in planning.files.folder(key).glob("costs-*")}
-    for epsilon in (0.3, 0.4, 0.3):
+    for epsilon in (0.2, 0.4, 0.2):  # the warm-up made 0.3's
         body = {"start": [4, 4], "goal": [123, 123], "epsilon": epsilon}
         assert client.post("/maps/demo/plan", json=body).status_code == 200
     made = {p.name for p in planning.files.folder(key).glob("costs-*")} - before
-    assert made == {"costs-0.3-0.001-1.0", "costs-0.4-0.001-1.0"}
+    assert made == {"costs-0.2-0.001-1.0", "costs-0.4-0.001-1.0"}
 
 
 # ----------------------------------------------------------------------------- logs
