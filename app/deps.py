@@ -1,5 +1,9 @@
 """Dependencies: the settings, the planning services, a stored map, cost parameters, the
-shape of the paths."""
+shape of the paths.
+
+All are ``async def``: they do no I/O, and FastAPI would run a plain ``def`` in
+its thread pool, a thread hop per dependency per request.
+"""
 
 from typing import Annotated
 
@@ -13,11 +17,11 @@ from app.store import MapEntry
 from planner_core import CostParameters
 
 
-def get_settings(request: Request) -> Settings:
+async def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
-def get_planning(request: Request) -> Planning:
+async def get_planning(request: Request) -> Planning:
     return request.app.state.planning
 
 
@@ -29,7 +33,7 @@ async def get_entry(
     return planning.store.get(map_id)
 
 
-def get_path_shape(
+async def get_path_shape(
     entry: Annotated[MapEntry, Depends(get_entry)],
     path_format: Annotated[PathFormat, Query(alias="format", description=FORMAT_DOC)] = "plan",
     waypoints: Annotated[bool, Query(description=WAYPOINTS_DOC)] = False,

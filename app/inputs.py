@@ -106,7 +106,7 @@ def cost_parameters(
         return CostParameters(epsilon=epsilon, lambda1=lambda1, lambda2=lambda2)
 
 
-def cost_query(
+async def cost_query(
     epsilon: Annotated[Epsilon, Query(description=EPSILON_DOC)] = 0.5,
     lambda1: Annotated[Lambda1, Query(description=LAMBDA1_DOC)] = 0.001,
     lambda2: Annotated[Lambda2, Query(description=LAMBDA2_DOC)] = 1.0,

@@ -29,7 +29,7 @@ from fastapi_offline import FastAPIOffline
 
 from app.demo import DEMO_ID, DEMO_NAME, demo_occupancy
 from app.logs import AccessLogMiddleware, configure_logging
-from app.memory import keep_memory_returnable
+from app.memory import freeze_startup_objects, keep_memory_returnable
 from app.openapi import install_openapi
 from app.planning import Planning
 from app.pool import PlannerPool
@@ -90,6 +90,7 @@ async def _start_up(app: FastAPI) -> None:
     except Exception:
         log.exception("start-up failed; the service stays unready")
         return
+    freeze_startup_objects()
     seconds = round(time.monotonic() - app.state.readiness.began, 3)
     log.info(f"ready in {seconds:.1f} s", extra={"fields": {"ready_s": seconds}})
 

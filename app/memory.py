@@ -1,4 +1,6 @@
-"""Memory that comes back: glibc's allocator told to return what the service frees.
+"""Memory that comes back, and collections that stay short.
+
+glibc's allocator is told to return what the service frees:
 
 glibc serves allocations above a threshold with their own memory maps, which
 go back to the kernel when freed; but it raises that threshold after each
@@ -7,6 +9,11 @@ resident after they are freed, and every thread gets an arena of its own.
 A service that plans on a 2048^2 map and deletes it would keep hundreds of
 megabytes. Pinning the threshold, capping the arenas and trimming the heap
 after each job keeps resident memory near what is in use.
+
+Python's full garbage collection walks every tracked object: with the
+service's modules, app and schemas (about 100,000 objects) one took 31 ms,
+a stall of the event loop under load. Those objects live as long as the
+process, so they are frozen out of the collections once start-up is done.
 """
 
 from __future__ import annotations
@@ -14,8 +21,9 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import functools
+import gc
 
-__all__ = ["keep_memory_returnable", "release_memory"]
+__all__ = ["freeze_startup_objects", "keep_memory_returnable", "release_memory"]
 
 _M_MMAP_THRESHOLD = -3
 _M_ARENA_MAX = -8
@@ -45,3 +53,9 @@ def release_memory() -> None:
     libc = _libc()
     if libc is not None and hasattr(libc, "malloc_trim"):
         libc.malloc_trim(0)
+
+
+def freeze_startup_objects() -> None:
+    """Move every object alive now out of the garbage collector's reach (they stay alive)."""
+    gc.collect()
+    gc.freeze()

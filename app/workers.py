@@ -37,7 +37,7 @@ import numpy as np
 
 from app.demo import demo_occupancy
 from app.logs import configure_logging
-from app.memory import keep_memory_returnable, release_memory
+from app.memory import freeze_startup_objects, keep_memory_returnable, release_memory
 from app.prepared import PreparedFiles, content_key, read_arrays, write_arrays, write_file
 from app.schemas import PathShape, Plan, StreamRefinement, clean_cost
 from mapio import InvalidValueError, WorldFrame
@@ -419,6 +419,7 @@ def _serve(conn: Connection, prepared_root: str, warm: bool) -> None:
     files = PreparedFiles(Path(prepared_root))
     if warm:
         warm_up(files)
+    freeze_startup_objects()
     maps = LoadedMaps(files)
     conn.send(("ready",))
     running: dict[int, _Running] = {}

@@ -78,7 +78,7 @@ import contextlib
 import csv
 import functools
 import io
-import json
+import multiprocessing
 import os
 import socket
 import subprocess
@@ -86,7 +86,10 @@ import sys
 import tempfile
 import time
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
+from multiprocessing.synchronize import Event as EventType
 from pathlib import Path
 
 import httpx
@@ -204,7 +207,8 @@ async def one_stream(
                         result.data_bytes += len(sse.data)
                         if result.first_s is None:
                             result.first_s = now
-                        if json.loads(sse.data).get("optimal") and result.optimal_s is None:
+                        # The service's JSON is compact; a substring spares parsing 11 MB.
+                        if '"optimal":true' in sse.data and result.optimal_s is None:
                             result.optimal_s = now
                     elif sse.event == "done":
                         done = True
@@ -226,13 +230,15 @@ async def one_stream(
 
 
 async def run_client(
-    base_url: str, map_id: str, pairs: list[Pair], timeout_s: float, out: list[StreamResult]
+    client: httpx.AsyncClient,
+    map_id: str,
+    pairs: list[Pair],
+    timeout_s: float,
+    out: list[StreamResult],
 ) -> None:
-    """One client: its own connection pool, its streams one after the other, into ``out``."""
-    timeout = httpx.Timeout(REQUEST_TIMEOUT_S, read=timeout_s)
-    async with httpx.AsyncClient(base_url=base_url, timeout=timeout, trust_env=False) as client:
-        for pair in pairs:
-            out.append(await one_stream(client, map_id, pair, timeout_s))
+    """One client (its own connection pool): its streams one after the other, into ``out``."""
+    for pair in pairs:
+        out.append(await one_stream(client, map_id, pair, timeout_s))
 
 
 @dataclass
@@ -245,23 +251,27 @@ SLOW_HEALTH_S = 1.0
 """A poll slower than this counts as slow (Kubernetes' default probe ``timeoutSeconds``)."""
 
 
-async def poll_health(
-    base_url: str, interval_s: float, polls: HealthPolls, stop: asyncio.Event
+def poll_health(
+    base_url: str, interval_s: float, started: EventType, stop: EventType, out: Connection
 ) -> None:
     """``GET /healthz`` on a fixed ``interval_s`` schedule, one at a time, until ``stop``.
 
-    A poll that outlasts its tick delays the next one, which then starts at
-    once; the ticks it covered are skipped, not caught up, so the poller never
-    adds more than one request to the server's load.
+    It runs in a process of its own, so the load generator's event loop (busy
+    parsing the streams) does not delay the polls: the latencies are the
+    service's. A poll that outlasts its tick delays the next one, which then
+    starts at once; the ticks it covered are skipped, not caught up, so the
+    poller never adds more than one request to the server's load. Sends
+    ``(latencies, failures)`` on ``out`` when stopped.
     """
-    async with httpx.AsyncClient(
-        base_url=base_url, timeout=REQUEST_TIMEOUT_S, trust_env=False
-    ) as client:
+    polls = HealthPolls()
+    with httpx.Client(base_url=base_url, timeout=REQUEST_TIMEOUT_S, trust_env=False) as client:
+        client.get("/healthz")  # connected before the phase begins
+        started.set()
         next_at = time.perf_counter()
         while not stop.is_set():
             began = time.perf_counter()
             try:
-                response = await client.get("/healthz")
+                response = client.get("/healthz")
                 if response.status_code == 200:
                     polls.latencies_s.append(time.perf_counter() - began)
                 else:
@@ -269,8 +279,36 @@ async def poll_health(
             except httpx.HTTPError as exc:
                 polls.failures[type(exc).__name__] += 1
             next_at = max(next_at + interval_s, time.perf_counter())
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(stop.wait(), next_at - time.perf_counter())
+            stop.wait(max(0.0, next_at - time.perf_counter()))
+    out.send((polls.latencies_s, dict(polls.failures)))
+
+
+@contextlib.contextmanager
+def health_pollers(base_urls: list[str], interval_s: float) -> Iterator[HealthPolls]:
+    """A polling process per replica while the block runs; their polls, filled in at its end."""
+    context = multiprocessing.get_context("spawn")
+    stop = context.Event()
+    polls = HealthPolls()
+    running = []
+    for url in base_urls:
+        started = context.Event()
+        receive, send = context.Pipe(duplex=False)
+        process = context.Process(
+            target=poll_health, args=(url, interval_s, started, stop, send), daemon=True
+        )
+        process.start()
+        running.append((process, started, receive))
+    for _, started, _ in running:
+        started.wait(60)
+    try:
+        yield polls
+    finally:
+        stop.set()
+        for process, _, receive in running:
+            latencies, failures = receive.recv()
+            polls.latencies_s += latencies
+            polls.failures.update(failures)
+            process.join(10)
 
 
 # ---------------------------------------------------------------------------- phases
@@ -343,36 +381,38 @@ async def run_phase(
     """N concurrent clients spread over the replicas, plus a health poller on each; cancelled
     after ``budget_s``."""
     row = Row(clients=n_clients)
-    polls = HealthPolls()
-    stop_polls = asyncio.Event()
-    pollers = [
-        asyncio.create_task(poll_health(url, health_interval_s, polls, stop_polls))
-        for url in base_urls
-    ]
     results: list[StreamResult] = []
-    clients = [
-        asyncio.create_task(
-            run_client(
-                base_urls[i % len(base_urls)],
-                map_id,
-                pairs[i * per_client : (i + 1) * per_client],
-                min(stream_timeout_s, budget_s),
-                results,
-            )
-        )
+    timeout = httpx.Timeout(REQUEST_TIMEOUT_S, read=min(stream_timeout_s, budget_s))
+    # Made before the clock starts: an AsyncClient takes about 20 ms of CPU to make
+    # (its TLS context), which would delay the streams already sent.
+    pools = [
+        httpx.AsyncClient(base_url=base_urls[i % len(base_urls)], timeout=timeout, trust_env=False)
         for i in range(n_clients)
     ]
-    server_cpu = sum(process_cpu_s(pid) for pid in server_pids)
-    client_cpu = time.process_time()
-    began = time.perf_counter()
-    _, pending = await asyncio.wait(clients, timeout=budget_s)
-    row.wall_s = time.perf_counter() - began
-    row.server_cpu_s = sum(process_cpu_s(pid) for pid in server_pids) - server_cpu
-    row.client_cpu_s = time.process_time() - client_cpu
-    for task in pending:
-        task.cancel()
-    stop_polls.set()
-    await asyncio.gather(*pending, *pollers, return_exceptions=True)
+    with health_pollers(base_urls, health_interval_s) as polls:
+        clients = [
+            asyncio.create_task(
+                run_client(
+                    pools[i],
+                    map_id,
+                    pairs[i * per_client : (i + 1) * per_client],
+                    min(stream_timeout_s, budget_s),
+                    results,
+                )
+            )
+            for i in range(n_clients)
+        ]
+        server_cpu = sum(process_cpu_s(pid) for pid in server_pids)
+        client_cpu = time.process_time()
+        began = time.perf_counter()
+        _, pending = await asyncio.wait(clients, timeout=budget_s)
+        row.wall_s = time.perf_counter() - began
+        row.server_cpu_s = sum(process_cpu_s(pid) for pid in server_pids) - server_cpu
+        row.client_cpu_s = time.process_time() - client_cpu
+        for task in pending:
+            task.cancel()
+        await asyncio.gather(*pending, return_exceptions=True)
+    await asyncio.gather(*(pool.aclose() for pool in pools))
     row.truncated = bool(pending)
 
     for task in clients:
