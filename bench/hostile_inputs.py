@@ -9,22 +9,25 @@ checkout), so the same inputs can be sent to an older revision checked out
 beside it (``git worktree add /tmp/old <rev>``) and the two printouts compared.
 
 For each input, in a fresh server (``python -m uvicorn app.main:app`` on a free
-loopback port, default settings): the request is sent with httpx while one
-thread samples the server's resident memory (``VmRSS`` of ``/proc/<pid>/status``,
-every 5 ms) and another polls ``GET /healthz`` (one request in flight). Printed:
-the status, the request's wall time, the server's peak resident memory and its
-growth over the level before the request, and the slowest ``/healthz`` answer
-during it. A fresh server per input keeps one input's memory out of the next.
+loopback port, default settings, a temporary data directory): the request is
+sent with httpx while one thread samples the service's resident memory
+(``VmRSS`` of ``/proc/<pid>/status``, its planner processes included, every
+5 ms) and another polls ``GET /healthz`` (one request in flight). Printed: the
+status, the request's wall time, the peak resident memory and its growth over
+the level before the request, and the slowest ``/healthz`` answer during it. A
+fresh server per input keeps one input's memory out of the next.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import io
 import os
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -85,7 +88,8 @@ class Server:
     def __init__(self, source: Path) -> None:
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
-        env = {**os.environ, "PYTHONPATH": str(source)}
+        self.data = tempfile.TemporaryDirectory(prefix="qtree-hostile-")
+        env = {**os.environ, "PYTHONPATH": str(source), "QTREE_DATA_DIR": self.data.name}
         self.log = open(os.devnull, "w")  # noqa: SIM115 (closed in stop)
         self.process = subprocess.Popen(
             [sys.executable, "-m", "uvicorn", "app.main:app", "--host", "127.0.0.1",
@@ -105,9 +109,18 @@ class Server:
         raise RuntimeError("the server did not start")
 
     def rss_mib(self) -> float:
-        status = Path(f"/proc/{self.process.pid}/status").read_text()
-        line = next(line for line in status.splitlines() if line.startswith("VmRSS:"))
-        return int(line.split()[1]) / 1024
+        """Resident memory of the service: its process and its planner processes, if any."""
+        pid = self.process.pid
+        pids = [pid] + [
+            int(child) for child in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+        ]
+        total = 0
+        for each in pids:
+            with contextlib.suppress(OSError):
+                status = Path(f"/proc/{each}/status").read_text()
+                line = next(line for line in status.splitlines() if line.startswith("VmRSS:"))
+                total += int(line.split()[1])
+        return total / 1024
 
     def stop(self) -> None:
         self.process.terminate()
@@ -116,6 +129,7 @@ class Server:
         except subprocess.TimeoutExpired:
             self.process.kill()
         self.log.close()
+        self.data.cleanup()
 
 
 def measure(server: Server, send: Callable[[httpx.Client], str]) -> Outcome:
@@ -221,9 +235,16 @@ def concurrent_plans(client: httpx.Client, map_id: str) -> str:
     return " ".join(f"{n}x{code}" for code, n in counts.items())
 
 
-def json_over_limit(client: httpx.Client) -> str:
+@functools.cache
+def over_limit_json() -> bytes:
+    """A 7680 x 4096 JSON grid (60 MiB), made once, outside the timed request: building it
+    holds this process's GIL, which would stall the /healthz poller thread."""
     row = ",".join(["0"] * 4096)
-    body = ('{"occupancy": [' + ",".join(f"[{row}]" for _ in range(7680)) + "]}").encode()
+    return ('{"occupancy": [' + ",".join(f"[{row}]" for _ in range(7680)) + "]}").encode()
+
+
+def json_over_limit(client: httpx.Client) -> str:
+    body = over_limit_json()
     response = client.post("/maps", content=body, headers={"content-type": "application/json"})
     return f"{response.status_code} ({len(body) / MIB:.0f} MiB body)"
 
@@ -330,6 +351,7 @@ def main() -> None:
     )
     report(header)
     report("-" * len(header))
+    over_limit_json()  # built before any timing
     for name, run in INPUTS:
         server = Server(source)
         try:

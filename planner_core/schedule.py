@@ -17,6 +17,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
+from planner_core.errors import InvalidInputError
 from planner_core.qtree import ExpansionThresholds
 
 __all__ = ["DEFAULT_GROWTH", "default_schedule"]
@@ -42,9 +43,14 @@ def default_schedule(
     float
         beta values; the first expands the root, the last expands every node
         that Q-tree search ever expands.
+
+    Raises
+    ------
+    InvalidInputError
+        ``field="growth"``, if ``growth <= 1``.
     """
     if growth <= 1.0:
-        raise ValueError(f"growth must be > 1, got {growth!r}")
+        raise InvalidInputError("growth", f"growth must be > 1, got {growth!r}")
     ordered = thresholds.sorted_finite
     if ordered.size == 0:
         return

@@ -26,6 +26,7 @@ from strategies import betas, blocky_grids, cells, grids
 from planner_core import (
     AnytimePlanner,
     CostParameters,
+    InvalidInputError,
     PlanningProblem,
     StopReason,
     Termination,
@@ -444,6 +445,17 @@ def test_default_schedule_grows_steadily_and_ends_with_every_q_tree_expansion(oc
     assert all(
         later >= min(finite.size, np.ceil(growth * earlier))
         for earlier, later in itertools.pairwise(counts)
+    )
+
+
+@pytest.mark.parametrize("growth", [1.0, 0.5, -2.0])
+def test_a_schedule_that_does_not_grow_is_an_input_error_naming_growth(growth: float) -> None:
+    pmap = prepare_map(np.zeros((4, 4)))
+    with pytest.raises(InvalidInputError) as caught:
+        next(default_schedule(pmap.thresholds, growth))
+    assert (caught.value.field, caught.value.reason) == (
+        "growth",
+        f"growth must be > 1, got {growth!r}",
     )
 
 
