@@ -58,6 +58,8 @@ map frame of ROS map_server. Every error is an RFC 9457 problem
 """
 
 READY_POLL_S = 0.05
+START_UP_RETRY_S = 1.0
+START_UP_RETRY_MAX_S = 30.0
 
 
 def _demo_entry(store: MapStore) -> MapEntry:
@@ -82,14 +84,19 @@ async def _load_demo(planning: Planning) -> None:
 async def _start_up(app: FastAPI) -> None:
     """Load the demo map while the workers warm up; log when the service is ready."""
     log.info("compiling planner kernels")
-    try:
-        await _load_demo(app.state.planning)
-        app.state.demo_loaded = True
-        while not app.state.readiness.ready:
-            await asyncio.sleep(READY_POLL_S)
-    except Exception:
-        log.exception("start-up failed; the service stays unready")
-        return
+    retry_s = START_UP_RETRY_S
+    while True:
+        try:
+            await _load_demo(app.state.planning)
+            break
+        except Exception:
+            # Unready for good would leave a replica that is alive but never used.
+            log.exception(f"start-up failed; retrying in {retry_s:.0f} s")
+            await asyncio.sleep(retry_s)
+            retry_s = min(2 * retry_s, START_UP_RETRY_MAX_S)
+    app.state.demo_loaded = True
+    while not app.state.readiness.ready:
+        await asyncio.sleep(READY_POLL_S)
     freeze_startup_objects()
     seconds = round(time.monotonic() - app.state.readiness.began, 3)
     log.info(f"ready in {seconds:.1f} s", extra={"fields": {"ready_s": seconds}})

@@ -16,6 +16,7 @@ own). Keys are content hashes, so a folder never changes once written.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import os
@@ -153,10 +154,16 @@ class PreparedFiles:
 
     def nbytes(self, key: str) -> int:
         """Bytes of a map's files on disk (0 when it has none)."""
-        folder = self.folder(key)
-        if not folder.is_dir():
-            return 0
-        return sum(path.stat().st_size for path in folder.rglob("*") if path.is_file())
+        total = 0
+        for directory, folders, names in os.walk(self.folder(key)):
+            # Temporary entries are another process's write in progress (a duplicate
+            # write_arrays drops its own): not this map's, and they vanish mid-count.
+            folders[:] = [name for name in folders if not name.startswith(".")]
+            for name in names:
+                if not name.startswith("."):
+                    with contextlib.suppress(FileNotFoundError):  # removed meanwhile
+                        total += os.stat(os.path.join(directory, name)).st_size
+        return total
 
     def remove(self, key: str) -> None:
         """Drop a map's files; processes that have them mapped keep their mappings."""
