@@ -12,10 +12,11 @@ For each input, in a fresh server (``python -m uvicorn app.main:app`` on a free
 loopback port, default settings, a temporary data directory): the request is
 sent with httpx while one thread samples the service's resident memory
 (``VmRSS`` of ``/proc/<pid>/status``, its planner processes included, every
-5 ms) and another polls ``GET /healthz`` (one request in flight). Printed: the
-status, the request's wall time, the peak resident memory and its growth over
-the level before the request, and the slowest ``/healthz`` answer during it. A
-fresh server per input keeps one input's memory out of the next.
+5 ms) and a process of its own polls ``GET /healthz`` every 10 ms (one request
+in flight; :mod:`health`). Printed: the status, the request's wall time, the
+peak resident memory and its growth over the level before the request, and the
+slowest ``/healthz`` answer during it. A fresh server per input keeps one
+input's memory out of the next.
 """
 
 from __future__ import annotations
@@ -36,12 +37,14 @@ from pathlib import Path
 
 import httpx
 import numpy as np
+from health import health_pollers
 from maps import Report, describe_machine, synthetic_grid
 from service_load import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = Path(__file__).resolve().parent / "results"
 MIB = 1024 * 1024
+HEALTH_INTERVAL_S = 0.01
 
 BILLION_LAUGHS = (ROOT / "tests" / "data" / "billion_laughs.yaml").read_bytes()
 ROS_YAML = (
@@ -137,36 +140,29 @@ def measure(server: Server, send: Callable[[httpx.Client], str]) -> Outcome:
     stop = threading.Event()
     peak = [server.rss_mib()]
     before = peak[0]
-    health: list[float] = []
 
     def sample_memory() -> None:
         while not stop.is_set():
             peak[0] = max(peak[0], server.rss_mib())
             time.sleep(0.005)
 
-    def poll_health() -> None:
-        with httpx.Client(timeout=30) as client:
-            while not stop.is_set():
-                began = time.perf_counter()
-                with contextlib.suppress(httpx.TransportError):
-                    client.get(f"{server.url}/healthz")
-                health.append(time.perf_counter() - began)
-                time.sleep(0.01)
-
-    threads = [threading.Thread(target=sample_memory), threading.Thread(target=poll_health)]
-    for thread in threads:
-        thread.start()
-    began = time.perf_counter()
-    try:
-        with httpx.Client(base_url=server.url, timeout=600) as client:
-            status = send(client)
-    except httpx.HTTPError as exc:
-        status = f"{type(exc).__name__}"
-    seconds = time.perf_counter() - began
+    sampler = threading.Thread(target=sample_memory)
+    sampler.start()
+    with health_pollers([server.url], HEALTH_INTERVAL_S) as health:
+        began = time.perf_counter()
+        try:
+            with httpx.Client(base_url=server.url, timeout=600) as client:
+                status = send(client)
+        except httpx.HTTPError as exc:
+            status = f"{type(exc).__name__}"
+        seconds = time.perf_counter() - began
     stop.set()
-    for thread in threads:
-        thread.join()
-    return Outcome(status, seconds, peak[0], peak[0] - before, 1000 * max(health, default=0.0))
+    sampler.join()
+    if health.failures:
+        status += f" (healthz failed {health.failures.total()}x)"
+    return Outcome(
+        status, seconds, peak[0], peak[0] - before, 1000 * max(health.latencies_s, default=0.0)
+    )
 
 
 def upload(data: bytes, yaml_text: bytes | None = None) -> Callable[[httpx.Client], str]:
@@ -238,7 +234,7 @@ def concurrent_plans(client: httpx.Client, map_id: str) -> str:
 @functools.cache
 def over_limit_json() -> bytes:
     """A 7680 x 4096 JSON grid (60 MiB), made once, outside the timed request: building it
-    holds this process's GIL, which would stall the /healthz poller thread."""
+    takes a core the service would otherwise have."""
     row = ",".join(["0"] * 4096)
     return ('{"occupancy": [' + ",".join(f"[{row}]" for _ in range(7680)) + "]}").encode()
 
