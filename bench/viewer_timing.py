@@ -12,23 +12,23 @@ What it does
    (``mapio.render.occupancy_png``; the service reads p = 1 - grey / 255), and
    picks a start and goal with ``maps.random_pairs`` on the grid the service
    stored (``GET /maps/{id}/grid.npy``).
-3. Bytes (``--bytes-side`` map): streams the plan with httpx and, per
-   refinement, counts the bytes of its event's data and of what the viewer
-   fetches to draw its tree: ``GET /maps/{id}/abstraction?beta=B&format=columns``
-   the first time a beta comes (the viewer caches by beta; nothing on T_W),
-   beside the object form of the same tree and both gzip-compressed (level 6,
-   what a compressing proxy or middleware would send).
+3. Bytes (``--bytes-side`` map): streams the plan with httpx as the viewer does
+   (``tree_changes=true``) and, per refinement, counts the bytes of its event's
+   data (the tree's new and removed leaves included) and gzip-compressed (level
+   6, what a compressing proxy would send), beside what fetching the same tree
+   as columns cost before (``GET /maps/{id}/abstraction?beta=B&format=columns``,
+   T_beta trees only).
 4. Drawing (``--draw-side`` map): opens ``/?map=ID`` in headless Chromium
    (viewport 1400 x 900, device scale 1) for the time to first draw alone, then
    ``/?map=ID&start=..&goal=..``, and reads the page's own User Timing measures
    (``performance.measure``): ``map first draw`` (from the map's selection to
    the first frame with its picture: fetching and decoding ``image.png``
    included), ``refinement N drawn`` (from the event's arrival to the first
-   frame showing its path and its tree's leaves: the tree's fetch, parse and
-   preparation included; a refinement superseded before its tree came is never
-   drawn whole and has none), ``tree read`` and ``tree prepare`` (fetching and
-   parsing a tree's columns, then grouping its leaves and painting its
-   obstacle mask, both in the page's tree worker), and ``frame`` (one render:
+   frame showing its path and its tree's leaves: applying its tree changes and
+   preparing the leaves included; a refinement superseded before its tree was
+   ready is never drawn whole and has none), ``tree read`` and ``tree prepare``
+   (turning a tree's columns into typed arrays, then grouping its leaves and
+   painting its obstacle mask, both in the page's tree worker), and ``frame`` (one render:
    the page's drawing code, without the raster Chromium does after it). From
    the page's start it also records long tasks (the page's thread busy over
    50 ms, PerformanceObserver ``longtask``) and the time between animation
@@ -108,51 +108,41 @@ def cell(point: Cell) -> str:
 
 
 def bytes_per_refinement(client: httpx.Client, map_id: str, start: Cell, goal: Cell) -> None:
-    params = {"start": cell(start), "goal": cell(goal)}
+    params = {"start": cell(start), "goal": cell(goal), "tree_changes": "true"}
     events = []
     with connect_sse(client, "GET", f"/maps/{map_id}/plan/stream", params=params) as source:
         for sse in source.iter_sse():
             if sse.event == "refinement":
                 events.append(sse.data)
-    print("\nbytes per refinement (data of the event; the tree the viewer fetches to draw it)")
-    print("seq  beta        vertices  event B   columns B  gzip B     objects B  gzip B     tree")
-    seen = set()
-    total_event = total_columns = total_gzip = 0
+    print(
+        "\nbytes per refinement: the event's data with tree_changes (what the viewer reads), "
+        "and the tree as columns from /abstraction (what it fetched before; T_beta only)"
+    )
+    print("seq  tree     vertices  event B    gzip B     fetch B    gzip B")
+    totals = {"event": 0, "event_gzip": 0, "fetch": 0}
     for data in events:
         ref = json.loads(data)
-        event_bytes = len(data.encode())
-        total_event += event_bytes
-        beta = ref["beta"]
-        if ref["optimal"] or beta is None:
-            tree = "T_W: nothing fetched"
-            sizes = ["-"] * 4
-        elif beta in seen:
-            tree = "cached (same beta)"
-            sizes = ["-"] * 4
-        else:
-            seen.add(beta)
+        encoded = data.encode()
+        sizes = [len(encoded), len(gzip.compress(encoded))]
+        totals["event"] += sizes[0]
+        totals["event_gzip"] += sizes[1]
+        kind = ref["tree"]["kind"]
+        if kind == "T_beta":
             url = f"/maps/{map_id}/abstraction"
-            columns = client.get(url, params={"beta": beta, "format": "columns"}).content
-            objects = client.get(url, params={"beta": beta}).content
-            leaves = json.loads(columns)["vertices"]
-            tree = f"T_beta, {leaves} leaves" + (
-                "" if leaves == ref["vertices"] else " (refined along the path)"
-            )
-            sizes = [len(columns), len(gzip.compress(columns)), len(objects)]
-            sizes.append(len(gzip.compress(objects)))
-            total_columns += sizes[0]
-            total_gzip += sizes[1]
+            columns = client.get(url, params={"beta": ref["beta"], "format": "columns"}).content
+            sizes += [len(columns), len(gzip.compress(columns))]
+            totals["fetch"] += sizes[2]
+        else:
+            sizes += ["-", "-"]
         print(
-            f"{ref['seq']:<4} {beta if beta is None else round(beta, 1)!s:<11} "
-            f"{ref['vertices']:<9} {event_bytes:<9} "
+            f"{ref['seq']:<4} {kind:<8} {ref['vertices']:<9} "
             + " ".join(f"{s!s:<10}" for s in sizes)
-            + f" {tree}"
         )
     n = len(events)
     print(
-        f"{n} refinements: events {total_event / 1e6:.2f} MB, trees {total_columns / 1e6:.2f} MB "
-        f"as columns ({total_gzip / 1e6:.2f} MB gzipped); per refinement "
-        f"{(total_event + total_columns) / n / 1e6:.2f} MB"
+        f"{n} refinements: events {totals['event'] / 1e6:.2f} MB "
+        f"({totals['event_gzip'] / 1e6:.2f} MB gzipped), {totals['event'] / n / 1e6:.2f} MB "
+        f"per refinement; fetching the T_beta trees instead: {totals['fetch'] / 1e6:.2f} MB"
     )
 
 

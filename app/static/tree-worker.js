@@ -1,28 +1,18 @@
-// The tree worker: reads a tree's leaf columns and prepares them for drawing, off the main
-// thread. A tree of a 4096² map holds up to millions of leaves (over 100 MB of JSON): parsed
-// on the page's thread they would freeze it for seconds.
+// The tree worker: prepares a tree's leaf columns for drawing, off the main thread. A tree
+// of a 4096² map holds up to millions of leaves: grouped and painted on the page's thread
+// they would freeze it for seconds.
 //
-// Asked {id, key, source, height, width, obstacleColour}, where source is {url} (a
-// GET /maps/{id}/abstraction?format=columns) or {columns} (the columns themselves), it
-// answers {id, tree} or {id, error}; {cancel: id} aborts that request's fetch. A tree is
-// {vertices; row, col, size: Int32Array; order: the leaf indices, grouped; groups: [{size,
-// tile, tileRow, tileCol, start, end}]; mask: an ImageBitmap of the epsilon-obstacle leaves,
-// or null; readMs; prepareMs}. Columns are kept by key, so a tree shown again is not fetched
-// again.
+// Asked {id, key, source: {columns}, height, width, obstacleColour}, it answers {id, tree}
+// or {id, error}. A tree is {vertices; row, col, size: Int32Array; order: the leaf indices,
+// grouped; groups: [{size, tile, tileRow, tileCol, start, end}]; mask: an ImageBitmap of the
+// epsilon-obstacle leaves, or null; readMs; prepareMs}. Columns are kept by key, so a tree
+// shown again is not converted again.
 
 const TILE = 256;
 const MASK_MAX_SIDE = 4096;
 const columnsByKey = new Map();
-const fetches = new Map();
 
-async function read(source, signal) {
-  let table = source.columns;
-  if (!table) {
-    const response = await fetch(source.url, { signal });
-    const body = await response.json();
-    if (!response.ok) throw new Error(body.detail);
-    table = body.columns;
-  }
+function read(table) {
   return {
     vertices: table.size.length,
     row: Int32Array.from(table.row),
@@ -87,23 +77,15 @@ function paintObstacles(columns, height, width, colour) {
   return canvas.transferToImageBitmap();
 }
 
-self.onmessage = async ({ data }) => {
-  if (data.cancel !== undefined) {
-    fetches.get(data.cancel)?.abort();
-    return;
-  }
+self.onmessage = ({ data }) => {
   const { id, key, source, height, width, obstacleColour } = data;
-  const controller = new AbortController();
-  fetches.set(id, controller);
   try {
     const began = performance.now();
-    let columns = columnsByKey.get(key);
-    if (!columns) {
-      columns = read(source, controller.signal);
-      columnsByKey.set(key, columns);
-      columns.catch(() => columnsByKey.delete(key));
+    let table = columnsByKey.get(key);
+    if (!table) {
+      table = read(source.columns);
+      columnsByKey.set(key, table);
     }
-    const table = await columns;
     const readAt = performance.now();
     const { order, groups } = group(table);
     const mask = paintObstacles(table, height, width, obstacleColour);
@@ -123,7 +105,5 @@ self.onmessage = async ({ data }) => {
     postMessage({ id, tree }, mask ? [...transfer, mask] : transfer);
   } catch (error) {
     postMessage({ id, error: error.message });
-  } finally {
-    fetches.delete(id);
   }
 };

@@ -73,7 +73,7 @@ export class TreeLayer {
   }
 }
 
-// One tree worker per stream: closing it drops its kept columns and stops its fetches.
+// One tree worker per stream: closing it drops its kept columns.
 export class TreeLoader {
   constructor(info, obstacleColour) {
     this.info = info;
@@ -81,22 +81,18 @@ export class TreeLoader {
     this.worker = new Worker("/static/tree-worker.js", { type: "module" });
     this.pending = new Map();
     this.asked = 0;
-    this.loading = null;
     this.worker.onmessage = ({ data }) => {
       const { resolve, reject } = this.pending.get(data.id);
       this.pending.delete(data.id);
-      if (this.loading?.id === data.id) this.loading = null;
       if (data.error !== undefined) reject(new Error(data.error));
       else resolve(data.tree);
     };
   }
 
-  // source: {key, url} or {key, columns} (see leaves.js); resolves to a TreeLayer, or
-  // rejects when cancel() is called first.
+  // source: {key, columns} (see leaves.js); resolves to a TreeLayer.
   async load(source) {
     this.asked += 1;
     const id = this.asked;
-    this.loading = { id, key: source.key };
     const tree = await new Promise((resolve, reject) => {
       this.pending.set(id, { resolve, reject });
       const { key, ...where } = source;
@@ -116,13 +112,6 @@ export class TreeLoader {
       duration: tree.prepareMs,
     });
     return new TreeLayer(tree, this.info.height, this.info.width);
-  }
-
-  // Stops the fetch of the tree being loaded unless it is the tree of `key`.
-  cancelUnless(key) {
-    if (this.loading && this.loading.key !== key) {
-      this.worker.postMessage({ cancel: this.loading.id });
-    }
   }
 
   close() {

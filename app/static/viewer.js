@@ -381,8 +381,8 @@ function showPanel(refinement, vertices) {
 }
 
 // Show refinement `index`: its path at once, its tree's leaves when they are here. One
-// tree is loaded at a time, and a load for a tree no longer shown is cancelled; when it
-// ends, the refinement shown then gets its tree. So trees nobody sees are not fetched.
+// tree is prepared at a time; when it is ready, the refinement shown then gets its tree.
+// So trees passed over while another was prepared are never prepared.
 function show(index) {
   viewer.shown = index;
   const refinement = viewer.refinements[index];
@@ -390,7 +390,6 @@ function show(index) {
   showPanel(refinement, undefined);
   replayLabel();
   const source = leavesOf(refinement);
-  if (viewer.loading) viewer.trees.cancelUnless(source?.key);
   if (!source) {
     // T_W: no leaves to wait for.
     showPanel(refinement, null);
