@@ -164,6 +164,30 @@ def assert_whole_stream(events: list[Refinement | Done], expected: list[Refineme
 # ---------------------------------------------------------------------- the package
 
 
+class BackgroundStream:
+    """A client's stream of the demo plan, read in a thread while the test acts on the service."""
+
+    def __init__(self, client: Any) -> None:
+        self.events: list[Refinement | Done] = []
+        self._failures: list[BaseException] = []
+        self._thread = threading.Thread(target=self._consume, args=(client,))
+
+    def _consume(self, client: Any) -> None:
+        try:
+            self.events.extend(client.stream("demo", DEMO_START, DEMO_GOAL))
+        except BaseException as error:
+            self._failures.append(error)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def finish(self) -> list[Refinement | Done]:
+        """The stream's events, once it has ended without an exception."""
+        self._thread.join(120)
+        assert not self._thread.is_alive() and not self._failures
+        return self.events
+
+
 def test_the_package_imports_only_httpx_httpx_sse_numpy_and_the_standard_library() -> None:
     allowed = {"httpx", "httpx_sse", "numpy", "planner_client", "__future__"}
     for source in (SOURCE_ROOT / "planner_client").glob("*.py"):
@@ -451,25 +475,14 @@ def test_a_stream_resumes_on_a_restarted_service(
     refused, the next waits until a new service is ready on the same port, and the
     stream goes on there (the demo map is loaded by every start)."""
     port = free_port()
-    events: list[Refinement | Done] = []
-    failures: list[BaseException] = []
     with CuttingProxy(port, cut_after=2, refuse=1, hold=True) as proxy:
-        client = make_client(proxy.url)
-
-        def consume() -> None:
-            try:
-                events.extend(client.stream("demo", DEMO_START, DEMO_GOAL))
-            except BaseException as error:
-                failures.append(error)
-
-        consumer = threading.Thread(target=consume)
+        stream = BackgroundStream(make_client(proxy.url))
         with live_server(port=port):
-            consumer.start()
+            stream.start()
             assert proxy.cut.wait(60)
         with live_server(port=port):
             proxy.release()
-            consumer.join(120)
-    assert not consumer.is_alive() and not failures
+            events = stream.finish()
     assert_whole_stream(events, demo_events)
     assert proxy.refused == 1
     resumed = proxy.stream_requests()[1]
@@ -563,21 +576,11 @@ def test_a_stream_waits_out_a_busy_service(
     def sent(entry: dict[str, Any]) -> bool:
         return entry.get("path") == "/maps/demo/plan/stream" and entry.get("method") == "POST"
 
-    events: list[Refinement | Done] = []
-    failures: list[BaseException] = []
-
-    def consume() -> None:
-        try:
-            events.extend(client.stream("demo", DEMO_START, DEMO_GOAL))
-        except BaseException as error:
-            failures.append(error)
-
-    consumer = threading.Thread(target=consume)
-    consumer.start()
+    stream = BackgroundStream(client)
+    stream.start()
     busy_server.wait_log(lambda e: sent(e) and e.get("status") == 503, after=mark)
     held_slot()
-    consumer.join(120)
-    assert not consumer.is_alive() and not failures
+    events = stream.finish()
     assert isinstance(events[-1], Done) and events[-1].reason == "optimal"
     busy_server.wait_log(lambda e: sent(e) and e.get("status") == 200, after=mark)
     with busy_server.changed:
@@ -594,23 +597,11 @@ def test_a_stream_whose_planner_process_dies_resumes_on_its_replacement(
     mark = len(busy_server.logs)
     (worker,) = busy_server.worker_pids()
     os.kill(worker, signal.SIGSTOP)  # the job stays in the process until it is killed
-    client = make_client(busy_server.url)
-    events: list[Refinement | Done] = []
-    failures: list[BaseException] = []
-
-    def consume() -> None:
-        try:
-            events.extend(client.stream("demo", DEMO_START, DEMO_GOAL))
-        except BaseException as error:
-            failures.append(error)
-
-    consumer = threading.Thread(target=consume)
-    consumer.start()
+    stream = BackgroundStream(make_client(busy_server.url))
+    stream.start()
     busy_server.wait_log(lambda e: e.get("msg") == "planner started", after=mark)
     os.kill(worker, signal.SIGKILL)
-    consumer.join(120)
-    assert not consumer.is_alive() and not failures
-    assert_whole_stream(events, demo_events)
+    assert_whole_stream(stream.finish(), demo_events)
     stopped = busy_server.wait_log(lambda e: e.get("msg") == "planner stopped", after=mark)
     assert stopped["reason"] == "planner died"
     assert worker not in busy_server.worker_pids()

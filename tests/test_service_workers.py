@@ -7,6 +7,7 @@ planner processes it needs, and watches it through HTTP, its JSON log and
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import os
@@ -82,12 +83,19 @@ class Collected:
         return self.result()[-1]
 
 
-@pytest.fixture(scope="module")
-def one_worker() -> Iterator[tuple[Server, str]]:
-    with live_server(QTREE_WORKERS="1") as server:
+@contextlib.contextmanager
+def serving_the_long_map(workers: int) -> Iterator[tuple[Server, str]]:
+    """A service with ``workers`` planner processes and the long map uploaded (its id)."""
+    with live_server(QTREE_WORKERS=str(workers)) as server:
         with httpx.Client(base_url=server.url, timeout=CLIENT_TIMEOUT) as client:
             map_id = upload_npy(client, long_occupancy())
         yield server, map_id
+
+
+@pytest.fixture(scope="module")
+def one_worker() -> Iterator[tuple[Server, str]]:
+    with serving_the_long_map(1) as served:
+        yield served
 
 
 def test_a_new_streams_first_refinement_is_not_queued_behind_a_long_stream(
@@ -125,10 +133,8 @@ def test_a_deadline_is_honoured_while_the_planner_is_busy(one_worker: tuple[Serv
 
 @pytest.fixture
 def two_workers() -> Iterator[tuple[Server, str]]:
-    with live_server(QTREE_WORKERS="2") as server:
-        with httpx.Client(base_url=server.url, timeout=CLIENT_TIMEOUT) as client:
-            map_id = upload_npy(client, long_occupancy())
-        yield server, map_id
+    with serving_the_long_map(2) as served:
+        yield served
 
 
 def test_a_planner_process_that_dies_ends_only_its_own_streams(
