@@ -11,7 +11,13 @@ refinement's JSON; this generator only forwards it. A stream ends
 - with ``event: error``, a problem body with ``last_seq``: status 503 if the
   planner's process died (another takes over: resume with ``Last-Event-ID``),
   500 if planning failed;
-- silently when the client goes away (the job is cancelled).
+- silently when the client goes away.
+
+:func:`open_stream` holds a stream's lifetime: it submits the job, and when
+the request ends, however it ends, cancels the job and logs how far it got.
+That is the request's teardown, not the generator's ``finally``: a server
+may drop a generator without closing it (cancelled while it waits to send),
+and such a generator is only closed when the garbage collector finds it.
 
 Resuming (``Last-Event-ID: k``) re-runs the planner, which is deterministic,
 and skips refinements 1..k, so the client gets k+1 first, from any replica.
@@ -23,8 +29,9 @@ import asyncio
 import contextlib
 import logging
 import time
-from collections.abc import AsyncIterator
-from dataclasses import dataclass
+from collections.abc import AsyncIterator, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from fastapi import Request
@@ -44,13 +51,47 @@ Wake = Literal["gone", "deadline", "shutdown"]
 """Why a stream stopped waiting for its next item, when no item came."""
 
 
-@dataclass(frozen=True)
+@dataclass
 class OpenStream:
-    """An admitted stream: its job in the pool, and what it plans."""
+    """An admitted stream: its job in the pool, what it plans, and how far it got.
+
+    ``reason`` is why it ended ("cancelled" unless the events say otherwise:
+    the client left, or was cut off); ``last_seq`` the last refinement sent.
+    """
 
     handle: JobHandle
     job: StreamJob
     map_id: str
+    reason: str = "cancelled"
+    last_seq: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.last_seq = self.job.resume_after
+
+
+@contextmanager
+def open_stream(pool: PlannerPool, job: StreamJob, map_id: str) -> Iterator[OpenStream]:
+    """A stream's lifetime: the job submitted, then cancelled and logged when this exits."""
+    opened = OpenStream(handle=pool.submit(job), job=job, map_id=map_id)
+    fields = {"stream": opened.handle.id, "map": map_id}
+    worker = opened.handle.worker
+    started = {
+        **fields,
+        "resume_after": job.resume_after,
+        "worker_pid": None if worker is None else worker.process.pid,  # None: queued
+    }
+    log.info("planner started", extra={"fields": started})
+    try:
+        yield opened
+    finally:
+        pool.cancel(opened.handle)
+        stopped = {
+            **fields,
+            "reason": opened.reason,
+            "refinements": opened.last_seq,
+            "duration_ms": _ms(time.monotonic() - job.began),
+        }
+        log.info("planner stopped", extra={"fields": stopped})
 
 
 def _ms(seconds: float) -> float:
@@ -92,9 +133,11 @@ async def _next_item(
         wait = DISCONNECT_POLL_S if deadline is None else min(DISCONNECT_POLL_S, deadline - now)
         getting = asyncio.ensure_future(items.get())
         stopping = asyncio.ensure_future(shutdown.wait())
-        await asyncio.wait({getting, stopping}, timeout=wait, return_when="FIRST_COMPLETED")
-        stopping.cancel()
-        getting.cancel()
+        try:
+            await asyncio.wait({getting, stopping}, timeout=wait, return_when="FIRST_COMPLETED")
+        finally:  # also when this stream is cancelled: leave no task waiting behind
+            stopping.cancel()
+            getting.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await getting
         if not getting.cancelled():  # it had its item before the cancel: keep it
@@ -104,57 +147,34 @@ async def _next_item(
 
 
 async def plan_events(
-    opened: OpenStream, pool: PlannerPool, request: Request, shutdown: asyncio.Event
+    opened: OpenStream, request: Request, shutdown: asyncio.Event
 ) -> AsyncIterator[ServerSentEvent]:
-    """The events of one stream (see the module docstring)."""
+    """The events of one stream (see the module docstring); they record how it ends."""
     job = opened.job
-    last_seq = job.resume_after
-    reason = "cancelled"  # unless the loop says otherwise: the client left, or was cut off
-    fields = {"stream": opened.handle.id, "map": opened.map_id}
-    worker = opened.handle.worker
-    started = {
-        **fields,
-        "resume_after": job.resume_after,
-        "worker_pid": None if worker is None else worker.process.pid,  # None: queued
-    }
-    log.info("planner started", extra={"fields": started})
-    try:
-        while True:
-            item = await _next_item(opened, request, shutdown)
-            if item == "gone":
-                return
-            if item in ("deadline", "shutdown"):
-                reason = str(item)
-                yield _done(reason, last_seq, job.began)
-                return
-            kind = item[0]
-            if kind == REFINEMENT:
-                _, last_seq, data = item
-                yield ServerSentEvent(event="refinement", id=str(last_seq), raw_data=data.decode())
-            elif kind == END:
-                _, reason, last_seq = item
-                if reason in ("optimal", "deadline"):
-                    yield _done(reason, last_seq, job.began)
-                return
-            elif kind == DIED:
-                reason = "planner died"
-                detail = "the planner process died during the stream; resume with Last-Event-ID"
-                yield _error(503, detail, last_seq)
-                return
-            else:
-                reason = "error"
-                yield _error(500, "planning failed; see the service log", last_seq)
-                return
-    finally:
-        pool.cancel(opened.handle)
-        log.info(
-            "planner stopped",
-            extra={
-                "fields": {
-                    **fields,
-                    "reason": reason,
-                    "refinements": last_seq,
-                    "duration_ms": _ms(time.monotonic() - job.began),
-                }
-            },
-        )
+    while True:
+        item = await _next_item(opened, request, shutdown)
+        if item == "gone":
+            return
+        if item in ("deadline", "shutdown"):
+            opened.reason = str(item)
+            yield _done(opened.reason, opened.last_seq, job.began)
+            return
+        kind = item[0]
+        if kind == REFINEMENT:
+            _, opened.last_seq, data = item
+            seq = str(opened.last_seq)
+            yield ServerSentEvent(event="refinement", id=seq, raw_data=data.decode())
+        elif kind == END:
+            _, opened.reason, opened.last_seq = item
+            if opened.reason in ("optimal", "deadline"):
+                yield _done(opened.reason, opened.last_seq, job.began)
+            return
+        elif kind == DIED:
+            opened.reason = "planner died"
+            detail = "the planner process died during the stream; resume with Last-Event-ID"
+            yield _error(503, detail, opened.last_seq)
+            return
+        else:
+            opened.reason = "error"
+            yield _error(500, "planning failed; see the service log", opened.last_seq)
+            return

@@ -126,6 +126,18 @@ class Server:
             timeout=LOG_TIMEOUT_S,
         )
 
+    def stream_ended_with_its_request(self, stopped: dict[str, Any], after: int) -> bool:
+        """Whether ``stopped`` was logged before the access line of the first stream from ``after``.
+
+        The service logs a stream's end in the request's teardown, so before the
+        request's own line, not whenever its event generator is collected.
+        """
+        request = self.wait_log(
+            lambda e: e.get("msg") == "request" and e["path"].endswith("/plan/stream"),
+            after=after,
+        )
+        return self.logs.index(stopped) < self.logs.index(request)
+
     def wait_idle(self) -> None:
         """Wait until every planner thread started so far has stopped."""
         deadline = time.monotonic() + LOG_TIMEOUT_S

@@ -7,6 +7,7 @@ deadline really stops the work.
 
 from __future__ import annotations
 
+import asyncio
 import itertools
 import json
 import threading
@@ -21,8 +22,13 @@ import pytest
 from httpx_sse import connect_sse
 from live import Server, live_server
 from reference import reference_cell_costs, reference_finest_cost
+from starlette.requests import Request
 
 from app.demo import demo_occupancy
+from app.pool import JobHandle
+from app.streaming import OpenStream, plan_events
+from app.workers import StreamJob
+from planner_core import PlanningProblem
 
 CLIENT_TIMEOUT = httpx.Timeout(120.0)
 BIG = 1024
@@ -273,11 +279,33 @@ def test_disconnect_stops_the_planner(server: Server, big_map: str, big_run: lis
             first = next(source.iter_sse())
             assert first.event == "refinement" and first.id == "1"
         stopped = server.planner_stopped(after=mark)
+        assert server.stream_ended_with_its_request(stopped, after=mark)
         outcomes.append((stopped["reason"], stopped["refinements"]))
         if stopped["reason"] == "cancelled":
             assert stopped["refinements"] < len(full)
             return
     pytest.fail(f"the planner kept running after the client left: {outcomes}")
+
+
+def test_a_stream_cancelled_while_it_waits_leaves_no_task_behind() -> None:
+    """A stream waiting for its next item is cancelled when its client leaves; its waiters too."""
+
+    async def receive() -> dict[str, Any]:
+        return {"type": "http.disconnect"}
+
+    async def tasks_left() -> set[asyncio.Task[Any]]:
+        job = StreamJob("key", PlanningProblem((0, 0), (1, 1)), None, time.monotonic(), None, 0)
+        opened = OpenStream(handle=JobHandle(id=1, job=job), job=job, map_id="map")
+        events = plan_events(opened, Request({"type": "http"}, receive), asyncio.Event())
+        waiting = asyncio.ensure_future(anext(events))
+        await asyncio.sleep(0.05)
+        waiting.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await waiting
+        await asyncio.sleep(0)  # a cancelled task ends on its next step
+        return asyncio.all_tasks() - {asyncio.current_task()}
+
+    assert asyncio.run(tasks_left()) == set()
 
 
 def test_healthz_and_uploads_answer_while_a_stream_runs_on_a_large_map(

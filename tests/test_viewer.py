@@ -391,6 +391,7 @@ def test_the_stop_button_ends_the_stream_and_the_planner(
         assert w.attr("state") == "idle"
         assert page.locator("#stop").is_disabled()
         stopped = server.planner_stopped(after=mark)
+        assert server.stream_ended_with_its_request(stopped, after=mark)
         outcomes.append((stopped["reason"], stopped["refinements"], w.attr("refinements")))
         if stopped["reason"] == "cancelled":
             assert stopped["refinements"] < total

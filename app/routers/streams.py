@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import AsyncIterable, AsyncIterator
-from contextlib import aclosing
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Header, Query, Request
@@ -24,7 +23,7 @@ from app.schemas import (
     WorldPoint,
 )
 from app.store import MapEntry
-from app.streaming import OpenStream, plan_events
+from app.streaming import OpenStream, open_stream, plan_events
 from app.workers import StreamJob
 from mapio import InvalidValueError, excerpt, parse_float, parse_int
 from planner_core import PlanningProblem
@@ -66,7 +65,7 @@ LastEventId = Annotated[
 ]
 
 
-async def _open(
+async def _stream_job(
     entry: MapEntry,
     problem: PlanningProblem,
     deadline: float | None,
@@ -74,11 +73,11 @@ async def _open(
     tree_changes: bool,
     shape: PathShape,
     planning: Planning,
-) -> OpenStream:
-    """Admit a stream: its map made ready, its job submitted (503 when no slot is free)."""
+) -> StreamJob:
+    """A stream's job, its map made ready; the clock starts before the preparation."""
     began = time.monotonic()
     await planning.ensure_prepared(entry)
-    job = StreamJob(
+    return StreamJob(
         key=entry.key,
         problem=problem,
         frame=entry.frame,
@@ -88,7 +87,6 @@ async def _open(
         tree_changes=tree_changes,
         shape=shape,
     )
-    return OpenStream(handle=planning.pool.submit(job), job=job, map_id=entry.info.id)
 
 
 def _query_endpoint(name: str, cell: str | None, xy: str | None) -> tuple[str, Endpoint]:
@@ -174,11 +172,9 @@ async def open_query_stream(
     problem = planning_problem(
         entry, start_point, goal_point, params, "query", names=(start_name, goal_name)
     )
-    opened = await _open(entry, problem, deadline, last_event_id, tree_changes, shape, planning)
-    try:
+    job = await _stream_job(entry, problem, deadline, last_event_id, tree_changes, shape, planning)
+    with open_stream(planning.pool, job, entry.info.id) as opened:  # 503 when no slot is free
         yield opened
-    finally:
-        planning.pool.cancel(opened.handle)
 
 
 async def open_body_stream(
@@ -190,22 +186,15 @@ async def open_body_stream(
 ) -> AsyncIterator[OpenStream]:
     params = cost_parameters(body.epsilon, body.lambda1, body.lambda2, "body")
     problem = planning_problem(entry, body.start, body.goal, params, "body")
-    opened = await _open(
+    job = await _stream_job(
         entry, problem, body.deadline, last_event_id, body.tree_changes, shape, planning
     )
-    try:
+    with open_stream(planning.pool, job, entry.info.id) as opened:
         yield opened
-    finally:
-        planning.pool.cancel(opened.handle)
 
 
-async def _events(
-    opened: OpenStream, planning: Planning, request: Request
-) -> AsyncIterator[ServerSentEvent]:
-    shutdown = request.app.state.shutdown
-    async with aclosing(plan_events(opened, planning.pool, request, shutdown)) as events:
-        async for event in events:
-            yield event
+def _events(opened: OpenStream, request: Request) -> AsyncIterator[ServerSentEvent]:
+    return plan_events(opened, request, request.app.state.shutdown)
 
 
 @router.get(
@@ -215,7 +204,6 @@ async def _events(
 async def stream_plan(
     request: Request,
     opened: Annotated[OpenStream, Depends(open_query_stream)],
-    planning: PlanningDep,
 ) -> AsyncIterable[ServerSentEvent]:
     """Stream progressively refined paths while the planner's beta(t) schedule advances.
 
@@ -225,7 +213,7 @@ async def stream_plan(
     last refinement is the optimum on T_W (`optimal: true`). Close the
     EventSource on `done`, or it reconnects (and gets only `done` again).
     """
-    async for event in _events(opened, planning, request):
+    async for event in _events(opened, request):
         yield event
 
 
@@ -235,8 +223,7 @@ async def stream_plan(
 async def stream_plan_post(
     request: Request,
     opened: Annotated[OpenStream, Depends(open_body_stream)],
-    planning: PlanningDep,
 ) -> AsyncIterable[ServerSentEvent]:
     """The plan stream, with the plan body plus an optional `deadline` (see the GET)."""
-    async for event in _events(opened, planning, request):
+    async for event in _events(opened, request):
         yield event
