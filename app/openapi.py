@@ -54,8 +54,8 @@ def install_openapi(app: FastAPI) -> None:
             for operation in path_item.values():
                 for code, response in operation.get("responses", {}).items():
                     stream = response.get("content", {}).get("text/event-stream")
-                    if stream is not None:
-                        stream["itemSchema"] = events
+                    if stream is not None:  # the events' schema, not a string's
+                        response["content"]["text/event-stream"] = {"itemSchema": events}
                     if code[0] in "45":
                         response["content"] = problem_content
                         response.setdefault("description", "A problem.")

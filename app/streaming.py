@@ -19,6 +19,12 @@ That is the request's teardown, not the generator's ``finally``: a server
 may drop a generator without closing it (cancelled while it waits to send),
 and such a generator is only closed when the garbage collector finds it.
 
+The events are framed here, as bytes around the worker's JSON, and sent by a
+plain streaming response: FastAPI's own SSE response runs two tasks and two
+channels per stream and builds a model per event, and on a 2-core machine
+the web process's CPU per stream is what a burst of clients waits for. A
+stream that has sent nothing for PING_INTERVAL_S sends a ``: ping`` comment.
+
 Resuming (``Last-Event-ID: k``) re-runs the planner, which is deterministic,
 and skips refinements 1..k, so the client gets k+1 first, from any replica.
 """
@@ -35,7 +41,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from fastapi import Request
-from fastapi.sse import ServerSentEvent
+from fastapi.responses import StreamingResponse
 
 from app.pool import DIED, JobHandle, PlannerPool
 from app.problems import problem
@@ -47,8 +53,19 @@ log = logging.getLogger("qtree.stream")
 DISCONNECT_POLL_S = 0.25
 """How often a waiting stream checks whether its client is still there."""
 
-Wake = Literal["gone", "deadline", "shutdown"]
+PING_INTERVAL_S = 15.0
+"""A stream that has sent nothing for this long sends a comment, so proxies keep it open."""
+
+PING = b": ping\n\n"
+
+Wake = Literal["gone", "deadline", "shutdown", "ping"]
 """Why a stream stopped waiting for its next item, when no item came."""
+
+
+class EventStream(StreamingResponse):
+    """A ``text/event-stream`` response (its media type is also what the API docs show)."""
+
+    media_type = "text/event-stream"
 
 
 @dataclass
@@ -98,27 +115,32 @@ def _ms(seconds: float) -> float:
     return round(seconds * 1000.0, 3)
 
 
-def _done(reason: str, refinements: int, began: float) -> ServerSentEvent:
+def _event(event: bytes, data: bytes, seq: int | None = None) -> bytes:
+    """One server-sent event; ``data`` is one line of JSON, which has no raw newline."""
+    tail = b"\n" if seq is None else b"\nid: %d\n" % seq
+    return b"event: " + event + b"\ndata: " + data + tail + b"\n"
+
+
+def _done(reason: str, refinements: int, began: float) -> bytes:
     data = StreamDone(
         reason=reason, refinements=refinements, elapsed_ms=_ms(time.monotonic() - began)
     )
-    return ServerSentEvent(event="done", raw_data=data.model_dump_json())
+    return _event(b"done", data.model_dump_json().encode())
 
 
-def _error(status: int, detail: str, last_seq: int) -> ServerSentEvent:
-    body: dict[str, Any] = problem(status, detail, last_seq=last_seq).model_dump(
-        mode="json", exclude_none=True
-    )
-    return ServerSentEvent(event="error", data=body)
+def _error(status: int, detail: str, last_seq: int) -> bytes:
+    body = problem(status, detail, last_seq=last_seq)
+    return _event(b"error", body.model_dump_json(exclude_none=True).encode())
 
 
 async def _next_item(
-    opened: OpenStream, request: Request, shutdown: asyncio.Event
+    opened: OpenStream, request: Request, shutdown: asyncio.Event, ping_at: float
 ) -> tuple[Any, ...] | Wake:
-    """The job's next item, or why there is none: the client left, the deadline, shutdown.
+    """The job's next item, or why there is none: the client left, the deadline, shutdown, ping.
 
-    While waiting, checks every DISCONNECT_POLL_S whether the client is gone,
-    for servers that do not cancel a stream whose client disconnected.
+    Waits at most DISCONNECT_POLL_S at a time, then checks the shutdown flag and
+    whether the client is gone (for servers that do not cancel a stream whose
+    client left). A timer, not a task per item: this runs for every event.
     """
     items = opened.handle.items
     deadline = opened.job.deadline
@@ -128,33 +150,32 @@ async def _next_item(
         now = time.monotonic()
         if deadline is not None and now >= deadline:
             return "deadline"
+        if now >= ping_at:
+            return "ping"
         if not items.empty():
             return items.get_nowait()
-        wait = DISCONNECT_POLL_S if deadline is None else min(DISCONNECT_POLL_S, deadline - now)
-        getting = asyncio.ensure_future(items.get())
-        stopping = asyncio.ensure_future(shutdown.wait())
-        try:
-            await asyncio.wait({getting, stopping}, timeout=wait, return_when="FIRST_COMPLETED")
-        finally:  # also when this stream is cancelled: leave no task waiting behind
-            stopping.cancel()
-            getting.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await getting
-        if not getting.cancelled():  # it had its item before the cancel: keep it
-            return getting.result()
-        if not shutdown.is_set() and await request.is_disconnected():
+        wait = min(
+            DISCONNECT_POLL_S, ping_at - now, *(() if deadline is None else (deadline - now,))
+        )
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(wait):
+                return await items.get()
+        if await request.is_disconnected():
             return "gone"
 
 
 async def plan_events(
     opened: OpenStream, request: Request, shutdown: asyncio.Event
-) -> AsyncIterator[ServerSentEvent]:
+) -> AsyncIterator[bytes]:
     """The events of one stream (see the module docstring); they record how it ends."""
     job = opened.job
     while True:
-        item = await _next_item(opened, request, shutdown)
+        item = await _next_item(opened, request, shutdown, time.monotonic() + PING_INTERVAL_S)
         if item == "gone":
             return
+        if item == "ping":
+            yield PING
+            continue
         if item in ("deadline", "shutdown"):
             opened.reason = str(item)
             yield _done(opened.reason, opened.last_seq, job.began)
@@ -162,8 +183,7 @@ async def plan_events(
         kind = item[0]
         if kind == REFINEMENT:
             _, opened.last_seq, data = item
-            seq = str(opened.last_seq)
-            yield ServerSentEvent(event="refinement", id=seq, raw_data=data.decode())
+            yield _event(b"refinement", data, opened.last_seq)
         elif kind == END:
             _, opened.reason, opened.last_seq = item
             if opened.reason in ("optimal", "deadline"):
@@ -178,3 +198,9 @@ async def plan_events(
             opened.reason = "error"
             yield _error(500, "planning failed; see the service log", opened.last_seq)
             return
+
+
+def event_stream(opened: OpenStream, request: Request, shutdown: asyncio.Event) -> EventStream:
+    """The response of a plan stream: its events as they come, which proxies must not buffer."""
+    headers = {"Cache-Control": "no-cache", "X-Accel-Buffering": "no"}
+    return EventStream(plan_events(opened, request, shutdown), headers=headers)

@@ -11,7 +11,6 @@ import time
 from collections.abc import Iterator
 from typing import Any
 
-import fastapi.routing
 import numpy as np
 import pytest
 from reference import reference_cell_costs, reference_finest_cost
@@ -24,6 +23,7 @@ from test_service_maps import (
     serve,
 )
 
+import app.streaming
 from app.demo import demo_occupancy
 from app.settings import Settings
 
@@ -402,8 +402,28 @@ def test_a_planner_that_dies_mid_stream_ends_it_with_an_error_event(client: Clie
     assert parse_sse(response.text)[-1]["event"] == "done"
 
 
+def test_stream_events_are_framed_for_event_source(client: Client) -> None:
+    """The exact framing: `event`, one `data` line of JSON, `id` = seq; headers for proxies."""
+    response = client.get("/maps/demo/plan/stream", params={"start": "4,4", "goal": "123,123"})
+    assert response.status_code == 200
+    assert response.headers["content-type"] == "text/event-stream; charset=utf-8"
+    assert response.headers["cache-control"] == "no-cache"
+    assert response.headers["x-accel-buffering"] == "no"
+    *blocks, after_last = response.text.split("\n\n")
+    assert after_last == ""
+    *refinements, done = (block.split("\n") for block in blocks)
+    assert refinements
+    for seq, (event, data, event_id) in enumerate(refinements, start=1):
+        assert (event, event_id) == ("event: refinement", f"id: {seq}")
+        assert json.loads(data.removeprefix("data: "))["seq"] == seq
+    event, data = done
+    assert event == "event: done"
+    ended = json.loads(data.removeprefix("data: "))
+    assert (ended["reason"], ended["refinements"]) == ("optimal", len(refinements))
+
+
 def test_idle_streams_get_keep_alive_pings(client: Client, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(fastapi.routing, "_PING_INTERVAL", 0.05)
+    monkeypatch.setattr(app.streaming, "PING_INTERVAL_S", 0.05)
 
     async def stream_while_paused() -> list[dict[str, Any]]:
         with paused_planners(client):

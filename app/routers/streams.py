@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import time
-from collections.abc import AsyncIterable, AsyncIterator
+from collections.abc import AsyncIterator
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Header, Query, Request
-from fastapi.sse import EventSourceResponse, ServerSentEvent
 from pydantic import BeforeValidator
 
 from app.deps import CostQueryDep, EntryDep, PathShapeDep, PlanningDep
@@ -23,7 +22,7 @@ from app.schemas import (
     WorldPoint,
 )
 from app.store import MapEntry
-from app.streaming import OpenStream, open_stream, plan_events
+from app.streaming import EventStream, OpenStream, event_stream, open_stream
 from app.workers import StreamJob
 from mapio import InvalidValueError, excerpt, parse_float, parse_int
 from planner_core import PlanningProblem
@@ -193,18 +192,18 @@ async def open_body_stream(
         yield opened
 
 
-def _events(opened: OpenStream, request: Request) -> AsyncIterator[ServerSentEvent]:
-    return plan_events(opened, request, request.app.state.shutdown)
+def _events(opened: OpenStream, request: Request) -> EventStream:
+    return event_stream(opened, request, request.app.state.shutdown)
 
 
 @router.get(
     "/maps/{map_id}/plan/stream",
-    response_class=EventSourceResponse,
+    response_class=EventStream,
 )
 async def stream_plan(
     request: Request,
     opened: Annotated[OpenStream, Depends(open_query_stream)],
-) -> AsyncIterable[ServerSentEvent]:
+) -> EventStream:
     """Stream progressively refined paths while the planner's beta(t) schedule advances.
 
     EventSource-friendly: `new EventSource('/maps/demo/plan/stream?start=4,4&goal=123,123')`;
@@ -213,17 +212,13 @@ async def stream_plan(
     last refinement is the optimum on T_W (`optimal: true`). Close the
     EventSource on `done`, or it reconnects (and gets only `done` again).
     """
-    async for event in _events(opened, request):
-        yield event
+    return _events(opened, request)
 
 
-@router.post(
-    "/maps/{map_id}/plan/stream", response_class=EventSourceResponse, responses=BODY_ERRORS
-)
+@router.post("/maps/{map_id}/plan/stream", response_class=EventStream, responses=BODY_ERRORS)
 async def stream_plan_post(
     request: Request,
     opened: Annotated[OpenStream, Depends(open_body_stream)],
-) -> AsyncIterable[ServerSentEvent]:
+) -> EventStream:
     """The plan stream, with the plan body plus an optional `deadline` (see the GET)."""
-    async for event in _events(opened, request):
-        yield event
+    return _events(opened, request)
