@@ -40,6 +40,7 @@ from app.routers import ROUTERS
 from app.routers.viewer import STATIC_DIR
 from app.settings import Settings
 from app.store import MapEntry, MapNotFoundError, MapStore, MemoryStore, open_store
+from app.streaming import StreamStarts
 
 log = logging.getLogger("qtree.start")
 
@@ -195,6 +196,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # Added last, so they run first: log every request, refuse big bodies unread,
     # and answer CORS preflights before anything else.
     app.add_middleware(BodySizeLimit, max_body_bytes=settings.max_body_bytes)
+    app.add_middleware(StreamStarts)
     app.add_middleware(AccessLogMiddleware)
     if settings.cors_origins:
         app.add_middleware(

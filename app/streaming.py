@@ -42,6 +42,7 @@ from typing import Any, Literal
 
 from fastapi import Request
 from fastapi.responses import StreamingResponse
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.pool import DIED, JobHandle, PlannerPool
 from app.problems import problem
@@ -204,3 +205,52 @@ def event_stream(opened: OpenStream, request: Request, shutdown: asyncio.Event) 
     """The response of a plan stream: its events as they come, which proxies must not buffer."""
     headers = {"Cache-Control": "no-cache", "X-Accel-Buffering": "no"}
     return EventStream(plan_events(opened, request, shutdown), headers=headers)
+
+
+STARTS_AT_ONCE = 2
+"""Stream requests let through their set-up together (see :class:`StreamStarts`)."""
+
+START_HOLD_S = 0.02
+"""A set-up that waits longer (a map being prepared) lets the next one in."""
+
+
+class StreamStarts:
+    """An ASGI middleware: stream requests set up a few at a time, in arrival order.
+
+    A request's set-up (validation, admission, the response's headers) is
+    about 1.5 ms of the event loop's time; a burst of clients opening streams
+    at once would have all of them set up interleaved, and anything that
+    arrives meanwhile, a ``/healthz`` too, waits for the whole burst. In turn,
+    it waits for at most STARTS_AT_ONCE of them, and the first streams start
+    planning sooner.
+    """
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+        self._slots = asyncio.Semaphore(STARTS_AT_ONCE)
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or not scope["path"].endswith("/plan/stream"):
+            await self.app(scope, receive, send)
+            return
+        await self._slots.acquire()
+        held = True
+
+        def release() -> None:
+            nonlocal held
+            if held:
+                held = False
+                self._slots.release()
+
+        timer = asyncio.get_running_loop().call_later(START_HOLD_S, release)
+
+        async def send_and_release(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                release()
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_and_release)
+        finally:
+            timer.cancel()
+            release()

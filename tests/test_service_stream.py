@@ -12,7 +12,7 @@ import itertools
 import json
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Awaitable, Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -23,10 +23,12 @@ from httpx_sse import connect_sse
 from live import Server, live_server
 from reference import reference_cell_costs, reference_finest_cost
 from starlette.requests import Request
+from starlette.types import Message, Receive, Scope, Send
 
+import app.streaming
 from app.demo import demo_occupancy
 from app.pool import JobHandle
-from app.streaming import OpenStream, plan_events
+from app.streaming import STARTS_AT_ONCE, OpenStream, StreamStarts, plan_events
 from app.workers import StreamJob
 from planner_core import PlanningProblem
 
@@ -351,3 +353,99 @@ def test_healthz_and_uploads_answer_while_a_stream_runs_on_a_large_map(
     # whole refinement; only for the GIL, which the planner's kernels hold briefly.
     assert max(latencies) < 5.0, latencies
     assert split(events)[1].data["reason"] == "optimal"
+
+
+# ----------------------------------------------------------------- stream set-up in turn
+
+
+def run_through_starts(
+    setups: list[Callable[[], Awaitable[None]]], path: str = "/maps/m/plan/stream"
+) -> list[tuple[str, int]]:
+    """Send request i through StreamStarts, with ``setups[i]`` as its set-up; all at once.
+
+    Returns what the inner app saw, in order: ("in", i) when request i got
+    past the middleware, ("out", i) when it sent its response's start (after
+    its set-up) or its set-up failed. Fails if the requests do not all end
+    within 5 s.
+    """
+    seen: list[tuple[str, int]] = []
+
+    async def inner(scope: Scope, receive: Receive, send: Send) -> None:
+        number = scope["number"]
+        seen.append(("in", number))
+        try:
+            await setups[number]()
+        finally:
+            seen.append(("out", number))
+        await send({"type": "http.response.start", "status": 200, "headers": []})
+        await asyncio.sleep(0.01)  # streaming: no longer holding a set-up slot
+        await send({"type": "http.response.body", "body": b"", "more_body": False})
+
+    async def main() -> None:
+        starts = StreamStarts(inner)
+
+        async def receive() -> Message:
+            return {"type": "http.disconnect"}
+
+        async def send(message: Message) -> None:
+            pass
+
+        requests = (
+            starts({"type": "http", "path": path, "number": i}, receive, send)
+            for i in range(len(setups))
+        )
+        await asyncio.wait_for(asyncio.gather(*requests, return_exceptions=True), 5)
+
+    asyncio.run(main())
+    return seen
+
+
+def most_at_once(seen: list[tuple[str, int]]) -> int:
+    inside = most = 0
+    for what, _ in seen:
+        inside += 1 if what == "in" else -1
+        most = max(most, inside)
+    return most
+
+
+def test_stream_requests_are_set_up_a_few_at_a_time_in_arrival_order() -> None:
+    async def setup() -> None:
+        await asyncio.sleep(0.002)
+
+    seen = run_through_starts([setup] * 10)
+    assert most_at_once(seen) == STARTS_AT_ONCE
+    assert [n for what, n in seen if what == "in"] == list(range(10))
+
+
+def waiting_setups(count: int) -> list[Callable[[], Awaitable[None]]]:
+    """``count`` set-ups that wait until a last one, which frees them, gets in."""
+    gate: list[asyncio.Event] = []
+
+    async def waits() -> None:
+        gate.append(asyncio.Event())
+        await gate[-1].wait()
+
+    async def frees() -> None:
+        for event in gate:
+            event.set()
+
+    return [waits] * count + [frees]
+
+
+def test_a_set_up_that_waits_long_lets_the_next_ones_in() -> None:
+    """A stream whose map is being prepared holds its slot for START_HOLD_S at most."""
+    seen = run_through_starts(waiting_setups(STARTS_AT_ONCE))
+    assert ("out", STARTS_AT_ONCE) in seen
+
+
+def test_other_requests_and_failed_set_ups_hold_no_slot(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(app.streaming, "START_HOLD_S", 60.0)  # longer than run_through_starts
+
+    seen = run_through_starts(waiting_setups(2 * STARTS_AT_ONCE), path="/healthz")
+    assert most_at_once(seen) == 2 * STARTS_AT_ONCE + 1
+
+    async def fails() -> None:
+        raise RuntimeError("refused")
+
+    seen = run_through_starts([fails] * (2 * STARTS_AT_ONCE + 1))
+    assert len(seen) == 2 * (2 * STARTS_AT_ONCE + 1)
