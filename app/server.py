@@ -13,6 +13,8 @@ def serve(host: str, port: int, settings: Settings | None = None) -> None:
 
     One process serves HTTP; uvicorn's own access log is off (the service
     logs every request itself) and its lines are JSON like the service's.
+    uvicorn parses with httptools and runs on uvloop, both dependencies,
+    where they are installed (its ``auto`` choice).
     """
     settings = settings or Settings()
     config = uvicorn.Config(
