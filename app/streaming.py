@@ -155,9 +155,9 @@ async def _next_item(
             return "ping"
         if not items.empty():
             return items.get_nowait()
-        wait = min(
-            DISCONNECT_POLL_S, ping_at - now, *(() if deadline is None else (deadline - now,))
-        )
+        wait = min(DISCONNECT_POLL_S, ping_at - now)
+        if deadline is not None:
+            wait = min(wait, deadline - now)
         with contextlib.suppress(TimeoutError):
             async with asyncio.timeout(wait):
                 return await items.get()
