@@ -292,7 +292,8 @@ def test_disconnect_stops_the_planner(server: Server, big_map: str, big_run: lis
 def test_a_stream_cancelled_while_it_waits_leaves_no_task_behind() -> None:
     """A stream waiting for its next item is cancelled when its client leaves; its waiters too."""
 
-    async def receive() -> dict[str, Any]:
+    async def receive() -> dict[str, Any]:  # the client stays: only the cancel ends the wait
+        await asyncio.Event().wait()
         return {"type": "http.disconnect"}
 
     async def tasks_left() -> set[asyncio.Task[Any]]:
@@ -408,7 +409,11 @@ def most_at_once(seen: list[tuple[str, int]]) -> int:
     return most
 
 
-def test_stream_requests_are_set_up_a_few_at_a_time_in_arrival_order() -> None:
+def test_stream_requests_are_set_up_a_few_at_a_time_in_arrival_order(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setattr(app.streaming, "START_HOLD_S", 60.0)  # a stalled machine: no early release
+
     async def setup() -> None:
         await asyncio.sleep(0.002)
 
