@@ -192,10 +192,6 @@ async def open_body_stream(
         yield opened
 
 
-def _events(opened: OpenStream, request: Request) -> EventStream:
-    return event_stream(opened, request, request.app.state.shutdown)
-
-
 @router.get(
     "/maps/{map_id}/plan/stream",
     response_class=EventStream,
@@ -212,7 +208,7 @@ async def stream_plan(
     last refinement is the optimum on T_W (`optimal: true`). Close the
     EventSource on `done`, or it reconnects (and gets only `done` again).
     """
-    return _events(opened, request)
+    return event_stream(opened, request, request.app.state.shutdown)
 
 
 @router.post("/maps/{map_id}/plan/stream", response_class=EventStream, responses=BODY_ERRORS)
@@ -221,4 +217,4 @@ async def stream_plan_post(
     opened: Annotated[OpenStream, Depends(open_body_stream)],
 ) -> EventStream:
     """The plan stream, with the plan body plus an optional `deadline` (see the GET)."""
-    return _events(opened, request)
+    return event_stream(opened, request, request.app.state.shutdown)
