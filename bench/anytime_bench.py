@@ -1,10 +1,10 @@
-"""The anytime promise on every map class: first epsilon-feasible path and whole run vs A*.
+"""The anytime planner against plain A* on every map class: first feasible path and whole run.
 
 Run from the repository root::
 
-    python bench/anytime_bench.py [--pairs 7] [--maps NAME ...] [--quick]
+    python bench/anytime_bench.py [--pairs 11] [--maps NAME ...] [--quick] [--save FILE]
 
-Issue 12's table, for every map class, in one run: for each map, ``--pairs``
+Issue 20's table, for every map class, in one run. For each map, ``--pairs``
 long start/goal pairs (L1 >= half the longer side) and as many random pairs
 (any two cells of the largest epsilon-feasible component), drawn by
 ``maps.random_pairs``. Per pair, one after the other on the same pair:
@@ -14,27 +14,45 @@ long start/goal pairs (L1 >= half the longer side) and as many random pairs
   best of 3;
 * first: wall time from creating the :class:`AnytimePlanner` (with the map's
   cost table for the default parameters, made once per map) to its first
-  epsilon-feasible refinement;
-* whole: wall time of the whole run, to the optimal refinement (T_W).
+  epsilon-feasible refinement, best of 3 runs (the planner is deterministic:
+  the same refinements each time);
+* whole: wall time of the whole run, to the optimal refinement (T_W), best of
+  the same 3 runs.
 
-Reported per map and pair kind: the median of the per-pair ratios first/A*
-and whole/A*, beside the goals (0.10 and 1.0) and the numbers measured at
-the start of issue 12 for the same kind of map (other code, other maps of
-the kind: a guide, not a baseline; the baseline is A* in the same run). The
-planner's optimal cost is checked against pyastar2d's path cost (relative
-1e-6). Map classes:
+Both sides get their best of 3, so a hiccup of the shared machine in one run
+does not make a pair the worst.
+
+Reported per map and pair kind: A*'s median time, and the median and the
+worst (largest) of the per-pair ratios first/A* and whole/A*, beside the
+goals of issue 20:
+
+* whole run: <= 2.0 x A* on every pair, or within A* + 0.5 ms where that is
+  more (pairs whose A* takes well under a millisecond); and <= 1.2 x A* at the
+  median, or within A* + 0.5 ms at the median on tiny maps (A* median under
+  1 ms);
+* first feasible path, at the median: <= 0.10 x A* where A*'s median is >= 20
+  ms, <= 0.5 x where it is >= 5 ms (not on the maze whose corridors are one
+  cell wide, where the only feasible path is the optimum).
+
+The planner's optimal cost is checked against pyastar2d's path cost (relative
+1e-6) on every pair. Map classes:
 
 * ROS maps at their native resolution (turtlebot3_map, depot, lse_arena from
   ``../shared/maps/ros``), and each scaled to 1024^2 and 2048^2
   (``maps.scale_to_square``);
-* Moving AI maps (``../shared/maps/movingai``) scaled by an integer factor;
+* Moving AI maps (``../shared/maps/movingai``): arena, maze-32-32-2 and
+  random-32-32-10 scaled by an integer factor, and the game map brc202d, the
+  maze maze512-1-0 (corridors one cell wide) and random512-10-0 at their
+  native size and x4;
 * synthetic cluttered maps at 1024^2 and 2048^2 (:func:`cluttered`): smooth
   fields (``maps.noise_grid`` with sigma = side/64, and a finer one with
   sigma = side/256), many small obstacles, and rooms joined by narrow doors.
 
 The per-map caches (``prepare_map`` and the map's cost table for the default
 parameters, with its landmark distances) are made before the runs, as the
-service makes them at upload, and reported in their own column.
+service makes them at upload, and reported in their own column. The run's
+work weights (:mod:`planner_core.budget`) are printed too: they are what
+the budget counts instead of seconds.
 """
 
 from __future__ import annotations
@@ -43,6 +61,7 @@ import argparse
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pyastar2d
@@ -52,19 +71,19 @@ from scipy import ndimage
 
 from mapio import read_map
 from planner_core import AnytimePlanner, CostParameters, PlanningProblem, cell_costs, prepare_map
+from planner_core import budget as work
 
-FIRST_GOAL = 0.10
-WHOLE_GOAL = 1.0
 PARAMS = CostParameters()
 COST_RTOL = 1e-6
-ISSUE_START = {
-    "ros native": (0.95, 2.10),
-    "movingai": (0.43, 2.93),
-    "smooth 1024": (0.15, 3.13),
-    "smooth 2048": (4.00, 5.01),
-}
-"""Issue 12's starting numbers (first/A*, whole/A*) for the kind of map: office-floor
-ROS map at native resolution, Moving AI game map x8, smooth random fields."""
+WHOLE_MEDIAN_GOAL = 1.2
+WHOLE_WORST_GOAL = 2.0
+TINY_A_STAR = 1e-3
+"""A* median below which a map is tiny: the whole run's goal is then A* + 0.5 ms."""
+TINY_SLACK = 0.5e-3
+FIRST_GOALS = ((20e-3, 0.10), (5e-3, 0.5))
+"""(A* median at least, first/A* median at most)."""
+ONE_CELL_MAZES = ("maze512-1-0 x1",)
+"""Maps whose only feasible path is the optimum: no first-feasible goal."""
 
 
 def small_obstacles(side: int, seed: int) -> np.ndarray:
@@ -114,23 +133,23 @@ def movingai(name: str, factor: int) -> np.ndarray:
     return np.repeat(np.repeat(occ, factor, axis=0), factor, axis=1)
 
 
-def map_classes(quick: bool) -> list[tuple[str, str, Callable[[], np.ndarray]]]:
-    """(name, class for the issue's numbers, loader) of every benchmark map."""
+def map_classes(quick: bool) -> list[tuple[str, Callable[[], np.ndarray]]]:
+    """(name, loader) of every benchmark map."""
     sizes = (1024,) if quick else (1024, 2048)
-    maps: list[tuple[str, str, Callable[[], np.ndarray]]] = []
+    maps: list[tuple[str, Callable[[], np.ndarray]]] = []
     for name in ("turtlebot3_map", "depot", "lse_arena"):
-        maps.append((f"{name} native", "ros native", lambda n=name: load_ros_map(n)))
+        maps.append((f"{name} native", lambda n=name: load_ros_map(n)))
     for size in sizes:
         for name in ("turtlebot3_map", "depot", "lse_arena"):
-            maps.append(
-                (f"{name} {size}", "ros scaled", lambda n=name, s=size: scale(load_ros_map(n), s))
-            )
+            maps.append((f"{name} {size}", lambda n=name, s=size: scale(load_ros_map(n), s)))
     for name, factor in (("arena", 16), ("maze-32-32-2", 32), ("random-32-32-10", 32)):
-        maps.append((f"{name} x{factor}", "movingai", lambda n=name, f=factor: movingai(n, f)))
+        maps.append((f"{name} x{factor}", lambda n=name, f=factor: movingai(n, f)))
+    for name in ("brc202d", "maze512-1-0", "random512-10-0"):
+        for factor in (1, 4):
+            maps.append((f"{name} x{factor}", lambda n=name, f=factor: movingai(n, f)))
     for size in sizes:
         for kind in ("smooth", "fine", "obstacles", "passages"):
-            label = f"smooth {size}" if kind == "smooth" else "synthetic"
-            maps.append((f"{kind} {size}", label, lambda k=kind, s=size: cluttered(k, s)))
+            maps.append((f"{kind} {size}", lambda k=kind, s=size: cluttered(k, s)))
     return maps
 
 
@@ -157,7 +176,16 @@ def astar_time(weights: np.ndarray, c: np.ndarray, start, goal) -> tuple[float, 
 
 
 def run_pair(pmap, costs, weights, c, start, goal) -> PairTimes:
+    """A* and the planner on one pair, each its best of 3."""
     astar, astar_cost = astar_time(weights, c, start, goal)
+    runs = [run_planner(pmap, costs, start, goal, astar_cost) for _ in range(3)]
+    first = min(r[0] for r in runs)
+    whole = min(r[1] for r in runs)
+    return PairTimes(astar, first, whole, runs[0][2], runs[0][3])
+
+
+def run_planner(pmap, costs, start, goal, astar_cost) -> tuple[float, float, int, int]:
+    """One anytime run: first feasible and whole times, first vertices, refinements."""
     began = time.perf_counter()
     planner = AnytimePlanner(pmap, PlanningProblem(start, goal, PARAMS), costs=costs)
     first = first_vertices = None
@@ -174,22 +202,38 @@ def run_pair(pmap, costs, weights, c, start, goal) -> PairTimes:
         raise RuntimeError(f"{start} -> {goal}: no feasible or no optimal refinement")
     if abs(last.path.cost - astar_cost) > COST_RTOL * astar_cost:
         raise AssertionError(f"{start} -> {goal}: J* {last.path.cost!r} vs A* {astar_cost!r}")
-    return PairTimes(astar, first, whole, first_vertices, count)
+    return first, whole, first_vertices, count
 
 
 def warm_up() -> None:
-    occ = noise_grid(128, 1, 2.0)
-    pmap = prepare_map(occ)
-    c = cell_costs(pmap.grid, PARAMS)
-    weights = (c / c.min()).astype(np.float32)
-    costs = pmap.block_costs(PARAMS)
-    for start, goal in random_pairs(occ, 2, 1):
-        run_pair(pmap, costs, weights, c, start, goal)
+    """Compile every kernel a run uses: direct, corridor and refined runs, on two maps."""
+    for occ in (noise_grid(256, 1, 4.0), movingai("random-32-32-10", 8)):
+        pmap = prepare_map(occ)
+        c = cell_costs(pmap.grid, PARAMS)
+        weights = (c / c.min()).astype(np.float32)
+        costs = pmap.block_costs(PARAMS)
+        for start, goal in random_pairs(occ, 4, 1):
+            run_pair(pmap, costs, weights, c, start, goal)
+
+
+def whole_goal_met(times: list[PairTimes]) -> tuple[bool, str]:
+    """The whole-run goals on a map's pairs, and a note on a tiny map's slack."""
+    every = all(t.whole <= max(WHOLE_WORST_GOAL * t.astar, t.astar + TINY_SLACK) for t in times)
+    if np.median([t.astar for t in times]) < TINY_A_STAR:
+        slack = float(np.median([t.whole - t.astar for t in times]))
+        return every and slack <= TINY_SLACK, f"tiny: median A* + {slack * 1e3:.2f} ms"
+    return every and np.median([t.whole / t.astar for t in times]) <= WHOLE_MEDIAN_GOAL, ""
+
+
+def first_goal(name: str, astar: float) -> float | None:
+    if name in ONE_CELL_MAZES:
+        return None
+    return next((goal for least, goal in FIRST_GOALS if astar >= least), None)
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--pairs", type=int, default=7, help="long pairs and random pairs each")
+    parser.add_argument("--pairs", type=int, default=11, help="long pairs and random pairs each")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--maps", nargs="*", help="only maps whose name contains one of these")
     parser.add_argument("--quick", action="store_true", help="no 2048^2 maps")
@@ -201,16 +245,20 @@ def main(argv: list[str] | None = None) -> None:
     began = time.perf_counter()
     warm_up()
     report(f"warm-up {time.perf_counter() - began:.1f} s; A* = pyastar2d best of 3")
+    report(
+        f"budget: head start {work.HEAD_START}, shares {work.SHARE_BEFORE} / {work.SHARE_AFTER}; "
+        f"weights: search {work.SEARCH_WEIGHT}, new leaf {work.PAINT_WEIGHT}, corridor block "
+        f"{work.CORRIDOR_WEIGHT}, tree {work.STEP_WEIGHT} (T_W vertex = 1)"
+    )
     report()
     header = (
-        f"{'map':<24} {'pairs':<7} {'n':>2} {'A* ms':>8} {'first/A*':>9} {'goal':>5} "
-        f"{'whole/A*':>9} {'goal':>5} {'first V':>8} {'refs':>4} {'prep s':>6}  "
-        "issue start (first, whole)"
+        f"{'map':<22} {'pairs':<6} {'A* ms':>8} {'first/A* med':>12} {'worst':>7} {'goal':>6} "
+        f"{'whole/A* med':>12} {'worst':>7} {'goal':>5} {'first V':>8} {'refs':>4} {'prep s':>6}"
     )
     report(header)
     report("-" * len(header))
-    summary = []
-    for name, kind, load in map_classes(args.quick):
+    met_first = met_whole = rows_first = rows = 0
+    for name, load in map_classes(args.quick):
         if args.maps and not any(m in name for m in args.maps):
             continue
         occ = load()
@@ -223,34 +271,38 @@ def main(argv: list[str] | None = None) -> None:
         for label, min_l1 in (("long", None), ("random", 0.0)):
             pairs = random_pairs(occ, args.pairs, args.seed, min_l1)
             times = [run_pair(pmap, costs, weights, c, s, g) for s, g in pairs]
-            first = float(np.median([t.first / t.astar for t in times]))
-            whole = float(np.median([t.whole / t.astar for t in times]))
-            start = ISSUE_START.get(kind)
+            astar = float(np.median([t.astar for t in times]))
+            first = [t.first / t.astar for t in times]
+            whole = [t.whole / t.astar for t in times]
+            goal = first_goal(name, astar)
+            first_ok = goal is None or np.median(first) <= goal
+            whole_ok, note = whole_goal_met(times)
+            rows += 1
+            met_whole += whole_ok
+            if goal is not None:
+                rows_first += 1
+                met_first += first_ok
+            first_mark = "-" if goal is None else f"{'ok' if first_ok else 'MISS'} {goal:g}"
             report(
-                f"{name:<24} {label:<7} {len(times):>2} "
-                f"{np.median([t.astar for t in times]) * 1e3:8.1f} {first:9.3f} "
-                f"{'ok' if first <= FIRST_GOAL else 'MISS':>5} {whole:9.3f} "
-                f"{'ok' if whole <= WHOLE_GOAL else 'MISS':>5} "
+                f"{name:<22} {label:<6} {astar * 1e3:8.2f} {np.median(first):12.3f} "
+                f"{max(first):7.2f} {first_mark:>6} {np.median(whole):12.3f} {max(whole):7.2f} "
+                f"{'ok' if whole_ok else 'MISS':>5} "
                 f"{np.median([t.first_vertices for t in times]):8.0f} "
-                f"{np.median([t.refinements for t in times]):4.0f} {prep:6.2f}  "
-                + (f"{start[0]:.2f}, {start[1]:.2f}" if start and label == "long" else "")
+                f"{np.median([t.refinements for t in times]):4.0f} {prep:6.2f}"
+                + (f"  ({note})" if note else "")
             )
-            summary.append((first <= FIRST_GOAL, whole <= WHOLE_GOAL))
     report()
     report(
-        f"goals met: first/A* <= {FIRST_GOAL} on {sum(f for f, _ in summary)} of {len(summary)} "
-        f"rows, whole/A* <= {WHOLE_GOAL} on {sum(w for _, w in summary)} of {len(summary)}; "
-        f"{time.perf_counter() - began:.0f} s in all"
+        f"goals met: whole run on {met_whole} of {rows} rows; first feasible on {met_first} of "
+        f"{rows_first} rows that have a goal; {time.perf_counter() - began:.0f} s in all"
     )
     report(
-        "columns: medians over the pairs of per-pair ratios; A* ms the median A* time; first V\n"
-        "  the vertices of the first feasible tree (median); refs the refinements of a run;\n"
-        "  prep s the per-map caches, not in the runs: prepare_map + block_costs (with the\n"
-        "  landmark floods up to 2048^2)."
+        "columns: A* ms the median A* time; first/A* and whole/A* the median and the worst of the\n"
+        "  per-pair ratios; first V the vertices of the first feasible tree (median); refs the\n"
+        "  refinements of a run (median); prep s the per-map caches, not in the runs:\n"
+        "  prepare_map + block_costs (with the landmark floods up to 2048^2)."
     )
     if args.save:
-        from pathlib import Path
-
         report.save(Path(args.save))
 
 

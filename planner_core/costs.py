@@ -12,6 +12,10 @@ Fact ``fact:vLeafsRelation`` is the sum of c over the block's cells; padding
 costs nothing, so a block costs the sum over its real cells. A block is an
 epsilon-obstacle when ``V(n) > lambda1 + epsilon lambda2`` (Prop.
 ``prop:vEpsAndObs``), i.e. when it holds a cell with p > epsilon.
+
+A cost table also carries what depends on epsilon alone: the epsilon-pure
+blocks and free components (:mod:`planner_core.feasibility`), which say at
+once whether a problem has a feasible path.
 """
 
 from __future__ import annotations
@@ -22,7 +26,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner_core.arrays import stored_array
+from planner_core.budget import SearchCosts
 from planner_core.errors import InvalidInputError
+from planner_core.feasibility import Feasibility, epsilon_feasibility
 from planner_core.grid import Grid
 from planner_core.landmarks import Landmarks
 from planner_core.numbering import Layout, level_offsets
@@ -116,7 +122,8 @@ class BlockCosts:
     cost depends only on its cells, never on the order of summation, and
     Theorem ``thm:monotonicCost`` and Prop. ``prop:epsFeasibleAbsPath`` hold to
     the last bit. Feasible cell costs are rounded to the quantum
-    (:func:`cost_quantum`); M terms are exact.
+    (:func:`cost_quantum`), and are at least one quantum, so a cell's units are
+    zero exactly when it is an epsilon-obstacle; M terms are exact.
 
     Attributes
     ----------
@@ -130,10 +137,18 @@ class BlockCosts:
     big_m : float
     quantum : float
     layout : Layout
+    shape : tuple of int
+        The map's ``(height, width)``.
+    feasibility : Feasibility
+        The epsilon-pure blocks and free components (:mod:`planner_core.feasibility`).
     landmarks : Landmarks or None
         Distances from a few landmarks on T_W, the lower bounds of the T_W
         search (:mod:`planner_core.landmarks`); :meth:`PlanningMap.block_costs`
         adds them, :func:`block_costs` alone does not.
+    search_costs : SearchCosts or None
+        What the map's searches cost, measured for this table
+        (:func:`planner_core.budget.measure_searches`); like the landmarks,
+        added by :meth:`PlanningMap.block_costs`.
     """
 
     infeasible: np.ndarray
@@ -143,13 +158,23 @@ class BlockCosts:
     big_m: float
     quantum: float
     layout: Layout
+    shape: tuple[int, int]
+    feasibility: Feasibility
     landmarks: Landmarks | None = None
+    search_costs: SearchCosts | None = None
 
     @property
     def nbytes(self) -> int:
         """Memory held by the tables."""
-        held = self.infeasible.nbytes + self.units.nbytes
+        held = self.infeasible.nbytes + self.units.nbytes + self.feasibility.nbytes
         return held + (0 if self.landmarks is None else self.landmarks.nbytes)
+
+    @property
+    def cell_units(self) -> np.ndarray:
+        """The cells' costs in quanta, 0 for epsilon-obstacles and padding: a view of shape
+        (padded height, padded width), C-contiguous, indexed by ``(row, col)``."""
+        first = int(level_offsets(self.layout)[self.layout.levels])
+        return self.units[first:].reshape(-1, self.layout.tile_cols << self.layout.levels)
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """The tables as named arrays (scalars as 0-d arrays), for :meth:`from_arrays`."""
@@ -165,7 +190,11 @@ class BlockCosts:
             "levels": np.array(self.layout.levels),
             "tile_rows": np.array(self.layout.tile_rows),
             "tile_cols": np.array(self.layout.tile_cols),
+            "height": np.array(self.shape[0]),
+            "width": np.array(self.shape[1]),
+            **self.feasibility.to_arrays(),
             **({} if self.landmarks is None else self.landmarks.to_arrays()),
+            **({} if self.search_costs is None else self.search_costs.to_arrays()),
         }
 
     @classmethod
@@ -186,12 +215,18 @@ class BlockCosts:
             params = CostParameters(
                 float(arrays["epsilon"]), float(arrays["lambda1"]), float(arrays["lambda2"])
             )
+            shape = (int(arrays["height"]), int(arrays["width"]))
             landmarks = None
             if "landmark_cells" in arrays:
-                shape = np.shape(arrays["landmark_distances"])[1:]
                 landmarks = Landmarks.from_arrays(arrays, shape)
+            search_costs = None
+            if "finest_rate" in arrays:
+                search_costs = SearchCosts.from_arrays(arrays)
             return cls(
+                shape=shape,
+                feasibility=Feasibility.from_arrays(arrays, shape),
                 landmarks=landmarks,
+                search_costs=search_costs,
                 infeasible=stored_array(arrays, "infeasible", np.int32, n_nodes),
                 units=stored_array(arrays, "units", np.int64, n_nodes),
                 unit_floor=int(arrays["unit_floor"]),
@@ -238,7 +273,9 @@ def block_costs(grid: Grid, params: CostParameters) -> BlockCosts:
     feasible = grid.occupancy <= params.epsilon
     infeasible = np.zeros(offsets[levels + 1], dtype=np.int32)
     units = np.zeros(offsets[levels + 1], dtype=np.int64)
-    cell_units = np.where(feasible, np.rint(cell_costs(grid, params) / quantum), 0.0)
+    cell_units = np.where(
+        feasible, np.maximum(np.rint(cell_costs(grid, params) / quantum), 1.0), 0.0
+    )
     for total, cell_values in ((infeasible, ~feasible), (units, cell_units)):
         level = np.zeros((grid.padded_height, grid.padded_width), dtype=np.int64)
         level[: grid.height, : grid.width] = cell_values
@@ -249,6 +286,8 @@ def block_costs(grid: Grid, params: CostParameters) -> BlockCosts:
                 level = level.reshape(rows, 2, cols, 2).sum(axis=(1, 3))
         total.setflags(write=False)
     return BlockCosts(
+        shape=(grid.height, grid.width),
+        feasibility=epsilon_feasibility(grid, infeasible),
         infeasible=infeasible,
         units=units,
         unit_floor=int(cell_units[feasible].min()) if feasible.any() else 0,

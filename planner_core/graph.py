@@ -31,16 +31,35 @@ import numba
 import numpy as np
 
 from planner_core.grid import Grid, tile_roots
-from planner_core.numbering import Layout, block_of, depth_of, first_id, node_at, real_children
+from planner_core.numbering import (
+    Layout,
+    aligned,
+    aligned_cells,
+    block_of,
+    depth_of,
+    first_id,
+    node_holding,
+    real_blocks,
+    real_children,
+    real_end,
+)
 
 __all__ = [
+    "MAX_MOVES",
     "LeafRaster",
     "UniformBlocks",
+    "block_distance",
     "leaf_edges",
+    "maximal_blocks",
     "neighbours",
     "paint_leaves",
+    "uniform_block",
     "uniform_blocks",
+    "uniform_moves",
 ]
+
+MAX_MOVES = 12
+"""The most moves :func:`uniform_moves` writes for one cell."""
 
 
 class LeafRaster:
@@ -70,8 +89,8 @@ class LeafRaster:
 
     def top_left(self, cell: tuple[int, int]) -> int:
         """Flat index of the top-left cell of the leaf holding a painted cell."""
-        mask = ~((1 << int(self.log_sizes[cell])) - 1)
-        return (cell[0] & mask) * self.log_sizes.shape[1] + (cell[1] & mask)
+        top, left = aligned(cell[0], cell[1], int(self.log_sizes[cell]))
+        return top * self.log_sizes.shape[1] + left
 
 
 @numba.njit(cache=True, nogil=True)
@@ -84,8 +103,8 @@ def _paint(log_sizes, marked, leaves, layout) -> None:
             log_sizes[row, col] = 0
             continue
         log_size = layout.levels - depth_of(node, layout)
-        row_end = min(row + size, height)
-        col_end = min(col + size, width)
+        row_end = real_end(row, size, height)
+        col_end = real_end(col, size, width)
         for r in (row, row_end - 1):
             for c in range(col, col_end):
                 log_sizes[r, c] = log_size
@@ -105,17 +124,20 @@ def paint_leaves(raster: LeafRaster, leaves: np.ndarray, layout: Layout) -> None
 
 
 @numba.njit(cache=True, inline="always")
-def neighbours(cell: int, log_sizes: np.ndarray, height: int, width: int, out: np.ndarray) -> int:
-    """Write the top-left cells of a leaf's nodal neighbours into ``out``.
+def neighbours(
+    row: int, col: int, log_sizes: np.ndarray, rows: np.ndarray, cols: np.ndarray
+) -> int:
+    """Write the top-left cells of a leaf's nodal neighbours into ``rows`` and ``cols``.
 
-    ``cell`` is the leaf's top-left cell (flat index) and ``log_sizes`` the
-    flat raster of log2 sides. Returns how many neighbours were written.
+    ``(row, col)`` is the leaf's top-left cell and ``log_sizes`` the raster of
+    log2 sides, shape (height, width). Returns how many neighbours were
+    written (at most ``4 (height + width)``). No division: searches call
+    this once per vertex.
     """
-    row = cell // width
-    col = cell - row * width
-    size = 1 << log_sizes[cell]
-    row_end = min(row + size, height)
-    col_end = min(col + size, width)
+    height, width = log_sizes.shape
+    size = 1 << log_sizes[row, col]
+    row_end = real_end(row, size, height)
+    col_end = real_end(col, size, width)
     count = 0
     for side in range(4):
         if side == 0:  # above
@@ -136,27 +158,42 @@ def neighbours(cell: int, log_sizes: np.ndarray, height: int, width: int, out: n
             fixed, along, end = col_end, row, row_end
         while along < end:
             if side < 2:
-                other_size = 1 << log_sizes[fixed * width + along]
-                mask = ~(other_size - 1)
-                out[count] = (fixed & mask) * width + (along & mask)
+                other_log = log_sizes[fixed, along]
+                top, left = aligned(fixed, along, other_log)
+                along = left + (1 << other_log)
             else:
-                other_size = 1 << log_sizes[along * width + fixed]
-                mask = ~(other_size - 1)
-                out[count] = (along & mask) * width + (fixed & mask)
+                other_log = log_sizes[along, fixed]
+                top, left = aligned(along, fixed, other_log)
+                along = top + (1 << other_log)
+            rows[count] = top
+            cols[count] = left
             count += 1
-            along = (along & mask) + other_size
     return count
 
 
+@numba.njit(cache=True, inline="always")
+def block_distance(
+    row: int, col: int, size: int, height: int, width: int, target_row: int, target_col: int
+) -> int:
+    """L1 distance in cells from a block's real part to the target cell."""
+    last_row = real_end(row, size, height) - 1
+    last_col = real_end(col, size, width) - 1
+    return max(0, row - target_row, target_row - last_row) + max(
+        0, col - target_col, target_col - last_col
+    )
+
+
 @numba.njit(cache=True)
-def _edges(log_sizes, leaves, layout, height, width) -> np.ndarray:
-    out = np.empty(4 * (height + width) + 4, dtype=np.int64)
+def _edges(log_sizes, leaves, layout) -> np.ndarray:
+    height, width = log_sizes.shape
+    rows = np.empty(4 * (height + width) + 4, dtype=np.int64)
+    cols = np.empty_like(rows)
     pairs = []
     for node in leaves:
         row, col, _ = block_of(node, layout)
-        count = neighbours(row * width + col, log_sizes, height, width, out)
+        count = neighbours(row, col, log_sizes, rows, cols)
         for k in range(count):
-            other = node_at(out[k], log_sizes[out[k]], width, layout)
+            other = node_holding(rows[k], cols[k], log_sizes[rows[k], cols[k]], layout)
             if node < other:
                 pairs.append((node, other))
     result = np.empty((len(pairs), 2), dtype=np.int64)
@@ -171,16 +208,14 @@ def leaf_edges(raster: LeafRaster, leaves: np.ndarray, layout: Layout) -> np.nda
 
     For inspection and tests; planning never materialises the edges.
     """
-    leaves = np.asarray(leaves, dtype=np.int64)
-    height, width = raster.log_sizes.shape
-    return _edges(raster.log_sizes.ravel(), leaves, layout, height, width)
+    return _edges(raster.log_sizes, np.asarray(leaves, dtype=np.int64), layout)
 
 
 @numba.njit(cache=True, nogil=True)
-def _uniform_sides(uniform, roots, layout, height, width):
-    """Depth-first from each tile root: paint each maximal uniform block with its log2 side.
+def _maximal_sides(whole, roots, layout, height, width):
+    """Depth-first from each tile root: paint each maximal ``whole`` block with its log2 side.
 
-    Also counts the rim cells, uniform blocks' and lone cells'.
+    Also counts the rim cells, the blocks' and lone cells'.
     """
     levels = layout.levels
     sides = np.zeros((height, width), dtype=np.uint8)
@@ -193,14 +228,14 @@ def _uniform_sides(uniform, roots, layout, height, width):
         while size > 0:
             size -= 1
             node = stack[size]
-            if not uniform[node]:
+            if not whole[node]:
                 # Children that are cells are lone cells already (side 0).
                 if node < lone_children_from:
                     size += real_children(node, layout, height, width, stack[size:])
                 continue
             row, col, block = block_of(node, layout)
-            rows = min(row + block, height) - row
-            cols = min(col + block, width) - col
+            rows = real_end(row, block, height) - row
+            cols = real_end(col, block, width) - col
             rim_cells -= max(rows - 2, 0) * max(cols - 2, 0)
             log_size = levels - depth_of(node, layout)
             for r in range(row, row + rows):
@@ -228,6 +263,14 @@ class UniformBlocks:
     sides: np.ndarray
     rim_cells: int
 
+    def rim_mask(self) -> np.ndarray:
+        """Which cells lie on the rim of their block, shape (height, width)."""
+        rows, cols = np.indices(self.sides.shape)
+        top, left = aligned_cells(rows, cols, self.sides)
+        block = real_blocks(top, left, 1 << self.sides.astype(np.int64), *self.sides.shape)
+        bottom, right = block[..., 2] - 1, block[..., 3] - 1
+        return (rows == top) | (rows == bottom) | (cols == left) | (cols == right)
+
 
 def uniform_blocks(grid: Grid, uniform: np.ndarray) -> UniformBlocks:
     """Paint every cell with the largest uniform block holding it.
@@ -243,12 +286,117 @@ def uniform_blocks(grid: Grid, uniform: np.ndarray) -> UniformBlocks:
     -------
     UniformBlocks
     """
+    sides, rim_cells = maximal_blocks(grid, uniform)
+    return UniformBlocks(sides=sides, rim_cells=rim_cells)
+
+
+def maximal_blocks(grid: Grid, whole: np.ndarray) -> tuple[np.ndarray, int]:
+    """Paint every cell with the largest block holding it whose node is ``whole``.
+
+    Parameters
+    ----------
+    grid : Grid
+    whole : ndarray of bool, shape (n_interior,)
+        Per interior node, whether it is one block (cells always are). The
+        flag must hold for every child of a flagged node (a uniform block's
+        children are uniform), so the largest block is unique.
+
+    Returns
+    -------
+    sides : ndarray of uint8, shape (height, width)
+        log2 side of each cell's block; read-only.
+    rim_cells : int
+        Cells on the rim of their block.
+    """
     if grid.levels == 0:
-        return UniformBlocks(
-            sides=np.zeros((grid.height, grid.width), dtype=np.uint8), rim_cells=grid.real_cells
+        sides = np.zeros((grid.height, grid.width), dtype=np.uint8)
+        rim_cells = grid.real_cells
+    else:
+        sides, rim_cells = _maximal_sides(
+            whole, tile_roots(grid), grid.layout, grid.height, grid.width
         )
-    sides, rim_cells = _uniform_sides(
-        uniform, tile_roots(grid), grid.layout, grid.height, grid.width
-    )
     sides.setflags(write=False)
-    return UniformBlocks(sides=sides, rim_cells=int(rim_cells))
+    return sides, int(rim_cells)
+
+
+@numba.njit(cache=True, inline="always")
+def uniform_block(row: int, col: int, sides: np.ndarray) -> tuple[int, int, int, int]:
+    """The real part of the uniform block holding a cell: top, left, bottom, right (inclusive)."""
+    log_size = sides[row, col]
+    top, left = aligned(row, col, log_size)
+    size = 1 << log_size
+    height, width = sides.shape
+    return top, left, real_end(top, size, height) - 1, real_end(left, size, width) - 1
+
+
+@numba.njit(cache=True, inline="always")
+def uniform_moves(row, col, ends, sides, rows, cols, steps) -> int:
+    """The moves out of cell ``(row, col)`` on T_W through uniform blocks.
+
+    In a uniform block (every cell the same cost) a cheapest path between two
+    of its cells walks their L1 distance, and one between rim cells can follow
+    the rim and straight lines across, so only the rim cells and the two ends
+    (start and goal) are vertices: grid steps along the rim and out of the
+    block, straight lines to the opposite side, between an end inside a block
+    and the four rim cells in line with it, and between the ends when they
+    share a block (along one column, then one row). Every move goes both
+    ways, so searches from either end walk the same graph.
+
+    ``ends`` holds the ends as ``(row, col)`` rows. The moves are written to
+    ``rows``, ``cols`` (the cell entered) and ``steps`` (the cells walked),
+    at most :data:`MAX_MOVES`; their number is returned. No division: the
+    searches call this once per vertex.
+    """
+    height, width = sides.shape
+    top, left, bottom, right = uniform_block(row, col, sides)
+    on_rim = row in (top, bottom) or col in (left, right)
+    count = 0
+    for direction in range(4):
+        r, c = row, col
+        if direction == 0:
+            r -= 1
+        elif direction == 1:
+            r += 1
+        elif direction == 2:
+            c -= 1
+        else:
+            c += 1
+        if r < 0 or r >= height or c < 0 or c >= width:
+            continue
+        inside = top <= r <= bottom and left <= c <= right
+        if inside and not (r in (top, bottom) or c in (left, right)):
+            continue  # block interior: crossed by the straight moves
+        rows[count] = r
+        cols[count] = c
+        steps[count] = 1
+        count += 1
+    if on_rim:
+        if bottom - top > 1 and row in (top, bottom):
+            rows[count] = bottom if row == top else top
+            cols[count] = col
+            steps[count] = bottom - top
+            count += 1
+        if right - left > 1 and col in (left, right):
+            rows[count] = row
+            cols[count] = right if col == left else left
+            steps[count] = right - left
+            count += 1
+    else:  # an end inside its block: straight to each side
+        for r, c in ((top, col), (bottom, col), (row, left), (row, right)):
+            rows[count] = r
+            cols[count] = c
+            steps[count] = abs(r - row) + abs(c - col)
+            count += 1
+    for k in range(ends.shape[0]):
+        end_row, end_col = ends[k, 0], ends[k, 1]
+        if end_row == row and end_col == col:
+            continue
+        if not (top <= end_row <= bottom and left <= end_col <= right):
+            continue
+        end_inside = not (end_row in (top, bottom) or end_col in (left, right))
+        if (end_inside and (end_row == row or end_col == col)) or not on_rim:
+            rows[count] = end_row
+            cols[count] = end_col
+            steps[count] = abs(end_row - row) + abs(end_col - col)
+            count += 1
+    return count

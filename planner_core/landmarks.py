@@ -16,7 +16,9 @@ for the cost ``d(x, g)`` from x to the goal g,
 cost for its last's). The distances are computed once per map and cost
 parameters, by Dijkstra from each landmark over the same graph the T_W search
 walks (the rim cells of the uniform blocks), and stored as int32 in units of
-``2^shift`` quanta, rounded down; the search allows for the rounding.
+``2^shift`` quanta, rounded down; the search allows for the rounding. They
+are stored cell by cell (shape (height, width, landmarks)), so the search
+reads a cell's bounds from one cache line.
 """
 
 from __future__ import annotations
@@ -29,15 +31,22 @@ import numba
 import numpy as np
 
 from planner_core.arrays import stored_array
-from planner_core.numbering import cell_node, level_offsets
+from planner_core.graph import MAX_MOVES, uniform_block, uniform_moves
+from planner_core.heap import heap_pop, heap_push, heap_reserve
 from planner_core.parallel import KERNEL_LOCK
-from planner_core.search import _heap_pop, _heap_push, _moves
 
 if TYPE_CHECKING:
     from planner_core.costs import BlockCosts
     from planner_core.graph import UniformBlocks
 
-__all__ = ["LANDMARKS", "UNREACHED", "Landmarks", "landmark_distances"]
+__all__ = [
+    "LANDMARKS",
+    "UNREACHED",
+    "Landmarks",
+    "end_distances",
+    "landmark_bound",
+    "landmark_distances",
+]
 
 LANDMARKS = 4
 """Landmarks per map and cost parameters: the feasible rim cells nearest the four corners."""
@@ -54,7 +63,7 @@ class Landmarks:
     ----------
     cells : ndarray of int64, shape (k,)
         The landmarks' flat cell indices (row-major over the map).
-    distances : ndarray of int32, shape (k, height, width)
+    distances : ndarray of int32, shape (height, width, k)
         ``floor(d(L, x) / 2^shift)`` for every vertex x of the T_W search (rim
         cells of the uniform blocks), :data:`UNREACHED` elsewhere.
     shift : int
@@ -78,47 +87,57 @@ class Landmarks:
     @classmethod
     def from_arrays(cls, arrays: Mapping[str, np.ndarray], shape: tuple[int, int]) -> Landmarks:
         cells = stored_array(arrays, "landmark_cells", np.int64, None)
-        distances = stored_array(arrays, "landmark_distances", np.int32, (cells.size, *shape))
+        distances = stored_array(arrays, "landmark_distances", np.int32, (*shape, cells.size))
         return cls(cells=cells, distances=distances, shift=int(arrays["landmark_shift"]))
 
 
 @numba.njit(cache=True, nogil=True)
-def _flood(sides, layout, infeasible, units, source):
-    """Dijkstra over the T_W search's graph from a cell: d(source, x) in quanta, -1 unreached."""
+def _flood(sides, units, source, keys, items):
+    """Dijkstra over the T_W search's graph from a cell: d(source, x) in quanta, -1 unreached.
+
+    ``units`` are the cells' costs, 0 for epsilon-obstacles (never entered).
+    """
     height, width = sides.shape
     dist = np.full(height * width, -1, dtype=np.int64)
-    cells = np.empty(12, dtype=np.int64)
-    steps = np.empty(12, dtype=np.int64)
-    ends = np.array([source], dtype=np.int64)
-    heap = np.empty((1024, 3), dtype=np.int64)
+    move_rows = np.empty(MAX_MOVES, dtype=np.int64)
+    move_cols = np.empty(MAX_MOVES, dtype=np.int64)
+    steps = np.empty(MAX_MOVES, dtype=np.int64)
+    ends = np.empty((1, 2), dtype=np.int64)
+    ends[0, 0], ends[0, 1] = source // width, source % width
     dist[source] = 0
-    heap, size = _heap_push(heap, 0, 0, 0, source)
+    size = heap_push(keys, items, 0, 0, 0, source)
     while size > 0:
-        g, _, here, size = _heap_pop(heap, size)
+        g, _, here, size = heap_pop(keys, items, size)
         if g > dist[here]:
             continue  # stale entry
-        count = _moves(here, ends, sides, width, cells, steps)
+        if size + MAX_MOVES > items.shape[0]:
+            keys, items = heap_reserve(keys, items, size, MAX_MOVES)
+        here_row = here // width
+        count = uniform_moves(
+            here_row, here - here_row * width, ends, sides, move_rows, move_cols, steps
+        )
         for n in range(count):
-            there = cells[n]
-            other = cell_node(there // width, there % width, layout)
-            if infeasible[other]:
+            there = move_rows[n] * width + move_cols[n]
+            cost = units[move_rows[n], move_cols[n]]
+            if cost == 0:
                 continue
-            cand = g + steps[n] * units[other]
+            cand = g + steps[n] * cost
             if dist[there] < 0 or cand < dist[there]:
                 dist[there] = cand
-                heap, size = _heap_push(heap, size, cand, 0, there)
+                size = heap_push(keys, items, size, cand, 0, there)
     return dist
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _floods(sides, layout, infeasible, units, sources, shift):
+def _floods(sides, units, sources, shift):
     height, width = sides.shape
-    out = np.empty((sources.shape[0], height, width), dtype=np.int32)
+    out = np.empty((height, width, sources.shape[0]), dtype=np.int32)
     for k in numba.prange(sources.shape[0]):
-        dist = _flood(sides, layout, infeasible, units, sources[k])
-        flat = out[k].ravel()
+        keys = np.empty((1024, 2), dtype=np.int64)
+        items = np.empty(1024, dtype=np.int64)
+        dist = _flood(sides, units, sources[k], keys, items)
         for cell in range(height * width):
-            flat[cell] = dist[cell] >> shift if dist[cell] >= 0 else -1
+            out[cell // width, cell % width, k] = dist[cell] >> shift if dist[cell] >= 0 else -1
     return out
 
 
@@ -139,29 +158,63 @@ def landmark_distances(costs: BlockCosts, uniform: UniformBlocks) -> Landmarks:
     """
     sides = uniform.sides
     height, width = sides.shape
-    layout = costs.layout
-    rows, cols = np.indices(sides.shape)
-    mask = ~((1 << sides.astype(np.int64)) - 1)
-    top, left = rows & mask, cols & mask
-    bottom = np.minimum(top + (1 << sides.astype(np.int64)), height) - 1
-    right = np.minimum(left + (1 << sides.astype(np.int64)), width) - 1
-    on_rim = (rows == top) | (rows == bottom) | (cols == left) | (cols == right)
-    first = int(level_offsets(layout)[layout.levels])
-    stride = layout.tile_cols << layout.levels
-    feasible = costs.infeasible[first + rows * stride + cols] == 0
-    candidates = np.flatnonzero((on_rim & feasible).ravel())
+    units = costs.cell_units
+    candidates = np.flatnonzero((uniform.rim_mask() & (units[:height, :width] > 0)).ravel())
     if candidates.size == 0:
-        return Landmarks(np.empty(0, dtype=np.int64), np.empty((0, height, width), np.int32), 0)
+        return Landmarks(np.empty(0, dtype=np.int64), np.empty((height, width, 0), np.int32), 0)
     r, c = candidates // width, candidates % width
     corners = ((0, 0), (0, width - 1), (height - 1, 0), (height - 1, width - 1))
     sources = np.unique(
         [candidates[np.argmin(np.abs(r - a) + np.abs(c - b))] for a, b in corners[:LANDMARKS]]
     ).astype(np.int64)
     # Every path visits each real cell at most once: its cost fits the map's total.
-    total = int(costs.units[first + rows * stride + cols].sum())
+    total = int(units.sum())
     shift = max(0, total.bit_length() - 31)
     with KERNEL_LOCK:
-        distances = _floods(sides, layout, costs.infeasible, costs.units, sources, shift)
+        distances = _floods(sides, units, sources, shift)
     distances.setflags(write=False)
     sources.setflags(write=False)
     return Landmarks(cells=sources, distances=distances, shift=shift)
+
+
+@numba.njit(cache=True)
+def end_distances(distances, shift, sides, units, cell):
+    """``floor(d(L, cell) / 2^shift)`` per landmark for a start or goal, within 2 units.
+
+    A rim cell has its stored distance; a cell inside a uniform block is
+    reached from one of the four rim cells in line with it, walking the
+    block's cost per cell. Each term is rounded down, so the result is at
+    most two units below the distance; -1 where no landmark reaches it.
+    """
+    width = sides.shape[1]
+    row, col = cell // width, cell % width
+    top, left, bottom, right = uniform_block(row, col, sides)
+    walk = units[row, col]
+    out = np.full(distances.shape[2], -1, dtype=np.int64)
+    for k in range(distances.shape[2]):
+        if distances[row, col, k] >= 0:
+            out[k] = distances[row, col, k]
+            continue
+        for r, c in ((top, col), (bottom, col), (row, left), (row, right)):
+            stored = distances[r, c, k]
+            if stored < 0:
+                continue
+            via = stored + ((abs(r - row) + abs(c - col)) * walk >> shift)
+            if out[k] < 0 or via < out[k]:
+                out[k] = via
+    return out
+
+
+@numba.njit(cache=True, inline="always")
+def landmark_bound(here_d, goal_d, shift, here_cost, goal_cost, bound):
+    """The largest of ``bound`` and the landmarks' lower bounds on d(x, g).
+
+    ``here_d`` and ``goal_d`` are the rounded distances of x and g from each
+    landmark (-1: none); each bound is lowered by two units for the rounding.
+    """
+    for k in range(goal_d.shape[0]):
+        if here_d[k] >= 0 and goal_d[k] >= 0:
+            ahead = (goal_d[k] - here_d[k] - 2) << shift
+            behind = ((here_d[k] - goal_d[k] - 2) << shift) - here_cost + goal_cost
+            bound = max(bound, ahead, behind)
+    return bound

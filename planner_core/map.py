@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planner_core.arrays import stored_array
+from planner_core.budget import measure_searches
 from planner_core.costs import BlockCosts, CostParameters, block_costs
 from planner_core.errors import InvalidInputError
 from planner_core.graph import UniformBlocks, uniform_blocks
@@ -116,9 +117,11 @@ class PlanningMap:
 
     def _make_costs(self, params: CostParameters, landmarks: bool) -> BlockCosts:
         costs = block_costs(self.grid, params)
-        if not landmarks or self.grid.real_cells > LANDMARK_MAX_CELLS:
+        if not landmarks:
             return costs
-        return dataclasses.replace(costs, landmarks=landmark_distances(costs, self.uniform))
+        if self.grid.real_cells <= LANDMARK_MAX_CELLS:
+            costs = dataclasses.replace(costs, landmarks=landmark_distances(costs, self.uniform))
+        return dataclasses.replace(costs, search_costs=measure_searches(costs, self.uniform))
 
     def blocks(self, node_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Top-left cell ``(row, col)`` and side of each node's block, as int64 arrays."""

@@ -18,12 +18,18 @@ level-by-level numbering of one quadtree. Interior nodes (k < l) are exactly
 the ids below ``first(l)``, so tables over interior nodes and over all nodes
 share one numbering, and coarse nodes have small ids.
 
+Blocks sit at multiples of their side, so the block of side ``2^r`` holding a
+cell starts at the cell's coordinates with their low ``r`` bits cleared
+(:func:`aligned`), and its real part ends at the map's edge
+(:func:`real_end`).
+
 The compiled helpers (numba, inlined) and their numpy counterparts below are
 the only code that knows these formulas.
 """
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import numba
@@ -31,16 +37,24 @@ import numpy as np
 
 __all__ = [
     "Layout",
+    "aligned",
+    "aligned_cells",
     "block_of",
     "cell_node",
+    "cell_nodes",
     "depth_of",
     "first_id",
     "level_offsets",
     "node_at",
     "node_blocks",
     "node_depths",
+    "node_holding",
     "node_id",
+    "nodes_at",
+    "parent_of",
+    "real_blocks",
     "real_children",
+    "real_end",
 ]
 
 
@@ -86,10 +100,39 @@ def block_of(node: int, layout: Layout) -> tuple[int, int, int]:
 
 
 @numba.njit(cache=True, inline="always")
+def parent_of(node: int, layout: Layout) -> int:
+    """Id of a node's parent (the node must be below depth 0)."""
+    depth = depth_of(node, layout)
+    local = node - first_id(depth, layout)
+    per_row = layout.tile_cols << depth
+    return node_id(depth - 1, (local // per_row) >> 1, (local % per_row) >> 1, layout)
+
+
+@numba.njit(cache=True, inline="always")
+def aligned(row: int, col: int, log_size: int) -> tuple[int, int]:
+    """Top-left cell of the block of side ``2^log_size`` holding cell ``(row, col)``."""
+    mask = ~((1 << log_size) - 1)
+    return row & mask, col & mask
+
+
+@numba.njit(cache=True, inline="always")
+def real_end(first: int, size: int, limit: int) -> int:
+    """One past the last real row (or column) of a block starting at ``first``: the map's edge
+    clips it."""
+    return min(first + size, limit)
+
+
+@numba.njit(cache=True, inline="always")
 def node_at(cell: int, log_size: int, width: int, layout: Layout) -> int:
     """Id of the block of side ``2^log_size`` holding ``cell`` (flat index, row-major)."""
     row = cell // width
     col = cell - row * width
+    return node_id(layout.levels - log_size, row >> log_size, col >> log_size, layout)
+
+
+@numba.njit(cache=True, inline="always")
+def node_holding(row: int, col: int, log_size: int, layout: Layout) -> int:
+    """Id of the block of side ``2^log_size`` holding cell ``(row, col)`` (no division)."""
     return node_id(layout.levels - log_size, row >> log_size, col >> log_size, layout)
 
 
@@ -117,14 +160,34 @@ def real_children(node: int, layout: Layout, height: int, width: int, out: np.nd
     return count
 
 
+def nodes_at(cells: np.ndarray, log_sizes: np.ndarray, width: int, layout: Layout) -> np.ndarray:
+    """Ids of the blocks of side ``2^log_sizes`` holding cells given as flat indices (numpy
+    counterpart of :func:`node_at`)."""
+    rows, cols = np.divmod(np.asarray(cells, dtype=np.int64), width)
+    log_sizes = np.asarray(log_sizes, dtype=np.int64)
+    depths = layout.levels - log_sizes
+    firsts = level_offsets(layout)[depths]
+    return firsts + (rows >> log_sizes) * (layout.tile_cols << depths) + (cols >> log_sizes)
+
+
+def cell_nodes(cells: np.ndarray, width: int, layout: Layout) -> np.ndarray:
+    """Node ids of cells given as flat indices over a map ``width`` wide (numpy counterpart of
+    :func:`cell_node`)."""
+    rows, cols = np.divmod(np.asarray(cells, dtype=np.int64), width)
+    padded_width = layout.tile_cols << layout.levels
+    return first_id(layout.levels, layout) + rows * padded_width + cols
+
+
+@functools.lru_cache(maxsize=64)
 def level_offsets(layout: Layout) -> np.ndarray:
-    """``first(k)`` for every depth 0..l+1.
+    """``first(k)`` for every depth 0..l+1 (read-only, one array per layout).
 
     ``offsets[l]`` is the number of interior nodes and ``offsets[l + 1]`` the
     number of all nodes.
     """
-    tiles = layout.tile_rows * layout.tile_cols
-    return np.array([tiles * ((4**k - 1) // 3) for k in range(layout.levels + 2)], dtype=np.int64)
+    offsets = np.array([first_id(k, layout) for k in range(layout.levels + 2)], dtype=np.int64)
+    offsets.setflags(write=False)
+    return offsets
 
 
 def node_depths(ids: np.ndarray, layout: Layout) -> np.ndarray:
@@ -152,3 +215,26 @@ def node_blocks(ids: np.ndarray, layout: Layout) -> tuple[np.ndarray, np.ndarray
     per_row = np.left_shift(layout.tile_cols, depth)
     size = np.left_shift(1, layout.levels - depth)
     return (local // per_row) * size, (local % per_row) * size, size
+
+
+def aligned_cells(
+    rows: np.ndarray, cols: np.ndarray, log_sizes: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Top-left cells of the blocks of side ``2^log_sizes`` holding cells (numpy counterpart of
+    :func:`aligned`)."""
+    mask = ~((1 << np.asarray(log_sizes, dtype=np.int64)) - 1)
+    return np.asarray(rows, dtype=np.int64) & mask, np.asarray(cols, dtype=np.int64) & mask
+
+
+def real_blocks(
+    rows: np.ndarray, cols: np.ndarray, sizes: np.ndarray, height: int, width: int
+) -> np.ndarray:
+    """Real parts of blocks (numpy counterpart of :func:`real_end`), shape ``(*rows.shape, 4)``.
+
+    The last axis is ``(top, left, bottom, right)``, half-open: the block of
+    side ``size`` at ``(row, col)`` clipped to the map.
+    """
+    rows, cols, sizes = (np.asarray(a, dtype=np.int64) for a in (rows, cols, sizes))
+    return np.stack(
+        [rows, cols, np.minimum(rows + sizes, height), np.minimum(cols + sizes, width)], axis=-1
+    )

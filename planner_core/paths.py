@@ -1,23 +1,76 @@
-"""Waypoints: a path reduced to the blocks where it turns, for path followers.
+"""Paths: what a search returns, and the blocks where a path turns.
 
-A follower of an optimal path on T_W needs its corners, not its 2,000 cells:
-between two corners the path runs straight, so the cells in between follow
-from the corners alone. The same holds for abstract paths once "straight" is
-read on blocks: equal-size blocks side by side along a row or a column.
+A :class:`Path` is an abstract path (Def. of an AP, Sec.
+``sec:planningOnAbstractions``): a sequence of distinct leaves from the
+start's block to the goal's, each a nodal neighbour of the next, with its
+cost J (eq. 15, ``eq:abstractObjectiveFunction``) held exactly.
+
+Waypoints: a follower of an optimal path on T_W needs its corners, not its
+2,000 cells: between two corners the path runs straight, so the cells in
+between follow from the corners alone. The same holds for abstract paths
+once "straight" is read on blocks: equal-size blocks side by side along a
+row or a column.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-__all__ = ["waypoint_indices"]
+from planner_core.numbering import node_blocks
+
+if TYPE_CHECKING:
+    from planner_core.costs import BlockCosts
+
+__all__ = ["Path", "waypoint_indices"]
+
+
+@dataclass(frozen=True, eq=False)
+class Path:
+    """An optimal path on a leaf graph.
+
+    Attributes
+    ----------
+    nodes : ndarray of int64
+        Node ids of the blocks, start first.
+    blocks : ndarray of int64, shape (n, 3)
+        ``(row, col, size)`` of each block: its top-left cell and side.
+    cost : float
+        J, the sum of the blocks' costs, start and goal included.
+    exact_cost : tuple of int
+        J exactly, as ``(infeasible cells, feasible quanta)``
+        (:class:`planner_core.costs.BlockCosts`).
+    feasible : bool
+        ``J < M``: every cell of every block is epsilon-feasible.
+    """
+
+    nodes: np.ndarray
+    blocks: np.ndarray
+    cost: float
+    exact_cost: tuple[int, int]
+    feasible: bool
+
+    @classmethod
+    def of(cls, nodes: np.ndarray, exact_cost: tuple[int, int], costs: BlockCosts) -> Path:
+        """The path through ``nodes`` whose cost is ``exact_cost`` in ``costs``."""
+        infeasible, units = (int(v) for v in exact_cost)
+        rows, cols, sizes = node_blocks(nodes, costs.layout)
+        return cls(
+            nodes=nodes,
+            blocks=np.stack([rows, cols, sizes], axis=1),
+            cost=float(infeasible * costs.big_m + units * costs.quantum),
+            exact_cost=(infeasible, units),
+            feasible=infeasible == 0,
+        )
 
 
 def waypoint_indices(blocks: np.ndarray) -> np.ndarray:
     """Indices of a path's waypoints: its two ends and every block where it turns.
 
     A path is a sequence of blocks ``(row, col, size)`` (top-left cell and
-    side, as :attr:`planner_core.search.Path.blocks`), each sharing a side
+    side, as :attr:`Path.blocks`), each sharing a side
     with the next. A *straight run* is a stretch of blocks of one size, each
     one step from the last in the same direction; since blocks of side ``s``
     sit on the ``s``-aligned grid, the step is ``s`` along a row or a column.

@@ -32,10 +32,24 @@ import numpy as np
 
 from planner_core.grid import Grid, tile_roots
 from planner_core.information import InformationTables
-from planner_core.numbering import Layout, depth_of, first_id, level_offsets, node_id, real_children
+from planner_core.numbering import (
+    Layout,
+    first_id,
+    level_offsets,
+    node_id,
+    parent_of,
+    real_children,
+)
 from planner_core.parallel import KERNEL_LOCK
 
-__all__ = ["NEVER", "ExpansionThresholds", "expansion_thresholds", "split_leaves", "split_once"]
+__all__ = [
+    "NEVER",
+    "ExpansionThresholds",
+    "ancestors",
+    "expansion_thresholds",
+    "split_leaves",
+    "split_marked",
+]
 
 
 @numba.njit(cache=True)
@@ -200,20 +214,36 @@ class ExpansionThresholds:
         kept, created : ndarray of int64
             The leaves that stay, and the new leaves.
         """
-        return _descend(leaves, self.rank, count, False, grid)
+        return _descend(leaves, self.rank, count, _NONE_MARKED, False, grid)
+
+    def leaf_holding(self, cell: tuple[int, int], count: int) -> int:
+        """The leaf holding a cell in the tree expanding the first ``count`` nodes of the order."""
+        row, col = cell
+        layout = self.layout
+        node = node_id(0, row >> layout.levels, col >> layout.levels, layout)
+        depth = 0
+        while depth < layout.levels and self.rank[node] < count:
+            depth += 1
+            shift = layout.levels - depth
+            node = node_id(depth, row >> shift, col >> shift, layout)
+        return int(node)
 
     def leaves(self, beta: float, grid: Grid) -> np.ndarray:
         """Node ids of the real leaves of T_beta (the threshold cut)."""
         return np.concatenate(self.grow(tile_roots(grid), self.expanded_count(beta), grid))
 
 
+_NONE_MARKED = np.zeros(0, dtype=np.bool_)
+
+
 @numba.njit(cache=True, nogil=True)
-def _descend_kernel(leaves, rank, count, expand_all, layout, height, width):
+def _descend_kernel(leaves, rank, count, marked, expand_all, layout, height, width):
     """Replace every leaf that opens by its real children, recursively.
 
-    A node opens when it is interior and ``rank < count`` (or always, with
-    ``expand_all``). Breadth-first: the kept leaves in their order, then the
-    new leaves, level by level.
+    A node opens when it is interior and ``rank < count``, or ``marked``
+    (when ``marked`` is not empty), or always, with ``expand_all``.
+    Breadth-first: the kept leaves in their order, then the new leaves,
+    level by level.
     """
     n_interior = first_id(layout.levels, layout)
     kept = np.empty(leaves.shape[0], dtype=np.int64)
@@ -226,7 +256,12 @@ def _descend_kernel(leaves, rank, count, expand_all, layout, height, width):
         children = np.empty(4 * frontier.shape[0], dtype=np.int64)
         n_children = 0
         for node in frontier:
-            if node < n_interior and (expand_all or rank[node] < count):
+            opens = node < n_interior and (
+                expand_all
+                or (rank.shape[0] > 0 and rank[node] < count)
+                or (marked.shape[0] > 0 and marked[node])
+            )
+            if opens:
                 n_children += real_children(node, layout, height, width, children[n_children:])
             elif first_pass:
                 kept[n_kept] = node
@@ -242,12 +277,18 @@ def _descend_kernel(leaves, rank, count, expand_all, layout, height, width):
 
 
 def _descend(
-    leaves: np.ndarray, rank: np.ndarray, count: int, expand_all: bool, grid: Grid
+    leaves: np.ndarray,
+    rank: np.ndarray,
+    count: int,
+    marked: np.ndarray,
+    expand_all: bool,
+    grid: Grid,
 ) -> tuple[np.ndarray, np.ndarray]:
     return _descend_kernel(
         np.asarray(leaves, dtype=np.int64),
         rank,
         int(count),
+        marked,
         expand_all,
         grid.layout,
         grid.height,
@@ -274,44 +315,60 @@ def split_leaves(
         The leaves that stay, and the cells that replace the chosen ones.
     """
     no_rank = np.empty(0, dtype=np.int32)
-    cells_already, created = _descend(leaves[chosen], no_rank, 0, True, grid)
+    cells_already, created = _descend(leaves[chosen], no_rank, 0, _NONE_MARKED, True, grid)
     return leaves[~chosen], np.concatenate([cells_already, created])
 
 
 @numba.njit(cache=True, nogil=True)
-def _children_kernel(nodes, layout, height, width):
-    out = np.empty(4 * nodes.shape[0], dtype=np.int64)
+def _mark_ancestors(nodes, layout, n_interior):
+    marked = np.zeros(n_interior, dtype=np.bool_)
+    found = np.empty(0, dtype=np.int64)
     count = 0
+    first_below_roots = first_id(1, layout)
     for node in nodes:
-        found = real_children(node, layout, height, width, out[count:])
-        # A block whose real cells all lie in one child (at the map's edge) is
-        # that child as a vertex: split on until they divide, so the graph grows.
-        while found == 1 and depth_of(out[count], layout) < layout.levels:
-            found = real_children(out[count], layout, height, width, out[count:])
-        count += found
-    return out[:count].copy()
+        while node >= first_below_roots:
+            node = parent_of(node, layout)
+            if marked[node]:
+                break
+            marked[node] = True
+            if count == found.shape[0]:
+                found = np.concatenate((found, np.empty(max(64, count), dtype=np.int64)))
+            found[count] = node
+            count += 1
+    return marked, found[:count].copy()
 
 
-def split_once(leaves: np.ndarray, chosen: np.ndarray, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
-    """Split the chosen leaves (interior nodes) by one level: each into its real children.
+def ancestors(nodes: np.ndarray, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
+    """The ancestors of the given nodes: as a mask over the interior nodes (n_interior,), and
+    as ids."""
+    n_interior = int(level_offsets(grid.layout)[grid.levels])
+    return _mark_ancestors(np.asarray(nodes, dtype=np.int64), grid.layout, n_interior)
 
-    A leaf whose real cells lie in one child is split on until they divide, so
-    every chosen leaf adds vertices.
+
+def split_marked(
+    leaves: np.ndarray, marked: np.ndarray, grid: Grid
+) -> tuple[np.ndarray, np.ndarray]:
+    """The smallest refinement of a tree in which every marked node is interior.
+
+    With ``marked`` the mask of ``ancestors(nodes, grid)``, each of ``nodes`` becomes a
+    leaf, unless the tree was finer there already (then its descendants
+    are). Costs O(the change).
 
     Parameters
     ----------
     leaves : ndarray of int64
         Node ids of the current real leaves.
-    chosen : ndarray of bool, same shape
-        Which leaves to split; each must be an interior node.
+    marked : ndarray of bool, shape (n_interior,)
+        The nodes to split; every ancestor of a marked node is marked.
     grid : Grid
 
     Returns
     -------
     kept, created : ndarray of int64
-        The leaves that stay, and the children that replace the chosen ones.
+        The leaves that stay, and the new leaves.
     """
-    return leaves[~chosen], _children_kernel(leaves[chosen], grid.layout, grid.height, grid.width)
+    no_rank = np.empty(0, dtype=np.int32)
+    return _descend(leaves, no_rank, 0, marked, False, grid)
 
 
 def expansion_thresholds(tables: InformationTables) -> ExpansionThresholds:

@@ -13,14 +13,14 @@ that gives its tree, so the tree changes at every step.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 
 import numpy as np
 
 from planner_core.errors import InvalidInputError
 from planner_core.qtree import ExpansionThresholds
 
-__all__ = ["DEFAULT_GROWTH", "default_schedule"]
+__all__ = ["DEFAULT_GROWTH", "checked_betas", "default_schedule"]
 
 DEFAULT_GROWTH = 2.0
 """Factor by which each step multiplies the expanded nodes."""
@@ -71,3 +71,17 @@ def default_schedule(
             yield 2.0 * float(ordered[-1])
             return
         yield float(ordered[expanded])
+
+
+def checked_betas(betas: Iterable[float]) -> Iterator[float]:
+    """A schedule's betas as floats, each checked to be > 0 as it is reached.
+
+    Raises
+    ------
+    InvalidInputError
+        ``field="schedule"``, at the first beta that is not > 0 (or not a number).
+    """
+    for beta in betas:
+        if not beta > 0.0:
+            raise InvalidInputError("schedule", f"schedule betas must be > 0, got {beta!r}")
+        yield float(beta)

@@ -6,6 +6,7 @@ scipy.sparse.csgraph.dijkstra), which shares no code with planner_core.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import time
 from unittest import mock
@@ -35,18 +36,14 @@ from planner_core import (
     plan,
     prepare_map,
 )
-from planner_core.anytime import (
-    JOINED,
-    PATH_CELLS,
-    PATH_OBSTACLES,
-    PREFIX,
-    SEARCH_LIMIT,
-    first_tree_budget,
-)
+from planner_core.budget import SHARE_BEFORE
+from planner_core.finest import finest_path
 from planner_core.graph import LeafRaster, leaf_edges, paint_leaves
+from planner_core.landmarks import end_distances, landmark_bound
 from planner_core.numbering import Layout, block_of, level_offsets, node_blocks
+from planner_core.rules import first_tree_budget
 from planner_core.schedule import default_schedule
-from planner_core.search import finest_path
+from planner_core.trees import CORRIDOR, JOINED, PATH_CELLS, PREFIX, RULES
 
 PARAMS = st.builds(
     CostParameters,
@@ -189,15 +186,16 @@ def test_anytime_costs_never_rise_and_end_at_the_finest_optimum(occ, params, dat
     start, goal = data.draw(cells(occ)), data.draw(cells(occ))
     planner = AnytimePlanner(pmap, PlanningProblem(start, goal, params))
     runs = list(planner.refinements())
-    assert planner.stop_reason == "optimal"
+    # A problem with no feasible path gets its least-obstacle optimum at once.
+    assert planner.stop_reason == ("optimal" if planner.infeasibility is None else "infeasible")
+    assert (planner.infeasibility is None) == runs[-1].path.feasible
     c, _ = reference_cell_costs(occ, params.epsilon, params.lambda1, params.lambda2)
     costs = [r.path.cost for r in runs]
     assert all(later <= earlier for earlier, later in itertools.pairwise(costs))
     vertices = [r.vertices for r in runs]
     assert all(later > earlier for earlier, later in itertools.pairwise(vertices))
-    # Once a path is feasible, the trees before T_W together cost a small part of T_W.
-    first_feasible = next((i for i, r in enumerate(runs) if r.path.feasible), len(runs))
-    assert sum(vertices[first_feasible + 1 : -1]) <= SEARCH_LIMIT * pmap.uniform.rim_cells
+    # The trees before T_W never spend more than their share of the T_W search's work.
+    assert planner.work.trees <= SHARE_BEFORE * planner.work.finest
     assert [r.optimal for r in runs] == [False] * (len(runs) - 1) + [True]
     assert runs[-1].path.cost == pytest.approx(reference_finest_cost(c, start, goal), rel=1e-9)
     assert runs[-1].epsilon_obstacles == np.count_nonzero(occ > params.epsilon)
@@ -249,12 +247,35 @@ def _check_trees(pmap, runs, c, start, goal) -> None:
         if r.tree.kind == TreeKind.T_BETA:
             assert sorted(leaves) == sorted(t_beta)
         else:  # a refinement of T_beta, by a named rule
-            assert r.tree.rule in {JOINED, PATH_CELLS, PATH_OBSTACLES, PREFIX}
+            assert r.tree.rule in RULES
             assert _inside(leaves, t_beta) and sorted(leaves) != sorted(t_beta)
             if r.tree.rule != JOINED:  # refines the last T_beta, or a larger one it holds
                 assert r.tree.beta >= last_beta
         last_beta = r.tree.beta
     assert runs[-1].tree.kind == TreeKind.T_W
+
+
+def trees_first(first_budget: int | None = None):
+    """The budget patched so that every tree is granted at once (and, optionally, a small
+    first tree): every rule appears on small maps, where the T_W search alone would win."""
+    patches = [
+        mock.patch.multiple(
+            "planner_core.budget",
+            SHARE_BEFORE=1e12,
+            SHARE_AFTER=1e12,
+            HEAD_MIN=0,
+            HEAD_START=0,
+            CORRIDOR_GAIN=0.0,
+        )
+    ]
+    if first_budget is not None:
+        patches.append(
+            mock.patch("planner_core.rules.first_tree_budget", return_value=first_budget)
+        )
+    stack = contextlib.ExitStack()
+    for patch in patches:
+        stack.enter_context(patch)
+    return stack
 
 
 @settings(max_examples=80, deadline=None)
@@ -263,7 +284,7 @@ def test_small_first_trees_and_path_splits_keep_theorem_1(occ, params, budget, d
     """With a small first-tree budget, every kind of tree appears; each is checked as above."""
     pmap = prepare_map(occ)
     start, goal = data.draw(cells(occ)), data.draw(cells(occ))
-    with mock.patch("planner_core.anytime.first_tree_budget", return_value=budget):
+    with trees_first(budget):
         runs = list(AnytimePlanner(pmap, PlanningProblem(start, goal, params)).refinements())
     c, _ = reference_cell_costs(occ, params.epsilon, params.lambda1, params.lambda2)
     costs = [r.path.cost for r in runs]
@@ -276,20 +297,26 @@ def test_small_first_trees_and_path_splits_keep_theorem_1(occ, params, budget, d
 
 
 def test_every_rule_labels_a_tree_on_a_cluttered_map() -> None:
-    """On a ridge map with a small first-tree budget the run shows every kind of tree."""
+    """A wall with a gap between two open ends, every tree granted: every rule appears.
+
+    The first tree (a prefix: its ends' leaves are free) has its path through
+    the wall, so the corridor comes next; then the schedule and the path's
+    cells, then T_W.
+    """
     rng = np.random.default_rng(11)
-    occ = rng.random((48, 48)) * 0.6
-    occ[24, 1:] = 1.0
-    occ[10:20, 30] = 0.8
+    occ = rng.random((64, 64)) * 0.3
+    occ[33, :] = 1.0
+    occ[33, 41:43] = 0.0  # a door inside a coarse block: no coarse path avoids the wall
+    occ[40:50, 20] = 0.8
     pmap = prepare_map(occ)
-    problem = PlanningProblem((0, 0), (47, 47))
-    with mock.patch("planner_core.anytime.first_tree_budget", return_value=40):
+    problem = PlanningProblem((2, 2), (61, 2))
+    with trees_first(40):
         runs = list(AnytimePlanner(pmap, problem).refinements())
-    rules = {r.tree.rule for r in runs}
-    assert {PREFIX, PATH_OBSTACLES} <= rules
-    assert {r.tree.kind for r in runs} >= {TreeKind.REFINED, TreeKind.T_W}
+    assert {r.tree.rule for r in runs} >= {PREFIX, CORRIDOR, JOINED, PATH_CELLS}
     assert runs[0].tree == TreeLabel(TreeKind.REFINED, 1.0, PREFIX)
-    assert runs[0].vertices <= 40
+    assert runs[0].vertices <= 40 and not runs[0].path.feasible
+    assert runs[1].tree.rule == CORRIDOR and runs[1].path.feasible
+    assert runs[-1].tree.kind == TreeKind.T_W
 
 
 @settings(max_examples=60, deadline=None)
@@ -335,7 +362,8 @@ def test_default_schedule_starts_where_the_root_splits() -> None:
 def test_the_first_tree_is_the_largest_schedule_tree_within_the_budget() -> None:
     pmap = prepare_map(_ridge_map())
     budget = first_tree_budget(pmap.real_cells)
-    first = next(AnytimePlanner(pmap, PlanningProblem((0, 0), (31, 31))).refinements())
+    with trees_first():
+        first = next(AnytimePlanner(pmap, PlanningProblem((0, 0), (31, 31))).refinements())
     sizes = [pmap.leaves(b).size for b in default_schedule(pmap.thresholds)]
     counts = [pmap.thresholds.expanded_count(b) for b in default_schedule(pmap.thresholds)]
     fitting = [v for v, n in zip(sizes, counts, strict=True) if 1 + 3 * n <= budget]
@@ -347,14 +375,19 @@ def test_custom_schedule_skips_betas_that_do_not_grow_the_tree() -> None:
     pmap = prepare_map(_ridge_map())
     root_split = float(pmap.thresholds.beta_star[0])
     schedule = [0.5, 1.0, root_split * 1.0001, root_split * 1.0002, 1e12]
-    runs = list(
-        AnytimePlanner(pmap, PlanningProblem((0, 0), (31, 31)), schedule=schedule).refinements()
-    )
+    with trees_first():
+        planner = AnytimePlanner(pmap, PlanningProblem((0, 0), (31, 31)), schedule=schedule)
+        runs = list(planner.refinements())
     assert runs[0].tree == TreeLabel(TreeKind.T_BETA, root_split * 1.0001)
     assert runs[-1].optimal
 
 
 def test_termination_conditions_stop_the_loop() -> None:
+    with trees_first():
+        _termination_conditions_stop_the_loop()
+
+
+def _termination_conditions_stop_the_loop() -> None:
     pmap = prepare_map(_ridge_map())
     problem = PlanningProblem((0, 0), (31, 31))
 
@@ -459,27 +492,6 @@ def test_a_schedule_that_does_not_grow_is_an_input_error_naming_growth(growth: f
     )
 
 
-@settings(max_examples=60, deadline=None)
-@given(
-    st.lists(st.tuples(st.integers(0, 30), st.integers(0, 30), st.integers(1, 8)), min_size=1),
-    st.lists(st.tuples(st.integers(0, 30), st.integers(0, 30), st.integers(1, 8)), min_size=1),
-    st.integers(0, 40),
-)
-def test_blocks_near_the_path_are_those_within_the_gap(a, b, gap) -> None:
-    from planner_core.anytime import _near
-
-    def rects(blocks):
-        return np.array([(r, c, r + s, c + s) for r, c, s in blocks], dtype=np.int64)
-
-    def gap_between(p, q) -> int:
-        rows = max(0, q[0] - p[2], p[0] - q[2])
-        cols = max(0, q[1] - p[3], p[1] - q[3])
-        return max(rows, cols)
-
-    expected = [any(gap_between(p, q) <= gap for q in rects(b)) for p in rects(a)]
-    assert _near(rects(a), rects(b), gap).tolist() == expected
-
-
 def _grid_distances(c: np.ndarray, feasible: np.ndarray, source: int) -> np.ndarray:
     """Cost from ``source`` to every cell over feasible cells (cells entered), by scipy."""
     from scipy.sparse import csr_matrix
@@ -500,8 +512,6 @@ def _grid_distances(c: np.ndarray, feasible: np.ndarray, source: int) -> np.ndar
 @settings(max_examples=60, deadline=None)
 @given(grids(max_side=16) | blocky_grids(), PARAMS, st.data())
 def test_landmark_distances_are_exact_and_their_bounds_admissible(occ, params, data) -> None:
-    from planner_core.search import _end_distances, _landmark_bound
-
     pmap = prepare_map(occ)
     costs = pmap.block_costs(params)
     marks = costs.landmarks
@@ -514,7 +524,7 @@ def test_landmark_distances_are_exact_and_their_bounds_admissible(occ, params, d
     for k, source in enumerate(marks.cells):
         # scipy sums in float64: exact to far below one storage unit.
         exact = _grid_distances(units.astype(np.float64), feasible, int(source)) / unit
-        stored = marks.distances[k]
+        stored = marks.distances[..., k]
         vertex = stored >= 0
         assert np.all(np.abs(stored[vertex] - exact.reshape(occ.shape)[vertex]) <= 1.0 + 1e-5)
         assert np.all(np.isfinite(exact.reshape(occ.shape)[vertex]))
@@ -530,16 +540,11 @@ def test_landmark_distances_are_exact_and_their_bounds_admissible(occ, params, d
     if not np.isfinite(truth):
         return
     ends = [
-        _end_distances(
-            marks.distances,
-            marks.shift,
-            pmap.uniform.sides,
-            costs.layout,
-            costs.units,
-            r * width + q,
+        end_distances(
+            marks.distances, marks.shift, pmap.uniform.sides, costs.cell_units, r * width + q
         )
         for r, q in (here, goal)
     ]
-    bound = _landmark_bound(ends[0], ends[1], marks.shift, int(units[here]), int(units[goal]))
+    bound = landmark_bound(ends[0], ends[1], marks.shift, int(units[here]), int(units[goal]), 0)
     assert bound <= truth * (1 + 1e-12)
     assert np.isfinite(to_goal[here[0] * width + here[1]])

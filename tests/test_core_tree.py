@@ -269,14 +269,17 @@ def test_cost_tables_are_cached_per_parameter_set_and_bounded() -> None:
     params = [CostParameters(epsilon) for epsilon in (0.1, 0.2, 0.3, 0.4, 0.5)]
     first = pmap.block_costs(params[0])
     assert pmap.block_costs(CostParameters(0.1)) is first
+    made = {params[0]: first}
     for p in params[1:4]:
-        pmap.block_costs(p)
+        made[p] = pmap.block_costs(p)
     assert pmap.block_costs(params[0]) is first  # used again: now the most recent
-    pmap.block_costs(params[4])  # evicts params[1], the least recently used
+    made[params[4]] = pmap.block_costs(params[4])  # evicts params[1], the least recently used
     assert pmap.block_costs(params[0]) is first
     again = pmap.block_costs(params[1])
-    assert again is not None and again.params == params[1]
-    assert pmap.cached_nbytes == pmap.cost_cache_size * first.nbytes
+    assert again is not made[params[1]] and again.params == params[1]
+    # Kept now: params 3, 4, 0 and the new table of 1 (2 went out for it).
+    kept = [made[params[3]], made[params[4]], first, again]
+    assert pmap.cached_nbytes == sum(table.nbytes for table in kept)
     expected = block_costs(pmap.grid, params[2])
     with ThreadPoolExecutor(max_workers=8) as pool:
         tables = list(pool.map(pmap.block_costs, [params[2]] * 16 + params * 3))

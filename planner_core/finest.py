@@ -1,0 +1,543 @@
+"""The finest-resolution path (eq. 1): exact searches on T_W, run in slices.
+
+Paper, Problem ``prob:frp_approx`` and eq. 1 (``eq:FRPpathProblem``): on T_W
+every leaf is a cell, and the abstract path problem (eq. 16) is the optimal
+4-connected, vertex-weighted grid path, costs summed exactly
+(:class:`planner_core.costs.BlockCosts`).
+
+Inside a block whose cells share one occupancy, and so one cost, a cheapest
+path walks the L1 distance, so both searches here walk the graph of
+:func:`planner_core.graph.uniform_moves`: the rim cells of the uniform blocks
+and the two ends, joined by grid steps, rim walks and straight crossings.
+
+- :class:`FinestSearch`, when the ends share a free component
+  (:mod:`planner_core.feasibility`): the optimum is then feasible (Cor.
+  ``cor:epsFeasibleFRP``), so epsilon-obstacle cells are never entered and a
+  label is its feasible quanta alone. A* whose heuristic is the larger of the
+  L1 distance times the cheapest cell and the landmark bounds
+  (:mod:`planner_core.landmarks`); keys ``(g + h, -g)``, so among equal
+  estimates the deepest label goes first and open space is crossed straight
+  instead of filled. A bound (a known feasible path's cost: Theorem
+  ``thm:monotonicCost``) prunes labels above it and may tighten between
+  slices.
+- :class:`LeastObstacleSearch`, when they do not: the optimum then costs at
+  least M (Prop. ``prop:epsFeasibleAbsPath``), and it is the path through the
+  fewest epsilon-obstacle cells, then the cheapest: labels are the exact
+  pairs ``(infeasible cells, units)``, compared in order. Its heuristic knows
+  that a feasible cell outside the goal's component is at least one obstacle
+  cell away.
+
+Both advance by a number of settled vertices at a time (:meth:`FinestSearch.advance`),
+so the anytime loop can share time between them and its abstract trees, and
+check its termination condition, while the search is still running. Labels are
+by flat cell index, zero meaning "none" (a feasible cell costs at least one
+quantum), so a fresh workspace needs no fill; a search resets what it touched
+when it ends and leaves the workspace for the next one
+(:mod:`planner_core.scratch`). The heuristic is recomputed at each relaxation
+rather than kept per cell: a cache measured no faster, the landmark bounds of
+a cell being one cache line away.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numba
+import numpy as np
+
+from planner_core import scratch
+from planner_core.costs import BlockCosts
+from planner_core.graph import MAX_MOVES, uniform_moves
+from planner_core.heap import heap_empty, heap_pop, heap_push, heap_reserve
+from planner_core.landmarks import end_distances, landmark_bound
+from planner_core.numbering import cell_nodes
+from planner_core.paths import Path
+
+__all__ = [
+    "EXHAUSTED",
+    "FOUND",
+    "RUNNING",
+    "FinestSearch",
+    "FinestWorkspace",
+    "LeastObstacleSearch",
+    "finest_path",
+]
+
+RUNNING, FOUND, EXHAUSTED = 0, 1, 2
+"""A search's state after a slice: more to do, the goal settled, or no path within the bound."""
+
+NO_BOUND = 2**62 - 1
+"""A bound in quanta above every feasible path's cost."""
+
+
+class FinestWorkspace:
+    """Scratch arrays of one T_W search, by flat cell index; kept for the next once reset.
+
+    Attributes
+    ----------
+    cost : ndarray of int64, shape (cells,)
+        Each cell's label in quanta, 0 meaning unset: the cost g for
+        :class:`FinestSearch`, the feasible part of it for :class:`LeastObstacleSearch`.
+    obstacles : ndarray of int32, shape (cells,)
+        For :class:`LeastObstacleSearch`, the label's epsilon-obstacle cells plus one
+        (made on first use).
+    pred : ndarray of int32, shape (cells,)
+        The cell a label came from (-1 at the start).
+    touched : ndarray of int32, shape (cells,)
+        The cells labelled, in order, to reset them.
+    """
+
+    def __init__(self, height: int, width: int) -> None:
+        cells = height * width
+        self.shape = (height, width)
+        self.cost = np.zeros(cells, dtype=np.int64)
+        self._obstacles: np.ndarray | None = None
+        self.pred = np.empty(cells, dtype=np.int32)
+        self.touched = np.empty(cells, dtype=np.int32)
+
+    @classmethod
+    def take(cls, height: int, width: int) -> FinestWorkspace:
+        """A kept workspace for a map of this shape (:mod:`planner_core.scratch`), or a new one."""
+        return scratch.take(cls, (height, width)) or cls(height, width)
+
+    def give_back(self, n_touched: int) -> None:
+        """Reset the first ``n_touched`` cells touched; keep the workspace for the next search."""
+        _reset(
+            self.cost,
+            self.obstacles if self._obstacles is not None else _NONE,
+            self.touched,
+            n_touched,
+        )
+        scratch.give_back(FinestWorkspace, self.shape, self)
+
+    @property
+    def obstacles(self) -> np.ndarray:
+        if self._obstacles is None:
+            self._obstacles = np.zeros(self.cost.size, dtype=np.int32)
+        return self._obstacles
+
+    @property
+    def nbytes(self) -> int:
+        held = self.cost.nbytes + self.pred.nbytes + self.touched.nbytes
+        return held + (0 if self._obstacles is None else self._obstacles.nbytes)
+
+
+_NONE = np.zeros(0, dtype=np.int32)
+
+
+@numba.njit(cache=True, nogil=True)
+def _reset(cost, obstacles, touched, n_touched):
+    for k in range(n_touched):
+        cost[touched[k]] = 0
+        if obstacles.shape[0]:
+            obstacles[touched[k]] = 0
+
+
+class _Graph(NamedTuple):
+    """The T_W search's graph and heuristic, as the kernels take them."""
+
+    sides: np.ndarray  # (height, width) uint8: each cell's uniform block
+    units: np.ndarray  # (height, width) int64: each cell's cost, 0 for epsilon-obstacles
+    landmarks: np.ndarray  # (height, width, k) int32: rounded distances from the landmarks
+    shift: int
+    unit_floor: int
+    start: int
+    goal: int
+    goal_d: np.ndarray  # (k,) int64: the goal's rounded landmark distances
+
+
+@numba.njit(cache=True, inline="always")
+def _estimate(landmarks, goal_d, shift, unit_floor, cost, goal_cost, row, col, goal_row, goal_col):
+    """The heuristic of a cell: the L1 bound, raised by each landmark's (read in place)."""
+    bound = unit_floor * (abs(goal_row - row) + abs(goal_col - col))
+    for k in range(goal_d.shape[0]):
+        here = landmarks[row, col, k]
+        if here >= 0 and goal_d[k] >= 0:
+            ahead = (goal_d[k] - here - 2) << shift
+            behind = ((here - goal_d[k] - 2) << shift) - cost + goal_cost
+            bound = max(bound, ahead, behind)
+    return bound
+
+
+@numba.njit(cache=True, inline="always")
+def _ends(start, goal, width):
+    """The two ends as ``(row, col)`` rows, for :func:`planner_core.graph.uniform_moves`."""
+    ends = np.empty((2, 2), dtype=np.int64)
+    ends[0, 0], ends[0, 1] = start // width, start % width
+    ends[1, 0], ends[1, 1] = goal // width, goal % width
+    return ends
+
+
+@numba.njit(cache=True, nogil=True)
+def _advance(graph, start_h, label, pred, touched, keys, items, size, n_touched, bound, pops):
+    """Settle up to ``pops`` vertices; return the state, the heap, and the counts."""
+    sides, units, landmarks, goal_d = graph.sides, graph.units, graph.landmarks, graph.goal_d
+    shift, unit_floor = graph.shift, graph.unit_floor
+    width = sides.shape[1]
+    move_rows = np.empty(MAX_MOVES, dtype=np.int64)
+    move_cols = np.empty(MAX_MOVES, dtype=np.int64)
+    steps = np.empty(MAX_MOVES, dtype=np.int64)
+    ends = _ends(graph.start, graph.goal, width)
+    goal_row, goal_col = ends[1, 0], ends[1, 1]
+    goal_cost = units[goal_row, goal_col]
+    if n_touched == 0:
+        start_cost = units[graph.start // width, graph.start % width]
+        label[graph.start] = start_cost
+        pred[graph.start] = -1
+        touched[0] = graph.start
+        n_touched = 1
+        if start_cost + start_h <= bound:
+            size = heap_push(keys, items, 0, start_cost + start_h, -start_cost, graph.start)
+    settled = 0
+    while size > 0 and settled < pops:
+        f, minus_g, here, size = heap_pop(keys, items, size)
+        g = label[here]
+        if -minus_g != g or f > bound:
+            continue  # the label improved since, or the bound tightened past it
+        settled += 1
+        if here == graph.goal:
+            return FOUND, keys, items, size, n_touched, settled
+        if size + MAX_MOVES > items.shape[0]:
+            keys, items = heap_reserve(keys, items, size, MAX_MOVES)
+        here_row = here // width
+        count = uniform_moves(
+            here_row, here - here_row * width, ends, sides, move_rows, move_cols, steps
+        )
+        for n in range(count):
+            row, col = move_rows[n], move_cols[n]
+            there = row * width + col
+            cost = units[row, col]
+            if cost == 0:
+                continue  # an epsilon-obstacle
+            # Every cell a move walks costs what the cell it enters last does
+            # (one uniform block).
+            cand = g + steps[n] * cost
+            known = label[there]
+            if known and cand >= known:
+                continue
+            h = _estimate(
+                landmarks, goal_d, shift, unit_floor, cost, goal_cost, row, col, goal_row, goal_col
+            )
+            if cand + h > bound:
+                continue
+            if not known:
+                touched[n_touched] = there
+                n_touched += 1
+            label[there] = cand
+            pred[there] = here
+            size = heap_push(keys, items, size, cand + h, -cand, there)
+    return (RUNNING if size > 0 else EXHAUSTED), keys, items, size, n_touched, settled
+
+
+@numba.njit(cache=True, nogil=True)
+def _route(pred, start, goal, width):
+    """The cells from start to goal: the vertices, with the walks between them filled in.
+
+    A move between two vertices walks along the first one's row, then the
+    second one's column (inside one uniform block, so every such walk costs
+    the same).
+    """
+    length = 0
+    cell = goal
+    while cell != start:
+        before = pred[cell]
+        length += abs(cell // width - before // width) + abs(cell % width - before % width)
+        cell = before
+    route = np.empty(length + 1, dtype=np.int64)
+    at = length
+    route[at] = goal
+    cell = goal
+    while cell != start:
+        r, c = cell // width, cell % width
+        target_row, target_col = pred[cell] // width, pred[cell] % width
+        while c != target_col:
+            c += 1 if target_col > c else -1
+            at -= 1
+            route[at] = r * width + c
+        while r != target_row:
+            r += 1 if target_row > r else -1
+            at -= 1
+            route[at] = r * width + c
+        cell = pred[cell]
+    return route
+
+
+class _Sliced:
+    """What both T_W searches share: the workspace, the heap, and slices of settled vertices."""
+
+    def __init__(self, costs: BlockCosts, start: tuple[int, int], goal: tuple[int, int]) -> None:
+        height, width = costs.shape
+        self.costs = costs
+        self.width = width
+        self.start = start[0] * width + start[1]
+        self.goal = goal[0] * width + goal[1]
+        self.workspace: FinestWorkspace | None = FinestWorkspace.take(height, width)
+        self.keys, self.items = heap_empty()
+        self.size = 0
+        self.n_touched = 0
+        self.state = RUNNING
+        self.settled = 0
+        """Vertices settled so far: the search's work."""
+
+    def _finish(self) -> None:
+        if self.workspace is not None:
+            self.workspace.give_back(self.n_touched)
+            self.workspace = None
+            self.keys, self.items = heap_empty(0)
+
+    def close(self) -> None:
+        """Give the workspace back (the search ended or is no longer wanted)."""
+        if self.state == FOUND and self.workspace is not None:
+            self._route = _route(self.workspace.pred, self.start, self.goal, self.width)
+        self._finish()
+
+    def __del__(self) -> None:
+        self._finish()
+
+
+class FinestSearch(_Sliced):
+    """The exact T_W search for a problem with a feasible path, advanced in slices.
+
+    Parameters
+    ----------
+    costs : BlockCosts
+        With landmarks for tighter bounds (optional).
+    uniform_sides : ndarray of uint8, shape (height, width)
+        The map's :attr:`planner_core.graph.UniformBlocks.sides`.
+    start, goal : tuple of int
+        Real cells ``(row, col)``, both feasible.
+
+    Attributes
+    ----------
+    state : int
+        :data:`RUNNING`, :data:`FOUND` or :data:`EXHAUSTED`.
+    settled : int
+        Vertices settled so far.
+    """
+
+    def __init__(
+        self,
+        costs: BlockCosts,
+        uniform_sides: np.ndarray,
+        start: tuple[int, int],
+        goal: tuple[int, int],
+    ) -> None:
+        super().__init__(costs, start, goal)
+        height, width = costs.shape
+        units = costs.cell_units
+        if costs.landmarks is None:
+            distances, shift = np.empty((height, width, 0), dtype=np.int32), 0
+        else:
+            distances, shift = costs.landmarks.distances, costs.landmarks.shift
+        start_d, goal_d = (
+            end_distances(distances, shift, uniform_sides, units, cell)
+            for cell in (self.start, self.goal)
+        )
+        self._graph = _Graph(
+            uniform_sides, units, distances, shift, costs.unit_floor, self.start, self.goal, goal_d
+        )
+        distance = abs(start[0] - goal[0]) + abs(start[1] - goal[1])
+        self._start_h = landmark_bound(
+            start_d, goal_d, shift, units[start], units[goal], costs.unit_floor * distance
+        )
+
+    def advance(self, pops: int, bound: int = NO_BOUND) -> int:
+        """Settle up to ``pops`` more vertices, pruning labels above ``bound`` quanta.
+
+        Returns the state; once it is not :data:`RUNNING` the workspace is
+        given back and :meth:`path` answers.
+        """
+        if self.state != RUNNING:
+            return self.state
+        workspace = self.workspace
+        state, self.keys, self.items, self.size, self.n_touched, settled = _advance(
+            self._graph,
+            self._start_h,
+            workspace.cost,
+            workspace.pred,
+            workspace.touched,
+            self.keys,
+            self.items,
+            self.size,
+            self.n_touched,
+            int(bound),
+            int(pops),
+        )
+        self.settled += settled
+        self.state = state
+        if state == FOUND:
+            self._cost = int(workspace.cost[self.goal])
+        if state != RUNNING:
+            self.close()
+        return state
+
+    def path(self) -> Path | None:
+        """The optimal path once :data:`FOUND`; None when :data:`EXHAUSTED`."""
+        if self.state != FOUND:
+            return None
+        nodes = cell_nodes(self._route, self.width, self.costs.layout)
+        return Path.of(nodes, (0, self._cost), self.costs)
+
+
+@numba.njit(cache=True, nogil=True)
+def _least_obstacle_advance(
+    graph, components, obstacles, label, pred, touched, keys, items, size, n_touched, pops
+):
+    """``_advance`` with lexicographic labels ``(obstacles + 1, units)``, every cell entered."""
+    sides, units = graph.sides, graph.units
+    width = sides.shape[1]
+    move_rows = np.empty(MAX_MOVES, dtype=np.int64)
+    move_cols = np.empty(MAX_MOVES, dtype=np.int64)
+    steps = np.empty(MAX_MOVES, dtype=np.int64)
+    ends = _ends(graph.start, graph.goal, width)
+    goal_row, goal_col = ends[1, 0], ends[1, 1]
+    goal_component = components[goal_row, goal_col]
+    if n_touched == 0:
+        row, col = graph.start // width, graph.start % width
+        start_k = 0 if units[row, col] else 1
+        obstacles[graph.start] = start_k + 1
+        label[graph.start] = units[row, col]
+        pred[graph.start] = -1
+        touched[0] = graph.start
+        n_touched = 1
+        ahead_k = _obstacles_ahead(components[row, col], goal_component, graph.start == graph.goal)
+        ahead_u = graph.unit_floor * (abs(goal_row - row) + abs(goal_col - col))
+        size = heap_push(keys, items, 0, start_k + ahead_k, units[row, col] + ahead_u, graph.start)
+    settled = 0
+    while size > 0 and settled < pops:
+        key_k, key_u, here, size = heap_pop(keys, items, size)
+        here_row = here // width
+        here_col = here - here_row * width
+        g_k = obstacles[here] - 1
+        g_u = label[here]
+        ahead_k = _obstacles_ahead(
+            components[here_row, here_col], goal_component, here == graph.goal
+        )
+        ahead_u = graph.unit_floor * (abs(goal_row - here_row) + abs(goal_col - here_col))
+        if key_k != g_k + ahead_k or key_u != g_u + ahead_u:
+            continue  # stale
+        settled += 1
+        if here == graph.goal:
+            return FOUND, keys, items, size, n_touched, settled
+        if size + MAX_MOVES > items.shape[0]:
+            keys, items = heap_reserve(keys, items, size, MAX_MOVES)
+        count = uniform_moves(here_row, here_col, ends, sides, move_rows, move_cols, steps)
+        for n in range(count):
+            row, col = move_rows[n], move_cols[n]
+            there = row * width + col
+            cost = units[row, col]
+            cand_k = g_k + (0 if cost else steps[n])
+            cand_u = g_u + steps[n] * cost
+            known = obstacles[there]
+            if known and (cand_k > known - 1 or (cand_k == known - 1 and cand_u >= label[there])):
+                continue
+            if not known:
+                touched[n_touched] = there
+                n_touched += 1
+            obstacles[there] = cand_k + 1
+            label[there] = cand_u
+            pred[there] = here
+            ahead_k = _obstacles_ahead(components[row, col], goal_component, there == graph.goal)
+            ahead_u = graph.unit_floor * (abs(goal_row - row) + abs(goal_col - col))
+            size = heap_push(keys, items, size, cand_k + ahead_k, cand_u + ahead_u, there)
+    return (RUNNING if size > 0 else EXHAUSTED), keys, items, size, n_touched, settled
+
+
+@numba.njit(cache=True, inline="always")
+def _obstacles_ahead(component, goal_component, at_goal):
+    """A lower bound on the obstacle cells after a cell up to the goal, the goal included.
+
+    An obstacle goal is entered last; a feasible cell outside a feasible
+    goal's component is one obstacle cell from it at least. Consistent: a
+    step keeps a feasible cell's component or enters an obstacle cell.
+    """
+    if at_goal:
+        return 0
+    if goal_component == 0:
+        return 1
+    return 1 if component != 0 and component != goal_component else 0
+
+
+class LeastObstacleSearch(_Sliced):
+    """The exact T_W search for a problem with no feasible path: fewest obstacle cells first.
+
+    Parameters
+    ----------
+    costs : BlockCosts
+    uniform_sides : ndarray of uint8, shape (height, width)
+    start, goal : tuple of int
+        Real cells ``(row, col)``.
+    """
+
+    def __init__(
+        self,
+        costs: BlockCosts,
+        uniform_sides: np.ndarray,
+        start: tuple[int, int],
+        goal: tuple[int, int],
+    ) -> None:
+        super().__init__(costs, start, goal)
+        height, width = costs.shape
+        no_landmarks = np.empty((height, width, 0), dtype=np.int32)
+        self._graph = _Graph(
+            uniform_sides,
+            costs.cell_units,
+            no_landmarks,
+            0,
+            costs.unit_floor,
+            self.start,
+            self.goal,
+            np.empty(0, dtype=np.int64),
+        )
+
+    def advance(self, pops: int) -> int:
+        """Settle up to ``pops`` more vertices; return the state (see FinestSearch.advance)."""
+        if self.state != RUNNING:
+            return self.state
+        workspace = self.workspace
+        state, self.keys, self.items, self.size, self.n_touched, settled = _least_obstacle_advance(
+            self._graph,
+            self.costs.feasibility.components,
+            workspace.obstacles,
+            workspace.cost,
+            workspace.pred,
+            workspace.touched,
+            self.keys,
+            self.items,
+            self.size,
+            self.n_touched,
+            int(pops),
+        )
+        self.settled += settled
+        self.state = state
+        if state == FOUND:
+            self._cost = (
+                int(workspace.obstacles[self.goal] - 1),
+                int(workspace.cost[self.goal]),
+            )
+        if state != RUNNING:
+            self.close()
+        return state
+
+    def path(self) -> Path | None:
+        """The optimal path once :data:`FOUND` (always, on a connected grid)."""
+        if self.state != FOUND:
+            return None
+        nodes = cell_nodes(self._route, self.width, self.costs.layout)
+        return Path.of(nodes, self._cost, self.costs)
+
+
+def finest_path(
+    costs: BlockCosts,
+    uniform_sides: np.ndarray,
+    start: tuple[int, int],
+    goal: tuple[int, int],
+    bound: int = NO_BOUND,
+) -> Path | None:
+    """The optimal feasible finest-resolution path, in one go; None if none costs at most
+    ``bound`` quanta (or none is feasible)."""
+    if costs.cell_units[start] == 0 or costs.cell_units[goal] == 0:
+        return None
+    search = FinestSearch(costs, uniform_sides, start, goal)
+    search.advance(NO_BOUND, bound)
+    return search.path()
