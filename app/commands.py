@@ -261,6 +261,10 @@ def run_plan(args: argparse.Namespace) -> None:
                 f"cannot write {str(args.out)!r}: {exc.strerror}", EXIT_FAILED
             ) from None
     print(json.dumps(result.plan))
+    infeasible = result.plan.get("infeasible")
+    if infeasible is not None:
+        # The least-obstacle path is printed; no feasible one exists, which is a failure.
+        raise CommandError(f"no feasible path: {infeasible['detail']}", EXIT_FAILED)
 
 
 def _no_path(args: argparse.Namespace) -> CommandError:

@@ -174,6 +174,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         max_queued=settings.max_queued_plans,
         retry_after=settings.busy_retry_after_seconds,
         log_level=settings.log_level,
+        max_job_seconds=settings.max_job_seconds,
     )
     app.state.planning = Planning(
         store, PreparedFiles(pool.prepared_root), pool, settings.max_prepared_bytes

@@ -20,10 +20,10 @@ from fastapi.concurrency import run_in_threadpool
 from app.memory import release_memory
 from app.pool import DIED, PlannerPool
 from app.prepared import PreparedFiles
-from app.problems import InputError, Location, PlannersBusyError
+from app.problems import InputError, Location, PlannersBusyError, PlanTimeLimitError
 from app.schemas import MapInfo
 from app.store import MapEntry, MapStore
-from app.workers import FAILED, INVALID, RESULT, TOO_LARGE, Job, PrepareJob
+from app.workers import FAILED, INVALID, RESULT, TIME_LIMIT, TOO_LARGE, Job, PrepareJob
 
 
 class PlannerDiedError(PlannersBusyError):
@@ -145,6 +145,8 @@ class Planning:
                 "a smaller beta (fewer leaves), or for a region (region=top,left,bottom,right)",
                 "query",
             )
+        if kind == TIME_LIMIT:
+            raise PlanTimeLimitError(payload[0])
         if kind == DIED:
             raise PlannerDiedError(self.pool.retry_after)
         assert kind == FAILED, kind

@@ -31,14 +31,14 @@ from pathlib import Path
 from typing import Any
 
 from app.problems import PlannersBusyError
-from app.workers import END, FAILED, INVALID, RESULT, TOO_LARGE, Job, serve
+from app.workers import END, FAILED, INVALID, RESULT, TIME_LIMIT, TOO_LARGE, Job, serve
 
 log = logging.getLogger("qtree.pool")
 
 DIED = "died"
 """The item a job gets when its worker process dies."""
 
-FINAL_KINDS = frozenset({RESULT, END, INVALID, TOO_LARGE, FAILED, DIED})
+FINAL_KINDS = frozenset({RESULT, END, INVALID, TOO_LARGE, TIME_LIMIT, FAILED, DIED})
 """Items after which a job holds no slot."""
 
 STOP_TIMEOUT_S = 5.0
@@ -85,8 +85,8 @@ class PlannerPool:
         Seconds a refused client is told to wait.
     log_level : str
         The workers' log level.
-    warm : bool
-        Whether workers compile the planner's kernels before they take jobs.
+    max_job_seconds : float
+        Planner seconds a job may take (:attr:`app.settings.Settings.max_job_seconds`).
     """
 
     def __init__(
@@ -97,7 +97,7 @@ class PlannerPool:
         max_queued: int,
         retry_after: int,
         log_level: str,
-        warm: bool = True,
+        max_job_seconds: float,
     ) -> None:
         self.size = workers
         self.log_level = log_level
@@ -105,7 +105,7 @@ class PlannerPool:
         self.max_running = max_running
         self.max_queued = max_queued
         self.retry_after = retry_after
-        self.warm = warm
+        self.max_job_seconds = max_job_seconds
         self._context = multiprocessing.get_context("spawn")
         self._workers: list[_Worker] = []
         self._waiting: deque[JobHandle] = deque()
@@ -129,7 +129,7 @@ class PlannerPool:
         ours, theirs = self._context.Pipe(duplex=True)
         process = self._context.Process(
             target=serve,
-            args=(theirs, str(self.prepared_root), self.log_level, self.warm),
+            args=(theirs, str(self.prepared_root), self.log_level, self.max_job_seconds),
             name="qtree-planner-worker",
             daemon=True,
         )

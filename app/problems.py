@@ -111,6 +111,16 @@ class PlannersBusyError(Exception):
         self.retry_after = retry_after
 
 
+class PlanTimeLimitError(Exception):
+    """A plan used the planner time a job may take (answered with 503, no Retry-After)."""
+
+    def __init__(self, seconds: float) -> None:
+        super().__init__(
+            f"the plan used the {seconds:g} s of planner time a job may take "
+            "(QTREE_MAX_JOB_SECONDS) before it found its path"
+        )
+
+
 @contextmanager
 def planner_inputs(location: Location) -> Iterator[None]:
     """Turn planner_core's :class:`~planner_core.InvalidInputError` into :class:`InputError`.
@@ -295,6 +305,10 @@ def install_problem_handlers(app: FastAPI) -> None:
     @app.exception_handler(PlannersBusyError)
     async def streams_busy(request: Request, exc: PlannersBusyError) -> ProblemResponse:
         return problem_response(503, str(exc), headers={"Retry-After": str(exc.retry_after)})
+
+    @app.exception_handler(PlanTimeLimitError)
+    async def plan_too_long(request: Request, exc: PlanTimeLimitError) -> ProblemResponse:
+        return problem_response(503, str(exc))
 
     @app.exception_handler(Exception)
     async def internal_error(request: Request, exc: Exception) -> ProblemResponse:

@@ -564,6 +564,7 @@ _EXAMPLE_PLAN = {
     "feasible": True,
     "optimal": True,
     "epsilon_obstacles": 3091,
+    "infeasible": None,
     "path": [
         {"row": 4, "col": 4, "size": 1, "x": None, "y": None},
         {"row": 4, "col": 5, "size": 1, "x": None, "y": None},
@@ -607,14 +608,38 @@ class NewLeaves(LeafBlocks):
 
 class TreeChanges(BaseModel):
     """How a refinement's tree differs from the last one sent: leaves only split, so the
-    new leaves cover exactly the removed ones. T_W sends none (every cell is a leaf)."""
+    new leaves cover exactly the removed ones. T_W sends none (every cell is a leaf).
+
+    A change of more than the service draws in one event (`omitted`) is left out: the
+    event then carries only how many leaves the tree has; the next changes sent start
+    from nothing again (`complete`)."""
 
     complete: bool = Field(
         description="True when `new` is every leaf of the tree (the first refinement a "
-        "connection sends, resumed or not): start from nothing."
+        "connection sends, resumed or not, or the first after an omitted one): start from "
+        "nothing."
+    )
+    omitted: bool = Field(
+        False,
+        description="True when the change was too large to send: `new` and `removed` are "
+        "empty; draw the path alone (or a coarser picture).",
     )
     new: NewLeaves
     removed: LeafBlocks
+
+
+class Infeasible(BaseModel):
+    """Why a problem has no epsilon-feasible path: the end at fault and the reason.
+
+    The plan's path is then the least-obstacle optimum on T_W (J >= M), found by one
+    search; Nav2 answers START_OCCUPIED, GOAL_OCCUPIED or NO_VALID_PATH here."""
+
+    end: Literal["start", "goal"] = Field(description="The end at fault.")
+    reason: Literal["start_occupied", "goal_occupied", "goal_unreachable"] = Field(
+        description="start_occupied, goal_occupied: that end is an epsilon-obstacle cell "
+        "(p > epsilon); goal_unreachable: both are free but no feasible path joins them."
+    )
+    detail: str = Field(description="The same, for people.")
 
 
 class Plan(BaseModel):
@@ -635,6 +660,11 @@ class Plan(BaseModel):
         description="True on T_W: the optimal finest-resolution path and its cost."
     )
     epsilon_obstacles: int = Field(description="Vertices that are epsilon-obstacles.")
+    infeasible: Infeasible | None = Field(
+        None,
+        description="When no epsilon-feasible path exists, which end rules it out and why "
+        "(the path is then the least-obstacle optimum); null otherwise.",
+    )
     path: list[Block] = Field(description="The path's blocks, start first.")
 
     @classmethod
@@ -647,6 +677,7 @@ class Plan(BaseModel):
         else:
             centres = ((None, None) for _ in range(len(blocks)))
         beta = None if ref.tree.kind == "T_W" else ref.tree.beta
+        infeasible = ref.infeasibility
         return {
             "beta": beta,
             "tree": {"kind": str(ref.tree.kind), "beta": beta, "rule": ref.tree.rule},
@@ -656,6 +687,13 @@ class Plan(BaseModel):
             "feasible": ref.path.feasible,
             "optimal": ref.optimal,
             "epsilon_obstacles": ref.epsilon_obstacles,
+            "infeasible": None
+            if infeasible is None
+            else {
+                "end": infeasible.end,
+                "reason": str(infeasible.reason),
+                "detail": infeasible.detail,
+            },
             "path": [
                 {"row": r, "col": c, "size": s, "x": x, "y": y}
                 for (r, c, s), (x, y) in zip(blocks.tolist(), centres, strict=True)
@@ -709,10 +747,12 @@ class StreamDone(BaseModel):
         }
     )
 
-    reason: Literal["optimal", "deadline", "shutdown"] = Field(
-        description="optimal: the last refinement is T_W's optimum; deadline: time ran out; "
-        "shutdown: the service is stopping (resume elsewhere with `Last-Event-ID: "
-        "refinements`)."
+    reason: Literal["optimal", "infeasible", "deadline", "time_limit", "shutdown"] = Field(
+        description="optimal: the last refinement is T_W's optimum; infeasible: no "
+        "epsilon-feasible path exists, and the one refinement is the least-obstacle optimum "
+        "(its `infeasible` says why); deadline: the client's time ran out; time_limit: the "
+        "job used the planner time the service allows (QTREE_MAX_JOB_SECONDS); shutdown: the "
+        "service is stopping (resume elsewhere with `Last-Event-ID: refinements`)."
     )
     refinements: int = Field(
         description="Sequence number of the last refinement sent (counting any skipped on resume)."

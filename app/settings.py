@@ -83,6 +83,13 @@ class Settings(BaseSettings):
             "`https://lab.example,http://localhost:5173`; empty: no CORS headers at all."
         ),
     )
+    max_job_seconds: float = Field(
+        60.0,
+        gt=0,
+        description="Planner (CPU) seconds a job may take: a stream past it ends with its best "
+        "path and `done` reason `time_limit`, a plan with 503. A whole run on the largest map "
+        "allowed takes a few seconds at most.",
+    )
     shutdown_grace_seconds: int = Field(
         5, ge=1, description="Seconds open requests get to finish after SIGTERM or SIGINT."
     )

@@ -187,7 +187,7 @@ async def plan_events(
             yield _event(b"refinement", data, opened.last_seq)
         elif kind == END:
             _, opened.reason, opened.last_seq = item
-            if opened.reason in ("optimal", "deadline"):
+            if opened.reason in ("optimal", "infeasible", "deadline", "time_limit"):
                 yield _done(opened.reason, opened.last_seq, job.began)
             return
         elif kind == DIED:

@@ -50,9 +50,10 @@ from planner_core import (
     PlanningMap,
     PlanningProblem,
     Termination,
-    plan,
+    plan_steps,
     prepare_map,
 )
+from planner_core.scratch import release_scratch
 
 log = logging.getLogger("qtree.worker")
 
@@ -68,6 +69,10 @@ LOADED_MAPS = 8
 
 LOADED_COST_TABLES = 16
 """Cost tables a worker keeps mapped, across its maps."""
+
+MAX_TREE_CHANGES = 32768
+"""Leaves (new and removed) a refinement's `tree_changes` carries at most: about 0.7 MB of
+JSON, under an event's 1 MB. Past it the change is left out (`omitted`)."""
 
 
 # ------------------------------------------------------------------------- the jobs
@@ -142,6 +147,7 @@ RESULT = "result"  # payload: a one-step job's answer
 INVALID = "invalid"  # field, reason: an input planner_core or mapio refused
 TOO_LARGE = "too_large"  # leaves, limit: an abstraction over the leaf limit
 FAILED = "failed"  # a message: a bug, logged by the worker
+TIME_LIMIT = "time_limit"  # seconds: a plan job used its planner time
 
 
 class TooManyLeavesError(Exception):
@@ -227,21 +233,42 @@ def _ms(seconds: float) -> float:
     return round(seconds * 1000.0, 3)
 
 
-def _stream_steps(job: StreamJob, maps: LoadedMaps, cancelled: list[bool]) -> Iterator[tuple]:
+@dataclass
+class _Control:
+    """What the worker loop tells a running job between its steps."""
+
+    cancelled: bool = False
+    """The client left: stop."""
+    over_time: bool = False
+    """The job used its planner time (``max_job_seconds``): stop, saying so."""
+
+    def stopped(self) -> bool:
+        return self.cancelled or self.over_time
+
+
+class PlanOverTimeError(Exception):
+    """A plan job used its planner time before it found its path."""
+
+
+def _stream_steps(job: StreamJob, maps: LoadedMaps, control: _Control) -> Iterator[tuple | None]:
+    """A stream, a slice of planner work per step: None, or a refinement to send, then the end."""
     pmap = maps.map(job.key)
     costs = maps.costs(job.key, job.problem.params)
     planner = AnytimePlanner(pmap, job.problem, costs=costs)
-    termination = Termination(deadline=job.deadline, cancelled=lambda: cancelled[0])
+    termination = Termination(deadline=job.deadline, cancelled=control.stopped)
     seq = 0
     sent_leaves = np.empty(0, dtype=np.int64)  # the leaves of the last tree sent
-    for ref in planner.refinements(termination):
+    for ref in planner.steps(termination):
+        if ref is None:
+            yield None  # a slice of work: other jobs may run now
+            continue
         seq += 1
         if seq <= job.resume_after:
             continue
         changes = None
         if job.tree_changes and ref.tree.kind != "T_W":
             changes = _tree_changes(pmap, costs, sent_leaves, ref.leaves)
-            sent_leaves = ref.leaves
+            sent_leaves = np.empty(0, dtype=np.int64) if changes["omitted"] else ref.leaves
         event = StreamRefinement(
             **Plan.fields_from(ref, job.frame),
             tree_changes=changes,
@@ -250,19 +277,30 @@ def _stream_steps(job: StreamJob, maps: LoadedMaps, cancelled: list[bool]) -> It
         )
         event = job.shape.apply(event)
         yield (REFINEMENT, seq, event.model_dump_json().encode())
-    yield (END, str(planner.stop_reason), seq)
+    reason = "time_limit" if control.over_time else str(planner.stop_reason)
+    yield (END, reason, seq)
 
 
 def _tree_changes(
     pmap: PlanningMap, costs: BlockCosts, before: np.ndarray, after: np.ndarray
-) -> dict[str, dict[str, list]]:
-    """The leaves new in ``after`` and gone from ``before`` (leaf ids), as block columns."""
-    new = np.setdiff1d(after, before)
-    removed = np.setdiff1d(before, after)
+) -> dict[str, Any]:
+    """The leaves new in ``after`` and gone from ``before`` (leaf ids), as block columns; left
+    out past :data:`MAX_TREE_CHANGES` leaves."""
+    new = np.setdiff1d(after, before, assume_unique=True)
+    removed = np.setdiff1d(before, after, assume_unique=True)
+    if new.size + removed.size > MAX_TREE_CHANGES:
+        empty = {"row": [], "col": [], "size": []}
+        return {
+            "complete": False,
+            "omitted": True,
+            "new": {**empty, "obstacle": []},
+            "removed": empty,
+        }
     new_rows, new_cols, new_sizes = pmap.blocks(new)
     gone_rows, gone_cols, gone_sizes = pmap.blocks(removed)
     return {
         "complete": before.size == 0,
+        "omitted": False,
         "new": {
             "row": new_rows.tolist(),
             "col": new_cols.tolist(),
@@ -277,11 +315,16 @@ def _tree_changes(
     }
 
 
-def _plan_step(job: PlanJob, maps: LoadedMaps) -> Iterator[tuple]:
+def _plan_step(job: PlanJob, maps: LoadedMaps, control: _Control) -> Iterator[tuple | None]:
     costs = maps.costs(job.key, job.problem.params)
-    refinement = plan(maps.map(job.key), job.problem, beta=job.beta, costs=costs)
-    answer = job.shape.apply(Plan.from_refinement(refinement, job.frame))
-    yield (RESULT, answer.model_dump_json().encode())
+    for refinement in plan_steps(maps.map(job.key), job.problem, beta=job.beta, costs=costs):
+        if refinement is None:
+            if control.over_time:
+                raise PlanOverTimeError
+            yield None
+            continue
+        answer = job.shape.apply(Plan.from_refinement(refinement, job.frame))
+        yield (RESULT, answer.model_dump_json().encode())
 
 
 def _abstraction_step(job: AbstractionJob, maps: LoadedMaps) -> Iterator[tuple]:
@@ -321,11 +364,11 @@ def _abstraction_step(job: AbstractionJob, maps: LoadedMaps) -> Iterator[tuple]:
     yield (RESULT, json.dumps(document, allow_nan=False, separators=(",", ":")).encode())
 
 
-def _steps(job: Job, maps: LoadedMaps, cancelled: list[bool]) -> Iterator[tuple]:
+def _steps(job: Job, maps: LoadedMaps, control: _Control) -> Iterator[tuple | None]:
     if isinstance(job, StreamJob):
-        return _stream_steps(job, maps, cancelled)
+        return _stream_steps(job, maps, control)
     if isinstance(job, PlanJob):
-        return _plan_step(job, maps)
+        return _plan_step(job, maps, control)
     if isinstance(job, AbstractionJob):
         return _abstraction_step(job, maps)
     if isinstance(job, ImageJob):
@@ -375,15 +418,15 @@ def warm_up(files: PreparedFiles) -> None:
         ImageJob(key),
     ]
     for job in jobs:
-        for _ in _steps(job, maps, [False]):
+        for _ in _steps(job, maps, _Control()):
             pass
 
 
 @dataclass
 class _Running:
     job_id: int
-    steps: Iterator[tuple]
-    cancelled: list[bool]
+    steps: Iterator[tuple | None]
+    control: _Control
     arrived: int
     cpu: float = 0.0
 
@@ -396,7 +439,7 @@ def _die_with_the_parent() -> None:
         os._exit(0)
 
 
-def serve(conn: Connection, prepared_root: str, log_level: str, warm: bool = True) -> None:
+def serve(conn: Connection, prepared_root: str, log_level: str, max_job_seconds: float) -> None:
     """A worker's life: warm up, then run jobs until told to stop or the pipe closes.
 
     The entry point of a worker process (``multiprocessing`` with ``spawn``).
@@ -405,20 +448,19 @@ def serve(conn: Connection, prepared_root: str, log_level: str, warm: bool = Tru
     """
     configure_logging(log_level)
     try:
-        _serve(conn, prepared_root, warm)
+        _serve(conn, prepared_root, max_job_seconds)
     except Exception:
         log.critical("planner worker failed", exc_info=True)
         sys.exit(1)
 
 
-def _serve(conn: Connection, prepared_root: str, warm: bool) -> None:
+def _serve(conn: Connection, prepared_root: str, max_job_seconds: float) -> None:
     _die_with_the_parent()
     keep_memory_returnable()
     with contextlib.suppress(OSError):
         os.nice(WORKER_NICENESS)
     files = PreparedFiles(Path(prepared_root))
-    if warm:
-        warm_up(files)
+    warm_up(files)
     freeze_startup_objects()
     maps = LoadedMaps(files)
     conn.send(("ready",))
@@ -434,14 +476,14 @@ def _serve(conn: Connection, prepared_root: str, warm: bool) -> None:
             kind = message[0]
             if kind == "start":
                 _, job_id, job = message
-                cancelled = [False]
+                control = _Control()
                 running[job_id] = _Running(
-                    job_id, _steps(job, maps, cancelled), cancelled, next(arrivals)
+                    job_id, _steps(job, maps, control), control, next(arrivals)
                 )
             elif kind == "cancel":
                 job = running.pop(message[1], None)
                 if job is not None:
-                    job.cancelled[0] = True
+                    job.control.cancelled = True
                     job.steps.close()
                     release_memory()
             elif kind == "forget":
@@ -462,11 +504,15 @@ def _serve(conn: Connection, prepared_root: str, warm: bool) -> None:
         except TooManyLeavesError as exc:
             finished = True
             item = (TOO_LARGE, exc.leaves, exc.limit)
+        except PlanOverTimeError:
+            finished = True
+            item = (TIME_LIMIT, max_job_seconds)
         except Exception as exc:
             log.exception("job failed", extra={"fields": {"job": job.job_id}})
             finished = True
             item = (FAILED, f"{type(exc).__name__}: {exc}"[:300])
         job.cpu += time.thread_time() - began
+        job.control.over_time = job.cpu > max_job_seconds
         if item is not None:
             conn.send(("item", job.job_id, *item))
             finished = finished or item[0] in (RESULT, END)
@@ -476,4 +522,6 @@ def _serve(conn: Connection, prepared_root: str, warm: bool) -> None:
             job.steps.close()
             del running[job.job_id]
             del job
+            if not running:
+                release_scratch()  # idle: the searches' scratch goes back too
             release_memory()

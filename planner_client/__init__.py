@@ -21,8 +21,15 @@ examples run as tests against a real service, ``...`` standing for any text).
 ...         else:
 ...             print("done:", event.reason)
 1: cost ...
-...
 done: optimal
+
+A goal inside an obstacle has no feasible path: the plan says so (and why), and its
+path is the one through the fewest obstacle cells.
+
+>>> with Client(base_url) as client:
+...     plan = client.plan("demo", (4, 4), (60, 70))
+>>> plan.feasible, plan.infeasible.end, plan.infeasible.reason
+(False, 'goal', 'goal_occupied')
 >>> with Client(base_url) as client:
 ...     client.plan("demo", (4, 4), (500, 5))
 Traceback (most recent call last):
@@ -39,6 +46,7 @@ from planner_client.models import (
     Cell,
     Done,
     Header,
+    Infeasible,
     MapInfo,
     NavPath,
     Orientation,
@@ -60,6 +68,7 @@ __all__ = [
     "Client",
     "Done",
     "Header",
+    "Infeasible",
     "MapInfo",
     "NavPath",
     "Orientation",

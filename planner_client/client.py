@@ -172,6 +172,8 @@ class Client:
         Returns
         -------
         Plan
+            When no epsilon-feasible path exists, marked: ``infeasible`` says
+            which end and why, and the path is the least-obstacle one.
 
         Raises
         ------
@@ -223,7 +225,9 @@ class Client:
         Yields
         ------
         Refinement or Done
-            The refinements, each no costlier than the last, then one Done.
+            The refinements, each no costlier than the last, then one Done. A problem
+            with no epsilon-feasible path gets one refinement, the least-obstacle path
+            with ``infeasible`` set, and a Done with reason ``infeasible``.
         """
         body = problem_body(start, goal, epsilon=epsilon, lambda1=lambda1, lambda2=lambda2)
         resume = StreamResume(body, shape_query(format, waypoints), deadline)

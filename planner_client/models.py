@@ -162,11 +162,29 @@ class Tree:
 
 
 @dataclass(frozen=True)
+class Infeasible:
+    """Why a problem has no epsilon-feasible path: ``end`` (``"start"`` or ``"goal"``), the
+    ``reason`` (``start_occupied``, ``goal_occupied`` or ``goal_unreachable``) and a
+    ``detail`` for people."""
+
+    end: Literal["start", "goal"]
+    reason: Literal["start_occupied", "goal_occupied", "goal_unreachable"]
+    detail: str
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> Infeasible:
+        return cls(**_fields(cls, data))
+
+
+@dataclass(frozen=True)
 class Plan:
     """An optimal path on one tree of the map (``POST /maps/{id}/plan``).
 
     ``path`` is a list of :class:`Block`, or a :class:`NavPath` when asked
-    for with ``format="nav_path"``.
+    for with ``format="nav_path"``. When no epsilon-feasible path exists,
+    ``infeasible`` says which end rules it out and why, and the path is the
+    least-obstacle optimum (``feasible`` is False); this client marks such a
+    plan rather than raising, so the path is still there to use or draw.
     """
 
     beta: float | None
@@ -177,6 +195,7 @@ class Plan:
     feasible: bool
     optimal: bool
     epsilon_obstacles: int
+    infeasible: Infeasible | None
     path: list[Block] | NavPath
 
     @classmethod
@@ -185,9 +204,12 @@ class Plan:
 
 
 def _plan_fields(cls: type, data: Mapping[str, Any]) -> dict[str, Any]:
+    # A service from before `infeasible` existed does not send it: None.
+    infeasible = data.get("infeasible")
     return {
-        **_fields(cls, data),
+        **_fields(cls, {**data, "infeasible": None}),
         "tree": Tree.from_json(data["tree"]),
+        "infeasible": None if infeasible is None else Infeasible.from_json(infeasible),
         "path": _path(data["path"]),
     }
 
@@ -211,13 +233,16 @@ class Refinement(Plan):
 
 @dataclass(frozen=True)
 class Done:
-    """The ``event: done`` that ends a plan stream: at the optimum, or at the deadline.
+    """The ``event: done`` that ends a plan stream: at the optimum (``optimal``), after the
+    one least-obstacle path of a problem with no feasible path (``infeasible``; the last
+    refinement's ``infeasible`` says why), at the deadline (``deadline``), or when the job
+    used the planner time the service allows (``time_limit``).
 
     (A ``done`` with reason ``shutdown``, from a service that is stopping, is
     not handed on: the client resumes the stream.)
     """
 
-    reason: Literal["optimal", "deadline"]
+    reason: Literal["optimal", "infeasible", "deadline", "time_limit"]
     refinements: int
     elapsed_ms: float
 

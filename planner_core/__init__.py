@@ -29,7 +29,7 @@ in Agents with Computational Constraints". A module per concept:
 - :mod:`planner_core.errors`: the error a bad input raises, naming the input.
 """
 
-from planner_core.anytime import AnytimePlanner, Refinement, plan
+from planner_core.anytime import AnytimePlanner, Refinement, plan, plan_steps
 from planner_core.costs import BlockCosts, CostParameters, block_costs, cell_costs
 from planner_core.errors import InvalidInputError
 from planner_core.grid import Grid, make_grid
@@ -60,5 +60,6 @@ __all__ = [
     "cell_costs",
     "make_grid",
     "plan",
+    "plan_steps",
     "prepare_map",
 ]

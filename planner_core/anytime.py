@@ -78,7 +78,7 @@ from planner_core.search import SearchWorkspace, shortest_path
 from planner_core.termination import Progress, StopReason, Termination
 from planner_core.trees import Tree, TreeKind, TreeLabel
 
-__all__ = ["AnytimePlanner", "Refinement", "plan"]
+__all__ = ["AnytimePlanner", "Refinement", "plan", "plan_steps"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -435,13 +435,14 @@ class _Trees:
                 best = yield from self.searched(tree, best.path.exact_cost)
 
 
-def plan(
+def plan_steps(
     pmap: PlanningMap,
     problem: PlanningProblem,
     beta: float | None = None,
     costs: BlockCosts | None = None,
-) -> Refinement:
-    """Plan once, on T_beta, or on T_W (the optimal path) when ``beta`` is None."""
+) -> Iterator[Refinement | None]:
+    """:func:`plan` in slices of work, for cooperative schedulers: None after each slice but
+    the last, which is the refinement."""
     began = time.monotonic()
     resolved = resolve(pmap, problem, costs)
     leaves = pmap.leaves(beta)
@@ -454,8 +455,9 @@ def plan(
         finally:
             searcher.close()
         if resolved.infeasibility is None:
-            return refinement
-        return _refinement(
+            yield refinement
+            return
+        yield _refinement(
             pmap,
             refinement.tree,
             leaves,
@@ -464,6 +466,26 @@ def plan(
             began,
             resolved.infeasibility,
         )
+        return
     search = _finest_search(pmap, resolved)
-    search.advance(NO_BOUND)
-    return _finest_refinement(pmap, resolved, search.path(), began)
+    try:
+        while search.advance(FINEST_SLICE) == RUNNING:
+            yield None
+    finally:
+        search.close()
+    yield _finest_refinement(pmap, resolved, search.path(), began)
+
+
+def plan(
+    pmap: PlanningMap,
+    problem: PlanningProblem,
+    beta: float | None = None,
+    costs: BlockCosts | None = None,
+) -> Refinement:
+    """Plan once, on T_beta, or on T_W (the optimal path) when ``beta`` is None.
+
+    The path is the optimum of that tree; for a problem with no feasible path
+    (:attr:`Refinement.infeasibility`), the least-obstacle one.
+    """
+    *_, last = plan_steps(pmap, problem, beta, costs)
+    return last

@@ -54,6 +54,10 @@ TURTLEBOT = DATA / "turtlebot3_map.pgm"
 TURTLEBOT_YAML = DATA / "turtlebot3_map.yaml"
 MOVINGAI = DATA / "random-32-32-10.map"
 DEMO_START, DEMO_GOAL = (4, 4), (123, 123)
+DEMO_EPSILON = 0.4
+"""The demo plan the stream tests resume: at epsilon 0.4 it has three refinements (a cost
+table for other parameters than the defaults has no cost model, so the trees start at once;
+at the defaults the first refinement is the optimum)."""
 DEMO_QUERY = {"start": "4,4", "goal": "123,123"}
 TURTLEBOT_START, TURTLEBOT_GOAL = {"x": -2.0, "y": -0.5}, {"x": 1.5, "y": -1.5}
 
@@ -174,7 +178,7 @@ class BackgroundStream:
 
     def _consume(self, client: Any) -> None:
         try:
-            self.events.extend(client.stream("demo", DEMO_START, DEMO_GOAL))
+            self.events.extend(client.stream("demo", DEMO_START, DEMO_GOAL, epsilon=DEMO_EPSILON))
         except BaseException as error:
             self._failures.append(error)
 
@@ -222,7 +226,7 @@ def test_the_docstring_examples_run_against_the_service(server: Server) -> None:
         )
         assert result.failed == 0, module.__name__
         attempted += result.attempted
-    assert attempted == 10
+    assert attempted == 12
 
 
 # -------------------------------------------------------------------------- maps
@@ -384,7 +388,9 @@ def demo_events(server: Server) -> list[Refinement | Done]:
     """The demo stream as the service sends it, read with plain httpx-sse."""
     with httpx.Client(base_url=server.url, timeout=60) as raw:
         events = raw_events(
-            raw, "/maps/demo/plan/stream", json={"start": [4, 4], "goal": [123, 123]}
+            raw,
+            "/maps/demo/plan/stream",
+            json={"start": [4, 4], "goal": [123, 123], "epsilon": DEMO_EPSILON},
         )
     return [Refinement.from_json(d) if e == "refinement" else Done.from_json(d) for e, d in events]
 
@@ -392,8 +398,9 @@ def demo_events(server: Server) -> list[Refinement | Done]:
 def test_stream_yields_the_refinements_then_done(
     client: Any, demo_events: list[Refinement | Done]
 ) -> None:
-    events = list(client.stream("demo", DEMO_START, DEMO_GOAL))
+    events = list(client.stream("demo", DEMO_START, DEMO_GOAL, epsilon=DEMO_EPSILON))
     assert_whole_stream(events, demo_events)
+    assert len(events) == 4  # three refinements, then done
     *refinements, done = events
     assert done.reason == "optimal" and done.refinements == refinements[-1].seq
     assert refinements[-1].optimal
@@ -458,7 +465,9 @@ def test_a_cut_stream_resumes_after_the_last_refinement_received(
     port = int(server.url.rsplit(":", 1)[1])
     with CuttingProxy(port, cut_after, extra_bytes=extra_bytes) as proxy:
         client = make_client(proxy.url)
-        events = list(client.stream("demo", DEMO_START, DEMO_GOAL, deadline=3600))
+        events = list(
+            client.stream("demo", DEMO_START, DEMO_GOAL, deadline=3600, epsilon=DEMO_EPSILON)
+        )
     assert proxy.cut.is_set()
     assert_whole_stream(events, demo_events)
     first, second = proxy.stream_requests()

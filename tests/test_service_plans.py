@@ -82,9 +82,11 @@ def test_plan_on_the_finest_tree_is_the_optimum(client: Client) -> None:
         "feasible",
         "optimal",
         "epsilon_obstacles",
+        "infeasible",
         "path",
         "tree",
     }
+    assert plan["infeasible"] is None
     assert plan["beta"] is None
     assert plan["tree"] == {"kind": "T_W", "beta": None, "rule": None}
     assert plan["optimal"] is True and plan["feasible"] is True
@@ -451,11 +453,11 @@ def apply_changes(leaves: set, changes: dict) -> set:
 
 
 def test_tree_changes_rebuild_every_refinements_tree(client: Client) -> None:
-    # At epsilon 0.2 the first path is infeasible: refined trees come between T_beta and T_W.
-    params = {"start": "4,4", "goal": "123,123", "epsilon": "0.2", "tree_changes": "true"}
+    # At epsilon 0.3 the first path, on T_beta, is infeasible: the corridor's tree comes next.
+    params = {"start": "4,4", "goal": "123,123", "epsilon": "0.3", "tree_changes": "true"}
     events = parse_sse(client.get("/maps/demo/plan/stream", params=params).text)
     refinements = [json.loads(e["data"]) for e in events if e.get("event") == "refinement"]
-    assert [r["tree"]["kind"] for r in refinements] == ["T_beta"] + ["refined"] * 3 + ["T_W"]
+    assert [r["tree"]["kind"] for r in refinements] == ["T_beta", "refined", "T_W"]
     assert refinements[-1]["tree_changes"] is None
     leaves: set = set()
     for i, ref in enumerate(refinements[:-1]):

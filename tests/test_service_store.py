@@ -21,6 +21,7 @@ import httpx
 import numpy as np
 import pytest
 import yaml
+from fields import ANYTIME_EPSILON, smooth_field
 from httpx_sse import connect_sse
 from live import Server, live_server
 from redis_server import redis_server
@@ -100,15 +101,16 @@ def test_a_stream_resumes_on_the_other_replica_without_gaps(
         httpx.Client(base_url=a.url, timeout=CLIENT_TIMEOUT) as via_a,
         httpx.Client(base_url=b.url, timeout=CLIENT_TIMEOUT) as via_b,
     ):
-        map_id = upload(via_a, field(256, 2), "resume.npy")["id"]
-        whole = events(via_a, f"/maps/{map_id}/plan/stream", params=QUERY)
+        map_id = upload(via_a, smooth_field(512, 7), "resume.npy")["id"]
+        query = {"start": "0,0", "goal": "511,511", "epsilon": ANYTIME_EPSILON}
+        whole = events(via_a, f"/maps/{map_id}/plan/stream", params=query)
         refinements = [e for e in whole if e[0] == "refinement"]
-        assert len(refinements) >= 2
+        assert len(refinements) >= 3
         first_two = refinements[:2]
         resumed = events(
             via_b,
             f"/maps/{map_id}/plan/stream",
-            params=QUERY,
+            params=query,
             headers={"Last-Event-ID": first_two[-1][1]},
         )
         rest = [e for e in resumed if e[0] == "refinement"]

@@ -19,6 +19,7 @@ from typing import Any
 import httpx
 import numpy as np
 import pytest
+from fields import ANYTIME_EPSILON, smooth_field
 from httpx_sse import connect_sse
 from live import Server, live_server
 from reference import reference_cell_costs, reference_finest_cost
@@ -49,17 +50,9 @@ def client(server: Server) -> Iterator[httpx.Client]:
 
 
 def big_occupancy() -> np.ndarray:
-    """A deterministic 1024 x 1024 grid: 60 soft Gaussian obstacles, free corners."""
-    rng = np.random.default_rng(20240611)
-    rows, cols = np.mgrid[0:BIG, 0:BIG].astype(np.float64)
-    occ = np.zeros((BIG, BIG))
-    for _ in range(60):
-        r, c, s = rng.uniform(0, BIG), rng.uniform(0, BIG), rng.uniform(10, 60)
-        occ += np.exp(-((rows - r) ** 2 + (cols - c) ** 2) / (2 * s * s))
-    occ = np.round(np.clip(occ, 0.0, 1.0), 2)
-    occ[:8, :8] = 0.0
-    occ[-8:, -8:] = 0.0
-    return occ
+    """A deterministic 1024 x 1024 smooth field, free corners: its stream at epsilon 0.49
+    has five refinements over a few hundred milliseconds."""
+    return smooth_field(BIG, 7)
 
 
 @pytest.fixture(scope="module")
@@ -71,9 +64,11 @@ def big_map(server: Server) -> str:
     return response.json()["id"]
 
 
-BIG_QUERY = {"start": "0,0", "goal": f"{BIG - 1},{BIG - 1}"}
-DEMO_QUERY = {"start": "4,4", "goal": "123,123"}
-DEMO_BODY = {"start": [4, 4], "goal": [123, 123]}
+BIG_QUERY = {"start": "0,0", "goal": f"{BIG - 1},{BIG - 1}", "epsilon": ANYTIME_EPSILON}
+DEMO_EPSILON = 0.4
+"""At epsilon 0.4 the demo plan has three refinements (see ``tests/fields.py``)."""
+DEMO_QUERY = {"start": "4,4", "goal": "123,123", "epsilon": DEMO_EPSILON}
+DEMO_BODY = {"start": [4, 4], "goal": [123, 123], "epsilon": DEMO_EPSILON}
 
 
 @dataclass
@@ -122,6 +117,7 @@ def check_refinements(refinements: list[Event], first_seq: int = 1) -> None:
     assert times == sorted(times)
     for e in refinements:
         plan_keys = {"beta", "vertices", "compression", "cost", "feasible", "optimal", "tree"}
+        plan_keys |= {"infeasible"}
         stream_keys = {"epsilon_obstacles", "path", "seq", "elapsed_ms", "tree_changes"}
         assert plan_keys | stream_keys == set(e.data)
         assert e.data["tree_changes"] is None
@@ -151,7 +147,7 @@ def test_stream_sends_refinements_in_order_with_falling_costs_to_the_optimum(
     assert done.data["refinements"] == len(refinements)
     assert done.data["elapsed_ms"] >= refinements[-1].data["elapsed_ms"]
 
-    c, _ = reference_cell_costs(demo_occupancy(), 0.5, 0.001, 1.0)
+    c, _ = reference_cell_costs(demo_occupancy(), DEMO_EPSILON, 0.001, 1.0)
     optimum = reference_finest_cost(c, (4, 4), (123, 123))
     assert last["cost"] == pytest.approx(optimum, rel=1e-9)
     once = client.post("/maps/demo/plan", json=DEMO_BODY).json()

@@ -20,29 +20,24 @@ from typing import Any
 import httpx
 import numpy as np
 import pytest
+from fields import ANYTIME_EPSILON, smooth_field
 from httpx_sse import connect_sse
 from live import Server, live_server
 
 CLIENT_TIMEOUT = httpx.Timeout(120.0)
 SIDE = 2048
-LONG_QUERY = {"start": "0,0", "goal": f"{SIDE - 1},{SIDE - 1}"}
+LONG_QUERY = {"start": "0,0", "goal": f"{SIDE - 1},{SIDE - 1}", "epsilon": ANYTIME_EPSILON}
 DEMO_QUERY = {"start": "4,4", "goal": "123,123"}
 
 
 def long_occupancy(side: int = SIDE) -> np.ndarray:
-    """A deterministic cluttered grid whose stream takes many refinements and seconds.
+    """A deterministic smooth field whose stream (``LONG_QUERY``) takes refinements and time.
 
-    A wall of obstacle cells splits it, so no epsilon-feasible path joins the
-    corners: the planner refines on up to T_W, whose search is unbounded.
+    At epsilon 0.49, with no landmarks for that cost table, its T_W search between the
+    corners settles about 2.4 M vertices (1 to 2 s); the first refinement comes within
+    a few tens of milliseconds, six more on the way.
     """
-    rng = np.random.default_rng(7)
-    occ = rng.uniform(0.0, 0.4, size=(side // 8, side // 8))
-    occ = np.kron(occ, np.ones((8, 8)))
-    occ[rng.random((side, side)) < 0.04] = 1.0
-    occ[:, side // 2] = 1.0
-    occ[:8, :8] = 0.0
-    occ[-8:, -8:] = 0.0
-    return np.round(occ, 2)
+    return smooth_field(side, 7)
 
 
 def upload_npy(client: httpx.Client, occupancy: np.ndarray) -> str:
@@ -129,6 +124,33 @@ def test_a_deadline_is_honoured_while_the_planner_is_busy(one_worker: tuple[Serv
     assert refinements and data["refinements"] == refinements[-1][2]["seq"]
     for stream in busy:
         stream.result()
+
+
+def test_no_tree_changes_event_passes_a_megabyte_on_the_largest_map(
+    one_worker: tuple[Server, str],
+) -> None:
+    """The long map is the largest the default settings accept (2048^2); its larger trees'
+    changes are left out (`omitted`), and every event stays under 1 MB (counted bytes)."""
+    server, map_id = one_worker
+    sizes, omitted, complete = [], 0, 0
+    params = {**LONG_QUERY, "tree_changes": "true"}
+    with (
+        httpx.Client(base_url=server.url, timeout=CLIENT_TIMEOUT) as client,
+        connect_sse(client, "GET", f"/maps/{map_id}/plan/stream", params=params) as source,
+    ):
+        for sse in source.iter_sse():
+            sizes.append(len(sse.data.encode()))
+            changes = (
+                json.loads(sse.data).get("tree_changes") if sse.event == "refinement" else None
+            )
+            if changes is not None:
+                omitted += changes["omitted"]
+                complete += changes["complete"]
+                if changes["omitted"]:
+                    assert changes["new"]["row"] == [] and changes["removed"]["row"] == []
+    assert sse.event == "done" and json.loads(sse.data)["reason"] == "optimal"
+    assert max(sizes) < 1 << 20, max(sizes)
+    assert omitted >= 1 and complete >= 1
 
 
 @pytest.fixture

@@ -3,7 +3,9 @@
 // The page asks the stream for tree_changes: each refinement says which leaves are new in
 // its tree and which are gone since the last one sent (trees only split, so the new ones
 // cover the gone ones exactly). Applied in order they give every refinement's tree, the
-// refined ones too, with nothing fetched. On T_W every cell is a leaf: no outlines.
+// refined ones too, with nothing fetched. On T_W every cell is a leaf: no outlines. A change
+// too large to send is left out (`omitted`): that tree gets no outlines either, and the next
+// change sent is complete.
 
 // The leaves of the stream so far, as "row,col,size" -> epsilon-obstacle flag.
 export class StreamTree {
@@ -11,10 +13,15 @@ export class StreamTree {
     this.leaves = new Map();
   }
 
-  // The columns {row, col, size, obstacle} of a refinement's tree, or null on T_W.
+  // The columns {row, col, size, obstacle} of a refinement's tree, or null on T_W and for a
+  // tree whose changes were left out.
   apply(refinement) {
     const changes = refinement.tree_changes;
     if (!changes) return null;
+    if (changes.omitted) {
+      this.leaves.clear();
+      return null;
+    }
     if (changes.complete) this.leaves.clear();
     const gone = changes.removed;
     for (let i = 0; i < gone.row.length; i += 1) {

@@ -288,7 +288,8 @@ function plan() {
     viewer.source = null;
     const done = JSON.parse(event.data);
     const summary = `${done.refinements} refinements in ${done.elapsed_ms} ms`;
-    setState("done", `done: ${done.reason}, ${summary}`);
+    const why = viewer.refinements.at(-1)?.infeasible?.detail;
+    setState("done", `done: ${done.reason}, ${summary}${why ? `: ${why}` : ""}`);
   });
   source.addEventListener("error", (event) => {
     if (event.data) {
@@ -328,7 +329,11 @@ function stop(message) {
 function received(event) {
   const refinement = JSON.parse(event.data);
   refinement.columns = viewer.streamTree.apply(refinement);
+  refinement.treeOmitted = Boolean(refinement.tree_changes?.omitted);
   delete refinement.tree_changes;
+  if (refinement.infeasible) {
+    $("message").textContent = `no feasible path: ${refinement.infeasible.detail}`;
+  }
   // The cost as the event wrote it: the top-level "cost" (path blocks have none).
   const rawCost = /"cost":([^,}]+)/.exec(event.data)[1];
   performance.mark(`refinement ${refinement.seq}`);
@@ -358,6 +363,7 @@ function replayLabel() {
 function treeName(refinement, vertices) {
   const { kind, rule } = refinement.tree;
   const name = kind === "refined" ? `T_beta refined: ${rule}` : kind;
+  if (refinement.treeOmitted) return `${name} (too many leaves to draw: the path alone)`;
   return vertices === undefined && kind !== "T_W" ? `${name} (drawing…)` : name;
 }
 
