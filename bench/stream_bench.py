@@ -116,7 +116,8 @@ def main(argv: list[str] | None = None) -> None:
                 report()
                 header = (
                     f"{'map':<20} {'A* ms':>8} {'first/A* med':>12} {'worst':>7} "
-                    f"{'whole/A* med':>12} {'worst':>7} {'tree changes x':>14} {'largest event':>13}"
+                    f"{'whole/A* med':>12} {'worst':>7} {'tree changes x':>14} "
+                    f"{'largest event':>13}"
                 )
                 report(header)
                 report("-" * len(header))
@@ -126,9 +127,8 @@ def main(argv: list[str] | None = None) -> None:
                     occ = load()
                     buffer = io.BytesIO()
                     np.save(buffer, occ)
-                    answer = client.post(
-                        "/maps", files={"file": (f"{name}.npy", buffer.getvalue())}, data={"name": name}
-                    )
+                    upload = {"file": (f"{name}.npy", buffer.getvalue())}
+                    answer = client.post("/maps", files=upload, data={"name": name})
                     answer.raise_for_status()
                     map_id = answer.json()["id"]
                     c = cell_costs(make_grid(occ), params)
