@@ -394,6 +394,8 @@ class _Trees:
     def corridor(self):
         """Run the corridor search in slices of granted work; its blocks' node ids."""
         resolved = self.resolved
+        yield Work(STEP_WEIGHT)
+        self.budget.spend(STEP_WEIGHT)
         corridor = CorridorSearch(resolved.costs, resolved.start, resolved.goal)
         slice_ = CORRIDOR_SLICE
         try:

@@ -65,7 +65,7 @@ CORRIDOR_SLICE = 256
 HEAD_START = 16384
 """Vertices the T_W search settles alone on a problem expected to be direct (about 6 ms)."""
 
-HEAD_MIN = 512
+HEAD_MIN = 256
 """Vertices the T_W search settles alone on other problems."""
 
 DIRECT = 4096
@@ -87,9 +87,10 @@ PAINT_WEIGHT = 0.5
 """Work per new leaf, made (:mod:`planner_core.qtree`) and painted (:func:`paint_leaves`):
 70-220 ns."""
 
-CORRIDOR_WEIGHT = 1.0
+CORRIDOR_WEIGHT = 0.6
 """Work per block the corridor search visits (:class:`planner_core.corridor.CorridorSearch`):
-260-1040 ns."""
+210-460 ns on mazes and game maps, where corridors are long; its fixed cost (0.1-0.2 ms)
+is a tree's (:data:`STEP_WEIGHT`)."""
 
 STEP_WEIGHT = 400.0
 """Work of a tree's fixed cost, the Python around its making and its search: 0.1-0.2 ms."""
