@@ -2,12 +2,15 @@
 
 A worker is a process of its own (started by :class:`app.pool.PlannerPool`),
 so planning never holds the web process's GIL. It reads jobs from its pipe,
-keeps several running at once, and advances them one step at a time: a
-stream's step is one refinement, any other job is one step. It always steps
-the job that has used the least CPU so far (least attained service), so a
-stream's first refinement, which is cheap, is never queued behind other
-streams' later, larger ones, and short jobs finish first. Between steps it
-reads the pipe, so a cancellation or a new job waits at most one step.
+keeps several running at once, and advances them a slice of planner work
+at a time. Jobs that have not answered yet run first, in arrival order, for
+up to :data:`FRESH_CPU_S` of CPU: a burst of streams gets its first
+refinements one after the other (the k-th after k first refinements' work),
+not all together at the end, as sharing the CPU among them would. Then it
+always steps the job that has used the least CPU so far (least attained
+service), so a stream's later, larger refinements never hold up another's
+first one, and short jobs finish first. Between steps it reads the pipe, so a
+cancellation or a new job waits at most one step.
 
 Prepared maps and cost tables come from :class:`app.prepared.PreparedFiles`
 as read-only memory maps, so workers share them through the page cache.
@@ -69,6 +72,11 @@ LOADED_MAPS = 8
 
 LOADED_COST_TABLES = 16
 """Cost tables a worker keeps mapped, across its maps."""
+
+FRESH_CPU_S = 0.02
+"""CPU a job may use before its first answer and still run ahead of the answered ones: a
+stream's first refinement takes 1-3 ms on the maps of ``bench/service_load.py``; a job
+past it (a long plan) is stepped by its attained CPU like the others."""
 
 MAX_TREE_CHANGES = 32768
 """Leaves (new and removed) a refinement's `tree_changes` carries at most: about 0.7 MB of
@@ -429,6 +437,13 @@ class _Running:
     control: _Control
     arrived: int
     cpu: float = 0.0
+    answered: bool = False
+
+    def priority(self) -> tuple[int, float]:
+        """The loop steps the job with the smallest: fresh jobs by arrival, then by CPU."""
+        if not self.answered and self.cpu < FRESH_CPU_S:
+            return (0, self.arrived)
+        return (1, self.cpu)
 
 
 def _die_with_the_parent() -> None:
@@ -490,7 +505,7 @@ def _serve(conn: Connection, prepared_root: str, max_job_seconds: float) -> None
                 maps.forget(message[1])
             elif kind == "stop":
                 return
-        job = min(running.values(), key=lambda r: (r.cpu, r.arrived))
+        job = min(running.values(), key=_Running.priority)
         began = time.thread_time()
         finished = False
         try:
@@ -515,6 +530,7 @@ def _serve(conn: Connection, prepared_root: str, max_job_seconds: float) -> None
         job.control.over_time = job.cpu > max_job_seconds
         if item is not None:
             conn.send(("item", job.job_id, *item))
+            job.answered = True
             finished = finished or item[0] in (RESULT, END)
         if finished:
             # A stream's steps end suspended at their last yield, holding the map:

@@ -6,9 +6,11 @@ before T_W is work the optimum waits for. So the planner races them. The
 exact T_W search (:class:`planner_core.finest.FinestSearch`) runs from the
 start, in slices; the abstract side (the trees of :mod:`planner_core.rules`,
 searched, and the corridor search) may spend at most a share of the work the
-T_W search has done so far. When the T_W search ends first, its path is the
-optimum and the run ends: however the trees fare, the whole run costs at most
-``1 + share`` times the T_W search, plus a run's fixed cost.
+T_W search has done so far (until the first feasible path, plus a small
+allowance, :data:`TREES_AHEAD`). When the T_W search ends first, its path is
+the optimum and the run ends: however the trees fare, the whole run costs at
+most ``1 + share`` times the T_W search, plus the allowance and a run's fixed
+cost.
 
 Work is counted, not timed, so a run is deterministic and a stream can be
 resumed by running it again: in units of one vertex settled by the T_W
@@ -47,6 +49,7 @@ __all__ = [
     "SHARE_AFTER",
     "SHARE_BEFORE",
     "STEP_WEIGHT",
+    "TREES_AHEAD",
     "Budget",
     "SearchCosts",
     "Work",
@@ -78,6 +81,12 @@ SHARE_BEFORE = 1.0
 
 SHARE_AFTER = 0.2
 """The trees' share of the T_W search's work once a path is feasible."""
+
+TREES_AHEAD = 2048.0
+"""Work the trees may spend ahead of their share until a path is feasible: the first tree
+and the corridor's start (0.5-0.8 ms). The T_W search's work so far is not wasted, but a
+stream's first refinement waits for it; in a burst of 16 streams per planner process it
+took 40 % of their CPU to the first refinement."""
 
 SEARCH_WEIGHT = 1.5
 """Work per vertex settled by an abstract search (:func:`planner_core.search.shortest_path`):
@@ -123,8 +132,8 @@ class Budget:
 
     def owed(self, units: float, feasible: bool) -> int:
         """Vertices the T_W search must settle before ``units`` more of the trees' work may run."""
-        share = SHARE_AFTER if feasible else SHARE_BEFORE
-        need = math.ceil((self.trees + units) / share) - self.finest
+        share, ahead = (SHARE_AFTER, 0.0) if feasible else (SHARE_BEFORE, TREES_AHEAD)
+        need = math.ceil((self.trees + units - ahead) / share) - self.finest
         return max(need, self.head_start - self.finest, 0)
 
     def spend(self, units: float) -> None:

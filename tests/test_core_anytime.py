@@ -185,8 +185,9 @@ def test_the_trees_never_spend_more_than_their_share_of_the_t_w_search(occ, para
     for step in planner.steps():
         feasible = step is not None and step.path.feasible
         share = work.SHARE_AFTER if feasible else work.SHARE_BEFORE
-        assert planner.work.trees <= max(share, work.SHARE_BEFORE) * planner.work.finest
-    assert planner.work.trees <= work.SHARE_BEFORE * planner.work.finest
+        ahead = 0.0 if feasible else work.TREES_AHEAD
+        assert planner.work.trees <= max(share, work.SHARE_BEFORE) * planner.work.finest + ahead
+    assert planner.work.trees <= work.SHARE_BEFORE * planner.work.finest + work.TREES_AHEAD
     if planner.stop_reason == StopReason.OPTIMAL and planner.infeasibility is None:
         search = FinestSearch(
             pmap.block_costs(params), pmap.uniform.sides, problem.start, problem.goal

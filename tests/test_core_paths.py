@@ -36,7 +36,7 @@ from planner_core import (
     plan,
     prepare_map,
 )
-from planner_core.budget import SHARE_BEFORE
+from planner_core.budget import SHARE_BEFORE, TREES_AHEAD
 from planner_core.finest import finest_path
 from planner_core.graph import LeafRaster, leaf_edges, paint_leaves
 from planner_core.landmarks import end_distances, landmark_bound
@@ -195,7 +195,7 @@ def test_anytime_costs_never_rise_and_end_at_the_finest_optimum(occ, params, dat
     vertices = [r.vertices for r in runs]
     assert all(later > earlier for earlier, later in itertools.pairwise(vertices))
     # The trees before T_W never spend more than their share of the T_W search's work.
-    assert planner.work.trees <= SHARE_BEFORE * planner.work.finest
+    assert planner.work.trees <= SHARE_BEFORE * planner.work.finest + TREES_AHEAD
     assert [r.optimal for r in runs] == [False] * (len(runs) - 1) + [True]
     assert runs[-1].path.cost == pytest.approx(reference_finest_cost(c, start, goal), rel=1e-9)
     assert runs[-1].epsilon_obstacles == np.count_nonzero(occ > params.epsilon)
