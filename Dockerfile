@@ -25,7 +25,7 @@ WORKDIR /home/qtree
 # Compile the planner's kernels into NUMBA_CACHE_DIR at build time: a container
 # on a CPU like the builder's starts warm (and compiles anew, still alive at
 # once, where it does not).
-RUN python -m app.warmup
+RUN python -m app.worker.warmup
 
 # The directory store's maps and the prepared maps: keep them across containers.
 VOLUME /data

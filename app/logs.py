@@ -13,15 +13,10 @@ import logging
 import logging.config
 import sys
 import threading
-import time
 from datetime import UTC, datetime
 from typing import Any
 
-from starlette.types import ASGIApp, Message, Receive, Scope, Send
-
 ROOT = "qtree"
-
-access_log = logging.getLogger(f"{ROOT}.access")
 
 
 class JsonFormatter(logging.Formatter):
@@ -89,44 +84,3 @@ def configure_logging(level: str) -> None:
     logging.captureWarnings(True)
     sys.excepthook = _log_uncaught
     threading.excepthook = _log_uncaught_in_thread
-
-
-class AccessLogMiddleware:
-    """Logs one line per HTTP request: method, path, status and duration in ms.
-
-    A streamed response is logged when it ends, so its duration is the
-    stream's. A pure ASGI middleware, so streaming passes through untouched.
-    """
-
-    def __init__(self, app: ASGIApp) -> None:
-        self.app = app
-
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
-            await self.app(scope, receive, send)
-            return
-        began = time.perf_counter()
-        status = 500  # what the client sees if the app fails before answering
-
-        async def send_and_record(message: Message) -> None:
-            nonlocal status
-            if message["type"] == "http.response.start":
-                status = message["status"]
-            await send(message)
-
-        try:
-            await self.app(scope, receive, send_and_record)
-        finally:
-            client = scope.get("client")
-            access_log.info(
-                "request",
-                extra={
-                    "fields": {
-                        "method": scope["method"],
-                        "path": scope["path"],
-                        "status": status,
-                        "duration_ms": round((time.perf_counter() - began) * 1000, 3),
-                        "client": f"{client[0]}:{client[1]}" if client else None,
-                    }
-                },
-            )

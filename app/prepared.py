@@ -8,25 +8,24 @@ Planner processes open them with ``mmap_mode="r"``: the page cache holds one
 copy however many processes plan on the map, and a process that dies or
 forgets a map leaves nothing to free but its mappings.
 
-Every folder is written under a temporary name and renamed into place, so a
-reader never sees half a map, and two processes preparing the same map at
-once both succeed (the second rename finds the first's folder and drops its
-own). Keys are content hashes, so a folder never changes once written.
+Every folder is written atomically (:mod:`app.files`), so a reader never
+sees half a map, and two processes preparing the same map at once both
+succeed (the second finds the first's folder and drops its own). Keys are
+content hashes, so a folder never changes once written.
 """
 
 from __future__ import annotations
 
 import contextlib
 import hashlib
-import io
 import os
-import secrets
 import shutil
 from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 
+from app.files import Writer, is_temporary, write_file, write_folder
 from planner_core import CostParameters
 
 __all__ = [
@@ -35,7 +34,6 @@ __all__ = [
     "content_key",
     "read_arrays",
     "write_arrays",
-    "write_file",
 ]
 
 GRID_FILE = "grid.npy"
@@ -62,43 +60,17 @@ def content_key(occupancy: np.ndarray) -> str:
 def write_arrays(folder: Path, arrays: Mapping[str, np.ndarray]) -> int:
     """Write named arrays as ``.npy`` files into ``folder``, atomically; return their bytes.
 
-    The files are written (and fsynced) in a temporary sibling folder that is
-    then renamed to ``folder``; if ``folder`` already exists (another process
-    wrote the same content first), the temporary folder is dropped.
+    If ``folder`` exists already (another process wrote the same content
+    first), it is kept (:func:`app.files.write_folder`).
     """
-    temporary = folder.with_name(f".{folder.name}.{secrets.token_hex(4)}.tmp")
-    temporary.mkdir(parents=True)
-    try:
-        for name, array in arrays.items():
-            with open(temporary / f"{name}.npy", "wb") as file:
-                np.save(file, np.asarray(array), allow_pickle=False)
-                file.flush()
-                os.fsync(file.fileno())
-        try:
-            temporary.rename(folder)
-        except OSError:
-            if not folder.is_dir():
-                raise
-            shutil.rmtree(temporary, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(temporary, ignore_errors=True)
-        raise
+
+    def npy(array: np.ndarray) -> Writer:
+        return lambda file: np.save(file, np.asarray(array), allow_pickle=False)
+
+    write_folder(
+        folder, {f"{name}.npy": npy(array) for name, array in arrays.items()}, exist_ok=True
+    )
     return sum(np.asarray(array).nbytes for array in arrays.values())
-
-
-def write_file(path: Path, data: bytes | memoryview) -> None:
-    """Write a file atomically: a temporary sibling, fsynced, renamed into place."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
-    try:
-        with open(temporary, "wb") as file:
-            file.write(data)
-            file.flush()
-            os.fsync(file.fileno())
-        temporary.replace(path)
-    except BaseException:
-        temporary.unlink(missing_ok=True)
-        raise
 
 
 def read_arrays(folder: Path) -> dict[str, np.ndarray]:
@@ -148,9 +120,8 @@ class PreparedFiles:
         """Put a grid where a planner process prepares it from (atomic, once per key)."""
         path = self.grid_path(key)
         if not path.exists():
-            buffer = io.BytesIO()
-            np.save(buffer, np.ascontiguousarray(occupancy, dtype=np.float64), allow_pickle=False)
-            write_file(path, buffer.getbuffer())
+            grid = np.ascontiguousarray(occupancy, dtype=np.float64)
+            write_file(path, lambda file: np.save(file, grid, allow_pickle=False))
 
     def nbytes(self, key: str) -> int:
         """Bytes of a map's files on disk (0 when it has none)."""
@@ -158,9 +129,9 @@ class PreparedFiles:
         for directory, folders, names in os.walk(self.folder(key)):
             # Temporary entries are another process's write in progress (a duplicate
             # write_arrays drops its own): not this map's, and they vanish mid-count.
-            folders[:] = [name for name in folders if not name.startswith(".")]
+            folders[:] = [name for name in folders if not is_temporary(name)]
             for name in names:
-                if not name.startswith("."):
+                if not is_temporary(name):
                     with contextlib.suppress(FileNotFoundError):  # removed meanwhile
                         total += os.stat(os.path.join(directory, name)).st_size
         return total
@@ -171,6 +142,6 @@ class PreparedFiles:
 
     def prepared_keys(self) -> list[str]:
         """The keys of the maps prepared here, oldest preparation first."""
-        folders = [p for p in self.root.iterdir() if not p.name.startswith(".") and p.is_dir()]
+        folders = [p for p in self.root.iterdir() if not is_temporary(p.name) and p.is_dir()]
         prepared = [p for p in folders if (p / _MAP_DIR).is_dir()]
         return [p.name for p in sorted(prepared, key=lambda p: (p / _MAP_DIR).stat().st_mtime)]

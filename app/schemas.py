@@ -29,14 +29,11 @@ from pydantic import (
     Field,
     PlainValidator,
     Tag,
-    ValidationInfo,
     WithJsonSchema,
 )
 from pydantic_core import PydanticCustomError
 
-from mapio import DEFAULT_UNKNOWN, InvalidValueError, WorldFrame, parse_float
-from planner_core import Refinement
-from planner_core.paths import waypoint_indices
+from mapio import DEFAULT_UNKNOWN, InvalidValueError, parse_float
 
 EXAMPLE_START = (4, 4)
 EXAMPLE_GOAL = (123, 123)
@@ -123,24 +120,6 @@ MAX_NAME_CHARS = 200
 """The longest name a map may have."""
 
 
-class GridTooLargeError(Exception):
-    """An uploaded grid has more cells than the service accepts (answered with 413)."""
-
-    @classmethod
-    def sized(cls, height: int, width: int, limit: int) -> GridTooLargeError:
-        return cls(
-            f"the grid has {height} x {width} = {height * width} cells; "
-            f"this service accepts at most {limit}"
-        )
-
-    @classmethod
-    def counted(cls, at_least: int, limit: int) -> GridTooLargeError:
-        return cls(
-            f"the JSON grid holds at least {at_least} cells (counted by its commas, before "
-            f"parsing); this service accepts at most {limit}"
-        )
-
-
 def _grid_error(kind: str, message: str, row: int | None = None, col: int | None = None):
     """A validation error on the grid; ``row``/``col`` go to its context for the pointer."""
     ctx = {key: value for key, value in (("row", row), ("col", col)) if value is not None}
@@ -161,24 +140,21 @@ def _json_kind(value: Any) -> str:
     return type(value).__name__
 
 
-def parse_grid(value: Any, info: ValidationInfo) -> np.ndarray:
+def parse_grid(value: Any) -> np.ndarray:
     """Validate an occupancy grid given as JSON rows; return it as a float64 array.
 
-    Checks, in order: a non-empty list of non-empty lists, the cell limit
-    (``context["max_cells"]``, raising :class:`GridTooLargeError`), equal row
-    lengths, JSON numbers only (no strings, booleans or nulls), and values in
-    [0, 1]. Each error names the first offending row (and column), and carries
-    them in its context as ``row`` and ``col``.
+    Checks, in order: a non-empty list of non-empty lists, equal row lengths,
+    JSON numbers only (no strings, booleans or nulls), and values in [0, 1].
+    Each error names the first offending row (and column), and carries them
+    in its context as ``row`` and ``col``. (The cell limit is the upload's:
+    it counts the body's commas before parsing, then the grid's cells.)
     """
     if not isinstance(value, list) or not value:
         raise _grid_error("grid_empty", "the grid must be a non-empty list of rows")
     for r, row in enumerate(value):
         if not isinstance(row, list) or not row:
             raise _grid_error("grid_row", f"row {r} must be a non-empty list of numbers", r)
-    height, width = len(value), len(value[0])
-    limit = (info.context or {}).get("max_cells")
-    if limit is not None and height * width > limit:
-        raise GridTooLargeError.sized(height, width, limit)
+    width = len(value[0])
     for r, row in enumerate(value):
         if len(row) != width:
             raise _grid_error(
@@ -429,7 +405,7 @@ def _point_kind(value: Any) -> str:
     return "xy" if isinstance(value, dict | WorldPoint) else "cell"
 
 
-# Tags name the union's members; app.problems drops them from error locations.
+# Tags name the union's members; app.errors.field_errors drops them from error locations.
 POINT_TAGS = ("cell", "xy")
 
 Point = Annotated[
@@ -666,43 +642,6 @@ class Plan(BaseModel):
         "(the path is then the least-obstacle optimum); null otherwise.",
     )
     path: list[Block] = Field(description="The path's blocks, start first.")
-
-    @classmethod
-    def fields_from(cls, ref: Refinement, frame: WorldFrame | None = None) -> dict[str, Any]:
-        """The Plan fields of a planner refinement on a map with the world frame ``frame``."""
-        blocks = ref.path.blocks
-        if frame is not None and frame.converts_points and len(blocks):
-            xs, ys = frame.block_centres(blocks[:, 0], blocks[:, 1], blocks[:, 2])
-            centres = zip(xs.tolist(), ys.tolist(), strict=True)
-        else:
-            centres = ((None, None) for _ in range(len(blocks)))
-        beta = None if ref.tree.kind == "T_W" else ref.tree.beta
-        infeasible = ref.infeasibility
-        return {
-            "beta": beta,
-            "tree": {"kind": str(ref.tree.kind), "beta": beta, "rule": ref.tree.rule},
-            "vertices": ref.vertices,
-            "compression": ref.compression,
-            "cost": ref.path.cost,
-            "feasible": ref.path.feasible,
-            "optimal": ref.optimal,
-            "epsilon_obstacles": ref.epsilon_obstacles,
-            "infeasible": None
-            if infeasible is None
-            else {
-                "end": infeasible.end,
-                "reason": str(infeasible.reason),
-                "detail": infeasible.detail,
-            },
-            "path": [
-                {"row": r, "col": c, "size": s, "x": x, "y": y}
-                for (r, c, s), (x, y) in zip(blocks.tolist(), centres, strict=True)
-            ],
-        }
-
-    @classmethod
-    def from_refinement(cls, ref: Refinement, frame: WorldFrame | None = None) -> Plan:
-        return cls(**cls.fields_from(ref, frame))
 
 
 class StreamRefinement(Plan):
@@ -1006,24 +945,6 @@ class NavPathStreamRefinement(StreamRefinement):
     path: NavPath = Field(description=_NAV_PATH_DOC)  # type: ignore[assignment]
 
 
-def nav_path(blocks: list[Block]) -> NavPath:
-    """The ``nav_msgs/Path`` of a path's blocks: a pose at each block's ``x``, ``y``.
-
-    Raises
-    ------
-    ValueError
-        If a block has no position (its map has no world frame with yaw 0).
-    """
-    if any(block.x is None or block.y is None for block in blocks):
-        raise ValueError("a nav_msgs/Path needs the blocks' x, y; the map has no world frame")
-    return NavPath(
-        poses=[
-            RosPoseStamped(pose=RosPose(position=RosPoint(x=block.x, y=block.y)))
-            for block in blocks
-        ]
-    )
-
-
 class PathShape(BaseModel):
     """How a plan's path is sent: its format, and whether it is reduced to its waypoints."""
 
@@ -1031,19 +952,3 @@ class PathShape(BaseModel):
 
     format: PathFormat = "plan"
     waypoints: bool = False
-
-    def apply(self, plan: Plan) -> Plan:
-        """``plan`` (a **Plan** or a **StreamRefinement**) with its path in this shape.
-
-        The waypoints are the path's ends and turns
-        (:func:`planner_core.paths.waypoint_indices`): the same path, so the
-        cost and the other fields stay as they are.
-        """
-        path = plan.path
-        if self.waypoints and path:
-            blocks = np.array([(block.row, block.col, block.size) for block in path])
-            path = [path[i] for i in waypoint_indices(blocks).tolist()]
-        if self.format == "plan":
-            return plan.model_copy(update={"path": path})
-        shaped = NavPathStreamRefinement if isinstance(plan, StreamRefinement) else NavPathPlan
-        return shaped(**{**dict(plan), "path": nav_path(path)})

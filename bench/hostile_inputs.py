@@ -8,7 +8,8 @@ Run from the repository root::
 checkout), so the same inputs can be sent to an older revision checked out
 beside it (``git worktree add /tmp/old <rev>``) and the two printouts compared.
 
-For each input, in a fresh server (``python -m uvicorn app.main:app`` on a free
+For each input, in a fresh server (``python -m uvicorn --factory
+app.web.app:create_app`` on a free
 loopback port, default settings, a temporary data directory): the request is
 sent with httpx while one thread samples the service's resident memory
 (``VmRSS`` of ``/proc/<pid>/status``, its planner processes included, every
@@ -95,8 +96,8 @@ class Server:
         env = {**os.environ, "PYTHONPATH": str(source), "QTREE_DATA_DIR": self.data.name}
         self.log = open(os.devnull, "w")  # noqa: SIM115 (closed in stop)
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "uvicorn", "app.main:app", "--host", "127.0.0.1",
-             "--port", str(self.port), "--no-access-log"],
+            [sys.executable, "-m", "uvicorn", "--factory", "app.web.app:create_app",
+             "--host", "127.0.0.1", "--port", str(self.port), "--no-access-log"],
             cwd=source, env=env, stdout=self.log, stderr=self.log,
         )  # fmt: skip
         deadline = time.monotonic() + 300

@@ -17,11 +17,21 @@ points between cells and metres.
 
 from mapio.errors import InvalidValueError, MapFileError, MapTooLargeError, excerpt
 from mapio.frame import WorldFrame
-from mapio.parsers import checked_float, checked_int, parse_float, parse_int
+from mapio.parsers import (
+    NATURAL_PATTERN,
+    NUMBER_PATTERN,
+    checked_float,
+    checked_int,
+    list_pattern,
+    parse_float,
+    parse_int,
+)
 from mapio.read import DEFAULT_UNKNOWN, SOURCE_FORMATS, LoadedMap, read_map
 
 __all__ = [
     "DEFAULT_UNKNOWN",
+    "NATURAL_PATTERN",
+    "NUMBER_PATTERN",
     "SOURCE_FORMATS",
     "InvalidValueError",
     "LoadedMap",
@@ -31,6 +41,7 @@ __all__ = [
     "checked_float",
     "checked_int",
     "excerpt",
+    "list_pattern",
     "parse_float",
     "parse_int",
     "read_map",

@@ -16,8 +16,11 @@ from mapio.errors import InvalidValueError, excerpt
 
 __all__ = [
     "MAX_INT_DIGITS",
+    "NATURAL_PATTERN",
+    "NUMBER_PATTERN",
     "checked_float",
     "checked_int",
+    "list_pattern",
     "parse_float",
     "parse_int",
 ]
@@ -25,9 +28,22 @@ __all__ = [
 MAX_INT_DIGITS = 18
 """Digits an integer field may have: every such value fits in int64."""
 
-_INT = re.compile(rf"[+-]?[0-9]{{1,{MAX_INT_DIGITS}}}")
-_FLOAT = re.compile(r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]{1,4})?")
+NATURAL_PATTERN = rf"[0-9]{{1,{MAX_INT_DIGITS}}}"
+"""A regular expression for what :func:`parse_int` reads without a sign (for patterns that
+refuse a request's text early, such as OpenAPI's)."""
+
+NUMBER_PATTERN = r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]{1,4})?"
+"""A regular expression for what :func:`parse_float` reads."""
+
+_INT = re.compile(rf"[+-]?{NATURAL_PATTERN}")
+_FLOAT = re.compile(NUMBER_PATTERN)
 _MAX_FLOAT_CHARS = 64
+
+
+def list_pattern(item: str, count: int) -> str:
+    """A regular expression for a whole text of ``count`` items joined by commas (spaces
+    around them allowed): ``row,col`` is ``list_pattern(NATURAL_PATTERN, 2)``."""
+    return rf"^\s*{item}(?:\s*,\s*{item}){{{count - 1}}}\s*$"
 
 
 def _in_range(

@@ -19,11 +19,11 @@ from __future__ import annotations
 import dataclasses
 import functools
 import threading
-from collections import OrderedDict
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
+from cachetools import LRUCache
 
 from planner_core.arrays import stored_array
 from planner_core.budget import measure_searches
@@ -51,7 +51,7 @@ class _CostCache:
 
     def __init__(self, size: int) -> None:
         self.size = size
-        self._tables: OrderedDict[tuple[CostParameters, bool], BlockCosts] = OrderedDict()
+        self._tables: LRUCache[tuple[CostParameters, bool], BlockCosts] = LRUCache(max(size, 1))
         self._lock = threading.Lock()
 
     def get(
@@ -61,17 +61,14 @@ class _CostCache:
     ) -> BlockCosts:
         with self._lock:
             costs = self._tables.get(key)
-            if costs is not None:
-                self._tables.move_to_end(key)
-                return costs
+        if costs is not None:
+            return costs
         # Computed outside the lock so that other parameters are not held up;
         # two threads asking for the same new table both compute it, equally.
         costs = make(*key)
-        with self._lock:
-            self._tables[key] = costs
-            self._tables.move_to_end(key)
-            while len(self._tables) > self.size:
-                self._tables.popitem(last=False)
+        if self.size > 0:
+            with self._lock:
+                self._tables[key] = costs
         return costs
 
     @property

@@ -24,7 +24,7 @@ from httpx_sse import connect_sse
 from live import SOURCE_ROOT, Server, free_port, live_server
 from PIL import Image
 
-from app.drawing import START_COLOUR
+from app.cli.drawing import START_COLOUR
 from mapio import WorldFrame, read_map
 from planner_core import CostParameters, prepare_map
 

@@ -156,8 +156,10 @@ def test_wheel_ships_both_packages(build_context: Path, tmp_path: Path) -> None:
     )
     (wheel,) = wheel_dir.glob("qtree_planner-0.1.0-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
-    assert "app/main.py" in names
-    assert "app/cli.py" in names
+    assert "app/web/app.py" in names
+    assert "app/worker/loop.py" in names
+    assert "app/cli/__init__.py" in names
+    assert "app/web/static/index.html" in names
     assert "planner_core/__init__.py" in names
     assert "mapio/__init__.py" in names
     assert not any(name.startswith("tests/") for name in names)

@@ -4,7 +4,10 @@ import asyncio
 
 import httpx
 
-from app.main import app
+from app.settings import Settings
+from app.web.app import create_app
+
+app = create_app(Settings(store_url="memory://"))
 
 
 def get(path: str) -> httpx.Response:

@@ -22,10 +22,10 @@ from anyio.from_thread import start_blocking_portal
 from pydantic import ValidationError
 
 from app.demo import demo_occupancy
-from app.deps import get_planning
-from app.main import create_app
+from app.protocol import PlanJob
 from app.settings import Settings
-from app.workers import PlanJob
+from app.web.app import create_app
+from app.web.deps import get_planning
 from planner_core import PlanningProblem
 
 PROBLEM = "application/problem+json"

@@ -23,7 +23,7 @@ from test_service_maps import (
     serve,
 )
 
-import app.streaming
+import app.web.streaming
 from app.demo import demo_occupancy
 from app.settings import Settings
 
@@ -425,7 +425,7 @@ def test_stream_events_are_framed_for_event_source(client: Client) -> None:
 
 
 def test_idle_streams_get_keep_alive_pings(client: Client, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(app.streaming, "PING_INTERVAL_S", 0.05)
+    monkeypatch.setattr(app.web.streaming, "PING_INTERVAL_S", 0.05)
 
     async def stream_while_paused() -> list[dict[str, Any]]:
         with paused_planners(client):

@@ -26,11 +26,12 @@ from reference import reference_cell_costs, reference_finest_cost
 from starlette.requests import Request
 from starlette.types import Message, Receive, Scope, Send
 
-import app.streaming
+import app.web.middleware
 from app.demo import demo_occupancy
-from app.pool import JobHandle
-from app.streaming import STARTS_AT_ONCE, OpenStream, StreamStarts, plan_events
-from app.workers import StreamJob
+from app.protocol import StreamJob
+from app.web.middleware import STARTS_AT_ONCE, StreamStarts
+from app.web.pool import JobHandle
+from app.web.streaming import OpenStream, plan_events
 from planner_core import PlanningProblem
 
 CLIENT_TIMEOUT = httpx.Timeout(120.0)
@@ -408,7 +409,8 @@ def most_at_once(seen: list[tuple[str, int]]) -> int:
 def test_stream_requests_are_set_up_a_few_at_a_time_in_arrival_order(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    monkeypatch.setattr(app.streaming, "START_HOLD_S", 60.0)  # a stalled machine: no early release
+    # A stalled machine: no early release by the hold timer.
+    monkeypatch.setattr(app.web.middleware, "START_HOLD_S", 60.0)
 
     async def setup() -> None:
         await asyncio.sleep(0.002)
@@ -440,7 +442,7 @@ def test_a_set_up_that_waits_long_lets_the_next_ones_in() -> None:
 
 
 def test_other_requests_and_failed_set_ups_hold_no_slot(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(app.streaming, "START_HOLD_S", 60.0)  # longer than run_through_starts
+    monkeypatch.setattr(app.web.middleware, "START_HOLD_S", 60.0)  # longer than run_through_starts
 
     seen = run_through_starts(waiting_setups(2 * STARTS_AT_ONCE), path="/healthz")
     assert most_at_once(seen) == 2 * STARTS_AT_ONCE + 1

@@ -16,8 +16,9 @@ import redis
 from redis_server import redis_server
 
 from app.prepared import content_key
-from app.store import (
+from app.web.store import (
     DirectoryStore,
+    MapIdTakenError,
     MapNotFoundError,
     MapStore,
     MemoryStore,
@@ -58,12 +59,12 @@ def test_a_map_is_stored_bit_for_bit_and_listed_oldest_first(store: MapStore) ->
     frame = WorldFrame(0.05, (-1.0, 2.5, 0.0), 6, 9)
     first = store.add(grid(1), content_key(grid(1)), "one", frame=frame, source_format="npy")
     second = store.add(grid(2), content_key(grid(2)), None)
-    assert store.get(first.info.id).info == first.info
-    assert store.get(first.info.id).frame == frame and store.get(second.info.id).frame is None
-    assert first.info.tiles == (2, 3) and first.info.levels == 2  # tiles of 4 x 4 cells
-    np.testing.assert_array_equal(store.occupancy(first.info.id), grid(1))
-    assert store.occupancy(first.info.id).dtype == np.float64
-    assert [e.info.id for e in store.list()] == [first.info.id, second.info.id]
+    assert store.get(first.id) == first
+    assert store.get(first.id).frame == frame and store.get(second.id).frame is None
+    assert (first.height, first.width, first.source_format) == (6, 9, "npy")
+    np.testing.assert_array_equal(store.occupancy(first.id), grid(1))
+    assert store.occupancy(first.id).dtype == np.float64
+    assert [e.id for e in store.list()] == [first.id, second.id]
     assert len(store) == 2
     assert store.held_bytes() == 2 * 6 * 9 * 8
 
@@ -71,10 +72,10 @@ def test_a_map_is_stored_bit_for_bit_and_listed_oldest_first(store: MapStore) ->
 def test_delete_forgets_the_map_and_its_bytes(store: MapStore) -> None:
     entry = store.add(grid(3), content_key(grid(3)), "gone")
     assert store.holds_key(entry.key)
-    assert store.delete(entry.info.id).info == entry.info
+    assert store.delete(entry.id) == entry
     for call in (store.get, store.occupancy, store.delete):
         with pytest.raises(MapNotFoundError):
-            call(entry.info.id)
+            call(entry.id)
     assert not store.holds_key(entry.key)
     assert store.held_bytes() == 0 and len(store) == 0
 
@@ -82,10 +83,10 @@ def test_delete_forgets_the_map_and_its_bytes(store: MapStore) -> None:
 def test_two_maps_with_one_content_share_a_key_until_both_are_deleted(store: MapStore) -> None:
     a = store.add(grid(4), content_key(grid(4)), "a")
     b = store.add(grid(4), content_key(grid(4)), "b")
-    assert a.key == b.key and a.info.id != b.info.id
-    store.delete(a.info.id)
+    assert a.key == b.key and a.id != b.id
+    store.delete(a.id)
     assert store.holds_key(a.key)
-    store.delete(b.info.id)
+    store.delete(b.id)
     assert not store.holds_key(a.key)
 
 
@@ -100,7 +101,7 @@ def test_a_map_past_the_byte_limit_is_refused_and_nothing_is_stored(store: MapSt
 
 def test_a_chosen_id_that_is_taken_is_refused(store: MapStore) -> None:
     store.add(grid(7), "k", "demo", map_id="demo")
-    with pytest.raises(ValueError, match="taken"):
+    with pytest.raises(MapIdTakenError, match="taken"):
         store.add(grid(8), "k", "again", map_id="demo")
     np.testing.assert_array_equal(store.occupancy("demo"), grid(7))
 
@@ -119,14 +120,12 @@ def test_open_store_picks_the_backend_from_the_url(tmp_path: Path, redis_url: st
 def test_the_directory_store_reads_its_maps_back(tmp_path: Path) -> None:
     stored = DirectoryStore(tmp_path, LIMIT)
     entries = [stored.add(grid(i), content_key(grid(i)), f"map {i}") for i in range(3)]
-    stored.delete(entries[1].info.id)
+    stored.delete(entries[1].id)
     again = DirectoryStore(tmp_path, LIMIT)
-    assert [e.info for e in again.list()] == [entries[0].info, entries[2].info]
+    assert again.list() == [entries[0], entries[2]]
     for entry in (entries[0], entries[2]):
-        np.testing.assert_array_equal(
-            again.occupancy(entry.info.id), stored.occupancy(entry.info.id)
-        )
-        assert again.get(entry.info.id).key == entry.key
+        np.testing.assert_array_equal(again.occupancy(entry.id), stored.occupancy(entry.id))
+        assert again.get(entry.id).key == entry.key
     assert again.held_bytes() == stored.held_bytes()
 
 
@@ -135,14 +134,14 @@ def test_a_corrupted_map_is_logged_and_skipped_not_fatal(
 ) -> None:
     stored = DirectoryStore(tmp_path, LIMIT)
     good, broken_info, broken_grid = (stored.add(grid(i), f"k{i}", str(i)) for i in range(3))
-    (tmp_path / "maps" / broken_info.info.id / "info.json").write_text('{"info": {"id": ')
-    grid_file = tmp_path / "maps" / broken_grid.info.id / "grid.npy"
+    (tmp_path / "maps" / broken_info.id / "info.json").write_text('{"info": {"id": ')
+    grid_file = tmp_path / "maps" / broken_grid.id / "grid.npy"
     grid_file.write_bytes(grid_file.read_bytes()[:100])
     with caplog.at_level(logging.ERROR, logger="qtree.store"):
         again = DirectoryStore(tmp_path, LIMIT)
-    assert [e.info.id for e in again.list()] == [good.info.id]
+    assert [e.id for e in again.list()] == [good.id]
     skipped = {r.fields["map"] for r in caplog.records if r.msg.startswith("a stored map")}
-    assert skipped == {broken_info.info.id, broken_grid.info.id}
+    assert skipped == {broken_info.id, broken_grid.id}
 
 
 def test_leftovers_of_an_interrupted_write_are_cleared_at_start(tmp_path: Path) -> None:
@@ -152,13 +151,46 @@ def test_leftovers_of_an_interrupted_write_are_cleared_at_start(tmp_path: Path) 
     half.mkdir()
     (half / "grid.npy").write_bytes(b"\x93NUMPY")
     again = DirectoryStore(tmp_path, LIMIT)
-    assert [e.info.id for e in again.list()] == [kept.info.id]
+    assert [e.id for e in again.list()] == [kept.id]
     assert not half.exists()
 
 
-def test_the_stored_record_is_plain_json_without_process_state(tmp_path: Path) -> None:
+def test_the_stored_record_is_the_stores_own_plain_json(tmp_path: Path) -> None:
     stored = DirectoryStore(tmp_path, LIMIT)
-    entry = stored.add(grid(1), "key-1", "n")
-    record = json.loads((tmp_path / "maps" / entry.info.id / "info.json").read_text())
-    assert record["key"] == "key-1"
-    assert "prepared" not in record["info"]  # per process, not a property of the map
+    frame = WorldFrame(0.05, (-1.0, 2.5, 0.0), 6, 9)
+    entry = stored.add(grid(1), "key-1", "n", frame=frame, source_format="ros_map_server")
+    record = json.loads((tmp_path / "maps" / entry.id / "info.json").read_text())
+    # The map's own fields, not the API's description (levels, tiles, prepared).
+    assert record == {
+        "id": entry.id,
+        "name": "n",
+        "height": 6,
+        "width": 9,
+        "resolution": 0.05,
+        "origin": [-1.0, 2.5, 0.0],
+        "source_format": "ros_map_server",
+        "created_at": entry.created_at.isoformat().replace("+00:00", "Z"),
+        "key": "key-1",
+    }
+
+
+def test_a_record_stored_before_the_store_had_its_own_still_loads(tmp_path: Path) -> None:
+    stored = DirectoryStore(tmp_path, LIMIT)
+    entry = stored.add(grid(1), "key-1", "n", source_format="npy")
+    # The layout of earlier versions: the API's MapInfo and the content key.
+    info = {
+        "id": entry.id,
+        "name": "n",
+        "height": 6,
+        "width": 9,
+        "levels": 2,
+        "tiles": [2, 3],
+        "resolution": None,
+        "origin": None,
+        "source_format": "npy",
+        "created_at": entry.created_at.isoformat(),
+    }
+    (tmp_path / "maps" / entry.id / "info.json").write_text(
+        json.dumps({"info": info, "key": "key-1"})
+    )
+    assert DirectoryStore(tmp_path, LIMIT).get(entry.id) == entry

@@ -266,7 +266,25 @@ def test_upload_click_and_stream_to_the_optimum(
     assert len(away) > 50
     assert not any(np.abs(np.subtract(p, PATH_RGB)).max() <= 3 for p in away)
 
-    # Zoom into the arena and replay the refinement before the optimum: its tree's leaves.
+    assert_only_the_service_was_asked(w, server)
+    assert_no_errors(w)
+
+
+def test_the_replay_draws_each_refinements_tree(
+    watched: Watched, server: Server, client: httpx.Client, tmp_path: Path
+) -> None:
+    """On a map a stream refines several times (the demo at epsilon 0.4: three refinements;
+    the turtlebot3 map's optimum is its first refinement), zoom in and replay the tree
+    before the optimum."""
+    w, page = watched, watched.page
+    start, goal = (4, 4), (123, 123)
+    query = {"map": "demo", "start": "4,4", "goal": "123,123", "epsilon": "0.4"}
+    page.goto(f"{server.url}/?{httpx.QueryParams(query)}")
+    wait_drawn(w)
+    params = {k: v for k, v in query.items() if k != "map"}
+    final, _, count = last_refinement(client, "demo", params)
+    assert final["optimal"] is True and int(w.attr("refinements")) == count
+    # Zoom into the map and replay the refinement before the optimum: its tree's leaves.
     scale = w.canvas("scale")
     centre = cell_on_page(w, ((start[0] + goal[0]) // 2, (start[1] + goal[1]) // 2))
     page.mouse.move(*centre)
@@ -285,7 +303,7 @@ def test_upload_click_and_stream_to_the_optimum(
     assert page.inner_text("#panel-tree") != "T_W" and "drawing" not in page.inner_text(
         "#panel-tree"
     )
-    # The README's docs/viewer.png is this screenshot, from a run of this test.
+    # A screenshot of what was drawn (the README's docs/viewer.png came from this test).
     screenshot = tmp_path / "viewer.png"
     page.screenshot(path=str(screenshot))
     with Image.open(screenshot) as saved:

@@ -17,7 +17,7 @@ from PIL import Image
 from test_service_maps import Client, assert_problem, serve
 
 from app.demo import demo_occupancy
-from app.routers.viewer import STATIC_DIR
+from app.web.routers.viewer import STATIC_DIR
 
 ROOT = Path(__file__).resolve().parent.parent
 TEXT_SUFFIXES = {".html", ".js", ".css"}

@@ -1,6 +1,6 @@
 """Plan streams: a stream job's items, from a planner process, as server-sent events.
 
-The planner runs in a worker process (:mod:`app.workers`), which makes each
+The planner runs in a worker process (:mod:`app.worker`), which makes each
 refinement's JSON; this generator only forwards it. A stream ends
 
 - with ``event: done`` and reason ``optimal`` when the planner reaches T_W;
@@ -38,16 +38,15 @@ import time
 from collections.abc import AsyncIterator, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Literal
 
 from fastapi import Request
 from fastapi.responses import StreamingResponse
-from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from app.pool import DIED, JobHandle, PlannerPool
-from app.problems import problem
+from app.protocol import Died, Ended, Item, Refined, StreamJob
 from app.schemas import StreamDone
-from app.workers import END, REFINEMENT, StreamJob
+from app.web.pool import JobHandle, PlannerPool
+from app.web.problems import problem
 
 log = logging.getLogger("qtree.stream")
 
@@ -58,6 +57,9 @@ PING_INTERVAL_S = 15.0
 """A stream that has sent nothing for this long sends a comment, so proxies keep it open."""
 
 PING = b": ping\n\n"
+
+DONE_REASONS = frozenset({"optimal", "infeasible", "deadline", "time_limit"})
+"""The planner's ends a stream reports with ``event: done`` (others: the client left)."""
 
 Wake = Literal["gone", "deadline", "shutdown", "ping"]
 """Why a stream stopped waiting for its next item, when no item came."""
@@ -136,7 +138,7 @@ def _error(status: int, detail: str, last_seq: int) -> bytes:
 
 async def _next_item(
     opened: OpenStream, request: Request, shutdown: asyncio.Event, ping_at: float
-) -> tuple[Any, ...] | Wake:
+) -> Item | Wake:
     """The job's next item, or why there is none: the client left, the deadline, shutdown, ping.
 
     Waits at most DISCONNECT_POLL_S at a time, then checks the shutdown flag and
@@ -177,80 +179,31 @@ async def plan_events(
         if item == "ping":
             yield PING
             continue
-        if item in ("deadline", "shutdown"):
-            opened.reason = str(item)
-            yield _done(opened.reason, opened.last_seq, job.began)
-            return
-        kind = item[0]
-        if kind == REFINEMENT:
-            _, opened.last_seq, data = item
-            yield _event(b"refinement", data, opened.last_seq)
-        elif kind == END:
-            _, opened.reason, opened.last_seq = item
-            if opened.reason in ("optimal", "infeasible", "deadline", "time_limit"):
+        match item:
+            case "deadline" | "shutdown":
+                opened.reason = item
                 yield _done(opened.reason, opened.last_seq, job.began)
-            return
-        elif kind == DIED:
-            opened.reason = "planner died"
-            detail = "the planner process died during the stream; resume with Last-Event-ID"
-            yield _error(503, detail, opened.last_seq)
-            return
-        else:
-            opened.reason = "error"
-            yield _error(500, "planning failed; see the service log", opened.last_seq)
-            return
+                return
+            case Refined(seq, data):
+                opened.last_seq = seq
+                yield _event(b"refinement", data, seq)
+            case Ended(reason, last_seq):
+                opened.reason, opened.last_seq = reason, last_seq
+                if reason in DONE_REASONS:
+                    yield _done(reason, last_seq, job.began)
+                return
+            case Died():
+                opened.reason = "planner died"
+                detail = "the planner process died during the stream; resume with Last-Event-ID"
+                yield _error(503, detail, opened.last_seq)
+                return
+            case _:
+                opened.reason = "error"
+                yield _error(500, "planning failed; see the service log", opened.last_seq)
+                return
 
 
 def event_stream(opened: OpenStream, request: Request, shutdown: asyncio.Event) -> EventStream:
     """The response of a plan stream: its events as they come, which proxies must not buffer."""
     headers = {"Cache-Control": "no-cache", "X-Accel-Buffering": "no"}
     return EventStream(plan_events(opened, request, shutdown), headers=headers)
-
-
-STARTS_AT_ONCE = 2
-"""Stream requests let through their set-up together (see :class:`StreamStarts`)."""
-
-START_HOLD_S = 0.02
-"""A set-up that waits longer (a map being prepared) lets the next one in."""
-
-
-class StreamStarts:
-    """An ASGI middleware: stream requests set up a few at a time, in arrival order.
-
-    A request's set-up (validation, admission, the response's headers) is
-    about 1.5 ms of the event loop's time; a burst of clients opening streams
-    at once would have all of them set up interleaved, and anything that
-    arrives meanwhile, a ``/healthz`` too, waits for the whole burst. In turn,
-    it waits for at most STARTS_AT_ONCE of them, and the first streams start
-    planning sooner.
-    """
-
-    def __init__(self, app: ASGIApp) -> None:
-        self.app = app
-        self._slots = asyncio.Semaphore(STARTS_AT_ONCE)
-
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http" or not scope["path"].endswith("/plan/stream"):
-            await self.app(scope, receive, send)
-            return
-        await self._slots.acquire()
-        held = True
-
-        def release() -> None:
-            nonlocal held
-            if held:
-                held = False
-                self._slots.release()
-
-        timer = asyncio.get_running_loop().call_later(START_HOLD_S, release)
-
-        async def send_and_release(message: Message) -> None:
-            if message["type"] == "http.response.start":
-                release()
-            await send(message)
-
-        try:
-            await self.app(scope, receive, send_and_release)
-        finally:
-            timer.cancel()
-            release()

@@ -30,13 +30,12 @@ import numpy as np
 from pydantic import ValidationError
 
 import planner_client
-from app.drawing import plan_png
-from app.inputs import cost_parameters, path_shape, planning_problem
-from app.prepared import content_key
-from app.problems import InputError, field_errors, validation_detail
-from app.schemas import Plan, StreamRequest
-from app.store import MapEntry, MemoryStore
-from app.workers import cost_table
+from app import answers
+from app.cli.drawing import plan_png
+from app.errors import InputError, field_errors, validation_detail
+from app.inputs import MapGeometry, cost_parameters, path_shape, planning_problem
+from app.schemas import StreamRequest
+from app.worker.maps import cost_table
 from mapio import (
     InvalidValueError,
     LoadedMap,
@@ -295,15 +294,10 @@ def _stream_request(args: argparse.Namespace) -> StreamRequest:
         raise CommandError(detail, EXIT_BAD_INPUT) from None
 
 
-def _entry(name: str, loaded: LoadedMap) -> MapEntry:
-    """The map as the service would store it (named after its file), so the service's
-    checks of a request's inputs apply to it unchanged."""
-    store = MemoryStore(max_bytes=sys.maxsize)
-    key = content_key(loaded.occupancy)
-    source_format: Any = loaded.source_format
-    return store.add(
-        loaded.occupancy, key, name, map_id=name, frame=loaded.frame, source_format=source_format
-    )
+def _geometry(name: str, loaded: LoadedMap) -> MapGeometry:
+    """The map as the service's checks of a request's inputs see it (named after its file)."""
+    height, width = loaded.occupancy.shape
+    return MapGeometry(name, loaded.source_format, height, width, loaded.frame)
 
 
 def _plan_here(args: argparse.Namespace, progress: ProgressLine) -> PlanResult:
@@ -311,10 +305,10 @@ def _plan_here(args: argparse.Namespace, progress: ProgressLine) -> PlanResult:
     request = _stream_request(args)
     pmap = prepare_map(loaded.occupancy)
     try:
-        entry = _entry(args.map.name, loaded)
-        shape = path_shape(entry, FORMATS[args.format], args.waypoints)
+        geometry = _geometry(args.map.name, loaded)
+        shape = path_shape(geometry, FORMATS[args.format], args.waypoints)
         params = cost_parameters(request.epsilon, request.lambda1, request.lambda2, "body")
-        problem = planning_problem(entry, request.start, request.goal, params, "body")
+        problem = planning_problem(geometry, request.start, request.goal, params, "body")
     except InputError as exc:
         raise CommandError(validation_detail(exc.errors), EXIT_BAD_INPUT) from None
     began = time.monotonic()
@@ -331,7 +325,7 @@ def _plan_here(args: argparse.Namespace, progress: ProgressLine) -> PlanResult:
     progress.done(str(planner.stop_reason), count, (time.monotonic() - began) * 1000)
     if last is None:
         raise _no_path(args)
-    plan = shape.apply(Plan.from_refinement(last, entry.frame))
+    plan = answers.shaped(answers.plan(last, loaded.frame), shape)
     return PlanResult(
         plan=plan.model_dump(mode="json"),
         occupancy=loaded.occupancy,

@@ -1,4 +1,4 @@
-"""The map store: each map's grid as parsed, its description and its world frame.
+"""The map store: each map's grid as parsed, and its record (description, frame, content key).
 
 The store holds what a map is; what is derived from it (the prepared tables,
 the cost tables, the picture) lives in :class:`app.prepared.PreparedFiles`,
@@ -13,17 +13,17 @@ be made again from the store. Three backends, chosen by ``QTREE_STORE_URL``
 - :class:`RedisStore` (``redis://host:port/db``): one Redis shared by every
   replica, changed only by atomic scripts.
 
-Every method is thread-safe. A map's world frame is not stored apart: it is
-the map's resolution, origin and size (:func:`frame_of`).
+A map's record (:class:`MapRecord`) is the store's own, not an API model: the
+API may change without migrating stored maps. Every method is thread-safe.
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import json
 import logging
-import os
 import secrets
 import shutil
 import threading
@@ -34,11 +34,11 @@ from pathlib import Path
 from urllib.parse import urlsplit
 
 import numpy as np
-from pydantic import ValidationError
+from pydantic import TypeAdapter
 
-from app.schemas import MapInfo, SourceFormat
+from app.files import is_temporary, write_folder
+from app.inputs import MapGeometry
 from mapio import WorldFrame, excerpt
-from planner_core.grid import tile_layout
 
 log = logging.getLogger("qtree.store")
 
@@ -54,6 +54,15 @@ class MapNotFoundError(LookupError):
         self.map_id = map_id
 
 
+class MapIdTakenError(Exception):
+    """A map is stored under an id another map has (the demo map, stored by two replicas
+    at once)."""
+
+    def __init__(self, map_id: str) -> None:
+        super().__init__(f"map id {map_id!r} is taken")
+        self.map_id = map_id
+
+
 class StoreFullError(Exception):
     """A map that would take the store past its byte limit (answered with 507)."""
 
@@ -62,15 +71,60 @@ class StoreFullError(Exception):
             f"the map needs {needed} bytes and the store holds {held} of its {limit}; "
             "delete maps (DELETE /maps/{id}) or upload a smaller one"
         )
+        self.needed = needed
+        self.held = held
+        self.limit = limit
 
 
-@dataclass(frozen=True, eq=False)
-class MapEntry:
-    """A stored map as the web process knows it: its description, frame and content key."""
+@dataclass(frozen=True)
+class MapRecord:
+    """What the store keeps of a map besides its grid."""
 
-    info: MapInfo
-    frame: WorldFrame | None
+    id: str
+    name: str | None
+    height: int
+    width: int
+    resolution: float | None
+    origin: tuple[float, float, float] | None
+    source_format: str
+    created_at: datetime
     key: str
+    """The grid's content key (:func:`app.prepared.content_key`)."""
+
+    @property
+    def frame(self) -> WorldFrame | None:
+        """The world frame the map's resolution and origin give, or None."""
+        if self.resolution is None or self.origin is None:
+            return None
+        return WorldFrame(self.resolution, self.origin, self.height, self.width)
+
+    @property
+    def geometry(self) -> MapGeometry:
+        """What a request's points on this map are checked against."""
+        return MapGeometry(self.id, self.source_format, self.height, self.width, self.frame)
+
+    def to_json(self) -> bytes:
+        return _RECORD.dump_json(self)
+
+    @staticmethod
+    def from_json(data: bytes) -> MapRecord:
+        """A record as :meth:`to_json` wrote it (or as the store wrote it before it had a record
+        of its own: ``{"info": <MapInfo>, "key": ...}``).
+
+        Raises
+        ------
+        ValueError
+            If ``data`` is not such a record (a pydantic ``ValidationError`` too).
+        """
+        document = json.loads(data)
+        if isinstance(document, dict) and "info" in document and isinstance(document["info"], dict):
+            info = document["info"]
+            fields = [f.name for f in dataclasses.fields(MapRecord) if f.name != "key"]
+            document = {**{name: info.get(name) for name in fields}, "key": document.get("key")}
+        return _RECORD.validate_python(document)
+
+
+_RECORD = TypeAdapter(MapRecord)
 
 
 def grid_bytes(occupancy: np.ndarray) -> int:
@@ -78,32 +132,8 @@ def grid_bytes(occupancy: np.ndarray) -> int:
     return int(occupancy.size) * 8
 
 
-def frame_of(info: MapInfo) -> WorldFrame | None:
-    """The world frame a map's description gives, or None."""
-    if info.resolution is None or info.origin is None:
-        return None
-    return WorldFrame(info.resolution, info.origin, info.height, info.width)
-
-
-def _record(entry: MapEntry) -> bytes:
-    """A map's description as it is stored: the MapInfo and the content key, as JSON."""
-    info = entry.info.model_dump(mode="json", exclude={"prepared"})
-    return json.dumps({"info": info, "key": entry.key}).encode()
-
-
-def _entry(record: bytes) -> MapEntry:
-    document = json.loads(record)
-    info = MapInfo.model_validate(document["info"])
-    key = document["key"]
-    if not isinstance(key, str):
-        raise ValueError("the content key is not a string")
-    return MapEntry(info=info, frame=frame_of(info), key=key)
-
-
-def _with_id(entry: MapEntry, map_id: str) -> MapEntry:
-    if map_id == entry.info.id:
-        return entry
-    return replace(entry, info=entry.info.model_copy(update={"id": map_id}))
+def _with_id(record: MapRecord, map_id: str) -> MapRecord:
+    return record if map_id == record.id else replace(record, id=map_id)
 
 
 def _npy(occupancy: np.ndarray) -> bytes:
@@ -112,11 +142,11 @@ def _npy(occupancy: np.ndarray) -> bytes:
     return buffer.getvalue()
 
 
-def _free_id(map_id: str, taken: dict[str, MapEntry], fresh: bool) -> str:
+def _free_id(map_id: str, taken: dict[str, MapRecord], fresh: bool) -> str:
     """``map_id``, or for a fresh id that is taken, another random one."""
     while map_id in taken:
         if not fresh:
-            raise ValueError(f"map id {map_id!r} is taken")
+            raise MapIdTakenError(map_id)
         map_id = secrets.token_hex(MAP_ID_BYTES)
     return map_id
 
@@ -141,30 +171,30 @@ class MapStore(ABC):
         *,
         map_id: str | None = None,
         frame: WorldFrame | None = None,
-        source_format: SourceFormat = "json",
-    ) -> MapEntry:
+        source_format: str = "json",
+    ) -> MapRecord:
         """Store a grid under ``map_id`` (a fresh random id when omitted).
 
         Raises
         ------
         StoreFullError
             If the grid would take the store past ``max_bytes``; nothing is stored.
+        MapIdTakenError
+            If ``map_id`` is given and another map has it; nothing is stored.
         """
         height, width = (int(n) for n in occupancy.shape)
-        layout = tile_layout(height, width)
-        info = MapInfo(
+        record = MapRecord(
             id=map_id or secrets.token_hex(MAP_ID_BYTES),
             name=name,
             height=height,
             width=width,
-            levels=layout.levels,
-            tiles=(layout.tile_rows, layout.tile_cols),
             resolution=None if frame is None else frame.resolution,
             origin=None if frame is None else frame.origin,
             source_format=source_format,
             created_at=datetime.now(UTC),
+            key=key,
         )
-        return self._put(MapEntry(info=info, frame=frame, key=key), occupancy, map_id is None)
+        return self._put(record, occupancy, map_id is None)
 
     def check_room(self, needed: int) -> None:
         """Refuse early (:class:`StoreFullError`) a grid of ``needed`` bytes that cannot fit."""
@@ -173,22 +203,22 @@ class MapStore(ABC):
             raise StoreFullError(needed, held, self.max_bytes)
 
     @abstractmethod
-    def _put(self, entry: MapEntry, occupancy: np.ndarray, fresh_id: bool) -> MapEntry:
+    def _put(self, record: MapRecord, occupancy: np.ndarray, fresh_id: bool) -> MapRecord:
         """Store atomically; a fresh id that is taken is drawn again. Returns what was stored."""
 
     @abstractmethod
-    def get(self, map_id: str) -> MapEntry: ...
+    def get(self, map_id: str) -> MapRecord: ...
 
     @abstractmethod
     def occupancy(self, map_id: str) -> np.ndarray:
         """The grid as parsed at upload, float64, read-only."""
 
     @abstractmethod
-    def list(self) -> list[MapEntry]:
-        """Every entry, oldest first."""
+    def list(self) -> list[MapRecord]:
+        """Every record, oldest first."""
 
     @abstractmethod
-    def delete(self, map_id: str) -> MapEntry:
+    def delete(self, map_id: str) -> MapRecord:
         """Forget a map; returns what it was."""
 
     @abstractmethod
@@ -206,36 +236,71 @@ class MapStore(ABC):
         """Release connections (a no-op for the stores that have none)."""
 
 
-# ---------------------------------------------------------------------------- memory
+# ------------------------------------------------------------------- in this process
 
 
-class MemoryStore(MapStore):
+class _ProcessStore(MapStore):
+    """What the stores this process holds alone share: the records and sizes in memory,
+    under one lock."""
+
+    def __init__(self, max_bytes: int) -> None:
+        super().__init__(max_bytes)
+        self._records: dict[str, MapRecord] = {}
+        self._sizes: dict[str, int] = {}
+        self._lock = threading.Lock()
+
+    def _reserve(self, record: MapRecord, needed: int, fresh_id: bool) -> MapRecord:
+        """Take a map's id and bytes (the lock held); a fresh id that is taken is drawn again."""
+        held = sum(self._sizes.values())
+        if held + needed > self.max_bytes:
+            raise StoreFullError(needed, held, self.max_bytes)
+        record = _with_id(record, _free_id(record.id, self._records, fresh_id))
+        self._records[record.id] = record
+        self._sizes[record.id] = needed
+        return record
+
+    def _release(self, map_id: str) -> MapRecord:
+        """Give a map's id and bytes back (the lock held)."""
+        record = self._records.pop(map_id, None)
+        if record is None:
+            raise MapNotFoundError(map_id)
+        del self._sizes[map_id]
+        return record
+
+    def get(self, map_id: str) -> MapRecord:
+        with self._lock:
+            try:
+                return self._records[map_id]
+            except KeyError:
+                raise MapNotFoundError(map_id) from None
+
+    def list(self) -> list[MapRecord]:
+        with self._lock:
+            return list(self._records.values())
+
+    def holds_key(self, key: str) -> bool:
+        with self._lock:
+            return any(record.key == key for record in self._records.values())
+
+    def held_bytes(self) -> int:
+        with self._lock:
+            return sum(self._sizes.values())
+
+
+class MemoryStore(_ProcessStore):
     """Maps in this process's memory (``memory://``): gone when the process ends."""
 
     def __init__(self, max_bytes: int) -> None:
         super().__init__(max_bytes)
-        self._entries: dict[str, MapEntry] = {}
         self._grids: dict[str, np.ndarray] = {}
-        self._lock = threading.Lock()
 
-    def _put(self, entry: MapEntry, occupancy: np.ndarray, fresh_id: bool) -> MapEntry:
+    def _put(self, record: MapRecord, occupancy: np.ndarray, fresh_id: bool) -> MapRecord:
         grid = np.ascontiguousarray(occupancy, dtype=np.float64)
         grid.setflags(write=False)
         with self._lock:
-            held = sum(grid_bytes(g) for g in self._grids.values())
-            if held + grid_bytes(grid) > self.max_bytes:
-                raise StoreFullError(grid_bytes(grid), held, self.max_bytes)
-            entry = _with_id(entry, _free_id(entry.info.id, self._entries, fresh_id))
-            self._entries[entry.info.id] = entry
-            self._grids[entry.info.id] = grid
-        return entry
-
-    def get(self, map_id: str) -> MapEntry:
-        with self._lock:
-            try:
-                return self._entries[map_id]
-            except KeyError:
-                raise MapNotFoundError(map_id) from None
+            record = self._reserve(record, grid_bytes(grid), fresh_id)
+            self._grids[record.id] = grid
+        return record
 
     def occupancy(self, map_id: str) -> np.ndarray:
         with self._lock:
@@ -244,48 +309,26 @@ class MemoryStore(MapStore):
             except KeyError:
                 raise MapNotFoundError(map_id) from None
 
-    def list(self) -> list[MapEntry]:
+    def delete(self, map_id: str) -> MapRecord:
         with self._lock:
-            return list(self._entries.values())
-
-    def delete(self, map_id: str) -> MapEntry:
-        with self._lock:
-            entry = self._entries.pop(map_id, None)
-            if entry is None:
-                raise MapNotFoundError(map_id)
+            record = self._release(map_id)
             del self._grids[map_id]
-            return entry
-
-    def holds_key(self, key: str) -> bool:
-        with self._lock:
-            return any(entry.key == key for entry in self._entries.values())
-
-    def held_bytes(self) -> int:
-        with self._lock:
-            return sum(grid_bytes(grid) for grid in self._grids.values())
+            return record
 
 
 # ------------------------------------------------------------------------- directory
 
-_INFO_FILE = "info.json"
+_RECORD_FILE = "info.json"
 _GRID_FILE = "grid.npy"
 
 
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-class DirectoryStore(MapStore):
+class DirectoryStore(_ProcessStore):
     """Maps in a folder each under ``root/maps``, kept across restarts.
 
-    A map's folder holds ``info.json`` (its description and content key) and
-    ``grid.npy``. It is written whole in a hidden temporary folder, both files
-    fsynced, then renamed into place, so a process killed in the middle of an
-    upload leaves the whole map or nothing; deletion renames it away first.
+    A map's folder holds ``info.json`` (its record) and ``grid.npy``. It is
+    written atomically (:func:`app.files.write_folder`), so a process killed
+    in the middle of an upload leaves the whole map or nothing; deletion
+    renames it away first.
     At start, leftovers of interrupted writes are removed, and a map that
     fails to load (a corrupted file) is logged and skipped. One service
     process owns a directory; replicas share a Redis store instead.
@@ -295,105 +338,57 @@ class DirectoryStore(MapStore):
         super().__init__(max_bytes)
         self.root = root / "maps"
         self.root.mkdir(parents=True, exist_ok=True)
-        self._entries: dict[str, MapEntry] = {}
-        self._sizes: dict[str, int] = {}
-        self._lock = threading.Lock()
         self._load()
 
     def _load(self) -> None:
         for folder in sorted(self.root.iterdir()):
-            if folder.name.startswith("."):
+            if is_temporary(folder.name):
                 shutil.rmtree(folder, ignore_errors=True)  # an interrupted write or delete
                 continue
             try:
-                entry = _entry((folder / _INFO_FILE).read_bytes())
-                if entry.info.id != folder.name:
-                    raise ValueError(f"it describes map {entry.info.id!r}")
+                record = MapRecord.from_json((folder / _RECORD_FILE).read_bytes())
+                if record.id != folder.name:
+                    raise ValueError(f"it describes map {record.id!r}")
                 grid = np.load(folder / _GRID_FILE, mmap_mode="r", allow_pickle=False)
-                if grid.shape != (entry.info.height, entry.info.width) or grid.dtype != np.float64:
+                if grid.shape != (record.height, record.width) or grid.dtype != np.float64:
                     raise ValueError(f"its grid is {grid.dtype} {grid.shape}")
-            except (OSError, ValueError, KeyError, ValidationError) as exc:
+            except (OSError, ValueError) as exc:  # a ValidationError is a ValueError
                 log.error(
                     "a stored map could not be loaded; skipped",
                     extra={"fields": {"map": folder.name, "error": excerpt(str(exc), 200)}},
                 )
                 continue
-            self._entries[entry.info.id] = entry
-            self._sizes[entry.info.id] = grid_bytes(grid)
-        self._entries = dict(sorted(self._entries.items(), key=lambda e: e[1].info.created_at))
+            self._records[record.id] = record
+            self._sizes[record.id] = grid_bytes(grid)
+        self._records = dict(sorted(self._records.items(), key=lambda e: e[1].created_at))
         log.info(
-            "maps loaded", extra={"fields": {"maps": len(self._entries), "root": str(self.root)}}
+            "maps loaded", extra={"fields": {"maps": len(self._records), "root": str(self.root)}}
         )
 
-    def _put(self, entry: MapEntry, occupancy: np.ndarray, fresh_id: bool) -> MapEntry:
-        needed = grid_bytes(occupancy)
+    def _put(self, record: MapRecord, occupancy: np.ndarray, fresh_id: bool) -> MapRecord:
         with self._lock:
-            held = sum(self._sizes.values())
-            if held + needed > self.max_bytes:
-                raise StoreFullError(needed, held, self.max_bytes)
-            entry = _with_id(entry, _free_id(entry.info.id, self._entries, fresh_id))
-            # Reserve the id and the bytes while the files are written outside the lock.
-            self._entries[entry.info.id] = entry
-            self._sizes[entry.info.id] = needed
+            # The id and the bytes are held while the files are written outside the lock.
+            record = self._reserve(record, grid_bytes(occupancy), fresh_id)
         try:
-            self._write(entry, occupancy)
+            grid = _npy(occupancy)
+            write_folder(self.root / record.id, {_GRID_FILE: grid, _RECORD_FILE: record.to_json()})
         except BaseException:
             with self._lock:
-                del self._entries[entry.info.id]
-                del self._sizes[entry.info.id]
+                self._release(record.id)
             raise
-        return entry
-
-    def _write(self, entry: MapEntry, occupancy: np.ndarray) -> None:
-        temporary = self.root / f".{entry.info.id}.{secrets.token_hex(4)}.tmp"
-        temporary.mkdir()
-        try:
-            for name, data in ((_GRID_FILE, _npy(occupancy)), (_INFO_FILE, _record(entry))):
-                with open(temporary / name, "wb") as file:
-                    file.write(data)
-                    file.flush()
-                    os.fsync(file.fileno())
-            _fsync_dir(temporary)
-            temporary.rename(self.root / entry.info.id)
-            _fsync_dir(self.root)
-        except BaseException:
-            shutil.rmtree(temporary, ignore_errors=True)
-            raise
-
-    def get(self, map_id: str) -> MapEntry:
-        with self._lock:
-            try:
-                return self._entries[map_id]
-            except KeyError:
-                raise MapNotFoundError(map_id) from None
+        return record
 
     def occupancy(self, map_id: str) -> np.ndarray:
         self.get(map_id)
         return np.load(self.root / map_id / _GRID_FILE, mmap_mode="r", allow_pickle=False)
 
-    def list(self) -> list[MapEntry]:
+    def delete(self, map_id: str) -> MapRecord:
         with self._lock:
-            return list(self._entries.values())
-
-    def delete(self, map_id: str) -> MapEntry:
-        with self._lock:
-            entry = self._entries.pop(map_id, None)
-            if entry is None:
-                raise MapNotFoundError(map_id)
-            self._sizes.pop(map_id)
+            record = self._release(map_id)
             doomed = self.root / f".{map_id}.{secrets.token_hex(4)}.deleted"
             (self.root / map_id).rename(doomed)
-        _fsync_dir(self.root)
         shutil.rmtree(doomed, ignore_errors=True)
-        return entry
-
-    def holds_key(self, key: str) -> bool:
-        with self._lock:
-            return any(entry.key == key for entry in self._entries.values())
-
-    def held_bytes(self) -> int:
-        with self._lock:
-            return sum(self._sizes.values())
+        return record
 
 
 # ----------------------------------------------------------------------------- redis
@@ -456,27 +451,27 @@ class RedisStore(MapStore):
     def _keys(self, map_id: str) -> list[str]:
         return [_INDEX, _BYTES, _KEYS, _map_key(map_id)]
 
-    def _put(self, entry: MapEntry, occupancy: np.ndarray, fresh_id: bool) -> MapEntry:
+    def _put(self, record: MapRecord, occupancy: np.ndarray, fresh_id: bool) -> MapRecord:
         grid = _npy(occupancy)
         needed = grid_bytes(occupancy)
         while True:
-            map_id = entry.info.id
-            created = entry.info.created_at.timestamp()
-            args = [map_id, _record(entry), grid, entry.key, needed, self.max_bytes, created]
+            map_id = record.id
+            created = record.created_at.timestamp()
+            args = [map_id, record.to_json(), grid, record.key, needed, self.max_bytes, created]
             outcome, held = self._add(keys=self._keys(map_id), args=args)
             if outcome == 0:
-                return entry
+                return record
             if outcome == 2:
                 raise StoreFullError(needed, int(held), self.max_bytes)
             if not fresh_id:
-                raise ValueError(f"map id {map_id!r} is taken")
-            entry = _with_id(entry, secrets.token_hex(MAP_ID_BYTES))
+                raise MapIdTakenError(map_id)
+            record = _with_id(record, secrets.token_hex(MAP_ID_BYTES))
 
-    def get(self, map_id: str) -> MapEntry:
+    def get(self, map_id: str) -> MapRecord:
         record = self.redis.hget(_map_key(map_id), "record")
         if record is None:
             raise MapNotFoundError(map_id)
-        return _entry(record)
+        return MapRecord.from_json(record)
 
     def occupancy(self, map_id: str) -> np.ndarray:
         data = self.redis.hget(_map_key(map_id), "grid")
@@ -486,20 +481,20 @@ class RedisStore(MapStore):
         grid.setflags(write=False)
         return grid
 
-    def list(self) -> list[MapEntry]:
+    def list(self) -> list[MapRecord]:
         ids = [raw.decode() for raw in self.redis.zrange(_INDEX, 0, -1)]
         with self.redis.pipeline(transaction=False) as pipe:
             for map_id in ids:
                 pipe.hget(_map_key(map_id), "record")
             records = pipe.execute()
         # A map deleted between the two reads has no record any more: it is gone.
-        return [_entry(record) for record in records if record is not None]
+        return [MapRecord.from_json(record) for record in records if record is not None]
 
-    def delete(self, map_id: str) -> MapEntry:
+    def delete(self, map_id: str) -> MapRecord:
         record = self._delete(keys=self._keys(map_id), args=[map_id])
         if not record:
             raise MapNotFoundError(map_id)
-        return _entry(record)
+        return MapRecord.from_json(record)
 
     def holds_key(self, key: str) -> bool:
         return self.redis.hexists(_KEYS, key)

@@ -9,7 +9,7 @@ from app.settings import Settings
 
 
 def serve(host: str, port: int, settings: Settings | None = None) -> None:
-    """Serve ``app.main:app`` on ``host:port`` until SIGINT or SIGTERM.
+    """Serve the app of :func:`app.web.app.create_app` on ``host:port`` until SIGINT or SIGTERM.
 
     One process serves HTTP; uvicorn's own access log is off (the service
     logs every request itself) and its lines are JSON like the service's.
@@ -18,7 +18,8 @@ def serve(host: str, port: int, settings: Settings | None = None) -> None:
     """
     settings = settings or Settings()
     config = uvicorn.Config(
-        "app.main:app",
+        "app.web.app:create_app",
+        factory=True,
         host=host,
         port=port,
         workers=1,

@@ -1,8 +1,10 @@
-"""ASGI application of the qtree-planner service (``app.main:app``).
+"""The qtree-planner service's ASGI application, made by :func:`create_app`.
 
-:func:`create_app` builds the app from :class:`app.settings.Settings` (read
-from ``QTREE_*`` environment variables when not given). Its lifespan starts
-the planner processes (:class:`app.pool.PlannerPool`) and returns at once, so
+``uvicorn --factory app.web.app:create_app`` serves it (as ``qtree-planner``
+does, :mod:`app.web.server`); importing this module opens no store and starts
+nothing. :func:`create_app` builds the app from :class:`app.settings.Settings`
+(read from ``QTREE_*`` environment variables when not given). Its lifespan
+starts the planner processes (:class:`app.web.pool.PlannerPool`) and returns at once, so
 the process answers ``/healthz`` from its first moment; the workers compile
 the planner's kernels and the demo map (id ``demo``) is loaded meanwhile, and
 ``/readyz`` turns 200 when both are done. On SIGTERM or SIGINT every open
@@ -27,20 +29,28 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.staticfiles import StaticFiles
 from fastapi_offline import FastAPIOffline
 
+import app
 from app.demo import DEMO_ID, DEMO_NAME, demo_occupancy
-from app.logs import AccessLogMiddleware, configure_logging
+from app.logs import configure_logging
 from app.memory import freeze_startup_objects, keep_memory_returnable
-from app.openapi import install_openapi
-from app.planning import Planning
-from app.pool import PlannerPool
 from app.prepared import PreparedFiles, content_key
-from app.problems import BodySizeLimit, install_problem_handlers
-from app.readiness import Readiness
-from app.routers import ROUTERS
-from app.routers.viewer import STATIC_DIR
 from app.settings import Settings
-from app.store import MapEntry, MapNotFoundError, MapStore, MemoryStore, open_store
-from app.streaming import StreamStarts
+from app.web.middleware import AccessLogMiddleware, BodySizeLimit, StreamStarts
+from app.web.openapi import install_openapi
+from app.web.planning import Planning
+from app.web.pool import PlannerPool
+from app.web.problems import install_problem_handlers
+from app.web.readiness import Readiness
+from app.web.routers import ROUTERS
+from app.web.routers.viewer import STATIC_DIR
+from app.web.store import (
+    MapIdTakenError,
+    MapNotFoundError,
+    MapRecord,
+    MapStore,
+    MemoryStore,
+    open_store,
+)
 
 log = logging.getLogger("qtree.start")
 
@@ -63,13 +73,13 @@ START_UP_RETRY_S = 1.0
 START_UP_RETRY_MAX_S = 30.0
 
 
-def _demo_entry(store: MapStore) -> MapEntry:
+def _demo_record(store: MapStore) -> MapRecord:
     """The demo map, stored unless the store has it (a restart, another replica)."""
     try:
         return store.get(DEMO_ID)
     except MapNotFoundError:
         occupancy = demo_occupancy()
-        with contextlib.suppress(ValueError):  # another replica stored it meanwhile
+        with contextlib.suppress(MapIdTakenError):  # another replica stored it meanwhile
             return store.add(
                 occupancy, content_key(occupancy), DEMO_NAME, map_id=DEMO_ID, source_format="npy"
             )
@@ -78,28 +88,28 @@ def _demo_entry(store: MapStore) -> MapEntry:
 
 async def _load_demo(planning: Planning) -> None:
     """Store the demo map if needed and make it ready in the workers."""
-    entry = await asyncio.to_thread(_demo_entry, planning.store)
-    await planning.ensure_prepared(entry)
+    record = await asyncio.to_thread(_demo_record, planning.store)
+    await planning.ensure_prepared(record)
 
 
-async def _start_up(app: FastAPI) -> None:
+async def _start_up(service: FastAPI) -> None:
     """Load the demo map while the workers warm up; log when the service is ready."""
     log.info("compiling planner kernels")
     retry_s = START_UP_RETRY_S
     while True:
         try:
-            await _load_demo(app.state.planning)
+            await _load_demo(service.state.planning)
             break
         except Exception:
             # Unready for good would leave a replica that is alive but never used.
             log.exception(f"start-up failed; retrying in {retry_s:.0f} s")
             await asyncio.sleep(retry_s)
             retry_s = min(2 * retry_s, START_UP_RETRY_MAX_S)
-    app.state.demo_loaded = True
-    while not app.state.readiness.ready:
+    service.state.demo_loaded = True
+    while not service.state.readiness.ready:
         await asyncio.sleep(READY_POLL_S)
     freeze_startup_objects()
-    seconds = round(time.monotonic() - app.state.readiness.began, 3)
+    seconds = round(time.monotonic() - service.state.readiness.began, 3)
     log.info(f"ready in {seconds:.1f} s", extra={"fields": {"ready_s": seconds}})
 
 
@@ -127,20 +137,20 @@ def _end_streams_on_signals(shutdown: asyncio.Event) -> None:
 
 
 @asynccontextmanager
-async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-    planning: Planning = app.state.planning
+async def lifespan(service: FastAPI) -> AsyncIterator[None]:
+    planning: Planning = service.state.planning
     planning.pool.start()
-    _end_streams_on_signals(app.state.shutdown)
-    starting = asyncio.create_task(_start_up(app))
+    _end_streams_on_signals(service.state.shutdown)
+    starting = asyncio.create_task(_start_up(service))
     try:
         yield
     finally:
-        app.state.shutdown.set()
+        service.state.shutdown.set()
         starting.cancel()
         await planning.pool.close()
         planning.store.close()
-        if app.state.scratch is not None:
-            app.state.scratch.cleanup()
+        if service.state.scratch is not None:
+            service.state.scratch.cleanup()
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -151,22 +161,22 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # Swagger UI and ReDoc from the service itself (fastapi-offline ships their
     # assets), so /docs works on an air-gapped network; no validator badge,
     # which Swagger UI would fetch from another host.
-    app = FastAPIOffline(
+    service = FastAPIOffline(
         title="qtree-planner",
-        version="0.1.0",
+        version=app.__version__,
         description=DESCRIPTION,
         lifespan=lifespan,
         swagger_ui_parameters={"validatorUrl": None},
     )
-    app.state.settings = settings
+    service.state.settings = settings
     store = open_store(settings.store_url, settings.data_dir, settings.max_store_bytes)
     # A throwaway store keeps throwaway prepared files; the others keep theirs across restarts.
-    app.state.scratch = (
+    service.state.scratch = (
         tempfile.TemporaryDirectory(prefix="qtree-planner-")
         if isinstance(store, MemoryStore)
         else None
     )
-    root = settings.data_dir if app.state.scratch is None else Path(app.state.scratch.name)
+    root = settings.data_dir if service.state.scratch is None else Path(service.state.scratch.name)
     pool = PlannerPool(
         workers=settings.workers,
         prepared_root=root / "prepared",
@@ -176,39 +186,36 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         log_level=settings.log_level,
         max_job_seconds=settings.max_job_seconds,
     )
-    app.state.planning = Planning(
+    service.state.planning = Planning(
         store, PreparedFiles(pool.prepared_root), pool, settings.max_prepared_bytes
     )
-    app.state.shutdown = asyncio.Event()
-    app.state.demo_loaded = False
-    app.state.readiness = Readiness(
+    service.state.shutdown = asyncio.Event()
+    service.state.demo_loaded = False
+    service.state.readiness = Readiness(
         lambda: (
             None
             if pool.ready_workers == pool.size
             else f"the planner processes to compile their kernels ({pool.ready_workers} of "
             f"{pool.size} ready)"
         ),
-        lambda: None if app.state.demo_loaded else "the demo map",
+        lambda: None if service.state.demo_loaded else "the demo map",
     )
-    install_problem_handlers(app)
+    install_problem_handlers(service)
     for router in ROUTERS:
-        app.include_router(router)
-    app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+        service.include_router(router)
+    service.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     # Added last, so they run first: log every request, refuse big bodies unread,
     # and answer CORS preflights before anything else.
-    app.add_middleware(BodySizeLimit, max_body_bytes=settings.max_body_bytes)
-    app.add_middleware(StreamStarts)
-    app.add_middleware(AccessLogMiddleware)
+    service.add_middleware(BodySizeLimit, max_body_bytes=settings.max_body_bytes)
+    service.add_middleware(StreamStarts)
+    service.add_middleware(AccessLogMiddleware)
     if settings.cors_origins:
-        app.add_middleware(
+        service.add_middleware(
             CORSMiddleware,
             allow_origins=list(settings.cors_origins),
             allow_methods=["GET", "POST", "DELETE", "OPTIONS"],
             allow_headers=["Content-Type", "Last-Event-ID"],
             expose_headers=["Location", "Retry-After"],
         )
-    install_openapi(app)
-    return app
-
-
-app = create_app()
+    install_openapi(service)
+    return service

@@ -6,7 +6,6 @@ from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 from pydantic.json_schema import models_json_schema
 
-from app.problems import PROBLEM_MEDIA_TYPE
 from app.schemas import (
     FieldError,
     MapFileUpload,
@@ -16,6 +15,7 @@ from app.schemas import (
     StreamDone,
     StreamRefinement,
 )
+from app.web.problems import PROBLEM_MEDIA_TYPE
 
 _REF = "#/components/schemas/{model}"
 

@@ -6,16 +6,17 @@ from typing import Annotated, Literal
 
 from fastapi import APIRouter, Query, Response
 
-from app.deps import CostQueryDep, EntryDep, PlanningDep, SettingsDep
-from app.problems import BUSY, INPUT_ERRORS, InputError
+from app.errors import InputError
+from app.protocol import AbstractionJob
 from app.schemas import Abstraction, AbstractionColumns, Beta
-from app.workers import AbstractionJob
-from mapio import InvalidValueError, parse_int
+from app.web.deps import CostQueryDep, MapRecordDep, PlanningDep, SettingsDep
+from app.web.problems import BUSY, INPUT_ERRORS
+from mapio import NATURAL_PATTERN, InvalidValueError, list_pattern, parse_int
 
 router = APIRouter(tags=["plans"], responses={**INPUT_ERRORS, **BUSY})
 
 LeafFormat = Literal["objects", "columns"]
-REGION_PATTERN = r"^\s*[0-9]{1,18}(\s*,\s*[0-9]{1,18}){3}\s*$"
+REGION_PATTERN = list_pattern(NATURAL_PATTERN, 4)
 
 
 def _region(text: str | None) -> tuple[int, int, int, int] | None:
@@ -46,7 +47,7 @@ def _region(text: str | None) -> tuple[int, int, int, int] | None:
     },
 )
 async def abstraction(
-    entry: EntryDep,
+    record: MapRecordDep,
     params: CostQueryDep,
     planning: PlanningDep,
     settings: SettingsDep,
@@ -77,9 +78,9 @@ async def abstraction(
     A tree with more leaves than `QTREE_MAX_ABSTRACTION_LEAVES` (in the region
     asked for) is refused with 422: ask for a smaller beta or a region.
     """
-    await planning.ensure_prepared(entry)
+    await planning.ensure_prepared(record)
     job = AbstractionJob(
-        key=entry.key,
+        key=record.key,
         beta=beta,
         params=params,
         max_leaves=settings.max_abstraction_leaves,

@@ -1,23 +1,26 @@
 """The pool of planner processes, seen from the web process: admission, dispatch, crashes.
 
 The web process parses, validates, admits and forwards; every job runs in a
-worker process (:mod:`app.workers`). Admission is one limit for all planning
+worker process (:mod:`app.worker`), spoken to in the messages of
+:mod:`app.protocol`. Admission is one limit for all planning
 work: up to ``max_running`` jobs run in the workers (each worker interleaves
 its jobs, least attained CPU first), up to ``max_queued`` more wait here, and
-past that :class:`app.problems.PlannersBusyError` (503 with Retry-After).
+past that :class:`PlannersBusyError` (503 with Retry-After).
 Nothing grows with the number of clients beyond those bounds.
 
 Each worker has a pipe; a thread per worker reads it (the read blocks outside
 the GIL) and hands each message to the event loop, and a thread per worker
 writes it, so the event loop never blocks on a pipe. A worker that dies (kill
--9, a segfault, out of memory) ends only its own jobs, each with a ``died``
-item, and a replacement is started; the other workers' jobs go on.
+-9, a segfault, out of memory) ends only its own jobs, each with a
+:class:`~app.protocol.Died` item, and a replacement is started; the other
+workers' jobs go on.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import importlib
 import itertools
 import logging
 import multiprocessing
@@ -30,18 +33,32 @@ from multiprocessing.process import BaseProcess
 from pathlib import Path
 from typing import Any
 
-from app.problems import PlannersBusyError
-from app.workers import END, FAILED, INVALID, RESULT, TIME_LIMIT, TOO_LARGE, Job, serve
+from app.protocol import Cancel, Died, Forget, Item, Job, Ready, Reply, Start, is_final
 
 log = logging.getLogger("qtree.pool")
 
-DIED = "died"
-"""The item a job gets when its worker process dies."""
-
-FINAL_KINDS = frozenset({RESULT, END, INVALID, TOO_LARGE, TIME_LIMIT, FAILED, DIED})
-"""Items after which a job holds no slot."""
-
 STOP_TIMEOUT_S = 5.0
+
+WORKER_ENTRY = "app.worker.loop:serve"
+"""The function a planner process runs (imported there by name: this process never imports
+the worker's modules)."""
+
+
+class PlannersBusyError(Exception):
+    """Every planning slot (streams and plans) is taken (answered with 503 and Retry-After)."""
+
+    def __init__(self, capacity: int, retry_after: int) -> None:
+        super().__init__(
+            f"all {capacity} planning slots (running and queued streams and plans) are busy; "
+            f"retry in {retry_after} s"
+        )
+        self.retry_after = retry_after
+
+
+def _run_worker(entry: str, *args: Any) -> None:
+    """A planner process's target: import its entry point there, then run it."""
+    module, name = entry.split(":")
+    getattr(importlib.import_module(module), name)(*args)
 
 
 @dataclass(eq=False)
@@ -50,7 +67,7 @@ class JobHandle:
 
     id: int
     job: Job
-    items: asyncio.Queue[tuple[Any, ...]] = field(default_factory=asyncio.Queue)
+    items: asyncio.Queue[Item] = field(default_factory=asyncio.Queue)
     worker: _Worker | None = None
     finished: bool = False
 
@@ -60,11 +77,13 @@ class _Worker:
     number: int
     process: BaseProcess
     conn: Connection
-    outbox: queue.SimpleQueue[tuple[Any, ...] | None] = field(default_factory=queue.SimpleQueue)
+    outbox: queue.SimpleQueue[Start | Cancel | Forget | None] = field(
+        default_factory=queue.SimpleQueue
+    )
     ready: bool = False
     jobs: dict[int, JobHandle] = field(default_factory=dict)
 
-    def send(self, message: tuple[Any, ...]) -> None:
+    def send(self, message: Start | Cancel | Forget) -> None:
         self.outbox.put(message)
 
 
@@ -128,8 +147,14 @@ class PlannerPool:
     def _spawn(self) -> _Worker:
         ours, theirs = self._context.Pipe(duplex=True)
         process = self._context.Process(
-            target=serve,
-            args=(theirs, str(self.prepared_root), self.log_level, self.max_job_seconds),
+            target=_run_worker,
+            args=(
+                WORKER_ENTRY,
+                theirs,
+                str(self.prepared_root),
+                self.log_level,
+                self.max_job_seconds,
+            ),
             name="qtree-planner-worker",
             daemon=True,
         )
@@ -196,8 +221,8 @@ class PlannerPool:
         self._dispatch()
         return handle
 
-    async def run(self, job: Job) -> tuple[Any, ...]:
-        """Submit a one-step job and wait for its answer (the item, kind first)."""
+    async def run(self, job: Job) -> Item:
+        """Submit a one-step job and wait for its answer (its one item)."""
         handle = self.submit(job)
         try:
             return await handle.items.get()
@@ -213,13 +238,13 @@ class PlannerPool:
             self._waiting.remove(handle)
             return
         handle.worker.jobs.pop(handle.id, None)
-        handle.worker.send(("cancel", handle.id))
+        handle.worker.send(Cancel(handle.id))
         self._release()
 
     def forget(self, key: str) -> None:
         """Tell every worker to unmap a map (deleted, or evicted from disk)."""
         for worker in self._workers:
-            worker.send(("forget", key))
+            worker.send(Forget(key))
 
     def _dispatch(self) -> None:
         ready = [worker for worker in self._workers if worker.ready]
@@ -229,7 +254,7 @@ class PlannerPool:
             handle.worker = worker
             worker.jobs[handle.id] = handle
             self._running += 1
-            worker.send(("start", handle.id, handle.job))
+            worker.send(Start(handle.id, handle.job))
 
     def _release(self) -> None:
         self._running -= 1
@@ -261,21 +286,21 @@ class PlannerPool:
             except (OSError, ValueError):
                 return
 
-    def _on_message(self, worker: _Worker, message: tuple[Any, ...]) -> None:
-        if message[0] == "ready":
-            worker.ready = True
-            log.info("planner worker ready", extra={"fields": {"worker": worker.number}})
-            self._dispatch()
-            return
-        _, job_id, kind, *payload = message
-        handle = worker.jobs.get(job_id)
-        if handle is None:  # cancelled meanwhile
-            return
-        handle.items.put_nowait((kind, *payload))
-        if kind in FINAL_KINDS:
-            handle.finished = True
-            del worker.jobs[job_id]
-            self._release()
+    def _on_message(self, worker: _Worker, message: Ready | Reply) -> None:
+        match message:
+            case Ready():
+                worker.ready = True
+                log.info("planner worker ready", extra={"fields": {"worker": worker.number}})
+                self._dispatch()
+            case Reply(job_id, item):
+                handle = worker.jobs.get(job_id)
+                if handle is None:  # cancelled meanwhile
+                    return
+                handle.items.put_nowait(item)
+                if is_final(item):
+                    handle.finished = True
+                    del worker.jobs[job_id]
+                    self._release()
 
     def _on_exit(self, worker: _Worker) -> None:
         worker.outbox.put(None)
@@ -298,7 +323,7 @@ class PlannerPool:
         )
         for handle in worker.jobs.values():
             handle.finished = True
-            handle.items.put_nowait((DIED, worker.process.exitcode))
+            handle.items.put_nowait(Died(worker.process.exitcode))
             self._running -= 1
         worker.jobs.clear()
         self._workers.append(self._spawn())

@@ -1,7 +1,9 @@
-"""Command line entry point ``qtree-planner``.
+"""The command line, ``qtree-planner`` (also ``python -m app.cli``).
 
-``qtree-planner`` alone, or ``qtree-planner serve``, runs the service;
-``qtree-planner plan`` and ``qtree-planner inspect`` are :mod:`app.commands`.
+``qtree-planner`` alone, or ``qtree-planner serve``, runs the service
+(:func:`app.web.server.serve`); ``qtree-planner plan`` and ``qtree-planner
+inspect`` are :mod:`app.cli.commands`, which plan in this process, as a
+planner process does, or on a service through :mod:`planner_client`.
 """
 
 from __future__ import annotations
@@ -10,9 +12,9 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from app.commands import add_commands, run
-from app.server import serve
+from app.cli.commands import add_commands, run
 from app.settings import Settings
+from app.web.server import serve
 
 
 def _server_options(settings: Settings) -> argparse.ArgumentParser:
@@ -49,7 +51,3 @@ def main(argv: Sequence[str] | None = None) -> None:
     if args.command not in (None, "serve"):
         sys.exit(run(args))
     serve(args.host, args.port, settings)
-
-
-if __name__ == "__main__":
-    main()

@@ -10,10 +10,10 @@ from typing import Annotated
 from fastapi import Depends, Path, Query, Request
 
 from app.inputs import FORMAT_DOC, WAYPOINTS_DOC, cost_query, path_shape
-from app.planning import Planning
 from app.schemas import PathFormat, PathShape
 from app.settings import Settings
-from app.store import MapEntry
+from app.web.planning import Planning
+from app.web.store import MapRecord
 from planner_core import CostParameters
 
 
@@ -25,25 +25,25 @@ async def get_planning(request: Request) -> Planning:
     return request.app.state.planning
 
 
-async def get_entry(
+async def get_record(
     map_id: Annotated[str, Path(description="The map's id.", examples=["demo"])],
     planning: Annotated[Planning, Depends(get_planning)],
-) -> MapEntry:
+) -> MapRecord:
     """The stored map named in the path (404 when unknown)."""
     return planning.store.get(map_id)
 
 
 async def get_path_shape(
-    entry: Annotated[MapEntry, Depends(get_entry)],
+    record: Annotated[MapRecord, Depends(get_record)],
     path_format: Annotated[PathFormat, Query(alias="format", description=FORMAT_DOC)] = "plan",
     waypoints: Annotated[bool, Query(description=WAYPOINTS_DOC)] = False,
 ) -> PathShape:
     """The shape of the paths a plan or a stream sends (``?format=``, ``?waypoints=``)."""
-    return path_shape(entry, path_format, waypoints)
+    return path_shape(record.geometry, path_format, waypoints)
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 PlanningDep = Annotated[Planning, Depends(get_planning)]
-EntryDep = Annotated[MapEntry, Depends(get_entry)]
+MapRecordDep = Annotated[MapRecord, Depends(get_record)]
 CostQueryDep = Annotated[CostParameters, Depends(cost_query)]
 PathShapeDep = Annotated[PathShape, Depends(get_path_shape)]

@@ -20,21 +20,21 @@ from fastapi.concurrency import run_in_threadpool
 from pydantic import ValidationError
 from starlette.datastructures import UploadFile
 
-from app.deps import EntryDep, PlanningDep, SettingsDep
-from app.planning import Planning
+from app.errors import GridTooLargeError, InputError, field_errors
 from app.prepared import content_key
-from app.problems import MAP_ERRORS, InputError, field_errors, problem_doc
 from app.schemas import (
     MAX_NAME_CHARS,
     FieldError,
-    GridTooLargeError,
     MapFileUpload,
     MapInfo,
     MapList,
     MapUpload,
     SourceFormat,
 )
-from app.store import MapEntry, grid_bytes
+from app.web.deps import MapRecordDep, PlanningDep, SettingsDep
+from app.web.planning import Planning
+from app.web.problems import MAP_ERRORS, problem_doc
+from app.web.store import MapRecord, grid_bytes
 from mapio import MapFileError, MapTooLargeError, WorldFrame, excerpt, read_map
 
 router = APIRouter(tags=["maps"])
@@ -76,7 +76,7 @@ def _parse_json_grid(body: bytes, max_cells: int) -> Parsed:
     except ValueError as exc:
         raise InputError.at("body", f"the body is not valid JSON: {exc}", pointer="") from None
     try:
-        upload = MapUpload.model_validate(document, context={"max_cells": max_cells})
+        upload = MapUpload.model_validate(document)
     except ValidationError as exc:
         if isinstance(document, dict) and {"info", "data"} <= document.keys():
             raise InputError.at(
@@ -87,6 +87,9 @@ def _parse_json_grid(body: bytes, max_cells: int) -> Parsed:
                 pointer="",
             ) from None
         raise InputError(field_errors(exc.errors(), "body")) from None
+    height, width = upload.occupancy.shape
+    if height * width > max_cells:
+        raise GridTooLargeError.sized(height, width, max_cells)
     return Parsed(occupancy=upload.occupancy, name=upload.name)
 
 
@@ -152,7 +155,7 @@ def _parse_map_file(fields: dict[str, Any], max_cells: int) -> Parsed:
     )
 
 
-async def _store(parsed: Parsed, planning: Planning) -> MapEntry:
+async def _store(parsed: Parsed, planning: Planning) -> MapRecord:
     """Prepare a parsed map in a planner process, then store it (nothing is stored on failure)."""
     occupancy = parsed.occupancy
     planning.store.check_room(grid_bytes(occupancy))
@@ -240,22 +243,22 @@ async def create_map(
             "the map must be sent as JSON (Content-Type: application/json) or as a file "
             f"upload (multipart/form-data, field 'file'), not {excerpt(media)}",
         )
-    entry = await _store(parsed, planning)
-    response.headers["Location"] = f"/maps/{entry.info.id}"
-    return planning.describe(entry)
+    record = await _store(parsed, planning)
+    response.headers["Location"] = f"/maps/{record.id}"
+    return planning.describe(record)
 
 
 @router.get("/maps", response_model=MapList)
 async def list_maps(planning: PlanningDep) -> MapList:
     """Every stored map, oldest first."""
-    entries = await run_in_threadpool(planning.store.list)
-    return MapList(maps=[planning.describe(entry) for entry in entries])
+    records = await run_in_threadpool(planning.store.list)
+    return MapList(maps=[planning.describe(record) for record in records])
 
 
 @router.get("/maps/{map_id}", response_model=MapInfo, responses=MAP_ERRORS)
-async def get_map(entry: EntryDep, planning: PlanningDep) -> MapInfo:
+async def get_map(record: MapRecordDep, planning: PlanningDep) -> MapInfo:
     """One stored map, and whether this service process has it prepared to plan on."""
-    return planning.describe(entry)
+    return planning.describe(record)
 
 
 def _npy(occupancy: np.ndarray) -> bytes:
@@ -277,13 +280,13 @@ def _npy(occupancy: np.ndarray) -> bytes:
         **MAP_ERRORS,
     },
 )
-async def map_grid(entry: EntryDep, planning: PlanningDep) -> Response:
+async def map_grid(record: MapRecordDep, planning: PlanningDep) -> Response:
     """The stored grid of p(occupied), as parsed, for checking an upload (`np.load`)."""
-    occupancy = await run_in_threadpool(planning.store.occupancy, entry.info.id)
+    occupancy = await run_in_threadpool(planning.store.occupancy, record.id)
     return Response(
         await run_in_threadpool(_npy, occupancy),
         media_type="application/octet-stream",
-        headers={"Content-Disposition": f'attachment; filename="{entry.info.id}.npy"'},
+        headers={"Content-Disposition": f'attachment; filename="{record.id}.npy"'},
     )
 
 

@@ -2,8 +2,8 @@
 
 from fastapi import APIRouter, Request, Response
 
-from app.problems import problem_doc, problem_response
 from app.schemas import Health, Ready
+from app.web.problems import problem_doc, problem_response
 
 router = APIRouter(tags=["health"])
 

@@ -9,10 +9,9 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Depends, Header, Query, Request
 from pydantic import BeforeValidator
 
-from app.deps import CostQueryDep, EntryDep, PathShapeDep, PlanningDep
+from app.errors import InputError
 from app.inputs import Endpoint, cost_parameters, planning_problem
-from app.planning import Planning
-from app.problems import BODY_ERRORS, BUSY, INPUT_ERRORS, InputError
+from app.protocol import StreamJob
 from app.schemas import (
     DEADLINE_DOC,
     TREE_CHANGES_DOC,
@@ -21,15 +20,24 @@ from app.schemas import (
     StreamRequest,
     WorldPoint,
 )
-from app.store import MapEntry
-from app.streaming import EventStream, OpenStream, event_stream, open_stream
-from app.workers import StreamJob
-from mapio import InvalidValueError, excerpt, parse_float, parse_int
+from app.web.deps import CostQueryDep, MapRecordDep, PathShapeDep, PlanningDep
+from app.web.planning import Planning
+from app.web.problems import BODY_ERRORS, BUSY, INPUT_ERRORS
+from app.web.store import MapRecord
+from app.web.streaming import EventStream, OpenStream, event_stream, open_stream
+from mapio import (
+    NATURAL_PATTERN,
+    NUMBER_PATTERN,
+    InvalidValueError,
+    excerpt,
+    list_pattern,
+    parse_float,
+    parse_int,
+)
 from planner_core import PlanningProblem
 
-CELL_PATTERN = r"^\s*[0-9]{1,18}\s*,\s*[0-9]{1,18}\s*$"
-_NUMBER = r"[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][-+]?[0-9]{1,4})?"
-POINT_PATTERN = rf"^\s*{_NUMBER}\s*,\s*{_NUMBER}\s*$"
+CELL_PATTERN = list_pattern(NATURAL_PATTERN, 2)
+POINT_PATTERN = list_pattern(NUMBER_PATTERN, 2)
 QUERY_POINT_CHARS = 100
 
 STREAM_RESPONSES: dict[int | str, dict[str, Any]] = {
@@ -65,7 +73,7 @@ LastEventId = Annotated[
 
 
 async def _stream_job(
-    entry: MapEntry,
+    record: MapRecord,
     problem: PlanningProblem,
     deadline: float | None,
     last_event_id: int | None,
@@ -75,11 +83,11 @@ async def _stream_job(
 ) -> StreamJob:
     """A stream's job, its map made ready; the clock starts before the preparation."""
     began = time.monotonic()
-    await planning.ensure_prepared(entry)
+    await planning.ensure_prepared(record)
     return StreamJob(
-        key=entry.key,
+        key=record.key,
         problem=problem,
-        frame=entry.frame,
+        frame=record.frame,
         began=began,
         deadline=None if deadline is None else began + deadline,
         resume_after=last_event_id or 0,
@@ -122,7 +130,7 @@ _XY_HELP = " Maps with a resolution only; not together with `{name}`."
 
 
 async def open_query_stream(
-    entry: EntryDep,
+    record: MapRecordDep,
     params: CostQueryDep,
     planning: PlanningDep,
     shape: PathShapeDep,
@@ -169,26 +177,26 @@ async def open_query_stream(
     start_name, start_point = _query_endpoint("start", start, start_xy)
     goal_name, goal_point = _query_endpoint("goal", goal, goal_xy)
     problem = planning_problem(
-        entry, start_point, goal_point, params, "query", names=(start_name, goal_name)
+        record.geometry, start_point, goal_point, params, "query", names=(start_name, goal_name)
     )
-    job = await _stream_job(entry, problem, deadline, last_event_id, tree_changes, shape, planning)
-    with open_stream(planning.pool, job, entry.info.id) as opened:  # 503 when no slot is free
+    job = await _stream_job(record, problem, deadline, last_event_id, tree_changes, shape, planning)
+    with open_stream(planning.pool, job, record.id) as opened:  # 503 when no slot is free
         yield opened
 
 
 async def open_body_stream(
     body: StreamRequest,
-    entry: EntryDep,
+    record: MapRecordDep,
     planning: PlanningDep,
     shape: PathShapeDep,
     last_event_id: LastEventId = None,
 ) -> AsyncIterator[OpenStream]:
     params = cost_parameters(body.epsilon, body.lambda1, body.lambda2, "body")
-    problem = planning_problem(entry, body.start, body.goal, params, "body")
+    problem = planning_problem(record.geometry, body.start, body.goal, params, "body")
     job = await _stream_job(
-        entry, problem, body.deadline, last_event_id, body.tree_changes, shape, planning
+        record, problem, body.deadline, last_event_id, body.tree_changes, shape, planning
     )
-    with open_stream(planning.pool, job, entry.info.id) as opened:
+    with open_stream(planning.pool, job, record.id) as opened:
         yield opened
 
 

@@ -1,7 +1,7 @@
 """The service's routes, one router per resource: health, maps, plans, streams, abstraction,
 viewer."""
 
-from app.routers import abstraction, health, maps, plans, streams, viewer
+from app.web.routers import abstraction, health, maps, plans, streams, viewer
 
 ROUTERS = (
     health.router,

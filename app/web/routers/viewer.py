@@ -7,12 +7,12 @@ from pathlib import Path
 from fastapi import APIRouter, Response
 from fastapi.responses import FileResponse
 
-from app.deps import EntryDep, PlanningDep
-from app.problems import BUSY, MAP_ERRORS
-from app.workers import ImageJob
+from app.protocol import ImageJob
+from app.web.deps import MapRecordDep, PlanningDep
+from app.web.problems import BUSY, MAP_ERRORS
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
-"""The viewer's files (HTML, JS modules, CSS), served at ``/static`` by :mod:`app.main`."""
+"""The viewer's files (HTML, JS modules, CSS), served at ``/static`` by :mod:`app.web.app`."""
 
 router = APIRouter()
 
@@ -37,16 +37,16 @@ async def viewer_page() -> FileResponse:
         **BUSY,
     },
 )
-async def map_image(entry: EntryDep, planning: PlanningDep) -> FileResponse:
+async def map_image(record: MapRecordDep, planning: PlanningDep) -> FileResponse:
     """The stored grid as a picture, for drawing it once (the viewer's background).
 
     Made once per map by a planner process; a map never changes, so the
     picture is cached by browsers for good (its ETag is the grid's content key).
     """
-    await planning.ensure_prepared(entry)
-    path = await planning.answer(ImageJob(entry.key), "path")
+    await planning.ensure_prepared(record)
+    path = await planning.answer(ImageJob(record.key), "path")
     return FileResponse(
         path,
         media_type="image/png",
-        headers={"ETag": f'"{entry.key}"', "Cache-Control": "public, max-age=31536000, immutable"},
+        headers={"ETag": f'"{record.key}"', "Cache-Control": "public, max-age=31536000, immutable"},
     )

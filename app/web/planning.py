@@ -1,0 +1,199 @@
+"""The web process's side of planning: maps made ready in the workers, answers turned to HTTP.
+
+A stored map is planned on once its prepared files exist
+(:class:`app.prepared.PreparedFiles`). :meth:`Planning.ensure_prepared` makes
+them when they are missing (a new upload, a restart on another disk, an
+eviction): the grid is written where the workers read it and one worker
+prepares it, once, however many requests ask at the same time. The prepared
+maps on disk are kept within ``QTREE_MAX_PREPARED_BYTES``, the least
+recently used dropped first (:class:`PreparedMaps`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from cachetools import LRUCache
+from fastapi.concurrency import run_in_threadpool
+
+from app.errors import InputError, Location
+from app.memory import release_memory
+from app.prepared import PreparedFiles
+from app.protocol import (
+    Answer,
+    Died,
+    Failed,
+    Invalid,
+    Item,
+    Job,
+    OverTime,
+    PrepareJob,
+    TooManyLeaves,
+)
+from app.schemas import MapInfo
+from app.web.pool import PlannerPool
+from app.web.store import MapRecord, MapStore
+from planner_core.grid import tile_layout
+
+__all__ = [
+    "PlanTimeLimitError",
+    "PlannerDiedError",
+    "PlannerFailedError",
+    "Planning",
+    "PreparedMaps",
+    "error_of",
+]
+
+
+class PlannerDiedError(Exception):
+    """The planner process serving a request died (answered with 503 and Retry-After)."""
+
+    def __init__(self, retry_after: int) -> None:
+        super().__init__(f"the planner process serving this request died; retry in {retry_after} s")
+        self.retry_after = retry_after
+
+
+class PlanTimeLimitError(Exception):
+    """A plan used the planner time a job may take (answered with 503, no Retry-After)."""
+
+    def __init__(self, seconds: float) -> None:
+        super().__init__(
+            f"the plan used the {seconds:g} s of planner time a job may take "
+            "(QTREE_MAX_JOB_SECONDS) before it found its path"
+        )
+        self.seconds = seconds
+
+
+class PlannerFailedError(Exception):
+    """A bug in a planner process (answered with 500; the process logged it)."""
+
+
+def error_of(item: Item, location: Location, retry_after: int) -> Exception:
+    """The error a job's failure item means to a request whose inputs came in ``location``."""
+    match item:
+        case Invalid(field, reason):
+            return InputError.at(field, reason, location)
+        case TooManyLeaves(leaves, limit):
+            return InputError.at(
+                "beta",
+                f"the tree has {leaves} leaves and this service sends at most {limit}: ask for "
+                "a smaller beta (fewer leaves), or for a region (region=top,left,bottom,right)",
+                "query",
+            )
+        case OverTime(seconds):
+            return PlanTimeLimitError(seconds)
+        case Died():
+            return PlannerDiedError(retry_after)
+        case Failed(message):
+            return PlannerFailedError(message)
+    return PlannerFailedError(f"unexpected answer {item!r}")
+
+
+class PreparedMaps(LRUCache[str, int]):
+    """The maps prepared on disk and their bytes, within a byte budget, least recently used out.
+
+    A map that jobs are using (or waiting for) is refreshed before one is
+    dropped, so one goes only when every other is gone; a job whose map was
+    dropped anyway keeps its memory maps, and the next request prepares it
+    again from the store. Used on the event loop only (it is not thread-safe).
+    """
+
+    def __init__(self, max_bytes: int, files: PreparedFiles, pool: PlannerPool) -> None:
+        super().__init__(max_bytes, getsizeof=lambda nbytes: max(nbytes, 1))
+        self.files = files
+        self.pool = pool
+
+    def add(self, key: str, nbytes: int) -> None:
+        """Count a map of ``nbytes`` on disk prepared now."""
+        for used in self.pool.keys_in_use() & self.keys():
+            self.get(used)
+        self[key] = min(nbytes, self.maxsize)
+
+    def popitem(self) -> tuple[str, int]:
+        key, nbytes = super().popitem()
+        self.pool.forget(key)
+        self.files.remove(key)
+        return key, nbytes
+
+
+class Planning:
+    """The store, the prepared files and the pool, as the routes use them together."""
+
+    def __init__(
+        self, store: MapStore, files: PreparedFiles, pool: PlannerPool, max_prepared_bytes: int
+    ) -> None:
+        self.store = store
+        self.files = files
+        self.pool = pool
+        self._preparing: dict[str, asyncio.Future[None]] = {}
+        self.prepared = PreparedMaps(max_prepared_bytes, files, pool)
+        for key in files.prepared_keys():  # kept across restarts, oldest first
+            self.prepared.add(key, files.nbytes(key))
+
+    def describe(self, record: MapRecord) -> MapInfo:
+        """A map's description, saying whether this process has it prepared."""
+        layout = tile_layout(record.height, record.width)
+        return MapInfo(
+            id=record.id,
+            name=record.name,
+            height=record.height,
+            width=record.width,
+            levels=layout.levels,
+            tiles=(layout.tile_rows, layout.tile_cols),
+            resolution=record.resolution,
+            origin=record.origin,
+            source_format=record.source_format,
+            created_at=record.created_at,
+            prepared=self.files.is_prepared(record.key),
+        )
+
+    async def ensure_prepared(self, record: MapRecord) -> None:
+        """Make a stored map's prepared files if they are missing (read from the store)."""
+        if not self.files.is_prepared(record.key):
+            await self.prepare(record.key, lambda: self.store.occupancy(record.id))
+        else:
+            self.prepared.get(record.key)
+
+    async def prepare(self, key: str, occupancy: np.ndarray | Callable[[], np.ndarray]) -> None:
+        """Prepare a grid (or a grid read on demand) in a planner process, once per key
+        however many ask at a time.
+
+        Raises
+        ------
+        InputError
+            If planner_core refuses the grid (422 naming ``occupancy``).
+        """
+        task = self._preparing.get(key)
+        if task is None:
+            task = asyncio.ensure_future(self._prepare(key, occupancy))
+            self._preparing[key] = task
+            task.add_done_callback(lambda _: self._preparing.pop(key, None))
+        # A client that goes away stops waiting, not the preparation others wait for.
+        await asyncio.shield(task)
+
+    async def _prepare(self, key: str, occupancy: np.ndarray | Callable[[], np.ndarray]) -> None:
+        def write_grid() -> None:
+            self.files.write_grid(key, occupancy() if callable(occupancy) else occupancy)
+
+        await run_in_threadpool(write_grid)
+        nbytes = await self.answer(PrepareJob(key), "body")
+        self.prepared.add(key, nbytes)
+
+    async def delete(self, map_id: str) -> None:
+        """Forget a map; drop its prepared files unless another stored map has its content."""
+        record = await run_in_threadpool(self.store.delete, map_id)
+        if not await run_in_threadpool(self.store.holds_key, record.key):
+            self.prepared.pop(record.key, None)
+            self.pool.forget(record.key)
+            await run_in_threadpool(self.files.remove, record.key)
+        release_memory()
+
+    async def answer(self, job: Job, location: Location) -> Any:
+        """Run a one-step job; its answer, or the error its failure means (:func:`error_of`)."""
+        item = await self.pool.run(job)
+        if isinstance(item, Answer):
+            return item.payload
+        raise error_of(item, location, self.pool.retry_after)

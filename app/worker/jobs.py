@@ -1,0 +1,145 @@
+"""What each job does in a planner process, a slice of work per step.
+
+:func:`steps` turns a job (:data:`app.protocol.Job`) into a generator: each
+``next()`` does one slice of planner work (a few milliseconds at most) and
+yields None, or an item to send (:data:`app.protocol.Item`). The loop
+(:mod:`app.worker.loop`) interleaves the generators of its jobs. Answers
+are made here, JSON already, from the models of :mod:`app.answers`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from app import answers
+from app.files import write_file
+from app.protocol import (
+    AbstractionJob,
+    Answer,
+    Ended,
+    ImageJob,
+    Item,
+    Job,
+    PlanJob,
+    PrepareJob,
+    Refined,
+    StreamJob,
+)
+from app.worker.maps import LoadedMaps
+from mapio.render import occupancy_png
+from planner_core import AnytimePlanner, Termination, plan_steps
+
+__all__ = ["JobState", "PlanOverTimeError", "TooManyLeavesError", "steps"]
+
+Steps = Iterator[Item | None]
+
+
+@dataclass
+class JobState:
+    """What the loop tells a running job between its steps."""
+
+    over_time: bool = False
+    """The job used its planner time (``max_job_seconds``): stop, saying so."""
+
+
+class PlanOverTimeError(Exception):
+    """A plan job used its planner time before it found its path."""
+
+
+class TooManyLeavesError(Exception):
+    """An abstraction with more leaves than the service sends."""
+
+    def __init__(self, leaves: int, limit: int) -> None:
+        super().__init__(f"{leaves} leaves, over {limit}")
+        self.leaves = leaves
+        self.limit = limit
+
+
+def steps(job: Job, maps: LoadedMaps, state: JobState) -> Steps:
+    """The steps of ``job``; its failures are raised from ``next()``."""
+    match job:
+        case StreamJob():
+            return _stream(job, maps, state)
+        case PlanJob():
+            return _plan(job, maps, state)
+        case AbstractionJob():
+            return _abstraction(job, maps)
+        case ImageJob():
+            return _image(job, maps)
+        case PrepareJob():
+            return _prepare(job, maps)
+
+
+def _ms(seconds: float) -> float:
+    return round(seconds * 1000.0, 3)
+
+
+def _stream(job: StreamJob, maps: LoadedMaps, state: JobState) -> Steps:
+    """A stream: a refinement per refinement after ``resume_after``, then its end."""
+    pmap = maps.map(job.key)
+    costs = maps.costs(job.key, job.problem.params)
+    planner = AnytimePlanner(pmap, job.problem, costs=costs)
+    termination = Termination(deadline=job.deadline, cancelled=lambda: state.over_time)
+    seq = 0
+    sent_leaves = np.empty(0, dtype=np.int64)  # the leaves of the last tree sent
+    for ref in planner.steps(termination):
+        if ref is None:
+            yield None  # a slice of work: other jobs may run now
+            continue
+        seq += 1
+        if seq <= job.resume_after:
+            continue
+        changes = None
+        if job.tree_changes and ref.tree.kind != "T_W":
+            changes = answers.tree_changes(pmap, costs, sent_leaves, ref.leaves)
+            sent_leaves = np.empty(0, dtype=np.int64) if changes.omitted else ref.leaves
+        event = answers.stream_refinement(
+            ref, job.frame, seq, _ms(time.monotonic() - job.began), changes
+        )
+        yield Refined(seq, answers.shaped(event, job.shape).model_dump_json().encode())
+    reason = "time_limit" if state.over_time else str(planner.stop_reason)
+    yield Ended(reason, seq)
+
+
+def _plan(job: PlanJob, maps: LoadedMaps, state: JobState) -> Steps:
+    costs = maps.costs(job.key, job.problem.params)
+    for refinement in plan_steps(maps.map(job.key), job.problem, beta=job.beta, costs=costs):
+        if refinement is None:
+            if state.over_time:
+                raise PlanOverTimeError
+            yield None
+            continue
+        answer = answers.shaped(answers.plan(refinement, job.frame), job.shape)
+        yield Answer(answer.model_dump_json().encode())
+
+
+def _abstraction(job: AbstractionJob, maps: LoadedMaps) -> Steps:
+    pmap = maps.map(job.key)
+    leaves = pmap.leaves(job.beta)
+    vertices = int(leaves.size)
+    if job.region is not None:
+        rows, cols, sizes = pmap.blocks(leaves)
+        top, left, bottom, right = job.region
+        inside = (rows <= bottom) & (rows + sizes > top) & (cols <= right) & (cols + sizes > left)
+        leaves = leaves[inside]
+    if leaves.size > job.max_leaves:
+        raise TooManyLeavesError(int(leaves.size), job.max_leaves)
+    costs = maps.costs(job.key, job.params)
+    document = answers.abstraction(pmap, costs, job.beta, leaves, vertices, job.columns)
+    yield Answer(document.model_dump_json().encode())
+
+
+def _prepare(job: PrepareJob, maps: LoadedMaps) -> Steps:
+    yield Answer(maps.prepare(job.key))
+
+
+def _image(job: ImageJob, maps: LoadedMaps) -> Steps:
+    path = maps.files.image_path(job.key)
+    if not path.exists():
+        occupancy = np.load(maps.files.grid_path(job.key), mmap_mode="r")
+        write_file(path, occupancy_png(occupancy))
+    yield Answer(str(path))

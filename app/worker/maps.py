@@ -1,0 +1,83 @@
+"""The maps a planner process has mapped: prepared maps and cost tables, least recently used out.
+
+Prepared maps and cost tables come from :class:`app.prepared.PreparedFiles`
+as read-only memory maps, so processes share them through the page cache.
+A cost table is cached here only (the maps are opened without planner_core's
+own table cache) and on disk, where it is written once.
+"""
+
+from __future__ import annotations
+
+import gc
+
+import numpy as np
+from cachetools import LRUCache
+
+from app.memory import release_memory
+from app.prepared import PreparedFiles, read_arrays, write_arrays
+from planner_core import BlockCosts, CostParameters, PlanningMap, prepare_map
+
+__all__ = ["LOADED_COST_TABLES", "LOADED_MAPS", "LoadedMaps", "cost_table"]
+
+LOADED_MAPS = 8
+"""Prepared maps a process keeps mapped; the least recently used are unmapped past it."""
+
+LOADED_COST_TABLES = 16
+"""Cost tables a process keeps mapped, across its maps."""
+
+
+def cost_table(pmap: PlanningMap, params: CostParameters) -> BlockCosts:
+    """The service's cost table for ``params``: with landmark bounds for the defaults only.
+
+    The default table, made at upload, serves most searches, so its landmark
+    floods pay back; they cost about four T_W searches, more than a stream
+    with other parameters usually needs.
+    """
+    return pmap.block_costs(params, landmarks=params == CostParameters())
+
+
+class LoadedMaps:
+    """The prepared maps and cost tables a process has mapped."""
+
+    def __init__(self, files: PreparedFiles) -> None:
+        self.files = files
+        self._maps: LRUCache[str, PlanningMap] = LRUCache(LOADED_MAPS)
+        self._costs: LRUCache[tuple[str, CostParameters], BlockCosts] = LRUCache(LOADED_COST_TABLES)
+
+    def prepare(self, key: str) -> int:
+        """Prepare a map from its grid file (unless prepared already); return its bytes."""
+        if not self.files.is_prepared(key):
+            pmap = prepare_map(np.load(self.files.grid_path(key), mmap_mode="r"))
+            write_arrays(self.files.map_folder(key), pmap.to_arrays())
+            del pmap
+        self.costs(key, CostParameters())
+        return self.files.nbytes(key)
+
+    def map(self, key: str) -> PlanningMap:
+        pmap = self._maps.get(key)
+        if pmap is None:
+            if not self.files.is_prepared(key):
+                self.prepare(key)
+            arrays = read_arrays(self.files.map_folder(key))
+            pmap = PlanningMap.from_arrays(arrays, cost_cache_size=0)
+            self._maps[key] = pmap
+        return pmap
+
+    def costs(self, key: str, params: CostParameters) -> BlockCosts:
+        """The cost table of ``params``: mapped from disk, or computed once and written."""
+        table = self._costs.get((key, params))
+        if table is None:
+            folder = self.files.costs_folder(key, params)
+            if not folder.is_dir():
+                write_arrays(folder, cost_table(self.map(key), params).to_arrays())
+            table = BlockCosts.from_arrays(read_arrays(folder))
+            self._costs[(key, params)] = table
+        return table
+
+    def forget(self, key: str) -> None:
+        """Unmap a map and its cost tables (it was deleted or evicted)."""
+        self._maps.pop(key, None)
+        for cached in [k for k in self._costs if k[0] == key]:
+            del self._costs[cached]
+        gc.collect()  # a finished job's frames may hold the maps in a cycle
+        release_memory()

@@ -1,0 +1,68 @@
+"""Compile the planner's kernels into numba's cache: ``python -m app.worker.warmup``.
+
+numba compiles on first call and keeps the machine code in
+``NUMBA_CACHE_DIR``. Every planner process warms up before it takes jobs
+(:func:`warm_up`); the container image runs this module at build time, so a
+container on a CPU like the builder's starts warm.
+"""
+
+from __future__ import annotations
+
+import logging
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from app.demo import demo_occupancy
+from app.prepared import PreparedFiles, content_key
+from app.protocol import AbstractionJob, ImageJob, Job, PlanJob, StreamJob
+from app.worker.jobs import JobState, steps
+from app.worker.maps import LoadedMaps
+from planner_core import CostParameters, PlanningProblem
+
+log = logging.getLogger("qtree.warmup")
+
+
+def warm_up(files: PreparedFiles) -> None:
+    """Run every kind of job once on the demo map, so numba compiles what clients' jobs use.
+
+    The jobs go through the same steps as clients' (prepared files written,
+    then memory-mapped read-only: numba compiles read-only arrays apart), so
+    what they compile is what the service runs. The demo map's prepared files
+    are left in ``files``.
+    """
+    occupancy = demo_occupancy()
+    key = content_key(occupancy)
+    files.write_grid(key, occupancy)
+    maps = LoadedMaps(files)
+    maps.prepare(key)
+    pmap = maps.map(key)
+    problem = PlanningProblem((0, 0), (pmap.height - 1, pmap.width - 1))
+    # Other parameters get a table without landmark bounds: other kernel types.
+    other = replace(problem, params=CostParameters(epsilon=0.3))
+    beta = float(pmap.thresholds.sorted_finite[0])
+    jobs: list[Job] = [
+        StreamJob(key, problem, None, time.monotonic(), None, 0),
+        StreamJob(key, other, None, time.monotonic(), None, 0),
+        PlanJob(key, problem, None, None),
+        PlanJob(key, problem, beta, None),
+        AbstractionJob(key, beta, CostParameters(), max_leaves=pmap.real_cells),
+        ImageJob(key),
+    ]
+    for job in jobs:
+        for _ in steps(job, maps, JobState()):
+            pass
+
+
+def main() -> None:
+    """Run the planner processes' warm-up once, in a scratch folder."""
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    began = time.monotonic()
+    with tempfile.TemporaryDirectory(prefix="qtree-warmup-") as scratch:
+        warm_up(PreparedFiles(Path(scratch)))
+    log.info("planner kernels compiled in %.1f s", time.monotonic() - began)
+
+
+if __name__ == "__main__":
+    main()
