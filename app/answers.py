@@ -38,6 +38,8 @@ from planner_core.paths import waypoint_indices
 __all__ = [
     "MAX_TREE_CHANGES",
     "abstraction",
+    "abstraction_columns",
+    "leaf_objects",
     "nav_path",
     "plan",
     "shaped",
@@ -157,28 +159,37 @@ def tree_changes(
     )
 
 
-def abstraction(
-    pmap: PlanningMap,
-    costs: BlockCosts,
-    beta: float | None,
-    leaves: np.ndarray,
-    vertices: int,
-    columns: bool,
-) -> Abstraction | AbstractionColumns:
-    """The leaves ``leaves`` of T_beta (of ``vertices`` leaves in all) with their costs."""
+def leaf_objects(pmap: PlanningMap, costs: BlockCosts, leaves: np.ndarray) -> list[Leaf]:
+    """The leaves ``leaves`` (node ids) with their block costs, one **Leaf** each."""
     blocks = _blocks(pmap, leaves)
     values = [clean_cost(c) for c in costs.cost(leaves).tolist()]
     obstacles = costs.obstacle(leaves).tolist()
-    compression = vertices / pmap.real_cells
-    if columns:
-        leaf_columns = LeafColumns(**blocks, cost=values, obstacle=obstacles)
-        return AbstractionColumns(
-            beta=beta, vertices=vertices, compression=compression, columns=leaf_columns
-        )
-    leaf_list = [
+    return [
         Leaf(row=r, col=c, size=s, cost=v, obstacle=o)
         for r, c, s, v, o in zip(
             blocks["row"], blocks["col"], blocks["size"], values, obstacles, strict=True
         )
     ]
-    return Abstraction(beta=beta, vertices=vertices, compression=compression, leaves=leaf_list)
+
+
+def abstraction(
+    pmap: PlanningMap, beta: float | None, leaves: list[Leaf], vertices: int
+) -> Abstraction:
+    """T_beta (of ``vertices`` leaves in all) with the leaves ``leaves``."""
+    return Abstraction(
+        beta=beta, vertices=vertices, compression=vertices / pmap.real_cells, leaves=leaves
+    )
+
+
+def abstraction_columns(
+    pmap: PlanningMap, costs: BlockCosts, beta: float | None, leaves: np.ndarray, vertices: int
+) -> AbstractionColumns:
+    """T_beta (of ``vertices`` leaves in all) with the leaves ``leaves`` (node ids) as columns."""
+    columns = LeafColumns(
+        **_blocks(pmap, leaves),
+        cost=[clean_cost(c) for c in costs.cost(leaves).tolist()],
+        obstacle=costs.obstacle(leaves).tolist(),
+    )
+    return AbstractionColumns(
+        beta=beta, vertices=vertices, compression=vertices / pmap.real_cells, columns=columns
+    )

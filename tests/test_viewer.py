@@ -19,6 +19,7 @@ import httpx
 import numpy as np
 import pytest
 from browser import chromium
+from fields import ANYTIME_EPSILON
 from httpx_sse import connect_sse
 from live import Server, live_server
 from PIL import Image
@@ -397,7 +398,8 @@ def test_the_stop_button_ends_the_stream_and_the_planner(
     fails all three.
     """
     w, page = watched, watched.page
-    query = {"start": "0,0", "goal": "2047,2047"}
+    # At this epsilon the stream refines several times, over hundreds of milliseconds.
+    query = {"start": "0,0", "goal": "2047,2047", "epsilon": str(ANYTIME_EPSILON)}
     _, _, total = last_refinement(client, big_map, query)
     outcomes = []
     for _ in range(3):

@@ -117,9 +117,9 @@ def test_a_missing_static_file_is_a_404_problem(client: Client) -> None:
 
 
 def test_the_viewer_files_are_package_data() -> None:
-    """A wheel carries every viewer file: each matches a package-data glob of app."""
+    """A wheel carries every viewer file: each matches a package-data glob of app.web."""
     config = tomllib.loads((ROOT / "pyproject.toml").read_text())
-    globs = config["tool"]["setuptools"]["package-data"]["app"]
+    globs = config["tool"]["setuptools"]["package-data"]["app.web"]
     app_dir = STATIC_DIR.parent
     for path in STATIC_DIR.rglob("*"):
         if path.is_file():

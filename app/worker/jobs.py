@@ -37,6 +37,9 @@ __all__ = ["JobState", "PlanOverTimeError", "TooManyLeavesError", "steps"]
 
 Steps = Iterator[Item | None]
 
+LEAF_SLICE = 4096
+"""Leaves an abstraction's step makes into models (a few milliseconds)."""
+
 
 @dataclass
 class JobState:
@@ -129,7 +132,16 @@ def _abstraction(job: AbstractionJob, maps: LoadedMaps) -> Steps:
     if leaves.size > job.max_leaves:
         raise TooManyLeavesError(int(leaves.size), job.max_leaves)
     costs = maps.costs(job.key, job.params)
-    document = answers.abstraction(pmap, costs, job.beta, leaves, vertices, job.columns)
+    if job.columns:
+        document = answers.abstraction_columns(pmap, costs, job.beta, leaves, vertices)
+        yield Answer(document.model_dump_json().encode())
+        return
+    # A model per leaf: 2-8 us each, so in slices, between which other jobs run.
+    objects = []
+    for start in range(0, leaves.size, LEAF_SLICE):
+        objects += answers.leaf_objects(pmap, costs, leaves[start : start + LEAF_SLICE])
+        yield None
+    document = answers.abstraction(pmap, job.beta, objects, vertices)
     yield Answer(document.model_dump_json().encode())
 
 
