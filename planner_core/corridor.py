@@ -33,6 +33,7 @@ from planner_core.finest import EXHAUSTED, FOUND, RUNNING
 from planner_core.graph import block_distance, neighbours
 from planner_core.heap import heap_empty, heap_pop, heap_push, heap_reserve
 from planner_core.numbering import aligned, nodes_at
+from planner_core.paths import predecessor_chain
 
 __all__ = ["CorridorSearch"]
 
@@ -97,22 +98,6 @@ def _advance(sides, free, start, goal, seen, pred, touched, keys, items, size, n
     return (RUNNING if size > 0 else EXHAUSTED), keys, items, size, n_touched, visited
 
 
-@numba.njit(cache=True, nogil=True)
-def _blocks(pred, goal_block):
-    """The top-left cells of the corridor's blocks, from the start's to the goal's."""
-    count = 0
-    cell = goal_block
-    while cell >= 0:
-        count += 1
-        cell = pred[cell]
-    route = np.empty(count, dtype=np.int64)
-    cell = goal_block
-    for k in range(count - 1, -1, -1):
-        route[k] = cell
-        cell = pred[cell]
-    return route
-
-
 class CorridorSearch:
     """A greedy search for a chain of free epsilon-pure blocks from start to goal.
 
@@ -175,7 +160,7 @@ class CorridorSearch:
         if state == FOUND:
             row, col = divmod(self._goal, self._sides.shape[1])
             top, left = aligned(row, col, int(self._sides[row, col]))
-            self._route = _blocks(workspace.pred, top * self._sides.shape[1] + left)
+            self._route = predecessor_chain(workspace.pred, top * self._sides.shape[1] + left)
         if state != RUNNING:
             self.close()
         return state

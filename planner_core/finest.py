@@ -47,7 +47,7 @@ import numpy as np
 
 from planner_core import scratch
 from planner_core.costs import BlockCosts
-from planner_core.graph import MAX_MOVES, uniform_moves
+from planner_core.graph import MAX_MOVES, move_buffers, uniform_moves
 from planner_core.heap import heap_empty, heap_pop, heap_push, heap_reserve
 from planner_core.landmarks import end_distances, landmark_bound
 from planner_core.numbering import cell_nodes
@@ -174,9 +174,7 @@ def _advance(graph, start_h, label, pred, touched, keys, items, size, n_touched,
     sides, units, landmarks, goal_d = graph.sides, graph.units, graph.landmarks, graph.goal_d
     shift, unit_floor = graph.shift, graph.unit_floor
     width = sides.shape[1]
-    move_rows = np.empty(MAX_MOVES, dtype=np.int64)
-    move_cols = np.empty(MAX_MOVES, dtype=np.int64)
-    steps = np.empty(MAX_MOVES, dtype=np.int64)
+    move_rows, move_cols, steps = move_buffers()
     ends = _ends(graph.start, graph.goal, width)
     goal_row, goal_col = ends[1, 0], ends[1, 1]
     goal_cost = units[goal_row, goal_col]
@@ -386,9 +384,7 @@ def _least_obstacle_advance(
     """``_advance`` with lexicographic labels ``(obstacles + 1, units)``, every cell entered."""
     sides, units = graph.sides, graph.units
     width = sides.shape[1]
-    move_rows = np.empty(MAX_MOVES, dtype=np.int64)
-    move_cols = np.empty(MAX_MOVES, dtype=np.int64)
-    steps = np.empty(MAX_MOVES, dtype=np.int64)
+    move_rows, move_cols, steps = move_buffers()
     ends = _ends(graph.start, graph.goal, width)
     goal_row, goal_col = ends[1, 0], ends[1, 1]
     goal_component = components[goal_row, goal_col]

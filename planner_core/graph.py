@@ -330,6 +330,16 @@ def uniform_block(row: int, col: int, sides: np.ndarray) -> tuple[int, int, int,
 
 
 @numba.njit(cache=True, inline="always")
+def move_buffers() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The rows, columns and steps :func:`uniform_moves` writes, room for :data:`MAX_MOVES`."""
+    return (
+        np.empty(MAX_MOVES, dtype=np.int64),
+        np.empty(MAX_MOVES, dtype=np.int64),
+        np.empty(MAX_MOVES, dtype=np.int64),
+    )
+
+
+@numba.njit(cache=True, inline="always")
 def uniform_moves(row, col, ends, sides, rows, cols, steps) -> int:
     """The moves out of cell ``(row, col)`` on T_W through uniform blocks.
 

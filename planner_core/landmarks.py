@@ -31,7 +31,7 @@ import numba
 import numpy as np
 
 from planner_core.arrays import stored_array
-from planner_core.graph import MAX_MOVES, uniform_block, uniform_moves
+from planner_core.graph import MAX_MOVES, move_buffers, uniform_block, uniform_moves
 from planner_core.heap import heap_pop, heap_push, heap_reserve
 from planner_core.parallel import KERNEL_LOCK
 
@@ -99,9 +99,7 @@ def _flood(sides, units, source, keys, items):
     """
     height, width = sides.shape
     dist = np.full(height * width, -1, dtype=np.int64)
-    move_rows = np.empty(MAX_MOVES, dtype=np.int64)
-    move_cols = np.empty(MAX_MOVES, dtype=np.int64)
-    steps = np.empty(MAX_MOVES, dtype=np.int64)
+    move_rows, move_cols, steps = move_buffers()
     ends = np.empty((1, 2), dtype=np.int64)
     ends[0, 0], ends[0, 1] = source // width, source % width
     dist[source] = 0

@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+import numba
 import numpy as np
 
 from planner_core.numbering import node_blocks
@@ -24,7 +25,23 @@ from planner_core.numbering import node_blocks
 if TYPE_CHECKING:
     from planner_core.costs import BlockCosts
 
-__all__ = ["Path", "waypoint_indices"]
+__all__ = ["Path", "predecessor_chain", "waypoint_indices"]
+
+
+@numba.njit(cache=True, nogil=True)
+def predecessor_chain(pred: np.ndarray, end: int) -> np.ndarray:
+    """The items from a search's start to ``end``, following ``pred`` (-1 ends the chain)."""
+    count = 0
+    item = end
+    while item >= 0:
+        count += 1
+        item = pred[item]
+    chain = np.empty(count, dtype=np.int64)
+    item = end
+    for k in range(count - 1, -1, -1):
+        chain[k] = item
+        item = pred[item]
+    return chain
 
 
 @dataclass(frozen=True, eq=False)

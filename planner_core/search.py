@@ -31,7 +31,7 @@ from planner_core.costs import BlockCosts
 from planner_core.graph import LeafRaster, block_distance, neighbours
 from planner_core.heap import heap_pop, heap_push, heap_reserve
 from planner_core.numbering import Layout, level_offsets, node_holding
-from planner_core.paths import Path
+from planner_core.paths import Path, predecessor_chain
 
 __all__ = ["SearchWorkspace", "shortest_path"]
 
@@ -166,16 +166,7 @@ def _astar(graph, labels, origin, target, goal, bound_k, bound_u):
 
     found_k = label_k[target_node] - 1 if found else 0
     found_u = label_u[target_node] if found else 0
-    steps = 0
-    node = target_node if found else -1
-    while node >= 0:
-        steps += 1
-        node = pred[node]
-    route = np.empty(steps, dtype=np.int64)
-    node = target_node
-    for s in range(steps - 1, -1, -1):
-        route[s] = node
-        node = pred[node]
+    route = predecessor_chain(pred, target_node if found else -1)
     for t in range(n_touched):
         label_k[touched[t]] = 0
     return found, found_k, found_u, route, settled

@@ -55,21 +55,14 @@ def test_the_shared_modules_import_no_process_of_their_own() -> None:
 
 def test_importing_the_app_factory_opens_no_store(tmp_path: Path) -> None:
     data = tmp_path / "data"
-    env = {**os.environ, "QTREE_DATA_DIR": str(data)}
-    subprocess.run(
-        [sys.executable, "-c", "import app.web.app, app.web.server"],
-        env=env,
-        cwd=APP.parent,
-        check=True,
-        timeout=120,
-    )
+
+    def run(code: str) -> None:
+        env = {**os.environ, "QTREE_DATA_DIR": str(data)}
+        subprocess.run(
+            [sys.executable, "-c", code], env=env, cwd=APP.parent, check=True, timeout=120
+        )
+
+    run("import app.web.app, app.web.server")
     assert not data.exists()
-    # The factory, called, opens the directory store there.
-    subprocess.run(
-        [sys.executable, "-c", "import app.web.app as m; m.create_app()"],
-        env=env,
-        cwd=APP.parent,
-        check=True,
-        timeout=120,
-    )
+    run("import app.web.app as m; m.create_app()")  # the factory, called, opens the store
     assert (data / "maps").is_dir()
