@@ -70,7 +70,15 @@ from maps import scale_to_square as scale
 from scipy import ndimage
 
 from mapio import read_map
-from planner_core import AnytimePlanner, CostParameters, PlanningProblem, cell_costs, prepare_map
+from planner_core import (
+    AnytimePlanner,
+    BlockCosts,
+    CostParameters,
+    PlanningMap,
+    PlanningProblem,
+    cell_costs,
+    prepare_map,
+)
 from planner_core import budget as work
 
 PARAMS = CostParameters()
@@ -160,6 +168,29 @@ class PairTimes:
     whole: float
     first_vertices: int
     refinements: int
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """A map's caches, made once per map as the service does at upload, and A*'s weights."""
+
+    pmap: PlanningMap
+    costs: BlockCosts
+    seconds: float
+    """``prepare_map`` and the default cost table (with its landmark floods)."""
+    cell_costs: np.ndarray
+    weights: np.ndarray
+    """pyastar2d's float32 weights: c(x) over its smallest value (A*'s heuristic needs >= 1)."""
+
+
+def prepared(occ: np.ndarray) -> Prepared:
+    """Prepare a map for the runs of both solvers."""
+    began = time.perf_counter()
+    pmap = prepare_map(occ)
+    costs = pmap.block_costs(PARAMS)
+    seconds = time.perf_counter() - began
+    c = cell_costs(pmap.grid, PARAMS)
+    return Prepared(pmap, costs, seconds, c, (c / c.min()).astype(np.float32))
 
 
 def astar_time(weights: np.ndarray, c: np.ndarray, start, goal) -> tuple[float, float]:
@@ -262,12 +293,14 @@ def main(argv: list[str] | None = None) -> None:
         if args.maps and not any(m in name for m in args.maps):
             continue
         occ = load()
-        began_prep = time.perf_counter()
-        pmap = prepare_map(occ)
-        costs = pmap.block_costs(PARAMS)  # made once per map, as the service does at upload
-        prep = time.perf_counter() - began_prep
-        c = cell_costs(pmap.grid, PARAMS)
-        weights = (c / c.min()).astype(np.float32)
+        ready = prepared(occ)
+        pmap, costs, prep, c, weights = (
+            ready.pmap,
+            ready.costs,
+            ready.seconds,
+            ready.cell_costs,
+            ready.weights,
+        )
         for label, min_l1 in (("long", None), ("random", 0.0)):
             pairs = random_pairs(occ, args.pairs, args.seed, min_l1)
             times = [run_pair(pmap, costs, weights, c, s, g) for s, g in pairs]

@@ -57,10 +57,10 @@ from pathlib import Path
 
 import matplotlib
 import numpy as np
-from anytime_bench import PARAMS, astar_time, cluttered, movingai, warm_up
+from anytime_bench import PARAMS, astar_time, cluttered, movingai, prepared, warm_up
 from maps import Report, describe_machine, random_pairs
 
-from planner_core import AnytimePlanner, PlanningProblem, cell_costs, prepare_map
+from planner_core import AnytimePlanner, PlanningProblem
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
@@ -363,12 +363,14 @@ def main(argv: list[str] | None = None) -> None:
         if args.maps and not any(m in name for m in args.maps):
             continue
         occ = load()
-        began_prep = time.perf_counter()
-        pmap = prepare_map(occ)
-        costs = pmap.block_costs(PARAMS)  # made once per map, as the service does at upload
-        prep = time.perf_counter() - began_prep
-        c = cell_costs(pmap.grid, PARAMS)
-        weights = (c / c.min()).astype(np.float32)
+        ready = prepared(occ)
+        pmap, costs, prep, c, weights = (
+            ready.pmap,
+            ready.costs,
+            ready.seconds,
+            ready.cell_costs,
+            ready.weights,
+        )
         pairs = random_pairs(occ, args.pairs, args.seed)
         profiles = [profile_pair(pmap, costs, weights, c, s, g) for s, g in pairs]
         rep = median_index(profiles)
