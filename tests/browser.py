@@ -7,7 +7,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-import pytest
+from components import missing
 from playwright.sync_api import Browser, sync_playwright
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -26,12 +26,9 @@ CHROMIUM_ARGS = [
 
 @contextmanager
 def chromium() -> Iterator[Browser]:
-    """A headless Chromium; fails (does not skip) when the system's chromium is missing."""
+    """A headless Chromium; skips its test (fails under ``CI=true``) where it is missing."""
     if not CHROMIUM.exists():
-        pytest.fail(
-            f"{CHROMIUM} is missing: the viewer's browser tests need Debian's chromium "
-            "(apt-get install -y chromium; .ci/run installs it)"
-        )
+        missing(str(CHROMIUM), "apt-get install -y chromium (Debian's; .ci/run installs it)")
     with sync_playwright() as playwright:
         browser = playwright.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
         try:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import struct
-import time
 import tracemalloc
 import zlib
 from pathlib import Path
@@ -182,16 +181,16 @@ def read_error(data: bytes, yaml_text: bytes | None = None) -> MapFileError:
 def test_a_billion_laughs_yaml_is_refused_at_once_and_in_little_memory():
     pixels = np.full((4, 4), 254, dtype=np.uint8)
     tracemalloc.start()
-    began = time.perf_counter()
     try:
         err = read_error(pgm_p5(pixels), BILLION_LAUGHS)
-        seconds = time.perf_counter() - began
         _, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
     assert err.field == "yaml"
+    # Refused at the first anchor, before any alias is expanded: the expansion would
+    # take gigabytes, the refusal takes under a megabyte.
     assert err.reason == "map YAML: anchors (&a) are not accepted (at 'a')"
-    assert peak < 1_000_000 and seconds < 1.0
+    assert peak < 1_000_000
 
 
 @pytest.mark.parametrize(

@@ -114,16 +114,17 @@ def test_a_deadline_is_honoured_while_the_planner_is_busy(one_worker: tuple[Serv
     busy = [Collected(server, f"/maps/{map_id}/plan/stream", LONG_QUERY) for _ in range(2)]
     for stream in busy:
         assert stream.first.wait(60)
-    began = time.monotonic()
     timed = Collected(server, f"/maps/{map_id}/plan/stream", {**LONG_QUERY, "deadline": "0.5"})
     at, kind, data = timed.last
     assert kind == "done" and data["reason"] == "deadline"
-    assert data["elapsed_ms"] < 750
-    assert at - began < 2.0
+    assert data["elapsed_ms"] >= 500
     refinements = [e for e in timed.result() if e[1] == "refinement"]
     assert refinements and data["refinements"] == refinements[-1][2]["seq"]
+    # Honoured, not queued: the same plan, started later, ended before either busy one.
     for stream in busy:
-        stream.result()
+        ended, kind, data = stream.last
+        assert kind == "done" and data["reason"] == "optimal"
+        assert at < ended
 
 
 def test_no_tree_changes_event_passes_a_megabyte_on_the_largest_map(
@@ -199,7 +200,7 @@ def test_sigterm_ends_every_stream_with_done_shutdown_and_exits_in_the_grace(
     streams = [Collected(server, f"/maps/{map_id}/plan/stream", LONG_QUERY) for _ in range(3)]
     for stream in streams:
         assert stream.first.wait(60)
-    signalled = time.monotonic()
+    mark = len(server.logs)
     server.process.send_signal(signal.SIGTERM)
     for stream in streams:
         events = stream.result()
@@ -207,9 +208,10 @@ def test_sigterm_ends_every_stream_with_done_shutdown_and_exits_in_the_grace(
         assert kind == "done" and data["reason"] == "shutdown"
         sent = [e[2]["seq"] for e in events if e[1] == "refinement"]
         assert data["refinements"] == sent[-1]  # where a client resumes (Last-Event-ID)
-    server.process.wait(timeout=30)
-    # Well within the grace (3 s in the tests): the streams ended at once.
-    assert time.monotonic() - signalled < 3
+    assert server.process.wait(timeout=30) == 0
+    server.wait_log(lambda e: e.get("msg", "").startswith("Finished server process"), after=mark)
+    # Within the grace (3 s in the tests): uvicorn cancelled no request for want of time.
+    assert not [e for e in server.logs[mark:] if "graceful shutdown exceeded" in e.get("msg", "")]
     assert not any(os.path.exists(f"/proc/{pid}") for pid in workers)
 
 

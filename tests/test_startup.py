@@ -2,7 +2,8 @@
 
 The server is started with an empty numba cache, so its kernels compile while
 it runs: ``/healthz`` must answer meanwhile, ``/readyz`` must say what it
-waits for, and once ready the first stream must not wait for a compile. Every
+waits for, and once ready the first stream must compile nothing (no kernel
+is added to the cache: counted, not timed). Every
 line the process writes to stderr (the service's, uvicorn's, warnings) must be
 one JSON object.
 """
@@ -22,9 +23,11 @@ from live import Server, live_server
 pytestmark = pytest.mark.slow
 
 COLD_READY_TIMEOUT_S = 300
-FIRST_REFINEMENT_MS = 100
-"""Server-side elapsed_ms of a warm service's first refinement on the demo map is a few ms;
-a compile inside the stream (what the warm-up prevents) takes seconds."""
+
+
+def compiled_kernels(cache: Path) -> set[str]:
+    """The numba cache's compiled kernels (every kernel is ``cache=True``): one file each."""
+    return {path.name for path in cache.rglob("*.nbc")}
 
 
 @pytest.fixture(scope="module")
@@ -75,18 +78,22 @@ def test_ready_answers_ready_and_the_log_says_so(cold: dict) -> None:
 
 def test_first_stream_after_ready_is_warm(cold: dict) -> None:
     server: Server = cold["server"]
+    warm = compiled_kernels(cold["cache"])
+    assert warm, "the warm-up compiled nothing into the cache"
     params = {"start": "4,4", "goal": "123,123"}
     with httpx.stream(
         "GET", f"{server.url}/maps/demo/plan/stream", params=params, timeout=60
     ) as response:
         assert response.status_code == 200
+        events = []
         for line in response.iter_lines():
             if line.startswith("data:"):
-                first = json.loads(line[len("data:") :])
-                break
-    print(f"first refinement after ready: elapsed_ms {first['elapsed_ms']}")
-    assert first["seq"] == 1
-    assert first["elapsed_ms"] < FIRST_REFINEMENT_MS
+                events.append(json.loads(line[len("data:") :]))
+    print(f"first refinement after ready: elapsed_ms {events[0]['elapsed_ms']}")
+    assert events[0]["seq"] == 1
+    assert events[-1]["reason"] == "optimal"
+    # The whole stream, to the optimum, ran on what the warm-up had compiled.
+    assert compiled_kernels(cold["cache"]) == warm
 
 
 def test_every_stderr_line_is_json_uvicorn_included(cold: dict) -> None:
