@@ -175,6 +175,7 @@ def _serve(settings: dict[str, str], ready: bool, port: int) -> Iterator[Server]
         "PYTHONPATH": str(SOURCE_ROOT),
         "QTREE_LOG_LEVEL": "info",
         "QTREE_SHUTDOWN_GRACE_SECONDS": "3",
+        "QTREE_WORKERS": "1",  # each planner process costs a start and a warm-up
         **settings,
     }
     started_at = time.monotonic()

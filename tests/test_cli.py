@@ -28,6 +28,8 @@ from app.cli.drawing import START_COLOUR
 from mapio import WorldFrame, read_map
 from planner_core import CostParameters, prepare_map
 
+pytestmark = pytest.mark.slow  # processes of their own: see pyproject's marker
+
 DATA = Path(__file__).parent / "data"
 TURTLEBOT = DATA / "turtlebot3_map.pgm"
 TURTLEBOT_YAML = DATA / "turtlebot3_map.yaml"

@@ -477,6 +477,7 @@ def test_a_cut_stream_resumes_after_the_last_refinement_received(
     assert 0 < json.loads(second.body)["deadline"] < 3600
 
 
+@pytest.mark.slow
 def test_a_stream_resumes_on_a_restarted_service(
     make_client: Callable[[str], Any], demo_events: list[Refinement | Done]
 ) -> None:
@@ -559,6 +560,7 @@ def answers_logged(server: Server, path: str, after: int, count: int) -> list[in
     return statuses
 
 
+@pytest.mark.slow
 def test_a_busy_service_is_asked_again_after_retry_after_then_the_503_stands(
     busy_server: Server, held_slot: Callable[[], None], make_client: Callable[[str], Any]
 ) -> None:
@@ -574,6 +576,7 @@ def test_a_busy_service_is_asked_again_after_retry_after_then_the_503_stands(
     assert statuses == [503] * (BUSY_RETRIES + 1)
 
 
+@pytest.mark.slow
 def test_a_stream_waits_out_a_busy_service(
     busy_server: Server, held_slot: Callable[[], None], make_client: Callable[[str], Any]
 ) -> None:
@@ -597,6 +600,7 @@ def test_a_stream_waits_out_a_busy_service(
     assert len(statuses) >= 2 and statuses == [503] * (len(statuses) - 1) + [200]
 
 
+@pytest.mark.slow
 def test_a_stream_whose_planner_process_dies_resumes_on_its_replacement(
     busy_server: Server, make_client: Callable[[str], Any], demo_events: list[Refinement | Done]
 ) -> None:

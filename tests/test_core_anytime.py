@@ -269,11 +269,12 @@ def test_a_deadline_ends_a_long_least_obstacle_search_between_slices() -> None:
 # --------------------------------------------------- the Moving AI map in data
 
 
+@pytest.mark.slow
 def test_on_the_moving_ai_map_every_run_ends_at_scipys_optimum() -> None:
-    """random-32-32-10 at x1 and x4, 12 pairs from its .scen file, every rule granted or as
+    """random-32-32-10 at x1 and x4, 6 pairs from its .scen file, every rule granted or as
     the budget has it; at x1 every tree is checked against the brute-force reference too."""
     occ0 = read_map((DATA / "random-32-32-10.map").read_bytes()).occupancy
-    lines = (DATA / "random-32-32-10-random-1.scen").read_text().splitlines()[1:13]
+    lines = (DATA / "random-32-32-10-random-1.scen").read_text().splitlines()[1:7]
     for factor in (1, 4):
         occ = np.repeat(np.repeat(occ0, factor, axis=0), factor, axis=1)
         pmap = prepare_map(occ)

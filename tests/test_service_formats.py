@@ -555,8 +555,11 @@ def test_an_upload_holds_few_copies_of_the_grid(
     assert seen["current"] < 1.2 * grid_bytes, (seen, grid_bytes)  # the file's bytes are gone
 
 
-def limits() -> Settings:
-    return Settings(max_body_bytes=4000, max_cells_per_map=100)
+@pytest.fixture(scope="module")
+def limited() -> Iterator[Client]:
+    """One service for the limit tests: bodies up to 4000 bytes, grids up to 100 cells."""
+    with serve(Settings(max_body_bytes=4000, max_cells_per_map=100)) as c:
+        yield c
 
 
 @pytest.mark.parametrize(
@@ -571,25 +574,25 @@ def limits() -> Settings:
         (b"P5\n100000 100000\n255\n" + bytes(10), "100000 x 100000"),
     ],
 )
-def test_grids_over_the_cell_limit_are_413(data: bytes, sizes: str) -> None:
-    with serve(limits()) as c:
-        before = map_count(c)
-        body = assert_problem(upload(c, data), 413)
-        assert sizes in body["detail"] and "at most 100" in body["detail"]
-        assert map_count(c) == before
+def test_grids_over_the_cell_limit_are_413(limited: Client, data: bytes, sizes: str) -> None:
+    c = limited
+    before = map_count(c)
+    body = assert_problem(upload(c, data), 413)
+    assert sizes in body["detail"] and "at most 100" in body["detail"]
+    assert map_count(c) == before
 
 
-def test_files_over_the_byte_limit_are_413() -> None:
-    with serve(limits()) as c:
-        before = map_count(c)
-        body = assert_problem(upload(c, bytes(5000)), 413)
-        assert "4000 bytes" in body["detail"]
-        assert map_count(c) == before
-        ok = upload(c, pgm_p5(np.zeros((10, 10), dtype=np.uint8)))
-        assert ok.status_code == 201, ok.text
+def test_files_over_the_byte_limit_are_413(limited: Client) -> None:
+    c = limited
+    before = map_count(c)
+    body = assert_problem(upload(c, bytes(5000)), 413)
+    assert "4000 bytes" in body["detail"]
+    assert map_count(c) == before
+    ok = upload(c, pgm_p5(np.zeros((10, 10), dtype=np.uint8)))
+    assert ok.status_code == 201, ok.text
 
 
-def test_chunked_files_over_the_byte_limit_are_413() -> None:
+def test_chunked_files_over_the_byte_limit_are_413(limited: Client) -> None:
     boundary = "b0undary"
 
     async def chunks():
@@ -599,13 +602,13 @@ def test_chunked_files_over_the_byte_limit_are_413() -> None:
             yield bytes(500)
         yield f"\r\n--{boundary}--\r\n".encode()
 
-    with serve(limits()) as c:
-        before = map_count(c)
-        headers = {"content-type": f"multipart/form-data; boundary={boundary}"}
-        response = c.post("/maps", content=chunks(), headers=headers)
-        assert "content-length" not in response.request.headers
-        assert_problem(response, 413)
-        assert map_count(c) == before
+    c = limited
+    before = map_count(c)
+    headers = {"content-type": f"multipart/form-data; boundary={boundary}"}
+    response = c.post("/maps", content=chunks(), headers=headers)
+    assert "content-length" not in response.request.headers
+    assert_problem(response, 413)
+    assert map_count(c) == before
 
 
 # -------------------------------------------------------------------------- openapi

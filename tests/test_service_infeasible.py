@@ -101,6 +101,7 @@ def test_the_client_marks_the_plan_and_ends_the_stream_with_infeasible(
     assert done.reason == "infeasible"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("start", "goal", "end", "reason"), CASES)
 def test_the_command_line_says_it_in_one_line_and_exits_1(tmp_path: Path, start, goal, end, reason):
     path = tmp_path / "walled.npy"
@@ -120,6 +121,7 @@ def test_the_command_line_says_it_in_one_line_and_exits_1(tmp_path: Path, start,
 # ------------------------------------------------------------- the job time bound
 
 
+@pytest.mark.slow
 def test_a_job_past_its_planner_time_ends_with_its_reason() -> None:
     """A stream ends with `done` reason `time_limit` (its best path sent), a plan with 503."""
     side = 1024

@@ -63,7 +63,11 @@ def serve(settings: Settings | None = None, raise_app_exceptions: bool = True) -
     temporary one, removed afterwards.
     """
     scratch = tempfile.TemporaryDirectory(prefix="qtree-test-")
-    settings = (settings or Settings()).model_copy(update={"data_dir": Path(scratch.name)})
+    settings = settings or Settings()
+    update: dict[str, object] = {"data_dir": Path(scratch.name)}
+    if "workers" not in settings.model_fields_set:
+        update["workers"] = 1  # each planner process costs a start and a warm-up
+    settings = settings.model_copy(update=update)
     app = create_app(settings)
     transport = httpx.ASGITransport(app=app, raise_app_exceptions=raise_app_exceptions)
     client = httpx.AsyncClient(transport=transport, base_url="http://127.0.0.1")

@@ -26,6 +26,8 @@ from httpx_sse import connect_sse
 from live import Server, live_server
 from redis_server import redis_server
 
+pytestmark = pytest.mark.slow  # processes of their own: see pyproject's marker
+
 REPO = Path(__file__).resolve().parents[1]
 CLIENT_TIMEOUT = httpx.Timeout(120.0)
 QUERY = {"start": "0,0", "goal": "255,255"}

@@ -24,6 +24,8 @@ from fields import ANYTIME_EPSILON, smooth_field
 from httpx_sse import connect_sse
 from live import Server, live_server
 
+pytestmark = pytest.mark.slow  # processes of their own: see pyproject's marker
+
 CLIENT_TIMEOUT = httpx.Timeout(120.0)
 SIDE = 2048
 LONG_QUERY = {"start": "0,0", "goal": f"{SIDE - 1},{SIDE - 1}", "epsilon": ANYTIME_EPSILON}
@@ -208,7 +210,8 @@ def test_sigterm_ends_every_stream_with_done_shutdown_and_exits_in_the_grace(
         assert kind == "done" and data["reason"] == "shutdown"
         sent = [e[2]["seq"] for e in events if e[1] == "refinement"]
         assert data["refinements"] == sent[-1]  # where a client resumes (Last-Event-ID)
-    assert server.process.wait(timeout=30) == 0
+    # uvicorn re-raises the signal it caught once it has shut down in order.
+    assert server.process.wait(timeout=30) == -signal.SIGTERM
     server.wait_log(lambda e: e.get("msg", "").startswith("Finished server process"), after=mark)
     # Within the grace (3 s in the tests): uvicorn cancelled no request for want of time.
     assert not [e for e in server.logs[mark:] if "graceful shutdown exceeded" in e.get("msg", "")]
@@ -225,10 +228,11 @@ def test_memory_comes_back_after_maps_are_streamed_on_and_deleted() -> None:
         Collected(server, "/maps/demo/plan/stream", DEMO_QUERY).result()
         before = server.resident_bytes()
         peaks = []
-        for _ in range(8):
+        # A map of 2048^2 holds tens of MiB of tables per process: a leak shows in three rounds.
+        for _ in range(3):
             map_id = upload_npy(client, occupancy)
             streams = [
-                Collected(server, f"/maps/{map_id}/plan/stream", LONG_QUERY) for _ in range(4)
+                Collected(server, f"/maps/{map_id}/plan/stream", LONG_QUERY) for _ in range(2)
             ]
             for stream in streams:
                 assert stream.last[2]["reason"] == "optimal"

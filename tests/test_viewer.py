@@ -29,6 +29,8 @@ from test_service_stream import big_occupancy
 
 from mapio.render import occupancy_png
 
+pytestmark = pytest.mark.slow  # processes of their own: see pyproject's marker
+
 DATA = Path(__file__).resolve().parent / "data"
 PATH_RGB = (230, 0, 126)  # --path in viewer.css
 MARKER_CLEARANCE_PX = 12  # start and goal markers (radius 6 + ring) cover the path there
