@@ -139,15 +139,28 @@ class Server:
         return self.logs.index(stopped) < self.logs.index(request)
 
     def wait_idle(self) -> None:
-        """Wait until every planner thread started so far has stopped."""
+        """Wait until every stream started so far has stopped and its request is logged.
+
+        A stream's access line follows its "planner stopped" line; until it is
+        written, a test's next mark would fall between the two.
+        """
         deadline = time.monotonic() + LOG_TIMEOUT_S
         while True:
             with self.changed:
                 started = {e["stream"] for e in self.logs if e.get("msg") == "planner started"}
                 stopped = {e["stream"] for e in self.logs if e.get("msg") == "planner stopped"}
-            if started <= stopped:
+                admitted = sum(
+                    e.get("msg") == "request"
+                    and e["path"].endswith("/plan/stream")
+                    and e["status"] == 200
+                    for e in self.logs
+                )
+            if started <= stopped and admitted >= len(stopped):
                 return
-            assert time.monotonic() < deadline, f"planners still running: {started - stopped}"
+            assert time.monotonic() < deadline, (
+                f"planners still running: {started - stopped}; "
+                f"{len(stopped) - admitted} stream requests not logged"
+            )
             time.sleep(0.05)
 
 

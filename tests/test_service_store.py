@@ -24,7 +24,7 @@ import yaml
 from fields import ANYTIME_EPSILON, smooth_field
 from httpx_sse import connect_sse
 from live import Server, live_server
-from redis_server import redis_server
+from redis_server import redis_process, redis_server
 
 pytestmark = pytest.mark.slow  # processes of their own: see pyproject's marker
 
@@ -211,6 +211,50 @@ def test_a_kill_during_an_upload_leaves_the_store_intact(tmp_path: Path) -> None
         assert ids == sorted(["demo", kept["id"]])
         assert client.get(f"/maps/{kept['id']}").json() == kept
     assert not any(p.name.startswith(".") for p in maps.iterdir())  # leftovers cleared
+
+
+# ------------------------------------------------------------------------ store outage
+
+
+def test_while_redis_is_down_map_requests_are_503_and_the_service_recovers() -> None:
+    """Redis killed under a running service, then started again: 503 with Retry-After and
+    the store named meanwhile (never a 500 or a dropped connection), /healthz 200
+    throughout, /readyz 503 until Redis answers, then every map back without a restart."""
+    with (
+        redis_process() as store,
+        live_server(QTREE_STORE_URL=store.url) as server,
+        httpx.Client(base_url=server.url, timeout=CLIENT_TIMEOUT) as client,
+    ):
+        kept = upload(client, field(64, 7), "kept.npy")
+        plan = {"start": "4,4", "goal": "60,60"}
+        body = {"start": [4, 4], "goal": [60, 60]}
+        store.kill()
+        server.wait_log(lambda e: "is unreachable" in str(e.get("msg")))
+        assert client.get("/healthz").json() == {"status": "ok"}
+        ready = client.get("/readyz")
+        assert ready.status_code == 503
+        waiting = f"not ready: waiting for the map store ({store.url}) to answer"
+        assert ready.json()["detail"] == waiting
+        requests = [
+            ("GET", "/maps", {}),
+            ("GET", f"/maps/{kept['id']}", {}),
+            ("POST", "/maps", {"json": {"occupancy": [[0.0, 0.5], [0.2, 0.1]]}}),
+            ("POST", f"/maps/{kept['id']}/plan", {"json": body}),
+            ("GET", f"/maps/{kept['id']}/plan/stream", {"params": plan}),
+            ("DELETE", f"/maps/{kept['id']}", {}),
+        ]
+        for method, path, kwargs in requests:
+            response = client.request(method, path, **kwargs)
+            assert response.status_code == 503, (method, path, response.text)
+            assert response.headers["retry-after"] == "1"
+            assert response.headers["content-type"].startswith("application/problem+json")
+            unreachable = f"the map store ({store.url}) is unreachable: "
+            assert response.json()["detail"].startswith(unreachable)
+        store.start()
+        server.wait_status("/readyz", 200)
+        assert client.get(f"/maps/{kept['id']}").json() == kept
+        assert [m["id"] for m in client.get("/maps").json()["maps"]] == ["demo", kept["id"]]
+        assert client.post(f"/maps/{kept['id']}/plan", json=body).status_code == 200
 
 
 # ----------------------------------------------------------------------- deployment

@@ -59,7 +59,7 @@ def test_healthz_answers_while_the_kernels_compile(cold: dict) -> None:
     assert readyz.headers["content-type"].startswith("application/problem+json")
     problem = readyz.json()
     assert problem["status"] == 503
-    assert problem["detail"].startswith("starting: waiting for ")
+    assert problem["detail"].startswith("not ready: waiting for ")
     assert "kernels" in problem["detail"]
     assert readyz.headers["retry-after"] == "1"
     assert cold["alive_s"] < cold["ready_s"]

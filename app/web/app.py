@@ -49,6 +49,7 @@ from app.web.store import (
     MapRecord,
     MapStore,
     MemoryStore,
+    StoreUnavailableError,
     open_store,
 )
 
@@ -69,6 +70,8 @@ map frame of ROS map_server. Every error is an RFC 9457 problem
 """
 
 READY_POLL_S = 0.05
+STORE_CHECK_S = 1.0
+"""How often a service on a remote store (Redis) checks that it can reach it."""
 START_UP_RETRY_S = 1.0
 START_UP_RETRY_MAX_S = 30.0
 
@@ -136,17 +139,42 @@ def _end_streams_on_signals(shutdown: asyncio.Event) -> None:
         signal.signal(signum, handler)
 
 
+async def _check_store(service: FastAPI) -> None:
+    """Keep ``service.state.store_down`` (the store's URL) set while it cannot be reached.
+
+    It makes ``/readyz`` 503, so a load balancer stops sending clients that
+    would get 503 anyway; ``/healthz`` stays 200: the process is well, and a
+    restart would not bring the store back.
+    """
+    store: MapStore = service.state.planning.store
+    while True:
+        try:
+            await asyncio.to_thread(store.check)
+        except StoreUnavailableError as exc:
+            if service.state.store_down is None:
+                log.error(str(exc))
+            service.state.store_down = exc.store
+        else:
+            if service.state.store_down is not None:
+                log.info("the map store is reachable again")
+            service.state.store_down = None
+        await asyncio.sleep(STORE_CHECK_S)
+
+
 @asynccontextmanager
 async def lifespan(service: FastAPI) -> AsyncIterator[None]:
     planning: Planning = service.state.planning
     planning.pool.start()
     _end_streams_on_signals(service.state.shutdown)
-    starting = asyncio.create_task(_start_up(service))
+    tasks = [asyncio.create_task(_start_up(service))]
+    if planning.store.remote:
+        tasks.append(asyncio.create_task(_check_store(service)))
     try:
         yield
     finally:
         service.state.shutdown.set()
-        starting.cancel()
+        for task in tasks:
+            task.cancel()
         await planning.pool.close()
         planning.store.close()
         if service.state.scratch is not None:
@@ -191,6 +219,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     service.state.shutdown = asyncio.Event()
     service.state.demo_loaded = False
+    service.state.store_down = None
     service.state.readiness = Readiness(
         lambda: (
             None
@@ -199,6 +228,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             f"{pool.size} ready)"
         ),
         lambda: None if service.state.demo_loaded else "the demo map",
+        lambda: (
+            None
+            if service.state.store_down is None
+            else f"the map store ({service.state.store_down}) to answer"
+        ),
     )
     install_problem_handlers(service)
     for router in ROUTERS:

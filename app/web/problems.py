@@ -25,9 +25,11 @@ from app.errors import GridTooLargeError, InputError, field_errors, validation_d
 from app.schemas import FieldError, Problem
 from app.web.planning import PlannerDiedError, PlannerFailedError, PlanTimeLimitError
 from app.web.pool import PlannersBusyError
-from app.web.store import MapNotFoundError, StoreFullError
+from app.web.store import MapNotFoundError, StoreFullError, StoreUnavailableError
 
 PROBLEM_MEDIA_TYPE = "application/problem+json"
+STORE_RETRY_AFTER_S = 1
+"""Retry-After of the 503 sent while the map store is unreachable (it is checked each second)."""
 MAX_LISTED_ERRORS = 20
 
 log = logging.getLogger("qtree.errors")
@@ -149,6 +151,11 @@ def install_problem_handlers(app: FastAPI) -> None:
     @app.exception_handler(GridTooLargeError)
     async def grid_too_large(request: Request, exc: GridTooLargeError) -> ProblemResponse:
         return problem_response(413, str(exc))
+
+    @app.exception_handler(StoreUnavailableError)
+    async def store_unavailable(request: Request, exc: StoreUnavailableError) -> ProblemResponse:
+        log.warning(str(exc))
+        return problem_response(503, str(exc), headers={"Retry-After": str(STORE_RETRY_AFTER_S)})
 
     @app.exception_handler(StoreFullError)
     async def store_full(request: Request, exc: StoreFullError) -> ProblemResponse:

@@ -14,7 +14,9 @@ be made again from the store. Three backends, chosen by ``QTREE_STORE_URL``
   replica, changed only by atomic scripts.
 
 A map's record (:class:`MapRecord`) is the store's own, not an API model: the
-API may change without migrating stored maps. Every method is thread-safe.
+API may change without migrating stored maps. Every method is thread-safe. A
+store that can be out of reach (Redis) raises :class:`StoreUnavailableError`
+while it is, from every method; the next call after it returns succeeds.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import secrets
 import shutil
 import threading
 from abc import ABC, abstractmethod
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
@@ -74,6 +77,15 @@ class StoreFullError(Exception):
         self.needed = needed
         self.held = held
         self.limit = limit
+
+
+class StoreUnavailableError(Exception):
+    """The map store cannot be reached now: its Redis server is down or out of reach."""
+
+    def __init__(self, store: str, reason: str) -> None:
+        super().__init__(f"the map store ({store}) is unreachable: {reason}; try again shortly")
+        self.store = store
+        self.reason = reason
 
 
 @dataclass(frozen=True)
@@ -231,6 +243,12 @@ class MapStore(ABC):
 
     def __len__(self) -> int:
         return len(self.list())
+
+    remote = False
+    """Whether the store lives in another process that can be out of reach (Redis)."""
+
+    def check(self) -> None:  # noqa: B027 (only the Redis store can be out of reach)
+        """Raise :class:`StoreUnavailableError` if the store cannot be reached now."""
 
     def close(self) -> None:  # noqa: B027 (only the Redis store has something to release)
         """Release connections (a no-op for the stores that have none)."""
@@ -428,6 +446,22 @@ return found[1]
 """
 
 
+CONNECT_TIMEOUT_S = 1.0
+"""How long a request waits to connect to the Redis store before it is 503."""
+COMMAND_TIMEOUT_S = 10.0
+"""How long one Redis command may take (a 2048^2 grid is 32 MiB) before it is 503."""
+
+
+def shown_url(url: str) -> str:
+    """The store's URL as logs and problems show it: without a password."""
+    parts = urlsplit(url)
+    if parts.password is None:
+        return url
+    host = parts.hostname or ""
+    netloc = f"{parts.username or ''}:***@{host}" + (f":{parts.port}" if parts.port else "")
+    return parts._replace(netloc=netloc).geturl()
+
+
 class RedisStore(MapStore):
     """Maps in one Redis server, shared by every replica of the service.
 
@@ -439,14 +473,34 @@ class RedisStore(MapStore):
     all of them at once.
     """
 
+    remote = True
+
     def __init__(self, url: str, max_bytes: int) -> None:
         import redis  # only services that use a Redis store need the client
 
         super().__init__(max_bytes)
-        self.redis = redis.Redis.from_url(url)
+        self.shown = shown_url(url)
+        # Bounded waits: a request for an unreachable store fails (503), it does not hang.
+        self.redis = redis.Redis.from_url(
+            url, socket_connect_timeout=CONNECT_TIMEOUT_S, socket_timeout=COMMAND_TIMEOUT_S
+        )
         self.redis.ping()
         self._add = self.redis.register_script(_ADD)
         self._delete = self.redis.register_script(_DELETE)
+
+    @contextlib.contextmanager
+    def _reachable(self) -> Iterator[None]:
+        """The client's connection failures as :class:`StoreUnavailableError`."""
+        import redis
+
+        try:
+            yield
+        except (redis.ConnectionError, redis.TimeoutError) as exc:
+            raise StoreUnavailableError(self.shown, str(exc) or type(exc).__name__) from None
+
+    def check(self) -> None:
+        with self._reachable():
+            self.redis.ping()
 
     def _keys(self, map_id: str) -> list[str]:
         return [_INDEX, _BYTES, _KEYS, _map_key(map_id)]
@@ -458,7 +512,8 @@ class RedisStore(MapStore):
             map_id = record.id
             created = record.created_at.timestamp()
             args = [map_id, record.to_json(), grid, record.key, needed, self.max_bytes, created]
-            outcome, held = self._add(keys=self._keys(map_id), args=args)
+            with self._reachable():
+                outcome, held = self._add(keys=self._keys(map_id), args=args)
             if outcome == 0:
                 return record
             if outcome == 2:
@@ -468,13 +523,15 @@ class RedisStore(MapStore):
             record = _with_id(record, secrets.token_hex(MAP_ID_BYTES))
 
     def get(self, map_id: str) -> MapRecord:
-        record = self.redis.hget(_map_key(map_id), "record")
+        with self._reachable():
+            record = self.redis.hget(_map_key(map_id), "record")
         if record is None:
             raise MapNotFoundError(map_id)
         return MapRecord.from_json(record)
 
     def occupancy(self, map_id: str) -> np.ndarray:
-        data = self.redis.hget(_map_key(map_id), "grid")
+        with self._reachable():
+            data = self.redis.hget(_map_key(map_id), "grid")
         if data is None:
             raise MapNotFoundError(map_id)
         grid = np.load(io.BytesIO(data), allow_pickle=False)
@@ -482,8 +539,8 @@ class RedisStore(MapStore):
         return grid
 
     def list(self) -> list[MapRecord]:
-        ids = [raw.decode() for raw in self.redis.zrange(_INDEX, 0, -1)]
-        with self.redis.pipeline(transaction=False) as pipe:
+        with self._reachable(), self.redis.pipeline(transaction=False) as pipe:
+            ids = [raw.decode() for raw in self.redis.zrange(_INDEX, 0, -1)]
             for map_id in ids:
                 pipe.hget(_map_key(map_id), "record")
             records = pipe.execute()
@@ -491,19 +548,23 @@ class RedisStore(MapStore):
         return [MapRecord.from_json(record) for record in records if record is not None]
 
     def delete(self, map_id: str) -> MapRecord:
-        record = self._delete(keys=self._keys(map_id), args=[map_id])
+        with self._reachable():
+            record = self._delete(keys=self._keys(map_id), args=[map_id])
         if not record:
             raise MapNotFoundError(map_id)
         return MapRecord.from_json(record)
 
     def holds_key(self, key: str) -> bool:
-        return self.redis.hexists(_KEYS, key)
+        with self._reachable():
+            return self.redis.hexists(_KEYS, key)
 
     def held_bytes(self) -> int:
-        return int(self.redis.get(_BYTES) or 0)
+        with self._reachable():
+            return int(self.redis.get(_BYTES) or 0)
 
     def __len__(self) -> int:
-        return int(self.redis.zcard(_INDEX))
+        with self._reachable():
+            return int(self.redis.zcard(_INDEX))
 
     def close(self) -> None:
         with contextlib.suppress(Exception):

@@ -17,16 +17,17 @@ async def healthz() -> Health:
 @router.get(
     "/readyz",
     response_model=Ready,
-    responses={503: problem_doc("Still starting: the detail says what it waits for.")},
+    responses={503: problem_doc("Not ready: the detail says what it waits for.")},
 )
 async def readyz(request: Request) -> Ready | Response:
-    """Readiness probe: 200 once the demo map is loaded and the planner's kernels are compiled.
+    """Readiness probe: 200 once the demo map is loaded and the planner's kernels are compiled,
+    while the map store answers (a Redis store is checked every second).
 
-    Until then 503, and the problem's `detail` names what start-up still waits for.
+    Otherwise 503, and the problem's `detail` names what the service waits for.
     """
     waiting = request.app.state.readiness.waiting_for
     if waiting:
         return problem_response(
-            503, "starting: waiting for " + " and ".join(waiting), headers={"Retry-After": "1"}
+            503, "not ready: waiting for " + " and ".join(waiting), headers={"Retry-After": "1"}
         )
     return Ready(status="ready")
