@@ -6,19 +6,41 @@ write under a hidden temporary name beside the target, fsync what was
 written, rename into place, fsync the parent folder. A process killed at
 any point leaves the old state or the new one, plus at most a hidden
 temporary entry (``.name.<random>.tmp``), which readers skip and owners
-sweep at start.
+sweep at start. A disk without room raises :class:`DiskFullError`, after the
+temporary entry is removed.
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import os
 import secrets
 import shutil
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["Writer", "is_temporary", "write_file", "write_folder"]
+__all__ = ["DiskFullError", "Writer", "is_temporary", "write_file", "write_folder"]
+
+
+class DiskFullError(OSError):
+    """A write found no room on its disk (ENOSPC, or a quota); nothing of it was left."""
+
+    def __init__(self, path: Path) -> None:
+        super().__init__(errno.ENOSPC, "no space left on the service's disk", str(path))
+
+
+@contextlib.contextmanager
+def _room_for(path: Path) -> Iterator[None]:
+    """A full disk or quota as :class:`DiskFullError` (the caller has cleaned up)."""
+    try:
+        yield
+    except OSError as exc:
+        if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+            raise DiskFullError(path) from exc
+        raise
+
 
 Writer = Callable[[BinaryIO], object]
 """Writes one file's content into an open binary file."""
@@ -55,13 +77,14 @@ def write_file(path: Path, content: bytes | memoryview | Writer) -> None:
     """Write one file atomically, replacing what was there."""
     path.parent.mkdir(parents=True, exist_ok=True)
     temporary = _temporary(path)
-    try:
-        _write(temporary, content)
-        temporary.replace(path)
-    except BaseException:
-        temporary.unlink(missing_ok=True)
-        raise
-    _fsync_dir(path.parent)
+    with _room_for(path):
+        try:
+            _write(temporary, content)
+            temporary.replace(path)
+        except BaseException:
+            temporary.unlink(missing_ok=True)
+            raise
+        _fsync_dir(path.parent)
 
 
 def write_folder(
@@ -82,22 +105,23 @@ def write_folder(
     """
     folder.parent.mkdir(parents=True, exist_ok=True)
     temporary = _temporary(folder)
-    temporary.mkdir()
-    try:
-        for name, content in contents.items():
-            _write(temporary / name, content)
-        _fsync_dir(temporary)
+    with _room_for(folder):
+        temporary.mkdir()
         try:
-            temporary.rename(folder)
-        except OSError:
-            if not folder.is_dir():
-                raise
-            if not exist_ok:
-                raise FileExistsError(folder) from None
+            for name, content in contents.items():
+                _write(temporary / name, content)
+            _fsync_dir(temporary)
+            try:
+                temporary.rename(folder)
+            except OSError:
+                if not folder.is_dir():
+                    raise
+                if not exist_ok:
+                    raise FileExistsError(folder) from None
+                shutil.rmtree(temporary, ignore_errors=True)
+                return False
+        except BaseException:
             shutil.rmtree(temporary, ignore_errors=True)
-            return False
-    except BaseException:
-        shutil.rmtree(temporary, ignore_errors=True)
-        raise
-    _fsync_dir(folder.parent)
+            raise
+        _fsync_dir(folder.parent)
     return True

@@ -6,6 +6,7 @@ exhausted memory; through the ASGI app in process.
 
 from __future__ import annotations
 
+import errno
 import io
 import json
 from collections.abc import Iterator
@@ -16,6 +17,7 @@ from test_mapfiles import pgm_p5, ros_yaml
 from test_mapio import BILLION_LAUGHS, truncated_png
 from test_service_maps import Client, assert_invalid, assert_problem, every_slot_taken, serve
 
+from app import files
 from app.settings import Settings
 
 PLAN = "/maps/demo/plan"
@@ -232,6 +234,30 @@ def test_plans_take_the_planning_slots_streams_take(small: Client) -> None:
         stream = small.get(f"{PLAN}/stream", params={"start": "4,4", "goal": "5,5"})
         assert_problem(stream, 503)
     assert small.post(PLAN, json={"start": [4, 4], "goal": [5, 5]}).status_code == 200
+
+
+def test_an_upload_onto_a_full_disk_is_507_and_leaves_nothing_half_written(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Every write the upload makes stops half way with ENOSPC, as on a full disk."""
+    real_write = files._write
+
+    def half_then_full(path, content) -> None:
+        with open(path, "wb") as file:
+            file.write(b"\x93NUMPY half a grid")
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    with serve() as c:
+        before = map_count(c)
+        data_dir = c.app.state.settings.data_dir
+        monkeypatch.setattr(files, "_write", half_then_full)
+        response = c.post("/maps", json={"occupancy": np.full((64, 64), 0.2).tolist()})
+        problem = assert_problem(response, 507)
+        assert problem["detail"] == "no space left on the service's disk; nothing was stored"
+        assert map_count(c) == before
+        assert not [p for p in data_dir.rglob(".*")], "a temporary entry was left behind"
+        monkeypatch.setattr(files, "_write", real_write)
+        assert c.post("/maps", json={"occupancy": [[0, 1], [1, 0]]}).status_code == 201
 
 
 def test_an_upload_past_the_store_limit_is_507_and_stores_nothing() -> None:

@@ -22,6 +22,7 @@ from starlette.routing import Match
 from starlette.types import Scope
 
 from app.errors import GridTooLargeError, InputError, field_errors, validation_detail
+from app.files import DiskFullError
 from app.schemas import FieldError, Problem
 from app.web.planning import PlannerDiedError, PlannerFailedError, PlanTimeLimitError
 from app.web.pool import PlannersBusyError
@@ -156,6 +157,11 @@ def install_problem_handlers(app: FastAPI) -> None:
     async def store_unavailable(request: Request, exc: StoreUnavailableError) -> ProblemResponse:
         log.warning(str(exc))
         return problem_response(503, str(exc), headers={"Retry-After": str(STORE_RETRY_AFTER_S)})
+
+    @app.exception_handler(DiskFullError)
+    async def disk_full(request: Request, exc: DiskFullError) -> ProblemResponse:
+        log.error(f"{exc.strerror}: {exc.filename}")
+        return problem_response(507, f"{exc.strerror}; nothing was stored")
 
     @app.exception_handler(StoreFullError)
     async def store_full(request: Request, exc: StoreFullError) -> ProblemResponse:
