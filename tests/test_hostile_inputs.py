@@ -6,18 +6,17 @@ exhausted memory; through the ASGI app in process.
 
 from __future__ import annotations
 
-import errno
 import io
 import json
 from collections.abc import Iterator
 
 import numpy as np
 import pytest
+from faults import full_disk
 from test_mapfiles import pgm_p5, ros_yaml
 from test_mapio import BILLION_LAUGHS, truncated_png
 from test_service_maps import Client, assert_invalid, assert_problem, every_slot_taken, serve
 
-from app import files
 from app.settings import Settings
 
 PLAN = "/maps/demo/plan"
@@ -236,27 +235,16 @@ def test_plans_take_the_planning_slots_streams_take(small: Client) -> None:
     assert small.post(PLAN, json={"start": [4, 4], "goal": [5, 5]}).status_code == 200
 
 
-def test_an_upload_onto_a_full_disk_is_507_and_leaves_nothing_half_written(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
-    """Every write the upload makes stops half way with ENOSPC, as on a full disk."""
-    real_write = files._write
-
-    def half_then_full(path, content) -> None:
-        with open(path, "wb") as file:
-            file.write(b"\x93NUMPY half a grid")
-        raise OSError(errno.ENOSPC, "No space left on device", str(path))
-
+def test_an_upload_onto_a_full_disk_is_507_and_leaves_nothing_half_written() -> None:
     with serve() as c:
         before = map_count(c)
         data_dir = c.app.state.settings.data_dir
-        monkeypatch.setattr(files, "_write", half_then_full)
-        response = c.post("/maps", json={"occupancy": np.full((64, 64), 0.2).tolist()})
+        with full_disk():
+            response = c.post("/maps", json={"occupancy": np.full((64, 64), 0.2).tolist()})
         problem = assert_problem(response, 507)
         assert problem["detail"] == "no space left on the service's disk; nothing was stored"
         assert map_count(c) == before
         assert not [p for p in data_dir.rglob(".*")], "a temporary entry was left behind"
-        monkeypatch.setattr(files, "_write", real_write)
         assert c.post("/maps", json={"occupancy": [[0, 1], [1, 0]]}).status_code == 201
 
 

@@ -5,7 +5,6 @@ The Redis store runs against a real redis-server (``tests/redis_server.py``).
 
 from __future__ import annotations
 
-import errno
 import json
 import logging
 from collections.abc import Iterator
@@ -14,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import redis
+from faults import full_disk
 from redis_server import redis_server
 
-from app import files
 from app.files import DiskFullError
 from app.prepared import content_key
 from app.web.store import (
@@ -132,19 +131,10 @@ def test_the_directory_store_reads_its_maps_back(tmp_path: Path) -> None:
     assert again.held_bytes() == stored.held_bytes()
 
 
-def test_a_full_disk_stores_nothing_and_leaves_nothing(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_a_full_disk_stores_nothing_and_leaves_nothing(tmp_path: Path) -> None:
     stored = DirectoryStore(tmp_path, LIMIT)
     kept = stored.add(np.zeros((4, 4)), "k1", "kept")
-
-    def half_then_full(path, content) -> None:
-        with open(path, "wb") as file:
-            file.write(b"half")
-        raise OSError(errno.ENOSPC, "No space left on device", str(path))
-
-    monkeypatch.setattr(files, "_write", half_then_full)
-    with pytest.raises(DiskFullError):
+    with full_disk(), pytest.raises(DiskFullError):
         stored.add(np.ones((4, 4)), "k2", "lost")
     assert stored.list() == [kept] and stored.held_bytes() == 4 * 4 * 8
     assert sorted(p.name for p in (tmp_path / "maps").iterdir()) == [kept.id]
