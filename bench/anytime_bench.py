@@ -206,10 +206,10 @@ def astar_time(weights: np.ndarray, c: np.ndarray, start, goal) -> tuple[float, 
     return best, float(c[path[:, 0], path[:, 1]].sum())
 
 
-def run_pair(pmap, costs, weights, c, start, goal) -> PairTimes:
+def run_pair(ready: Prepared, start, goal) -> PairTimes:
     """A* and the planner on one pair, each its best of 3."""
-    astar, astar_cost = astar_time(weights, c, start, goal)
-    runs = [run_planner(pmap, costs, start, goal, astar_cost) for _ in range(3)]
+    astar, astar_cost = astar_time(ready.weights, ready.cell_costs, start, goal)
+    runs = [run_planner(ready.pmap, ready.costs, start, goal, astar_cost) for _ in range(3)]
     first = min(r[0] for r in runs)
     whole = min(r[1] for r in runs)
     return PairTimes(astar, first, whole, runs[0][2], runs[0][3])
@@ -239,12 +239,9 @@ def run_planner(pmap, costs, start, goal, astar_cost) -> tuple[float, float, int
 def warm_up() -> None:
     """Compile every kernel a run uses: direct, corridor and refined runs, on two maps."""
     for occ in (noise_grid(256, 1, 4.0), movingai("random-32-32-10", 8)):
-        pmap = prepare_map(occ)
-        c = cell_costs(pmap.grid, PARAMS)
-        weights = (c / c.min()).astype(np.float32)
-        costs = pmap.block_costs(PARAMS)
+        ready = prepared(occ)
         for start, goal in random_pairs(occ, 4, 1):
-            run_pair(pmap, costs, weights, c, start, goal)
+            run_pair(ready, start, goal)
 
 
 def whole_goal_met(times: list[PairTimes]) -> tuple[bool, str]:
@@ -294,16 +291,9 @@ def main(argv: list[str] | None = None) -> None:
             continue
         occ = load()
         ready = prepared(occ)
-        pmap, costs, prep, c, weights = (
-            ready.pmap,
-            ready.costs,
-            ready.seconds,
-            ready.cell_costs,
-            ready.weights,
-        )
         for label, min_l1 in (("long", None), ("random", 0.0)):
             pairs = random_pairs(occ, args.pairs, args.seed, min_l1)
-            times = [run_pair(pmap, costs, weights, c, s, g) for s, g in pairs]
+            times = [run_pair(ready, s, g) for s, g in pairs]
             astar = float(np.median([t.astar for t in times]))
             first = [t.first / t.astar for t in times]
             whole = [t.whole / t.astar for t in times]
@@ -321,7 +311,7 @@ def main(argv: list[str] | None = None) -> None:
                 f"{max(first):7.2f} {first_mark:>6} {np.median(whole):12.3f} {max(whole):7.2f} "
                 f"{'ok' if whole_ok else 'MISS':>5} "
                 f"{np.median([t.first_vertices for t in times]):8.0f} "
-                f"{np.median([t.refinements for t in times]):4.0f} {prep:6.2f}"
+                f"{np.median([t.refinements for t in times]):4.0f} {ready.seconds:6.2f}"
                 + (f"  ({note})" if note else "")
             )
     report()

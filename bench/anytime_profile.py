@@ -57,7 +57,15 @@ from pathlib import Path
 
 import matplotlib
 import numpy as np
-from anytime_bench import PARAMS, astar_time, cluttered, movingai, prepared, warm_up
+from anytime_bench import (
+    PARAMS,
+    Prepared,
+    astar_time,
+    cluttered,
+    movingai,
+    prepared,
+    warm_up,
+)
 from maps import Report, describe_machine, random_pairs
 
 from planner_core import AnytimePlanner, PlanningProblem
@@ -138,10 +146,10 @@ def run_planner(pmap, costs, start, goal) -> list[Step]:
     return steps
 
 
-def profile_pair(pmap, costs, weights, c, start, goal) -> Profile:
+def profile_pair(ready: Prepared, start, goal) -> Profile:
     """A*'s best of 3 and the planner's run of least total time of 3."""
-    astar, astar_cost = astar_time(weights, c, start, goal)
-    runs = [run_planner(pmap, costs, start, goal) for _ in range(RUNS)]
+    astar, astar_cost = astar_time(ready.weights, ready.cell_costs, start, goal)
+    runs = [run_planner(ready.pmap, ready.costs, start, goal) for _ in range(RUNS)]
     steps = min(runs, key=lambda run: run[-1].wall)
     if abs(steps[-1].cost - astar_cost) > COST_RTOL * astar_cost:
         raise AssertionError(f"{start} -> {goal}: J* {steps[-1].cost!r} vs A* {astar_cost!r}")
@@ -364,18 +372,14 @@ def main(argv: list[str] | None = None) -> None:
             continue
         occ = load()
         ready = prepared(occ)
-        pmap, costs, prep, c, weights = (
-            ready.pmap,
-            ready.costs,
-            ready.seconds,
-            ready.cell_costs,
-            ready.weights,
-        )
         pairs = random_pairs(occ, args.pairs, args.seed)
-        profiles = [profile_pair(pmap, costs, weights, c, s, g) for s, g in pairs]
+        profiles = [profile_pair(ready, s, g) for s, g in pairs]
         rep = median_index(profiles)
         report_map(
-            report, f"{name} ({occ.shape[0]} x {occ.shape[1]}, prep {prep:.1f} s)", profiles, rep
+            report,
+            f"{name} ({occ.shape[0]} x {occ.shape[1]}, prep {ready.seconds:.1f} s)",
+            profiles,
+            rep,
         )
         results.append((name, occ.shape, profiles, rep))
     report()
