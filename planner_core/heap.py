@@ -53,7 +53,7 @@ def heap_push(keys: np.ndarray, items: np.ndarray, size: int, major: int, minor:
     """Push a row (room reserved by :func:`heap_reserve`); return the new size."""
     i = size
     while i > 0:  # sift up
-        parent = (i - 1) >> 2
+        parent = (i - 1) // ARITY
         if not _below(major, minor, keys[parent, 0], keys[parent, 1]):
             break
         keys[i, 0] = keys[parent, 0]
@@ -75,11 +75,11 @@ def heap_pop(keys: np.ndarray, items: np.ndarray, size: int):
         last_major, last_minor, last_item = keys[size, 0], keys[size, 1], items[size]
         i = 0
         while True:
-            first = 4 * i + 1
+            first = ARITY * i + 1
             if first >= size:
                 break
             child = first
-            for other in range(first + 1, min(first + 4, size)):
+            for other in range(first + 1, min(first + ARITY, size)):
                 if _below(keys[other, 0], keys[other, 1], keys[child, 0], keys[child, 1]):
                     child = other
             if not _below(keys[child, 0], keys[child, 1], last_major, last_minor):
