@@ -30,7 +30,7 @@ import numpy as np
 from planner_core import scratch
 from planner_core.costs import BlockCosts
 from planner_core.finest import EXHAUSTED, FOUND, RUNNING
-from planner_core.graph import block_distance, neighbours
+from planner_core.graph import block_distance, neighbour_buffers, neighbours
 from planner_core.heap import heap_empty, heap_pop, heap_push, heap_reserve
 from planner_core.numbering import aligned, nodes_at
 from planner_core.paths import predecessor_chain
@@ -61,8 +61,7 @@ class _Workspace:
 def _advance(sides, free, start, goal, seen, pred, touched, keys, items, size, n_touched, pops):
     """Visit up to ``pops`` blocks (by their top-left cells); return the state and counts."""
     height, width = sides.shape
-    rows = np.empty(4 * (height + width) + 4, dtype=np.int64)
-    cols = np.empty_like(rows)
+    rows, cols = neighbour_buffers(height, width)
     goal_row, goal_col = goal // width, goal % width
     goal_top, goal_left = aligned(goal_row, goal_col, sides[goal_row, goal_col])
     goal_block = goal_top * width + goal_left

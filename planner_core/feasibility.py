@@ -33,7 +33,7 @@ import numba
 import numpy as np
 
 from planner_core.arrays import stored_array
-from planner_core.graph import maximal_blocks, neighbours
+from planner_core.graph import maximal_blocks, neighbour_buffers, neighbours
 from planner_core.grid import Grid
 from planner_core.numbering import aligned, level_offsets, real_end
 
@@ -110,8 +110,7 @@ def _label_components(sides, free):
     labels = np.zeros((height, width), dtype=np.int32)
     counts = [0]
     queue = np.empty(height * width, dtype=np.int64)
-    rows = np.empty(4 * (height + width) + 4, dtype=np.int64)
-    cols = np.empty_like(rows)
+    rows, cols = neighbour_buffers(height, width)
     label = 0
     for cell in range(height * width):
         row = cell // width

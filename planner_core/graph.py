@@ -124,6 +124,13 @@ def paint_leaves(raster: LeafRaster, leaves: np.ndarray, layout: Layout) -> None
 
 
 @numba.njit(cache=True, inline="always")
+def neighbour_buffers(height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """The rows and columns :func:`neighbours` writes, room for a leaf's most neighbours."""
+    rows = np.empty(4 * (height + width) + 4, dtype=np.int64)
+    return rows, np.empty_like(rows)
+
+
+@numba.njit(cache=True, inline="always")
 def neighbours(
     row: int, col: int, log_sizes: np.ndarray, rows: np.ndarray, cols: np.ndarray
 ) -> int:
@@ -186,8 +193,7 @@ def block_distance(
 @numba.njit(cache=True)
 def _edges(log_sizes, leaves, layout) -> np.ndarray:
     height, width = log_sizes.shape
-    rows = np.empty(4 * (height + width) + 4, dtype=np.int64)
-    cols = np.empty_like(rows)
+    rows, cols = neighbour_buffers(height, width)
     pairs = []
     for node in leaves:
         row, col, _ = block_of(node, layout)

@@ -28,7 +28,7 @@ import numpy as np
 
 from planner_core import scratch
 from planner_core.costs import BlockCosts
-from planner_core.graph import LeafRaster, block_distance, neighbours
+from planner_core.graph import LeafRaster, block_distance, neighbour_buffers, neighbours
 from planner_core.heap import heap_pop, heap_push, heap_reserve
 from planner_core.numbering import Layout, level_offsets, node_holding
 from planner_core.paths import Path, predecessor_chain
@@ -104,8 +104,7 @@ def _astar(graph, labels, origin, target, goal, bound_k, bound_u):
     infeasible, units, unit_floor = graph.infeasible, graph.units, graph.unit_floor
     label_k, label_u, pred, touched = labels
     goal_row, goal_col = goal
-    rows = np.empty(4 * (height + width) + 4, dtype=np.int64)
-    cols = np.empty_like(rows)
+    rows, cols = neighbour_buffers(height, width)
     keys, items = np.empty((1024, 2), dtype=np.int64), np.empty(1024, dtype=np.int64)
 
     row, col = origin
