@@ -484,6 +484,7 @@ class RedisStore(MapStore):
         self.redis = redis.Redis.from_url(
             url, socket_connect_timeout=CONNECT_TIMEOUT_S, socket_timeout=COMMAND_TIMEOUT_S
         )
+        self._unreachable = (redis.ConnectionError, redis.TimeoutError)
         self.redis.ping()
         self._add = self.redis.register_script(_ADD)
         self._delete = self.redis.register_script(_DELETE)
@@ -491,11 +492,9 @@ class RedisStore(MapStore):
     @contextlib.contextmanager
     def _reachable(self) -> Iterator[None]:
         """The client's connection failures as :class:`StoreUnavailableError`."""
-        import redis
-
         try:
             yield
-        except (redis.ConnectionError, redis.TimeoutError) as exc:
+        except self._unreachable as exc:
             raise StoreUnavailableError(self.shown, str(exc) or type(exc).__name__) from None
 
     def check(self) -> None:
