@@ -40,6 +40,7 @@ a cell being one cache line away.
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from typing import NamedTuple
 
 import numba
@@ -260,7 +261,7 @@ def _route(pred, start, goal, width):
     return route
 
 
-class _Sliced:
+class _Sliced(ABC):
     """What both T_W searches share: the workspace, the heap, and slices of settled vertices."""
 
     def __init__(self, costs: BlockCosts, start: tuple[int, int], goal: tuple[int, int]) -> None:
@@ -276,6 +277,28 @@ class _Sliced:
         self.state = RUNNING
         self.settled = 0
         """Vertices settled so far: the search's work."""
+
+    @abstractmethod
+    def _goal_label(self, workspace: FinestWorkspace) -> tuple[int, int]:
+        """The goal's label once FOUND: the path's cost ``(obstacle cells, units)``."""
+
+    def _book(self, state: int, settled: int) -> int:
+        """Take a slice's outcome: its work, the state, and the goal's label once FOUND;
+        the workspace goes back once the search has ended."""
+        self.settled += settled
+        self.state = state
+        if state == FOUND:
+            self._cost = self._goal_label(self.workspace)
+        if state != RUNNING:
+            self.close()
+        return state
+
+    def path(self) -> Path | None:
+        """The optimal path once :data:`FOUND`; None otherwise."""
+        if self.state != FOUND:
+            return None
+        nodes = cell_nodes(self._route, self.width, self.costs.layout)
+        return Path.of(nodes, self._cost, self.costs)
 
     def _finish(self) -> None:
         if self.workspace is not None:
@@ -361,20 +384,10 @@ class FinestSearch(_Sliced):
             int(bound),
             int(pops),
         )
-        self.settled += settled
-        self.state = state
-        if state == FOUND:
-            self._cost = int(workspace.cost[self.goal])
-        if state != RUNNING:
-            self.close()
-        return state
+        return self._book(state, settled)
 
-    def path(self) -> Path | None:
-        """The optimal path once :data:`FOUND`; None when :data:`EXHAUSTED`."""
-        if self.state != FOUND:
-            return None
-        nodes = cell_nodes(self._route, self.width, self.costs.layout)
-        return Path.of(nodes, (0, self._cost), self.costs)
+    def _goal_label(self, workspace: FinestWorkspace) -> tuple[int, int]:
+        return 0, int(workspace.cost[self.goal])
 
 
 @numba.njit(cache=True, nogil=True)
@@ -504,23 +517,10 @@ class LeastObstacleSearch(_Sliced):
             self.n_touched,
             int(pops),
         )
-        self.settled += settled
-        self.state = state
-        if state == FOUND:
-            self._cost = (
-                int(workspace.obstacles[self.goal] - 1),
-                int(workspace.cost[self.goal]),
-            )
-        if state != RUNNING:
-            self.close()
-        return state
+        return self._book(state, settled)
 
-    def path(self) -> Path | None:
-        """The optimal path once :data:`FOUND` (always, on a connected grid)."""
-        if self.state != FOUND:
-            return None
-        nodes = cell_nodes(self._route, self.width, self.costs.layout)
-        return Path.of(nodes, self._cost, self.costs)
+    def _goal_label(self, workspace: FinestWorkspace) -> tuple[int, int]:
+        return int(workspace.obstacles[self.goal] - 1), int(workspace.cost[self.goal])
 
 
 def finest_path(
