@@ -42,7 +42,10 @@ GRID_FILE = "grid.npy"
 IMAGE_FILE = "image.png"
 """The grid as a grey picture (:func:`mapio.render.occupancy_png`), made on first request."""
 
-_MAP_DIR = "map"
+_MAP_DIR = "map-2"
+"""The prepared map's folder, named by the arrays' format: ``map-2`` added the kept sums
+and ``beta_n`` that patches need, so a data directory of an older release prepares its
+maps again instead of failing to read them."""
 _COSTS_PREFIX = "costs-"
 
 
@@ -89,7 +92,7 @@ def _costs_name(params: CostParameters) -> str:
 class PreparedFiles:
     """Where the prepared maps of one service live: ``root/<key>/...``.
 
-    Layout of a map's folder: ``grid.npy`` (the grid to prepare from), ``map/``
+    Layout of a map's folder: ``grid.npy`` (the grid to prepare from), ``map-2/``
     (the prepared map's arrays), ``costs-<epsilon>-<lambda1>-<lambda2>/`` (one
     cost table each) and ``image.png``.
     """

@@ -20,6 +20,7 @@ once whether a problem has a feasible path.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -31,7 +32,7 @@ from planner_core.errors import InvalidInputError
 from planner_core.feasibility import Feasibility, epsilon_feasibility
 from planner_core.grid import Grid
 from planner_core.landmarks import Landmarks
-from planner_core.numbering import Layout, level_offsets
+from planner_core.numbering import Layout, level_offsets, level_view, meeting_ranges
 
 __all__ = [
     "GAMMA",
@@ -40,6 +41,7 @@ __all__ = [
     "block_costs",
     "cell_costs",
     "cost_quantum",
+    "patched_costs",
 ]
 
 GAMMA = 2.0
@@ -255,6 +257,21 @@ class BlockCosts:
         return self.cost() / 4.0 ** (levels - depth)
 
 
+def _cell_tables(
+    occupancy: np.ndarray, params: CostParameters, quantum: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each cell's epsilon-obstacle flag and feasible cost in quanta (0 for obstacles)."""
+    feasible = occupancy <= params.epsilon
+    costs = np.where(feasible, params.lambda1 + params.lambda2 * occupancy, 0.0)
+    units = np.where(feasible, np.maximum(np.rint(costs / quantum), 1.0), 0.0)
+    return ~feasible, units
+
+
+def _unit_floor(cell_units: np.ndarray) -> int:
+    feasible = cell_units[cell_units > 0]
+    return int(feasible.min()) if feasible.size else 0
+
+
 def block_costs(grid: Grid, params: CostParameters) -> BlockCosts:
     """Sum the cell costs up the quadtree, level by level, exactly.
 
@@ -270,13 +287,10 @@ def block_costs(grid: Grid, params: CostParameters) -> BlockCosts:
     levels = grid.levels
     offsets = level_offsets(grid.layout)
     quantum = cost_quantum(grid.real_cells)
-    feasible = grid.occupancy <= params.epsilon
     infeasible = np.zeros(offsets[levels + 1], dtype=np.int32)
     units = np.zeros(offsets[levels + 1], dtype=np.int64)
-    cell_units = np.where(
-        feasible, np.maximum(np.rint(cell_costs(grid, params) / quantum), 1.0), 0.0
-    )
-    for total, cell_values in ((infeasible, ~feasible), (units, cell_units)):
+    cells = _cell_tables(grid.occupancy, params, quantum)
+    for total, cell_values in zip((infeasible, units), cells, strict=True):
         level = np.zeros((grid.padded_height, grid.padded_width), dtype=np.int64)
         level[: grid.height, : grid.width] = cell_values
         for depth in range(levels, -1, -1):
@@ -284,15 +298,65 @@ def block_costs(grid: Grid, params: CostParameters) -> BlockCosts:
             if depth:
                 rows, cols = level.shape[0] // 2, level.shape[1] // 2
                 level = level.reshape(rows, 2, cols, 2).sum(axis=(1, 3))
-        total.setflags(write=False)
-    return BlockCosts(
+    return _costs(grid, params, infeasible, units, quantum, _unit_floor(cells[1]))
+
+
+def patched_costs(costs: BlockCosts, grid: Grid, region: tuple[int, int, int, int]) -> BlockCosts:
+    """The block costs of ``grid``, which differs from the costs' grid only inside ``region``.
+
+    Only the cells of the region and the nodes whose blocks meet it are summed again
+    (integers, so the tables equal :func:`block_costs` exactly); the free components are
+    labelled again over the whole map (:func:`planner_core.feasibility.epsilon_feasibility`),
+    since a wall anywhere can split one. The landmark distances stay when no cell got
+    cheaper: they are then still lower bounds, and consistent (an edge's cost only rose); a
+    patch that lowers a cost drops them, and the T_W search falls back on its L1 bound,
+    still exact. The measured search costs stay, as the model they are.
+    """
+    top, left, bottom, right = region
+    layout = costs.layout
+    levels = layout.levels
+    infeasible, units = np.array(costs.infeasible), np.array(costs.units)
+    new_cells = _cell_tables(grid.occupancy[top:bottom, left:right], costs.params, costs.quantum)
+    old_units = level_view(costs.units, levels, layout)[top:bottom, left:right]
+    new_units = new_cells[1]
+    # A cell got cheaper if it is feasible now and was an obstacle or cost more.
+    cheaper = bool(np.any((new_units > 0) & ((old_units == 0) | (new_units < old_units))))
+    for total, cell_values in zip((infeasible, units), new_cells, strict=True):
+        level_view(total, levels, layout)[top:bottom, left:right] = cell_values
+        for depth in range(levels - 1, -1, -1):
+            rows, cols = meeting_ranges(region, depth, levels)
+            children = level_view(total, depth + 1, layout)
+            below = children[2 * rows[0] : 2 * rows[1], 2 * cols[0] : 2 * cols[1]]
+            sums = below.reshape(rows[1] - rows[0], 2, cols[1] - cols[0], 2).sum(axis=(1, 3))
+            level_view(total, depth, layout)[rows[0] : rows[1], cols[0] : cols[1]] = sums
+    unit_floor = costs.unit_floor
+    new_feasible = new_units[new_units > 0]
+    if new_feasible.size and (unit_floor == 0 or new_feasible.min() < unit_floor):
+        unit_floor = int(new_feasible.min())
+    elif np.any(old_units == unit_floor):
+        unit_floor = None  # the cheapest cell may be gone: look again
+    patched = _costs(grid, costs.params, infeasible, units, costs.quantum, unit_floor)
+    return dataclasses.replace(
+        patched,
+        landmarks=None if cheaper else costs.landmarks,
+        search_costs=costs.search_costs,
+    )
+
+
+def _costs(grid, params, infeasible, units, quantum, unit_floor) -> BlockCosts:
+    for table in (infeasible, units):
+        table.setflags(write=False)
+    costs = BlockCosts(
         shape=(grid.height, grid.width),
         feasibility=epsilon_feasibility(grid, infeasible),
         infeasible=infeasible,
         units=units,
-        unit_floor=int(cell_units[feasible].min()) if feasible.any() else 0,
+        unit_floor=0,
         params=params,
         big_m=params.big_m(grid.forest_cells),
         quantum=quantum,
         layout=grid.layout,
     )
+    if unit_floor is None:
+        unit_floor = _unit_floor(costs.cell_units[: grid.height, : grid.width])
+    return dataclasses.replace(costs, unit_floor=unit_floor)

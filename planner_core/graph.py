@@ -38,7 +38,9 @@ from planner_core.numbering import (
     block_of,
     depth_of,
     first_id,
+    meeting_nodes,
     node_holding,
+    parents_of,
     real_blocks,
     real_children,
     real_end,
@@ -53,6 +55,7 @@ __all__ = [
     "maximal_blocks",
     "neighbours",
     "paint_leaves",
+    "patched_maximal_blocks",
     "uniform_block",
     "uniform_blocks",
     "uniform_moves",
@@ -218,17 +221,21 @@ def leaf_edges(raster: LeafRaster, leaves: np.ndarray, layout: Layout) -> np.nda
 
 
 @numba.njit(cache=True, nogil=True)
-def _maximal_sides(whole, roots, layout, height, width):
-    """Depth-first from each tile root: paint each maximal ``whole`` block with its log2 side.
+def _paint_sides(whole, roots, layout, height, width, sides, paint):
+    """Depth-first from each root: paint each maximal ``whole`` block below it with its log2
+    side (the other cells 0), when ``paint``.
 
-    Also counts the rim cells, the blocks' and lone cells'.
+    Returns the cells inside the blocks' rims, so the rim cells are the rest. A root must
+    have no ``whole`` ancestor.
     """
     levels = layout.levels
-    sides = np.zeros((height, width), dtype=np.uint8)
-    rim_cells = height * width
+    inside = 0
     stack = np.empty(4 * levels + 4, dtype=np.int64)
     lone_children_from = first_id(levels - 1, layout)
     for root in roots:
+        if paint:
+            row, col, block = block_of(root, layout)
+            sides[row : real_end(row, block, height), col : real_end(col, block, width)] = 0
         stack[0] = root
         size = 1
         while size > 0:
@@ -242,12 +249,10 @@ def _maximal_sides(whole, roots, layout, height, width):
             row, col, block = block_of(node, layout)
             rows = real_end(row, block, height) - row
             cols = real_end(col, block, width) - col
-            rim_cells -= max(rows - 2, 0) * max(cols - 2, 0)
-            log_size = levels - depth_of(node, layout)
-            for r in range(row, row + rows):
-                for c in range(col, col + cols):
-                    sides[r, c] = log_size
-    return sides, rim_cells
+            inside += max(rows - 2, 0) * max(cols - 2, 0)
+            if paint:
+                sides[row : row + rows, col : col + cols] = levels - depth_of(node, layout)
+    return inside
 
 
 @dataclass(frozen=True, eq=False)
@@ -314,15 +319,52 @@ def maximal_blocks(grid: Grid, whole: np.ndarray) -> tuple[np.ndarray, int]:
     rim_cells : int
         Cells on the rim of their block.
     """
-    if grid.levels == 0:
-        sides = np.zeros((grid.height, grid.width), dtype=np.uint8)
-        rim_cells = grid.real_cells
-    else:
-        sides, rim_cells = _maximal_sides(
-            whole, tile_roots(grid), grid.layout, grid.height, grid.width
-        )
+    sides = np.zeros((grid.height, grid.width), dtype=np.uint8)
+    rim_cells = grid.real_cells
+    if grid.levels:
+        layout = grid.layout
+        rim_cells -= _paint_sides(whole, tile_roots(grid), layout, *sides.shape, sides, True)
     sides.setflags(write=False)
     return sides, int(rim_cells)
+
+
+def patched_maximal_blocks(
+    grid: Grid,
+    sides: np.ndarray,
+    rim_cells: int,
+    whole_before: np.ndarray,
+    whole: np.ndarray,
+    region: tuple[int, int, int, int],
+) -> tuple[np.ndarray, int]:
+    """:func:`maximal_blocks` after the flags changed only for nodes meeting ``region``.
+
+    A cell's block is its highest ``whole`` ancestor, so only the cells below a node whose
+    flag changed can change; they are painted again from the highest such nodes (whose
+    parents kept their flags, so have none set above them). Equal to
+    :func:`maximal_blocks` on ``whole``; the work is the blocks repainted.
+    """
+    layout = grid.layout
+    changed = [
+        nodes[whole_before[nodes] != whole[nodes]]
+        for depth in range(grid.levels)
+        for nodes in [meeting_nodes(region, depth, layout)]
+    ]
+    flipped = np.zeros(whole.shape, dtype=bool)
+    roots = []
+    for depth, nodes in enumerate(changed):
+        flipped[nodes] = True
+        if depth:
+            nodes = nodes[~flipped[parents_of(nodes, layout)]]
+        roots.append(nodes)
+    roots = np.concatenate(roots + [np.empty(0, dtype=np.int64)])
+    if roots.size == 0:
+        return sides, rim_cells
+    new_sides = np.array(sides)
+    shape = sides.shape
+    before = _paint_sides(whole_before, roots, layout, *shape, new_sides, False)
+    after = _paint_sides(whole, roots, layout, *shape, new_sides, True)
+    new_sides.setflags(write=False)
+    return new_sides, int(rim_cells + before - after)
 
 
 @numba.njit(cache=True, inline="always")

@@ -29,6 +29,7 @@ __all__ = [
     "Grid",
     "finest_leaves",
     "make_grid",
+    "patched_grid",
     "real_area",
     "real_node_mask",
     "tile_layout",
@@ -103,6 +104,68 @@ def _first_offender(bad: np.ndarray) -> tuple[int, int]:
     return int(row), int(col)
 
 
+def _probabilities(values: np.ndarray, name: str) -> np.ndarray:
+    """``values`` as a new non-empty 2-D float64 array of probabilities, or an error naming
+    ``name`` and the first offending cell."""
+    values = np.array(values, dtype=np.float64)
+    if values.ndim != 2 or values.shape[0] < 1 or values.shape[1] < 1:
+        raise InvalidInputError(
+            name, f"{name} must be a non-empty 2-D array, got shape {values.shape}"
+        )
+    # min and max are NaN if any value is, so one pass each finds every bad value.
+    if not (values.min() >= 0.0 and values.max() <= 1.0):
+        row, col = _first_offender(~((values >= 0.0) & (values <= 1.0)))
+        raise InvalidInputError(
+            name,
+            f"{name} at (row {row}, col {col}) is {float(values[row, col])!r}; "
+            "probabilities must be finite and in [0, 1]",
+            cell=(row, col),
+        )
+    return values
+
+
+def patched_grid(
+    grid: Grid, top: int, left: int, values: np.ndarray
+) -> tuple[Grid, tuple[int, int, int, int]]:
+    """The grid with a rectangle of cells given new occupancies.
+
+    Parameters
+    ----------
+    grid : Grid
+    top, left : int
+        The rectangle's first cell.
+    values : array_like, shape (rows, cols)
+        p(occupied | cell) in [0, 1] for the rectangle's cells.
+
+    Returns
+    -------
+    grid : Grid
+        A new grid (same prior and tiles); ``grid`` is unchanged.
+    region : tuple of int
+        ``(top, left, bottom, right)``, half-open.
+
+    Raises
+    ------
+    InvalidInputError
+        ``field="values"`` for values that are not probabilities (with the first
+        offending cell, counted in the rectangle), ``field="region"`` for a rectangle
+        that does not lie inside the map.
+    """
+    patch = _probabilities(values, "values")
+    rows, cols = patch.shape
+    top, left = int(top), int(left)
+    if not (top >= 0 and top + rows <= grid.height and left >= 0 and left + cols <= grid.width):
+        raise InvalidInputError(
+            "region",
+            f"rows {top}..{top + rows - 1}, columns {left}..{left + cols - 1} are not all "
+            f"inside the {grid.height} x {grid.width} map",
+        )
+    occupancy = np.array(grid.occupancy)
+    occupancy[top : top + rows, left : left + cols] = patch
+    occupancy.setflags(write=False)
+    return Grid(occupancy, grid.prior, grid.layout), (top, left, top + rows, left + cols)
+
+
 def make_grid(occupancy: np.ndarray, prior: np.ndarray | None = None) -> Grid:
     """Validate an occupancy grid and a prior, and fix the quadtree depth.
 
@@ -126,20 +189,7 @@ def make_grid(occupancy: np.ndarray, prior: np.ndarray | None = None) -> Grid:
         if the prior has the wrong shape, a negative or non-finite value, or
         no mass at all.
     """
-    occ = np.array(occupancy, dtype=np.float64)
-    if occ.ndim != 2 or occ.shape[0] < 1 or occ.shape[1] < 1:
-        raise InvalidInputError(
-            "occupancy", f"occupancy must be a non-empty 2-D array, got shape {occ.shape}"
-        )
-    # min and max are NaN if any value is, so one pass each finds every bad value.
-    if not (occ.min() >= 0.0 and occ.max() <= 1.0):
-        row, col = _first_offender(~((occ >= 0.0) & (occ <= 1.0)))
-        raise InvalidInputError(
-            "occupancy",
-            f"occupancy at (row {row}, col {col}) is {float(occ[row, col])!r}; "
-            "probabilities must be finite and in [0, 1]",
-            cell=(row, col),
-        )
+    occ = _probabilities(occupancy, "occupancy")
     occ.setflags(write=False)
 
     weights = None

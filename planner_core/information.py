@@ -25,10 +25,10 @@ import numba
 import numpy as np
 
 from planner_core.grid import Grid
-from planner_core.numbering import Layout, level_offsets, node_id
+from planner_core.numbering import Layout, level_offsets, level_view, meeting_ranges, node_id
 from planner_core.parallel import KERNEL_LOCK
 
-__all__ = ["InformationTables", "information_tables"]
+__all__ = ["InformationTables", "information_tables", "kept_depth", "kept_nodes", "patched_tables"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -42,6 +42,10 @@ class InformationTables:
     uniform : ndarray of bool, shape (n_interior,)
         Whether all the node's real cells have the same occupancy (a by-product
         of the pass: such nodes get ``Delta I_Y = 0``); read-only.
+    kept : ndarray of float64, shape (6, first(kept_depth + 1))
+        Per node down to :func:`kept_depth`, the sums its tables are made of (p(n),
+        sum p(x) p(y|x), E(n), F(n) and the least and largest occupancy), for
+        :func:`patched_tables`; read-only.
     layout : Layout
         The forest's tiles (:mod:`planner_core.numbering`).
     """
@@ -49,14 +53,14 @@ class InformationTables:
     delta_i_y: np.ndarray
     delta_i_x: np.ndarray
     uniform: np.ndarray
+    kept: np.ndarray
     layout: Layout
 
     def at_depth(self, depth: int) -> tuple[np.ndarray, np.ndarray]:
         """Both tables at one depth as (TR 2^k, TC 2^k) arrays (views)."""
-        offsets = level_offsets(self.layout)
-        part = slice(offsets[depth], offsets[depth + 1])
-        shape = (self.layout.tile_rows << depth, self.layout.tile_cols << depth)
-        return self.delta_i_y[part].reshape(shape), self.delta_i_x[part].reshape(shape)
+        return level_view(self.delta_i_y, depth, self.layout), level_view(
+            self.delta_i_x, depth, self.layout
+        )
 
 
 @numba.njit(cache=True, inline="always")
@@ -95,17 +99,16 @@ def _store(stats, i, j, delta_y, delta_x, same, node, mass, occupied, info, spre
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _from_cells(occupancy, prior, cell_mass, layout, delta_y, delta_x, same):
-    """Depth l-1: each node's statistics from its four cells."""
+def _from_cells(occupancy, prior, cell_mass, layout, rows, cols, delta_y, delta_x, same):
+    """Depth l-1, the nodes ``rows x cols`` (ranges): each node's statistics from its four
+    cells."""
     height, width = occupancy.shape
     depth = layout.levels - 1
-    per_col = layout.tile_rows << depth
-    per_row = layout.tile_cols << depth
     uniform = prior.shape[0] == 0
     cell_spread = _mass_entropy(cell_mass)
-    stats = np.empty((6, per_col, per_row))
-    for i in numba.prange(per_col):
-        for j in range(per_row):
+    stats = np.empty((6, rows[1] - rows[0], cols[1] - cols[0]))
+    for i in numba.prange(rows[0], rows[1]):
+        for j in range(cols[0], cols[1]):
             mass = occupied = info = spread = 0.0
             lo = np.inf
             hi = -np.inf
@@ -120,24 +123,27 @@ def _from_cells(occupancy, prior, cell_mass, layout, delta_y, delta_x, same):
                     lo = min(lo, p)
                     hi = max(hi, p)
             node = node_id(depth, i, j, layout)
-            _store(stats, i, j, delta_y, delta_x, same, node, mass, occupied, info, spread, lo, hi)
+            si, sj = i - rows[0], j - cols[0]
+            _store(
+                stats, si, sj, delta_y, delta_x, same, node, mass, occupied, info, spread, lo, hi
+            )
     return stats
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _from_children(below, depth, layout, delta_y, delta_x, same):
-    """Depth k < l-1: each node's statistics from its four children's."""
-    per_col = layout.tile_rows << depth
-    per_row = layout.tile_cols << depth
-    stats = np.empty((6, per_col, per_row))
-    for i in numba.prange(per_col):
-        for j in range(per_row):
+def _from_children(below, below_origin, depth, layout, rows, cols, delta_y, delta_x, same):
+    """Depth k < l-1, the nodes ``rows x cols``: each node's statistics from its four
+    children's, ``below[:, r - below_origin[0], c - below_origin[1]]`` for child (r, c)."""
+    r0, c0 = below_origin
+    stats = np.empty((6, rows[1] - rows[0], cols[1] - cols[0]))
+    for i in numba.prange(rows[0], rows[1]):
+        for j in range(cols[0], cols[1]):
             mass = occupied = info = spread = 0.0
             lo = np.inf
             hi = -np.inf
             for di in range(2):
                 for dj in range(2):
-                    r, c = 2 * i + di, 2 * j + dj
+                    r, c = 2 * i + di - r0, 2 * j + dj - c0
                     mass += below[0, r, c]
                     occupied += below[1, r, c]
                     info += below[2, r, c]
@@ -145,8 +151,72 @@ def _from_children(below, depth, layout, delta_y, delta_x, same):
                     lo = min(lo, below[4, r, c])
                     hi = max(hi, below[5, r, c])
             node = node_id(depth, i, j, layout)
-            _store(stats, i, j, delta_y, delta_x, same, node, mass, occupied, info, spread, lo, hi)
+            si, sj = i - rows[0], j - cols[0]
+            _store(
+                stats, si, sj, delta_y, delta_x, same, node, mass, occupied, info, spread, lo, hi
+            )
     return stats
+
+
+def kept_depth(levels: int) -> int:
+    """The finest depth whose nodes' statistics a map keeps: blocks of 8 x 8 cells and larger
+    (about one byte per cell), so a patch recomputes at most an 8-aligned box from its cells."""
+    return max(levels - 1 - KEPT_BELOW, 0)
+
+
+def kept_nodes(layout: Layout) -> int:
+    """How many nodes' statistics a map keeps: those of depths 0 to :func:`kept_depth`."""
+    return int(level_offsets(layout)[kept_depth(layout.levels) + 1]) if layout.levels else 0
+
+
+KEPT_BELOW = 2
+"""Depths below :func:`kept_depth` whose statistics a patch recomputes from the cells."""
+
+
+def _fill(
+    grid: Grid,
+    region: tuple[int, int, int, int],
+    delta_y: np.ndarray,
+    delta_x: np.ndarray,
+    uniform: np.ndarray,
+    kept: np.ndarray,
+) -> None:
+    """Recompute every node whose block meets ``region``, writing the tables in place.
+
+    The depths from l-1 to :func:`kept_depth` are computed from the cells, over the whole
+    blocks of the kept depth's nodes that meet the region; the coarser ones from the kept
+    statistics of their children (``kept``, updated in place). A node's sums are the same
+    floating-point operations in the same order either way, so the tables are equal to the
+    last bit to a pass over the whole map.
+    """
+    layout = grid.layout
+    levels = layout.levels
+    coarse = kept_depth(levels)
+    kept_rows, kept_cols = meeting_ranges(region, coarse, levels)
+    prior = np.empty((0, 0)) if grid.prior is None else grid.prior
+    below = None
+    origin = np.zeros(2, dtype=np.int64)
+    with KERNEL_LOCK:
+        for depth in range(levels - 1, -1, -1):
+            if depth >= coarse:
+                scale = depth - coarse
+                rows, cols = kept_rows << scale, kept_cols << scale
+            else:
+                rows, cols = meeting_ranges(region, depth, levels)
+            if depth == levels - 1:
+                stats = _from_cells(
+                    grid.occupancy, prior, 1.0 / grid.real_cells, layout, rows, cols,
+                    delta_y, delta_x, uniform,
+                )  # fmt: skip
+            else:
+                if depth + 1 <= coarse:
+                    below, origin = level_view(kept, depth + 1, layout), np.zeros(2, dtype=np.int64)
+                stats = _from_children(
+                    below, origin, depth, layout, rows, cols, delta_y, delta_x, uniform
+                )
+            if depth <= coarse:
+                level_view(kept, depth, layout)[:, rows[0] : rows[1], cols[0] : cols[1]] = stats
+            below, origin = stats, np.array([rows[0], cols[0]], dtype=np.int64)
 
 
 def information_tables(grid: Grid) -> InformationTables:
@@ -172,18 +242,50 @@ def information_tables(grid: Grid) -> InformationTables:
     """
     layout = grid.layout
     levels = layout.levels
-    n_interior = int(level_offsets(layout)[levels])
+    offsets = level_offsets(layout)
+    n_interior = int(offsets[levels])
     delta_y = np.zeros(n_interior)
     delta_x = np.zeros(n_interior)
     uniform = np.zeros(n_interior, dtype=np.bool_)
-    prior = np.empty((0, 0)) if grid.prior is None else grid.prior
+    kept = np.zeros((6, kept_nodes(layout)))
+    kept[4], kept[5] = np.inf, -np.inf  # what the pass leaves in blocks of padding alone
     if levels:
-        with KERNEL_LOCK:
-            stats = _from_cells(
-                grid.occupancy, prior, 1.0 / grid.real_cells, layout, delta_y, delta_x, uniform
-            )
-            for depth in range(levels - 2, -1, -1):
-                stats = _from_children(stats, depth, layout, delta_y, delta_x, uniform)
-    for table in (delta_y, delta_x, uniform):
+        _fill(grid, (0, 0, grid.height, grid.width), delta_y, delta_x, uniform, kept)
+    return _tables(delta_y, delta_x, uniform, kept, layout)
+
+
+def patched_tables(
+    tables: InformationTables, grid: Grid, region: tuple[int, int, int, int]
+) -> InformationTables:
+    """The tables of ``grid``, which differs from the tables' grid only inside ``region``.
+
+    Parameters
+    ----------
+    tables : InformationTables
+        The tables before the change.
+    grid : Grid
+        The changed grid (same shape and prior).
+    region : tuple of int
+        ``(top, left, bottom, right)``, the cells that changed (end exclusive).
+
+    Returns
+    -------
+    InformationTables
+        Equal, to the last bit, to ``information_tables(grid)``; only the nodes whose
+        blocks meet the region (about ``k^2 / 3 + 2 k l`` for a k x k region, plus an
+        8-aligned box from its cells) are computed.
+    """
+    delta_y, delta_x, uniform, kept = (
+        np.array(a) for a in (tables.delta_i_y, tables.delta_i_x, tables.uniform, tables.kept)
+    )
+    if grid.levels:
+        _fill(grid, region, delta_y, delta_x, uniform, kept)
+    return _tables(delta_y, delta_x, uniform, kept, tables.layout)
+
+
+def _tables(delta_y, delta_x, uniform, kept, layout) -> InformationTables:
+    for table in (delta_y, delta_x, uniform, kept):
         table.setflags(write=False)
-    return InformationTables(delta_i_y=delta_y, delta_i_x=delta_x, uniform=uniform, layout=layout)
+    return InformationTables(
+        delta_i_y=delta_y, delta_i_x=delta_x, uniform=uniform, kept=kept, layout=layout
+    )

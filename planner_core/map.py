@@ -27,14 +27,19 @@ from cachetools import LRUCache
 
 from planner_core.arrays import stored_array
 from planner_core.budget import measure_searches
-from planner_core.costs import BlockCosts, CostParameters, block_costs
+from planner_core.costs import BlockCosts, CostParameters, block_costs, patched_costs
 from planner_core.errors import InvalidInputError
-from planner_core.graph import UniformBlocks, uniform_blocks
-from planner_core.grid import Grid, finest_leaves, make_grid, tile_layout
-from planner_core.information import InformationTables, information_tables
+from planner_core.graph import UniformBlocks, patched_maximal_blocks, uniform_blocks
+from planner_core.grid import Grid, finest_leaves, make_grid, patched_grid, tile_layout
+from planner_core.information import (
+    InformationTables,
+    information_tables,
+    kept_nodes,
+    patched_tables,
+)
 from planner_core.landmarks import landmark_distances
 from planner_core.numbering import Layout, level_offsets, node_blocks
-from planner_core.qtree import ExpansionThresholds, expansion_thresholds
+from planner_core.qtree import ExpansionThresholds, expansion_thresholds, patched_thresholds
 
 __all__ = ["COST_CACHE_SIZE", "LANDMARK_MAX_CELLS", "PlanningMap", "prepare_map"]
 
@@ -66,15 +71,23 @@ class _CostCache:
         # Computed outside the lock so that other parameters are not held up;
         # two threads asking for the same new table both compute it, equally.
         costs = make(*key)
-        if self.size > 0:
-            with self._lock:
-                self._tables[key] = costs
+        self.put(key, costs)
         return costs
 
     @property
     def nbytes(self) -> int:
         with self._lock:
             return sum(costs.nbytes for costs in self._tables.values())
+
+    def items(self) -> list[tuple[tuple[CostParameters, bool], BlockCosts]]:
+        """The tables kept, least recently used first."""
+        with self._lock:
+            return list(self._tables.items())[::-1]
+
+    def put(self, key: tuple[CostParameters, bool], costs: BlockCosts) -> None:
+        if self.size > 0:
+            with self._lock:
+                self._tables[key] = costs
 
 
 @dataclass(frozen=True, eq=False)
@@ -119,6 +132,50 @@ class PlanningMap:
         if self.grid.real_cells <= LANDMARK_MAX_CELLS:
             costs = dataclasses.replace(costs, landmarks=landmark_distances(costs, self.uniform))
         return dataclasses.replace(costs, search_costs=measure_searches(costs, self.uniform))
+
+    def patched(self, top: int, left: int, values: np.ndarray) -> PlanningMap:
+        """The map with a rectangle of cells given new occupancies, its tables updated.
+
+        Only what depends on the changed cells is computed again: the information
+        tables, ``beta_n`` and the uniform blocks of the nodes whose blocks meet the
+        rectangle, the moved nodes of the expansion order, and each cost table this map
+        keeps (:func:`planner_core.costs.patched_costs`, which says what becomes of the
+        landmark bounds). The result equals :func:`prepare_map` on the patched grid:
+        exactly for the integer and boolean tables, up to rounding for ``beta``
+        (:func:`planner_core.qtree.patched_thresholds`). This map is unchanged.
+
+        Parameters
+        ----------
+        top, left : int
+            The rectangle's first cell.
+        values : array_like, shape (rows, cols)
+            The new p(occupied | cell) of its cells.
+
+        Raises
+        ------
+        InvalidInputError
+            ``field="values"`` or ``field="region"`` (:func:`planner_core.grid.patched_grid`).
+        """
+        grid, region = patched_grid(self.grid, top, left, values)
+        tables = patched_tables(self.tables, grid, region)
+        sides, rim_cells = patched_maximal_blocks(
+            grid,
+            self.uniform.sides,
+            self.uniform.rim_cells,
+            self.tables.uniform,
+            tables.uniform,
+            region,
+        )
+        patched = PlanningMap(
+            grid=grid,
+            tables=tables,
+            thresholds=patched_thresholds(self.thresholds, tables, region, grid),
+            uniform=UniformBlocks(sides=sides, rim_cells=rim_cells),
+            cost_cache_size=self.cost_cache_size,
+        )
+        for key, costs in self._costs.items():
+            patched._costs.put(key, patched_costs(costs, grid, region))
+        return patched
 
     def blocks(self, node_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Top-left cell ``(row, col)`` and side of each node's block, as int64 arrays."""
@@ -194,7 +251,9 @@ class PlanningMap:
             "delta_i_y": self.tables.delta_i_y,
             "delta_i_x": self.tables.delta_i_x,
             "uniform": self.tables.uniform,
+            "kept": self.tables.kept,
             "beta_star": self.thresholds.beta_star,
+            "node_beta": self.thresholds.node_beta,
             "order": self.thresholds.order,
             "rank": self.thresholds.rank,
             "sorted_finite": self.thresholds.sorted_finite,
@@ -235,10 +294,12 @@ class PlanningMap:
                 delta_i_y=stored_array(arrays, "delta_i_y", np.float64, (n_interior,)),
                 delta_i_x=stored_array(arrays, "delta_i_x", np.float64, (n_interior,)),
                 uniform=stored_array(arrays, "uniform", np.bool_, (n_interior,)),
+                kept=stored_array(arrays, "kept", np.float64, (6, kept_nodes(layout))),
                 layout=layout,
             )
             thresholds = ExpansionThresholds(
                 beta_star=stored_array(arrays, "beta_star", np.float64, (n_interior,)),
+                node_beta=stored_array(arrays, "node_beta", np.float64, (n_interior,)),
                 order=stored_array(arrays, "order", np.int32, None),
                 rank=stored_array(arrays, "rank", np.int32, (n_interior,)),
                 sorted_finite=stored_array(arrays, "sorted_finite", np.float64, None),

@@ -45,6 +45,9 @@ __all__ = [
     "depth_of",
     "first_id",
     "level_offsets",
+    "level_view",
+    "meeting_nodes",
+    "meeting_ranges",
     "node_at",
     "node_blocks",
     "node_depths",
@@ -52,6 +55,7 @@ __all__ = [
     "node_id",
     "nodes_at",
     "parent_of",
+    "parents_of",
     "real_blocks",
     "real_children",
     "real_end",
@@ -190,6 +194,13 @@ def level_offsets(layout: Layout) -> np.ndarray:
     return offsets
 
 
+def level_view(table: np.ndarray, depth: int, layout: Layout) -> np.ndarray:
+    """A table over node ids (last axis), at one depth, as a ``(..., TR 2^k, TC 2^k)`` view."""
+    offsets = level_offsets(layout)
+    shape = (layout.tile_rows << depth, layout.tile_cols << depth)
+    return table[..., offsets[depth] : offsets[depth + 1]].reshape(table.shape[:-1] + shape)
+
+
 def node_depths(ids: np.ndarray, layout: Layout) -> np.ndarray:
     """Depth of each node id (numpy counterpart of :func:`depth_of`)."""
     return np.searchsorted(level_offsets(layout), ids, side="right") - 1
@@ -238,3 +249,33 @@ def real_blocks(
     return np.stack(
         [rows, cols, np.minimum(rows + sizes, height), np.minimum(cols + sizes, width)], axis=-1
     )
+
+
+def meeting_ranges(
+    region: tuple[int, int, int, int], depth: int, levels: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The nodes of a depth whose blocks meet a region of cells ``(top, left, bottom, right)``
+    (half-open), as ``[first, end)`` ranges of node rows and columns (int64 arrays)."""
+    shift = levels - depth
+    top, left, bottom, right = region
+    rows = np.array([top >> shift, ((bottom - 1) >> shift) + 1], dtype=np.int64)
+    cols = np.array([left >> shift, ((right - 1) >> shift) + 1], dtype=np.int64)
+    return rows, cols
+
+
+def meeting_nodes(region: tuple[int, int, int, int], depth: int, layout: Layout) -> np.ndarray:
+    """Ids of the nodes of a depth whose blocks meet a region (:func:`meeting_ranges`)."""
+    rows, cols = meeting_ranges(region, depth, layout.levels)
+    local = np.arange(*rows)[:, None] * (layout.tile_cols << depth) + np.arange(*cols)
+    return first_id(depth, layout) + local.ravel()
+
+
+def parents_of(ids: np.ndarray, layout: Layout) -> np.ndarray:
+    """Parents of nodes below depth 0 (numpy counterpart of :func:`parent_of`)."""
+    ids = np.asarray(ids, dtype=np.int64)
+    depth = node_depths(ids, layout)
+    offsets = level_offsets(layout)
+    local = ids - offsets[depth]
+    per_row = np.left_shift(layout.tile_cols, depth)
+    rows, cols = (local // per_row) >> 1, (local % per_row) >> 1
+    return offsets[depth - 1] + rows * (per_row >> 1) + cols

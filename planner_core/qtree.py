@@ -36,6 +36,7 @@ from planner_core.numbering import (
     Layout,
     first_id,
     level_offsets,
+    meeting_nodes,
     node_id,
     parent_of,
     real_children,
@@ -47,6 +48,7 @@ __all__ = [
     "ExpansionThresholds",
     "ancestors",
     "expansion_thresholds",
+    "patched_thresholds",
     "split_leaves",
     "split_marked",
 ]
@@ -166,6 +168,9 @@ class ExpansionThresholds:
     beta_star : ndarray of float64, shape (n_interior,)
         ``beta*_n``: node n is interior in T_beta exactly when
         ``beta > beta*_n`` (inf: never). Indexed by node id; read-only.
+    node_beta : ndarray of float64, shape (n_interior,)
+        ``beta_n``, the node's own threshold (``beta*_n`` is their largest along
+        the path from the root), for :func:`patched_thresholds`; read-only.
     order : ndarray of int32
         The expansion order: the nodes with a finite ``beta*``, by ``beta*``
         and, among equal values, by id (so parents before children, as
@@ -182,6 +187,7 @@ class ExpansionThresholds:
     """
 
     beta_star: np.ndarray
+    node_beta: np.ndarray
     order: np.ndarray
     rank: np.ndarray
     sorted_finite: np.ndarray
@@ -390,27 +396,188 @@ def expansion_thresholds(tables: InformationTables) -> ExpansionThresholds:
     ``JS_pi <= H(pi)``, every finite ``beta_n`` is at least 1, so beta <= 1
     gives the root alone.
     """
-    layout = tables.layout
     with KERNEL_LOCK:
-        node_beta = _node_betas(tables.delta_i_y, tables.delta_i_x, layout)
-    offsets = level_offsets(layout)
+        node_beta = _node_betas(tables.delta_i_y, tables.delta_i_x, tables.layout)
     beta_star = np.empty_like(node_beta)
-    above = None
-    for depth in range(layout.levels):
-        part = slice(offsets[depth], offsets[depth + 1])
-        level = node_beta[part].reshape(layout.tile_rows << depth, layout.tile_cols << depth)
-        if above is not None:
-            level = np.maximum(level, np.repeat(np.repeat(above, 2, axis=0), 2, axis=1))
-        beta_star[part] = level.ravel()
-        above = level
+    _propagate_max(node_beta, tables.layout, beta_star)
     # Stable: equal betas keep id order, so parents come before their children.
     finite_ids = np.flatnonzero(np.isfinite(beta_star))
     order = finite_ids[np.argsort(beta_star[finite_ids], kind="stable")].astype(np.int32)
+    return _thresholds(beta_star, node_beta, order, tables.layout)
+
+
+def _thresholds(beta_star, node_beta, order, layout) -> ExpansionThresholds:
     rank = np.full(beta_star.shape, NEVER, dtype=np.int32)
     rank[order] = np.arange(order.size, dtype=np.int32)
     finite = beta_star[order]
-    for table in (beta_star, order, rank, finite):
+    for table in (beta_star, node_beta, order, rank, finite):
         table.setflags(write=False)
     return ExpansionThresholds(
-        beta_star=beta_star, order=order, rank=rank, sorted_finite=finite, layout=layout
+        beta_star=beta_star,
+        node_beta=node_beta,
+        order=order,
+        rank=rank,
+        sorted_finite=finite,
+        layout=layout,
     )
+
+
+@numba.njit(cache=True, nogil=True)
+def _propagate_max(node_beta, layout, beta_star):
+    """``beta*_n``: the largest ``beta_n`` on the path from the tile root, top-down."""
+    for depth in range(layout.levels):
+        first = first_id(depth, layout)
+        per_row = layout.tile_cols << depth
+        for local in range(first_id(depth + 1, layout) - first):
+            own = node_beta[first + local]
+            if depth:
+                parent = node_id(depth - 1, (local // per_row) >> 1, (local % per_row) >> 1, layout)
+                own = max(own, beta_star[parent])
+            beta_star[first + local] = own
+
+
+@numba.njit(cache=True, nogil=True)
+def _best_subtree(node, t, delta_y, delta_x, density, layout, height, width, scratch):
+    """``(sum_S dI_Y, sum_S dI_X)`` of the rooted subtree S of ``node`` that maximises
+    ``sum_S (dI_Y - t dI_X)`` (the smallest such).
+
+    Only children denser than t can add to it (a subtree's best gain is positive exactly
+    below its density), so the search enters no other: its work is the size of S and its
+    rim. ``scratch`` holds the visited nodes, their parents' positions and their sums;
+    the first value is False when it is too small.
+    """
+    ids, parents, gain, ys, xs = scratch
+    n_interior = delta_y.shape[0]
+    children = np.empty(4, dtype=np.int64)
+    ids[0] = node
+    parents[0] = -1
+    count = 1
+    at = 0
+    while at < count:  # breadth-first: parents before children
+        for k in range(real_children(ids[at], layout, height, width, children)):
+            child = children[k]
+            if child < n_interior and density[child] > t:
+                if count == ids.shape[0]:
+                    return False, 0.0, 0.0
+                ids[count] = child
+                parents[count] = at
+                count += 1
+        at += 1
+    for at in range(count):
+        gain[at] = delta_y[ids[at]] - t * delta_x[ids[at]]
+        ys[at] = delta_y[ids[at]]
+        xs[at] = delta_x[ids[at]]
+    for at in range(count - 1, 0, -1):  # children before parents
+        if gain[at] > 0.0:
+            up = parents[at]
+            gain[up] += gain[at]
+            ys[up] += ys[at]
+            xs[up] += xs[at]
+    return True, ys[0], xs[0]
+
+
+@numba.njit(cache=True, nogil=True)
+def _scratch(size):
+    return (
+        np.empty(size, dtype=np.int64),
+        np.empty(size, dtype=np.int64),
+        np.empty(size),
+        np.empty(size),
+        np.empty(size),
+    )
+
+
+@numba.njit(cache=True, nogil=True)
+def _repair_betas(nodes, delta_y, delta_x, node_beta, layout, height, width):
+    """``beta_n`` again for ``nodes`` (children before parents), in place.
+
+    Dinkelbach's iteration for the densest rooted subtree: from a subtree's density t
+    (the best one at the node's old density), ``t <- sum_S dI_Y / sum_S dI_X`` of the
+    best subtree S at t, until no subtree is denser; ``beta_n = 1 / t``.
+    """
+    density = 1.0 / node_beta  # 0 where beta_n is inf
+    scratch = _scratch(1024)
+    for node in nodes:
+        t = density[node]
+        y = x = 0.0
+        for _ in range(100):
+            done, y_at, x_at = _best_subtree(
+                node, t, delta_y, delta_x, density, layout, height, width, scratch
+            )
+            if not done:
+                scratch = _scratch(4 * scratch[0].shape[0])
+                continue
+            if x_at <= 0.0 and t > 0.0 and x == 0.0:
+                t = 0.0  # the node alone weighs nothing: start from all its informative subtrees
+                continue
+            if x_at <= 0.0 or (x > 0.0 and y_at / x_at <= t):
+                break
+            y, x = y_at, x_at
+            t = y / x
+        beta = x / y if y > 0.0 and x > 0.0 else np.inf
+        node_beta[node] = beta
+        density[node] = 1.0 / beta
+
+
+@numba.njit(cache=True, nogil=True)
+def _merge_order(order, changed, beta_star, fresh):
+    """The expansion order with the ``changed`` nodes taken out and ``fresh`` (sorted by
+    (beta*, id)) merged in, by (beta*, id)."""
+    out = np.empty(order.shape[0] + fresh.shape[0], dtype=np.int32)
+    n = 0
+    k = 0
+    for node in order:
+        if changed[node]:
+            continue
+        b = beta_star[node]
+        while k < fresh.shape[0] and (
+            beta_star[fresh[k]] < b or (beta_star[fresh[k]] == b and fresh[k] < node)
+        ):
+            out[n] = fresh[k]
+            n += 1
+            k += 1
+        out[n] = node
+        n += 1
+    while k < fresh.shape[0]:
+        out[n] = fresh[k]
+        n += 1
+        k += 1
+    return out[:n].copy()
+
+
+def patched_thresholds(
+    thresholds: ExpansionThresholds,
+    tables: InformationTables,
+    region: tuple[int, int, int, int],
+    grid: Grid,
+) -> ExpansionThresholds:
+    """The thresholds after the grid changed inside ``region``, from the patched tables.
+
+    ``beta_n`` depends only on n's subtree, so only the nodes whose blocks meet the region
+    get it again (:func:`_repair_betas`, each from its best subtree); ``beta*`` is
+    propagated down again, and the nodes whose ``beta*`` moved are taken out of the
+    expansion order and merged back in.
+
+    The repaired ``beta_n`` are the same minimum ratio as Horn's merging computes, summed
+    in another order: equal up to rounding (a few units in the last place), not bit for bit.
+    """
+    layout = tables.layout
+    levels = layout.levels
+    ids = np.concatenate(
+        [meeting_nodes(region, depth, layout) for depth in range(levels - 1, -1, -1)]
+        + [np.empty(0, dtype=np.int64)]
+    )
+    node_beta = np.array(thresholds.node_beta)
+    with KERNEL_LOCK:
+        _repair_betas(
+            ids, tables.delta_i_y, tables.delta_i_x, node_beta, layout, grid.height, grid.width
+        )
+        beta_star = np.empty_like(node_beta)
+        _propagate_max(node_beta, layout, beta_star)
+    old = thresholds.beta_star
+    moved = (beta_star != old) & ~(np.isnan(beta_star) & np.isnan(old))
+    fresh = np.flatnonzero(moved & np.isfinite(beta_star))
+    fresh = fresh[np.lexsort((fresh, beta_star[fresh]))].astype(np.int32)
+    with KERNEL_LOCK:
+        order = _merge_order(thresholds.order, moved, beta_star, fresh)
+    return _thresholds(beta_star, node_beta, order, layout)

@@ -1,0 +1,110 @@
+"""Map patches: the tables updated incrementally, beside preparing the patched map afresh.
+
+Run from the repository root::
+
+    python bench/live_updates.py [--patches 40] [--save bench/results/live_updates.txt]
+
+For each map (Moving AI random512-10-0 at 512^2, the turtlebot3 floor scaled to 2048^2,
+a synthetic 4096^2 grid), prepared with the default cost table (landmark bounds where
+the map has them), and each patch side k in 16, 64, 256: ``--patches`` patches of k x k
+cells at random places, alternately a block of obstacles (costs only rise: the landmark
+bounds stay) and cleared space (costs fall: they are dropped), each applied to the map
+before it (:meth:`planner_core.PlanningMap.patched`, which updates the information
+tables, beta*, the expansion order, the uniform blocks and the cost table). Printed:
+the median and worst time per patch, beside what the same map costs prepared afresh in
+the same run (``prepare_map`` and its cost table with landmark bounds: the least a
+re-upload costs the service). Every tenth patched map is checked against the fresh one
+(the block costs exactly, beta* to rounding).
+
+This measures planner_core alone, not yet the service's ``PATCH /maps/{id}`` (issue 22).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from maps import MAPS_DIR, describe_machine, real_maps, synthetic_grid
+
+from mapio import read_map
+from planner_core import CostParameters, prepare_map
+
+SIDES = (16, 64, 256)
+
+
+def _maps() -> list[tuple[str, callable]]:
+    return [
+        (
+            "random512-10-0 (512^2)",
+            lambda: read_map((MAPS_DIR / "movingai" / "random512-10-0.map").read_bytes()).occupancy,
+        ),
+        ("turtlebot3 2048^2", lambda: real_maps(2048)["turtlebot3_map"]),
+        ("synthetic 4096^2", lambda: synthetic_grid(4096)),
+    ]
+
+
+def _fresh(occ: np.ndarray, params: CostParameters):
+    began = time.perf_counter()
+    pmap = prepare_map(occ)
+    pmap.block_costs(params)
+    return pmap, time.perf_counter() - began
+
+
+def _check(patched, fresh, params: CostParameters) -> None:
+    got, want = patched.block_costs(params), fresh.block_costs(params)
+    assert np.array_equal(got.units, want.units) and np.array_equal(got.infeasible, want.infeasible)
+    assert np.array_equal(got.feasibility.components, want.feasibility.components)
+    assert np.allclose(patched.thresholds.beta_star, fresh.thresholds.beta_star, rtol=1e-12)
+    assert np.array_equal(patched.uniform.sides, fresh.uniform.sides)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--patches", type=int, default=40)
+    parser.add_argument("--save", type=Path)
+    args = parser.parse_args()
+    params = CostParameters()
+    lines = [*describe_machine(), ""]
+    header = (
+        f"{'map':<24} {'patch':>7} {'median ms':>10} {'worst ms':>9} {'afresh ms':>10} {'x':>6}"
+    )
+    lines += [header, "-" * len(header)]
+    print("\n".join(lines), flush=True)
+    rng = np.random.default_rng(0)
+    for name, load in _maps():
+        occ = np.array(load(), dtype=np.float64)
+        fresh, afresh = _fresh(occ, params)
+        _, afresh_again = _fresh(occ, params)
+        afresh = min(afresh, afresh_again)
+        for side in SIDES:
+            pmap, grid = fresh, occ.copy()
+            times = []
+            for index in range(args.patches):
+                top = int(rng.integers(0, occ.shape[0] - side + 1))
+                left = int(rng.integers(0, occ.shape[1] - side + 1))
+                values = np.full((side, side), 1.0 if index % 2 == 0 else 0.0)
+                began = time.perf_counter()
+                pmap = pmap.patched(top, left, values)
+                pmap.block_costs(params)
+                times.append(time.perf_counter() - began)
+                grid[top : top + side, left : left + side] = values
+                if index % 10 == 9:
+                    _check(pmap, _fresh(grid, params)[0], params)
+            median, worst = np.median(times) * 1e3, max(times) * 1e3
+            line = (
+                f"{name:<24} {f'{side}^2':>7} {median:>10.1f} {worst:>9.1f} "
+                f"{afresh * 1e3:>10.0f} {afresh * 1e3 / median:>6.0f}"
+            )
+            lines.append(line)
+            print(line, flush=True)
+    if args.save:
+        args.save.write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,155 @@
+"""A patched map equals the map prepared afresh on the patched grid (issue 22, item 2).
+
+After any sequence of patches, :meth:`PlanningMap.patched` must give the tables
+:func:`prepare_map` gives on the patched grid: the integer and boolean tables (block
+costs, epsilon-obstacle counts, uniform and pure blocks, free components, the
+information tables' sums) exactly, ``beta_n`` and ``beta*`` up to rounding (they are the
+same minimum ratio summed in another order), the expansion order sorted by (beta*, id),
+and every tree and the optimum the same.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+from reference import reference_cell_costs, reference_finest_cost
+from strategies import blocky_grids, grids
+
+from planner_core import CostParameters, InvalidInputError, PlanningProblem, plan, prepare_map
+from planner_core.qtree import NEVER
+
+PARAMS = (CostParameters(), CostParameters(epsilon=0.3, lambda1=0.01, lambda2=0.5))
+_ROUNDED = {"beta_star", "node_beta", "sorted_finite"}
+_ORDERED = {"order", "rank"}
+
+_PATCH_VALUES = st.one_of(
+    st.sampled_from([0.0, 0.0, 0.1, 0.5, 1.0]),
+    st.floats(min_value=0.0, max_value=1.0, allow_nan=False),
+)
+
+
+@st.composite
+def patches(draw: st.DrawFn, shape: tuple[int, int]) -> tuple[int, int, np.ndarray]:
+    """A rectangle inside the map with new values: constant or arbitrary."""
+    height, width = shape
+    top, left = draw(st.integers(0, height - 1)), draw(st.integers(0, width - 1))
+    rows = draw(st.integers(1, height - top))
+    cols = draw(st.integers(1, width - left))
+    if draw(st.booleans()):
+        values = np.full((rows, cols), draw(_PATCH_VALUES))
+    else:
+        values = draw(hnp.arrays(np.float64, (rows, cols), elements=_PATCH_VALUES))
+    return top, left, values
+
+
+def _assert_same_map(patched, fresh) -> None:
+    got, want = patched.to_arrays(), fresh.to_arrays()
+    assert got.keys() == want.keys()
+    for name in want.keys() - _ROUNDED - _ORDERED:
+        np.testing.assert_array_equal(got[name], want[name], err_msg=name)
+    for name in _ROUNDED:
+        np.testing.assert_array_equal(np.isinf(got[name]), np.isinf(want[name]), err_msg=name)
+        np.testing.assert_allclose(got[name], want[name], rtol=1e-12, atol=0, err_msg=name)
+    # The order is the finite nodes sorted by (beta*, id), and rank its inverse.
+    order = got["order"]
+    np.testing.assert_array_equal(np.sort(order), np.sort(want["order"]))
+    by_value = np.lexsort((order, got["beta_star"][order]))
+    np.testing.assert_array_equal(by_value, np.arange(order.size))
+    rank = np.full(got["beta_star"].shape, NEVER, dtype=np.int32)
+    rank[order] = np.arange(order.size)
+    np.testing.assert_array_equal(got["rank"], rank)
+    # Every tree is the same, at betas clear of the thresholds' rounding.
+    thresholds = np.unique(want["sorted_finite"])
+    for beta in [
+        0.5,
+        *(0.5 * (thresholds[:-1] + thresholds[1:]))[:20],
+        2 * thresholds.max(initial=1),
+    ]:
+        np.testing.assert_array_equal(
+            np.sort(patched.leaves(float(beta))), np.sort(fresh.leaves(float(beta)))
+        )
+    for params in PARAMS:
+        got_costs = patched.block_costs(params).to_arrays()
+        want_costs = fresh.block_costs(params).to_arrays()
+        for name in ("infeasible", "units", "unit_floor", "pure_sides", "components"):
+            np.testing.assert_array_equal(got_costs[name], want_costs[name], err_msg=name)
+        np.testing.assert_array_equal(got_costs["component_cells"], want_costs["component_cells"])
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.one_of(grids(max_side=20), blocky_grids(max_side=40)), st.booleans(), st.data())
+def test_any_sequence_of_patches_gives_the_map_prepared_afresh(occ, with_prior, data) -> None:
+    prior = None
+    if with_prior:
+        prior = data.draw(hnp.arrays(np.float64, occ.shape, elements=st.sampled_from([0.0, 1, 3])))
+        prior.flat[0] = 1.0  # some mass
+    pmap = prepare_map(occ, prior)
+    for params in PARAMS:
+        pmap.block_costs(params)  # cached, so patched too
+    grid = occ.copy()
+    for _ in range(data.draw(st.integers(1, 4))):
+        top, left, values = data.draw(patches(occ.shape))
+        pmap = pmap.patched(top, left, values)
+        grid[top : top + values.shape[0], left : left + values.shape[1]] = values
+        _assert_same_map(pmap, prepare_map(grid, prior))
+
+
+@settings(max_examples=40, deadline=None)
+@given(blocky_grids(max_side=40), st.data())
+def test_the_optimum_after_patches_is_the_reference_optimum_on_the_patched_grid(occ, data):
+    pmap = prepare_map(occ)
+    params = PARAMS[0]
+    pmap.block_costs(params)  # with landmark bounds, which a patch keeps or drops
+    grid = occ.copy()
+    for _ in range(data.draw(st.integers(1, 3))):
+        top, left, values = data.draw(patches(occ.shape))
+        pmap = pmap.patched(top, left, values)
+        grid[top : top + values.shape[0], left : left + values.shape[1]] = values
+    height, width = occ.shape
+    start = (data.draw(st.integers(0, height - 1)), data.draw(st.integers(0, width - 1)))
+    goal = (data.draw(st.integers(0, height - 1)), data.draw(st.integers(0, width - 1)))
+    found = plan(pmap, PlanningProblem(start, goal, params))
+    c, _ = reference_cell_costs(grid, params.epsilon, params.lambda1, params.lambda2)
+    assert found.path.cost == pytest.approx(reference_finest_cost(c, start, goal), rel=1e-9)
+
+
+def test_landmark_bounds_stay_when_costs_only_rise_and_go_when_one_falls() -> None:
+    occ = np.zeros((64, 64))
+    occ[10:50, 30] = 1.0
+    pmap = prepare_map(occ)
+    params = CostParameters()
+    assert pmap.block_costs(params).landmarks is not None
+    walled = pmap.patched(20, 10, np.ones((1, 20)))
+    assert walled.block_costs(params).landmarks is pmap.block_costs(params).landmarks
+    opened = walled.patched(20, 30, np.zeros((1, 1)))  # a door in the wall
+    assert opened.block_costs(params).landmarks is None
+
+
+def test_a_patch_copies_the_map_and_leaves_it_unchanged() -> None:
+    occ = np.zeros((32, 32))
+    pmap = prepare_map(occ)
+    patched = pmap.patched(4, 4, np.ones((3, 3)))
+    assert pmap.grid.occupancy.max() == 0.0
+    assert patched.grid.occupancy[4:7, 4:7].min() == 1.0
+    assert not patched.grid.occupancy.flags.writeable
+
+
+@pytest.mark.parametrize(
+    ("top", "left", "values", "field"),
+    [
+        (30, 0, np.zeros((3, 3)), "region"),
+        (0, -1, np.zeros((1, 1)), "region"),
+        (0, 0, np.zeros((0, 2)), "values"),
+        (0, 0, np.zeros(3), "values"),
+        (0, 0, np.array([[0.5, np.nan]]), "values"),
+        (0, 0, np.array([[1.5]]), "values"),
+    ],
+)
+def test_a_bad_patch_is_refused_naming_its_field(top, left, values, field) -> None:
+    pmap = prepare_map(np.zeros((32, 32)))
+    with pytest.raises(InvalidInputError) as refused:
+        pmap.patched(top, left, values)
+    assert refused.value.field == field
