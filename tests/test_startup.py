@@ -1,9 +1,10 @@
 """A real service process from its first moment: liveness at once, readiness when warm, JSON logs.
 
-The server is started with an empty numba cache, so its kernels compile while
-it runs: ``/healthz`` must answer meanwhile, ``/readyz`` must say what it
-waits for, and once ready the first stream must compile nothing (no kernel
-is added to the cache: counted, not timed). Every
+The server is started with a numba cache that lacks the T_W search's kernels
+(the rest copied from the suite's, which spares a minute of compiling them all
+again), so kernels compile while it runs: ``/healthz`` must answer meanwhile,
+``/readyz`` must say what it waits for, and once ready the first stream must
+compile nothing (no kernel is added to the cache: counted, not timed). Every
 line the process writes to stderr (the service's, uvicorn's, warnings) must be
 one JSON object.
 """
@@ -11,6 +12,7 @@ one JSON object.
 from __future__ import annotations
 
 import json
+import shutil
 import signal
 import socket
 from collections.abc import Iterator
@@ -18,7 +20,11 @@ from pathlib import Path
 
 import httpx
 import pytest
+from conftest import numba_cache
 from live import Server, live_server
+from numba.core.caching import _CacheLocator
+
+import planner_core.finest
 
 pytestmark = pytest.mark.slow
 
@@ -30,10 +36,26 @@ def compiled_kernels(cache: Path) -> set[str]:
     return {path.name for path in cache.rglob("*.nbc")}
 
 
+def cache_without_the_finest_search(cache: Path) -> None:
+    """Fill ``cache`` (a ``NUMBA_CACHE_DIR``) with the suite's kernels but the T_W search's."""
+    source = Path(planner_core.finest.__file__)
+    # Under NUMBA_CACHE_DIR numba keeps a source folder's kernels in a subfolder of its own.
+    subfolder = _CacheLocator.get_suitable_cache_subpath(str(source))
+    suite = numba_cache()
+    origin = suite / subfolder if (suite / subfolder).is_dir() else suite
+    kept = cache / subfolder
+    kept.mkdir()
+    for path in origin.glob("*.nb[ic]"):
+        if not path.name.startswith(f"{source.stem}."):
+            shutil.copy2(path, kept / path.name)
+    assert any(kept.iterdir()), f"the suite's numba cache ({origin}) is empty"
+
+
 @pytest.fixture(scope="module")
 def cold(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict]:
-    """A service started on an empty numba cache, observed from its first moment."""
+    """A service started on a cache lacking some kernels, observed from its first moment."""
     cache = tmp_path_factory.mktemp("numba-cache")
+    cache_without_the_finest_search(cache)
     with live_server(ready=False, NUMBA_CACHE_DIR=str(cache)) as server:
         alive_s = server.wait_status("/healthz", 200)
         while_compiling = httpx.get(f"{server.url}/readyz", timeout=5)
