@@ -52,8 +52,9 @@ MAX_TREE_CHANGES = 32768
 JSON, under an event's 1 MB. Past it the change is left out (`omitted`)."""
 
 
-def plan(ref: Refinement, frame: WorldFrame | None = None) -> Plan:
-    """The Plan of a planner refinement on a map with the world frame ``frame``."""
+def plan(ref: Refinement, frame: WorldFrame | None = None, map_version: int = 1) -> Plan:
+    """The Plan of a planner refinement on version ``map_version`` of a map with the world
+    frame ``frame``."""
     blocks = ref.path.blocks
     if frame is not None and frame.converts_points and len(blocks):
         xs, ys = frame.block_centres(blocks[:, 0], blocks[:, 1], blocks[:, 2])
@@ -63,6 +64,7 @@ def plan(ref: Refinement, frame: WorldFrame | None = None) -> Plan:
     beta = None if ref.tree.kind == "T_W" else ref.tree.beta
     infeasible = ref.infeasibility
     return Plan(
+        map_version=map_version,
         beta=beta,
         tree=Tree(kind=str(ref.tree.kind), beta=beta, rule=ref.tree.rule),
         vertices=ref.vertices,
@@ -86,13 +88,14 @@ def plan(ref: Refinement, frame: WorldFrame | None = None) -> Plan:
 def stream_refinement(
     ref: Refinement,
     frame: WorldFrame | None,
+    map_version: int,
     seq: int,
     elapsed_ms: float,
     changes: TreeChanges | None = None,
 ) -> StreamRefinement:
     """The data of a stream's ``event: refinement``."""
     return StreamRefinement(
-        **dict(plan(ref, frame)), tree_changes=changes, seq=seq, elapsed_ms=elapsed_ms
+        **dict(plan(ref, frame, map_version)), tree_changes=changes, seq=seq, elapsed_ms=elapsed_ms
     )
 
 

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from app.files import Writer, is_temporary, write_file, write_folder
+from app.protocol import GridPatch
 from planner_core import CostParameters
 
 __all__ = [
@@ -47,6 +48,7 @@ _MAP_DIR = "map-2"
 and ``beta_n`` that patches need, so a data directory of an older release prepares its
 maps again instead of failing to read them."""
 _COSTS_PREFIX = "costs-"
+_PATCHES_DIR = "patches"
 
 
 def content_key(occupancy: np.ndarray) -> str:
@@ -94,7 +96,10 @@ class PreparedFiles:
 
     Layout of a map's folder: ``grid.npy`` (the grid to prepare from), ``map-2/``
     (the prepared map's arrays), ``costs-<epsilon>-<lambda1>-<lambda2>/`` (one
-    cost table each) and ``image.png``.
+    cost table each), ``image.png``, and for a map that was patched,
+    ``patches/<map id>/<version>.npz`` (each version's :class:`~app.protocol.GridPatch`)
+    and ``patches/<map id>/image-<version>.png``. A worker makes version n of a map
+    from the prepared version 1 and the patches 2..n.
     """
 
     def __init__(self, root: Path) -> None:
@@ -116,8 +121,38 @@ class PreparedFiles:
     def is_prepared(self, key: str) -> bool:
         return self.map_folder(key).is_dir()
 
-    def image_path(self, key: str) -> Path:
-        return self.folder(key) / IMAGE_FILE
+    def image_path(self, key: str, map_id: str, version: int) -> Path:
+        if version == 1:
+            return self.folder(key) / IMAGE_FILE
+        return self._patches_folder(key, map_id) / f"image-{version}.png"
+
+    def _patches_folder(self, key: str, map_id: str) -> Path:
+        return self.folder(key) / _PATCHES_DIR / map_id
+
+    def write_patch(self, key: str, map_id: str, patch: GridPatch) -> None:
+        """Keep a map's patch where its workers read it (atomic; rewriting one is harmless)."""
+        write_file(self._patches_folder(key, map_id) / f"{patch.version}.npz", patch.to_bytes())
+
+    def has_patch(self, key: str, map_id: str, version: int) -> bool:
+        return (self._patches_folder(key, map_id) / f"{version}.npz").is_file()
+
+    def patches(self, key: str, map_id: str, after: int, through: int) -> list[GridPatch]:
+        """The patches making versions ``after + 1`` to ``through`` of a map, in order.
+
+        Raises
+        ------
+        FileNotFoundError
+            If one of them is missing (the web process writes each before it is asked for).
+        """
+        folder = self._patches_folder(key, map_id)
+        return [
+            GridPatch.from_bytes((folder / f"{version}.npz").read_bytes())
+            for version in range(after + 1, through + 1)
+        ]
+
+    def remove_patches(self, key: str, map_id: str) -> None:
+        """Drop a map's patches (it was deleted)."""
+        shutil.rmtree(self._patches_folder(key, map_id), ignore_errors=True)
 
     def write_grid(self, key: str, occupancy: np.ndarray) -> None:
         """Put a grid where a planner process prepares it from (atomic, once per key)."""

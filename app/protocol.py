@@ -6,7 +6,13 @@ frozen dataclasses below, pickled. This module is all that the two sides
 share of each other.
 
 Web -> worker: :class:`Start` a job (one of :data:`Job`), :class:`Cancel` it,
-:class:`Forget` a map (deleted or evicted: unmap it).
+:class:`Forget` a map (deleted or evicted: unmap it), :class:`Patched`: a map
+has a new version (apply it now, before a job asks for it).
+
+A stored map is planned on at a version (:class:`MapVersion`): version 1 is
+the grid as uploaded, prepared once per content key; each later version is
+the one before with a :class:`GridPatch` applied, read by the worker from the
+prepared files (:meth:`app.prepared.PreparedFiles.patches`).
 
 Worker -> web: :class:`Ready` once warm, then :class:`Reply` per item of a
 job, in order: a stream sends :class:`Refined` per refinement, then
@@ -18,7 +24,10 @@ job, in order: a stream sends :class:`Refined` per refinement, then
 
 from __future__ import annotations
 
+import io
 from dataclasses import dataclass, field
+
+import numpy as np
 
 from app.schemas import PathShape
 from mapio import WorldFrame
@@ -32,11 +41,14 @@ __all__ = [
     "Ended",
     "Failed",
     "Forget",
+    "GridPatch",
     "ImageJob",
     "Invalid",
     "Item",
     "Job",
+    "MapVersion",
     "OverTime",
+    "Patched",
     "PlanJob",
     "PrepareJob",
     "Ready",
@@ -47,6 +59,62 @@ __all__ = [
     "TooManyLeaves",
     "is_final",
 ]
+
+
+# ------------------------------------------------------------------------- maps
+
+
+@dataclass(frozen=True)
+class MapVersion:
+    """A stored map at a version: its grid's content key at upload (version 1, whose
+    prepared files are shared by every map of that content), its id (whose patches make the
+    later versions) and the version."""
+
+    key: str
+    map_id: str
+    version: int = 1
+
+
+@dataclass(frozen=True, eq=False)
+class GridPatch:
+    """New values for a rectangle of cells: what makes a map's ``version`` from the one before.
+
+    ``values`` is float64, shape (height, width), read-only; ``(top, left)`` its first cell.
+    """
+
+    version: int
+    top: int
+    left: int
+    values: np.ndarray
+
+    @property
+    def region(self) -> tuple[int, int, int, int]:
+        """``(top, left, height, width)``."""
+        return (self.top, self.left, *self.values.shape)
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.values.nbytes)
+
+    def apply(self, grid: np.ndarray) -> None:
+        """Write the values into ``grid`` (the version before), in place."""
+        height, width = self.values.shape
+        grid[self.top : self.top + height, self.left : self.left + width] = self.values
+
+    def to_bytes(self) -> bytes:
+        """The patch as ``.npz`` bytes (its values and ``[version, top, left]``)."""
+        buffer = io.BytesIO()
+        where = np.array([self.version, self.top, self.left], dtype=np.int64)
+        np.savez(buffer, values=self.values, where=where)
+        return buffer.getvalue()
+
+    @staticmethod
+    def from_bytes(data: bytes) -> GridPatch:
+        with np.load(io.BytesIO(data), allow_pickle=False) as arrays:
+            version, top, left = (int(v) for v in arrays["where"])
+            values = np.ascontiguousarray(arrays["values"], dtype=np.float64)
+        values.setflags(write=False)
+        return GridPatch(version, top, left, values)
 
 
 # ------------------------------------------------------------------------- jobs
@@ -61,11 +129,22 @@ class PrepareJob:
 
 
 @dataclass(frozen=True)
-class PlanJob:
-    """One plan on T_beta (T_W for ``beta=None``); answered with a Plan's JSON, its path in
-    ``shape``."""
+class _OnMap:
+    """A job on a map at a version."""
 
-    key: str
+    map: MapVersion
+
+    @property
+    def key(self) -> str:
+        """The content key of the map's prepared files."""
+        return self.map.key
+
+
+@dataclass(frozen=True)
+class PlanJob(_OnMap):
+    """One plan on T_beta (T_W for ``beta=None``); answered with a Plan's JSON, its path in
+    ``shape``, planned on ``map`` or a later version."""
+
     problem: PlanningProblem
     beta: float | None
     frame: WorldFrame | None
@@ -73,17 +152,17 @@ class PlanJob:
 
 
 @dataclass(frozen=True)
-class StreamJob:
+class StreamJob(_OnMap):
     """The anytime stream: a StreamRefinement's JSON per refinement, then how it ended.
 
     ``began`` is the stream's ``time.monotonic()`` start in the web process
     (the clock is the system's, shared by processes), ``deadline`` an instant
     on the same clock, ``resume_after`` the refinements not to send again;
     with ``tree_changes`` each refinement says how its tree's leaves changed;
-    ``shape`` is how its paths are sent.
+    ``shape`` is how its paths are sent; ``seq`` numbers the first refinement sent
+    (a stream that follows its map goes on counting across versions).
     """
 
-    key: str
     problem: PlanningProblem
     frame: WorldFrame | None
     began: float
@@ -91,22 +170,21 @@ class StreamJob:
     resume_after: int
     tree_changes: bool = False
     shape: PathShape = field(default_factory=PathShape)
+    first_seq: int = 1
 
 
 @dataclass(frozen=True)
-class ImageJob:
-    """The map's grid as a grey PNG, written once next to its prepared files; answered with
-    the file's path."""
+class ImageJob(_OnMap):
+    """The map's grid as a grey PNG, written once per version next to its prepared files;
+    answered with the file's path."""
 
-    key: str
 
 
 @dataclass(frozen=True)
-class AbstractionJob:
+class AbstractionJob(_OnMap):
     """The leaves of T_beta with their costs; answered with an Abstraction's JSON (objects
     or columns)."""
 
-    key: str
     beta: float | None
     params: CostParameters
     max_leaves: int
@@ -133,7 +211,17 @@ class Cancel:
 
 @dataclass(frozen=True)
 class Forget:
+    """Unmap the maps of a content key (deleted, or its files evicted) or the later versions
+    of one map (deleted)."""
+
     key: str
+    map_id: str | None = None
+
+
+@dataclass(frozen=True)
+class Patched:
+    """Map ``map.map_id`` has version ``map.version`` now."""
+
 
 
 # -------------------------------------------------------------- worker -> web
@@ -146,9 +234,12 @@ class Ready:
 
 @dataclass(frozen=True)
 class Refined:
-    """A stream's refinement: its sequence number and its event's JSON."""
+    """A stream's refinement: its sequence number, the map version it was planned on, how
+    many refinements came before it on that version, and its event's JSON."""
 
     seq: int
+    version: int
+    version_seq: int
     data: bytes
 
 

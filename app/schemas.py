@@ -296,6 +296,7 @@ SourceFormat = Literal["json", "ros_map_server", "occupancy_grid_json", "image",
 
 _EXAMPLE_MAP_INFO = {
     "id": "demo",
+    "version": 1,
     "name": "demo",
     "height": 128,
     "width": 128,
@@ -309,6 +310,7 @@ _EXAMPLE_MAP_INFO = {
 }
 _EXAMPLE_ROS_MAP_INFO = {
     "id": "3f9c2a1b7d4e",
+    "version": 3,
     "name": "turtlebot3_map.pgm",
     "height": 384,
     "width": 384,
@@ -330,6 +332,11 @@ class MapInfo(BaseModel):
     )
 
     id: str = Field(description="The map's id, as in /maps/{id}.")
+    version: int = Field(
+        1,
+        description="1 as uploaded; each PATCH /maps/{id} makes the next. Also the map's "
+        "`ETag` (`If-Match` makes a patch conditional).",
+    )
     name: str | None = Field(description="The label given at upload, or null.")
     height: int = Field(description="Rows of the grid.")
     width: int = Field(description="Columns of the grid.")
@@ -532,6 +539,7 @@ class Block(BaseModel):
 
 
 _EXAMPLE_PLAN = {
+    "map_version": 1,
     "beta": None,
     "tree": {"kind": "T_W", "beta": None, "rule": None},
     "vertices": 16384,
@@ -623,6 +631,11 @@ class Plan(BaseModel):
 
     model_config = ConfigDict(json_schema_extra={"examples": [_EXAMPLE_PLAN]})
 
+    map_version: int = Field(
+        1,
+        description="The version of the map the path was planned on (1 as uploaded; each "
+        "PATCH makes the next).",
+    )
     beta: float | None = Field(
         description="The beta of the tree T_beta, or of the T_beta a refined tree refines; "
         "null for the finest tree T_W."

@@ -161,11 +161,24 @@ async def _check_store(service: FastAPI) -> None:
         await asyncio.sleep(STORE_CHECK_S)
 
 
+def _hear_versions(planning: Planning) -> None:
+    """Have the store's listener (a thread) hand each published version to the event loop."""
+    loop = asyncio.get_running_loop()
+
+    def heard(map_id: str, version: int) -> None:
+        loop.call_soon_threadsafe(
+            lambda: asyncio.ensure_future(planning.on_version(map_id, version))
+        )
+
+    planning.store.watch(heard)
+
+
 @asynccontextmanager
 async def lifespan(service: FastAPI) -> AsyncIterator[None]:
     planning: Planning = service.state.planning
     planning.pool.start()
     _end_streams_on_signals(service.state.shutdown)
+    _hear_versions(planning)
     tasks = [asyncio.create_task(_start_up(service))]
     if planning.store.remote:
         tasks.append(asyncio.create_task(_check_store(service)))
@@ -179,6 +192,13 @@ async def lifespan(service: FastAPI) -> AsyncIterator[None]:
         planning.store.close()
         if service.state.scratch is not None:
             service.state.scratch.cleanup()
+
+
+def _store_awaited(planning: Planning) -> str | None:
+    problem = planning.store_problem
+    if problem is None:
+        return None
+    return f"the map store ({problem.store}), unreachable: {problem.reason}"
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:

@@ -1,8 +1,9 @@
 """Dependencies: the settings, the planning services, a stored map, cost parameters, the
 shape of the paths.
 
-All are ``async def``: they do no I/O, and FastAPI would run a plain ``def`` in
-its thread pool, a thread hop per dependency per request.
+All are ``async def``: FastAPI would run a plain ``def`` in its thread pool, a
+thread hop per dependency per request; the one that reads a remote store
+hops to a thread itself (:meth:`app.web.planning.Planning.record`).
 """
 
 from typing import Annotated
@@ -29,8 +30,9 @@ async def get_record(
     map_id: Annotated[str, Path(description="The map's id.", examples=["demo"])],
     planning: Annotated[Planning, Depends(get_planning)],
 ) -> MapRecord:
-    """The stored map named in the path (404 when unknown)."""
-    return planning.store.get(map_id)
+    """The stored map named in the path (404 when unknown; 503 while the store is unreachable,
+    unless this process can plan on the map from what it has prepared)."""
+    return await planning.record(map_id)
 
 
 async def get_path_shape(

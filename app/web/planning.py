@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -26,6 +27,7 @@ from app.protocol import (
     Answer,
     Died,
     Failed,
+    GridPatch,
     Invalid,
     Item,
     Job,
@@ -35,7 +37,7 @@ from app.protocol import (
 )
 from app.schemas import MapInfo
 from app.web.pool import PlannerPool
-from app.web.store import MapRecord, MapStore
+from app.web.store import MapRecord, MapStore, StoreUnavailableError
 from planner_core.grid import tile_layout
 
 __all__ = [
@@ -44,6 +46,7 @@ __all__ = [
     "PlannerFailedError",
     "Planning",
     "PreparedMaps",
+    "VersionChange",
     "error_of",
 ]
 
@@ -119,8 +122,27 @@ class PreparedMaps(LRUCache[str, int]):
         return key, nbytes
 
 
+@dataclass(frozen=True)
+class VersionChange:
+    """A map's new version, as the streams on it hear of it."""
+
+    version: int
+    region: tuple[int, int, int, int] | None
+    """``(top, left, height, width)`` of the patch that made it; None when several did."""
+
+
+KNOWN_RECORDS = 4096
+"""Records of maps kept from the store's answers, to plan on while it is unreachable."""
+
+
 class Planning:
-    """The store, the prepared files and the pool, as the routes use them together."""
+    """The store, the prepared files and the pool, as the routes use them together.
+
+    It also carries maps' new versions to what depends on them: the prepared
+    files and planner processes of this replica, and the open streams on the
+    map (:meth:`watch`), whether the patch came through this replica or,
+    on a shared store, another (:meth:`on_version`).
+    """
 
     def __init__(
         self, store: MapStore, files: PreparedFiles, pool: PlannerPool, max_prepared_bytes: int
@@ -132,12 +154,120 @@ class Planning:
         self.prepared = PreparedMaps(max_prepared_bytes, files, pool)
         for key in files.prepared_keys():  # kept across restarts, oldest first
             self.prepared.add(key, files.nbytes(key))
+        self._records: LRUCache[str, MapRecord] = LRUCache(KNOWN_RECORDS)
+        self._watchers: dict[str, set[asyncio.Queue[VersionChange]]] = {}
+        self.store_problem: StoreUnavailableError | None = None
+        """Why the store is unreachable, as last seen; None while it answers."""
+
+    # ------------------------------------------------------------------ records
+
+    async def record(self, map_id: str) -> MapRecord:
+        """A map's record; while the store is unreachable, the last one seen, if this
+        process can plan on it from its prepared files.
+
+        Raises
+        ------
+        MapNotFoundError
+        StoreUnavailableError
+            If the store cannot be reached and the map is not ready here.
+        """
+        try:
+            if self.store.remote:
+                record = await run_in_threadpool(self.store.get, map_id)
+            else:
+                record = self.store.get(map_id)
+        except StoreUnavailableError as exc:
+            self.store_problem = exc
+            known = self._records.get(map_id)
+            if known is None or not self._ready_here(known):
+                raise
+            return known
+        self._records[map_id] = record
+        return record
+
+    def _ready_here(self, record: MapRecord) -> bool:
+        """Whether this process's prepared files hold the map at the record's version."""
+        return self.files.is_prepared(record.key) and (
+            record.version == 1 or self.files.has_patch(record.key, record.id, record.version)
+        )
+
+    async def check_store(self) -> None:
+        """Whether the store answers now (:attr:`store_problem`)."""
+        try:
+            await run_in_threadpool(self.store.check)
+        except StoreUnavailableError as exc:
+            self.store_problem = exc
+        else:
+            self.store_problem = None
+
+    # ----------------------------------------------------------------- versions
+
+    async def patch(
+        self,
+        record: MapRecord,
+        top: int,
+        left: int,
+        values: np.ndarray,
+        expected_version: int | None,
+    ) -> MapRecord:
+        """Store a map's next version and carry it to this replica's workers and streams.
+
+        Raises
+        ------
+        VersionConflictError, StoreFullError, StoreUnavailableError, MapNotFoundError
+        """
+        stored, patch = await run_in_threadpool(
+            self.store.patch, record.id, top, left, values, expected_version
+        )
+        self._records[stored.id] = stored
+        await self._carry(stored, [patch])
+        return stored
+
+    async def _carry(self, record: MapRecord, patches: list[GridPatch]) -> None:
+        """Write a map's new patches where its workers read them, tell the workers, then the
+        streams (once per version, however it was heard of)."""
+        if self.files.is_prepared(record.key):
+            for patch in patches:
+                await run_in_threadpool(self.files.write_patch, record.key, record.id, patch)
+            self.pool.patched(record.at)
+        region = patches[-1].region if len(patches) == 1 else None
+        for queue in self._watchers.get(record.id, ()):
+            queue.put_nowait(VersionChange(record.version, region))
+
+    def watch(self, map_id: str) -> asyncio.Queue[VersionChange]:
+        """A queue that hears of every new version of a map, until :meth:`unwatch`."""
+        queue: asyncio.Queue[VersionChange] = asyncio.Queue()
+        self._watchers.setdefault(map_id, set()).add(queue)
+        return queue
+
+    def unwatch(self, map_id: str, queue: asyncio.Queue[VersionChange]) -> None:
+        watchers = self._watchers.get(map_id)
+        if watchers is not None:
+            watchers.discard(queue)
+            if not watchers:
+                del self._watchers[map_id]
+
+    async def on_version(self, map_id: str, version: int) -> None:
+        """A version published by the shared store (by any replica, this one too)."""
+        known = self._records.get(map_id)
+        if known is not None and known.version >= version:
+            return  # this replica made it, or heard of it already
+        if known is None and map_id not in self._watchers:
+            return  # nothing here depends on the map: its next request reads the store
+        try:
+            record = await self.record(map_id)
+            after = 1 if known is None else known.version
+            patches = await run_in_threadpool(self.store.patches, map_id, after)
+        except (LookupError, StoreUnavailableError):
+            return  # deleted meanwhile, or unreachable: the next request reads the store
+        await self._carry(record, patches)
 
     def describe(self, record: MapRecord) -> MapInfo:
         """A map's description, saying whether this process has it prepared."""
         layout = tile_layout(record.height, record.width)
         return MapInfo(
             id=record.id,
+            version=record.version,
             name=record.name,
             height=record.height,
             width=record.width,
@@ -151,11 +281,16 @@ class Planning:
         )
 
     async def ensure_prepared(self, record: MapRecord) -> None:
-        """Make a stored map's prepared files if they are missing (read from the store)."""
+        """Make a stored map's prepared files if they are missing (read from the store): its
+        grid as uploaded, prepared, and the patches that make its version."""
         if not self.files.is_prepared(record.key):
-            await self.prepare(record.key, lambda: self.store.occupancy(record.id))
+            await self.prepare(record.key, lambda: self.store.uploaded(record.id))
         else:
             self.prepared.get(record.key)
+        if record.version > 1 and not self.files.has_patch(record.key, record.id, record.version):
+            patches = await run_in_threadpool(self.store.patches, record.id, 1)
+            for patch in patches:
+                await run_in_threadpool(self.files.write_patch, record.key, record.id, patch)
 
     async def prepare(self, key: str, occupancy: np.ndarray | Callable[[], np.ndarray]) -> None:
         """Prepare a grid (or a grid read on demand) in a planner process, once per key
@@ -185,6 +320,9 @@ class Planning:
     async def delete(self, map_id: str) -> None:
         """Forget a map; drop its prepared files unless another stored map has its content."""
         record = await run_in_threadpool(self.store.delete, map_id)
+        self._records.pop(map_id, None)
+        self.pool.forget(record.key, map_id)
+        await run_in_threadpool(self.files.remove_patches, record.key, map_id)
         if not await run_in_threadpool(self.store.holds_key, record.key):
             self.prepared.pop(record.key, None)
             self.pool.forget(record.key)

@@ -33,7 +33,19 @@ from multiprocessing.process import BaseProcess
 from pathlib import Path
 from typing import Any
 
-from app.protocol import Cancel, Died, Forget, Item, Job, Ready, Reply, Start, is_final
+from app.protocol import (
+    Cancel,
+    Died,
+    Forget,
+    Item,
+    Job,
+    MapVersion,
+    Patched,
+    Ready,
+    Reply,
+    Start,
+    is_final,
+)
 
 log = logging.getLogger("qtree.pool")
 
@@ -77,13 +89,13 @@ class _Worker:
     number: int
     process: BaseProcess
     conn: Connection
-    outbox: queue.SimpleQueue[Start | Cancel | Forget | None] = field(
+    outbox: queue.SimpleQueue[Start | Cancel | Forget | Patched | None] = field(
         default_factory=queue.SimpleQueue
     )
     ready: bool = False
     jobs: dict[int, JobHandle] = field(default_factory=dict)
 
-    def send(self, message: Start | Cancel | Forget) -> None:
+    def send(self, message: Start | Cancel | Forget | Patched) -> None:
         self.outbox.put(message)
 
 
@@ -241,10 +253,16 @@ class PlannerPool:
         handle.worker.send(Cancel(handle.id))
         self._release()
 
-    def forget(self, key: str) -> None:
-        """Tell every worker to unmap a map (deleted, or evicted from disk)."""
+    def forget(self, key: str, map_id: str | None = None) -> None:
+        """Tell every worker to unmap the maps of a content key (deleted, or evicted from
+        disk), or one map's later versions (deleted)."""
         for worker in self._workers:
-            worker.send(Forget(key))
+            worker.send(Forget(key, map_id))
+
+    def patched(self, version: MapVersion) -> None:
+        """Tell every worker of a map's new version (its patch is in the prepared files)."""
+        for worker in self._workers:
+            worker.send(Patched(version))
 
     def _dispatch(self) -> None:
         ready = [worker for worker in self._workers if worker.ready]

@@ -26,7 +26,12 @@ from app.files import DiskFullError
 from app.schemas import FieldError, Problem
 from app.web.planning import PlannerDiedError, PlannerFailedError, PlanTimeLimitError
 from app.web.pool import PlannersBusyError
-from app.web.store import MapNotFoundError, StoreFullError, StoreUnavailableError
+from app.web.store import (
+    MapNotFoundError,
+    StoreFullError,
+    StoreUnavailableError,
+    VersionConflictError,
+)
 
 PROBLEM_MEDIA_TYPE = "application/problem+json"
 STORE_RETRY_AFTER_S = 1
@@ -166,6 +171,12 @@ def install_problem_handlers(app: FastAPI) -> None:
     @app.exception_handler(StoreFullError)
     async def store_full(request: Request, exc: StoreFullError) -> ProblemResponse:
         return problem_response(507, str(exc))
+
+    @app.exception_handler(VersionConflictError)
+    async def version_conflict(request: Request, exc: VersionConflictError) -> ProblemResponse:
+        return problem_response(
+            412, str(exc), headers={"ETag": f'"{exc.current}"'}, version=exc.current
+        )
 
     @app.exception_handler(PlannersBusyError)
     async def planners_busy(request: Request, exc: PlannersBusyError) -> ProblemResponse:

@@ -82,46 +82,51 @@ def _ms(seconds: float) -> float:
 
 
 def _stream(job: StreamJob, maps: LoadedMaps, state: JobState) -> Steps:
-    """A stream: a refinement per refinement after ``resume_after``, then its end."""
-    pmap = maps.map(job.key)
-    costs = maps.costs(job.key, job.problem.params)
+    """A stream on one version of its map: each refinement after the first ``resume_after``
+    (numbered from ``first_seq``), then its end."""
+    held, costs = maps.costs_at(job.map, job.problem.params)
+    pmap = held.pmap
     planner = AnytimePlanner(pmap, job.problem, costs=costs)
     termination = Termination(deadline=job.deadline, cancelled=lambda: state.over_time)
-    seq = 0
+    count = 0  # refinements on this version
+    seq = job.first_seq - 1
     sent_leaves = np.empty(0, dtype=np.int64)  # the leaves of the last tree sent
     for ref in planner.steps(termination):
         if ref is None:
             yield None  # a slice of work: other jobs may run now
             continue
-        seq += 1
-        if seq <= job.resume_after:
+        count += 1
+        if count <= job.resume_after:
             continue
+        seq += 1
         changes = None
         if job.tree_changes and ref.tree.kind != "T_W":
             changes = answers.tree_changes(pmap, costs, sent_leaves, ref.leaves)
             sent_leaves = np.empty(0, dtype=np.int64) if changes.omitted else ref.leaves
         event = answers.stream_refinement(
-            ref, job.frame, seq, _ms(time.monotonic() - job.began), changes
+            ref, job.frame, held.version, seq, _ms(time.monotonic() - job.began), changes
         )
-        yield Refined(seq, answers.shaped(event, job.shape).model_dump_json().encode())
+        data = answers.shaped(event, job.shape).model_dump_json().encode()
+        yield Refined(seq, held.version, count, data)
     reason = "time_limit" if state.over_time else str(planner.stop_reason)
     yield Ended(reason, seq)
 
 
 def _plan(job: PlanJob, maps: LoadedMaps, state: JobState) -> Steps:
-    costs = maps.costs(job.key, job.problem.params)
-    for refinement in plan_steps(maps.map(job.key), job.problem, beta=job.beta, costs=costs):
+    held, costs = maps.costs_at(job.map, job.problem.params)
+    for refinement in plan_steps(held.pmap, job.problem, beta=job.beta, costs=costs):
         if refinement is None:
             if state.over_time:
                 raise PlanOverTimeError
             yield None
             continue
-        answer = answers.shaped(answers.plan(refinement, job.frame), job.shape)
+        answer = answers.shaped(answers.plan(refinement, job.frame, held.version), job.shape)
         yield Answer(answer.model_dump_json().encode())
 
 
 def _abstraction(job: AbstractionJob, maps: LoadedMaps) -> Steps:
-    pmap = maps.map(job.key)
+    held, costs = maps.costs_at(job.map, job.params)
+    pmap = held.pmap
     leaves = pmap.leaves(job.beta)
     vertices = int(leaves.size)
     if job.region is not None:
@@ -131,7 +136,6 @@ def _abstraction(job: AbstractionJob, maps: LoadedMaps) -> Steps:
         leaves = leaves[inside]
     if leaves.size > job.max_leaves:
         raise TooManyLeavesError(int(leaves.size), job.max_leaves)
-    costs = maps.costs(job.key, job.params)
     if job.columns:
         document = answers.abstraction_columns(pmap, costs, job.beta, leaves, vertices)
         yield Answer(document.model_dump_json().encode())
@@ -150,8 +154,8 @@ def _prepare(job: PrepareJob, maps: LoadedMaps) -> Steps:
 
 
 def _image(job: ImageJob, maps: LoadedMaps) -> Steps:
-    path = maps.files.image_path(job.key)
+    held = maps.at(job.map)
+    path = maps.files.image_path(job.map.key, job.map.map_id, held.version)
     if not path.exists():
-        occupancy = np.load(maps.files.grid_path(job.key), mmap_mode="r")
-        write_file(path, occupancy_png(occupancy))
+        write_file(path, occupancy_png(held.pmap.grid.occupancy))
     yield Answer(str(path))

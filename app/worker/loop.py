@@ -37,7 +37,9 @@ from app.protocol import (
     Forget,
     Invalid,
     Item,
+    MapVersion,
     OverTime,
+    Patched,
     Ready,
     Reply,
     Start,
@@ -125,6 +127,14 @@ def _step(job: _Running, max_job_seconds: float) -> Item | None:
         return Failed(f"{type(exc).__name__}: {exc}"[:300])
 
 
+def _apply(maps: LoadedMaps, ref: MapVersion) -> None:
+    """Make a map's new version now, so the jobs that ask for it do not wait for it."""
+    try:
+        maps.at(ref)
+    except Exception:  # the job that asks for it meets the failure again, and reports it
+        log.exception("a patch could not be applied", extra={"fields": {"map": ref.map_id}})
+
+
 def _serve(conn: Connection, prepared_root: str, max_job_seconds: float) -> None:
     _die_with_the_parent()
     keep_memory_returnable()
@@ -155,8 +165,10 @@ def _serve(conn: Connection, prepared_root: str, max_job_seconds: float) -> None
                     if cancelled is not None:
                         cancelled.steps.close()
                         release_memory()
-                case Forget(key):
-                    maps.forget(key)
+                case Forget(key, map_id):
+                    maps.forget(key, map_id)
+                case Patched(ref):
+                    _apply(maps, ref)
         job = min(running.values(), key=_Running.priority)
         began = time.thread_time()
         item = _step(job, max_job_seconds)

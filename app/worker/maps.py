@@ -4,20 +4,29 @@ Prepared maps and cost tables come from :class:`app.prepared.PreparedFiles`
 as read-only memory maps, so processes share them through the page cache.
 A cost table is cached here only (the maps are opened without planner_core's
 own table cache) and on disk, where it is written once.
+
+A patched map (version 2 and later, :class:`app.protocol.MapVersion`) lives
+in this process only: version 1 mapped from disk, then each patch applied in
+turn (:meth:`planner_core.PlanningMap.patched`, which copies only what a
+patch changes), the cost tables it has with it. The process keeps each
+map's latest version; a job for an older one plans on the latest, and says
+which.
 """
 
 from __future__ import annotations
 
 import gc
+from dataclasses import dataclass, field
 
 import numpy as np
 from cachetools import LRUCache
 
 from app.memory import release_memory
 from app.prepared import PreparedFiles, read_arrays, write_arrays
+from app.protocol import MapVersion
 from planner_core import BlockCosts, CostParameters, PlanningMap, prepare_map
 
-__all__ = ["LOADED_COST_TABLES", "LOADED_MAPS", "LoadedMaps", "cost_table"]
+__all__ = ["LOADED_COST_TABLES", "LOADED_MAPS", "LoadedMaps", "Versioned", "cost_table"]
 
 LOADED_MAPS = 8
 """Prepared maps a process keeps mapped; the least recently used are unmapped past it."""
@@ -36,13 +45,54 @@ def cost_table(pmap: PlanningMap, params: CostParameters) -> BlockCosts:
     return pmap.block_costs(params, landmarks=params == CostParameters())
 
 
+@dataclass
+class Versioned:
+    """A map at a version, with the cost tables this process has made for it."""
+
+    version: int
+    pmap: PlanningMap
+    costs: dict[CostParameters, BlockCosts] = field(default_factory=dict)
+
+
 class LoadedMaps:
-    """The prepared maps and cost tables a process has mapped."""
+    """The prepared maps and cost tables a process has mapped, and its patched maps."""
 
     def __init__(self, files: PreparedFiles) -> None:
         self.files = files
         self._maps: LRUCache[str, PlanningMap] = LRUCache(LOADED_MAPS)
         self._costs: LRUCache[tuple[str, CostParameters], BlockCosts] = LRUCache(LOADED_COST_TABLES)
+        self._patched: LRUCache[str, Versioned] = LRUCache(LOADED_MAPS)
+
+    def at(self, ref: MapVersion) -> Versioned:
+        """The map at ``ref.version`` or later (this process's latest), patches applied."""
+        held = self._patched.get(ref.map_id)
+        if held is not None and held.version >= ref.version:
+            return held
+        if held is None:
+            base = self.map(ref.key)
+            held = Versioned(1, base, {CostParameters(): self.costs(ref.key, CostParameters())})
+            if ref.version == 1:
+                return held
+        for patch in self.files.patches(ref.key, ref.map_id, held.version, ref.version):
+            top, left, height, width = patch.region
+            pmap = held.pmap.patched(top, left, patch.values)
+            costs = {
+                params: table.patched(pmap, top, left, height, width)
+                for params, table in held.costs.items()
+            }
+            held = Versioned(patch.version, pmap, costs)
+        self._patched[ref.map_id] = held
+        return held
+
+    def costs_at(self, ref: MapVersion, params: CostParameters) -> tuple[Versioned, BlockCosts]:
+        """The map at ``ref.version`` or later, and its cost table of ``params``."""
+        held = self.at(ref)
+        if held.version == 1:
+            return held, self.costs(ref.key, params)
+        table = held.costs.get(params)
+        if table is None:
+            table = held.costs[params] = cost_table(held.pmap, params)
+        return held, table
 
     def prepare(self, key: str) -> int:
         """Prepare a map from its grid file (unless prepared already); return its bytes."""
@@ -74,10 +124,14 @@ class LoadedMaps:
             self._costs[(key, params)] = table
         return table
 
-    def forget(self, key: str) -> None:
-        """Unmap a map and its cost tables (it was deleted or evicted)."""
-        self._maps.pop(key, None)
-        for cached in [k for k in self._costs if k[0] == key]:
-            del self._costs[cached]
+    def forget(self, key: str, map_id: str | None = None) -> None:
+        """Unmap the maps of a content key and their cost tables (deleted or evicted), or one
+        map's later versions (deleted)."""
+        if map_id is not None:
+            self._patched.pop(map_id, None)
+        else:
+            self._maps.pop(key, None)
+            for cached in [k for k in self._costs if k[0] == key]:
+                del self._costs[cached]
         gc.collect()  # a finished job's frames may hold the maps in a cycle
         release_memory()

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from app.demo import demo_occupancy
 from app.prepared import PreparedFiles, content_key
-from app.protocol import AbstractionJob, ImageJob, Job, PlanJob, StreamJob
+from app.protocol import AbstractionJob, ImageJob, Job, MapVersion, PlanJob, StreamJob
 from app.worker.jobs import JobState, steps
 from app.worker.maps import LoadedMaps
 from planner_core import CostParameters, PlanningProblem
@@ -42,13 +42,14 @@ def warm_up(files: PreparedFiles) -> None:
     # Other parameters get a table without landmark bounds: other kernel types.
     other = replace(problem, params=CostParameters(epsilon=0.3))
     beta = float(pmap.thresholds.sorted_finite[0])
+    demo = MapVersion(key, "warm-up")
     jobs: list[Job] = [
-        StreamJob(key, problem, None, time.monotonic(), None, 0),
-        StreamJob(key, other, None, time.monotonic(), None, 0),
-        PlanJob(key, problem, None, None),
-        PlanJob(key, problem, beta, None),
-        AbstractionJob(key, beta, CostParameters(), max_leaves=pmap.real_cells),
-        ImageJob(key),
+        StreamJob(demo, problem, None, time.monotonic(), None, 0),
+        StreamJob(demo, other, None, time.monotonic(), None, 0),
+        PlanJob(demo, problem, None, None),
+        PlanJob(demo, problem, beta, None),
+        AbstractionJob(demo, beta, CostParameters(), max_leaves=pmap.real_cells),
+        ImageJob(demo),
     ]
     for job in jobs:
         for _ in steps(job, maps, JobState()):
