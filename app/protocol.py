@@ -159,8 +159,7 @@ class StreamJob(_OnMap):
     (the clock is the system's, shared by processes), ``deadline`` an instant
     on the same clock, ``resume_after`` the refinements not to send again;
     with ``tree_changes`` each refinement says how its tree's leaves changed;
-    ``shape`` is how its paths are sent; ``seq`` numbers the first refinement sent
-    (a stream that follows its map goes on counting across versions).
+    ``shape`` is how its paths are sent.
     """
 
     problem: PlanningProblem
@@ -170,7 +169,6 @@ class StreamJob(_OnMap):
     resume_after: int
     tree_changes: bool = False
     shape: PathShape = field(default_factory=PathShape)
-    first_seq: int = 1
 
 
 @dataclass(frozen=True)
@@ -222,6 +220,7 @@ class Forget:
 class Patched:
     """Map ``map.map_id`` has version ``map.version`` now."""
 
+    map: MapVersion
 
 
 # -------------------------------------------------------------- worker -> web
@@ -234,12 +233,11 @@ class Ready:
 
 @dataclass(frozen=True)
 class Refined:
-    """A stream's refinement: its sequence number, the map version it was planned on, how
-    many refinements came before it on that version, and its event's JSON."""
+    """A stream's refinement: its sequence number, the map version it was planned on, and
+    its event's JSON."""
 
     seq: int
     version: int
-    version_seq: int
     data: bytes
 
 

@@ -195,6 +195,7 @@ def test_upload_get_list_and_delete(client: Client) -> None:
     info = created.json()
     assert set(info) == {
         "id",
+        "version",
         "name",
         "height",
         "width",
@@ -210,6 +211,7 @@ def test_upload_get_list_and_delete(client: Client) -> None:
     assert info["name"] == "tiny"
     assert (info["height"], info["width"], info["levels"]) == (2, 3, 1)
     assert info["tiles"] == [1, 2] and info["prepared"] is True
+    assert info["version"] == 1
     assert (info["resolution"], info["origin"], info["source_format"]) == (None, None, "json")
 
     assert client.get(f"/maps/{info['id']}").json() == info

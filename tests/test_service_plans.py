@@ -75,6 +75,7 @@ def test_plan_on_the_finest_tree_is_the_optimum(client: Client) -> None:
     assert response.status_code == 200, response.text
     plan = response.json()
     assert set(plan) == {
+        "map_version",
         "beta",
         "vertices",
         "compression",
@@ -87,6 +88,7 @@ def test_plan_on_the_finest_tree_is_the_optimum(client: Client) -> None:
         "tree",
     }
     assert plan["infeasible"] is None
+    assert plan["map_version"] == 1
     assert plan["beta"] is None
     assert plan["tree"] == {"kind": "T_W", "beta": None, "rule": None}
     assert plan["optimal"] is True and plan["feasible"] is True

@@ -118,7 +118,7 @@ def check_refinements(refinements: list[Event], first_seq: int = 1) -> None:
     assert times == sorted(times)
     for e in refinements:
         plan_keys = {"beta", "vertices", "compression", "cost", "feasible", "optimal", "tree"}
-        plan_keys |= {"infeasible"}
+        plan_keys |= {"infeasible", "map_version"}
         stream_keys = {"epsilon_obstacles", "path", "seq", "elapsed_ms", "tree_changes"}
         assert plan_keys | stream_keys == set(e.data)
         assert e.data["tree_changes"] is None

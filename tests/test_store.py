@@ -182,6 +182,7 @@ def test_the_stored_record_is_the_stores_own_plain_json(tmp_path: Path) -> None:
         "source_format": "ros_map_server",
         "created_at": entry.created_at.isoformat().replace("+00:00", "Z"),
         "key": "key-1",
+        "version": 1,
     }
 
 

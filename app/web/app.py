@@ -194,13 +194,6 @@ async def lifespan(service: FastAPI) -> AsyncIterator[None]:
             service.state.scratch.cleanup()
 
 
-def _store_awaited(planning: Planning) -> str | None:
-    problem = planning.store_problem
-    if problem is None:
-        return None
-    return f"the map store ({problem.store}), unreachable: {problem.reason}"
-
-
 def create_app(settings: Settings | None = None) -> FastAPI:
     """A new service with an empty store (the lifespan adds the demo map)."""
     settings = settings or Settings()

@@ -156,8 +156,6 @@ class Planning:
             self.prepared.add(key, files.nbytes(key))
         self._records: LRUCache[str, MapRecord] = LRUCache(KNOWN_RECORDS)
         self._watchers: dict[str, set[asyncio.Queue[VersionChange]]] = {}
-        self.store_problem: StoreUnavailableError | None = None
-        """Why the store is unreachable, as last seen; None while it answers."""
 
     # ------------------------------------------------------------------ records
 
@@ -176,8 +174,7 @@ class Planning:
                 record = await run_in_threadpool(self.store.get, map_id)
             else:
                 record = self.store.get(map_id)
-        except StoreUnavailableError as exc:
-            self.store_problem = exc
+        except StoreUnavailableError:
             known = self._records.get(map_id)
             if known is None or not self._ready_here(known):
                 raise
@@ -190,15 +187,6 @@ class Planning:
         return self.files.is_prepared(record.key) and (
             record.version == 1 or self.files.has_patch(record.key, record.id, record.version)
         )
-
-    async def check_store(self) -> None:
-        """Whether the store answers now (:attr:`store_problem`)."""
-        try:
-            await run_in_threadpool(self.store.check)
-        except StoreUnavailableError as exc:
-            self.store_problem = exc
-        else:
-            self.store_problem = None
 
     # ----------------------------------------------------------------- versions
 

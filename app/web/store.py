@@ -80,15 +80,6 @@ class VersionConflictError(Exception):
         self.current = current
 
 
-class StoreUnavailableError(Exception):
-    """The store cannot be reached (answered with 503 and Retry-After; ``/readyz`` says so)."""
-
-    def __init__(self, store: str, reason: str) -> None:
-        super().__init__(f"the map store ({store}) is unreachable: {excerpt(reason, 200)}")
-        self.store = store
-        self.reason = reason
-
-
 class StoreFullError(Exception):
     """A map that would take the store past its byte limit (answered with 507)."""
 
@@ -162,7 +153,8 @@ class MapRecord:
         if isinstance(document, dict) and "info" in document and isinstance(document["info"], dict):
             info = document["info"]
             fields = [f.name for f in dataclasses.fields(MapRecord) if f.name != "key"]
-            document = {**{name: info.get(name) for name in fields}, "key": document.get("key")}
+            known = {name: info[name] for name in fields if name in info}
+            document = {**known, "key": document.get("key")}
         return _RECORD.validate_python(document)
 
 

@@ -184,7 +184,7 @@ async def plan_events(
                 opened.reason = item
                 yield _done(opened.reason, opened.last_seq, job.began)
                 return
-            case Refined(seq, data):
+            case Refined(seq=seq, data=data):
                 opened.last_seq = seq
                 yield _event(b"refinement", data, seq)
             case Ended(reason, last_seq):

@@ -82,23 +82,21 @@ def _ms(seconds: float) -> float:
 
 
 def _stream(job: StreamJob, maps: LoadedMaps, state: JobState) -> Steps:
-    """A stream on one version of its map: each refinement after the first ``resume_after``
-    (numbered from ``first_seq``), then its end."""
+    """A stream on one version of its map: each refinement after the first ``resume_after``,
+    then its end."""
     held, costs = maps.costs_at(job.map, job.problem.params)
     pmap = held.pmap
     planner = AnytimePlanner(pmap, job.problem, costs=costs)
     termination = Termination(deadline=job.deadline, cancelled=lambda: state.over_time)
-    count = 0  # refinements on this version
-    seq = job.first_seq - 1
+    seq = 0
     sent_leaves = np.empty(0, dtype=np.int64)  # the leaves of the last tree sent
     for ref in planner.steps(termination):
         if ref is None:
             yield None  # a slice of work: other jobs may run now
             continue
-        count += 1
-        if count <= job.resume_after:
-            continue
         seq += 1
+        if seq <= job.resume_after:
+            continue
         changes = None
         if job.tree_changes and ref.tree.kind != "T_W":
             changes = answers.tree_changes(pmap, costs, sent_leaves, ref.leaves)
@@ -107,7 +105,7 @@ def _stream(job: StreamJob, maps: LoadedMaps, state: JobState) -> Steps:
             ref, job.frame, held.version, seq, _ms(time.monotonic() - job.began), changes
         )
         data = answers.shaped(event, job.shape).model_dump_json().encode()
-        yield Refined(seq, held.version, count, data)
+        yield Refined(seq, held.version, data)
     reason = "time_limit" if state.over_time else str(planner.stop_reason)
     yield Ended(reason, seq)
 

@@ -25,6 +25,7 @@ from app.memory import release_memory
 from app.prepared import PreparedFiles, read_arrays, write_arrays
 from app.protocol import MapVersion
 from planner_core import BlockCosts, CostParameters, PlanningMap, prepare_map
+from planner_core.costs import patched_costs
 
 __all__ = ["LOADED_COST_TABLES", "LOADED_MAPS", "LoadedMaps", "Versioned", "cost_table"]
 
@@ -76,8 +77,9 @@ class LoadedMaps:
         for patch in self.files.patches(ref.key, ref.map_id, held.version, ref.version):
             top, left, height, width = patch.region
             pmap = held.pmap.patched(top, left, patch.values)
+            region = (top, left, top + height, left + width)
             costs = {
-                params: table.patched(pmap, top, left, height, width)
+                params: patched_costs(table, pmap.grid, region)
                 for params, table in held.costs.items()
             }
             held = Versioned(patch.version, pmap, costs)

@@ -80,7 +80,7 @@ async def abstraction(
     """
     await planning.ensure_prepared(record)
     job = AbstractionJob(
-        key=record.key,
+        map=record.at,
         beta=beta,
         params=params,
         max_leaves=settings.max_abstraction_leaves,

@@ -25,5 +25,5 @@ async def plan_once(
     params = cost_parameters(body.epsilon, body.lambda1, body.lambda2, "body")
     problem = planning_problem(record.geometry, body.start, body.goal, params, "body")
     await planning.ensure_prepared(record)
-    job = PlanJob(key=record.key, problem=problem, beta=body.beta, frame=record.frame, shape=shape)
+    job = PlanJob(map=record.at, problem=problem, beta=body.beta, frame=record.frame, shape=shape)
     return Response(await planning.answer(job, "body"), media_type="application/json")

@@ -85,7 +85,7 @@ async def _stream_job(
     began = time.monotonic()
     await planning.ensure_prepared(record)
     return StreamJob(
-        key=record.key,
+        map=record.at,
         problem=problem,
         frame=record.frame,
         began=began,

@@ -40,13 +40,17 @@ async def viewer_page() -> FileResponse:
 async def map_image(record: MapRecordDep, planning: PlanningDep) -> FileResponse:
     """The stored grid as a picture, for drawing it once (the viewer's background).
 
-    Made once per map by a planner process; a map never changes, so the
-    picture is cached by browsers for good (its ETag is the grid's content key).
+    Made once per version of a map by a planner process; its ETag names the version, and
+    browsers ask again each time (``no-cache``), since a patch changes the picture at
+    the same address.
     """
     await planning.ensure_prepared(record)
-    path = await planning.answer(ImageJob(record.key), "path")
+    path = await planning.answer(ImageJob(record.at), "path")
     return FileResponse(
         path,
         media_type="image/png",
-        headers={"ETag": f'"{record.key}"', "Cache-Control": "public, max-age=31536000, immutable"},
+        headers={
+            "ETag": f'"{record.key}-{record.version}"',
+            "Cache-Control": "no-cache",
+        },
     )
