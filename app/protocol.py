@@ -177,7 +177,6 @@ class ImageJob(_OnMap):
     answered with the file's path."""
 
 
-
 @dataclass(frozen=True)
 class AbstractionJob(_OnMap):
     """The leaves of T_beta with their costs; answered with an Abstraction's JSON (objects

@@ -371,6 +371,72 @@ class MapInfo(BaseModel):
     )
 
 
+class GridUpdate(BaseModel):
+    """New values for a rectangle of cells, shaped like ROS ``map_msgs/OccupancyGridUpdate``.
+
+    The conventions are those of a ``nav_msgs/OccupancyGrid`` upload: ``y`` counts rows
+    from the map's origin row (the bottom one), ``data`` runs row-major from cell
+    ``(x, y)``, the bottom row first, and holds -1 (unknown) or 0..100 (percent
+    occupied, stored as value / 100).
+    """
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [{"x": 40, "y": 10, "width": 3, "height": 2, "data": [100] * 6}]
+        },
+    )
+
+    x: int = Field(ge=0, description="The rectangle's first column.")
+    y: int = Field(ge=0, description="Its first row, counted from the bottom row (as in ROS).")
+    width: int = Field(ge=1, description="Its columns.")
+    height: int = Field(ge=1, description="Its rows.")
+    data: list[Annotated[int, Field(ge=-1, le=100)]] = Field(
+        description="width x height values, row-major from (x, y), the bottom row first: -1 "
+        "unknown, 0..100 percent occupied."
+    )
+    unknown: Probability = Field(
+        DEFAULT_UNKNOWN, description="p(occupied) given to the cells whose value is -1."
+    )
+
+
+class ProbabilityPatch(BaseModel):
+    """New values for a rectangle of cells, as probabilities in the service's own rows."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={"examples": [{"top": 10, "left": 40, "values": [[1.0, 1.0, 0.5]]}]},
+    )
+
+    top: int = Field(ge=0, description="The rectangle's first row (row 0 is the top row).")
+    left: int = Field(ge=0, description="Its first column.")
+    values: list[list[Probability]] = Field(
+        min_length=1,
+        description="p(occupied | cell) in [0, 1], a list of rows of equal length (row `top` "
+        "first).",
+    )
+
+
+class PatchRegion(BaseModel):
+    """A rectangle of cells in the service's rows (row 0 is the top row)."""
+
+    top: int
+    left: int
+    height: int
+    width: int
+
+
+class MapPatched(BaseModel):
+    """A patch's answer: the map's new version, and what was changed."""
+
+    id: str = Field(description="The map's id.")
+    version: int = Field(description="The map's new version; also the answer's `ETag`.")
+    region: PatchRegion = Field(description="The cells the patch gave new values.")
+    elapsed_ms: float = Field(
+        description="Time to store the version and hand it to this replica's planner processes."
+    )
+
+
 class MapList(BaseModel):
     """The stored maps, oldest first."""
 

@@ -18,7 +18,7 @@ from mapio.frame import WorldFrame
 from mapio.images import check_cells
 from mapio.parsers import checked_float, checked_int
 
-__all__ = ["read_occupancy_grid_json"]
+__all__ = ["occupancy_grid_values", "read_occupancy_grid_json"]
 
 
 def _object(obj: dict[str, Any], key: str, where: str) -> dict[str, Any]:
@@ -129,9 +129,18 @@ def read_occupancy_grid_json(
             f"(row {i // width} from the bottom, col {i % width})"
         )
     del out_of_range
-    # Row-major from the origin cell (bottom row first): flip so row 0 is the top.
-    grid = arr.reshape(height, width)[::-1]
+    return occupancy_grid_values(arr, height, width, unknown), frame
+
+
+def occupancy_grid_values(data: np.ndarray, height: int, width: int, unknown: float) -> np.ndarray:
+    """OccupancyGrid values (-1 or 0..100, checked) as p(occupied), row 0 at the top.
+
+    ``data`` runs row-major from the origin cell, the bottom row first (as in an
+    OccupancyGrid and an OccupancyGridUpdate): the rows are flipped, values become
+    value / 100 and -1 becomes ``unknown``.
+    """
+    grid = np.asarray(data).reshape(height, width)[::-1]
     occupancy = grid.astype(np.float64)
     occupancy /= 100.0
     np.copyto(occupancy, unknown, where=grid < 0)
-    return occupancy, frame
+    return occupancy

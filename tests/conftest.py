@@ -30,4 +30,3 @@ def pytest_configure(config: pytest.Config) -> None:
     if cache.is_dir() and any(cache.rglob("*.nbi")):
         return
     subprocess.run([sys.executable, "-m", "app.worker.warmup"], cwd=ROOT, check=True)
-

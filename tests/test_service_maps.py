@@ -51,6 +51,9 @@ class Client:
     def delete(self, url: str, **kwargs: Any) -> httpx.Response:
         return self.request("DELETE", url, **kwargs)
 
+    def patch(self, url: str, **kwargs: Any) -> httpx.Response:
+        return self.request("PATCH", url, **kwargs)
+
 
 READY_TIMEOUT_S = 300
 
@@ -102,7 +105,7 @@ def every_slot_taken(client: Client) -> Iterator[None]:
     """Every running and queued planning slot held by a job the paused planners keep."""
     pool = client.app.state.planning.pool
     entry = client.app.state.planning.store.get("demo")
-    job = PlanJob(entry.key, PlanningProblem((0, 0), (1, 1)), None, None)
+    job = PlanJob(entry.at, PlanningProblem((0, 0), (1, 1)), None, None)
     with paused_planners(client):
         handles = [
             client.portal.call(pool.submit, job) for _ in range(pool.max_running + pool.max_queued)

@@ -26,6 +26,7 @@ from app.web.store import (
     MemoryStore,
     RedisStore,
     StoreFullError,
+    VersionConflictError,
     open_store,
 )
 from mapio import WorldFrame
@@ -206,3 +207,54 @@ def test_a_record_stored_before_the_store_had_its_own_still_loads(tmp_path: Path
         json.dumps({"info": info, "key": "key-1"})
     )
     assert DirectoryStore(tmp_path, LIMIT).get(entry.id) == entry
+
+
+# ---------------------------------------------------------------------------- patches
+
+
+def test_patches_make_versions_that_every_backend_keeps_in_order(store: MapStore) -> None:
+    entry = store.add(grid(1), "key-1", "n")
+    assert entry.version == 1
+    first, patch = store.patch(entry.id, 1, 2, np.ones((2, 3)))
+    assert (first.version, patch.version, patch.region) == (2, 2, (1, 2, 2, 3))
+    second, _ = store.patch(entry.id, 0, 0, np.zeros((1, 1)), expected_version=2)
+    assert second.version == 3 and store.get(entry.id).version == 3
+    want = grid(1).copy()
+    want[1:3, 2:5] = 1.0
+    want[0, 0] = 0.0
+    np.testing.assert_array_equal(store.occupancy(entry.id), want)
+    np.testing.assert_array_equal(store.uploaded(entry.id), grid(1))
+    assert [p.version for p in store.patches(entry.id, 1)] == [2, 3]
+    assert [p.version for p in store.patches(entry.id, 2)] == [3]
+    assert store.held_bytes() == grid(1).nbytes + 6 * 8 + 1 * 8
+
+
+def test_a_conditional_patch_of_a_moved_map_is_refused_and_changes_nothing(
+    store: MapStore,
+) -> None:
+    entry = store.add(grid(1), "key-1", "n")
+    store.patch(entry.id, 0, 0, np.ones((1, 1)))
+    with pytest.raises(VersionConflictError) as conflict:
+        store.patch(entry.id, 0, 0, np.zeros((1, 1)), expected_version=1)
+    assert (conflict.value.expected, conflict.value.current) == (1, 2)
+    assert store.get(entry.id).version == 2
+    assert store.occupancy(entry.id)[0, 0] == 1.0
+
+
+def test_a_patch_past_the_byte_limit_is_refused_and_the_version_stays(store: MapStore) -> None:
+    entry = store.add(grid(1, (30, 40)), "key-1", "n")  # 9600 of the 10000 bytes
+    store.patch(entry.id, 0, 0, np.ones((5, 5)))  # 200 more
+    with pytest.raises(StoreFullError):
+        store.patch(entry.id, 0, 0, np.ones((6, 9)))  # 432 more
+    assert store.get(entry.id).version == 2
+    assert store.held_bytes() == 9600 + 200
+
+
+def test_the_directory_store_reads_its_versions_back(tmp_path: Path) -> None:
+    stored = DirectoryStore(tmp_path, LIMIT)
+    entry = stored.add(grid(1), "key-1", "n")
+    stored.patch(entry.id, 2, 2, np.full((2, 2), 0.25))
+    again = DirectoryStore(tmp_path, LIMIT)
+    assert again.get(entry.id).version == 2
+    np.testing.assert_array_equal(again.occupancy(entry.id), stored.occupancy(entry.id))
+    assert again.held_bytes() == stored.held_bytes()

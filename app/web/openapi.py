@@ -8,9 +8,11 @@ from pydantic.json_schema import models_json_schema
 
 from app.schemas import (
     FieldError,
+    GridUpdate,
     MapFileUpload,
     MapUpload,
     NavPathStreamRefinement,
+    ProbabilityPatch,
     Problem,
     StreamDone,
     StreamRefinement,
@@ -37,6 +39,8 @@ def install_openapi(app: FastAPI) -> None:
             [
                 (MapUpload, "validation"),
                 (MapFileUpload, "validation"),
+                (GridUpdate, "validation"),
+                (ProbabilityPatch, "validation"),
                 (StreamRefinement, "serialization"),
                 (NavPathStreamRefinement, "serialization"),
                 (StreamDone, "serialization"),

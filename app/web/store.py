@@ -531,14 +531,14 @@ class DirectoryStore(_ProcessStore):
     @staticmethod
     def _load_patches(folder: Path, version: int) -> int:
         """Check a map's patch files (dropping any past its version: an interrupted patch);
-        their bytes."""
+        their values' bytes, as the byte limit counts them."""
         patches = folder / _PATCHES_DIR
         found = {}
         for path in patches.glob("*.npz") if patches.is_dir() else ():
             if not path.stem.isdigit() or int(path.stem) > version:
                 path.unlink()
                 continue
-            found[int(path.stem)] = path.stat().st_size
+            found[int(path.stem)] = GridPatch.from_bytes(path.read_bytes()).nbytes
         if sorted(found) != list(range(2, version + 1)):
             missing = sorted(set(range(2, version + 1)) - set(found))
             raise ValueError(f"it is at version {version} but lacks the patches of {missing}")

@@ -9,13 +9,14 @@ prepared in FastAPI's thread pool (:func:`mapio.read_map`, then
 from __future__ import annotations
 
 import io
+import time
 from dataclasses import dataclass
 from functools import partial
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 import pydantic_core
-from fastapi import APIRouter, HTTPException, Request, Response
+from fastapi import APIRouter, Header, HTTPException, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from pydantic import ValidationError
 from starlette.datastructures import UploadFile
@@ -25,10 +26,14 @@ from app.prepared import content_key
 from app.schemas import (
     MAX_NAME_CHARS,
     FieldError,
+    GridUpdate,
     MapFileUpload,
     MapInfo,
     MapList,
+    MapPatched,
     MapUpload,
+    PatchRegion,
+    ProbabilityPatch,
     SourceFormat,
 )
 from app.web.deps import MapRecordDep, PlanningDep, SettingsDep
@@ -36,6 +41,7 @@ from app.web.planning import Planning
 from app.web.problems import MAP_ERRORS, problem_doc
 from app.web.store import MapRecord, grid_bytes
 from mapio import MapFileError, MapTooLargeError, WorldFrame, excerpt, read_map
+from mapio.occupancy_grid import occupancy_grid_values
 
 router = APIRouter(tags=["maps"])
 
@@ -256,9 +262,136 @@ async def list_maps(planning: PlanningDep) -> MapList:
 
 
 @router.get("/maps/{map_id}", response_model=MapInfo, responses=MAP_ERRORS)
-async def get_map(record: MapRecordDep, planning: PlanningDep) -> MapInfo:
-    """One stored map, and whether this service process has it prepared to plan on."""
+async def get_map(record: MapRecordDep, planning: PlanningDep, response: Response) -> MapInfo:
+    """One stored map, and whether this service process has it prepared to plan on; its
+    `ETag` is its version."""
+    response.headers["ETag"] = _etag(record.version)
     return planning.describe(record)
+
+
+def _etag(version: int) -> str:
+    return f'"{version}"'
+
+
+def _expected_version(if_match: str | None) -> int | None:
+    """The version an ``If-Match`` header asks for (None: any, for no header or ``*``)."""
+    if if_match is None or if_match.strip() == "*":
+        return None
+    tag = if_match.strip().removeprefix("W/").strip('"')
+    if not tag.isascii() or not tag.isdigit():
+        raise InputError.at(
+            "If-Match",
+            f'must be a map version as GET /maps/{{id}} gives it in ETag ("3"), got '
+            f"{excerpt(if_match)}",
+            "header",
+        )
+    return int(tag)
+
+
+def _patch_values(body: bytes, height: int, width: int) -> tuple[int, int, np.ndarray]:
+    """A patch body as ``(top, left, values)`` in the service's rows, checked against the
+    map's size (in a thread of the pool)."""
+    try:
+        document = pydantic_core.from_json(body)
+    except ValueError as exc:
+        raise InputError.at("body", f"the body is not valid JSON: {exc}", pointer="") from None
+    model = ProbabilityPatch if isinstance(document, dict) and "values" in document else GridUpdate
+    try:
+        patch = model.model_validate(document)
+    except ValidationError as exc:
+        raise InputError(field_errors(exc.errors(), "body")) from None
+    if isinstance(patch, GridUpdate):
+        if len(patch.data) != patch.width * patch.height:
+            raise InputError.at(
+                "data",
+                f"has {len(patch.data)} values but width x height = {patch.width} x "
+                f"{patch.height} = {patch.width * patch.height}",
+            )
+        for name, first, size, limit in (
+            ("width", patch.x, patch.width, width),
+            ("height", patch.y, patch.height, height),
+        ):
+            if first + size > limit:
+                start = "x" if name == "width" else "y"
+                raise InputError.at(
+                    name,
+                    f"{start} + {name} = {first + size} is past the map's {name} of {limit}",
+                )
+        values = occupancy_grid_values(
+            np.array(patch.data), patch.height, patch.width, patch.unknown
+        )
+        return height - patch.y - patch.height, patch.x, values
+    rows = {len(row) for row in patch.values}
+    if len(rows) != 1 or 0 in rows:
+        raise InputError.at("values", "must be rows of equal length, at least one value each")
+    values = np.array(patch.values, dtype=np.float64)
+    for name, first, size, limit in (
+        ("top", patch.top, values.shape[0], height),
+        ("left", patch.left, values.shape[1], width),
+    ):
+        if first + size > limit:
+            what = "rows" if name == "top" else "columns"
+            raise InputError.at(
+                name,
+                f"{name} + the {size} {what} of values = {first + size} is past the map's "
+                f"{limit} {what}",
+            )
+    return patch.top, patch.left, values
+
+
+@router.patch(
+    "/maps/{map_id}",
+    response_model=MapPatched,
+    responses={
+        **MAP_ERRORS,
+        412: problem_doc("`If-Match` names another version than the map's: get it again."),
+        422: problem_doc("The patch is not a rectangle of valid values inside the map."),
+        503: problem_doc("The map store is unreachable; try again after Retry-After."),
+        507: problem_doc("The store has no room for the patch."),
+    },
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {
+                "application/json": {
+                    "schema": {"oneOf": [_schema("GridUpdate"), _schema("ProbabilityPatch")]}
+                }
+            },
+        }
+    },
+)
+async def patch_map(
+    record: MapRecordDep,
+    request: Request,
+    planning: PlanningDep,
+    response: Response,
+    if_match: Annotated[
+        str | None,
+        Header(description="Patch only if the map is at this version (its ETag); else 412."),
+    ] = None,
+) -> MapPatched:
+    """Give a rectangle of the map new values: the map's next version.
+
+    The body is a ROS `map_msgs/OccupancyGridUpdate` as JSON (`x`, `y`, `width`,
+    `height`, `data` with -1 or 0..100, rows from the bottom, as in an OccupancyGrid
+    upload) or probabilities (`top`, `left`, `values`: rows from the top). Plans and
+    streams started after the answer plan on the new version (their `map_version`
+    says so); the planner processes update the map's tables for the rectangle only.
+    A bad patch is refused with 422 naming the field, and the version stays.
+    """
+    began = time.monotonic()
+    expected = _expected_version(if_match)
+    body = await request.body()
+    top, left, values = await run_in_threadpool(_patch_values, body, record.height, record.width)
+    stored = await planning.patch(record, top, left, values, expected)
+    response.headers["ETag"] = _etag(stored.version)
+    rows, cols = values.shape
+    return MapPatched(
+        id=stored.id,
+        version=stored.version,
+        region=PatchRegion(top=top, left=left, height=rows, width=cols),
+        elapsed_ms=round((time.monotonic() - began) * 1000.0, 3),
+    )
 
 
 def _npy(occupancy: np.ndarray) -> bytes:
