@@ -81,6 +81,18 @@ def problem_body(start: Point, goal: Point, **values: float | None) -> dict[str,
     return body
 
 
+def patch_request(top: int, left: int, values: Any, if_version: int | None) -> dict[str, Any]:
+    """The keyword arguments of a ``PATCH /maps/{id}`` request: probability rows from
+    ``(top, left)``, conditional on the map's version when ``if_version`` is given."""
+    rows = np.asarray(values, dtype=np.float64)
+    if rows.ndim != 2:
+        raise ValueError(f"values must be a 2-D array of p(occupied), got shape {rows.shape}")
+    request: dict[str, Any] = {"json": {"top": top, "left": left, "values": rows.tolist()}}
+    if if_version is not None:
+        request["headers"] = {"If-Match": f'"{if_version}"'}
+    return request
+
+
 def shape_query(path_format: PathFormat, waypoints: bool) -> dict[str, str]:
     """The query that asks for paths in a format, as waypoints or not (defaults omitted)."""
     query = {}

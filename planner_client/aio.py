@@ -19,6 +19,7 @@ from planner_client._protocol import (
     checked,
     ended_early,
     map_path,
+    patch_request,
     problem_body,
     retry_after,
     shape_query,
@@ -26,7 +27,7 @@ from planner_client._protocol import (
 )
 from planner_client.client import DEFAULT_TIMEOUT_S
 from planner_client.errors import ApiError
-from planner_client.models import Done, MapInfo, Plan, Point, Refinement
+from planner_client.models import Done, MapInfo, MapPatched, Plan, Point, Refinement
 
 __all__ = ["AsyncClient"]
 
@@ -99,6 +100,21 @@ class AsyncClient:
     async def delete_map(self, map_id: str) -> None:
         """Forget a map (:class:`ApiError` 404 when there is none with this id)."""
         await self._request("DELETE", map_path(map_id))
+
+    async def patch_map(
+        self,
+        map_id: str,
+        top: int,
+        left: int,
+        values: Any,
+        *,
+        if_version: int | None = None,
+    ) -> MapPatched:
+        """Give a rectangle of a map new values (see :meth:`Client.patch_map
+        <planner_client.Client.patch_map>`)."""
+        request = patch_request(top, left, values, if_version)
+        response = await self._request("PATCH", map_path(map_id), **request)
+        return MapPatched.from_json(response.json())
 
     async def plan(
         self,

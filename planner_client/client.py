@@ -18,13 +18,14 @@ from planner_client._protocol import (
     checked,
     ended_early,
     map_path,
+    patch_request,
     problem_body,
     retry_after,
     shape_query,
     upload_parts,
 )
 from planner_client.errors import ApiError
-from planner_client.models import Done, MapInfo, Plan, Point, Refinement
+from planner_client.models import Done, MapInfo, MapPatched, Plan, Point, Refinement
 
 __all__ = ["DEFAULT_TIMEOUT_S", "Client"]
 
@@ -137,6 +138,34 @@ class Client:
     def delete_map(self, map_id: str) -> None:
         """Forget a map (:class:`ApiError` 404 when there is none with this id)."""
         self._request("DELETE", map_path(map_id))
+
+    def patch_map(
+        self,
+        map_id: str,
+        top: int,
+        left: int,
+        values: Any,
+        *,
+        if_version: int | None = None,
+    ) -> MapPatched:
+        """Give a rectangle of a map new values: the map's next version.
+
+        Parameters
+        ----------
+        map_id : str
+        top, left : int
+            The rectangle's first cell (row 0 is the top row).
+        values : array_like, shape (rows, cols)
+            p(occupied) in [0, 1] of its cells.
+        if_version : int, optional
+            Patch only if the map is at this version (:class:`ApiError` 412 if it moved on).
+
+        Returns
+        -------
+        MapPatched
+        """
+        request = patch_request(top, left, values, if_version)
+        return MapPatched.from_json(self._request("PATCH", map_path(map_id), **request).json())
 
     def plan(
         self,

@@ -197,6 +197,8 @@ class Plan:
     epsilon_obstacles: int
     infeasible: Infeasible | None
     path: list[Block] | NavPath
+    map_version: int
+    """The version of the map the path was planned on (1 as uploaded)."""
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> Plan:
@@ -204,10 +206,10 @@ class Plan:
 
 
 def _plan_fields(cls: type, data: Mapping[str, Any]) -> dict[str, Any]:
-    # A service from before `infeasible` existed does not send it: None.
+    # A service from before `infeasible` and versions existed does not send them.
     infeasible = data.get("infeasible")
     return {
-        **_fields(cls, {**data, "infeasible": None}),
+        **_fields(cls, {"map_version": 1, **data, "infeasible": None}),
         "tree": Tree.from_json(data["tree"]),
         "infeasible": None if infeasible is None else Infeasible.from_json(infeasible),
         "path": _path(data["path"]),
@@ -256,6 +258,7 @@ class MapInfo:
     """A stored map (``GET /maps/{id}``)."""
 
     id: str
+    version: int
     name: str | None
     height: int
     width: int
@@ -272,9 +275,28 @@ class MapInfo:
         origin = data["origin"]
         return cls(
             **{
-                **_fields(cls, data),
+                **_fields(cls, {"version": 1, **data}),
                 "tiles": tuple(data["tiles"]),
                 "origin": None if origin is None else tuple(origin),
                 "created_at": datetime.fromisoformat(data["created_at"]),
             }
+        )
+
+
+@dataclass(frozen=True)
+class MapPatched:
+    """A patch's answer (``PATCH /maps/{id}``): the map's new version and the cells changed,
+    ``(top, left, height, width)`` in the service's rows (row 0 at the top)."""
+
+    id: str
+    version: int
+    region: tuple[int, int, int, int]
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> MapPatched:
+        region = data["region"]
+        return cls(
+            id=data["id"],
+            version=data["version"],
+            region=(region["top"], region["left"], region["height"], region["width"]),
         )

@@ -43,6 +43,7 @@ from planner_client import (
     Client,
     Done,
     MapInfo,
+    MapPatched,
     NavPath,
     Plan,
     Refinement,
@@ -311,6 +312,23 @@ def test_delete_map(client: Any, raw: httpx.Client) -> None:
         client.delete_map(info.id)
     assert caught.value.status == 404
     assert caught.value.detail == f"no map with id {info.id!r}"
+
+
+def test_patch_map_makes_the_next_version_and_plans_say_it(client: Any, raw: httpx.Client) -> None:
+    info = client.upload_map(np.zeros((8, 8)))
+    assert info.version == 1
+    patched = client.patch_map(info.id, 2, 3, np.ones((1, 2)), if_version=1)
+    assert patched == MapPatched(id=info.id, version=2, region=(2, 3, 1, 2))
+    assert client.get_map(info.id).version == 2
+    stored = np.load(io.BytesIO(raw.get(f"/maps/{info.id}/grid.npy").content))
+    assert stored[2, 3:5].tolist() == [1.0, 1.0] and stored.sum() == 2
+    assert client.plan(info.id, (0, 0), (7, 7)).map_version == 2
+    with pytest.raises(ApiError) as caught:
+        client.patch_map(info.id, 0, 0, np.ones((1, 1)), if_version=1)
+    assert caught.value.status == 412
+    with pytest.raises(ApiError) as caught:
+        client.patch_map(info.id, 7, 7, np.ones((2, 1)))
+    assert (caught.value.status, caught.value.field) == (422, "top")
 
 
 # ------------------------------------------------------------------------- plans

@@ -168,7 +168,7 @@ def test_beta_is_a_finite_positive_number_or_null(client: Client, beta: str) -> 
     ("path", "allow"),
     [
         ("/maps", "GET, POST"),
-        ("/maps/demo", "GET, DELETE"),
+        ("/maps/demo", "GET, PATCH, DELETE"),
         ("/maps/demo/plan/stream", "GET, POST"),
         ("/maps/demo/plan", "POST"),
     ],
