@@ -25,6 +25,7 @@ from fields import ANYTIME_EPSILON, smooth_field
 from httpx_sse import connect_sse
 from live import Server, live_server
 from redis_server import redis_process, redis_server
+from reference import reference_cell_costs, reference_finest_cost
 
 pytestmark = pytest.mark.slow  # processes of their own: see pyproject's marker
 
@@ -93,6 +94,34 @@ def test_a_map_uploaded_through_one_replica_is_planned_through_the_other(
         streamed = events(via_b, f"/maps/{map_id}/plan/stream", params=QUERY)
         assert streamed[-1][2]["reason"] == "optimal"
         assert streamed[-2][2]["cost"] == plan_a["cost"]
+
+
+def test_a_patch_through_one_replica_is_planned_on_through_the_other(
+    replicas: tuple[Server, Server],
+) -> None:
+    a, b = replicas
+    occupancy = field(256, 2)
+    with (
+        httpx.Client(base_url=a.url, timeout=CLIENT_TIMEOUT) as via_a,
+        httpx.Client(base_url=b.url, timeout=CLIENT_TIMEOUT) as via_b,
+    ):
+        map_id = upload(via_a, occupancy, "patched.npy")["id"]
+        body = {"start": [0, 0], "goal": [255, 255]}
+        assert via_b.post(f"/maps/{map_id}/plan", json=body).json()["map_version"] == 1
+        wall = {"top": 0, "left": 128, "values": [[1.0]] * 200}
+        patched = via_a.patch(f"/maps/{map_id}", json=wall, headers={"If-Match": '"1"'})
+        assert patched.status_code == 200, patched.text
+        assert via_b.get(f"/maps/{map_id}").headers["etag"] == '"2"'
+        # Both replicas patching the version they saw: one wins, the other gets 412.
+        racing = via_b.patch(f"/maps/{map_id}", json=wall, headers={"If-Match": '"1"'})
+        assert racing.status_code == 412
+        plan_a = via_a.post(f"/maps/{map_id}/plan", json=body).json()
+        plan_b = via_b.post(f"/maps/{map_id}/plan", json=body).json()
+        assert plan_a == plan_b and plan_b["map_version"] == 2
+        patched_grid = occupancy.copy()
+        patched_grid[:200, 128] = 1.0
+        c, _ = reference_cell_costs(patched_grid, 0.5, 0.001, 1.0)
+        assert plan_b["cost"] == pytest.approx(reference_finest_cost(c, (0, 0), (255, 255)))
 
 
 def test_a_stream_resumes_on_the_other_replica_without_gaps(
