@@ -16,20 +16,31 @@ the same run (``prepare_map`` and its cost table with landmark bounds: the least
 re-upload costs the service). Every tenth patched map is checked against the fresh one
 (the block costs exactly, beta* to rounding).
 
-This measures planner_core alone, not yet the service's ``PATCH /maps/{id}`` (issue 22).
+With ``--service``, the same through a real service (``tests/live.py``, one planner
+process, the directory store) on 512^2 and 2048^2 maps: per patch, the ``PATCH
+/maps/{id}`` answer, and the answer of the first plan after it that is planned on the
+new version (on T_beta at beta = 1, the tile roots alone, so the plan itself costs
+next to nothing): what a robot waits until its next plan sees the patch. Beside them,
+a full re-upload of the patched grid (``POST /maps`` of an ``.npy``, which answers once
+the map is prepared), in the same run.
 """
 
 from __future__ import annotations
 
 import argparse
+import io
 import sys
 import time
 from pathlib import Path
 
+import httpx
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from maps import MAPS_DIR, describe_machine, real_maps, synthetic_grid
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from live import live_server  # the tests' one way to start a service
 
 from mapio import read_map
 from planner_core import CostParameters, prepare_map
@@ -63,10 +74,67 @@ def _check(patched, fresh, params: CostParameters) -> None:
     assert np.array_equal(patched.uniform.sides, fresh.uniform.sides)
 
 
+def _npy(occ: np.ndarray) -> bytes:
+    buffer = io.BytesIO()
+    np.save(buffer, occ)
+    return buffer.getvalue()
+
+
+def _percentile(times: list[float], q: float) -> float:
+    return float(np.percentile(times, q)) * 1e3
+
+
+def service_rows(patches: int) -> list[str]:
+    """PATCH answers and the first plan on the new version, through a live service."""
+    rows = []
+    rng = np.random.default_rng(1)
+    for name, load in _maps()[:2]:
+        occ = np.array(load(), dtype=np.float64)
+        cells = occ.size
+        limits = {
+            "QTREE_MAX_CELLS_PER_MAP": str(cells),
+            "QTREE_MAX_BODY_BYTES": str(cells * 8 + 1024 * 1024),
+            "QTREE_MAX_STORE_BYTES": str(16 * cells * 8),
+            "QTREE_LOG_LEVEL": "warning",
+            "QTREE_WORKERS": "1",
+        }
+        with live_server(**limits) as server, httpx.Client(base_url=server.url, timeout=600) as c:
+            began = time.perf_counter()
+            uploaded = c.post("/maps", files={"file": ("map.npy", _npy(occ))})
+            upload_s = time.perf_counter() - began
+            assert uploaded.status_code == 201, uploaded.text
+            map_id = uploaded.json()["id"]
+            plan = {"start": [0, 0], "goal": [1, 1], "beta": 1.0}
+            assert c.post(f"/maps/{map_id}/plan", json=plan).status_code == 200
+            for side in SIDES:
+                answered, visible = [], []
+                for index in range(patches):
+                    top = int(rng.integers(0, occ.shape[0] - side + 1))
+                    left = int(rng.integers(0, occ.shape[1] - side + 1))
+                    value = 1.0 if index % 2 == 0 else 0.0
+                    body = {"top": top, "left": left, "values": [[value] * side] * side}
+                    began = time.perf_counter()
+                    response = c.patch(f"/maps/{map_id}", json=body)
+                    answered.append(time.perf_counter() - began)
+                    assert response.status_code == 200, response.text
+                    version = response.json()["version"]
+                    planned = c.post(f"/maps/{map_id}/plan", json=plan).json()
+                    visible.append(time.perf_counter() - began)
+                    assert planned["map_version"] == version, planned
+                rows.append(
+                    f"{name:<24} {f'{side}^2':>7} {_percentile(answered, 50):>9.1f} "
+                    f"{_percentile(answered, 99):>8.1f} {_percentile(visible, 50):>9.1f} "
+                    f"{_percentile(visible, 99):>8.1f} {upload_s * 1e3:>10.0f}"
+                )
+                print(rows[-1], flush=True)
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--patches", type=int, default=40)
     parser.add_argument("--save", type=Path)
+    parser.add_argument("--service", action="store_true", help="also through a live service")
     args = parser.parse_args()
     params = CostParameters()
     lines = [*describe_machine(), ""]
@@ -102,6 +170,13 @@ def main() -> None:
             )
             lines.append(line)
             print(line, flush=True)
+    if args.service:
+        columns = ("map", "patch", "PATCH p50", "p99", "visible p50", "p99", "re-upload")
+        header = "{:<24} {:>7} {:>9} {:>8} {:>9} {:>8} {:>10}".format(*columns)
+        service = ["", "Through the service (ms; visible: PATCH sent to a plan on the version):"]
+        service += [header, "-" * len(header)]
+        print("\n".join(service), flush=True)
+        lines += service + service_rows(args.patches)
     if args.save:
         args.save.write_text("\n".join(lines) + "\n")
 

@@ -187,6 +187,8 @@ class Plan:
     plan rather than raising, so the path is still there to use or draw.
     """
 
+    map_version: int
+    """The version of the map the path was planned on (1 as uploaded)."""
     beta: float | None
     tree: Tree
     vertices: int
@@ -197,8 +199,6 @@ class Plan:
     epsilon_obstacles: int
     infeasible: Infeasible | None
     path: list[Block] | NavPath
-    map_version: int
-    """The version of the map the path was planned on (1 as uploaded)."""
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> Plan:

@@ -258,3 +258,55 @@ def test_the_directory_store_reads_its_versions_back(tmp_path: Path) -> None:
     assert again.get(entry.id).version == 2
     np.testing.assert_array_equal(again.occupancy(entry.id), stored.occupancy(entry.id))
     assert again.held_bytes() == stored.held_bytes()
+
+
+_PATCHING = """
+import sys
+import numpy as np
+from app.web.store import DirectoryStore
+store = DirectoryStore(__import__("pathlib").Path(sys.argv[1]), 1 << 30)
+rng = np.random.default_rng(int(sys.argv[3]))
+while True:
+    version = store.get(sys.argv[2]).version + 1
+    top, left = (int(v) for v in rng.integers(0, 40, 2))
+    store.patch(sys.argv[2], top, left, np.full((24, 24), version / 1000.0))
+    print(version, flush=True)
+"""
+
+
+@pytest.mark.slow
+def test_a_kill_mid_patch_leaves_a_whole_version_of_the_directory_store(tmp_path: Path) -> None:
+    """A process patching a map as fast as it can is SIGKILLed at random moments: the store
+    read back is at the last version committed or the one after, whole: every patch it
+    holds carries its own version's values, and the grid is the upload with them applied."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    stored = DirectoryStore(tmp_path, 1 << 30)
+    entry = stored.add(np.zeros((64, 64)), "key-1", "n")
+    rng = np.random.default_rng(5)
+    for round_ in range(6):
+        patching = subprocess.Popen(
+            [sys.executable, "-c", _PATCHING, str(tmp_path), entry.id, str(round_)],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        assert patching.stdout is not None
+        first = patching.stdout.readline()  # it patches: kill it a moment later
+        assert first.strip().isdigit(), first
+        time.sleep(float(rng.uniform(0.0, 0.2)))
+        patching.send_signal(signal.SIGKILL)
+        printed = [int(line) for line in [first, *patching.stdout] if line.strip()]
+        patching.wait()
+        again = DirectoryStore(tmp_path, 1 << 30)
+        version = again.get(entry.id).version
+        assert printed[-1] <= version <= printed[-1] + 1
+        patches = again.patches(entry.id, 1)
+        assert [p.version for p in patches] == list(range(2, version + 1))
+        want = np.zeros((64, 64))
+        for patch in patches:
+            assert np.all(patch.values == patch.version / 1000.0)
+            patch.apply(want)
+        np.testing.assert_array_equal(again.occupancy(entry.id), want)
