@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import asyncio
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -46,7 +45,6 @@ __all__ = [
     "PlannerFailedError",
     "Planning",
     "PreparedMaps",
-    "VersionChange",
     "error_of",
 ]
 
@@ -122,15 +120,6 @@ class PreparedMaps(LRUCache[str, int]):
         return key, nbytes
 
 
-@dataclass(frozen=True)
-class VersionChange:
-    """A map's new version, as the streams on it hear of it."""
-
-    version: int
-    region: tuple[int, int, int, int] | None
-    """``(top, left, height, width)`` of the patch that made it; None when several did."""
-
-
 KNOWN_RECORDS = 4096
 """Records of maps kept from the store's answers, to plan on while it is unreachable."""
 
@@ -138,9 +127,8 @@ KNOWN_RECORDS = 4096
 class Planning:
     """The store, the prepared files and the pool, as the routes use them together.
 
-    It also carries maps' new versions to what depends on them: the prepared
-    files and planner processes of this replica, and the open streams on the
-    map (:meth:`watch`), whether the patch came through this replica or,
+    It also carries maps' new versions to the prepared files and planner
+    processes of this replica, whether the patch came through this replica or,
     on a shared store, another (:meth:`on_version`).
     """
 
@@ -155,7 +143,6 @@ class Planning:
         for key in files.prepared_keys():  # kept across restarts, oldest first
             self.prepared.add(key, files.nbytes(key))
         self._records: LRUCache[str, MapRecord] = LRUCache(KNOWN_RECORDS)
-        self._watchers: dict[str, set[asyncio.Queue[VersionChange]]] = {}
 
     # ------------------------------------------------------------------ records
 
@@ -212,35 +199,18 @@ class Planning:
         return stored
 
     async def _carry(self, record: MapRecord, patches: list[GridPatch]) -> None:
-        """Write a map's new patches where its workers read them, tell the workers, then the
-        streams (once per version, however it was heard of)."""
+        """Write a map's new patches where its workers read them, and tell the workers."""
         if self.files.is_prepared(record.key):
             for patch in patches:
                 await run_in_threadpool(self.files.write_patch, record.key, record.id, patch)
             self.pool.patched(record.at)
-        region = patches[-1].region if len(patches) == 1 else None
-        for queue in self._watchers.get(record.id, ()):
-            queue.put_nowait(VersionChange(record.version, region))
-
-    def watch(self, map_id: str) -> asyncio.Queue[VersionChange]:
-        """A queue that hears of every new version of a map, until :meth:`unwatch`."""
-        queue: asyncio.Queue[VersionChange] = asyncio.Queue()
-        self._watchers.setdefault(map_id, set()).add(queue)
-        return queue
-
-    def unwatch(self, map_id: str, queue: asyncio.Queue[VersionChange]) -> None:
-        watchers = self._watchers.get(map_id)
-        if watchers is not None:
-            watchers.discard(queue)
-            if not watchers:
-                del self._watchers[map_id]
 
     async def on_version(self, map_id: str, version: int) -> None:
         """A version published by the shared store (by any replica, this one too)."""
         known = self._records.get(map_id)
         if known is not None and known.version >= version:
             return  # this replica made it, or heard of it already
-        if known is None and map_id not in self._watchers:
+        if known is None:
             return  # nothing here depends on the map: its next request reads the store
         try:
             record = await self.record(map_id)
