@@ -410,10 +410,9 @@ class ProbabilityPatch(BaseModel):
 
     top: int = Field(ge=0, description="The rectangle's first row (row 0 is the top row).")
     left: int = Field(ge=0, description="Its first column.")
-    values: list[list[Probability]] = Field(
-        min_length=1,
+    values: Occupancy = Field(
         description="p(occupied | cell) in [0, 1], a list of rows of equal length (row `top` "
-        "first).",
+        "first)."
     )
 
 

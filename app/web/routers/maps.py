@@ -321,10 +321,7 @@ def _patch_values(body: bytes, height: int, width: int) -> tuple[int, int, np.nd
             np.array(patch.data), patch.height, patch.width, patch.unknown
         )
         return height - patch.y - patch.height, patch.x, values
-    rows = {len(row) for row in patch.values}
-    if len(rows) != 1 or 0 in rows:
-        raise InputError.at("values", "must be rows of equal length, at least one value each")
-    values = np.array(patch.values, dtype=np.float64)
+    values = patch.values
     for name, first, size, limit in (
         ("top", patch.top, values.shape[0], height),
         ("left", patch.left, values.shape[1], width),
