@@ -346,17 +346,17 @@ def patched_costs(costs: BlockCosts, grid: Grid, region: tuple[int, int, int, in
 def _costs(grid, params, infeasible, units, quantum, unit_floor) -> BlockCosts:
     for table in (infeasible, units):
         table.setflags(write=False)
-    costs = BlockCosts(
+    if unit_floor is None:
+        cells = level_view(units, grid.levels, grid.layout)
+        unit_floor = _unit_floor(cells[: grid.height, : grid.width])
+    return BlockCosts(
         shape=(grid.height, grid.width),
         feasibility=epsilon_feasibility(grid, infeasible),
         infeasible=infeasible,
         units=units,
-        unit_floor=0,
+        unit_floor=unit_floor,
         params=params,
         big_m=params.big_m(grid.forest_cells),
         quantum=quantum,
         layout=grid.layout,
     )
-    if unit_floor is None:
-        unit_floor = _unit_floor(costs.cell_units[: grid.height, : grid.width])
-    return dataclasses.replace(costs, unit_floor=unit_floor)

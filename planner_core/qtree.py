@@ -575,7 +575,7 @@ def patched_thresholds(
         beta_star = np.empty_like(node_beta)
         _propagate_max(node_beta, layout, beta_star)
     old = thresholds.beta_star
-    moved = (beta_star != old) & ~(np.isnan(beta_star) & np.isnan(old))
+    moved = beta_star != old  # thresholds are finite or inf, never NaN
     fresh = np.flatnonzero(moved & np.isfinite(beta_star))
     fresh = fresh[np.lexsort((fresh, beta_star[fresh]))].astype(np.int32)
     with KERNEL_LOCK:

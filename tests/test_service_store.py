@@ -69,15 +69,22 @@ def replicas() -> Iterator[tuple[Server, Server]]:
         yield a, b
 
 
-def test_a_map_uploaded_through_one_replica_is_planned_through_the_other(
-    replicas: tuple[Server, Server],
-) -> None:
+@contextlib.contextmanager
+def clients(replicas: tuple[Server, Server]) -> Iterator[tuple[httpx.Client, httpx.Client]]:
+    """A client of each replica."""
     a, b = replicas
-    occupancy = field(256, 1)
     with (
         httpx.Client(base_url=a.url, timeout=CLIENT_TIMEOUT) as via_a,
         httpx.Client(base_url=b.url, timeout=CLIENT_TIMEOUT) as via_b,
     ):
+        yield via_a, via_b
+
+
+def test_a_map_uploaded_through_one_replica_is_planned_through_the_other(
+    replicas: tuple[Server, Server],
+) -> None:
+    occupancy = field(256, 1)
+    with clients(replicas) as (via_a, via_b):
         info = upload(via_a, occupancy, "shared.npy")
         map_id = info["id"]
         assert info["prepared"] is True
@@ -99,12 +106,8 @@ def test_a_map_uploaded_through_one_replica_is_planned_through_the_other(
 def test_a_patch_through_one_replica_is_planned_on_through_the_other(
     replicas: tuple[Server, Server],
 ) -> None:
-    a, b = replicas
     occupancy = field(256, 2)
-    with (
-        httpx.Client(base_url=a.url, timeout=CLIENT_TIMEOUT) as via_a,
-        httpx.Client(base_url=b.url, timeout=CLIENT_TIMEOUT) as via_b,
-    ):
+    with clients(replicas) as (via_a, via_b):
         map_id = upload(via_a, occupancy, "patched.npy")["id"]
         body = {"start": [0, 0], "goal": [255, 255]}
         assert via_b.post(f"/maps/{map_id}/plan", json=body).json()["map_version"] == 1
@@ -127,11 +130,7 @@ def test_a_patch_through_one_replica_is_planned_on_through_the_other(
 def test_a_stream_resumes_on_the_other_replica_without_gaps(
     replicas: tuple[Server, Server],
 ) -> None:
-    a, b = replicas
-    with (
-        httpx.Client(base_url=a.url, timeout=CLIENT_TIMEOUT) as via_a,
-        httpx.Client(base_url=b.url, timeout=CLIENT_TIMEOUT) as via_b,
-    ):
+    with clients(replicas) as (via_a, via_b):
         map_id = upload(via_a, smooth_field(512, 7), "resume.npy")["id"]
         query = {"start": "0,0", "goal": "511,511", "epsilon": ANYTIME_EPSILON}
         whole = events(via_a, f"/maps/{map_id}/plan/stream", params=query)
@@ -154,11 +153,7 @@ def test_a_stream_resumes_on_the_other_replica_without_gaps(
 def test_after_a_delete_through_one_replica_no_replica_plans_on_the_map(
     replicas: tuple[Server, Server],
 ) -> None:
-    a, b = replicas
-    with (
-        httpx.Client(base_url=a.url, timeout=CLIENT_TIMEOUT) as via_a,
-        httpx.Client(base_url=b.url, timeout=CLIENT_TIMEOUT) as via_b,
-    ):
+    with clients(replicas) as (via_a, via_b):
         map_id = upload(via_b, field(64, 3), "doomed.npy")["id"]
         body = {"start": [0, 0], "goal": [63, 63]}
         assert via_a.post(f"/maps/{map_id}/plan", json=body).status_code == 200  # a prepared it

@@ -7,8 +7,8 @@ own table cache) and on disk, where it is written once.
 
 A patched map (version 2 and later, :class:`app.protocol.MapVersion`) lives
 in this process only: version 1 mapped from disk, then each patch applied in
-turn (:meth:`planner_core.PlanningMap.patched`, which copies only what a
-patch changes), the cost tables it has with it. The process keeps each
+turn (:meth:`planner_core.PlanningMap.patched`, which recomputes only what a
+patch changes, in copies of the arrays), the cost tables it has with it. The process keeps each
 map's latest version; a job for an older one plans on the latest, and says
 which.
 """
