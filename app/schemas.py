@@ -498,6 +498,11 @@ TREE_CHANGES_DOC = (
     "Whether each refinement carries `tree_changes`: its tree's new and removed leaves, "
     "to draw every tree (a viewer); costs a few bytes per leaf."
 )
+FOLLOW_DOC = (
+    "Follow the map: after the optimum of a version the stream sends `event: settled` and "
+    "stays open; each new version of the map (a patch) brings `event: map`, then the "
+    "refinements on that version. It ends at the deadline, or when the client leaves."
+)
 
 
 EXAMPLE_START_XY = {"x": -2.0, "y": -0.5}
@@ -567,6 +572,7 @@ class StreamRequest(_Problem):
     )
     deadline: Seconds | None = Field(None, description=DEADLINE_DOC)
     tree_changes: bool = Field(False, strict=True, description=TREE_CHANGES_DOC)
+    follow: bool = Field(False, strict=True, description=FOLLOW_DOC)
 
 
 # ------------------------------------------------------------------------ responses
@@ -751,7 +757,10 @@ class StreamRefinement(Plan):
         description="With `tree_changes=true` on the stream: the tree's leaves new and gone "
         "since the last refinement sent, to draw every tree without fetching it; else null.",
     )
-    seq: int = Field(description="Sequence number, counting from 1; also the event's id.")
+    seq: int = Field(
+        description="Sequence number on its `map_version`, counting from 1; the event's id is "
+        "`{map_version}-{seq}`."
+    )
     elapsed_ms: float = Field(description="Milliseconds since the stream began.")
 
 
@@ -760,7 +769,9 @@ class StreamDone(BaseModel):
 
     model_config = ConfigDict(
         json_schema_extra={
-            "examples": [{"reason": "optimal", "refinements": 12, "elapsed_ms": 84.2}]
+            "examples": [
+                {"reason": "optimal", "map_version": 1, "refinements": 12, "elapsed_ms": 84.2}
+            ]
         }
     )
 
@@ -769,12 +780,67 @@ class StreamDone(BaseModel):
         "epsilon-feasible path exists, and the one refinement is the least-obstacle optimum "
         "(its `infeasible` says why); deadline: the client's time ran out; time_limit: the "
         "job used the planner time the service allows (QTREE_MAX_JOB_SECONDS); shutdown: the "
-        "service is stopping (resume elsewhere with `Last-Event-ID: refinements`)."
+        "service is stopping (resume elsewhere with `Last-Event-ID: {map_version}-{refinements}`)."
     )
+    map_version: int = Field(description="The map's version the last refinements were on.")
     refinements: int = Field(
-        description="Sequence number of the last refinement sent (counting any skipped on resume)."
+        description="Sequence number of the last refinement sent on `map_version` (counting any "
+        "skipped on resume)."
     )
     elapsed_ms: float = Field(description="Milliseconds since the stream began.")
+
+
+class StreamSettled(BaseModel):
+    """Data of a follow-mode stream's ``event: settled``: the planner is done with this
+    version of the map, and the stream waits for the next one."""
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {"reason": "optimal", "map_version": 3, "refinements": 12, "elapsed_ms": 84.2}
+            ]
+        }
+    )
+
+    reason: Literal["optimal", "infeasible"] = Field(
+        description="optimal: the last refinement is T_W's optimum on `map_version`; "
+        "infeasible: no epsilon-feasible path exists on it (see `done`)."
+    )
+    map_version: int = Field(description="The map's version the planner is done with.")
+    refinements: int = Field(description="Sequence number of its last refinement.")
+    elapsed_ms: float = Field(description="Milliseconds since the stream began.")
+
+
+class MapChanged(BaseModel):
+    """Data of an ``event: map``: the map has a new version, and the refinements that follow
+    are planned on it.
+
+    Theorem 1 holds within a version only: a new wall can make the next
+    refinement's cost higher than the last one's.
+    """
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "version": 4,
+                    "previous_version": 3,
+                    "region": {"top": 10, "left": 40, "height": 2, "width": 3},
+                }
+            ]
+        }
+    )
+
+    version: int = Field(description="The map's new version; refinements after this carry it.")
+    previous_version: int = Field(
+        description="The version the stream's refinements were on before (or the one its "
+        "`Last-Event-ID` named)."
+    )
+    region: PatchRegion = Field(
+        description="The cells changed since `previous_version`: the smallest rectangle holding "
+        "every patch between the two (the whole map when `previous_version` is not one of "
+        "this map's)."
+    )
 
 
 class Leaf(BaseModel):

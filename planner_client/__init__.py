@@ -47,6 +47,7 @@ from planner_client.models import (
     Done,
     Header,
     Infeasible,
+    MapChanged,
     MapInfo,
     MapPatched,
     NavPath,
@@ -57,6 +58,7 @@ from planner_client.models import (
     PoseStamped,
     Position,
     Refinement,
+    Settled,
     Tree,
 )
 
@@ -70,6 +72,7 @@ __all__ = [
     "Done",
     "Header",
     "Infeasible",
+    "MapChanged",
     "MapInfo",
     "MapPatched",
     "NavPath",
@@ -80,5 +83,6 @@ __all__ = [
     "PoseStamped",
     "Position",
     "Refinement",
+    "Settled",
     "Tree",
 ]

@@ -22,7 +22,7 @@ import numpy as np
 from httpx_sse import ServerSentEvent
 
 from planner_client.errors import ApiError
-from planner_client.models import XY, Done, Point, Refinement
+from planner_client.models import XY, Done, MapChanged, Point, Refinement, Settled
 
 PathFormat = Literal["plan", "nav_path"]
 MapFile = str | os.PathLike[str] | bytes | np.ndarray
@@ -162,10 +162,11 @@ def retry_after(response: httpx.Response, retries_done: int) -> float | None:
 class StreamResume:
     """The state of one plan stream across its connections.
 
-    It keeps the last refinement received, so a new connection sends
-    ``Last-Event-ID`` and the service resumes after it; it drops any
-    refinement already received and refuses a gap; it counts failed
-    attempts and says how long to wait before the next.
+    It keeps the last refinement received (its map version and its seq), so a
+    new connection sends ``Last-Event-ID`` and the service resumes after it;
+    it drops any refinement already received and refuses a gap, or a version
+    that changes without an ``event: map``; it counts failed attempts and
+    says how long to wait before the next.
 
     Parameters
     ----------
@@ -183,6 +184,7 @@ class StreamResume:
         self.deadline = deadline
         self.deadline_at = None if deadline is None else time.monotonic() + deadline
         self.requests = 0
+        self.version: int | None = None
         self.last_seq = 0
         self.failures = 0
         self.busy_retries = 0
@@ -199,10 +201,14 @@ class StreamResume:
             left = max(self.deadline_at - time.monotonic(), MIN_DEADLINE_S)
             body["deadline"] = left if self.requests else self.deadline
         self.requests += 1
-        headers = {"Last-Event-ID": str(self.last_seq)} if self.last_seq else {}
+        headers = {}
+        if self.version is not None:
+            headers["Last-Event-ID"] = f"{self.version}-{self.last_seq}"
         return {"json": body, "params": self.query, "headers": headers}
 
-    def accept(self, sse: ServerSentEvent, status: int) -> Refinement | Done | None:
+    def accept(
+        self, sse: ServerSentEvent, status: int
+    ) -> Refinement | MapChanged | Settled | Done | None:
         """The event to hand on, or None for one to skip: a duplicate, an unknown event, a
         ``done`` with reason ``shutdown`` or an ``event: error`` with status 503 (its
         planner process died); the connection then closes and is resumed.
@@ -210,10 +216,19 @@ class StreamResume:
         Raises
         ------
         ApiError
-            For any other ``event: error``, or a refinement past the next one expected.
+            For any other ``event: error``, a refinement past the next one expected, or
+            one on another version than the last without an ``event: map`` between.
         """
         if sse.event == "refinement":
             refinement = Refinement.from_json(sse.json())
+            if self.version is None:
+                self.version = refinement.map_version
+            if refinement.map_version != self.version:
+                raise ApiError(
+                    status,
+                    f"the stream went from map version {self.version} to "
+                    f"{refinement.map_version} without an event: map",
+                )
             if refinement.seq <= self.last_seq:
                 return None
             if refinement.seq != self.last_seq + 1:
@@ -224,6 +239,14 @@ class StreamResume:
             self.last_seq = refinement.seq
             self.failures = 0
             return refinement
+        if sse.event == "map":
+            changed = MapChanged.from_json(sse.json())
+            if changed.version == self.version:
+                return None  # heard already, before a reconnection
+            self.version, self.last_seq = changed.version, 0
+            return changed
+        if sse.event == "settled":
+            return Settled.from_json(sse.json())
         if sse.event == "done":
             done = Done.from_json(sse.json())
             # A service that is stopping ends its streams so: resume on the next one.

@@ -27,7 +27,16 @@ from planner_client._protocol import (
 )
 from planner_client.client import DEFAULT_TIMEOUT_S
 from planner_client.errors import ApiError
-from planner_client.models import Done, MapInfo, MapPatched, Plan, Point, Refinement
+from planner_client.models import (
+    Done,
+    MapChanged,
+    MapInfo,
+    MapPatched,
+    Plan,
+    Point,
+    Refinement,
+    Settled,
+)
 
 __all__ = ["AsyncClient"]
 
@@ -149,7 +158,8 @@ class AsyncClient:
         lambda2: float | None = None,
         format: PathFormat = "plan",
         waypoints: bool = False,
-    ) -> AsyncIterator[Refinement | Done]:
+        follow: bool = False,
+    ) -> AsyncIterator[Refinement | MapChanged | Settled | Done]:
         """The plan stream, resumed when dropped (see
         :meth:`Client.stream <planner_client.Client.stream>`).
 
@@ -157,6 +167,8 @@ class AsyncClient:
         inside ``contextlib.aclosing(client.stream(...))``.
         """
         body = problem_body(start, goal, epsilon=epsilon, lambda1=lambda1, lambda2=lambda2)
+        if follow:
+            body["follow"] = True
         resume = StreamResume(body, shape_query(format, waypoints), deadline)
         url = map_path(map_id, "plan", "stream")
         while True:

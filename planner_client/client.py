@@ -25,7 +25,16 @@ from planner_client._protocol import (
     upload_parts,
 )
 from planner_client.errors import ApiError
-from planner_client.models import Done, MapInfo, MapPatched, Plan, Point, Refinement
+from planner_client.models import (
+    Done,
+    MapChanged,
+    MapInfo,
+    MapPatched,
+    Plan,
+    Point,
+    Refinement,
+    Settled,
+)
 
 __all__ = ["DEFAULT_TIMEOUT_S", "Client"]
 
@@ -230,9 +239,18 @@ class Client:
         lambda2: float | None = None,
         format: PathFormat = "plan",
         waypoints: bool = False,
-    ) -> Iterator[Refinement | Done]:
+        follow: bool = False,
+    ) -> Iterator[Refinement | MapChanged | Settled | Done]:
         """The plan stream: each :class:`~planner_client.Refinement`, then the
         :class:`~planner_client.Done` that says why it ended.
+
+        When the map gets a new version (a patch) while the stream is open, a
+        :class:`~planner_client.MapChanged` comes first, then the refinements
+        on the new version (``map_version``), from ``seq`` 1: costs fall
+        within a version, and may rise across one. With ``follow=True`` the
+        stream stays open after each version's optimum: it yields a
+        :class:`~planner_client.Settled` and waits for the next version,
+        until the deadline (a Done) or until the caller leaves the loop.
 
         A dropped connection is opened again with ``Last-Event-ID``, after the
         service answers ``/readyz``, and the stream goes on after the last
@@ -250,15 +268,20 @@ class Client:
             resumed stream asks for the time that is left.
         map_id, start, goal, epsilon, lambda1, lambda2, format, waypoints
             As in :meth:`plan`.
+        follow : bool
+            Stay open after the optimum and plan again on each new version of the map.
 
         Yields
         ------
-        Refinement or Done
-            The refinements, each no costlier than the last, then one Done. A problem
-            with no epsilon-feasible path gets one refinement, the least-obstacle path
-            with ``infeasible`` set, and a Done with reason ``infeasible``.
+        Refinement, MapChanged, Settled or Done
+            The refinements, each no costlier than the last on its version, then one
+            Done. A problem with no epsilon-feasible path gets one refinement, the
+            least-obstacle path with ``infeasible`` set, and a Done with reason
+            ``infeasible`` (with ``follow``: a Settled).
         """
         body = problem_body(start, goal, epsilon=epsilon, lambda1=lambda1, lambda2=lambda2)
+        if follow:
+            body["follow"] = True
         resume = StreamResume(body, shape_query(format, waypoints), deadline)
         url = map_path(map_id, "plan", "stream")
         while True:

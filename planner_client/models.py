@@ -246,11 +246,48 @@ class Done:
 
     reason: Literal["optimal", "infeasible", "deadline", "time_limit"]
     refinements: int
+    """The ``seq`` of the last refinement on ``map_version``."""
     elapsed_ms: float
+    map_version: int = 1
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> Done:
         return cls(**_fields(cls, data))
+
+
+@dataclass(frozen=True)
+class Settled:
+    """A follow-mode stream's ``event: settled``: the planner is done with ``map_version``
+    (``optimal``, or ``infeasible``), and the stream waits for the map's next version."""
+
+    reason: Literal["optimal", "infeasible"]
+    map_version: int
+    refinements: int
+    elapsed_ms: float
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> Settled:
+        return cls(**_fields(cls, data))
+
+
+@dataclass(frozen=True)
+class MapChanged:
+    """A stream's ``event: map``: the map has a new ``version``, the refinements that follow
+    are planned on it, and ``region`` ``(top, left, height, width)`` holds the cells changed
+    since ``previous_version``. Costs may rise across it (Theorem 1 holds within a version)."""
+
+    version: int
+    previous_version: int
+    region: tuple[int, int, int, int]
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> MapChanged:
+        region = data["region"]
+        return cls(
+            version=data["version"],
+            previous_version=data["previous_version"],
+            region=(region["top"], region["left"], region["height"], region["width"]),
+        )
 
 
 @dataclass(frozen=True)

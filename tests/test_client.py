@@ -490,7 +490,7 @@ def test_a_cut_stream_resumes_after_the_last_refinement_received(
     assert_whole_stream(events, demo_events)
     first, second = proxy.stream_requests()
     assert "last-event-id" not in first.headers
-    assert second.headers["last-event-id"] == str(cut_after)
+    assert second.headers["last-event-id"] == f"1-{cut_after}"
     assert json.loads(first.body)["deadline"] == 3600
     assert 0 < json.loads(second.body)["deadline"] < 3600
 
@@ -514,7 +514,7 @@ def test_a_stream_resumes_on_a_restarted_service(
     assert_whole_stream(events, demo_events)
     assert proxy.refused == 1
     resumed = proxy.stream_requests()[1]
-    assert resumed.headers["last-event-id"] == "2"
+    assert resumed.headers["last-event-id"] == "1-2"
 
 
 # -------------------------------------------------------------------- 503, busy

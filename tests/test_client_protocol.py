@@ -15,7 +15,7 @@ import httpx
 import pytest
 from httpx_sse import ServerSentEvent
 
-from planner_client import XY, ApiError, Cell, Done, Refinement
+from planner_client import XY, ApiError, Cell, Done, MapChanged, Refinement, Settled
 from planner_client._protocol import (
     BUSY_RETRIES,
     MAX_RETRY_AFTER_S,
@@ -38,10 +38,16 @@ PLAN = {
 }
 
 
-def refinement(seq: int) -> ServerSentEvent:
+def refinement(seq: int, version: int = 1) -> ServerSentEvent:
     data = {**PLAN, "tree_changes": None, "seq": seq, "elapsed_ms": 1.0, "added_later": True}
-    data = json.dumps(data)
-    return ServerSentEvent(event="refinement", data=data, id=str(seq))
+    data = json.dumps({**data, "map_version": version})
+    return ServerSentEvent(event="refinement", data=data, id=f"{version}-{seq}")
+
+
+def map_changed(version: int, previous: int) -> ServerSentEvent:
+    region = {"top": 1, "left": 2, "height": 3, "width": 4}
+    data = json.dumps({"version": version, "previous_version": previous, "region": region})
+    return ServerSentEvent(event="map", data=data, id=f"{version}-0")
 
 
 def test_repeated_refinements_are_dropped_and_a_gap_is_an_error() -> None:
@@ -50,12 +56,34 @@ def test_repeated_refinements_are_dropped_and_a_gap_is_an_error() -> None:
     assert resume.accept(refinement(1), 200) is None
     second = resume.accept(refinement(2), 200)
     assert isinstance(second, Refinement) and second.seq == 2
-    assert resume.request()["headers"] == {"Last-Event-ID": "2"}
+    assert resume.request()["headers"] == {"Last-Event-ID": "1-2"}
     with pytest.raises(ApiError) as caught:
         resume.accept(refinement(4), 200)
     assert (caught.value.status, caught.value.detail) == (
         200,
         "the stream went from refinement 2 to 4",
+    )
+
+
+def test_a_map_event_starts_the_count_again_and_a_silent_version_change_is_an_error() -> None:
+    resume = StreamResume({"start": [0, 0], "goal": [1, 1]}, {}, None)
+    assert resume.request()["headers"] == {}
+    resume.accept(refinement(1), 200)
+    resume.accept(refinement(2), 200)
+    changed = resume.accept(map_changed(3, 1), 200)
+    assert changed == MapChanged(version=3, previous_version=1, region=(1, 2, 3, 4))
+    assert resume.request()["headers"] == {"Last-Event-ID": "3-0"}
+    assert resume.accept(map_changed(3, 1), 200) is None  # sent again after a reconnection
+    first = resume.accept(refinement(1, version=3), 200)
+    assert isinstance(first, Refinement) and (first.map_version, first.seq) == (3, 1)
+    assert resume.accept(refinement(1, version=3), 200) is None
+    assert resume.request()["headers"] == {"Last-Event-ID": "3-1"}
+    with pytest.raises(ApiError) as caught:
+        resume.accept(refinement(2, version=4), 200)
+    assert caught.value.detail == "the stream went from map version 3 to 4 without an event: map"
+    settled = '{"reason":"optimal","map_version":3,"refinements":1,"elapsed_ms":4}'
+    assert resume.accept(ServerSentEvent(event="settled", data=settled), 200) == Settled(
+        reason="optimal", map_version=3, refinements=1, elapsed_ms=4
     )
 
 
@@ -72,7 +100,7 @@ def test_error_events_are_api_errors_unless_the_planner_died_and_unknown_events_
         None,
     )
     assert caught.value.problem == problem
-    died = {**problem, "title": "Service Unavailable", "status": 503, "last_seq": 0}
+    died = {**problem, "title": "Service Unavailable", "status": 503, "last_event_id": "1-0"}
     died["detail"] = "the planner process died during the stream; resume with Last-Event-ID"
     assert resume.accept(ServerSentEvent(event="error", data=json.dumps(died)), 200) is None
     done = resume.accept(
@@ -87,7 +115,7 @@ def test_a_done_for_shutdown_is_not_the_end_of_the_stream() -> None:
     resume.accept(refinement(1), 200)
     shutdown = '{"reason":"shutdown","refinements":1,"elapsed_ms":5}'
     assert resume.accept(ServerSentEvent(event="done", data=shutdown), 200) is None
-    assert resume.request()["headers"] == {"Last-Event-ID": "1"}
+    assert resume.request()["headers"] == {"Last-Event-ID": "1-1"}
 
 
 def test_reconnections_back_off_then_the_last_error_is_raised() -> None:

@@ -309,6 +309,9 @@ def test_a_region_that_is_not_one_is_422(client: Client, region: str) -> None:
         ({"start": "4,4", "goal": "123,123", "deadline": 0}, {}, "deadline", "query"),
         ({"start": "4,4", "goal": "123,123"}, {"Last-Event-ID": "x"}, "Last-Event-ID", "header"),
         ({"start": "4,4", "goal": "123,123"}, {"Last-Event-ID": "-2"}, "Last-Event-ID", "header"),
+        ({"start": "4,4", "goal": "123,123"}, {"Last-Event-ID": "3"}, "Last-Event-ID", "header"),
+        ({"start": "4,4", "goal": "123,123"}, {"Last-Event-ID": "0-3"}, "Last-Event-ID", "header"),
+        ({"start": "4,4", "goal": "123,123"}, {"Last-Event-ID": "1-x"}, "Last-Event-ID", "header"),
     ],
 )
 def test_invalid_stream_queries_are_422_before_the_stream_starts(
@@ -394,7 +397,7 @@ def test_a_planner_that_dies_mid_stream_ends_it_with_an_error_event(client: Clie
     events = client.portal.call(stream_then_kill)
     assert [e.get("event") for e in events] == ["error"]
     problem = json.loads(events[0]["data"])
-    assert problem["status"] == 503 and problem["last_seq"] == 0
+    assert problem["status"] == 503 and problem["last_event_id"] == "1-0"
     assert "died" in problem["detail"]
     assert pool.deaths == deaths + 1
     # A replacement takes the next stream.
@@ -407,7 +410,8 @@ def test_a_planner_that_dies_mid_stream_ends_it_with_an_error_event(client: Clie
 
 
 def test_stream_events_are_framed_for_event_source(client: Client) -> None:
-    """The exact framing: `event`, one `data` line of JSON, `id` = seq; headers for proxies."""
+    """The exact framing: `event`, one `data` line of JSON, `id` = version-seq; headers for
+    proxies."""
     response = client.get("/maps/demo/plan/stream", params={"start": "4,4", "goal": "123,123"})
     assert response.status_code == 200
     assert response.headers["content-type"] == "text/event-stream; charset=utf-8"
@@ -418,7 +422,7 @@ def test_stream_events_are_framed_for_event_source(client: Client) -> None:
     *refinements, done = (block.split("\n") for block in blocks)
     assert refinements
     for seq, (event, data, event_id) in enumerate(refinements, start=1):
-        assert (event, event_id) == ("event: refinement", f"id: {seq}")
+        assert (event, event_id) == ("event: refinement", f"id: 1-{seq}")
         assert json.loads(data.removeprefix("data: "))["seq"] == seq
     event, data = done
     assert event == "event: done"
@@ -478,7 +482,7 @@ def test_tree_changes_rebuild_every_refinements_tree(client: Client) -> None:
             tree = client.get("/maps/demo/abstraction", params={"beta": ref["beta"]}).json()
             assert leaves == {(x["row"], x["col"], x["size"]) for x in tree["leaves"]}
     # Resumed, the first refinement sent carries its whole tree.
-    resumed = client.get("/maps/demo/plan/stream", params=params, headers={"Last-Event-ID": "1"})
+    resumed = client.get("/maps/demo/plan/stream", params=params, headers={"Last-Event-ID": "1-1"})
     first = json.loads(
         next(e for e in parse_sse(resumed.text) if e.get("event") == "refinement")["data"]
     )

@@ -107,11 +107,14 @@ def comparable(event: Event) -> dict[str, Any]:
 
 
 def check_refinements(refinements: list[Event], first_seq: int = 1) -> None:
-    """Ids count up from ``first_seq``, data carries the same seq, costs never rise."""
+    """Ids are ``1-k`` (the map's first version), k counting up from ``first_seq``; data
+    carries the same version and seq; costs never rise."""
     assert [e.id for e in refinements] == [
-        str(k) for k in range(first_seq, first_seq + len(refinements))
+        f"1-{k}" for k in range(first_seq, first_seq + len(refinements))
     ]
-    assert [e.data["seq"] for e in refinements] == [int(e.id) for e in refinements]
+    assert [f"{e.data['map_version']}-{e.data['seq']}" for e in refinements] == [
+        e.id for e in refinements
+    ]
     costs = [e.data["cost"] for e in refinements]
     assert all(b <= a for a, b in itertools.pairwise(costs)), costs
     times = [e.data["elapsed_ms"] for e in refinements]
@@ -192,19 +195,19 @@ def test_resume_with_last_event_id_sends_the_refinements_after_it(
             "GET",
             "/maps/demo/plan/stream",
             params=DEMO_QUERY,
-            headers={"Last-Event-ID": str(k)},
+            headers={"Last-Event-ID": f"1-{k}"},
         )
         refinements, done = split(events)
         check_refinements(refinements, first_seq=k + 1)
         assert [comparable(e) for e in refinements] == [comparable(e) for e in full[k:]]
-        assert done.data == {**done.data, "reason": "optimal", "refinements": n}
+        assert done.data == {**done.data, "reason": "optimal", "map_version": 1, "refinements": n}
     # After the last one there is nothing left but done.
     events, _ = stream(
         client,
         "POST",
         "/maps/demo/plan/stream",
         json=DEMO_BODY,
-        headers={"Last-Event-ID": str(n)},
+        headers={"Last-Event-ID": f"1-{n}"},
     )
     assert [e.event for e in events] == ["done"]
     assert events[0].data["refinements"] == n
@@ -273,7 +276,7 @@ def test_disconnect_stops_the_planner(server: Server, big_map: str, big_run: lis
             connect_sse(c, "GET", f"/maps/{big_map}/plan/stream", params=BIG_QUERY) as source,
         ):
             first = next(source.iter_sse())
-            assert first.event == "refinement" and first.id == "1"
+            assert first.event == "refinement" and first.id == "1-1"
         stopped = server.planner_stopped(after=mark)
         assert server.stream_ended_with_its_request(stopped, after=mark)
         outcomes.append((stopped["reason"], stopped["refinements"]))

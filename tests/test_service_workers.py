@@ -185,7 +185,7 @@ def test_a_planner_process_that_dies_ends_only_its_own_streams(
     assert set(outcomes) == {"error", "done"}
     problem = outcomes["error"]
     assert problem["status"] == 503 and "died" in problem["detail"]
-    assert problem["last_seq"] >= 1
+    assert problem["last_event_id"].startswith("1-") and problem["last_event_id"] != "1-0"
     assert outcomes["done"]["reason"] == "optimal"
     server.wait_log(lambda e: e.get("msg") == "planner worker died", after=mark)
     server.wait_status("/readyz", 200)

@@ -12,7 +12,9 @@ recently used dropped first (:class:`PreparedMaps`).
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -124,12 +126,64 @@ KNOWN_RECORDS = 4096
 """Records of maps kept from the store's answers, to plan on while it is unreachable."""
 
 
+Region = tuple[int, int, int, int]
+"""A rectangle of cells: ``(top, left, bottom, right)``, the last two exclusive."""
+
+
+def patch_region(patches: list[GridPatch]) -> Region:
+    """The smallest rectangle holding every patch's cells (at least one patch)."""
+    corners = np.array(
+        [(p.top, p.left, p.top + p.values.shape[0], p.left + p.values.shape[1]) for p in patches]
+    )
+    top, left = corners[:, :2].min(axis=0)
+    bottom, right = corners[:, 2:].max(axis=0)
+    return int(top), int(left), int(bottom), int(right)
+
+
+@dataclass(eq=False)
+class MapWatch:
+    """What an open stream hears of its map's new versions.
+
+    ``record`` is the map's latest record heard; ``region`` the cells changed
+    since the stream last took a change (:meth:`take`). On the first change
+    not yet taken, ``wake()`` is called, so the stream's wait for its next item
+    ends at once (it puts a marker on the queue the stream reads).
+    """
+
+    record: MapRecord
+    wake: Callable[[], None]
+    region: Region | None = None
+
+    def heard(self, record: MapRecord, region: Region) -> None:
+        if record.version <= self.record.version:
+            return
+        self.record = record
+        if self.region is None:
+            self.region = region
+            self.wake()
+        else:
+            top, left, bottom, right = self.region
+            self.region = (
+                min(top, region[0]),
+                min(left, region[1]),
+                max(bottom, region[2]),
+                max(right, region[3]),
+            )
+
+    def take(self) -> tuple[MapRecord, Region]:
+        """The latest record and the cells changed since the last take; forgets them."""
+        assert self.region is not None, "take() follows a wake()"
+        region, self.region = self.region, None
+        return self.record, region
+
+
 class Planning:
     """The store, the prepared files and the pool, as the routes use them together.
 
     It also carries maps' new versions to the prepared files and planner
     processes of this replica, whether the patch came through this replica or,
-    on a shared store, another (:meth:`on_version`).
+    on a shared store, another (:meth:`on_version`), and then to the streams
+    open on the map (:meth:`watch`).
     """
 
     def __init__(
@@ -143,6 +197,7 @@ class Planning:
         for key in files.prepared_keys():  # kept across restarts, oldest first
             self.prepared.add(key, files.nbytes(key))
         self._records: LRUCache[str, MapRecord] = LRUCache(KNOWN_RECORDS)
+        self._watches: dict[str, set[MapWatch]] = {}
 
     # ------------------------------------------------------------------ records
 
@@ -199,26 +254,53 @@ class Planning:
         return stored
 
     async def _carry(self, record: MapRecord, patches: list[GridPatch]) -> None:
-        """Write a map's new patches where its workers read them, and tell the workers."""
+        """Write a map's new patches where its workers read them, tell the workers, then the
+        streams open on the map."""
         if self.files.is_prepared(record.key):
             for patch in patches:
                 await run_in_threadpool(self.files.write_patch, record.key, record.id, patch)
             self.pool.patched(record.at)
+        if patches:
+            region = patch_region(patches)
+            for watch in self._watches.get(record.id, ()):
+                watch.heard(record, region)
 
     async def on_version(self, map_id: str, version: int) -> None:
         """A version published by the shared store (by any replica, this one too)."""
         known = self._records.get(map_id)
         if known is not None and known.version >= version:
             return  # this replica made it, or heard of it already
-        if known is None:
+        watches = self._watches.get(map_id)
+        if known is None and not watches:
             return  # nothing here depends on the map: its next request reads the store
+        after = known.version if known is not None else min(w.record.version for w in watches)
         try:
             record = await self.record(map_id)
-            after = 1 if known is None else known.version
             patches = await run_in_threadpool(self.store.patches, map_id, after)
         except (LookupError, StoreUnavailableError):
             return  # deleted meanwhile, or unreachable: the next request reads the store
         await self._carry(record, patches)
+
+    @contextmanager
+    def watch(self, record: MapRecord, wake: Callable[[], None]) -> Iterator[MapWatch]:
+        """Hear of the map's versions after ``record``'s while the block runs (a stream)."""
+        watch = MapWatch(record, wake)
+        self._watches.setdefault(record.id, set()).add(watch)
+        try:
+            yield watch
+        finally:
+            watches = self._watches[record.id]
+            watches.discard(watch)
+            if not watches:
+                del self._watches[record.id]
+
+    async def changes_since(self, record: MapRecord, version: int) -> Region:
+        """The cells changed between ``version`` and the record's (the whole map when
+        ``version`` is not one before it, e.g. of a map deleted and uploaded again)."""
+        if not 1 <= version < record.version:
+            return 0, 0, record.height, record.width
+        patches = await run_in_threadpool(self.store.patches, record.id, version)
+        return patch_region(patches)
 
     def describe(self, record: MapRecord) -> MapInfo:
         """A map's description, saying whether this process has it prepared."""

@@ -1,17 +1,27 @@
 """Plan streams: a stream job's items, from a planner process, as server-sent events.
 
 The planner runs in a worker process (:mod:`app.worker`), which makes each
-refinement's JSON; this generator only forwards it. A stream ends
+refinement's JSON; this generator only forwards it. Each refinement's id is
+``{map_version}-{seq}``: its map's version, and its place among the
+refinements on that version. A stream ends
 
-- with ``event: done`` and reason ``optimal`` when the planner reaches T_W;
+- with ``event: done`` and reason ``optimal`` when the planner reaches T_W
+  (a follow-mode stream sends ``event: settled`` instead, and waits for the
+  map's next version);
 - with ``event: done`` and reason ``deadline`` when the deadline passes, even
   while a refinement is being computed (the job is cancelled);
 - with ``event: done`` and reason ``shutdown`` when the service is stopping
   (SIGTERM): the client resumes elsewhere with ``Last-Event-ID``;
-- with ``event: error``, a problem body with ``last_seq``: status 503 if the
-  planner's process died (another takes over: resume with ``Last-Event-ID``),
-  500 if planning failed;
+- with ``event: error``, a problem body with ``last_event_id``: status 503 if
+  the planner's process died (another takes over: resume with
+  ``Last-Event-ID``), 500 if planning failed;
 - silently when the client goes away.
+
+**Versions.** A stream hears of its map's new versions (a patch, through
+this replica or another: :meth:`app.web.planning.Planning.watch`). It then
+cancels its job, sends ``event: map`` (:class:`app.schemas.MapChanged`, id
+``{version}-0``) and plans again on the new version, from refinement 1:
+Theorem 1 holds within a version, and a new wall may make the cost rise.
 
 :func:`open_stream` holds a stream's lifetime: it submits the job, and when
 the request ends, however it ends, cancels the job and logs how far it got.
@@ -25,8 +35,12 @@ channels per stream and builds a model per event, and on a 2-core machine
 the web process's CPU per stream is what a burst of clients waits for. A
 stream that has sent nothing for PING_INTERVAL_S sends a ``: ping`` comment.
 
-Resuming (``Last-Event-ID: k``) re-runs the planner, which is deterministic,
-and skips refinements 1..k, so the client gets k+1 first, from any replica.
+Resuming (``Last-Event-ID: v-k``) re-runs the planner, which is
+deterministic, and skips refinements 1..k when the map is still at version
+v, so the client gets k+1 first, from any replica. When the map has moved
+on, the stream says so first (``event: map`` from v to the current version)
+and plans on the current version from refinement 1: no refinement of one
+version is ever passed off as one of another.
 """
 
 from __future__ import annotations
@@ -35,18 +49,20 @@ import asyncio
 import contextlib
 import logging
 import time
-from collections.abc import AsyncIterator, Iterator
-from contextlib import contextmanager
-from dataclasses import dataclass, field
-from typing import Literal
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal
 
 from fastapi import Request
 from fastapi.responses import StreamingResponse
 
 from app.protocol import Died, Ended, Item, Refined, StreamJob
-from app.schemas import StreamDone
-from app.web.pool import JobHandle, PlannerPool
+from app.schemas import MapChanged, PatchRegion, StreamDone, StreamSettled
+from app.web.planning import MapWatch, Planning, Region
+from app.web.pool import JobHandle, PlannersBusyError
 from app.web.problems import problem
+from app.web.store import MapRecord, StoreUnavailableError
 
 log = logging.getLogger("qtree.stream")
 
@@ -56,13 +72,27 @@ DISCONNECT_POLL_S = 0.25
 PING_INTERVAL_S = 15.0
 """A stream that has sent nothing for this long sends a comment, so proxies keep it open."""
 
+RESUBMIT_S = 0.1
+"""How long a stream whose map moved on waits for a free planning slot before trying again."""
+
 PING = b": ping\n\n"
 
 DONE_REASONS = frozenset({"optimal", "infeasible", "deadline", "time_limit"})
 """The planner's ends a stream reports with ``event: done`` (others: the client left)."""
 
+SETTLED_REASONS = frozenset({"optimal", "infeasible"})
+"""The planner's ends after which a follow-mode stream waits for the map's next version."""
+
 Wake = Literal["gone", "deadline", "shutdown", "ping"]
 """Why a stream stopped waiting for its next item, when no item came."""
+
+
+class MapMoved:
+    """Put on a stream's queue when its map has a new version (or a slot may be free to
+    plan on one)."""
+
+
+MOVED = MapMoved()
 
 
 class EventStream(StreamingResponse):
@@ -73,81 +103,156 @@ class EventStream(StreamingResponse):
 
 @dataclass
 class OpenStream:
-    """An admitted stream: its job in the pool, what it plans, and how far it got.
+    """An admitted stream: what it plans, its job on the map's current version, how far it got.
 
-    ``reason`` is why it ended ("cancelled" unless the events say otherwise:
-    the client left, or was cut off); ``last_seq`` the last refinement sent.
+    ``handle`` is None while no job runs: a follow-mode stream waiting for the
+    next version, or a stream waiting for a slot to plan on a new one; it then
+    reads ``idle``. ``moved_from`` is the version a resumed stream's
+    ``Last-Event-ID`` named, when the map is no longer at it (its first event
+    says so). ``reason`` is why it ended ("cancelled" unless the events say
+    otherwise: the client left, or was cut off); ``last_seq`` the last
+    refinement sent on the job's version.
     """
 
-    handle: JobHandle
+    planning: Planning
     job: StreamJob
-    map_id: str
+    record: MapRecord
+    follow: bool
+    moved_from: int | None = None
+    handle: JobHandle | None = None
+    idle: asyncio.Queue[Any] = field(default_factory=asyncio.Queue)
+    watch: MapWatch | None = None
     reason: str = "cancelled"
     last_seq: int = field(init=False)
 
     def __post_init__(self) -> None:
         self.last_seq = self.job.resume_after
 
+    @property
+    def version(self) -> int:
+        return self.job.map.version
 
-@contextmanager
-def open_stream(pool: PlannerPool, job: StreamJob, map_id: str) -> Iterator[OpenStream]:
-    """A stream's lifetime: the job submitted, then cancelled and logged when this exits."""
-    opened = OpenStream(handle=pool.submit(job), job=job, map_id=map_id)
-    fields = {"stream": opened.handle.id, "map": map_id}
-    worker = opened.handle.worker
-    started = {
-        **fields,
-        "resume_after": job.resume_after,
-        "worker_pid": None if worker is None else worker.process.pid,  # None: queued
-    }
-    log.info("planner started", extra={"fields": started})
-    try:
-        yield opened
-    finally:
-        pool.cancel(opened.handle)
-        stopped = {
+    @property
+    def items(self) -> asyncio.Queue[Any]:
+        """What the stream reads next: its job's items, or markers while no job runs."""
+        return self.idle if self.handle is None else self.handle.items
+
+    def wake(self) -> None:
+        self.items.put_nowait(MOVED)
+
+    def ended(self) -> None:
+        """The job sent its last item: read ``idle`` from now on, with any marker put on the
+        job's queue after that item."""
+        assert self.handle is not None, "only a running job ends"
+        left, self.handle = self.handle.items, None
+        while not left.empty():
+            self.idle.put_nowait(left.get_nowait())
+
+    def stop(self) -> None:
+        """Cancel the running job, if any."""
+        if self.handle is not None:
+            self.planning.pool.cancel(self.handle)
+            self.handle = None
+
+
+@asynccontextmanager
+async def open_stream(
+    planning: Planning, record: MapRecord, job: StreamJob, follow: bool, moved_from: int | None
+) -> AsyncIterator[OpenStream]:
+    """A stream's lifetime: it hears of the map's versions, its job is submitted (503 when no
+    slot is free), and when this exits the job is cancelled and the stream logged."""
+    opened = OpenStream(planning, job, record, follow, moved_from)
+    fields = {"map": record.id}
+    with planning.watch(record, opened.wake) as opened.watch:
+        await planning.ensure_prepared(record)
+        opened.handle = planning.pool.submit(job)
+        fields["stream"] = opened.handle.id
+        worker = opened.handle.worker
+        started = {
             **fields,
-            "reason": opened.reason,
-            "refinements": opened.last_seq,
-            "duration_ms": _ms(time.monotonic() - job.began),
+            "map_version": record.version,
+            "resume_after": job.resume_after,
+            "follow": follow,
+            "worker_pid": None if worker is None else worker.process.pid,  # None: queued
         }
-        log.info("planner stopped", extra={"fields": stopped})
+        log.info("planner started", extra={"fields": started})
+        try:
+            yield opened
+        finally:
+            opened.stop()
+            stopped = {
+                **fields,
+                "reason": opened.reason,
+                "map_version": opened.version,
+                "refinements": opened.last_seq,
+                "duration_ms": _ms(time.monotonic() - job.began),
+            }
+            log.info("planner stopped", extra={"fields": stopped})
 
 
 def _ms(seconds: float) -> float:
     return round(seconds * 1000.0, 3)
 
 
-def _event(event: bytes, data: bytes, seq: int | None = None) -> bytes:
+def event_id(version: int, seq: int) -> str:
+    """The id of a stream's event: a map version and a refinement on it (0: before the first)."""
+    return f"{version}-{seq}"
+
+
+def _event(event: bytes, data: bytes, event_id: str | None = None) -> bytes:
     """One server-sent event; ``data`` is one line of JSON, which has no raw newline."""
-    tail = b"\n" if seq is None else b"\nid: %d\n" % seq
+    tail = b"\n" if event_id is None else b"\nid: " + event_id.encode() + b"\n"
     return b"event: " + event + b"\ndata: " + data + tail + b"\n"
 
 
-def _done(reason: str, refinements: int, began: float) -> bytes:
+def _done(opened: OpenStream, reason: str) -> bytes:
     data = StreamDone(
-        reason=reason, refinements=refinements, elapsed_ms=_ms(time.monotonic() - began)
+        reason=reason,
+        map_version=opened.version,
+        refinements=opened.last_seq,
+        elapsed_ms=_ms(time.monotonic() - opened.job.began),
     )
     return _event(b"done", data.model_dump_json().encode())
 
 
-def _error(status: int, detail: str, last_seq: int) -> bytes:
-    body = problem(status, detail, last_seq=last_seq)
+def _settled(opened: OpenStream, reason: Literal["optimal", "infeasible"]) -> bytes:
+    data = StreamSettled(
+        reason=reason,
+        map_version=opened.version,
+        refinements=opened.last_seq,
+        elapsed_ms=_ms(time.monotonic() - opened.job.began),
+    )
+    return _event(b"settled", data.model_dump_json().encode())
+
+
+def _map_changed(version: int, previous: int, region: Region) -> bytes:
+    top, left, bottom, right = region
+    data = MapChanged(
+        version=version,
+        previous_version=previous,
+        region=PatchRegion(top=top, left=left, height=bottom - top, width=right - left),
+    )
+    return _event(b"map", data.model_dump_json().encode(), event_id(version, 0))
+
+
+def _error(opened: OpenStream, status: int, detail: str) -> bytes:
+    body = problem(status, detail, last_event_id=event_id(opened.version, opened.last_seq))
     return _event(b"error", body.model_dump_json(exclude_none=True).encode())
 
 
 async def _next_item(
     opened: OpenStream, request: Request, shutdown: asyncio.Event, ping_at: float
-) -> Item | Wake:
-    """The job's next item, or why there is none: the client left, the deadline, shutdown, ping.
+) -> Item | MapMoved | Wake:
+    """The job's next item (or a marker: the map moved on), or why there is none: the client
+    left, the deadline, shutdown, ping.
 
     Waits at most DISCONNECT_POLL_S at a time, then checks the shutdown flag and
     whether the client is gone (for servers that do not cancel a stream whose
     client left). A timer, not a task per item: this runs for every event.
     """
-    items = opened.handle.items
     deadline = opened.job.deadline
     while True:
+        items = opened.items
         if shutdown.is_set():
             return "shutdown"
         now = time.monotonic()
@@ -167,11 +272,43 @@ async def _next_item(
             return "gone"
 
 
+async def _replan(opened: OpenStream) -> bytes | None:
+    """Plan on the map's newest version: the ``event: map`` to send, or None when the
+    version was taken already and only the job is still to submit.
+
+    Raises
+    ------
+    StoreUnavailableError
+        If the new version's patches are not here and the store cannot be reached.
+    """
+    assert opened.watch is not None, "a stream watches its map while it is open"
+    changed = None
+    if opened.watch.region is not None:
+        opened.stop()
+        record, region = opened.watch.take()
+        changed = _map_changed(record.version, opened.version, region)
+        opened.record = record
+        opened.job = replace(opened.job, map=record.at, resume_after=0)
+        opened.last_seq = 0
+        await opened.planning.ensure_prepared(record)
+    if opened.handle is None:
+        try:
+            opened.handle = opened.planning.pool.submit(opened.job)
+        except PlannersBusyError:
+            asyncio.get_running_loop().call_later(RESUBMIT_S, opened.wake)
+    return changed
+
+
 async def plan_events(
     opened: OpenStream, request: Request, shutdown: asyncio.Event
 ) -> AsyncIterator[bytes]:
     """The events of one stream (see the module docstring); they record how it ends."""
-    job = opened.job
+    if opened.moved_from is not None:
+        yield _map_changed(
+            opened.version,
+            opened.moved_from,
+            await opened.planning.changes_since(opened.record, opened.moved_from),
+        )
     while True:
         item = await _next_item(opened, request, shutdown, time.monotonic() + PING_INTERVAL_S)
         if item == "gone":
@@ -182,24 +319,37 @@ async def plan_events(
         match item:
             case "deadline" | "shutdown":
                 opened.reason = item
-                yield _done(opened.reason, opened.last_seq, job.began)
+                yield _done(opened, item)
                 return
-            case Refined(seq=seq, data=data):
+            case MapMoved():
+                try:
+                    changed = await _replan(opened)
+                except StoreUnavailableError as exc:
+                    opened.reason = "store unavailable"
+                    yield _error(opened, 503, str(exc))
+                    return
+                if changed is not None:
+                    yield changed
+            case Refined(seq=seq, version=version, data=data):
                 opened.last_seq = seq
-                yield _event(b"refinement", data, seq)
+                yield _event(b"refinement", data, event_id(version, seq))
             case Ended(reason, last_seq):
                 opened.reason, opened.last_seq = reason, last_seq
+                opened.ended()
+                if opened.follow and reason in SETTLED_REASONS:
+                    yield _settled(opened, reason)  # type: ignore[arg-type]
+                    continue
                 if reason in DONE_REASONS:
-                    yield _done(reason, last_seq, job.began)
+                    yield _done(opened, reason)
                 return
             case Died():
                 opened.reason = "planner died"
                 detail = "the planner process died during the stream; resume with Last-Event-ID"
-                yield _error(503, detail, opened.last_seq)
+                yield _error(opened, 503, detail)
                 return
             case _:
                 opened.reason = "error"
-                yield _error(500, "planning failed; see the service log", opened.last_seq)
+                yield _error(opened, 500, "planning failed; see the service log")
                 return
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import AsyncIterator
+from dataclasses import dataclass
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Header, Query, Request
@@ -14,6 +15,7 @@ from app.inputs import Endpoint, cost_parameters, planning_problem
 from app.protocol import StreamJob
 from app.schemas import (
     DEADLINE_DOC,
+    FOLLOW_DOC,
     TREE_CHANGES_DOC,
     PathShape,
     Seconds,
@@ -21,7 +23,6 @@ from app.schemas import (
     WorldPoint,
 )
 from app.web.deps import CostQueryDep, MapRecordDep, PathShapeDep, PlanningDep
-from app.web.planning import Planning
 from app.web.problems import BODY_ERRORS, BUSY, INPUT_ERRORS
 from app.web.store import MapRecord
 from app.web.streaming import EventStream, OpenStream, event_stream, open_stream
@@ -43,10 +44,14 @@ QUERY_POINT_CHARS = 100
 STREAM_RESPONSES: dict[int | str, dict[str, Any]] = {
     200: {
         "description": (
-            "`text/event-stream`: one `event: refinement` per refinement (`id:` its sequence "
-            "number from 1, data: **StreamRefinement**), then one `event: done` (data: "
-            "**StreamDone**); a failure sends `event: error` (data: **Problem**) and ends "
-            "the stream. Comment lines (`: ping`) keep idle connections open."
+            "`text/event-stream`: one `event: refinement` per refinement (`id:` "
+            "`{map_version}-{seq}`, seq from 1; data: **StreamRefinement**), then one "
+            "`event: done` (data: **StreamDone**). When the map gets a new version, "
+            "`event: map` (id `{version}-0`, data: **MapChanged**), then the refinements on "
+            "it. With `follow`, each version's end is `event: settled` (data: "
+            "**StreamSettled**) and the stream stays open. A failure sends `event: error` "
+            "(data: **Problem**) and ends the stream. Comment lines (`: ping`) keep idle "
+            "connections open."
         ),
     },
     **INPUT_ERRORS,
@@ -56,44 +61,79 @@ STREAM_RESPONSES: dict[int | str, dict[str, Any]] = {
 router = APIRouter(tags=["plans"], responses=STREAM_RESPONSES)
 
 
+@dataclass(frozen=True)
+class EventId:
+    """A stream event's id as ``Last-Event-ID`` gives it back: ``{map_version}-{seq}``."""
+
+    version: int
+    seq: int
+
+
 def _event_id(value: object) -> object:
-    """A Last-Event-ID header through mapio's integer parser (ASCII digits, int64)."""
-    return value if value is None else parse_int(str(value), "Last-Event-ID", minimum=0)
+    """A Last-Event-ID header, ``v-k``, through mapio's integer parser (ASCII digits, int64)."""
+    if value is None:
+        return None
+    text = str(value)
+    version, dash, seq = text.partition("-")
+    if not dash:
+        raise InvalidValueError(
+            "Last-Event-ID",
+            f"must be the id of the last event received, map version and refinement as "
+            f"'3-7', got {excerpt(text)}",
+        )
+    return EventId(
+        parse_int(version, "Last-Event-ID", minimum=1), parse_int(seq, "Last-Event-ID", minimum=0)
+    )
 
 
 LastEventId = Annotated[
-    int | None,
+    EventId | None,
     BeforeValidator(_event_id),
     Header(
         alias="Last-Event-ID",
-        ge=0,
-        description="Resume: the id of the last refinement received; the stream sends k+1 first.",
+        description="Resume: the id of the last event received (`{map_version}-{seq}`). On "
+        "the same version the stream sends refinement seq + 1 first; if the map has moved "
+        "on, it sends `event: map`, then the refinements on the current version.",
     ),
 ]
 
 
-async def _stream_job(
+@dataclass(frozen=True)
+class StreamOptions:
+    """What a stream sends besides its paths."""
+
+    shape: PathShape
+    tree_changes: bool
+    follow: bool
+
+
+def _stream_job(
     record: MapRecord,
     problem: PlanningProblem,
     deadline: float | None,
-    last_event_id: int | None,
-    tree_changes: bool,
-    shape: PathShape,
-    planning: Planning,
-) -> StreamJob:
-    """A stream's job, its map made ready; the clock starts before the preparation."""
+    last_event_id: EventId | None,
+    options: StreamOptions,
+) -> tuple[StreamJob, int | None]:
+    """A stream's job on the map's version, and the version a resume named if the map is
+    no longer at it; the clock starts here, before the map is made ready."""
     began = time.monotonic()
-    await planning.ensure_prepared(record)
-    return StreamJob(
+    resume_after, moved_from = 0, None
+    if last_event_id is not None:
+        if last_event_id.version == record.version:
+            resume_after = last_event_id.seq
+        else:
+            moved_from = last_event_id.version
+    job = StreamJob(
         map=record.at,
         problem=problem,
         frame=record.frame,
         began=began,
         deadline=None if deadline is None else began + deadline,
-        resume_after=last_event_id or 0,
-        tree_changes=tree_changes,
-        shape=shape,
+        resume_after=resume_after,
+        tree_changes=options.tree_changes,
+        shape=options.shape,
     )
+    return job, moved_from
 
 
 def _query_endpoint(name: str, cell: str | None, xy: str | None) -> tuple[str, Endpoint]:
@@ -173,15 +213,17 @@ async def open_query_stream(
     last_event_id: LastEventId = None,
     deadline: Annotated[Seconds | None, Query(description=DEADLINE_DOC)] = None,
     tree_changes: Annotated[bool, Query(description=TREE_CHANGES_DOC)] = False,
+    follow: Annotated[bool, Query(description=FOLLOW_DOC)] = False,
 ) -> AsyncIterator[OpenStream]:
     start_name, start_point = _query_endpoint("start", start, start_xy)
     goal_name, goal_point = _query_endpoint("goal", goal, goal_xy)
     problem = planning_problem(
         record.geometry, start_point, goal_point, params, "query", names=(start_name, goal_name)
     )
-    job = await _stream_job(record, problem, deadline, last_event_id, tree_changes, shape, planning)
-    with open_stream(planning.pool, job, record.id) as opened:  # 503 when no slot is free
-        yield opened
+    options = StreamOptions(shape, tree_changes, follow)
+    job, moved_from = _stream_job(record, problem, deadline, last_event_id, options)
+    async with open_stream(planning, record, job, follow, moved_from) as opened:
+        yield opened  # 503 before this when no slot is free
 
 
 async def open_body_stream(
@@ -193,10 +235,9 @@ async def open_body_stream(
 ) -> AsyncIterator[OpenStream]:
     params = cost_parameters(body.epsilon, body.lambda1, body.lambda2, "body")
     problem = planning_problem(record.geometry, body.start, body.goal, params, "body")
-    job = await _stream_job(
-        record, problem, body.deadline, last_event_id, body.tree_changes, shape, planning
-    )
-    with open_stream(planning.pool, job, record.id) as opened:
+    options = StreamOptions(shape, body.tree_changes, body.follow)
+    job, moved_from = _stream_job(record, problem, body.deadline, last_event_id, options)
+    async with open_stream(planning, record, job, body.follow, moved_from) as opened:
         yield opened
 
 
