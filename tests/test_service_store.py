@@ -127,6 +127,39 @@ def test_a_patch_through_one_replica_is_planned_on_through_the_other(
         assert plan_b["cost"] == pytest.approx(reference_finest_cost(c, (0, 0), (255, 255)))
 
 
+def test_a_follow_stream_on_one_replica_re_plans_on_a_patch_through_the_other(
+    replicas: tuple[Server, Server],
+) -> None:
+    occupancy = field(256, 3)
+    with clients(replicas) as (via_a, via_b):
+        map_id = upload(via_a, occupancy, "followed.npy")["id"]
+        query = {**QUERY, "follow": "true"}
+        with connect_sse(via_b, "GET", f"/maps/{map_id}/plan/stream", params=query) as source:
+            stream = source.iter_sse()
+            kinds = []
+            for sse in stream:
+                kinds.append(sse.event)
+                if sse.event == "settled":
+                    break
+            wall = {"top": 0, "left": 128, "values": [[1.0]] * 200}
+            assert via_a.patch(f"/maps/{map_id}", json=wall).status_code == 200
+            heard = []
+            for sse in stream:  # the version reaches B through Redis
+                heard.append((sse.event, json.loads(sse.data)))
+                if sse.event == "settled":
+                    break
+        assert kinds[-1] == "settled" and set(kinds[:-1]) == {"refinement"}
+        (kind, changed), *run, (_, settled) = heard
+        assert (kind, changed["version"], changed["previous_version"]) == ("map", 2, 1)
+        assert changed["region"] == {"top": 0, "left": 128, "height": 200, "width": 1}
+        assert {data["map_version"] for _, data in run} == {2} and settled["map_version"] == 2
+        patched_grid = occupancy.copy()
+        patched_grid[:200, 128] = 1.0
+        c, _ = reference_cell_costs(patched_grid, 0.5, 0.001, 1.0)
+        assert run[-1][1]["optimal"]
+        assert run[-1][1]["cost"] == pytest.approx(reference_finest_cost(c, (0, 0), (255, 255)))
+
+
 def test_a_stream_resumes_on_the_other_replica_without_gaps(
     replicas: tuple[Server, Server],
 ) -> None:

@@ -1,0 +1,246 @@
+"""Streams that follow their map through patches (issue 22, item 3).
+
+A real service (its streams are read as they come): a follow-mode stream
+settles on each version's optimum, hears each patch (`event: map`), and plans
+again on the new version to its optimum, which is the reference Dijkstra's on
+the patched grid. A stream still refining moves to the new version; a resume
+names the version it resumes on, and is told when the map has moved on.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import signal
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import httpx
+import numpy as np
+import pytest
+from httpx_sse import EventSource, connect_sse
+from live import Server, live_server
+from reference import reference_cell_costs, reference_finest_cost
+
+from planner_client import Client, MapChanged, Refinement, Settled
+
+pytestmark = pytest.mark.slow  # a service process of its own: see pyproject's marker
+
+HEIGHT, WIDTH = 24, 40
+START, GOAL = (12, 2), (12, 37)
+BODY = {"start": list(START), "goal": list(GOAL)}
+TIMEOUT = httpx.Timeout(60.0)
+
+WALL = {"top": 0, "left": 20, "values": [[1.0]] * (HEIGHT - 1)}
+"""Version 2: a wall across the map with a door in its last row."""
+GAP = {"top": 10, "left": 20, "values": [[0.0]] * 4}
+"""Version 3: a gap in the wall (costs fall)."""
+
+
+@dataclass(frozen=True)
+class Event:
+    event: str
+    id: str
+    data: dict[str, Any]
+
+
+@pytest.fixture(scope="module")
+def server() -> Iterator[Server]:
+    with live_server() as srv:
+        yield srv
+
+
+@pytest.fixture
+def http(server: Server) -> Iterator[httpx.Client]:
+    with httpx.Client(base_url=server.url, timeout=TIMEOUT) as c:
+        yield c
+
+
+def _upload(http: httpx.Client) -> str:
+    response = http.post("/maps", json={"occupancy": np.zeros((HEIGHT, WIDTH)).tolist()})
+    assert response.status_code == 201, response.text
+    return response.json()["id"]
+
+
+def _patch(http: httpx.Client, map_id: str, body: dict[str, Any]) -> dict[str, Any]:
+    response = http.patch(f"/maps/{map_id}", json=body)
+    assert response.status_code == 200, response.text
+    return response.json()
+
+
+def _patched(*patches: dict[str, Any]) -> np.ndarray:
+    grid = np.zeros((HEIGHT, WIDTH))
+    for patch in patches:
+        values = np.array(patch["values"])
+        top, left = patch["top"], patch["left"]
+        grid[top : top + values.shape[0], left : left + values.shape[1]] = values
+    return grid
+
+
+def _optimum(grid: np.ndarray) -> float:
+    """The independent solver's optimum (Dijkstra on the cells, eq. 1)."""
+    costs, _ = reference_cell_costs(grid, 0.5, 0.001, 1.0)
+    return reference_finest_cost(costs, START, GOAL)
+
+
+def _events(source: EventSource) -> Iterator[Event]:
+    for sse in source.iter_sse():
+        yield Event(sse.event, sse.id, json.loads(sse.data))
+
+
+def _until(events: Iterator[Event], kind: str) -> list[Event]:
+    """The events up to and with the first of ``kind``."""
+    taken = []
+    for event in events:
+        taken.append(event)
+        if event.event == kind:
+            return taken
+    raise AssertionError(f"the stream ended before an event: {kind}: {taken}")
+
+
+def _check_version(run: list[Event], version: int, grid: np.ndarray) -> None:
+    """A version's refinements: ids ``version-1, version-2, ...``, costs that never rise, the
+    last the patched grid's optimum."""
+    assert run and all(e.event == "refinement" for e in run), [e.event for e in run]
+    assert [e.id for e in run] == [f"{version}-{k}" for k in range(1, len(run) + 1)]
+    assert {e.data["map_version"] for e in run} == {version}
+    costs = [e.data["cost"] for e in run]
+    assert all(b <= a for a, b in itertools.pairwise(costs)), costs
+    assert run[-1].data["optimal"] and run[-1].data["cost"] == pytest.approx(
+        _optimum(grid), rel=1e-9
+    )
+
+
+def test_a_follow_stream_plans_every_version_to_its_optimum(http: httpx.Client) -> None:
+    map_id = _upload(http)
+    url = f"/maps/{map_id}/plan/stream"
+    with connect_sse(http, "POST", url, json={**BODY, "follow": True}) as source:
+        events = _events(source)
+        *first, settled = _until(events, "settled")
+        _check_version(first, 1, _patched())
+        assert settled.data == {**settled.data, "reason": "optimal", "map_version": 1}
+        # It has no id of its own: a resume names the last refinement.
+        assert settled.data["refinements"] == len(first) and settled.id == first[-1].id
+
+        for version, patches in ((2, [WALL]), (3, [WALL, GAP])):
+            assert _patch(http, map_id, patches[-1])["version"] == version
+            changed, *run, settled = _until(events, "settled")
+            patch = patches[-1]
+            assert (changed.event, changed.id) == ("map", f"{version}-0")
+            assert changed.data == {
+                "version": version,
+                "previous_version": version - 1,
+                "region": {
+                    "top": patch["top"],
+                    "left": patch["left"],
+                    "height": len(patch["values"]),
+                    "width": 1,
+                },
+            }
+            _check_version(run, version, _patched(*patches))
+            assert settled.data["map_version"] == version
+    # The wall made the optimum costlier, the gap (on the straight line) as cheap as before:
+    # costs move both ways across versions, which is why Theorem 1 holds within one only.
+    assert _optimum(_patched()) == _optimum(_patched(WALL, GAP)) < _optimum(_patched(WALL))
+
+
+def test_a_stream_still_refining_moves_to_the_new_version(
+    server: Server, http: httpx.Client
+) -> None:
+    map_id = _upload(http)
+    workers = server.worker_pids()
+    with connect_sse(http, "POST", f"/maps/{map_id}/plan/stream", json=BODY) as source:
+        # The planners are stopped: the job on version 1 waits in their pipe, unplanned.
+        for pid in workers:
+            os.kill(pid, signal.SIGSTOP)
+        try:
+            _patch(http, map_id, WALL)
+        finally:
+            for pid in workers:
+                os.kill(pid, signal.SIGCONT)
+        events = list(_events(source))
+    changed, *run, done = events
+    assert (changed.event, changed.data["version"], changed.data["previous_version"]) == (
+        "map",
+        2,
+        1,
+    )
+    _check_version(run, 2, _patched(WALL))
+    assert done.event == "done"
+    assert done.data == {
+        **done.data,
+        "reason": "optimal",
+        "map_version": 2,
+        "refinements": len(run),
+    }
+
+
+def test_a_resume_names_its_version_and_is_told_when_the_map_moved_on(
+    http: httpx.Client,
+) -> None:
+    map_id = _upload(http)
+    url = f"/maps/{map_id}/plan/stream"
+
+    def resumed(last_event_id: str) -> list[Event]:
+        headers = {"Last-Event-ID": last_event_id}
+        with connect_sse(http, "POST", url, json=BODY, headers=headers) as source:
+            return list(_events(source))
+
+    with connect_sse(http, "POST", url, json=BODY) as source:
+        first = list(_events(source))[:-1]
+    _patch(http, map_id, WALL)
+    _patch(http, map_id, GAP)
+    # From version 1: the map moved on twice; the region holds both patches.
+    changed, *run, done = resumed("1-1")
+    assert (changed.event, changed.id) == ("map", "3-0")
+    assert changed.data == {
+        "version": 3,
+        "previous_version": 1,
+        "region": {"top": 0, "left": 20, "height": HEIGHT - 1, "width": 1},
+    }
+    _check_version(run, 3, _patched(WALL, GAP))
+    assert done.data["map_version"] == 3
+    # On the current version: the refinements after the one named, nothing else.
+    again = resumed("3-1")
+    assert [e.id for e in again[:-1]] == [e.id for e in run[1:]]
+    assert [e.data["cost"] for e in again[:-1]] == [e.data["cost"] for e in run[1:]]
+    # A version this map never had (say, before it was deleted and uploaded again): the
+    # whole map may have changed.
+    changed = resumed("7-2")[0]
+    assert changed.data["previous_version"] == 7 and changed.data["region"] == {
+        "top": 0,
+        "left": 0,
+        "height": HEIGHT,
+        "width": WIDTH,
+    }
+    assert first  # the first run had refinements on version 1 to resume from
+
+
+def test_a_follow_stream_ends_at_its_deadline(http: httpx.Client) -> None:
+    map_id = _upload(http)
+    body = {**BODY, "follow": True, "deadline": 1.0}
+    with connect_sse(http, "POST", f"/maps/{map_id}/plan/stream", json=body) as source:
+        kinds = [e.event for e in _events(source)]
+    assert kinds[-2:] == ["settled", "done"] and set(kinds[:-2]) == {"refinement"}
+
+
+def test_the_client_yields_map_changes_and_settles_in_follow_mode(server: Server) -> None:
+    with Client(server.url) as client, Client(server.url) as robot:
+        map_id = client.upload_map(np.zeros((HEIGHT, WIDTH))).id
+        seen: list[type] = []
+        for event in robot.stream(map_id, START, GOAL, follow=True):
+            seen.append(type(event))
+            if isinstance(event, Settled):
+                if event.map_version == 2:
+                    break
+                client.patch_map(map_id, WALL["top"], WALL["left"], WALL["values"])
+            if isinstance(event, MapChanged):
+                assert (event.version, event.previous_version) == (2, 1)
+                assert event.region == (0, 20, HEIGHT - 1, 1)
+            if isinstance(event, Refinement) and event.optimal:
+                grid = _patched(WALL) if event.map_version == 2 else _patched()
+                assert event.cost == pytest.approx(_optimum(grid), rel=1e-9)
+    assert seen.count(MapChanged) == 1 and seen.count(Settled) == 2
+    assert seen[0] is Refinement and seen.index(MapChanged) == seen.index(Settled) + 1
