@@ -9,7 +9,8 @@ points between cells and metres.
 - :mod:`mapio.images`: PGM and PNG decoding;
 - :mod:`mapio.occupancy_grid`: ``nav_msgs/OccupancyGrid`` as JSON;
 - :mod:`mapio.movingai`: Moving AI ``.map`` grids;
-- :mod:`mapio.npy`: NumPy ``.npy`` arrays;
+- :mod:`mapio.npy`: NumPy ``.npy`` arrays, read without pickle (:func:`load_npy` reads a
+  patch body too);
 - :mod:`mapio.frame`: :class:`WorldFrame`, metres to cells and back;
 - :mod:`mapio.parsers`: the number parsers every reader and request parameter uses;
 - :mod:`mapio.errors`: the errors, each naming its field.
@@ -17,6 +18,7 @@ points between cells and metres.
 
 from mapio.errors import InvalidValueError, MapFileError, MapTooLargeError, excerpt
 from mapio.frame import WorldFrame
+from mapio.npy import NPY_MAGIC, load_npy
 from mapio.parsers import (
     NATURAL_PATTERN,
     NUMBER_PATTERN,
@@ -31,6 +33,7 @@ from mapio.read import DEFAULT_UNKNOWN, SOURCE_FORMATS, LoadedMap, read_map
 __all__ = [
     "DEFAULT_UNKNOWN",
     "NATURAL_PATTERN",
+    "NPY_MAGIC",
     "NUMBER_PATTERN",
     "SOURCE_FORMATS",
     "InvalidValueError",
@@ -42,6 +45,7 @@ __all__ = [
     "checked_int",
     "excerpt",
     "list_pattern",
+    "load_npy",
     "parse_float",
     "parse_int",
     "read_map",

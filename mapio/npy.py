@@ -9,11 +9,29 @@ import numpy as np
 from mapio.errors import MapFileError, excerpt
 from mapio.images import check_cells
 
-__all__ = ["read_npy"]
+__all__ = ["NPY_MAGIC", "load_npy", "read_npy"]
+
+NPY_MAGIC = b"\x93NUMPY"
+"""The first bytes of every ``.npy`` file."""
 
 
-def read_npy(data: bytes, max_cells: int | None) -> np.ndarray:
-    """The occupancy a ``.npy`` file holds (never unpickled), checked from its header."""
+def load_npy(data: bytes, max_cells: int | None) -> np.ndarray:
+    """The 2-D numeric array a ``.npy`` file holds, as saved (never unpickled).
+
+    The header is checked before any data is read: two dimensions, at least
+    one cell, a boolean, integer or float dtype (no objects, which need
+    pickle), at most ``max_cells`` cells. Then the data is loaded with
+    ``allow_pickle=False``. The values are not checked (:func:`read_npy`
+    checks them for a map).
+
+    Raises
+    ------
+    MapFileError
+        For a header or data that cannot be read, or an array of another shape
+        or dtype (field ``file``).
+    MapTooLargeError
+        For an array over ``max_cells``.
+    """
     fp = io.BytesIO(data)
     try:
         version = np.lib.format.read_magic(fp)
@@ -40,10 +58,15 @@ def read_npy(data: bytes, max_cells: int | None) -> np.ndarray:
     check_cells(height, width, max_cells)
     fp.seek(0)
     try:
-        arr = np.load(fp, allow_pickle=False)
+        return np.load(fp, allow_pickle=False)
     except Exception as exc:
         raise MapFileError(f".npy data: corrupt or truncated ({excerpt(str(exc))})") from None
 
+
+def read_npy(data: bytes, max_cells: int | None) -> np.ndarray:
+    """The occupancy a ``.npy`` file holds (never unpickled), checked from its header
+    (:func:`load_npy`), then its values: floats in [0, 1], booleans, or integers 0 and 1."""
+    arr = load_npy(data, max_cells)
     if arr.dtype.kind == "b":
         return arr.astype(np.float64, order="C")
     if arr.dtype.kind in "iu":

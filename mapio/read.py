@@ -15,7 +15,7 @@ from mapio.errors import InvalidValueError, MapFileError
 from mapio.frame import WorldFrame
 from mapio.images import decode_image, image_kind, plain_image_occupancy
 from mapio.movingai import read_movingai
-from mapio.npy import read_npy
+from mapio.npy import NPY_MAGIC, read_npy
 from mapio.occupancy_grid import read_occupancy_grid_json
 from mapio.parsers import checked_float
 from mapio.ros import parse_ros_yaml, ros_occupancy
@@ -33,7 +33,6 @@ planners do with ``allow_unknown: true``.
 
 SOURCE_FORMATS = ("ros_map_server", "image", "occupancy_grid_json", "movingai", "npy")
 
-_NPY_MAGIC = b"\x93NUMPY"
 _WHITESPACE = b" \t\n\r\v\f"
 _ROS_YAML_IMAGE = re.compile(rb"^[ \t]*image[ \t]*:[ \t]*(\S[^\r\n]*)", re.MULTILINE)
 _ROS_YAML_RESOLUTION = re.compile(rb"^[ \t]*resolution[ \t]*:", re.MULTILINE)
@@ -134,7 +133,7 @@ def _read(data: bytes, yaml_text: bytes | None, unknown: float, max_cells: int |
     if kind is not None:
         image = decode_image(data, kind, max_cells)
         return LoadedMap(plain_image_occupancy(image, unknown), None, "image")
-    if data.startswith(_NPY_MAGIC):
+    if data.startswith(NPY_MAGIC):
         return LoadedMap(read_npy(data, max_cells), None, "npy")
     head = data[:4096].lstrip(b"\xef\xbb\xbf" + _WHITESPACE)[:16]
     if head.startswith(b"{"):
