@@ -61,16 +61,20 @@ def frame_problem(geometry: MapGeometry) -> str | None:
     return None
 
 
-def _world_cell(
-    geometry: MapGeometry, name: str, point: WorldPoint, location: Location
+def world_cell(
+    geometry: MapGeometry,
+    name: str,
+    point: WorldPoint,
+    location: Location,
+    instead: str = "give cells as row, col",
 ) -> tuple[int, int]:
-    """The cell holding a point in metres; 422 naming ``name`` if it has none."""
+    """The ``(row, col)`` of the cell holding a point in metres (:meth:`WorldFrame.to_cell`);
+    422 naming ``name`` if the map has no such cell, saying to ``instead`` on a map without
+    positions in metres."""
     problem = frame_problem(geometry)
     frame = geometry.frame
     if problem is not None or frame is None:
-        raise InputError.at(
-            name, f"{name} is given in metres, but {problem}; give cells as row, col", location
-        )
+        raise InputError.at(name, f"{name} is given in metres, but {problem}; {instead}", location)
     cell = frame.to_cell(point.x, point.y)
     if cell is None:
         x0, x1, y0, y1 = frame.extent
@@ -88,7 +92,7 @@ def cell_of(
 ) -> tuple[int, int]:
     """A start or goal as a cell of the map (422 naming ``name`` when it is off the map)."""
     if isinstance(point, WorldPoint):
-        return _world_cell(geometry, name, point, location)
+        return world_cell(geometry, name, point, location)
     height, width = geometry.height, geometry.width
     row, col = int(point[0]), int(point[1])
     if not (0 <= row < height and 0 <= col < width):

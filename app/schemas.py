@@ -6,10 +6,10 @@ node: the square of side ``size`` whose top-left cell is ``(row, col)``; only
 its cells inside the map are real (the grid is padded to a power-of-two square).
 
 Maps read from files with a world frame (ROS map_server, OccupancyGrid JSON)
-keep their ``resolution`` and ``origin``; on them start and goal may be given
-in metres (``{"x": .., "y": ..}``) and path blocks carry their centre ``x``,
-``y`` in the map frame of ROS map_server: the origin is the lower-left corner
-of the bottom-left cell, x grows with col, y grows upward.
+keep their ``resolution`` and ``origin``; on them start and goal (and a patch's
+``bottom_left``) may be given in metres (``{"x": .., "y": ..}``) and path blocks
+carry their centre ``x``, ``y`` in the map frame of ROS map_server: the origin
+is the lower-left corner of the bottom-left cell, x grows with col, y grows upward.
 """
 
 from __future__ import annotations
@@ -176,16 +176,25 @@ def parse_grid(value: Any) -> np.ndarray:
         r, c = next((r, c) for r, row in enumerate(value) for c, v in enumerate(row) if abs(v) > 1)
         message = f"cell (row {r}, col {c}) is out of range: probabilities must be in [0, 1]"
         raise _grid_error("grid_range", message, r, c) from None
-    bad = ~np.isfinite(grid) | (grid < 0.0) | (grid > 1.0)
-    if bad.any():
-        r, c = (int(i) for i in np.unravel_index(int(np.argmax(bad)), bad.shape))
-        raise _grid_error(
-            "grid_range",
-            f"cell (row {r}, col {c}) is {float(grid[r, c])!r}: probabilities must be in [0, 1]",
-            r,
-            c,
-        )
+    bad = first_bad_probability(grid)
+    if bad is not None:
+        raise _grid_error("grid_range", *bad)
     return grid
+
+
+def first_bad_probability(grid: np.ndarray) -> tuple[str, int, int] | None:
+    """The first cell of a float grid that is not a probability in [0, 1] (NaN, out of
+    range), as ``(reason, row, col)``; None when every cell is one.
+
+    The one check of a grid's values, for JSON rows (:func:`parse_grid`) and for an
+    ``.npy`` patch body alike, so both name a bad cell in the same words.
+    """
+    bad = ~np.isfinite(grid) | (grid < 0.0) | (grid > 1.0)
+    if not bad.any():
+        return None
+    r, c = (int(i) for i in np.unravel_index(int(np.argmax(bad)), bad.shape))
+    reason = f"cell (row {r}, col {c}) is {float(grid[r, c])!r}: probabilities must be in [0, 1]"
+    return reason, r, c
 
 
 Occupancy = Annotated[
@@ -413,6 +422,37 @@ class ProbabilityPatch(BaseModel):
     values: Occupancy = Field(
         description="p(occupied | cell) in [0, 1], a list of rows of equal length (row `top` "
         "first)."
+    )
+
+
+class WorldPatch(BaseModel):
+    """New values for a rectangle of cells placed by a point in metres (maps with a world
+    frame, yaw 0).
+
+    ``bottom_left`` is a point in the map frame of ROS map_server (x grows with the
+    column, y upward); the rectangle's bottom-left cell is the cell holding it, as for a
+    start or goal in metres (a cell owns its left and bottom edges; costmap_2d's
+    ``worldToMap`` floors the same way). ``values`` are rows from the top, like a
+    map_server image above its origin: the last row is the rectangle's bottom row, and
+    its first value is the cell at ``bottom_left``. Give the cell's centre: a corner
+    computed in floating point (origin + k x resolution) can land a hair inside the
+    neighbouring cell.
+    """
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [{"bottom_left": {"x": -1.975, "y": -0.475}, "values": [[1.0, 1.0]]}]
+        },
+    )
+
+    bottom_left: WorldPoint = Field(
+        description="A point in metres inside the rectangle's bottom-left cell (best its "
+        "centre); that cell holds the first value of the last row of `values`."
+    )
+    values: Occupancy = Field(
+        description="p(occupied | cell) in [0, 1], a list of rows of equal length, rows from "
+        "the top (the last row is the bottom one, starting at `bottom_left`'s cell)."
     )
 
 

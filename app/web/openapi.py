@@ -16,6 +16,7 @@ from app.schemas import (
     Problem,
     StreamDone,
     StreamRefinement,
+    WorldPatch,
 )
 from app.web.problems import PROBLEM_MEDIA_TYPE
 
@@ -41,6 +42,7 @@ def install_openapi(app: FastAPI) -> None:
                 (MapFileUpload, "validation"),
                 (GridUpdate, "validation"),
                 (ProbabilityPatch, "validation"),
+                (WorldPatch, "validation"),
                 (StreamRefinement, "serialization"),
                 (NavPathStreamRefinement, "serialization"),
                 (StreamDone, "serialization"),

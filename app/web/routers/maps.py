@@ -16,12 +16,13 @@ from typing import Annotated, Any
 
 import numpy as np
 import pydantic_core
-from fastapi import APIRouter, Header, HTTPException, Request, Response
+from fastapi import APIRouter, Header, HTTPException, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from pydantic import ValidationError
 from starlette.datastructures import UploadFile
 
-from app.errors import GridTooLargeError, InputError, field_errors
+from app.errors import GridTooLargeError, InputError, Location, field_errors
+from app.inputs import MapGeometry, world_cell
 from app.prepared import content_key
 from app.schemas import (
     MAX_NAME_CHARS,
@@ -35,12 +36,25 @@ from app.schemas import (
     PatchRegion,
     ProbabilityPatch,
     SourceFormat,
+    WorldPatch,
+    first_bad_probability,
 )
 from app.web.deps import MapRecordDep, PlanningDep, SettingsDep
 from app.web.planning import Planning
 from app.web.problems import MAP_ERRORS, problem_doc
 from app.web.store import MapRecord, grid_bytes
-from mapio import MapFileError, MapTooLargeError, WorldFrame, excerpt, read_map
+from mapio import (
+    NATURAL_PATTERN,
+    NPY_MAGIC,
+    InvalidValueError,
+    MapFileError,
+    MapTooLargeError,
+    WorldFrame,
+    excerpt,
+    load_npy,
+    parse_int,
+    read_map,
+)
 from mapio.occupancy_grid import occupancy_grid_values
 
 router = APIRouter(tags=["maps"])
@@ -104,7 +118,8 @@ FILE_PARTS = ("file", "yaml")
 
 
 def _form_error(field: str, reason: str) -> InputError:
-    """An invalid multipart field (no JSON pointer: the body is not JSON)."""
+    """An invalid field of a body that is not JSON (a multipart part, an ``.npy`` patch):
+    no JSON pointer."""
     return InputError([FieldError(field=field, location="body", reason=reason)])
 
 
@@ -288,43 +303,83 @@ def _expected_version(if_match: str | None) -> int | None:
     return int(tag)
 
 
-def _patch_values(body: bytes, height: int, width: int) -> tuple[int, int, np.ndarray]:
+PATCH_NPY_MEDIA = ("application/octet-stream", "application/x-npy")
+"""Content types of an ``.npy`` patch body (one that starts with the NPY magic is one too)."""
+CORNER_PATTERN = f"^{NATURAL_PATTERN}$"
+
+
+def _patch_values(
+    body: bytes, media: str, query: tuple[str | None, str | None], geometry: MapGeometry
+) -> tuple[int, int, np.ndarray]:
     """A patch body as ``(top, left, values)`` in the service's rows, checked against the
-    map's size (in a thread of the pool)."""
+    map (in a thread of the pool): the one place that tells the four forms apart.
+
+    An ``.npy`` body (by its content type or its magic) with ``query``'s ``top`` and
+    ``left``; else JSON: a :class:`WorldPatch` (it has ``bottom_left``), a
+    :class:`ProbabilityPatch` (it has ``values``) or a :class:`GridUpdate`.
+    """
+    if media in PATCH_NPY_MEDIA or body.startswith(NPY_MAGIC):
+        top, left = _query_corner(query)
+        values = _npy_values(body, geometry)
+        return _placed(top, left, values, geometry, "query")
+    for name, text in zip(("top", "left"), query, strict=True):
+        if text is not None:
+            raise InputError.at(
+                name,
+                f"{name} in the query is for an .npy body; a JSON patch gives its rectangle "
+                "in the body",
+                "query",
+            )
     try:
         document = pydantic_core.from_json(body)
     except ValueError as exc:
         raise InputError.at("body", f"the body is not valid JSON: {exc}", pointer="") from None
-    model = ProbabilityPatch if isinstance(document, dict) and "values" in document else GridUpdate
+    model: type[GridUpdate | ProbabilityPatch | WorldPatch] = GridUpdate
+    if isinstance(document, dict) and "bottom_left" in document:
+        model = WorldPatch
+    elif isinstance(document, dict) and "values" in document:
+        model = ProbabilityPatch
     try:
         patch = model.model_validate(document)
     except ValidationError as exc:
         raise InputError(field_errors(exc.errors(), "body")) from None
     if isinstance(patch, GridUpdate):
-        if len(patch.data) != patch.width * patch.height:
-            raise InputError.at(
-                "data",
-                f"has {len(patch.data)} values but width x height = {patch.width} x "
-                f"{patch.height} = {patch.width * patch.height}",
-            )
-        for name, first, size, limit in (
-            ("width", patch.x, patch.width, width),
-            ("height", patch.y, patch.height, height),
-        ):
-            if first + size > limit:
-                start = "x" if name == "width" else "y"
-                raise InputError.at(
-                    name,
-                    f"{start} + {name} = {first + size} is past the map's {name} of {limit}",
-                )
-        values = occupancy_grid_values(
-            np.array(patch.data), patch.height, patch.width, patch.unknown
+        return _grid_update(patch, geometry.height, geometry.width)
+    if isinstance(patch, WorldPatch):
+        return _world_patch(patch, geometry)
+    return _placed(patch.top, patch.left, patch.values, geometry, "body")
+
+
+def _grid_update(patch: GridUpdate, height: int, width: int) -> tuple[int, int, np.ndarray]:
+    """A ``map_msgs/OccupancyGridUpdate``'s rectangle in the service's rows."""
+    if len(patch.data) != patch.width * patch.height:
+        raise InputError.at(
+            "data",
+            f"has {len(patch.data)} values but width x height = {patch.width} x "
+            f"{patch.height} = {patch.width * patch.height}",
         )
-        return height - patch.y - patch.height, patch.x, values
-    values = patch.values
     for name, first, size, limit in (
-        ("top", patch.top, values.shape[0], height),
-        ("left", patch.left, values.shape[1], width),
+        ("width", patch.x, patch.width, width),
+        ("height", patch.y, patch.height, height),
+    ):
+        if first + size > limit:
+            start = "x" if name == "width" else "y"
+            raise InputError.at(
+                name,
+                f"{start} + {name} = {first + size} is past the map's {name} of {limit}",
+            )
+    values = occupancy_grid_values(np.array(patch.data), patch.height, patch.width, patch.unknown)
+    return height - patch.y - patch.height, patch.x, values
+
+
+def _placed(
+    top: int, left: int, values: np.ndarray, geometry: MapGeometry, location: Location
+) -> tuple[int, int, np.ndarray]:
+    """Rows of values from ``(top, left)``, which must fit in the map (422 naming ``top`` or
+    ``left`` in ``location`` when they run past it)."""
+    for name, first, size, limit in (
+        ("top", top, values.shape[0], geometry.height),
+        ("left", left, values.shape[1], geometry.width),
     ):
         if first + size > limit:
             what = "rows" if name == "top" else "columns"
@@ -332,8 +387,81 @@ def _patch_values(body: bytes, height: int, width: int) -> tuple[int, int, np.nd
                 name,
                 f"{name} + the {size} {what} of values = {first + size} is past the map's "
                 f"{limit} {what}",
+                location,
             )
-    return patch.top, patch.left, values
+    return top, left, values
+
+
+def _query_corner(query: tuple[str | None, str | None]) -> tuple[int, int]:
+    """The ``top`` and ``left`` of an ``.npy`` patch's query, through mapio's integer parser."""
+    corner = []
+    for name, text in zip(("top", "left"), query, strict=True):
+        if text is None:
+            raise InputError.at(
+                name,
+                f"{name} is required with an .npy body: the query gives the cell of the "
+                "array's first value as top (its row) and left (its column), ?top=10&left=40",
+                "query",
+            )
+        try:
+            corner.append(parse_int(text, name, minimum=0))
+        except InvalidValueError as exc:
+            raise InputError.at(exc.field, exc.reason, "query") from None
+    return corner[0], corner[1]
+
+
+def _npy_values(body: bytes, geometry: MapGeometry) -> np.ndarray:
+    """An ``.npy`` body's values: read by mapio's reader as an upload's ``.npy`` is (no
+    pickle, its header checked before its data, at most the map's cells), then checked
+    as JSON rows are. Errors name ``body`` (it is not JSON: no pointer)."""
+    cells = geometry.height * geometry.width
+    try:
+        array = load_npy(body, max_cells=cells)
+    except MapTooLargeError as exc:
+        raise _form_error(
+            "body",
+            f"the .npy array is {exc.height} x {exc.width} = {exc.height * exc.width} cells, "
+            f"more than the map's {geometry.height} x {geometry.width} = {cells}",
+        ) from None
+    except MapFileError as exc:
+        raise _form_error("body", exc.reason) from None
+    values = np.ascontiguousarray(array, dtype=np.float64)
+    del array
+    bad = first_bad_probability(values)
+    if bad is not None:
+        raise _form_error("body", bad[0])
+    return values
+
+
+def _world_patch(patch: WorldPatch, geometry: MapGeometry) -> tuple[int, int, np.ndarray]:
+    """A :class:`WorldPatch`'s rectangle in cells: its bottom-left cell is the one holding
+    ``bottom_left`` (:func:`app.inputs.world_cell`, as for a start in metres)."""
+    bottom, left = world_cell(
+        geometry, "bottom_left", patch.bottom_left, "body", "give top and left (cells) instead"
+    )
+    rows, cols = patch.values.shape
+    if rows > bottom + 1:
+        raise InputError.at(
+            "values",
+            f"values has {rows} rows, but bottom_left is in row {bottom} of the map, so only "
+            f"{bottom + 1} fit up to the top row (the last row of values is bottom_left's)",
+        )
+    if left + cols > geometry.width:
+        raise InputError.at(
+            "values",
+            f"values has {cols} columns, but bottom_left is in column {left} of the map's "
+            f"{geometry.width}, so only {geometry.width - left} fit",
+        )
+    return bottom - rows + 1, left, patch.values
+
+
+_PATCH_NPY_DOC = (
+    "A NumPy `.npy` 2-D array of p(occupied) in [0, 1] (float; bool and integer arrays are "
+    "read as numbers), row 0 the top row, placed with its first value at the query's `top` "
+    "and `left`; also sent as `application/x-npy`, or under any content type when it starts "
+    "with the NPY magic. Read as an uploaded `.npy` is: never unpickled, its header checked "
+    "first."
+)
 
 
 @router.patch(
@@ -342,17 +470,29 @@ def _patch_values(body: bytes, height: int, width: int) -> tuple[int, int, np.nd
     responses={
         **MAP_ERRORS,
         412: problem_doc("`If-Match` names another version than the map's: get it again."),
-        422: problem_doc("The patch is not a rectangle of valid values inside the map."),
+        422: problem_doc(
+            "The patch is not a rectangle of valid values inside the map, or it is in metres "
+            "on a map without a world frame; the problem names the field."
+        ),
         503: problem_doc("The map store is unreachable; try again after Retry-After."),
         507: problem_doc("The store has no room for the patch."),
     },
     openapi_extra={
         "requestBody": {
             "required": True,
+            "description": "JSON (**GridUpdate**, **ProbabilityPatch** or **WorldPatch**), or "
+            + _PATCH_NPY_DOC,
             "content": {
                 "application/json": {
-                    "schema": {"oneOf": [_schema("GridUpdate"), _schema("ProbabilityPatch")]}
-                }
+                    "schema": {
+                        "oneOf": [
+                            _schema("GridUpdate"),
+                            _schema("ProbabilityPatch"),
+                            _schema("WorldPatch"),
+                        ]
+                    }
+                },
+                "application/octet-stream": {"schema": {"type": "string", "format": "binary"}},
             },
         }
     },
@@ -366,27 +506,59 @@ async def patch_map(
         str | None,
         Header(description="Patch only if the map is at this version (its ETag); else 412."),
     ] = None,
+    top: Annotated[
+        str | None,
+        Query(
+            pattern=CORNER_PATTERN,
+            description="With an `.npy` body (required then, refused otherwise): the row of "
+            "the array's first row (row 0 is the top row).",
+            examples=["10"],
+        ),
+    ] = None,
+    left: Annotated[
+        str | None,
+        Query(
+            pattern=CORNER_PATTERN,
+            description="With an `.npy` body (required then, refused otherwise): the column "
+            "of the array's first column.",
+            examples=["40"],
+        ),
+    ] = None,
 ) -> MapPatched:
     """Give a rectangle of the map new values: the map's next version.
 
-    The body is a ROS `map_msgs/OccupancyGridUpdate` as JSON (`x`, `y`, `width`,
-    `height`, `data` with -1 or 0..100, rows from the bottom, as in an OccupancyGrid
-    upload) or probabilities (`top`, `left`, `values`: rows from the top). Plans and
-    streams started after the answer plan on the new version (their `map_version`
-    says so); the planner processes update the map's tables for the rectangle only.
-    A bad patch is refused with 422 naming the field, and the version stays.
+    The body is one of four forms:
+
+    - a ROS `map_msgs/OccupancyGridUpdate` as JSON (**GridUpdate**: `x`, `y`, `width`,
+      `height`, `data` with -1 or 0..100, rows from the bottom, as in an OccupancyGrid
+      upload);
+    - probabilities in cells (**ProbabilityPatch**: `top`, `left`, `values`: rows from
+      the top);
+    - probabilities in metres (**WorldPatch**, maps with a world frame and yaw 0:
+      `bottom_left` `{"x", "y"}`, the point whose cell is the rectangle's bottom-left one,
+      and `values`, rows from the top as in a map_server image above its origin);
+    - an `.npy` array of probabilities (`application/octet-stream`), row 0 the top row,
+      its first cell at the query's `top` and `left`.
+
+    Plans and streams started after the answer plan on the new version (their
+    `map_version` says so); the planner processes update the map's tables for the
+    rectangle only. A bad patch is refused with 422 naming the field, and the version
+    stays.
     """
     began = time.monotonic()
     expected = _expected_version(if_match)
+    media = request.headers.get("content-type", "").split(";", 1)[0].strip().lower()
     body = await request.body()
-    top, left, values = await run_in_threadpool(_patch_values, body, record.height, record.width)
-    stored = await planning.patch(record, top, left, values, expected)
+    top_row, left_col, values = await run_in_threadpool(
+        _patch_values, body, media, (top, left), record.geometry
+    )
+    stored = await planning.patch(record, top_row, left_col, values, expected)
     response.headers["ETag"] = _etag(stored.version)
     rows, cols = values.shape
     return MapPatched(
         id=stored.id,
         version=stored.version,
-        region=PatchRegion(top=top, left=left, height=rows, width=cols),
+        region=PatchRegion(top=top_row, left=left_col, height=rows, width=cols),
         elapsed_ms=round((time.monotonic() - began) * 1000.0, 3),
     )
 
