@@ -151,16 +151,19 @@ def test_a_stream_still_refining_moves_to_the_new_version(
 ) -> None:
     map_id = _upload(http)
     workers = server.worker_pids()
-    with connect_sse(http, "POST", f"/maps/{map_id}/plan/stream", json=BODY) as source:
-        # The planners are stopped: the job on version 1 waits in their pipe, unplanned.
-        for pid in workers:
-            os.kill(pid, signal.SIGSTOP)
-        try:
+    # The planners are stopped: the job on version 1 waits in their pipe, unplanned, while
+    # the patch comes.
+    for pid in workers:
+        os.kill(pid, signal.SIGSTOP)
+    try:
+        with connect_sse(http, "POST", f"/maps/{map_id}/plan/stream", json=BODY) as source:
             _patch(http, map_id, WALL)
-        finally:
             for pid in workers:
                 os.kill(pid, signal.SIGCONT)
-        events = list(_events(source))
+            events = list(_events(source))
+    finally:
+        for pid in workers:
+            os.kill(pid, signal.SIGCONT)
     changed, *run, done = events
     assert (changed.event, changed.data["version"], changed.data["previous_version"]) == (
         "map",
