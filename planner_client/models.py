@@ -252,7 +252,8 @@ class Done:
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> Done:
-        return cls(**_fields(cls, data))
+        # A service from before versions existed does not send map_version.
+        return cls(**_fields(cls, {"map_version": 1, **data}))
 
 
 @dataclass(frozen=True)
