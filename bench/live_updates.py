@@ -29,18 +29,24 @@ from __future__ import annotations
 
 import argparse
 import io
+import json
 import sys
+import threading
 import time
 from pathlib import Path
 
 import httpx
 import numpy as np
+from httpx_sse import connect_sse
+from scipy import ndimage
+from skimage.graph import MCP
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from maps import MAPS_DIR, describe_machine, real_maps, synthetic_grid
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from live import live_server  # the tests' one way to start a service
+from reference import reference_cell_costs  # the tests' independent c(x), eq. 3
 
 from mapio import read_map
 from planner_core import CostParameters, prepare_map
@@ -130,11 +136,134 @@ def service_rows(patches: int) -> list[str]:
     return rows
 
 
+FOLLOWERS = 8
+"""Follow-mode streams open while the map is patched (issue 22's target)."""
+
+
+class _Follower(threading.Thread):
+    """A follow-mode stream read in a thread: every event with the time it came."""
+
+    def __init__(self, url: str, body: dict) -> None:
+        super().__init__(daemon=True)
+        self.url, self.body = url, body
+        self.events: list[tuple[float, str, dict]] = []
+
+    def run(self) -> None:
+        with (
+            httpx.Client(timeout=600) as client,
+            connect_sse(client, "POST", self.url, json=self.body) as source,
+        ):
+            for sse in source.iter_sse():
+                self.events.append((time.perf_counter(), sse.event, json.loads(sse.data)))
+
+    def settled(self, version: int) -> bool:
+        return any(
+            kind == "settled" and data["map_version"] == version for _, kind, data in self.events
+        )
+
+    def on(self, version: int) -> list[tuple[float, dict]]:
+        """The refinements on ``version``, with when they came."""
+        return [
+            (at, data)
+            for at, kind, data in self.events
+            if kind == "refinement" and data["map_version"] == version
+        ]
+
+
+def _settle(followers: list[_Follower], version: int, seconds: float = 600.0) -> None:
+    """Wait until every stream has settled on ``version``."""
+    until = time.monotonic() + seconds
+    while not all(f.settled(version) for f in followers):
+        if time.monotonic() > until:
+            raise TimeoutError(f"the streams did not settle on version {version}")
+        time.sleep(0.002)
+
+
+def _free_pairs(occ: np.ndarray, count: int, rng: np.random.Generator) -> list[tuple]:
+    """Start-goal pairs on free cells of one 4-connected free component, far apart."""
+    labels, _ = ndimage.label(occ <= 0.5)
+    largest = np.bincount(labels.ravel())[1:].argmax() + 1
+    free = np.argwhere(labels == largest)
+    pairs = []
+    while len(pairs) < count:
+        a, b = free[rng.integers(len(free), size=2)]
+        if np.abs(a - b).sum() >= max(occ.shape) // 2:
+            pairs.append((tuple(map(int, a)), tuple(map(int, b))))
+    return pairs
+
+
+def follow_rows(patches: int) -> list[str]:
+    """Follow-mode streams through patches: a patch's answer to each stream's first refinement
+    on the new version, beside a new stream's first refinement (planning from scratch)."""
+    rows = []
+    rng = np.random.default_rng(2)
+    for name, load in _maps()[:2]:
+        occ = np.array(load(), dtype=np.float64)
+        cells = occ.size
+        limits = {
+            "QTREE_MAX_CELLS_PER_MAP": str(cells),
+            "QTREE_MAX_BODY_BYTES": str(cells * 8 + 1024 * 1024),
+            "QTREE_MAX_STORE_BYTES": str(16 * cells * 8),
+            "QTREE_MAX_CONCURRENT_PLANS": str(2 * FOLLOWERS),
+            "QTREE_LOG_LEVEL": "warning",
+            "QTREE_WORKERS": "2",
+        }
+        with live_server(**limits) as server, httpx.Client(base_url=server.url, timeout=600) as c:
+            uploaded = c.post("/maps", files={"file": ("map.npy", _npy(occ))})
+            assert uploaded.status_code == 201, uploaded.text
+            url = f"{server.url}/maps/{uploaded.json()['id']}/plan/stream"
+            pairs = _free_pairs(occ, FOLLOWERS, rng)
+            followers = [_Follower(url, {"start": a, "goal": b, "follow": True}) for a, b in pairs]
+            for follower in followers:
+                follower.start()
+            _settle(followers, 1)
+            grid = occ.copy()
+            side = 64
+            first, fresh, last = [], [], []
+            for index in range(patches):
+                top = int(rng.integers(0, occ.shape[0] - side + 1))
+                left = int(rng.integers(0, occ.shape[1] - side + 1))
+                value = 1.0 if index % 2 == 0 else 0.0
+                body = {"top": top, "left": left, "values": [[value] * side] * side}
+                response = c.patch(url.removesuffix("/plan/stream"), json=body)
+                answered = time.perf_counter()
+                assert response.status_code == 200, response.text
+                grid[top : top + side, left : left + side] = value
+                version = response.json()["version"]
+                _settle(followers, version)
+                for follower in followers:
+                    run = follower.on(version)
+                    first.append(run[0][0] - answered)
+                    last.append(run[-1][0] - answered)
+                a, b = pairs[0]
+                began = time.perf_counter()
+                with connect_sse(c, "POST", url, json={"start": a, "goal": b}) as source:
+                    event = next(iter(source.iter_sse()))
+                    fresh.append(time.perf_counter() - began)
+                    assert json.loads(event.data)["map_version"] == version
+            # The last version's optimum, against an independent solver (skimage's Dijkstra).
+            costs, _ = reference_cell_costs(grid, 0.5, 0.001, 1.0)
+            mcp = MCP(costs, offsets=[(1, 0), (-1, 0), (0, 1), (0, -1)], fully_connected=False)
+            for follower, (a, b) in zip(followers, pairs, strict=True):
+                cumulative, _ = mcp.find_costs([a], [b])
+                optimum = follower.on(version)[-1][1]
+                assert optimum["optimal"], optimum
+                assert np.isclose(optimum["cost"], cumulative[b], rtol=1e-9), (optimum, a, b)
+        rows.append(
+            f"{name:<24} {_percentile(first, 50):>9.1f} {_percentile(first, 99):>8.1f} "
+            f"{_percentile(last, 50):>9.0f} {_percentile(last, 99):>8.0f} "
+            f"{_percentile(fresh, 50):>9.1f} {_percentile(fresh, 99):>8.1f}"
+        )
+        print(rows[-1], flush=True)
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--patches", type=int, default=40)
     parser.add_argument("--save", type=Path)
     parser.add_argument("--service", action="store_true", help="also through a live service")
+    parser.add_argument("--follow-patches", type=int, default=20)
     args = parser.parse_args()
     params = CostParameters()
     lines = [*describe_machine(), ""]
@@ -177,6 +306,18 @@ def main() -> None:
         service += [header, "-" * len(header)]
         print("\n".join(service), flush=True)
         lines += service + service_rows(args.patches)
+        columns = ("map", "first p50", "p99", "optimum p50", "p99", "new p50", "p99")
+        header = "{:<24} {:>9} {:>8} {:>9} {:>8} {:>9} {:>8}".format(*columns)
+        follow = [
+            "",
+            f"{FOLLOWERS} follow-mode streams, {args.follow_patches} patches of 64^2 (ms after "
+            "the PATCH answer: each stream's first refinement and its optimum on the new "
+            "version; new: a stream opened after the patch, to its first refinement):",
+            header,
+            "-" * len(header),
+        ]
+        print("\n".join(follow), flush=True)
+        lines += follow + follow_rows(args.follow_patches)
     if args.save:
         args.save.write_text("\n".join(lines) + "\n")
 
