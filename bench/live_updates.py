@@ -154,7 +154,8 @@ class _Follower(threading.Thread):
             connect_sse(client, "POST", self.url, json=self.body) as source,
         ):
             for sse in source.iter_sse():
-                self.events.append((time.perf_counter(), sse.event, json.loads(sse.data)))
+                data = json.loads(sse.data) if sse.data else None
+                self.events.append((time.perf_counter(), sse.event, data))
 
     def settled(self, version: int) -> bool:
         return any(
@@ -241,18 +242,106 @@ def follow_rows(patches: int) -> list[str]:
                     event = next(iter(source.iter_sse()))
                     fresh.append(time.perf_counter() - began)
                     assert json.loads(event.data)["map_version"] == version
-            # The last version's optimum, against an independent solver (skimage's Dijkstra).
-            costs, _ = reference_cell_costs(grid, 0.5, 0.001, 1.0)
-            mcp = MCP(costs, offsets=[(1, 0), (-1, 0), (0, 1), (0, -1)], fully_connected=False)
             for follower, (a, b) in zip(followers, pairs, strict=True):
-                cumulative, _ = mcp.find_costs([a], [b])
-                optimum = follower.on(version)[-1][1]
+                optimum = follower.on(version)[-1][1]  # the last version's, checked
                 assert optimum["optimal"], optimum
-                assert np.isclose(optimum["cost"], cumulative[b], rtol=1e-9), (optimum, a, b)
+                assert np.isclose(optimum["cost"], _optimum(grid, a, b), rtol=1e-9), (a, b)
         rows.append(
             f"{name:<24} {_percentile(first, 50):>9.1f} {_percentile(first, 99):>8.1f} "
             f"{_percentile(last, 50):>9.0f} {_percentile(last, 99):>8.0f} "
             f"{_percentile(fresh, 50):>9.1f} {_percentile(fresh, 99):>8.1f}"
+        )
+        print(rows[-1], flush=True)
+    return rows
+
+
+def _optimum(grid: np.ndarray, start: tuple, goal: tuple) -> float:
+    """An independent solver's optimum of eq. 1: skimage's Dijkstra on the tests' c(x)."""
+    costs, _ = reference_cell_costs(grid, 0.5, 0.001, 1.0)
+    mcp = MCP(costs, offsets=[(1, 0), (-1, 0), (0, 1), (0, -1)], fully_connected=False)
+    cumulative, _ = mcp.find_costs([start], [goal])
+    return float(cumulative[goal])
+
+
+def _probe(url: str, times: list[float], running: threading.Event) -> None:
+    """``GET /healthz`` every 50 ms while ``running``: how long each answer took."""
+    with httpx.Client(base_url=url, timeout=60) as client:
+        while running.is_set():
+            began = time.perf_counter()
+            assert client.get("/healthz").status_code == 200
+            times.append(time.perf_counter() - began)
+            time.sleep(0.05)
+
+
+def load_rows(rate: float, seconds: float) -> list[str]:
+    """Patches at ``rate`` per second for ``seconds`` with follow-mode streams open: errors,
+    the final grid against the patches applied in order, memory, and /healthz meanwhile."""
+    rows = []
+    rng = np.random.default_rng(3)
+    for name, load in _maps()[:2]:
+        occ = np.array(load(), dtype=np.float64)
+        cells = occ.size
+        limits = {
+            "QTREE_MAX_CELLS_PER_MAP": str(cells),
+            "QTREE_MAX_BODY_BYTES": str(cells * 8 + 1024 * 1024),
+            "QTREE_MAX_STORE_BYTES": str(64 * cells * 8),
+            "QTREE_MAX_CONCURRENT_PLANS": str(2 * FOLLOWERS),
+            "QTREE_LOG_LEVEL": "warning",
+            "QTREE_WORKERS": "2",
+        }
+        with live_server(**limits) as server, httpx.Client(base_url=server.url, timeout=600) as c:
+            uploaded = c.post("/maps", files={"file": ("map.npy", _npy(occ))})
+            assert uploaded.status_code == 201, uploaded.text
+            map_url = f"/maps/{uploaded.json()['id']}"
+            pairs = _free_pairs(occ, FOLLOWERS, rng)
+            url = f"{server.url}{map_url}/plan/stream"
+            followers = [_Follower(url, {"start": a, "goal": b, "follow": True}) for a, b in pairs]
+            for follower in followers:
+                follower.start()
+            _settle(followers, 1)
+            memory_before = server.resident_bytes()
+            health: list[float] = []
+            running = threading.Event()
+            running.set()
+            prober = threading.Thread(
+                target=_probe, args=(server.url, health, running), daemon=True
+            )
+            prober.start()
+            grid = occ.copy()
+            statuses: dict[int, int] = {}
+            count = int(rate * seconds)
+            began = time.perf_counter()
+            for index in range(count):
+                time.sleep(max(0.0, began + index / rate - time.perf_counter()))
+                side = int(rng.integers(16, 65))
+                top = int(rng.integers(0, occ.shape[0] - side + 1))
+                left = int(rng.integers(0, occ.shape[1] - side + 1))
+                values = np.round(rng.uniform(0, 1, (side, side)) ** 4, 3)
+                body = {"top": top, "left": left, "values": values.tolist()}
+                response = c.patch(map_url, json=body)
+                statuses[response.status_code] = statuses.get(response.status_code, 0) + 1
+                if response.status_code == 200:
+                    grid[top : top + side, left : left + side] = values
+            took = time.perf_counter() - began
+            version = c.get(map_url).json()["version"]
+            _settle(followers, version)
+            running.clear()
+            prober.join()
+            memory_after = server.resident_bytes()
+            stored = np.load(io.BytesIO(c.get(f"{map_url}/grid.npy").content))
+            assert np.array_equal(stored, grid.astype(np.float32)), "a patch was lost"
+            errors = sum(kind == "error" for f in followers for _, kind, _ in f.events)
+            for follower, (a, b) in zip(followers, pairs, strict=True):
+                optimum = follower.on(version)[-1][1]
+                assert optimum["optimal"] and np.isclose(
+                    optimum["cost"], _optimum(grid, a, b), rtol=1e-9
+                ), (optimum, a, b)
+        rows.append(
+            f"{name:<24} {count:>7} {count / took:>6.1f} {statuses.get(200, 0):>6} "
+            f"{sum(n for s, n in statuses.items() if s != 200):>6} {errors:>6} "
+            f"{version:>7} {memory_before / 2**20:>8.0f} {memory_after / 2**20:>8.0f} "
+            f"{(memory_after / memory_before - 1) * 100:>+6.1f} "
+            f"{_percentile(health, 50):>7.1f} {_percentile(health, 99):>7.1f}"
         )
         print(rows[-1], flush=True)
     return rows
@@ -264,6 +353,8 @@ def main() -> None:
     parser.add_argument("--save", type=Path)
     parser.add_argument("--service", action="store_true", help="also through a live service")
     parser.add_argument("--follow-patches", type=int, default=20)
+    parser.add_argument("--rate", type=float, default=10.0, help="patches per second (load)")
+    parser.add_argument("--seconds", type=float, default=60.0, help="length of the load run")
     args = parser.parse_args()
     params = CostParameters()
     lines = [*describe_machine(), ""]
@@ -318,6 +409,23 @@ def main() -> None:
         ]
         print("\n".join(follow), flush=True)
         lines += follow + follow_rows(args.follow_patches)
+        columns = ("map", "patches", "per s", "200", "other", "errors", "version")
+        columns += ("MiB before", "after", "%", "healthz p50", "p99")
+        header = "{:<24} {:>7} {:>6} {:>6} {:>6} {:>6} {:>7} {:>8} {:>8} {:>6} {:>7} {:>7}".format(
+            *columns
+        )
+        load = [
+            "",
+            f"Load: {args.rate:g} patches/s (16^2-64^2, random values) for {args.seconds:g} s "
+            f"with {FOLLOWERS} follow-mode streams open (memory: the service's resident set "
+            "once the streams settled on version 1, and after the run once they settled on "
+            "the last; healthz in ms); the stored grid equals the patches applied in order, "
+            "and every stream's last optimum equals skimage's MCP on it:",
+            header,
+            "-" * len(header),
+        ]
+        print("\n".join(load), flush=True)
+        lines += load + load_rows(args.rate, args.seconds)
     if args.save:
         args.save.write_text("\n".join(lines) + "\n")
 

@@ -74,6 +74,7 @@ class LoadedMaps:
             held = Versioned(1, base, {CostParameters(): self.costs(ref.key, CostParameters())})
             if ref.version == 1:
                 return held
+        first = held.version == 1
         for patch in self.files.patches(ref.key, ref.map_id, held.version, ref.version):
             top, left, height, width = patch.region
             pmap = held.pmap.patched(top, left, patch.values)
@@ -84,6 +85,10 @@ class LoadedMaps:
             }
             held = Versioned(patch.version, pmap, costs)
         self._patched[ref.map_id] = held
+        if first:
+            # Version 1 is mapped again on demand (another map of its content, a restart of
+            # this one); held meanwhile, its pages would double what the map costs here.
+            self._unmap(ref.key)
         return held
 
     def costs_at(self, ref: MapVersion, params: CostParameters) -> tuple[Versioned, BlockCosts]:
@@ -132,8 +137,12 @@ class LoadedMaps:
         if map_id is not None:
             self._patched.pop(map_id, None)
         else:
-            self._maps.pop(key, None)
-            for cached in [k for k in self._costs if k[0] == key]:
-                del self._costs[cached]
+            self._unmap(key)
         gc.collect()  # a finished job's frames may hold the maps in a cycle
         release_memory()
+
+    def _unmap(self, key: str) -> None:
+        """Drop a content key's prepared map and cost tables (jobs using them keep them)."""
+        self._maps.pop(key, None)
+        for cached in [k for k in self._costs if k[0] == key]:
+            del self._costs[cached]
