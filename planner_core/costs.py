@@ -24,12 +24,13 @@ import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from planner_core.arrays import stored_array
 from planner_core.budget import SearchCosts
 from planner_core.errors import InvalidInputError
-from planner_core.feasibility import Feasibility, epsilon_feasibility
+from planner_core.feasibility import Feasibility, epsilon_feasibility, patched_feasibility
 from planner_core.grid import Grid
 from planner_core.landmarks import Landmarks
 from planner_core.numbering import Layout, level_offsets, level_view, meeting_ranges
@@ -268,8 +269,19 @@ def _cell_tables(
 
 
 def _unit_floor(cell_units: np.ndarray) -> int:
-    feasible = cell_units[cell_units > 0]
-    return int(feasible.min()) if feasible.size else 0
+    """The cheapest feasible cell's cost in quanta (0 when no cell is feasible)."""
+    return int(_least_positive(cell_units))
+
+
+@numba.njit(cache=True, nogil=True)
+def _least_positive(values):
+    """The least positive value, 0 if none: one pass, no temporary arrays (a 2048^2 map's
+    mask and copy took longer than the pass)."""
+    least = 0
+    for value in values.ravel():
+        if value > 0 and (least == 0 or value < least):
+            least = value
+    return least
 
 
 def block_costs(grid: Grid, params: CostParameters) -> BlockCosts:
@@ -306,11 +318,11 @@ def patched_costs(costs: BlockCosts, grid: Grid, region: tuple[int, int, int, in
 
     Only the cells of the region and the nodes whose blocks meet it are summed again
     (integers, so the tables equal :func:`block_costs` exactly); the free components are
-    labelled again over the whole map (:func:`planner_core.feasibility.epsilon_feasibility`),
-    since a wall anywhere can split one. The landmark distances stay when no cell got
-    cheaper: they are then still lower bounds, and consistent (an edge's cost only rose); a
-    patch that lowers a cost drops them, and the T_W search falls back on its L1 bound,
-    still exact. The measured search costs stay, as the model they are.
+    searched again only where the region can have split or joined them
+    (:func:`planner_core.feasibility.patched_feasibility`). The landmark distances stay
+    when no cell got cheaper: they are then still lower bounds, and consistent (an edge's
+    cost only rose); a patch that lowers a cost drops them, and the T_W search falls back
+    on its L1 bound, still exact. The measured search costs stay, as the model they are.
     """
     top, left, bottom, right = region
     layout = costs.layout
@@ -335,7 +347,8 @@ def patched_costs(costs: BlockCosts, grid: Grid, region: tuple[int, int, int, in
         unit_floor = int(new_feasible.min())
     elif np.any(old_units == unit_floor):
         unit_floor = None  # the cheapest cell may be gone: look again
-    patched = _costs(grid, costs.params, infeasible, units, costs.quantum, unit_floor)
+    feasibility = patched_feasibility(costs.feasibility, grid, infeasible, region)
+    patched = _costs(grid, costs.params, infeasible, units, costs.quantum, unit_floor, feasibility)
     return dataclasses.replace(
         patched,
         landmarks=None if cheaper else costs.landmarks,
@@ -343,7 +356,7 @@ def patched_costs(costs: BlockCosts, grid: Grid, region: tuple[int, int, int, in
     )
 
 
-def _costs(grid, params, infeasible, units, quantum, unit_floor) -> BlockCosts:
+def _costs(grid, params, infeasible, units, quantum, unit_floor, feasibility=None) -> BlockCosts:
     for table in (infeasible, units):
         table.setflags(write=False)
     if unit_floor is None:
@@ -351,7 +364,7 @@ def _costs(grid, params, infeasible, units, quantum, unit_floor) -> BlockCosts:
         unit_floor = _unit_floor(cells[: grid.height, : grid.width])
     return BlockCosts(
         shape=(grid.height, grid.width),
-        feasibility=epsilon_feasibility(grid, infeasible),
+        feasibility=feasibility or epsilon_feasibility(grid, infeasible),
         infeasible=infeasible,
         units=units,
         unit_floor=unit_floor,

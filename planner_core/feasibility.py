@@ -37,7 +37,7 @@ from planner_core.graph import maximal_blocks, neighbour_buffers, neighbours
 from planner_core.grid import Grid
 from planner_core.numbering import aligned, level_offsets, real_end
 
-__all__ = ["Feasibility", "epsilon_feasibility"]
+__all__ = ["Feasibility", "epsilon_feasibility", "patched_feasibility"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -150,6 +150,280 @@ def _label_components(sides, free):
     return labels, cells
 
 
+@numba.njit(cache=True, nogil=True)
+def _find(parent, k):
+    while parent[k] != k:
+        parent[k] = parent[parent[k]]
+        k = parent[k]
+    return k
+
+
+@numba.njit(cache=True, nogil=True)
+def _open_roots_unique(pair_class, pair_label, explore, parent, exhausted, first_open):
+    """Whether each label to explore is held by at most one class root not yet exhausted."""
+    first_open[:] = -1
+    for p in range(pair_class.size):
+        j = pair_label[p]
+        if not explore[j]:
+            continue
+        root = _find(parent, pair_class[p])
+        if exhausted[root]:
+            continue
+        if first_open[j] == -1:
+            first_open[j] = root
+        elif first_open[j] != root:
+            return False
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def _relabel_patch(old_labels, old_counts, free, top, left, bottom, right, budget):
+    """The free components after a patch of rows top..bottom, columns left..right.
+
+    Outside the patch nothing changed, so a component can change only through
+    the patch: the free cells of the patch and of its one-cell ring are the
+    seeds, joined where adjacent into classes. Two classes can be joined
+    outside the patch only if they hold ring cells of one old component, and
+    every piece an old component may have split into holds a ring cell (a
+    path from the piece into the patch crosses the ring). So only old
+    components held by two classes or more are searched, breadth-first from
+    all their classes at once, until each is held by at most one class whose
+    search has not run out: a class that ran out is a whole component, found
+    cell by cell (the smaller pieces of a split); the one left keeps the old
+    label. A class holding ring cells of several old components (the patch
+    joined them) keeps the largest one's label, and the others' cells are
+    relabelled in one pass over the map.
+
+    Returns ``(done, labels, counts)``; not ``done`` when the search visited
+    more than ``budget`` cells (a wall across a large component): label
+    afresh then. Labels are not those a fresh labelling gives, nor
+    consecutive (a component's cells may be 0); the components are the same.
+    """
+    height, width = free.shape
+    box_top, box_left = max(top - 1, 0), max(left - 1, 0)
+    box_bottom, box_right = min(bottom + 1, height), min(right + 1, width)
+    box_width = box_right - box_left
+    box_cells = (box_bottom - box_top) * box_width
+    labels = old_labels.copy()
+    counts = np.zeros(old_counts.size + box_cells + 1, dtype=np.int64)
+    counts[: old_counts.size] = old_counts
+    for r in range(top, bottom):
+        for c in range(left, right):
+            if old_labels[r, c] > 0:
+                counts[old_labels[r, c]] -= 1
+            labels[r, c] = 0
+    # Seeds, joined where adjacent.
+    parent = np.arange(box_cells)
+    seed = np.zeros(box_cells, dtype=np.bool_)
+    for r in range(box_top, box_bottom):
+        for c in range(box_left, box_right):
+            seed[(r - box_top) * box_width + c - box_left] = free[r, c]
+    for r in range(box_top, box_bottom):
+        for c in range(box_left, box_right):
+            k = (r - box_top) * box_width + c - box_left
+            if not seed[k]:
+                continue
+            if c + 1 < box_right and seed[k + 1]:
+                a, b = _find(parent, k), _find(parent, k + 1)
+                parent[max(a, b)] = min(a, b)
+            if r + 1 < box_bottom and seed[k + box_width]:
+                a, b = _find(parent, k), _find(parent, k + box_width)
+                parent[max(a, b)] = min(a, b)
+    # Classes (compact ids) and the old components their ring cells hold.
+    class_of = np.full(box_cells, -1, dtype=np.int64)
+    classes = 0
+    for k in range(box_cells):
+        if seed[k] and parent[k] == k:
+            class_of[k] = classes
+            classes += 1
+    label_index = {np.int32(0): 0}
+    old_of = np.zeros(box_cells + 1, dtype=np.int32)  # label index -> old label
+    pair_class = np.empty(box_cells, dtype=np.int64)
+    pair_label = np.empty(box_cells, dtype=np.int64)
+    pairs = 0
+    for r in range(box_top, box_bottom):
+        for c in range(box_left, box_right):
+            k = (r - box_top) * box_width + c - box_left
+            if not seed[k]:
+                continue
+            klass = class_of[_find(parent, k)]
+            labels[r, c] = -(klass + 1)
+            if top <= r < bottom and left <= c < right:
+                continue
+            old = old_labels[r, c]
+            if old not in label_index:
+                label_index[old] = len(label_index)
+                old_of[label_index[old]] = old
+            pair_class[pairs] = klass
+            pair_label[pairs] = label_index[old]
+            pairs += 1
+    # Drop repeated (class, label) pairs; count the classes holding each label.
+    seen = set()
+    kept = 0
+    for p in range(pairs):
+        key = pair_class[p] * (box_cells + 1) + pair_label[p]
+        if key not in seen:
+            seen.add(key)
+            pair_class[kept], pair_label[kept] = pair_class[p], pair_label[p]
+            kept += 1
+    pair_class, pair_label = pair_class[:kept], pair_label[:kept]
+    n_labels = len(label_index)
+    holders = np.zeros(n_labels, dtype=np.int64)
+    for p in range(kept):
+        holders[pair_label[p]] += 1
+    explore = holders >= 2
+    # The search: from every ring seed of a class holding a label to explore.
+    cparent = np.arange(classes)
+    exhausted = np.zeros(classes, dtype=np.bool_)
+    pending = np.zeros(classes, dtype=np.int64)
+    searched = np.zeros(classes, dtype=np.bool_)
+    for p in range(kept):
+        if explore[pair_label[p]]:
+            searched[pair_class[p]] = True
+    first_open = np.empty(n_labels, dtype=np.int64)
+    capacity = budget + box_cells
+    queue_cell = np.empty(capacity, dtype=np.int64)
+    queue_class = np.empty(capacity, dtype=np.int64)
+    touched = np.empty(budget, dtype=np.int64)  # cells outside the box, in visit order
+    n_touched = 0
+    head = tail = 0
+    if explore.any():
+        for r in range(box_top, box_bottom):
+            for c in range(box_left, box_right):
+                k = (r - box_top) * box_width + c - box_left
+                inside = top <= r < bottom and left <= c < right
+                if seed[k] and not inside and searched[class_of[_find(parent, k)]]:
+                    klass = class_of[_find(parent, k)]
+                    queue_cell[tail], queue_class[tail] = r * width + c, klass
+                    tail += 1
+                    pending[klass] += 1
+        done = False
+        while not done:
+            cell, klass = queue_cell[head], queue_class[head]
+            head += 1
+            r0, c0 = cell // width, cell % width
+            event = False
+            for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+                r, c = r0 + dr, c0 + dc
+                if r < 0 or r >= height or c < 0 or c >= width or not free[r, c]:
+                    continue
+                mark = labels[r, c]
+                if mark > 0:
+                    if n_touched == budget:
+                        return False, labels, counts
+                    labels[r, c] = -(klass + 1)
+                    touched[n_touched] = r * width + c
+                    n_touched += 1
+                    queue_cell[tail], queue_class[tail] = r * width + c, klass
+                    tail += 1
+                    pending[_find(cparent, klass)] += 1
+                else:
+                    a, b = _find(cparent, klass), _find(cparent, -mark - 1)
+                    if a != b:
+                        root, other = min(a, b), max(a, b)
+                        cparent[other] = root
+                        pending[root] += pending[other]
+                        event = True
+            root = _find(cparent, klass)
+            pending[root] -= 1
+            if pending[root] == 0:
+                exhausted[root] = True
+                event = True
+            if event:
+                done = _open_roots_unique(
+                    pair_class, pair_label, explore, cparent, exhausted, first_open
+                )
+            if head == tail:
+                done = True
+    # Labels: each open class root keeps an old label (its largest), exhausted roots take
+    # one not taken, or a new one; the other old labels of a root join its label.
+    final = np.full(classes, -1, dtype=np.int64)
+    taken = np.zeros(n_labels, dtype=np.bool_)
+    remap = np.arange(counts.size)
+    merged = False
+    next_label = old_counts.size
+    for phase in range(2):  # open roots first: they hold the cells not searched
+        for klass in range(classes):
+            root = _find(cparent, klass)
+            if root != klass or exhausted[root] != (phase == 1):
+                continue
+            best = -1
+            for p in range(kept):
+                j = pair_label[p]
+                mine = _find(cparent, pair_class[p]) == root and not taken[j]
+                if mine and (best == -1 or old_counts[old_of[j]] > old_counts[old_of[best]]):
+                    best = j
+            if best == -1:
+                final[root] = next_label
+                next_label += 1
+                continue
+            final[root] = old_of[best]
+            taken[best] = True
+            if phase == 1:
+                continue
+            for p in range(kept):
+                j = pair_label[p]
+                if _find(cparent, pair_class[p]) == root and not taken[j]:
+                    taken[j] = True
+                    remap[old_of[j]] = old_of[best]
+                    merged = True
+    # Paint the seeds and the cells searched, and count them.
+    for r in range(box_top, box_bottom):
+        for c in range(box_left, box_right):
+            if seed[(r - box_top) * box_width + c - box_left]:
+                if not (top <= r < bottom and left <= c < right):
+                    counts[old_labels[r, c]] -= 1
+                label = final[_find(cparent, -labels[r, c] - 1)]
+                labels[r, c] = label
+                counts[label] += 1
+    for t in range(n_touched):
+        r, c = touched[t] // width, touched[t] % width
+        counts[old_labels[r, c]] -= 1
+        label = final[_find(cparent, -labels[r, c] - 1)]
+        labels[r, c] = label
+        counts[label] += 1
+    if merged:
+        for r in range(height):
+            for c in range(width):
+                labels[r, c] = remap[labels[r, c]]
+        for label in range(old_counts.size):
+            if remap[label] != label:
+                counts[remap[label]] += counts[label]
+                counts[label] = 0
+    counts = counts[:next_label].copy()
+    counts[0] = height * width - counts[1:].sum()
+    return True, labels, counts
+
+
+def _free_cells(grid: Grid, infeasible: np.ndarray) -> np.ndarray:
+    """The map's feasible cells (no epsilon-obstacle), from the cell level of ``infeasible``."""
+    first = level_offsets(grid.layout)[grid.levels]
+    cells = infeasible[first : first + grid.forest_cells].reshape(
+        grid.padded_height, grid.padded_width
+    )
+    return cells[: grid.height, : grid.width] == 0
+
+
+def patched_feasibility(
+    before: Feasibility, grid: Grid, infeasible: np.ndarray, region: tuple[int, int, int, int]
+) -> Feasibility:
+    """:func:`epsilon_feasibility` of a map that differs from ``before``'s only in ``region``
+    (top, left, bottom, right): the pure blocks painted again, the components searched only
+    where the region can have changed them (:func:`_relabel_patch`), or, past a budget of
+    cells searched (an eighth of the map), labelled afresh."""
+    pure_sides, _ = maximal_blocks(grid, _pure_nodes(grid, infeasible))
+    free = _free_cells(grid, infeasible)
+    budget = max(free.size // 8, 1)
+    done, components, counts = _relabel_patch(
+        before.components, before.component_cells, free, *region, budget
+    )
+    if not done:
+        components, counts = _label_components(pure_sides, free)
+    for table in (components, counts):
+        table.setflags(write=False)
+    return Feasibility(pure_sides=pure_sides, components=components, component_cells=counts)
+
+
 def epsilon_feasibility(grid: Grid, infeasible: np.ndarray) -> Feasibility:
     """The epsilon-pure blocks and free components of a map.
 
@@ -164,11 +438,7 @@ def epsilon_feasibility(grid: Grid, infeasible: np.ndarray) -> Feasibility:
     Feasibility
     """
     pure_sides, _ = maximal_blocks(grid, _pure_nodes(grid, infeasible))
-    first = level_offsets(grid.layout)[grid.levels]
-    cells = infeasible[first : first + grid.forest_cells].reshape(
-        grid.padded_height, grid.padded_width
-    )
-    free = cells[: grid.height, : grid.width] == 0
+    free = _free_cells(grid, infeasible)
     components, counts = _label_components(pure_sides, free)
     for table in (components, counts):
         table.setflags(write=False)

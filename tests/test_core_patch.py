@@ -16,9 +16,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from reference import reference_cell_costs, reference_finest_cost
+from scipy import ndimage
 from strategies import blocky_grids, grids
 
 from planner_core import CostParameters, InvalidInputError, PlanningProblem, plan, prepare_map
+from planner_core.feasibility import _relabel_patch
 from planner_core.qtree import NEVER
 
 PARAMS = (CostParameters(), CostParameters(epsilon=0.3, lambda1=0.01, lambda2=0.5))
@@ -74,9 +76,23 @@ def _assert_same_map(patched, fresh) -> None:
     for params in PARAMS:
         got_costs = patched.block_costs(params).to_arrays()
         want_costs = fresh.block_costs(params).to_arrays()
-        for name in ("infeasible", "units", "unit_floor", "pure_sides", "components"):
+        for name in ("infeasible", "units", "unit_floor", "pure_sides"):
             np.testing.assert_array_equal(got_costs[name], want_costs[name], err_msg=name)
-        np.testing.assert_array_equal(got_costs["component_cells"], want_costs["component_cells"])
+        _assert_same_components(got_costs, want_costs)
+
+
+def _assert_same_components(got: dict, want: dict) -> None:
+    """The same free components, whatever their labels: label for label one to one, with
+    the same cells (a patched map's labels are not renumbered)."""
+    got_labels, want_labels = got["components"], want["components"]
+    np.testing.assert_array_equal(got_labels == 0, want_labels == 0)
+    pairs = np.unique(np.stack([got_labels.ravel(), want_labels.ravel()]), axis=1)
+    assert np.unique(pairs[0]).size == np.unique(pairs[1]).size == pairs.shape[1]
+    np.testing.assert_array_equal(
+        got["component_cells"][pairs[0]], want["component_cells"][pairs[1]]
+    )
+    dead = np.setdiff1d(np.arange(got["component_cells"].size), pairs[0])
+    assert not got["component_cells"][dead].any()  # labels no cell holds any more
 
 
 @settings(max_examples=60, deadline=None)
@@ -153,3 +169,46 @@ def test_a_bad_patch_is_refused_naming_its_field(top, left, values, field) -> No
     with pytest.raises(InvalidInputError) as refused:
         pmap.patched(top, left, values)
     assert refused.value.field == field
+
+
+def _labelled(free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """scipy's 4-connected labelling, an independent one, with cells per label."""
+    labels, count = ndimage.label(free)
+    return labels.astype(np.int32), np.bincount(labels.ravel(), minlength=count + 1)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.data())
+def test_relabelling_a_patch_finds_the_components_of_a_fresh_labelling(data) -> None:
+    """The patch's search (splits, joins, enclosed pieces) against scipy's labelling of the
+    patched cells, from any labelling of the cells before (here scipy's too)."""
+    height, width = data.draw(st.integers(1, 24)), data.draw(st.integers(1, 24))
+    walls = data.draw(st.sampled_from([0.2, 0.5, 0.8]))
+    free = data.draw(hnp.arrays(np.bool_, (height, width), elements=st.booleans()))
+    free |= np.random.default_rng(data.draw(st.integers(0, 99))).random(free.shape) > walls
+    top, left = data.draw(st.integers(0, height - 1)), data.draw(st.integers(0, width - 1))
+    bottom = data.draw(st.integers(top + 1, height))
+    right = data.draw(st.integers(left + 1, width))
+    patched = free.copy()
+    patched[top:bottom, left:right] = data.draw(
+        hnp.arrays(np.bool_, (bottom - top, right - left), elements=st.booleans())
+    )
+    labels, counts = _labelled(free)
+    done, got_labels, got_counts = _relabel_patch(
+        labels, counts, patched, top, left, bottom, right, patched.size
+    )
+    assert done
+    want_labels, want_counts = _labelled(patched)
+    _assert_same_components(
+        {"components": got_labels, "component_cells": got_counts},
+        {"components": want_labels, "component_cells": want_counts},
+    )
+    # Past its budget the search gives up, leaving the caller to label afresh.
+    done, *_ = _relabel_patch(labels, counts, patched, top, left, bottom, right, 1)
+    if not done:
+        return
+    _, got_labels, got_counts = _relabel_patch(labels, counts, patched, top, left, bottom, right, 1)
+    _assert_same_components(
+        {"components": got_labels, "component_cells": got_counts},
+        {"components": want_labels, "component_cells": want_counts},
+    )
