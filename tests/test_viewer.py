@@ -1,9 +1,11 @@
 """The viewer in a real browser: headless Chromium (Playwright) against a real service.
 
 The page's state is read from its root element (data-state, data-refinements,
-data-cost, data-drawn-seq) and its canvas (data-scale, data-offset-x/-y: CSS
-pixels per cell and where cell (0, 0) starts), and checked against the
-service's own answers for the same requests.
+data-cost, data-drawn-seq, data-version, data-paint-pending) and its canvas
+(data-scale, data-offset-x/-y: CSS pixels per cell and where cell (0, 0)
+starts), and checked against the service's own answers for the same requests.
+The page's streams follow the map: after the optimum they settle
+(data-state "settled") and stay open.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from httpx_sse import connect_sse
 from live import Server, live_server
 from PIL import Image
 from playwright.sync_api import Browser, ConsoleMessage, Page, Request
+from reference import reference_cell_costs, reference_finest_cost
 from scipy import ndimage
 from test_service_stream import big_occupancy
 
@@ -157,8 +160,9 @@ def optimal_cost(client: httpx.Client, map_id: str, body: dict[str, Any]) -> flo
 
 
 def wait_drawn(w: Watched) -> None:
-    """Until the stream is done and the canvas shows its last refinement."""
-    w.page.wait_for_selector('#viewer[data-state="done"]', timeout=STREAM_TIMEOUT_MS)
+    """Until the stream has settled (its optimum, the stream open for the map's next
+    version) and the canvas shows its last refinement."""
+    w.page.wait_for_selector('#viewer[data-state="settled"]', timeout=STREAM_TIMEOUT_MS)
     w.page.wait_for_function(
         f"() => {ROOT}.drawnSeq === {ROOT}.refinements",
         timeout=STREAM_TIMEOUT_MS,
@@ -459,3 +463,171 @@ def test_a_refused_stream_shows_the_problems_detail(
     assert page.locator("#plan").is_enabled()
     assert_only_the_service_was_asked(w, server)
     assert w.page_errors == []
+
+
+# ------------------------------------------------------------------ painting
+
+SIDE = 64
+PAINT_START, PAINT_GOAL = (32, 4), (32, 59)
+# A wall two cells thick across the straight path, from row 8 to the bottom edge: the
+# path goes round its top end. A brush of 2 paints rows r..r+1 and cols c..c+1 at (r, c).
+WALL_FROM, WALL_TO = (8, 32), (62, 32)
+WALL = (slice(8, 64), slice(32, 34))
+DRAG_STEPS = 40
+
+
+@pytest.fixture
+def free_map(client: httpx.Client) -> str:
+    """A fresh 64 x 64 free map: each painting test changes its own."""
+    created = client.post("/maps", json={"occupancy": np.zeros((SIDE, SIDE)).tolist()})
+    assert created.status_code == 201, created.text
+    return created.json()["id"]
+
+
+def reference_optimum(grid: np.ndarray) -> float:
+    """The independent solver's optimum at the page's default parameters."""
+    costs, _ = reference_cell_costs(grid, 0.5, 0.001, 1.0)
+    return reference_finest_cost(costs, PAINT_START, PAINT_GOAL)
+
+
+def open_settled(w: Watched, server: Server, map_id: str) -> None:
+    """The page on the map, its follow stream settled on version 1."""
+    cells = {"start": "{},{}".format(*PAINT_START), "goal": "{},{}".format(*PAINT_GOAL)}
+    w.page.goto(f"{server.url}/?{httpx.QueryParams({'map': map_id, **cells})}")
+    wait_drawn(w)
+    assert w.attr("version") == "1"
+
+
+def wait_settled_on(w: Watched, version: int) -> None:
+    """Until the stream has settled on the map's `version` and the canvas shows its last
+    refinement there."""
+    w.page.wait_for_function(
+        f"() => {ROOT}.version === '{version}' && {ROOT}.state === 'settled'"
+        f" && {ROOT}.refinements !== '0' && {ROOT}.drawnSeq === {ROOT}.refinements",
+        timeout=STREAM_TIMEOUT_MS,
+    )
+
+
+def drag(w: Watched, tool: str, brush: int, first: tuple[int, int], last: tuple[int, int]) -> None:
+    """Choose the tool and brush, drag from one cell to another, wait until it is stored."""
+    w.page.check(f'input[name="drag-does"][value="{tool}"]')
+    w.page.select_option("#brush", str(brush))
+    w.page.mouse.move(*cell_on_page(w, first))
+    w.page.mouse.down()
+    w.page.mouse.move(*cell_on_page(w, last), steps=DRAG_STEPS)
+    w.page.mouse.up()
+    w.page.wait_for_function(f"() => {ROOT}.paintPending === '0'", timeout=STREAM_TIMEOUT_MS)
+
+
+def patch_bodies(page: Page) -> list[dict[str, Any]]:
+    """The bodies of the page's PATCH requests, from now on (the list fills as they go)."""
+    bodies: list[dict[str, Any]] = []
+
+    def on_request(request: Request) -> None:
+        if request.method == "PATCH":
+            bodies.append(request.post_data_json)
+
+    page.on("request", on_request)
+    return bodies
+
+
+def test_painting_a_wall_reroutes_the_live_path(
+    watched: Watched, server: Server, client: httpx.Client, free_map: str
+) -> None:
+    w, page = watched, watched.page
+    open_settled(w, server, free_map)
+    free_optimum = float(w.attr("cost"))
+    assert free_optimum == pytest.approx(reference_optimum(np.zeros((SIDE, SIDE))), rel=1e-9)
+    bodies = patch_bodies(page)
+
+    drag(w, "paint", 2, WALL_FROM, WALL_TO)
+    version = client.get(f"/maps/{free_map}").json()["version"]
+    # Every PATCH made a version; a drag of 40 moves went out in fewer requests, each a
+    # rectangle of the straight stroke: cols 32-33, all occupied.
+    assert version == 1 + len(bodies)
+    assert 1 <= len(bodies) < DRAG_STEPS
+    assert all(b["left"] == WALL_FROM[1] for b in bodies)
+    assert all(row == [1, 1] for b in bodies for row in b["values"])
+    grid = grid_of(client, free_map)
+    expected = np.zeros((SIDE, SIDE))
+    expected[WALL] = 1.0
+    np.testing.assert_array_equal(grid, expected)
+
+    # The stream heard of the new versions (event: map), planned again, settled on the last.
+    wait_settled_on(w, version)
+    assert int(w.attr("version")) > 1
+    assert any(url.endswith(f"/maps/{free_map}/image.png?v={version}") for url in w.requests)
+    rerouted = float(w.attr("cost"))
+    assert rerouted == pytest.approx(reference_optimum(grid), rel=1e-9)
+    assert rerouted > free_optimum
+    assert page.inner_text("#panel-optimal") == "true"
+    # Painting picked neither end.
+    assert (page.input_value("#start"), page.input_value("#goal")) == ("32,4", "32,59")
+    assert_only_the_service_was_asked(w, server)
+    assert_no_errors(w)
+
+
+def test_erasing_the_wall_gives_back_the_first_optimum(
+    watched: Watched, server: Server, client: httpx.Client, free_map: str
+) -> None:
+    """A wall patched through the API while the page's stream runs, erased on the page."""
+    w, page = watched, watched.page
+    open_settled(w, server, free_map)
+    free_optimum = w.attr("cost")
+    wall = np.ones((WALL[0].stop - WALL[0].start, WALL[1].stop - WALL[1].start))
+    body = {"top": WALL[0].start, "left": WALL[1].start, "values": wall.tolist()}
+    patched = client.patch(f"/maps/{free_map}", json=body)
+    assert patched.status_code == 200, patched.text
+    assert patched.json()["version"] == 2
+    wait_settled_on(w, 2)
+    assert float(w.attr("cost")) == pytest.approx(reference_optimum(grid_of(client, free_map)))
+    assert float(w.attr("cost")) > float(free_optimum)
+
+    bodies = patch_bodies(page)
+    drag(w, "erase", 2, WALL_FROM, WALL_TO)
+    version = client.get(f"/maps/{free_map}").json()["version"]
+    assert version == 2 + len(bodies) and len(bodies) >= 1
+    assert all(row == [0, 0] for b in bodies for row in b["values"])
+    np.testing.assert_array_equal(grid_of(client, free_map), np.zeros((SIDE, SIDE)))
+    wait_settled_on(w, version)
+    assert w.attr("cost") == free_optimum
+    assert page.inner_text("#panel-optimal") == "true"
+    assert_only_the_service_was_asked(w, server)
+    assert_no_errors(w)
+
+
+def test_painted_cells_go_out_as_rectangles_covering_them_exactly(
+    watched: Watched, server: Server
+) -> None:
+    """paint.js's cover of a batch of cells: disjoint rectangles, every cell once, none
+    else; a straight stroke is one rectangle."""
+    page = watched.page
+    page.goto(server.url + "/")
+    page.wait_for_selector('#viewer[data-map="demo"]')
+    width = 23
+    rng = np.random.default_rng(7)
+    band = {r * width + c for r in range(3, 17) for c in (5, 6)}
+    diagonal = {(i + d) * width + i for i in range(10) for d in (0, 1)}
+    sets = [band, diagonal] + [
+        {int(k) for k in np.flatnonzero(rng.random(width * 19) < p)} for p in (0.1, 0.5, 0.9)
+    ]
+    covers = page.evaluate(
+        """async ([sets, width]) => {
+          const { rectangles } = await import("/static/paint.js");
+          return sets.map((cells) => rectangles(new Set(cells), width));
+        }""",
+        [[sorted(cells) for cells in sets], width],
+    )
+    for cells, cover in zip(sets, covers, strict=True):
+        keys = [
+            (r["top"] + i) * width + r["left"] + j
+            for r in cover
+            for i in range(r["height"])
+            for j in range(r["width"])
+        ]
+        assert all(r["left"] + r["width"] <= width for r in cover)
+        assert sorted(keys) == sorted(cells)
+    assert len(covers[0]) == 1
+    # A diagonal needs a rectangle per step: two-cell columns merge with none.
+    assert len(covers[1]) == 11
+    assert_no_errors(watched)

@@ -55,5 +55,5 @@ export class StreamTree {
 // for the tree worker, {key, columns}: the columns StreamTree.apply made when it came.
 export function leavesOf(refinement) {
   if (!refinement.columns) return null;
-  return { key: `seq ${refinement.seq}`, columns: refinement.columns };
+  return { key: `${refinement.map_version}-${refinement.seq}`, columns: refinement.columns };
 }

@@ -1,5 +1,9 @@
 // The live plot: each refinement's cost (log scale, left) and compression (log scale, right,
 // with the vertices it means) against the milliseconds since the stream began.
+//
+// Each map version the stream plans on is a series of its own (costs fall within a
+// version and may rise across one: a new wall): earlier versions are drawn faded, and a
+// dashed line with the version's number marks where a new one begins.
 
 import { niceStep } from "./ticks.js";
 
@@ -24,6 +28,7 @@ export class CostPlot {
     this.canvas = canvas;
     this.ctx = canvas.getContext("2d");
     this.points = [];
+    this.starts = [];
     this.selected = -1;
     this.cells = 1;
     new ResizeObserver(() => this.resize()).observe(canvas);
@@ -31,8 +36,16 @@ export class CostPlot {
 
   reset(cells) {
     this.points = [];
+    this.starts = [];
     this.selected = -1;
     this.cells = cells;
+    this.draw();
+  }
+
+  // The refinements added from now on are on map version `version`.
+  newVersion(version) {
+    this.starts.push({ index: this.points.length, version });
+    this.selected = -1;
     this.draw();
   }
 
@@ -45,8 +58,9 @@ export class CostPlot {
     this.draw();
   }
 
+  // index: of a refinement of the current version.
   select(index) {
-    this.selected = index;
+    this.selected = (this.starts.at(-1)?.index ?? 0) + index;
     this.draw();
   }
 
@@ -125,8 +139,38 @@ export class CostPlot {
       ctx.fillText(String(Math.round(t)), x(t), box.bottom + 3);
     }
 
-    this.series(points, x, (p) => yComp(p.compression), COMPRESSION, [4, 3]);
-    this.series(points, x, (p) => yCost(p.cost), COST, []);
+    // The versions' series: [first, end) ranges of points, the last one the current.
+    const bounds = [0, ...this.starts.map((s) => s.index), points.length];
+    for (let k = 0; k + 1 < bounds.length; k += 1) {
+      const part = points.slice(bounds[k], bounds[k + 1]);
+      if (!part.length) continue;
+      ctx.globalAlpha = k + 2 < bounds.length ? 0.35 : 1;
+      this.series(part, x, (p) => yComp(p.compression), COMPRESSION, [4, 3]);
+      this.series(part, x, (p) => yCost(p.cost), COST, []);
+    }
+    ctx.globalAlpha = 1;
+    ctx.strokeStyle = "#777";
+    ctx.fillStyle = "#555";
+    ctx.lineWidth = 1;
+    ctx.setLineDash([2, 3]);
+    ctx.textAlign = "left";
+    ctx.textBaseline = "top";
+    // A drag makes many versions: from the newest back, a label only where there is room.
+    let labelledFrom = Infinity;
+    for (const { index, version } of [...this.starts].reverse()) {
+      if (index >= points.length || index === 0) continue;
+      const at = Math.round(x(points[index].t)) - 0.5;
+      ctx.beginPath();
+      ctx.moveTo(at, box.top);
+      ctx.lineTo(at, box.bottom);
+      ctx.stroke();
+      const label = `map v${version}`;
+      if (at + 3 + ctx.measureText(label).width + 6 <= labelledFrom) {
+        ctx.fillText(label, at + 3, box.top + 2);
+        labelledFrom = at;
+      }
+    }
+    ctx.setLineDash([]);
     if (this.selected >= 0 && this.selected < points.length) {
       const p = points[this.selected];
       ctx.strokeStyle = "#1b1b1b";

@@ -3,7 +3,12 @@
 // The grid is decoded once into an ImageBitmap (one pixel per cell) and every
 // frame draws it with a transform, so a frame costs the canvas's pixels, not
 // the map's cells. Coordinates inside a frame are cells: x = col, y = row.
+//
+// A drag pans and a click picks a cell (tool "pan"), or, with the tool "paint", a drag is
+// a stroke: onStroke("down" | "move" | "up", cell) with the cell under the pointer (null
+// outside the map), and the brush's square follows the pointer.
 
+import { brushSquare } from "./paint.js";
 import { niceStep } from "./ticks.js";
 
 const MARGIN = { left: 64, right: 12, top: 10, bottom: 34 };
@@ -28,6 +33,7 @@ export function colours() {
     obstacle: read("--obstacle"),
     start: read("--start"),
     goal: read("--goal"),
+    brush: read("--brush"),
   };
 }
 
@@ -37,12 +43,13 @@ function formatTick(value, step) {
 }
 
 export class MapView {
-  constructor(canvas, { onPick, onHover, onFrame }) {
+  constructor(canvas, { onPick, onHover, onFrame, onStroke }) {
     this.canvas = canvas;
     this.ctx = canvas.getContext("2d");
     this.onPick = onPick;
     this.onHover = onHover;
     this.onFrame = onFrame;
+    this.onStroke = onStroke;
     this.colours = colours();
     this.info = null;
     this.bitmap = null;
@@ -55,6 +62,11 @@ export class MapView {
     this.offsetY = 0;
     this.frameRequested = false;
     this.drag = null;
+    this.tool = "pan";
+    this.brush = 1;
+    this.painted = [];
+    this.stroking = false;
+    this.hovered = null;
     new ResizeObserver(() => this.resize()).observe(canvas.parentElement);
     this.listen();
   }
@@ -83,6 +95,20 @@ export class MapView {
 
   setEnds(start, goal) {
     this.ends = { start, goal };
+    this.requestRender();
+  }
+
+  // What a drag does ("pan" or "paint") and the brush's side in cells.
+  setTool(tool, brush) {
+    this.tool = tool;
+    this.brush = brush;
+    this.canvas.dataset.tool = tool;
+    this.requestRender();
+  }
+
+  // Painted squares the picture does not show yet: [{top, left, height, width, value}].
+  setPainted(squares) {
+    this.painted = squares;
     this.requestRender();
   }
 
@@ -136,11 +162,22 @@ export class MapView {
     };
     canvas.addEventListener("pointerdown", (event) => {
       const [x, y] = local(event);
-      this.drag = { x, y, offsetX: this.offsetX, offsetY: this.offsetY, moved: false };
       canvas.setPointerCapture(event.pointerId);
+      if (this.tool === "paint") {
+        this.stroking = true;
+        this.onStroke("down", this.cellAt(x, y));
+        return;
+      }
+      this.drag = { x, y, offsetX: this.offsetX, offsetY: this.offsetY, moved: false };
     });
     canvas.addEventListener("pointermove", (event) => {
       const [x, y] = local(event);
+      const cell = this.cellAt(x, y);
+      if (this.tool === "paint") {
+        this.hovered = cell;
+        this.requestRender();
+      }
+      if (this.stroking) this.onStroke("move", cell);
       if (this.drag) {
         const dx = x - this.drag.x;
         const dy = y - this.drag.y;
@@ -151,9 +188,17 @@ export class MapView {
           this.requestRender();
         }
       }
-      this.onHover(this.cellAt(x, y));
+      this.onHover(cell);
     });
+    const strokeEnds = (event) => {
+      if (!this.stroking) return false;
+      this.stroking = false;
+      this.onStroke("up", event.type === "pointerup" ? this.cellAt(...local(event)) : null);
+      return true;
+    };
+    canvas.addEventListener("pointercancel", strokeEnds);
     canvas.addEventListener("pointerup", (event) => {
+      if (strokeEnds(event)) return;
       const drag = this.drag;
       this.drag = null;
       if (drag && !drag.moved) {
@@ -161,7 +206,11 @@ export class MapView {
         if (cell) this.onPick(cell);
       }
     });
-    canvas.addEventListener("pointerleave", () => this.onHover(null));
+    canvas.addEventListener("pointerleave", () => {
+      this.hovered = null;
+      this.requestRender();
+      this.onHover(null);
+    });
     canvas.addEventListener(
       "wheel",
       (event) => {
@@ -217,6 +266,7 @@ export class MapView {
     // Shrunk, a picture needs smoothing; enlarged, cells must stay sharp squares.
     ctx.imageSmoothingEnabled = s < 1;
     ctx.drawImage(this.bitmap, 0, 0);
+    this.drawPainted(ctx);
     const visible = {
       top: (box.top - this.offsetY) / s,
       bottom: (box.bottom - this.offsetY) / s,
@@ -229,6 +279,7 @@ export class MapView {
       this.tree.drawOutlines(ctx, visible, this.colours.outline);
     }
     if (this.path) this.drawPath(ctx, s);
+    if (this.tool === "paint" && this.hovered) this.drawBrush(ctx, s);
     ctx.restore();
     ctx.save();
     ctx.setTransform(ratio, 0, 0, ratio, 0, 0);
@@ -243,6 +294,22 @@ export class MapView {
     const bottom = Math.min(block.row + block.size, this.info.height);
     const right = Math.min(block.col + block.size, this.info.width);
     return { top: block.row, left: block.col, bottom, right };
+  }
+
+  // As the picture will show them: p = 1 black, p = 0 white.
+  drawPainted(ctx) {
+    for (const square of this.painted) {
+      ctx.fillStyle = square.value === 1 ? "black" : "white";
+      ctx.fillRect(square.left, square.top, square.width, square.height);
+    }
+  }
+
+  drawBrush(ctx, s) {
+    const square = brushSquare(this.hovered, this.brush, this.info.height, this.info.width);
+    if (!square) return;
+    ctx.lineWidth = 2 / s;
+    ctx.strokeStyle = this.colours.brush;
+    ctx.strokeRect(square.left, square.top, square.width, square.height);
   }
 
   drawPath(ctx, s) {

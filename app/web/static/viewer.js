@@ -1,11 +1,30 @@
-// The live viewer: pick or upload a map, set start and goal, stream refinements and watch them.
+// The live viewer: pick or upload a map, set start and goal, stream refinements and watch
+// them; paint obstacles on the map while the stream runs and watch the path re-route.
 //
-// State readable from outside lives on #viewer: data-state (idle, streaming,
-// done, error), data-refinements (received), data-cost (the last refinement's
-// cost, as its event sent it), data-map (the map's id) and data-drawn-seq (the
-// seq of the refinement whose path and tree the canvas shows).
+// The stream follows the map (follow=true): after the optimum on a version it stays open,
+// and each new version of the map (a patch, from this page's painting or anyone's) brings
+// `event: map`, then the refinements on that version, from seq 1 and a complete tree.
+// The page then shows the new version's picture and drops the refinements of the old
+// one: the replay, the panel and data-refinements are of the current version, and the
+// cost plot starts a new series.
+//
+// State readable from outside lives on #viewer:
+// - data-state: idle (no stream), streaming (refinements coming), settled (the stream is
+//   done with the map's current version: its optimum, or no feasible path, and waits for
+//   the next version; a new one makes it streaming again), done (the stream ended: its
+//   deadline, or the service stopping), error;
+// - data-refinements: refinements received on the current version;
+// - data-cost: the last refinement's cost, as its event sent it;
+// - data-map: the map's id;
+// - data-version: the map version the refinements shown are on (the map's version as
+//   listed until a stream sends one);
+// - data-drawn-seq: the seq, on data-version, of the refinement whose path and tree the
+//   canvas shows (0: none yet);
+// - data-paint-pending: cells painted or erased that the service has not yet stored (0
+//   once every PATCH is answered).
 
 import { leavesOf, StreamTree } from "./leaves.js";
+import { Painter } from "./paint.js";
 import { CostPlot } from "./plot.js";
 import { TreeLoader } from "./tree.js";
 import { hasFrame, MapView } from "./view.js";
@@ -28,14 +47,27 @@ const viewer = {
   loading: false,
   drawnSeqs: new Set(),
   firstDrawPending: false,
+  version: null,
+  // The map's picture: the newest version wanted, the one last fetched (the picture is of
+  // that version or a later one), and whether a fetch is on its way.
+  picture: { wanted: 0, asked: 0, loading: false },
 };
 
 const view = new MapView($("map-canvas"), {
   onPick: pick,
   onHover: hover,
   onFrame: framed,
+  onStroke: stroke,
 });
 const plot = new CostPlot($("plot"));
+const painter = new Painter({
+  patch: patchCells,
+  onChange: painted,
+  onStored: loadPicture,
+  onError: (message) => {
+    $("paint-error").textContent = `the patch was refused: ${message}`;
+  },
+});
 
 // ------------------------------------------------------------------- helpers
 
@@ -43,7 +75,7 @@ function setState(state, message) {
   root.dataset.state = state;
   $("message").textContent = message;
   const streaming = state === "streaming";
-  $("stop").disabled = !streaming;
+  $("stop").disabled = !streaming && state !== "settled";
   $("plan").disabled = streaming;
 }
 
@@ -118,15 +150,58 @@ async function selectMap(id) {
   $("units").value = hasFrame(info) ? $("units").value : "cell";
   $("units").disabled = !hasFrame(info);
   view.setMap(info);
+  painter.setMap(info);
+  $("paint-error").textContent = "";
+  $("brush").value = defaultBrush(info);
+  brushChanged();
   setEnd("start", null);
   setEnd("goal", null);
   resetStream();
+  viewer.version = null;
+  root.dataset.version = String(info.version);
+  // The picture is of the map's version when it is fetched: this one's or a later one.
+  viewer.picture = { wanted: info.version, asked: info.version, loading: false };
   const response = await fetch(`/maps/${encodeURIComponent(id)}/image.png`);
   if (!response.ok) throw new Error(await problemDetail(response));
   const bitmap = await createImageBitmap(await response.blob());
   if (viewer.info !== info) return;
   viewer.firstDrawPending = true;
   view.setPicture(bitmap);
+}
+
+// The picture of map version `version` or a later one, unless one is drawn or on its way.
+// One fetch at a time: versions that come while it is on its way get one fetch after it,
+// of the newest (a drag makes a version every tenth of a second).
+async function loadPicture(version) {
+  const info = viewer.info;
+  const picture = viewer.picture;
+  if (!info || version <= picture.wanted) return;
+  picture.wanted = version;
+  if (picture.loading) return;
+  picture.loading = true;
+  try {
+    while (viewer.picture === picture && picture.asked < picture.wanted) {
+      const asked = picture.wanted;
+      picture.asked = asked;
+      const url = `/maps/${encodeURIComponent(info.id)}/image.png?v=${asked}`;
+      const response = await fetch(url);
+      if (!response.ok) throw new Error(await problemDetail(response));
+      const bitmap = await createImageBitmap(await response.blob());
+      if (viewer.picture !== picture) {
+        bitmap.close();
+        return;
+      }
+      view.setPicture(bitmap);
+      painter.pictureAt(asked);
+    }
+  } catch (error) {
+    // The stream goes on; the next version's picture is asked for again.
+    if (viewer.picture === picture) {
+      $("message").textContent = `could not get the map's picture: ${error.message}`;
+    }
+  } finally {
+    picture.loading = false;
+  }
 }
 
 async function upload(event) {
@@ -207,6 +282,57 @@ function hover(cell) {
   $("hover").textContent = text;
 }
 
+// ------------------------------------------------------------------ painting
+
+const BRUSHES = [1, 2, 3, 4, 6, 8];
+
+// About a 128th of the map's longer side, as one of the brush sizes offered.
+function defaultBrush(info) {
+  const wanted = Math.max(info.height, info.width) / 128;
+  return String(BRUSHES.filter((size) => size <= Math.max(wanted, 1)).at(-1));
+}
+
+function dragDoes() {
+  return document.querySelector('input[name="drag-does"]:checked').value;
+}
+
+function brushChanged() {
+  const does = dragDoes();
+  view.setTool(does === "pan" ? "pan" : "paint", Number($("brush").value));
+  $("hover").textContent =
+    does === "pan"
+      ? "Drag to pan, wheel to zoom, click to set a point."
+      : `Drag to ${does === "paint" ? "paint obstacles" : "erase"}, wheel to zoom.`;
+}
+
+function stroke(phase, cell) {
+  if (phase === "down") {
+    $("paint-error").textContent = "";
+    painter.begin(cell, dragDoes() === "paint" ? 1 : 0, Number($("brush").value));
+  } else if (phase === "move") {
+    painter.extend(cell);
+  } else {
+    painter.end(cell);
+  }
+}
+
+// One rectangle of cells, all `value`: the map's new version.
+async function patchCells({ top, left, height, width }, value) {
+  const values = Array.from({ length: height }, () => new Array(width).fill(value));
+  const response = await fetch(`/maps/${encodeURIComponent(viewer.info.id)}`, {
+    method: "PATCH",
+    headers: { "Content-Type": "application/json" },
+    body: JSON.stringify({ top, left, values }),
+  });
+  if (!response.ok) throw new Error(await problemDetail(response));
+  return (await response.json()).version;
+}
+
+function painted() {
+  root.dataset.paintPending = String(painter.pending);
+  view.setPainted(painter.overlay);
+}
+
 // ------------------------------------------------------------------ streams
 
 function params() {
@@ -217,7 +343,8 @@ function params() {
   };
 }
 
-function resetStream() {
+// The refinements of one map version: a new version's start from none.
+function resetRefinements() {
   viewer.refinements = [];
   viewer.rawCosts = [];
   viewer.shown = -1;
@@ -236,10 +363,34 @@ function resetStream() {
   $("replay-label").textContent = "";
   showPanel(null);
   if (viewer.info) {
-    plot.reset(viewer.info.height * viewer.info.width);
     view.tree?.close();
     view.show(null, null, null);
   }
+}
+
+function resetStream() {
+  resetRefinements();
+  if (viewer.info) plot.reset(viewer.info.height * viewer.info.width);
+}
+
+// The stream plans on map version `version` now: its refinements come from seq 1, the
+// first with a complete tree, drawn by a fresh tree worker.
+function newVersion(version) {
+  resetRefinements();
+  viewer.version = version;
+  root.dataset.version = String(version);
+  viewer.streamTree = new StreamTree();
+  viewer.trees = new TreeLoader(viewer.info, view.colours.obstacle);
+  plot.newVersion(version);
+}
+
+function mapChanged(event) {
+  const changed = JSON.parse(event.data);
+  newVersion(changed.version);
+  const { top, left, height, width } = changed.region;
+  const where = `${height}×${width} cells at row ${top}, col ${left}`;
+  setState("streaming", `map version ${changed.version} (${where} changed): planning again…`);
+  loadPicture(changed.version);
 }
 
 function streamQuery() {
@@ -257,6 +408,8 @@ function streamQuery() {
   if (deadline) query.set("deadline", deadline);
   // Each refinement then brings its tree's changes: every tree drawn, nothing fetched.
   query.set("tree_changes", "true");
+  // After the optimum the stream stays open, and plans again on each new map version.
+  query.set("follow", "true");
   return query;
 }
 
@@ -271,6 +424,7 @@ function plan() {
   }
   stop("");
   resetStream();
+  viewer.version = null;
   const id = viewer.info.id;
   viewer.streamTree = new StreamTree();
   viewer.trees = new TreeLoader(viewer.info, view.colours.obstacle);
@@ -282,6 +436,17 @@ function plan() {
   viewer.source = source;
   setState("streaming", "streaming…");
   source.addEventListener("refinement", (event) => received(event));
+  source.addEventListener("map", (event) => mapChanged(event));
+  source.addEventListener("settled", (event) => {
+    const settled = JSON.parse(event.data);
+    const summary = `${settled.refinements} refinements in ${settled.elapsed_ms} ms`;
+    const why = viewer.refinements.at(-1)?.infeasible?.detail;
+    setState(
+      "settled",
+      `settled on map version ${settled.map_version}: ${settled.reason}, ${summary}` +
+        `${why ? `: ${why}` : ""}; the stream waits for the map to change`,
+    );
+  });
   source.addEventListener("done", (event) => {
     // Closed at once: an EventSource left open reconnects when the stream ends.
     source.close();
@@ -328,6 +493,13 @@ function stop(message) {
 
 function received(event) {
   const refinement = JSON.parse(event.data);
+  // Every new version is announced by `event: map`; this catches a stream that did not.
+  if (viewer.version !== null && refinement.map_version !== viewer.version) {
+    newVersion(refinement.map_version);
+  }
+  viewer.version = refinement.map_version;
+  root.dataset.version = String(refinement.map_version);
+  loadPicture(refinement.map_version);
   refinement.columns = viewer.streamTree.apply(refinement);
   refinement.treeOmitted = Boolean(refinement.tree_changes?.omitted);
   delete refinement.tree_changes;
@@ -473,6 +645,10 @@ function wire() {
     stop(`stopped after ${viewer.refinements.length} refinements`),
   );
   $("fit").addEventListener("click", () => view.fit());
+  for (const radio of document.querySelectorAll('input[name="drag-does"]')) {
+    radio.addEventListener("change", brushChanged);
+  }
+  $("brush").addEventListener("change", brushChanged);
   for (const name of ["start", "goal"]) $(name).addEventListener("change", () => typed(name));
   $("units").addEventListener("change", () => {
     for (const name of ["start", "goal"]) {
