@@ -202,7 +202,7 @@ def drawing(server_url: str, map_id: str, start: Cell, goal: Cell, side: int) ->
         query = httpx.QueryParams({"map": map_id, "start": cell(start), "goal": cell(goal)})
         page.goto(f"{server_url}/?{query}")
         root = "document.getElementById('viewer').dataset"
-        page.wait_for_function(f"{root}.state === 'done'", timeout=600_000)
+        page.wait_for_function(f"{root}.state === 'settled'", timeout=600_000)
         page.wait_for_function(f"{root}.drawnSeq === {root}.refinements", timeout=600_000)
         print(f"  time to first draw, the stream starting with it: {first_draw(page)}")
         arrivals = {e["name"]: e for e in measures(page) if e["name"].endswith(" drawn")}
