@@ -46,7 +46,7 @@ from maps import MAPS_DIR, describe_machine, real_maps, synthetic_grid
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from live import live_server  # the tests' one way to start a service
-from reference import reference_cell_costs  # the tests' independent c(x), eq. 3
+from reference import assert_same_components, reference_cell_costs  # the tests' references
 
 from mapio import read_map
 from planner_core import CostParameters, prepare_map
@@ -75,7 +75,12 @@ def _fresh(occ: np.ndarray, params: CostParameters):
 def _check(patched, fresh, params: CostParameters) -> None:
     got, want = patched.block_costs(params), fresh.block_costs(params)
     assert np.array_equal(got.units, want.units) and np.array_equal(got.infeasible, want.infeasible)
-    assert np.array_equal(got.feasibility.components, want.feasibility.components)
+    assert_same_components(
+        got.feasibility.components,
+        got.feasibility.component_cells,
+        want.feasibility.components,
+        want.feasibility.component_cells,
+    )
     assert np.allclose(patched.thresholds.beta_star, fresh.thresholds.beta_star, rtol=1e-12)
     assert np.array_equal(patched.uniform.sides, fresh.uniform.sides)
 

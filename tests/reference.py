@@ -791,3 +791,16 @@ def reference_is_eps_feasible(occ: np.ndarray, epsilon: float, blocks: Iterable[
             if float(grid[r, c]) > epsilon:
                 return False
     return True
+
+
+def assert_same_components(
+    got_labels: np.ndarray, got_cells: np.ndarray, want_labels: np.ndarray, want_cells: np.ndarray
+) -> None:
+    """The same components, whatever their labels: label for label one to one, with the same
+    cells per label (``*_cells[label]``; labels no cell holds must count none)."""
+    np.testing.assert_array_equal(got_labels == 0, want_labels == 0)
+    pairs = np.unique(np.stack([got_labels.ravel(), want_labels.ravel()]), axis=1)
+    assert np.unique(pairs[0]).size == np.unique(pairs[1]).size == pairs.shape[1]
+    np.testing.assert_array_equal(got_cells[pairs[0]], want_cells[pairs[1]])
+    dead = np.setdiff1d(np.arange(got_cells.size), pairs[0])
+    assert not got_cells[dead].any()

@@ -15,7 +15,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
-from reference import reference_cell_costs, reference_finest_cost
+from reference import assert_same_components, reference_cell_costs, reference_finest_cost
 from scipy import ndimage
 from strategies import blocky_grids, grids
 
@@ -78,21 +78,12 @@ def _assert_same_map(patched, fresh) -> None:
         want_costs = fresh.block_costs(params).to_arrays()
         for name in ("infeasible", "units", "unit_floor", "pure_sides"):
             np.testing.assert_array_equal(got_costs[name], want_costs[name], err_msg=name)
-        _assert_same_components(got_costs, want_costs)
-
-
-def _assert_same_components(got: dict, want: dict) -> None:
-    """The same free components, whatever their labels: label for label one to one, with
-    the same cells (a patched map's labels are not renumbered)."""
-    got_labels, want_labels = got["components"], want["components"]
-    np.testing.assert_array_equal(got_labels == 0, want_labels == 0)
-    pairs = np.unique(np.stack([got_labels.ravel(), want_labels.ravel()]), axis=1)
-    assert np.unique(pairs[0]).size == np.unique(pairs[1]).size == pairs.shape[1]
-    np.testing.assert_array_equal(
-        got["component_cells"][pairs[0]], want["component_cells"][pairs[1]]
-    )
-    dead = np.setdiff1d(np.arange(got["component_cells"].size), pairs[0])
-    assert not got["component_cells"][dead].any()  # labels no cell holds any more
+        assert_same_components(
+            got_costs["components"],
+            got_costs["component_cells"],
+            want_costs["components"],
+            want_costs["component_cells"],
+        )
 
 
 @settings(max_examples=60, deadline=None)
@@ -199,16 +190,10 @@ def test_relabelling_a_patch_finds_the_components_of_a_fresh_labelling(data) -> 
     )
     assert done
     want_labels, want_counts = _labelled(patched)
-    _assert_same_components(
-        {"components": got_labels, "component_cells": got_counts},
-        {"components": want_labels, "component_cells": want_counts},
-    )
+    assert_same_components(got_labels, got_counts, want_labels, want_counts)
     # Past its budget the search gives up, leaving the caller to label afresh.
     done, *_ = _relabel_patch(labels, counts, patched, top, left, bottom, right, 1)
     if not done:
         return
     _, got_labels, got_counts = _relabel_patch(labels, counts, patched, top, left, bottom, right, 1)
-    _assert_same_components(
-        {"components": got_labels, "component_cells": got_counts},
-        {"components": want_labels, "component_cells": want_counts},
-    )
+    assert_same_components(got_labels, got_counts, want_labels, want_counts)
