@@ -23,6 +23,16 @@ new version (on T_beta at beta = 1, the tile roots alone, so the plan itself cos
 next to nothing): what a robot waits until its next plan sees the patch. Beside them,
 a full re-upload of the patched grid (``POST /maps`` of an ``.npy``, which answers once
 the map is prepared), in the same run.
+
+Also with ``--service``, on the same two maps with two planner processes:
+
+- 8 follow-mode streams (``follow=true``) through ``--follow-patches`` patches of 64^2:
+  from each ``PATCH`` answer to each stream's first refinement on the new version and
+  to its optimum, beside a stream opened after the patch (planning from scratch), and
+  every stream's last optimum checked against skimage's ``MCP`` on the patched grid;
+- a load run: ``--rate`` patches a second for ``--seconds`` with the 8 streams open:
+  refused patches, stream errors, the stored grid against the patches applied in order,
+  the service's resident memory before and after, ``/healthz`` meanwhile.
 """
 
 from __future__ import annotations
