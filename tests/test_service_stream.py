@@ -14,6 +14,7 @@ import threading
 import time
 from collections.abc import Awaitable, Callable, Iterator
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from typing import Any
 
 import httpx
@@ -28,9 +29,10 @@ from starlette.types import Message, Receive, Scope, Send
 
 import app.web.middleware
 from app.demo import demo_occupancy
-from app.protocol import StreamJob
+from app.protocol import MapVersion, StreamJob
 from app.web.middleware import STARTS_AT_ONCE, StreamStarts
 from app.web.pool import JobHandle
+from app.web.store import MapRecord
 from app.web.streaming import OpenStream, plan_events
 from planner_core import PlanningProblem
 
@@ -294,8 +296,11 @@ def test_a_stream_cancelled_while_it_waits_leaves_no_task_behind() -> None:
         return {"type": "http.disconnect"}
 
     async def tasks_left() -> set[asyncio.Task[Any]]:
-        job = StreamJob("key", PlanningProblem((0, 0), (1, 1)), None, time.monotonic(), None, 0)
-        opened = OpenStream(handle=JobHandle(id=1, job=job), job=job, map_id="map")
+        version = MapVersion("key", "map")
+        job = StreamJob(version, PlanningProblem((0, 0), (1, 1)), None, time.monotonic(), None, 0)
+        record = MapRecord("map", None, 2, 2, None, None, "json", datetime.now(UTC), "key")
+        # No planning: nothing in this stream's life reaches it (no map change comes).
+        opened = OpenStream(None, job, record, False, handle=JobHandle(id=1, job=job))  # type: ignore[arg-type]
         events = plan_events(opened, Request({"type": "http"}, receive), asyncio.Event())
         waiting = asyncio.ensure_future(anext(events))
         await asyncio.sleep(0.05)
