@@ -127,6 +127,46 @@ def test_a_patch_through_one_replica_is_planned_on_through_the_other(
         assert plan_b["cost"] == pytest.approx(reference_finest_cost(c, (0, 0), (255, 255)))
 
 
+def test_replicas_patching_one_map_at_once_both_land_in_some_order(
+    replicas: tuple[Server, Server],
+) -> None:
+    """Patches through both replicas at once, overlapping: each gets its own version, and
+    the grid is the patches applied in version order (no lost update)."""
+    occupancy = field(64, 4)
+    with clients(replicas) as (via_a, via_b):
+        map_id = upload(via_a, occupancy, "raced.npy")["id"]
+        rng = np.random.default_rng(5)
+        bodies = {
+            via: [
+                {"top": 8 * k, "left": 8 * k, "values": rng.uniform(0, 1, (20, 20)).tolist()}
+                for k in range(4)
+            ]
+            for via in (via_a, via_b)
+        }
+        answers: dict[int, dict] = {}
+
+        def send(via: httpx.Client) -> None:
+            for body in bodies[via]:
+                response = via.patch(f"/maps/{map_id}", json=body)
+                assert response.status_code == 200, response.text
+                answers[response.json()["version"]] = body
+
+        threads = [threading.Thread(target=send, args=(via,)) for via in (via_a, via_b)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+        assert sorted(answers) == list(range(2, 10))
+        want = occupancy.copy()
+        for version in sorted(answers):
+            body = answers[version]
+            want[body["top"] : body["top"] + 20, body["left"] : body["left"] + 20] = body["values"]
+        for via in (via_a, via_b):
+            stored = np.load(io.BytesIO(via.get(f"/maps/{map_id}/grid.npy").content))
+            np.testing.assert_array_equal(stored, want.astype(np.float32))
+            assert via.get(f"/maps/{map_id}").json()["version"] == 9
+
+
 def test_a_follow_stream_on_one_replica_re_plans_on_a_patch_through_the_other(
     replicas: tuple[Server, Server],
 ) -> None:
@@ -266,7 +306,7 @@ def test_a_kill_during_an_upload_leaves_the_store_intact(tmp_path: Path) -> None
     ):
         ids = sorted(m["id"] for m in client.get("/maps").json()["maps"])
         assert ids == sorted(["demo", kept["id"]])
-        assert client.get(f"/maps/{kept['id']}").json() == kept
+        assert client.get(f"/maps/{kept['id']}").json() == kept  # the patch did not land
     assert not any(p.name.startswith(".") for p in maps.iterdir())  # leftovers cleared
 
 
@@ -298,6 +338,7 @@ def test_while_redis_is_down_map_requests_are_503_and_the_service_recovers() -> 
             ("POST", "/maps", {"json": {"occupancy": [[0.0, 0.5], [0.2, 0.1]]}}),
             ("POST", f"/maps/{kept['id']}/plan", {"json": body}),
             ("GET", f"/maps/{kept['id']}/plan/stream", {"params": plan}),
+            ("PATCH", f"/maps/{kept['id']}", {"json": {"top": 0, "left": 0, "values": [[1.0]]}}),
             ("DELETE", f"/maps/{kept['id']}", {}),
         ]
         for method, path, kwargs in requests:
