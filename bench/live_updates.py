@@ -30,6 +30,8 @@ Also with ``--service``, on the same two maps with two planner processes:
   from each ``PATCH`` answer to each stream's first refinement on the new version and
   to its optimum, beside a stream opened after the patch (planning from scratch), and
   every stream's last optimum checked against skimage's ``MCP`` on the patched grid;
+- two replicas over one Redis (the tests' redis-server): a patch through one, heard by a
+  follow-mode stream on the other (its ``event: map`` and first refinement);
 - a load run: ``--rate`` patches a second for ``--seconds`` with the 8 streams open:
   refused patches, stream errors, the stored grid against the patches applied in order,
   the service's resident memory before and after, ``/healthz`` meanwhile.
@@ -56,6 +58,7 @@ from maps import MAPS_DIR, describe_machine, real_maps, synthetic_grid
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from live import live_server  # the tests' one way to start a service
+from redis_server import redis_server  # the tests' real redis-server
 from reference import assert_same_components, reference_cell_costs  # the tests' references
 
 from mapio import read_map
@@ -278,6 +281,63 @@ def _optimum(grid: np.ndarray, start: tuple, goal: tuple) -> float:
     return float(cumulative[goal])
 
 
+def replica_rows(patches: int) -> list[str]:
+    """Two replicas over one Redis: a patch through one, heard by a follow-mode stream on the
+    other (its ``event: map``, then its first refinement on the version)."""
+    rows = []
+    rng = np.random.default_rng(4)
+    for name, load in _maps()[:2]:
+        occ = np.array(load(), dtype=np.float64)
+        cells = occ.size
+        limits = {
+            "QTREE_MAX_CELLS_PER_MAP": str(cells),
+            "QTREE_MAX_BODY_BYTES": str(cells * 8 + 1024 * 1024),
+            "QTREE_MAX_STORE_BYTES": str(64 * cells * 8),
+            "QTREE_LOG_LEVEL": "warning",
+            "QTREE_WORKERS": "1",
+        }
+        with (
+            redis_server() as url,
+            live_server(QTREE_STORE_URL=url, **limits) as a,
+            live_server(QTREE_STORE_URL=url, **limits) as b,
+            httpx.Client(base_url=a.url, timeout=600) as via_a,
+        ):
+            uploaded = via_a.post("/maps", files={"file": ("map.npy", _npy(occ))})
+            assert uploaded.status_code == 201, uploaded.text
+            map_url = f"/maps/{uploaded.json()['id']}"
+            ((start, goal),) = _free_pairs(occ, 1, rng)
+            follower = _Follower(
+                f"{b.url}{map_url}/plan/stream", {"start": start, "goal": goal, "follow": True}
+            )
+            follower.start()
+            _settle([follower], 1)
+            heard, first = [], []
+            for index in range(patches):
+                side = 64
+                top = int(rng.integers(0, occ.shape[0] - side + 1))
+                left = int(rng.integers(0, occ.shape[1] - side + 1))
+                value = 1.0 if index % 2 == 0 else 0.0
+                body = {"top": top, "left": left, "values": [[value] * side] * side}
+                response = via_a.patch(map_url, json=body)
+                answered = time.perf_counter()
+                assert response.status_code == 200, response.text
+                version = response.json()["version"]
+                _settle([follower], version)
+                (at,) = [
+                    at
+                    for at, kind, data in follower.events
+                    if kind == "map" and data["version"] == version
+                ]
+                heard.append(at - answered)
+                first.append(follower.on(version)[0][0] - answered)
+        rows.append(
+            f"{name:<24} {_percentile(heard, 50):>9.1f} {_percentile(heard, 99):>8.1f} "
+            f"{_percentile(first, 50):>9.1f} {_percentile(first, 99):>8.1f}"
+        )
+        print(rows[-1], flush=True)
+    return rows
+
+
 def _probe(url: str, times: list[float], running: threading.Event) -> None:
     """``GET /healthz`` every 50 ms while ``running``: how long each answer took."""
     with httpx.Client(base_url=url, timeout=60) as client:
@@ -424,6 +484,18 @@ def main() -> None:
         ]
         print("\n".join(follow), flush=True)
         lines += follow + follow_rows(args.follow_patches)
+        columns = ("map", "map p50", "p99", "first p50", "p99")
+        header = "{:<24} {:>9} {:>8} {:>9} {:>8}".format(*columns)
+        replicas = [
+            "",
+            f"Two replicas over one Redis, {args.follow_patches} patches of 64^2 through one (ms "
+            "after its PATCH answer: the other's follow-mode stream gets event: map, then its "
+            "first refinement on the version):",
+            header,
+            "-" * len(header),
+        ]
+        print("\n".join(replicas), flush=True)
+        lines += replicas + replica_rows(args.follow_patches)
         columns = ("map", "patches", "per s", "200", "other", "errors", "version")
         columns += ("MiB before", "after", "%", "healthz p50", "p99")
         header = "{:<24} {:>7} {:>6} {:>6} {:>6} {:>6} {:>7} {:>8} {:>8} {:>6} {:>7} {:>7}".format(
