@@ -247,3 +247,22 @@ def test_the_client_yields_map_changes_and_settles_in_follow_mode(server: Server
                 assert event.cost == pytest.approx(_optimum(grid), rel=1e-9)
     assert seen.count(MapChanged) == 1 and seen.count(Settled) == 2
     assert seen[0] is Refinement and seen.index(MapChanged) == seen.index(Settled) + 1
+
+
+def test_a_follow_stream_ends_with_404_when_its_map_is_deleted(http: httpx.Client) -> None:
+    map_id = _upload(http)
+    with connect_sse(
+        http, "POST", f"/maps/{map_id}/plan/stream", json={**BODY, "follow": True}
+    ) as source:
+        events = _events(source)
+        _until(events, "settled")
+        assert http.delete(f"/maps/{map_id}").status_code == 204
+        (error,) = list(events)
+    assert error.event == "error"
+    assert error.data == {
+        "type": "about:blank",
+        "title": "Not Found",
+        "status": 404,
+        "detail": f"no map with id {map_id!r}",
+        "last_event_id": "1-1",
+    }

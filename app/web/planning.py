@@ -145,14 +145,20 @@ class MapWatch:
     """What an open stream hears of its map's new versions.
 
     ``record`` is the map's latest record heard; ``region`` the cells changed
-    since the stream last took a change (:meth:`take`). On the first change
-    not yet taken, ``wake()`` is called, so the stream's wait for its next item
-    ends at once (it puts a marker on the queue the stream reads).
+    since the stream last took a change (:meth:`take`); ``deleted`` whether
+    the map was deleted (through this replica). On the first change not yet
+    taken, and on the delete, ``wake()`` is called, so the stream's wait for
+    its next item ends at once (it puts a marker on the queue the stream reads).
     """
 
     record: MapRecord
     wake: Callable[[], None]
     region: Region | None = None
+    deleted: bool = False
+
+    def gone(self) -> None:
+        self.deleted = True
+        self.wake()
 
     def heard(self, record: MapRecord, region: Region) -> None:
         if record.version <= self.record.version:
@@ -361,6 +367,8 @@ class Planning:
         """Forget a map; drop its prepared files unless another stored map has its content."""
         record = await run_in_threadpool(self.store.delete, map_id)
         self._records.pop(map_id, None)
+        for watch in self._watches.get(map_id, ()):
+            watch.gone()
         self.pool.forget(record.key, map_id)
         await run_in_threadpool(self.files.remove_patches, record.key, map_id)
         if not await run_in_threadpool(self.store.holds_key, record.key):

@@ -14,7 +14,8 @@ refinements on that version. A stream ends
   (SIGTERM): the client resumes elsewhere with ``Last-Event-ID``;
 - with ``event: error``, a problem body with ``last_event_id``: status 503 if
   the planner's process died (another takes over: resume with
-  ``Last-Event-ID``), 500 if planning failed;
+  ``Last-Event-ID``), 404 if the map was deleted (through this replica), 500
+  if planning failed;
 - silently when the client goes away.
 
 **Versions.** A stream hears of its map's new versions (a patch, through
@@ -62,7 +63,7 @@ from app.schemas import MapChanged, PatchRegion, StreamDone, StreamSettled
 from app.web.planning import MapWatch, Planning, Region
 from app.web.pool import JobHandle, PlannersBusyError
 from app.web.problems import problem
-from app.web.store import MapRecord, StoreUnavailableError
+from app.web.store import MapNotFoundError, MapRecord, StoreUnavailableError
 
 log = logging.getLogger("qtree.stream")
 
@@ -278,10 +279,15 @@ async def _replan(opened: OpenStream) -> bytes | None:
 
     Raises
     ------
+    MapNotFoundError
+        If the map was deleted.
     StoreUnavailableError
         If the new version's patches are not here and the store cannot be reached.
     """
     assert opened.watch is not None, "a stream watches its map while it is open"
+    if opened.watch.deleted:
+        opened.stop()
+        raise MapNotFoundError(opened.record.id)
     changed = None
     if opened.watch.region is not None:
         opened.stop()
@@ -324,6 +330,10 @@ async def plan_events(
             case MapMoved():
                 try:
                     changed = await _replan(opened)
+                except MapNotFoundError as exc:
+                    opened.reason = "map deleted"
+                    yield _error(opened, 404, str(exc))
+                    return
                 except StoreUnavailableError as exc:
                     opened.reason = "store unavailable"
                     yield _error(opened, 503, str(exc))
