@@ -248,6 +248,25 @@ def test_an_upload_onto_a_full_disk_is_507_and_leaves_nothing_half_written() -> 
         assert c.post("/maps", json={"occupancy": [[0, 1], [1, 0]]}).status_code == 201
 
 
+def test_a_patch_stored_while_the_planners_disk_is_full_is_answered_and_planned_on_later() -> None:
+    """The store (here in memory) takes the version; the prepared files cannot: the PATCH
+    still says the version it stored, plans are 507 until the disk has room, then on it."""
+    with serve(Settings(store_url="memory://")) as c:
+        map_id = c.post("/maps", json={"occupancy": np.zeros((16, 16)).tolist()}).json()["id"]
+        wall = {"top": 0, "left": 8, "values": [[1.0]] * 15}
+        with full_disk():
+            patched = c.patch(f"/maps/{map_id}", json=wall)
+            assert (patched.status_code, patched.json()["version"]) == (200, 2), patched.text
+            plan = c.post(f"/maps/{map_id}/plan", json={"start": [0, 0], "goal": [0, 15]})
+            problem = assert_problem(plan, 507)
+            assert problem["detail"] == "no space left on the service's disk; nothing was stored"
+        assert c.get(f"/maps/{map_id}").json()["version"] == 2
+        plan = c.post(f"/maps/{map_id}/plan", json={"start": [0, 0], "goal": [0, 15]})
+        assert plan.status_code == 200 and plan.json()["map_version"] == 2
+        crossing = {(b["row"], b["col"]) for b in plan.json()["path"] if b["col"] == 8}
+        assert crossing == {(15, 8)}  # through the door
+
+
 def test_an_upload_past_the_store_limit_is_507_and_stores_nothing() -> None:
     with serve(Settings(max_store_bytes=600_000)) as c:  # the demo map takes 131072
         before = map_count(c)

@@ -12,6 +12,7 @@ recently used dropped first (:class:`PreparedMaps`).
 from __future__ import annotations
 
 import asyncio
+import logging
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -22,6 +23,7 @@ from cachetools import LRUCache
 from fastapi.concurrency import run_in_threadpool
 
 from app.errors import InputError, Location
+from app.files import DiskFullError
 from app.memory import release_memory
 from app.prepared import PreparedFiles
 from app.protocol import (
@@ -40,6 +42,8 @@ from app.schemas import MapInfo
 from app.web.pool import PlannerPool
 from app.web.store import MapRecord, MapStore, StoreUnavailableError
 from planner_core.grid import tile_layout
+
+log = logging.getLogger("qtree.planning")
 
 __all__ = [
     "PlanTimeLimitError",
@@ -261,11 +265,20 @@ class Planning:
 
     async def _carry(self, record: MapRecord, patches: list[GridPatch]) -> None:
         """Write a map's new patches where its workers read them, tell the workers, then the
-        streams open on the map."""
+        streams open on the map.
+
+        The version is stored already: a disk without room for its file is logged, not
+        raised, and the next job on the map writes it again (or is answered 507).
+        """
         if self.files.is_prepared(record.key):
-            for patch in patches:
-                await run_in_threadpool(self.files.write_patch, record.key, record.id, patch)
-            self.pool.patched(record.at)
+            try:
+                for patch in patches:
+                    await run_in_threadpool(self.files.write_patch, record.key, record.id, patch)
+            except DiskFullError as exc:
+                fields = {"map": record.id, "version": record.version}
+                log.error(f"{exc.strerror}: {exc.filename}", extra={"fields": fields})
+            else:
+                self.pool.patched(record.at)
         if patches:
             region = patch_region(patches)
             for watch in self._watches.get(record.id, ()):

@@ -58,6 +58,7 @@ from typing import Any, Literal
 from fastapi import Request
 from fastapi.responses import StreamingResponse
 
+from app.files import DiskFullError
 from app.protocol import Died, Ended, Item, Refined, StreamJob
 from app.schemas import MapChanged, PatchRegion, StreamDone, StreamSettled
 from app.web.planning import MapWatch, Planning, Region
@@ -283,6 +284,8 @@ async def _replan(opened: OpenStream) -> bytes | None:
         If the map was deleted.
     StoreUnavailableError
         If the new version's patches are not here and the store cannot be reached.
+    DiskFullError
+        If they cannot be written where the planner processes read them.
     """
     assert opened.watch is not None, "a stream watches its map while it is open"
     if opened.watch.deleted:
@@ -337,6 +340,15 @@ async def plan_events(
                 except StoreUnavailableError as exc:
                     opened.reason = "store unavailable"
                     yield _error(opened, 503, str(exc))
+                    return
+                except DiskFullError as exc:
+                    opened.reason = "disk full"
+                    yield _error(
+                        opened,
+                        507,
+                        f"{exc.strerror}: the map's new version cannot "
+                        "be prepared here; resume with Last-Event-ID",
+                    )
                     return
                 if changed is not None:
                     yield changed
