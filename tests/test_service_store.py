@@ -200,6 +200,24 @@ def test_a_follow_stream_on_one_replica_re_plans_on_a_patch_through_the_other(
         assert run[-1][1]["cost"] == pytest.approx(reference_finest_cost(c, (0, 0), (255, 255)))
 
 
+def test_a_follow_stream_on_one_replica_ends_when_the_other_deletes_its_map(
+    replicas: tuple[Server, Server],
+) -> None:
+    with clients(replicas) as (via_a, via_b):
+        map_id = upload(via_a, field(64, 6), "deleted.npy")["id"]
+        query = {"start": "0,0", "goal": "63,63", "follow": "true"}
+        with connect_sse(via_b, "GET", f"/maps/{map_id}/plan/stream", params=query) as source:
+            stream = source.iter_sse()
+            for sse in stream:
+                if sse.event == "settled":
+                    break
+            assert via_a.delete(f"/maps/{map_id}").status_code == 204
+            rest = [(sse.event, json.loads(sse.data)) for sse in stream]
+        assert [kind for kind, _ in rest] == ["error"]
+        assert rest[0][1]["status"] == 404 and rest[0][1]["detail"] == f"no map with id {map_id!r}"
+        assert via_b.get(f"/maps/{map_id}").status_code == 404
+
+
 def test_a_stream_resumes_on_the_other_replica_without_gaps(
     replicas: tuple[Server, Server],
 ) -> None:

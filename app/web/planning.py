@@ -12,6 +12,7 @@ recently used dropped first (:class:`PreparedMaps`).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -40,7 +41,7 @@ from app.protocol import (
 )
 from app.schemas import MapInfo
 from app.web.pool import PlannerPool
-from app.web.store import MapRecord, MapStore, StoreUnavailableError
+from app.web.store import DELETED, MapRecord, MapStore, StoreUnavailableError
 from planner_core.grid import tile_layout
 
 log = logging.getLogger("qtree.planning")
@@ -285,7 +286,11 @@ class Planning:
                 watch.heard(record, region)
 
     async def on_version(self, map_id: str, version: int) -> None:
-        """A version published by the shared store (by any replica, this one too)."""
+        """A version published by the shared store (by any replica, this one too), or
+        :data:`DELETED`."""
+        if version == DELETED:
+            await self._deleted_elsewhere(map_id)
+            return
         known = self._records.get(map_id)
         if known is not None and known.version >= version:
             return  # this replica made it, or heard of it already
@@ -379,6 +384,20 @@ class Planning:
     async def delete(self, map_id: str) -> None:
         """Forget a map; drop its prepared files unless another stored map has its content."""
         record = await run_in_threadpool(self.store.delete, map_id)
+        await self._forget(record)
+
+    async def _deleted_elsewhere(self, map_id: str) -> None:
+        """A map deleted through another replica: its streams here end, its files go."""
+        known = self._records.get(map_id)
+        watches = self._watches.get(map_id)
+        if known is None and watches:
+            known = next(iter(watches)).record
+        if known is not None:
+            with contextlib.suppress(StoreUnavailableError):  # the next delete here tidies up
+                await self._forget(known)
+
+    async def _forget(self, record: MapRecord) -> None:
+        map_id = record.id
         self._records.pop(map_id, None)
         for watch in self._watches.get(map_id, ()):
             watch.gone()

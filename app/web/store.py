@@ -600,7 +600,11 @@ def _patches_key(map_id: str) -> str:
 
 
 VERSIONS_CHANNEL = f"{_PREFIX}:versions"
-"""The channel every new version is published on, as ``<map id> <version>``."""
+"""The channel every new version is published on, as ``<map id> <version>``; version
+:data:`DELETED` says the map was deleted."""
+
+DELETED = 0
+"""The version published for a deleted map."""
 
 # KEYS: index, bytes, content keys, the map's hash. ARGV: id, record, grid, content key,
 # bytes, limit, created (seconds). 0: stored; 1: the id is taken; 2: the store is full.
@@ -634,7 +638,7 @@ redis.call('PUBLISH', ARGV[6], ARGV[1] .. ' ' .. (current + 1))
 return {0, current + 1}
 """
 
-# KEYS: index, bytes, content keys, the map's hash, its patches. ARGV: id.
+# KEYS: index, bytes, content keys, the map's hash, its patches. ARGV: id, the channel.
 # {record, version}, or false.
 _DELETE = """
 local found = redis.call('HMGET', KEYS[4], 'record', 'key', 'bytes', 'version')
@@ -643,6 +647,7 @@ redis.call('DEL', KEYS[4], KEYS[5])
 redis.call('ZREM', KEYS[1], ARGV[1])
 redis.call('DECRBY', KEYS[2], found[3])
 if redis.call('HINCRBY', KEYS[3], found[2], -1) <= 0 then redis.call('HDEL', KEYS[3], found[2]) end
+redis.call('PUBLISH', ARGV[2], ARGV[1] .. ' 0')
 return {found[1], found[4]}
 """
 
@@ -804,7 +809,7 @@ class RedisStore(MapStore):
 
     def delete(self, map_id: str) -> MapRecord:
         with self._reachable():
-            found = self._delete(keys=self._keys(map_id), args=[map_id])
+            found = self._delete(keys=self._keys(map_id), args=[map_id, VERSIONS_CHANNEL])
             if not found:
                 raise MapNotFoundError(map_id)
             return _versioned(*found)
