@@ -79,7 +79,8 @@ class MapVersion:
 class GridPatch:
     """New values for a rectangle of cells: what makes a map's ``version`` from the one before.
 
-    ``values`` is float64, shape (height, width), read-only; ``(top, left)`` its first cell.
+    ``values`` is float64, shape (height, width), read-only; ``(top, left)`` its first cell;
+    a NaN keeps the cell as it was (:meth:`values_over`).
     """
 
     version: int
@@ -96,10 +97,17 @@ class GridPatch:
     def nbytes(self) -> int:
         return int(self.values.nbytes)
 
+    def values_over(self, grid: np.ndarray) -> np.ndarray:
+        """The rectangle's values on ``grid`` (the version before): a NaN keeps the cell's
+        value there (a JSON ``null`` in the patch)."""
+        height, width = self.values.shape
+        before = grid[self.top : self.top + height, self.left : self.left + width]
+        return np.where(np.isnan(self.values), before, self.values)
+
     def apply(self, grid: np.ndarray) -> None:
         """Write the values into ``grid`` (the version before), in place."""
         height, width = self.values.shape
-        grid[self.top : self.top + height, self.left : self.left + width] = self.values
+        grid[self.top : self.top + height, self.left : self.left + width] = self.values_over(grid)
 
     def to_bytes(self) -> bytes:
         """The patch as ``.npz`` bytes (its values and ``[version, top, left]``)."""

@@ -140,14 +140,24 @@ def _json_kind(value: Any) -> str:
     return type(value).__name__
 
 
-def parse_grid(value: Any) -> np.ndarray:
+def parse_patch_rows(value: Any) -> np.ndarray:
+    """:func:`parse_grid` for a patch's rows, where ``null`` keeps a cell as it is (NaN in
+    the array); at least one cell must be a number."""
+    rows = parse_grid(value, keep=True)
+    if np.isnan(rows).all():
+        raise _grid_error("grid_value", "every value is null: the patch would change nothing")
+    return rows
+
+
+def parse_grid(value: Any, *, keep: bool = False) -> np.ndarray:
     """Validate an occupancy grid given as JSON rows; return it as a float64 array.
 
     Checks, in order: a non-empty list of non-empty lists, equal row lengths,
-    JSON numbers only (no strings, booleans or nulls), and values in [0, 1].
-    Each error names the first offending row (and column), and carries them
-    in its context as ``row`` and ``col``. (The cell limit is the upload's:
-    it counts the body's commas before parsing, then the grid's cells.)
+    JSON numbers only (no strings, booleans or nulls; with ``keep``, nulls
+    become NaN), and values in [0, 1]. Each error names the first offending row
+    (and column), and carries them in its context as ``row`` and ``col``. (The
+    cell limit is the upload's: it counts the body's commas before parsing,
+    then the grid's cells.)
     """
     if not isinstance(value, list) or not value:
         raise _grid_error("grid_empty", "the grid must be a non-empty list of rows")
@@ -162,8 +172,9 @@ def parse_grid(value: Any) -> np.ndarray:
                 f"row {r} has {len(row)} values but row 0 has {width}: rows must have equal length",
                 r,
             )
-        if not set(map(type, row)) <= {float, int}:
-            c = next(i for i, v in enumerate(row) if type(v) not in (float, int))
+        allowed = (float, int, type(None)) if keep else (float, int)
+        if not set(map(type, row)) <= set(allowed):
+            c = next(i for i, v in enumerate(row) if type(v) not in allowed)
             raise _grid_error(
                 "grid_value",
                 f"cell (row {r}, col {c}) is {_json_kind(row[c])}: probabilities must be numbers",
@@ -173,10 +184,19 @@ def parse_grid(value: Any) -> np.ndarray:
     try:
         grid = np.array(value, dtype=np.float64)
     except OverflowError:  # a JSON integer beyond float range
-        r, c = next((r, c) for r, row in enumerate(value) for c, v in enumerate(row) if abs(v) > 1)
+        r, c = next(
+            (r, c)
+            for r, row in enumerate(value)
+            for c, v in enumerate(row)
+            if v is not None and abs(v) > 1
+        )
         message = f"cell (row {r}, col {c}) is out of range: probabilities must be in [0, 1]"
         raise _grid_error("grid_range", message, r, c) from None
-    bad = first_bad_probability(grid)
+    if keep:  # a null is kept (NaN from here on); a NaN in the JSON is still a bad value
+        nulls = np.array([[v is None for v in row] for row in value], dtype=bool)
+        bad = first_bad_probability(np.where(nulls, 0.0, grid))
+    else:
+        bad = first_bad_probability(grid)
     if bad is not None:
         raise _grid_error("grid_range", *bad)
     return grid
@@ -210,6 +230,27 @@ Occupancy = Annotated[
                 "items": {"type": "number", "minimum": 0, "maximum": 1},
             },
             "description": "p(occupied) per cell, row by row; rows of equal length.",
+        }
+    ),
+]
+
+
+PatchRows = Annotated[
+    Any,
+    PlainValidator(parse_patch_rows),
+    WithJsonSchema(
+        {
+            "type": "array",
+            "minItems": 1,
+            "items": {
+                "type": "array",
+                "minItems": 1,
+                "items": {
+                    "anyOf": [{"type": "number", "minimum": 0, "maximum": 1}, {"type": "null"}]
+                },
+            },
+            "description": "p(occupied) per cell, row by row; rows of equal length; null keeps "
+            "a cell as it is.",
         }
     ),
 ]
@@ -419,9 +460,10 @@ class ProbabilityPatch(BaseModel):
 
     top: int = Field(ge=0, description="The rectangle's first row (row 0 is the top row).")
     left: int = Field(ge=0, description="Its first column.")
-    values: Occupancy = Field(
+    values: PatchRows = Field(
         description="p(occupied | cell) in [0, 1], a list of rows of equal length (row `top` "
-        "first)."
+        "first); `null` keeps a cell as it is, so a stroke or a sensor's sparse hits are one "
+        "patch (their bounding rectangle)."
     )
 
 
@@ -450,9 +492,10 @@ class WorldPatch(BaseModel):
         description="A point in metres inside the rectangle's bottom-left cell (best its "
         "centre); that cell holds the first value of the last row of `values`."
     )
-    values: Occupancy = Field(
+    values: PatchRows = Field(
         description="p(occupied | cell) in [0, 1], a list of rows of equal length, rows from "
-        "the top (the last row is the bottom one, starting at `bottom_left`'s cell)."
+        "the top (the last row is the bottom one, starting at `bottom_left`'s cell); `null` "
+        "keeps a cell as it is."
     )
 
 

@@ -83,11 +83,14 @@ def problem_body(start: Point, goal: Point, **values: float | None) -> dict[str,
 
 def patch_request(top: int, left: int, values: Any, if_version: int | None) -> dict[str, Any]:
     """The keyword arguments of a ``PATCH /maps/{id}`` request: probability rows from
-    ``(top, left)``, conditional on the map's version when ``if_version`` is given."""
+    ``(top, left)`` (NaN as null: kept), conditional on the map's version when
+    ``if_version`` is given."""
     rows = np.asarray(values, dtype=np.float64)
     if rows.ndim != 2:
         raise ValueError(f"values must be a 2-D array of p(occupied), got shape {rows.shape}")
-    request: dict[str, Any] = {"json": {"top": top, "left": left, "values": rows.tolist()}}
+    kept = np.isnan(rows)  # sent as null: the cell stays as it is
+    json_rows = np.where(kept, None, rows).tolist() if kept.any() else rows.tolist()
+    request: dict[str, Any] = {"json": {"top": top, "left": left, "values": json_rows}}
     if if_version is not None:
         request["headers"] = {"If-Match": f'"{if_version}"'}
     return request

@@ -165,7 +165,7 @@ class Client:
         top, left : int
             The rectangle's first cell (row 0 is the top row).
         values : array_like, shape (rows, cols)
-            p(occupied) in [0, 1] of its cells.
+            p(occupied) in [0, 1] of its cells; NaN (or None) keeps a cell as it is.
         if_version : int, optional
             Patch only if the map is at this version (:class:`ApiError` 412 if it moved on).
 

@@ -329,6 +329,13 @@ def test_patch_map_makes_the_next_version_and_plans_say_it(client: Any, raw: htt
     with pytest.raises(ApiError) as caught:
         client.patch_map(info.id, 7, 7, np.ones((2, 1)))
     assert (caught.value.status, caught.value.field) == (422, "top")
+    # NaN keeps a cell: a diagonal stroke is one patch of its bounding rectangle.
+    stroke = np.full((3, 3), np.nan)
+    np.fill_diagonal(stroke, 0.5)
+    assert client.patch_map(info.id, 1, 3, stroke).region == (1, 3, 3, 3)
+    stored = np.load(io.BytesIO(raw.get(f"/maps/{info.id}/grid.npy").content))
+    assert stored[2, 3:5].tolist() == [1.0, 0.5] and stored[1, 3] == stored[3, 5] == 0.5
+    assert stored.sum() == 1.0 + 3 * 0.5
 
 
 # ------------------------------------------------------------------------- plans

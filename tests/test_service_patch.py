@@ -140,6 +140,8 @@ def test_a_conditional_patch_of_a_moved_map_is_412_and_changes_nothing(client: C
         ({"top": 23, "left": 0, "values": [[0], [0]]}, "top"),
         ({"top": 0, "left": 39, "values": [[0, 0]]}, "left"),
         ({"top": 0, "left": 0, "values": [[0]], "extra": 1}, "extra"),
+        ({"top": 0, "left": 0, "values": [[None, None]]}, "values"),
+        ({"top": 0, "left": 0, "values": [[None, "x"]]}, "values/0/1"),
     ],
 )
 def test_a_bad_patch_is_422_naming_the_field_and_the_version_stays(
@@ -165,6 +167,26 @@ def test_nan_and_text_that_is_not_json_are_422(client: Client) -> None:
     assert refused["errors"][0]["pointer"] == "/values/0/0"
     assert_invalid(client.patch(f"/maps/{map_id}", content=b"{", headers=headers), "body")
     assert client.get(f"/maps/{map_id}").json()["version"] == 1
+
+
+def test_null_keeps_a_cell_so_a_sparse_change_is_one_patch(client: Client) -> None:
+    """A stroke's cells in their bounding rectangle, null elsewhere: the nulls keep what the
+    version before had (here a patch's values), in the store and in the planner."""
+    map_id = _upload(client)
+    first = {"top": 10, "left": 18, "values": np.full((4, 4), 0.3).tolist()}
+    assert client.patch(f"/maps/{map_id}", json=first).json()["version"] == 2
+    stroke = [[1.0 if r == c else None for c in range(6)] for r in range(6)]
+    answer = client.patch(f"/maps/{map_id}", json={"top": 9, "left": 17, "values": stroke})
+    assert answer.status_code == 200, answer.text
+    assert answer.json()["region"] == {"top": 9, "left": 17, "height": 6, "width": 6}
+    want = np.zeros((HEIGHT, WIDTH))
+    want[10:14, 18:22] = 0.3
+    for k in range(6):
+        want[9 + k, 17 + k] = 1.0
+    np.testing.assert_array_equal(_grid(client, map_id), want.astype(np.float32))
+    plan = _plan(client, map_id)
+    assert plan["map_version"] == 3
+    assert plan["cost"] == pytest.approx(_reference_cost(want), rel=1e-9)
 
 
 def test_a_patch_of_an_unknown_map_is_404(client: Client) -> None:

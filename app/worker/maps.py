@@ -77,7 +77,7 @@ class LoadedMaps:
         first = held.version == 1
         for patch in self.files.patches(ref.key, ref.map_id, held.version, ref.version):
             top, left, height, width = patch.region
-            pmap = held.pmap.patched(top, left, patch.values)
+            pmap = held.pmap.patched(top, left, patch.values_over(held.pmap.grid.occupancy))
             region = (top, left, top + height, left + width)
             costs = {
                 params: patched_costs(table, pmap.grid, region)
