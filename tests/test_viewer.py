@@ -596,11 +596,11 @@ def test_erasing_the_wall_gives_back_the_first_optimum(
     assert_no_errors(w)
 
 
-def test_painted_cells_go_out_as_rectangles_covering_them_exactly(
+def test_painted_cells_go_out_as_one_patch_with_null_elsewhere(
     watched: Watched, server: Server
 ) -> None:
-    """paint.js's cover of a batch of cells: disjoint rectangles, every cell once, none
-    else; a straight stroke is one rectangle."""
+    """paint.js's patch of a batch of cells: their bounding rectangle, a flag per cell that
+    is set exactly for the batch's cells (the others go as null: kept)."""
     page = watched.page
     page.goto(server.url + "/")
     page.wait_for_selector('#viewer[data-map="demo"]')
@@ -611,23 +611,26 @@ def test_painted_cells_go_out_as_rectangles_covering_them_exactly(
     sets = [band, diagonal] + [
         {int(k) for k in np.flatnonzero(rng.random(width * 19) < p)} for p in (0.1, 0.5, 0.9)
     ]
-    covers = page.evaluate(
+    patches = page.evaluate(
         """async ([sets, width]) => {
-          const { rectangles } = await import("/static/paint.js");
-          return sets.map((cells) => rectangles(new Set(cells), width));
+          const { patchOf } = await import("/static/paint.js");
+          return sets.map((cells) => patchOf(new Set(cells), width));
         }""",
         [[sorted(cells) for cells in sets], width],
     )
-    for cells, cover in zip(sets, covers, strict=True):
-        keys = [
-            (r["top"] + i) * width + r["left"] + j
-            for r in cover
-            for i in range(r["height"])
-            for j in range(r["width"])
-        ]
-        assert all(r["left"] + r["width"] <= width for r in cover)
-        assert sorted(keys) == sorted(cells)
-    assert len(covers[0]) == 1
-    # A diagonal needs a rectangle per step: two-cell columns merge with none.
-    assert len(covers[1]) == 11
+    for cells, patch in zip(sets, patches, strict=True):
+        rows, cols = zip(*(divmod(key, width) for key in cells), strict=True)
+        assert (patch["top"], patch["left"]) == (min(rows), min(cols))
+        assert (patch["height"], patch["width"]) == (
+            max(rows) - min(rows) + 1,
+            max(cols) - min(cols) + 1,
+        )
+        flags = np.array(patch["rows"])
+        assert flags.shape == (patch["height"], patch["width"])
+        marked = {
+            (patch["top"] + i) * width + patch["left"] + j
+            for i, j in zip(*np.nonzero(flags), strict=True)
+        }
+        assert marked == cells
+    assert np.array(patches[0]["rows"]).all()  # a straight band: no null at all
     assert_no_errors(watched)

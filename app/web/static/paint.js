@@ -1,11 +1,10 @@
 // Painting the map: a drag paints cells occupied (p = 1) or erases them (p = 0) with a
-// square brush, and the cells go to the service as PATCH /maps/{id} rectangles.
+// square brush, and the cells go to the service as PATCH /maps/{id} requests.
 //
 // The cells a drag paints are gathered, and every FLUSH_MS while it goes on (and at its
-// end) they go out as the rectangles that cover them exactly: the runs of each row, equal
-// runs on consecutive rows merged, so a straight stroke is one rectangle per flush and a
-// diagonal one a staircase. One PATCH is in flight at a time, in the order painted, so a
-// later stroke over a cell wins. Until the map's picture of a patch's version is here,
+// end) they go out as one patch: their bounding rectangle, the cells not painted sent as
+// null (kept as they are), so any stroke is one version per flush. One PATCH is in
+// flight at a time, in the order painted, so a later stroke over a cell wins. Until the map's picture of a patch's version is here,
 // the view draws the painted squares itself (`overlay`).
 
 export const FLUSH_MS = 100;
@@ -32,45 +31,35 @@ function line([r0, c0], [r1, c1]) {
   return cells;
 }
 
-// Rectangles {top, left, height, width}, disjoint, covering exactly `cells` (keys
-// row * width + col): each row's runs, a run equal to one on the row above merged with it.
-export function rectangles(cells, width) {
-  const byRow = new Map();
+// The patch of a batch of cells (keys row * width + col): their bounding rectangle
+// {top, left, height, width} and its rows of flags, true for a cell of the batch (sent
+// with the brush's value) and false for one the patch keeps (sent as null).
+export function patchOf(cells, width) {
+  let top = Infinity;
+  let left = Infinity;
+  let bottom = -Infinity;
+  let right = -Infinity;
   for (const key of cells) {
     const row = Math.floor(key / width);
-    if (!byRow.has(row)) byRow.set(row, []);
-    byRow.get(row).push(key - row * width);
+    const col = key - row * width;
+    top = Math.min(top, row);
+    bottom = Math.max(bottom, row);
+    left = Math.min(left, col);
+    right = Math.max(right, col);
   }
-  const found = [];
-  let above = new Map();
-  let previous = null;
-  for (const row of [...byRow.keys()].sort((a, b) => a - b)) {
-    const cols = byRow.get(row).sort((a, b) => a - b);
-    const here = new Map();
-    let first = 0;
-    for (let i = 1; i <= cols.length; i += 1) {
-      if (i < cols.length && cols[i] === cols[i - 1] + 1) continue;
-      const left = cols[first];
-      const runWidth = cols[i - 1] - left + 1;
-      const runKey = `${left},${runWidth}`;
-      let rect = previous === row - 1 ? above.get(runKey) : undefined;
-      if (rect) rect.height += 1;
-      else {
-        rect = { top: row, left, height: 1, width: runWidth };
-        found.push(rect);
-      }
-      here.set(runKey, rect);
-      first = i;
-    }
-    above = here;
-    previous = row;
+  const height = bottom - top + 1;
+  const cols = right - left + 1;
+  const rows = Array.from({ length: height }, () => new Array(cols).fill(false));
+  for (const key of cells) {
+    const row = Math.floor(key / width);
+    rows[row - top][key - row * width - left] = true;
   }
-  return found;
+  return { top, left, height, width: cols, rows };
 }
 
 // A drag's strokes, their batches of cells and the PATCH requests that store them.
 //
-// patch(rect, value) stores one rectangle and resolves to the map's new version (or
+// patch(patch, value) stores one patch (patchOf) and resolves to the map's new version (or
 // rejects with a message); onChange() is called whenever `overlay` or `pending` change;
 // onStored(version) when a batch is stored; onError(message) when a patch was refused.
 export class Painter {
@@ -125,7 +114,7 @@ export class Painter {
     if (!stroke || !cell) return;
     if (this.batch && this.batch.value !== stroke.value) this.flush();
     if (!this.batch) {
-      this.batch = { value: stroke.value, cells: new Set(), count: 0, left: 0, version: null };
+      this.batch = { value: stroke.value, cells: new Set(), count: 0, version: null };
     }
     const { height, width } = this.info;
     for (const at of line(stroke.last ?? cell, cell)) {
@@ -150,18 +139,17 @@ export class Painter {
     this.flush();
   }
 
-  // The batch so far goes out as rectangles; the next cells start a new one.
+  // The batch so far goes out as one patch; the next cells start a new one.
   flush() {
     clearTimeout(this.timer);
     this.timer = null;
     const batch = this.batch;
     this.batch = null;
     if (!batch || batch.cells.size === 0) return;
-    const rects = rectangles(batch.cells, this.info.width);
     batch.count = batch.cells.size;
-    batch.left = rects.length;
     this.open.add(batch);
-    for (const rect of rects) this.queue.push({ rect, batch, generation: this.generation });
+    const patch = patchOf(batch.cells, this.info.width);
+    this.queue.push({ patch, batch, generation: this.generation });
     this.pump();
   }
 
@@ -175,26 +163,22 @@ export class Painter {
         let version = null;
         let refused = null;
         try {
-          version = await this.patch(job.rect, batch.value);
+          version = await this.patch(job.patch, batch.value);
         } catch (error) {
           refused = error.message;
         }
         if (job.generation !== this.generation) continue;
         if (refused !== null) {
-          // The rest of the batch is dropped with it: its squares are not drawn any more.
-          this.queue = this.queue.filter((other) => other.batch !== batch);
+          // The batch is dropped: its squares are not drawn any more.
           this.open.delete(batch);
           this.overlay = this.overlay.filter((square) => square.batch !== batch);
           this.onError(refused);
           this.onChange();
           continue;
         }
-        batch.version = Math.max(batch.version ?? 0, version);
-        batch.left -= 1;
-        if (batch.left === 0) {
-          this.open.delete(batch);
-          this.onStored(batch.version);
-        }
+        batch.version = version;
+        this.open.delete(batch);
+        this.onStored(batch.version);
         this.onChange();
       }
     } finally {
@@ -206,7 +190,7 @@ export class Painter {
   pictureAt(version) {
     const before = this.overlay.length;
     this.overlay = this.overlay.filter(
-      ({ batch }) => batch.version === null || batch.left > 0 || batch.version > version,
+      ({ batch }) => batch.version === null || batch.version > version,
     );
     if (this.overlay.length !== before) this.onChange();
   }

@@ -317,8 +317,8 @@ function stroke(phase, cell) {
 }
 
 // One rectangle of cells, all `value`: the map's new version.
-async function patchCells({ top, left, height, width }, value) {
-  const values = Array.from({ length: height }, () => new Array(width).fill(value));
+async function patchCells({ top, left, rows }, value) {
+  const values = rows.map((row) => row.map((painted) => (painted ? value : null)));
   const response = await fetch(`/maps/${encodeURIComponent(viewer.info.id)}`, {
     method: "PATCH",
     headers: { "Content-Type": "application/json" },
