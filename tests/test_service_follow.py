@@ -266,3 +266,37 @@ def test_a_follow_stream_ends_with_404_when_its_map_is_deleted(http: httpx.Clien
         "detail": f"no map with id {map_id!r}",
         "last_event_id": "1-1",
     }
+
+
+def test_a_follow_stream_waits_for_a_free_slot_to_plan_on_the_new_version() -> None:
+    """One planning slot, taken by another stream when the patch comes: the follow stream
+    says the map moved at once, then plans on the new version as soon as the slot frees."""
+    with (
+        live_server(QTREE_MAX_CONCURRENT_PLANS="1", QTREE_MAX_QUEUED_PLANS="0") as server,
+        httpx.Client(base_url=server.url, timeout=TIMEOUT) as http,
+        httpx.Client(base_url=server.url, timeout=TIMEOUT) as other,
+    ):
+        map_id = _upload(http)
+        url = f"/maps/{map_id}/plan/stream"
+        with connect_sse(http, "POST", url, json={**BODY, "follow": True}) as source:
+            events = _events(source)
+            _until(events, "settled")  # its job is done: it holds no slot now
+            workers = server.worker_pids()
+            for pid in workers:
+                os.kill(pid, signal.SIGSTOP)
+            try:
+                with connect_sse(other, "POST", url, json=BODY) as taking_the_slot:
+                    busy = other.post(f"/maps/{map_id}/plan", json=BODY)
+                    assert busy.status_code == 503  # the one slot is taken
+                    _patch(http, map_id, WALL)
+                    changed = next(events)  # said at once, while the slot is still taken
+                    for pid in workers:
+                        os.kill(pid, signal.SIGCONT)
+                    assert [e.event for e in _events(taking_the_slot)][-1] == "done"
+            finally:
+                for pid in workers:
+                    os.kill(pid, signal.SIGCONT)
+            *run, settled = _until(events, "settled")
+    assert (changed.event, changed.data["version"]) == ("map", 2)
+    _check_version(run, 2, _patched(WALL))
+    assert settled.data["map_version"] == 2
