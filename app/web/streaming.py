@@ -142,6 +142,15 @@ class OpenStream:
     def wake(self) -> None:
         self.items.put_nowait(MOVED)
 
+    def submit(self) -> JobHandle:
+        """Submit the job (:class:`PlannersBusyError` when no slot is free); markers put
+        while no job ran (a version heard while the last one was being made ready) go on
+        its queue, so they are read next."""
+        handle = self.handle = self.planning.pool.submit(self.job)
+        while not self.idle.empty():
+            handle.items.put_nowait(self.idle.get_nowait())
+        return handle
+
     def ended(self) -> None:
         """The job sent its last item: read ``idle`` from now on, with any marker put on the
         job's queue after that item."""
@@ -167,9 +176,9 @@ async def open_stream(
     fields = {"map": record.id}
     with planning.watch(record, opened.wake) as opened.watch:
         await planning.ensure_prepared(record)
-        opened.handle = planning.pool.submit(job)
-        fields["stream"] = opened.handle.id
-        worker = opened.handle.worker
+        handle = opened.submit()
+        fields["stream"] = handle.id
+        worker = handle.worker
         started = {
             **fields,
             "map_version": record.version,
@@ -302,7 +311,7 @@ async def _replan(opened: OpenStream) -> bytes | None:
         await opened.planning.ensure_prepared(record)
     if opened.handle is None:
         try:
-            opened.handle = opened.planning.pool.submit(opened.job)
+            opened.submit()
         except PlannersBusyError:
             asyncio.get_running_loop().call_later(RESUBMIT_S, opened.wake)
     return changed
