@@ -496,6 +496,8 @@ def test_openapi_documents_every_model_with_an_example(client: Client) -> None:
         "Block",
         "StreamRefinement",
         "StreamDone",
+        "StreamSettled",
+        "MapChanged",
         "Abstraction",
         "Leaf",
         "Problem",
@@ -516,7 +518,7 @@ def test_openapi_documents_every_model_with_an_example(client: Client) -> None:
         operation = paths["/maps/{map_id}/plan/stream"][method]
         events = operation["responses"]["200"]["content"]["text/event-stream"]["itemSchema"]
         names = [e["properties"]["event"]["const"] for e in events["oneOf"]]
-        assert names == ["refinement", "done", "error"]
+        assert names == ["refinement", "map", "settled", "done", "error"]
         assert "application/problem+json" in operation["responses"]["503"]["content"]
     for path_item in paths.values():
         for operation in path_item.values():

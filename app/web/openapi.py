@@ -9,6 +9,7 @@ from pydantic.json_schema import models_json_schema
 from app.schemas import (
     FieldError,
     GridUpdate,
+    MapChanged,
     MapFileUpload,
     MapUpload,
     NavPathStreamRefinement,
@@ -16,6 +17,7 @@ from app.schemas import (
     Problem,
     StreamDone,
     StreamRefinement,
+    StreamSettled,
     WorldPatch,
 )
 from app.web.problems import PROBLEM_MEDIA_TYPE
@@ -46,6 +48,8 @@ def install_openapi(app: FastAPI) -> None:
                 (StreamRefinement, "serialization"),
                 (NavPathStreamRefinement, "serialization"),
                 (StreamDone, "serialization"),
+                (StreamSettled, "serialization"),
+                (MapChanged, "serialization"),
                 (Problem, "serialization"),
                 (FieldError, "serialization"),
             ],
@@ -84,7 +88,11 @@ def _sse_item_schema() -> dict[str, Any]:
             },
         }
         if with_id:
-            properties["id"] = {"type": "string", "description": "The refinement's seq."}
+            properties["id"] = {
+                "type": "string",
+                "description": "`{map_version}-{seq}` (0 for an `event: map`): what "
+                "`Last-Event-ID` gives back to resume.",
+            }
         return {
             "type": "object",
             "properties": properties,
@@ -94,6 +102,8 @@ def _sse_item_schema() -> dict[str, Any]:
     return {
         "oneOf": [
             event("refinement", "StreamRefinement", True),
+            event("map", "MapChanged", True),
+            event("settled", "StreamSettled", False),
             event("done", "StreamDone", False),
             event("error", "Problem", False),
         ]
