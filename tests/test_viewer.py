@@ -556,7 +556,14 @@ def test_painting_a_wall_reroutes_the_live_path(
     # The stream heard of the new versions (event: map), planned again, settled on the last.
     wait_settled_on(w, version)
     assert int(w.attr("version")) > 1
-    assert any(url.endswith(f"/maps/{free_map}/image.png?v={version}") for url in w.requests)
+    # The picture of that version is fetched on its own, maybe after the stream settled.
+    picture = f"/maps/{free_map}/image.png?v={version}"
+    w.page.wait_for_function(
+        "(url) => performance.getEntriesByType('resource').some((e) => e.name.endsWith(url))",
+        arg=picture,
+        timeout=STREAM_TIMEOUT_MS,
+    )
+    assert any(url.endswith(picture) for url in w.requests)
     rerouted = float(w.attr("cost"))
     assert rerouted == pytest.approx(reference_optimum(grid), rel=1e-9)
     assert rerouted > free_optimum
