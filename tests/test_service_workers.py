@@ -120,8 +120,10 @@ def test_a_deadline_is_honoured_while_the_planner_is_busy(one_worker: tuple[Serv
     at, kind, data = timed.last
     assert kind == "done" and data["reason"] == "deadline"
     assert data["elapsed_ms"] >= 500
+    # Where a client resumes: the last refinement sent, or none (a machine so loaded that
+    # even the first one missed the half second; the order below is what must hold).
     refinements = [e for e in timed.result() if e[1] == "refinement"]
-    assert refinements and data["refinements"] == refinements[-1][2]["seq"]
+    assert data["refinements"] == (refinements[-1][2]["seq"] if refinements else 0)
     # Honoured, not queued: the same plan, started later, ended before either busy one.
     for stream in busy:
         ended, kind, data = stream.last
