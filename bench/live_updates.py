@@ -108,41 +108,68 @@ def _percentile(times: list[float], q: float) -> float:
     return float(np.percentile(times, q)) * 1e3
 
 
+def _limits(occ: np.ndarray, workers: int, plans: int | None = None) -> dict[str, str]:
+    """A service's settings for a map of ``occ``'s size and its patches."""
+    cells = occ.size
+    limits = {
+        "QTREE_MAX_CELLS_PER_MAP": str(cells),
+        "QTREE_MAX_BODY_BYTES": str(cells * 8 + 1024 * 1024),
+        "QTREE_MAX_STORE_BYTES": str(64 * cells * 8),
+        "QTREE_LOG_LEVEL": "warning",
+        "QTREE_WORKERS": str(workers),
+    }
+    if plans is not None:
+        limits["QTREE_MAX_CONCURRENT_PLANS"] = str(plans)
+    return limits
+
+
+def _upload(client: httpx.Client, occ: np.ndarray) -> str:
+    """Upload ``occ`` as an ``.npy``; the map's URL path."""
+    uploaded = client.post("/maps", files={"file": ("map.npy", _npy(occ))})
+    assert uploaded.status_code == 201, uploaded.text
+    return f"/maps/{uploaded.json()['id']}"
+
+
+def _block(rng: np.random.Generator, shape: tuple[int, int], side: int, index: int) -> dict:
+    """A side x side patch at a random place: obstacles for even ``index``, free space for odd."""
+    top = int(rng.integers(0, shape[0] - side + 1))
+    left = int(rng.integers(0, shape[1] - side + 1))
+    value = 1.0 if index % 2 == 0 else 0.0
+    return {"top": top, "left": left, "values": [[value] * side] * side}
+
+
+def _apply(grid: np.ndarray, body: dict) -> None:
+    """Write a patch body's rows into ``grid``."""
+    values = np.asarray(body["values"], dtype=np.float64)
+    top, left = body["top"], body["left"]
+    grid[top : top + values.shape[0], left : left + values.shape[1]] = values
+
+
 def service_rows(patches: int) -> list[str]:
     """PATCH answers and the first plan on the new version, through a live service."""
     rows = []
     rng = np.random.default_rng(1)
     for name, load in _maps()[:2]:
         occ = np.array(load(), dtype=np.float64)
-        cells = occ.size
-        limits = {
-            "QTREE_MAX_CELLS_PER_MAP": str(cells),
-            "QTREE_MAX_BODY_BYTES": str(cells * 8 + 1024 * 1024),
-            "QTREE_MAX_STORE_BYTES": str(16 * cells * 8),
-            "QTREE_LOG_LEVEL": "warning",
-            "QTREE_WORKERS": "1",
-        }
-        with live_server(**limits) as server, httpx.Client(base_url=server.url, timeout=600) as c:
+        with (
+            live_server(**_limits(occ, workers=1)) as server,
+            httpx.Client(base_url=server.url, timeout=600) as c,
+        ):
             began = time.perf_counter()
-            uploaded = c.post("/maps", files={"file": ("map.npy", _npy(occ))})
+            map_url = _upload(c, occ)
             upload_s = time.perf_counter() - began
-            assert uploaded.status_code == 201, uploaded.text
-            map_id = uploaded.json()["id"]
             plan = {"start": [0, 0], "goal": [1, 1], "beta": 1.0}
-            assert c.post(f"/maps/{map_id}/plan", json=plan).status_code == 200
+            assert c.post(f"{map_url}/plan", json=plan).status_code == 200
             for side in SIDES:
                 answered, visible = [], []
                 for index in range(patches):
-                    top = int(rng.integers(0, occ.shape[0] - side + 1))
-                    left = int(rng.integers(0, occ.shape[1] - side + 1))
-                    value = 1.0 if index % 2 == 0 else 0.0
-                    body = {"top": top, "left": left, "values": [[value] * side] * side}
+                    body = _block(rng, occ.shape, side, index)
                     began = time.perf_counter()
-                    response = c.patch(f"/maps/{map_id}", json=body)
+                    response = c.patch(map_url, json=body)
                     answered.append(time.perf_counter() - began)
                     assert response.status_code == 200, response.text
                     version = response.json()["version"]
-                    planned = c.post(f"/maps/{map_id}/plan", json=plan).json()
+                    planned = c.post(f"{map_url}/plan", json=plan).json()
                     visible.append(time.perf_counter() - began)
                     assert planned["map_version"] == version, planned
                 rows.append(
@@ -198,6 +225,27 @@ def _settle(followers: list[_Follower], version: int, seconds: float = 600.0) ->
         time.sleep(0.002)
 
 
+def _follow(url: str, pairs: list[tuple]) -> list[_Follower]:
+    """A follow-mode stream per start-goal pair on the stream ``url``, once settled on the
+    map's first version."""
+    followers = [_Follower(url, {"start": a, "goal": b, "follow": True}) for a, b in pairs]
+    for follower in followers:
+        follower.start()
+    _settle(followers, 1)
+    return followers
+
+
+def _check_optima(
+    followers: list[_Follower], pairs: list[tuple], grid: np.ndarray, version: int
+) -> None:
+    """Every stream's last refinement on ``version`` is the optimum of ``grid``, as an
+    independent solver has it (:func:`_optimum`)."""
+    for follower, (a, b) in zip(followers, pairs, strict=True):
+        optimum = follower.on(version)[-1][1]
+        assert optimum["optimal"], optimum
+        assert np.isclose(optimum["cost"], _optimum(grid, a, b), rtol=1e-9), (optimum, a, b)
+
+
 def _free_pairs(occ: np.ndarray, count: int, rng: np.random.Generator) -> list[tuple]:
     """Start-goal pairs on free cells of one 4-connected free component, far apart."""
     labels, _ = ndimage.label(occ <= 0.5)
@@ -218,36 +266,22 @@ def follow_rows(patches: int) -> list[str]:
     rng = np.random.default_rng(2)
     for name, load in _maps()[:2]:
         occ = np.array(load(), dtype=np.float64)
-        cells = occ.size
-        limits = {
-            "QTREE_MAX_CELLS_PER_MAP": str(cells),
-            "QTREE_MAX_BODY_BYTES": str(cells * 8 + 1024 * 1024),
-            "QTREE_MAX_STORE_BYTES": str(16 * cells * 8),
-            "QTREE_MAX_CONCURRENT_PLANS": str(2 * FOLLOWERS),
-            "QTREE_LOG_LEVEL": "warning",
-            "QTREE_WORKERS": "2",
-        }
-        with live_server(**limits) as server, httpx.Client(base_url=server.url, timeout=600) as c:
-            uploaded = c.post("/maps", files={"file": ("map.npy", _npy(occ))})
-            assert uploaded.status_code == 201, uploaded.text
-            url = f"{server.url}/maps/{uploaded.json()['id']}/plan/stream"
+        with (
+            live_server(**_limits(occ, workers=2, plans=2 * FOLLOWERS)) as server,
+            httpx.Client(base_url=server.url, timeout=600) as c,
+        ):
+            map_url = _upload(c, occ)
+            url = f"{server.url}{map_url}/plan/stream"
             pairs = _free_pairs(occ, FOLLOWERS, rng)
-            followers = [_Follower(url, {"start": a, "goal": b, "follow": True}) for a, b in pairs]
-            for follower in followers:
-                follower.start()
-            _settle(followers, 1)
+            followers = _follow(url, pairs)
             grid = occ.copy()
-            side = 64
             first, fresh, last = [], [], []
             for index in range(patches):
-                top = int(rng.integers(0, occ.shape[0] - side + 1))
-                left = int(rng.integers(0, occ.shape[1] - side + 1))
-                value = 1.0 if index % 2 == 0 else 0.0
-                body = {"top": top, "left": left, "values": [[value] * side] * side}
-                response = c.patch(url.removesuffix("/plan/stream"), json=body)
+                body = _block(rng, occ.shape, 64, index)
+                response = c.patch(map_url, json=body)
                 answered = time.perf_counter()
                 assert response.status_code == 200, response.text
-                grid[top : top + side, left : left + side] = value
+                _apply(grid, body)
                 version = response.json()["version"]
                 _settle(followers, version)
                 for follower in followers:
@@ -260,10 +294,7 @@ def follow_rows(patches: int) -> list[str]:
                     event = next(iter(source.iter_sse()))
                     fresh.append(time.perf_counter() - began)
                     assert json.loads(event.data)["map_version"] == version
-            for follower, (a, b) in zip(followers, pairs, strict=True):
-                optimum = follower.on(version)[-1][1]  # the last version's, checked
-                assert optimum["optimal"], optimum
-                assert np.isclose(optimum["cost"], _optimum(grid, a, b), rtol=1e-9), (a, b)
+            _check_optima(followers, pairs, grid, version)
         rows.append(
             f"{name:<24} {_percentile(first, 50):>9.1f} {_percentile(first, 99):>8.1f} "
             f"{_percentile(last, 50):>9.0f} {_percentile(last, 99):>8.0f} "
@@ -288,37 +319,18 @@ def replica_rows(patches: int) -> list[str]:
     rng = np.random.default_rng(4)
     for name, load in _maps()[:2]:
         occ = np.array(load(), dtype=np.float64)
-        cells = occ.size
-        limits = {
-            "QTREE_MAX_CELLS_PER_MAP": str(cells),
-            "QTREE_MAX_BODY_BYTES": str(cells * 8 + 1024 * 1024),
-            "QTREE_MAX_STORE_BYTES": str(64 * cells * 8),
-            "QTREE_LOG_LEVEL": "warning",
-            "QTREE_WORKERS": "1",
-        }
+        limits = _limits(occ, workers=1)
         with (
             redis_server() as url,
             live_server(QTREE_STORE_URL=url, **limits) as a,
             live_server(QTREE_STORE_URL=url, **limits) as b,
             httpx.Client(base_url=a.url, timeout=600) as via_a,
         ):
-            uploaded = via_a.post("/maps", files={"file": ("map.npy", _npy(occ))})
-            assert uploaded.status_code == 201, uploaded.text
-            map_url = f"/maps/{uploaded.json()['id']}"
-            ((start, goal),) = _free_pairs(occ, 1, rng)
-            follower = _Follower(
-                f"{b.url}{map_url}/plan/stream", {"start": start, "goal": goal, "follow": True}
-            )
-            follower.start()
-            _settle([follower], 1)
+            map_url = _upload(via_a, occ)
+            (follower,) = _follow(f"{b.url}{map_url}/plan/stream", _free_pairs(occ, 1, rng))
             heard, first = [], []
             for index in range(patches):
-                side = 64
-                top = int(rng.integers(0, occ.shape[0] - side + 1))
-                left = int(rng.integers(0, occ.shape[1] - side + 1))
-                value = 1.0 if index % 2 == 0 else 0.0
-                body = {"top": top, "left": left, "values": [[value] * side] * side}
-                response = via_a.patch(map_url, json=body)
+                response = via_a.patch(map_url, json=_block(rng, occ.shape, 64, index))
                 answered = time.perf_counter()
                 assert response.status_code == 200, response.text
                 version = response.json()["version"]
@@ -355,25 +367,13 @@ def load_rows(rate: float, seconds: float) -> list[str]:
     rng = np.random.default_rng(3)
     for name, load in _maps()[:2]:
         occ = np.array(load(), dtype=np.float64)
-        cells = occ.size
-        limits = {
-            "QTREE_MAX_CELLS_PER_MAP": str(cells),
-            "QTREE_MAX_BODY_BYTES": str(cells * 8 + 1024 * 1024),
-            "QTREE_MAX_STORE_BYTES": str(64 * cells * 8),
-            "QTREE_MAX_CONCURRENT_PLANS": str(2 * FOLLOWERS),
-            "QTREE_LOG_LEVEL": "warning",
-            "QTREE_WORKERS": "2",
-        }
-        with live_server(**limits) as server, httpx.Client(base_url=server.url, timeout=600) as c:
-            uploaded = c.post("/maps", files={"file": ("map.npy", _npy(occ))})
-            assert uploaded.status_code == 201, uploaded.text
-            map_url = f"/maps/{uploaded.json()['id']}"
+        with (
+            live_server(**_limits(occ, workers=2, plans=2 * FOLLOWERS)) as server,
+            httpx.Client(base_url=server.url, timeout=600) as c,
+        ):
+            map_url = _upload(c, occ)
             pairs = _free_pairs(occ, FOLLOWERS, rng)
-            url = f"{server.url}{map_url}/plan/stream"
-            followers = [_Follower(url, {"start": a, "goal": b, "follow": True}) for a, b in pairs]
-            for follower in followers:
-                follower.start()
-            _settle(followers, 1)
+            followers = _follow(f"{server.url}{map_url}/plan/stream", pairs)
             memory_before = server.resident_bytes()
             health: list[float] = []
             running = threading.Event()
@@ -396,7 +396,7 @@ def load_rows(rate: float, seconds: float) -> list[str]:
                 response = c.patch(map_url, json=body)
                 statuses[response.status_code] = statuses.get(response.status_code, 0) + 1
                 if response.status_code == 200:
-                    grid[top : top + side, left : left + side] = values
+                    _apply(grid, body)
             took = time.perf_counter() - began
             version = c.get(map_url).json()["version"]
             _settle(followers, version)
@@ -406,11 +406,7 @@ def load_rows(rate: float, seconds: float) -> list[str]:
             stored = np.load(io.BytesIO(c.get(f"{map_url}/grid.npy").content))
             assert np.array_equal(stored, grid.astype(np.float32)), "a patch was lost"
             errors = sum(kind == "error" for f in followers for _, kind, _ in f.events)
-            for follower, (a, b) in zip(followers, pairs, strict=True):
-                optimum = follower.on(version)[-1][1]
-                assert optimum["optimal"] and np.isclose(
-                    optimum["cost"], _optimum(grid, a, b), rtol=1e-9
-                ), (optimum, a, b)
+            _check_optima(followers, pairs, grid, version)
         rows.append(
             f"{name:<24} {count:>7} {count / took:>6.1f} {statuses.get(200, 0):>6} "
             f"{sum(n for s, n in statuses.items() if s != 200):>6} {errors:>6} "
