@@ -217,20 +217,24 @@ def first_bad_probability(grid: np.ndarray) -> tuple[str, int, int] | None:
     return reason, r, c
 
 
+_PROBABILITY_SCHEMA = {"type": "number", "minimum": 0, "maximum": 1}
+
+
+def _rows_schema(cell: dict[str, Any], description: str) -> dict[str, Any]:
+    """The JSON schema of a grid given as rows of equal length of ``cell``."""
+    return {
+        "type": "array",
+        "minItems": 1,
+        "items": {"type": "array", "minItems": 1, "items": cell},
+        "description": description,
+    }
+
+
 Occupancy = Annotated[
     Any,
     PlainValidator(parse_grid),
     WithJsonSchema(
-        {
-            "type": "array",
-            "minItems": 1,
-            "items": {
-                "type": "array",
-                "minItems": 1,
-                "items": {"type": "number", "minimum": 0, "maximum": 1},
-            },
-            "description": "p(occupied) per cell, row by row; rows of equal length.",
-        }
+        _rows_schema(_PROBABILITY_SCHEMA, "p(occupied) per cell, row by row; rows of equal length.")
     ),
 ]
 
@@ -239,19 +243,10 @@ PatchRows = Annotated[
     Any,
     PlainValidator(parse_patch_rows),
     WithJsonSchema(
-        {
-            "type": "array",
-            "minItems": 1,
-            "items": {
-                "type": "array",
-                "minItems": 1,
-                "items": {
-                    "anyOf": [{"type": "number", "minimum": 0, "maximum": 1}, {"type": "null"}]
-                },
-            },
-            "description": "p(occupied) per cell, row by row; rows of equal length; null keeps "
-            "a cell as it is.",
-        }
+        _rows_schema(
+            {"anyOf": [_PROBABILITY_SCHEMA, {"type": "null"}]},
+            "p(occupied) per cell, row by row; rows of equal length; null keeps a cell as it is.",
+        )
     ),
 ]
 

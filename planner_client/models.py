@@ -283,11 +283,10 @@ class MapChanged:
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> MapChanged:
-        region = data["region"]
         return cls(
             version=data["version"],
             previous_version=data["previous_version"],
-            region=(region["top"], region["left"], region["height"], region["width"]),
+            region=_region(data["region"]),
         )
 
 
@@ -332,9 +331,9 @@ class MapPatched:
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> MapPatched:
-        region = data["region"]
-        return cls(
-            id=data["id"],
-            version=data["version"],
-            region=(region["top"], region["left"], region["height"], region["width"]),
-        )
+        return cls(id=data["id"], version=data["version"], region=_region(data["region"]))
+
+
+def _region(data: Mapping[str, Any]) -> tuple[int, int, int, int]:
+    """A rectangle of the API (``top``, ``left``, ``height``, ``width``) as a tuple."""
+    return (data["top"], data["left"], data["height"], data["width"])

@@ -159,6 +159,16 @@ def _find(parent, k):
 
 
 @numba.njit(cache=True, nogil=True)
+def _join(parent, a, b):
+    """Join the sets of ``a`` and ``b`` under the smaller root: ``(root, other)``, the root
+    kept and the one joined to it (equal when they were one set already)."""
+    a, b = _find(parent, a), _find(parent, b)
+    root, other = min(a, b), max(a, b)
+    parent[other] = root
+    return root, other
+
+
+@numba.njit(cache=True, nogil=True)
 def _open_roots_unique(pair_class, pair_label, explore, parent, exhausted, first_open):
     """Whether each label to explore is held by at most one class root not yet exhausted."""
     first_open[:] = -1
@@ -224,11 +234,9 @@ def _relabel_patch(old_labels, old_counts, free, top, left, bottom, right, budge
             if not seed[k]:
                 continue
             if c + 1 < box_right and seed[k + 1]:
-                a, b = _find(parent, k), _find(parent, k + 1)
-                parent[max(a, b)] = min(a, b)
+                _join(parent, k, k + 1)
             if r + 1 < box_bottom and seed[k + box_width]:
-                a, b = _find(parent, k), _find(parent, k + box_width)
-                parent[max(a, b)] = min(a, b)
+                _join(parent, k, k + box_width)
     # Classes (compact ids) and the old components their ring cells hold.
     class_of = np.full(box_cells, -1, dtype=np.int64)
     classes = 0
@@ -292,8 +300,10 @@ def _relabel_patch(old_labels, old_counts, free, top, left, bottom, right, budge
             for c in range(box_left, box_right):
                 k = (r - box_top) * box_width + c - box_left
                 inside = top <= r < bottom and left <= c < right
-                if seed[k] and not inside and searched[class_of[_find(parent, k)]]:
-                    klass = class_of[_find(parent, k)]
+                if not seed[k] or inside:
+                    continue
+                klass = class_of[_find(parent, k)]
+                if searched[klass]:
                     queue_cell[tail], queue_class[tail] = r * width + c, klass
                     tail += 1
                     pending[klass] += 1
@@ -318,10 +328,8 @@ def _relabel_patch(old_labels, old_counts, free, top, left, bottom, right, budge
                     tail += 1
                     pending[_find(cparent, klass)] += 1
                 else:
-                    a, b = _find(cparent, klass), _find(cparent, -mark - 1)
-                    if a != b:
-                        root, other = min(a, b), max(a, b)
-                        cparent[other] = root
+                    root, other = _join(cparent, klass, -mark - 1)
+                    if root != other:
                         pending[root] += pending[other]
                         event = True
             root = _find(cparent, klass)

@@ -14,7 +14,6 @@ import json
 import os
 import signal
 from collections.abc import Iterator
-from dataclasses import dataclass
 from typing import Any
 
 import httpx
@@ -23,6 +22,7 @@ import pytest
 from httpx_sse import EventSource, connect_sse
 from live import Server, live_server
 from reference import reference_cell_costs, reference_finest_cost
+from test_service_stream import Event
 
 from planner_client import Client, MapChanged, Refinement, Settled
 
@@ -37,13 +37,6 @@ WALL = {"top": 0, "left": 20, "values": [[1.0]] * (HEIGHT - 1)}
 """Version 2: a wall across the map with a door in its last row."""
 GAP = {"top": 10, "left": 20, "values": [[0.0]] * 4}
 """Version 3: a gap in the wall (costs fall)."""
-
-
-@dataclass(frozen=True)
-class Event:
-    event: str
-    id: str
-    data: dict[str, Any]
 
 
 @pytest.fixture(scope="module")

@@ -103,6 +103,18 @@ def test_a_map_uploaded_through_one_replica_is_planned_through_the_other(
         assert streamed[-2][2]["cost"] == plan_a["cost"]
 
 
+WALL = {"top": 0, "left": 128, "values": [[1.0]] * 200}
+"""A patch for the 256^2 fields: a wall down column 128 with a gap below it."""
+
+
+def walled_optimum(occupancy: np.ndarray) -> float:
+    """The reference optimum of QUERY's pair once WALL is patched in."""
+    grid = occupancy.copy()
+    grid[:200, 128] = 1.0
+    c, _ = reference_cell_costs(grid, 0.5, 0.001, 1.0)
+    return reference_finest_cost(c, (0, 0), (255, 255))
+
+
 def test_a_patch_through_one_replica_is_planned_on_through_the_other(
     replicas: tuple[Server, Server],
 ) -> None:
@@ -111,20 +123,16 @@ def test_a_patch_through_one_replica_is_planned_on_through_the_other(
         map_id = upload(via_a, occupancy, "patched.npy")["id"]
         body = {"start": [0, 0], "goal": [255, 255]}
         assert via_b.post(f"/maps/{map_id}/plan", json=body).json()["map_version"] == 1
-        wall = {"top": 0, "left": 128, "values": [[1.0]] * 200}
-        patched = via_a.patch(f"/maps/{map_id}", json=wall, headers={"If-Match": '"1"'})
+        patched = via_a.patch(f"/maps/{map_id}", json=WALL, headers={"If-Match": '"1"'})
         assert patched.status_code == 200, patched.text
         assert via_b.get(f"/maps/{map_id}").headers["etag"] == '"2"'
         # Both replicas patching the version they saw: one wins, the other gets 412.
-        racing = via_b.patch(f"/maps/{map_id}", json=wall, headers={"If-Match": '"1"'})
+        racing = via_b.patch(f"/maps/{map_id}", json=WALL, headers={"If-Match": '"1"'})
         assert racing.status_code == 412
         plan_a = via_a.post(f"/maps/{map_id}/plan", json=body).json()
         plan_b = via_b.post(f"/maps/{map_id}/plan", json=body).json()
         assert plan_a == plan_b and plan_b["map_version"] == 2
-        patched_grid = occupancy.copy()
-        patched_grid[:200, 128] = 1.0
-        c, _ = reference_cell_costs(patched_grid, 0.5, 0.001, 1.0)
-        assert plan_b["cost"] == pytest.approx(reference_finest_cost(c, (0, 0), (255, 255)))
+        assert plan_b["cost"] == pytest.approx(walled_optimum(occupancy))
 
 
 def test_replicas_patching_one_map_at_once_both_land_in_some_order(
@@ -181,8 +189,7 @@ def test_a_follow_stream_on_one_replica_re_plans_on_a_patch_through_the_other(
                 kinds.append(sse.event)
                 if sse.event == "settled":
                     break
-            wall = {"top": 0, "left": 128, "values": [[1.0]] * 200}
-            assert via_a.patch(f"/maps/{map_id}", json=wall).status_code == 200
+            assert via_a.patch(f"/maps/{map_id}", json=WALL).status_code == 200
             heard = []
             for sse in stream:  # the version reaches B through Redis
                 heard.append((sse.event, json.loads(sse.data)))
@@ -193,11 +200,8 @@ def test_a_follow_stream_on_one_replica_re_plans_on_a_patch_through_the_other(
         assert (kind, changed["version"], changed["previous_version"]) == ("map", 2, 1)
         assert changed["region"] == {"top": 0, "left": 128, "height": 200, "width": 1}
         assert {data["map_version"] for _, data in run} == {2} and settled["map_version"] == 2
-        patched_grid = occupancy.copy()
-        patched_grid[:200, 128] = 1.0
-        c, _ = reference_cell_costs(patched_grid, 0.5, 0.001, 1.0)
         assert run[-1][1]["optimal"]
-        assert run[-1][1]["cost"] == pytest.approx(reference_finest_cost(c, (0, 0), (255, 255)))
+        assert run[-1][1]["cost"] == pytest.approx(walled_optimum(occupancy))
 
 
 def test_a_follow_stream_on_one_replica_ends_when_the_other_deletes_its_map(

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import logging
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -135,14 +136,17 @@ Region = tuple[int, int, int, int]
 """A rectangle of cells: ``(top, left, bottom, right)``, the last two exclusive."""
 
 
+def _region_union(a: Region, b: Region) -> Region:
+    """The smallest rectangle holding both."""
+    return min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])
+
+
 def patch_region(patches: list[GridPatch]) -> Region:
     """The smallest rectangle holding every patch's cells (at least one patch)."""
-    corners = np.array(
-        [(p.top, p.left, p.top + p.values.shape[0], p.left + p.values.shape[1]) for p in patches]
+    return functools.reduce(
+        _region_union,
+        ((p.top, p.left, p.top + p.values.shape[0], p.left + p.values.shape[1]) for p in patches),
     )
-    top, left = corners[:, :2].min(axis=0)
-    bottom, right = corners[:, 2:].max(axis=0)
-    return int(top), int(left), int(bottom), int(right)
 
 
 @dataclass(eq=False)
@@ -173,13 +177,7 @@ class MapWatch:
             self.region = region
             self.wake()
         else:
-            top, left, bottom, right = self.region
-            self.region = (
-                min(top, region[0]),
-                min(left, region[1]),
-                max(bottom, region[2]),
-                max(right, region[3]),
-            )
+            self.region = _region_union(self.region, region)
 
     def take(self) -> tuple[MapRecord, Region]:
         """The latest record and the cells changed since the last take; forgets them."""

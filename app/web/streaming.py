@@ -216,24 +216,17 @@ def _event(event: bytes, data: bytes, event_id: str | None = None) -> bytes:
     return b"event: " + event + b"\ndata: " + data + tail + b"\n"
 
 
-def _done(opened: OpenStream, reason: str) -> bytes:
-    data = StreamDone(
+def _ended(opened: OpenStream, event: Literal["done", "settled"], reason: str) -> bytes:
+    """The stream's ``done``, or a follow-mode stream's ``settled`` on its version: the same
+    fields, where the refinements stopped."""
+    model = StreamDone if event == "done" else StreamSettled
+    data = model(
         reason=reason,
         map_version=opened.version,
         refinements=opened.last_seq,
         elapsed_ms=_ms(time.monotonic() - opened.job.began),
     )
-    return _event(b"done", data.model_dump_json().encode())
-
-
-def _settled(opened: OpenStream, reason: Literal["optimal", "infeasible"]) -> bytes:
-    data = StreamSettled(
-        reason=reason,
-        map_version=opened.version,
-        refinements=opened.last_seq,
-        elapsed_ms=_ms(time.monotonic() - opened.job.began),
-    )
-    return _event(b"settled", data.model_dump_json().encode())
+    return _event(event.encode(), data.model_dump_json().encode())
 
 
 def _map_changed(version: int, previous: int, region: Region) -> bytes:
@@ -337,7 +330,7 @@ async def plan_events(
         match item:
             case "deadline" | "shutdown":
                 opened.reason = item
-                yield _done(opened, item)
+                yield _ended(opened, "done", item)
                 return
             case MapMoved():
                 try:
@@ -368,10 +361,10 @@ async def plan_events(
                 opened.reason, opened.last_seq = reason, last_seq
                 opened.ended()
                 if opened.follow and reason in SETTLED_REASONS:
-                    yield _settled(opened, reason)  # type: ignore[arg-type]
+                    yield _ended(opened, "settled", reason)
                     continue
                 if reason in DONE_REASONS:
-                    yield _done(opened, reason)
+                    yield _ended(opened, "done", reason)
                 return
             case Died():
                 opened.reason = "planner died"

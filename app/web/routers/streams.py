@@ -98,21 +98,13 @@ LastEventId = Annotated[
 ]
 
 
-@dataclass(frozen=True)
-class StreamOptions:
-    """What a stream sends besides its paths."""
-
-    shape: PathShape
-    tree_changes: bool
-    follow: bool
-
-
 def _stream_job(
     record: MapRecord,
     problem: PlanningProblem,
     deadline: float | None,
     last_event_id: EventId | None,
-    options: StreamOptions,
+    tree_changes: bool,
+    shape: PathShape,
 ) -> tuple[StreamJob, int | None]:
     """A stream's job on the map's version, and the version a resume named if the map is
     no longer at it; the clock starts here, before the map is made ready."""
@@ -130,8 +122,8 @@ def _stream_job(
         began=began,
         deadline=None if deadline is None else began + deadline,
         resume_after=resume_after,
-        tree_changes=options.tree_changes,
-        shape=options.shape,
+        tree_changes=tree_changes,
+        shape=shape,
     )
     return job, moved_from
 
@@ -220,8 +212,7 @@ async def open_query_stream(
     problem = planning_problem(
         record.geometry, start_point, goal_point, params, "query", names=(start_name, goal_name)
     )
-    options = StreamOptions(shape, tree_changes, follow)
-    job, moved_from = _stream_job(record, problem, deadline, last_event_id, options)
+    job, moved_from = _stream_job(record, problem, deadline, last_event_id, tree_changes, shape)
     async with open_stream(planning, record, job, follow, moved_from) as opened:
         yield opened  # 503 before this when no slot is free
 
@@ -235,8 +226,9 @@ async def open_body_stream(
 ) -> AsyncIterator[OpenStream]:
     params = cost_parameters(body.epsilon, body.lambda1, body.lambda2, "body")
     problem = planning_problem(record.geometry, body.start, body.goal, params, "body")
-    options = StreamOptions(shape, body.tree_changes, body.follow)
-    job, moved_from = _stream_job(record, problem, body.deadline, last_event_id, options)
+    job, moved_from = _stream_job(
+        record, problem, body.deadline, last_event_id, body.tree_changes, shape
+    )
     async with open_stream(planning, record, job, body.follow, moved_from) as opened:
         yield opened
 
