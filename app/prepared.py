@@ -4,9 +4,11 @@ A prepared map (:meth:`planner_core.PlanningMap.to_arrays`: the grid, its
 information tables, thresholds and uniform blocks) and its cost tables
 (:meth:`planner_core.BlockCosts.to_arrays`) are folders of ``.npy`` files
 under one directory, named by the map's content key (:func:`content_key`).
-Planner processes open them with ``mmap_mode="r"``: the page cache holds one
-copy however many processes plan on the map, and a process that dies or
-forgets a map leaves nothing to free but its mappings.
+Planner processes open them copy-on-write (``mmap_mode="c"``): the page cache
+holds one copy however many processes plan on the map, a process that patches
+its map in place (:mod:`app.worker.maps`) gets private copies of the pages it
+writes and never writes the files, and a process that dies or forgets a map
+leaves nothing to free but its mappings.
 
 Every folder is written atomically (:mod:`app.files`), so a reader never
 sees half a map, and two processes preparing the same map at once both
@@ -47,7 +49,9 @@ _MAP_DIR = "map-2"
 """The prepared map's folder, named by the arrays' format: ``map-2`` added the kept sums
 and ``beta_n`` that patches need, so a data directory of an older release prepares its
 maps again instead of failing to read them."""
-_COSTS_PREFIX = "costs-"
+_COSTS_PREFIX = "costs-2-"
+"""Cost tables' folders, named by their format too: ``costs-2-`` added the pure flags that
+patches need."""
 _PATCHES_DIR = "patches"
 
 
@@ -79,9 +83,10 @@ def write_arrays(folder: Path, arrays: Mapping[str, np.ndarray]) -> int:
 
 
 def read_arrays(folder: Path) -> dict[str, np.ndarray]:
-    """The arrays of a folder written by :func:`write_arrays`, as read-only memory maps."""
+    """The arrays of a folder written by :func:`write_arrays`, as copy-on-write memory maps
+    (read-only until a patch in place makes them writable: the file is never written)."""
     return {
-        path.stem: np.load(path, mmap_mode="r", allow_pickle=False)
+        path.stem: np.load(path, mmap_mode="c", allow_pickle=False)
         for path in sorted(folder.glob("*.npy"))
     }
 
@@ -95,7 +100,7 @@ class PreparedFiles:
     """Where the prepared maps of one service live: ``root/<key>/...``.
 
     Layout of a map's folder: ``grid.npy`` (the grid to prepare from), ``map-2/``
-    (the prepared map's arrays), ``costs-<epsilon>-<lambda1>-<lambda2>/`` (one
+    (the prepared map's arrays), ``costs-2-<epsilon>-<lambda1>-<lambda2>/`` (one
     cost table each), ``image.png``, and for a map that was patched,
     ``patches/<map id>/<version>.npz`` (each version's :class:`~app.protocol.GridPatch`)
     and ``patches/<map id>/image-<version>.png``. A worker makes version n of a map

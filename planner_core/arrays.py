@@ -15,7 +15,7 @@ import numpy as np
 
 from planner_core.errors import InvalidInputError
 
-__all__ = ["stored_array"]
+__all__ = ["patch_target", "stored_array"]
 
 
 def stored_array(
@@ -30,4 +30,17 @@ def stored_array(
     if array.flags.writeable:
         array = array.view()
         array.setflags(write=False)
+    return array
+
+
+def patch_target(array: np.ndarray, in_place: bool) -> np.ndarray:
+    """The array a patch writes: ``array`` itself made writable, or a writable copy.
+
+    In place, the caller gives up the map the array belongs to (the service's latest
+    version, which no job reads); a read-only file mapping raises ``ValueError`` here,
+    before anything is written. The patch functions make their results read-only again.
+    """
+    if not in_place:
+        return np.array(array)
+    array.setflags(write=True)
     return array

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from planner_core.arrays import stored_array
+from planner_core.arrays import patch_target, stored_array
 from planner_core.budget import SearchCosts
 from planner_core.errors import InvalidInputError
 from planner_core.feasibility import Feasibility, epsilon_feasibility, patched_feasibility
@@ -284,6 +284,18 @@ def _least_positive(values):
     return least
 
 
+@numba.njit(cache=True, nogil=True)
+def _holds(values, value):
+    """Whether any entry equals ``value``: a scan that stops at the first (a map's cheapest
+    cost is usually its free space's, met at once)."""
+    rows, cols = values.shape
+    for row in range(rows):
+        for col in range(cols):
+            if values[row, col] == value:
+                return True
+    return False
+
+
 def block_costs(grid: Grid, params: CostParameters) -> BlockCosts:
     """Sum the cell costs up the quadtree, level by level, exactly.
 
@@ -313,7 +325,12 @@ def block_costs(grid: Grid, params: CostParameters) -> BlockCosts:
     return _costs(grid, params, infeasible, units, quantum, _unit_floor(cells[1]))
 
 
-def patched_costs(costs: BlockCosts, grid: Grid, region: tuple[int, int, int, int]) -> BlockCosts:
+def patched_costs(
+    costs: BlockCosts,
+    grid: Grid,
+    region: tuple[int, int, int, int],
+    in_place: bool = False,
+) -> BlockCosts:
     """The block costs of ``grid``, which differs from the costs' grid only inside ``region``.
 
     Only the cells of the region and the nodes whose blocks meet it are summed again
@@ -323,13 +340,14 @@ def patched_costs(costs: BlockCosts, grid: Grid, region: tuple[int, int, int, in
     when no cell got cheaper: they are then still lower bounds, and consistent (an edge's
     cost only rose); a patch that lowers a cost drops them, and the T_W search falls back
     on its L1 bound, still exact. The measured search costs stay, as the model they are.
+    ``in_place`` writes ``costs``'s own arrays (:func:`planner_core.arrays.patch_target`).
     """
     top, left, bottom, right = region
     layout = costs.layout
     levels = layout.levels
-    infeasible, units = np.array(costs.infeasible), np.array(costs.units)
+    old_units = np.array(level_view(costs.units, levels, layout)[top:bottom, left:right])
+    infeasible, units = (patch_target(a, in_place) for a in (costs.infeasible, costs.units))
     new_cells = _cell_tables(grid.occupancy[top:bottom, left:right], costs.params, costs.quantum)
-    old_units = level_view(costs.units, levels, layout)[top:bottom, left:right]
     new_units = new_cells[1]
     # A cell got cheaper if it is feasible now and was an obstacle or cost more.
     cheaper = bool(np.any((new_units > 0) & ((old_units == 0) | (new_units < old_units))))
@@ -343,11 +361,12 @@ def patched_costs(costs: BlockCosts, grid: Grid, region: tuple[int, int, int, in
             level_view(total, depth, layout)[rows[0] : rows[1], cols[0] : cols[1]] = sums
     unit_floor = costs.unit_floor
     new_feasible = new_units[new_units > 0]
+    cells = level_view(units, levels, layout)[: grid.height, : grid.width]
     if new_feasible.size and (unit_floor == 0 or new_feasible.min() < unit_floor):
         unit_floor = int(new_feasible.min())
-    elif np.any(old_units == unit_floor):
-        unit_floor = None  # the cheapest cell may be gone: look again
-    feasibility = patched_feasibility(costs.feasibility, grid, infeasible, region)
+    elif np.any(old_units == unit_floor) and not _holds(cells, unit_floor):
+        unit_floor = None  # the cheapest cells are gone: look again
+    feasibility = patched_feasibility(costs.feasibility, grid, infeasible, region, in_place)
     patched = _costs(grid, costs.params, infeasible, units, costs.quantum, unit_floor, feasibility)
     return dataclasses.replace(
         patched,

@@ -32,10 +32,23 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from planner_core.arrays import stored_array
-from planner_core.graph import maximal_blocks, neighbour_buffers, neighbours
+from planner_core.arrays import patch_target, stored_array
+from planner_core.graph import (
+    maximal_blocks,
+    meeting_flags,
+    neighbour_buffers,
+    neighbours,
+    patched_maximal_blocks,
+)
 from planner_core.grid import Grid
-from planner_core.numbering import aligned, level_offsets, real_end
+from planner_core.numbering import (
+    aligned,
+    level_offsets,
+    meeting_nodes,
+    node_blocks,
+    real_blocks,
+    real_end,
+)
 
 __all__ = ["Feasibility", "epsilon_feasibility", "patched_feasibility"]
 
@@ -46,6 +59,9 @@ class Feasibility:
 
     Attributes
     ----------
+    pure : ndarray of bool, shape (n_interior,)
+        Per interior node, whether its real cells are all feasible or all
+        epsilon-obstacles.
     pure_sides : ndarray of uint8, shape (height, width)
         log2 side of each cell's largest epsilon-pure block (the leaves of T_eps).
     components : ndarray of int32, shape (height, width)
@@ -54,13 +70,14 @@ class Feasibility:
         Cells per component (index 0: the epsilon-obstacle cells).
     """
 
+    pure: np.ndarray
     pure_sides: np.ndarray
     components: np.ndarray
     component_cells: np.ndarray
 
     @property
     def nbytes(self) -> int:
-        return self.pure_sides.nbytes + self.components.nbytes + self.component_cells.nbytes
+        return sum(table.nbytes for table in self.to_arrays().values())
 
     def component(self, cell: tuple[int, int]) -> int:
         """The free component holding a cell; 0 when the cell is an epsilon-obstacle."""
@@ -68,6 +85,7 @@ class Feasibility:
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         return {
+            "pure": self.pure,
             "pure_sides": self.pure_sides,
             "components": self.components,
             "component_cells": self.component_cells,
@@ -76,6 +94,7 @@ class Feasibility:
     @classmethod
     def from_arrays(cls, arrays: Mapping[str, np.ndarray], shape: tuple[int, int]) -> Feasibility:
         return cls(
+            pure=stored_array(arrays, "pure", np.bool_, None),
             pure_sides=stored_array(arrays, "pure_sides", np.uint8, shape),
             components=stored_array(arrays, "components", np.int32, shape),
             component_cells=stored_array(arrays, "component_cells", np.int64, None),
@@ -94,9 +113,25 @@ def _pure_nodes(grid: Grid, infeasible: np.ndarray) -> np.ndarray:
         rows = np.clip(np.minimum(starts_r + size, grid.height) - starts_r, 0, None)
         cols = np.clip(np.minimum(starts_c + size, grid.width) - starts_c, 0, None)
         area = np.outer(rows, cols).ravel()
-        count = infeasible[offsets[depth] : offsets[depth + 1]]
-        pure[offsets[depth] : offsets[depth + 1]] = (count == 0) | (count == area)
+        pure[offsets[depth] : offsets[depth + 1]] = _is_pure(
+            infeasible[offsets[depth] : offsets[depth + 1]], area
+        )
     return pure
+
+
+def _is_pure(count: np.ndarray, area: np.ndarray) -> np.ndarray:
+    """Nodes with ``count`` epsilon-obstacles among ``area`` real cells are pure."""
+    return (count == 0) | (count == area)
+
+
+def _patch_pure(grid: Grid, infeasible: np.ndarray, region, pure: np.ndarray) -> None:
+    """The pure flags of the nodes meeting ``region`` again, in place."""
+    for depth in range(grid.levels):
+        nodes = meeting_nodes(region, depth, grid.layout)
+        rows, cols, sizes = node_blocks(nodes, grid.layout)
+        blocks = real_blocks(rows, cols, sizes, grid.height, grid.width)
+        area = (blocks[:, 2] - blocks[:, 0]) * (blocks[:, 3] - blocks[:, 1])
+        pure[nodes] = _is_pure(infeasible[nodes], area)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -187,7 +222,7 @@ def _open_roots_unique(pair_class, pair_label, explore, parent, exhausted, first
 
 
 @numba.njit(cache=True, nogil=True)
-def _relabel_patch(old_labels, old_counts, free, top, left, bottom, right, budget):
+def _relabel_patch(labels, old_counts, cells, top, left, bottom, right, budget):
     """The free components after a patch of rows top..bottom, columns left..right.
 
     Outside the patch nothing changed, so a component can change only through
@@ -204,30 +239,31 @@ def _relabel_patch(old_labels, old_counts, free, top, left, bottom, right, budge
     joined them) keeps the largest one's label, and the others' cells are
     relabelled in one pass over the map.
 
-    Returns ``(done, labels, counts)``; not ``done`` when the search visited
-    more than ``budget`` cells (a wall across a large component): label
-    afresh then. Labels are not those a fresh labelling gives, nor
+    ``labels`` holds the old components and is written in place; ``cells`` are the
+    epsilon-obstacles per cell (free where 0). Returns ``(done, counts)``; not ``done``
+    when the search visited more than ``budget`` cells (a wall across a large
+    component): label afresh then. Labels are not those a fresh labelling gives, nor
     consecutive (a component's cells may be 0); the components are the same.
     """
-    height, width = free.shape
+    height, width = labels.shape
     box_top, box_left = max(top - 1, 0), max(left - 1, 0)
     box_bottom, box_right = min(bottom + 1, height), min(right + 1, width)
     box_width = box_right - box_left
     box_cells = (box_bottom - box_top) * box_width
-    labels = old_labels.copy()
+    box_old = labels[box_top:box_bottom, box_left:box_right].copy()  # the old labels read below
     counts = np.zeros(old_counts.size + box_cells + 1, dtype=np.int64)
     counts[: old_counts.size] = old_counts
     for r in range(top, bottom):
         for c in range(left, right):
-            if old_labels[r, c] > 0:
-                counts[old_labels[r, c]] -= 1
+            if labels[r, c] > 0:
+                counts[labels[r, c]] -= 1
             labels[r, c] = 0
     # Seeds, joined where adjacent.
     parent = np.arange(box_cells)
     seed = np.zeros(box_cells, dtype=np.bool_)
     for r in range(box_top, box_bottom):
         for c in range(box_left, box_right):
-            seed[(r - box_top) * box_width + c - box_left] = free[r, c]
+            seed[(r - box_top) * box_width + c - box_left] = cells[r, c] == 0
     for r in range(box_top, box_bottom):
         for c in range(box_left, box_right):
             k = (r - box_top) * box_width + c - box_left
@@ -258,7 +294,7 @@ def _relabel_patch(old_labels, old_counts, free, top, left, bottom, right, budge
             labels[r, c] = -(klass + 1)
             if top <= r < bottom and left <= c < right:
                 continue
-            old = old_labels[r, c]
+            old = box_old[r - box_top, c - box_left]
             if old not in label_index:
                 label_index[old] = len(label_index)
                 old_of[label_index[old]] = old
@@ -293,6 +329,7 @@ def _relabel_patch(old_labels, old_counts, free, top, left, bottom, right, budge
     queue_cell = np.empty(capacity, dtype=np.int64)
     queue_class = np.empty(capacity, dtype=np.int64)
     touched = np.empty(budget, dtype=np.int64)  # cells outside the box, in visit order
+    touched_old = np.empty(budget, dtype=np.int32)  # and their old labels
     n_touched = 0
     head = tail = 0
     if explore.any():
@@ -315,14 +352,15 @@ def _relabel_patch(old_labels, old_counts, free, top, left, bottom, right, budge
             event = False
             for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
                 r, c = r0 + dr, c0 + dc
-                if r < 0 or r >= height or c < 0 or c >= width or not free[r, c]:
+                if r < 0 or r >= height or c < 0 or c >= width or cells[r, c] != 0:
                     continue
                 mark = labels[r, c]
                 if mark > 0:
                     if n_touched == budget:
-                        return False, labels, counts
+                        return False, counts
                     labels[r, c] = -(klass + 1)
                     touched[n_touched] = r * width + c
+                    touched_old[n_touched] = mark
                     n_touched += 1
                     queue_cell[tail], queue_class[tail] = r * width + c, klass
                     tail += 1
@@ -380,13 +418,13 @@ def _relabel_patch(old_labels, old_counts, free, top, left, bottom, right, budge
         for c in range(box_left, box_right):
             if seed[(r - box_top) * box_width + c - box_left]:
                 if not (top <= r < bottom and left <= c < right):
-                    counts[old_labels[r, c]] -= 1
+                    counts[box_old[r - box_top, c - box_left]] -= 1
                 label = final[_find(cparent, -labels[r, c] - 1)]
                 labels[r, c] = label
                 counts[label] += 1
     for t in range(n_touched):
         r, c = touched[t] // width, touched[t] % width
-        counts[old_labels[r, c]] -= 1
+        counts[touched_old[t]] -= 1
         label = final[_find(cparent, -labels[r, c] - 1)]
         labels[r, c] = label
         counts[label] += 1
@@ -400,36 +438,53 @@ def _relabel_patch(old_labels, old_counts, free, top, left, bottom, right, budge
                 counts[label] = 0
     counts = counts[:next_label].copy()
     counts[0] = height * width - counts[1:].sum()
-    return True, labels, counts
+    return True, counts
+
+
+def _cell_counts(grid: Grid, infeasible: np.ndarray) -> np.ndarray:
+    """The cell level of ``infeasible`` as a (padded) grid: a view."""
+    first = level_offsets(grid.layout)[grid.levels]
+    return infeasible[first : first + grid.forest_cells].reshape(
+        grid.padded_height, grid.padded_width
+    )
 
 
 def _free_cells(grid: Grid, infeasible: np.ndarray) -> np.ndarray:
-    """The map's feasible cells (no epsilon-obstacle), from the cell level of ``infeasible``."""
-    first = level_offsets(grid.layout)[grid.levels]
-    cells = infeasible[first : first + grid.forest_cells].reshape(
-        grid.padded_height, grid.padded_width
-    )
-    return cells[: grid.height, : grid.width] == 0
+    """The map's feasible cells (no epsilon-obstacle)."""
+    return _cell_counts(grid, infeasible)[: grid.height, : grid.width] == 0
 
 
 def patched_feasibility(
-    before: Feasibility, grid: Grid, infeasible: np.ndarray, region: tuple[int, int, int, int]
+    before: Feasibility,
+    grid: Grid,
+    infeasible: np.ndarray,
+    region: tuple[int, int, int, int],
+    in_place: bool = False,
 ) -> Feasibility:
     """:func:`epsilon_feasibility` of a map that differs from ``before``'s only in ``region``
-    (top, left, bottom, right): the pure blocks painted again, the components searched only
-    where the region can have changed them (:func:`_relabel_patch`), or, past a budget of
-    cells searched (an eighth of the map), labelled afresh."""
-    pure_sides, _ = maximal_blocks(grid, _pure_nodes(grid, infeasible))
-    free = _free_cells(grid, infeasible)
-    budget = max(free.size // 8, 1)
-    done, components, counts = _relabel_patch(
-        before.components, before.component_cells, free, *region, budget
+    (top, left, bottom, right): the pure flags of the nodes meeting it and the blocks
+    whose flags flipped painted again (:func:`planner_core.graph.patched_maximal_blocks`),
+    the components searched only where the region can have changed them
+    (:func:`_relabel_patch`), or, past a budget of cells searched (an eighth of the map),
+    labelled afresh. ``in_place`` writes ``before``'s arrays
+    (:func:`planner_core.arrays.patch_target`)."""
+    flags_before = meeting_flags(before.pure, region, grid.layout)
+    pure = patch_target(before.pure, in_place)
+    _patch_pure(grid, infeasible, region, pure)
+    pure_sides, _ = patched_maximal_blocks(
+        grid, before.pure_sides, 0, pure, flags_before, region, in_place
     )
+    components = patch_target(before.components, in_place)
+    cells = _cell_counts(grid, infeasible)
+    budget = max(grid.real_cells // 8, 1)
+    done, counts = _relabel_patch(components, before.component_cells, cells, *region, budget)
     if not done:
-        components, counts = _label_components(pure_sides, free)
-    for table in (components, counts):
+        components, counts = _label_components(pure_sides, _free_cells(grid, infeasible))
+    for table in (pure, components, counts):
         table.setflags(write=False)
-    return Feasibility(pure_sides=pure_sides, components=components, component_cells=counts)
+    return Feasibility(
+        pure=pure, pure_sides=pure_sides, components=components, component_cells=counts
+    )
 
 
 def epsilon_feasibility(grid: Grid, infeasible: np.ndarray) -> Feasibility:
@@ -445,9 +500,11 @@ def epsilon_feasibility(grid: Grid, infeasible: np.ndarray) -> Feasibility:
     -------
     Feasibility
     """
-    pure_sides, _ = maximal_blocks(grid, _pure_nodes(grid, infeasible))
-    free = _free_cells(grid, infeasible)
-    components, counts = _label_components(pure_sides, free)
-    for table in (components, counts):
+    pure = _pure_nodes(grid, infeasible)
+    pure_sides, _ = maximal_blocks(grid, pure)
+    components, counts = _label_components(pure_sides, _free_cells(grid, infeasible))
+    for table in (pure, components, counts):
         table.setflags(write=False)
-    return Feasibility(pure_sides=pure_sides, components=components, component_cells=counts)
+    return Feasibility(
+        pure=pure, pure_sides=pure_sides, components=components, component_cells=counts
+    )

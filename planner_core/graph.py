@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from planner_core.arrays import patch_target
 from planner_core.grid import Grid, tile_roots
 from planner_core.numbering import (
     Layout,
@@ -53,6 +54,7 @@ __all__ = [
     "block_distance",
     "leaf_edges",
     "maximal_blocks",
+    "meeting_flags",
     "neighbours",
     "paint_leaves",
     "patched_maximal_blocks",
@@ -328,25 +330,37 @@ def maximal_blocks(grid: Grid, whole: np.ndarray) -> tuple[np.ndarray, int]:
     return sides, int(rim_cells)
 
 
+def meeting_flags(
+    whole: np.ndarray, region: tuple[int, int, int, int], layout: Layout
+) -> list[np.ndarray]:
+    """The flags of the nodes meeting ``region``, per depth (copies): what
+    :func:`patched_maximal_blocks` compares the patched flags with."""
+    return [whole[meeting_nodes(region, depth, layout)] for depth in range(layout.levels)]
+
+
 def patched_maximal_blocks(
     grid: Grid,
     sides: np.ndarray,
     rim_cells: int,
-    whole_before: np.ndarray,
     whole: np.ndarray,
+    flags_before: list[np.ndarray],
     region: tuple[int, int, int, int],
+    in_place: bool = False,
 ) -> tuple[np.ndarray, int]:
     """:func:`maximal_blocks` after the flags changed only for nodes meeting ``region``.
 
     A cell's block is its highest ``whole`` ancestor, so only the cells below a node whose
-    flag changed can change; they are painted again from the highest such nodes (whose
-    parents kept their flags, so have none set above them). Equal to
-    :func:`maximal_blocks` on ``whole``; the work is the blocks repainted.
+    flag changed (from ``flags_before``, :func:`meeting_flags`) can change; they are
+    painted again from the highest such nodes (whose parents kept their flags, so have
+    none set above them), and the rim cells counted again there, before from ``sides``
+    and after from the painting. Equal to :func:`maximal_blocks` on ``whole``; the work
+    is the blocks repainted. ``in_place`` paints ``sides`` itself
+    (:func:`planner_core.arrays.patch_target`).
     """
     layout = grid.layout
     changed = [
-        nodes[whole_before[nodes] != whole[nodes]]
-        for depth in range(grid.levels)
+        nodes[before != whole[nodes]]
+        for depth, before in enumerate(flags_before)
         for nodes in [meeting_nodes(region, depth, layout)]
     ]
     flipped = np.zeros(whole.shape, dtype=bool)
@@ -359,12 +373,27 @@ def patched_maximal_blocks(
     roots = np.concatenate(roots + [np.empty(0, dtype=np.int64)])
     if roots.size == 0:
         return sides, rim_cells
-    new_sides = np.array(sides)
+    new_sides = patch_target(sides, in_place)
     shape = sides.shape
-    before = _paint_sides(whole_before, roots, layout, *shape, new_sides, False)
+    before = _inside_cells(new_sides, roots, layout)
     after = _paint_sides(whole, roots, layout, *shape, new_sides, True)
     new_sides.setflags(write=False)
     return new_sides, int(rim_cells + before - after)
+
+
+@numba.njit(cache=True, nogil=True)
+def _inside_cells(sides, roots, layout):
+    """The cells of the roots' blocks that lie inside their painted block (not on its rim)."""
+    height, width = sides.shape
+    inside = 0
+    for root in roots:
+        row, col, block = block_of(root, layout)
+        for r in range(row, real_end(row, block, height)):
+            for c in range(col, real_end(col, block, width)):
+                top, left, bottom, right = uniform_block(r, c, sides)
+                if top < r < bottom and left < c < right:
+                    inside += 1
+    return inside
 
 
 @numba.njit(cache=True, inline="always")

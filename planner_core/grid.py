@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner_core.arrays import patch_target
 from planner_core.errors import InvalidInputError
 from planner_core.numbering import Layout, level_offsets
 
@@ -125,7 +126,7 @@ def _probabilities(values: np.ndarray, name: str) -> np.ndarray:
 
 
 def patched_grid(
-    grid: Grid, top: int, left: int, values: np.ndarray
+    grid: Grid, top: int, left: int, values: np.ndarray, in_place: bool = False
 ) -> tuple[Grid, tuple[int, int, int, int]]:
     """The grid with a rectangle of cells given new occupancies.
 
@@ -136,11 +137,14 @@ def patched_grid(
         The rectangle's first cell.
     values : array_like, shape (rows, cols)
         p(occupied | cell) in [0, 1] for the rectangle's cells.
+    in_place : bool
+        Write ``grid``'s occupancy (:func:`planner_core.arrays.patch_target`) rather than
+        a copy; only once the values and the region are checked.
 
     Returns
     -------
     grid : Grid
-        A new grid (same prior and tiles); ``grid`` is unchanged.
+        A new grid (same prior and tiles); ``grid`` is unchanged unless ``in_place``.
     region : tuple of int
         ``(top, left, bottom, right)``, half-open.
 
@@ -160,7 +164,7 @@ def patched_grid(
             f"rows {top}..{top + rows - 1}, columns {left}..{left + cols - 1} are not all "
             f"inside the {grid.height} x {grid.width} map",
         )
-    occupancy = np.array(grid.occupancy)
+    occupancy = patch_target(grid.occupancy, in_place)
     occupancy[top : top + rows, left : left + cols] = patch
     occupancy.setflags(write=False)
     return Grid(occupancy, grid.prior, grid.layout), (top, left, top + rows, left + cols)

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from planner_core.arrays import patch_target
 from planner_core.grid import Grid
 from planner_core.numbering import Layout, level_offsets, level_view, meeting_ranges, node_id
 from planner_core.parallel import KERNEL_LOCK
@@ -98,64 +99,114 @@ def _store(stats, i, j, delta_y, delta_x, same, node, mass, occupied, info, spre
     stats[5, i, j] = hi
 
 
+@numba.njit(cache=True, inline="always")
+def _cell_node(
+    i, j, occupancy, prior, cell_mass, cell_spread, layout, rows, cols,
+    delta_y, delta_x, same, stats,
+):  # fmt: skip
+    """Node (i, j) of depth l-1 from its four cells."""
+    height, width = occupancy.shape
+    uniform = prior.shape[0] == 0
+    mass = occupied = info = spread = 0.0
+    lo = np.inf
+    hi = -np.inf
+    for r in range(2 * i, min(2 * i + 2, height)):
+        for c in range(2 * j, min(2 * j + 2, width)):
+            p = occupancy[r, c]
+            w = cell_mass if uniform else prior[r, c]
+            mass += w
+            occupied += w * p
+            info += w * _binary_entropy(p)
+            spread += cell_spread if uniform else _mass_entropy(w)
+            lo = min(lo, p)
+            hi = max(hi, p)
+    node = node_id(layout.levels - 1, i, j, layout)
+    si, sj = i - rows[0], j - cols[0]
+    _store(stats, si, sj, delta_y, delta_x, same, node, mass, occupied, info, spread, lo, hi)
+
+
+@numba.njit(cache=True, inline="always")
+def _child_node(
+    i, j, below, below_origin, depth, layout, rows, cols, delta_y, delta_x, same, stats
+):
+    """Node (i, j) of depth k < l-1 from its four children's statistics,
+    ``below[:, r - below_origin[0], c - below_origin[1]]`` for child (r, c)."""
+    r0, c0 = below_origin
+    mass = occupied = info = spread = 0.0
+    lo = np.inf
+    hi = -np.inf
+    for di in range(2):
+        for dj in range(2):
+            r, c = 2 * i + di - r0, 2 * j + dj - c0
+            mass += below[0, r, c]
+            occupied += below[1, r, c]
+            info += below[2, r, c]
+            spread += below[3, r, c]
+            lo = min(lo, below[4, r, c])
+            hi = max(hi, below[5, r, c])
+    node = node_id(depth, i, j, layout)
+    si, sj = i - rows[0], j - cols[0]
+    _store(stats, si, sj, delta_y, delta_x, same, node, mass, occupied, info, spread, lo, hi)
+
+
+# Each depth's nodes ``rows x cols`` (ranges), written to the tables, their statistics
+# returned; in parallel over rows, or serially where the launch of numba's threads
+# (~0.3 ms) would cost more than the nodes (:data:`PARALLEL_NODES`). The arrays go to the
+# node functions one by one: numba's parallel loops lost the writes made through a tuple.
+
+
 @numba.njit(cache=True, nogil=True, parallel=True)
 def _from_cells(occupancy, prior, cell_mass, layout, rows, cols, delta_y, delta_x, same):
-    """Depth l-1, the nodes ``rows x cols`` (ranges): each node's statistics from its four
-    cells."""
-    height, width = occupancy.shape
-    depth = layout.levels - 1
-    uniform = prior.shape[0] == 0
-    cell_spread = _mass_entropy(cell_mass)
     stats = np.empty((6, rows[1] - rows[0], cols[1] - cols[0]))
+    spread = _mass_entropy(cell_mass)
     for i in numba.prange(rows[0], rows[1]):
         for j in range(cols[0], cols[1]):
-            mass = occupied = info = spread = 0.0
-            lo = np.inf
-            hi = -np.inf
-            for r in range(2 * i, min(2 * i + 2, height)):
-                for c in range(2 * j, min(2 * j + 2, width)):
-                    p = occupancy[r, c]
-                    w = cell_mass if uniform else prior[r, c]
-                    mass += w
-                    occupied += w * p
-                    info += w * _binary_entropy(p)
-                    spread += cell_spread if uniform else _mass_entropy(w)
-                    lo = min(lo, p)
-                    hi = max(hi, p)
-            node = node_id(depth, i, j, layout)
-            si, sj = i - rows[0], j - cols[0]
-            _store(
-                stats, si, sj, delta_y, delta_x, same, node, mass, occupied, info, spread, lo, hi
-            )
+            _cell_node(
+                i, j, occupancy, prior, cell_mass, spread, layout, rows, cols,
+                delta_y, delta_x, same, stats,
+            )  # fmt: skip
+    return stats
+
+
+@numba.njit(cache=True, nogil=True)
+def _from_cells_serial(occupancy, prior, cell_mass, layout, rows, cols, delta_y, delta_x, same):
+    stats = np.empty((6, rows[1] - rows[0], cols[1] - cols[0]))
+    spread = _mass_entropy(cell_mass)
+    for i in range(rows[0], rows[1]):
+        for j in range(cols[0], cols[1]):
+            _cell_node(
+                i, j, occupancy, prior, cell_mass, spread, layout, rows, cols,
+                delta_y, delta_x, same, stats,
+            )  # fmt: skip
     return stats
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
 def _from_children(below, below_origin, depth, layout, rows, cols, delta_y, delta_x, same):
-    """Depth k < l-1, the nodes ``rows x cols``: each node's statistics from its four
-    children's, ``below[:, r - below_origin[0], c - below_origin[1]]`` for child (r, c)."""
-    r0, c0 = below_origin
     stats = np.empty((6, rows[1] - rows[0], cols[1] - cols[0]))
     for i in numba.prange(rows[0], rows[1]):
         for j in range(cols[0], cols[1]):
-            mass = occupied = info = spread = 0.0
-            lo = np.inf
-            hi = -np.inf
-            for di in range(2):
-                for dj in range(2):
-                    r, c = 2 * i + di - r0, 2 * j + dj - c0
-                    mass += below[0, r, c]
-                    occupied += below[1, r, c]
-                    info += below[2, r, c]
-                    spread += below[3, r, c]
-                    lo = min(lo, below[4, r, c])
-                    hi = max(hi, below[5, r, c])
-            node = node_id(depth, i, j, layout)
-            si, sj = i - rows[0], j - cols[0]
-            _store(
-                stats, si, sj, delta_y, delta_x, same, node, mass, occupied, info, spread, lo, hi
-            )
+            _child_node(
+                i, j, below, below_origin, depth, layout, rows, cols,
+                delta_y, delta_x, same, stats,
+            )  # fmt: skip
     return stats
+
+
+@numba.njit(cache=True, nogil=True)
+def _from_children_serial(below, below_origin, depth, layout, rows, cols, delta_y, delta_x, same):
+    stats = np.empty((6, rows[1] - rows[0], cols[1] - cols[0]))
+    for i in range(rows[0], rows[1]):
+        for j in range(cols[0], cols[1]):
+            _child_node(
+                i, j, below, below_origin, depth, layout, rows, cols,
+                delta_y, delta_x, same, stats,
+            )  # fmt: skip
+    return stats
+
+
+PARALLEL_NODES = 1 << 14
+"""Nodes of a depth above which :func:`_fill` computes them in parallel."""
 
 
 def kept_depth(levels: int) -> int:
@@ -203,15 +254,16 @@ def _fill(
                 rows, cols = kept_rows << scale, kept_cols << scale
             else:
                 rows, cols = meeting_ranges(region, depth, levels)
+            parallel = (rows[1] - rows[0]) * (cols[1] - cols[0]) > PARALLEL_NODES
             if depth == levels - 1:
-                stats = _from_cells(
+                stats = (_from_cells if parallel else _from_cells_serial)(
                     grid.occupancy, prior, 1.0 / grid.real_cells, layout, rows, cols,
                     delta_y, delta_x, uniform,
                 )  # fmt: skip
             else:
                 if depth + 1 <= coarse:
                     below, origin = level_view(kept, depth + 1, layout), np.zeros(2, dtype=np.int64)
-                stats = _from_children(
+                stats = (_from_children if parallel else _from_children_serial)(
                     below, origin, depth, layout, rows, cols, delta_y, delta_x, uniform
                 )
             if depth <= coarse:
@@ -255,7 +307,10 @@ def information_tables(grid: Grid) -> InformationTables:
 
 
 def patched_tables(
-    tables: InformationTables, grid: Grid, region: tuple[int, int, int, int]
+    tables: InformationTables,
+    grid: Grid,
+    region: tuple[int, int, int, int],
+    in_place: bool = False,
 ) -> InformationTables:
     """The tables of ``grid``, which differs from the tables' grid only inside ``region``.
 
@@ -267,6 +322,8 @@ def patched_tables(
         The changed grid (same shape and prior).
     region : tuple of int
         ``(top, left, bottom, right)``, the cells that changed (end exclusive).
+    in_place : bool
+        Write the tables' own arrays (:func:`planner_core.arrays.patch_target`).
 
     Returns
     -------
@@ -276,7 +333,8 @@ def patched_tables(
         8-aligned box from its cells) are computed.
     """
     delta_y, delta_x, uniform, kept = (
-        np.array(a) for a in (tables.delta_i_y, tables.delta_i_x, tables.uniform, tables.kept)
+        patch_target(a, in_place)
+        for a in (tables.delta_i_y, tables.delta_i_x, tables.uniform, tables.kept)
     )
     if grid.levels:
         _fill(grid, region, delta_y, delta_x, uniform, kept)

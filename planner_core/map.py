@@ -29,7 +29,12 @@ from planner_core.arrays import stored_array
 from planner_core.budget import measure_searches
 from planner_core.costs import BlockCosts, CostParameters, block_costs, patched_costs
 from planner_core.errors import InvalidInputError
-from planner_core.graph import UniformBlocks, patched_maximal_blocks, uniform_blocks
+from planner_core.graph import (
+    UniformBlocks,
+    meeting_flags,
+    patched_maximal_blocks,
+    uniform_blocks,
+)
 from planner_core.grid import Grid, finest_leaves, make_grid, patched_grid, tile_layout
 from planner_core.information import (
     InformationTables,
@@ -133,7 +138,9 @@ class PlanningMap:
             costs = dataclasses.replace(costs, landmarks=landmark_distances(costs, self.uniform))
         return dataclasses.replace(costs, search_costs=measure_searches(costs, self.uniform))
 
-    def patched(self, top: int, left: int, values: np.ndarray) -> PlanningMap:
+    def patched(
+        self, top: int, left: int, values: np.ndarray, in_place: bool = False
+    ) -> PlanningMap:
         """The map with a rectangle of cells given new occupancies, its tables updated.
 
         Only what depends on the changed cells is computed again: the information
@@ -142,7 +149,8 @@ class PlanningMap:
         keeps (:func:`planner_core.costs.patched_costs`, which says what becomes of the
         landmark bounds). The result equals :func:`prepare_map` on the patched grid:
         exactly for the integer and boolean tables, up to rounding for ``beta``
-        (:func:`planner_core.qtree.patched_thresholds`). This map is unchanged.
+        (:func:`planner_core.qtree.patched_thresholds`). This map is unchanged, unless
+        ``in_place``.
 
         Parameters
         ----------
@@ -150,31 +158,39 @@ class PlanningMap:
             The rectangle's first cell.
         values : array_like, shape (rows, cols)
             The new p(occupied | cell) of its cells.
+        in_place : bool
+            Write this map's arrays and its cost tables' rather than copies, so the work
+            and the memory a patch costs follow the region, not the map; this map must
+            not be used again (a planner process's latest version, which no job reads).
+            Its arrays must be writable, or copy-on-write file mappings (``mmap_mode="c"``);
+            nothing is written before the values and the region are checked.
 
         Raises
         ------
         InvalidInputError
             ``field="values"`` or ``field="region"`` (:func:`planner_core.grid.patched_grid`).
         """
-        grid, region = patched_grid(self.grid, top, left, values)
-        tables = patched_tables(self.tables, grid, region)
+        grid, region = patched_grid(self.grid, top, left, values, in_place)
+        uniform_before = meeting_flags(self.tables.uniform, region, grid.layout)
+        tables = patched_tables(self.tables, grid, region, in_place)
         sides, rim_cells = patched_maximal_blocks(
             grid,
             self.uniform.sides,
             self.uniform.rim_cells,
-            self.tables.uniform,
             tables.uniform,
+            uniform_before,
             region,
+            in_place,
         )
         patched = PlanningMap(
             grid=grid,
             tables=tables,
-            thresholds=patched_thresholds(self.thresholds, tables, region, grid),
+            thresholds=patched_thresholds(self.thresholds, tables, region, grid, in_place),
             uniform=UniformBlocks(sides=sides, rim_cells=rim_cells),
             cost_cache_size=self.cost_cache_size,
         )
         for key, costs in self._costs.items():
-            patched._costs.put(key, patched_costs(costs, grid, region))
+            patched._costs.put(key, patched_costs(costs, grid, region, in_place))
         return patched
 
     def blocks(self, node_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

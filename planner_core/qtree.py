@@ -30,10 +30,12 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from planner_core.arrays import patch_target
 from planner_core.grid import Grid, tile_roots
 from planner_core.information import InformationTables
 from planner_core.numbering import (
     Layout,
+    block_of,
     first_id,
     level_offsets,
     meeting_nodes,
@@ -403,11 +405,12 @@ def expansion_thresholds(tables: InformationTables) -> ExpansionThresholds:
     # Stable: equal betas keep id order, so parents come before their children.
     finite_ids = np.flatnonzero(np.isfinite(beta_star))
     order = finite_ids[np.argsort(beta_star[finite_ids], kind="stable")].astype(np.int32)
-    return _thresholds(beta_star, node_beta, order, tables.layout)
+    return _thresholds(
+        beta_star, node_beta, order, np.full(beta_star.shape, NEVER, dtype=np.int32), tables.layout
+    )
 
 
-def _thresholds(beta_star, node_beta, order, layout) -> ExpansionThresholds:
-    rank = np.full(beta_star.shape, NEVER, dtype=np.int32)
+def _thresholds(beta_star, node_beta, order, rank, layout) -> ExpansionThresholds:
     rank[order] = np.arange(order.size, dtype=np.int32)
     finite = beta_star[order]
     for table in (beta_star, node_beta, order, rank, finite):
@@ -437,7 +440,42 @@ def _propagate_max(node_beta, layout, beta_star):
 
 
 @numba.njit(cache=True, nogil=True)
-def _best_subtree(node, t, delta_y, delta_x, density, layout, height, width, scratch):
+def _propagate_patch(roots, node_beta, layout, height, width, region, beta_star):
+    """``beta*_n`` again below ``roots`` (the tile roots meeting ``region``), in place, after
+    ``beta_n`` changed only for nodes meeting it: those are visited, and below them only
+    nodes whose parent's ``beta*`` moved (their own ``beta_n`` did not). Returns the nodes
+    whose ``beta*`` moved; the work is the nodes meeting the region and those moved."""
+    top, left, bottom, right = region
+    lone_children_from = first_id(layout.levels - 1, layout)
+    moved = np.empty(1024, dtype=np.int64)
+    count = 0
+    stack = np.empty(4 * layout.levels + 4, dtype=np.int64)
+    for root in roots:
+        stack[0] = root
+        size = 1
+        while size > 0:
+            size -= 1
+            node = stack[size]
+            own = node_beta[node]
+            if node != root:
+                own = max(own, beta_star[parent_of(node, layout)])
+            row, col, block = block_of(node, layout)
+            meets = row < bottom and row + block > top and col < right and col + block > left
+            if own != beta_star[node]:  # thresholds are finite or inf, never NaN
+                beta_star[node] = own
+                if count == moved.shape[0]:
+                    moved = np.concatenate((moved, np.empty_like(moved)))
+                moved[count] = node
+                count += 1
+            elif not meets:
+                continue
+            if node < lone_children_from:
+                size += real_children(node, layout, height, width, stack[size:])
+    return moved[:count].copy()
+
+
+@numba.njit(cache=True, nogil=True)
+def _best_subtree(node, t, delta_y, delta_x, node_beta, layout, height, width, scratch):
     """``(sum_S dI_Y, sum_S dI_X)`` of the rooted subtree S of ``node`` that maximises
     ``sum_S (dI_Y - t dI_X)`` (the smallest such).
 
@@ -456,7 +494,7 @@ def _best_subtree(node, t, delta_y, delta_x, density, layout, height, width, scr
     while at < count:  # breadth-first: parents before children
         for k in range(real_children(ids[at], layout, height, width, children)):
             child = children[k]
-            if child < n_interior and density[child] > t:
+            if child < n_interior and 1.0 / node_beta[child] > t:  # denser than t
                 if count == ids.shape[0]:
                     return False, 0.0, 0.0
                 ids[count] = child
@@ -495,14 +533,13 @@ def _repair_betas(nodes, delta_y, delta_x, node_beta, layout, height, width):
     (the best one at the node's old density), ``t <- sum_S dI_Y / sum_S dI_X`` of the
     best subtree S at t, until no subtree is denser; ``beta_n = 1 / t``.
     """
-    density = 1.0 / node_beta  # 0 where beta_n is inf
     scratch = _scratch(1024)
     for node in nodes:
-        t = density[node]
+        t = 1.0 / node_beta[node]  # the density; 0 where beta_n is inf
         y = x = 0.0
         for _ in range(100):
             done, y_at, x_at = _best_subtree(
-                node, t, delta_y, delta_x, density, layout, height, width, scratch
+                node, t, delta_y, delta_x, node_beta, layout, height, width, scratch
             )
             if not done:
                 scratch = _scratch(4 * scratch[0].shape[0])
@@ -514,20 +551,19 @@ def _repair_betas(nodes, delta_y, delta_x, node_beta, layout, height, width):
                 break
             y, x = y_at, x_at
             t = y / x
-        beta = x / y if y > 0.0 and x > 0.0 else np.inf
-        node_beta[node] = beta
-        density[node] = 1.0 / beta
+        node_beta[node] = x / y if y > 0.0 and x > 0.0 else np.inf
 
 
 @numba.njit(cache=True, nogil=True)
-def _merge_order(order, changed, beta_star, fresh):
-    """The expansion order with the ``changed`` nodes taken out and ``fresh`` (sorted by
-    (beta*, id)) merged in, by (beta*, id)."""
+def _merge_order(order, old_finite, beta_star, fresh):
+    """The expansion order with the nodes whose ``beta*`` moved (from ``old_finite``, the
+    order's thresholds before) taken out and ``fresh`` (sorted by (beta*, id)) merged in,
+    by (beta*, id)."""
     out = np.empty(order.shape[0] + fresh.shape[0], dtype=np.int32)
     n = 0
     k = 0
-    for node in order:
-        if changed[node]:
+    for at, node in enumerate(order):
+        if beta_star[node] != old_finite[at]:
             continue
         b = beta_star[node]
         while k < fresh.shape[0] and (
@@ -550,13 +586,16 @@ def patched_thresholds(
     tables: InformationTables,
     region: tuple[int, int, int, int],
     grid: Grid,
+    in_place: bool = False,
 ) -> ExpansionThresholds:
     """The thresholds after the grid changed inside ``region``, from the patched tables.
 
     ``beta_n`` depends only on n's subtree, so only the nodes whose blocks meet the region
     get it again (:func:`_repair_betas`, each from its best subtree); ``beta*`` is
-    propagated down again, and the nodes whose ``beta*`` moved are taken out of the
-    expansion order and merged back in.
+    propagated down again from them (:func:`_propagate_patch`), and the nodes whose
+    ``beta*`` moved are taken out of the expansion order and merged back in. The work is
+    the nodes meeting the region, those moved and the order's length. ``in_place`` writes
+    the thresholds' own arrays (:func:`planner_core.arrays.patch_target`).
 
     The repaired ``beta_n`` are the same minimum ratio as Horn's merging computes, summed
     in another order: equal up to rounding (a few units in the last place), not bit for bit.
@@ -567,17 +606,21 @@ def patched_thresholds(
         [meeting_nodes(region, depth, layout) for depth in range(levels - 1, -1, -1)]
         + [np.empty(0, dtype=np.int64)]
     )
-    node_beta = np.array(thresholds.node_beta)
+    node_beta, beta_star, rank = (
+        patch_target(a, in_place)
+        for a in (thresholds.node_beta, thresholds.beta_star, thresholds.rank)
+    )
+    roots = meeting_nodes(region, 0, layout) if levels else np.empty(0, dtype=np.int64)
     with KERNEL_LOCK:
         _repair_betas(
             ids, tables.delta_i_y, tables.delta_i_x, node_beta, layout, grid.height, grid.width
         )
-        beta_star = np.empty_like(node_beta)
-        _propagate_max(node_beta, layout, beta_star)
-    old = thresholds.beta_star
-    moved = beta_star != old  # thresholds are finite or inf, never NaN
-    fresh = np.flatnonzero(moved & np.isfinite(beta_star))
+        moved = _propagate_patch(
+            roots, node_beta, layout, grid.height, grid.width, tuple(map(int, region)), beta_star
+        )
+    fresh = moved[np.isfinite(beta_star[moved])]
     fresh = fresh[np.lexsort((fresh, beta_star[fresh]))].astype(np.int32)
     with KERNEL_LOCK:
-        order = _merge_order(thresholds.order, moved, beta_star, fresh)
-    return _thresholds(beta_star, node_beta, order, layout)
+        order = _merge_order(thresholds.order, thresholds.sorted_finite, beta_star, fresh)
+    rank[moved] = NEVER
+    return _thresholds(beta_star, node_beta, order, rank, layout)

@@ -19,7 +19,16 @@ from reference import assert_same_components, reference_cell_costs, reference_fi
 from scipy import ndimage
 from strategies import blocky_grids, grids
 
-from planner_core import CostParameters, InvalidInputError, PlanningProblem, plan, prepare_map
+from planner_core import (
+    BlockCosts,
+    CostParameters,
+    InvalidInputError,
+    PlanningMap,
+    PlanningProblem,
+    plan,
+    prepare_map,
+)
+from planner_core.costs import patched_costs
 from planner_core.feasibility import _relabel_patch
 from planner_core.qtree import NEVER
 
@@ -76,7 +85,7 @@ def _assert_same_map(patched, fresh) -> None:
     for params in PARAMS:
         got_costs = patched.block_costs(params).to_arrays()
         want_costs = fresh.block_costs(params).to_arrays()
-        for name in ("infeasible", "units", "unit_floor", "pure_sides"):
+        for name in ("infeasible", "units", "unit_floor", "pure", "pure_sides"):
             np.testing.assert_array_equal(got_costs[name], want_costs[name], err_msg=name)
         assert_same_components(
             got_costs["components"],
@@ -89,6 +98,8 @@ def _assert_same_map(patched, fresh) -> None:
 @settings(max_examples=60, deadline=None)
 @given(st.one_of(grids(max_side=20), blocky_grids(max_side=40)), st.booleans(), st.data())
 def test_any_sequence_of_patches_gives_the_map_prepared_afresh(occ, with_prior, data) -> None:
+    """Copied or in place (the planner processes' way), the same tables."""
+    in_place = data.draw(st.booleans())
     prior = None
     if with_prior:
         prior = data.draw(hnp.arrays(np.float64, occ.shape, elements=st.sampled_from([0.0, 1, 3])))
@@ -99,7 +110,7 @@ def test_any_sequence_of_patches_gives_the_map_prepared_afresh(occ, with_prior, 
     grid = occ.copy()
     for _ in range(data.draw(st.integers(1, 4))):
         top, left, values = data.draw(patches(occ.shape))
-        pmap = pmap.patched(top, left, values)
+        pmap = pmap.patched(top, left, values, in_place)
         grid[top : top + values.shape[0], left : left + values.shape[1]] = values
         _assert_same_map(pmap, prepare_map(grid, prior))
 
@@ -133,6 +144,43 @@ def test_landmark_bounds_stay_when_costs_only_rise_and_go_when_one_falls() -> No
     assert walled.block_costs(params).landmarks is pmap.block_costs(params).landmarks
     opened = walled.patched(20, 30, np.zeros((1, 1)))  # a door in the wall
     assert opened.block_costs(params).landmarks is None
+
+
+def test_a_patch_in_place_writes_copy_on_write_mappings_and_not_their_files(tmp_path) -> None:
+    """The planner processes' way: a prepared map mapped from files with ``mmap_mode="c"``
+    is patched in place, equal to the map prepared afresh, and its files stay as they were;
+    a read-only mapping is refused before anything is written."""
+    occ = np.zeros((64, 64))
+    occ[10:50, 30] = 1.0
+    fresh = prepare_map(occ)
+    params = CostParameters()
+    arrays = {**fresh.to_arrays(), **fresh.block_costs(params).to_arrays()}
+    for name, array in arrays.items():
+        np.save(tmp_path / f"{name}.npy", array)
+
+    def mapped(mode: str) -> tuple[PlanningMap, BlockCosts]:
+        loaded = {p.stem: np.load(p, mmap_mode=mode) for p in tmp_path.glob("*.npy")}
+        return PlanningMap.from_arrays(loaded, cost_cache_size=0), BlockCosts.from_arrays(loaded)
+
+    with pytest.raises(ValueError, match="WRITEABLE"):
+        mapped("r")[0].patched(20, 10, np.ones((1, 20)), in_place=True)
+    pmap, costs = mapped("c")
+    patched = pmap.patched(20, 10, np.ones((1, 20)), in_place=True)
+    patched_table = patched_costs(costs, patched.grid, (20, 10, 21, 30), in_place=True)
+    assert patched.grid.occupancy is pmap.grid.occupancy  # written, not copied
+    assert patched_table.units is costs.units
+    grid = occ.copy()
+    grid[20, 10:30] = 1.0
+    _assert_same_map(patched, prepare_map(grid))
+    got, want = patched_table.to_arrays(), prepare_map(grid).block_costs(params).to_arrays()
+    for name in ("infeasible", "units", "unit_floor", "pure", "pure_sides"):
+        np.testing.assert_array_equal(got[name], want[name], err_msg=name)
+    assert_same_components(
+        got["components"], got["component_cells"], want["components"], want["component_cells"]
+    )
+    on_disk, on_disk_costs = mapped("r")
+    np.testing.assert_array_equal(on_disk.grid.occupancy, occ)
+    np.testing.assert_array_equal(on_disk_costs.units, fresh.block_costs(params).units)
 
 
 def test_a_patch_copies_the_map_and_leaves_it_unchanged() -> None:
@@ -185,15 +233,16 @@ def test_relabelling_a_patch_finds_the_components_of_a_fresh_labelling(data) -> 
         hnp.arrays(np.bool_, (bottom - top, right - left), elements=st.booleans())
     )
     labels, counts = _labelled(free)
-    done, got_labels, got_counts = _relabel_patch(
-        labels, counts, patched, top, left, bottom, right, patched.size
+    obstacles = (~patched).astype(np.int32)  # what the kernel reads: obstacles per cell
+    got_labels = labels.copy()  # relabelled in place
+    done, got_counts = _relabel_patch(
+        got_labels, counts, obstacles, top, left, bottom, right, patched.size
     )
     assert done
     want_labels, want_counts = _labelled(patched)
     assert_same_components(got_labels, got_counts, want_labels, want_counts)
     # Past its budget the search gives up, leaving the caller to label afresh.
-    done, *_ = _relabel_patch(labels, counts, patched, top, left, bottom, right, 1)
-    if not done:
-        return
-    _, got_labels, got_counts = _relabel_patch(labels, counts, patched, top, left, bottom, right, 1)
-    assert_same_components(got_labels, got_counts, want_labels, want_counts)
+    got_labels = labels.copy()
+    done, got_counts = _relabel_patch(got_labels, counts, obstacles, top, left, bottom, right, 1)
+    if done:
+        assert_same_components(got_labels, got_counts, want_labels, want_counts)

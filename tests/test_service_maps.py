@@ -442,7 +442,7 @@ def test_cost_tables_are_made_once_per_parameter_set_and_shared(client: Client) 
         body = {"start": [4, 4], "goal": [123, 123], "epsilon": epsilon}
         assert client.post("/maps/demo/plan", json=body).status_code == 200
     made = {p.name for p in planning.files.folder(key).glob("costs-*")} - before
-    assert made == {"costs-0.2-0.001-1.0", "costs-0.4-0.001-1.0"}
+    assert made == {"costs-2-0.2-0.001-1.0", "costs-2-0.4-0.001-1.0"}
 
 
 # ----------------------------------------------------------------------------- logs

@@ -1,10 +1,10 @@
 """A real service process from its first moment: liveness at once, readiness when warm, JSON logs.
 
-The server is started with a numba cache that lacks the T_W search's kernels
-(the rest copied from the suite's, which spares a minute of compiling them all
+The server is started with a numba cache that lacks the T_W search's kernels and the
+patches' (the rest copied from the suite's, which spares a minute of compiling them all
 again), so kernels compile while it runs: ``/healthz`` must answer meanwhile,
-``/readyz`` must say what it waits for, and once ready the first stream must
-compile nothing (no kernel is added to the cache: counted, not timed). Every
+``/readyz`` must say what it waits for, and once ready the first stream and the first
+patch must compile nothing (no kernel is added to the cache: counted, not timed). Every
 line the process writes to stderr (the service's, uvicorn's, warnings) must be
 one JSON object.
 """
@@ -19,10 +19,12 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
+import numpy as np
 import pytest
 from conftest import numba_cache
 from live import Server, live_server
 from numba.core.caching import _CacheLocator
+from test_service_workers import upload_npy
 
 import planner_core.finest
 
@@ -37,7 +39,8 @@ def compiled_kernels(cache: Path) -> set[str]:
 
 
 def cache_without_the_finest_search(cache: Path) -> None:
-    """Fill ``cache`` (a ``NUMBA_CACHE_DIR``) with the suite's kernels but the T_W search's."""
+    """Fill ``cache`` (a ``NUMBA_CACHE_DIR``) with the suite's kernels but the T_W search's
+    and those only patches run (named ``*_patch``)."""
     source = Path(planner_core.finest.__file__)
     # Under NUMBA_CACHE_DIR numba keeps a source folder's kernels in a subfolder of its own.
     subfolder = _CacheLocator.get_suitable_cache_subpath(str(source))
@@ -46,7 +49,7 @@ def cache_without_the_finest_search(cache: Path) -> None:
     kept = cache / subfolder
     kept.mkdir()
     for path in origin.glob("*.nb[ic]"):
-        if not path.name.startswith(f"{source.stem}."):
+        if not path.name.startswith(f"{source.stem}.") and "_patch-" not in path.name:
             shutil.copy2(path, kept / path.name)
     assert any(kept.iterdir()), f"the suite's numba cache ({origin}) is empty"
 
@@ -115,6 +118,31 @@ def test_first_stream_after_ready_is_warm(cold: dict) -> None:
     assert events[0]["seq"] == 1
     assert events[-1]["reason"] == "optimal"
     # The whole stream, to the optimum, ran on what the warm-up had compiled.
+    assert compiled_kernels(cold["cache"]) == warm
+
+
+def test_first_patch_after_ready_and_its_stream_are_warm(cold: dict) -> None:
+    """A patch made in place, and a stream on the patched version, on the warm-up's kernels."""
+    server: Server = cold["server"]
+    warm = compiled_kernels(cold["cache"])
+    occupancy = np.zeros((96, 80))
+    occupancy[30:60, 20] = 1.0
+    with httpx.Client(base_url=server.url, timeout=60) as client:
+        map_id = upload_npy(client, occupancy)
+        for top, value in ((40, 1.0), (30, 0.0)):  # a wall, then a door: both kinds of patch
+            patched = client.patch(
+                f"/maps/{map_id}", json={"top": top, "left": 10, "values": [[value] * 12]}
+            )
+            assert patched.status_code == 200, patched.text
+        events = []
+        query = {"start": "2,2", "goal": "90,70"}
+        with client.stream("GET", f"/maps/{map_id}/plan/stream", params=query) as response:
+            assert response.status_code == 200
+            for line in response.iter_lines():
+                if line.startswith("data:"):
+                    events.append(json.loads(line[len("data:") :]))
+    assert events[0]["map_version"] == 3
+    assert events[-1]["reason"] == "optimal"
     assert compiled_kernels(cold["cache"]) == warm
 
 

@@ -84,66 +84,68 @@ def _ms(seconds: float) -> float:
 def _stream(job: StreamJob, maps: LoadedMaps, state: JobState) -> Steps:
     """A stream on one version of its map: each refinement after the first ``resume_after``,
     then its end."""
-    held, costs = maps.costs_at(job.map, job.problem.params)
-    pmap = held.pmap
-    planner = AnytimePlanner(pmap, job.problem, costs=costs)
-    termination = Termination(deadline=job.deadline, cancelled=lambda: state.over_time)
-    seq = 0
-    sent_leaves = np.empty(0, dtype=np.int64)  # the leaves of the last tree sent
-    for ref in planner.steps(termination):
-        if ref is None:
-            yield None  # a slice of work: other jobs may run now
-            continue
-        seq += 1
-        if seq <= job.resume_after:
-            continue
-        changes = None
-        if job.tree_changes and ref.tree.kind != "T_W":
-            changes = answers.tree_changes(pmap, costs, sent_leaves, ref.leaves)
-            sent_leaves = np.empty(0, dtype=np.int64) if changes.omitted else ref.leaves
-        event = answers.stream_refinement(
-            ref, job.frame, held.version, seq, _ms(time.monotonic() - job.began), changes
-        )
-        data = answers.shaped(event, job.shape).model_dump_json().encode()
-        yield Refined(seq, held.version, data)
+    with maps.reading(job.map, job.problem.params) as (held, costs):
+        pmap = held.pmap
+        planner = AnytimePlanner(pmap, job.problem, costs=costs)
+        termination = Termination(deadline=job.deadline, cancelled=lambda: state.over_time)
+        seq = 0
+        sent_leaves = np.empty(0, dtype=np.int64)  # the leaves of the last tree sent
+        for ref in planner.steps(termination):
+            if ref is None:
+                yield None  # a slice of work: other jobs may run now
+                continue
+            seq += 1
+            if seq <= job.resume_after:
+                continue
+            changes = None
+            if job.tree_changes and ref.tree.kind != "T_W":
+                changes = answers.tree_changes(pmap, costs, sent_leaves, ref.leaves)
+                sent_leaves = np.empty(0, dtype=np.int64) if changes.omitted else ref.leaves
+            event = answers.stream_refinement(
+                ref, job.frame, held.version, seq, _ms(time.monotonic() - job.began), changes
+            )
+            data = answers.shaped(event, job.shape).model_dump_json().encode()
+            yield Refined(seq, held.version, data)
     reason = "time_limit" if state.over_time else str(planner.stop_reason)
     yield Ended(reason, seq)
 
 
 def _plan(job: PlanJob, maps: LoadedMaps, state: JobState) -> Steps:
-    held, costs = maps.costs_at(job.map, job.problem.params)
-    for refinement in plan_steps(held.pmap, job.problem, beta=job.beta, costs=costs):
-        if refinement is None:
-            if state.over_time:
-                raise PlanOverTimeError
-            yield None
-            continue
-        answer = answers.shaped(answers.plan(refinement, job.frame, held.version), job.shape)
-        yield Answer(answer.model_dump_json().encode())
+    with maps.reading(job.map, job.problem.params) as (held, costs):
+        for refinement in plan_steps(held.pmap, job.problem, beta=job.beta, costs=costs):
+            if refinement is None:
+                if state.over_time:
+                    raise PlanOverTimeError
+                yield None
+                continue
+            answer = answers.shaped(answers.plan(refinement, job.frame, held.version), job.shape)
+            break
+    yield Answer(answer.model_dump_json().encode())
 
 
 def _abstraction(job: AbstractionJob, maps: LoadedMaps) -> Steps:
-    held, costs = maps.costs_at(job.map, job.params)
-    pmap = held.pmap
-    leaves = pmap.leaves(job.beta)
-    vertices = int(leaves.size)
-    if job.region is not None:
-        rows, cols, sizes = pmap.blocks(leaves)
-        top, left, bottom, right = job.region
-        inside = (rows <= bottom) & (rows + sizes > top) & (cols <= right) & (cols + sizes > left)
-        leaves = leaves[inside]
-    if leaves.size > job.max_leaves:
-        raise TooManyLeavesError(int(leaves.size), job.max_leaves)
-    if job.columns:
-        document = answers.abstraction_columns(pmap, costs, job.beta, leaves, vertices)
-        yield Answer(document.model_dump_json().encode())
-        return
-    # A model per leaf: 2-8 us each, so in slices, between which other jobs run.
-    objects = []
-    for start in range(0, leaves.size, LEAF_SLICE):
-        objects += answers.leaf_objects(pmap, costs, leaves[start : start + LEAF_SLICE])
-        yield None
-    document = answers.abstraction(pmap, job.beta, objects, vertices)
+    with maps.reading(job.map, job.params) as (held, costs):
+        pmap = held.pmap
+        leaves = pmap.leaves(job.beta)
+        vertices = int(leaves.size)
+        if job.region is not None:
+            rows, cols, sizes = pmap.blocks(leaves)
+            top, left, bottom, right = job.region
+            inside = (
+                (rows <= bottom) & (rows + sizes > top) & (cols <= right) & (cols + sizes > left)
+            )
+            leaves = leaves[inside]
+        if leaves.size > job.max_leaves:
+            raise TooManyLeavesError(int(leaves.size), job.max_leaves)
+        if job.columns:
+            document = answers.abstraction_columns(pmap, costs, job.beta, leaves, vertices)
+        else:
+            # A model per leaf: 2-8 us each, so in slices, between which other jobs run.
+            objects = []
+            for start in range(0, leaves.size, LEAF_SLICE):
+                objects += answers.leaf_objects(pmap, costs, leaves[start : start + LEAF_SLICE])
+                yield None
+            document = answers.abstraction(pmap, job.beta, objects, vertices)
     yield Answer(document.model_dump_json().encode())
 
 

@@ -6,16 +6,21 @@ A cost table is cached here only (the maps are opened without planner_core's
 own table cache) and on disk, where it is written once.
 
 A patched map (version 2 and later, :class:`app.protocol.MapVersion`) lives
-in this process only: version 1 mapped from disk, then each patch applied in
-turn (:meth:`planner_core.PlanningMap.patched`, which recomputes only what a
-patch changes, in copies of the arrays), the cost tables it has with it. The process keeps each
-map's latest version; a job for an older one plans on the latest, and says
-which.
+in this process only: version 1 mapped from disk once more, copy-on-write and
+its own, then each patch applied in turn, with the cost tables it has
+(:meth:`planner_core.PlanningMap.patched`, which recomputes only what a patch
+changes). Patches write the arrays in place, so a version costs the pages it
+wrote, not a copy of the map, unless a job still reads the version before
+(:meth:`LoadedMaps.reading`): then the patch writes a copy, and the job plans
+on. The process keeps each map's latest version; a job for an older one plans
+on the latest, and says which.
 """
 
 from __future__ import annotations
 
+import contextlib
 import gc
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -53,6 +58,11 @@ class Versioned:
     version: int
     pmap: PlanningMap
     costs: dict[CostParameters, BlockCosts] = field(default_factory=dict)
+    readers: int = 0
+    """Jobs reading this version now (:meth:`LoadedMaps.reading`): a patch writes a copy."""
+    own: bool = True
+    """Whether its arrays are this version's alone (version 1's are shared by the maps of
+    its content, and by other processes' through the page cache)."""
 
 
 class LoadedMaps:
@@ -71,16 +81,22 @@ class LoadedMaps:
             return held
         if held is None:
             base = self.map(ref.key)
-            held = Versioned(1, base, {CostParameters(): self.costs(ref.key, CostParameters())})
+            held = Versioned(
+                1, base, {CostParameters(): self.costs(ref.key, CostParameters())}, own=False
+            )
             if ref.version == 1:
                 return held
         first = held.version == 1
         for patch in self.files.patches(ref.key, ref.map_id, held.version, ref.version):
+            if not held.own:
+                held = self._mapped_again(ref.key, held)
+            in_place = held.readers == 0
             top, left, height, width = patch.region
-            pmap = held.pmap.patched(top, left, patch.values_over(held.pmap.grid.occupancy))
+            values = patch.values_over(held.pmap.grid.occupancy)
+            pmap = held.pmap.patched(top, left, values, in_place)
             region = (top, left, top + height, left + width)
             costs = {
-                params: patched_costs(table, pmap.grid, region)
+                params: patched_costs(table, pmap.grid, region, in_place)
                 for params, table in held.costs.items()
             }
             held = Versioned(patch.version, pmap, costs)
@@ -90,6 +106,29 @@ class LoadedMaps:
             # this one); held meanwhile, its pages would double what the map costs here.
             self._unmap(ref.key)
         return held
+
+    def _mapped_again(self, key: str, held: Versioned) -> Versioned:
+        """``held`` (version 1) mapped from its files once more: the same pages until a patch
+        writes them, then this map's own."""
+        pmap = PlanningMap.from_arrays(read_arrays(self.files.map_folder(key)), cost_cache_size=0)
+        costs = {
+            params: BlockCosts.from_arrays(read_arrays(self.files.costs_folder(key, params)))
+            for params in held.costs
+        }
+        return Versioned(held.version, pmap, costs)
+
+    @contextlib.contextmanager
+    def reading(
+        self, ref: MapVersion, params: CostParameters
+    ) -> Iterator[tuple[Versioned, BlockCosts]]:
+        """The map at ``ref.version`` or later and its cost table of ``params``
+        (:meth:`costs_at`), kept from patches in place while the block runs."""
+        held, costs = self.costs_at(ref, params)
+        held.readers += 1
+        try:
+            yield held, costs
+        finally:
+            held.readers -= 1
 
     def costs_at(self, ref: MapVersion, params: CostParameters) -> tuple[Versioned, BlockCosts]:
         """The map at ``ref.version`` or later, and its cost table of ``params``."""

@@ -14,9 +14,19 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 from app.demo import demo_occupancy
 from app.prepared import PreparedFiles, content_key
-from app.protocol import AbstractionJob, ImageJob, Job, MapVersion, PlanJob, StreamJob
+from app.protocol import (
+    AbstractionJob,
+    GridPatch,
+    ImageJob,
+    Job,
+    MapVersion,
+    PlanJob,
+    StreamJob,
+)
 from app.worker.jobs import JobState, steps
 from app.worker.maps import LoadedMaps
 from planner_core import CostParameters, PlanningProblem
@@ -25,7 +35,8 @@ log = logging.getLogger("qtree.warmup")
 
 
 def warm_up(files: PreparedFiles) -> None:
-    """Run every kind of job once on the demo map, so numba compiles what clients' jobs use.
+    """Run every kind of job once on the demo map, and patch it, so numba compiles what
+    clients' jobs use.
 
     The jobs go through the same steps as clients' (prepared files written,
     then memory-mapped read-only: numba compiles read-only arrays apart), so
@@ -54,6 +65,15 @@ def warm_up(files: PreparedFiles) -> None:
     for job in jobs:
         for _ in steps(job, maps, JobState()):
             pass
+    # Patches: a wall (the landmark bounds stay), then a clearing (they go), and a stream
+    # on the result, so a client's first patch compiles nothing either.
+    middle = (pmap.height // 2, pmap.width // 2)
+    for version, value in ((2, 1.0), (3, 0.0)):
+        files.write_patch(key, demo.map_id, GridPatch(version, *middle, np.full((4, 4), value)))
+    patched = MapVersion(key, demo.map_id, 3)
+    for _ in steps(StreamJob(patched, problem, None, time.monotonic(), None, 0), maps, JobState()):
+        pass
+    files.remove_patches(key, demo.map_id)
 
 
 def main() -> None:

@@ -1,0 +1,67 @@
+"""A planner process's versions of a patched map (:mod:`app.worker.maps`): patches write
+the arrays in place, never the prepared files, and never a version a job still reads."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from app.prepared import PreparedFiles, content_key
+from app.protocol import GridPatch, MapVersion
+from app.worker.maps import LoadedMaps
+from planner_core import CostParameters, prepare_map
+
+
+def _maps_with_patches(tmp_path: Path, grid: np.ndarray, patches: list[GridPatch]):
+    files = PreparedFiles(tmp_path)
+    key = content_key(grid)
+    files.folder(key).mkdir()
+    np.save(files.grid_path(key), grid)
+    maps = LoadedMaps(files)
+    maps.prepare(key)
+    for patch in patches:
+        files.write_patch(key, "m", patch)
+    return maps, key
+
+
+def _wall(version: int, row: int) -> GridPatch:
+    return GridPatch(version, row, 4, np.ones((1, 20)))
+
+
+def _same_tables(pmap, grid: np.ndarray) -> None:
+    fresh = prepare_map(grid)
+    for name, array in fresh.to_arrays().items():
+        if name not in {"beta_star", "node_beta", "sorted_finite", "order", "rank"}:
+            np.testing.assert_array_equal(pmap.to_arrays()[name], array, err_msg=name)
+
+
+def test_patches_write_their_version_in_place_and_copy_one_a_job_reads(tmp_path: Path) -> None:
+    grid = np.zeros((64, 64))
+    grid[40:44, :] = 0.8
+    maps, key = _maps_with_patches(tmp_path, grid, [_wall(v, 2 * v) for v in (2, 3, 4)])
+    params = CostParameters()
+    first = maps.at(MapVersion(key, "m", 1))
+    second = maps.at(MapVersion(key, "m", 2))
+    # Version 1 is mapped again, copy-on-write: its pages, not the shared mapping's.
+    assert second.pmap.grid.occupancy is not first.pmap.grid.occupancy
+    assert first.pmap.grid.occupancy.max() == 0.8
+    third = maps.at(MapVersion(key, "m", 3))
+    assert third.pmap.grid.occupancy is second.pmap.grid.occupancy  # in place
+    assert third.costs[params].units is second.costs[params].units
+    with maps.reading(MapVersion(key, "m", 3), params) as (read, _):
+        assert read is third
+        fourth = maps.at(MapVersion(key, "m", 4))
+        assert fourth.pmap.grid.occupancy is not third.pmap.grid.occupancy  # a copy
+        assert third.pmap.grid.occupancy[8, 4:24].max() == 0.0  # the job's version stands
+    patched = grid.copy()
+    for version in (2, 3, 4):
+        patched[2 * version, 4:24] = 1.0
+    _same_tables(fourth.pmap, patched)
+    np.testing.assert_array_equal(
+        fourth.costs[params].units, prepare_map(patched).block_costs(params).units
+    )
+    # The prepared files are version 1's still.
+    np.testing.assert_array_equal(np.load(maps.files.map_folder(key) / "occupancy.npy"), grid)
+    again = LoadedMaps(maps.files).at(MapVersion(key, "m", 1))
+    np.testing.assert_array_equal(again.pmap.grid.occupancy, grid)
