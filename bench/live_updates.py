@@ -9,12 +9,15 @@ a synthetic 4096^2 grid), prepared with the default cost table (landmark bounds 
 the map has them), and each patch side k in 16, 64, 256: ``--patches`` patches of k x k
 cells at random places, alternately a block of obstacles (costs only rise: the landmark
 bounds stay) and cleared space (costs fall: they are dropped), each applied to the map
-before it (:meth:`planner_core.PlanningMap.patched`, which updates the information
-tables, beta*, the expansion order, the uniform blocks and the cost table). Printed:
-the median and worst time per patch, beside what the same map costs prepared afresh in
-the same run (``prepare_map`` and its cost table with landmark bounds: the least a
-re-upload costs the service). Every tenth patched map is checked against the fresh one
-(the block costs exactly, beta* to rounding).
+before it (:meth:`planner_core.PlanningMap.patched` and
+:func:`planner_core.costs.patched_costs`, which update the information tables, beta*,
+the expansion order, the uniform blocks and the cost table). The map and its cost table
+are read from files as a planner process reads them, and patched both ways: into copies
+(``mmap_mode="r"``), and in place (``mmap_mode="c"``, copy-on-write: the planner
+processes' way). Printed: the median and worst time per patch, beside what the same map
+costs prepared afresh in the same run (``prepare_map`` and its cost table with landmark
+bounds: the least a re-upload costs the service). Every tenth patched map is checked
+against the fresh one (the block costs exactly, beta* to rounding).
 
 With ``--service``, the same through a real service (``tests/live.py``, one planner
 process, the directory store) on 512^2 and 2048^2 maps: per patch, the ``PATCH
@@ -43,6 +46,7 @@ import argparse
 import io
 import json
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -62,7 +66,8 @@ from redis_server import redis_server  # the tests' real redis-server
 from reference import assert_same_components, reference_cell_costs  # the tests' references
 
 from mapio import read_map
-from planner_core import CostParameters, prepare_map
+from planner_core import BlockCosts, CostParameters, PlanningMap, prepare_map
+from planner_core.costs import patched_costs
 
 SIDES = (16, 64, 256)
 
@@ -85,8 +90,15 @@ def _fresh(occ: np.ndarray, params: CostParameters):
     return pmap, time.perf_counter() - began
 
 
-def _check(patched, fresh, params: CostParameters) -> None:
-    got, want = patched.block_costs(params), fresh.block_costs(params)
+def _mapped(folder: Path, mode: str) -> tuple[PlanningMap, BlockCosts]:
+    """A prepared map and its cost table read from ``folder`` as a planner process reads
+    them, memory-mapped (``mode``: ``"r"``, or ``"c"`` for copy-on-write)."""
+    arrays = {path.stem: np.load(path, mmap_mode=mode) for path in folder.glob("*.npy")}
+    return PlanningMap.from_arrays(arrays, cost_cache_size=0), BlockCosts.from_arrays(arrays)
+
+
+def _check(patched, got: BlockCosts, fresh, params: CostParameters) -> None:
+    want = fresh.block_costs(params)
     assert np.array_equal(got.units, want.units) and np.array_equal(got.infeasible, want.infeasible)
     assert_same_components(
         got.feasibility.components,
@@ -430,7 +442,8 @@ def main() -> None:
     params = CostParameters()
     lines = [*describe_machine(), ""]
     header = (
-        f"{'map':<24} {'patch':>7} {'median ms':>10} {'worst ms':>9} {'afresh ms':>10} {'x':>6}"
+        f"{'map':<24} {'patch':>7} {'copy p50':>9} {'worst':>7} {'in place p50':>13} "
+        f"{'worst':>7} {'afresh ms':>10} {'x':>6}"
     )
     lines += [header, "-" * len(header)]
     print("\n".join(lines), flush=True)
@@ -440,27 +453,36 @@ def main() -> None:
         fresh, afresh = _fresh(occ, params)
         _, afresh_again = _fresh(occ, params)
         afresh = min(afresh, afresh_again)
-        for side in SIDES:
-            pmap, grid = fresh, occ.copy()
-            times = []
-            for index in range(args.patches):
-                top = int(rng.integers(0, occ.shape[0] - side + 1))
-                left = int(rng.integers(0, occ.shape[1] - side + 1))
-                values = np.full((side, side), 1.0 if index % 2 == 0 else 0.0)
-                began = time.perf_counter()
-                pmap = pmap.patched(top, left, values)
-                pmap.block_costs(params)
-                times.append(time.perf_counter() - began)
-                grid[top : top + side, left : left + side] = values
-                if index % 10 == 9:
-                    _check(pmap, _fresh(grid, params)[0], params)
-            median, worst = np.median(times) * 1e3, max(times) * 1e3
-            line = (
-                f"{name:<24} {f'{side}^2':>7} {median:>10.1f} {worst:>9.1f} "
-                f"{afresh * 1e3:>10.0f} {afresh * 1e3 / median:>6.0f}"
-            )
-            lines.append(line)
-            print(line, flush=True)
+        with tempfile.TemporaryDirectory() as folder:
+            arrays = {**fresh.to_arrays(), **fresh.block_costs(params).to_arrays()}
+            for key, array in arrays.items():
+                np.save(Path(folder) / f"{key}.npy", array)
+            for side in SIDES:
+                medians = []
+                for in_place in (False, True):
+                    pmap, costs = _mapped(Path(folder), "c" if in_place else "r")
+                    grid, times = occ.copy(), []
+                    for index in range(args.patches):
+                        top = int(rng.integers(0, occ.shape[0] - side + 1))
+                        left = int(rng.integers(0, occ.shape[1] - side + 1))
+                        values = np.full((side, side), 1.0 if index % 2 == 0 else 0.0)
+                        region = (top, left, top + side, left + side)
+                        began = time.perf_counter()
+                        pmap = pmap.patched(top, left, values, in_place)
+                        costs = patched_costs(costs, pmap.grid, region, in_place)
+                        times.append(time.perf_counter() - began)
+                        grid[top : top + side, left : left + side] = values
+                        if index % 10 == 9:
+                            _check(pmap, costs, _fresh(grid, params)[0], params)
+                    del pmap, costs
+                    medians += [np.median(times) * 1e3, max(times) * 1e3]
+                line = (
+                    f"{name:<24} {f'{side}^2':>7} {medians[0]:>9.1f} {medians[1]:>7.1f} "
+                    f"{medians[2]:>13.1f} {medians[3]:>7.1f} {afresh * 1e3:>10.0f} "
+                    f"{afresh * 1e3 / medians[2]:>6.0f}"
+                )
+                lines.append(line)
+                print(line, flush=True)
     if args.service:
         columns = ("map", "patch", "PATCH p50", "p99", "visible p50", "p99", "re-upload")
         header = "{:<24} {:>7} {:>9} {:>8} {:>9} {:>8} {:>10}".format(*columns)
