@@ -386,7 +386,7 @@ def load_rows(rate: float, seconds: float) -> list[str]:
             map_url = _upload(c, occ)
             pairs = _free_pairs(occ, FOLLOWERS, rng)
             followers = _follow(f"{server.url}{map_url}/plan/stream", pairs)
-            memory_before = server.resident_bytes()
+            memory_before = [server.resident_bytes(shared) for shared in (False, True)]
             health: list[float] = []
             running = threading.Event()
             running.set()
@@ -414,7 +414,7 @@ def load_rows(rate: float, seconds: float) -> list[str]:
             _settle(followers, version)
             running.clear()
             prober.join()
-            memory_after = server.resident_bytes()
+            memory_after = [server.resident_bytes(shared) for shared in (False, True)]
             stored = np.load(io.BytesIO(c.get(f"{map_url}/grid.npy").content))
             assert np.array_equal(stored, grid.astype(np.float32)), "a patch was lost"
             errors = sum(kind == "error" for f in followers for _, kind, _ in f.events)
@@ -422,9 +422,12 @@ def load_rows(rate: float, seconds: float) -> list[str]:
         rows.append(
             f"{name:<24} {count:>7} {count / took:>6.1f} {statuses.get(200, 0):>6} "
             f"{sum(n for s, n in statuses.items() if s != 200):>6} {errors:>6} "
-            f"{version:>7} {memory_before / 2**20:>8.0f} {memory_after / 2**20:>8.0f} "
-            f"{(memory_after / memory_before - 1) * 100:>+6.1f} "
-            f"{_percentile(health, 50):>7.1f} {_percentile(health, 99):>7.1f}"
+            f"{version:>7} "
+            + " ".join(
+                f"{before / 2**20:>5.0f} {after / 2**20:>5.0f} {(after / before - 1) * 100:>+5.1f}"
+                for before, after in zip(memory_before, memory_after, strict=True)
+            )
+            + f" {_percentile(health, 50):>7.1f} {_percentile(health, 99):>7.1f}"
         )
         print(rows[-1], flush=True)
     return rows
@@ -515,16 +518,16 @@ def main() -> None:
         print("\n".join(replicas), flush=True)
         lines += replicas + replica_rows(args.follow_patches)
         columns = ("map", "patches", "per s", "200", "other", "errors", "version")
-        columns += ("MiB before", "after", "%", "healthz p50", "p99")
-        header = "{:<24} {:>7} {:>6} {:>6} {:>6} {:>6} {:>7} {:>8} {:>8} {:>6} {:>7} {:>7}".format(
-            *columns
-        )
+        columns += ("RSS", "after", "%", "PSS", "after", "%", "healthz p50", "p99")
+        header = "{:<24} {:>7} {:>6} {:>6} {:>6} {:>6} {:>7}" + " {:>5} {:>5} {:>5}" * 2
+        header = (header + " {:>7} {:>7}").format(*columns)
         load = [
             "",
             f"Load: {args.rate:g} patches/s (16^2-64^2, random values) for {args.seconds:g} s "
-            f"with {FOLLOWERS} follow-mode streams open (memory: the service's resident set "
-            "once the streams settled on version 1, and after the run once they settled on "
-            "the last; healthz in ms); the stored grid equals the patches applied in order, "
+            f"with {FOLLOWERS} follow-mode streams open (memory in MiB: the service's resident "
+            "sets, and its proportional set size (PSS: a page shared by k processes counted "
+            "1/k), once the streams settled on version 1, and after the run once they settled "
+            "on the last; healthz in ms); the stored grid equals the patches applied in order, "
             "and every stream's last optimum equals skimage's MCP on it:",
             header,
             "-" * len(header),

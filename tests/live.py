@@ -75,13 +75,16 @@ class Server:
             if b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes()
         ]
 
-    def resident_bytes(self) -> int:
-        """Resident memory of the whole service: the web process and its planner processes."""
+    def resident_bytes(self, proportional: bool = False) -> int:
+        """Resident memory of the whole service: the web process and its planner processes;
+        ``proportional``: each page shared by k processes counted 1/k (PSS), what the
+        processes cost together, where the resident sets count a shared page in each."""
+        name = "Pss:" if proportional else "Rss:"
         total = 0
         for pid in [self.process.pid, *self.child_pids()]:
             with contextlib.suppress(FileNotFoundError):
-                for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-                    if line.startswith("VmRSS:"):
+                for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+                    if line.startswith(name):
                         total += int(line.split()[1]) * 1024
         return total
 
