@@ -46,6 +46,11 @@ def list_pattern(item: str, count: int) -> str:
     return rf"^\s*{item}(?:\s*,\s*{item}){{{count - 1}}}\s*$"
 
 
+def _shown(number: float) -> str:
+    """An integer in full (``:g`` would round 4294967296 to 4.29497e+09), a float by ``:g``."""
+    return str(number) if isinstance(number, int) else f"{number:g}"
+
+
 def _in_range(
     value: float, field: str, what: str, minimum: float | None, maximum: float | None
 ) -> None:
@@ -53,12 +58,16 @@ def _in_range(
     above = maximum is not None and value > maximum
     if minimum is not None and maximum is not None and (below or above):
         raise InvalidValueError(
-            field, f"{what} must be in [{minimum:g}, {maximum:g}], got {value:g}"
+            field, f"{what} must be in [{_shown(minimum)}, {_shown(maximum)}], got {_shown(value)}"
         )
-    if below:
-        raise InvalidValueError(field, f"{what} must be at least {minimum:g}, got {value:g}")
-    if above:
-        raise InvalidValueError(field, f"{what} must be at most {maximum:g}, got {value:g}")
+    if minimum is not None and below:
+        raise InvalidValueError(
+            field, f"{what} must be at least {_shown(minimum)}, got {_shown(value)}"
+        )
+    if maximum is not None and above:
+        raise InvalidValueError(
+            field, f"{what} must be at most {_shown(maximum)}, got {_shown(value)}"
+        )
 
 
 def parse_int(
