@@ -7,7 +7,14 @@ message. Values from the input are echoed only as short excerpts
 
 from __future__ import annotations
 
-__all__ = ["EXCERPT_CHARS", "InvalidValueError", "MapFileError", "MapTooLargeError", "excerpt"]
+__all__ = [
+    "EXCERPT_CHARS",
+    "InvalidValueError",
+    "MapFileError",
+    "MapTooLargeError",
+    "VoxelMapTooLargeError",
+    "excerpt",
+]
 
 EXCERPT_CHARS = 40
 """The most characters of an input value an error message repeats."""
@@ -77,3 +84,44 @@ class MapTooLargeError(MapFileError):
         self.height = height
         self.width = width
         self.max_cells = max_cells
+
+
+class VoxelMapTooLargeError(MapFileError):
+    """A voxel map over one of the caller's two limits, refused before anything that big is built.
+
+    Not a :class:`MapTooLargeError`: a voxel map has no height and width. ``limit``
+    says which limit: ``"max_voxels"`` bounds the box (``X * Y * Z``, checked from
+    the header of a ``.3dmap``, from the leaves' bounding box of an OctoMap file);
+    ``"max_blocks"`` bounds the content (the lines of a ``.3dmap``, the leaves of an
+    OctoMap tree), which is what the map's memory grows with.
+
+    Attributes
+    ----------
+    limit : str
+        ``"max_voxels"`` or ``"max_blocks"``.
+    count : int
+        What the file announces or holds, in the limit's unit.
+    maximum : int
+        The limit that was exceeded.
+    shape : tuple of int or None
+        The box ``(X, Y, Z)``, when known.
+    """
+
+    def __init__(
+        self,
+        limit: str,
+        count: int,
+        maximum: int,
+        shape: tuple[int, int, int] | None = None,
+        counted: str = "blocks",
+    ) -> None:
+        if limit == "max_voxels":
+            box = "x".join(str(size) for size in shape) + " = " if shape is not None else ""
+            reason = f"voxel map is {box}{count} voxels, over the limit of {maximum} voxels"
+        else:
+            reason = f"voxel map holds {count} {counted}, over the limit of {maximum} blocks"
+        super().__init__(f"{reason} ({limit})")
+        self.limit = limit
+        self.count = count
+        self.maximum = maximum
+        self.shape = shape
