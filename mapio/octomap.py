@@ -39,7 +39,9 @@ Limits
     Memory grows with the nodes (bounded by the file's bytes: a ``.ot`` node is 5
     or 8 bytes, a ``.bt`` inner node 2 bytes for up to 8 nodes) and the leaves,
     which ``max_blocks`` bounds before the tree is decoded; ``max_voxels`` bounds
-    the box, known once the leaves are.
+    the box, known once the leaves are. Measured (``bench/voxel_read.py``): a
+    1.3 M-node ``.ot`` peaks at about 85 bytes a node while read, and the map
+    keeps 40 bytes a leaf.
 
 The node stream is decoded without a loop over nodes (see :func:`_lay_out`): the
 running count of nodes announced but not yet read validates the stream's end
@@ -65,6 +67,7 @@ __all__ = [
     "BT_OCCUPIED_PROBABILITY",
     "HEADER_MAX_BYTES",
     "KEY_ORIGIN",
+    "MAX_SIZE",
     "OT_MAGIC",
     "TREE_DEPTH",
     "probability_from_log_odds",
@@ -91,7 +94,7 @@ _OT_NODES = {
     "ColorOcTree": np.dtype([("log_odds", "<f4"), ("colour", "V3"), ("children", "u1")]),
 }
 _BT_TREE_TYPES = ("OcTree", "ColorOcTree", "OcTreeStamped")  # one binary encoding for all
-_LEGACY_OCTREE_ID = "1"  # what OctoMap before 1.4 wrote for an OcTree
+_LEGACY_OCTREE_ID = "1"  # a deprecated id, which OctoMap's reader takes for OcTree
 
 _POPCOUNT = np.array([bin(mask).count("1") for mask in range(256)], dtype=np.uint8)
 _NTH_CHILD = np.zeros((256, 8), dtype=np.uint8)

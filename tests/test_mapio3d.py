@@ -442,7 +442,7 @@ def test_octomap_keys_and_frame():
     side = 1 << m.blocks[:, 3]
     assert (keys % side[:, None] == 0).all()
     assert tuple((m.blocks[:, :3] + side[:, None]).max(axis=0)) == m.shape  # no block reaches past
-    assert tuple(m.blocks[:, :3].min(axis=0)) < (largest,) * 3
+    assert (m.blocks[:, :3].min(axis=0) < largest).all()  # less than a side of padding below
 
 
 def test_bt_leaves_have_octomaps_max_likelihood_probabilities():
@@ -515,7 +515,7 @@ def test_crafted_trees_read():
     )
     assert bt.blocks.tolist() == [[0, 0, 0, 14], [16384] * 3 + [14]]
     assert bt.probabilities.tolist() == [BT_FREE_PROBABILITY, BT_OCCUPIED_PROBABILITY]
-    legacy = read(octree(TWO_LEAVES_OT, tree_id=b"1"), max_voxels=None)  # OctoMap before 1.4
+    legacy = read(octree(TWO_LEAVES_OT, tree_id=b"1"), max_voxels=None)  # a deprecated id
     assert legacy.source_format == "octomap_ot"
 
 
