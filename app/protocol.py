@@ -89,9 +89,10 @@ class GridPatch:
     values: np.ndarray
 
     @property
-    def region(self) -> tuple[int, int, int, int]:
-        """``(top, left, height, width)``."""
-        return (self.top, self.left, *self.values.shape)
+    def box(self) -> tuple[int, int, int, int]:
+        """The cells it changes: ``(top, left, bottom, right)``, half-open."""
+        height, width = self.values.shape
+        return (self.top, self.left, self.top + height, self.left + width)
 
     @property
     def nbytes(self) -> int:

@@ -216,7 +216,7 @@ def test_patches_make_versions_that_every_backend_keeps_in_order(store: MapStore
     entry = store.add(grid(1), "key-1", "n")
     assert entry.version == 1
     first, patch = store.patch(entry.id, 1, 2, np.ones((2, 3)))
-    assert (first.version, patch.version, patch.region) == (2, 2, (1, 2, 2, 3))
+    assert (first.version, patch.version, patch.box) == (2, 2, (1, 2, 3, 5))
     second, _ = store.patch(entry.id, 0, 0, np.zeros((1, 1)), expected_version=2)
     assert second.version == 3 and store.get(entry.id).version == 3
     want = grid(1).copy()

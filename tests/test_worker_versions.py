@@ -49,11 +49,13 @@ def test_patches_write_their_version_in_place_and_copy_one_a_job_reads(tmp_path:
     third = maps.at(MapVersion(key, "m", 3))
     assert third.pmap.grid.occupancy is second.pmap.grid.occupancy  # in place
     assert third.costs[params].units is second.costs[params].units
+    assert not maps.being_read("m")
     with maps.reading(MapVersion(key, "m", 3), params) as (read, _):
-        assert read is third
+        assert read is third and maps.being_read("m")
         fourth = maps.at(MapVersion(key, "m", 4))
         assert fourth.pmap.grid.occupancy is not third.pmap.grid.occupancy  # a copy
         assert third.pmap.grid.occupancy[8, 4:24].max() == 0.0  # the job's version stands
+    assert not maps.being_read("m")  # the reader is done
     patched = grid.copy()
     for version in (2, 3, 4):
         patched[2 * version, 4:24] = 1.0

@@ -143,10 +143,7 @@ def _region_union(a: Region, b: Region) -> Region:
 
 def patch_region(patches: list[GridPatch]) -> Region:
     """The smallest rectangle holding every patch's cells (at least one patch)."""
-    return functools.reduce(
-        _region_union,
-        ((p.top, p.left, p.top + p.values.shape[0], p.left + p.values.shape[1]) for p in patches),
-    )
+    return functools.reduce(_region_union, (patch.box for patch in patches))
 
 
 @dataclass(eq=False)

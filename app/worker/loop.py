@@ -128,7 +128,12 @@ def _step(job: _Running, max_job_seconds: float) -> Item | None:
 
 
 def _apply(maps: LoadedMaps, ref: MapVersion) -> None:
-    """Make a map's new version now, so the jobs that ask for it do not wait for it."""
+    """Make a map's new version now, so the jobs that ask for it do not wait for it; unless
+    a job still reads the version before (most often a stream that the new version
+    cancels: its cancellation follows on the pipe). Then the first job that asks makes it,
+    in place if the reader has gone by then, rather than into a copy now."""
+    if maps.being_read(ref.map_id):
+        return
     try:
         maps.at(ref)
     except Exception:  # the job that asks for it meets the failure again, and reports it

@@ -91,12 +91,10 @@ class LoadedMaps:
             if not held.own:
                 held = self._mapped_again(ref.key, held)
             in_place = held.readers == 0
-            top, left, height, width = patch.region
             values = patch.values_over(held.pmap.grid.occupancy)
-            pmap = held.pmap.patched(top, left, values, in_place)
-            region = (top, left, top + height, left + width)
+            pmap = held.pmap.patched(patch.top, patch.left, values, in_place)
             costs = {
-                params: patched_costs(table, pmap.grid, region, in_place)
+                params: patched_costs(table, pmap.grid, patch.box, in_place)
                 for params, table in held.costs.items()
             }
             held = Versioned(patch.version, pmap, costs)
@@ -116,6 +114,11 @@ class LoadedMaps:
             for params in held.costs
         }
         return Versioned(held.version, pmap, costs)
+
+    def being_read(self, map_id: str) -> bool:
+        """Whether a job reads this process's latest version of a map (made by a patch)."""
+        held = self._patched.get(map_id)
+        return held is not None and held.readers > 0
 
     @contextlib.contextmanager
     def reading(
