@@ -17,10 +17,11 @@ from mapio.images import decode_image, image_kind, plain_image_occupancy
 from mapio.movingai import read_movingai
 from mapio.npy import NPY_MAGIC, read_npy
 from mapio.occupancy_grid import read_occupancy_grid_json
+from mapio.octomap import BT_MAGIC, OT_MAGIC
 from mapio.parsers import checked_float
 from mapio.ros import parse_ros_yaml, ros_occupancy
 
-__all__ = ["DEFAULT_UNKNOWN", "SOURCE_FORMATS", "LoadedMap", "read_map"]
+__all__ = ["DEFAULT_UNKNOWN", "SOURCE_FORMATS", "LoadedMap", "is_voxel_map", "read_map"]
 
 DEFAULT_UNKNOWN = 0.5
 """Occupancy probability given to a cell whose state the map does not know.
@@ -141,6 +142,12 @@ def _read(data: bytes, yaml_text: bytes | None, unknown: float, max_cells: int |
         return LoadedMap(occupancy, frame, "occupancy_grid_json")
     if re.match(rb"type[ \t]", head):
         return LoadedMap(read_movingai(data, max_cells), None, "movingai")
+    if is_voxel_map(data):
+        raise MapFileError(
+            "the file is a 3-D voxel map (a Moving AI .3dmap or an OctoMap .ot or .bt): "
+            "2-D maps only so far (mapio.read_voxel_map reads it; planning on 3-D maps is "
+            "not built yet)"
+        )
     if not data:
         raise MapFileError("unrecognised map format: the file is empty")
     if not data.strip():
@@ -163,3 +170,20 @@ def _describe_start(data: bytes) -> str:
     if not data:
         return "is empty"
     return f"starts with {data[:16]!r} ({len(data)} bytes)"
+
+
+_MOVINGAI3D_HEADER = re.compile(rb"voxel[ \t]")
+_LEADING = b"\xef\xbb\xbf \t\n\r\v\f"
+
+
+def is_voxel_map(data: bytes) -> bool:
+    """Whether the bytes are a 3-D voxel map (:func:`mapio.read_voxel_map` reads them),
+    from their first bytes.
+
+    True for a Moving AI ``.3dmap`` (first line ``voxel ...``, after an optional BOM
+    and blank lines) and an OctoMap ``.ot`` or ``.bt`` (their magic first line). It
+    says which reader to try, not that the file is valid.
+    """
+    if data.startswith((OT_MAGIC, BT_MAGIC)):
+        return True
+    return _MOVINGAI3D_HEADER.match(data[:4096].lstrip(_LEADING)) is not None

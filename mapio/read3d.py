@@ -16,13 +16,11 @@ means to plan on, and can be generous. The defaults admit Moving AI's A1.3dmap
 
 from __future__ import annotations
 
-import re
-
 from mapio.errors import InvalidValueError, MapFileError
 from mapio.movingai3d import read_movingai3d
 from mapio.octomap import BT_MAGIC, OT_MAGIC, read_octomap
 from mapio.parsers import checked_float
-from mapio.read import DEFAULT_UNKNOWN
+from mapio.read import DEFAULT_UNKNOWN, is_voxel_map
 from mapio.voxels import VoxelMap
 
 __all__ = ["DEFAULT_MAX_BLOCKS", "DEFAULT_MAX_VOXELS", "is_voxel_map", "read_voxel_map"]
@@ -33,21 +31,6 @@ DEFAULT_MAX_VOXELS = 2**36
 DEFAULT_MAX_BLOCKS = 2**22
 """The content limit: 4,194,304 blocks (about 170 MB once read), as many as the cells of
 the largest 2-D grid the service takes by default (2048 x 2048); 34 times A1.3dmap's."""
-
-_MOVINGAI3D_HEADER = re.compile(rb"voxel[ \t]")
-_LEADING = b"\xef\xbb\xbf \t\n\r\v\f"
-
-
-def is_voxel_map(data: bytes) -> bool:
-    """Whether the bytes are a voxel map :func:`read_voxel_map` reads, from their first bytes.
-
-    True for a Moving AI ``.3dmap`` (first line ``voxel ...``, after an optional BOM
-    and blank lines) and an OctoMap ``.ot`` or ``.bt`` (their magic first line). It
-    says which reader to try, not that the file is valid.
-    """
-    if data.startswith((OT_MAGIC, BT_MAGIC)):
-        return True
-    return _MOVINGAI3D_HEADER.match(data[:4096].lstrip(_LEADING)) is not None
 
 
 def read_voxel_map(

@@ -645,8 +645,11 @@ def test_is_voxel_map_routes_uploads():
         b"# Octomap OcTre",
     ]:
         assert not is_voxel_map(two_d)
-    with pytest.raises(MapFileError, match="unrecognised map format"):
-        read_map(SMALL_3DMAP)
+    # The 2-D reader says what the file is, not that it is unknown.
+    for voxels in [SMALL_3DMAP, (DATA / "room.ot").read_bytes(), (DATA / "room.bt").read_bytes()]:
+        with pytest.raises(MapFileError, match="the file is a 3-D voxel map") as refused_3d:
+            read_map(voxels)
+        assert refused_3d.value.field == "file"
     err = refused((DATA / "random-32-32-10.map").read_bytes())
     assert err.reason.startswith("unrecognised voxel map format: the file starts with b'type")
     assert refused(b"").reason.startswith("unrecognised voxel map format: the file is empty")

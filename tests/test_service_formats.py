@@ -466,6 +466,8 @@ BAD_FILES = [
     (movingai(["...", ".."]), None, "file", "line 6: expected 3 columns, found 2"),
     (movingai(["..", ".x"]), None, "file", "(row 1, col 1): unknown character 'x'"),
     (garbage(), None, "file", "unrecognised map format"),
+    ((DATA / "small.3dmap").read_bytes(), None, "file", "the file is a 3-D voxel map"),
+    ((DATA / "room.ot").read_bytes(), None, "file", "the file is a 3-D voxel map"),
     ((ROS / "depot.yaml").read_bytes(), None, "file", "as the YAML and the image it names"),
     (b"", None, "file", "the file is empty"),
     (npy(np.zeros((4, 4)))[:-5], None, "file", ".npy data: corrupt or truncated"),
