@@ -90,6 +90,13 @@ def _fresh(occ: np.ndarray, params: CostParameters):
     return pmap, time.perf_counter() - began
 
 
+def _table(title: str, header: str) -> list[str]:
+    """A table's title, header and rule, printed now (its rows print as they come)."""
+    lines = ["", title, header, "-" * len(header)]
+    print("\n".join(lines), flush=True)
+    return lines
+
+
 def _mapped(folder: Path, mode: str) -> tuple[PlanningMap, BlockCosts]:
     """A prepared map and its cost table read from ``folder`` as a planner process reads
     them, memory-mapped (``mode``: ``"r"``, or ``"c"`` for copy-on-write)."""
@@ -489,51 +496,37 @@ def main() -> None:
     if args.service:
         columns = ("map", "patch", "PATCH p50", "p99", "visible p50", "p99", "re-upload")
         header = "{:<24} {:>7} {:>9} {:>8} {:>9} {:>8} {:>10}".format(*columns)
-        service = ["", "Through the service (ms; visible: PATCH sent to a plan on the version):"]
-        service += [header, "-" * len(header)]
-        print("\n".join(service), flush=True)
-        lines += service + service_rows(args.patches)
+        title = "Through the service (ms; visible: PATCH sent to a plan on the version):"
+        lines += _table(title, header) + service_rows(args.patches)
         columns = ("map", "first p50", "p99", "optimum p50", "p99", "new p50", "p99")
         header = "{:<24} {:>9} {:>8} {:>9} {:>8} {:>9} {:>8}".format(*columns)
-        follow = [
-            "",
+        title = (
             f"{FOLLOWERS} follow-mode streams, {args.follow_patches} patches of 64^2 (ms after "
             "the PATCH answer: each stream's first refinement and its optimum on the new "
-            "version; new: a stream opened after the patch, to its first refinement):",
-            header,
-            "-" * len(header),
-        ]
-        print("\n".join(follow), flush=True)
-        lines += follow + follow_rows(args.follow_patches)
+            "version; new: a stream opened after the patch, to its first refinement):"
+        )
+        lines += _table(title, header) + follow_rows(args.follow_patches)
         columns = ("map", "map p50", "p99", "first p50", "p99")
         header = "{:<24} {:>9} {:>8} {:>9} {:>8}".format(*columns)
-        replicas = [
-            "",
+        title = (
             f"Two replicas over one Redis, {args.follow_patches} patches of 64^2 through one (ms "
             "after its PATCH answer: the other's follow-mode stream gets event: map, then its "
-            "first refinement on the version):",
-            header,
-            "-" * len(header),
-        ]
-        print("\n".join(replicas), flush=True)
-        lines += replicas + replica_rows(args.follow_patches)
+            "first refinement on the version):"
+        )
+        lines += _table(title, header) + replica_rows(args.follow_patches)
         columns = ("map", "patches", "per s", "200", "other", "errors", "version")
         columns += ("RSS", "after", "%", "PSS", "after", "%", "healthz p50", "p99")
         header = "{:<24} {:>7} {:>6} {:>6} {:>6} {:>6} {:>7}" + " {:>5} {:>5} {:>5}" * 2
         header = (header + " {:>7} {:>7}").format(*columns)
-        load = [
-            "",
+        title = (
             f"Load: {args.rate:g} patches/s (16^2-64^2, random values) for {args.seconds:g} s "
             f"with {FOLLOWERS} follow-mode streams open (memory in MiB: the service's resident "
             "sets, and its proportional set size (PSS: a page shared by k processes counted "
             "1/k), once the streams settled on version 1, and after the run once they settled "
             "on the last; healthz in ms); the stored grid equals the patches applied in order, "
-            "and every stream's last optimum equals skimage's MCP on it:",
-            header,
-            "-" * len(header),
-        ]
-        print("\n".join(load), flush=True)
-        lines += load + load_rows(args.rate, args.seconds)
+            "and every stream's last optimum equals skimage's MCP on it:"
+        )
+        lines += _table(title, header) + load_rows(args.rate, args.seconds)
     if args.save:
         args.save.write_text("\n".join(lines) + "\n")
 

@@ -361,10 +361,11 @@ def patched_costs(
             level_view(total, depth, layout)[rows[0] : rows[1], cols[0] : cols[1]] = sums
     unit_floor = costs.unit_floor
     new_feasible = new_units[new_units > 0]
-    cells = level_view(units, levels, layout)[: grid.height, : grid.width]
     if new_feasible.size and (unit_floor == 0 or new_feasible.min() < unit_floor):
         unit_floor = int(new_feasible.min())
-    elif np.any(old_units == unit_floor) and not _holds(cells, unit_floor):
+    elif np.any(old_units == unit_floor) and not _holds(
+        level_view(units, levels, layout)[: grid.height, : grid.width], unit_floor
+    ):
         unit_floor = None  # the cheapest cells are gone: look again
     feasibility = patched_feasibility(costs.feasibility, grid, infeasible, region, in_place)
     patched = _costs(grid, costs.params, infeasible, units, costs.quantum, unit_floor, feasibility)

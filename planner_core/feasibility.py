@@ -45,8 +45,7 @@ from planner_core.numbering import (
     aligned,
     level_offsets,
     meeting_nodes,
-    node_blocks,
-    real_blocks,
+    meeting_ranges,
     real_end,
 )
 
@@ -107,31 +106,37 @@ def _pure_nodes(grid: Grid, infeasible: np.ndarray) -> np.ndarray:
     offsets = level_offsets(layout)
     pure = np.empty(offsets[layout.levels], dtype=bool)
     for depth in range(layout.levels):
-        size = 1 << (layout.levels - depth)
-        starts_r = np.arange(layout.tile_rows << depth, dtype=np.int64) * size
-        starts_c = np.arange(layout.tile_cols << depth, dtype=np.int64) * size
-        rows = np.clip(np.minimum(starts_r + size, grid.height) - starts_r, 0, None)
-        cols = np.clip(np.minimum(starts_c + size, grid.width) - starts_c, 0, None)
-        area = np.outer(rows, cols).ravel()
+        area = _real_areas(
+            grid, depth, (0, layout.tile_rows << depth), (0, layout.tile_cols << depth)
+        )
         pure[offsets[depth] : offsets[depth + 1]] = _is_pure(
             infeasible[offsets[depth] : offsets[depth + 1]], area
         )
     return pure
 
 
-def _is_pure(count: np.ndarray, area: np.ndarray) -> np.ndarray:
-    """Nodes with ``count`` epsilon-obstacles among ``area`` real cells are pure."""
-    return (count == 0) | (count == area)
-
-
 def _patch_pure(grid: Grid, infeasible: np.ndarray, region, pure: np.ndarray) -> None:
     """The pure flags of the nodes meeting ``region`` again, in place."""
     for depth in range(grid.levels):
+        rows, cols = meeting_ranges(region, depth, grid.levels)
         nodes = meeting_nodes(region, depth, grid.layout)
-        rows, cols, sizes = node_blocks(nodes, grid.layout)
-        blocks = real_blocks(rows, cols, sizes, grid.height, grid.width)
-        area = (blocks[:, 2] - blocks[:, 0]) * (blocks[:, 3] - blocks[:, 1])
-        pure[nodes] = _is_pure(infeasible[nodes], area)
+        pure[nodes] = _is_pure(infeasible[nodes], _real_areas(grid, depth, rows, cols))
+
+
+def _real_areas(grid: Grid, depth: int, rows, cols) -> np.ndarray:
+    """Real cells of the nodes of a depth in node rows ``[rows[0], rows[1])`` and columns
+    ``[cols[0], cols[1])``, in their ids' order (row by row)."""
+    size = 1 << (grid.levels - depth)
+    starts_r = np.arange(rows[0], rows[1], dtype=np.int64) * size
+    starts_c = np.arange(cols[0], cols[1], dtype=np.int64) * size
+    heights = np.clip(np.minimum(starts_r + size, grid.height) - starts_r, 0, None)
+    widths = np.clip(np.minimum(starts_c + size, grid.width) - starts_c, 0, None)
+    return np.outer(heights, widths).ravel()
+
+
+def _is_pure(count: np.ndarray, area: np.ndarray) -> np.ndarray:
+    """Nodes with ``count`` epsilon-obstacles among ``area`` real cells are pure."""
+    return (count == 0) | (count == area)
 
 
 @numba.njit(cache=True, nogil=True)

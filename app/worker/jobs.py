@@ -119,8 +119,7 @@ def _plan(job: PlanJob, maps: LoadedMaps, state: JobState) -> Steps:
                 yield None
                 continue
             answer = answers.shaped(answers.plan(refinement, job.frame, held.version), job.shape)
-            break
-    yield Answer(answer.model_dump_json().encode())
+            yield Answer(answer.model_dump_json().encode())
 
 
 def _abstraction(job: AbstractionJob, maps: LoadedMaps) -> Steps:
@@ -139,14 +138,15 @@ def _abstraction(job: AbstractionJob, maps: LoadedMaps) -> Steps:
             raise TooManyLeavesError(int(leaves.size), job.max_leaves)
         if job.columns:
             document = answers.abstraction_columns(pmap, costs, job.beta, leaves, vertices)
-        else:
-            # A model per leaf: 2-8 us each, so in slices, between which other jobs run.
-            objects = []
-            for start in range(0, leaves.size, LEAF_SLICE):
-                objects += answers.leaf_objects(pmap, costs, leaves[start : start + LEAF_SLICE])
-                yield None
-            document = answers.abstraction(pmap, job.beta, objects, vertices)
-    yield Answer(document.model_dump_json().encode())
+            yield Answer(document.model_dump_json().encode())
+            return
+        # A model per leaf: 2-8 us each, so in slices, between which other jobs run.
+        objects = []
+        for start in range(0, leaves.size, LEAF_SLICE):
+            objects += answers.leaf_objects(pmap, costs, leaves[start : start + LEAF_SLICE])
+            yield None
+        document = answers.abstraction(pmap, job.beta, objects, vertices)
+        yield Answer(document.model_dump_json().encode())
 
 
 def _prepare(job: PrepareJob, maps: LoadedMaps) -> Steps:
