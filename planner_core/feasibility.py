@@ -257,7 +257,8 @@ def _relabel_patch(labels, old_counts, cells, top, left, bottom, right, budget):
     box_cells = (box_bottom - box_top) * box_width
     box_old = labels[box_top:box_bottom, box_left:box_right].copy()  # the old labels read below
     counts = np.zeros(old_counts.size + box_cells + 1, dtype=np.int64)
-    counts[: old_counts.size] = old_counts
+    for k in range(old_counts.size):  # a loop: an array-to-array slice costs seconds to compile
+        counts[k] = old_counts[k]
     for r in range(top, bottom):
         for c in range(left, right):
             if labels[r, c] > 0:

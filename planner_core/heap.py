@@ -38,8 +38,10 @@ def heap_reserve(keys: np.ndarray, items: np.ndarray, size: int, extra: int):
     capacity = max(2 * items.shape[0], size + extra)
     grown_keys = np.empty((capacity, 2), dtype=np.int64)
     grown_items = np.empty(capacity, dtype=np.int64)
-    grown_keys[:size] = keys[:size]
-    grown_items[:size] = items[:size]
+    for i in range(size):  # loops, not slices: an array-to-array slice costs seconds to compile
+        grown_keys[i, 0] = keys[i, 0]
+        grown_keys[i, 1] = keys[i, 1]
+        grown_items[i] = items[i]
     return grown_keys, grown_items
 
 

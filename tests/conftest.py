@@ -30,3 +30,28 @@ def pytest_configure(config: pytest.Config) -> None:
     if cache.is_dir() and any(cache.rglob("*.nbi")):
         return
     subprocess.run([sys.executable, "-m", "app.worker.warmup"], cwd=ROOT, check=True)
+
+
+LONGEST_FIRST = (
+    "test_service_workers.py",
+    "test_container_commands.py",
+    "test_cli.py",
+    "test_service_store.py",
+    "test_viewer.py",
+    "test_client.py",
+    "test_fuzz.py",
+    "test_startup.py",
+    "test_service_infeasible.py",
+)
+"""The test files that take longest (``pytest --durations=0``, summed per file), longest
+first. pytest-xdist hands files out in collection order (``--dist loadfile``): started
+first, they run beside each other and the short files fill the gaps at the end, instead
+of one long file running alone after the rest."""
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    def rank(item: pytest.Item) -> int:
+        name = item.path.name
+        return LONGEST_FIRST.index(name) if name in LONGEST_FIRST else len(LONGEST_FIRST)
+
+    items.sort(key=rank)  # stable: each file's tests keep their order

@@ -14,6 +14,7 @@ import json
 import os
 import signal
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -300,7 +301,7 @@ def post_quietly(url: str, data: bytes) -> None:
 def test_a_kill_during_an_upload_leaves_the_store_intact(tmp_path: Path) -> None:
     data = str(tmp_path)
     maps = tmp_path / "maps"
-    big = npy(field(2048, 6))
+    big = npy(np.zeros((2048, 2048)))  # free space prepares at once; its write is what is caught
     with live_server(QTREE_DATA_DIR=data, QTREE_WORKERS="1", QTREE_LOG_LEVEL="warning") as server:
         with httpx.Client(base_url=server.url, timeout=CLIENT_TIMEOUT) as client:
             kept = upload(client, field(64, 7), "kept.npy")
@@ -312,6 +313,7 @@ def test_a_kill_during_an_upload_leaves_the_store_intact(tmp_path: Path) -> None
             sent.start()
             while sent.is_alive() and not caught:
                 caught = any(p.name.endswith(".tmp") for p in maps.iterdir())
+                time.sleep(0.0005)  # a busy loop would hold the GIL the upload's thread needs
             if caught:
                 os.kill(server.process.pid, signal.SIGKILL)
                 sent.join()
