@@ -44,9 +44,10 @@ LONGEST_FIRST = (
     "test_service_infeasible.py",
 )
 """The test files that take longest (``pytest --durations=0``, summed per file), longest
-first. pytest-xdist hands files out in collection order (``--dist loadfile``): started
-first, they run beside each other and the short files fill the gaps at the end, instead
-of one long file running alone after the rest."""
+first. pytest-xdist hands files out in collection order (``--dist loadfile
+--no-loadscope-reorder``; by default it would put the files with most tests first, and
+these hold few): started first, they run beside each other and the short files fill the
+gaps at the end, instead of one long file running alone after the rest."""
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
