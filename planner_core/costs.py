@@ -363,8 +363,12 @@ def patched_costs(
     new_feasible = new_units[new_units > 0]
     if new_feasible.size and (unit_floor == 0 or new_feasible.min() < unit_floor):
         unit_floor = int(new_feasible.min())
-    elif np.any(old_units == unit_floor) and not _holds(
-        level_view(units, levels, layout)[: grid.height, : grid.width], unit_floor
+    elif (
+        unit_floor > 0
+        and np.any(old_units == unit_floor)
+        # The padding scanned too (its units are 0): the whole level is one C-contiguous
+        # array whatever the map's shape, so the scan has one signature, the warm-up's.
+        and not _holds(level_view(units, levels, layout), unit_floor)
     ):
         unit_floor = None  # the cheapest cells are gone: look again
     feasibility = patched_feasibility(costs.feasibility, grid, infeasible, region, in_place)

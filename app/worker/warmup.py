@@ -65,11 +65,13 @@ def warm_up(files: PreparedFiles) -> None:
     for job in jobs:
         for _ in steps(job, maps, JobState()):
             pass
-    # Patches: a wall (the landmark bounds stay), then a clearing (they go), and a stream
-    # on the result, so a client's first patch compiles nothing either.
-    middle = (pmap.height // 2, pmap.width // 2)
+    # Patches: a wall over the cheapest cells (the landmark bounds stay; the cheapest cost
+    # is looked for again), then a clearing (the bounds go), and a stream on the result,
+    # so a client's first patch compiles nothing either.
+    row, col = np.unravel_index(np.argmin(occupancy), occupancy.shape)
+    corner = (int(min(row, pmap.height - 4)), int(min(col, pmap.width - 4)))
     for version, value in ((2, 1.0), (3, 0.0)):
-        files.write_patch(key, demo.map_id, GridPatch(version, *middle, np.full((4, 4), value)))
+        files.write_patch(key, demo.map_id, GridPatch(version, *corner, np.full((4, 4), value)))
     patched = MapVersion(key, demo.map_id, 3)
     for _ in steps(StreamJob(patched, problem, None, time.monotonic(), None, 0), maps, JobState()):
         pass
