@@ -134,7 +134,10 @@ def installed_venv(build_context: Path, tmp_path_factory: pytest.TempPathFactory
     venv.EnvBuilder(with_pip=True, clear=True).create(env_dir)
     python = env_dir / "bin" / "python"
     started = time.monotonic()
-    run([str(python), "-m", "pip", "install", str(build_context)], timeout=INSTALL_TIMEOUT_S)
+    # --no-compile: the image's pip byte-compiles, but what is tested here is what is
+    # installed and run, and byte-compiling every dependency takes a third of the install.
+    install = [str(python), "-m", "pip", "install", "--no-compile", str(build_context)]
+    run(install, timeout=INSTALL_TIMEOUT_S)
     print(f"pip install into the fresh venv took {time.monotonic() - started:.1f} s")
     return env_dir
 
