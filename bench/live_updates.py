@@ -294,7 +294,7 @@ def follow_rows(patches: int) -> list[str]:
             pairs = _free_pairs(occ, FOLLOWERS, rng)
             followers = _follow(url, pairs)
             grid = occ.copy()
-            first, fresh, last = [], [], []
+            first, feasible, fresh, last = [], [], [], []
             for index in range(patches):
                 body = _block(rng, occ.shape, 64, index)
                 response = c.patch(map_url, json=body)
@@ -307,6 +307,8 @@ def follow_rows(patches: int) -> list[str]:
                     run = follower.on(version)
                     first.append(run[0][0] - answered)
                     last.append(run[-1][0] - answered)
+                    if run[-1][1]["feasible"]:
+                        feasible.append(first[-1])
                 a, b = pairs[0]
                 began = time.perf_counter()
                 with connect_sse(c, "POST", url, json={"start": a, "goal": b}) as source:
@@ -314,9 +316,11 @@ def follow_rows(patches: int) -> list[str]:
                     fresh.append(time.perf_counter() - began)
                     assert json.loads(event.data)["map_version"] == version
             _check_optima(followers, pairs, grid, version)
+        infeasible = 100.0 * (len(first) - len(feasible)) / len(first)
         rows.append(
             f"{name:<24} {_percentile(first, 50):>9.1f} {_percentile(first, 99):>8.1f} "
-            f"{_percentile(last, 50):>9.0f} {_percentile(last, 99):>8.0f} "
+            f"{_percentile(feasible, 50):>9.1f} {_percentile(feasible, 99):>8.1f} "
+            f"{infeasible:>10.0f} {_percentile(last, 50):>9.0f} {_percentile(last, 99):>8.0f} "
             f"{_percentile(fresh, 50):>9.1f} {_percentile(fresh, 99):>8.1f}"
         )
         print(rows[-1], flush=True)
@@ -498,12 +502,16 @@ def main() -> None:
         header = "{:<24} {:>7} {:>9} {:>8} {:>9} {:>8} {:>10}".format(*columns)
         title = "Through the service (ms; visible: PATCH sent to a plan on the version):"
         lines += _table(title, header) + service_rows(args.patches)
-        columns = ("map", "first p50", "p99", "optimum p50", "p99", "new p50", "p99")
-        header = "{:<24} {:>9} {:>8} {:>9} {:>8} {:>9} {:>8}".format(*columns)
+        columns = ("map", "first p50", "p99", "feasible", "p99", "infeasible")
+        columns += ("optimum p50", "p99", "new p50", "p99")
+        header = "{:<24} {:>9} {:>8} {:>9} {:>8} {:>10} {:>9} {:>8} {:>9} {:>8}".format(*columns)
         title = (
             f"{FOLLOWERS} follow-mode streams, {args.follow_patches} patches of 64^2 (ms after "
             "the PATCH answer: each stream's first refinement and its optimum on the new "
-            "version; new: a stream opened after the patch, to its first refinement):"
+            "version; feasible: the first refinements of the versions with a feasible path, "
+            "infeasible: the share (%) of those without, whose first refinement is the "
+            "least-obstacle optimum; new: a stream opened after the patch, to its first "
+            "refinement):"
         )
         lines += _table(title, header) + follow_rows(args.follow_patches)
         columns = ("map", "map p50", "p99", "first p50", "p99")

@@ -316,6 +316,19 @@ class _Sliced(ABC):
         self._finish()
 
 
+def _landmarked_graph(costs: BlockCosts, uniform_sides: np.ndarray, start: int, goal: int):
+    """The T_W search's graph between two flat cells, with the cost table's landmark
+    distances (none when it has no landmarks)."""
+    height, width = costs.shape
+    units = costs.cell_units
+    if costs.landmarks is None:
+        distances, shift = np.empty((height, width, 0), dtype=np.int32), 0
+    else:
+        distances, shift = costs.landmarks.distances, costs.landmarks.shift
+    goal_d = end_distances(distances, shift, uniform_sides, units, goal)
+    return _Graph(uniform_sides, units, distances, shift, costs.unit_floor, start, goal, goal_d)
+
+
 class FinestSearch(_Sliced):
     """The exact T_W search for a problem with a feasible path, advanced in slices.
 
@@ -344,22 +357,22 @@ class FinestSearch(_Sliced):
         goal: tuple[int, int],
     ) -> None:
         super().__init__(costs, start, goal)
-        height, width = costs.shape
-        units = costs.cell_units
-        if costs.landmarks is None:
-            distances, shift = np.empty((height, width, 0), dtype=np.int32), 0
-        else:
-            distances, shift = costs.landmarks.distances, costs.landmarks.shift
-        start_d, goal_d = (
-            end_distances(distances, shift, uniform_sides, units, cell)
-            for cell in (self.start, self.goal)
-        )
-        self._graph = _Graph(
-            uniform_sides, units, distances, shift, costs.unit_floor, self.start, self.goal, goal_d
+        graph = self._graph = _landmarked_graph(costs, uniform_sides, self.start, self.goal)
+        start_d = end_distances(
+            graph.landmarks,
+            graph.shift,
+            uniform_sides,
+            graph.units,
+            self.start,
         )
         distance = abs(start[0] - goal[0]) + abs(start[1] - goal[1])
         self._start_h = landmark_bound(
-            start_d, goal_d, shift, units[start], units[goal], costs.unit_floor * distance
+            start_d,
+            graph.goal_d,
+            graph.shift,
+            graph.units[start],
+            graph.units[goal],
+            costs.unit_floor * distance,
         )
 
     def advance(self, pops: int, bound: int = NO_BOUND) -> int:
@@ -401,6 +414,7 @@ def _least_obstacle_advance(
     ends = _ends(graph.start, graph.goal, width)
     goal_row, goal_col = ends[1, 0], ends[1, 1]
     goal_component = components[goal_row, goal_col]
+    goal_cost = units[goal_row, goal_col]
     if n_touched == 0:
         row, col = graph.start // width, graph.start % width
         start_k = 0 if units[row, col] else 1
@@ -410,7 +424,9 @@ def _least_obstacle_advance(
         touched[0] = graph.start
         n_touched = 1
         ahead_k = _obstacles_ahead(components[row, col], goal_component, graph.start == graph.goal)
-        ahead_u = graph.unit_floor * (abs(goal_row - row) + abs(goal_col - col))
+        ahead_u = _units_ahead(
+            graph, components[row, col], goal_component, goal_cost, row, col, goal_row, goal_col
+        )
         size = heap_push(keys, items, 0, start_k + ahead_k, units[row, col] + ahead_u, graph.start)
     settled = 0
     while size > 0 and settled < pops:
@@ -419,10 +435,11 @@ def _least_obstacle_advance(
         here_col = here - here_row * width
         g_k = obstacles[here] - 1
         g_u = label[here]
-        ahead_k = _obstacles_ahead(
-            components[here_row, here_col], goal_component, here == graph.goal
+        component = components[here_row, here_col]
+        ahead_k = _obstacles_ahead(component, goal_component, here == graph.goal)
+        ahead_u = _units_ahead(
+            graph, component, goal_component, goal_cost, here_row, here_col, goal_row, goal_col
         )
-        ahead_u = graph.unit_floor * (abs(goal_row - here_row) + abs(goal_col - here_col))
         if key_k != g_k + ahead_k or key_u != g_u + ahead_u:
             continue  # stale
         settled += 1
@@ -446,10 +463,40 @@ def _least_obstacle_advance(
             obstacles[there] = cand_k + 1
             label[there] = cand_u
             pred[there] = here
-            ahead_k = _obstacles_ahead(components[row, col], goal_component, there == graph.goal)
-            ahead_u = graph.unit_floor * (abs(goal_row - row) + abs(goal_col - col))
+            component = components[row, col]
+            ahead_k = _obstacles_ahead(component, goal_component, there == graph.goal)
+            ahead_u = _units_ahead(
+                graph, component, goal_component, goal_cost, row, col, goal_row, goal_col
+            )
             size = heap_push(keys, items, size, cand_k + ahead_k, cand_u + ahead_u, there)
     return (RUNNING if size > 0 else EXHAUSTED), keys, items, size, n_touched, settled
+
+
+@numba.njit(cache=True, inline="always")
+def _units_ahead(graph, component, goal_component, goal_cost, row, col, goal_row, goal_col):
+    """A lower bound on the units after a cell up to the goal, where its obstacle bound is met.
+
+    A feasible cell of a feasible goal's component has an obstacle-free way on,
+    so the lexicographic optimum from it costs its T_W distance, which the
+    landmarks bound (:func:`_estimate`; admissible and consistent while costs
+    only rose since their floods). Elsewhere the L1 bound: a way on through
+    obstacle cells can be shorter than any the landmarks saw.
+    """
+    if component != 0 and component == goal_component:
+        cost = graph.units[row, col]
+        return _estimate(
+            graph.landmarks,
+            graph.goal_d,
+            graph.shift,
+            graph.unit_floor,
+            cost,
+            goal_cost,
+            row,
+            col,
+            goal_row,
+            goal_col,
+        )
+    return graph.unit_floor * (abs(goal_row - row) + abs(goal_col - col))
 
 
 @numba.njit(cache=True, inline="always")
@@ -486,18 +533,7 @@ class LeastObstacleSearch(_Sliced):
         goal: tuple[int, int],
     ) -> None:
         super().__init__(costs, start, goal)
-        height, width = costs.shape
-        no_landmarks = np.empty((height, width, 0), dtype=np.int32)
-        self._graph = _Graph(
-            uniform_sides,
-            costs.cell_units,
-            no_landmarks,
-            0,
-            costs.unit_floor,
-            self.start,
-            self.goal,
-            np.empty(0, dtype=np.int64),
-        )
+        self._graph = _landmarked_graph(costs, uniform_sides, self.start, self.goal)
 
     def advance(self, pops: int) -> int:
         """Settle up to ``pops`` more vertices; return the state (see FinestSearch.advance)."""

@@ -9,6 +9,7 @@ here shares code with planner_core.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import doctest
 import itertools
 from pathlib import Path
@@ -37,6 +38,7 @@ from planner_core import (
 )
 from planner_core import budget as work
 from planner_core.corridor import CorridorSearch
+from planner_core.costs import patched_costs
 from planner_core.finest import EXHAUSTED, FOUND, NO_BOUND, FinestSearch, LeastObstacleSearch
 from planner_core.numbering import node_blocks
 from planner_core.scratch import release_scratch
@@ -248,6 +250,58 @@ def test_the_least_obstacle_search_is_the_reference_optimum(occ, params, pops, d
     c, _ = reference_cell_costs(occ, params.epsilon, params.lambda1, params.lambda2)
     assert search.path().cost == pytest.approx(reference_finest_cost(c, start, goal), rel=1e-9)
     _check_path(occ, c, search.path(), start, goal)
+
+
+def _raised(occ: np.ndarray, top: int, left: int, rows: int, cols: int, amount: float):
+    """``occ``'s rectangle with every value raised by ``amount`` (capped at 1): no cell cheaper."""
+    return np.minimum(occ[top : top + rows, left : left + cols] + amount, 1.0)
+
+
+@settings(max_examples=100, deadline=None)
+@given(grids(max_side=16) | blocky_grids(), st.integers(1, 9), st.data())
+def test_the_least_obstacle_search_after_walls_is_the_reference_optimum(occ, pops, data) -> None:
+    """Patches that make no cell cheaper keep the landmarks, which bound the least-obstacle
+    search where its way on is free: still the optimum of the patched grid."""
+    pmap = prepare_map(occ)
+    costs = pmap.block_costs(CostParameters())
+    height, width = occ.shape
+    for _ in range(data.draw(st.integers(1, 3))):
+        top, left = data.draw(st.integers(0, height - 1)), data.draw(st.integers(0, width - 1))
+        rows = data.draw(st.integers(1, height - top))
+        cols = data.draw(st.integers(1, width - left))
+        values = _raised(pmap.grid.occupancy, top, left, rows, cols, data.draw(st.floats(0, 1)))
+        pmap = pmap.patched(top, left, values)
+        costs = patched_costs(costs, pmap.grid, (top, left, top + rows, left + cols))
+    assert costs.landmarks is not None or not np.any(costs.cell_units)
+    patched = np.array(pmap.grid.occupancy[:height, :width])
+    start, goal = data.draw(cells(patched)), data.draw(cells(patched))
+    search = LeastObstacleSearch(costs, pmap.uniform.sides, start, goal)
+    assert _solve(search, pops) == FOUND
+    c, _ = reference_cell_costs(patched, 0.5, 0.001, 1.0)
+    assert search.path().cost == pytest.approx(reference_finest_cost(c, start, goal), rel=1e-9)
+    _check_path(patched, c, search.path(), start, goal)
+
+
+def test_the_landmarks_narrow_the_least_obstacle_search() -> None:
+    """A start walled in on a smooth map: once out of the wall the way on is free, and the
+    landmarks' bound leaves far fewer vertices to settle than the L1 bound (counted)."""
+    occ = np.random.default_rng(5).random((128, 128)) * 0.45
+    occ[60:70, 10:20] = 1.0
+    start, goal = (65, 15), (120, 120)
+    pmap = prepare_map(occ)
+    costs = pmap.block_costs(CostParameters())
+    assert costs.landmarks is not None
+    settled, cost = [], []
+    for table in (costs, dataclasses.replace(costs, landmarks=None)):
+        search = LeastObstacleSearch(table, pmap.uniform.sides, start, goal)
+        assert _solve(search, 1 << 20) == FOUND
+        settled.append(search.settled)
+        cost.append(search.path().exact_cost)
+    c, _ = reference_cell_costs(occ, 0.5, 0.001, 1.0)
+    assert cost[0] == cost[1]
+    assert search.path().cost == pytest.approx(reference_finest_cost(c, start, goal), rel=1e-9)
+    print(f"settled: {settled[0]} with the landmarks, {settled[1]} without")
+    assert 4 * settled[0] < settled[1]
 
 
 def test_a_deadline_ends_a_long_least_obstacle_search_between_slices() -> None:

@@ -52,11 +52,15 @@ def warm_up(files: PreparedFiles) -> None:
     problem = PlanningProblem((0, 0), (pmap.height - 1, pmap.width - 1))
     # Other parameters get a table without landmark bounds: other kernel types.
     other = replace(problem, params=CostParameters(epsilon=0.3))
+    # A start on an obstacle: no feasible path, the least-obstacle search.
+    walled = np.unravel_index(np.argmax(occupancy), occupancy.shape)
+    infeasible = replace(problem, start=(int(walled[0]), int(walled[1])))
     beta = float(pmap.thresholds.sorted_finite[0])
     demo = MapVersion(key, "warm-up")
     jobs: list[Job] = [
         StreamJob(demo, problem, None, time.monotonic(), None, 0),
         StreamJob(demo, other, None, time.monotonic(), None, 0),
+        StreamJob(demo, infeasible, None, time.monotonic(), None, 0),
         PlanJob(demo, problem, None, None),
         PlanJob(demo, problem, beta, None),
         AbstractionJob(demo, beta, CostParameters(), max_leaves=pmap.real_cells),
