@@ -405,7 +405,18 @@ class FinestSearch(_Sliced):
 
 @numba.njit(cache=True, nogil=True)
 def _least_obstacle_advance(
-    graph, components, obstacles, label, pred, touched, keys, items, size, n_touched, pops
+    graph,
+    components,
+    goal_depths,
+    obstacles,
+    label,
+    pred,
+    touched,
+    keys,
+    items,
+    size,
+    n_touched,
+    pops,
 ):
     """``_advance`` with lexicographic labels ``(obstacles + 1, units)``, every cell entered."""
     sides, units = graph.sides, graph.units
@@ -423,7 +434,9 @@ def _least_obstacle_advance(
         pred[graph.start] = -1
         touched[0] = graph.start
         n_touched = 1
-        ahead_k = _obstacles_ahead(components[row, col], goal_component, graph.start == graph.goal)
+        ahead_k = _obstacles_ahead(
+            components[row, col], goal_component, goal_depths, graph.start, graph.goal
+        )
         ahead_u = _units_ahead(
             graph, components[row, col], goal_component, goal_cost, row, col, goal_row, goal_col
         )
@@ -436,7 +449,7 @@ def _least_obstacle_advance(
         g_k = obstacles[here] - 1
         g_u = label[here]
         component = components[here_row, here_col]
-        ahead_k = _obstacles_ahead(component, goal_component, here == graph.goal)
+        ahead_k = _obstacles_ahead(component, goal_component, goal_depths, here, graph.goal)
         ahead_u = _units_ahead(
             graph, component, goal_component, goal_cost, here_row, here_col, goal_row, goal_col
         )
@@ -464,7 +477,7 @@ def _least_obstacle_advance(
             label[there] = cand_u
             pred[there] = here
             component = components[row, col]
-            ahead_k = _obstacles_ahead(component, goal_component, there == graph.goal)
+            ahead_k = _obstacles_ahead(component, goal_component, goal_depths, there, graph.goal)
             ahead_u = _units_ahead(
                 graph, component, goal_component, goal_cost, row, col, goal_row, goal_col
             )
@@ -500,18 +513,65 @@ def _units_ahead(graph, component, goal_component, goal_cost, row, col, goal_row
 
 
 @numba.njit(cache=True, inline="always")
-def _obstacles_ahead(component, goal_component, at_goal):
+def _obstacles_ahead(component, goal_component, goal_depths, cell, goal):
     """A lower bound on the obstacle cells after a cell up to the goal, the goal included.
 
-    An obstacle goal is entered last; a feasible cell outside a feasible
-    goal's component is one obstacle cell from it at least. Consistent: a
-    step keeps a feasible cell's component or enters an obstacle cell.
+    An obstacle goal is entered last, after :func:`_goal_depths` cells of its
+    obstacle at least; a feasible cell outside a feasible goal's component is
+    one obstacle cell from it at least. Consistent: a step keeps a feasible
+    cell's component or enters an obstacle cell, and the depths grow by one a cell.
     """
-    if at_goal:
+    if cell == goal:
         return 0
     if goal_component == 0:
-        return 1
+        return goal_depths[cell]
     return 1 if component != 0 and component != goal_component else 0
+
+
+@numba.njit(cache=True, nogil=True)
+def _goal_depths(units, height, width, goal):
+    """For an obstacle goal: per cell of the ``height x width`` map (``units`` may be padded),
+    the obstacle cells any way from it to the goal enters (the goal included) at least.
+
+    Breadth-first from the goal through its obstacle, numbering each cell
+    with the obstacle cells from it to the goal; ``depth`` is the least number at
+    a cell beside free space, what every way in from free space pays. A cell
+    gets ``min(its number - 1, depth)``, and every other cell ``depth``: a way
+    from outside the goal's obstacle enters it from free space. The search
+    stops past ``depth``, so it visits the obstacle's cells that are nearer
+    the goal than its nearest free cell, and their ring.
+    """
+    numbers = np.zeros(height * width, dtype=np.int32)
+    queue = np.empty(1024, dtype=np.int64)
+    numbers[goal], queue[0], head, tail = 1, goal, 0, 1
+    depth = height * width
+    while head < tail:
+        here = queue[head]
+        head += 1
+        number = numbers[here]
+        if number >= depth:
+            break
+        row, col = here // width, here % width
+        for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+            r, c = row + dr, col + dc
+            if r < 0 or r >= height or c < 0 or c >= width:
+                continue
+            there = r * width + c
+            if units[r, c] != 0:
+                depth = min(depth, number)  # free space beside: a way in pays ``number``
+            elif numbers[there] == 0:
+                if tail == queue.shape[0]:
+                    grown = np.empty(2 * tail, dtype=np.int64)
+                    for k in range(tail):  # a loop: an array slice costs seconds to compile
+                        grown[k] = queue[k]
+                    queue = grown
+                numbers[there] = number + 1
+                queue[tail] = there
+                tail += 1
+    depths = np.full(height * width, depth, dtype=np.int32)
+    for k in range(tail):
+        depths[queue[k]] = min(numbers[queue[k]] - 1, depth)
+    return depths
 
 
 class LeastObstacleSearch(_Sliced):
@@ -534,6 +594,11 @@ class LeastObstacleSearch(_Sliced):
     ) -> None:
         super().__init__(costs, start, goal)
         self._graph = _landmarked_graph(costs, uniform_sides, self.start, self.goal)
+        units = costs.cell_units
+        if units[goal] == 0:
+            self._goal_depths = _goal_depths(units, *costs.shape, self.goal)
+        else:
+            self._goal_depths = np.empty(0, dtype=np.int32)  # read only for an obstacle goal
 
     def advance(self, pops: int) -> int:
         """Settle up to ``pops`` more vertices; return the state (see FinestSearch.advance)."""
@@ -543,6 +608,7 @@ class LeastObstacleSearch(_Sliced):
         state, self.keys, self.items, self.size, self.n_touched, settled = _least_obstacle_advance(
             self._graph,
             self.costs.feasibility.components,
+            self._goal_depths,
             workspace.obstacles,
             workspace.cost,
             workspace.pred,

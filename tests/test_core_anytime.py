@@ -304,6 +304,26 @@ def test_the_landmarks_narrow_the_least_obstacle_search() -> None:
     assert 4 * settled[0] < settled[1]
 
 
+def test_a_walled_in_goal_is_searched_for_through_its_thinnest_wall_only() -> None:
+    """A goal inside a thick obstacle: every way in crosses as many obstacle cells as its
+    nearest free cell is deep, so the search does not settle the free space first (counted:
+    under half the free cells), and its path is the reference optimum."""
+    occ = np.random.default_rng(6).random((128, 128)) * 0.45
+    occ[40:80, 50:90] = 1.0
+    occ[60, 70] = 0.0  # a free cell inside the obstacle, not the goal's way in
+    start, goal = (5, 5), (70, 52)  # two cells deep from the obstacle's left side
+    pmap = prepare_map(occ)
+    costs = pmap.block_costs(CostParameters())
+    search = LeastObstacleSearch(costs, pmap.uniform.sides, start, goal)
+    assert _solve(search, 1 << 20) == FOUND
+    c, big_m = reference_cell_costs(occ, 0.5, 0.001, 1.0)
+    assert search.path().cost == pytest.approx(reference_finest_cost(c, start, goal), rel=1e-9)
+    assert 3 * big_m <= search.path().cost < 4 * big_m  # the goal and two cells of its wall
+    free = int(np.count_nonzero(occ <= 0.5))
+    print(f"settled {search.settled} of {free} free cells")
+    assert 2 * search.settled < free
+
+
 def test_a_deadline_ends_a_long_least_obstacle_search_between_slices() -> None:
     occ = np.random.default_rng(3).random((256, 256)) * 0.5  # no uniform blocks: many slices
     occ[:, 128] = 1.0

@@ -52,9 +52,9 @@ def warm_up(files: PreparedFiles) -> None:
     problem = PlanningProblem((0, 0), (pmap.height - 1, pmap.width - 1))
     # Other parameters get a table without landmark bounds: other kernel types.
     other = replace(problem, params=CostParameters(epsilon=0.3))
-    # A start on an obstacle: no feasible path, the least-obstacle search.
+    # A goal on an obstacle: no feasible path, the least-obstacle search and its goal depths.
     walled = np.unravel_index(np.argmax(occupancy), occupancy.shape)
-    infeasible = replace(problem, start=(int(walled[0]), int(walled[1])))
+    infeasible = replace(problem, goal=(int(walled[0]), int(walled[1])))
     beta = float(pmap.thresholds.sorted_finite[0])
     demo = MapVersion(key, "warm-up")
     jobs: list[Job] = [
