@@ -23,9 +23,11 @@ and the two ends, joined by grid steps, rim walks and straight crossings.
 - :class:`LeastObstacleSearch`, when they do not: the optimum then costs at
   least M (Prop. ``prop:epsFeasibleAbsPath``), and it is the path through the
   fewest epsilon-obstacle cells, then the cheapest: labels are the exact
-  pairs ``(infeasible cells, units)``, compared in order. Its heuristic knows
-  that a feasible cell outside the goal's component is at least one obstacle
-  cell away.
+  pairs ``(infeasible cells, units)``, compared in order. Its heuristic is a
+  pair too: the obstacle cells ahead (an obstacle goal's depth in its
+  obstacle, or one for a feasible cell outside the goal's component), and the
+  units ahead (the landmark bounds where the way on is obstacle-free, L1
+  elsewhere).
 
 Both advance by a number of settled vertices at a time (:meth:`FinestSearch.advance`),
 so the anytime loop can share time between them and its abstract trees, and
