@@ -325,6 +325,7 @@ def _landmarked_graph(costs: BlockCosts, uniform_sides: np.ndarray, start: int, 
     units = costs.cell_units
     if costs.landmarks is None:
         distances, shift = np.empty((height, width, 0), dtype=np.int32), 0
+        distances.setflags(write=False)  # as stored landmarks are: one compiled signature
     else:
         distances, shift = costs.landmarks.distances, costs.landmarks.shift
     goal_d = end_distances(distances, shift, uniform_sides, units, goal)
