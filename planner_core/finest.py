@@ -571,10 +571,9 @@ def _goal_depths(units, height, width, goal):
                 numbers[there] = number + 1
                 queue[tail] = there
                 tail += 1
-    depths = np.full(height * width, depth, dtype=np.int32)
-    for k in range(tail):
-        depths[queue[k]] = min(numbers[queue[k]] - 1, depth)
-    return depths
+    for cell in range(height * width):  # the numbers become the bounds, in place
+        numbers[cell] = depth if numbers[cell] == 0 else min(numbers[cell] - 1, depth)
+    return numbers
 
 
 class LeastObstacleSearch(_Sliced):
@@ -597,9 +596,8 @@ class LeastObstacleSearch(_Sliced):
     ) -> None:
         super().__init__(costs, start, goal)
         self._graph = _landmarked_graph(costs, uniform_sides, self.start, self.goal)
-        units = costs.cell_units
-        if units[goal] == 0:
-            self._goal_depths = _goal_depths(units, *costs.shape, self.goal)
+        if costs.feasibility.components[goal] == 0:  # the kernel's test for an obstacle goal
+            self._goal_depths = _goal_depths(costs.cell_units, *costs.shape, self.goal)
         else:
             self._goal_depths = np.empty(0, dtype=np.int32)  # read only for an obstacle goal
 
