@@ -21,7 +21,14 @@ from mapio.octomap import BT_MAGIC, OT_MAGIC
 from mapio.parsers import checked_float
 from mapio.ros import parse_ros_yaml, ros_occupancy
 
-__all__ = ["DEFAULT_UNKNOWN", "SOURCE_FORMATS", "LoadedMap", "is_voxel_map", "read_map"]
+__all__ = [
+    "DEFAULT_UNKNOWN",
+    "SOURCE_FORMATS",
+    "LoadedMap",
+    "is_voxel_map",
+    "read_map",
+    "reader_input",
+]
 
 DEFAULT_UNKNOWN = 0.5
 """Occupancy probability given to a cell whose state the map does not know.
@@ -108,14 +115,28 @@ def read_map(
         raise MapFileError(exc.reason, exc.field) from None
 
 
-def _read(data: bytes, yaml_text: bytes | None, unknown: float, max_cells: int | None) -> LoadedMap:
-    if max_cells is not None and (
-        isinstance(max_cells, bool) or not isinstance(max_cells, int) or max_cells < 1
-    ):
-        raise ValueError(f"max_cells must be a positive integer or None, got {max_cells!r}")
+def reader_input(data: object, **limits: int | None) -> bytes:
+    """A reader's file as bytes, its size limits checked (each a positive integer or None).
+
+    Raises
+    ------
+    ValueError
+        If a limit is not a positive integer or None.
+    TypeError
+        If ``data`` is not bytes-like.
+    """
+    for name, limit in limits.items():
+        if limit is not None and (
+            isinstance(limit, bool) or not isinstance(limit, int) or limit < 1
+        ):
+            raise ValueError(f"{name} must be a positive integer or None, got {limit!r}")
     if not isinstance(data, bytes | bytearray | memoryview):
         raise TypeError(f"data must be bytes, got {type(data).__name__}")
-    data = bytes(data)
+    return bytes(data)
+
+
+def _read(data: bytes, yaml_text: bytes | None, unknown: float, max_cells: int | None) -> LoadedMap:
+    data = reader_input(data, max_cells=max_cells)
 
     kind = image_kind(data)
     if yaml_text is not None:

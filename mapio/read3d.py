@@ -20,7 +20,7 @@ from mapio.errors import InvalidValueError, MapFileError
 from mapio.movingai3d import read_movingai3d
 from mapio.octomap import BT_MAGIC, OT_MAGIC, read_octomap
 from mapio.parsers import checked_float
-from mapio.read import DEFAULT_UNKNOWN, is_voxel_map
+from mapio.read import DEFAULT_UNKNOWN, is_voxel_map, reader_input
 from mapio.voxels import VoxelMap
 
 __all__ = ["DEFAULT_MAX_BLOCKS", "DEFAULT_MAX_VOXELS", "is_voxel_map", "read_voxel_map"]
@@ -77,14 +77,7 @@ def read_voxel_map(
         If a limit is not a positive integer or None.
     """
     unknown = checked_float(unknown, "unknown", minimum=0.0, maximum=1.0)
-    for name, limit in (("max_voxels", max_voxels), ("max_blocks", max_blocks)):
-        if limit is not None and (
-            isinstance(limit, bool) or not isinstance(limit, int) or limit < 1
-        ):
-            raise ValueError(f"{name} must be a positive integer or None, got {limit!r}")
-    if not isinstance(data, bytes | bytearray | memoryview):
-        raise TypeError(f"data must be bytes, got {type(data).__name__}")
-    data = bytes(data)
+    data = reader_input(data, max_voxels=max_voxels, max_blocks=max_blocks)
     try:
         if data.startswith((OT_MAGIC, BT_MAGIC)):
             return read_octomap(data, max_voxels, max_blocks, unknown)

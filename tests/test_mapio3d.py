@@ -2,7 +2,7 @@
 
 The OctoMap files in tests/data were written by the OctoMap binding
 (tests/data/make_octomaps.py), and octomaps.json holds what the binding reads
-back from them; these tests need neither the binding nor ../shared.
+back from them; these tests need neither the binding nor the benchmark maps.
 """
 
 from __future__ import annotations
