@@ -82,7 +82,8 @@ class Server:
         name = "Pss:" if proportional else "Rss:"
         total = 0
         for pid in [self.process.pid, *self.child_pids()]:
-            with contextlib.suppress(FileNotFoundError):
+            # A child that exits between the listing and the read holds no memory.
+            with contextlib.suppress(FileNotFoundError, ProcessLookupError):
                 for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
                     if line.startswith(name):
                         total += int(line.split()[1]) * 1024

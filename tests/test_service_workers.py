@@ -247,3 +247,4 @@ def test_memory_comes_back_after_maps_are_streamed_on_and_deleted() -> None:
             f"after {after >> 20} MiB"
         )
         assert after < 1.2 * before
+        assert not [e for e in server.logs if e.get("msg") == "planner worker died"]
