@@ -101,15 +101,16 @@ class Server:
             cwd=source, env=env, stdout=self.log, stderr=self.log,
         )  # fmt: skip
         deadline = time.monotonic() + 300
-        while time.monotonic() < deadline:
-            try:
-                if httpx.get(f"{self.url}/maps/demo", timeout=2).status_code == 200:
-                    ready = httpx.get(f"{self.url}/readyz", timeout=2).status_code
-                    if ready in (200, 404):  # 404: a revision without /readyz
-                        return
-            except httpx.TransportError:
-                pass
-            time.sleep(0.2)
+        with httpx.Client(base_url=self.url, timeout=2) as client:
+            while time.monotonic() < deadline:
+                try:
+                    if client.get("/maps/demo").status_code == 200:
+                        ready = client.get("/readyz").status_code
+                        if ready in (200, 404):  # 404: a revision without /readyz
+                            return
+                except httpx.TransportError:
+                    pass
+                time.sleep(0.2)
         raise RuntimeError("the server did not start")
 
     def rss_mib(self) -> float:

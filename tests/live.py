@@ -92,17 +92,20 @@ class Server:
     def wait_status(self, path: str, status: int, timeout: float = STARTUP_TIMEOUT_S) -> float:
         """Poll ``path`` until it answers ``status``; return seconds since the process started."""
         deadline = time.monotonic() + timeout
-        while True:
-            assert self.process.poll() is None, "server exited:\n" + "".join(self.raw)
-            try:
-                if httpx.get(f"{self.url}{path}", timeout=2).status_code == status:
-                    return time.monotonic() - self.started_at
-            except httpx.TransportError:
-                pass
-            assert time.monotonic() < deadline, f"{path} never answered {status}:\n" + "".join(
-                self.raw[-30:]
-            )
-            time.sleep(0.02)
+        # One client for every poll: each new one builds an SSL context (about 40 ms of
+        # CPU), which polling every 20 ms took from the service it waits for.
+        with httpx.Client(base_url=self.url, timeout=2) as client:
+            while True:
+                assert self.process.poll() is None, "server exited:\n" + "".join(self.raw)
+                try:
+                    if client.get(path).status_code == status:
+                        return time.monotonic() - self.started_at
+                except httpx.TransportError:
+                    pass
+                assert time.monotonic() < deadline, f"{path} never answered {status}:\n" + "".join(
+                    self.raw[-30:]
+                )
+                time.sleep(0.02)
 
     def wait_log(
         self, match: Callable[[dict[str, Any]], bool], after: int = 0, timeout: float = 60

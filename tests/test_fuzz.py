@@ -49,6 +49,7 @@ def fuzzed(
     mode: schemathesis.GenerationMode,
     base_url: str,
     calls: dict[str, int],
+    client: httpx.Client,
 ):
     """A hypothesis test that sends ``operation`` cases generated in ``mode`` (valid or
     invalid inputs) and checks every answer."""
@@ -65,7 +66,7 @@ def fuzzed(
         # Half the cases name a stored map, so planning code is reached, not only 404s.
         if known_map and "map_id" in (case.path_parameters or {}):
             case.path_parameters["map_id"] = (
-                upload_tiny_map(base_url) if case.method.upper() == "DELETE" else "demo"
+                upload_tiny_map(client) if case.method.upper() == "DELETE" else "demo"
             )
         case.call_and_validate(base_url=base_url, checks=CHECKS, timeout=30)
         key = f"{operation.label} ({mode.value})"
@@ -80,19 +81,20 @@ def test_every_operation_keeps_its_contract(api: tuple[str, schemathesis.BaseSch
     # DELETE last, so the maps the other operations plan on stay.
     operations.sort(key=lambda operation: operation.method.upper() == "DELETE")
     calls: dict[str, int] = {}
-    for operation in operations:
-        fuzzed(operation, schemathesis.GenerationMode.POSITIVE, base_url, calls)()
-        # An operation whose inputs admit no invalid value has no negative cases.
-        with contextlib.suppress(Unsatisfiable):
-            fuzzed(operation, schemathesis.GenerationMode.NEGATIVE, base_url, calls)()
+    with httpx.Client(base_url=base_url) as client:
+        for operation in operations:
+            fuzzed(operation, schemathesis.GenerationMode.POSITIVE, base_url, calls, client)()
+            # An operation whose inputs admit no invalid value has no negative cases.
+            with contextlib.suppress(Unsatisfiable):
+                fuzzed(operation, schemathesis.GenerationMode.NEGATIVE, base_url, calls, client)()
     print(calls)
     labels = {key.split(" (")[0] for key in calls}
     assert {"POST /maps", "GET /maps/{map_id}/plan/stream", "POST /maps/{map_id}/plan"} <= labels
     assert sum(calls.values()) >= 5 * len(calls)
 
 
-def upload_tiny_map(base_url: str) -> str:
+def upload_tiny_map(client: httpx.Client) -> str:
     """A fresh map to delete: the demo map stays for the other cases."""
-    response = httpx.post(f"{base_url}/maps", json={"occupancy": [[0.0, 0.5], [0.25, 1.0]]})
+    response = client.post("/maps", json={"occupancy": [[0.0, 0.5], [0.25, 1.0]]})
     assert response.status_code == 201, response.text
     return response.json()["id"]
