@@ -236,7 +236,10 @@ class Patched:
 
 @dataclass(frozen=True)
 class Ready:
-    """The process has warmed up and takes jobs."""
+    """The process has warmed up and takes jobs; ``compiled``: the kernels numba compiled
+    for it (0 where the cache had them all)."""
+
+    compiled: int
 
 
 @dataclass(frozen=True)

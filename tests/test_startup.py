@@ -59,7 +59,7 @@ def cold(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict]:
     """A service started on a cache lacking some kernels, observed from its first moment."""
     cache = tmp_path_factory.mktemp("numba-cache")
     cache_without_the_finest_search(cache)
-    with live_server(ready=False, NUMBA_CACHE_DIR=str(cache)) as server:
+    with live_server(ready=False, NUMBA_CACHE_DIR=str(cache), QTREE_WORKERS="2") as server:
         alive_s = server.wait_status("/healthz", 200)
         while_compiling = httpx.get(f"{server.url}/readyz", timeout=5)
         health_while_compiling = httpx.get(f"{server.url}/healthz", timeout=5)
@@ -99,6 +99,13 @@ def test_ready_answers_ready_and_the_log_says_so(cold: dict) -> None:
     ready = server.wait_log(lambda e: str(e.get("msg", "")).startswith("ready in "))
     assert ready["msg"] == f"ready in {ready['ready_s']:.1f} s"
     assert server.logs.index(compiling) < server.logs.index(ready)
+
+
+def test_one_planner_process_compiles_and_the_other_loads_what_it_compiled(cold: dict) -> None:
+    server: Server = cold["server"]
+    ready = [e for e in server.logs if e.get("msg") == "planner worker ready"]
+    compiled = sorted(e["compiled"] for e in ready)
+    assert len(compiled) == 2 and compiled[0] == 0 < compiled[1], compiled
 
 
 def test_first_stream_after_ready_is_warm(cold: dict) -> None:

@@ -306,9 +306,12 @@ class PlannerPool:
 
     def _on_message(self, worker: _Worker, message: Ready | Reply) -> None:
         match message:
-            case Ready():
+            case Ready(compiled):
                 worker.ready = True
-                log.info("planner worker ready", extra={"fields": {"worker": worker.number}})
+                log.info(
+                    "planner worker ready",
+                    extra={"fields": {"worker": worker.number, "compiled": compiled}},
+                )
                 self._dispatch()
             case Reply(job_id, item):
                 handle = worker.jobs.get(job_id)

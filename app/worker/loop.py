@@ -146,10 +146,10 @@ def _serve(conn: Connection, prepared_root: str, max_job_seconds: float) -> None
     with contextlib.suppress(OSError):
         os.nice(WORKER_NICENESS)
     files = PreparedFiles(Path(prepared_root))
-    warm_up(files)
+    compiled = warm_up(files)
     freeze_startup_objects()
     maps = LoadedMaps(files)
-    conn.send(Ready())
+    conn.send(Ready(compiled))
     running: dict[int, _Running] = {}
     arrivals = itertools.count()
     while True:

@@ -3,11 +3,14 @@
 numba compiles on first call and keeps the machine code in
 ``NUMBA_CACHE_DIR``. Every planner process warms up before it takes jobs
 (:func:`warm_up`); the container image runs this module at build time, so a
-container on a CPU like the builder's starts warm.
+container on a CPU like the builder's starts warm. On a cold cache a service's
+planner processes warm up one at a time: the first compiles, and the others load
+what it compiled instead of compiling the same kernels beside it.
 """
 
 from __future__ import annotations
 
+import fcntl
 import logging
 import tempfile
 import time
@@ -15,6 +18,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from numba.core import event
 
 from app.demo import demo_occupancy
 from app.prepared import PreparedFiles, content_key
@@ -33,16 +37,31 @@ from planner_core import CostParameters, PlanningProblem
 
 log = logging.getLogger("qtree.warmup")
 
+LOCK_FILE = ".warm-up.lock"
+"""In the prepared files' folder, which a service's planner processes share."""
 
-def warm_up(files: PreparedFiles) -> None:
+
+def warm_up(files: PreparedFiles) -> int:
     """Run every kind of job once on the demo map, and patch it, so numba compiles what
-    clients' jobs use.
+    clients' jobs use; return how many kernels it compiled (0 on a warm cache).
+
+    One process at a time per folder of prepared files (a lock held meanwhile).
 
     The jobs go through the same steps as clients' (prepared files written,
     then memory-mapped read-only: numba compiles read-only arrays apart), so
     what they compile is what the service runs. The demo map's prepared files
     are left in ``files``.
     """
+    with (
+        open(files.root / LOCK_FILE, "a") as lock,
+        event.install_recorder("numba:compile") as compiles,
+    ):
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes, or the process dies
+        _run_every_kind_of_job(files)
+    return sum(recorded.is_start for _, recorded in compiles.buffer)
+
+
+def _run_every_kind_of_job(files: PreparedFiles) -> None:
     occupancy = demo_occupancy()
     key = content_key(occupancy)
     files.write_grid(key, occupancy)
@@ -87,8 +106,8 @@ def main() -> None:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     began = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="qtree-warmup-") as scratch:
-        warm_up(PreparedFiles(Path(scratch)))
-    log.info("planner kernels compiled in %.1f s", time.monotonic() - began)
+        compiled = warm_up(PreparedFiles(Path(scratch)))
+    log.info("%d planner kernels compiled in %.1f s", compiled, time.monotonic() - began)
 
 
 if __name__ == "__main__":
