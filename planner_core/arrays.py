@@ -15,7 +15,7 @@ import numpy as np
 
 from planner_core.errors import InvalidInputError
 
-__all__ = ["patch_target", "stored_array"]
+__all__ = ["patch_target", "read_only", "stored_array"]
 
 
 def stored_array(
@@ -27,10 +27,20 @@ def stored_array(
         raise InvalidInputError(
             "arrays", f"{name} is {array.dtype} {array.shape}, expected {np.dtype(dtype)} {shape}"
         )
-    if array.flags.writeable:
-        array = array.view()
-        array.setflags(write=False)
-    return array
+    return read_only(array)
+
+
+def read_only(array: np.ndarray) -> np.ndarray:
+    """``array`` itself if read-only, else a read-only view of it (never a copy).
+
+    numba compiles a kernel apart for read-only and writable arrays; a kernel that only
+    reads an array gets it read-only from every caller, and is compiled once.
+    """
+    if not array.flags.writeable:
+        return array
+    view = array.view()
+    view.setflags(write=False)
+    return view
 
 
 def patch_target(array: np.ndarray, in_place: bool) -> np.ndarray:

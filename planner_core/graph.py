@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from planner_core.arrays import patch_target
+from planner_core.arrays import patch_target, read_only
 from planner_core.grid import Grid, tile_roots
 from planner_core.numbering import (
     Layout,
@@ -125,7 +125,7 @@ def _paint(log_sizes, marked, leaves, layout) -> None:
 
 def paint_leaves(raster: LeafRaster, leaves: np.ndarray, layout: Layout) -> None:
     """Paint new leaves (their rims and the marked cells inside them), in place."""
-    _paint(raster.log_sizes, raster.marked, np.asarray(leaves, dtype=np.int64), layout)
+    _paint(raster.log_sizes, raster.marked, read_only(np.asarray(leaves, dtype=np.int64)), layout)
 
 
 @numba.njit(cache=True, inline="always")
@@ -325,7 +325,9 @@ def maximal_blocks(grid: Grid, whole: np.ndarray) -> tuple[np.ndarray, int]:
     rim_cells = grid.real_cells
     if grid.levels:
         layout = grid.layout
-        rim_cells -= _paint_sides(whole, tile_roots(grid), layout, *sides.shape, sides, True)
+        rim_cells -= _paint_sides(
+            read_only(whole), tile_roots(grid), layout, *sides.shape, sides, True
+        )
     sides.setflags(write=False)
     return sides, int(rim_cells)
 
@@ -376,7 +378,7 @@ def patched_maximal_blocks(
     new_sides = patch_target(sides, in_place)
     shape = sides.shape
     before = _inside_cells(new_sides, roots, layout)
-    after = _paint_sides(whole, roots, layout, *shape, new_sides, True)
+    after = _paint_sides(read_only(whole), roots, layout, *shape, new_sides, True)
     new_sides.setflags(write=False)
     return new_sides, int(rim_cells + before - after)
 

@@ -262,7 +262,13 @@ def _fill(
                 )  # fmt: skip
             else:
                 if depth + 1 <= coarse:
-                    below, origin = level_view(kept, depth + 1, layout), np.zeros(2, dtype=np.int64)
+                    # The children's kept statistics, copied: contiguous like ``stats``, so
+                    # the kernels compile for one layout.
+                    children = level_view(kept, depth + 1, layout)
+                    below = np.ascontiguousarray(
+                        children[:, 2 * rows[0] : 2 * rows[1], 2 * cols[0] : 2 * cols[1]]
+                    )
+                    origin = 2 * np.array([rows[0], cols[0]], dtype=np.int64)
                 stats = (_from_children if parallel else _from_children_serial)(
                     below, origin, depth, layout, rows, cols, delta_y, delta_x, uniform
                 )

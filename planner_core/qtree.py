@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from planner_core.arrays import patch_target
+from planner_core.arrays import patch_target, read_only
 from planner_core.grid import Grid, tile_roots
 from planner_core.information import InformationTables
 from planner_core.numbering import (
@@ -293,8 +293,8 @@ def _descend(
     grid: Grid,
 ) -> tuple[np.ndarray, np.ndarray]:
     return _descend_kernel(
-        np.asarray(leaves, dtype=np.int64),
-        rank,
+        read_only(np.asarray(leaves, dtype=np.int64)),
+        read_only(rank),
         int(count),
         marked,
         expand_all,

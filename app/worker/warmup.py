@@ -37,7 +37,7 @@ from planner_core import CostParameters, PlanningProblem
 
 log = logging.getLogger("qtree.warmup")
 
-LOCK_FILE = ".warm-up.lock"
+LOCK_FILE = "warm-up.lock"
 """In the prepared files' folder, which a service's planner processes share."""
 
 
