@@ -293,3 +293,45 @@ def test_a_follow_stream_waits_for_a_free_slot_to_plan_on_the_new_version() -> N
     assert (changed.event, changed.data["version"]) == ("map", 2)
     _check_version(run, 2, _patched(WALL))
     assert settled.data["map_version"] == 2
+
+
+def test_a_patch_cancels_the_jobs_on_the_version_before_ahead_of_any_on_the_new_one() -> None:
+    """Two streams planning when the patch comes: their planner process hears both cancels
+    before either job on version 2 (in the order of its pipe, logged), so no job still
+    reads version 1 when version 2 is made, and the patch is applied in place, not into
+    a copy of the map's tables for the job still reading."""
+    with (
+        live_server(QTREE_WORKERS="1", QTREE_LOG_LEVEL="debug") as server,
+        httpx.Client(base_url=server.url, timeout=TIMEOUT) as http,
+        httpx.Client(base_url=server.url, timeout=TIMEOUT) as other,
+    ):
+        map_id = _upload(http)
+        url = f"/maps/{map_id}/plan/stream"
+        (worker,) = server.worker_pids()
+        os.kill(worker, signal.SIGSTOP)  # every message waits in its pipe, in order
+        try:
+            with (
+                connect_sse(http, "POST", url, json=BODY) as first,
+                connect_sse(other, "POST", url, json=BODY) as second,
+            ):
+                streams = [_events(first), _events(second)]
+                _patch(http, map_id, WALL)
+                assert [next(events).event for events in streams] == ["map", "map"]
+                os.kill(worker, signal.SIGCONT)
+                for events in streams:
+                    assert [e.event for e in events][-1] == "done"
+        finally:
+            os.kill(worker, signal.SIGCONT)
+        heard = [e for e in server.logs if e.get("msg") in ("job started", "job cancelled")]
+    streams_on = {
+        version: [
+            e["job"] for e in heard if e.get("kind") == "StreamJob" and e["map_version"] == version
+        ]
+        for version in (1, 2)
+    }
+    assert len(streams_on[1]) == len(streams_on[2]) == 2, heard
+    first_on_2 = next(i for i, e in enumerate(heard) if e["job"] in streams_on[2])
+    cancelled = {e["job"] for e in heard[:first_on_2] if e["msg"] == "job cancelled"}
+    assert cancelled == set(streams_on[1]), heard
+    applied = [e for e in server.logs if e.get("msg") == "patch applied" and e["map"] == map_id]
+    assert [(e["version"], e["in_place"]) for e in applied] == [(2, True)]

@@ -142,6 +142,19 @@ class OpenStream:
     def wake(self) -> None:
         self.items.put_nowait(MOVED)
 
+    def moved(self) -> None:
+        """The map has a new version, or was deleted: cancel the job now, and wake the stream.
+
+        Every stream open on the map is told in one go (:meth:`Planning._carry`), so its
+        planner process hears every cancel before any job on the new version, and patches
+        the map in place rather than into a copy for a job still reading the version
+        before.
+        """
+        self.wake()
+        if self.handle is not None:
+            self.stop()
+            self.wake()  # the stream reads the idle queue next, if not the job's now
+
     def submit(self) -> JobHandle:
         """Submit the job (:class:`PlannersBusyError` when no slot is free); markers put
         while no job ran (a version heard while the last one was being made ready) go on
@@ -174,7 +187,7 @@ async def open_stream(
     slot is free), and when this exits the job is cancelled and the stream logged."""
     opened = OpenStream(planning, job, record, follow, moved_from)
     fields = {"map": record.id}
-    with planning.watch(record, opened.wake) as opened.watch:
+    with planning.watch(record, opened.moved) as opened.watch:
         await planning.ensure_prepared(record)
         handle = opened.submit()
         fields["stream"] = handle.id

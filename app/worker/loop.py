@@ -40,6 +40,7 @@ from app.protocol import (
     MapVersion,
     OverTime,
     Patched,
+    PrepareJob,
     Ready,
     Reply,
     Start,
@@ -161,11 +162,16 @@ def _serve(conn: Connection, prepared_root: str, max_job_seconds: float) -> None
                 return
             match message:
                 case Start(job_id, job):
+                    fields = {"job": job_id, "kind": type(job).__name__}
+                    if not isinstance(job, PrepareJob):
+                        fields["map_version"] = job.map.version
+                    log.debug("job started", extra={"fields": fields})
                     state = JobState()
                     running[job_id] = _Running(
                         job_id, steps(job, maps, state), next(arrivals), state
                     )
                 case Cancel(job_id):
+                    log.debug("job cancelled", extra={"fields": {"job": job_id}})
                     cancelled = running.pop(job_id, None)
                     if cancelled is not None:
                         cancelled.steps.close()

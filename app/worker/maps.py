@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import logging
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
@@ -33,6 +34,8 @@ from planner_core import BlockCosts, CostParameters, PlanningMap, prepare_map
 from planner_core.costs import patched_costs
 
 __all__ = ["LOADED_COST_TABLES", "LOADED_MAPS", "LoadedMaps", "Versioned", "cost_table"]
+
+log = logging.getLogger("qtree.worker")
 
 LOADED_MAPS = 8
 """Prepared maps a process keeps mapped; the least recently used are unmapped past it."""
@@ -98,6 +101,8 @@ class LoadedMaps:
                 for params, table in held.costs.items()
             }
             held = Versioned(patch.version, pmap, costs)
+            fields = {"map": ref.map_id, "version": patch.version, "in_place": in_place}
+            log.debug("patch applied", extra={"fields": fields})
         self._patched[ref.map_id] = held
         if first:
             # Version 1 is mapped again on demand (another map of its content, a restart of
