@@ -10,6 +10,7 @@ what it compiled instead of compiling the same kernels beside it.
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import logging
 import tempfile
@@ -56,7 +57,10 @@ def warm_up(files: PreparedFiles) -> int:
         open(files.root / LOCK_FILE, "a") as lock,
         event.install_recorder("numba:compile") as compiles,
     ):
-        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes, or the process dies
+        # Released when the file closes, or the process dies; a folder that takes no locks
+        # (some network filesystems) has its processes warm up side by side.
+        with contextlib.suppress(OSError):
+            fcntl.flock(lock, fcntl.LOCK_EX)
         _run_every_kind_of_job(files)
     return sum(recorded.is_start for _, recorded in compiles.buffer)
 
