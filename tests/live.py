@@ -69,11 +69,7 @@ class Server:
 
     def worker_pids(self) -> list[int]:
         """Process ids of the service's planner processes."""
-        return [
-            pid
-            for pid in self.child_pids()
-            if b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes()
-        ]
+        return [pid for pid in self.child_pids() if b"spawn_main" in _command_line(pid)]
 
     def resident_bytes(self, proportional: bool = False) -> int:
         """Resident memory of the whole service: the web process and its planner processes;
@@ -169,6 +165,14 @@ class Server:
                 f"{len(stopped) - admitted} stream requests not logged"
             )
             time.sleep(0.05)
+
+
+def _command_line(pid: int) -> bytes:
+    """A process's command line; empty once it has exited (between a listing and the read)."""
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()
+    except (FileNotFoundError, ProcessLookupError):
+        return b""
 
 
 @contextmanager
