@@ -437,7 +437,9 @@ def _relabel_patch(labels, old_counts, cells, top, left, bottom, right, budget):
     if merged:
         for r in range(height):
             for c in range(width):
-                labels[r, c] = remap[labels[r, c]]
+                label = remap[labels[r, c]]
+                if label != labels[r, c]:  # a page written is one the process copies
+                    labels[r, c] = label
         for label in range(old_counts.size):
             if remap[label] != label:
                 counts[remap[label]] += counts[label]
