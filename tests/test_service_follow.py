@@ -13,6 +13,8 @@ import itertools
 import json
 import os
 import signal
+import threading
+import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -335,3 +337,54 @@ def test_a_patch_cancels_the_jobs_on_the_version_before_ahead_of_any_on_the_new_
     assert cancelled == set(streams_on[1]), heard
     applied = [e for e in server.logs if e.get("msg") == "patch applied" and e["map"] == map_id]
     assert [(e["version"], e["in_place"]) for e in applied] == [(2, True)]
+
+
+def test_follow_streams_keep_their_connections_through_a_burst_of_patches(
+    server: Server, http: httpx.Client
+) -> None:
+    """Patches back to back while three follow-mode streams plan and settle between them: a
+    stream's last item of one version (its `settled`) may still wait to be read when the
+    next version comes. No stream drops its connection or errs, and each settles on the
+    last version at the patched grid's optimum."""
+    map_id = _upload(http)
+    url = f"/maps/{map_id}/plan/stream"
+    streams: list[list[Event]] = [[] for _ in range(3)]
+    failures: list[BaseException] = []
+
+    def follow(events: list[Event]) -> None:
+        try:
+            with (
+                httpx.Client(base_url=server.url, timeout=TIMEOUT) as client,
+                connect_sse(client, "POST", url, json={**BODY, "follow": True}) as source,
+            ):
+                for event in _events(source):
+                    events.append(event)
+        except httpx.TransportError as exc:  # the service closed the stream mid-body
+            failures.append(exc)
+
+    readers = [threading.Thread(target=follow, args=(events,), daemon=True) for events in streams]
+    for reader in readers:
+        reader.start()
+    rng = np.random.default_rng(7)
+    grid = _patched()
+    for _ in range(40):
+        top, left = int(rng.integers(0, HEIGHT - 4)), int(rng.integers(0, WIDTH - 4))
+        values = rng.choice([0.0, 1.0], size=(4, 4), p=[0.7, 0.3])
+        version = _patch(http, map_id, {"top": top, "left": left, "values": values.tolist()})
+        grid[top : top + 4, left : left + 4] = values
+    last = version["version"]
+    deadline = time.monotonic() + 60
+    while not failures and not all(
+        any(e.event == "settled" and e.data["map_version"] == last for e in events)
+        for events in streams
+    ):
+        assert time.monotonic() < deadline, [[e.event for e in events[-5:]] for events in streams]
+        time.sleep(0.01)
+    assert not failures, failures
+    optimum = _optimum(grid)
+    for events in streams:
+        assert not [e for e in events if e.event in ("error", "done")], events
+        *_, final, settled = events
+        assert (settled.event, settled.data["map_version"]) == ("settled", last)
+        assert final.data["map_version"] == last
+        assert final.data["optimal"] and final.data["cost"] == pytest.approx(optimum, rel=1e-9)

@@ -143,17 +143,17 @@ class OpenStream:
         self.items.put_nowait(MOVED)
 
     def moved(self) -> None:
-        """The map has a new version, or was deleted: cancel the job now, and wake the stream.
+        """The map has a new version, or was deleted: wake the stream, and cancel its job now.
 
         Every stream open on the map is told in one go (:meth:`Planning._carry`), so its
         planner process hears every cancel before any job on the new version, and patches
         the map in place rather than into a copy for a job still reading the version
-        before.
+        before. The stream still reads the job's queue up to the marker (what the job
+        sent before it), and lets the job go there.
         """
         self.wake()
         if self.handle is not None:
-            self.stop()
-            self.wake()  # the stream reads the idle queue next, if not the job's now
+            self.planning.pool.cancel(self.handle)
 
     def submit(self) -> JobHandle:
         """Submit the job (:class:`PlannersBusyError` when no slot is free); markers put
