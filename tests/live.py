@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -165,6 +166,23 @@ class Server:
                 f"{len(stopped) - admitted} stream requests not logged"
             )
             time.sleep(0.05)
+
+
+@contextmanager
+def paused(pids: list[int]) -> Iterator[Callable[[], None]]:
+    """Processes stopped (SIGSTOP: a planner's messages wait in its pipe, in order) until
+    the function yielded is called, or the block ends; calling it again does nothing."""
+    for pid in pids:
+        os.kill(pid, signal.SIGSTOP)
+
+    def resume() -> None:
+        for pid in pids:
+            os.kill(pid, signal.SIGCONT)  # a process that runs ignores it
+
+    try:
+        yield resume
+    finally:
+        resume()
 
 
 def _command_line(pid: int) -> bytes:

@@ -29,7 +29,7 @@ import numpy as np
 import pytest
 from cutting_proxy import CuttingProxy
 from httpx_sse import connect_sse
-from live import SOURCE_ROOT, Server, free_port, live_server
+from live import SOURCE_ROOT, Server, free_port, live_server, paused
 
 import planner_client
 import planner_client.aio
@@ -545,31 +545,23 @@ def held_slot(busy_server: Server) -> Iterator[Callable[[], None]]:
     busy_server.wait_idle()
     mark = len(busy_server.logs)
     (worker,) = busy_server.worker_pids()
-    os.kill(worker, signal.SIGSTOP)
     url = f"{busy_server.url}/maps/demo/plan/stream"
     holder = threading.Thread(
         target=httpx.get, args=(url,), kwargs={"params": DEMO_QUERY, "timeout": 120}
     )
-    stopped = True
-
-    def release() -> None:
-        nonlocal stopped
-        if stopped:
-            os.kill(worker, signal.SIGCONT)
-            stopped = False
-
-    try:
-        holder.start()
-        busy_server.wait_log(lambda e: e.get("msg") == "planner started", after=mark)
-        answer = httpx.post(
-            f"{busy_server.url}/maps/demo/plan", json={"start": [4, 4], "goal": [5, 5]}
-        )
-        assert (answer.status_code, answer.headers.get("retry-after")) == (503, "1")
-        yield release
-    finally:
-        release()
-        holder.join(60)
-        busy_server.wait_idle()
+    with paused([worker]) as release:
+        try:
+            holder.start()
+            busy_server.wait_log(lambda e: e.get("msg") == "planner started", after=mark)
+            answer = httpx.post(
+                f"{busy_server.url}/maps/demo/plan", json={"start": [4, 4], "goal": [5, 5]}
+            )
+            assert (answer.status_code, answer.headers.get("retry-after")) == (503, "1")
+            yield release
+        finally:
+            release()
+            holder.join(60)
+            busy_server.wait_idle()
 
 
 def answers_logged(server: Server, path: str, after: int, count: int) -> list[int]:

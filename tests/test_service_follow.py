@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import itertools
 import json
-import os
-import signal
 import threading
 import time
 from collections.abc import Iterator
@@ -22,7 +20,7 @@ import httpx
 import numpy as np
 import pytest
 from httpx_sse import EventSource, connect_sse
-from live import Server, live_server
+from live import Server, live_server, paused
 from reference import reference_cell_costs, reference_finest_cost
 from test_service_stream import Event
 
@@ -145,20 +143,15 @@ def test_a_stream_still_refining_moves_to_the_new_version(
     server: Server, http: httpx.Client
 ) -> None:
     map_id = _upload(http)
-    workers = server.worker_pids()
     # The planners are stopped: the job on version 1 waits in their pipe, unplanned, while
     # the patch comes.
-    for pid in workers:
-        os.kill(pid, signal.SIGSTOP)
-    try:
-        with connect_sse(http, "POST", f"/maps/{map_id}/plan/stream", json=BODY) as source:
-            _patch(http, map_id, WALL)
-            for pid in workers:
-                os.kill(pid, signal.SIGCONT)
-            events = list(_events(source))
-    finally:
-        for pid in workers:
-            os.kill(pid, signal.SIGCONT)
+    with (
+        paused(server.worker_pids()) as resume,
+        connect_sse(http, "POST", f"/maps/{map_id}/plan/stream", json=BODY) as source,
+    ):
+        _patch(http, map_id, WALL)
+        resume()
+        events = list(_events(source))
     changed, *run, done = events
     assert (changed.event, changed.data["version"], changed.data["previous_version"]) == (
         "map",
@@ -276,21 +269,16 @@ def test_a_follow_stream_waits_for_a_free_slot_to_plan_on_the_new_version() -> N
         with connect_sse(http, "POST", url, json={**BODY, "follow": True}) as source:
             events = _events(source)
             _until(events, "settled")  # its job is done: it holds no slot now
-            workers = server.worker_pids()
-            for pid in workers:
-                os.kill(pid, signal.SIGSTOP)
-            try:
-                with connect_sse(other, "POST", url, json=BODY) as taking_the_slot:
-                    busy = other.post(f"/maps/{map_id}/plan", json=BODY)
-                    assert busy.status_code == 503  # the one slot is taken
-                    _patch(http, map_id, WALL)
-                    changed = next(events)  # said at once, while the slot is still taken
-                    for pid in workers:
-                        os.kill(pid, signal.SIGCONT)
-                    assert [e.event for e in _events(taking_the_slot)][-1] == "done"
-            finally:
-                for pid in workers:
-                    os.kill(pid, signal.SIGCONT)
+            with (
+                paused(server.worker_pids()) as resume,
+                connect_sse(other, "POST", url, json=BODY) as taking_the_slot,
+            ):
+                busy = other.post(f"/maps/{map_id}/plan", json=BODY)
+                assert busy.status_code == 503  # the one slot is taken
+                _patch(http, map_id, WALL)
+                changed = next(events)  # said at once, while the slot is still taken
+                resume()
+                assert [e.event for e in _events(taking_the_slot)][-1] == "done"
             *run, settled = _until(events, "settled")
     assert (changed.event, changed.data["version"]) == ("map", 2)
     _check_version(run, 2, _patched(WALL))
@@ -310,20 +298,17 @@ def test_a_patch_cancels_the_jobs_on_the_version_before_ahead_of_any_on_the_new_
         map_id = _upload(http)
         url = f"/maps/{map_id}/plan/stream"
         (worker,) = server.worker_pids()
-        os.kill(worker, signal.SIGSTOP)  # every message waits in its pipe, in order
-        try:
-            with (
-                connect_sse(http, "POST", url, json=BODY) as first,
-                connect_sse(other, "POST", url, json=BODY) as second,
-            ):
-                streams = [_events(first), _events(second)]
-                _patch(http, map_id, WALL)
-                assert [next(events).event for events in streams] == ["map", "map"]
-                os.kill(worker, signal.SIGCONT)
-                for events in streams:
-                    assert [e.event for e in events][-1] == "done"
-        finally:
-            os.kill(worker, signal.SIGCONT)
+        with (
+            paused([worker]) as resume,  # every message waits in its pipe, in order
+            connect_sse(http, "POST", url, json=BODY) as first,
+            connect_sse(other, "POST", url, json=BODY) as second,
+        ):
+            streams = [_events(first), _events(second)]
+            _patch(http, map_id, WALL)
+            assert [next(events).event for events in streams] == ["map", "map"]
+            resume()
+            for events in streams:
+                assert [e.event for e in events][-1] == "done"
         heard = [e for e in server.logs if e.get("msg") in ("job started", "job cancelled")]
     streams_on = {
         version: [

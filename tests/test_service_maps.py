@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
-import signal
 import tempfile
 import time
 from collections.abc import Iterator
@@ -19,6 +17,7 @@ import httpx
 import numpy as np
 import pytest
 from anyio.from_thread import start_blocking_portal
+from live import paused
 from pydantic import ValidationError
 
 from app.demo import demo_occupancy
@@ -90,14 +89,8 @@ def serve(settings: Settings | None = None, raise_app_exceptions: bool = True) -
 @contextmanager
 def paused_planners(client: Client) -> Iterator[None]:
     """The app's planner processes stopped (SIGSTOP) for a while: their jobs wait."""
-    pids = client.app.state.planning.pool.pids()
-    for pid in pids:
-        os.kill(pid, signal.SIGSTOP)
-    try:
+    with paused(client.app.state.planning.pool.pids()):
         yield
-    finally:
-        for pid in pids:
-            os.kill(pid, signal.SIGCONT)
 
 
 @contextmanager
