@@ -88,10 +88,6 @@ class Landmarks:
     def from_arrays(cls, arrays: Mapping[str, np.ndarray], shape: tuple[int, int]) -> Landmarks:
         cells = stored_array(arrays, "landmark_cells", np.int64, None)
         distances = stored_array(arrays, "landmark_distances", np.int32, (*shape, cells.size))
-        # Read-only as when computed, whatever the mapping: no patch writes them, and the
-        # searches then have one compiled signature, the warm-up's, not one per mapping.
-        for array in (cells, distances):
-            array.setflags(write=False)
         return cls(cells=cells, distances=distances, shift=int(arrays["landmark_shift"]))
 
 
