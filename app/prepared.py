@@ -53,6 +53,13 @@ _COSTS_PREFIX = "costs-2-"
 """Cost tables' folders, named by their format too: ``costs-2-`` added the pure flags that
 patches need."""
 _PATCHES_DIR = "patches"
+_VERSION_PREFIX = "version-"
+"""A later version written whole (:meth:`PreparedFiles.write_version`): ``version-<n>/``, laid
+out as the map's folder (its ``map-2/`` written last, so a version whose ``map-2/`` is there
+is whole)."""
+KEPT_VERSIONS = 2
+"""Written versions kept per map: the newest, and the one before for a process that is
+mapping it while the newest is written."""
 
 
 def content_key(occupancy: np.ndarray) -> str:
@@ -103,8 +110,10 @@ class PreparedFiles:
     (the prepared map's arrays), ``costs-2-<epsilon>-<lambda1>-<lambda2>/`` (one
     cost table each), ``image.png``, and for a map that was patched,
     ``patches/<map id>/<version>.npz`` (each version's :class:`~app.protocol.GridPatch`)
-    and ``patches/<map id>/image-<version>.png``. A worker makes version n of a map
-    from the prepared version 1 and the patches 2..n.
+    and ``patches/<map id>/image-<version>.png``; once its patches have gone quiet,
+    ``patches/<map id>/version-<n>/`` too (:meth:`write_version`). A worker makes
+    version n of a map from the newest version written at or before it (version 1, the
+    prepared map, where none is) and the patches after it.
     """
 
     def __init__(self, root: Path) -> None:
@@ -117,11 +126,52 @@ class PreparedFiles:
     def grid_path(self, key: str) -> Path:
         return self.folder(key) / GRID_FILE
 
-    def map_folder(self, key: str) -> Path:
-        return self.folder(key) / _MAP_DIR
+    def map_folder(self, key: str, map_id: str = "", version: int = 1) -> Path:
+        """The prepared map's arrays at a version (1, or one :meth:`written_version` lists)."""
+        return self._version_folder(key, map_id, version) / _MAP_DIR
 
-    def costs_folder(self, key: str, params: CostParameters) -> Path:
-        return self.folder(key) / _costs_name(params)
+    def costs_folder(
+        self, key: str, params: CostParameters, map_id: str = "", version: int = 1
+    ) -> Path:
+        """A cost table's arrays at a version (1, or one :meth:`written_version` lists)."""
+        return self._version_folder(key, map_id, version) / _costs_name(params)
+
+    def _version_folder(self, key: str, map_id: str, version: int) -> Path:
+        if version == 1:
+            return self.folder(key)
+        return self._patches_folder(key, map_id) / f"{_VERSION_PREFIX}{version}"
+
+    def write_version(
+        self,
+        key: str,
+        map_id: str,
+        version: int,
+        map_arrays: Mapping[str, np.ndarray],
+        costs: Mapping[CostParameters, Mapping[str, np.ndarray]],
+    ) -> None:
+        """Write a later version of a map whole: its prepared arrays and cost tables, each
+        folder atomically, the map's last; then drop the map's written versions past the
+        newest :data:`KEPT_VERSIONS`."""
+        for params, arrays in costs.items():
+            write_arrays(self.costs_folder(key, params, map_id, version), arrays)
+        write_arrays(self.map_folder(key, map_id, version), map_arrays)
+        for older in self._written_versions(key, map_id)[:-KEPT_VERSIONS]:
+            shutil.rmtree(self._version_folder(key, map_id, older), ignore_errors=True)
+
+    def written_version(self, key: str, map_id: str, through: int) -> int:
+        """The newest version of a map written whole at or before ``through`` (1: none)."""
+        versions = [v for v in self._written_versions(key, map_id) if v <= through]
+        return versions[-1] if versions else 1
+
+    def _written_versions(self, key: str, map_id: str) -> list[int]:
+        folder = self._patches_folder(key, map_id)
+        if not folder.is_dir():
+            return []
+        return sorted(
+            int(path.name.removeprefix(_VERSION_PREFIX))
+            for path in folder.glob(f"{_VERSION_PREFIX}*")
+            if (path / _MAP_DIR).is_dir()
+        )
 
     def is_prepared(self, key: str) -> bool:
         return self.map_folder(key).is_dir()

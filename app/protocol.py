@@ -7,12 +7,14 @@ share of each other.
 
 Web -> worker: :class:`Start` a job (one of :data:`Job`), :class:`Cancel` it,
 :class:`Forget` a map (deleted or evicted: unmap it), :class:`Patched`: a map
-has a new version (apply it now, before a job asks for it).
+has a new version (apply it now, before a job asks for it), :class:`Written`:
+a version is in the prepared files whole (map it from there).
 
 A stored map is planned on at a version (:class:`MapVersion`): version 1 is
 the grid as uploaded, prepared once per content key; each later version is
 the one before with a :class:`GridPatch` applied, read by the worker from the
-prepared files (:meth:`app.prepared.PreparedFiles.patches`).
+prepared files (:meth:`app.prepared.PreparedFiles.patches`), or, once its
+patches have gone quiet, that version written whole (:class:`WriteVersionJob`).
 
 Worker -> web: :class:`Ready` once warm, then :class:`Reply` per item of a
 job, in order: a stream sends :class:`Refined` per refinement, then
@@ -57,6 +59,8 @@ __all__ = [
     "Start",
     "StreamJob",
     "TooManyLeaves",
+    "WriteVersionJob",
+    "Written",
     "is_final",
 ]
 
@@ -198,7 +202,13 @@ class AbstractionJob(_OnMap):
     columns: bool = False
 
 
-Job = PrepareJob | PlanJob | StreamJob | AbstractionJob | ImageJob
+@dataclass(frozen=True)
+class WriteVersionJob(_OnMap):
+    """Write the map's latest version (``map.version`` or later) whole into the prepared
+    files, and map it from there; answered with the version (1: nothing to write)."""
+
+
+Job = PrepareJob | PlanJob | StreamJob | AbstractionJob | ImageJob | WriteVersionJob
 
 
 # --------------------------------------------------------------- web -> worker
@@ -227,6 +237,14 @@ class Forget:
 @dataclass(frozen=True)
 class Patched:
     """Map ``map.map_id`` has version ``map.version`` now."""
+
+    map: MapVersion
+
+
+@dataclass(frozen=True)
+class Written:
+    """Version ``map.version`` of map ``map.map_id`` is in the prepared files whole: a
+    process at that version maps it from there, in place of its own pages of it."""
 
     map: MapVersion
 

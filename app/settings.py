@@ -90,6 +90,14 @@ class Settings(BaseSettings):
         "path and `done` reason `time_limit`, a plan with 503. A whole run on the largest map "
         "allowed takes a few seconds at most.",
     )
+    write_versions_after_seconds: float = Field(
+        2.0,
+        gt=0,
+        description="Seconds without a patch after which a patched map's latest version is "
+        "written whole to the prepared files (when its patches since the last one changed "
+        "1/256 of its cells or more): the planner processes then share its pages again, "
+        "and one that meets the map later starts there rather than replaying its patches.",
+    )
     shutdown_grace_seconds: int = Field(
         5, ge=1, description="Seconds open requests get to finish after SIGTERM or SIGINT."
     )

@@ -37,7 +37,9 @@ Also with ``--service``, on the same two maps with two planner processes:
   follow-mode stream on the other (its ``event: map`` and first refinement);
 - a load run: ``--rate`` patches a second for ``--seconds`` with the 8 streams open:
   refused patches, stream errors, the stored grid against the patches applied in order,
-  the service's resident memory before and after, ``/healthz`` meanwhile.
+  the service's resident memory before and after (once the last version is written
+  whole, ``QTREE_WRITE_VERSIONS_AFTER_SECONDS`` after the last patch), ``/healthz``
+  meanwhile.
 """
 
 from __future__ import annotations
@@ -286,7 +288,9 @@ def follow_rows(patches: int) -> list[str]:
     for name, load in _maps()[:2]:
         occ = np.array(load(), dtype=np.float64)
         with (
-            live_server(**_limits(occ, workers=2, plans=2 * FOLLOWERS)) as server,
+            live_server(
+                **_limits(occ, workers=2, plans=2 * FOLLOWERS), QTREE_LOG_LEVEL="info"
+            ) as server,
             httpx.Client(base_url=server.url, timeout=600) as c,
         ):
             map_url = _upload(c, occ)
@@ -391,7 +395,9 @@ def load_rows(rate: float, seconds: float) -> list[str]:
     for name, load in _maps()[:2]:
         occ = np.array(load(), dtype=np.float64)
         with (
-            live_server(**_limits(occ, workers=2, plans=2 * FOLLOWERS)) as server,
+            live_server(
+                **_limits(occ, workers=2, plans=2 * FOLLOWERS), QTREE_LOG_LEVEL="info"
+            ) as server,
             httpx.Client(base_url=server.url, timeout=600) as c,
         ):
             map_url = _upload(c, occ)
@@ -425,6 +431,11 @@ def load_rows(rate: float, seconds: float) -> list[str]:
             _settle(followers, version)
             running.clear()
             prober.join()
+            # The service writes the last version whole once the patches are quiet, and
+            # the planner processes map it in place of their own pages.
+            server.wait_log(
+                lambda e, v=version: e["msg"] == "version written" and e["version"] == v
+            )
             memory_after = [server.resident_bytes(shared) for shared in (False, True)]
             stored = np.load(io.BytesIO(c.get(f"{map_url}/grid.npy").content))
             assert np.array_equal(stored, grid.astype(np.float32)), "a patch was lost"
@@ -531,8 +542,8 @@ def main() -> None:
             f"with {FOLLOWERS} follow-mode streams open (memory in MiB: the service's resident "
             "sets, and its proportional set size (PSS: a page shared by k processes counted "
             "1/k), once the streams settled on version 1, and after the run once they settled "
-            "on the last; healthz in ms); the stored grid equals the patches applied in order, "
-            "and every stream's last optimum equals skimage's MCP on it:"
+            "on the last and it was written whole; healthz in ms); the stored grid equals the "
+            "patches applied in order, and every stream's last optimum equals skimage's MCP on it:"
         )
         lines += _table(title, header) + load_rows(args.rate, args.seconds)
     if args.save:

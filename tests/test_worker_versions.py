@@ -67,3 +67,61 @@ def test_patches_write_their_version_in_place_and_copy_one_a_job_reads(tmp_path:
     np.testing.assert_array_equal(np.load(maps.files.map_folder(key) / "occupancy.npy"), grid)
     again = LoadedMaps(maps.files).at(MapVersion(key, "m", 1))
     np.testing.assert_array_equal(again.pmap.grid.occupancy, grid)
+
+
+def _patched_through(grid: np.ndarray, patches: list[GridPatch]) -> np.ndarray:
+    patched = grid.copy()
+    for patch in patches:
+        patch.apply(patched)
+    return patched
+
+
+def _file_of(array: np.ndarray) -> Path | None:
+    """The file an array maps (through the views on it), if it maps one."""
+    while array is not None and not isinstance(array, np.memmap):
+        array = array.base
+    return None if array is None else Path(array.filename)
+
+
+def test_a_version_written_whole_is_mapped_from_its_files_and_later_processes_start_there(
+    tmp_path: Path,
+) -> None:
+    grid = np.zeros((64, 64))
+    patches = [_wall(v, 2 * v) for v in (2, 3, 4, 5)]
+    maps, key = _maps_with_patches(tmp_path, grid, patches)
+    params = CostParameters()
+    other = LoadedMaps(maps.files)  # a second process, at version 3 on its own pages
+    other_held = other.at(MapVersion(key, "m", 3))
+    assert maps.write_version(MapVersion(key, "m", 2)) == 2
+    assert maps.write_version(MapVersion(key, "m", 3)) == 3
+    held = maps.at(MapVersion(key, "m", 3))
+    assert held.as_written
+    written = maps.files.map_folder(key, "m", 3)
+    assert _file_of(held.pmap.grid.occupancy) == written / "occupancy.npy"
+    _same_tables(held.pmap, _patched_through(grid, patches[:2]))
+    # The other process maps the version from the files too, in place of its own pages.
+    other.map_written(MapVersion(key, "m", 3))
+    assert _file_of(other.at(MapVersion(key, "m", 3)).pmap.grid.occupancy) == (
+        written / "occupancy.npy"
+    )
+    assert other.at(MapVersion(key, "m", 3)) is not other_held
+    # A patch after it writes the process's pages, not the files.
+    fourth = maps.at(MapVersion(key, "m", 4))
+    assert fourth.pmap.grid.occupancy is held.pmap.grid.occupancy and not fourth.as_written
+    np.testing.assert_array_equal(
+        np.load(written / "occupancy.npy"), _patched_through(grid, patches[:2])
+    )
+    # A process meeting the map now starts at version 3: the patches before are not read.
+    for version in (2, 3):
+        (maps.files.folder(key) / "patches" / "m" / f"{version}.npz").unlink()
+    fifth = LoadedMaps(maps.files).at(MapVersion(key, "m", 5))
+    patched = _patched_through(grid, patches)
+    _same_tables(fifth.pmap, patched)
+    np.testing.assert_array_equal(
+        fifth.costs[params].units, prepare_map(patched).block_costs(params).units
+    )
+    # Two written versions are kept: the newest, and the one before.
+    assert maps.write_version(MapVersion(key, "m", 5)) == 5
+    assert maps.files.written_version(key, "m", 4) == 3
+    assert maps.files.written_version(key, "m", 2) == 1
+    assert maps.write_version(MapVersion(key, "m", 1)) == 5  # the latest, written already

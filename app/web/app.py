@@ -188,6 +188,7 @@ async def lifespan(service: FastAPI) -> AsyncIterator[None]:
         service.state.shutdown.set()
         for task in tasks:
             task.cancel()
+        planning.close()
         await planning.pool.close()
         planning.store.close()
         if service.state.scratch is not None:
@@ -228,7 +229,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         max_job_seconds=settings.max_job_seconds,
     )
     service.state.planning = Planning(
-        store, PreparedFiles(pool.prepared_root), pool, settings.max_prepared_bytes
+        store,
+        PreparedFiles(pool.prepared_root),
+        pool,
+        settings.max_prepared_bytes,
+        settings.write_versions_after_seconds,
     )
     service.state.shutdown = asyncio.Event()
     service.state.demo_loaded = False

@@ -36,12 +36,14 @@ from app.protocol import (
     Invalid,
     Item,
     Job,
+    MapVersion,
     OverTime,
     PrepareJob,
     TooManyLeaves,
+    WriteVersionJob,
 )
 from app.schemas import MapInfo
-from app.web.pool import PlannerPool
+from app.web.pool import PlannerPool, PlannersBusyError
 from app.web.store import DELETED, MapRecord, MapStore, StoreUnavailableError
 from planner_core.grid import tile_layout
 
@@ -132,6 +134,11 @@ KNOWN_RECORDS = 4096
 """Records of maps kept from the store's answers, to plan on while it is unreachable."""
 
 
+WRITE_SHARE = 256
+"""A patched map's latest version is written whole (:meth:`Planning.write_version`) once
+its patches since the last one written changed 1/``WRITE_SHARE`` of its cells: about the
+pages a process writes of its own for them, beside the map's."""
+
 Region = tuple[int, int, int, int]
 """A rectangle of cells: ``(top, left, bottom, right)``, the last two exclusive."""
 
@@ -193,11 +200,19 @@ class Planning:
     """
 
     def __init__(
-        self, store: MapStore, files: PreparedFiles, pool: PlannerPool, max_prepared_bytes: int
+        self,
+        store: MapStore,
+        files: PreparedFiles,
+        pool: PlannerPool,
+        max_prepared_bytes: int,
+        write_after_seconds: float,
     ) -> None:
         self.store = store
         self.files = files
         self.pool = pool
+        self.write_after_seconds = write_after_seconds
+        self._unwritten_cells: dict[str, int] = {}
+        self._write_timers: dict[str, asyncio.TimerHandle] = {}
         self._preparing: dict[str, asyncio.Future[None]] = {}
         self.prepared = PreparedMaps(max_prepared_bytes, files, pool)
         for key in files.prepared_keys():  # kept across restarts, oldest first
@@ -275,10 +290,55 @@ class Planning:
                 log.error(f"{exc.strerror}: {exc.filename}", extra={"fields": fields})
             else:
                 self.pool.patched(record.at)
+                self._write_when_quiet(record, sum(patch.values.size for patch in patches))
         if patches:
             region = patch_region(patches)
             for watch in self._watches.get(record.id, ()):
                 watch.heard(record, region)
+
+    def _write_when_quiet(self, record: MapRecord, cells: int) -> None:
+        """Count a map's newly patched cells; once they are a 1/:data:`WRITE_SHARE` share of
+        the map, write its latest version when no patch has come for ``write_after_seconds``
+        (each patch starts the wait again)."""
+        cells += self._unwritten_cells.get(record.id, 0)
+        self._unwritten_cells[record.id] = cells
+        timer = self._write_timers.pop(record.id, None)
+        if timer is not None:
+            timer.cancel()
+        if cells * WRITE_SHARE >= record.height * record.width:
+            self._write_timers[record.id] = asyncio.get_running_loop().call_later(
+                self.write_after_seconds,
+                lambda: asyncio.ensure_future(self.write_version(record)),
+            )
+
+    async def write_version(self, record: MapRecord) -> None:
+        """Have a planner process write the map's latest version whole into the prepared
+        files, then tell every process to map it from there (their own pages of it go
+        back): :class:`app.protocol.WriteVersionJob`. Busy planners put it off by another
+        quiet wait; a failure is logged (the map plans on as it did)."""
+        self._write_timers.pop(record.id, None)
+        fields = {"map": record.id}
+        try:
+            item = await self.pool.run(WriteVersionJob(record.at))
+        except PlannersBusyError:
+            self._write_when_quiet(record, 0)
+            return
+        if not isinstance(item, Answer):
+            log.error(f"a version could not be written: {item}", extra={"fields": fields})
+            return
+        version = int(item.payload)
+        latest = self._records.get(record.id, record)
+        if version >= latest.version:
+            self._unwritten_cells.pop(record.id, None)
+        self.pool.written(MapVersion(record.key, record.id, version))
+        self.prepared.add(record.key, await run_in_threadpool(self.files.nbytes, record.key))
+        log.info("version written", extra={"fields": {**fields, "version": version}})
+
+    def close(self) -> None:
+        """Give up the versions waiting to be written (the service stops)."""
+        for timer in self._write_timers.values():
+            timer.cancel()
+        self._write_timers.clear()
 
     async def on_version(self, map_id: str, version: int) -> None:
         """A version published by the shared store (by any replica, this one too), or
@@ -394,6 +454,10 @@ class Planning:
     async def _forget(self, record: MapRecord) -> None:
         map_id = record.id
         self._records.pop(map_id, None)
+        self._unwritten_cells.pop(map_id, None)
+        timer = self._write_timers.pop(map_id, None)
+        if timer is not None:
+            timer.cancel()
         for watch in self._watches.get(map_id, ()):
             watch.gone()
         self.pool.forget(record.key, map_id)

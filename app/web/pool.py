@@ -44,6 +44,7 @@ from app.protocol import (
     Ready,
     Reply,
     Start,
+    Written,
     is_final,
 )
 
@@ -263,6 +264,11 @@ class PlannerPool:
         """Tell every worker of a map's new version (its patch is in the prepared files)."""
         for worker in self._workers:
             worker.send(Patched(version))
+
+    def written(self, version: MapVersion) -> None:
+        """Tell every worker that a map's version is in the prepared files whole."""
+        for worker in self._workers:
+            worker.send(Written(version))
 
     def _dispatch(self) -> None:
         ready = [worker for worker in self._workers if worker.ready]

@@ -28,6 +28,7 @@ from app.protocol import (
     PrepareJob,
     Refined,
     StreamJob,
+    WriteVersionJob,
 )
 from app.worker.maps import LoadedMaps
 from mapio.render import occupancy_png
@@ -75,6 +76,8 @@ def steps(job: Job, maps: LoadedMaps, state: JobState) -> Steps:
             return _image(job, maps)
         case PrepareJob():
             return _prepare(job, maps)
+        case WriteVersionJob():
+            return _write_version(job, maps)
 
 
 def _ms(seconds: float) -> float:
@@ -151,6 +154,10 @@ def _abstraction(job: AbstractionJob, maps: LoadedMaps) -> Steps:
 
 def _prepare(job: PrepareJob, maps: LoadedMaps) -> Steps:
     yield Answer(maps.prepare(job.key))
+
+
+def _write_version(job: WriteVersionJob, maps: LoadedMaps) -> Steps:
+    yield Answer(maps.write_version(job.map))
 
 
 def _image(job: ImageJob, maps: LoadedMaps) -> Steps:

@@ -45,6 +45,7 @@ from app.protocol import (
     Reply,
     Start,
     TooManyLeaves,
+    Written,
     is_final,
 )
 from app.worker.jobs import JobState, PlanOverTimeError, Steps, TooManyLeavesError, steps
@@ -180,6 +181,8 @@ def _serve(conn: Connection, prepared_root: str, max_job_seconds: float) -> None
                     maps.forget(key, map_id)
                 case Patched(ref):
                     _apply(maps, ref)
+                case Written(ref):
+                    maps.map_written(ref)
         job = min(running.values(), key=_Running.priority)
         began = time.thread_time()
         item = _step(job, max_job_seconds)

@@ -14,6 +14,13 @@ wrote, not a copy of the map, unless a job still reads the version before
 (:meth:`LoadedMaps.reading`): then the patch writes a copy, and the job plans
 on. The process keeps each map's latest version; a job for an older one plans
 on the latest, and says which.
+
+Those written pages are each process's own. Once a map's patches go quiet, one
+process writes its latest version whole into the prepared files
+(:meth:`LoadedMaps.write_version`) and every process at that version maps it
+from there instead (:meth:`LoadedMaps.map_written`): the page cache holds one
+copy again, and a process that meets the map later (a restart, an evicted map)
+starts from that version rather than replaying every patch since version 1.
 """
 
 from __future__ import annotations
@@ -21,7 +28,7 @@ from __future__ import annotations
 import contextlib
 import gc
 import logging
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -66,6 +73,9 @@ class Versioned:
     own: bool = True
     """Whether its arrays are this version's alone (version 1's are shared by the maps of
     its content, and by other processes' through the page cache)."""
+    as_written: bool = False
+    """Whether its arrays are still its files' pages: a version on disk, mapped, that no
+    patch has written yet."""
 
 
 class LoadedMaps:
@@ -83,16 +93,20 @@ class LoadedMaps:
         if held is not None and held.version >= ref.version:
             return held
         if held is None:
-            base = self.map(ref.key)
-            held = Versioned(
-                1, base, {CostParameters(): self.costs(ref.key, CostParameters())}, own=False
-            )
-            if ref.version == 1:
+            written = self.files.written_version(ref.key, ref.map_id, ref.version)
+            if written > 1:
+                held = self._mapped(MapVersion(ref.key, ref.map_id, written), [CostParameters()])
+            else:
+                base = self.map(ref.key)
+                held = Versioned(
+                    1, base, {CostParameters(): self.costs(ref.key, CostParameters())}, own=False
+                )
+            if held.version == ref.version:
                 return held
         first = held.version == 1
         for patch in self.files.patches(ref.key, ref.map_id, held.version, ref.version):
             if not held.own:
-                held = self._mapped_again(ref.key, held)
+                held = self._mapped(MapVersion(ref.key, ref.map_id, 1), held.costs)
             in_place = held.readers == 0
             values = patch.values_over(held.pmap.grid.occupancy)
             pmap = held.pmap.patched(patch.top, patch.left, values, in_place)
@@ -110,15 +124,49 @@ class LoadedMaps:
             self._unmap(ref.key)
         return held
 
-    def _mapped_again(self, key: str, held: Versioned) -> Versioned:
-        """``held`` (version 1) mapped from its files once more: the same pages until a patch
-        writes them, then this map's own."""
-        pmap = PlanningMap.from_arrays(read_arrays(self.files.map_folder(key)), cost_cache_size=0)
+    def _mapped(self, ref: MapVersion, params: Iterable[CostParameters]) -> Versioned:
+        """A version on disk (1, or one written whole) mapped from its files as this map's
+        own, with those of its cost tables of ``params`` that it has (the default one
+        always): the page cache's pages until a patch writes them."""
+        key, map_id, version = ref.key, ref.map_id, ref.version
+        folder = self.files.map_folder(key, map_id, version)
+        pmap = PlanningMap.from_arrays(read_arrays(folder), cost_cache_size=0)
+        folders = {p: self.files.costs_folder(key, p, map_id, version) for p in params}
         costs = {
-            params: BlockCosts.from_arrays(read_arrays(self.files.costs_folder(key, params)))
-            for params in held.costs
+            p: BlockCosts.from_arrays(read_arrays(folder))
+            for p, folder in folders.items()
+            if folder.is_dir()
         }
-        return Versioned(held.version, pmap, costs)
+        return Versioned(version, pmap, costs, as_written=True)
+
+    def write_version(self, ref: MapVersion) -> int:
+        """Write the map's latest version (``ref.version`` or later) whole into the prepared
+        files, unless it is version 1 or written already, and map it from there
+        (:meth:`map_written`); return the version."""
+        held = self.at(ref)
+        if held.version == 1:
+            return 1
+        written = MapVersion(ref.key, ref.map_id, held.version)
+        if self.files.written_version(ref.key, ref.map_id, held.version) < held.version:
+            costs = {params: table.to_arrays() for params, table in held.costs.items()}
+            self.files.write_version(
+                ref.key, ref.map_id, held.version, held.pmap.to_arrays(), costs
+            )
+        self.map_written(written)
+        return held.version
+
+    def map_written(self, ref: MapVersion) -> None:
+        """Map a version written whole from its files in place of this process's own pages
+        of it, if this process is at that version (jobs reading it keep theirs until they
+        end)."""
+        held = self._patched.get(ref.map_id)
+        if held is None or held.version != ref.version or held.as_written:
+            return
+        self._patched[ref.map_id] = self._mapped(ref, held.costs)
+        del held
+        gc.collect()  # a finished job's frames may hold the old pages in a cycle
+        release_memory()
+        log.debug("version mapped", extra={"fields": {"map": ref.map_id, "version": ref.version}})
 
     def being_read(self, map_id: str) -> bool:
         """Whether a job reads this process's latest version of a map (made by a patch)."""
