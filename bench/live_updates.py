@@ -289,7 +289,7 @@ def follow_rows(patches: int) -> list[str]:
         occ = np.array(load(), dtype=np.float64)
         with (
             live_server(
-                **_limits(occ, workers=2, plans=2 * FOLLOWERS), QTREE_LOG_LEVEL="info"
+                **{**_limits(occ, workers=2, plans=2 * FOLLOWERS), "QTREE_LOG_LEVEL": "info"}
             ) as server,
             httpx.Client(base_url=server.url, timeout=600) as c,
         ):
@@ -396,7 +396,7 @@ def load_rows(rate: float, seconds: float) -> list[str]:
         occ = np.array(load(), dtype=np.float64)
         with (
             live_server(
-                **_limits(occ, workers=2, plans=2 * FOLLOWERS), QTREE_LOG_LEVEL="info"
+                **{**_limits(occ, workers=2, plans=2 * FOLLOWERS), "QTREE_LOG_LEVEL": "info"}
             ) as server,
             httpx.Client(base_url=server.url, timeout=600) as c,
         ):
