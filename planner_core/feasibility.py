@@ -226,8 +226,23 @@ def _open_roots_unique(pair_class, pair_label, explore, parent, exhausted, first
     return True
 
 
+@numba.njit(cache=True, inline="always")
+def _search_unit(row, col, sides, box_top, box_left, box_bottom, box_right):
+    """The cells a patch's search takes at once from ``(row, col)``: its pure block (one
+    component, unchanged by the patch), or the cell alone where that block meets the box
+    (the patch and its ring), whose cells are searched one by one. ``(top, left, bottom,
+    right)``, half-open."""
+    height, width = sides.shape
+    size = 1 << sides[row, col]
+    top, left = aligned(row, col, sides[row, col])
+    bottom, right = real_end(top, size, height), real_end(left, size, width)
+    if top < box_bottom and bottom > box_top and left < box_right and right > box_left:
+        return row, col, row + 1, col + 1
+    return top, left, bottom, right
+
+
 @numba.njit(cache=True, nogil=True)
-def _relabel_patch(labels, old_counts, cells, top, left, bottom, right, budget):
+def _relabel_patch(labels, old_counts, cells, sides, top, left, bottom, right, budget):
     """The free components after a patch of rows top..bottom, columns left..right.
 
     Outside the patch nothing changed, so a component can change only through
@@ -242,12 +257,15 @@ def _relabel_patch(labels, old_counts, cells, top, left, bottom, right, budget):
     cell by cell (the smaller pieces of a split); the one left keeps the old
     label. A class holding ring cells of several old components (the patch
     joined them) keeps the largest one's label, and the others' cells are
-    relabelled in one pass over the map.
+    relabelled in one pass over the map. Outside the box (the patch and its
+    ring) the search takes a pure block at a time (``sides``: the maximal pure
+    blocks after the patch, log2 sides per cell), marking its cells and looking
+    at the cells around it, so open space costs a write per cell, not a visit.
 
     ``labels`` holds the old components and is written in place; ``cells`` are the
     epsilon-obstacles per cell (free where 0). Returns ``(done, counts)``; not ``done``
-    when the search visited more than ``budget`` cells (a wall across a large
-    component): label afresh then. Labels are not those a fresh labelling gives, nor
+    when the search took more than ``budget`` units (a wall across a large component):
+    label afresh then. Labels are not those a fresh labelling gives, nor
     consecutive (a component's cells may be 0); the components are the same.
     """
     height, width = labels.shape
@@ -334,7 +352,7 @@ def _relabel_patch(labels, old_counts, cells, top, left, bottom, right, budget):
     capacity = budget + box_cells
     queue_cell = np.empty(capacity, dtype=np.int64)
     queue_class = np.empty(capacity, dtype=np.int64)
-    touched = np.empty(budget, dtype=np.int64)  # cells outside the box, in visit order
+    touched = np.empty(budget, dtype=np.int64)  # units outside the box, in visit order
     touched_old = np.empty(budget, dtype=np.int32)  # and their old labels
     n_touched = 0
     head = tail = 0
@@ -354,28 +372,44 @@ def _relabel_patch(labels, old_counts, cells, top, left, bottom, right, budget):
         while not done:
             cell, klass = queue_cell[head], queue_class[head]
             head += 1
-            r0, c0 = cell // width, cell % width
+            unit_top, unit_left, unit_bottom, unit_right = _search_unit(
+                cell // width, cell % width, sides, box_top, box_left, box_bottom, box_right
+            )
             event = False
-            for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
-                r, c = r0 + dr, c0 + dc
-                if r < 0 or r >= height or c < 0 or c >= width or cells[r, c] != 0:
-                    continue
-                mark = labels[r, c]
-                if mark > 0:
-                    if n_touched == budget:
-                        return False, counts
-                    labels[r, c] = -(klass + 1)
-                    touched[n_touched] = r * width + c
-                    touched_old[n_touched] = mark
-                    n_touched += 1
-                    queue_cell[tail], queue_class[tail] = r * width + c, klass
-                    tail += 1
-                    pending[_find(cparent, klass)] += 1
+            for side in range(4):  # the cells around the unit
+                if side == 0:
+                    fixed, first, end = unit_top - 1, unit_left, unit_right
+                elif side == 1:
+                    fixed, first, end = unit_bottom, unit_left, unit_right
+                elif side == 2:
+                    fixed, first, end = unit_left - 1, unit_top, unit_bottom
                 else:
-                    root, other = _join(cparent, klass, -mark - 1)
-                    if root != other:
-                        pending[root] += pending[other]
-                        event = True
+                    fixed, first, end = unit_right, unit_top, unit_bottom
+                if fixed < 0 or fixed >= (height if side < 2 else width):
+                    continue
+                for along in range(first, end):
+                    r, c = (fixed, along) if side < 2 else (along, fixed)
+                    if cells[r, c] != 0:
+                        continue
+                    mark = labels[r, c]
+                    if mark > 0:
+                        t, lft, b, rgt = _search_unit(
+                            r, c, sides, box_top, box_left, box_bottom, box_right
+                        )
+                        if n_touched == budget:
+                            return False, counts
+                        labels[t:b, lft:rgt] = -(klass + 1)
+                        touched[n_touched] = t * width + lft
+                        touched_old[n_touched] = mark
+                        n_touched += 1
+                        queue_cell[tail], queue_class[tail] = t * width + lft, klass
+                        tail += 1
+                        pending[_find(cparent, klass)] += 1
+                    else:
+                        root, other = _join(cparent, klass, -mark - 1)
+                        if root != other:
+                            pending[root] += pending[other]
+                            event = True
             root = _find(cparent, klass)
             pending[root] -= 1
             if pending[root] == 0:
@@ -429,11 +463,14 @@ def _relabel_patch(labels, old_counts, cells, top, left, bottom, right, budget):
                 labels[r, c] = label
                 counts[label] += 1
     for t in range(n_touched):
-        r, c = touched[t] // width, touched[t] % width
-        counts[touched_old[t]] -= 1
-        label = final[_find(cparent, -labels[r, c] - 1)]
-        labels[r, c] = label
-        counts[label] += 1
+        unit_top, unit_left, unit_bottom, unit_right = _search_unit(
+            touched[t] // width, touched[t] % width, sides, box_top, box_left, box_bottom, box_right
+        )
+        label = final[_find(cparent, -labels[unit_top, unit_left] - 1)]
+        cells_in_unit = (unit_bottom - unit_top) * (unit_right - unit_left)
+        counts[touched_old[t]] -= cells_in_unit
+        counts[label] += cells_in_unit
+        labels[unit_top:unit_bottom, unit_left:unit_right] = label
     if merged:
         for r in range(height):
             for c in range(width):
@@ -473,8 +510,8 @@ def patched_feasibility(
     (top, left, bottom, right): the pure flags of the nodes meeting it and the blocks
     whose flags flipped painted again (:func:`planner_core.graph.patched_maximal_blocks`),
     the components searched only where the region can have changed them
-    (:func:`_relabel_patch`), or, past a budget of cells searched (an eighth of the map),
-    labelled afresh. ``in_place`` writes ``before``'s arrays
+    (:func:`_relabel_patch`), or, past a budget of blocks and cells searched (an eighth
+    of the map's cells), labelled afresh. ``in_place`` writes ``before``'s arrays
     (:func:`planner_core.arrays.patch_target`)."""
     flags_before = meeting_flags(before.pure, region, grid.layout)
     pure = patch_target(before.pure, in_place)
@@ -485,7 +522,9 @@ def patched_feasibility(
     components = patch_target(before.components, in_place)
     cells = _cell_counts(grid, infeasible)
     budget = max(grid.real_cells // 8, 1)
-    done, counts = _relabel_patch(components, before.component_cells, cells, *region, budget)
+    done, counts = _relabel_patch(
+        components, before.component_cells, cells, pure_sides, *region, budget
+    )
     if not done:
         components, counts = _label_components(pure_sides, _free_cells(grid, infeasible))
     for table in (pure, components, counts):

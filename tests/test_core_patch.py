@@ -216,11 +216,27 @@ def _labelled(free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return labels.astype(np.int32), np.bincount(labels.ravel(), minlength=count + 1)
 
 
+def _pure_sides(free: np.ndarray, most: int) -> np.ndarray:
+    """Log2 sides of aligned blocks of cells all free or all not, tiling the grid, each as
+    large as it can be up to ``2^most``: the blocks the patch's search may take at once."""
+    height, width = free.shape
+    sides = np.full((height, width), 255, dtype=np.uint8)
+    for log in range(most, -1, -1):
+        size = 1 << log
+        for top in range(0, height, size):
+            for left in range(0, width, size):
+                block = np.s_[top : top + size, left : left + size]
+                if (sides[block] == 255).all() and (free[block].all() or not free[block].any()):
+                    sides[block] = log
+    return sides
+
+
 @settings(max_examples=300, deadline=None)
 @given(st.data())
 def test_relabelling_a_patch_finds_the_components_of_a_fresh_labelling(data) -> None:
-    """The patch's search (splits, joins, enclosed pieces) against scipy's labelling of the
-    patched cells, from any labelling of the cells before (here scipy's too)."""
+    """The patch's search (splits, joins, enclosed pieces, pure blocks taken whole) against
+    scipy's labelling of the patched cells, from any labelling of the cells before (here
+    scipy's too)."""
     height, width = data.draw(st.integers(1, 24)), data.draw(st.integers(1, 24))
     walls = data.draw(st.sampled_from([0.2, 0.5, 0.8]))
     free = data.draw(hnp.arrays(np.bool_, (height, width), elements=st.booleans()))
@@ -234,15 +250,18 @@ def test_relabelling_a_patch_finds_the_components_of_a_fresh_labelling(data) -> 
     )
     labels, counts = _labelled(free)
     obstacles = (~patched).astype(np.int32)  # what the kernel reads: obstacles per cell
+    sides = _pure_sides(patched, data.draw(st.integers(0, 3)))
     got_labels = labels.copy()  # relabelled in place
     done, got_counts = _relabel_patch(
-        got_labels, counts, obstacles, top, left, bottom, right, patched.size
+        got_labels, counts, obstacles, sides, top, left, bottom, right, patched.size
     )
     assert done
     want_labels, want_counts = _labelled(patched)
     assert_same_components(got_labels, got_counts, want_labels, want_counts)
     # Past its budget the search gives up, leaving the caller to label afresh.
     got_labels = labels.copy()
-    done, got_counts = _relabel_patch(got_labels, counts, obstacles, top, left, bottom, right, 1)
+    done, got_counts = _relabel_patch(
+        got_labels, counts, obstacles, sides, top, left, bottom, right, 1
+    )
     if done:
         assert_same_components(got_labels, got_counts, want_labels, want_counts)
