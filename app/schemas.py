@@ -192,7 +192,9 @@ def parse_grid(value: Any, *, keep: bool = False) -> np.ndarray:
         )
         message = f"cell (row {r}, col {c}) is out of range: probabilities must be in [0, 1]"
         raise _grid_error("grid_range", message, r, c) from None
-    if keep:  # a null is kept (NaN from here on); a NaN in the JSON is still a bad value
+    if keep and np.isnan(grid).any():
+        # A null is kept (numpy reads it as NaN, as it is from here on); a NaN in the JSON
+        # is still a bad value.
         nulls = np.array([[v is None for v in row] for row in value], dtype=bool)
         bad = first_bad_probability(np.where(nulls, 0.0, grid))
     else:
