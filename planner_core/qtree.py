@@ -534,7 +534,12 @@ def _repair_betas(nodes, delta_y, delta_x, node_beta, layout, height, width):
     best subtree S at t, until no subtree is denser; ``beta_n = 1 / t``.
     """
     scratch = _scratch(1024)
+    lone_from = first_id(layout.levels - 1, layout)  # from here on, children are cells
     for node in nodes:
+        if node >= lone_from:  # the node is its only rooted subtree: the iteration's answer
+            y, x = delta_y[node], delta_x[node]
+            node_beta[node] = x / y if y > 0.0 and x > 0.0 else np.inf
+            continue
         t = 1.0 / node_beta[node]  # the density; 0 where beta_n is inf
         y = x = 0.0
         for _ in range(100):
