@@ -49,6 +49,7 @@ __all__ = [
     "Item",
     "Job",
     "MapVersion",
+    "Optimum",
     "OverTime",
     "Patched",
     "PlanJob",
@@ -164,6 +165,15 @@ class PlanJob(_OnMap):
     shape: PathShape = field(default_factory=PathShape)
 
 
+@dataclass(frozen=True, eq=False)
+class Optimum:
+    """A stream's T_W optimum on version ``version``: its path's blocks, ``(row, col,
+    size)`` per row (int64)."""
+
+    version: int
+    blocks: np.ndarray
+
+
 @dataclass(frozen=True)
 class StreamJob(_OnMap):
     """The anytime stream: a StreamRefinement's JSON per refinement, then how it ended.
@@ -172,7 +182,10 @@ class StreamJob(_OnMap):
     (the clock is the system's, shared by processes), ``deadline`` an instant
     on the same clock, ``resume_after`` the refinements not to send again;
     with ``tree_changes`` each refinement says how its tree's leaves changed;
-    ``shape`` is how its paths are sent.
+    ``shape`` is how its paths are sent. ``settled_on``: the optimum a follow-mode
+    stream settled on at an earlier version; when it still holds
+    (:func:`planner_core.replanning.optimum_holds`) the job sends no refinement and
+    ends ``optimal`` with ``kept``.
     """
 
     problem: PlanningProblem
@@ -182,6 +195,7 @@ class StreamJob(_OnMap):
     resume_after: int
     tree_changes: bool = False
     shape: PathShape = field(default_factory=PathShape)
+    settled_on: Optimum | None = None
 
 
 @dataclass(frozen=True)
@@ -273,10 +287,14 @@ class Refined:
 @dataclass(frozen=True)
 class Ended:
     """A stream ended, after refinement ``last_seq``: why (the planner's stop reason, such
-    as ``optimal``, ``infeasible`` or ``deadline``; or ``time_limit``)."""
+    as ``optimal``, ``infeasible`` or ``deadline``; or ``time_limit``). ``optimum``: the
+    feasible T_W optimum it ended on, if any; ``kept``: that optimum is the job's
+    ``settled_on``, still the optimum, and no refinement was sent."""
 
     reason: str
     last_seq: int
+    optimum: Optimum | None = None
+    kept: bool = False
 
 
 @dataclass(frozen=True)

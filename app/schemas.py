@@ -889,6 +889,14 @@ class StreamSettled(BaseModel):
     map_version: int = Field(description="The map's version the planner is done with.")
     refinements: int = Field(description="Sequence number of its last refinement.")
     elapsed_ms: float = Field(description="Milliseconds since the stream began.")
+    kept_from: int | None = Field(
+        None,
+        description="Set when the optimum the stream settled on at this earlier version is "
+        "still the optimum on `map_version`, with the same path and cost: the patches since "
+        "only raised p(occupied), and none met the path, so no search was made and no "
+        "refinement sent (`refinements` is 0). Null when the stream planned on "
+        "`map_version`.",
+    )
 
 
 class MapChanged(BaseModel):

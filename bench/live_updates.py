@@ -31,8 +31,9 @@ Also with ``--service``, on the same two maps with two planner processes:
 
 - 8 follow-mode streams (``follow=true``) through ``--follow-patches`` patches of 64^2:
   from each ``PATCH`` answer to each stream's first refinement on the new version and
-  to its optimum, beside a stream opened after the patch (planning from scratch), and
-  every stream's last optimum checked against skimage's ``MCP`` on the patched grid;
+  to its optimum (or to its ``settled`` when it kept the optimum it had), beside a
+  stream opened after the patch (planning from scratch), and every stream's path
+  checked against skimage's ``MCP`` on the patched grid;
 - two replicas over one Redis (the tests' redis-server): a patch through one, heard by a
   follow-mode stream on the other (its ``event: map`` and first refinement);
 - a load run: ``--rate`` patches a second for ``--seconds`` with the 8 streams open:
@@ -229,12 +230,24 @@ class _Follower(threading.Thread):
         )
 
     def on(self, version: int) -> list[tuple[float, dict]]:
-        """The refinements on ``version``, with when they came."""
-        return [
+        """The refinements on ``version``, with when they came; or, when the stream kept an
+        earlier version's optimum on it (no refinement), its ``settled``."""
+        refinements = [
             (at, data)
             for at, kind, data in self.events
             if kind == "refinement" and data["map_version"] == version
         ]
+        settled = [
+            (at, data)
+            for at, kind, data in self.events
+            if kind == "settled" and data["map_version"] == version
+        ]
+        return refinements or settled
+
+    def path(self) -> dict:
+        """The stream's path now: its last refinement (on the last version, or on one whose
+        optimum later versions kept)."""
+        return [data for _, kind, data in self.events if kind == "refinement"][-1]
 
 
 def _settle(followers: list[_Follower], version: int, seconds: float = 600.0) -> None:
@@ -259,10 +272,11 @@ def _follow(url: str, pairs: list[tuple]) -> list[_Follower]:
 def _check_optima(
     followers: list[_Follower], pairs: list[tuple], grid: np.ndarray, version: int
 ) -> None:
-    """Every stream's last refinement on ``version`` is the optimum of ``grid``, as an
+    """Every stream settled on ``version``, its path the optimum of ``grid``, as an
     independent solver has it (:func:`_optimum`)."""
     for follower, (a, b) in zip(followers, pairs, strict=True):
-        optimum = follower.on(version)[-1][1]
+        assert follower.settled(version)
+        optimum = follower.path()
         assert optimum["optimal"], optimum
         assert np.isclose(optimum["cost"], _optimum(grid, a, b), rtol=1e-9), (optimum, a, b)
 
@@ -298,7 +312,7 @@ def follow_rows(patches: int) -> list[str]:
             pairs = _free_pairs(occ, FOLLOWERS, rng)
             followers = _follow(url, pairs)
             grid = occ.copy()
-            first, feasible, fresh, last = [], [], [], []
+            first, feasible, fresh, last, kept = [], [], [], [], 0
             for index in range(patches):
                 body = _block(rng, occ.shape, 64, index)
                 response = c.patch(map_url, json=body)
@@ -311,7 +325,9 @@ def follow_rows(patches: int) -> list[str]:
                     run = follower.on(version)
                     first.append(run[0][0] - answered)
                     last.append(run[-1][0] - answered)
-                    if run[-1][1]["feasible"]:
+                    if run[-1][1].get("kept_from") is not None:
+                        kept += 1  # an optimum kept is a feasible one
+                    if run[-1][1].get("feasible", True):
                         feasible.append(first[-1])
                 a, b = pairs[0]
                 began = time.perf_counter()
@@ -324,7 +340,8 @@ def follow_rows(patches: int) -> list[str]:
         rows.append(
             f"{name:<24} {_percentile(first, 50):>9.1f} {_percentile(first, 99):>8.1f} "
             f"{_percentile(feasible, 50):>9.1f} {_percentile(feasible, 99):>8.1f} "
-            f"{infeasible:>10.0f} {_percentile(last, 50):>9.0f} {_percentile(last, 99):>8.0f} "
+            f"{infeasible:>10.0f} {100.0 * kept / len(first):>5.0f} "
+            f"{_percentile(last, 50):>9.0f} {_percentile(last, 99):>8.0f} "
             f"{_percentile(fresh, 50):>9.1f} {_percentile(fresh, 99):>8.1f}"
         )
         print(rows[-1], flush=True)
@@ -513,16 +530,19 @@ def main() -> None:
         header = "{:<24} {:>7} {:>9} {:>8} {:>9} {:>8} {:>10}".format(*columns)
         title = "Through the service (ms; visible: PATCH sent to a plan on the version):"
         lines += _table(title, header) + service_rows(args.patches)
-        columns = ("map", "first p50", "p99", "feasible", "p99", "infeasible")
+        columns = ("map", "first p50", "p99", "feasible", "p99", "infeasible", "kept")
         columns += ("optimum p50", "p99", "new p50", "p99")
-        header = "{:<24} {:>9} {:>8} {:>9} {:>8} {:>10} {:>9} {:>8} {:>9} {:>8}".format(*columns)
+        header = "{:<24} {:>9} {:>8} {:>9} {:>8} {:>10} {:>5} {:>9} {:>8} {:>9} {:>8}"
+        header = header.format(*columns)
         title = (
             f"{FOLLOWERS} follow-mode streams, {args.follow_patches} patches of 64^2 (ms after "
             "the PATCH answer: each stream's first refinement and its optimum on the new "
-            "version; feasible: the first refinements of the versions with a feasible path, "
-            "infeasible: the share (%) of those without, whose first refinement is the "
-            "least-obstacle optimum; new: a stream opened after the patch, to its first "
-            "refinement):"
+            "version, or its settled when it kept the optimum it had; feasible: the first "
+            "refinements of the versions with a feasible path, infeasible: the share (%) of "
+            "those without, whose first refinement is the least-obstacle optimum; kept: the "
+            "share (%) of the streams' versions that kept their optimum (the patch only "
+            "raised costs, off their path: no search); new: a stream opened after the patch, "
+            "to its first refinement):"
         )
         lines += _table(title, header) + follow_rows(args.follow_patches)
         columns = ("map", "map p50", "p99", "first p50", "p99")

@@ -54,8 +54,13 @@ an :class:`XY` or ``{"x": .., "y": ..}``."""
 
 
 def _fields(cls: type, data: Mapping[str, Any]) -> dict[str, Any]:
-    """The values of ``cls``'s fields in ``data`` (other keys are ignored)."""
-    return {field.name: data[field.name] for field in dataclasses.fields(cls)}
+    """The values of ``cls``'s fields in ``data`` (other keys are ignored; a field with a
+    default may be missing, as from a service older than it)."""
+    return {
+        field.name: data[field.name]
+        for field in dataclasses.fields(cls)
+        if field.name in data or field.default is dataclasses.MISSING
+    }
 
 
 @dataclass(frozen=True)
@@ -259,12 +264,15 @@ class Done:
 @dataclass(frozen=True)
 class Settled:
     """A follow-mode stream's ``event: settled``: the planner is done with ``map_version``
-    (``optimal``, or ``infeasible``), and the stream waits for the map's next version."""
+    (``optimal``, or ``infeasible``), and the stream waits for the map's next version.
+    ``kept_from``: the optimum it settled on at that earlier version is still the optimum
+    (same path, same cost; no refinement was sent), or None."""
 
     reason: Literal["optimal", "infeasible"]
     map_version: int
     refinements: int
     elapsed_ms: float
+    kept_from: int | None = None
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> Settled:

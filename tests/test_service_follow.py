@@ -139,6 +139,52 @@ def test_a_follow_stream_plans_every_version_to_its_optimum(http: httpx.Client) 
     assert _optimum(_patched()) == _optimum(_patched(WALL, GAP)) < _optimum(_patched(WALL))
 
 
+OFF_PATH = {"top": 2, "left": 8, "values": [[1.0] * 4] * 3}
+"""Obstacles away from the straight optimum along row 12 (costs only rise)."""
+CLEARED = {"top": 2, "left": 8, "values": [[0.0] * 4] * 3}
+"""The same cells cleared again (costs fall)."""
+
+
+def test_a_follow_stream_keeps_its_optimum_while_patches_only_raise_costs_off_its_path(
+    http: httpx.Client,
+) -> None:
+    map_id = _upload(http)
+    url = f"/maps/{map_id}/plan/stream"
+    with connect_sse(http, "POST", url, json={**BODY, "follow": True}) as source:
+        events = _events(source)
+        *first, settled = _until(events, "settled")
+        _check_version(first, 1, _patched())
+        assert settled.data["kept_from"] is None
+        # Obstacles off the path: the optimum holds, so no search and no refinement.
+        assert _patch(http, map_id, OFF_PATH)["version"] == 2
+        changed, settled = _until(events, "settled")
+        assert (changed.event, changed.id) == ("map", "2-0")
+        assert settled.data == {
+            **settled.data,
+            "reason": "optimal",
+            "map_version": 2,
+            "refinements": 0,
+            "kept_from": 1,
+        }
+        assert first[-1].data["cost"] == pytest.approx(_optimum(_patched(OFF_PATH)), rel=1e-9)
+        # A resume names version 2 with no refinement on it: the stream plans it afresh.
+        headers = {"Last-Event-ID": "2-0"}
+        with connect_sse(http, "POST", url, json=BODY, headers=headers) as resumed:
+            *run, _ = _until(_events(resumed), "done")
+        _check_version(run, 2, _patched(OFF_PATH))
+        assert run[-1].data["path"] == first[-1].data["path"]
+        # Cleared again, costs fall: the stream plans, to the same optimum.
+        assert _patch(http, map_id, CLEARED)["version"] == 3
+        changed, *run, settled = _until(events, "settled")
+        _check_version(run, 3, _patched(OFF_PATH, CLEARED))
+        assert settled.data["kept_from"] is None
+        # A wall across its path: it plans again, to a costlier optimum.
+        assert _patch(http, map_id, WALL)["version"] == 4
+        changed, *run, settled = _until(events, "settled")
+        _check_version(run, 4, _patched(OFF_PATH, CLEARED, WALL))
+        assert settled.data["kept_from"] is None
+
+
 def test_a_stream_still_refining_moves_to_the_new_version(
     server: Server, http: httpx.Client
 ) -> None:
@@ -369,7 +415,14 @@ def test_follow_streams_keep_their_connections_through_a_burst_of_patches(
     optimum = _optimum(grid)
     for events in streams:
         assert not [e for e in events if e.event in ("error", "done")], events
-        *_, final, settled = events
+        settled = events[-1]
         assert (settled.event, settled.data["map_version"]) == ("settled", last)
-        assert final.data["map_version"] == last
+        # Its path is the last refinement: on the last version, or, when the last version
+        # kept an optimum (patches that only raised costs off the path), on one before.
+        final = [e for e in events if e.event == "refinement"][-1]
+        kept_from = settled.data["kept_from"]
+        if kept_from is None:
+            assert final.data["map_version"] == last
+        else:
+            assert final.data["map_version"] <= kept_from < last
         assert final.data["optimal"] and final.data["cost"] == pytest.approx(optimum, rel=1e-9)

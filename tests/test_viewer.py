@@ -603,6 +603,26 @@ def test_erasing_the_wall_gives_back_the_first_optimum(
     assert_no_errors(w)
 
 
+def test_obstacles_off_the_path_keep_the_drawn_optimum(
+    watched: Watched, server: Server, client: httpx.Client, free_map: str
+) -> None:
+    """A patch that only raises costs away from the path: the stream keeps its optimum
+    (`settled` with `kept_from`), and the page shows it as the new version's path."""
+    w, page = watched, watched.page
+    open_settled(w, server, free_map)
+    free_optimum = w.attr("cost")
+    body = {"top": 2, "left": 10, "values": np.ones((3, 3)).tolist()}
+    patched = client.patch(f"/maps/{free_map}", json=body)
+    assert patched.status_code == 200, patched.text
+    wait_settled_on(w, 2)
+    assert w.attr("cost") == free_optimum
+    assert float(free_optimum) == pytest.approx(reference_optimum(grid_of(client, free_map)))
+    assert page.inner_text("#panel-optimal") == "true"
+    assert "the optimum of version 1 still holds" in page.inner_text("#message")
+    assert_only_the_service_was_asked(w, server)
+    assert_no_errors(w)
+
+
 def test_painted_cells_go_out_as_one_patch_with_null_elsewhere(
     watched: Watched, server: Server
 ) -> None:

@@ -59,7 +59,7 @@ from fastapi import Request
 from fastapi.responses import StreamingResponse
 
 from app.files import DiskFullError
-from app.protocol import Died, Ended, Item, Refined, StreamJob
+from app.protocol import Died, Ended, Item, Optimum, Refined, StreamJob
 from app.schemas import MapChanged, PatchRegion, StreamDone, StreamSettled
 from app.web.planning import MapWatch, Planning, Region
 from app.web.pool import JobHandle, PlannersBusyError
@@ -126,6 +126,11 @@ class OpenStream:
     watch: MapWatch | None = None
     reason: str = "cancelled"
     last_seq: int = field(init=False)
+    optimum: Optimum | None = None
+    """The feasible optimum the last job ended on: a follow-mode stream's next job keeps it
+    when it still holds (:attr:`app.protocol.StreamJob.settled_on`)."""
+    kept_from: int | None = None
+    """The version whose optimum the last job kept, if it kept one."""
 
     def __post_init__(self) -> None:
         self.last_seq = self.job.resume_after
@@ -231,14 +236,18 @@ def _event(event: bytes, data: bytes, event_id: str | None = None) -> bytes:
 
 def _ended(opened: OpenStream, event: Literal["done", "settled"], reason: str) -> bytes:
     """The stream's ``done``, or a follow-mode stream's ``settled`` on its version: the same
-    fields, where the refinements stopped."""
-    model = StreamDone if event == "done" else StreamSettled
-    data = model(
-        reason=reason,
-        map_version=opened.version,
-        refinements=opened.last_seq,
-        elapsed_ms=_ms(time.monotonic() - opened.job.began),
-    )
+    fields, where the refinements stopped (``settled`` also says when it kept the optimum
+    of an earlier version)."""
+    fields: dict[str, Any] = {
+        "reason": reason,
+        "map_version": opened.version,
+        "refinements": opened.last_seq,
+        "elapsed_ms": _ms(time.monotonic() - opened.job.began),
+    }
+    if event == "done":
+        data = StreamDone(**fields)
+    else:
+        data = StreamSettled(**fields, kept_from=opened.kept_from)
     return _event(event.encode(), data.model_dump_json().encode())
 
 
@@ -312,7 +321,12 @@ async def _replan(opened: OpenStream) -> bytes | None:
         record, region = opened.watch.take()
         changed = _map_changed(record.version, opened.version, region)
         opened.record = record
-        opened.job = replace(opened.job, map=record.at, resume_after=0)
+        opened.job = replace(
+            opened.job,
+            map=record.at,
+            resume_after=0,
+            settled_on=opened.optimum if opened.follow else None,
+        )
         opened.last_seq = 0
         await opened.planning.ensure_prepared(record)
     if opened.handle is None:
@@ -370,8 +384,11 @@ async def plan_events(
             case Refined(seq=seq, version=version, data=data):
                 opened.last_seq = seq
                 yield _event(b"refinement", data, event_id(version, seq))
-            case Ended(reason, last_seq):
+            case Ended(reason, last_seq, optimum, kept):
                 opened.reason, opened.last_seq = reason, last_seq
+                previous = opened.optimum
+                opened.optimum = optimum
+                opened.kept_from = previous.version if kept and previous is not None else None
                 opened.ended()
                 if opened.follow and reason in SETTLED_REASONS:
                     yield _ended(opened, "settled", reason)

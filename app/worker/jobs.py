@@ -9,6 +9,7 @@ are made here, JSON already, from the models of :mod:`app.answers`.
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -24,6 +25,7 @@ from app.protocol import (
     ImageJob,
     Item,
     Job,
+    Optimum,
     PlanJob,
     PrepareJob,
     Refined,
@@ -33,8 +35,11 @@ from app.protocol import (
 from app.worker.maps import LoadedMaps
 from mapio.render import occupancy_png
 from planner_core import AnytimePlanner, Termination, plan_steps
+from planner_core.replanning import optimum_holds
 
 __all__ = ["JobState", "PlanOverTimeError", "TooManyLeavesError", "steps"]
+
+log = logging.getLogger("qtree.worker")
 
 Steps = Iterator[Item | None]
 
@@ -86,18 +91,32 @@ def _ms(seconds: float) -> float:
 
 def _stream(job: StreamJob, maps: LoadedMaps, state: JobState) -> Steps:
     """A stream on one version of its map: each refinement after the first ``resume_after``,
-    then its end."""
+    then its end; or, when the optimum it settled on before still holds, only the end."""
     with maps.reading(job.map, job.problem.params) as (held, costs):
+        settled = job.settled_on
+        if settled is not None:
+            changes = held.changes_since(settled.version)
+            if changes is not None and optimum_holds(settled.blocks, changes):
+                fields = {
+                    "map": job.map.map_id,
+                    "version": held.version,
+                    "kept_from": settled.version,
+                }
+                log.debug("optimum kept", extra={"fields": fields})
+                yield Ended("optimal", 0, Optimum(held.version, settled.blocks), kept=True)
+                return
         pmap = held.pmap
         planner = AnytimePlanner(pmap, job.problem, costs=costs)
         termination = Termination(deadline=job.deadline, cancelled=lambda: state.over_time)
         seq = 0
         sent_leaves = np.empty(0, dtype=np.int64)  # the leaves of the last tree sent
+        last = None
         for ref in planner.steps(termination):
             if ref is None:
                 yield None  # a slice of work: other jobs may run now
                 continue
             seq += 1
+            last = ref
             if seq <= job.resume_after:
                 continue
             changes = None
@@ -110,7 +129,10 @@ def _stream(job: StreamJob, maps: LoadedMaps, state: JobState) -> Steps:
             data = answers.shaped(event, job.shape).model_dump_json().encode()
             yield Refined(seq, held.version, data)
     reason = "time_limit" if state.over_time else str(planner.stop_reason)
-    yield Ended(reason, seq)
+    optimum = None
+    if reason == "optimal" and last is not None and last.optimal and last.path.feasible:
+        optimum = Optimum(held.version, last.path.blocks)
+    yield Ended(reason, seq, optimum)
 
 
 def _plan(job: PlanJob, maps: LoadedMaps, state: JobState) -> Steps:

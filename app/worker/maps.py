@@ -39,6 +39,7 @@ from app.prepared import PreparedFiles, read_arrays, write_arrays
 from app.protocol import MapVersion
 from planner_core import BlockCosts, CostParameters, PlanningMap, prepare_map
 from planner_core.costs import patched_costs
+from planner_core.replanning import GridChange
 
 __all__ = ["LOADED_COST_TABLES", "LOADED_MAPS", "LoadedMaps", "Versioned", "cost_table"]
 
@@ -49,6 +50,10 @@ LOADED_MAPS = 8
 
 LOADED_COST_TABLES = 16
 """Cost tables a process keeps mapped, across its maps."""
+
+KEPT_CHANGES = 64
+"""Patches a process remembers of each map it patched (:attr:`Versioned.changes`): a stream
+that settled more versions back than these plans again."""
 
 
 def cost_table(pmap: PlanningMap, params: CostParameters) -> BlockCosts:
@@ -76,6 +81,16 @@ class Versioned:
     as_written: bool = False
     """Whether its arrays are still its files' pages: a version on disk, mapped, that no
     patch has written yet."""
+    changes: tuple[GridChange, ...] = ()
+    """The patches this process applied to make it, the last :data:`KEPT_CHANGES`."""
+
+    def changes_since(self, version: int) -> list[GridChange] | None:
+        """The patches after ``version`` up to this one; None when this process did not
+        apply them all (it met the map at a later version)."""
+        since = [change for change in self.changes if change.version > version]
+        if len(since) != self.version - version:
+            return None
+        return since
 
 
 class LoadedMaps:
@@ -108,13 +123,19 @@ class LoadedMaps:
             if not held.own:
                 held = self._mapped(MapVersion(ref.key, ref.map_id, 1), held.costs)
             in_place = held.readers == 0
-            values = patch.values_over(held.pmap.grid.occupancy)
+            before = held.pmap.grid.occupancy
+            values = patch.values_over(before)
+            top, left, bottom, right = patch.box
+            change = GridChange(
+                patch.version, patch.box, bool(np.all(values >= before[top:bottom, left:right]))
+            )
             pmap = held.pmap.patched(patch.top, patch.left, values, in_place)
             costs = {
                 params: patched_costs(table, pmap.grid, patch.box, in_place)
                 for params, table in held.costs.items()
             }
-            held = Versioned(patch.version, pmap, costs)
+            changes = (*held.changes, change)[-KEPT_CHANGES:]
+            held = Versioned(patch.version, pmap, costs, changes=changes)
             fields = {"map": ref.map_id, "version": patch.version, "in_place": in_place}
             log.debug("patch applied", extra={"fields": fields})
         self._patched[ref.map_id] = held
@@ -162,7 +183,9 @@ class LoadedMaps:
         held = self._patched.get(ref.map_id)
         if held is None or held.version != ref.version or held.as_written:
             return
-        self._patched[ref.map_id] = self._mapped(ref, held.costs)
+        mapped = self._mapped(ref, held.costs)
+        mapped.changes = held.changes  # the same version, as this process made it
+        self._patched[ref.map_id] = mapped
         del held
         gc.collect()  # a finished job's frames may hold the old pages in a cycle
         release_memory()

@@ -48,6 +48,8 @@ const viewer = {
   drawnSeqs: new Set(),
   firstDrawPending: false,
   version: null,
+  // The last refinement's event data: a version that keeps its optimum shows it again.
+  lastRefinement: null,
   // The map's picture: the newest version wanted, the one last fetched (the picture is of
   // that version or a later one), and whether a fetch is on its way.
   picture: { wanted: 0, asked: 0, loading: false },
@@ -439,7 +441,18 @@ function plan() {
   source.addEventListener("map", (event) => mapChanged(event));
   source.addEventListener("settled", (event) => {
     const settled = JSON.parse(event.data);
-    const summary = `${settled.refinements} refinements in ${settled.elapsed_ms} ms`;
+    if (settled.kept_from !== null && viewer.lastRefinement) {
+      // The optimum of an earlier version still holds: it is this version's path, and its
+      // one refinement.
+      const kept = JSON.parse(viewer.lastRefinement);
+      kept.map_version = settled.map_version;
+      kept.seq = 1;
+      received({ data: JSON.stringify(kept) });
+    }
+    const summary =
+      settled.kept_from === null
+        ? `${settled.refinements} refinements in ${settled.elapsed_ms} ms`
+        : `the optimum of version ${settled.kept_from} still holds (no search)`;
     const why = viewer.refinements.at(-1)?.infeasible?.detail;
     setState(
       "settled",
@@ -492,6 +505,7 @@ function stop(message) {
 }
 
 function received(event) {
+  viewer.lastRefinement = event.data;
   const refinement = JSON.parse(event.data);
   // Every new version is announced by `event: map`; this catches a stream that did not.
   if (viewer.version !== null && refinement.map_version !== viewer.version) {
