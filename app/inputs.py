@@ -11,22 +11,9 @@ from __future__ import annotations
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Annotated
-
-from fastapi import Query
 
 from app.errors import InputError, Location
-from app.schemas import (
-    EPSILON_DOC,
-    LAMBDA1_DOC,
-    LAMBDA2_DOC,
-    Epsilon,
-    Lambda1,
-    Lambda2,
-    PathFormat,
-    PathShape,
-    WorldPoint,
-)
+from app.schemas import PathFormat, PathShape, WorldPoint
 from mapio import WorldFrame
 from planner_core import CostParameters, InvalidInputError, PlanningProblem
 
@@ -140,25 +127,6 @@ def cost_parameters(
     """Problem 1's parameters, checked by planner_core (422 naming the one at fault)."""
     with planner_inputs(location):
         return CostParameters(epsilon=epsilon, lambda1=lambda1, lambda2=lambda2)
-
-
-async def cost_query(
-    epsilon: Annotated[Epsilon, Query(description=EPSILON_DOC)] = 0.5,
-    lambda1: Annotated[Lambda1, Query(description=LAMBDA1_DOC)] = 0.001,
-    lambda2: Annotated[Lambda2, Query(description=LAMBDA2_DOC)] = 1.0,
-) -> CostParameters:
-    """The cost parameters of a query string (a dependency)."""
-    return cost_parameters(epsilon, lambda1, lambda2, "query")
-
-
-FORMAT_DOC = (
-    "plan: each path a list of **Block**; nav_path: each path a nav_msgs/Path (**NavPath**: "
-    "a pose at each block's centre, frame 'map'), on maps with a world frame only."
-)
-WAYPOINTS_DOC = (
-    "Send each path as its waypoints: its ends and the blocks where it turns (the same path "
-    "and cost; the blocks between two waypoints run straight from one to the other)."
-)
 
 
 def path_shape(geometry: MapGeometry, path_format: PathFormat, waypoints: bool) -> PathShape:
