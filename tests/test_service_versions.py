@@ -13,6 +13,7 @@ from pathlib import Path
 
 import httpx
 import numpy as np
+import pytest
 from live import live_server
 from reference import reference_cell_costs, reference_finest_cost
 
@@ -20,6 +21,8 @@ SIDE = 96
 START, GOAL = (2, 2), (93, 93)
 PATCHES = 6
 LAST_PATCH = {"top": 20, "left": 30, "values": [[1.0]]}
+
+pytestmark = pytest.mark.slow  # starts services of its own, two in a row
 
 
 def _own_prepared_bytes(pid: int, root: Path) -> int:
