@@ -1,7 +1,7 @@
 """Atomic writes: a file or a folder of files appears whole, or not at all.
 
 Everything the service writes to disk (a stored map, a prepared map, its
-cost tables, its picture) goes through these two functions, with one rule:
+cost tables, its picture) goes through these functions, with one rule:
 write under a hidden temporary name beside the target, fsync what was
 written, rename into place, fsync the parent folder. A process killed at
 any point leaves the old state or the new one, plus at most a hidden
@@ -17,11 +17,18 @@ import errno
 import os
 import secrets
 import shutil
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Generator, Iterator, Mapping
 from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["DiskFullError", "Writer", "is_temporary", "write_file", "write_folder"]
+__all__ = [
+    "DiskFullError",
+    "Writer",
+    "is_temporary",
+    "write_file",
+    "write_folder",
+    "writing_folder",
+]
 
 
 class DiskFullError(OSError):
@@ -103,6 +110,19 @@ def write_folder(
         content first), keep it and return False; otherwise raise
         :class:`FileExistsError`.
     """
+    steps = writing_folder(folder, contents, exist_ok=exist_ok)
+    while True:
+        try:
+            next(steps)
+        except StopIteration as done:
+            return done.value
+
+
+def writing_folder(
+    folder: Path, contents: Mapping[str, bytes | Writer], *, exist_ok: bool = False
+) -> Generator[None, None, bool]:
+    """:func:`write_folder` a file at a time: a step after each file is written, so a caller
+    can do other work between them. Closed before its end, it leaves nothing behind."""
     folder.parent.mkdir(parents=True, exist_ok=True)
     temporary = _temporary(folder)
     with _room_for(folder):
@@ -110,6 +130,7 @@ def write_folder(
         try:
             for name, content in contents.items():
                 _write(temporary / name, content)
+                yield
             _fsync_dir(temporary)
             try:
                 temporary.rename(folder)

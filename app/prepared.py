@@ -22,12 +22,12 @@ import contextlib
 import hashlib
 import os
 import shutil
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 import numpy as np
 
-from app.files import Writer, is_temporary, write_file, write_folder
+from app.files import Writer, is_temporary, write_file, writing_folder
 from app.protocol import GridPatch
 from planner_core import CostParameters
 
@@ -79,14 +79,19 @@ def write_arrays(folder: Path, arrays: Mapping[str, np.ndarray]) -> int:
     If ``folder`` exists already (another process wrote the same content
     first), it is kept (:func:`app.files.write_folder`).
     """
+    for _ in _writing_arrays(folder, arrays):
+        pass
+    return sum(np.asarray(array).nbytes for array in arrays.values())
+
+
+def _writing_arrays(folder: Path, arrays: Mapping[str, np.ndarray]) -> Iterator[None]:
+    """:func:`write_arrays` an array at a time (:func:`app.files.writing_folder`)."""
 
     def npy(array: np.ndarray) -> Writer:
         return lambda file: np.save(file, np.asarray(array), allow_pickle=False)
 
-    write_folder(
-        folder, {f"{name}.npy": npy(array) for name, array in arrays.items()}, exist_ok=True
-    )
-    return sum(np.asarray(array).nbytes for array in arrays.values())
+    contents = {f"{name}.npy": npy(array) for name, array in arrays.items()}
+    yield from writing_folder(folder, contents, exist_ok=True)
 
 
 def read_arrays(folder: Path) -> dict[str, np.ndarray]:
@@ -148,13 +153,19 @@ class PreparedFiles:
         version: int,
         map_arrays: Mapping[str, np.ndarray],
         costs: Mapping[CostParameters, Mapping[str, np.ndarray]],
-    ) -> None:
-        """Write a later version of a map whole: its prepared arrays and cost tables, each
-        folder atomically, the map's last; then drop the map's written versions past the
-        newest :data:`KEPT_VERSIONS`."""
-        for params, arrays in costs.items():
-            write_arrays(self.costs_folder(key, params, map_id, version), arrays)
-        write_arrays(self.map_folder(key, map_id, version), map_arrays)
+    ) -> Iterator[None]:
+        """Write a later version of a map whole, an array at a time (a step after each): its
+        cost tables and prepared arrays, each folder atomically, the map's last; then drop
+        the map's written versions past the newest :data:`KEPT_VERSIONS`. Closed before its
+        end, or failing, it removes what it wrote of the version (a version without its
+        map's folder is not written: no process maps it)."""
+        try:
+            for params, arrays in costs.items():
+                yield from _writing_arrays(self.costs_folder(key, params, map_id, version), arrays)
+            yield from _writing_arrays(self.map_folder(key, map_id, version), map_arrays)
+        except BaseException:  # closed, or a full disk: nothing of the version stays
+            shutil.rmtree(self._version_folder(key, map_id, version), ignore_errors=True)
+            raise
         for older in self._written_versions(key, map_id)[:-KEPT_VERSIONS]:
             shutil.rmtree(self._version_folder(key, map_id, older), ignore_errors=True)
 

@@ -219,7 +219,9 @@ class AbstractionJob(_OnMap):
 @dataclass(frozen=True)
 class WriteVersionJob(_OnMap):
     """Write the map's latest version (``map.version`` or later) whole into the prepared
-    files, and map it from there; answered with the version (1: nothing to write)."""
+    files, and map it from there; answered with the version (1: nothing to write; 0: a patch
+    overtook the write, which left nothing). The planner process runs it when no other job
+    waits, a step per array."""
 
 
 Job = PrepareJob | PlanJob | StreamJob | AbstractionJob | ImageJob | WriteVersionJob

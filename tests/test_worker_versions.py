@@ -9,6 +9,7 @@ import numpy as np
 
 from app.prepared import PreparedFiles, content_key
 from app.protocol import GridPatch, MapVersion
+from app.worker.loop import _Running
 from app.worker.maps import LoadedMaps
 from planner_core import CostParameters, prepare_map
 
@@ -76,6 +77,16 @@ def _patched_through(grid: np.ndarray, patches: list[GridPatch]) -> np.ndarray:
     return patched
 
 
+def _written(maps: LoadedMaps, ref: MapVersion) -> int | None:
+    """Run a version's write (:meth:`LoadedMaps.write_version`) to its end; its steps."""
+    writing = maps.write_version(ref)
+    while True:
+        try:
+            next(writing)
+        except StopIteration as done:
+            return done.value
+
+
 def _file_of(array: np.ndarray) -> Path | None:
     """The file an array maps (through the views on it), if it maps one."""
     while array is not None and not isinstance(array, np.memmap):
@@ -92,8 +103,8 @@ def test_a_version_written_whole_is_mapped_from_its_files_and_later_processes_st
     params = CostParameters()
     other = LoadedMaps(maps.files)  # a second process, at version 3 on its own pages
     other_held = other.at(MapVersion(key, "m", 3))
-    assert maps.write_version(MapVersion(key, "m", 2)) == 2
-    assert maps.write_version(MapVersion(key, "m", 3)) == 3
+    assert _written(maps, MapVersion(key, "m", 2)) == 2
+    assert _written(maps, MapVersion(key, "m", 3)) == 3
     held = maps.at(MapVersion(key, "m", 3))
     assert held.as_written
     written = maps.files.map_folder(key, "m", 3)
@@ -121,7 +132,52 @@ def test_a_version_written_whole_is_mapped_from_its_files_and_later_processes_st
         fifth.costs[params].units, prepare_map(patched).block_costs(params).units
     )
     # Two written versions are kept: the newest, and the one before.
-    assert maps.write_version(MapVersion(key, "m", 5)) == 5
+    assert _written(maps, MapVersion(key, "m", 5)) == 5
     assert maps.files.written_version(key, "m", 4) == 3
     assert maps.files.written_version(key, "m", 2) == 1
-    assert maps.write_version(MapVersion(key, "m", 1)) == 5  # the latest, written already
+    assert _written(maps, MapVersion(key, "m", 1)) == 5  # the latest, written already
+
+
+def test_a_patch_between_the_steps_of_a_write_gives_it_up_and_leaves_nothing(
+    tmp_path: Path,
+) -> None:
+    grid = np.zeros((64, 64))
+    patches = [_wall(v, 2 * v) for v in (2, 3, 4)]
+    maps, key = _maps_with_patches(tmp_path, grid, patches)
+    maps.at(MapVersion(key, "m", 3))
+    writing = maps.write_version(MapVersion(key, "m", 3))
+    arrays = len(maps.at(MapVersion(key, "m", 3)).pmap.to_arrays())
+    next(writing)  # one array written
+    fourth = maps.at(MapVersion(key, "m", 4))  # a patch in place, between two steps
+    assert not fourth.as_written
+    try:
+        next(writing)
+    except StopIteration as done:
+        assert done.value is None
+    else:
+        raise AssertionError("the write went on after a patch wrote its arrays")
+    version_folders = list((maps.files.folder(key) / "patches" / "m").glob("version-*"))
+    assert version_folders == [] and maps.files.written_version(key, "m", 4) == 1
+    # The next write makes version 4 whole: a step per array (the default cost table's and
+    # the map's), then the answer.
+    writing = maps.write_version(MapVersion(key, "m", 4))
+    costs = len(fourth.costs[CostParameters()].to_arrays())
+    steps = 0
+    while True:
+        try:
+            next(writing)
+            steps += 1
+        except StopIteration as done:
+            assert done.value == 4
+            break
+    assert steps == arrays + costs
+    assert maps.at(MapVersion(key, "m", 4)).as_written
+    _same_tables(maps.at(MapVersion(key, "m", 4)).pmap, _patched_through(grid, patches))
+
+
+def test_a_version_write_is_stepped_only_when_no_other_job_waits() -> None:
+    write = _Running(1, iter(()), arrived=0, background=True)
+    fresh = _Running(2, iter(()), arrived=1)
+    answered = _Running(3, iter(()), arrived=2, cpu=5.0, answered=True)
+    order = sorted([write, fresh, answered], key=_Running.priority)
+    assert [job.job_id for job in order] == [2, 3, 1]

@@ -327,6 +327,9 @@ class Planning:
             log.error(f"a version could not be written: {item}", extra={"fields": fields})
             return
         version = int(item.payload)
+        if version == 0:  # overtaken by a patch, which waits to be written in turn
+            log.debug("version write overtaken", extra={"fields": fields})
+            return
         latest = self._records.get(record.id, record)
         if version >= latest.version:
             self._unwritten_cells.pop(record.id, None)

@@ -179,7 +179,8 @@ def _prepare(job: PrepareJob, maps: LoadedMaps) -> Steps:
 
 
 def _write_version(job: WriteVersionJob, maps: LoadedMaps) -> Steps:
-    yield Answer(maps.write_version(job.map))
+    version = yield from maps.write_version(job.map)
+    yield Answer(0 if version is None else version)
 
 
 def _image(job: ImageJob, maps: LoadedMaps) -> Steps:

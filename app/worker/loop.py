@@ -10,7 +10,8 @@ one after the other (the k-th after k first refinements' work), not all
 together at the end, as sharing the CPU among them would. Then it always
 steps the job that has used the least CPU so far (least attained service),
 so a stream's later, larger refinements never hold up another's first one,
-and short jobs finish first. Between steps it reads the pipe, so a
+and short jobs finish first. A map's version written whole waits until no
+other job runs, and goes a file at a time. Between steps it reads the pipe, so a
 cancellation or a new job waits at most one step.
 """
 
@@ -45,6 +46,7 @@ from app.protocol import (
     Reply,
     Start,
     TooManyLeaves,
+    WriteVersionJob,
     Written,
     is_final,
 )
@@ -80,9 +82,15 @@ class _Running:
     state: JobState = field(default_factory=JobState)
     cpu: float = 0.0
     answered: bool = False
+    background: bool = False
+    """Whether no client waits for it (a version written whole): it runs only when no
+    other job does."""
 
     def priority(self) -> tuple[int, float]:
-        """The loop steps the job with the smallest: fresh jobs by arrival, then by CPU."""
+        """The loop steps the job with the smallest: fresh jobs by arrival, then by CPU,
+        then the background ones."""
+        if self.background:
+            return (2, self.arrived)
         if not self.answered and self.cpu < FRESH_CPU_S:
             return (0, self.arrived)
         return (1, self.cpu)
@@ -169,7 +177,11 @@ def _serve(conn: Connection, prepared_root: str, max_job_seconds: float) -> None
                     log.debug("job started", extra={"fields": fields})
                     state = JobState()
                     running[job_id] = _Running(
-                        job_id, steps(job, maps, state), next(arrivals), state
+                        job_id,
+                        steps(job, maps, state),
+                        next(arrivals),
+                        state,
+                        background=isinstance(job, WriteVersionJob),
                     )
                 case Cancel(job_id):
                     log.debug("job cancelled", extra={"fields": {"job": job_id}})

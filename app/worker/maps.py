@@ -28,7 +28,7 @@ from __future__ import annotations
 import contextlib
 import gc
 import logging
-from collections.abc import Iterable, Iterator
+from collections.abc import Generator, Iterable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -160,19 +160,30 @@ class LoadedMaps:
         }
         return Versioned(version, pmap, costs, as_written=True)
 
-    def write_version(self, ref: MapVersion) -> int:
+    def write_version(self, ref: MapVersion) -> Generator[None, None, int | None]:
         """Write the map's latest version (``ref.version`` or later) whole into the prepared
         files, unless it is version 1 or written already, and map it from there
-        (:meth:`map_written`); return the version."""
+        (:meth:`map_written`); return the version.
+
+        A step after each array, so the process's other jobs run between them. Between
+        steps a patch may write the version's arrays in place: then the write is given up
+        (and what it wrote removed), and the answer is None.
+        """
         held = self.at(ref)
         if held.version == 1:
             return 1
         written = MapVersion(ref.key, ref.map_id, held.version)
         if self.files.written_version(ref.key, ref.map_id, held.version) < held.version:
             costs = {params: table.to_arrays() for params, table in held.costs.items()}
-            self.files.write_version(
+            writing = self.files.write_version(
                 ref.key, ref.map_id, held.version, held.pmap.to_arrays(), costs
             )
+            with contextlib.closing(writing):
+                for _ in writing:
+                    yield
+                    if self._patched.get(ref.map_id) is not held:  # patched, or forgotten
+                        log.debug("version write overtaken", extra={"fields": {"map": ref.map_id}})
+                        return None
         self.map_written(written)
         return held.version
 
