@@ -13,8 +13,10 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import logging
+import multiprocessing
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
@@ -61,25 +63,39 @@ def warm_up(files: PreparedFiles) -> int:
         # (some network filesystems) has its processes warm up side by side.
         with contextlib.suppress(OSError):
             fcntl.flock(lock, fcntl.LOCK_EX)
-        _run_every_kind_of_job(files)
+        _prepare_demo(files)
+        for stage in STAGES:
+            stage(files)
     return sum(recorded.is_start for _, recorded in compiles.buffer)
 
 
-def _run_every_kind_of_job(files: PreparedFiles) -> None:
+def _prepare_demo(files: PreparedFiles) -> None:
+    """The demo map prepared, with its default cost table (the landmark floods' T_W
+    searches, which a stream's runs too)."""
     occupancy = demo_occupancy()
     key = content_key(occupancy)
     files.write_grid(key, occupancy)
+    LoadedMaps(files).prepare(key)
+
+
+def _demo(files: PreparedFiles) -> tuple[LoadedMaps, MapVersion, PlanningProblem]:
+    """The prepared demo map, mapped; its version 1; a problem from corner to corner."""
     maps = LoadedMaps(files)
-    maps.prepare(key)
-    pmap = maps.map(key)
-    problem = PlanningProblem((0, 0), (pmap.height - 1, pmap.width - 1))
+    demo = MapVersion(content_key(demo_occupancy()), "warm-up")
+    pmap = maps.map(demo.key)
+    return maps, demo, PlanningProblem((0, 0), (pmap.height - 1, pmap.width - 1))
+
+
+def _run_every_kind_of_job(files: PreparedFiles) -> None:
+    maps, demo, problem = _demo(files)
+    pmap = maps.map(demo.key)
+    occupancy = pmap.grid.occupancy
     # Other parameters get a table without landmark bounds: other kernel types.
     other = replace(problem, params=CostParameters(epsilon=0.3))
     # A goal on an obstacle: no feasible path, the least-obstacle search and its goal depths.
     walled = np.unravel_index(np.argmax(occupancy), occupancy.shape)
     infeasible = replace(problem, goal=(int(walled[0]), int(walled[1])))
     beta = float(pmap.thresholds.sorted_finite[0])
-    demo = MapVersion(key, "warm-up")
     jobs: list[Job] = [
         StreamJob(demo, problem, None, time.monotonic(), None, 0),
         StreamJob(demo, other, None, time.monotonic(), None, 0),
@@ -92,25 +108,52 @@ def _run_every_kind_of_job(files: PreparedFiles) -> None:
     for job in jobs:
         for _ in steps(job, maps, JobState()):
             pass
-    # Patches: a wall over the cheapest cells (the landmark bounds stay; the cheapest cost
-    # is looked for again), then a clearing (the bounds go), and a stream on the result,
-    # so a client's first patch compiles nothing either.
+
+
+def _patch_and_stream(files: PreparedFiles) -> None:
+    """A wall over the cheapest cells (the landmark bounds stay; the cheapest cost is looked
+    for again), then a clearing (the bounds go), and a stream on the result, so a client's
+    first patch compiles nothing either."""
+    maps, demo, problem = _demo(files)
+    occupancy = maps.map(demo.key).grid.occupancy
+    height, width = occupancy.shape
     row, col = np.unravel_index(np.argmin(occupancy), occupancy.shape)
-    corner = (int(min(row, pmap.height - 4)), int(min(col, pmap.width - 4)))
+    corner = (int(min(row, height - 4)), int(min(col, width - 4)))
     for version, value in ((2, 1.0), (3, 0.0)):
-        files.write_patch(key, demo.map_id, GridPatch(version, *corner, np.full((4, 4), value)))
-    patched = MapVersion(key, demo.map_id, 3)
+        files.write_patch(
+            demo.key, demo.map_id, GridPatch(version, *corner, np.full((4, 4), value))
+        )
+    patched = MapVersion(demo.key, demo.map_id, 3)
     for _ in steps(StreamJob(patched, problem, None, time.monotonic(), None, 0), maps, JobState()):
         pass
-    files.remove_patches(key, demo.map_id)
+    files.remove_patches(demo.key, demo.map_id)
+
+
+STAGES = (_run_every_kind_of_job, _patch_and_stream)
+"""What the warm-up runs once the demo map is prepared: mostly kernels of their own (a cold
+cache compiles them in 15 and 13 s here; 31 kernels compile in both), so :func:`main` runs
+them side by side: 45 s for the whole warm-up on 2 cores, against 55 s one after the other."""
+
+
+def _stage(index: int, root: str) -> int:
+    """One of :data:`STAGES` in a process of its own; how many kernels it compiled."""
+    with event.install_recorder("numba:compile") as compiles:
+        STAGES[index](PreparedFiles(Path(root)))
+    return sum(recorded.is_start for _, recorded in compiles.buffer)
 
 
 def main() -> None:
-    """Run the planner processes' warm-up once, in a scratch folder."""
+    """Compile every kernel the planner processes' warm-up does, in a scratch folder: the
+    preparation's first, then the stages after it side by side, a process each."""
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     began = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="qtree-warmup-") as scratch:
-        compiled = warm_up(PreparedFiles(Path(scratch)))
+        with event.install_recorder("numba:compile") as compiles:
+            _prepare_demo(PreparedFiles(Path(scratch)))
+        compiled = sum(recorded.is_start for _, recorded in compiles.buffer)
+        spawn = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(len(STAGES), mp_context=spawn) as pool:
+            compiled += sum(pool.map(_stage, range(len(STAGES)), [scratch] * len(STAGES)))
     log.info("%d planner kernels compiled in %.1f s", compiled, time.monotonic() - began)
 
 
