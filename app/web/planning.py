@@ -302,9 +302,7 @@ class Planning:
         (each patch starts the wait again)."""
         cells += self._unwritten_cells.get(record.id, 0)
         self._unwritten_cells[record.id] = cells
-        timer = self._write_timers.pop(record.id, None)
-        if timer is not None:
-            timer.cancel()
+        self._cancel_write(record.id)
         if cells * WRITE_SHARE >= record.height * record.width:
             self._write_timers[record.id] = asyncio.get_running_loop().call_later(
                 self.write_after_seconds,
@@ -337,11 +335,16 @@ class Planning:
         self.prepared.add(record.key, await run_in_threadpool(self.files.nbytes, record.key))
         log.info("version written", extra={"fields": {**fields, "version": version}})
 
+    def _cancel_write(self, map_id: str) -> None:
+        """Give up a map's version waiting to be written, if one waits."""
+        timer = self._write_timers.pop(map_id, None)
+        if timer is not None:
+            timer.cancel()
+
     def close(self) -> None:
         """Give up the versions waiting to be written (the service stops)."""
-        for timer in self._write_timers.values():
-            timer.cancel()
-        self._write_timers.clear()
+        for map_id in list(self._write_timers):
+            self._cancel_write(map_id)
 
     async def on_version(self, map_id: str, version: int) -> None:
         """A version published by the shared store (by any replica, this one too), or
@@ -458,9 +461,7 @@ class Planning:
         map_id = record.id
         self._records.pop(map_id, None)
         self._unwritten_cells.pop(map_id, None)
-        timer = self._write_timers.pop(map_id, None)
-        if timer is not None:
-            timer.cancel()
+        self._cancel_write(map_id)
         for watch in self._watches.get(map_id, ()):
             watch.gone()
         self.pool.forget(record.key, map_id)

@@ -16,6 +16,7 @@ import logging
 import multiprocessing
 import tempfile
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
@@ -55,17 +56,19 @@ def warm_up(files: PreparedFiles) -> int:
     what they compile is what the service runs. The demo map's prepared files
     are left in ``files``.
     """
-    with (
-        open(files.root / LOCK_FILE, "a") as lock,
-        event.install_recorder("numba:compile") as compiles,
-    ):
+    with open(files.root / LOCK_FILE, "a") as lock:
         # Released when the file closes, or the process dies; a folder that takes no locks
         # (some network filesystems) has its processes warm up side by side.
         with contextlib.suppress(OSError):
             fcntl.flock(lock, fcntl.LOCK_EX)
-        _prepare_demo(files)
-        for stage in STAGES:
-            stage(files)
+        return _compiles(_prepare_demo, *STAGES, files=files)
+
+
+def _compiles(*runs: Callable[[PreparedFiles], None], files: PreparedFiles) -> int:
+    """Run each of ``runs`` on ``files``; how many kernels numba compiled meanwhile."""
+    with event.install_recorder("numba:compile") as compiles:
+        for run in runs:
+            run(files)
     return sum(recorded.is_start for _, recorded in compiles.buffer)
 
 
@@ -137,9 +140,7 @@ them side by side: 45 s for the whole warm-up on 2 cores, against 55 s one after
 
 def _stage(index: int, root: str) -> int:
     """One of :data:`STAGES` in a process of its own; how many kernels it compiled."""
-    with event.install_recorder("numba:compile") as compiles:
-        STAGES[index](PreparedFiles(Path(root)))
-    return sum(recorded.is_start for _, recorded in compiles.buffer)
+    return _compiles(STAGES[index], files=PreparedFiles(Path(root)))
 
 
 def main() -> None:
@@ -148,9 +149,7 @@ def main() -> None:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     began = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="qtree-warmup-") as scratch:
-        with event.install_recorder("numba:compile") as compiles:
-            _prepare_demo(PreparedFiles(Path(scratch)))
-        compiled = sum(recorded.is_start for _, recorded in compiles.buffer)
+        compiled = _compiles(_prepare_demo, files=PreparedFiles(Path(scratch)))
         spawn = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(len(STAGES), mp_context=spawn) as pool:
             compiled += sum(pool.map(_stage, range(len(STAGES)), [scratch] * len(STAGES)))
