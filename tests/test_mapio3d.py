@@ -1,7 +1,7 @@
 """mapio's 3-D voxel maps: the sparse VoxelMap, the .3dmap and OctoMap readers, hostile files.
 
 The OctoMap files in tests/data were written by the OctoMap binding
-(tests/data/make_octomaps.py), and octomaps.json holds what the binding reads
+(tools/make_octomaps.py), and octomaps.json holds what the binding reads
 back from them; these tests need neither the binding nor the benchmark maps.
 """
 

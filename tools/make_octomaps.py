@@ -1,12 +1,14 @@
-"""Write the small OctoMap files the tests read, and what OctoMap itself reads from them.
+"""Write the small OctoMap files the tests read (``tests/data``), and what OctoMap itself
+reads from them.
 
 Run from the repository's root, with the OctoMap Python binding installed (it is
 not a dependency of the project; only this script needs it)::
 
     pip install octomap-python   # imports as `octomap`; written with 1.10.0.0
-    python tests/data/make_octomaps.py
+    python tools/make_octomaps.py
 
-It writes, next to itself:
+It lives outside ``tests/`` so that nothing the test command collects or imports needs
+the binding. It writes, into ``tests/data``:
 
 - ``room.ot``: an ``OcTree`` (full format, log-odds per node) of a small room at
   0.1 m: one scan from inside (free space along the rays, occupied walls, pruned
@@ -32,7 +34,7 @@ from pathlib import Path
 import numpy as np
 import octomap
 
-HERE = Path(__file__).resolve().parent
+DATA = Path(__file__).resolve().parents[1] / "tests" / "data"
 SENSOR = np.array([0.05, 0.05, 0.05])
 
 
@@ -115,14 +117,14 @@ def main() -> None:
     }
     expected = {}
     for name, (tree, writer, kind) in files.items():
-        path = HERE / name
+        path = DATA / name
         getattr(tree, writer)(str(path).encode())
         expected[name] = truth(read_back(path, kind))
         print(
             f"{name}: {path.stat().st_size} bytes, {expected[name]['size']} nodes, "
             f"{len(expected[name]['leaves'])} leaves"
         )
-    (HERE / "octomaps.json").write_text(json.dumps(expected, separators=(",", ":")) + "\n")
+    (DATA / "octomaps.json").write_text(json.dumps(expected, separators=(",", ":")) + "\n")
 
 
 if __name__ == "__main__":
