@@ -210,7 +210,7 @@ def measure_searches(costs: BlockCosts, uniform: UniformBlocks) -> SearchCosts:
     feasibility = costs.feasibility
     width = costs.shape[1]
     free = feasibility.components > 0
-    rows, cols = np.indices(costs.shape)
+    rows, cols = np.ogrid[: costs.shape[0], : costs.shape[1]]  # broadcast, not map-sized
     top, left = aligned_cells(rows, cols, feasibility.pure_sides)
     blocks = int(np.count_nonzero(free & (rows == top) & (cols == left)))
     rims = int(np.count_nonzero(free & uniform.rim_mask()))

@@ -35,14 +35,12 @@ from planner_core.grid import Grid, tile_roots
 from planner_core.numbering import (
     Layout,
     aligned,
-    aligned_cells,
     block_of,
     depth_of,
     first_id,
     meeting_nodes,
     node_holding,
     parents_of,
-    real_blocks,
     real_children,
     real_end,
 )
@@ -278,11 +276,7 @@ class UniformBlocks:
 
     def rim_mask(self) -> np.ndarray:
         """Which cells lie on the rim of their block, shape (height, width)."""
-        rows, cols = np.indices(self.sides.shape)
-        top, left = aligned_cells(rows, cols, self.sides)
-        block = real_blocks(top, left, 1 << self.sides.astype(np.int64), *self.sides.shape)
-        bottom, right = block[..., 2] - 1, block[..., 3] - 1
-        return (rows == top) | (rows == bottom) | (cols == left) | (cols == right)
+        return _rim_mask(self.sides)
 
 
 def uniform_blocks(grid: Grid, uniform: np.ndarray) -> UniformBlocks:
@@ -406,6 +400,18 @@ def uniform_block(row: int, col: int, sides: np.ndarray) -> tuple[int, int, int,
     size = 1 << log_size
     height, width = sides.shape
     return top, left, real_end(top, size, height) - 1, real_end(left, size, width) - 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _rim_mask(sides):
+    # A kernel, where whole-map index arrays took 0.5 s and 200 MB at 2048^2.
+    height, width = sides.shape
+    rim = np.empty((height, width), dtype=np.bool_)
+    for row in range(height):
+        for col in range(width):
+            top, left, bottom, right = uniform_block(row, col, sides)
+            rim[row, col] = row in (top, bottom) or col in (left, right)
+    return rim
 
 
 @numba.njit(cache=True, inline="always")

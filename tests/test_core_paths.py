@@ -155,6 +155,7 @@ def test_uniform_sides_are_the_largest_uniform_blocks(occ) -> None:
     bottom = np.minimum(top + (1 << expected), height) - 1
     right = np.minimum(left + (1 << expected), width) - 1
     on_rim = (rows == top) | (rows == bottom) | (cols == left) | (cols == right)
+    np.testing.assert_array_equal(pmap.uniform.rim_mask(), on_rim)
     assert pmap.uniform.rim_cells == np.count_nonzero(on_rim)
 
 
