@@ -8,6 +8,7 @@ planner processes it needs, and watches it through HTTP, its JSON log and
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import json
 import os
@@ -32,14 +33,18 @@ LONG_QUERY = {"start": "0,0", "goal": f"{SIDE - 1},{SIDE - 1}", "epsilon": ANYTI
 DEMO_QUERY = {"start": "4,4", "goal": "123,123"}
 
 
-def long_occupancy(side: int = SIDE) -> np.ndarray:
+@functools.cache
+def long_occupancy() -> np.ndarray:
     """A deterministic smooth field whose stream (``LONG_QUERY``) takes refinements and time.
 
     At epsilon 0.49, with no landmarks for that cost table, its T_W search between the
     corners settles about 2.4 M vertices (1 to 2 s); the first refinement comes within
-    a few tens of milliseconds, six more on the way.
+    a few tens of milliseconds, six more on the way. Made once (a second's smoothing) and
+    read-only, as the three services of this file upload it.
     """
-    return smooth_field(side, 7)
+    occupancy = smooth_field(SIDE, 7)
+    occupancy.setflags(write=False)
+    return occupancy
 
 
 def upload_npy(client: httpx.Client, occupancy: np.ndarray) -> str:
@@ -158,8 +163,10 @@ def test_no_tree_changes_event_passes_a_megabyte_on_the_largest_map(
     assert omitted >= 1 and complete >= 1
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def two_workers() -> Iterator[tuple[Server, str]]:
+    """One service for the crash test and then the SIGTERM test, which ends it: the crash
+    leaves the service whole (its process replaced), as the test checks."""
     with serving_the_long_map(2) as served:
         yield served
 
