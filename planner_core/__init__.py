@@ -30,7 +30,13 @@ in Agents with Computational Constraints". A module per concept:
 """
 
 from planner_core.anytime import AnytimePlanner, Refinement, plan, plan_steps
-from planner_core.costs import BlockCosts, CostParameters, block_costs, cell_costs
+from planner_core.costs import (
+    BlockCosts,
+    CostParameters,
+    block_costs,
+    cell_costs,
+    occupancy_costs,
+)
 from planner_core.errors import InvalidInputError
 from planner_core.grid import Grid, make_grid
 from planner_core.map import PlanningMap, prepare_map
@@ -59,6 +65,7 @@ __all__ = [
     "block_costs",
     "cell_costs",
     "make_grid",
+    "occupancy_costs",
     "plan",
     "plan_steps",
     "prepare_map",

@@ -42,6 +42,7 @@ __all__ = [
     "block_costs",
     "cell_costs",
     "cost_quantum",
+    "occupancy_costs",
     "patched_costs",
 ]
 
@@ -100,9 +101,26 @@ class CostParameters:
 
 def cell_costs(grid: Grid, params: CostParameters) -> np.ndarray:
     """c(x) for every real cell (eq. 3, ``eq:FRPcost``), shape (height, width)."""
-    occ = grid.occupancy
-    feasible_cost = params.lambda1 + params.lambda2 * occ
-    return np.where(occ <= params.epsilon, feasible_cost, params.big_m(grid.forest_cells))
+    return occupancy_costs(grid.occupancy, params, params.big_m(grid.forest_cells))
+
+
+def occupancy_costs(occupancy: np.ndarray, params: CostParameters, obstacle: float) -> np.ndarray:
+    """c(x) of eq. 3 (``eq:FRPcost``) for p(occupied) of any shape (2-D cells, 3-D voxels).
+
+    Parameters
+    ----------
+    occupancy : ndarray of float
+    params : CostParameters
+    obstacle : float
+        The cost of a cell with p > epsilon: the map's M (:meth:`CostParameters.big_m`),
+        or ``inf`` for a peer's search, to which such cells are impassable.
+
+    Returns
+    -------
+    ndarray of float64, the shape of ``occupancy``
+    """
+    feasible_cost = params.lambda1 + params.lambda2 * occupancy
+    return np.where(occupancy <= params.epsilon, feasible_cost, obstacle)
 
 
 def cost_quantum(real_cells: int) -> float:

@@ -34,7 +34,9 @@ from planner_core import (
     PlanningMap,
     PlanningProblem,
     block_costs,
+    cell_costs,
     make_grid,
+    occupancy_costs,
     prepare_map,
 )
 from planner_core.information import information_tables
@@ -178,6 +180,7 @@ def test_costs_match_the_definitions(occ, epsilon, lambda1, lambda2) -> None:
     costs = block_costs(grid, params)
     expected_c, expected_m = reference_cell_costs(occ, epsilon, lambda1, lambda2)
     assert costs.big_m == expected_m
+    np.testing.assert_array_equal(cell_costs(grid, params), expected_c)
     offsets = level_offsets(grid.layout)
     ids = np.arange(offsets[-1])
     rows, cols, sizes = node_blocks(ids, grid.layout)
@@ -202,6 +205,20 @@ def test_costs_match_the_definitions(occ, epsilon, lambda1, lambda2) -> None:
         below = value[offsets[depth + 1] : offsets[depth + 2]]
         recursive = below.reshape(rows_k, 2, cols_k, 2).sum(axis=(1, 3)) / 4.0
         np.testing.assert_allclose(part, recursive, rtol=1e-12)
+
+
+@settings(max_examples=30, deadline=None)
+@given(grids(max_side=6), st.integers(1, 4), st.sampled_from([0.0, 0.5, 1.0]))
+def test_voxel_costs_are_the_cell_costs_of_each_slice(occ, layers, epsilon) -> None:
+    """eq. 3 per voxel: a volume's costs are those of its slices, each a 2-D map, with the
+    impassable value given for the voxels above epsilon."""
+    volume = np.stack([np.roll(occ, k, axis=0) for k in range(layers)])
+    params = CostParameters(epsilon)
+    costs = occupancy_costs(volume, params, np.inf)
+    assert costs.shape == volume.shape
+    for k in range(layers):
+        expected, big_m = reference_cell_costs(volume[k], epsilon, params.lambda1, params.lambda2)
+        np.testing.assert_array_equal(costs[k], np.where(expected == big_m, np.inf, expected))
 
 
 @pytest.mark.parametrize(
