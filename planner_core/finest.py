@@ -441,8 +441,9 @@ def _least_obstacle_advance(
             components[row, col], goal_component, goal_depths, graph.start, graph.goal
         )
         ahead_u = _units_ahead(
-            graph, components[row, col], goal_component, goal_cost, row, col, goal_row, goal_col
-        )
+            graph, components[row, col], goal_component, goal_cost, row, col, goal_row, goal_col,
+            ahead_k,
+        )  # fmt: skip
         size = heap_push(keys, items, 0, start_k + ahead_k, units[row, col] + ahead_u, graph.start)
     settled = 0
     while size > 0 and settled < pops:
@@ -454,8 +455,9 @@ def _least_obstacle_advance(
         component = components[here_row, here_col]
         ahead_k = _obstacles_ahead(component, goal_component, goal_depths, here, graph.goal)
         ahead_u = _units_ahead(
-            graph, component, goal_component, goal_cost, here_row, here_col, goal_row, goal_col
-        )
+            graph, component, goal_component, goal_cost, here_row, here_col, goal_row, goal_col,
+            ahead_k,
+        )  # fmt: skip
         if key_k != g_k + ahead_k or key_u != g_u + ahead_u:
             continue  # stale
         settled += 1
@@ -482,21 +484,26 @@ def _least_obstacle_advance(
             component = components[row, col]
             ahead_k = _obstacles_ahead(component, goal_component, goal_depths, there, graph.goal)
             ahead_u = _units_ahead(
-                graph, component, goal_component, goal_cost, row, col, goal_row, goal_col
+                graph, component, goal_component, goal_cost, row, col, goal_row, goal_col, ahead_k
             )
             size = heap_push(keys, items, size, cand_k + ahead_k, cand_u + ahead_u, there)
     return (RUNNING if size > 0 else EXHAUSTED), keys, items, size, n_touched, settled
 
 
 @numba.njit(cache=True, inline="always")
-def _units_ahead(graph, component, goal_component, goal_cost, row, col, goal_row, goal_col):
-    """A lower bound on the units after a cell up to the goal, where its obstacle bound is met.
+def _units_ahead(
+    graph, component, goal_component, goal_cost, row, col, goal_row, goal_col, ahead_k
+):
+    """A lower bound on the units after a cell up to the goal, where its obstacle bound
+    ``ahead_k`` is met.
 
     A feasible cell of a feasible goal's component has an obstacle-free way on,
     so the lexicographic optimum from it costs its T_W distance, which the
     landmarks bound (:func:`_estimate`; admissible and consistent while costs
-    only rose since their floods). Elsewhere the L1 bound: a way on through
-    obstacle cells can be shorter than any the landmarks saw.
+    only rose since their floods). Elsewhere the L1 bound on the free cells: a way
+    on enters at least L1 cells, of which ``ahead_k`` are obstacles (no units) when
+    the bound is met, and through obstacle cells it can be shorter than any the
+    landmarks saw.
     """
     if component != 0 and component == goal_component:
         cost = graph.units[row, col]
@@ -512,7 +519,7 @@ def _units_ahead(graph, component, goal_component, goal_cost, row, col, goal_row
             goal_row,
             goal_col,
         )
-    return graph.unit_floor * (abs(goal_row - row) + abs(goal_col - col))
+    return graph.unit_floor * max(abs(goal_row - row) + abs(goal_col - col) - ahead_k, 0)
 
 
 @numba.njit(cache=True, inline="always")

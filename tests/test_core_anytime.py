@@ -252,6 +252,23 @@ def test_the_least_obstacle_search_is_the_reference_optimum(occ, params, pops, d
     _check_path(occ, c, search.path(), start, goal)
 
 
+def test_the_least_obstacle_searchs_units_bound_counts_only_free_cells() -> None:
+    """Hypothesis's find: between two obstacle cells of one obstacle, the straight way
+    through it (18 obstacle cells, no free one) beats a way as obstructed that passes two
+    free cells. The units bound charged every cell ahead the cheapest free cost, so it
+    overestimated the straight way and the search settled on the other."""
+    occ = np.full((4, 41), 0.25)
+    occ[1, 0] = occ[1, 1] = occ[2, 24] = 0.0
+    params = CostParameters(epsilon=0.0, lambda1=0.001, lambda2=0.0)
+    pmap = prepare_map(occ)
+    search = LeastObstacleSearch(pmap.block_costs(params), pmap.uniform.sides, (0, 0), (0, 17))
+    assert _solve(search, 1) == FOUND
+    c, big_m = reference_cell_costs(occ, params.epsilon, params.lambda1, params.lambda2)
+    assert search.path().cost == pytest.approx(reference_finest_cost(c, (0, 0), (0, 17)))
+    assert search.path().cost == pytest.approx(18 * big_m)
+    _check_path(occ, c, search.path(), (0, 0), (0, 17))
+
+
 def _raised(occ: np.ndarray, top: int, left: int, rows: int, cols: int, amount: float):
     """``occ``'s rectangle with every value raised by ``amount`` (capped at 1): no cell cheaper."""
     return np.minimum(occ[top : top + rows, left : left + cols] + amount, 1.0)
