@@ -23,7 +23,7 @@ reads a cell's bounds from one cache line.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Generator, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -46,6 +46,7 @@ __all__ = [
     "end_distances",
     "landmark_bound",
     "landmark_distances",
+    "landmark_floods",
 ]
 
 LANDMARKS = 4
@@ -92,22 +93,34 @@ class Landmarks:
 
 
 @numba.njit(cache=True, nogil=True)
-def _flood(sides, units, source, keys, items):
-    """Dijkstra over the T_W search's graph from a cell: d(source, x) in quanta, -1 unreached.
+def _flood_start(sides, source):
+    """A flood's state before its first step: distances (-1 unreached) and its heap."""
+    height, width = sides.shape
+    dist = np.full(height * width, -1, dtype=np.int64)
+    keys = np.empty((1024, 2), dtype=np.int64)
+    items = np.empty(1024, dtype=np.int64)
+    dist[source] = 0
+    size = heap_push(keys, items, 0, 0, 0, source)
+    return dist, keys, items, size
+
+
+@numba.njit(cache=True, nogil=True)
+def _flood_advance(sides, units, source, dist, keys, items, size, pops):
+    """Dijkstra over the T_W search's graph from a cell, up to ``pops`` more vertices
+    settled: d(source, x) in quanta into ``dist``; the heap as it is left (size 0: done).
 
     ``units`` are the cells' costs, 0 for epsilon-obstacles (never entered).
     """
-    height, width = sides.shape
-    dist = np.full(height * width, -1, dtype=np.int64)
+    width = sides.shape[1]
     move_rows, move_cols, steps = move_buffers()
     ends = np.empty((1, 2), dtype=np.int64)
     ends[0, 0], ends[0, 1] = source // width, source % width
-    dist[source] = 0
-    size = heap_push(keys, items, 0, 0, 0, source)
-    while size > 0:
+    settled = 0
+    while size > 0 and settled < pops:
         g, _, here, size = heap_pop(keys, items, size)
         if g > dist[here]:
             continue  # stale entry
+        settled += 1
         if size + MAX_MOVES > items.shape[0]:
             keys, items = heap_reserve(keys, items, size, MAX_MOVES)
         here_row = here // width
@@ -123,7 +136,15 @@ def _flood(sides, units, source, keys, items):
             if dist[there] < 0 or cand < dist[there]:
                 dist[there] = cand
                 size = heap_push(keys, items, size, cand, 0, there)
-    return dist
+    return keys, items, size
+
+
+@numba.njit(cache=True, nogil=True)
+def _store(dist, shift, out, k):
+    """A flood's distances as stored: ``floor(d / 2^shift)``, -1 unreached, landmark ``k``."""
+    height, width = out.shape[0], out.shape[1]
+    for cell in range(height * width):
+        out[cell // width, cell % width, k] = dist[cell] >> shift if dist[cell] >= 0 else -1
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
@@ -131,12 +152,34 @@ def _floods(sides, units, sources, shift):
     height, width = sides.shape
     out = np.empty((height, width, sources.shape[0]), dtype=np.int32)
     for k in numba.prange(sources.shape[0]):
-        keys = np.empty((1024, 2), dtype=np.int64)
-        items = np.empty(1024, dtype=np.int64)
-        dist = _flood(sides, units, sources[k], keys, items)
-        for cell in range(height * width):
-            out[cell // width, cell % width, k] = dist[cell] >> shift if dist[cell] >= 0 else -1
+        dist, keys, items, size = _flood_start(sides, sources[k])
+        _flood_advance(sides, units, sources[k], dist, keys, items, size, height * width)
+        _store(dist, shift, out, k)
     return out
+
+
+def _sources(costs: BlockCosts, uniform: UniformBlocks) -> tuple[np.ndarray, int]:
+    """The landmarks (the feasible rim cells nearest the corners) and the distances' shift."""
+    sides = uniform.sides
+    height, width = sides.shape
+    units = costs.cell_units
+    candidates = np.flatnonzero((uniform.rim_mask() & (units[:height, :width] > 0)).ravel())
+    if candidates.size == 0:
+        return np.empty(0, dtype=np.int64), 0
+    r, c = candidates // width, candidates % width
+    corners = ((0, 0), (0, width - 1), (height - 1, 0), (height - 1, width - 1))
+    sources = np.unique(
+        [candidates[np.argmin(np.abs(r - a) + np.abs(c - b))] for a, b in corners[:LANDMARKS]]
+    ).astype(np.int64)
+    # Every path visits each real cell at most once: its cost fits the map's total.
+    total = int(units.sum())
+    return sources, max(0, total.bit_length() - 31)
+
+
+def _landmarks(sources: np.ndarray, distances: np.ndarray, shift: int) -> Landmarks:
+    distances.setflags(write=False)
+    sources.setflags(write=False)
+    return Landmarks(cells=sources, distances=distances, shift=shift)
 
 
 def landmark_distances(costs: BlockCosts, uniform: UniformBlocks) -> Landmarks:
@@ -154,25 +197,27 @@ def landmark_distances(costs: BlockCosts, uniform: UniformBlocks) -> Landmarks:
     Landmarks
         No landmark when the map has no feasible cell.
     """
-    sides = uniform.sides
-    height, width = sides.shape
-    units = costs.cell_units
-    candidates = np.flatnonzero((uniform.rim_mask() & (units[:height, :width] > 0)).ravel())
-    if candidates.size == 0:
-        return Landmarks(np.empty(0, dtype=np.int64), np.empty((height, width, 0), np.int32), 0)
-    r, c = candidates // width, candidates % width
-    corners = ((0, 0), (0, width - 1), (height - 1, 0), (height - 1, width - 1))
-    sources = np.unique(
-        [candidates[np.argmin(np.abs(r - a) + np.abs(c - b))] for a, b in corners[:LANDMARKS]]
-    ).astype(np.int64)
-    # Every path visits each real cell at most once: its cost fits the map's total.
-    total = int(units.sum())
-    shift = max(0, total.bit_length() - 31)
+    sources, shift = _sources(costs, uniform)
     with KERNEL_LOCK:
-        distances = _floods(sides, units, sources, shift)
-    distances.setflags(write=False)
-    sources.setflags(write=False)
-    return Landmarks(cells=sources, distances=distances, shift=shift)
+        distances = _floods(uniform.sides, costs.cell_units, sources, shift)
+    return _landmarks(sources, distances, shift)
+
+
+def landmark_floods(
+    costs: BlockCosts, uniform: UniformBlocks, pops: int
+) -> Generator[None, None, Landmarks]:
+    """:func:`landmark_distances` in steps of at most ``pops`` settled vertices, one flood
+    after another, for a process that runs other work between them (the same result)."""
+    sides, units = uniform.sides, costs.cell_units
+    sources, shift = _sources(costs, uniform)
+    distances = np.empty((*sides.shape, sources.size), dtype=np.int32)
+    for k, source in enumerate(sources):
+        dist, keys, items, size = _flood_start(sides, source)
+        while size > 0:
+            yield
+            keys, items, size = _flood_advance(sides, units, source, dist, keys, items, size, pops)
+        _store(dist, shift, distances, k)
+    return _landmarks(sources, distances, shift)
 
 
 @numba.njit(cache=True)

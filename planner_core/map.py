@@ -19,7 +19,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import threading
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Generator, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -42,7 +42,7 @@ from planner_core.information import (
     kept_nodes,
     patched_tables,
 )
-from planner_core.landmarks import landmark_distances
+from planner_core.landmarks import landmark_distances, landmark_floods
 from planner_core.numbering import Layout, level_offsets, node_blocks
 from planner_core.qtree import ExpansionThresholds, expansion_thresholds, patched_thresholds
 
@@ -134,9 +134,23 @@ class PlanningMap:
         costs = block_costs(self.grid, params)
         if not landmarks:
             return costs
-        if self.grid.real_cells <= LANDMARK_MAX_CELLS:
+        if self._takes_landmarks:
             costs = dataclasses.replace(costs, landmarks=landmark_distances(costs, self.uniform))
         return dataclasses.replace(costs, search_costs=measure_searches(costs, self.uniform))
+
+    @property
+    def _takes_landmarks(self) -> bool:
+        return self.grid.real_cells <= LANDMARK_MAX_CELLS
+
+    def with_landmarks(self, costs: BlockCosts, pops: int) -> Generator[None, None, BlockCosts]:
+        """A cost table of this map with its landmark distances made afresh, in steps of at
+        most ``pops`` settled vertices (:func:`~planner_core.landmarks.landmark_floods`):
+        for a table whose landmarks a patch dropped. As it is on a map past
+        :data:`LANDMARK_MAX_CELLS`."""
+        if not self._takes_landmarks:
+            return costs
+        landmarks = yield from landmark_floods(costs, self.uniform, pops)
+        return dataclasses.replace(costs, landmarks=landmarks)
 
     def patched(
         self, top: int, left: int, values: np.ndarray, in_place: bool = False

@@ -12,6 +12,7 @@ from app.protocol import GridPatch, MapVersion
 from app.worker.loop import _Running
 from app.worker.maps import LoadedMaps
 from planner_core import CostParameters, prepare_map
+from planner_core.landmarks import landmark_distances
 
 
 def _maps_with_patches(tmp_path: Path, grid: np.ndarray, patches: list[GridPatch]):
@@ -173,6 +174,53 @@ def test_a_patch_between_the_steps_of_a_write_gives_it_up_and_leaves_nothing(
     assert steps == arrays + costs
     assert maps.at(MapVersion(key, "m", 4)).as_written
     _same_tables(maps.at(MapVersion(key, "m", 4)).pmap, _patched_through(grid, patches))
+
+
+def test_a_version_written_after_a_clearing_gets_its_landmarks_made_afresh(
+    tmp_path: Path,
+) -> None:
+    """A clearing drops the default table's landmarks (a cost fell); the version's write
+    makes them again, a flood's slice a step, equal to those of the map prepared afresh,
+    and every process mapping the written version has them. A patch between the floods'
+    steps gives the write up, as it does between the arrays'."""
+    grid = np.zeros((64, 64))
+    grid[40:44, :] = 0.8
+    patches = [_wall(2, 10), GridPatch(3, 40, 0, np.zeros((4, 64))), _wall(4, 20)]
+    maps, key = _maps_with_patches(tmp_path, grid, patches)
+    params = CostParameters()
+    assert maps.at(MapVersion(key, "m", 2)).costs[params].landmarks is not None  # a wall
+    assert maps.at(MapVersion(key, "m", 3)).costs[params].landmarks is None  # a clearing
+    writing = maps.write_version(MapVersion(key, "m", 3))
+    next(writing)  # the first flood's first step
+    held = maps.at(MapVersion(key, "m", 4))  # a patch in place, between two steps
+    try:
+        next(writing)
+    except StopIteration as done:
+        assert done.value is None
+    else:
+        raise AssertionError("the floods went on after a patch wrote the version's arrays")
+    assert maps.files.written_version(key, "m", 4) == 1
+    assert held.costs[params].landmarks is None  # costs only rose since: still dropped
+    arrays = len(held.pmap.to_arrays()) + len(held.costs[params].to_arrays())
+    writing = maps.write_version(MapVersion(key, "m", 4))
+    steps = 0
+    while True:
+        try:
+            next(writing)
+            steps += 1
+        except StopIteration as done:
+            assert done.value == 4
+            break
+    fresh = prepare_map(_patched_through(grid, patches))
+    expected = landmark_distances(fresh.block_costs(params, landmarks=False), fresh.uniform)
+    for process in (maps, LoadedMaps(maps.files)):
+        landmarks = process.at(MapVersion(key, "m", 4)).costs[params].landmarks
+        np.testing.assert_array_equal(landmarks.cells, expected.cells)
+        np.testing.assert_array_equal(landmarks.distances, expected.distances)
+        assert landmarks.shift == expected.shift
+    # One step per flood (64^2 cells settle within LANDMARK_POPS), then an array a step,
+    # the landmarks' three arrays (cells, distances, shift) among them.
+    assert steps == expected.cells.size + arrays + 3
 
 
 def test_a_version_write_is_stepped_only_when_no_other_job_waits() -> None:

@@ -56,6 +56,15 @@ KEPT_CHANGES = 64
 that settled more versions back than these plans again."""
 
 
+LANDMARK_POPS = 8192
+"""Vertices a landmark flood settles in one step of a version's write (a few ms): the
+default cost table's landmarks, made afresh where a patch dropped them."""
+
+
+class _OvertakenError(Exception):
+    """A version's write met a later version (or the map forgotten) between its steps."""
+
+
 def cost_table(pmap: PlanningMap, params: CostParameters) -> BlockCosts:
     """The service's cost table for ``params``: with landmark bounds for the defaults only.
 
@@ -165,27 +174,47 @@ class LoadedMaps:
         files, unless it is version 1 or written already, and map it from there
         (:meth:`map_written`); return the version.
 
-        A step after each array, so the process's other jobs run between them. Between
-        steps a patch may write the version's arrays in place: then the write is given up
-        (and what it wrote removed), and the answer is None.
+        A step after each array, so the process's other jobs run between them; before them,
+        where a patch dropped the default cost table's landmarks (a cost fell), the
+        landmarks are made afresh for the version, a step per :data:`LANDMARK_POPS`
+        vertices. Between steps a patch may write the version's arrays in place: then the
+        write is given up (and what it wrote removed), and the answer is None.
         """
         held = self.at(ref)
         if held.version == 1:
             return 1
         written = MapVersion(ref.key, ref.map_id, held.version)
         if self.files.written_version(ref.key, ref.map_id, held.version) < held.version:
-            costs = {params: table.to_arrays() for params, table in held.costs.items()}
-            writing = self.files.write_version(
-                ref.key, ref.map_id, held.version, held.pmap.to_arrays(), costs
-            )
-            with contextlib.closing(writing):
-                for _ in writing:
-                    yield
-                    if self._patched.get(ref.map_id) is not held:  # patched, or forgotten
-                        log.debug("version write overtaken", extra={"fields": {"map": ref.map_id}})
-                        return None
+            try:
+                default = CostParameters()
+                table = held.costs.get(default)
+                if table is not None and table.landmarks is None:
+                    flooding = held.pmap.with_landmarks(table, LANDMARK_POPS)
+                    held.costs[default] = yield from self._while_latest(flooding, held, ref)
+                costs = {params: table.to_arrays() for params, table in held.costs.items()}
+                writing = self.files.write_version(
+                    ref.key, ref.map_id, held.version, held.pmap.to_arrays(), costs
+                )
+                yield from self._while_latest(writing, held, ref)
+            except _OvertakenError:
+                log.debug("version write overtaken", extra={"fields": {"map": ref.map_id}})
+                return None
         self.map_written(written)
         return held.version
+
+    def _while_latest(self, steps: Generator, held: Versioned, ref: MapVersion) -> Generator:
+        """Run ``steps``, yielding after each, while ``held`` is the map's latest version;
+        their result. Raises :class:`_OvertakenError` (``steps`` closed) once a patch or a
+        forget has made it no longer so."""
+        with contextlib.closing(steps):
+            while True:
+                try:
+                    next(steps)
+                except StopIteration as done:
+                    return done.value
+                yield
+                if self._patched.get(ref.map_id) is not held:
+                    raise _OvertakenError
 
     def map_written(self, ref: MapVersion) -> None:
         """Map a version written whole from its files in place of this process's own pages
