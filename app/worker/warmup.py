@@ -34,6 +34,7 @@ from app.protocol import (
     MapVersion,
     PlanJob,
     StreamJob,
+    WriteVersionJob,
 )
 from app.worker.jobs import JobState, steps
 from app.worker.maps import LoadedMaps
@@ -115,8 +116,9 @@ def _run_every_kind_of_job(files: PreparedFiles) -> None:
 
 def _patch_and_stream(files: PreparedFiles) -> None:
     """A wall over the cheapest cells (the landmark bounds stay; the cheapest cost is looked
-    for again), then a clearing (the bounds go), and a stream on the result, so a client's
-    first patch compiles nothing either."""
+    for again), then a clearing (the bounds go), a stream on the result and its version
+    written whole (the bounds' floods made afresh), so a client's first patch compiles
+    nothing either."""
     maps, demo, problem = _demo(files)
     occupancy = maps.map(demo.key).grid.occupancy
     height, width = occupancy.shape
@@ -127,8 +129,12 @@ def _patch_and_stream(files: PreparedFiles) -> None:
             demo.key, demo.map_id, GridPatch(version, *corner, np.full((4, 4), value))
         )
     patched = MapVersion(demo.key, demo.map_id, 3)
-    for _ in steps(StreamJob(patched, problem, None, time.monotonic(), None, 0), maps, JobState()):
-        pass
+    for job in (
+        StreamJob(patched, problem, None, time.monotonic(), None, 0),
+        WriteVersionJob(patched),
+    ):
+        for _ in steps(job, maps, JobState()):
+            pass
     files.remove_patches(demo.key, demo.map_id)
 
 
