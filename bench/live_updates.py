@@ -2,7 +2,7 @@
 
 Run from the repository root::
 
-    python bench/live_updates.py [--patches 40] [--save bench/results/live_updates.txt]
+    python bench/live_updates.py [--patches 40] [--pairs 11] [--save bench/results/live_updates.txt]
 
 For each map (Moving AI random512-10-0 at 512^2, the turtlebot3 floor scaled to 2048^2,
 a synthetic 4096^2 grid), prepared with the default cost table (landmark bounds where
@@ -18,6 +18,11 @@ processes' way). Printed: the median and worst time per patch, beside what the s
 costs prepared afresh in the same run (``prepare_map`` and its cost table with landmark
 bounds: the least a re-upload costs the service). Every tenth patched map is checked
 against the fresh one (the block costs exactly, beta* to rounding).
+
+Then, on the first two maps: a 64^2 clearing drops the default table's landmarks, and a
+version's write makes them afresh in steps (:meth:`PlanningMap.with_landmarks`): the
+steps and their time, and the T_W search on ``--pairs`` random pairs without them (the
+L1 bound) and with them, in the same run, to the same costs.
 
 With ``--service``, the same through a real service (``tests/live.py``, one planner
 process, the directory store) on 512^2 and 2048^2 maps: per patch, the ``PATCH
@@ -68,9 +73,11 @@ from live import live_server  # the tests' one way to start a service
 from redis_server import redis_server  # the tests' real redis-server
 from reference import assert_same_components, reference_cell_costs  # the tests' references
 
+from app.worker.maps import LANDMARK_POPS
 from mapio import read_map
 from planner_core import BlockCosts, CostParameters, PlanningMap, prepare_map
 from planner_core.costs import patched_costs
+from planner_core.finest import FinestSearch
 
 SIDES = (16, 64, 256)
 
@@ -472,10 +479,74 @@ def load_rows(rate: float, seconds: float) -> list[str]:
     return rows
 
 
+def landmark_rows(pairs: int) -> list[str]:
+    """A 64^2 clearing (around the obstacle cell nearest the centre) drops the default
+    table's landmarks; a version's write makes them
+    afresh (:meth:`PlanningMap.with_landmarks`, in a planner process's steps). Per map: the
+    floods' steps and time, and the T_W search on ``pairs`` random pairs of the largest
+    free component, on the table without them (the L1 bound) and with them, same run."""
+    params, rows = CostParameters(), []
+    rng = np.random.default_rng(1)
+    for name, load in _maps()[:2]:  # the 4096^2 map has no landmarks
+        occ = np.array(load(), dtype=np.float64)
+        pmap = prepare_map(occ)
+        # Around the obstacle cell nearest the centre, so that a cost falls.
+        walls = np.nonzero(occ > params.epsilon)
+        middle = np.abs(walls[0] - occ.shape[0] // 2) + np.abs(walls[1] - occ.shape[1] // 2)
+        nearest = np.argmin(middle)
+        top = int(np.clip(walls[0][nearest] - 32, 0, occ.shape[0] - 64))
+        left = int(np.clip(walls[1][nearest] - 32, 0, occ.shape[1] - 64))
+        cleared = pmap.patched(top, left, np.zeros((64, 64)))
+        region = (top, left, top + 64, left + 64)
+        dropped = patched_costs(pmap.block_costs(params), cleared.grid, region)
+        assert dropped.landmarks is None
+        flooding, steps = cleared.with_landmarks(dropped, LANDMARK_POPS), 0
+        began = time.perf_counter()
+        while True:
+            try:
+                next(flooding)
+                steps += 1
+            except StopIteration as done:
+                refreshed = done.value
+                break
+        floods = time.perf_counter() - began
+        components = dropped.feasibility.components
+        largest = int(np.argmax(dropped.feasibility.component_cells[1:])) + 1
+        free = np.flatnonzero(components.ravel() == largest)
+        width = occ.shape[1]
+        times = {False: [], True: []}
+        settled = {False: [], True: []}
+        for a, b in rng.choice(free, size=(pairs, 2)):
+            costs = []
+            for landmarked, table in ((False, dropped), (True, refreshed)):
+                began = time.perf_counter()
+                search = FinestSearch(
+                    table, cleared.uniform.sides, divmod(int(a), width), divmod(int(b), width)
+                )
+                while search.advance(1 << 20) == 0:
+                    pass
+                times[landmarked].append(time.perf_counter() - began)
+                settled[landmarked].append(search.settled)
+                costs.append(search.path().cost)
+                search.close()
+            assert costs[0] == costs[1], costs
+        rows.append(
+            f"{name:<24} {steps:>6} {floods:>8.2f} "
+            + " ".join(
+                f"{np.median(times[k]) * 1e3:>8.1f} {max(times[k]) * 1e3:>8.1f} "
+                f"{np.median(settled[k]):>10,.0f}"
+                for k in (False, True)
+            )
+        )
+        print(rows[-1], flush=True)
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--patches", type=int, default=40)
     parser.add_argument("--save", type=Path)
+    parser.add_argument("--pairs", type=int, default=11, help="pairs per map (landmarks)")
     parser.add_argument("--service", action="store_true", help="also through a live service")
     parser.add_argument("--follow-patches", type=int, default=20)
     parser.add_argument("--rate", type=float, default=10.0, help="patches per second (load)")
@@ -525,6 +596,15 @@ def main() -> None:
                 )
                 lines.append(line)
                 print(line, flush=True)
+    title = (
+        f"Landmarks made afresh at a version's write, after a 64^2 clearing ({args.pairs} "
+        "pairs; T_W search ms, settled vertices; same costs both ways)"
+    )
+    header = (
+        f"{'map':<24} {'steps':>6} {'floods s':>8} {'L1 p50':>8} {'worst':>8} {'settled':>10} "
+        f"{'ALT p50':>8} {'worst':>8} {'settled':>10}"
+    )
+    lines += _table(title, header) + landmark_rows(args.pairs)
     if args.service:
         columns = ("map", "patch", "PATCH p50", "p99", "visible p50", "p99", "re-upload")
         header = "{:<24} {:>7} {:>9} {:>8} {:>9} {:>8} {:>10}".format(*columns)
