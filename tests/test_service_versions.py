@@ -86,9 +86,11 @@ def test_quiet_patches_are_written_whole_and_the_processes_share_them_again(
 
         written = server.wait_log(lambda e: e["msg"] == "version written")
         assert written["map"] == map_id and written["version"] == version
-        first = server.wait_log(lambda e: e["msg"] == "version mapped")
+        # (The warm-up maps a version of its own demo map too.)
+        first = server.wait_log(lambda e: e["msg"] == "version mapped" and e["map"] == map_id)
         second = server.wait_log(
-            lambda e: e["msg"] == "version mapped" and e is not first, server.logs.index(first)
+            lambda e: e["msg"] == "version mapped" and e["map"] == map_id and e is not first,
+            server.logs.index(first),
         )
         assert {(e["map"], e["version"]) for e in (first, second)} == {(map_id, version)}
         assert [_own_prepared_bytes(pid, root) for pid in pids] == [0, 0]
