@@ -5,6 +5,12 @@ Abstractions for Planning in Agents with Computational Constraints", with plain 
 numpy and scipy. It does not import ``planner_core``: it is an independent oracle that the fast
 vectorised implementation is checked against. Clarity beats speed; grids are at most 32 x 32.
 
+The geometry, the information tables and Q-tree search are written for any dimension d (the
+paper's Def. ``def:nodeHyperCube``: hypercubes with 2^d children), and taken with d = 2
+(quadtrees) and d = 3 (octrees, issue 23); below them, costs and paths are 2-D. In d
+dimensions a node is ``(k, i_1, ..., i_d)``, a block ``(corner_1, ..., corner_d, size)`` and a
+cell a d-tuple; the 2-D conventions below are the case d = 2.
+
 Conventions
 -----------
 * ``occ`` is an ``(H, W)`` array of occupancy probabilities ``p(y=1 | cell)``. It is covered
@@ -22,6 +28,7 @@ Conventions
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Iterable
 
@@ -29,9 +36,9 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-Node = tuple[int, int, int]
-Block = tuple[int, int, int]
-Cell = tuple[int, int]
+Node = tuple[int, ...]
+Block = tuple[int, ...]
+Cell = tuple[int, ...]
 
 GAMMA = 2.0
 """The constant ``gamma`` in ``M = 2**(d*l) * (lambda1 + epsilon*lambda2) + gamma``."""
@@ -42,37 +49,39 @@ GAMMA = 2.0
 # ----------------------------------------------------------------------------------------------
 
 
-def reference_layout(height: int, width: int) -> tuple[int, int, int]:
-    """Return the tiles covering a grid: ``(l, tile_rows, tile_cols)``.
+def reference_layout(*shape: int) -> tuple[int, ...]:
+    """Return the tiles covering a grid: ``(l, tile_rows, tile_cols)`` (in d dimensions, ``l``
+    and the tiles along each axis).
 
-    The tile side ``2**l`` is the largest power of two that fits the shorter side; as many
+    The tile side ``2**l`` is the largest power of two that fits the shortest side; as many
     tiles as needed, side by side, cover the grid.
 
     Parameters
     ----------
-    height, width : int
-        Grid shape, both at least 1.
+    *shape : int
+        Grid shape (``height, width`` in 2-D), each at least 1.
 
     Returns
     -------
     tuple of int
-        ``l`` and the number of tile rows and columns.
+        ``l`` and the number of tiles along each axis.
     """
-    if height < 1 or width < 1:
-        raise ValueError(f"grid shape must be at least 1 x 1, got {height} x {width}")
+    if min(shape) < 1:
+        raise ValueError(f"grid shape must be at least 1 a side, got {' x '.join(map(str, shape))}")
     level = 0
-    while 2 ** (level + 1) <= min(height, width):
+    while 2 ** (level + 1) <= min(shape):
         level += 1
     side = 2**level
-    return level, math.ceil(height / side), math.ceil(width / side)
+    return (level, *(math.ceil(n / side) for n in shape))
 
 
-def tile_roots(height: int, width: int) -> list[Node]:
-    """Return the roots ``(0, i, j)`` of the tiles covering a grid.
+def tile_roots(*shape: int) -> list[Node]:
+    """Return the roots ``(0, i, j)`` of the tiles covering a grid (``(0, *index)`` in d
+    dimensions), in row-major order.
 
     Parameters
     ----------
-    height, width : int
+    *shape : int
         Grid shape.
 
     Returns
@@ -80,12 +89,13 @@ def tile_roots(height: int, width: int) -> list[Node]:
     list of tuple of int
         One root per tile, row by row.
     """
-    _, rows, cols = reference_layout(height, width)
-    return [(0, i, j) for i in range(rows) for j in range(cols)]
+    _, *tiles = reference_layout(*shape)
+    return [(0, *index) for index in np.ndindex(*tiles)]
 
 
 def node_block(node: Node, levels: int) -> Block:
-    """Return the block ``(row, col, size)`` covered by quadtree node ``(k, i, j)``.
+    """Return the block ``(row, col, size)`` covered by node ``(k, i, j)`` (``(*corner,
+    size)`` for a node ``(k, *index)`` in d dimensions).
 
     Parameters
     ----------
@@ -99,70 +109,70 @@ def node_block(node: Node, levels: int) -> Block:
     tuple of int
         ``(row, col, size)`` with ``size = 2**(levels - k)``.
     """
-    k, i, j = node
+    k, *index = node
     if not 0 <= k <= levels:
         raise ValueError(f"depth {k} outside 0..{levels}")
     size = 2 ** (levels - k)
-    return i * size, j * size, size
+    return (*(i * size for i in index), size)
 
 
 def node_children(node: Node) -> list[Node]:
-    """Return the four children ``(k+1, 2i+di, 2j+dj)`` of a node.
+    """Return the 2^d children ``(k+1, 2i+di, 2j+dj)`` of a node.
 
     Parameters
     ----------
     node : tuple of int
-        The node ``(k, i, j)``.
+        The node ``(k, i, j)`` (``(k, *index)`` in d dimensions).
 
     Returns
     -------
     list of tuple of int
-        The children in the order ``(di, dj) = (0,0), (0,1), (1,0), (1,1)``.
+        The children in row-major order of their offsets: ``(di, dj) = (0,0), (0,1), (1,0),
+        (1,1)`` in 2-D.
     """
-    k, i, j = node
-    return [(k + 1, 2 * i + di, 2 * j + dj) for di in (0, 1) for dj in (0, 1)]
+    k, *index = node
+    return [
+        (k + 1, *(2 * i + d for i, d in zip(index, offset, strict=True)))
+        for offset in itertools.product((0, 1), repeat=len(index))
+    ]
 
 
-def block_real_cells(block: Block, height: int, width: int) -> list[Cell]:
+def block_real_cells(block: Block, *shape: int) -> list[Cell]:
     """Return the real cells of a block, i.e. the block intersected with the grid.
 
     Parameters
     ----------
     block : tuple of int
-        ``(row, col, size)`` in padded coordinates.
-    height, width : int
-        Shape of the real grid.
+        ``(row, col, size)`` in padded coordinates (``(*corner, size)`` in d dimensions).
+    *shape : int
+        Shape of the real grid (``height, width``).
 
     Returns
     -------
     list of tuple of int
         The cells ``(r, c)`` with ``r < height`` and ``c < width``, in row-major order.
     """
-    row, col, size = block
-    cells = []
-    for r in range(row, row + size):
-        for c in range(col, col + size):
-            if r < height and c < width:
-                cells.append((r, c))
-    return cells
+    *corner, size = block
+    ranges = [range(start, min(start + size, n)) for start, n in zip(corner, shape, strict=True)]
+    return list(itertools.product(*ranges))
 
 
-def block_is_real(block: Block, height: int, width: int) -> bool:
+def block_is_real(block: Block, *shape: int) -> bool:
     """Return whether a block holds at least one real cell.
 
     Parameters
     ----------
     block : tuple of int
         ``(row, col, size)`` in padded coordinates.
-    height, width : int
+    *shape : int
         Shape of the real grid.
 
     Returns
     -------
     bool
-        True when the block intersects ``[0, height) x [0, width)``.
+        True when the block intersects the grid.
     """
-    return len(block_real_cells(block, height, width)) > 0
+    return len(block_real_cells(block, *shape)) > 0
 
 
 # ----------------------------------------------------------------------------------------------
@@ -176,7 +186,7 @@ def _as_occ(occ: np.ndarray) -> np.ndarray:
     Parameters
     ----------
     occ : numpy.ndarray
-        Candidate ``(H, W)`` occupancy grid.
+        Candidate ``(H, W)`` occupancy grid (or an ``(X, Y, Z)`` voxel volume).
 
     Returns
     -------
@@ -184,8 +194,8 @@ def _as_occ(occ: np.ndarray) -> np.ndarray:
         The grid as float64.
     """
     arr = np.asarray(occ, dtype=np.float64)
-    if arr.ndim != 2 or arr.shape[0] < 1 or arr.shape[1] < 1:
-        raise ValueError(f"occupancy grid must be a non-empty 2-D array, got shape {arr.shape}")
+    if arr.ndim not in (2, 3) or arr.size == 0:
+        raise ValueError(f"occupancy grid must be a non-empty 2-D or 3-D array, got {arr.shape}")
     if not np.all(np.isfinite(arr)) or np.any(arr < 0.0) or np.any(arr > 1.0):
         raise ValueError("occupancy probabilities must lie in [0, 1]")
     return arr
@@ -207,18 +217,16 @@ def reference_prior(occ: np.ndarray, prior: np.ndarray | None = None) -> np.ndar
         ``(H, W)`` float64 masses summing to 1.
     """
     grid = _as_occ(occ)
-    height, width = grid.shape
     if prior is None:
-        return np.full((height, width), 1.0 / (height * width))
+        return np.full(grid.shape, 1.0 / grid.size)
     weights = np.asarray(prior, dtype=np.float64)
     if weights.shape != grid.shape:
         raise ValueError(f"prior shape {weights.shape} differs from grid shape {grid.shape}")
     if not np.all(np.isfinite(weights)) or np.any(weights < 0.0):
         raise ValueError("prior must be finite and non-negative")
     total = 0.0
-    for r in range(height):
-        for c in range(width):
-            total += float(weights[r, c])
+    for cell in np.ndindex(*grid.shape):
+        total += float(weights[cell])
     if total <= 0.0:
         raise ValueError("prior must have positive total mass")
     return weights / total
@@ -245,12 +253,11 @@ def node_mass_and_occupancy(
     tuple of float
         ``(p(n), p(y=1|n))``; the occupancy is ``nan`` when ``p(n) = 0``.
     """
-    height, width = occ.shape
     total = 0.0
     weighted = 0.0
-    for r, c in block_real_cells(node_block(node, levels), height, width):
-        total += float(mass[r, c])
-        weighted += float(mass[r, c]) * float(occ[r, c])
+    for cell in block_real_cells(node_block(node, levels), *occ.shape):
+        total += float(mass[cell])
+        weighted += float(mass[cell]) * float(occ[cell])
     if total <= 0.0:
         return 0.0, math.nan
     return total, weighted / total
@@ -317,32 +324,30 @@ def reference_tables(
     """
     grid = _as_occ(occ)
     mass = reference_prior(grid, prior)
-    height, width = grid.shape
-    levels, tile_rows, tile_cols = reference_layout(height, width)
+    levels, *tiles = reference_layout(*grid.shape)
     y_tables: list[np.ndarray] = []
     x_tables: list[np.ndarray] = []
     for k in range(levels):
-        y_k = np.zeros((tile_rows * 2**k, tile_cols * 2**k))
-        x_k = np.zeros((tile_rows * 2**k, tile_cols * 2**k))
-        for i in range(tile_rows * 2**k):
-            for j in range(tile_cols * 2**k):
-                node_mass, _ = node_mass_and_occupancy(grid, mass, (k, i, j), levels)
-                if node_mass <= 0.0:
-                    continue
-                weights = []
-                params = []
-                for child in node_children((k, i, j)):
-                    child_mass, child_occ = node_mass_and_occupancy(grid, mass, child, levels)
-                    if child_mass > 0.0:
-                        weights.append(child_mass / node_mass)
-                        params.append(child_occ)
-                mixture = sum(w * q for w, q in zip(weights, params, strict=True))
-                js = bernoulli_entropy(mixture) - sum(
-                    w * bernoulli_entropy(q) for w, q in zip(weights, params, strict=True)
-                )
-                # JS >= 0 mathematically; clip tiny negative rounding noise.
-                y_k[i, j] = node_mass * max(js, 0.0)
-                x_k[i, j] = node_mass * entropy(weights)
+        y_k = np.zeros([n * 2**k for n in tiles])
+        x_k = np.zeros([n * 2**k for n in tiles])
+        for index in np.ndindex(*y_k.shape):
+            node_mass, _ = node_mass_and_occupancy(grid, mass, (k, *index), levels)
+            if node_mass <= 0.0:
+                continue
+            weights = []
+            params = []
+            for child in node_children((k, *index)):
+                child_mass, child_occ = node_mass_and_occupancy(grid, mass, child, levels)
+                if child_mass > 0.0:
+                    weights.append(child_mass / node_mass)
+                    params.append(child_occ)
+            mixture = sum(w * q for w, q in zip(weights, params, strict=True))
+            js = bernoulli_entropy(mixture) - sum(
+                w * bernoulli_entropy(q) for w, q in zip(weights, params, strict=True)
+            )
+            # JS >= 0 mathematically; clip tiny negative rounding noise.
+            y_k[index] = node_mass * max(js, 0.0)
+            x_k[index] = node_mass * entropy(weights)
         y_tables.append(y_k)
         x_tables.append(x_k)
     return y_tables, x_tables
@@ -367,10 +372,9 @@ def mutual_information(occ: np.ndarray, prior: np.ndarray | None = None) -> floa
     mass = reference_prior(grid, prior)
     marginal = 0.0
     conditional = 0.0
-    for r in range(grid.shape[0]):
-        for c in range(grid.shape[1]):
-            marginal += float(mass[r, c]) * float(grid[r, c])
-            conditional += float(mass[r, c]) * bernoulli_entropy(float(grid[r, c]))
+    for cell in np.ndindex(*grid.shape):
+        marginal += float(mass[cell]) * float(grid[cell])
+        conditional += float(mass[cell]) * bernoulli_entropy(float(grid[cell]))
     return bernoulli_entropy(marginal) - conditional
 
 
@@ -396,9 +400,9 @@ def _check_tables(y_tables: list[np.ndarray], x_tables: list[np.ndarray]) -> int
         raise ValueError("Y and X tables have different numbers of levels")
     if not y_tables:
         return 0
-    tile_rows, tile_cols = np.shape(y_tables[0])
+    tiles = np.shape(y_tables[0])
     for k, (y_k, x_k) in enumerate(zip(y_tables, x_tables, strict=True)):
-        shape = (tile_rows * 2**k, tile_cols * 2**k)
+        shape = tuple(n * 2**k for n in tiles)
         if np.shape(y_k) != shape or np.shape(x_k) != shape:
             raise ValueError(f"tables at depth {k} must have shape {shape}")
     return len(y_tables)
@@ -424,10 +428,10 @@ def reference_q_value(
         ``max(DeltaL(n) + sum_c Q(c), 0)`` for interior nodes, 0 at depth ``l``.
     """
     levels = len(y_tables)
-    k, i, j = node
+    k, *index = node
     if k >= levels:
         return 0.0
-    delta_l = float(y_tables[k][i, j]) - float(x_tables[k][i, j]) / beta
+    delta_l = float(y_tables[k][tuple(index)]) - float(x_tables[k][tuple(index)]) / beta
     total = delta_l
     for child in node_children(node):
         total += reference_q_value(y_tables, x_tables, beta, child)
@@ -458,9 +462,8 @@ def reference_qtree(
         raise ValueError(f"beta must be positive, got {beta}")
     if not _check_tables(y_tables, x_tables):
         return set()
-    tile_rows, tile_cols = np.shape(y_tables[0])
     expanded: set[Node] = set()
-    frontier: list[Node] = [(0, i, j) for i in range(tile_rows) for j in range(tile_cols)]
+    frontier: list[Node] = [(0, *index) for index in np.ndindex(*np.shape(y_tables[0]))]
     while frontier:
         node = frontier.pop()
         if reference_q_value(y_tables, x_tables, beta, node) > 0.0:

@@ -11,8 +11,10 @@ from reference import (  # tests/reference.py; pytest puts tests/ on sys.path
     Block,
     Node,
     bernoulli_entropy,
+    block_real_cells,
     mutual_information,
     node_block,
+    node_children,
     reference_abstract_cost,
     reference_block_cost,
     reference_cell_costs,
@@ -31,7 +33,7 @@ BETAS = [0.05, 0.5, 1.0, 1.5, 2.0, 3.0, 5.0, 10.0, 30.0, 100.0, 1e3, 1e4, 1e6]
 RANDOM_SHAPES = [(1, 1), (1, 6), (3, 5), (5, 3), (7, 12), (8, 8), (16, 16), (13, 9)]
 
 
-def _random_grid(seed: int, shape: tuple[int, int]) -> np.ndarray:
+def _random_grid(seed: int, shape: tuple[int, ...]) -> np.ndarray:
     """Return a random occupancy grid with a mix of free, uncertain and occupied cells."""
     rng = np.random.default_rng(seed)
     occ = rng.uniform(0.0, 1.0, size=shape)
@@ -40,12 +42,12 @@ def _random_grid(seed: int, shape: tuple[int, int]) -> np.ndarray:
     return occ
 
 
-def _random_prior(seed: int, shape: tuple[int, int]) -> np.ndarray:
+def _random_prior(seed: int, shape: tuple[int, ...]) -> np.ndarray:
     """Return random non-negative, unnormalised prior weights with some zero cells."""
     rng = np.random.default_rng(seed + 1000)
     weights = rng.uniform(0.0, 3.0, size=shape)
     weights[rng.uniform(size=shape) < 0.2] = 0.0
-    weights[0, 0] = 1.0  # keep the total mass positive
+    weights.flat[0] = 1.0  # keep the total mass positive
     return weights
 
 
@@ -551,3 +553,103 @@ def test_bernoulli_entropy_values() -> None:
     assert bernoulli_entropy(1.0) == 0.0
     assert bernoulli_entropy(0.5) == pytest.approx(1.0)
     assert bernoulli_entropy(0.25) == pytest.approx(0.8112781244591328)
+
+
+# ----------------------------------------------------------------------------------------------
+# Octrees (d = 3, issue 23): the same definitions, with 2^3 children
+# ----------------------------------------------------------------------------------------------
+
+VOLUME_SHAPES = [(1, 1, 1), (2, 2, 2), (3, 5, 2), (4, 4, 4), (5, 3, 7), (8, 8, 8)]
+
+
+def test_octree_geometry() -> None:
+    assert reference_layout(5, 3, 7) == (1, 3, 2, 4)
+    assert reference_layout(896, 390, 255) == (7, 7, 4, 2)
+    assert node_block((1, 1, 0, 2), 3) == (4, 0, 8, 4)
+    children = node_children((0, 0, 0, 0))
+    assert children == [(1, a, b, c) for a in (0, 1) for b in (0, 1) for c in (0, 1)]
+    assert block_real_cells((2, 0, 0, 2), 3, 1, 2) == [(2, 0, 0), (2, 0, 1)]
+
+
+def test_two_by_two_by_two_one_occupied_voxel() -> None:
+    occ = np.zeros((2, 2, 2))
+    occ[1, 0, 1] = 1.0
+    y_tables, x_tables = reference_tables(occ)
+    assert [t.shape for t in y_tables] == [(1, 1, 1)]
+    # Deterministic children: JS = H_b(1/8); the uniform split of 8 is log2 8 = 3 bits.
+    assert y_tables[0][0, 0, 0] == pytest.approx(_h(1 / 8, 7 / 8), abs=1e-12)
+    assert x_tables[0][0, 0, 0] == pytest.approx(3.0, abs=1e-12)
+    threshold = 3.0 / _h(1 / 8, 7 / 8)
+    assert reference_qtree(y_tables, x_tables, threshold * 0.99) == set()
+    assert reference_qtree(y_tables, x_tables, threshold * 1.01) == {(0, 0, 0, 0)}
+
+
+@pytest.mark.parametrize("use_prior", [False, True])
+@pytest.mark.parametrize("shape", VOLUME_SHAPES)
+@pytest.mark.parametrize("seed", [0, 1])
+def test_octree_tables_sum_to_mutual_information_and_entropy(
+    seed: int, shape: tuple[int, int, int], use_prior: bool
+) -> None:
+    # As in 2-D: telescoping from the tile roots to the voxels.
+    occ = _random_grid(seed, shape)
+    prior = _random_prior(seed, shape) if use_prior else None
+    y_tables, x_tables = reference_tables(occ, prior)
+    mass = reference_prior(occ, prior)
+    side = 2 ** reference_layout(*shape)[0]
+    tiles = [
+        (float(m.sum()), float((m * o).sum()))
+        for m, o in (
+            (
+                mass[a : a + side, b : b + side, c : c + side],
+                occ[a : a + side, b : b + side, c : c + side],
+            )
+            for a in range(0, shape[0], side)
+            for b in range(0, shape[1], side)
+            for c in range(0, shape[2], side)
+        )
+    ]
+    tile_info = bernoulli_entropy(sum(o for _, o in tiles)) - sum(
+        m * bernoulli_entropy(o / m) for m, o in tiles if m
+    )
+    total_y = sum(float(y_k.sum()) for y_k in y_tables)
+    total_x = sum(float(x_k.sum()) for x_k in x_tables)
+    assert total_y == pytest.approx(mutual_information(occ, prior) - tile_info, abs=1e-10)
+    assert total_x == pytest.approx(_h(*mass.ravel()) - _h(*(m for m, _ in tiles)), abs=1e-10)
+
+
+@pytest.mark.parametrize("shape", VOLUME_SHAPES)
+@pytest.mark.parametrize("seed", [0, 1])
+def test_octrees_are_bounded_nested_and_grow_to_the_voxels(
+    seed: int, shape: tuple[int, int, int]
+) -> None:
+    occ = _random_grid(seed, shape)
+    y_tables, x_tables = reference_tables(occ)
+    for y_k, x_k in zip(y_tables, x_tables, strict=True):
+        assert np.all(y_k >= 0.0) and np.all(y_k <= x_k + 1e-12)  # JS_pi <= H(pi)
+    assert reference_qtree(y_tables, x_tables, 0.99) == set()  # DeltaL <= 0 for beta <= 1
+    levels = len(y_tables)
+    previous: set[Node] = set()
+    for beta in BETAS:
+        expanded = reference_qtree(y_tables, x_tables, beta)
+        assert previous <= expanded  # Theorem 1's premise: trees grow with beta
+        for k, *index in expanded:
+            assert 0 <= k < levels
+            if k > 0:
+                assert (k - 1, *(i // 2 for i in index)) in expanded
+        previous = expanded
+
+
+@pytest.mark.parametrize("shape", [(2, 2, 2), (4, 4, 4), (8, 8, 8)])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_large_beta_recovers_the_finest_octree(seed: int, shape: tuple[int, int, int]) -> None:
+    # Prop. convQtreeSearch in 3-D: every depth-(l-1) node informative, so T_beta -> T_W.
+    occ = np.random.default_rng(seed).uniform(0.05, 0.95, size=shape)
+    y_tables, x_tables = reference_tables(occ)
+    assert np.all(y_tables[-1] > 0.0)
+    expanded = reference_qtree(y_tables, x_tables, 1e9)
+    levels = reference_layout(*shape)[0]
+    assert expanded == {
+        (k, *index)
+        for k in range(levels)
+        for index in np.ndindex(*(n >> (levels - k) for n in shape))
+    }
