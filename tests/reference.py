@@ -594,7 +594,8 @@ def reference_cell_costs(
         ``(c, M)``: ``c`` is ``(H, W)`` float64 with ``c = lambda1 + lambda2 * p`` where
         ``p <= epsilon`` and ``M`` elsewhere; ``M = n * (lambda1 + epsilon*lambda2) + 2`` with
         ``n = TR TC 4**l`` the cells of the tiles, padding included (the paper's ``2**(d l)``
-        for one tile), so that M exceeds the cost of any feasible path.
+        for one tile; in 3-D, the tiles' voxels), so that M exceeds the cost of any feasible
+        path.
     """
     grid = _as_occ(occ)
     if not 0.0 <= epsilon <= 1.0:
@@ -603,14 +604,13 @@ def reference_cell_costs(
         raise ValueError(f"lambda1 must lie in (0, 1], got {lambda1}")
     if not 0.0 <= lambda2 <= 1.0:
         raise ValueError(f"lambda2 must lie in [0, 1], got {lambda2}")
-    height, width = grid.shape
-    levels, tile_rows, tile_cols = reference_layout(height, width)
-    big_m = tile_rows * tile_cols * 4.0**levels * (lambda1 + epsilon * lambda2) + GAMMA
-    costs = np.zeros((height, width), dtype=np.float64)
-    for r in range(height):
-        for c in range(width):
-            p = float(grid[r, c])
-            costs[r, c] = lambda1 + lambda2 * p if p <= epsilon else big_m
+    levels, *tiles = reference_layout(*grid.shape)
+    forest_cells = math.prod(tiles) * (2.0**grid.ndim) ** levels  # 2^(d l) per tile
+    big_m = forest_cells * (lambda1 + epsilon * lambda2) + GAMMA
+    costs = np.zeros(grid.shape, dtype=np.float64)
+    for cell in np.ndindex(*grid.shape):
+        p = float(grid[cell])
+        costs[cell] = lambda1 + lambda2 * p if p <= epsilon else big_m
     return costs, big_m
 
 
@@ -676,19 +676,18 @@ def _leaf_index(leaves: list[Block], cell: Cell) -> int:
     raise ValueError(f"no leaf holds cell {cell}")
 
 
-def _check_cell(cell: Cell, height: int, width: int) -> None:
+def _check_cell(cell: Cell, *shape: int) -> None:
     """Raise ``ValueError`` unless ``cell`` is a real cell.
 
     Parameters
     ----------
     cell : tuple of int
         Candidate cell ``(r, c)``.
-    height, width : int
-        Shape of the real grid.
+    *shape : int
+        Shape of the real grid (``height, width``).
     """
-    r, c = cell
-    if not (0 <= r < height and 0 <= c < width):
-        raise ValueError(f"cell {cell} outside the {height} x {width} grid")
+    if len(cell) != len(shape) or not all(0 <= i < n for i, n in zip(cell, shape, strict=True)):
+        raise ValueError(f"cell {cell} outside the {' x '.join(map(str, shape))} grid")
 
 
 def reference_abstract_cost(leaves: list[Block], c: np.ndarray, start: Cell, goal: Cell) -> float:
@@ -734,12 +733,13 @@ def reference_abstract_cost(leaves: list[Block], c: np.ndarray, start: Cell, goa
 
 
 def reference_finest_cost(c: np.ndarray, start: Cell, goal: Cell) -> float:
-    """Return the optimal finest-resolution path cost on the 4-connected grid.
+    """Return the optimal finest-resolution path cost on the 4-connected grid (in 3-D, the
+    6-connected voxel graph: face neighbours).
 
     Parameters
     ----------
     c : numpy.ndarray
-        ``(H, W)`` cell costs.
+        ``(H, W)`` cell costs (or ``(X, Y, Z)`` voxel costs).
     start, goal : tuple of int
         Real cells ``(r, c)``.
 
@@ -748,24 +748,28 @@ def reference_finest_cost(c: np.ndarray, start: Cell, goal: Cell) -> float:
     float
         Sum of cell costs along the optimal path, start and goal included.
     """
-    height, width = np.shape(c)
-    _check_cell(start, height, width)
-    _check_cell(goal, height, width)
+    shape = np.shape(c)
+    _check_cell(start, *shape)
+    _check_cell(goal, *shape)
+    faces = [
+        tuple(sign if axis == a else 0 for a in range(len(shape)))
+        for axis in range(len(shape))
+        for sign in (1, -1)
+    ]
     rows: list[int] = []
     cols: list[int] = []
     data: list[float] = []
-    for r in range(height):
-        for col in range(width):
-            for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-                nr, nc = r + dr, col + dc
-                if 0 <= nr < height and 0 <= nc < width:
-                    rows.append(r * width + col)
-                    cols.append(nr * width + nc)
-                    data.append(float(c[nr, nc]))
-    n_cells = height * width
+    for cell in np.ndindex(*shape):
+        for step in faces:
+            there = tuple(i + d for i, d in zip(cell, step, strict=True))
+            if all(0 <= i < n for i, n in zip(there, shape, strict=True)):
+                rows.append(int(np.ravel_multi_index(cell, shape)))
+                cols.append(int(np.ravel_multi_index(there, shape)))
+                data.append(float(c[there]))
+    n_cells = math.prod(shape)
     graph = csr_matrix((data, (rows, cols)), shape=(n_cells, n_cells))
-    source = start[0] * width + start[1]
-    target = goal[0] * width + goal[1]
+    source = int(np.ravel_multi_index(start, shape))
+    target = int(np.ravel_multi_index(goal, shape))
     dist = dijkstra(graph, directed=True, indices=source)
     return float(c[start] + dist[target])
 

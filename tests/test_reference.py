@@ -653,3 +653,30 @@ def test_large_beta_recovers_the_finest_octree(seed: int, shape: tuple[int, int,
         for k in range(levels)
         for index in np.ndindex(*(n >> (levels - k) for n in shape))
     }
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_voxel_optimum_of_an_extruded_map_is_its_slices(seed: int) -> None:
+    """eq. 1 in 3-D, on the 6-connected voxel graph: a map repeated along the first axis has
+    the optimum of one slice between two cells of a slice (a path's projection onto the
+    slice enters cells of the same costs, and fewer of them). M follows the tiles' voxels."""
+    occ = _random_grid(seed, (6, 7))
+    volume = np.stack([occ] * 3)
+    c2, m2 = reference_cell_costs(occ, 0.5, 0.001, 1.0)
+    c3, m3 = reference_cell_costs(volume, 0.5, 0.001, 1.0)
+    levels, *tiles = reference_layout(*volume.shape)
+    assert m3 == pytest.approx(math.prod(tiles) * 8**levels * 0.501 + 2.0)
+    np.testing.assert_array_equal(np.where(c3 == m3, np.inf, c3)[1], np.where(c2 == m2, np.inf, c2))
+    free = [cell for cell in np.ndindex(6, 7) if c2[cell] < m2]
+    checked = 0
+    for start, goal in zip(free, free[::-1], strict=True):
+        expected = reference_finest_cost(c2, start, goal)
+        if expected >= m2:
+            continue  # no feasible path in the slice: M differs between the two
+        assert reference_finest_cost(c3, (1, *start), (1, *goal)) == pytest.approx(expected)
+        checked += 1
+    assert checked >= 4
+    # Across the slices: straight along the first axis, three free voxels.
+    free = np.zeros((3, 2, 2))
+    c_free, _ = reference_cell_costs(free, 0.5, 0.001, 1.0)
+    assert reference_finest_cost(c_free, (0, 0, 0), (2, 0, 0)) == pytest.approx(0.003)
