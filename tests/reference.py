@@ -472,7 +472,7 @@ def reference_qtree(
     return expanded
 
 
-def reference_leaves(expanded: Iterable[Node], levels: int, height: int, width: int) -> list[Block]:
+def reference_leaves(expanded: Iterable[Node], levels: int, *shape: int) -> list[Block]:
     """Return the real leaves of the tree with the given expanded set.
 
     Parameters
@@ -481,8 +481,8 @@ def reference_leaves(expanded: Iterable[Node], levels: int, height: int, width: 
         Expanded nodes ``(k, i, j)``; must form trees rooted at the tile roots with ``k < l``.
     levels : int
         The tile depth ``l``.
-    height, width : int
-        Shape of the real grid.
+    *shape : int
+        Shape of the real grid (``height, width``).
 
     Returns
     -------
@@ -502,49 +502,50 @@ def reference_leaves(expanded: Iterable[Node], levels: int, height: int, width: 
                 visit(child)
         else:
             block = node_block(node, levels)
-            if block_is_real(block, height, width):
+            if block_is_real(block, *shape):
                 leaves.append(block)
 
-    if levels != reference_layout(height, width)[0]:
-        raise ValueError(f"a {height} x {width} grid has tiles of depth other than {levels}")
-    for root in tile_roots(height, width):
+    if levels != reference_layout(*shape)[0]:
+        raise ValueError(f"a {shape} grid has tiles of depth other than {levels}")
+    for root in tile_roots(*shape):
         visit(root)
     if visited != expanded_set:
         raise ValueError(f"expanded nodes not reachable from the root: {expanded_set - visited}")
     return sorted(leaves)
 
 
-def _real_rect(block: Block, height: int, width: int) -> tuple[int, int, int, int]:
-    """Return the real part of a block as half-open bounds ``(r0, r1, c0, c1)``.
+def _real_box(block: Block, *shape: int) -> list[tuple[int, int]]:
+    """Return the real part of a block as half-open bounds per axis, ``[(r0, r1), (c0, c1)]``.
 
     Parameters
     ----------
     block : tuple of int
         ``(row, col, size)``.
-    height, width : int
+    *shape : int
         Shape of the real grid.
 
     Returns
     -------
-    tuple of int
-        ``[r0, r1) x [c0, c1)``; empty when ``r0 >= r1`` or ``c0 >= c1``.
+    list of tuple of int
+        ``[start, end)`` per axis; empty along an axis when ``start >= end``.
     """
-    row, col, size = block
-    return row, min(row + size, height), col, min(col + size, width)
+    *corner, size = block
+    return [(start, min(start + size, n)) for start, n in zip(corner, shape, strict=True)]
 
 
-def reference_leaf_edges(leaves: list[Block], height: int, width: int) -> set[frozenset[Block]]:
+def reference_leaf_edges(leaves: list[Block], *shape: int) -> set[frozenset[Block]]:
     """Return the edges of the leaf graph by brute force over all pairs.
 
-    Two leaves are neighbours iff their real parts share a side of positive length (corner
-    contact does not count).
+    Two leaves are neighbours iff their real parts share a side of positive length (a face of
+    positive area in 3-D: they touch along one axis and overlap along every other; corner
+    and edge contact do not count).
 
     Parameters
     ----------
     leaves : list of tuple of int
         Leaves ``(row, col, size)``.
-    height, width : int
-        Shape of the real grid.
+    *shape : int
+        Shape of the real grid (``height, width``).
 
     Returns
     -------
@@ -552,18 +553,22 @@ def reference_leaf_edges(leaves: list[Block], height: int, width: int) -> set[fr
         Each edge as ``frozenset({leaf_a, leaf_b})``.
     """
     edges: set[frozenset[Block]] = set()
+    boxes = [_real_box(leaf, *shape) for leaf in leaves]
     for a in range(len(leaves)):
         for b in range(a + 1, len(leaves)):
-            ar0, ar1, ac0, ac1 = _real_rect(leaves[a], height, width)
-            br0, br1, bc0, bc1 = _real_rect(leaves[b], height, width)
-            if ar0 >= ar1 or ac0 >= ac1 or br0 >= br1 or bc0 >= bc1:
+            if any(lo >= hi for lo, hi in boxes[a] + boxes[b]):
                 continue
-            row_overlap = min(ar1, br1) - max(ar0, br0)
-            col_overlap = min(ac1, bc1) - max(ac0, bc0)
-            touch_left_right = ac1 == bc0 or bc1 == ac0
-            touch_top_bottom = ar1 == br0 or br1 == ar0
-            if (touch_left_right and row_overlap > 0) or (touch_top_bottom and col_overlap > 0):
-                edges.add(frozenset((leaves[a], leaves[b])))
+            overlaps = [
+                min(a_hi, b_hi) - max(a_lo, b_lo)
+                for (a_lo, a_hi), (b_lo, b_hi) in zip(boxes[a], boxes[b], strict=True)
+            ]
+            for axis, ((a_lo, a_hi), (b_lo, b_hi)) in enumerate(
+                zip(boxes[a], boxes[b], strict=True)
+            ):
+                touch = a_hi == b_lo or b_hi == a_lo
+                others = [overlap for other, overlap in enumerate(overlaps) if other != axis]
+                if touch and all(overlap > 0 for overlap in others):
+                    edges.add(frozenset((leaves[a], leaves[b])))
     return edges
 
 
@@ -614,42 +619,41 @@ def reference_cell_costs(
     return costs, big_m
 
 
-def reference_block_cost(c: np.ndarray, row: int, col: int, size: int) -> float:
+def reference_block_cost(c: np.ndarray, *block: int) -> float:
     """Return the sum of cell costs over the real cells of a block.
 
     Parameters
     ----------
     c : numpy.ndarray
         ``(H, W)`` cell costs.
-    row, col, size : int
-        The block in padded coordinates.
+    *block : int
+        The block in padded coordinates: ``row, col, size`` (``*corner, size``).
 
     Returns
     -------
     float
         ``sum`` of ``c`` over the block intersected with the grid.
     """
-    height, width = np.shape(c)
     total = 0.0
-    for r, cc in block_real_cells((row, col, size), height, width):
-        total += float(c[r, cc])
+    for cell in block_real_cells(block, *np.shape(c)):
+        total += float(c[cell])
     return total
 
 
-def _check_partition(leaves: list[Block], height: int, width: int) -> None:
+def _check_partition(leaves: list[Block], *shape: int) -> None:
     """Raise ``ValueError`` unless the leaves cover every real cell exactly once.
 
     Parameters
     ----------
     leaves : list of tuple of int
         Leaves ``(row, col, size)``.
-    height, width : int
+    *shape : int
         Shape of the real grid.
     """
-    count = np.zeros((height, width), dtype=np.int64)
+    count = np.zeros(shape, dtype=np.int64)
     for leaf in leaves:
-        for r, c in block_real_cells(leaf, height, width):
-            count[r, c] += 1
+        for cell in block_real_cells(leaf, *shape):
+            count[cell] += 1
     if np.any(count != 1):
         raise ValueError("leaves do not partition the real cells")
 
@@ -669,9 +673,8 @@ def _leaf_index(leaves: list[Block], cell: Cell) -> int:
     int
         Index into ``leaves``.
     """
-    r, c = cell
-    for index, (row, col, size) in enumerate(leaves):
-        if row <= r < row + size and col <= c < col + size:
+    for index, (*corner, size) in enumerate(leaves):
+        if all(start <= i < start + size for i, start in zip(cell, corner, strict=True)):
             return index
     raise ValueError(f"no leaf holds cell {cell}")
 
@@ -711,16 +714,16 @@ def reference_abstract_cost(leaves: list[Block], c: np.ndarray, start: Cell, goa
     float
         The optimal cost (``inf`` if the goal leaf is unreachable).
     """
-    height, width = np.shape(c)
-    _check_cell(start, height, width)
-    _check_cell(goal, height, width)
-    _check_partition(leaves, height, width)
+    shape = np.shape(c)
+    _check_cell(start, *shape)
+    _check_cell(goal, *shape)
+    _check_partition(leaves, *shape)
     costs = [reference_block_cost(c, *leaf) for leaf in leaves]
     index = {leaf: n for n, leaf in enumerate(leaves)}
     rows: list[int] = []
     cols: list[int] = []
     data: list[float] = []
-    for edge in reference_leaf_edges(leaves, height, width):
+    for edge in reference_leaf_edges(leaves, *shape):
         a, b = sorted(edge)
         rows += [index[a], index[b]]
         cols += [index[b], index[a]]
@@ -792,10 +795,9 @@ def reference_is_eps_feasible(occ: np.ndarray, epsilon: float, blocks: Iterable[
         True when all real cells of all blocks are epsilon-feasible.
     """
     grid = _as_occ(occ)
-    height, width = grid.shape
     for block in blocks:
-        for r, c in block_real_cells(block, height, width):
-            if float(grid[r, c]) > epsilon:
+        for cell in block_real_cells(block, *grid.shape):
+            if float(grid[cell]) > epsilon:
                 return False
     return True
 

@@ -479,12 +479,11 @@ def _feasible_path_exists(
     occ: np.ndarray, epsilon: float, leaves: list[Block], start: Block, goal: Block
 ) -> bool:
     """Breadth-first search over epsilon-feasible leaves only."""
-    height, width = occ.shape
     feasible = {leaf for leaf in leaves if reference_is_eps_feasible(occ, epsilon, [leaf])}
     if start not in feasible or goal not in feasible:
         return False
     neighbours: dict[Block, list[Block]] = {leaf: [] for leaf in leaves}
-    for edge in reference_leaf_edges(leaves, height, width):
+    for edge in reference_leaf_edges(leaves, *occ.shape):
         a, b = sorted(edge)
         neighbours[a].append(b)
         neighbours[b].append(a)
@@ -498,9 +497,12 @@ def _feasible_path_exists(
     return goal in seen
 
 
-def _holding_leaf(leaves: list[Block], cell: tuple[int, int]) -> Block:
-    r, c = cell
-    return next(b for b in leaves if b[0] <= r < b[0] + b[2] and b[1] <= c < b[1] + b[2])
+def _holding_leaf(leaves: list[Block], cell: tuple[int, ...]) -> Block:
+    return next(
+        b
+        for b in leaves
+        if all(start <= i < start + b[-1] for i, start in zip(cell, b, strict=False))
+    )
 
 
 @pytest.mark.parametrize("shape", [(4, 4), (3, 5), (8, 8), (7, 12), (16, 16)])
@@ -680,3 +682,47 @@ def test_the_voxel_optimum_of_an_extruded_map_is_its_slices(seed: int) -> None:
     free = np.zeros((3, 2, 2))
     c_free, _ = reference_cell_costs(free, 0.5, 0.001, 1.0)
     assert reference_finest_cost(c_free, (0, 0, 0), (2, 0, 0)) == pytest.approx(0.003)
+
+
+@pytest.mark.parametrize("shape", [(4, 4, 4), (3, 5, 2), (5, 3, 7)])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_octree_abstract_cost_monotone_converges_and_flags_feasibility(
+    seed: int, shape: tuple[int, int, int]
+) -> None:
+    """Theorem 1 and Prop. 2 in 3-D: on the trees T_beta of growing beta, the abstract cost on
+    the face-adjacent leaf graph never rises, is below M exactly when an epsilon-feasible
+    leaf path exists, and ends at the 6-connected voxel optimum."""
+    occ = _random_grid(seed, shape)
+    epsilon = 0.4
+    c, big_m = reference_cell_costs(occ, epsilon, 0.7, 0.9)
+    rng = np.random.default_rng(seed + 7)
+    start, goal = (tuple(int(rng.integers(n)) for n in shape) for _ in range(2))
+    levels = reference_layout(*shape)[0]
+    y_tables, x_tables = reference_tables(occ)
+    previous = math.inf
+    for beta in [*BETAS, 1e9]:
+        leaves = reference_leaves(reference_qtree(y_tables, x_tables, beta), levels, *shape)
+        cost = reference_abstract_cost(leaves, c, start, goal)
+        assert cost <= previous + 1e-9
+        previous = cost
+        feasible = _feasible_path_exists(
+            occ, epsilon, leaves, _holding_leaf(leaves, start), _holding_leaf(leaves, goal)
+        )
+        assert (cost < big_m) == feasible
+    voxels = [(*cell, 1) for cell in np.ndindex(*shape)]
+    finest = reference_finest_cost(c, start, goal)
+    assert reference_abstract_cost(voxels, c, start, goal) == pytest.approx(finest)
+    assert previous >= finest - 1e-9
+
+
+def test_octree_leaf_edges_are_faces() -> None:
+    """A 2x2x2 volume of voxels: each voxel has three face neighbours (12 edges); the 8
+    leaves of a 4x4x4 octant meet the octant beside it across a face only."""
+    voxels = [(*cell, 1) for cell in np.ndindex(2, 2, 2)]
+    edges = reference_leaf_edges(voxels, 2, 2, 2)
+    assert len(edges) == 12
+    assert all(sum(a != b for a, b in zip(*sorted(edge), strict=True)) == 1 for edge in edges)
+    big, small = (0, 0, 0, 2), [(2, *cell, 1) for cell in np.ndindex(2, 2)]
+    edges = reference_leaf_edges([big, *small, (2, 0, 2, 2)], 4, 2, 4)
+    assert {frozenset((big, leaf)) for leaf in small} <= edges
+    assert frozenset((big, (2, 0, 2, 2))) not in edges  # they meet along an edge only
