@@ -20,8 +20,9 @@ import numpy as np
 __all__ = ["heap_empty", "heap_pop", "heap_push", "heap_reserve"]
 
 
+@numba.njit(cache=True)
 def heap_empty(capacity: int = 1024) -> tuple[np.ndarray, np.ndarray]:
-    """Fresh ``keys`` and ``items`` arrays for a heap of size 0."""
+    """Fresh ``keys`` and ``items`` arrays for a heap of size 0 (from Python or a kernel)."""
     return np.empty((capacity, 2), dtype=np.int64), np.empty(capacity, dtype=np.int64)
 
 

@@ -32,7 +32,7 @@ import numpy as np
 
 from planner_core.arrays import stored_array
 from planner_core.graph import MAX_MOVES, move_buffers, uniform_block, uniform_moves
-from planner_core.heap import heap_pop, heap_push, heap_reserve
+from planner_core.heap import heap_empty, heap_pop, heap_push, heap_reserve
 from planner_core.parallel import KERNEL_LOCK
 
 if TYPE_CHECKING:
@@ -97,8 +97,7 @@ def _flood_start(sides, source):
     """A flood's state before its first step: distances (-1 unreached) and its heap."""
     height, width = sides.shape
     dist = np.full(height * width, -1, dtype=np.int64)
-    keys = np.empty((1024, 2), dtype=np.int64)
-    items = np.empty(1024, dtype=np.int64)
+    keys, items = heap_empty()
     dist[source] = 0
     size = heap_push(keys, items, 0, 0, 0, source)
     return dist, keys, items, size
