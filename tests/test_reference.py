@@ -51,12 +51,10 @@ def _random_prior(seed: int, shape: tuple[int, ...]) -> np.ndarray:
     return weights
 
 
-def _all_interior(height: int, width: int) -> set[Node]:
+def _all_interior(*shape: int) -> set[Node]:
     """Return every node with depth ``k < l`` of every tile (the fully expanded forest)."""
-    levels, rows, cols = reference_layout(height, width)
-    return {
-        (k, i, j) for k in range(levels) for i in range(rows * 2**k) for j in range(cols * 2**k)
-    }
+    levels, *tiles = reference_layout(*shape)
+    return {(k, *index) for k in range(levels) for index in np.ndindex(*(n * 2**k for n in tiles))}
 
 
 def _h(*probs: float) -> float:
@@ -296,11 +294,14 @@ def test_qtrees_are_nested_and_valid(seed: int, shape: tuple[int, int], use_prio
         previous, previous_leaf_count = expanded, len(leaves)
 
 
-@pytest.mark.parametrize("shape", [(2, 2), (4, 4), (8, 8), (16, 16)])
+@pytest.mark.parametrize(
+    "shape", [(2, 2), (4, 4), (8, 8), (16, 16), (2, 2, 2), (4, 4, 4), (8, 8, 8)]
+)
 @pytest.mark.parametrize("seed", [0, 1])
-def test_large_beta_recovers_finest_tree(seed: int, shape: tuple[int, int]) -> None:
+def test_large_beta_recovers_finest_tree(seed: int, shape: tuple[int, ...]) -> None:
     # Proposition (convQtreeSearch): with DeltaI_Y > 0 on every depth-(l-1) node, Q-tree search
-    # returns the finest tree as beta -> infinity. Generic random occupancies satisfy this.
+    # returns the finest tree as beta -> infinity, on quadtrees and octrees. Generic random
+    # occupancies satisfy this.
     occ = np.random.default_rng(seed).uniform(0.05, 0.95, size=shape)
     y_tables, x_tables = reference_tables(occ)
     levels = reference_layout(*shape)[0]
@@ -308,7 +309,7 @@ def test_large_beta_recovers_finest_tree(seed: int, shape: tuple[int, int]) -> N
     expanded = reference_qtree(y_tables, x_tables, 1e9)
     assert expanded == _all_interior(*shape)
     leaves = reference_leaves(expanded, levels, *shape)
-    assert leaves == [(r, c, 1) for r in range(shape[0]) for c in range(shape[1])]
+    assert leaves == [(*cell, 1) for cell in np.ndindex(*shape)]
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
@@ -505,23 +506,26 @@ def _holding_leaf(leaves: list[Block], cell: tuple[int, ...]) -> Block:
     )
 
 
-@pytest.mark.parametrize("shape", [(4, 4), (3, 5), (8, 8), (7, 12), (16, 16)])
+@pytest.mark.parametrize(
+    "shape", [(4, 4), (3, 5), (8, 8), (7, 12), (16, 16), (4, 4, 4), (3, 5, 2), (5, 3, 7)]
+)
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_abstract_cost_monotone_converges_and_flags_feasibility(
-    seed: int, shape: tuple[int, int]
+    seed: int, shape: tuple[int, ...]
 ) -> None:
-    height, width = shape
+    """Theorem 1 and Prop. 2 on quadtrees and octrees (face-adjacent leaves): on the trees
+    T_beta of growing beta the abstract cost never rises, is below M exactly when an
+    epsilon-feasible leaf path exists, and ends at the 4- or 6-connected cells' optimum."""
     occ = _random_grid(seed, shape)
     epsilon, lambda1, lambda2 = 0.4, 0.7, 0.9
     c, big_m = reference_cell_costs(occ, epsilon, lambda1, lambda2)
     rng = np.random.default_rng(seed + 7)
-    start = (int(rng.integers(height)), int(rng.integers(width)))
-    goal = (int(rng.integers(height)), int(rng.integers(width)))
-    levels = reference_layout(height, width)[0]
+    start, goal = (tuple(int(rng.integers(n)) for n in shape) for _ in range(2))
+    levels = reference_layout(*shape)[0]
     y_tables, x_tables = reference_tables(occ)
     previous = math.inf
     for beta in [*BETAS, 1e9]:
-        leaves = reference_leaves(reference_qtree(y_tables, x_tables, beta), levels, height, width)
+        leaves = reference_leaves(reference_qtree(y_tables, x_tables, beta), levels, *shape)
         cost = reference_abstract_cost(leaves, c, start, goal)
         # Theorem (monotonicCost): refining the tree never increases the optimal cost.
         assert cost <= previous + 1e-9
@@ -533,7 +537,7 @@ def test_abstract_cost_monotone_converges_and_flags_feasibility(
         assert (cost < big_m) == feasible
     finest = reference_finest_cost(c, start, goal)
     assert previous >= finest - 1e-9
-    full_leaves = reference_leaves(_all_interior(height, width), levels, height, width)
+    full_leaves = reference_leaves(_all_interior(*shape), levels, *shape)
     assert reference_abstract_cost(full_leaves, c, start, goal) == pytest.approx(finest)
     assert (finest < big_m) == _feasible_path_exists(
         occ, epsilon, full_leaves, (*start, 1), (*goal, 1)
@@ -641,22 +645,6 @@ def test_octrees_are_bounded_nested_and_grow_to_the_voxels(
         previous = expanded
 
 
-@pytest.mark.parametrize("shape", [(2, 2, 2), (4, 4, 4), (8, 8, 8)])
-@pytest.mark.parametrize("seed", [0, 1])
-def test_large_beta_recovers_the_finest_octree(seed: int, shape: tuple[int, int, int]) -> None:
-    # Prop. convQtreeSearch in 3-D: every depth-(l-1) node informative, so T_beta -> T_W.
-    occ = np.random.default_rng(seed).uniform(0.05, 0.95, size=shape)
-    y_tables, x_tables = reference_tables(occ)
-    assert np.all(y_tables[-1] > 0.0)
-    expanded = reference_qtree(y_tables, x_tables, 1e9)
-    levels = reference_layout(*shape)[0]
-    assert expanded == {
-        (k, *index)
-        for k in range(levels)
-        for index in np.ndindex(*(n >> (levels - k) for n in shape))
-    }
-
-
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_the_voxel_optimum_of_an_extruded_map_is_its_slices(seed: int) -> None:
     """eq. 1 in 3-D, on the 6-connected voxel graph: a map repeated along the first axis has
@@ -682,37 +670,6 @@ def test_the_voxel_optimum_of_an_extruded_map_is_its_slices(seed: int) -> None:
     free = np.zeros((3, 2, 2))
     c_free, _ = reference_cell_costs(free, 0.5, 0.001, 1.0)
     assert reference_finest_cost(c_free, (0, 0, 0), (2, 0, 0)) == pytest.approx(0.003)
-
-
-@pytest.mark.parametrize("shape", [(4, 4, 4), (3, 5, 2), (5, 3, 7)])
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_octree_abstract_cost_monotone_converges_and_flags_feasibility(
-    seed: int, shape: tuple[int, int, int]
-) -> None:
-    """Theorem 1 and Prop. 2 in 3-D: on the trees T_beta of growing beta, the abstract cost on
-    the face-adjacent leaf graph never rises, is below M exactly when an epsilon-feasible
-    leaf path exists, and ends at the 6-connected voxel optimum."""
-    occ = _random_grid(seed, shape)
-    epsilon = 0.4
-    c, big_m = reference_cell_costs(occ, epsilon, 0.7, 0.9)
-    rng = np.random.default_rng(seed + 7)
-    start, goal = (tuple(int(rng.integers(n)) for n in shape) for _ in range(2))
-    levels = reference_layout(*shape)[0]
-    y_tables, x_tables = reference_tables(occ)
-    previous = math.inf
-    for beta in [*BETAS, 1e9]:
-        leaves = reference_leaves(reference_qtree(y_tables, x_tables, beta), levels, *shape)
-        cost = reference_abstract_cost(leaves, c, start, goal)
-        assert cost <= previous + 1e-9
-        previous = cost
-        feasible = _feasible_path_exists(
-            occ, epsilon, leaves, _holding_leaf(leaves, start), _holding_leaf(leaves, goal)
-        )
-        assert (cost < big_m) == feasible
-    voxels = [(*cell, 1) for cell in np.ndindex(*shape)]
-    finest = reference_finest_cost(c, start, goal)
-    assert reference_abstract_cost(voxels, c, start, goal) == pytest.approx(finest)
-    assert previous >= finest - 1e-9
 
 
 def test_octree_leaf_edges_are_faces() -> None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from app.prepared import PreparedFiles, content_key
 from app.protocol import GridPatch, MapVersion
@@ -78,14 +79,21 @@ def _patched_through(grid: np.ndarray, patches: list[GridPatch]) -> np.ndarray:
     return patched
 
 
-def _written(maps: LoadedMaps, ref: MapVersion) -> int | None:
-    """Run a version's write (:meth:`LoadedMaps.write_version`) to its end; its steps."""
-    writing = maps.write_version(ref)
+def _write_counted(maps: LoadedMaps, ref: MapVersion) -> tuple[int | None, int]:
+    """Run a version's write (:meth:`LoadedMaps.write_version`) to its end: its answer, and
+    the steps it took."""
+    writing, steps = maps.write_version(ref), 0
     while True:
         try:
             next(writing)
         except StopIteration as done:
-            return done.value
+            return done.value, steps
+        steps += 1
+
+
+def _written(maps: LoadedMaps, ref: MapVersion) -> int | None:
+    """Run a version's write to its end; its answer."""
+    return _write_counted(maps, ref)[0]
 
 
 def _file_of(array: np.ndarray) -> Path | None:
@@ -151,27 +159,15 @@ def test_a_patch_between_the_steps_of_a_write_gives_it_up_and_leaves_nothing(
     next(writing)  # one array written
     fourth = maps.at(MapVersion(key, "m", 4))  # a patch in place, between two steps
     assert not fourth.as_written
-    try:
+    with pytest.raises(StopIteration) as done:  # the write is given up at once
         next(writing)
-    except StopIteration as done:
-        assert done.value is None
-    else:
-        raise AssertionError("the write went on after a patch wrote its arrays")
+    assert done.value.value is None
     version_folders = list((maps.files.folder(key) / "patches" / "m").glob("version-*"))
     assert version_folders == [] and maps.files.written_version(key, "m", 4) == 1
     # The next write makes version 4 whole: a step per array (the default cost table's and
     # the map's), then the answer.
-    writing = maps.write_version(MapVersion(key, "m", 4))
     costs = len(fourth.costs[CostParameters()].to_arrays())
-    steps = 0
-    while True:
-        try:
-            next(writing)
-            steps += 1
-        except StopIteration as done:
-            assert done.value == 4
-            break
-    assert steps == arrays + costs
+    assert _write_counted(maps, MapVersion(key, "m", 4)) == (4, arrays + costs)
     assert maps.at(MapVersion(key, "m", 4)).as_written
     _same_tables(maps.at(MapVersion(key, "m", 4)).pmap, _patched_through(grid, patches))
 
@@ -193,24 +189,14 @@ def test_a_version_written_after_a_clearing_gets_its_landmarks_made_afresh(
     writing = maps.write_version(MapVersion(key, "m", 3))
     next(writing)  # the first flood's first step
     held = maps.at(MapVersion(key, "m", 4))  # a patch in place, between two steps
-    try:
+    with pytest.raises(StopIteration) as done:  # the write is given up at once
         next(writing)
-    except StopIteration as done:
-        assert done.value is None
-    else:
-        raise AssertionError("the floods went on after a patch wrote the version's arrays")
+    assert done.value.value is None
     assert maps.files.written_version(key, "m", 4) == 1
     assert held.costs[params].landmarks is None  # costs only rose since: still dropped
     arrays = len(held.pmap.to_arrays()) + len(held.costs[params].to_arrays())
-    writing = maps.write_version(MapVersion(key, "m", 4))
-    steps = 0
-    while True:
-        try:
-            next(writing)
-            steps += 1
-        except StopIteration as done:
-            assert done.value == 4
-            break
+    version, steps = _write_counted(maps, MapVersion(key, "m", 4))
+    assert version == 4
     fresh = prepare_map(_patched_through(grid, patches))
     expected = landmark_distances(fresh.block_costs(params, landmarks=False), fresh.uniform)
     for process in (maps, LoadedMaps(maps.files)):
