@@ -552,23 +552,20 @@ def reference_leaf_edges(leaves: list[Block], *shape: int) -> set[frozenset[Bloc
     set of frozenset
         Each edge as ``frozenset({leaf_a, leaf_b})``.
     """
+    boxes = np.array([_real_box(leaf, *shape) for leaf in leaves], dtype=np.int64).reshape(
+        len(leaves), len(shape), 2
+    )
+    lo, hi = boxes[..., 0], boxes[..., 1]
+    real = np.flatnonzero((lo < hi).all(axis=1))
     edges: set[frozenset[Block]] = set()
-    boxes = [_real_box(leaf, *shape) for leaf in leaves]
-    for a in range(len(leaves)):
-        for b in range(a + 1, len(leaves)):
-            if any(lo >= hi for lo, hi in boxes[a] + boxes[b]):
-                continue
-            overlaps = [
-                min(a_hi, b_hi) - max(a_lo, b_lo)
-                for (a_lo, a_hi), (b_lo, b_hi) in zip(boxes[a], boxes[b], strict=True)
-            ]
-            for axis, ((a_lo, a_hi), (b_lo, b_hi)) in enumerate(
-                zip(boxes[a], boxes[b], strict=True)
-            ):
-                touch = a_hi == b_lo or b_hi == a_lo
-                others = [overlap for other, overlap in enumerate(overlaps) if other != axis]
-                if touch and all(overlap > 0 for overlap in others):
-                    edges.add(frozenset((leaves[a], leaves[b])))
+    for n, a in enumerate(real):  # leaf a against every later leaf b, all axes at once
+        b = real[n + 1 :]
+        overlaps = np.minimum(hi[a], hi[b]) - np.maximum(lo[a], lo[b])
+        touch = (hi[a] == lo[b]) | (hi[b] == lo[a])
+        positive = overlaps > 0
+        others_overlap = positive.sum(axis=1, keepdims=True) - positive == len(shape) - 1
+        for other in b[(touch & others_overlap).any(axis=1)]:
+            edges.add(frozenset((leaves[a], leaves[other])))
     return edges
 
 
@@ -754,21 +751,17 @@ def reference_finest_cost(c: np.ndarray, start: Cell, goal: Cell) -> float:
     shape = np.shape(c)
     _check_cell(start, *shape)
     _check_cell(goal, *shape)
-    faces = [
-        tuple(sign if axis == a else 0 for a in range(len(shape)))
-        for axis in range(len(shape))
-        for sign in (1, -1)
-    ]
-    rows: list[int] = []
-    cols: list[int] = []
-    data: list[float] = []
-    for cell in np.ndindex(*shape):
-        for step in faces:
-            there = tuple(i + d for i, d in zip(cell, step, strict=True))
-            if all(0 <= i < n for i, n in zip(there, shape, strict=True)):
-                rows.append(int(np.ravel_multi_index(cell, shape)))
-                cols.append(int(np.ravel_multi_index(there, shape)))
-                data.append(float(c[there]))
+    index = np.arange(math.prod(shape)).reshape(shape)
+    rows_parts: list[np.ndarray] = []
+    cols_parts: list[np.ndarray] = []
+    for axis in range(len(shape)):  # each face pair, both ways
+        low = tuple(slice(0, -1) if a == axis else slice(None) for a in range(len(shape)))
+        high = tuple(slice(1, None) if a == axis else slice(None) for a in range(len(shape)))
+        rows_parts += [index[low].ravel(), index[high].ravel()]
+        cols_parts += [index[high].ravel(), index[low].ravel()]
+    rows = np.concatenate(rows_parts)
+    cols = np.concatenate(cols_parts)
+    data = np.asarray(c, dtype=np.float64).ravel()[cols]
     n_cells = math.prod(shape)
     graph = csr_matrix((data, (rows, cols)), shape=(n_cells, n_cells))
     source = int(np.ravel_multi_index(start, shape))
