@@ -237,8 +237,9 @@ def test_memory_comes_back_after_maps_are_streamed_on_and_deleted() -> None:
         Collected(server, "/maps/demo/plan/stream", DEMO_QUERY).result()
         before = server.resident_bytes()
         peaks = []
-        # A map of 2048^2 holds tens of MiB of tables per process: a leak shows in three rounds.
-        for _ in range(3):
+        # A round on a map of 2048^2 takes about 330 MiB above the baseline, tables and
+        # searches: a map kept after its delete shows at once, a sixth of one in two rounds.
+        for _ in range(2):
             map_id = upload_npy(client, occupancy)
             streams = [
                 Collected(server, f"/maps/{map_id}/plan/stream", LONG_QUERY) for _ in range(2)

@@ -303,7 +303,6 @@ def _geometry(name: str, loaded: LoadedMap) -> MapGeometry:
 def _plan_here(args: argparse.Namespace, progress: ProgressLine) -> PlanResult:
     loaded = _read_map(args)
     request = _stream_request(args)
-    pmap = prepare_map(loaded.occupancy)
     try:
         geometry = _geometry(args.map.name, loaded)
         shape = path_shape(geometry, FORMATS[args.format], args.waypoints)
@@ -311,6 +310,7 @@ def _plan_here(args: argparse.Namespace, progress: ProgressLine) -> PlanResult:
         problem = planning_problem(geometry, request.start, request.goal, params, "body")
     except InputError as exc:
         raise CommandError(validation_detail(exc.errors), EXIT_BAD_INPUT) from None
+    pmap = prepare_map(loaded.occupancy)  # after the checks: a bad point is told at once
     began = time.monotonic()
     deadline = None if request.deadline is None else began + request.deadline
     planner = AnytimePlanner(pmap, problem, costs=cost_table(pmap, params))
