@@ -362,6 +362,43 @@ class VoxelMap:
             blocked += self.total_voxels - in_blocks
         return VoxelCounts(blocked=blocked, in_blocks=in_blocks, total=self.total_voxels)
 
+    def mixed_tiles(self, log2_side: int) -> tuple[int, int]:
+        """Of the box's aligned tiles of side ``2**log2_side``, how many hold more than one value,
+        and how many there are.
+
+        A tile of one value is one octree node whatever its size; only the others need
+        their voxels. Blocks no smaller than a tile hold whole tiles (aligned cubes nest),
+        so only the smaller ones are looked at: they are runs of one tile each in Morton
+        order. A tile is mixed when its blocks differ in probability, or when they leave
+        part of it (clipped to the box) to a different default. One pass over the blocks.
+
+        Parameters
+        ----------
+        log2_side : int
+            In ``[0, MAX_LOG2_SIDE]``.
+
+        Returns
+        -------
+        mixed, tiles : int
+        """
+        if not 0 <= log2_side <= MAX_LOG2_SIDE:
+            raise ValueError(f"mixed_tiles: log2_side must be in [0, {MAX_LOG2_SIDE}]")
+        side = 1 << log2_side
+        tiles = math.prod(-(-n // side) for n in self.shape)
+        small = np.flatnonzero(self.blocks[:, 3] < log2_side)
+        if not len(small):
+            return 0, tiles
+        blocks, p = self.blocks[small], self.probabilities[small]
+        tile_of = morton_codes(blocks[:, :3]) >> (3 * log2_side)
+        first = np.flatnonzero(np.concatenate(([True], tile_of[1:] != tile_of[:-1])))
+        lo, hi = clipped_extents(blocks, self.shape)
+        covered = np.add.reduceat(np.prod(hi - lo, axis=1), first)
+        corner = blocks[first, :3] & ~np.int64(side - 1)
+        room = np.prod(np.minimum(corner + side, self.shape) - corner, axis=1)
+        least, most = np.minimum.reduceat(p, first), np.maximum.reduceat(p, first)
+        mixed = (least != most) | ((covered < room) & (least != self.default))
+        return int(np.count_nonzero(mixed)), tiles
+
     def probability_at(self, voxels: np.ndarray) -> np.ndarray:
         """p(occupied) of voxels ``(x, y, z)`` inside the box, from the blocks or the default.
 

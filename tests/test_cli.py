@@ -25,7 +25,7 @@ from live import SOURCE_ROOT, Server, free_port, live_server
 from PIL import Image
 
 from app.cli.drawing import START_COLOUR
-from mapio import WorldFrame, read_map
+from mapio import WorldFrame, read_map, read_voxel_map
 from planner_core import CostParameters, prepare_map
 
 pytestmark = pytest.mark.slow  # processes of their own: see pyproject's marker
@@ -361,6 +361,66 @@ def test_inspect_says_what_was_read_and_what_preparing_costs() -> None:
     )
     assert lines[19].endswith(f" s, {table / 2**20:.1f} MiB per (epsilon, lambda1, lambda2)")
     assert len(lines) == 20
+
+
+def test_inspect_says_what_a_voxel_map_holds() -> None:
+    # small.3dmap: 13 blocked voxels in a 6 x 5 x 4 box, listed once each (one twice).
+    result = qtree_planner("inspect", DATA / "small.3dmap")
+    assert result.returncode == 0, result.stderr
+    tenths = [
+        f"  {k / 10:.1f} <= p < {(k + 1) / 10:.1f}            0    0.0 %" for k in range(1, 10)
+    ]
+    assert result.stdout.splitlines() == [
+        f"map:        {DATA / 'small.3dmap'}",
+        "format:     movingai3d",
+        "size:       6 x 5 x 4 voxels (120)",
+        "frame:      none (voxels only; no points in metres)",
+        "occupancy:",
+        "  p = 0                   107   89.2 %",
+        "  0.0 < p < 0.1             0    0.0 %",
+        *tenths,
+        "  p = 1                    13   10.8 %",
+        "blocks:     13 cubes of one probability, side 1; p = 0 in the other 107 voxels; "
+        "0.5 KiB, 4.33 bytes per voxel of the box",
+        "octree:     tiles holding more than one value: 16^3 1 of 1 (100.0 %), "
+        "32^3 1 of 1 (100.0 %), 64^3 1 of 1 (100.0 %)",
+        "plan:       not yet: the planner takes 2-D maps only so far",
+    ]
+
+
+def test_inspect_an_octomap_and_broken_voxel_maps(tmp_path: Path) -> None:
+    room = read_voxel_map((DATA / "room.ot").read_bytes(), max_voxels=None, max_blocks=None)
+    result = qtree_planner("inspect", DATA / "room.ot")
+    assert result.returncode == 0, result.stderr
+    lines = result.stdout.splitlines()
+    assert lines[1:4] == [
+        "format:     octomap_ot",
+        "size:       11 x 8 x 5 voxels (440)",
+        "frame:      0.1 m per voxel, origin (-0.4, -0.4, -0.2), "
+        "x in [-0.4, 0.7) m, y in [-0.4, 0.4) m, z in [-0.2, 0.3) m",
+    ]
+    counts = {line.rsplit(maxsplit=2)[0].strip().rsplit(maxsplit=1)[0]: int(line.split()[-3])
+              for line in lines[5:17]}  # fmt: skip
+    dense = room.dense(max_voxels=440)
+    assert sum(counts.values()) == 440
+    assert counts["0.5 <= p < 0.6"] == int(((dense >= 0.5) & (dense < 0.6)).sum())
+    assert lines[17].startswith(f"blocks:     {len(room.blocks)} cubes of one probability, ")
+    assert f"p = 0.5 in the other {440 - room.count_voxels().in_blocks} voxels" in lines[17]
+
+    cases = [
+        (
+            ["inspect", DATA / "room.ot", "--yaml", TURTLEBOT_YAML],
+            "--yaml: a voxel map has no YAML",
+        ),
+        (["inspect", tmp_path / "huge.3dmap"], "file: voxel map is 100000x100000x100000 = "),
+        (["inspect", tmp_path / "broken.3dmap"], "file: "),
+    ]
+    (tmp_path / "huge.3dmap").write_text("voxel 100000 100000 100000\n1 2 3\n")
+    (tmp_path / "broken.3dmap").write_text("voxel 4 4 4\n1 2 9\n")
+    for args, start in cases:
+        result = qtree_planner(*args)
+        assert (result.returncode, result.stdout) == (2, ""), result.stderr
+        assert error_line(result).startswith("qtree-planner inspect: error: " + start)
 
 
 def test_inspect_a_map_without_a_frame_and_a_broken_one(tmp_path: Path) -> None:

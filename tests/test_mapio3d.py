@@ -228,6 +228,31 @@ def test_disjoint_blocks_keep_the_finest_knowledge(cubes, default):
     assert counts.blocked == int((expected > 0.5).sum())
 
 
+@settings(max_examples=150, deadline=None)
+@given(cube_lists(), st.sampled_from([0.0, 0.25, 0.5]), st.integers(0, 4))
+def test_mixed_tiles_are_the_tiles_of_the_dense_box_holding_two_values(cubes, default, log2):
+    shape, blocks, probabilities = cubes
+    m = VoxelMap(shape, *disjoint_blocks(blocks, probabilities, shape), default, None, "movingai3d")
+    dense, side = m.dense(max_voxels=1000), 1 << log2
+    mixed = 0
+    for corner in np.ndindex(*(-(-n // side) for n in shape)):
+        x, y, z = (side * i for i in corner)
+        mixed += len(np.unique(dense[x : x + side, y : y + side, z : z + side])) > 1
+    assert m.mixed_tiles(log2) == (mixed, int(np.prod([-(-n // side) for n in shape])))
+    assert m.merged().mixed_tiles(log2) == m.mixed_tiles(log2)
+
+
+def test_mixed_tiles_of_the_small_3dmap():
+    m = read(SMALL_3DMAP)  # 13 blocked voxels in a 6 x 5 x 4 box
+    assert m.mixed_tiles(0) == (0, 120)  # a voxel holds one value
+    # Six tiles of 2^3 hold blocked voxels; the octant at (2, 2, 0) is blocked whole. The
+    # tile at (4, 4, 2), cut to 2 x 1 x 2 by the box, holds one blocked voxel of four.
+    assert m.mixed_tiles(1) == (5, 3 * 3 * 2)
+    assert m.mixed_tiles(5) == (1, 1)
+    with pytest.raises(ValueError, match="log2_side"):
+        m.mixed_tiles(-1)
+
+
 def test_merging_makes_one_cube_of_a_full_octant_and_keeps_the_rest():
     m = read(SMALL_3DMAP).merged()
     assert [2, 2, 0, 1] in m.blocks.tolist()

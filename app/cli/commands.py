@@ -37,14 +37,19 @@ from app.inputs import MapGeometry, cost_parameters, path_shape, planning_proble
 from app.schemas import StreamRequest
 from app.worker.maps import cost_table
 from mapio import (
+    DEFAULT_MAX_BLOCKS,
+    DEFAULT_MAX_VOXELS,
     InvalidValueError,
     LoadedMap,
     MapFileError,
     WorldFrame,
+    is_voxel_map,
     parse_float,
     parse_int,
     read_map,
+    read_voxel_map,
 )
+from mapio.voxels import clipped_extents
 from planner_core import AnytimePlanner, CostParameters, Termination, prepare_map
 
 __all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "EXIT_OK", "CommandError", "add_commands"]
@@ -199,8 +204,8 @@ def _read_bytes(path: Path, what: str) -> bytes:
         ) from None
 
 
-def _read_map(args: argparse.Namespace) -> LoadedMap:
-    data = _read_bytes(args.map, "MAP")
+def _read_map(args: argparse.Namespace, data: bytes | None = None) -> LoadedMap:
+    data = _read_bytes(args.map, "MAP") if data is None else data
     yaml_text = None if args.yaml is None else _read_bytes(args.yaml, "--yaml")
     try:
         return read_map(data, yaml_text)
@@ -437,21 +442,35 @@ def _size(nbytes: int) -> str:
     return f"{nbytes / 2**20:.1f} MiB" if nbytes >= 2**20 else f"{nbytes / 2**10:.1f} KiB"
 
 
-def _histogram(occupancy: np.ndarray) -> list[tuple[str, int]]:
-    """``(bin, cells)``: p = 0, ten bins of width 0.1 (0 and 1 apart), p = 1."""
-    inside = occupancy[(occupancy > 0.0) & (occupancy < 1.0)]
-    counts, _ = np.histogram(inside, bins=HISTOGRAM_EDGES)
-    bins = [("p = 0", int(np.count_nonzero(occupancy == 0.0)))]
-    for (low, high), count in zip(itertools.pairwise(HISTOGRAM_EDGES), counts, strict=True):
-        lower = "<" if low == 0.0 else "<="
-        bins.append((f"{low:.1f} {lower} p < {high:.1f}", int(count)))
-    bins.append(("p = 1", int(np.count_nonzero(occupancy == 1.0))))
-    return bins
+def _histogram(values: np.ndarray, counts: np.ndarray | None = None) -> list[tuple[str, int]]:
+    """``(bin, cells)``: p = 0, ten bins of width 0.1 (0 and 1 apart), p = 1; each value
+    counted once, or ``counts`` times (a voxel map's blocks)."""
+    values = np.ravel(values)
+    weights = np.ones(len(values), dtype=np.int64) if counts is None else counts
+    # Bin 0 is p = 0, bins 1-10 the tenths (closed on the left, as numpy's), bin 11 p = 1.
+    tenth = np.clip(np.searchsorted(HISTOGRAM_EDGES, values, side="right"), 1, 10)
+    which = np.where(values == 0.0, 0, np.where(values == 1.0, 11, tenth))
+    totals = np.zeros(12, dtype=np.int64)
+    np.add.at(totals, which, weights)  # exact integers, even for 2^60 voxels
+    edges = itertools.pairwise(HISTOGRAM_EDGES)
+    labels = [f"{low:.1f} {'<' if low == 0.0 else '<='} p < {high:.1f}" for low, high in edges]
+    return list(zip(["p = 0", *labels, "p = 1"], totals.tolist(), strict=True))
+
+
+def _histogram_lines(values: np.ndarray, counts: np.ndarray | None, total: int) -> list[str]:
+    return ["occupancy:"] + [
+        f"  {label:<16} {count:>10}  {100.0 * count / total:5.1f} %"
+        for label, count in _histogram(values, counts)
+    ]
 
 
 def run_inspect(args: argparse.Namespace) -> None:
     """``qtree-planner inspect``."""
-    loaded = _read_map(args)
+    data = _read_bytes(args.map, "MAP")
+    if is_voxel_map(data):
+        _inspect_voxels(args, data)
+        return
+    loaded = _read_map(args, data)
     occupancy = loaded.occupancy
     height, width = occupancy.shape
     # Compile the kernels on a tiny map first, so the time below is the map's own.
@@ -478,9 +497,7 @@ def run_inspect(args: argparse.Namespace) -> None:
         )
         if not frame.converts_points:
             lines.append("            (yaw is not 0: points in metres are refused)")
-    lines.append("occupancy:")
-    for label, count in _histogram(occupancy):
-        lines.append(f"  {label:<16} {count:>10}  {100.0 * count / occupancy.size:5.1f} %")
+    lines += _histogram_lines(occupancy, None, occupancy.size)
     side = pmap.tile_side
     lines += [
         f"quadtree:   {pmap.levels} levels; {pmap.tile_rows} x {pmap.tile_cols} tiles of "
@@ -488,5 +505,64 @@ def run_inspect(args: argparse.Namespace) -> None:
         f"prepare:    {prepared:.3f} s, {_size(pmap.nbytes)} (information tables, thresholds, "
         "uniform blocks)",
         f"cost table: {costed:.3f} s, {_size(costs.nbytes)} per (epsilon, lambda1, lambda2)",
+    ]
+    print("\n".join(lines))
+
+
+OCTREE_TILE_SIDES = (16, 32, 64)
+"""The tile sides ``inspect`` reports for a voxel map: how much of it needs its voxels."""
+
+
+def _sides(sides: np.ndarray) -> str:
+    low, high = int(sides.min()), int(sides.max())
+    return f", side {low}" if low == high else f", sides {low} to {high}"
+
+
+def _inspect_voxels(args: argparse.Namespace, data: bytes) -> None:
+    """``inspect`` of a 3-D voxel map: what was read and how much of its box is structure."""
+    if args.yaml is not None:
+        raise CommandError(
+            "--yaml: a voxel map has no YAML (its frame is in the file)", EXIT_BAD_INPUT
+        )
+    try:
+        voxels = read_voxel_map(data, max_voxels=DEFAULT_MAX_VOXELS, max_blocks=DEFAULT_MAX_BLOCKS)
+    except MapFileError as exc:
+        raise CommandError(f"{exc.field}: {exc.reason}", EXIT_BAD_INPUT) from None
+    total = voxels.total_voxels
+    lo, hi = clipped_extents(voxels.blocks, voxels.shape)
+    volumes = np.prod(hi - lo, axis=1)
+    outside = total - int(volumes.sum())
+    lines = [
+        f"map:        {args.map}",
+        f"format:     {voxels.source_format}",
+        f"size:       {' x '.join(map(str, voxels.shape))} voxels ({total})",
+    ]
+    frame = voxels.frame
+    if frame is None:
+        lines.append("frame:      none (voxels only; no points in metres)")
+    else:
+        x0, x1, y0, y1, z0, z1 = frame.extent
+        ox, oy, oz = frame.origin
+        lines.append(
+            f"frame:      {frame.resolution:g} m per voxel, origin ({ox:g}, {oy:g}, {oz:g}), "
+            f"x in [{x0:g}, {x1:g}) m, y in [{y0:g}, {y1:g}) m, z in [{z0:g}, {z1:g}) m"
+        )
+    values = np.append(voxels.probabilities, voxels.default)
+    lines += _histogram_lines(values, np.append(volumes, outside), total)
+    held = voxels.blocks.nbytes + voxels.probabilities.nbytes
+    sides = 1 << voxels.blocks[:, 3]
+    lines.append(
+        f"blocks:     {len(voxels.blocks)} cubes of one probability"
+        + (_sides(sides) if len(sides) else "")
+        + f"; p = {voxels.default:g} in the other {outside} voxels; "
+        f"{_size(held)}, {held / total:.3g} bytes per voxel of the box"
+    )
+    tiles = []
+    for side in OCTREE_TILE_SIDES:
+        mixed, count = voxels.mixed_tiles(side.bit_length() - 1)
+        tiles.append(f"{side}^3 {mixed} of {count} ({100.0 * mixed / count:.1f} %)")
+    lines += [
+        "octree:     tiles holding more than one value: " + ", ".join(tiles),
+        "plan:       not yet: the planner takes 2-D maps only so far",
     ]
     print("\n".join(lines))
