@@ -104,13 +104,6 @@ these hold few): started first, they run beside each other and the short files f
 gaps at the end, instead of one long file running alone after the rest."""
 
 
-def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
-    """``-n auto``: a test process more than the CPUs. Many tests wait on a service's
-    planner processes or a subprocess, and one process per CPU left a fifth of 2 cores
-    idle (CPU time over wall time, fresh clone)."""
-    return (os.cpu_count() or 1) + 1
-
-
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     def rank(item: pytest.Item) -> int:
         name = item.path.name
