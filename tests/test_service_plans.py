@@ -9,6 +9,7 @@ import os
 import signal
 import time
 from collections.abc import Iterator
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -25,7 +26,10 @@ from test_service_maps import (
 
 import app.web.streaming
 from app.demo import demo_occupancy
+from app.protocol import Answer, PlanJob, WriteVersionJob
 from app.settings import Settings
+from app.web.pool import PlannersBusyError
+from planner_core import PlanningProblem
 
 START, GOAL = [4, 4], [123, 123]
 
@@ -358,6 +362,28 @@ def test_streams_past_the_slots_get_503_with_retry_after() -> None:
         assert parse_sse(response.text)[-1]["event"] == "done"
         pool = c.app.state.planning.pool
         assert (pool.running, pool.queued) == (0, 0)
+
+
+def test_a_versions_write_holds_no_planning_slot() -> None:
+    """A write waiting behind planning work leaves the one slot to a stream or a plan."""
+    with serve(Settings(max_concurrent_plans=1, max_queued_plans=0)) as c:
+        pool = c.app.state.planning.pool
+        demo = c.app.state.planning.store.get("demo").at
+        plan = PlanJob(demo, PlanningProblem((0, 0), (1, 1)), None, None)
+        with paused_planners(c):
+            write = c.portal.call(pool.submit_background, WriteVersionJob(demo))
+            assert write.worker is not None and (pool.running, pool.queued) == (0, 0)
+            taken = c.portal.call(pool.submit, plan)
+            assert pool.running == 1
+            with pytest.raises(PlannersBusyError):
+                c.portal.call(pool.submit, plan)
+            c.portal.call(pool.cancel, write)
+            assert pool.running == 1  # the plan's slot stays the plan's
+            c.portal.call(pool.cancel, taken)
+        assert (pool.running, pool.queued) == (0, 0)
+        # A write the planners answer: this version is in the prepared files already.
+        answer = c.portal.call(partial(pool.run, WriteVersionJob(demo), background=True))
+        assert answer == Answer(1) and pool.running == 0
 
 
 # --------------------------------------------------------------- stream failures

@@ -312,12 +312,13 @@ class Planning:
     async def write_version(self, record: MapRecord) -> None:
         """Have a planner process write the map's latest version whole into the prepared
         files, then tell every process to map it from there (their own pages of it go
-        back): :class:`app.protocol.WriteVersionJob`. Busy planners put it off by another
-        quiet wait; a failure is logged (the map plans on as it did)."""
+        back): :class:`app.protocol.WriteVersionJob`, in the background (it holds no
+        planning slot). Planners not ready put it off by another quiet wait; a failure is
+        logged (the map plans on as it did)."""
         self._write_timers.pop(record.id, None)
         fields = {"map": record.id}
         try:
-            item = await self.pool.run(WriteVersionJob(record.at))
+            item = await self.pool.run(WriteVersionJob(record.at), background=True)
         except PlannersBusyError:
             self._write_when_quiet(record, 0)
             return

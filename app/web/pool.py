@@ -83,6 +83,8 @@ class JobHandle:
     items: asyncio.Queue[Item] = field(default_factory=asyncio.Queue)
     worker: _Worker | None = None
     finished: bool = False
+    holds_slot: bool = True
+    """False for a background job (:meth:`PlannerPool.submit_background`)."""
 
 
 @dataclass(eq=False)
@@ -234,9 +236,27 @@ class PlannerPool:
         self._dispatch()
         return handle
 
-    async def run(self, job: Job) -> Item:
-        """Submit a one-step job and wait for its answer (its one item)."""
-        handle = self.submit(job)
+    def submit_background(self, job: Job) -> JobHandle:
+        """Start a job beside the planning slots, on the process with fewest jobs: a
+        version's write, which a process steps only when it has nothing else to step
+        (``app.worker.loop``), so it holds no slot a stream or a plan could have.
+
+        Raises
+        ------
+        PlannersBusyError
+            When no process is ready (they are starting or being replaced).
+        """
+        ready = [worker for worker in self._workers if worker.ready]
+        if not ready:
+            raise PlannersBusyError(self.max_running + self.max_queued, self.retry_after)
+        handle = JobHandle(id=next(self._ids), job=job, holds_slot=False)
+        self._start(handle, min(ready, key=lambda w: len(w.jobs)))
+        return handle
+
+    async def run(self, job: Job, *, background: bool = False) -> Item:
+        """Submit a one-step job (or start one in the background) and wait for its answer
+        (its one item)."""
+        handle = self.submit_background(job) if background else self.submit(job)
         try:
             return await handle.items.get()
         finally:
@@ -252,7 +272,7 @@ class PlannerPool:
             return
         handle.worker.jobs.pop(handle.id, None)
         handle.worker.send(Cancel(handle.id))
-        self._release()
+        self._release(handle)
 
     def forget(self, key: str, map_id: str | None = None) -> None:
         """Tell every worker to unmap the maps of a content key (deleted, or evicted from
@@ -274,15 +294,19 @@ class PlannerPool:
         ready = [worker for worker in self._workers if worker.ready]
         while self._waiting and self._running < self.max_running and ready:
             handle = self._waiting.popleft()
-            worker = min(ready, key=lambda w: len(w.jobs))
-            handle.worker = worker
-            worker.jobs[handle.id] = handle
-            self._running += 1
-            worker.send(Start(handle.id, handle.job))
+            self._start(handle, min(ready, key=lambda w: len(w.jobs)))
 
-    def _release(self) -> None:
-        self._running -= 1
-        self._dispatch()
+    def _start(self, handle: JobHandle, worker: _Worker) -> None:
+        handle.worker = worker
+        worker.jobs[handle.id] = handle
+        self._running += handle.holds_slot
+        worker.send(Start(handle.id, handle.job))
+
+    def _release(self, handle: JobHandle) -> None:
+        """A started job is over: its slot, if it held one, goes to the next waiting job."""
+        if handle.holds_slot:
+            self._running -= 1
+            self._dispatch()
 
     # ------------------------------------------------------- messages from workers
 
@@ -327,7 +351,7 @@ class PlannerPool:
                 if is_final(item):
                     handle.finished = True
                     del worker.jobs[job_id]
-                    self._release()
+                    self._release(handle)
 
     def _on_exit(self, worker: _Worker) -> None:
         worker.outbox.put(None)
@@ -351,7 +375,7 @@ class PlannerPool:
         for handle in worker.jobs.values():
             handle.finished = True
             handle.items.put_nowait(Died(worker.process.exitcode))
-            self._running -= 1
+            self._running -= handle.holds_slot
         worker.jobs.clear()
         self._workers.append(self._spawn())
         self._dispatch()
