@@ -348,14 +348,18 @@ class VoxelMap:
         X, Y, Z = self.shape
         return X * Y * Z
 
+    def block_volumes(self) -> np.ndarray:
+        """The voxels of each block inside the box (int64, exact: a box has <= 2**60)."""
+        lo, hi = clipped_extents(self.blocks, self.shape)
+        return np.prod(hi - lo, axis=1)
+
     def count_voxels(self, occupied_above: float = OCCUPIED_ABOVE) -> VoxelCounts:
         """How many of the box's voxels are blocked, covered by a block, and there are.
 
         A voxel is blocked when its probability exceeds ``occupied_above`` (voxels
         no block covers count by :attr:`default`).
         """
-        lo, hi = clipped_extents(self.blocks, self.shape)
-        volumes = np.prod(hi - lo, axis=1)  # disjoint blocks in a box of <= 2**60 voxels
+        volumes = self.block_volumes()
         in_blocks = int(volumes.sum())
         blocked = int(volumes[self.probabilities > occupied_above].sum())
         if self.default > occupied_above:
@@ -391,8 +395,7 @@ class VoxelMap:
         blocks, p = self.blocks[small], self.probabilities[small]
         tile_of = morton_codes(blocks[:, :3]) >> (3 * log2_side)
         first = np.flatnonzero(np.concatenate(([True], tile_of[1:] != tile_of[:-1])))
-        lo, hi = clipped_extents(blocks, self.shape)
-        covered = np.add.reduceat(np.prod(hi - lo, axis=1), first)
+        covered = np.add.reduceat(self.block_volumes()[small], first)
         corner = blocks[first, :3] & ~np.int64(side - 1)
         room = np.prod(np.minimum(corner + side, self.shape) - corner, axis=1)
         least, most = np.minimum.reduceat(p, first), np.maximum.reduceat(p, first)

@@ -49,7 +49,6 @@ from mapio import (
     read_map,
     read_voxel_map,
 )
-from mapio.voxels import clipped_extents
 from planner_core import AnytimePlanner, CostParameters, Termination, prepare_map
 
 __all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "EXIT_OK", "CommandError", "add_commands"]
@@ -529,8 +528,7 @@ def _inspect_voxels(args: argparse.Namespace, data: bytes) -> None:
     except MapFileError as exc:
         raise CommandError(f"{exc.field}: {exc.reason}", EXIT_BAD_INPUT) from None
     total = voxels.total_voxels
-    lo, hi = clipped_extents(voxels.blocks, voxels.shape)
-    volumes = np.prod(hi - lo, axis=1)
+    volumes = voxels.block_volumes()
     outside = total - int(volumes.sum())
     lines = [
         f"map:        {args.map}",
