@@ -6,7 +6,8 @@ the shell.
 ``--server``; either way it checks its inputs as the service does, shows a
 progress line per refinement on stderr and prints the last refinement as a
 plan on stdout, in the schema of ``POST /maps/{id}/plan``. ``inspect`` says
-what was read from a map file and what preparing it costs.
+what was read from a map file and what preparing it costs; of a 3-D voxel map
+(:func:`mapio.read_voxel_map`), how much of its box is structure.
 
 Exit statuses: 0 done, 2 bad arguments or input (one line on stderr, the
 parser's message or the problem's detail), 1 any other failure.
@@ -170,7 +171,9 @@ def add_commands(commands: argparse._SubParsersAction) -> None:
         "inspect",
         help="what a map file holds and what preparing it costs",
         description="Say what was read from a map file: size, format, world frame, "
-        "occupancy histogram, quadtree levels and tiles, preparation time and memory.",
+        "occupancy histogram, quadtree levels and tiles, preparation time and memory. Of a "
+        "3-D voxel map (.3dmap, OctoMap .ot or .bt): its blocks and how many of its octree "
+        "tiles hold more than one value.",
     )
     _map_arguments(inspect)
     inspect.set_defaults(run=run_inspect)
