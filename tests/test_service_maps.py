@@ -320,32 +320,37 @@ def small_limits() -> Settings:
     return Settings(max_body_bytes=2000, max_cells_per_map=100)
 
 
-def test_grid_over_the_cell_limit_is_413() -> None:
+@pytest.fixture(scope="module")
+def limited() -> Iterator[Client]:
+    """A service with :func:`small_limits`, shared by the tests of them."""
     with serve(small_limits()) as c:
-        response = c.post("/maps", json={"occupancy": [[0.0] * 11] * 10})
-        body = assert_problem(response, 413)
-        assert "100" in body["detail"]
-        assert c.post("/maps", json={"occupancy": [[0.0] * 10] * 10}).status_code == 201
+        yield c
 
 
-def test_body_over_the_byte_limit_is_413_by_content_length() -> None:
-    with serve(small_limits()) as c:
-        response = c.post("/maps", content=b"[" + b"0," * 1500 + b"0]")
-        body = assert_problem(response, 413)
-        assert "2000" in body["detail"]
-        # Also for a route that reads no body at all.
-        assert_problem(c.request("GET", "/maps", content=b"x" * 3000), 413)
+def test_grid_over_the_cell_limit_is_413(limited: Client) -> None:
+    response = limited.post("/maps", json={"occupancy": [[0.0] * 11] * 10})
+    body = assert_problem(response, 413)
+    assert "100" in body["detail"]
+    assert limited.post("/maps", json={"occupancy": [[0.0] * 10] * 10}).status_code == 201
 
 
-def test_chunked_body_over_the_byte_limit_is_413() -> None:
+def test_body_over_the_byte_limit_is_413_by_content_length(limited: Client) -> None:
+    response = limited.post("/maps", content=b"[" + b"0," * 1500 + b"0]")
+    body = assert_problem(response, 413)
+    assert "2000" in body["detail"]
+    # Also for a route that reads no body at all.
+    assert_problem(limited.request("GET", "/maps", content=b"x" * 3000), 413)
+
+
+def test_chunked_body_over_the_byte_limit_is_413(limited: Client) -> None:
     async def chunks():
         for _ in range(10):
             yield b" " * 500
 
-    with serve(small_limits()) as c:
-        response = c.post("/maps", content=chunks(), headers={"content-type": "application/json"})
-        assert "content-length" not in response.request.headers
-        assert_problem(response, 413)
+    headers = {"content-type": "application/json"}
+    response = limited.post("/maps", content=chunks(), headers=headers)
+    assert "content-length" not in response.request.headers
+    assert_problem(response, 413)
 
 
 def test_oversized_body_is_refused_before_it_is_read() -> None:

@@ -347,43 +347,52 @@ def test_stream_on_an_unknown_map_is_404(client: Client) -> None:
     assert_problem(client.post("/maps/nope/plan/stream", json={"start": START, "goal": GOAL}), 404)
 
 
-def test_streams_past_the_slots_get_503_with_retry_after() -> None:
-    settings = Settings(max_concurrent_plans=1, max_queued_plans=1, busy_retry_after_seconds=3)
-    with serve(settings) as c:
-        params = {"start": "4,4", "goal": "123,123"}
-        with every_slot_taken(c):
-            busy = c.get("/maps/demo/plan/stream", params=params)
-            assert_problem(busy, 503)
-            assert busy.headers["retry-after"] == "3"
-            busy = c.post("/maps/demo/plan/stream", json={"start": START, "goal": GOAL})
-            assert_problem(busy, 503)
-        response = c.get("/maps/demo/plan/stream", params=params)
-        assert response.status_code == 200
-        assert parse_sse(response.text)[-1]["event"] == "done"
-        pool = c.app.state.planning.pool
-        assert (pool.running, pool.queued) == (0, 0)
+@pytest.fixture(scope="module")
+def one_slot() -> Iterator[Client]:
+    """A service with one planning slot and one place in the queue."""
+    with serve(
+        Settings(max_concurrent_plans=1, max_queued_plans=1, busy_retry_after_seconds=3)
+    ) as c:
+        yield c
 
 
-def test_a_versions_write_holds_no_planning_slot() -> None:
-    """A write waiting behind planning work leaves the one slot to a stream or a plan."""
-    with serve(Settings(max_concurrent_plans=1, max_queued_plans=0)) as c:
-        pool = c.app.state.planning.pool
-        demo = c.app.state.planning.store.get("demo").at
-        plan = PlanJob(demo, PlanningProblem((0, 0), (1, 1)), None, None)
-        with paused_planners(c):
-            write = c.portal.call(pool.submit_background, WriteVersionJob(demo))
-            assert write.worker is not None and (pool.running, pool.queued) == (0, 0)
-            taken = c.portal.call(pool.submit, plan)
-            assert pool.running == 1
-            with pytest.raises(PlannersBusyError):
-                c.portal.call(pool.submit, plan)
-            c.portal.call(pool.cancel, write)
-            assert pool.running == 1  # the plan's slot stays the plan's
-            c.portal.call(pool.cancel, taken)
-        assert (pool.running, pool.queued) == (0, 0)
-        # A write the planners answer: this version is in the prepared files already.
-        answer = c.portal.call(partial(pool.run, WriteVersionJob(demo), background=True))
-        assert answer == Answer(1) and pool.running == 0
+def test_streams_past_the_slots_get_503_with_retry_after(one_slot: Client) -> None:
+    c = one_slot
+    params = {"start": "4,4", "goal": "123,123"}
+    with every_slot_taken(c):
+        busy = c.get("/maps/demo/plan/stream", params=params)
+        assert_problem(busy, 503)
+        assert busy.headers["retry-after"] == "3"
+        busy = c.post("/maps/demo/plan/stream", json={"start": START, "goal": GOAL})
+        assert_problem(busy, 503)
+    response = c.get("/maps/demo/plan/stream", params=params)
+    assert response.status_code == 200
+    assert parse_sse(response.text)[-1]["event"] == "done"
+    pool = c.app.state.planning.pool
+    assert (pool.running, pool.queued) == (0, 0)
+
+
+def test_a_versions_write_holds_no_planning_slot(one_slot: Client) -> None:
+    """A write waiting behind planning work leaves the slot and the queue to plans."""
+    c = one_slot
+    pool = c.app.state.planning.pool
+    demo = c.app.state.planning.store.get("demo").at
+    plan = PlanJob(demo, PlanningProblem((0, 0), (1, 1)), None, None)
+    with paused_planners(c):
+        write = c.portal.call(pool.submit_background, WriteVersionJob(demo))
+        assert write.worker is not None and (pool.running, pool.queued) == (0, 0)
+        taken = [c.portal.call(pool.submit, plan) for _ in range(2)]
+        assert (pool.running, pool.queued) == (1, 1)
+        with pytest.raises(PlannersBusyError):
+            c.portal.call(pool.submit, plan)
+        c.portal.call(pool.cancel, write)
+        assert (pool.running, pool.queued) == (1, 1)  # the plans keep what they hold
+        for handle in taken:
+            c.portal.call(pool.cancel, handle)
+    assert (pool.running, pool.queued) == (0, 0)
+    # A write the planners answer: this version is in the prepared files already.
+    answer = c.portal.call(partial(pool.run, WriteVersionJob(demo), background=True))
+    assert answer == Answer(1) and pool.running == 0
 
 
 # --------------------------------------------------------------- stream failures
