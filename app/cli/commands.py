@@ -43,6 +43,7 @@ from mapio import (
     InvalidValueError,
     LoadedMap,
     MapFileError,
+    VoxelFrame,
     WorldFrame,
     is_voxel_map,
     parse_float,
@@ -466,6 +467,19 @@ def _histogram_lines(values: np.ndarray, counts: np.ndarray | None, total: int) 
     ]
 
 
+def _frame_line(frame: WorldFrame | VoxelFrame | None, unit: str) -> str:
+    """``inspect``'s frame line: metres per cell (or voxel), the origin, each axis's range."""
+    if frame is None:
+        return f"frame:      none ({unit}s only; no points in metres)"
+    extent = frame.extent  # (low, high) per axis, x first
+    ranges = zip("xyz", extent[::2], extent[1::2], strict=False)  # a 2-D frame: x and y
+    return (
+        f"frame:      {frame.resolution:g} m per {unit}, "
+        f"origin ({', '.join(f'{value:g}' for value in frame.origin)}), "
+        + ", ".join(f"{axis} in [{low:g}, {high:g}) m" for axis, low, high in ranges)
+    )
+
+
 def run_inspect(args: argparse.Namespace) -> None:
     """``qtree-planner inspect``."""
     data = _read_bytes(args.map, "MAP")
@@ -488,17 +502,9 @@ def run_inspect(args: argparse.Namespace) -> None:
         f"size:       {height} x {width} cells ({height * width})",
     ]
     frame = loaded.frame
-    if frame is None:
-        lines.append("frame:      none (cells only; no points in metres)")
-    else:
-        x0, x1, y0, y1 = frame.extent
-        ox, oy, yaw = frame.origin
-        lines.append(
-            f"frame:      {frame.resolution:g} m per cell, origin ({ox:g}, {oy:g}, {yaw:g}), "
-            f"x in [{x0:g}, {x1:g}) m, y in [{y0:g}, {y1:g}) m"
-        )
-        if not frame.converts_points:
-            lines.append("            (yaw is not 0: points in metres are refused)")
+    lines.append(_frame_line(frame, "cell"))
+    if frame is not None and not frame.converts_points:
+        lines.append("            (yaw is not 0: points in metres are refused)")
     lines += _histogram_lines(occupancy, None, occupancy.size)
     side = pmap.tile_side
     lines += [
@@ -538,16 +544,7 @@ def _inspect_voxels(args: argparse.Namespace, data: bytes) -> None:
         f"format:     {voxels.source_format}",
         f"size:       {' x '.join(map(str, voxels.shape))} voxels ({total})",
     ]
-    frame = voxels.frame
-    if frame is None:
-        lines.append("frame:      none (voxels only; no points in metres)")
-    else:
-        x0, x1, y0, y1, z0, z1 = frame.extent
-        ox, oy, oz = frame.origin
-        lines.append(
-            f"frame:      {frame.resolution:g} m per voxel, origin ({ox:g}, {oy:g}, {oz:g}), "
-            f"x in [{x0:g}, {x1:g}) m, y in [{y0:g}, {y1:g}) m, z in [{z0:g}, {z1:g}) m"
-        )
+    lines.append(_frame_line(voxels.frame, "voxel"))
     values = np.append(voxels.probabilities, voxels.default)
     lines += _histogram_lines(values, np.append(volumes, outside), total)
     held = voxels.blocks.nbytes + voxels.probabilities.nbytes
