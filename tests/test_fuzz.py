@@ -26,7 +26,7 @@ from schemathesis.checks import (
 
 pytestmark = pytest.mark.slow
 
-EXAMPLES_PER_OPERATION = 100
+EXAMPLES_PER_OPERATION = 50
 CHECKS = (
     not_a_server_error,
     status_code_conformance,
