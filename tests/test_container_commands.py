@@ -246,6 +246,20 @@ def test_dockerfile_warms_the_cache_and_its_cmd_serves_and_stops_on_sigterm(
         with urllib.request.urlopen(url, timeout=60) as response:
             body = response.read().decode()
         assert "event: done" in body and '"reason":"optimal"' in body
+        # Patches, a wall and then a door (both kinds), and a stream on the patched map.
+        for top, value in ((40, 1.0), (30, 0.0)):
+            patch = json.dumps({"top": top, "left": 10, "values": [[value] * 12]}).encode()
+            request = urllib.request.Request(
+                f"{base}/maps/demo",
+                data=patch,
+                method="PATCH",
+                headers={"Content-Type": "application/json"},
+            )
+            with urllib.request.urlopen(request, timeout=60) as response:
+                assert response.status == 200
+        with urllib.request.urlopen(url, timeout=60) as response:
+            body = response.read().decode()
+        assert '"map_version":3' in body and '"reason":"optimal"' in body
 
         server.send_signal(signal.SIGTERM)
         try:
@@ -256,7 +270,7 @@ def test_dockerfile_warms_the_cache_and_its_cmd_serves_and_stops_on_sigterm(
         assert returncode == 0, f"exit code {returncode}:\n{log_text}"
         messages = [json.loads(line)["msg"] for line in log_text.splitlines()]
         assert "Application shutdown complete." in messages, log_text
-        # Start-up and a whole stream compiled nothing the build had not: warm.
+        # Start-up, the streams and the patches compiled nothing the build had not: warm.
         assert cache_files(cache) == compiled, "the service compiled kernels the warm-up missed"
     finally:
         if server.poll() is None:

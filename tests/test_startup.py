@@ -1,12 +1,12 @@
 """A real service process from its first moment: liveness at once, readiness when warm, JSON logs.
 
-The server is started with a numba cache that lacks the T_W search's kernels and the
-patches' (the rest copied from the suite's, which spares a minute of compiling them all
-again), so kernels compile while it runs: ``/healthz`` must answer meanwhile,
-``/readyz`` must say what it waits for, and once ready the first stream and the first
-patch must compile nothing (no kernel is added to the cache: counted, not timed). Every
-line the process writes to stderr (the service's, uvicorn's, warnings) must be
-one JSON object.
+The server is started with a numba cache that lacks the abstract path search's kernel
+(the rest copied from the suite's, which spares a minute of compiling them all again:
+``test_container_commands`` compiles every kernel from nothing), so a kernel compiles
+while it runs: ``/healthz`` must answer meanwhile, ``/readyz`` must say what it waits
+for, and once ready the first stream and the first patch must compile nothing (no
+kernel is added to the cache: counted, not timed). Every line the process writes to
+stderr (the service's, uvicorn's, warnings) must be one JSON object.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from live import Server, live_server
 from numba.core.caching import _CacheLocator
 from test_service_workers import upload_npy
 
-import planner_core.finest
+import planner_core.search
 
 pytestmark = pytest.mark.slow
 
@@ -38,10 +38,10 @@ def compiled_kernels(cache: Path) -> set[str]:
     return {path.name for path in cache.rglob("*.nbc")}
 
 
-def cache_without_the_finest_search(cache: Path) -> None:
-    """Fill ``cache`` (a ``NUMBA_CACHE_DIR``) with the suite's kernels but the T_W search's
-    and those only patches run (named ``*_patch``)."""
-    source = Path(planner_core.finest.__file__)
+def cache_without_the_abstract_path_search(cache: Path) -> None:
+    """Fill ``cache`` (a ``NUMBA_CACHE_DIR``) with the suite's kernels but the abstract
+    path search's (:mod:`planner_core.search`, which every stream runs)."""
+    source = Path(planner_core.search.__file__)
     # Under NUMBA_CACHE_DIR numba keeps a source folder's kernels in a subfolder of its own.
     subfolder = _CacheLocator.get_suitable_cache_subpath(str(source))
     suite = numba_cache()
@@ -49,7 +49,7 @@ def cache_without_the_finest_search(cache: Path) -> None:
     kept = cache / subfolder
     kept.mkdir()
     for path in origin.glob("*.nb[ic]"):
-        if not path.name.startswith(f"{source.stem}.") and "_patch-" not in path.name:
+        if not path.name.startswith(f"{source.stem}."):
             shutil.copy2(path, kept / path.name)
     assert any(kept.iterdir()), f"the suite's numba cache ({origin}) is empty"
 
@@ -58,7 +58,7 @@ def cache_without_the_finest_search(cache: Path) -> None:
 def cold(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict]:
     """A service started on a cache lacking some kernels, observed from its first moment."""
     cache = tmp_path_factory.mktemp("numba-cache")
-    cache_without_the_finest_search(cache)
+    cache_without_the_abstract_path_search(cache)
     with live_server(ready=False, NUMBA_CACHE_DIR=str(cache), QTREE_WORKERS="2") as server:
         alive_s = server.wait_status("/healthz", 200)
         while_compiling = httpx.get(f"{server.url}/readyz", timeout=5)
