@@ -88,14 +88,14 @@ LONGEST_FIRST = (
     "test_container_commands.py",
     "test_cli.py",
     "test_client.py",
-    "test_fuzz.py",
     "test_service_store.py",
+    "test_fuzz.py",
     "test_viewer.py",
-    "test_startup.py",
-    "test_core_anytime.py",
     "test_hostile_inputs.py",
-    "test_service_infeasible.py",
     "test_service_follow.py",
+    "test_service_plans.py",
+    "test_service_formats.py",
+    "test_service_infeasible.py",
 )
 """The test files that take longest (``pytest --durations=0``, summed per file), longest
 first. pytest-xdist hands files out in collection order (``--dist loadfile
