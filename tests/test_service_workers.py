@@ -40,7 +40,7 @@ def long_occupancy() -> np.ndarray:
     At epsilon 0.49, with no landmarks for that cost table, its T_W search between the
     corners settles about 2.4 M vertices (1 to 2 s); the first refinement comes within
     a few tens of milliseconds, six more on the way. Made once (a second's smoothing) and
-    read-only, as the three services of this file upload it.
+    read-only, as both services of this file upload it.
     """
     occupancy = smooth_field(SIDE, 7)
     occupancy.setflags(write=False)
@@ -227,23 +227,28 @@ def test_sigterm_ends_every_stream_with_done_shutdown_and_exits_in_the_grace(
     assert not any(os.path.exists(f"/proc/{pid}") for pid in workers)
 
 
+MEMORY_SIDE = 1024
+"""The memory test's map: a quarter of the long map, the same field, its corners again."""
+
+
 @pytest.mark.slow
 def test_memory_comes_back_after_maps_are_streamed_on_and_deleted() -> None:
+    occupancy = smooth_field(MEMORY_SIDE, 7)
+    corners = {**LONG_QUERY, "goal": f"{MEMORY_SIDE - 1},{MEMORY_SIDE - 1}"}
     with (
         live_server(QTREE_WORKERS="2") as server,
         httpx.Client(base_url=server.url, timeout=CLIENT_TIMEOUT) as client,
     ):
-        occupancy = long_occupancy()
         Collected(server, "/maps/demo/plan/stream", DEMO_QUERY).result()
         before = server.resident_bytes()
         peaks = []
-        # A round on a map of 2048^2 takes about 330 MiB above the baseline, tables and
-        # searches: a map kept after its delete shows at once, a sixth of one in two rounds.
+        # A round on a map of 1024^2 takes about 80 MiB above the baseline, tables and
+        # searches; two leave 7-9 MiB behind (the processes' heaps: 7 on 2048^2 too). A
+        # map kept after its delete (70 MiB) shows at once, and so does a ninth of a
+        # round kept per round.
         for _ in range(2):
             map_id = upload_npy(client, occupancy)
-            streams = [
-                Collected(server, f"/maps/{map_id}/plan/stream", LONG_QUERY) for _ in range(2)
-            ]
+            streams = [Collected(server, f"/maps/{map_id}/plan/stream", corners) for _ in range(2)]
             for stream in streams:
                 assert stream.last[2]["reason"] == "optimal"
             peaks.append(server.resident_bytes())
@@ -254,5 +259,5 @@ def test_memory_comes_back_after_maps_are_streamed_on_and_deleted() -> None:
             f"resident: before {before >> 20} MiB, peaks {[p >> 20 for p in peaks]}, "
             f"after {after >> 20} MiB"
         )
-        assert after < 1.2 * before
+        assert after - before < (min(peaks) - before) / 3
         assert not [e for e in server.logs if e.get("msg") == "planner worker died"]
