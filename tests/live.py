@@ -1,4 +1,5 @@
-"""A real service process for the tests: started, watched through its JSON logs, stopped.
+"""A real service process for the tests: started, watched through its JSON logs, stopped;
+and the command line run as a process of its own.
 
 One place says how the service is started, so every test that needs a real
 server (streams over HTTP, the browser viewer, clients) starts it the same way.
@@ -8,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import multiprocessing
 import os
 import signal
 import socket
@@ -16,6 +18,7 @@ import sys
 import tempfile
 import threading
 import time
+import traceback
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -242,3 +245,54 @@ def _serve(settings: dict[str, str], ready: bool, port: int) -> Iterator[Server]
         except subprocess.TimeoutExpired:
             process.kill()
             process.wait()
+
+
+def run_command_line(*args: str | Path, timeout: float) -> subprocess.CompletedProcess[str]:
+    """``qtree-planner ARGS`` run to its end in a process of its own: its exit status, its
+    stdout and its stderr.
+
+    The process is forked from one that imported the command line once (multiprocessing's
+    forkserver, preloaded), so a call costs its command and not the second of imports a
+    fresh interpreter spends first. The tests that need the interpreter's own ways (a
+    terminal, a closed pipe, serving) run ``python -m app.cli`` whole.
+    """
+    forks = multiprocessing.get_context("forkserver")
+    forks.set_forkserver_preload(["app.cli", "live"])
+    argv = [str(arg) for arg in args]
+    with tempfile.TemporaryDirectory(prefix="qtree-cli-") as scratch:
+        out, err = Path(scratch, "stdout"), Path(scratch, "stderr")
+        process = forks.Process(target=_command_line_process, args=(argv, str(out), str(err)))
+        process.start()
+        process.join(timeout)
+        if process.exitcode is None:
+            process.kill()
+            process.join()
+            pytest.fail(f"qtree-planner {' '.join(argv)} still ran after {timeout} s")
+        return subprocess.CompletedProcess(
+            ["qtree-planner", *argv], process.exitcode, out.read_text(), err.read_text()
+        )
+
+
+def _command_line_process(argv: list[str], out: str, err: str) -> None:
+    """The forked process: stdout and stderr into files, ``main(argv)``, its exit status as
+    the interpreter would give it."""
+    from app.cli import main
+
+    os.chdir(SOURCE_ROOT)
+    for fd, path in ((1, out), (2, err)):
+        handle = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        os.dup2(handle, fd)
+        os.close(handle)
+    try:
+        main(argv)
+        status = 0
+    except SystemExit as exc:
+        if isinstance(exc.code, str):
+            print(exc.code, file=sys.stderr)
+        status = exc.code if isinstance(exc.code, int) else int(exc.code is not None)
+    except BaseException:
+        traceback.print_exc()
+        status = 1
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)

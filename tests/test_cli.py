@@ -1,5 +1,7 @@
-"""The command line as a shell user runs it: every command a subprocess, its exit status,
-its JSON on stdout, its lines on stderr, the PNG it writes.
+"""The command line as a shell user runs it: every command a process of its own (forked
+from one that imported the command line once: ``live.run_command_line``; the terminal,
+closed-pipe and serve tests start ``python -m app.cli`` whole), its exit status, its JSON
+on stdout, its lines on stderr, the PNG it writes.
 
 ``plan`` in this process and ``plan --server`` must print the same plan, the
 last refinement of the service's own stream on the same map.
@@ -21,7 +23,7 @@ import httpx
 import numpy as np
 import pytest
 from httpx_sse import connect_sse
-from live import SOURCE_ROOT, Server, free_port, live_server
+from live import SOURCE_ROOT, Server, free_port, live_server, run_command_line
 from PIL import Image
 
 from app.cli.drawing import START_COLOUR
@@ -41,14 +43,7 @@ CLI_TIMEOUT_S = 300
 
 def qtree_planner(*args: str | Path) -> subprocess.CompletedProcess[str]:
     """``qtree-planner ARGS`` as a process of its own, run to its end."""
-    return subprocess.run(
-        [sys.executable, "-m", "app.cli", *map(str, args)],
-        cwd=SOURCE_ROOT,
-        env={**os.environ, "PYTHONPATH": str(SOURCE_ROOT)},
-        capture_output=True,
-        text=True,
-        timeout=CLI_TIMEOUT_S,
-    )
+    return run_command_line(*args, timeout=CLI_TIMEOUT_S)
 
 
 def error_line(result: subprocess.CompletedProcess[str]) -> str:
