@@ -257,7 +257,7 @@ def run_command_line(*args: str | Path, timeout: float) -> subprocess.CompletedP
     terminal, a closed pipe, serving) run ``python -m app.cli`` whole.
     """
     forks = multiprocessing.get_context("forkserver")
-    forks.set_forkserver_preload(["app.cli", "live"])
+    forks.set_forkserver_preload(["app.cli", "app.cli.commands", "live"])
     argv = [str(arg) for arg in args]
     with tempfile.TemporaryDirectory(prefix="qtree-cli-") as scratch:
         out, err = Path(scratch, "stdout"), Path(scratch, "stderr")

@@ -66,3 +66,18 @@ def test_importing_the_app_factory_opens_no_store(tmp_path: Path) -> None:
     assert not data.exists()
     run("import app.web.app as m; m.create_app()")  # the factory, called, opens the store
     assert (data / "maps").is_dir()
+
+
+def test_serving_and_help_import_none_of_the_commands_modules() -> None:
+    """The parser (``app.cli.arguments``) is built without ``app.cli.commands``, whose
+    imports (the HTTP client, the drawing, the worker's cost tables) only a command needs."""
+    code = (
+        "import sys, app.cli, app.settings\n"
+        "app.cli.build_parser(app.settings.Settings()).parse_args(['serve'])\n"
+        "print(sorted(m for m in ('app.cli.commands', 'app.cli.drawing', 'planner_client',"
+        " 'httpx', 'app.worker.maps') if m in sys.modules))\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code], cwd=APP.parent, capture_output=True, text=True, timeout=120
+    )
+    assert (done.returncode, done.stdout.strip()) == (0, "[]"), done.stderr

@@ -2,8 +2,9 @@
 
 ``qtree-planner`` alone, or ``qtree-planner serve``, runs the service
 (:func:`app.web.server.serve`); ``qtree-planner plan`` and ``qtree-planner
-inspect`` are :mod:`app.cli.commands`, which plan in this process, as a
-planner process does, or on a service through :mod:`planner_client`.
+inspect`` are :mod:`app.cli.commands` (their arguments :mod:`app.cli.arguments`),
+which plan in this process, as a planner process does, or on a service through
+:mod:`planner_client`.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from app.cli.commands import add_commands, run
+from app.cli.arguments import add_commands
 from app.settings import Settings
 from app.web.server import serve
 
@@ -49,5 +50,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     settings = Settings()
     args = build_parser(settings).parse_args(argv)
     if args.command not in (None, "serve"):
+        # Imported only here: serving needs none of the commands' modules (0.3 s of imports).
+        from app.cli.commands import run
+
         sys.exit(run(args))
     serve(args.host, args.port, settings)

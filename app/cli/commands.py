@@ -32,6 +32,7 @@ from pydantic import ValidationError
 
 import planner_client
 from app import answers
+from app.cli.arguments import FORMATS
 from app.cli.drawing import plan_png
 from app.errors import InputError, field_errors, validation_detail
 from app.inputs import MapGeometry, cost_parameters, path_shape, planning_problem
@@ -40,27 +41,21 @@ from app.worker.maps import cost_table
 from mapio import (
     DEFAULT_MAX_BLOCKS,
     DEFAULT_MAX_VOXELS,
-    InvalidValueError,
     LoadedMap,
     MapFileError,
     VoxelFrame,
     WorldFrame,
     is_voxel_map,
-    parse_float,
-    parse_int,
     read_map,
     read_voxel_map,
 )
 from planner_core import AnytimePlanner, CostParameters, Termination, prepare_map
 
-__all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "EXIT_OK", "CommandError", "add_commands"]
+__all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "EXIT_OK", "CommandError", "run"]
 
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
-
-FORMATS = {"plan": "plan", "nav-path": "nav_path"}
-"""``--format`` choices and the API's names for them."""
 
 HISTOGRAM_EDGES = np.linspace(0.0, 1.0, 11)
 """Bins of ``inspect``'s occupancy histogram, each closed on the left as numpy's are; p = 0
@@ -75,115 +70,11 @@ class CommandError(Exception):
         self.status = status
 
 
-# ------------------------------------------------------------------------ arguments
-
-
-def _pair(text: str, parse: Callable[[str], float], shape: str) -> tuple[Any, Any]:
-    parts = text.split(",")
-    if len(parts) != 2:
-        raise argparse.ArgumentTypeError(f"expected {shape}, got {text!r}")
-    try:
-        return parse(parts[0]), parse(parts[1])
-    except InvalidValueError as exc:
-        raise argparse.ArgumentTypeError(f"expected {shape}: {exc.reason}") from None
-
-
-def cell_argument(text: str) -> tuple[int, int]:
-    """``row,col``: two non-negative integers."""
-    return _pair(text, lambda part: parse_int(part, "cell", minimum=0), "row,col")
-
-
-def xy_argument(text: str) -> tuple[float, float]:
-    """``x,y``: two numbers, metres."""
-    return _pair(text, lambda part: parse_float(part, "point"), "x,y (metres)")
-
-
-def number_argument(text: str) -> float:
-    """A finite decimal number (no ``inf`` or ``nan``)."""
-    try:
-        return parse_float(text, "value")
-    except InvalidValueError as exc:
-        raise argparse.ArgumentTypeError(exc.reason) from None
-
-
-def _map_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("map", metavar="MAP", type=Path, help="the map file (any format)")
-    parser.add_argument(
-        "--yaml", type=Path, help="the ROS map_server YAML of an image MAP (its world frame)"
-    )
-
-
-def _endpoint(parser: argparse.ArgumentParser, name: str) -> None:
-    group = parser.add_mutually_exclusive_group(required=True)
-    group.add_argument(f"--{name}", type=cell_argument, metavar="ROW,COL", help=f"{name} cell")
-    group.add_argument(
-        f"--{name}-xy",
-        type=xy_argument,
-        metavar="X,Y",
-        help=f"{name} in metres, on maps with a world frame (negative: --{name}-xy=-2,-0.5)",
-    )
-
-
-def add_commands(commands: argparse._SubParsersAction) -> None:
-    """Add ``plan`` and ``inspect`` to the ``qtree-planner`` parser's commands."""
-    plan = commands.add_parser(
-        "plan",
-        help="plan on a map file, in this process or on a service",
-        description="Plan on a map file and print the last plan as JSON (the schema of "
-        "POST /maps/{id}/plan) on stdout, a progress line per refinement on stderr.",
-    )
-    _map_arguments(plan)
-    _endpoint(plan, "start")
-    _endpoint(plan, "goal")
-    defaults = CostParameters()
-    for name, meaning in (
-        ("epsilon", "occupancy above which a cell is an obstacle"),
-        ("lambda1", "weight of path length"),
-        ("lambda2", "weight of occupancy"),
-    ):
-        plan.add_argument(
-            f"--{name}",
-            type=number_argument,
-            help=f"{meaning} (default {getattr(defaults, name):g})",
-        )
-    plan.add_argument(
-        "--deadline",
-        type=number_argument,
-        metavar="SECONDS",
-        help="stop with the best path so far after this long",
-    )
-    plan.add_argument(
-        "--server", metavar="URL", help="plan on this service (the map is uploaded, then deleted)"
-    )
-    plan.add_argument("--out", type=Path, metavar="PNG", help="draw the map, tree and path here")
-    plan.add_argument(
-        "--format",
-        choices=list(FORMATS),
-        default="plan",
-        help="the path as blocks (plan) or as a nav_msgs/Path (nav-path; maps with a world "
-        "frame only)",
-    )
-    plan.add_argument(
-        "--waypoints", action="store_true", help="the path reduced to its ends and turns"
-    )
-    plan.set_defaults(run=run_plan)
-
-    inspect = commands.add_parser(
-        "inspect",
-        help="what a map file holds and what preparing it costs",
-        description="Say what was read from a map file: size, format, world frame, "
-        "occupancy histogram, quadtree levels and tiles, preparation time and memory. Of a "
-        "3-D voxel map (.3dmap, OctoMap .ot or .bt): its blocks and how many of its octree "
-        "tiles hold more than one value.",
-    )
-    _map_arguments(inspect)
-    inspect.set_defaults(run=run_inspect)
-
-
 def run(args: argparse.Namespace) -> int:
-    """Run the command of ``args`` (from :func:`add_commands`); its exit status."""
+    """Run the command of ``args`` (from :func:`app.cli.arguments.add_commands`); its exit
+    status."""
     try:
-        args.run(args)
+        COMMANDS[args.command](args)
         sys.stdout.flush()
     except CommandError as exc:
         print(f"qtree-planner {args.command}: error: {exc}", file=sys.stderr)
@@ -564,3 +455,10 @@ def _inspect_voxels(args: argparse.Namespace, data: bytes) -> None:
         "plan:       not yet: the planner takes 2-D maps only so far",
     ]
     print("\n".join(lines))
+
+
+COMMANDS: dict[str, Callable[[argparse.Namespace], None]] = {
+    "plan": run_plan,
+    "inspect": run_inspect,
+}
+"""What each command of :func:`app.cli.arguments.add_commands` runs."""
