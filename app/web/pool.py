@@ -246,11 +246,11 @@ class PlannerPool:
         PlannersBusyError
             When no process is ready (they are starting or being replaced).
         """
-        ready = [worker for worker in self._workers if worker.ready]
+        ready = self._ready_workers()
         if not ready:
             raise PlannersBusyError(self.max_running + self.max_queued, self.retry_after)
         handle = JobHandle(id=next(self._ids), job=job, holds_slot=False)
-        self._start(handle, min(ready, key=lambda w: len(w.jobs)))
+        self._start(handle, ready)
         return handle
 
     async def run(self, job: Job, *, background: bool = False) -> Item:
@@ -291,12 +291,17 @@ class PlannerPool:
             worker.send(Written(version))
 
     def _dispatch(self) -> None:
-        ready = [worker for worker in self._workers if worker.ready]
+        ready = self._ready_workers()
         while self._waiting and self._running < self.max_running and ready:
             handle = self._waiting.popleft()
-            self._start(handle, min(ready, key=lambda w: len(w.jobs)))
+            self._start(handle, ready)
 
-    def _start(self, handle: JobHandle, worker: _Worker) -> None:
+    def _ready_workers(self) -> list[_Worker]:
+        return [worker for worker in self._workers if worker.ready]
+
+    def _start(self, handle: JobHandle, ready: list[_Worker]) -> None:
+        """Start a job on the ready process with fewest jobs."""
+        worker = min(ready, key=lambda w: len(w.jobs))
         handle.worker = worker
         worker.jobs[handle.id] = handle
         self._running += handle.holds_slot
