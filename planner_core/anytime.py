@@ -24,6 +24,13 @@ path is the last refinement. A problem with no feasible path
 (:func:`~planner_core.problem.resolve`) gets one refinement instead: the
 least-obstacle optimum on T_W.
 
+A planner may be given an incumbent: a path known before it starts (a
+follow-mode stream's optimum on the map's previous version). When it is
+feasible on this map, it is the first refinement, at its cost here, and the
+T_W search alone follows, bounded by that cost: the trees' paths, whose
+blocks cost all their cells, are there to find a first feasible path, which
+is known already (:func:`planner_core.replanning.kept_path`).
+
 Example
 -------
 >>> import numpy as np
@@ -65,6 +72,7 @@ from planner_core.graph import LeafRaster, paint_leaves
 from planner_core.map import PlanningMap
 from planner_core.paths import Path
 from planner_core.problem import Infeasibility, PlanningProblem, ResolvedProblem, resolve
+from planner_core.replanning import kept_path
 from planner_core.rules import (
     Proposal,
     TreeGrowth,
@@ -100,12 +108,16 @@ class Refinement:
     elapsed : float
         Seconds since the planner started.
     optimal : bool
-        True only on T_W, where the path is the optimal finest-resolution path.
+        True only on T_W, where the path is the optimal finest-resolution path
+        (unless it is the incumbent).
     leaves : ndarray of int64
         Node ids of the tree's real leaves; read-only, shared with the planner.
     infeasibility : Infeasibility or None
         When no feasible path exists, which end rules it out and why (the path
         is then the least-obstacle optimum, ``J >= M``).
+    incumbent : bool
+        The path is the planner's incumbent, not searched here: a path on T_W at
+        its cost on this map, not known to be optimal.
     """
 
     tree: TreeLabel
@@ -117,6 +129,7 @@ class Refinement:
     optimal: bool
     leaves: np.ndarray
     infeasibility: Infeasibility | None = None
+    incumbent: bool = False
 
 
 class _Searcher:
@@ -162,8 +175,9 @@ def _refinement(
     obstacles: int,
     began: float,
     infeasibility: Infeasibility | None = None,
+    incumbent: bool = False,
 ) -> Refinement:
-    optimal = label.kind == TreeKind.T_W
+    optimal = label.kind == TreeKind.T_W and not incumbent
     return Refinement(
         tree=label,
         vertices=int(leaves.size),
@@ -174,17 +188,19 @@ def _refinement(
         optimal=optimal,
         leaves=leaves,
         infeasibility=infeasibility,
+        incumbent=incumbent,
     )
 
 
 def _finest_refinement(
-    pmap: PlanningMap, resolved: ResolvedProblem, path: Path, began: float
+    pmap: PlanningMap, resolved: ResolvedProblem, path: Path, began: float, incumbent: bool = False
 ) -> Refinement:
+    """A path on T_W: the T_W search's optimum, or the incumbent."""
     # On T_W every epsilon-obstacle cell is an obstacle leaf.
     obstacles = int(resolved.costs.feasibility.component_cells[0])
     label = TreeLabel(TreeKind.T_W)
     return _refinement(
-        pmap, label, pmap.finest_leaves, path, obstacles, began, resolved.infeasibility
+        pmap, label, pmap.finest_leaves, path, obstacles, began, resolved.infeasibility, incumbent
     )
 
 
@@ -213,6 +229,11 @@ class AnytimePlanner:
     schedule : iterable of float, optional
         Increasing betas; :func:`planner_core.schedule.default_schedule` when
         omitted. Betas that do not grow the tree are skipped.
+    incumbent : ndarray of int, shape (n, 2), optional
+        ``(row, col)`` of a path's cells from the start to the goal, known before
+        planning (:func:`planner_core.replanning.kept_path`). When it is
+        feasible on this map it is the first refinement, and only the T_W
+        search runs after it; otherwise it is not used.
 
     Attributes
     ----------
@@ -230,10 +251,15 @@ class AnytimePlanner:
         problem: PlanningProblem,
         costs: BlockCosts | None = None,
         schedule: Iterable[float] | None = None,
+        incumbent: np.ndarray | None = None,
     ) -> None:
         self.pmap = pmap
         self.resolved = resolve(pmap, problem, costs)
         self.infeasibility = self.resolved.infeasibility
+        self.incumbent = None
+        if incumbent is not None:
+            path = kept_path(incumbent, self.resolved.costs, problem.start, problem.goal)
+            self.incumbent = path if path.feasible else None
         self.schedule = default_schedule(pmap.thresholds) if schedule is None else schedule
         self.stop_reason: StopReason | None = None
         self.work = Budget()
@@ -267,7 +293,34 @@ class AnytimePlanner:
         termination = termination or Termination()
         if self.infeasibility is not None:
             return self._least_obstacle(termination)
+        if self.incumbent is not None:
+            return self._improve(termination, self.incumbent)
         return self._race(termination)
+
+    def _improve(self, termination: Termination, incumbent: Path) -> Iterator[Refinement | None]:
+        """The incumbent, then the T_W search within its cost."""
+        began = time.monotonic()
+        best = _finest_refinement(self.pmap, self.resolved, incumbent, began, incumbent=True)
+        yield best
+        search = _finest_search(self.pmap, self.resolved)
+        try:
+            while search.state == RUNNING:
+                reason = termination.reason(Progress(1, best))
+                if reason is not None:
+                    self.stop_reason = reason
+                    return
+                before = search.settled
+                search.advance(FINEST_SLICE, incumbent.exact_cost[1])
+                self.work.finest += search.settled - before
+                if search.state == RUNNING:
+                    yield None
+        finally:
+            search.close()
+        path = search.path()
+        if path is None:
+            raise RuntimeError("no T_W path within the incumbent's cost: its bound is wrong")
+        yield _finest_refinement(self.pmap, self.resolved, path, began)
+        self.stop_reason = StopReason.OPTIMAL
 
     def _least_obstacle(self, termination: Termination) -> Iterator[Refinement | None]:
         """No feasible path: one search, the least-obstacle optimum on T_W."""

@@ -17,7 +17,7 @@ class InvalidInputError(ValueError):
     field : str
         The input at fault, by its public name: ``occupancy``, ``prior``,
         ``start``, ``goal``, ``epsilon``, ``lambda1``, ``lambda2``, ``beta``,
-        ``costs``, ``schedule``, ``growth``.
+        ``costs``, ``schedule``, ``growth``, ``incumbent``.
     reason : str
         Why it is invalid, for people; the message is ``"{field}: {reason}"``
         only when the reason does not already start with the field's name.
