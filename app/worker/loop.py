@@ -7,7 +7,11 @@ advances them a slice of planner work at a time (:mod:`app.worker.jobs`).
 Jobs that have not answered yet run first, in arrival order, for up to
 :data:`FRESH_CPU_S` of CPU: a burst of streams gets its first refinements
 one after the other (the k-th after k first refinements' work), not all
-together at the end, as sharing the CPU among them would. Then it always
+together at the end, as sharing the CPU among them would. A job's first
+step goes before any other's second: many answer in it (a follow-mode
+stream whose optimum holds, or whose last path comes first on the new
+version), and a job whose first answer is a whole search (a problem with no
+feasible path) does not hold them up. Then it always
 steps the job that has used the least CPU so far (least attained service),
 so a stream's later, larger refinements never hold up another's first one,
 and short jobs finish first. A map's version written whole waits until no
@@ -81,19 +85,20 @@ class _Running:
     arrived: int
     state: JobState = field(default_factory=JobState)
     cpu: float = 0.0
+    stepped: bool = False
     answered: bool = False
     background: bool = False
     """Whether no client waits for it (a version written whole): it runs only when no
     other job does."""
 
     def priority(self) -> tuple[int, float]:
-        """The loop steps the job with the smallest: fresh jobs by arrival, then by CPU,
-        then the background ones."""
+        """The loop steps the job with the smallest: jobs never stepped by arrival, then
+        the other fresh jobs by arrival, then by CPU, then the background ones."""
         if self.background:
-            return (2, self.arrived)
+            return (3, self.arrived)
         if not self.answered and self.cpu < FRESH_CPU_S:
-            return (0, self.arrived)
-        return (1, self.cpu)
+            return (1 if self.stepped else 0, self.arrived)
+        return (2, self.cpu)
 
 
 def _die_with_the_parent() -> None:
@@ -199,6 +204,7 @@ def _serve(conn: Connection, prepared_root: str, max_job_seconds: float) -> None
         began = time.thread_time()
         item = _step(job, max_job_seconds)
         job.cpu += time.thread_time() - began
+        job.stepped = True
         job.state.over_time = job.cpu > max_job_seconds
         if item is None:
             continue
