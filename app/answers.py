@@ -2,10 +2,14 @@
 
 The planner processes (:mod:`app.worker.jobs`) answer plans, streams and
 abstractions with these, and the command line prints its plan with them, so
-what is sent is always a model of :mod:`app.schemas`, the API's contract.
+what is sent is always a model of :mod:`app.schemas`, the API's contract; a
+path's blocks alone are written as JSON here, not made into models, since a
+path on T_W has thousands (tests check them against the models).
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 
@@ -30,6 +34,7 @@ from app.schemas import (
     Tree,
     TreeChanges,
     clean_cost,
+    clean_metres,
 )
 from mapio import WorldFrame
 from planner_core import BlockCosts, PlanningMap, Refinement
@@ -41,9 +46,8 @@ __all__ = [
     "abstraction_columns",
     "leaf_objects",
     "nav_path",
-    "plan",
-    "shaped",
-    "stream_refinement",
+    "plan_json",
+    "stream_refinement_json",
     "tree_changes",
 ]
 
@@ -52,51 +56,113 @@ MAX_TREE_CHANGES = 32768
 JSON, under an event's 1 MB. Past it the change is left out (`omitted`)."""
 
 
-def plan(ref: Refinement, frame: WorldFrame | None = None, map_version: int = 1) -> Plan:
-    """The Plan of a planner refinement on version ``map_version`` of a map with the world
-    frame ``frame``."""
-    blocks = ref.path.blocks
-    if frame is not None and frame.converts_points and len(blocks):
-        xs, ys = frame.block_centres(blocks[:, 0], blocks[:, 1], blocks[:, 2])
-        centres = zip(xs.tolist(), ys.tolist(), strict=True)
-    else:
-        centres = ((None, None) for _ in range(len(blocks)))
+def _plan_fields(ref: Refinement, map_version: int) -> dict[str, Any]:
+    """A Plan's fields but its path."""
     beta = None if ref.tree.kind == "T_W" else ref.tree.beta
     infeasible = ref.infeasibility
-    return Plan(
-        map_version=map_version,
-        beta=beta,
-        tree=Tree(kind=str(ref.tree.kind), beta=beta, rule=ref.tree.rule),
-        vertices=ref.vertices,
-        compression=ref.compression,
-        cost=ref.path.cost,
-        feasible=ref.path.feasible,
-        optimal=ref.optimal,
-        epsilon_obstacles=ref.epsilon_obstacles,
-        infeasible=None
+    return {
+        "map_version": map_version,
+        "beta": beta,
+        "tree": Tree(kind=str(ref.tree.kind), beta=beta, rule=ref.tree.rule),
+        "vertices": ref.vertices,
+        "compression": ref.compression,
+        "cost": ref.path.cost,
+        "feasible": ref.path.feasible,
+        "optimal": ref.optimal,
+        "epsilon_obstacles": ref.epsilon_obstacles,
+        "infeasible": None
         if infeasible is None
         else Infeasible(
             end=infeasible.end, reason=str(infeasible.reason), detail=infeasible.detail
         ),
-        path=[
-            Block(row=r, col=c, size=s, x=x, y=y)
-            for (r, c, s), (x, y) in zip(blocks.tolist(), centres, strict=True)
-        ],
-    )
+    }
 
 
-def stream_refinement(
+def _centres(blocks: np.ndarray, frame: WorldFrame | None) -> tuple[list, list]:
+    """The blocks' ``x``, ``y`` as **Block** has them (:func:`app.schemas.clean_metres`), or
+    None each where the map has no frame that converts points."""
+    if frame is None or not frame.converts_points or not len(blocks):
+        return [None] * len(blocks), [None] * len(blocks)
+    xs, ys = frame.block_centres(blocks[:, 0], blocks[:, 1], blocks[:, 2])
+    return [clean_metres(x) for x in xs.tolist()], [clean_metres(y) for y in ys.tolist()]
+
+
+def _path_json(blocks: np.ndarray, frame: WorldFrame | None) -> bytes:
+    """The JSON of a path's **Block** list, written here: a T_W path has thousands of
+    blocks, and a model each cost 3 us (8 ms a 2,500-cell path, the first refinement a
+    robot waits for after a patch); this takes a tenth of it. Tests check it against the
+    models' JSON."""
+    rows, cols, sizes = (blocks[:, k].tolist() for k in range(3))
+    xs, ys = _centres(blocks, frame)
+    if xs and xs[0] is None:
+        block = '{"row":%d,"col":%d,"size":%d,"x":null,"y":null}'
+        items = map(block.__mod__, zip(rows, cols, sizes, strict=True))
+    else:
+        block = '{"row":%d,"col":%d,"size":%d,"x":%r,"y":%r}'
+        items = map(block.__mod__, zip(rows, cols, sizes, xs, ys, strict=True))
+    return ("[" + ",".join(items) + "]").encode()
+
+
+def _path_blocks(blocks: np.ndarray, frame: WorldFrame | None) -> list[Block]:
+    xs, ys = _centres(blocks, frame)
+    return [
+        Block(row=r, col=c, size=s, x=x, y=y)
+        for (r, c, s), x, y in zip(blocks.tolist(), xs, ys, strict=True)
+    ]
+
+
+def plan_json(
+    ref: Refinement, frame: WorldFrame | None, map_version: int, shape: PathShape
+) -> bytes:
+    """The JSON of the **Plan** of a planner refinement on version ``map_version`` of a map
+    with the world frame ``frame``, its path in ``shape``."""
+    answer = Plan(**_plan_fields(ref, map_version), path=[])
+    return _with_path(answer, ref.path.blocks, frame, shape)
+
+
+def stream_refinement_json(
     ref: Refinement,
     frame: WorldFrame | None,
     map_version: int,
     seq: int,
     elapsed_ms: float,
+    shape: PathShape,
     changes: TreeChanges | None = None,
-) -> StreamRefinement:
-    """The data of a stream's ``event: refinement``."""
-    return StreamRefinement(
-        **dict(plan(ref, frame, map_version)), tree_changes=changes, seq=seq, elapsed_ms=elapsed_ms
+    kept_from: int | None = None,
+) -> bytes:
+    """The data of a stream's ``event: refinement`` (a **StreamRefinement**, its path in
+    ``shape``); ``kept_from``: the version whose optimum the refinement's path is (the
+    planner's incumbent)."""
+    event = StreamRefinement(
+        **_plan_fields(ref, map_version),
+        path=[],
+        tree_changes=changes,
+        seq=seq,
+        elapsed_ms=elapsed_ms,
+        kept_from=kept_from,
     )
+    return _with_path(event, ref.path.blocks, frame, shape)
+
+
+def _with_path(
+    answer: Plan, blocks: np.ndarray, frame: WorldFrame | None, shape: PathShape
+) -> bytes:
+    """The JSON of ``answer`` (a **Plan** or a **StreamRefinement** with an empty path) with
+    the path ``blocks`` in ``shape``.
+
+    The waypoints are the path's ends and turns
+    (:func:`planner_core.paths.waypoint_indices`): the same path, so the cost
+    and the other fields stay as they are.
+    """
+    if shape.waypoints and len(blocks):
+        blocks = blocks[waypoint_indices(blocks)]
+    if shape.format == "plan":
+        # The key's one place: in a JSON string its quotes would be escaped.
+        head = answer.model_dump_json().encode()
+        return head.replace(b'"path":[]', b'"path":' + _path_json(blocks, frame), 1)
+    kind = NavPathStreamRefinement if isinstance(answer, StreamRefinement) else NavPathPlan
+    nav = kind(**{**dict(answer), "path": nav_path(_path_blocks(blocks, frame))})
+    return nav.model_dump_json().encode()
 
 
 def nav_path(blocks: list[Block]) -> NavPath:
@@ -115,23 +181,6 @@ def nav_path(blocks: list[Block]) -> NavPath:
             for block in blocks
         ]
     )
-
-
-def shaped(answer: Plan, shape: PathShape) -> Plan:
-    """``answer`` (a **Plan** or a **StreamRefinement**) with its path in ``shape``.
-
-    The waypoints are the path's ends and turns
-    (:func:`planner_core.paths.waypoint_indices`): the same path, so the
-    cost and the other fields stay as they are.
-    """
-    path = answer.path
-    if shape.waypoints and path:
-        blocks = np.array([(block.row, block.col, block.size) for block in path])
-        path = [path[i] for i in waypoint_indices(blocks).tolist()]
-    if shape.format == "plan":
-        return answer.model_copy(update={"path": path})
-    kind = NavPathStreamRefinement if isinstance(answer, StreamRefinement) else NavPathPlan
-    return kind(**{**dict(answer), "path": nav_path(path)})
 
 
 def _blocks(pmap: PlanningMap, leaves: np.ndarray) -> dict[str, list[int]]:

@@ -185,7 +185,10 @@ class StreamJob(_OnMap):
     ``shape`` is how its paths are sent. ``settled_on``: the optimum a follow-mode
     stream settled on at an earlier version; when it still holds
     (:func:`planner_core.replanning.optimum_holds`) the job sends no refinement and
-    ends ``optimal`` with ``kept``.
+    ends ``optimal`` with ``kept``; otherwise, when its path is still feasible, it is
+    the first refinement (the planner's incumbent), and the optimum the second.
+    ``resumed_seed``: the job resumes a run that began so, from that version's optimum,
+    which it does not have: of its own run it sends only the optimum, as refinement 2.
     """
 
     problem: PlanningProblem
@@ -196,6 +199,7 @@ class StreamJob(_OnMap):
     tree_changes: bool = False
     shape: PathShape = field(default_factory=PathShape)
     settled_on: Optimum | None = None
+    resumed_seed: int | None = None
 
 
 @dataclass(frozen=True)
@@ -284,6 +288,10 @@ class Refined:
     seq: int
     version: int
     data: bytes
+    seed: int | None = None
+    """The version whose optimum the job began from (its first refinement, the planner's
+    incumbent), if it did; the event's id names it, for a resume
+    (:attr:`StreamJob.resumed_seed`)."""
 
 
 @dataclass(frozen=True)

@@ -839,9 +839,18 @@ class StreamRefinement(Plan):
     )
     seq: int = Field(
         description="Sequence number on its `map_version`, counting from 1; the event's id is "
-        "`{map_version}-{seq}`."
+        "`{map_version}-{seq}`, or `{map_version}-{seq}-{version}` on a version whose first "
+        "refinement was the optimum of that earlier version (`kept_from`)."
     )
     elapsed_ms: float = Field(description="Milliseconds since the stream began.")
+    kept_from: int | None = Field(
+        None,
+        description="Set on a follow-mode stream's first refinement on a new version when its "
+        "path is the optimum the stream settled on at this earlier version, still "
+        "epsilon-feasible: sent at once, at its cost on `map_version` (which a patch may have "
+        "raised), with `optimal` false; the T_W optimum follows as refinement 2. Null "
+        "otherwise.",
+    )
 
 
 class StreamDone(BaseModel):

@@ -319,7 +319,7 @@ def follow_rows(patches: int) -> list[str]:
             pairs = _free_pairs(occ, FOLLOWERS, rng)
             followers = _follow(url, pairs)
             grid = occ.copy()
-            first, feasible, fresh, last, kept = [], [], [], [], 0
+            first, feasible, fresh, last, kept, begun = [], [], [], [], 0, 0
             for index in range(patches):
                 body = _block(rng, occ.shape, 64, index)
                 response = c.patch(map_url, json=body)
@@ -334,6 +334,8 @@ def follow_rows(patches: int) -> list[str]:
                     last.append(run[-1][0] - answered)
                     if run[-1][1].get("kept_from") is not None:
                         kept += 1  # an optimum kept is a feasible one
+                    elif run[0][1].get("kept_from") is not None:
+                        begun += 1  # the last path came first, then the optimum
                     if run[-1][1].get("feasible", True):
                         feasible.append(first[-1])
                 a, b = pairs[0]
@@ -348,6 +350,7 @@ def follow_rows(patches: int) -> list[str]:
             f"{name:<24} {_percentile(first, 50):>9.1f} {_percentile(first, 99):>8.1f} "
             f"{_percentile(feasible, 50):>9.1f} {_percentile(feasible, 99):>8.1f} "
             f"{infeasible:>10.0f} {100.0 * kept / len(first):>5.0f} "
+            f"{100.0 * begun / len(first):>5.0f} "
             f"{_percentile(last, 50):>9.0f} {_percentile(last, 99):>8.0f} "
             f"{_percentile(fresh, 50):>9.1f} {_percentile(fresh, 99):>8.1f}"
         )
@@ -610,9 +613,9 @@ def main() -> None:
         header = "{:<24} {:>7} {:>9} {:>8} {:>9} {:>8} {:>10}".format(*columns)
         title = "Through the service (ms; visible: PATCH sent to a plan on the version):"
         lines += _table(title, header) + service_rows(args.patches)
-        columns = ("map", "first p50", "p99", "feasible", "p99", "infeasible", "kept")
+        columns = ("map", "first p50", "p99", "feasible", "p99", "infeasible", "kept", "path")
         columns += ("optimum p50", "p99", "new p50", "p99")
-        header = "{:<24} {:>9} {:>8} {:>9} {:>8} {:>10} {:>5} {:>9} {:>8} {:>9} {:>8}"
+        header = "{:<24} {:>9} {:>8} {:>9} {:>8} {:>10} {:>5} {:>5} {:>9} {:>8} {:>9} {:>8}"
         header = header.format(*columns)
         title = (
             f"{FOLLOWERS} follow-mode streams, {args.follow_patches} patches of 64^2 (ms after "
@@ -621,8 +624,9 @@ def main() -> None:
             "refinements of the versions with a feasible path, infeasible: the share (%) of "
             "those without, whose first refinement is the least-obstacle optimum; kept: the "
             "share (%) of the streams' versions that kept their optimum (the patch only "
-            "raised costs, off their path: no search); new: a stream opened after the patch, "
-            "to its first refinement):"
+            "raised costs, off their path: no search); path: the share whose first refinement "
+            "was the last optimum's path, still feasible (then the T_W search alone, to the "
+            "optimum); new: a stream opened after the patch, to its first refinement):"
         )
         lines += _table(title, header) + follow_rows(args.follow_patches)
         columns = ("map", "map p50", "p99", "first p50", "p99")

@@ -189,6 +189,9 @@ class StreamResume:
         self.requests = 0
         self.version: int | None = None
         self.last_seq = 0
+        self.seed: int | None = None
+        """The version whose optimum the refinements on ``version`` began from, if they did
+        (the first one's ``kept_from``): the service's event ids name it."""
         self.failures = 0
         self.busy_retries = 0
 
@@ -206,7 +209,8 @@ class StreamResume:
         self.requests += 1
         headers = {}
         if self.version is not None:
-            headers["Last-Event-ID"] = f"{self.version}-{self.last_seq}"
+            seed = "" if self.seed is None else f"-{self.seed}"
+            headers["Last-Event-ID"] = f"{self.version}-{self.last_seq}{seed}"
         return {"json": body, "params": self.query, "headers": headers}
 
     def accept(
@@ -240,13 +244,15 @@ class StreamResume:
                     f"the stream went from refinement {self.last_seq} to {refinement.seq}",
                 )
             self.last_seq = refinement.seq
+            if refinement.kept_from is not None:
+                self.seed = refinement.kept_from
             self.failures = 0
             return refinement
         if sse.event == "map":
             changed = MapChanged.from_json(sse.json())
             if changed.version == self.version:
                 return None  # heard already, before a reconnection
-            self.version, self.last_seq = changed.version, 0
+            self.version, self.last_seq, self.seed = changed.version, 0, None
             return changed
         if sse.event == "settled":
             return Settled.from_json(sse.json())

@@ -226,12 +226,16 @@ class Refinement(Plan):
     """An ``event: refinement`` of a plan stream: a :class:`Plan`, its number and its time.
 
     ``tree_changes`` is the JSON the service sends when a stream asks for it (the
-    viewer does); this client's streams do not, so it is None.
+    viewer does); this client's streams do not, so it is None. ``kept_from``: on a
+    follow-mode stream's new version, the first refinement's path is its optimum on that
+    earlier version, at its cost on this one (not known to be optimal: the optimum
+    follows); else None.
     """
 
     tree_changes: Mapping[str, Any] | None
     seq: int
     elapsed_ms: float
+    kept_from: int | None = None
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> Refinement:

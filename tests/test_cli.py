@@ -66,7 +66,7 @@ def last_refinement(server: Server, params: dict[str, str] | None = None) -> dic
         with connect_sse(raw, "POST", url, json=TURTLEBOT_BODY, params=params) as source:
             refinements = [sse.json() for sse in source.iter_sse() if sse.event == "refinement"]
         raw.delete(f"/maps/{map_id}")
-    stream_only = ("seq", "elapsed_ms", "tree_changes")
+    stream_only = ("seq", "elapsed_ms", "tree_changes", "kept_from")
     return {k: v for k, v in refinements[-1].items() if k not in stream_only}
 
 

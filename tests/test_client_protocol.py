@@ -38,10 +38,12 @@ PLAN = {
 }
 
 
-def refinement(seq: int, version: int = 1) -> ServerSentEvent:
+def refinement(seq: int, version: int = 1, seed: int | None = None) -> ServerSentEvent:
     data = {**PLAN, "tree_changes": None, "seq": seq, "elapsed_ms": 1.0, "added_later": True}
-    data = json.dumps({**data, "map_version": version})
-    return ServerSentEvent(event="refinement", data=data, id=f"{version}-{seq}")
+    kept_from = seed if seq == 1 else None
+    data = json.dumps({**data, "map_version": version, "kept_from": kept_from})
+    suffix = "" if seed is None else f"-{seed}"
+    return ServerSentEvent(event="refinement", data=data, id=f"{version}-{seq}{suffix}")
 
 
 def map_changed(version: int, previous: int) -> ServerSentEvent:
@@ -63,6 +65,22 @@ def test_repeated_refinements_are_dropped_and_a_gap_is_an_error() -> None:
         200,
         "the stream went from refinement 2 to 4",
     )
+
+
+def test_a_version_begun_from_the_last_optimum_is_resumed_by_an_id_naming_it() -> None:
+    """The service's ids on such a version are ``v-k-u`` (u: the version whose optimum came
+    first, its ``kept_from``); the client sends them back so, until the next map event."""
+    resume = StreamResume({"start": [0, 0], "goal": [1, 1], "follow": True}, {}, None)
+    resume.accept(refinement(1), 200)
+    resume.accept(map_changed(2, 1), 200)
+    incumbent = resume.accept(refinement(1, version=2, seed=1), 200)
+    assert isinstance(incumbent, Refinement) and incumbent.kept_from == 1
+    assert resume.request()["headers"] == {"Last-Event-ID": "2-1-1"}
+    optimum = resume.accept(refinement(2, version=2, seed=1), 200)
+    assert isinstance(optimum, Refinement) and optimum.kept_from is None
+    assert resume.request()["headers"] == {"Last-Event-ID": "2-2-1"}
+    resume.accept(map_changed(3, 2), 200)
+    assert resume.request()["headers"] == {"Last-Event-ID": "3-0"}
 
 
 def test_a_map_event_starts_the_count_again_and_a_silent_version_change_is_an_error() -> None:

@@ -93,12 +93,31 @@ def _until(events: Iterator[Event], kind: str) -> list[Event]:
     raise AssertionError(f"the stream ended before an event: {kind}: {taken}")
 
 
-def _check_version(run: list[Event], version: int, grid: np.ndarray) -> None:
+def _path_cost(grid: np.ndarray, refinement: Event) -> float:
+    """What a refinement's path (cells) costs on ``grid``, by the independent solver's c(x)."""
+    costs, _ = reference_cell_costs(grid, 0.5, 0.001, 1.0)
+    return sum(costs[block["row"], block["col"]] for block in refinement.data["path"])
+
+
+def _check_version(
+    run: list[Event], version: int, grid: np.ndarray, seed: Event | None = None
+) -> None:
     """A version's refinements: ids ``version-1, version-2, ...``, costs that never rise, the
-    last the patched grid's optimum."""
+    last the patched grid's optimum. With ``seed`` (the optimum of the version before) they
+    began from it: it is refinement 1, at its cost on ``grid``, and the ids name its
+    version."""
     assert run and all(e.event == "refinement" for e in run), [e.event for e in run]
-    assert [e.id for e in run] == [f"{version}-{k}" for k in range(1, len(run) + 1)]
+    suffix = "" if seed is None else f"-{seed.data['map_version']}"
+    assert [e.id for e in run] == [f"{version}-{k}{suffix}" for k in range(1, len(run) + 1)]
     assert {e.data["map_version"] for e in run} == {version}
+    if seed is None:
+        assert all(e.data["kept_from"] is None for e in run)
+    else:
+        incumbent, _ = run
+        assert incumbent.data["kept_from"] == seed.data["map_version"]
+        assert incumbent.data["path"] == seed.data["path"]
+        assert not incumbent.data["optimal"] and incumbent.data["tree"]["kind"] == "T_W"
+        assert incumbent.data["cost"] == pytest.approx(_path_cost(grid, seed), rel=1e-9)
     costs = [e.data["cost"] for e in run]
     assert all(b <= a for a, b in itertools.pairwise(costs)), costs
     assert run[-1].data["optimal"] and run[-1].data["cost"] == pytest.approx(
@@ -117,7 +136,10 @@ def test_a_follow_stream_plans_every_version_to_its_optimum(http: httpx.Client) 
         # It has no id of its own: a resume names the last refinement.
         assert settled.data["refinements"] == len(first) and settled.id == first[-1].id
 
-        for version, patches in ((2, [WALL]), (3, [WALL, GAP])):
+        last = first[-1]
+        # The wall crosses the optimum, which is then no path to start from; the gap opens
+        # a way past the detour, which is still feasible: the new version starts from it.
+        for version, patches, seeded in ((2, [WALL], False), (3, [WALL, GAP], True)):
             assert _patch(http, map_id, patches[-1])["version"] == version
             changed, *run, settled = _until(events, "settled")
             patch = patches[-1]
@@ -132,8 +154,9 @@ def test_a_follow_stream_plans_every_version_to_its_optimum(http: httpx.Client) 
                     "width": 1,
                 },
             }
-            _check_version(run, version, _patched(*patches))
+            _check_version(run, version, _patched(*patches), last if seeded else None)
             assert settled.data["map_version"] == version
+            last = run[-1]
     # The wall made the optimum costlier, the gap (on the straight line) as cheap as before:
     # costs move both ways across versions, which is why Theorem 1 holds within one only.
     assert _optimum(_patched()) == _optimum(_patched(WALL, GAP)) < _optimum(_patched(WALL))
@@ -173,11 +196,24 @@ def test_a_follow_stream_keeps_its_optimum_while_patches_only_raise_costs_off_it
             *run, _ = _until(_events(resumed), "done")
         _check_version(run, 2, _patched(OFF_PATH))
         assert run[-1].data["path"] == first[-1].data["path"]
-        # Cleared again, costs fall: the stream plans, to the same optimum.
+        # Cleared again, costs fall: the stream plans, from the optimum it kept (whose ids
+        # name version 2, where it settled), to the same optimum.
         assert _patch(http, map_id, CLEARED)["version"] == 3
         changed, *run, settled = _until(events, "settled")
-        _check_version(run, 3, _patched(OFF_PATH, CLEARED))
+        kept = Event("refinement", "1-1", {**first[-1].data, "map_version": 2})
+        _check_version(run, 3, _patched(OFF_PATH, CLEARED), kept)
         assert settled.data["kept_from"] is None
+        # Resumed after the incumbent, a stream cannot replay it: it sends the optimum, as
+        # refinement 2; resumed after that, nothing more on the version.
+        for last_id, expected in (("3-1-2", ["3-2-2"]), ("3-2-2", [])):
+            headers = {"Last-Event-ID": last_id}
+            with connect_sse(http, "POST", url, json=BODY, headers=headers) as resumed:
+                *again, done = _until(_events(resumed), "done")
+            assert [e.id for e in again] == expected
+            assert done.data == {**done.data, "reason": "optimal", "refinements": 2}
+            for refinement in again:
+                assert refinement.data["optimal"] and refinement.data["kept_from"] is None
+                assert refinement.data["cost"] == run[-1].data["cost"]
         # A wall across its path: it plans again, to a costlier optimum.
         assert _patch(http, map_id, WALL)["version"] == 4
         changed, *run, settled = _until(events, "settled")

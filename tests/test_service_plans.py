@@ -316,6 +316,18 @@ def test_a_region_that_is_not_one_is_422(client: Client, region: str) -> None:
         ({"start": "4,4", "goal": "123,123"}, {"Last-Event-ID": "3"}, "Last-Event-ID", "header"),
         ({"start": "4,4", "goal": "123,123"}, {"Last-Event-ID": "0-3"}, "Last-Event-ID", "header"),
         ({"start": "4,4", "goal": "123,123"}, {"Last-Event-ID": "1-x"}, "Last-Event-ID", "header"),
+        (
+            {"start": "4,4", "goal": "123,123"},
+            {"Last-Event-ID": "2-1-0"},
+            "Last-Event-ID",
+            "header",
+        ),
+        (
+            {"start": "4,4", "goal": "123,123"},
+            {"Last-Event-ID": "2-1-1-1"},
+            "Last-Event-ID",
+            "header",
+        ),
     ],
 )
 def test_invalid_stream_queries_are_422_before_the_stream_starts(

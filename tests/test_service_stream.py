@@ -125,6 +125,7 @@ def check_refinements(refinements: list[Event], first_seq: int = 1) -> None:
         plan_keys = {"beta", "vertices", "compression", "cost", "feasible", "optimal", "tree"}
         plan_keys |= {"infeasible", "map_version"}
         stream_keys = {"epsilon_obstacles", "path", "seq", "elapsed_ms", "tree_changes"}
+        stream_keys.add("kept_from")
         assert plan_keys | stream_keys == set(e.data)
         assert e.data["tree_changes"] is None
         assert (e.data["tree"]["kind"] == "T_W") == e.data["optimal"]

@@ -224,9 +224,8 @@ def _plan_here(args: argparse.Namespace, progress: ProgressLine) -> PlanResult:
     progress.done(str(planner.stop_reason), count, (time.monotonic() - began) * 1000)
     if last is None:
         raise _no_path(args)
-    plan = answers.shaped(answers.plan(last, loaded.frame), shape)
     return PlanResult(
-        plan=plan.model_dump(mode="json"),
+        plan=json.loads(answers.plan_json(last, loaded.frame, 1, shape)),
         occupancy=loaded.occupancy,
         path=last.path.blocks,
         start=problem.start,

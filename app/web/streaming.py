@@ -38,7 +38,11 @@ stream that has sent nothing for PING_INTERVAL_S sends a ``: ping`` comment.
 
 Resuming (``Last-Event-ID: v-k``) re-runs the planner, which is
 deterministic, and skips refinements 1..k when the map is still at version
-v, so the client gets k+1 first, from any replica. When the map has moved
+v, so the client gets k+1 first, from any replica. A follow-mode stream's
+run on a new version that began from its last optimum (refinement 1, with
+``kept_from``: the planner's incumbent) names that version in its ids,
+``v-k-u``: a resume cannot replay it without that optimum, so it sends the
+one refinement left after the incumbent, the optimum (refinement 2). When the map has moved
 on, the stream says so first (``event: map`` from v to the current version)
 and plans on the current version from refinement 1: no refinement of one
 version is ever passed off as one of another.
@@ -131,9 +135,13 @@ class OpenStream:
     when it still holds (:attr:`app.protocol.StreamJob.settled_on`)."""
     kept_from: int | None = None
     """The version whose optimum the last job kept, if it kept one."""
+    seed: int | None = field(init=False)
+    """The version whose optimum the refinements on this version began from, if they did
+    (:attr:`app.protocol.Refined.seed`): event ids name it."""
 
     def __post_init__(self) -> None:
         self.last_seq = self.job.resume_after
+        self.seed = self.job.resumed_seed
 
     @property
     def version(self) -> int:
@@ -223,9 +231,10 @@ def _ms(seconds: float) -> float:
     return round(seconds * 1000.0, 3)
 
 
-def event_id(version: int, seq: int) -> str:
-    """The id of a stream's event: a map version and a refinement on it (0: before the first)."""
-    return f"{version}-{seq}"
+def event_id(version: int, seq: int, seed: int | None = None) -> str:
+    """The id of a stream's event: a map version and a refinement on it (0: before the first),
+    and the version whose optimum the refinements on it began from, if they did."""
+    return f"{version}-{seq}" if seed is None else f"{version}-{seq}-{seed}"
 
 
 def _event(event: bytes, data: bytes, event_id: str | None = None) -> bytes:
@@ -262,7 +271,8 @@ def _map_changed(version: int, previous: int, region: Region) -> bytes:
 
 
 def _error(opened: OpenStream, status: int, detail: str) -> bytes:
-    body = problem(status, detail, last_event_id=event_id(opened.version, opened.last_seq))
+    last = event_id(opened.version, opened.last_seq, opened.seed)
+    body = problem(status, detail, last_event_id=last)
     return _event(b"error", body.model_dump_json(exclude_none=True).encode())
 
 
@@ -326,8 +336,9 @@ async def _replan(opened: OpenStream) -> bytes | None:
             map=record.at,
             resume_after=0,
             settled_on=opened.optimum if opened.follow else None,
+            resumed_seed=None,
         )
-        opened.last_seq = 0
+        opened.last_seq, opened.seed = 0, None
         await opened.planning.ensure_prepared(record)
     if opened.handle is None:
         try:
@@ -381,9 +392,9 @@ async def plan_events(
                     return
                 if changed is not None:
                     yield changed
-            case Refined(seq=seq, version=version, data=data):
-                opened.last_seq = seq
-                yield _event(b"refinement", data, event_id(version, seq))
+            case Refined(seq=seq, version=version, data=data, seed=seed):
+                opened.last_seq, opened.seed = seq, seed
+                yield _event(b"refinement", data, event_id(version, seq, seed))
             case Ended(reason, last_seq, optimum, kept):
                 opened.reason, opened.last_seq = reason, last_seq
                 previous = opened.optimum

@@ -46,6 +46,9 @@ Steps = Iterator[Item | None]
 LEAF_SLICE = 4096
 """Leaves an abstraction's step makes into models (a few milliseconds)."""
 
+SEEDED_OPTIMUM_SEQ = 2
+"""A run that began from its incumbent sends it as refinement 1, then the optimum."""
+
 
 @dataclass
 class JobState:
@@ -94,6 +97,7 @@ def _stream(job: StreamJob, maps: LoadedMaps, state: JobState) -> Steps:
     then its end; or, when the optimum it settled on before still holds, only the end."""
     with maps.reading(job.map, job.problem.params) as (held, costs):
         settled = job.settled_on
+        incumbent = None
         if settled is not None:
             changes = held.changes_since(settled.version)
             if changes is not None and optimum_holds(settled.blocks, changes):
@@ -105,8 +109,12 @@ def _stream(job: StreamJob, maps: LoadedMaps, state: JobState) -> Steps:
                 log.debug("optimum kept", extra={"fields": fields})
                 yield Ended("optimal", 0, Optimum(held.version, settled.blocks), kept=True)
                 return
+            incumbent = settled.blocks[:, :2]  # a T_W path: every block a cell
         pmap = held.pmap
-        planner = AnytimePlanner(pmap, job.problem, costs=costs)
+        planner = AnytimePlanner(pmap, job.problem, costs=costs, incumbent=incumbent)
+        seed = job.resumed_seed
+        if planner.incumbent is not None:
+            seed = settled.version
         termination = Termination(deadline=job.deadline, cancelled=lambda: state.over_time)
         seq = 0
         sent_leaves = np.empty(0, dtype=np.int64)  # the leaves of the last tree sent
@@ -115,7 +123,13 @@ def _stream(job: StreamJob, maps: LoadedMaps, state: JobState) -> Steps:
             if ref is None:
                 yield None  # a slice of work: other jobs may run now
                 continue
-            seq += 1
+            if job.resumed_seed is not None:
+                # The run resumed sent its incumbent, then the optimum: this run's optimum.
+                if not ref.optimal:
+                    continue
+                seq = SEEDED_OPTIMUM_SEQ
+            else:
+                seq += 1
             last = ref
             if seq <= job.resume_after:
                 continue
@@ -123,11 +137,17 @@ def _stream(job: StreamJob, maps: LoadedMaps, state: JobState) -> Steps:
             if job.tree_changes and ref.tree.kind != "T_W":
                 changes = answers.tree_changes(pmap, costs, sent_leaves, ref.leaves)
                 sent_leaves = np.empty(0, dtype=np.int64) if changes.omitted else ref.leaves
-            event = answers.stream_refinement(
-                ref, job.frame, held.version, seq, _ms(time.monotonic() - job.began), changes
+            data = answers.stream_refinement_json(
+                ref,
+                job.frame,
+                held.version,
+                seq,
+                _ms(time.monotonic() - job.began),
+                job.shape,
+                changes,
+                kept_from=seed if ref.incumbent else None,
             )
-            data = answers.shaped(event, job.shape).model_dump_json().encode()
-            yield Refined(seq, held.version, data)
+            yield Refined(seq, held.version, data, seed)
     reason = "time_limit" if state.over_time else str(planner.stop_reason)
     optimum = None
     if reason == "optimal" and last is not None and last.optimal and last.path.feasible:
@@ -143,8 +163,7 @@ def _plan(job: PlanJob, maps: LoadedMaps, state: JobState) -> Steps:
                     raise PlanOverTimeError
                 yield None
                 continue
-            answer = answers.shaped(answers.plan(refinement, job.frame, held.version), job.shape)
-            yield Answer(answer.model_dump_json().encode())
+            yield Answer(answers.plan_json(refinement, job.frame, held.version, job.shape))
 
 
 def _abstraction(job: AbstractionJob, maps: LoadedMaps) -> Steps:

@@ -63,26 +63,34 @@ router = APIRouter(tags=["plans"], responses=STREAM_RESPONSES)
 
 @dataclass(frozen=True)
 class EventId:
-    """A stream event's id as ``Last-Event-ID`` gives it back: ``{map_version}-{seq}``."""
+    """A stream event's id as ``Last-Event-ID`` gives it back: ``{map_version}-{seq}``, or
+    ``{map_version}-{seq}-{seed}`` when the refinements on the version began from the
+    optimum of version ``seed`` (:func:`app.web.streaming.event_id`)."""
 
     version: int
     seq: int
+    seed: int | None = None
 
 
 def _event_id(value: object) -> object:
-    """A Last-Event-ID header, ``v-k``, through mapio's integer parser (ASCII digits, int64)."""
+    """A Last-Event-ID header, ``v-k`` or ``v-k-u``, through mapio's integer parser (ASCII
+    digits, int64)."""
     if value is None:
         return None
     text = str(value)
-    version, dash, seq = text.partition("-")
-    if not dash:
+    parts = text.split("-")
+    if len(parts) not in (2, 3):
         raise InvalidValueError(
             "Last-Event-ID",
             f"must be the id of the last event received, map version and refinement as "
-            f"'3-7', got {excerpt(text)}",
+            f"'3-7' (or '3-1-2'), got {excerpt(text)}",
         )
+    minimums = (1, 0, 1)[: len(parts)]  # a version, a refinement (0: the map event), a version
     return EventId(
-        parse_int(version, "Last-Event-ID", minimum=1), parse_int(seq, "Last-Event-ID", minimum=0)
+        *(
+            parse_int(part, "Last-Event-ID", minimum=m)
+            for part, m in zip(parts, minimums, strict=True)
+        )
     )
 
 
@@ -91,9 +99,10 @@ LastEventId = Annotated[
     BeforeValidator(_event_id),
     Header(
         alias="Last-Event-ID",
-        description="Resume: the id of the last event received (`{map_version}-{seq}`). On "
-        "the same version the stream sends refinement seq + 1 first; if the map has moved "
-        "on, it sends `event: map`, then the refinements on the current version.",
+        description="Resume: the id of the last event received (`{map_version}-{seq}`, or "
+        "`{map_version}-{seq}-{version}`). On the same version the stream sends refinement "
+        "seq + 1 first; if the map has moved on, it sends `event: map`, then the "
+        "refinements on the current version.",
     ),
 ]
 
@@ -109,10 +118,10 @@ def _stream_job(
     """A stream's job on the map's version, and the version a resume named if the map is
     no longer at it; the clock starts here, before the map is made ready."""
     began = time.monotonic()
-    resume_after, moved_from = 0, None
+    resume_after, moved_from, resumed_seed = 0, None, None
     if last_event_id is not None:
         if last_event_id.version == record.version:
-            resume_after = last_event_id.seq
+            resume_after, resumed_seed = last_event_id.seq, last_event_id.seed
         else:
             moved_from = last_event_id.version
     job = StreamJob(
@@ -122,6 +131,7 @@ def _stream_job(
         began=began,
         deadline=None if deadline is None else began + deadline,
         resume_after=resume_after,
+        resumed_seed=resumed_seed,
         tree_changes=tree_changes,
         shape=shape,
     )
