@@ -215,3 +215,15 @@ def test_a_version_write_is_stepped_only_when_no_other_job_waits() -> None:
     answered = _Running(3, iter(()), arrived=2, cpu=5.0, answered=True)
     order = sorted([write, fresh, answered], key=_Running.priority)
     assert [job.job_id for job in order] == [2, 3, 1]
+
+
+def test_every_job_s_first_step_comes_before_any_job_s_second() -> None:
+    """A fresh job already stepped (a search with no answer yet) waits for one that arrived
+    after it and was never stepped; among each kind, arrival order; then the answered."""
+    searching = _Running(1, iter(()), arrived=0, cpu=0.004, stepped=True)
+    new = _Running(2, iter(()), arrived=1)
+    newer = _Running(3, iter(()), arrived=2)
+    searching_too = _Running(4, iter(()), arrived=3, cpu=0.001, stepped=True)
+    answered = _Running(5, iter(()), arrived=4, cpu=0.0001, stepped=True, answered=True)
+    jobs = [answered, searching_too, newer, new, searching]
+    assert [job.job_id for job in sorted(jobs, key=_Running.priority)] == [2, 3, 1, 4, 5]
