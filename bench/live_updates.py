@@ -228,8 +228,9 @@ class _Follower(threading.Thread):
             connect_sse(client, "POST", self.url, json=self.body) as source,
         ):
             for sse in source.iter_sse():
+                at = time.perf_counter()  # when it came, before this thread parses it
                 data = json.loads(sse.data) if sse.data else None
-                self.events.append((time.perf_counter(), sse.event, data))
+                self.events.append((at, sse.event, data))
 
     def settled(self, version: int) -> bool:
         return any(

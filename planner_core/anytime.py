@@ -211,6 +211,13 @@ def _finest_search(
     return kind(resolved.costs, pmap.uniform.sides, resolved.start, resolved.goal)
 
 
+def _default_schedule(pmap: PlanningMap) -> Iterator[float]:
+    """:func:`~planner_core.schedule.default_schedule`, made when the first tree asks: a run
+    that makes no tree (its T_W search ended first, or it began from an incumbent) needs
+    no thresholds, which a patched map makes on first use."""
+    yield from default_schedule(pmap.thresholds)
+
+
 class AnytimePlanner:
     """Plans on a growing sequence of trees, yielding each improved path.
 
@@ -260,7 +267,7 @@ class AnytimePlanner:
         if incumbent is not None:
             path = kept_path(incumbent, self.resolved.costs, problem.start, problem.goal)
             self.incumbent = path if path.feasible else None
-        self.schedule = default_schedule(pmap.thresholds) if schedule is None else schedule
+        self.schedule = _default_schedule(pmap) if schedule is None else schedule
         self.stop_reason: StopReason | None = None
         self.work = Budget()
         self._started = False

@@ -20,7 +20,6 @@ import dataclasses
 import functools
 import threading
 from collections.abc import Callable, Generator, Mapping
-from dataclasses import dataclass, field
 
 import numpy as np
 from cachetools import LRUCache
@@ -95,27 +94,50 @@ class _CostCache:
                 self._tables[key] = costs
 
 
-@dataclass(frozen=True, eq=False)
 class PlanningMap:
     """A grid with its information tables, expansion thresholds and uniform blocks.
 
     Attributes
     ----------
-    grid, tables, thresholds, uniform
+    grid, tables, uniform
         The grid and its beta-independent tables.
+    thresholds : ExpansionThresholds
+        The expansion thresholds; after a patch (:meth:`patched`), made on first use.
     cost_cache_size : int
         Cost tables kept by :meth:`block_costs` (:data:`COST_CACHE_SIZE`).
     """
 
-    grid: Grid
-    tables: InformationTables
-    thresholds: ExpansionThresholds
-    uniform: UniformBlocks
-    cost_cache_size: int = COST_CACHE_SIZE
-    _costs: _CostCache = field(init=False, repr=False)
+    def __init__(
+        self,
+        grid: Grid,
+        tables: InformationTables,
+        thresholds: ExpansionThresholds | Callable[[], ExpansionThresholds],
+        uniform: UniformBlocks,
+        cost_cache_size: int = COST_CACHE_SIZE,
+    ) -> None:
+        self.grid = grid
+        self.tables = tables
+        self.uniform = uniform
+        self.cost_cache_size = cost_cache_size
+        self._thresholds = thresholds
+        self._thresholds_lock = threading.Lock()
+        self._costs = _CostCache(cost_cache_size)
 
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "_costs", _CostCache(self.cost_cache_size))
+    @property
+    def thresholds(self) -> ExpansionThresholds:
+        with self._thresholds_lock:
+            if callable(self._thresholds):
+                self._thresholds = self._thresholds()
+            return self._thresholds
+
+    @property
+    def thresholds_pending(self) -> bool:
+        """Whether a patch left the expansion thresholds to be made on first use."""
+        return callable(self._thresholds)
+
+    def finish_patch(self) -> None:
+        """Make now what the last patch left to first use: the expansion thresholds."""
+        _ = self.thresholds
 
     def block_costs(self, params: CostParameters, *, landmarks: bool = True) -> BlockCosts:
         """Block costs, epsilon-obstacles and landmark bounds for one (epsilon, lambda), cached.
@@ -164,7 +186,8 @@ class PlanningMap:
         landmark bounds). The result equals :func:`prepare_map` on the patched grid:
         exactly for the integer and boolean tables, up to rounding for ``beta``
         (:func:`planner_core.qtree.patched_thresholds`). This map is unchanged, unless
-        ``in_place``.
+        ``in_place``. The thresholds are made when first asked for, or by the next patch
+        (:attr:`thresholds_pending`): from the same inputs, so the same values.
 
         Parameters
         ----------
@@ -184,6 +207,8 @@ class PlanningMap:
         InvalidInputError
             ``field="values"`` or ``field="region"`` (:func:`planner_core.grid.patched_grid`).
         """
+        # Made now if still pending: they are made from the tables this patch may write.
+        thresholds = self.thresholds
         grid, region = patched_grid(self.grid, top, left, values, in_place)
         uniform_before = meeting_flags(self.tables.uniform, region, grid.layout)
         tables = patched_tables(self.tables, grid, region, in_place)
@@ -196,15 +221,21 @@ class PlanningMap:
             region,
             in_place,
         )
+        # The thresholds are made on first use (a tree; most of a patch's work): a planner
+        # that starts from a known path, or whose T_W search ends first, needs none.
         patched = PlanningMap(
             grid=grid,
             tables=tables,
-            thresholds=patched_thresholds(self.thresholds, tables, region, grid, in_place),
+            thresholds=functools.partial(
+                patched_thresholds, thresholds, tables, region, grid, in_place
+            ),
             uniform=UniformBlocks(sides=sides, rim_cells=rim_cells),
             cost_cache_size=self.cost_cache_size,
         )
         for key, costs in self._costs.items():
             patched._costs.put(key, patched_costs(costs, grid, region, in_place))
+        if "finest_leaves" in self.__dict__:  # the cells' ids: the same on every version
+            patched.__dict__["finest_leaves"] = self.finest_leaves
         return patched
 
     def blocks(self, node_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

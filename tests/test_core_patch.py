@@ -20,6 +20,7 @@ from scipy import ndimage
 from strategies import blocky_grids, grids
 
 from planner_core import (
+    AnytimePlanner,
     BlockCosts,
     CostParameters,
     InvalidInputError,
@@ -113,6 +114,54 @@ def test_any_sequence_of_patches_gives_the_map_prepared_afresh(occ, with_prior, 
         pmap = pmap.patched(top, left, values, in_place)
         grid[top : top + values.shape[0], left : left + values.shape[1]] = values
         _assert_same_map(pmap, prepare_map(grid, prior))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.one_of(grids(max_side=20), blocky_grids(max_side=40)), st.data())
+def test_thresholds_left_to_first_use_are_the_ones_made_at_once(occ, data) -> None:
+    """A patch leaves the expansion thresholds to first use, and the next patch makes them
+    first: a map whose thresholds nobody asked for between patches has, bit for bit, the
+    thresholds of one asked after each."""
+    lazy = eager = prepare_map(occ)
+    for _ in range(data.draw(st.integers(1, 4))):
+        top, left, values = data.draw(patches(occ.shape))
+        lazy = lazy.patched(top, left, values, in_place=True)
+        eager = eager.patched(top, left, values)
+        assert lazy.thresholds_pending and eager.thresholds_pending
+        eager.finish_patch()
+        assert not eager.thresholds_pending
+    got, want = lazy.to_arrays(), eager.to_arrays()
+    assert not lazy.thresholds_pending
+    for key in ("beta_star", "node_beta", "order", "rank", "sorted_finite"):
+        np.testing.assert_array_equal(got[key], want[key], err_msg=key)
+
+
+def test_a_patched_map_keeps_the_cells_ids_made_before() -> None:
+    """T_W's leaves (every real cell's node id) do not change with the values: made once
+    (32 MiB at 2048^2, 7-30 ms), then shared by every version."""
+    pmap = prepare_map(np.zeros((40, 24)))
+    cells = pmap.finest_leaves
+    patched = pmap.patched(3, 5, np.ones((2, 2)))
+    assert patched.finest_leaves is cells
+    np.testing.assert_array_equal(cells, prepare_map(np.ones((40, 24))).finest_leaves)
+
+
+def test_a_run_without_trees_leaves_a_patched_map_s_thresholds_unmade() -> None:
+    """A planner that begins from its incumbent makes no tree, so no threshold, nor does one
+    whose T_W search ends first (an open map); the first tree makes them."""
+    occ = np.zeros((64, 64))
+    occ[10:50, 30] = 1.0
+    problem = PlanningProblem(start=(32, 0), goal=(32, 63))
+    before = plan(prepare_map(occ), problem)
+    pmap = prepare_map(occ).patched(0, 0, np.full((4, 4), 0.2))
+    seeded = AnytimePlanner(pmap, problem, incumbent=before.path.blocks[:, :2])
+    refinements = list(seeded.refinements())
+    assert [r.incumbent for r in refinements] == [True, False]
+    assert pmap.thresholds_pending
+    fresh = list(AnytimePlanner(pmap, problem).refinements())
+    assert [r.tree.kind for r in fresh] == ["T_W"] and pmap.thresholds_pending
+    assert pmap.leaves(1.0).size < pmap.real_cells
+    assert not pmap.thresholds_pending
 
 
 @settings(max_examples=40, deadline=None)

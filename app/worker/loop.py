@@ -15,8 +15,10 @@ feasible path) does not hold them up. Then it always
 steps the job that has used the least CPU so far (least attained service),
 so a stream's later, larger refinements never hold up another's first one,
 and short jobs finish first. A map's version written whole waits until no
-other job runs, and goes a file at a time. Between steps it reads the pipe, so a
-cancellation or a new job waits at most one step.
+other job runs, and goes a file at a time; so does what a patch leaves to
+first use (its expansion thresholds), made once the process is idle.
+Between steps it reads the pipe, so a cancellation or a new job waits at
+most one step.
 """
 
 from __future__ import annotations
@@ -170,6 +172,8 @@ def _serve(conn: Connection, prepared_root: str, max_job_seconds: float) -> None
     while True:
         # Block for a message when idle; otherwise only drain what is there.
         while not running or conn.poll():
+            if not running and not conn.poll():
+                maps.finish_patches()  # idle: what the last patches left for first use
             try:
                 message = conn.recv()
             except (EOFError, OSError):

@@ -154,6 +154,13 @@ class LoadedMaps:
             self._unmap(ref.key)
         return held
 
+    def finish_patches(self) -> None:
+        """Make what the patches left to first use (:attr:`PlanningMap.thresholds_pending`)
+        in every latest version held: the next patch would otherwise make it first, and
+        the jobs on its version wait for that."""
+        for held in list(self._patched.values()):
+            held.pmap.finish_patch()
+
     def _mapped(self, ref: MapVersion, params: Iterable[CostParameters]) -> Versioned:
         """A version on disk (1, or one written whole) mapped from its files as this map's
         own, with those of its cost tables of ``params`` that it has (the default one
