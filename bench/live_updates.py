@@ -587,6 +587,7 @@ def main() -> None:
                         began = time.perf_counter()
                         pmap = pmap.patched(top, left, values, in_place)
                         costs = patched_costs(costs, pmap.grid, region, in_place)
+                        pmap.finish_patch()  # the thresholds too: the whole of its work
                         times.append(time.perf_counter() - began)
                         grid[top : top + side, left : left + side] = values
                         if index % 10 == 9:

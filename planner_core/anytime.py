@@ -246,6 +246,8 @@ class AnytimePlanner:
     ----------
     infeasibility : Infeasibility or None
         Known at once: whether the problem has no epsilon-feasible path, and why.
+    incumbent : Path or None
+        The incumbent given, as a path on this map, when it is feasible here.
     stop_reason : StopReason or None
         After iteration: why it ended.
     work : Budget

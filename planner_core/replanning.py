@@ -15,8 +15,8 @@ join the same start and goal on the patched grid, at a cost found by summing
 theirs (:func:`kept_path`). When that cost is feasible (no cell of the path
 became an epsilon-obstacle) it is a feasible path known before any search,
 the anytime planner's incumbent (:class:`planner_core.anytime.AnytimePlanner`):
-sent at once, and a bound for the T_W search that follows, which by Theorem
-``thm:monotonicCost``'s order can only improve on it.
+sent at once, and a bound for the T_W search that follows, whose optimum
+costs no more (the incumbent is a path on T_W).
 """
 
 from __future__ import annotations

@@ -42,10 +42,10 @@ v, so the client gets k+1 first, from any replica. A follow-mode stream's
 run on a new version that began from its last optimum (refinement 1, with
 ``kept_from``: the planner's incumbent) names that version in its ids,
 ``v-k-u``: a resume cannot replay it without that optimum, so it sends the
-one refinement left after the incumbent, the optimum (refinement 2). When the map has moved
-on, the stream says so first (``event: map`` from v to the current version)
-and plans on the current version from refinement 1: no refinement of one
-version is ever passed off as one of another.
+one refinement left after the incumbent, the optimum (refinement 2). When
+the map has moved on, the stream says so first (``event: map`` from v to the
+current version) and plans on the current version from refinement 1: no
+refinement of one version is ever passed off as one of another.
 """
 
 from __future__ import annotations

@@ -548,6 +548,7 @@ function replayLabel() {
 // vertices: of the tree whose outlines are drawn; undefined while it is on its way.
 function treeName(refinement, vertices) {
   const { kind, rule } = refinement.tree;
+  if (refinement.kept_from != null) return `T_W: the path of version ${refinement.kept_from}`;
   const name = kind === "refined" ? `T_beta refined: ${rule}` : kind;
   if (refinement.treeOmitted) return `${name} (too many leaves to draw: the path alone)`;
   return vertices === undefined && kind !== "T_W" ? `${name} (drawing…)` : name;
