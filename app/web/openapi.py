@@ -90,8 +90,9 @@ def _sse_item_schema() -> dict[str, Any]:
         if with_id:
             properties["id"] = {
                 "type": "string",
-                "description": "`{map_version}-{seq}` (0 for an `event: map`): what "
-                "`Last-Event-ID` gives back to resume.",
+                "description": "`{map_version}-{seq}` (0 for an `event: map`), or "
+                "`{map_version}-{seq}-{version}` on a follow-mode version begun from that "
+                "version's path: what `Last-Event-ID` gives back to resume.",
             }
         return {
             "type": "object",

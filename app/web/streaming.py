@@ -3,7 +3,8 @@
 The planner runs in a worker process (:mod:`app.worker`), which makes each
 refinement's JSON; this generator only forwards it. Each refinement's id is
 ``{map_version}-{seq}``: its map's version, and its place among the
-refinements on that version. A stream ends
+refinements on that version (``{map_version}-{seq}-{u}`` when they began
+from version u's optimum, below). A stream ends
 
 - with ``event: done`` and reason ``optimal`` when the planner reaches T_W
   (a follow-mode stream sends ``event: settled`` instead, and waits for the

@@ -49,9 +49,10 @@ STREAM_RESPONSES: dict[int | str, dict[str, Any]] = {
             "`event: done` (data: **StreamDone**). When the map gets a new version, "
             "`event: map` (id `{version}-0`, data: **MapChanged**), then the refinements on "
             "it. With `follow`, each version's end is `event: settled` (data: "
-            "**StreamSettled**) and the stream stays open. A failure sends `event: error` "
-            "(data: **Problem**) and ends the stream. Comment lines (`: ping`) keep idle "
-            "connections open."
+            "**StreamSettled**) and the stream stays open; a new version may begin from the "
+            "last optimum's path (`kept_from`, ids `{version}-{seq}-{earlier version}`). A "
+            "failure sends `event: error` (data: **Problem**) and ends the stream. Comment "
+            "lines (`: ping`) keep idle connections open."
         ),
     },
     **INPUT_ERRORS,
