@@ -90,8 +90,8 @@ def _centres(blocks: np.ndarray, frame: WorldFrame | None) -> tuple[list, list]:
 def _path_json(blocks: np.ndarray, frame: WorldFrame | None) -> bytes:
     """The JSON of a path's **Block** list, written here: a T_W path has thousands of
     blocks, and a model each cost 3 us (8 ms a 2,500-cell path, the first refinement a
-    robot waits for after a patch); this takes a tenth of it. Tests check it against the
-    models' JSON."""
+    robot waits for after a patch); this takes a fifth of that, half with a world frame
+    (its rounding of x, y). Tests check it against the models' JSON."""
     rows, cols, sizes = (blocks[:, k].tolist() for k in range(3))
     xs, ys = _centres(blocks, frame)
     if xs and xs[0] is None:

@@ -48,7 +48,7 @@ T_W True True
 from __future__ import annotations
 
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Generator, Iterable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -311,21 +311,10 @@ class AnytimePlanner:
         began = time.monotonic()
         best = _finest_refinement(self.pmap, self.resolved, incumbent, began, incumbent=True)
         yield best
-        search = _finest_search(self.pmap, self.resolved)
-        try:
-            while search.state == RUNNING:
-                reason = termination.reason(Progress(1, best))
-                if reason is not None:
-                    self.stop_reason = reason
-                    return
-                before = search.settled
-                search.advance(FINEST_SLICE, incumbent.exact_cost[1])
-                self.work.finest += search.settled - before
-                if search.state == RUNNING:
-                    yield None
-        finally:
-            search.close()
-        path = search.path()
+        bound = incumbent.exact_cost[1]
+        path = yield from self._search_alone(termination, Progress(1, best), bound)
+        if self.stop_reason is not None:
+            return
         if path is None:
             raise RuntimeError("no T_W path within the incumbent's cost: its bound is wrong")
         yield _finest_refinement(self.pmap, self.resolved, path, began)
@@ -334,22 +323,36 @@ class AnytimePlanner:
     def _least_obstacle(self, termination: Termination) -> Iterator[Refinement | None]:
         """No feasible path: one search, the least-obstacle optimum on T_W."""
         began = time.monotonic()
+        path = yield from self._search_alone(termination, Progress(0, None))
+        if self.stop_reason is not None:
+            return
+        yield _finest_refinement(self.pmap, self.resolved, path, began)
+        self.stop_reason = StopReason.INFEASIBLE
+
+    def _search_alone(
+        self, termination: Termination, progress: Progress, bound: int | None = None
+    ) -> Generator[None, None, Path | None]:
+        """The T_W search with no tree beside it, a slice per step (within ``bound`` quanta,
+        when given); its path, or None. When ``termination`` holds first, it stops there
+        and sets :attr:`stop_reason`."""
         search = _finest_search(self.pmap, self.resolved)
         try:
             while search.state == RUNNING:
-                reason = termination.reason(Progress(0, None))
+                reason = termination.reason(progress)
                 if reason is not None:
                     self.stop_reason = reason
-                    return
+                    return None
                 before = search.settled
-                search.advance(FINEST_SLICE)
+                if bound is None:
+                    search.advance(FINEST_SLICE)
+                else:
+                    search.advance(FINEST_SLICE, bound)
                 self.work.finest += search.settled - before
                 if search.state == RUNNING:
                     yield None
         finally:
             search.close()
-        yield _finest_refinement(self.pmap, self.resolved, search.path(), began)
-        self.stop_reason = StopReason.INFEASIBLE
+        return search.path()
 
     def _race(self, termination: Termination) -> Iterator[Refinement | None]:
         """The T_W search and the trees before it, sharing the work (:mod:`planner_core.budget`)."""
