@@ -31,9 +31,9 @@ from planner_core.arrays import patch_target, stored_array
 from planner_core.budget import SearchCosts
 from planner_core.errors import InvalidInputError
 from planner_core.feasibility import Feasibility, epsilon_feasibility, patched_feasibility
-from planner_core.grid import Grid
+from planner_core.grid import Grid, VolumeGrid
 from planner_core.landmarks import Landmarks
-from planner_core.numbering import Layout, level_offsets, level_view, meeting_ranges
+from planner_core.numbering import Forest, Layout, level_offsets, level_view, meeting_ranges
 
 __all__ = [
     "GAMMA",
@@ -44,6 +44,7 @@ __all__ = [
     "cost_quantum",
     "occupancy_costs",
     "patched_costs",
+    "volume_block_costs",
 ]
 
 GAMMA = 2.0
@@ -157,11 +158,13 @@ class BlockCosts:
     params : CostParameters
     big_m : float
     quantum : float
-    layout : Layout
+    layout : Layout or Forest
+        A Forest for a map in d dimensions (:func:`volume_block_costs`).
     shape : tuple of int
-        The map's ``(height, width)``.
-    feasibility : Feasibility
-        The epsilon-pure blocks and free components (:mod:`planner_core.feasibility`).
+        The map's ``(height, width)``, or its d sides.
+    feasibility : Feasibility or None
+        The epsilon-pure blocks and free components (:mod:`planner_core.feasibility`);
+        None in d dimensions, where they are not made yet.
     landmarks : Landmarks or None
         Distances from a few landmarks on T_W, the lower bounds of the T_W
         search (:mod:`planner_core.landmarks`); :meth:`PlanningMap.block_costs`
@@ -178,16 +181,17 @@ class BlockCosts:
     params: CostParameters
     big_m: float
     quantum: float
-    layout: Layout
-    shape: tuple[int, int]
-    feasibility: Feasibility
+    layout: Layout | Forest
+    shape: tuple[int, ...]
+    feasibility: Feasibility | None
     landmarks: Landmarks | None = None
     search_costs: SearchCosts | None = None
 
     @property
     def nbytes(self) -> int:
         """Memory held by the tables."""
-        held = self.infeasible.nbytes + self.units.nbytes + self.feasibility.nbytes
+        held = self.infeasible.nbytes + self.units.nbytes
+        held += 0 if self.feasibility is None else self.feasibility.nbytes
         return held + (0 if self.landmarks is None else self.landmarks.nbytes)
 
     @property
@@ -272,8 +276,9 @@ class BlockCosts:
     def value(self) -> np.ndarray:
         """V(n) of eq. 14 (``eq:defOfAbstractV``) for every node."""
         levels = self.layout.levels
+        ndim = len(self.shape)
         depth = np.repeat(np.arange(levels + 1), np.diff(level_offsets(self.layout)))
-        return self.cost() / 4.0 ** (levels - depth)
+        return self.cost() / (2.0**ndim) ** (levels - depth)
 
 
 def _cell_tables(
@@ -326,21 +331,51 @@ def block_costs(grid: Grid, params: CostParameters) -> BlockCosts:
     -------
     BlockCosts
     """
-    levels = grid.levels
-    offsets = level_offsets(grid.layout)
     quantum = cost_quantum(grid.real_cells)
-    infeasible = np.zeros(offsets[levels + 1], dtype=np.int32)
-    units = np.zeros(offsets[levels + 1], dtype=np.int64)
     cells = _cell_tables(grid.occupancy, params, quantum)
-    for total, cell_values in zip((infeasible, units), cells, strict=True):
-        level = np.zeros((grid.padded_height, grid.padded_width), dtype=np.int64)
-        level[: grid.height, : grid.width] = cell_values
-        for depth in range(levels, -1, -1):
-            total[offsets[depth] : offsets[depth + 1]] = level.ravel()
-            if depth:
-                rows, cols = level.shape[0] // 2, level.shape[1] // 2
-                level = level.reshape(rows, 2, cols, 2).sum(axis=(1, 3))
-    return _costs(grid, params, infeasible, units, quantum, _unit_floor(cells[1]))
+    infeasible, units = (_summed_up(values, grid) for values in cells)
+    return _costs(grid, params, infeasible.astype(np.int32), units, quantum, _unit_floor(cells[1]))
+
+
+def volume_block_costs(grid: VolumeGrid, params: CostParameters) -> BlockCosts:
+    """:func:`block_costs` in d dimensions (eq. 15 with ``2^(d r(n))`` cells a block).
+
+    The epsilon-pure blocks and free components (``feasibility``) and the T_W search's
+    tables are not made for a :class:`~planner_core.grid.VolumeGrid`.
+    """
+    quantum = cost_quantum(grid.real_cells)
+    cells = _cell_tables(grid.occupancy, params, quantum)
+    infeasible, units = (_summed_up(values, grid) for values in cells)
+    for table in (infeasible, units):
+        table.setflags(write=False)
+    return BlockCosts(
+        shape=grid.shape,
+        feasibility=None,
+        infeasible=infeasible.astype(np.int32),
+        units=units,
+        unit_floor=_unit_floor(cells[1]),
+        params=params,
+        big_m=params.big_m(grid.forest_cells),
+        quantum=quantum,
+        layout=grid.forest,
+    )
+
+
+def _summed_up(cell_values: np.ndarray, grid: Grid | VolumeGrid) -> np.ndarray:
+    """A per-cell integer table summed over every node's block (padding counts 0), by node
+    id: each depth from the ``2 x ... x 2`` blocks of the depth below."""
+    forest = grid.forest
+    offsets = level_offsets(forest)
+    total = np.zeros(offsets[-1], dtype=np.int64)
+    level = np.zeros(grid.padded_shape, dtype=np.int64)
+    level[tuple(slice(0, n) for n in grid.shape)] = cell_values
+    child_axes = tuple(range(1, 2 * forest.ndim, 2))
+    for depth in range(forest.levels, -1, -1):
+        total[offsets[depth] : offsets[depth + 1]] = level.ravel()
+        if depth:
+            blocks = tuple(x for n in forest.level_shape(depth - 1) for x in (n, 2))
+            level = level.reshape(blocks).sum(axis=child_axes)
+    return total
 
 
 def patched_costs(

@@ -21,6 +21,11 @@ occupancy (so the same cost), a cheapest crossing follows its rim and
 straight lines between opposite sides. :func:`uniform_blocks` gives each
 cell the largest such block around it, which
 :func:`planner_core.search.finest_path` searches through.
+
+In d dimensions (a :class:`~planner_core.grid.VolumeGrid`) nodal neighbours
+share a face of positive (d-1)-volume, and :func:`face_graph` lists them all
+at once, as a sparse matrix in CSR form: two leaves are neighbours exactly
+when two face-adjacent cells lie one in each (6-connected voxels on T_W).
 """
 
 from __future__ import annotations
@@ -31,13 +36,14 @@ import numba
 import numpy as np
 
 from planner_core.arrays import patch_target, read_only
-from planner_core.grid import Grid, tile_roots
+from planner_core.grid import Grid, VolumeGrid, tile_roots
 from planner_core.numbering import (
     Layout,
     aligned,
     block_of,
     depth_of,
     first_id,
+    forest_blocks,
     meeting_nodes,
     node_holding,
     parents_of,
@@ -50,7 +56,9 @@ __all__ = [
     "LeafRaster",
     "UniformBlocks",
     "block_distance",
+    "face_graph",
     "leaf_edges",
+    "leaf_owners",
     "maximal_blocks",
     "meeting_flags",
     "neighbours",
@@ -495,3 +503,51 @@ def uniform_moves(row, col, ends, sides, rows, cols, steps) -> int:
             steps[count] = abs(end_row - row) + abs(end_col - col)
             count += 1
     return count
+
+
+def face_graph(owner: np.ndarray, n_leaves: int) -> tuple[np.ndarray, np.ndarray]:
+    """The leaf graph G(T) of a tree in d dimensions, in CSR form.
+
+    Parameters
+    ----------
+    owner : ndarray of int64
+        For every real cell, the index of its leaf (:func:`leaf_owners`).
+    n_leaves : int
+        How many leaves the tree has.
+
+    Returns
+    -------
+    indptr, indices : ndarray of int64
+        The neighbours of leaf ``i`` are ``indices[indptr[i]:indptr[i + 1]]``, ascending.
+    """
+    pairs = []
+    for axis in range(owner.ndim):
+        here = np.take(owner, np.arange(owner.shape[axis] - 1), axis=axis).ravel()
+        there = np.take(owner, np.arange(1, owner.shape[axis]), axis=axis).ravel()
+        apart = here != there
+        pairs.append(np.stack([here[apart], there[apart]]))
+    edges = np.concatenate(pairs + [np.empty((2, 0), dtype=np.int64)], axis=1)
+    edges = np.concatenate([edges, edges[::-1]], axis=1)  # both ways
+    codes = np.unique(edges[0] * n_leaves + edges[1])
+    tails, heads = np.divmod(codes, n_leaves)
+    indptr = np.zeros(n_leaves + 1, dtype=np.int64)
+    np.cumsum(np.bincount(tails, minlength=n_leaves), out=indptr[1:])
+    return indptr, heads
+
+
+def leaf_owners(leaves: np.ndarray, grid: VolumeGrid) -> np.ndarray:
+    """For every real cell, the index in ``leaves`` of the leaf holding it, shape
+    ``grid.shape`` (int64): each depth's leaves written at their depth, then spread over
+    their blocks."""
+    forest = grid.forest
+    leaves = np.asarray(leaves, dtype=np.int64)
+    corners, sizes = forest_blocks(leaves, forest)
+    owner = np.full(grid.padded_shape, -1, dtype=np.int64)
+    for log_size in np.unique(np.log2(sizes).astype(np.int64)) if leaves.size else ():
+        at = np.flatnonzero(sizes == (1 << log_size))
+        level = np.full(forest.level_shape(forest.levels - log_size), -1, dtype=np.int64)
+        level[tuple((corners[at] >> log_size).T)] = at
+        for axis in range(forest.ndim):
+            level = np.repeat(level, 1 << log_size, axis=axis)
+        owner = np.where(level >= 0, level, owner)
+    return owner[tuple(slice(0, n) for n in grid.shape)]

@@ -14,6 +14,11 @@ outside the world: it has no prior mass, it is never a vertex of any graph
 and block costs count only real cells. Real cells occupy rows ``[0, height)``
 and columns ``[0, width)``, so a block holds a real cell exactly when its
 top-left cell is real.
+
+In d dimensions (:class:`VolumeGrid`, d = 3 for voxel maps) the same rules
+make a ``T_1 x ... x T_d`` forest of ``2^d``-trees
+(:class:`planner_core.numbering.Forest`); :func:`tile_forest` is the one
+rule for the tile side, and :func:`tile_layout` its case d = 2.
 """
 
 from __future__ import annotations
@@ -24,15 +29,18 @@ import numpy as np
 
 from planner_core.arrays import patch_target
 from planner_core.errors import InvalidInputError
-from planner_core.numbering import Layout, level_offsets
+from planner_core.numbering import Forest, Layout, level_offsets
 
 __all__ = [
     "Grid",
+    "VolumeGrid",
     "finest_leaves",
     "make_grid",
+    "make_volume",
     "patched_grid",
     "real_area",
     "real_node_mask",
+    "tile_forest",
     "tile_layout",
     "tile_roots",
 ]
@@ -71,6 +79,15 @@ class Grid:
         return self.layout.levels
 
     @property
+    def forest(self) -> Forest:
+        """The tiles as a :class:`~planner_core.numbering.Forest` of dimension 2."""
+        return self.layout.forest
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.height, self.width
+
+    @property
     def tile_side(self) -> int:
         """s = 2^l, the side of a tile."""
         return 1 << self.layout.levels
@@ -84,6 +101,10 @@ class Grid:
     def padded_height(self) -> int:
         """Rows of the forest, ``TR s``."""
         return self.layout.tile_rows << self.layout.levels
+
+    @property
+    def padded_shape(self) -> tuple[int, int]:
+        return self.padded_height, self.padded_width
 
     @property
     def forest_cells(self) -> int:
@@ -100,29 +121,106 @@ class Grid:
         return 0 <= row < self.height and 0 <= col < self.width
 
 
-def _first_offender(bad: np.ndarray) -> tuple[int, int]:
-    row, col = np.unravel_index(int(np.argmax(bad)), bad.shape)
-    return int(row), int(col)
+@dataclass(frozen=True, eq=False)
+class VolumeGrid:
+    """A validated occupancy grid in d dimensions (voxels for d = 3), with its prior and tiles.
+
+    Attributes
+    ----------
+    occupancy : ndarray of float64, shape (n_1, ..., n_d)
+        p(occupied | cell), read-only.
+    prior : ndarray of float64, same shape, or None
+        p(x), normalised to sum 1, read-only; None means uniform over the real cells.
+    forest : Forest
+        Tile depth l and the tiles along each axis.
+    """
+
+    occupancy: np.ndarray
+    prior: np.ndarray | None
+    forest: Forest
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(int(n) for n in self.occupancy.shape)
+
+    @property
+    def levels(self) -> int:
+        """l, the depth of each tile's tree."""
+        return self.forest.levels
+
+    @property
+    def padded_shape(self) -> tuple[int, ...]:
+        """The forest's cells along each axis, ``T_a 2^l``."""
+        return self.forest.level_shape(self.forest.levels)
+
+    @property
+    def forest_cells(self) -> int:
+        """Cells of the forest, padding included: ``T 2^(d l)``."""
+        return int(np.prod(self.padded_shape))
+
+    @property
+    def real_cells(self) -> int:
+        return int(self.occupancy.size)
+
+    def contains(self, cell: tuple[int, ...]) -> bool:
+        """Whether a d-tuple is a real cell of the map."""
+        return len(cell) == self.occupancy.ndim and all(
+            0 <= i < n for i, n in zip(cell, self.shape, strict=True)
+        )
 
 
-def _probabilities(values: np.ndarray, name: str) -> np.ndarray:
-    """``values`` as a new non-empty 2-D float64 array of probabilities, or an error naming
-    ``name`` and the first offending cell."""
+def _first_offender(bad: np.ndarray) -> tuple[int, ...]:
+    return tuple(int(i) for i in np.unravel_index(int(np.argmax(bad)), bad.shape))
+
+
+def _probabilities(values: np.ndarray, name: str, ndim: int = 2) -> np.ndarray:
+    """``values`` as a new non-empty ``ndim``-D float64 array of probabilities, or an error
+    naming ``name`` and the first offending cell."""
     values = np.array(values, dtype=np.float64)
-    if values.ndim != 2 or values.shape[0] < 1 or values.shape[1] < 1:
+    if values.ndim != ndim or min(values.shape, default=0) < 1:
         raise InvalidInputError(
-            name, f"{name} must be a non-empty 2-D array, got shape {values.shape}"
+            name, f"{name} must be a non-empty {ndim}-D array, got shape {values.shape}"
         )
     # min and max are NaN if any value is, so one pass each finds every bad value.
     if not (values.min() >= 0.0 and values.max() <= 1.0):
-        row, col = _first_offender(~((values >= 0.0) & (values <= 1.0)))
+        cell = _first_offender(~((values >= 0.0) & (values <= 1.0)))
         raise InvalidInputError(
             name,
-            f"{name} at (row {row}, col {col}) is {float(values[row, col])!r}; "
+            f"{name} at {_cell_name(cell)} is {float(values[cell])!r}; "
             "probabilities must be finite and in [0, 1]",
-            cell=(row, col),
+            cell=cell,
         )
     return values
+
+
+def _cell_name(cell: tuple[int, ...]) -> str:
+    """``(row r, col c)`` for a 2-D cell, ``(x i, y j, z k)`` for a voxel, the index beyond."""
+    axes = {2: ("row ", "col "), 3: ("x ", "y ", "z ")}.get(len(cell), ("",) * len(cell))
+    return "(" + ", ".join(f"{axis}{i}" for axis, i in zip(axes, cell, strict=True)) + ")"
+
+
+def _normalised_prior(prior: np.ndarray | None, shape: tuple[int, ...]) -> np.ndarray | None:
+    """A prior checked against the grid's shape and normalised (read-only), or None."""
+    if prior is None:
+        return None
+    weights = np.array(prior, dtype=np.float64)
+    if weights.shape != shape:
+        raise InvalidInputError("prior", f"prior has shape {weights.shape}, the grid has {shape}")
+    bad = ~np.isfinite(weights) | (weights < 0.0)
+    if bad.any():
+        cell = _first_offender(bad)
+        raise InvalidInputError(
+            "prior",
+            f"prior at {_cell_name(cell)} is {float(weights[cell])!r}; "
+            "it must be finite and non-negative",
+            cell=cell,
+        )
+    total = weights.sum()
+    if total <= 0.0:
+        raise InvalidInputError("prior", "prior has no mass: at least one cell must be positive")
+    weights /= total
+    weights.setflags(write=False)
+    return weights
 
 
 def patched_grid(
@@ -195,32 +293,36 @@ def make_grid(occupancy: np.ndarray, prior: np.ndarray | None = None) -> Grid:
     """
     occ = _probabilities(occupancy, "occupancy")
     occ.setflags(write=False)
-
-    weights = None
-    if prior is not None:
-        weights = np.array(prior, dtype=np.float64)
-        if weights.shape != occ.shape:
-            raise InvalidInputError(
-                "prior", f"prior has shape {weights.shape}, the grid has {occ.shape}"
-            )
-        bad = ~np.isfinite(weights) | (weights < 0.0)
-        if bad.any():
-            row, col = _first_offender(bad)
-            raise InvalidInputError(
-                "prior",
-                f"prior at (row {row}, col {col}) is {float(weights[row, col])!r}; "
-                "it must be finite and non-negative",
-                cell=(row, col),
-            )
-        total = weights.sum()
-        if total <= 0.0:
-            raise InvalidInputError(
-                "prior", "prior has no mass: at least one cell must be positive"
-            )
-        weights /= total
-        weights.setflags(write=False)
-
+    weights = _normalised_prior(prior, occ.shape)
     return Grid(occupancy=occ, prior=weights, layout=tile_layout(*occ.shape))
+
+
+def make_volume(occupancy: np.ndarray, prior: np.ndarray | None = None) -> VolumeGrid:
+    """Validate an occupancy grid of any dimension d >= 2 and a prior (:func:`make_grid`'s
+    rules), and fix the tiles (:func:`tile_forest`).
+
+    Raises
+    ------
+    InvalidInputError
+        As :func:`make_grid`, naming the first offending cell as ``(x, y, z)`` in 3-D.
+    """
+    values = np.asarray(occupancy)
+    if values.ndim < 2:
+        raise InvalidInputError(
+            "occupancy", f"occupancy must have at least 2 dimensions, got shape {values.shape}"
+        )
+    occ = _probabilities(values, "occupancy", values.ndim)
+    occ.setflags(write=False)
+    weights = _normalised_prior(prior, occ.shape)
+    return VolumeGrid(occupancy=occ, prior=weights, forest=tile_forest(occ.shape))
+
+
+def tile_forest(shape: tuple[int, ...]) -> Forest:
+    """The tiles covering a grid of any dimension: the side ``2^l`` is the largest power of two
+    that fits the shortest side, and ``ceil(n_a / 2^l)`` tiles cover each axis."""
+    levels = int(min(shape)).bit_length() - 1
+    side = 1 << levels
+    return Forest(levels, tuple(-(-int(n) // side) for n in shape))
 
 
 def tile_layout(height: int, width: int) -> Layout:
@@ -234,9 +336,8 @@ def tile_layout(height: int, width: int) -> Layout:
     tiles of one cell. A square power-of-two map is one tile, the paper's
     single quadtree.
     """
-    levels = int(min(height, width)).bit_length() - 1
-    side = 1 << levels
-    return Layout(levels, -(-height // side), -(-width // side))
+    levels, (tile_rows, tile_cols) = tile_forest((height, width))
+    return Layout(levels, tile_rows, tile_cols)
 
 
 def real_area(blocks: np.ndarray, grid: Grid) -> np.ndarray:
@@ -247,16 +348,18 @@ def real_area(blocks: np.ndarray, grid: Grid) -> np.ndarray:
     )
 
 
-def tile_roots(grid: Grid) -> np.ndarray:
+def tile_roots(grid: Grid | VolumeGrid) -> np.ndarray:
     """Node ids of the tile roots: the coarsest tree, T_beta for beta <= 1."""
-    return np.arange(grid.layout.tile_rows * grid.layout.tile_cols, dtype=np.int64)
+    return np.arange(int(np.prod(grid.forest.tiles)), dtype=np.int64)
 
 
-def finest_leaves(grid: Grid) -> np.ndarray:
-    """Node ids of the real cells: the leaves of T_W."""
-    first = level_offsets(grid.layout)[grid.levels]
-    rows = np.arange(grid.height, dtype=np.int64)[:, None]
-    return (first + rows * grid.padded_width + np.arange(grid.width, dtype=np.int64)).ravel()
+def finest_leaves(grid: Grid | VolumeGrid) -> np.ndarray:
+    """Node ids of the real cells, row-major: the leaves of the finest tree (every node
+    expanded), whose abstract paths are the cell paths of eq. 1."""
+    first = level_offsets(grid.forest)[grid.levels]
+    return first + np.ravel_multi_index(
+        np.indices(grid.shape).reshape(len(grid.shape), -1), grid.padded_shape
+    )
 
 
 def real_node_mask(grid: Grid, depth: int) -> np.ndarray:

@@ -15,6 +15,10 @@ are computed once per grid, level by level, and depend on neither beta nor the
 cost parameters. A block whose real cells all have the same occupancy gets
 ``Delta I_Y = 0`` exactly, as the mathematics says, so Q-tree search never
 expands uniform space (Prop. ``thm:convQtreeSearch``).
+
+In d dimensions (:class:`planner_core.grid.VolumeGrid`, octrees for d = 3) a
+node has ``2^d`` children and the same sums give the same tables
+(:func:`volume_information_tables`).
 """
 
 from __future__ import annotations
@@ -25,11 +29,26 @@ import numba
 import numpy as np
 
 from planner_core.arrays import patch_target
-from planner_core.grid import Grid
-from planner_core.numbering import Layout, level_offsets, level_view, meeting_ranges, node_id
+from planner_core.grid import Grid, VolumeGrid
+from planner_core.numbering import (
+    Forest,
+    Layout,
+    forest_offsets,
+    level_offsets,
+    level_view,
+    meeting_ranges,
+    node_id,
+)
 from planner_core.parallel import KERNEL_LOCK
 
-__all__ = ["InformationTables", "information_tables", "kept_depth", "kept_nodes", "patched_tables"]
+__all__ = [
+    "InformationTables",
+    "information_tables",
+    "kept_depth",
+    "kept_nodes",
+    "patched_tables",
+    "volume_information_tables",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -46,19 +65,20 @@ class InformationTables:
     kept : ndarray of float64, shape (6, first(kept_depth + 1))
         Per node down to :func:`kept_depth`, the sums its tables are made of (p(n),
         sum p(x) p(y|x), E(n), F(n) and the least and largest occupancy), for
-        :func:`patched_tables`; read-only.
-    layout : Layout
-        The forest's tiles (:mod:`planner_core.numbering`).
+        :func:`patched_tables`; read-only. Empty (shape (6, 0)) for a
+        :class:`~planner_core.grid.VolumeGrid`, which is not patched.
+    layout : Layout or Forest
+        The forest's tiles (:mod:`planner_core.numbering`); a Forest in d dimensions.
     """
 
     delta_i_y: np.ndarray
     delta_i_x: np.ndarray
     uniform: np.ndarray
     kept: np.ndarray
-    layout: Layout
+    layout: Layout | Forest
 
     def at_depth(self, depth: int) -> tuple[np.ndarray, np.ndarray]:
-        """Both tables at one depth as (TR 2^k, TC 2^k) arrays (views)."""
+        """Both tables at one depth as (T_1 2^k, ..., T_d 2^k) arrays (views)."""
         return level_view(self.delta_i_y, depth, self.layout), level_view(
             self.delta_i_x, depth, self.layout
         )
@@ -345,6 +365,74 @@ def patched_tables(
     if grid.levels:
         _fill(grid, region, delta_y, delta_x, uniform, kept)
     return _tables(delta_y, delta_x, uniform, kept, tables.layout)
+
+
+def volume_information_tables(grid: VolumeGrid) -> InformationTables:
+    """Delta I_Y(n) and Delta I_X(n) for every interior node of a grid in d dimensions.
+
+    The sums of :func:`information_tables` (``E`` and ``F`` of the Notes there), each depth
+    from its ``2^d`` children's, in numpy: the children of a depth's nodes are the
+    ``2 x ... x 2`` blocks of the depth below.
+
+    Parameters
+    ----------
+    grid : VolumeGrid
+
+    Returns
+    -------
+    InformationTables
+        Indexed by the forest's node ids (:class:`planner_core.numbering.Forest`).
+    """
+    forest = grid.forest
+    levels = forest.levels
+    offsets = forest_offsets(forest)
+    delta_y = np.zeros(int(offsets[levels]))
+    delta_x = np.zeros(int(offsets[levels]))
+    uniform = np.zeros(int(offsets[levels]), dtype=np.bool_)
+    real = tuple(slice(0, n) for n in grid.shape)
+    mass = np.zeros(grid.padded_shape)
+    mass[real] = 1.0 / grid.real_cells if grid.prior is None else grid.prior
+    occupancy = np.zeros(grid.padded_shape)
+    occupancy[real] = grid.occupancy
+    lo = np.full(grid.padded_shape, np.inf)
+    hi = np.full(grid.padded_shape, -np.inf)
+    lo[real] = hi[real] = grid.occupancy
+    occupied = mass * occupancy
+    info = mass * _binary_entropies(occupancy)
+    spread = _mass_entropies(mass)
+    ndim = forest.ndim
+    child_axes = tuple(range(1, 2 * ndim, 2))
+    for depth in range(levels - 1, -1, -1):
+        blocks = tuple(x for n in forest.level_shape(depth) for x in (n, 2))
+        mass_c, occupied_c, info_c, spread_c = (
+            a.reshape(blocks).sum(axis=child_axes) for a in (mass, occupied, info, spread)
+        )
+        lo, hi = lo.reshape(blocks).min(axis=child_axes), hi.reshape(blocks).max(axis=child_axes)
+        q = np.divide(occupied_c, mass_c, out=np.zeros_like(mass_c), where=mass_c > 0.0)
+        q = np.clip(q, 0.0, 1.0)
+        own_info = mass_c * _binary_entropies(q)
+        own_spread = _mass_entropies(mass_c)
+        same = lo == hi
+        relevant = np.where(same | (own_info - info_c < 0.0), 0.0, own_info - info_c)
+        split = np.maximum(spread_c - own_spread, 0.0)
+        nodes = slice(offsets[depth], offsets[depth + 1])
+        delta_y[nodes] = np.minimum(relevant, split).ravel()
+        delta_x[nodes] = split.ravel()
+        uniform[nodes] = same.ravel()
+        mass, occupied, info, spread = mass_c, occupied_c, own_info, own_spread
+    return _tables(delta_y, delta_x, uniform, np.zeros((6, 0)), forest)
+
+
+def _binary_entropies(q: np.ndarray) -> np.ndarray:
+    """h(q) in bits, elementwise, 0 at 0 and 1 (numpy counterpart of :func:`_binary_entropy`)."""
+    inside = (q > 0.0) & (q < 1.0)
+    safe = np.where(inside, q, 0.5)
+    return np.where(inside, -(safe * np.log2(safe) + (1.0 - safe) * np.log2(1.0 - safe)), 0.0)
+
+
+def _mass_entropies(m: np.ndarray) -> np.ndarray:
+    """-m log2 m, elementwise, 0 at 0 (numpy counterpart of :func:`_mass_entropy`)."""
+    return np.where(m > 0.0, -m * np.log2(np.where(m > 0.0, m, 1.0)), 0.0)
 
 
 def _tables(delta_y, delta_x, uniform, kept, layout) -> InformationTables:

@@ -23,6 +23,15 @@ cell starts at the cell's coordinates with their low ``r`` bits cleared
 (:func:`aligned`), and its real part ends at the map's edge
 (:func:`real_end`).
 
+In d dimensions (octrees for d = 3, Def. ``def:nodeHyperCube``: hypercubes
+with ``2^d`` children) the same numbering holds with a ``T_1 x ... x T_d``
+grid of tiles (:class:`Forest`): depth k is a row-major
+``(T_1 2^k) x ... x (T_d 2^k)`` grid of nodes, ``first(k) = T (2^(dk) - 1) /
+(2^d - 1)`` with ``T`` the number of tiles, and the children of a node are
+the ``2^d`` nodes at twice its index plus each corner of the unit cube, in
+row-major order. A :class:`Layout` is the forest with d = 2
+(:attr:`Layout.forest`), and its numbering is this one.
+
 The compiled helpers (numba, inlined) and their numpy counterparts below are
 the only code that knows these formulas.
 """
@@ -36,14 +45,23 @@ import numba
 import numpy as np
 
 __all__ = [
+    "Forest",
     "Layout",
     "aligned",
     "aligned_cells",
+    "as_forest",
     "block_of",
     "cell_node",
     "cell_nodes",
+    "corner_offsets",
     "depth_of",
+    "first_child",
     "first_id",
+    "forest_blocks",
+    "forest_children",
+    "forest_first",
+    "forest_offsets",
+    "forest_parents",
     "level_offsets",
     "level_view",
     "meeting_nodes",
@@ -54,12 +72,30 @@ __all__ = [
     "node_holding",
     "node_id",
     "nodes_at",
+    "parent_index",
     "parent_of",
     "parents_of",
     "real_blocks",
     "real_children",
     "real_end",
+    "unit_corners",
 ]
+
+
+class Forest(NamedTuple):
+    """A forest of ``2^d``-trees in any dimension d: tile depth l and the tiles along each axis."""
+
+    levels: int
+    tiles: tuple[int, ...]
+
+    @property
+    def ndim(self) -> int:
+        """d, the dimension."""
+        return len(self.tiles)
+
+    def level_shape(self, depth: int) -> tuple[int, ...]:
+        """The grid of nodes at a depth, ``(T_1 2^k, ..., T_d 2^k)``."""
+        return tuple(n << depth for n in self.tiles)
 
 
 class Layout(NamedTuple):
@@ -68,6 +104,11 @@ class Layout(NamedTuple):
     levels: int
     tile_rows: int
     tile_cols: int
+
+    @property
+    def forest(self) -> Forest:
+        """The same forest, as a :class:`Forest` of dimension 2."""
+        return Forest(self.levels, (self.tile_rows, self.tile_cols))
 
 
 @numba.njit(cache=True, inline="always")
@@ -164,6 +205,59 @@ def real_children(node: int, layout: Layout, height: int, width: int, out: np.nd
     return count
 
 
+@numba.njit(cache=True)
+def forest_first(depth: int, tiles: tuple[int, ...]) -> int:
+    """``first(k) = T (2^(dk) - 1) / (2^d - 1)`` in d dimensions (:func:`first_id` for d = 2)."""
+    ndim = len(tiles)
+    count = 1
+    for n in tiles:
+        count *= n
+    return count * (((1 << (ndim * depth)) - 1) // ((1 << ndim) - 1))
+
+
+@numba.njit(cache=True)
+def first_child(local: int, depth: int, tiles: tuple[int, ...]) -> int:
+    """Index within depth k+1 of the first child of the node of index ``local`` at depth k:
+    its position doubled along every axis."""
+    rest = local
+    first = 0
+    stride = 1
+    for axis in range(len(tiles) - 1, -1, -1):
+        per_axis = tiles[axis] << depth
+        first += 2 * (rest % per_axis) * stride
+        rest //= per_axis
+        stride *= 2 * per_axis
+    return first
+
+
+@numba.njit(cache=True)
+def parent_index(local: int, depth: int, tiles: tuple[int, ...]) -> int:
+    """Index within depth k-1 of the parent of the node of index ``local`` at depth k."""
+    rest = local
+    parent = 0
+    stride = 1
+    for axis in range(len(tiles) - 1, -1, -1):
+        per_axis = tiles[axis] << depth
+        parent += ((rest % per_axis) >> 1) * stride
+        rest //= per_axis
+        stride *= per_axis >> 1
+    return parent
+
+
+def corner_offsets(depth: int, forest: Forest) -> np.ndarray:
+    """For each corner of the unit cube (row-major), the offset of that child from a node's
+    :func:`first_child`, at depth k+1."""
+    shape = forest.level_shape(depth + 1)
+    strides = np.cumprod((1,) + shape[:0:-1])[::-1]
+    return unit_corners(forest.ndim) @ strides
+
+
+def unit_corners(ndim: int) -> np.ndarray:
+    """The corners of the unit cube in row-major order, shape ``(2^d, d)``: the children's
+    positions within their parent."""
+    return np.array(list(np.ndindex(*(2,) * ndim)), dtype=np.int64).reshape(-1, ndim)
+
+
 def nodes_at(cells: np.ndarray, log_sizes: np.ndarray, width: int, layout: Layout) -> np.ndarray:
     """Ids of the blocks of side ``2^log_sizes`` holding cells given as flat indices (numpy
     counterpart of :func:`node_at`)."""
@@ -182,32 +276,100 @@ def cell_nodes(cells: np.ndarray, width: int, layout: Layout) -> np.ndarray:
     return first_id(layout.levels, layout) + rows * padded_width + cols
 
 
-@functools.lru_cache(maxsize=64)
-def level_offsets(layout: Layout) -> np.ndarray:
+def level_offsets(layout: Layout | Forest) -> np.ndarray:
     """``first(k)`` for every depth 0..l+1 (read-only, one array per layout).
 
     ``offsets[l]`` is the number of interior nodes and ``offsets[l + 1]`` the
     number of all nodes.
     """
-    offsets = np.array([first_id(k, layout) for k in range(layout.levels + 2)], dtype=np.int64)
+    return forest_offsets(as_forest(layout))
+
+
+def as_forest(layout: Layout | Forest) -> Forest:
+    """A layout as the :class:`Forest` it is (d = 2), a forest as itself."""
+    return layout.forest if isinstance(layout, Layout) else layout
+
+
+@functools.lru_cache(maxsize=64)
+def forest_offsets(forest: Forest) -> np.ndarray:
+    """``first(k) = T (2^(dk) - 1) / (2^d - 1)`` for every depth 0..l+1 (read-only)."""
+    firsts = [forest_first(k, forest.tiles) for k in range(forest.levels + 2)]
+    offsets = np.array(firsts, dtype=np.int64)
     offsets.setflags(write=False)
     return offsets
 
 
-def level_view(table: np.ndarray, depth: int, layout: Layout) -> np.ndarray:
-    """A table over node ids (last axis), at one depth, as a ``(..., TR 2^k, TC 2^k)`` view."""
-    offsets = level_offsets(layout)
-    shape = (layout.tile_rows << depth, layout.tile_cols << depth)
+def level_view(table: np.ndarray, depth: int, layout: Layout | Forest) -> np.ndarray:
+    """A table over node ids (last axis), at one depth, as a ``(..., T_1 2^k, ..., T_d 2^k)``
+    view."""
+    forest = as_forest(layout)
+    offsets = forest_offsets(forest)
+    shape = forest.level_shape(depth)
     return table[..., offsets[depth] : offsets[depth + 1]].reshape(table.shape[:-1] + shape)
 
 
-def node_depths(ids: np.ndarray, layout: Layout) -> np.ndarray:
+def forest_blocks(ids: np.ndarray, forest: Forest) -> tuple[np.ndarray, np.ndarray]:
+    """Blocks of nodes in d dimensions: corners, shape ``ids.shape + (d,)``, and sides, shape
+    ``ids.shape`` (int64; padded cells)."""
+    ids = np.asarray(ids, dtype=np.int64)
+    offsets = forest_offsets(forest)
+    depth = node_depths(ids, forest)
+    local = ids - offsets[depth]
+    sizes = np.left_shift(1, forest.levels - depth)
+    corners = np.empty(ids.shape + (forest.ndim,), dtype=np.int64)
+    for axis in range(forest.ndim - 1, -1, -1):
+        per_axis = np.left_shift(forest.tiles[axis], depth)
+        local, index = np.divmod(local, per_axis)
+        corners[..., axis] = index * sizes
+    return corners, sizes
+
+
+def forest_children(ids: np.ndarray, forest: Forest) -> np.ndarray:
+    """The ``2^d`` children of interior nodes, shape ``(n, 2^d)``, row-major over the unit
+    cube's corners (padding children included)."""
+    ids = np.asarray(ids, dtype=np.int64)
+    offsets = forest_offsets(forest)
+    depth = node_depths(ids, forest)
+    local = ids - offsets[depth]
+    first = np.zeros_like(local)
+    stride = np.ones_like(local)
+    for axis in range(forest.ndim - 1, -1, -1):
+        per_axis = np.left_shift(forest.tiles[axis], depth)
+        local, index = np.divmod(local, per_axis)
+        first += 2 * index * stride
+        stride *= 2 * per_axis
+    corners = unit_corners(forest.ndim)
+    # A corner's offset from the first child: its bits times the strides of depth k+1.
+    strides = np.empty((ids.size, forest.ndim), dtype=np.int64)
+    step = np.ones_like(local)
+    for axis in range(forest.ndim - 1, -1, -1):
+        strides[:, axis] = step
+        step = step * np.left_shift(forest.tiles[axis], depth + 1)
+    return (offsets[depth + 1] + first)[:, None] + strides @ corners.T
+
+
+def forest_parents(ids: np.ndarray, forest: Forest) -> np.ndarray:
+    """Parents of nodes below depth 0, in d dimensions."""
+    ids = np.asarray(ids, dtype=np.int64)
+    offsets = forest_offsets(forest)
+    depth = node_depths(ids, forest)
+    local = ids - offsets[depth]
+    parent = np.zeros_like(local)
+    stride = np.ones_like(local)
+    for axis in range(forest.ndim - 1, -1, -1):
+        local, index = np.divmod(local, np.left_shift(forest.tiles[axis], depth))
+        parent += (index >> 1) * stride
+        stride *= np.left_shift(forest.tiles[axis], depth - 1)
+    return offsets[depth - 1] + parent
+
+
+def node_depths(ids: np.ndarray, layout: Layout | Forest) -> np.ndarray:
     """Depth of each node id (numpy counterpart of :func:`depth_of`)."""
     return np.searchsorted(level_offsets(layout), ids, side="right") - 1
 
 
 def node_blocks(ids: np.ndarray, layout: Layout) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Blocks of nodes (numpy counterpart of :func:`block_of`).
+    """Blocks of nodes (numpy counterpart of :func:`block_of`; :func:`forest_blocks` with d = 2).
 
     Parameters
     ----------
@@ -220,12 +382,8 @@ def node_blocks(ids: np.ndarray, layout: Layout) -> tuple[np.ndarray, np.ndarray
     row, col, size : ndarray of int64
         Top-left padded cell and side of each block.
     """
-    ids = np.asarray(ids, dtype=np.int64)
-    depth = node_depths(ids, layout)
-    local = ids - level_offsets(layout)[depth]
-    per_row = np.left_shift(layout.tile_cols, depth)
-    size = np.left_shift(1, layout.levels - depth)
-    return (local // per_row) * size, (local % per_row) * size, size
+    corners, sizes = forest_blocks(ids, layout.forest)
+    return corners[..., 0], corners[..., 1], sizes
 
 
 def aligned_cells(
@@ -272,10 +430,4 @@ def meeting_nodes(region: tuple[int, int, int, int], depth: int, layout: Layout)
 
 def parents_of(ids: np.ndarray, layout: Layout) -> np.ndarray:
     """Parents of nodes below depth 0 (numpy counterpart of :func:`parent_of`)."""
-    ids = np.asarray(ids, dtype=np.int64)
-    depth = node_depths(ids, layout)
-    offsets = level_offsets(layout)
-    local = ids - offsets[depth]
-    per_row = np.left_shift(layout.tile_cols, depth)
-    rows, cols = (local // per_row) >> 1, (local % per_row) >> 1
-    return offsets[depth - 1] + rows * (per_row >> 1) + cols
+    return forest_parents(ids, layout.forest)

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 import numba
 import numpy as np
 
-from planner_core.numbering import node_blocks
+from planner_core.numbering import as_forest, forest_blocks
 
 if TYPE_CHECKING:
     from planner_core.costs import BlockCosts
@@ -53,7 +53,8 @@ class Path:
     nodes : ndarray of int64
         Node ids of the blocks, start first.
     blocks : ndarray of int64, shape (n, 3)
-        ``(row, col, size)`` of each block: its top-left cell and side.
+        ``(row, col, size)`` of each block: its top-left cell and side; in d dimensions,
+        shape (n, d + 1), the block's first cell and side.
     cost : float
         J, the sum of the blocks' costs, start and goal included.
     exact_cost : tuple of int
@@ -73,10 +74,10 @@ class Path:
     def of(cls, nodes: np.ndarray, exact_cost: tuple[int, int], costs: BlockCosts) -> Path:
         """The path through ``nodes`` whose cost is ``exact_cost`` in ``costs``."""
         infeasible, units = (int(v) for v in exact_cost)
-        rows, cols, sizes = node_blocks(nodes, costs.layout)
+        corners, sizes = forest_blocks(nodes, as_forest(costs.layout))
         return cls(
             nodes=nodes,
-            blocks=np.stack([rows, cols, sizes], axis=1),
+            blocks=np.column_stack([corners, sizes]),
             cost=float(infeasible * costs.big_m + units * costs.quantum),
             exact_cost=(infeasible, units),
             feasible=infeasible == 0,

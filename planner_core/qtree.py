@@ -31,15 +31,24 @@ import numba
 import numpy as np
 
 from planner_core.arrays import patch_target, read_only
-from planner_core.grid import Grid, tile_roots
+from planner_core.grid import Grid, VolumeGrid, tile_roots
 from planner_core.information import InformationTables
 from planner_core.numbering import (
+    Forest,
     Layout,
+    as_forest,
     block_of,
+    corner_offsets,
+    first_child,
     first_id,
+    forest_blocks,
+    forest_children,
+    forest_first,
+    forest_offsets,
     level_offsets,
     meeting_nodes,
     node_id,
+    parent_index,
     parent_of,
     real_children,
 )
@@ -107,14 +116,15 @@ def _pop(root: int, key, child, sibling) -> int:
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _node_betas(delta_y: np.ndarray, delta_x: np.ndarray, layout: Layout) -> np.ndarray:
-    """beta_n = min over rooted subtrees S of n of sum_S dI_X / sum_S dI_Y.
+def _node_betas(delta_y, delta_x, levels, tiles, corners_by_depth) -> np.ndarray:
+    """beta_n = min over rooted subtrees S of n of sum_S dI_X / sum_S dI_Y, in d dimensions.
 
     Bottom-up over nodes. Each processed node becomes the root of a pairing
     heap of "blobs" keyed by density t = dI_Y / dI_X; the blob rooted at n is
     n's densest rooted subtree, and its heap children are the blobs hanging
     below it, none denser than n's. A node absorbs hanging blobs densest first
-    while they are denser than what it has gathered.
+    while they are denser than what it has gathered. ``corners_by_depth[k]`` holds
+    :func:`~planner_core.numbering.corner_offsets` of depth k.
     """
     n_interior = delta_y.shape[0]
     key = np.full(n_interior, -np.inf)
@@ -124,25 +134,23 @@ def _node_betas(delta_y: np.ndarray, delta_x: np.ndarray, layout: Layout) -> np.
     sibling = np.full(n_interior, -1, dtype=np.int64)
     beta = np.full(n_interior, np.inf)
 
-    levels = layout.levels
     for depth in range(levels - 1, -1, -1):
-        first = first_id(depth, layout)
-        per_row = layout.tile_cols << depth
+        first = forest_first(depth, tiles)
+        below = forest_first(depth + 1, tiles)
+        corners = corners_by_depth[depth]
         has_interior_children = depth + 1 < levels
         # Nodes of one depth merge disjoint subtrees' heaps: independent.
-        for local in numba.prange(first_id(depth + 1, layout) - first):
+        for local in numba.prange(below - first):
             node = first + local
             y = delta_y[node]
             x = delta_x[node]
             heap = -1
             if has_interior_children:
-                i = local // per_row
-                j = local % per_row
-                for di in range(2):
-                    for dj in range(2):
-                        c = node_id(depth + 1, 2 * i + di, 2 * j + dj, layout)
-                        if key[c] > -np.inf:
-                            heap = _meld(heap, c, key, child, sibling)
+                base = below + first_child(node - first, depth, tiles)
+                for k in range(corners.shape[0]):
+                    c = base + corners[k]
+                    if key[c] > -np.inf:
+                        heap = _meld(heap, c, key, child, sibling)
             while heap >= 0 and (x <= 0.0 or key[heap] * x > y):
                 y += gathered_y[heap]
                 x += gathered_x[heap]
@@ -193,13 +201,15 @@ class ExpansionThresholds:
     order: np.ndarray
     rank: np.ndarray
     sorted_finite: np.ndarray
-    layout: Layout
+    layout: Layout | Forest
 
     def expanded_count(self, beta: float) -> int:
         """Number of interior nodes of T_beta."""
         return int(np.searchsorted(self.sorted_finite, beta, side="left"))
 
-    def grow(self, leaves: np.ndarray, count: int, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
+    def grow(
+        self, leaves: np.ndarray, count: int, grid: Grid | VolumeGrid
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Expand a tree by the first ``count`` nodes of the expansion order.
 
         Every leaf among those nodes opens, and below it every node among
@@ -214,7 +224,7 @@ class ExpansionThresholds:
             Node ids of the current real leaves.
         count : int
             How many nodes of the expansion order to expand.
-        grid : Grid
+        grid : Grid or VolumeGrid
             The map, for which blocks are real.
 
         Returns
@@ -222,6 +232,8 @@ class ExpansionThresholds:
         kept, created : ndarray of int64
             The leaves that stay, and the new leaves.
         """
+        if isinstance(grid, VolumeGrid):
+            return _grow_volume(np.asarray(leaves, dtype=np.int64), self.rank, count, grid)
         return _descend(leaves, self.rank, count, _NONE_MARKED, False, grid)
 
     def leaf_holding(self, cell: tuple[int, int], count: int) -> int:
@@ -236,12 +248,38 @@ class ExpansionThresholds:
             node = node_id(depth, row >> shift, col >> shift, layout)
         return int(node)
 
-    def leaves(self, beta: float, grid: Grid) -> np.ndarray:
+    def leaves(self, beta: float, grid: Grid | VolumeGrid) -> np.ndarray:
         """Node ids of the real leaves of T_beta (the threshold cut)."""
         return np.concatenate(self.grow(tile_roots(grid), self.expanded_count(beta), grid))
 
 
 _NONE_MARKED = np.zeros(0, dtype=np.bool_)
+
+
+def _grow_volume(
+    leaves: np.ndarray, rank: np.ndarray, count: int, grid: VolumeGrid
+) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`ExpansionThresholds.grow` in d dimensions, a depth of new leaves at a time."""
+    forest = grid.forest
+    n_interior = int(forest_offsets(forest)[forest.levels])
+
+    def opening(nodes):
+        interior = nodes < n_interior
+        opens = np.zeros(nodes.shape, dtype=bool)
+        opens[interior] = rank[nodes[interior]] < count
+        return opens
+
+    opens = opening(leaves)
+    frontier = leaves[opens]
+    created = [np.empty(0, dtype=np.int64)]
+    while frontier.size:
+        children = forest_children(frontier, forest).ravel()
+        corners, _ = forest_blocks(children, forest)
+        children = children[(corners < np.array(grid.shape)).all(axis=1)]
+        child_opens = opening(children)
+        created.append(children[~child_opens])
+        frontier = children[child_opens]
+    return leaves[~opens], np.concatenate(created)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -398,10 +436,14 @@ def expansion_thresholds(tables: InformationTables) -> ExpansionThresholds:
     ``JS_pi <= H(pi)``, every finite ``beta_n`` is at least 1, so beta <= 1
     gives the root alone.
     """
+    forest = as_forest(tables.layout)
+    corners = np.stack([corner_offsets(k, forest) for k in range(max(forest.levels, 1))])
     with KERNEL_LOCK:
-        node_beta = _node_betas(tables.delta_i_y, tables.delta_i_x, tables.layout)
+        node_beta = _node_betas(
+            tables.delta_i_y, tables.delta_i_x, forest.levels, forest.tiles, corners
+        )
     beta_star = np.empty_like(node_beta)
-    _propagate_max(node_beta, tables.layout, beta_star)
+    _propagate_max(node_beta, forest.levels, forest.tiles, beta_star)
     # Stable: equal betas keep id order, so parents come before their children.
     finite_ids = np.flatnonzero(np.isfinite(beta_star))
     order = finite_ids[np.argsort(beta_star[finite_ids], kind="stable")].astype(np.int32)
@@ -426,16 +468,15 @@ def _thresholds(beta_star, node_beta, order, rank, layout) -> ExpansionThreshold
 
 
 @numba.njit(cache=True, nogil=True)
-def _propagate_max(node_beta, layout, beta_star):
+def _propagate_max(node_beta, levels, tiles, beta_star):
     """``beta*_n``: the largest ``beta_n`` on the path from the tile root, top-down."""
-    for depth in range(layout.levels):
-        first = first_id(depth, layout)
-        per_row = layout.tile_cols << depth
-        for local in range(first_id(depth + 1, layout) - first):
+    for depth in range(levels):
+        first = forest_first(depth, tiles)
+        above = forest_first(depth - 1, tiles) if depth else 0
+        for local in range(forest_first(depth + 1, tiles) - first):
             own = node_beta[first + local]
             if depth:
-                parent = node_id(depth - 1, (local // per_row) >> 1, (local % per_row) >> 1, layout)
-                own = max(own, beta_star[parent])
+                own = max(own, beta_star[above + parent_index(local, depth, tiles)])
             beta_star[first + local] = own
 
 

@@ -17,6 +17,10 @@ so it is admissible and consistent, and the path found is optimal. An upper
 bound on J (a previous, coarser path's cost: Theorem ``thm:monotonicCost``,
 or a known feasible corridor's) prunes every label above it; under a
 feasible bound no epsilon-obstacle leaf is entered.
+
+In d dimensions (:func:`volume_shortest_path`) the graph is the CSR matrix of
+:func:`planner_core.graph.face_graph` and the search is Dijkstra's, with the
+same exact labels.
 """
 
 from __future__ import annotations
@@ -28,12 +32,20 @@ import numpy as np
 
 from planner_core import scratch
 from planner_core.costs import BlockCosts
-from planner_core.graph import LeafRaster, block_distance, neighbour_buffers, neighbours
-from planner_core.heap import heap_pop, heap_push, heap_reserve
+from planner_core.graph import (
+    LeafRaster,
+    block_distance,
+    face_graph,
+    leaf_owners,
+    neighbour_buffers,
+    neighbours,
+)
+from planner_core.grid import VolumeGrid
+from planner_core.heap import heap_empty, heap_pop, heap_push, heap_reserve
 from planner_core.numbering import Layout, level_offsets, node_holding
 from planner_core.paths import Path, predecessor_chain
 
-__all__ = ["SearchWorkspace", "shortest_path"]
+__all__ = ["SearchWorkspace", "shortest_path", "volume_shortest_path"]
 
 _UNSET = np.iinfo(np.int64).max
 
@@ -223,3 +235,76 @@ def shortest_path(
     if not found:
         return None, int(settled)
     return Path.of(route, (found_k, found_u), costs), int(settled)
+
+
+@numba.njit(cache=True, nogil=True)
+def _dijkstra(indptr, indices, infeasible, units, source, target):
+    """Dijkstra on a CSR graph whose vertices cost ``(infeasible, units)``, from ``source``
+    (its own cost counted) until ``target`` is settled."""
+    n = indptr.shape[0] - 1
+    best_k = np.full(n, _UNSET, dtype=np.int64)
+    best_u = np.full(n, _UNSET, dtype=np.int64)
+    pred = np.full(n, -1, dtype=np.int64)
+    settled = np.zeros(n, dtype=np.bool_)
+    keys, items = heap_empty(1024)
+    best_k[source], best_u[source] = infeasible[source], units[source]
+    size = heap_push(keys, items, 0, best_k[source], best_u[source], source)
+    count = 0
+    while size > 0:
+        k, u, v, size = heap_pop(keys, items, size)
+        if settled[v]:
+            continue
+        settled[v] = True
+        count += 1
+        if v == target:
+            break
+        if size + indptr[v + 1] - indptr[v] > items.shape[0]:
+            keys, items = heap_reserve(keys, items, size, indptr[v + 1] - indptr[v])
+        for e in range(indptr[v], indptr[v + 1]):
+            w = indices[e]
+            wk = k + infeasible[w]
+            wu = u + units[w]
+            if wk < best_k[w] or (wk == best_k[w] and wu < best_u[w]):
+                best_k[w], best_u[w], pred[w] = wk, wu, v
+                size = heap_push(keys, items, size, wk, wu, w)
+    return predecessor_chain(pred, target), best_k[target], best_u[target], count
+
+
+def volume_shortest_path(
+    leaves: np.ndarray,
+    costs: BlockCosts,
+    grid: VolumeGrid,
+    start: tuple[int, ...],
+    goal: tuple[int, ...],
+) -> tuple[Path, int]:
+    """The optimal abstract path (eq. 16) on the leaf graph of a tree in d dimensions.
+
+    Parameters
+    ----------
+    leaves : ndarray of int64
+        Node ids of the tree's real leaves.
+    costs : BlockCosts
+        Block costs of the grid (:func:`planner_core.costs.volume_block_costs`).
+    grid : VolumeGrid
+    start, goal : tuple of int
+        Real cells; the path runs between the leaves holding them (connected: every leaf
+        graph of a grid is).
+
+    Returns
+    -------
+    path : Path
+    settled : int
+        Vertices the search settled: its work.
+    """
+    leaves = np.asarray(leaves, dtype=np.int64)
+    owner = leaf_owners(leaves, grid)
+    indptr, indices = face_graph(owner, leaves.size)
+    chain, found_k, found_u, settled = _dijkstra(
+        indptr,
+        indices,
+        costs.infeasible[leaves].astype(np.int64),
+        costs.units[leaves],
+        int(owner[tuple(start)]),
+        int(owner[tuple(goal)]),
+    )
+    return Path.of(leaves[chain], (int(found_k), int(found_u)), costs), int(settled)

@@ -1,0 +1,217 @@
+"""planner_core in d dimensions (issue 23): octrees against the independent reference.
+
+The reference (``tests/reference.py``) computes the tables, Q-tree search, the leaf graph
+and the abstract and finest costs in any dimension with plain loops and scipy's Dijkstra;
+here the numpy/numba code for a :class:`~planner_core.grid.VolumeGrid` is checked against
+it in 3-D, and against the 2-D core when d = 2.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner_core.costs import CostParameters, block_costs, volume_block_costs
+from planner_core.errors import InvalidInputError
+from planner_core.graph import face_graph, leaf_owners
+from planner_core.grid import VolumeGrid, finest_leaves, make_grid, make_volume
+from planner_core.information import information_tables, volume_information_tables
+from planner_core.numbering import forest_blocks, forest_children, forest_offsets, forest_parents
+from planner_core.qtree import expansion_thresholds
+from planner_core.search import volume_shortest_path
+from tests import reference as ref
+
+BETAS = [0.05, 0.5, 1.0, 1.5, 2.0, 3.0, 5.0, 10.0, 30.0, 100.0, 1e3, 1e4, 1e6]
+SHAPES_3D = [(1, 1, 1), (2, 2, 2), (4, 4, 4), (5, 3, 6), (3, 7, 5), (8, 8, 8), (9, 4, 4)]
+PARAMS = CostParameters()
+
+
+def _occupancy(shape: tuple[int, ...], seed: int, free: float = 0.5) -> np.ndarray:
+    """Random occupancies, with a share of exactly free cells so uniform blocks occur."""
+    rng = np.random.default_rng(seed)
+    occ = rng.uniform(size=shape)
+    occ[rng.uniform(size=shape) < free] = 0.0
+    return occ
+
+
+def _blocks(leaves: np.ndarray, grid: VolumeGrid) -> list[tuple[int, ...]]:
+    corners, sizes = forest_blocks(leaves, grid.forest)
+    return [
+        tuple(int(v) for v in (*corner, size)) for corner, size in zip(corners, sizes, strict=True)
+    ]
+
+
+def _prepared(occ: np.ndarray, prior: np.ndarray | None = None):
+    grid = make_volume(occ, prior)
+    return grid, expansion_thresholds(volume_information_tables(grid))
+
+
+@pytest.mark.parametrize("shape", SHAPES_3D)
+@pytest.mark.parametrize("with_prior", [False, True])
+def test_tables_equal_the_reference(shape, with_prior):
+    occ = _occupancy(shape, seed=sum(shape))
+    prior = np.random.default_rng(1).uniform(0.0, 3.0, size=shape) if with_prior else None
+    grid = make_volume(occ, prior)
+    tables = volume_information_tables(grid)
+    y_ref, x_ref = ref.reference_tables(occ, prior)
+    assert grid.levels == len(y_ref)
+    for depth in range(grid.levels):
+        y, x = tables.at_depth(depth)
+        np.testing.assert_allclose(y, y_ref[depth], rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(x, x_ref[depth], rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize("shape", SHAPES_3D)
+def test_tree_leaves_equal_reference_qtree_search(shape):
+    occ = _occupancy(shape, seed=7 + sum(shape))
+    grid, thresholds = _prepared(occ)
+    y_ref, x_ref = ref.reference_tables(occ)
+    for beta in BETAS:
+        expected = ref.reference_leaves(
+            ref.reference_qtree(y_ref, x_ref, beta), grid.levels, *shape
+        )
+        assert sorted(_blocks(thresholds.leaves(beta, grid), grid)) == expected
+
+
+def test_uniform_space_stays_one_block():
+    occ = np.zeros((16, 16, 16))
+    occ[3, 4, 5] = 0.9
+    grid, thresholds = _prepared(occ)
+    leaves = thresholds.leaves(1e9, grid)
+    # One voxel differs: only the 4 nodes holding it open, 8 children each.
+    assert leaves.size == 1 + 4 * 7
+    _, sizes = forest_blocks(leaves, grid.forest)
+    assert sizes.max() == 8 and (sizes == 1).sum() == 8
+
+
+@pytest.mark.parametrize("shape", [(3, 5), (7, 12), (16, 16), (13, 9)])
+def test_two_dimensions_are_the_2d_core(shape):
+    """The d-generic code at d = 2 makes the 2-D core's tables, thresholds, trees and costs."""
+    occ = _occupancy(shape, seed=3)
+    volume, grid = make_volume(occ), make_grid(occ)
+    tables, volume_tables = information_tables(grid), volume_information_tables(volume)
+    np.testing.assert_allclose(volume_tables.delta_i_y, tables.delta_i_y, rtol=1e-13, atol=1e-16)
+    np.testing.assert_array_equal(volume_tables.delta_i_x, tables.delta_i_x)
+    np.testing.assert_array_equal(volume_tables.uniform, tables.uniform)
+    thresholds = expansion_thresholds(tables)
+    for beta in BETAS:
+        assert sorted(_prepared(occ)[1].leaves(beta, volume)) == sorted(
+            thresholds.leaves(beta, grid)
+        )
+    costs, volume_costs = block_costs(grid, PARAMS), volume_block_costs(volume, PARAMS)
+    np.testing.assert_array_equal(volume_costs.infeasible, costs.infeasible)
+    np.testing.assert_array_equal(volume_costs.units, costs.units)
+    assert volume_costs.big_m == costs.big_m
+
+
+def test_numbering_children_and_parents_invert():
+    for forest in (
+        make_volume(np.zeros((5, 3, 6))).forest,
+        make_volume(np.zeros((8, 4, 4))).forest,
+    ):
+        offsets = forest_offsets(forest)
+        interior = np.arange(offsets[forest.levels])
+        children = forest_children(interior, forest)
+        assert children.shape == (interior.size, 8)
+        np.testing.assert_array_equal(
+            forest_parents(children.ravel(), forest), np.repeat(interior, 8)
+        )
+        # Every node below the roots is exactly one node's child.
+        np.testing.assert_array_equal(np.sort(children.ravel()), np.arange(offsets[1], offsets[-1]))
+        corners, sizes = forest_blocks(children, forest)
+        parent_corners, parent_sizes = forest_blocks(interior, forest)
+        # Child c sits at its parent's corner plus the c-th corner of the unit cube.
+        unit = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+        np.testing.assert_array_equal(
+            corners, parent_corners[:, None, :] + unit[None, :, :] * sizes[..., None]
+        )
+        assert (parent_sizes[:, None] == 2 * sizes).all()
+
+
+@pytest.mark.parametrize("shape", [(4, 4, 4), (5, 3, 6), (3, 7, 5), (8, 8, 8)])
+def test_leaf_graph_is_face_adjacency(shape):
+    occ = _occupancy(shape, seed=11)
+    grid, thresholds = _prepared(occ)
+    for beta in (1.0, 3.0, 30.0, 1e6):
+        leaves = thresholds.leaves(beta, grid)
+        blocks = _blocks(leaves, grid)
+        indptr, indices = face_graph(leaf_owners(leaves, grid), leaves.size)
+        edges = {
+            frozenset((blocks[i], blocks[j]))
+            for i in range(leaves.size)
+            for j in indices[indptr[i] : indptr[i + 1]]
+        }
+        assert edges == ref.reference_leaf_edges(blocks, *shape)
+
+
+@pytest.mark.parametrize("shape", [(4, 4, 4), (5, 3, 6), (3, 7, 5), (8, 8, 8), (9, 4, 4)])
+@pytest.mark.parametrize("free", [0.3, 0.6])
+def test_abstract_paths_theorem_1_and_proposition_2(shape, free):
+    """At every beta: J is the reference's optimum; it never rises as the tree grows, each
+    tree refining the last (Theorem 1); J < M exactly when every block of the path is
+    epsilon-feasible (Prop. 2); the finest tree's J is the 6-connected optimum (scipy)."""
+    occ = _occupancy(shape, seed=int(100 * free) + sum(shape), free=free)
+    grid, thresholds = _prepared(occ)
+    costs = volume_block_costs(grid, PARAMS)
+    cell_costs, big_m = ref.reference_cell_costs(
+        occ, PARAMS.epsilon, PARAMS.lambda1, PARAMS.lambda2
+    )
+    assert costs.big_m == pytest.approx(big_m, rel=1e-15)
+    start, goal = (0,) * 3, tuple(n - 1 for n in shape)
+    leaves = thresholds.leaves(BETAS[0], grid)
+    last = None
+    for beta in BETAS:
+        kept, created = thresholds.grow(leaves, thresholds.expanded_count(beta), grid)
+        leaves = np.concatenate([kept, created])
+        assert sorted(leaves) == sorted(thresholds.leaves(beta, grid))
+        path, settled = volume_shortest_path(leaves, costs, grid, start, goal)
+        blocks = _blocks(leaves, grid)
+        assert path.cost == pytest.approx(
+            ref.reference_abstract_cost(blocks, cell_costs, start, goal), rel=1e-12
+        )
+        assert 1 <= settled <= leaves.size
+        if last is not None:
+            assert path.exact_cost <= last  # exact pairs: (infeasible cells, quanta)
+        last = path.exact_cost
+        path_blocks = [tuple(int(v) for v in b) for b in path.blocks]
+        assert path.feasible == (path.cost < costs.big_m)
+        assert path.feasible == ref.reference_is_eps_feasible(occ, PARAMS.epsilon, path_blocks)
+    finest, _ = volume_shortest_path(finest_leaves(grid), costs, grid, start, goal)
+    assert finest.cost == pytest.approx(
+        ref.reference_finest_cost(cell_costs, start, goal), rel=1e-12
+    )
+    assert finest.exact_cost <= last
+
+
+def test_optimum_on_64_cubed_equals_scipy():
+    """A 64^3 voxel map (262,144 cells) with walls and noise: the finest tree's optimum is
+    the 6-connected Dijkstra optimum of scipy, and its path is made of face neighbours."""
+    rng = np.random.default_rng(64)
+    occ = rng.uniform(0.0, 0.3, size=(64, 64, 64))
+    occ[20, :, :60] = 1.0  # walls with a gap the path must find
+    occ[44, 4:, :] = 1.0
+    grid = make_volume(occ)
+    costs = volume_block_costs(grid, PARAMS)
+    cell_costs, _ = ref.reference_cell_costs(occ, PARAMS.epsilon, PARAMS.lambda1, PARAMS.lambda2)
+    start, goal = (2, 60, 3), (62, 1, 61)
+    path, _ = volume_shortest_path(finest_leaves(grid), costs, grid, start, goal)
+    assert path.feasible
+    assert path.cost == pytest.approx(ref.reference_finest_cost(cell_costs, start, goal), rel=1e-12)
+    steps = np.abs(np.diff(path.blocks[:, :3], axis=0)).sum(axis=1)
+    assert (steps == 1).all() and (path.blocks[:, 3] == 1).all()
+    assert tuple(path.blocks[0, :3]) == start and tuple(path.blocks[-1, :3]) == goal
+
+
+def test_volume_inputs_are_checked_naming_the_voxel():
+    occ = np.zeros((3, 4, 5))
+    occ[1, 2, 3] = 1.5
+    with pytest.raises(InvalidInputError) as caught:
+        make_volume(occ)
+    assert caught.value.field == "occupancy" and caught.value.cell == (1, 2, 3)
+    assert "(x 1, y 2, z 3)" in caught.value.reason
+    with pytest.raises(InvalidInputError) as caught:
+        make_volume(np.zeros(4))
+    assert caught.value.field == "occupancy"
+    with pytest.raises(InvalidInputError) as caught:
+        make_volume(np.zeros((2, 2, 2)), prior=np.zeros((2, 2, 2)))
+    assert caught.value.field == "prior"
