@@ -2,7 +2,8 @@
 
 Run from the repository root::
 
-    python bench/anytime3d_bench.py [--pairs 3] [--map FILE.3dmap] [--save FILE]
+    python bench/anytime3d_bench.py [--pairs 3] [--scales 4 2] [--full-peer] [--map FILE.3dmap]
+                                    [--save FILE]
 
 The map (default ``../shared/maps/movingai3d/A1.3dmap``, 896 x 390 x 255 voxels,
 123 k blocked; see ``../shared/maps/SOURCES.md``) is read with :mod:`mapio` and made
@@ -21,9 +22,22 @@ apart from its runs. Per pair: the search's time, the optimal cost (start and go
 included, as the planner counts them), the path's voxels and the voxels the search
 settled. Peak resident memory is reported after the read and after the peer.
 
-The planner's columns (first feasible path, whole run, the T_W search, and the 2-D
-ratio beside the 3-D one) come with the 3-D core; until then this prints the peer's
-numbers they will be set against.
+The planner (:func:`planner_core.anytime.volume_refinements` on a
+:class:`~planner_core.grid.VolumeGrid`) is dense today: its tables hold every voxel of the
+padded box, which A1 at full size (89 M voxels) does not fit in the issue's 1 GiB. So the
+planner's table is measured on A1 at ``1/F`` of its resolution (``--scales``): a coarse
+voxel is blocked when any of its ``F^3`` voxels is (obstacles only grow, so a path there is
+a path at full size), the pairs are the ``.3dscen`` pairs divided by F, again the longest
+with both ends in the largest free component. Per pair, in the same run: the planner's
+first feasible path (J < M) and whole run to the optimum, its own T_W search alone, and
+MCP on the same coarse volume; the optimum must equal MCP's.
+
+The paper's hypothesis (Sec. DISCUSSION: the benefit grows with the dimension) is put as
+the ratio first feasible / T_W search in 3-D beside the same ratio in 2-D, on a 2-D map of
+the same cells and occupancy: the coarse volume's z-slices laid side by side in a grid of
+tiles, every slice's cells as they are (so the two maps have the same number of cells and
+of blocked cells), planned by the same code with d = 2; each 3-D pair's ends are put at
+their places in their slices. ``--full-peer`` adds MCP on A1 at full size (~9 GB, ~8 min).
 """
 
 from __future__ import annotations
@@ -41,6 +55,12 @@ from skimage.graph import MCP
 
 from mapio import VoxelMap, read_voxel_map
 from planner_core import CostParameters, occupancy_costs
+from planner_core.anytime import volume_refinements
+from planner_core.costs import volume_block_costs
+from planner_core.finest import volume_finest_path
+from planner_core.grid import make_volume
+from planner_core.information import volume_information_tables
+from planner_core.qtree import expansion_thresholds
 
 A1 = MAPS_DIR / "movingai3d" / "A1.3dmap"
 PARAMS = CostParameters()
@@ -55,16 +75,26 @@ def peak_rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def long_pairs(scenario: Path, free: np.ndarray, n: int) -> list[tuple[Voxel, Voxel, float]]:
-    """The ``n`` longest ``.3dscen`` pairs with both ends in the largest 6-connected free
-    component, with their 26-connected lengths."""
-    labels, _ = ndimage.label(free, structure=ndimage.generate_binary_structure(3, 1))
+def largest_component(free: np.ndarray) -> np.ndarray:
+    """The cells of the largest face-connected free component (any dimension)."""
+    labels, _ = ndimage.label(free, structure=ndimage.generate_binary_structure(free.ndim, 1))
     sizes = np.bincount(labels.ravel())
     sizes[0] = 0
-    largest = int(np.argmax(sizes))
+    return labels == int(np.argmax(sizes))
+
+
+def long_pairs(
+    scenario: Path, free: np.ndarray, n: int, scale: int = 1
+) -> list[tuple[Voxel, Voxel, float]]:
+    """The ``n`` longest ``.3dscen`` pairs with both ends in the largest 6-connected free
+    component, with their 26-connected lengths; ends divided by ``scale`` (``free`` is the
+    map at that scale)."""
+    largest = largest_component(free)
     rows = np.loadtxt(scenario, skiprows=2, ndmin=2)  # "version 1", the map's name
-    starts, goals = rows[:, 0:3].astype(np.int64), rows[:, 3:6].astype(np.int64)
-    inside = (labels[tuple(starts.T)] == largest) & (labels[tuple(goals.T)] == largest)
+    starts, goals = rows[:, 0:3].astype(np.int64) // scale, rows[:, 3:6].astype(np.int64) // scale
+    within = (starts < free.shape).all(axis=1) & (goals < free.shape).all(axis=1)
+    starts, goals, rows = starts[within], goals[within], rows[within]
+    inside = largest[tuple(starts.T)] & largest[tuple(goals.T)]
     order = [k for k in np.argsort(-rows[:, 6], kind="stable") if inside[k]][:n]
     return [
         (tuple(map(int, starts[k])), tuple(map(int, goals[k])), float(rows[k, 6])) for k in order
@@ -81,11 +111,174 @@ def tiles_with_blocked_voxels(voxel_map: VoxelMap, side: int) -> tuple[int, int]
     return len(tiles), int(np.prod([-(-n // side) for n in voxel_map.shape]))
 
 
+def coarse(blocked: np.ndarray, scale: int) -> np.ndarray:
+    """A boolean volume at ``1/scale`` of its resolution: a voxel is blocked when any of the
+    ``scale^d`` it covers is (the last partial layers dropped)."""
+    if scale == 1:
+        return blocked
+    kept = tuple(n // scale * scale for n in blocked.shape)
+    view = blocked[tuple(slice(0, n) for n in kept)]
+    split = tuple(x for n in kept for x in (n // scale, scale))
+    return view.reshape(split).any(axis=tuple(range(1, 2 * blocked.ndim, 2)))
+
+
+def slices_side_by_side(volume: np.ndarray) -> tuple[np.ndarray, int]:
+    """The z-slices of an ``(X, Y, Z)`` volume laid out as a 2-D grid of ``X x Y`` tiles,
+    ``per_row`` to a row (the grid's last row padded with blocked cells where it runs
+    short), and ``per_row``."""
+    x, y, z = volume.shape
+    per_row = int(np.ceil(np.sqrt(z * x / y)))  # about square
+    rows = -(-z // per_row)
+    flat = np.ones((rows * x, per_row * y), dtype=volume.dtype)
+    for k in range(z):
+        r, c = divmod(k, per_row)
+        flat[r * x : (r + 1) * x, c * y : (c + 1) * y] = volume[:, :, k]
+    return flat, per_row
+
+
+def in_slices(voxel: Voxel, x: int, y: int, per_row: int) -> tuple[int, int]:
+    """Where a voxel lies on :func:`slices_side_by_side`'s 2-D map."""
+    r, c = divmod(voxel[2], per_row)
+    return r * x + voxel[0], c * y + voxel[1]
+
+
+class Prepared:
+    """A map prepared for the planner (any dimension), with what preparing it took."""
+
+    def __init__(self, blocked: np.ndarray) -> None:
+        began = time.perf_counter()
+        self.grid = make_volume(blocked.astype(np.float64))
+        tables = volume_information_tables(self.grid)
+        self.thresholds = expansion_thresholds(tables)
+        self.costs = volume_block_costs(self.grid, PARAMS)
+        self.seconds = time.perf_counter() - began
+        self.nbytes = (
+            tables.delta_i_y.nbytes
+            + tables.delta_i_x.nbytes
+            + tables.uniform.nbytes
+            + self.thresholds.beta_star.nbytes
+            + self.thresholds.node_beta.nbytes
+            + self.thresholds.order.nbytes
+            + self.thresholds.rank.nbytes
+            + self.costs.nbytes
+        )
+
+    def run(self, start: tuple[int, ...], goal: tuple[int, ...]) -> dict[str, float]:
+        """The anytime run (first feasible, whole), then the T_W search alone."""
+        began = time.perf_counter()
+        first = first_vertices = None
+        for refinement in volume_refinements(self.grid, self.thresholds, self.costs, start, goal):
+            if first is None and refinement.path.feasible:
+                first = time.perf_counter() - began
+                first_vertices = refinement.vertices
+        whole = time.perf_counter() - began
+        began = time.perf_counter()
+        optimum, settled = volume_finest_path(self.costs, self.grid, start, goal)
+        finest = time.perf_counter() - began
+        assert refinement.path.exact_cost == optimum.exact_cost
+        assert first is not None, "the pairs are in one free component"
+        return {
+            "first": first,
+            "first_vertices": first_vertices,
+            "whole": whole,
+            "finest": finest,
+            "settled": settled,
+            "cost": optimum.cost,
+        }
+
+
+def peer_search(
+    peer: MCP, costs: np.ndarray, start: Voxel, goal: Voxel
+) -> tuple[float, float, int]:
+    """MCP from ``start`` to ``goal``: seconds, optimal cost (start and goal included), the
+    voxels it settled."""
+    began = time.perf_counter()
+    cumulative, _ = peer.find_costs([start], [goal])
+    path = peer.traceback(goal)
+    seconds = time.perf_counter() - began
+    optimum = float(cumulative[goal])
+    walked = float(sum(costs[v] for v in path))
+    assert np.isclose(walked, optimum, rtol=1e-9), (walked, optimum)
+    return seconds, optimum, int(np.count_nonzero(np.isfinite(cumulative)))
+
+
+def planner_table(report: Report, blocked: np.ndarray, scenario: Path, scale: int, n: int) -> None:
+    """The issue's table on the map at ``1/scale``: the planner, its T_W search and MCP in
+    3-D, and the same planner on the slices side by side in 2-D."""
+    volume = coarse(blocked, scale)
+    x, y, z = volume.shape
+    pairs = long_pairs(scenario, ~volume, n, scale)
+    report(
+        f"A1 at 1/{scale}: {x} x {y} x {z} = {volume.size:,} voxels, {int(volume.sum()):,} "
+        f"blocked ({volume.mean():.2%}); {len(pairs)} pairs"
+    )
+    prepared = Prepared(volume)
+    report(
+        f"  planner prepared in {prepared.seconds:.1f} s, {prepared.nbytes / 2**20:,.0f} MiB "
+        f"({prepared.nbytes / volume.size:.1f} bytes per voxel; dense: every voxel of the "
+        f"padded box); peak RSS {peak_rss_mib():,.0f} MiB"
+    )
+    costs = occupancy_costs(volume.astype(np.float64), PARAMS, np.inf)
+    began = time.perf_counter()
+    peer = MCP(costs, offsets=FACE_OFFSETS)
+    report(f"  MCP set-up {time.perf_counter() - began:.1f} s")
+    flat, per_row = slices_side_by_side(volume)
+    flat_prepared = Prepared(flat)
+    flat_free = largest_component(~flat)
+    report(
+        f"  2-D counterpart: the {z} slices side by side, {flat.shape[0]} x {flat.shape[1]} = "
+        f"{flat.size:,} cells ({flat.size - volume.size:,} of padding, blocked), "
+        f"{int(flat.sum()) - (flat.size - volume.size):,} blocked; prepared in "
+        f"{flat_prepared.seconds:.1f} s"
+    )
+    report(
+        f"  {'start':>12} {'goal':>12} {'first ms':>9} {'(vert.)':>8} {'whole ms':>9} "
+        f"{'T_W ms':>8} {'MCP ms':>9} {'first/MCP':>9} {'first/T_W':>9} {'whole/MCP':>9} "
+        f"{'2-D f/T_W':>9}"
+    )
+    # Once untimed, so that no pair pays for loading the compiled kernels.
+    prepared.run(*pairs[0][:2])
+    flat_prepared.run(*(in_slices(v, x, y, per_row) for v in pairs[0][:2]))
+    rows = []
+    for start, goal, _ in pairs:
+        run = prepared.run(start, goal)
+        mcp_s, mcp_cost, _ = peer_search(peer, costs, start, goal)
+        assert np.isclose(run["cost"], mcp_cost, rtol=1e-9), (run["cost"], mcp_cost)
+        a, b = in_slices(start, x, y, per_row), in_slices(goal, x, y, per_row)
+        flat_ratio = float("nan")
+        if flat_free[a] and flat_free[b]:
+            flat_run = flat_prepared.run(a, b)
+            flat_ratio = flat_run["first"] / flat_run["finest"]
+        row = {
+            "first/MCP": run["first"] / mcp_s,
+            "first/T_W": run["first"] / run["finest"],
+            "whole/MCP": run["whole"] / mcp_s,
+            "2-D": flat_ratio,
+        }
+        rows.append(row)
+        report(
+            f"  {','.join(map(str, start)):>12} {','.join(map(str, goal)):>12} "
+            f"{1e3 * run['first']:9.1f} {run['first_vertices']:8,d} {1e3 * run['whole']:9.1f} "
+            f"{1e3 * run['finest']:8.1f} {1e3 * mcp_s:9.1f} {row['first/MCP']:9.4f} "
+            f"{row['first/T_W']:9.3f} {row['whole/MCP']:9.4f} {flat_ratio:9.3f}"
+        )
+    for key in ("first/MCP", "first/T_W", "whole/MCP", "2-D"):
+        values = [r[key] for r in rows if np.isfinite(r[key])]
+        if values:
+            report(f"  {key}: median {statistics.median(values):.4f}, worst {max(values):.4f}")
+    report("  every optimum equals MCP's")
+    report()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--pairs", type=int, default=3, help="longest scenario pairs (3)")
     parser.add_argument("--map", type=Path, default=A1, help="a Moving AI .3dmap (A1)")
     parser.add_argument("--save", type=Path, help="also write the report to this file")
+    parser.add_argument(
+        "--scales", type=int, nargs="*", default=[4, 2], help="planner table at 1/F (4 2)"
+    )
+    parser.add_argument("--full-peer", action="store_true", help="MCP on the map at full size")
     args = parser.parse_args()
     report = Report()
     for line in describe_machine():
@@ -113,42 +306,42 @@ def main() -> None:
             f"tiles of {side}^3 holding a blocked voxel: {held:,} of {tiles:,} "
             f"({held * side**3 / voxels:.1%} of the box)"
         )
-    free = occupancy <= PARAMS.epsilon
-    pairs = long_pairs(Path(f"{args.map}.3dscen"), free, args.pairs)
+    report()
+    blocked = occupancy > PARAMS.epsilon
+    scenario = Path(f"{args.map}.3dscen")
+    for scale in args.scales:
+        planner_table(report, blocked, scenario, scale, args.pairs)
+    if args.full_peer:
+        full_peer(report, occupancy, scenario, args.pairs)
+    if args.save:
+        report.save(args.save)
+
+
+def full_peer(report: Report, occupancy: np.ndarray, scenario: Path, n: int) -> None:
+    """MCP on the map at full size: what the planner's full-size table will be set against."""
+    voxels = occupancy.size
+    pairs = long_pairs(scenario, occupancy <= PARAMS.epsilon, n)
     costs = occupancy_costs(occupancy, PARAMS, np.inf)
-    del occupancy, free
     began = time.perf_counter()
     peer = MCP(costs, offsets=FACE_OFFSETS)
-    setup_s = time.perf_counter() - began
-    report(f"MCP set-up (once per map): {setup_s:.1f} s; peak RSS {peak_rss_mib():,.0f} MiB")
-    report()
+    report(f"full size: MCP set-up {time.perf_counter() - began:.1f} s")
     report(
         f"{'start':>15} {'goal':>15} {'26-len':>7} {'MCP s':>7} {'optimal cost':>13} "
-        f"{'path':>6} {'settled':>10}"
+        f"{'settled':>10}"
     )
     seconds = []
     for start, goal, length in pairs:
-        began = time.perf_counter()
-        cumulative, _ = peer.find_costs([start], [goal])
-        path = peer.traceback(goal)
-        seconds.append(time.perf_counter() - began)
-        optimum = float(cumulative[goal])
-        walked = float(sum(costs[v] for v in path))
-        assert np.isclose(walked, optimum, rtol=1e-9), (walked, optimum)
-        settled = int(np.count_nonzero(np.isfinite(cumulative)))
+        mcp_s, optimum, settled = peer_search(peer, costs, start, goal)
+        seconds.append(mcp_s)
         report(
             f"{','.join(map(str, start)):>15} {','.join(map(str, goal)):>15} {length:7.1f} "
-            f"{seconds[-1]:7.1f} {optimum:13.6f} {len(path):6d} {settled:10,d}"
+            f"{mcp_s:7.1f} {optimum:13.6f} {settled:10,d}"
         )
-    report()
     report(
         f"MCP per pair: median {statistics.median(seconds):.1f} s, worst {max(seconds):.1f} s; "
         f"peak RSS {peak_rss_mib():,.0f} MiB ({peak_rss_mib() * 2**20 / voxels:.0f} bytes "
         f"per voxel)"
     )
-    report("planner: its columns come with the 3-D core (issue 23); planner_core is 2-D")
-    if args.save:
-        report.save(args.save)
 
 
 if __name__ == "__main__":

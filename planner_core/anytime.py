@@ -31,6 +31,12 @@ T_W search alone follows, bounded by that cost: the trees' paths, whose
 blocks cost all their cells, are there to find a first feasible path, which
 is known already (:func:`planner_core.replanning.kept_path`).
 
+In d dimensions (:func:`volume_refinements`, a
+:class:`~planner_core.grid.VolumeGrid`) the loop is, for now, the schedule's
+trees one after the other, each grown from the last, with one rule while the
+path is infeasible (:data:`~planner_core.trees.MIXED_ON_PATH`), then the T_W
+search: no race or incumbent yet.
+
 Example
 -------
 >>> import numpy as np
@@ -47,6 +53,7 @@ T_W True True
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Generator, Iterable, Iterator
 from dataclasses import dataclass
@@ -67,11 +74,20 @@ from planner_core.budget import (
 )
 from planner_core.corridor import CorridorSearch
 from planner_core.costs import BlockCosts
-from planner_core.finest import NO_BOUND, RUNNING, FinestSearch, LeastObstacleSearch
+from planner_core.feasibility import mixed_blocks
+from planner_core.finest import (
+    NO_BOUND,
+    RUNNING,
+    FinestSearch,
+    LeastObstacleSearch,
+    volume_finest_path,
+)
 from planner_core.graph import LeafRaster, paint_leaves
+from planner_core.grid import VolumeGrid, finest_leaves, real_child_nodes, tile_roots
 from planner_core.map import PlanningMap
 from planner_core.paths import Path
 from planner_core.problem import Infeasibility, PlanningProblem, ResolvedProblem, resolve
+from planner_core.qtree import ExpansionThresholds
 from planner_core.replanning import kept_path
 from planner_core.rules import (
     Proposal,
@@ -81,12 +97,12 @@ from planner_core.rules import (
     path_cells_tree,
     scheduled_tree,
 )
-from planner_core.schedule import default_schedule
-from planner_core.search import SearchWorkspace, shortest_path
+from planner_core.schedule import checked_betas, default_schedule
+from planner_core.search import SearchWorkspace, shortest_path, volume_shortest_path
 from planner_core.termination import Progress, StopReason, Termination
-from planner_core.trees import Tree, TreeKind, TreeLabel
+from planner_core.trees import MIXED_ON_PATH, Tree, TreeKind, TreeLabel
 
-__all__ = ["AnytimePlanner", "Refinement", "plan", "plan_steps"]
+__all__ = ["AnytimePlanner", "Refinement", "plan", "plan_steps", "volume_refinements"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -556,3 +572,83 @@ def plan(
     """
     *_, last = plan_steps(pmap, problem, beta, costs)
     return last
+
+
+def volume_refinements(
+    grid: VolumeGrid,
+    thresholds: ExpansionThresholds,
+    costs: BlockCosts,
+    start: tuple[int, ...],
+    goal: tuple[int, ...],
+    schedule: Iterable[float] | None = None,
+) -> Iterator[Refinement]:
+    """The anytime loop in d dimensions: the schedule's trees T_beta, then T_W.
+
+    Each tree is grown from the last: T_beta joined with the splits before it
+    (:meth:`ExpansionThresholds.grow`), and, while its path is infeasible, the mixed
+    blocks on that path split into their children (:data:`MIXED_ON_PATH`) until it is
+    feasible or runs through epsilon-pure blocks only. The first tree is T_1, the tile
+    roots: the rule then splits only the blocks the paths meet. Every tree refines the
+    last, so by Theorem ``thm:monotonicCost`` J never rises; a tree's path is yielded
+    when it is cheaper than the last one yielded. The last refinement is T_W's optimum
+    (:func:`planner_core.finest.volume_finest_path`), marked optimal.
+
+    Parameters
+    ----------
+    grid : VolumeGrid
+    thresholds : ExpansionThresholds
+        Of the grid's tables (:func:`planner_core.information.volume_information_tables`).
+    costs : BlockCosts
+        Of the grid (:func:`planner_core.costs.volume_block_costs`).
+    start, goal : tuple of int
+        Real cells (checked by the caller: :meth:`VolumeGrid.contains`).
+    schedule : iterable of float, optional
+        Increasing betas; :func:`~planner_core.schedule.default_schedule` when omitted.
+
+    Yields
+    ------
+    Refinement
+    """
+    began = time.monotonic()
+    betas = default_schedule(thresholds) if schedule is None else checked_betas(schedule)
+    leaves = tile_roots(grid)
+    best = None
+    for beta in itertools.chain([1.0], betas):  # T_1: the tile roots
+        kept, created = thresholds.grow(leaves, thresholds.expanded_count(beta), grid)
+        leaves = np.sort(np.concatenate([kept, created]))
+        label = TreeLabel(TreeKind.T_BETA, beta)
+        while True:
+            path, _ = volume_shortest_path(leaves, costs, grid, start, goal)
+            if best is None or path.exact_cost < best:
+                best = path.exact_cost
+                yield _volume_refinement(label, leaves, path, costs, grid, began)
+            if path.feasible:
+                break
+            mixed = path.nodes[mixed_blocks(path.nodes, costs.infeasible, grid)]
+            if not mixed.size:
+                break  # every block on the path is pure: no feasible way through this tree
+            split = real_child_nodes(mixed, grid)
+            leaves = np.sort(np.concatenate([np.setdiff1d(leaves, mixed), split]))
+            label = TreeLabel(TreeKind.REFINED, beta, MIXED_ON_PATH)
+    path, _ = volume_finest_path(costs, grid, start, goal)
+    yield _volume_refinement(TreeLabel(TreeKind.T_W), finest_leaves(grid), path, costs, grid, began)
+
+
+def _volume_refinement(
+    label: TreeLabel,
+    leaves: np.ndarray,
+    path: Path,
+    costs: BlockCosts,
+    grid: VolumeGrid,
+    began: float,
+) -> Refinement:
+    return Refinement(
+        tree=label,
+        vertices=int(leaves.size),
+        compression=leaves.size / grid.real_cells,
+        path=path,
+        epsilon_obstacles=int(costs.obstacle(leaves).sum()),
+        elapsed=time.monotonic() - began,
+        optimal=label.kind == TreeKind.T_W,
+        leaves=leaves,
+    )

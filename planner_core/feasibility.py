@@ -40,7 +40,7 @@ from planner_core.graph import (
     neighbours,
     patched_maximal_blocks,
 )
-from planner_core.grid import Grid
+from planner_core.grid import Grid, VolumeGrid, real_volumes
 from planner_core.numbering import (
     aligned,
     level_offsets,
@@ -49,7 +49,7 @@ from planner_core.numbering import (
     real_end,
 )
 
-__all__ = ["Feasibility", "epsilon_feasibility", "patched_feasibility"]
+__all__ = ["Feasibility", "epsilon_feasibility", "mixed_blocks", "patched_feasibility"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -555,3 +555,19 @@ def epsilon_feasibility(grid: Grid, infeasible: np.ndarray) -> Feasibility:
     return Feasibility(
         pure=pure, pure_sides=pure_sides, components=components, component_cells=counts
     )
+
+
+def mixed_blocks(nodes: np.ndarray, infeasible: np.ndarray, grid: VolumeGrid) -> np.ndarray:
+    """Which nodes hold both epsilon-obstacle cells and feasible ones, in d dimensions: the
+    blocks that are not epsilon-pure (``0 < infeasible < real cells``).
+
+    Parameters
+    ----------
+    nodes : ndarray of int64
+        Node ids.
+    infeasible : ndarray of int32
+        Epsilon-obstacle cells per node id (:attr:`BlockCosts.infeasible`).
+    grid : VolumeGrid
+    """
+    inside = infeasible[nodes]
+    return (inside > 0) & (inside < real_volumes(nodes, grid))

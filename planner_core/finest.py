@@ -38,6 +38,12 @@ when it ends and leaves the workspace for the next one
 (:mod:`planner_core.scratch`). The heuristic is recomputed at each relaxation
 rather than kept per cell: a cache measured no faster, the landmark bounds of
 a cell being one cache line away.
+
+In d dimensions (:func:`volume_finest_path`, a
+:class:`~planner_core.grid.VolumeGrid`) the T_W search is, for now, A* on the
+face-connected cells (6-connected voxels) with the exact pair labels of
+:class:`LeastObstacleSearch` and the L1 distance times the cheapest cell as
+its heuristic, in one call; its moves through uniform blocks are to come.
 """
 
 from __future__ import annotations
@@ -51,10 +57,11 @@ import numpy as np
 from planner_core import scratch
 from planner_core.costs import BlockCosts
 from planner_core.graph import MAX_MOVES, move_buffers, uniform_moves
+from planner_core.grid import VolumeGrid
 from planner_core.heap import heap_empty, heap_pop, heap_push, heap_reserve
 from planner_core.landmarks import end_distances, landmark_bound
-from planner_core.numbering import cell_nodes
-from planner_core.paths import Path
+from planner_core.numbering import cell_nodes, level_offsets, level_view
+from planner_core.paths import Path, predecessor_chain
 
 __all__ = [
     "EXHAUSTED",
@@ -64,6 +71,7 @@ __all__ = [
     "FinestWorkspace",
     "LeastObstacleSearch",
     "finest_path",
+    "volume_finest_path",
 ]
 
 RUNNING, FOUND, EXHAUSTED = 0, 1, 2
@@ -647,3 +655,103 @@ def finest_path(
     search = FinestSearch(costs, uniform_sides, start, goal)
     search.advance(NO_BOUND, bound)
     return search.path()
+
+
+@numba.njit(cache=True, nogil=True)
+def _cell_astar(infeasible, units, shape, unit_floor, source, target):
+    """A* over the cells of a grid in d dimensions (flat row-major indices), face neighbours
+    only. Labels are exact ``(infeasible, units)`` pairs; the estimate adds ``unit_floor``
+    per L1 step to the goal to the units: every step enters a cell costing at least that
+    (or an obstacle, which raises the first member), so the estimate is consistent."""
+    ndim = len(shape)
+    n = infeasible.shape[0]
+    strides = np.empty(ndim, dtype=np.int64)
+    stride = 1
+    for axis in range(ndim - 1, -1, -1):
+        strides[axis] = stride
+        stride *= shape[axis]
+    goal = np.empty(ndim, dtype=np.int64)
+    here = np.empty(ndim, dtype=np.int64)
+    rest = target
+    for axis in range(ndim):
+        goal[axis] = rest // strides[axis]
+        rest -= goal[axis] * strides[axis]
+    best_k = np.full(n, NO_BOUND, dtype=np.int64)
+    best_u = np.full(n, NO_BOUND, dtype=np.int64)
+    pred = np.full(n, -1, dtype=np.int64)
+    closed = np.zeros(n, dtype=np.bool_)
+    keys, items = heap_empty(1024)
+    best_k[source], best_u[source] = infeasible[source], units[source]
+    size = heap_push(keys, items, 0, best_k[source], best_u[source], source)
+    settled = 0
+    while size > 0:
+        _, _, v, size = heap_pop(keys, items, size)
+        if closed[v]:
+            continue
+        closed[v] = True
+        settled += 1
+        if v == target:
+            break
+        if size + 2 * ndim > items.shape[0]:
+            keys, items = heap_reserve(keys, items, size, 2 * ndim)
+        rest = v
+        distance = 0
+        for axis in range(ndim):
+            here[axis] = rest // strides[axis]
+            rest -= here[axis] * strides[axis]
+            distance += abs(here[axis] - goal[axis])
+        for axis in range(ndim):
+            for step in (-1, 1):
+                along = here[axis] + step
+                if along < 0 or along >= shape[axis]:
+                    continue
+                w = v + step * strides[axis]
+                if closed[w]:
+                    continue
+                wk = best_k[v] + infeasible[w]
+                wu = best_u[v] + units[w]
+                if wk < best_k[w] or (wk == best_k[w] and wu < best_u[w]):
+                    best_k[w], best_u[w], pred[w] = wk, wu, v
+                    ahead = distance + (
+                        1 if abs(along - goal[axis]) > abs(here[axis] - goal[axis]) else -1
+                    )
+                    size = heap_push(keys, items, size, wk, wu + unit_floor * ahead, w)
+    return predecessor_chain(pred, target), best_k[target], best_u[target], settled
+
+
+def volume_finest_path(
+    costs: BlockCosts, grid: VolumeGrid, start: tuple[int, ...], goal: tuple[int, ...]
+) -> tuple[Path, int]:
+    """The optimal path on T_W (eq. 1) of a grid in d dimensions, and the cells settled.
+
+    Parameters
+    ----------
+    costs : BlockCosts
+        The grid's block costs (:func:`planner_core.costs.volume_block_costs`).
+    grid : VolumeGrid
+    start, goal : tuple of int
+        Real cells.
+
+    Returns
+    -------
+    path : Path
+        Its blocks are cells; J counts start and goal.
+    settled : int
+    """
+    forest = grid.forest
+    real = tuple(slice(0, n) for n in grid.shape)
+    cells = [
+        np.ascontiguousarray(level_view(table, forest.levels, forest)[real]).ravel()
+        for table in (costs.infeasible.astype(np.int64), costs.units)
+    ]
+    chain, found_k, found_u, settled = _cell_astar(
+        cells[0],
+        cells[1],
+        grid.shape,
+        costs.unit_floor,
+        int(np.ravel_multi_index(start, grid.shape)),
+        int(np.ravel_multi_index(goal, grid.shape)),
+    )
+    padded = np.ravel_multi_index(np.unravel_index(chain, grid.shape), grid.padded_shape)
+    nodes = level_offsets(forest)[forest.levels] + padded
+    return Path.of(nodes, (int(found_k), int(found_u)), costs), int(settled)

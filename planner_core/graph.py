@@ -43,7 +43,8 @@ from planner_core.numbering import (
     block_of,
     depth_of,
     first_id,
-    forest_blocks,
+    forest_first,
+    level_offsets,
     meeting_nodes,
     node_holding,
     parents_of,
@@ -57,8 +58,8 @@ __all__ = [
     "UniformBlocks",
     "block_distance",
     "face_graph",
+    "holding_leaf",
     "leaf_edges",
-    "leaf_owners",
     "maximal_blocks",
     "meeting_flags",
     "neighbours",
@@ -505,49 +506,105 @@ def uniform_moves(row, col, ends, sides, rows, cols, steps) -> int:
     return count
 
 
-def face_graph(owner: np.ndarray, n_leaves: int) -> tuple[np.ndarray, np.ndarray]:
+@numba.njit(cache=True, nogil=True)
+def _face_graph(leaves, levels, tiles, shape):
+    """CSR rows of G(T) in d dimensions from the sorted leaf ids alone.
+
+    Beside each face of a leaf lies a block of its size (unless the map ends there); the
+    leaf holding that block is it or an ancestor of it, found by binary search among the
+    leaves. When neither is a leaf, the far side is finer, and its leaves list this one.
+    Each pair is so found once, from its smaller leaf (or, between equal leaves, the one
+    of smaller index), and written both ways.
+    """
+    ndim = len(tiles)
+    n = leaves.shape[0]
+    firsts = np.empty(levels + 2, dtype=np.int64)
+    for k in range(levels + 2):
+        firsts[k] = forest_first(k, tiles)
+    tails = np.empty(2 * ndim * n + 16, dtype=np.int64)
+    heads = np.empty(2 * ndim * n + 16, dtype=np.int64)
+    count = 0
+    index = np.empty(ndim, dtype=np.int64)
+    for i in range(n):
+        node = leaves[i]
+        depth = 0
+        while node >= firsts[depth + 1]:
+            depth += 1
+        rest = node - firsts[depth]
+        for axis in range(ndim - 1, -1, -1):
+            per_axis = tiles[axis] << depth
+            index[axis] = rest % per_axis
+            rest //= per_axis
+        size = 1 << (levels - depth)
+        for axis in range(ndim):
+            for step in (-1, 1):
+                along = index[axis] + step
+                if along < 0 or along * size >= shape[axis]:
+                    continue
+                for up in range(depth + 1):
+                    local = 0
+                    for a in range(ndim):
+                        position = along if a == axis else index[a]
+                        local = local * (tiles[a] << (depth - up)) + (position >> up)
+                    candidate = firsts[depth - up] + local
+                    at = np.searchsorted(leaves, candidate)
+                    if at < n and leaves[at] == candidate:
+                        if up > 0 or at > i:
+                            if count + 2 > tails.shape[0]:
+                                tails = np.concatenate((tails, np.empty_like(tails)))
+                                heads = np.concatenate((heads, np.empty_like(heads)))
+                            tails[count], heads[count] = i, at
+                            tails[count + 1], heads[count + 1] = at, i
+                            count += 2
+                        break
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    for e in range(count):  # a counting sort by tail: the CSR rows
+        indptr[tails[e] + 1] += 1
+    for v in range(n):
+        indptr[v + 1] += indptr[v]
+    fill = indptr[:-1].copy()
+    indices = np.empty(count, dtype=np.int64)
+    for e in range(count):
+        indices[fill[tails[e]]] = heads[e]
+        fill[tails[e]] += 1
+    return indptr, indices
+
+
+def face_graph(leaves: np.ndarray, grid: VolumeGrid) -> tuple[np.ndarray, np.ndarray]:
     """The leaf graph G(T) of a tree in d dimensions, in CSR form.
 
     Parameters
     ----------
-    owner : ndarray of int64
-        For every real cell, the index of its leaf (:func:`leaf_owners`).
-    n_leaves : int
-        How many leaves the tree has.
+    leaves : ndarray of int64
+        Node ids of the tree's real leaves, ascending.
+    grid : VolumeGrid
 
     Returns
     -------
     indptr, indices : ndarray of int64
-        The neighbours of leaf ``i`` are ``indices[indptr[i]:indptr[i + 1]]``, ascending.
+        The neighbours of ``leaves[i]`` are ``leaves[indices[indptr[i]:indptr[i + 1]]]``.
+
+    Notes
+    -----
+    The work is O(n d l log n) for n leaves and tiles of depth l, whatever the number of
+    cells: the graph is read off the numbering, not a raster.
     """
-    pairs = []
-    for axis in range(owner.ndim):
-        here = np.take(owner, np.arange(owner.shape[axis] - 1), axis=axis).ravel()
-        there = np.take(owner, np.arange(1, owner.shape[axis]), axis=axis).ravel()
-        apart = here != there
-        pairs.append(np.stack([here[apart], there[apart]]))
-    edges = np.concatenate(pairs + [np.empty((2, 0), dtype=np.int64)], axis=1)
-    edges = np.concatenate([edges, edges[::-1]], axis=1)  # both ways
-    codes = np.unique(edges[0] * n_leaves + edges[1])
-    tails, heads = np.divmod(codes, n_leaves)
-    indptr = np.zeros(n_leaves + 1, dtype=np.int64)
-    np.cumsum(np.bincount(tails, minlength=n_leaves), out=indptr[1:])
-    return indptr, heads
-
-
-def leaf_owners(leaves: np.ndarray, grid: VolumeGrid) -> np.ndarray:
-    """For every real cell, the index in ``leaves`` of the leaf holding it, shape
-    ``grid.shape`` (int64): each depth's leaves written at their depth, then spread over
-    their blocks."""
     forest = grid.forest
-    leaves = np.asarray(leaves, dtype=np.int64)
-    corners, sizes = forest_blocks(leaves, forest)
-    owner = np.full(grid.padded_shape, -1, dtype=np.int64)
-    for log_size in np.unique(np.log2(sizes).astype(np.int64)) if leaves.size else ():
-        at = np.flatnonzero(sizes == (1 << log_size))
-        level = np.full(forest.level_shape(forest.levels - log_size), -1, dtype=np.int64)
-        level[tuple((corners[at] >> log_size).T)] = at
-        for axis in range(forest.ndim):
-            level = np.repeat(level, 1 << log_size, axis=axis)
-        owner = np.where(level >= 0, level, owner)
-    return owner[tuple(slice(0, n) for n in grid.shape)]
+    return _face_graph(
+        read_only(np.asarray(leaves, dtype=np.int64)), forest.levels, forest.tiles, grid.shape
+    )
+
+
+def holding_leaf(leaves: np.ndarray, cell: tuple[int, ...], grid: VolumeGrid) -> int:
+    """The index in ``leaves`` (ascending node ids of a tree's leaves) of the leaf holding a
+    real cell: of the cell's ancestors, the one among the leaves."""
+    forest = grid.forest
+    offsets = level_offsets(forest)
+    depths = np.arange(forest.levels + 1)
+    shifts = forest.levels - depths
+    local = np.zeros(depths.size, dtype=np.int64)
+    for axis, position in enumerate(cell):
+        local = local * np.left_shift(forest.tiles[axis], depths) + (int(position) >> shifts)
+    ancestors = offsets[depths] + local
+    at = np.minimum(np.searchsorted(leaves, ancestors), leaves.size - 1)
+    return int(at[np.flatnonzero(leaves[at] == ancestors)[0]])

@@ -29,7 +29,7 @@ import numpy as np
 
 from planner_core.arrays import patch_target
 from planner_core.errors import InvalidInputError
-from planner_core.numbering import Forest, Layout, level_offsets
+from planner_core.numbering import Forest, Layout, forest_blocks, forest_children, level_offsets
 
 __all__ = [
     "Grid",
@@ -39,7 +39,9 @@ __all__ = [
     "make_volume",
     "patched_grid",
     "real_area",
+    "real_child_nodes",
     "real_node_mask",
+    "real_volumes",
     "tile_forest",
     "tile_layout",
     "tile_roots",
@@ -346,6 +348,20 @@ def real_area(blocks: np.ndarray, grid: Grid) -> np.ndarray:
     return (np.minimum(rows + sizes, grid.height) - rows) * (
         np.minimum(cols + sizes, grid.width) - cols
     )
+
+
+def real_child_nodes(ids: np.ndarray, grid: VolumeGrid) -> np.ndarray:
+    """The children of interior nodes that hold a real cell, in d dimensions (flat)."""
+    children = forest_children(ids, grid.forest).ravel()
+    corners, _ = forest_blocks(children, grid.forest)
+    return children[(corners < np.array(grid.shape)).all(axis=1)]
+
+
+def real_volumes(ids: np.ndarray, grid: VolumeGrid) -> np.ndarray:
+    """Real cells in each node's block, in d dimensions (padding excluded)."""
+    corners, sizes = forest_blocks(ids, grid.forest)
+    ends = np.minimum(corners + sizes[..., None], np.array(grid.shape))
+    return np.prod(ends - corners, axis=-1)
 
 
 def tile_roots(grid: Grid | VolumeGrid) -> np.ndarray:

@@ -31,7 +31,7 @@ import numba
 import numpy as np
 
 from planner_core.arrays import patch_target, read_only
-from planner_core.grid import Grid, VolumeGrid, tile_roots
+from planner_core.grid import Grid, VolumeGrid, real_child_nodes, tile_roots
 from planner_core.information import InformationTables
 from planner_core.numbering import (
     Forest,
@@ -41,8 +41,6 @@ from planner_core.numbering import (
     corner_offsets,
     first_child,
     first_id,
-    forest_blocks,
-    forest_children,
     forest_first,
     forest_offsets,
     level_offsets,
@@ -273,9 +271,7 @@ def _grow_volume(
     frontier = leaves[opens]
     created = [np.empty(0, dtype=np.int64)]
     while frontier.size:
-        children = forest_children(frontier, forest).ravel()
-        corners, _ = forest_blocks(children, forest)
-        children = children[(corners < np.array(grid.shape)).all(axis=1)]
+        children = real_child_nodes(frontier, grid)
         child_opens = opening(children)
         created.append(children[~child_opens])
         frontier = children[child_opens]

@@ -36,7 +36,7 @@ from planner_core.graph import (
     LeafRaster,
     block_distance,
     face_graph,
-    leaf_owners,
+    holding_leaf,
     neighbour_buffers,
     neighbours,
 )
@@ -296,15 +296,14 @@ def volume_shortest_path(
     settled : int
         Vertices the search settled: its work.
     """
-    leaves = np.asarray(leaves, dtype=np.int64)
-    owner = leaf_owners(leaves, grid)
-    indptr, indices = face_graph(owner, leaves.size)
+    leaves = np.sort(np.asarray(leaves, dtype=np.int64))
+    indptr, indices = face_graph(leaves, grid)
     chain, found_k, found_u, settled = _dijkstra(
         indptr,
         indices,
         costs.infeasible[leaves].astype(np.int64),
         costs.units[leaves],
-        int(owner[tuple(start)]),
-        int(owner[tuple(goal)]),
+        holding_leaf(leaves, start, grid),
+        holding_leaf(leaves, goal, grid),
     )
     return Path.of(leaves[chain], (int(found_k), int(found_u)), costs), int(settled)

@@ -18,6 +18,7 @@ import numpy as np
 __all__ = [
     "CORRIDOR",
     "JOINED",
+    "MIXED_ON_PATH",
     "PATH_CELLS",
     "PREFIX",
     "RULES",
@@ -41,8 +42,14 @@ when that tree has splits outside T_beta."""
 PATH_CELLS = "path blocks to cells"
 """Rule: every coarse block on the current path is split down to its cells."""
 
-RULES = (PREFIX, CORRIDOR, JOINED, PATH_CELLS)
-"""Every rule a ``refined`` tree may name, in the order the planner tries them."""
+MIXED_ON_PATH = "the path's mixed blocks split"
+"""Rule of the loop in d dimensions, while the path is infeasible: each block on it holding
+both epsilon-obstacle and feasible cells (:func:`planner_core.feasibility.mixed_blocks`) is
+replaced by its children, so the next path may pass their free ones and not the rest."""
+
+RULES = (PREFIX, CORRIDOR, JOINED, PATH_CELLS, MIXED_ON_PATH)
+"""Every rule a ``refined`` tree may name: the 2-D planner's, in the order it tries them,
+then the d-dimensional loop's."""
 
 
 class TreeKind(enum.StrEnum):

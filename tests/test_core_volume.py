@@ -8,17 +8,21 @@ it in 3-D, and against the 2-D core when d = 2.
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
+from planner_core.anytime import volume_refinements
 from planner_core.costs import CostParameters, block_costs, volume_block_costs
 from planner_core.errors import InvalidInputError
-from planner_core.graph import face_graph, leaf_owners
+from planner_core.graph import face_graph, holding_leaf
 from planner_core.grid import VolumeGrid, finest_leaves, make_grid, make_volume
 from planner_core.information import information_tables, volume_information_tables
 from planner_core.numbering import forest_blocks, forest_children, forest_offsets, forest_parents
 from planner_core.qtree import expansion_thresholds
 from planner_core.search import volume_shortest_path
+from planner_core.trees import TreeKind
 from tests import reference as ref
 
 BETAS = [0.05, 0.5, 1.0, 1.5, 2.0, 3.0, 5.0, 10.0, 30.0, 100.0, 1e3, 1e4, 1e6]
@@ -133,15 +137,18 @@ def test_leaf_graph_is_face_adjacency(shape):
     occ = _occupancy(shape, seed=11)
     grid, thresholds = _prepared(occ)
     for beta in (1.0, 3.0, 30.0, 1e6):
-        leaves = thresholds.leaves(beta, grid)
+        leaves = np.sort(thresholds.leaves(beta, grid))
         blocks = _blocks(leaves, grid)
-        indptr, indices = face_graph(leaf_owners(leaves, grid), leaves.size)
+        indptr, indices = face_graph(leaves, grid)
         edges = {
             frozenset((blocks[i], blocks[j]))
             for i in range(leaves.size)
             for j in indices[indptr[i] : indptr[i + 1]]
         }
         assert edges == ref.reference_leaf_edges(blocks, *shape)
+        for cell in np.ndindex(*shape):
+            *corner, size = blocks[holding_leaf(leaves, cell, grid)]
+            assert all(c <= i < c + size for i, c in zip(cell, corner, strict=True))
 
 
 @pytest.mark.parametrize("shape", [(4, 4, 4), (5, 3, 6), (3, 7, 5), (8, 8, 8), (9, 4, 4)])
@@ -215,3 +222,46 @@ def test_volume_inputs_are_checked_naming_the_voxel():
     with pytest.raises(InvalidInputError) as caught:
         make_volume(np.zeros((2, 2, 2)), prior=np.zeros((2, 2, 2)))
     assert caught.value.field == "prior"
+
+
+@pytest.mark.parametrize("shape", [(8, 8, 8), (16, 9, 12), (32, 32, 32), (24, 40)])
+def test_anytime_loop_refines_to_the_scipy_optimum(shape):
+    """Each refinement's tree refines the last and J never rises (Theorem 1): it falls
+    strictly between trees of the schedule (a tree no cheaper is not yielded), and T_W may
+    only confirm the last cost; J < M exactly when the path is epsilon-feasible and then
+    stays so (Prop. 2); the last is T_W's optimum, the 6-connected (4-connected in 2-D)
+    optimum of scipy, marked optimal, and only it."""
+    rng = np.random.default_rng(sum(shape))
+    occ = rng.uniform(0.0, 0.4, size=shape) * (rng.uniform(size=shape) < 0.5)
+    occ[shape[0] // 2, 1:] = 0.95  # a wall, open at one end
+    grid, thresholds = _prepared(occ)
+    costs = volume_block_costs(grid, PARAMS)
+    start, goal = (0,) * len(shape), tuple(n - 1 for n in shape)
+    refinements = list(volume_refinements(grid, thresholds, costs, start, goal))
+    assert len(refinements) >= 2
+    for before, after in itertools.pairwise(refinements):
+        if after.optimal:
+            assert after.path.exact_cost <= before.path.exact_cost
+        else:
+            assert after.path.exact_cost < before.path.exact_cost
+        assert after.elapsed >= before.elapsed
+        if before.path.feasible:
+            assert after.path.feasible
+        # A refinement: every leaf after lies inside one leaf before.
+        corners, sizes = forest_blocks(after.leaves, grid.forest)
+        old = np.sort(before.leaves)
+        holders = [holding_leaf(old, tuple(corner), grid) for corner in corners]
+        _, old_sizes = forest_blocks(old[holders], grid.forest)
+        assert (sizes <= old_sizes).all()
+    for refinement in refinements:
+        assert refinement.path.feasible == (refinement.path.cost < costs.big_m)
+        assert refinement.optimal == (refinement.tree.kind == TreeKind.T_W)
+        assert refinement.vertices == refinement.leaves.size
+        assert refinement.epsilon_obstacles == int(costs.obstacle(refinement.leaves).sum())
+    last = refinements[-1]
+    cell_costs, _ = ref.reference_cell_costs(occ, PARAMS.epsilon, PARAMS.lambda1, PARAMS.lambda2)
+    assert last.optimal and last.vertices == grid.real_cells
+    assert last.path.cost == pytest.approx(ref.reference_finest_cost(cell_costs, start, goal))
+    assert last.path.feasible
+    steps = np.abs(np.diff(last.path.blocks[:, :-1], axis=0)).sum(axis=1)
+    assert (steps == 1).all()
