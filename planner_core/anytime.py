@@ -80,6 +80,7 @@ from planner_core.finest import (
     RUNNING,
     FinestSearch,
     LeastObstacleSearch,
+    sparse_finest_path,
     volume_finest_path,
 )
 from planner_core.graph import LeafRaster, paint_leaves
@@ -99,6 +100,7 @@ from planner_core.rules import (
 )
 from planner_core.schedule import checked_betas, default_schedule
 from planner_core.search import SearchWorkspace, shortest_path, volume_shortest_path
+from planner_core.sparse import SparseCosts, SparseForest
 from planner_core.termination import Progress, StopReason, Termination
 from planner_core.trees import MIXED_ON_PATH, Tree, TreeKind, TreeLabel
 
@@ -575,9 +577,9 @@ def plan(
 
 
 def volume_refinements(
-    grid: VolumeGrid,
+    grid: VolumeGrid | SparseForest,
     thresholds: ExpansionThresholds,
-    costs: BlockCosts,
+    costs: BlockCosts | SparseCosts,
     start: tuple[int, ...],
     goal: tuple[int, ...],
     schedule: Iterable[float] | None = None,
@@ -595,11 +597,14 @@ def volume_refinements(
 
     Parameters
     ----------
-    grid : VolumeGrid
+    grid : VolumeGrid or SparseForest
     thresholds : ExpansionThresholds
-        Of the grid's tables (:func:`planner_core.information.volume_information_tables`).
-    costs : BlockCosts
-        Of the grid (:func:`planner_core.costs.volume_block_costs`).
+        Of the grid's tables (:func:`planner_core.information.volume_information_tables`,
+        :func:`planner_core.sparse.sparse_thresholds`).
+    costs : BlockCosts or SparseCosts
+        Of the grid (:func:`planner_core.costs.volume_block_costs`,
+        :func:`planner_core.sparse.sparse_costs`). On a sparse map the T_W refinement lists
+        no leaves (they are its cells); its ``vertices`` counts them.
     start, goal : tuple of int
         Real cells (checked by the caller: :meth:`VolumeGrid.contains`).
     schedule : iterable of float, optional
@@ -624,30 +629,48 @@ def volume_refinements(
                 yield _volume_refinement(label, leaves, path, costs, grid, began)
             if path.feasible:
                 break
-            mixed = path.nodes[mixed_blocks(path.nodes, costs.infeasible, grid)]
+            mixed = path.nodes[mixed_blocks(path.nodes, costs.of(path.nodes)[0], grid)]
             if not mixed.size:
                 break  # every block on the path is pure: no feasible way through this tree
             split = real_child_nodes(mixed, grid)
             leaves = np.sort(np.concatenate([np.setdiff1d(leaves, mixed), split]))
             label = TreeLabel(TreeKind.REFINED, beta, MIXED_ON_PATH)
-    path, _ = volume_finest_path(costs, grid, start, goal)
-    yield _volume_refinement(TreeLabel(TreeKind.T_W), finest_leaves(grid), path, costs, grid, began)
+    if isinstance(grid, SparseForest):
+        path, _ = sparse_finest_path(costs, start, goal)
+        cells = np.empty(0, dtype=np.int64)  # every cell: not listed on a sparse map
+    else:
+        path, _ = volume_finest_path(costs, grid, start, goal)
+        cells = finest_leaves(grid)
+    yield _volume_refinement(TreeLabel(TreeKind.T_W), cells, path, costs, grid, began)
+
+
+def _obstacle_leaves(
+    label: TreeLabel,
+    leaves: np.ndarray,
+    costs: BlockCosts | SparseCosts,
+    grid: VolumeGrid | SparseForest,
+) -> int:
+    """Vertices that are epsilon-obstacles; on T_W, the obstacle cells."""
+    if label.kind == TreeKind.T_W:
+        root_infeasible, _ = costs.of(tile_roots(grid))
+        return int(root_infeasible.sum())
+    return int(np.count_nonzero(costs.of(leaves)[0]))
 
 
 def _volume_refinement(
     label: TreeLabel,
     leaves: np.ndarray,
     path: Path,
-    costs: BlockCosts,
-    grid: VolumeGrid,
+    costs: BlockCosts | SparseCosts,
+    grid: VolumeGrid | SparseForest,
     began: float,
 ) -> Refinement:
     return Refinement(
         tree=label,
-        vertices=int(leaves.size),
-        compression=leaves.size / grid.real_cells,
+        vertices=grid.real_cells if label.kind == TreeKind.T_W else int(leaves.size),
+        compression=1.0 if label.kind == TreeKind.T_W else leaves.size / grid.real_cells,
         path=path,
-        epsilon_obstacles=int(costs.obstacle(leaves).sum()),
+        epsilon_obstacles=_obstacle_leaves(label, leaves, costs, grid),
         elapsed=time.monotonic() - began,
         optimal=label.kind == TreeKind.T_W,
         leaves=leaves,

@@ -41,6 +41,7 @@ __all__ = [
     "CostParameters",
     "block_costs",
     "cell_costs",
+    "cell_tables",
     "cost_quantum",
     "occupancy_costs",
     "patched_costs",
@@ -269,6 +270,11 @@ class BlockCosts:
         units = self.units if ids is None else self.units[ids]
         return infeasible * self.big_m + units * self.quantum
 
+    def of(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(infeasible, units)`` of the given nodes, int64 (as
+        :meth:`planner_core.sparse.SparseCosts.of`)."""
+        return self.infeasible[ids].astype(np.int64), self.units[ids]
+
     def obstacle(self, ids: np.ndarray | None = None) -> np.ndarray:
         """Whether each block is an epsilon-obstacle (Prop. ``prop:vEpsAndObs``)."""
         return (self.infeasible if ids is None else self.infeasible[ids]) > 0
@@ -281,10 +287,11 @@ class BlockCosts:
         return self.cost() / (2.0**ndim) ** (levels - depth)
 
 
-def _cell_tables(
+def cell_tables(
     occupancy: np.ndarray, params: CostParameters, quantum: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Each cell's epsilon-obstacle flag and feasible cost in quanta (0 for obstacles)."""
+    """Each cell's epsilon-obstacle flag and feasible cost in quanta (0 for obstacles): the
+    one rounding of c(x) (eq. 3) to quanta."""
     feasible = occupancy <= params.epsilon
     costs = np.where(feasible, params.lambda1 + params.lambda2 * occupancy, 0.0)
     units = np.where(feasible, np.maximum(np.rint(costs / quantum), 1.0), 0.0)
@@ -332,7 +339,7 @@ def block_costs(grid: Grid, params: CostParameters) -> BlockCosts:
     BlockCosts
     """
     quantum = cost_quantum(grid.real_cells)
-    cells = _cell_tables(grid.occupancy, params, quantum)
+    cells = cell_tables(grid.occupancy, params, quantum)
     infeasible, units = (_summed_up(values, grid) for values in cells)
     return _costs(grid, params, infeasible.astype(np.int32), units, quantum, _unit_floor(cells[1]))
 
@@ -344,7 +351,7 @@ def volume_block_costs(grid: VolumeGrid, params: CostParameters) -> BlockCosts:
     tables are not made for a :class:`~planner_core.grid.VolumeGrid`.
     """
     quantum = cost_quantum(grid.real_cells)
-    cells = _cell_tables(grid.occupancy, params, quantum)
+    cells = cell_tables(grid.occupancy, params, quantum)
     infeasible, units = (_summed_up(values, grid) for values in cells)
     for table in (infeasible, units):
         table.setflags(write=False)
@@ -400,7 +407,7 @@ def patched_costs(
     levels = layout.levels
     old_units = np.array(level_view(costs.units, levels, layout)[top:bottom, left:right])
     infeasible, units = (patch_target(a, in_place) for a in (costs.infeasible, costs.units))
-    new_cells = _cell_tables(grid.occupancy[top:bottom, left:right], costs.params, costs.quantum)
+    new_cells = cell_tables(grid.occupancy[top:bottom, left:right], costs.params, costs.quantum)
     new_units = new_cells[1]
     # A cell got cheaper if it is feasible now and was an obstacle or cost more.
     cheaper = bool(np.any((new_units > 0) & ((old_units == 0) | (new_units < old_units))))

@@ -565,9 +565,9 @@ def mixed_blocks(nodes: np.ndarray, infeasible: np.ndarray, grid: VolumeGrid) ->
     ----------
     nodes : ndarray of int64
         Node ids.
-    infeasible : ndarray of int32
-        Epsilon-obstacle cells per node id (:attr:`BlockCosts.infeasible`).
-    grid : VolumeGrid
+    infeasible : ndarray of int
+        Their epsilon-obstacle cells (``costs.of(nodes)[0]``).
+    grid : VolumeGrid or SparseForest
+        Anything with the map's ``forest`` and ``shape``.
     """
-    inside = infeasible[nodes]
-    return (inside > 0) & (inside < real_volumes(nodes, grid))
+    return (infeasible > 0) & (infeasible < real_volumes(nodes, grid.forest, grid.shape))

@@ -44,15 +44,22 @@ In d dimensions (:func:`volume_finest_path`, a
 face-connected cells (6-connected voxels) with the exact pair labels of
 :class:`LeastObstacleSearch` and the L1 distance times the cheapest cell as
 its heuristic, in one call; its moves through uniform blocks are to come.
+On a :class:`~planner_core.sparse.SparseForest` (:func:`sparse_finest_path`) the
+labels live in hash maps, so the search holds what it touches, not the box: a
+feasible-only A* with keys ``(g + h, -g)`` first (its optimum is the problem's
+when it reaches the goal: any feasible path costs less than M), and the
+least-obstacle search with exact pairs only when it cannot.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numba
 import numpy as np
+from numba import types
+from numba.typed import Dict
 
 from planner_core import scratch
 from planner_core.costs import BlockCosts
@@ -60,8 +67,11 @@ from planner_core.graph import MAX_MOVES, move_buffers, uniform_moves
 from planner_core.grid import VolumeGrid
 from planner_core.heap import heap_empty, heap_pop, heap_push, heap_reserve
 from planner_core.landmarks import end_distances, landmark_bound
-from planner_core.numbering import cell_nodes, level_offsets, level_view
+from planner_core.numbering import cell_nodes, forest_first, level_offsets, level_view
 from planner_core.paths import Path, predecessor_chain
+
+if TYPE_CHECKING:
+    from planner_core.sparse import SparseCosts
 
 __all__ = [
     "EXHAUSTED",
@@ -71,6 +81,7 @@ __all__ = [
     "FinestWorkspace",
     "LeastObstacleSearch",
     "finest_path",
+    "sparse_finest_path",
     "volume_finest_path",
 ]
 
@@ -753,5 +764,160 @@ def volume_finest_path(
         int(np.ravel_multi_index(goal, grid.shape)),
     )
     padded = np.ravel_multi_index(np.unravel_index(chain, grid.shape), grid.padded_shape)
+    nodes = level_offsets(forest)[forest.levels] + padded
+    return Path.of(nodes, (int(found_k), int(found_u)), costs), int(settled)
+
+
+@numba.njit(cache=True, inline="always")
+def _cell_cost(
+    rest_cell, strides, nodes, mixed, cell_k, cell_u, default_k, default_u, levels, tiles
+):
+    """A cell's ``(infeasible, units)`` on a sparse map: down from its tile root through the
+    explicit mixed nodes holding it, to the uniform node that does (explicit or not)."""
+    ndim = len(tiles)
+    for depth in range(levels + 1):
+        shift = levels - depth
+        local = 0
+        rest = rest_cell
+        for axis in range(ndim):
+            position = rest // strides[axis]
+            rest -= position * strides[axis]
+            local = local * (tiles[axis] << depth) + (position >> shift)
+        index = forest_first(depth, tiles) + local
+        at = np.searchsorted(nodes, index)
+        if at == nodes.shape[0] or nodes[at] != index:
+            return default_k, default_u
+        if not mixed[at]:
+            return cell_k[at], cell_u[at]
+    return default_k, default_u
+
+
+@numba.njit(cache=True, nogil=True)
+def _sparse_astar(
+    shape, nodes, mixed, cell_k, cell_u, default_k, default_u, levels, tiles, unit_floor,
+    source, target, feasible_only,
+):  # fmt: skip
+    """A* over the real cells of a sparse map, labels in hash maps. ``feasible_only``: never
+    enter an epsilon-obstacle, keys ``(g + h, -g)`` on units alone; otherwise exact pairs
+    ``(infeasible, units + h)``."""
+    ndim = len(shape)
+    strides = np.empty(ndim, dtype=np.int64)
+    stride = 1
+    for axis in range(ndim - 1, -1, -1):
+        strides[axis] = stride
+        stride *= shape[axis]
+    goal = np.empty(ndim, dtype=np.int64)
+    here = np.empty(ndim, dtype=np.int64)
+    rest = target
+    for axis in range(ndim):
+        goal[axis] = rest // strides[axis]
+        rest -= goal[axis] * strides[axis]
+    best_k = Dict.empty(key_type=types.int64, value_type=types.int64)
+    best_u = Dict.empty(key_type=types.int64, value_type=types.int64)
+    pred = Dict.empty(key_type=types.int64, value_type=types.int64)
+    closed = Dict.empty(key_type=types.int64, value_type=types.boolean)
+    keys, items = heap_empty(1024)
+    k0, u0 = _cell_cost(
+        source, strides, nodes, mixed, cell_k, cell_u, default_k, default_u, levels, tiles
+    )
+    best_k[source], best_u[source], pred[source] = k0, u0, -1
+    size = (
+        heap_push(keys, items, 0, k0, u0, source)
+        if not feasible_only
+        else heap_push(keys, items, 0, u0, -u0, source)
+    )
+    settled = 0
+    found = False
+    while size > 0:
+        _, _, v, size = heap_pop(keys, items, size)
+        if v in closed:
+            continue
+        closed[v] = True
+        settled += 1
+        if v == target:
+            found = True
+            break
+        if size + 2 * ndim > items.shape[0]:
+            keys, items = heap_reserve(keys, items, size, 2 * ndim)
+        rest = v
+        distance = 0
+        for axis in range(ndim):
+            here[axis] = rest // strides[axis]
+            rest -= here[axis] * strides[axis]
+            distance += abs(here[axis] - goal[axis])
+        vk, vu = best_k[v], best_u[v]
+        for axis in range(ndim):
+            for step in (-1, 1):
+                along = here[axis] + step
+                if along < 0 or along >= shape[axis]:
+                    continue
+                w = v + step * strides[axis]
+                if w in closed:
+                    continue
+                ck, cu = _cell_cost(
+                    w, strides, nodes, mixed, cell_k, cell_u, default_k, default_u, levels, tiles
+                )
+                if feasible_only and ck > 0:
+                    continue
+                wk, wu = vk + ck, vu + cu
+                if w in best_k and (best_k[w] < wk or (best_k[w] == wk and best_u[w] <= wu)):
+                    continue
+                best_k[w], best_u[w], pred[w] = wk, wu, v
+                closer = abs(along - goal[axis]) < abs(here[axis] - goal[axis])
+                estimate = unit_floor * (distance - 1 if closer else distance + 1)
+                if feasible_only:
+                    size = heap_push(keys, items, size, wu + estimate, -wu, w)
+                else:
+                    size = heap_push(keys, items, size, wk, wu + estimate, w)
+    if not found:
+        return np.empty(0, dtype=np.int64), 0, 0, settled, False
+    count = 0
+    v = target
+    while v >= 0:
+        count += 1
+        v = pred[v]
+    chain = np.empty(count, dtype=np.int64)
+    v = target
+    for at in range(count - 1, -1, -1):
+        chain[at] = v
+        v = pred[v]
+    return chain, best_k[target], best_u[target], settled, True
+
+
+def sparse_finest_path(
+    costs: SparseCosts, start: tuple[int, ...], goal: tuple[int, ...]
+) -> tuple[Path, int]:
+    """The optimal path on T_W (eq. 1) of a sparse map, and the cells settled.
+
+    Parameters
+    ----------
+    costs : SparseCosts
+        The map's costs (:func:`planner_core.sparse.sparse_costs`).
+    start, goal : tuple of int
+        Real cells.
+
+    Returns
+    -------
+    path : Path
+        Its blocks are cells; J counts start and goal.
+    settled : int
+        Over both searches, when the feasible one could not reach the goal.
+    """
+    sparse = costs.sparse
+    forest = sparse.forest
+    mixed = np.isnan(sparse.value)
+    cell_k, cell_u = costs.cell_infeasible, costs.cell_units
+    ends = [int(np.ravel_multi_index(cell, sparse.shape)) for cell in (start, goal)]
+    arguments = (
+        sparse.shape, sparse.nodes, mixed, cell_k, cell_u, costs.default_infeasible,
+        costs.default_units, forest.levels, forest.tiles, costs.unit_floor, *ends,
+    )  # fmt: skip
+    chain, found_k, found_u, settled, found = _sparse_astar(*arguments, True)
+    if not found:
+        chain, found_k, found_u, more, found = _sparse_astar(*arguments, False)
+        settled += more
+    padded = np.ravel_multi_index(
+        np.unravel_index(chain, sparse.shape), forest.level_shape(forest.levels)
+    )
     nodes = level_offsets(forest)[forest.levels] + padded
     return Path.of(nodes, (int(found_k), int(found_u)), costs), int(settled)

@@ -164,6 +164,13 @@ class VolumeGrid:
     def real_cells(self) -> int:
         return int(self.occupancy.size)
 
+    def positions(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Where node ids sit in the tables over interior nodes (at their ids), and which
+        are interior (:meth:`planner_core.sparse.SparseForest.positions` for a sparse map)."""
+        n_interior = int(level_offsets(self.forest)[self.levels])
+        ids = np.asarray(ids, dtype=np.int64)
+        return np.minimum(ids, max(n_interior - 1, 0)), ids < n_interior
+
     def contains(self, cell: tuple[int, ...]) -> bool:
         """Whether a d-tuple is a real cell of the map."""
         return len(cell) == self.occupancy.ndim and all(
@@ -351,17 +358,18 @@ def real_area(blocks: np.ndarray, grid: Grid) -> np.ndarray:
 
 
 def real_child_nodes(ids: np.ndarray, grid: VolumeGrid) -> np.ndarray:
-    """The children of interior nodes that hold a real cell, in d dimensions (flat)."""
+    """The children of interior nodes that hold a real cell, in d dimensions (flat);
+    ``grid`` is anything with a ``forest`` and a ``shape``, a sparse map too."""
     children = forest_children(ids, grid.forest).ravel()
     corners, _ = forest_blocks(children, grid.forest)
     return children[(corners < np.array(grid.shape)).all(axis=1)]
 
 
-def real_volumes(ids: np.ndarray, grid: VolumeGrid) -> np.ndarray:
+def real_volumes(ids: np.ndarray, forest: Forest, shape: tuple[int, ...]) -> np.ndarray:
     """Real cells in each node's block, in d dimensions (padding excluded)."""
-    corners, sizes = forest_blocks(ids, grid.forest)
-    ends = np.minimum(corners + sizes[..., None], np.array(grid.shape))
-    return np.prod(ends - corners, axis=-1)
+    corners, sizes = forest_blocks(ids, forest)
+    ends = np.minimum(corners + sizes[..., None], np.array(shape))
+    return np.prod(np.maximum(ends - corners, 0), axis=-1)
 
 
 def tile_roots(grid: Grid | VolumeGrid) -> np.ndarray:

@@ -26,12 +26,16 @@ propositions about Q-tree search (``thm:convQtreeSearch``) hold per tile.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
 
 from planner_core.arrays import patch_target, read_only
 from planner_core.grid import Grid, VolumeGrid, real_child_nodes, tile_roots
+
+if TYPE_CHECKING:
+    from planner_core.sparse import SparseForest
 from planner_core.information import InformationTables
 from planner_core.numbering import (
     Forest,
@@ -43,6 +47,7 @@ from planner_core.numbering import (
     first_id,
     forest_first,
     forest_offsets,
+    forest_parents,
     level_offsets,
     meeting_nodes,
     node_id,
@@ -57,6 +62,7 @@ __all__ = [
     "ExpansionThresholds",
     "ancestors",
     "expansion_thresholds",
+    "listed_thresholds",
     "patched_thresholds",
     "split_leaves",
     "split_marked",
@@ -149,17 +155,56 @@ def _node_betas(delta_y, delta_x, levels, tiles, corners_by_depth) -> np.ndarray
                     c = base + corners[k]
                     if key[c] > -np.inf:
                         heap = _meld(heap, c, key, child, sibling)
-            while heap >= 0 and (x <= 0.0 or key[heap] * x > y):
-                y += gathered_y[heap]
-                x += gathered_x[heap]
-                heap = _pop(heap, key, child, sibling)
-            if x > 0.0:
-                key[node] = y / x
-                if y > 0.0:
-                    beta[node] = x / y
-            gathered_y[node] = y
-            gathered_x[node] = x
-            child[node] = heap
+            _gather(node, heap, y, x, key, gathered_y, gathered_x, child, sibling, beta)
+    return beta
+
+
+@numba.njit(cache=True, inline="always")
+def _gather(node, heap, y, x, key, gathered_y, gathered_x, child, sibling, beta):
+    """Horn's rule at one node whose children's blobs are melded in ``heap``: absorb them,
+    densest first, while denser than what the node has gathered; keep its blob."""
+    while heap >= 0 and (x <= 0.0 or key[heap] * x > y):
+        y += gathered_y[heap]
+        x += gathered_x[heap]
+        heap = _pop(heap, key, child, sibling)
+    if x > 0.0:
+        key[node] = y / x
+        if y > 0.0:
+            beta[node] = x / y
+    gathered_y[node] = y
+    gathered_x[node] = x
+    child[node] = heap
+
+
+@numba.njit(cache=True, nogil=True)
+def _listed_betas(delta_y, delta_x, child_start, children):
+    """:func:`_node_betas` over listed nodes (ascending ids, so children after parents),
+    the children of node ``i`` being ``children[child_start[i]:child_start[i + 1]]``."""
+    n = delta_y.shape[0]
+    key = np.full(n, -np.inf)
+    gathered_y = np.zeros(n)
+    gathered_x = np.zeros(n)
+    child = np.full(n, -1, dtype=np.int64)
+    sibling = np.full(n, -1, dtype=np.int64)
+    beta = np.full(n, np.inf)
+    for node in range(n - 1, -1, -1):
+        heap = -1
+        for at in range(child_start[node], child_start[node + 1]):
+            c = children[at]
+            if key[c] > -np.inf:
+                heap = _meld(heap, c, key, child, sibling)
+        _gather(
+            node,
+            heap,
+            delta_y[node],
+            delta_x[node],
+            key,
+            gathered_y,
+            gathered_x,
+            child,
+            sibling,
+            beta,
+        )
     return beta
 
 
@@ -206,7 +251,7 @@ class ExpansionThresholds:
         return int(np.searchsorted(self.sorted_finite, beta, side="left"))
 
     def grow(
-        self, leaves: np.ndarray, count: int, grid: Grid | VolumeGrid
+        self, leaves: np.ndarray, count: int, grid: Grid | VolumeGrid | SparseForest
     ) -> tuple[np.ndarray, np.ndarray]:
         """Expand a tree by the first ``count`` nodes of the expansion order.
 
@@ -222,17 +267,18 @@ class ExpansionThresholds:
             Node ids of the current real leaves.
         count : int
             How many nodes of the expansion order to expand.
-        grid : Grid or VolumeGrid
-            The map, for which blocks are real.
+        grid : Grid, VolumeGrid or SparseForest
+            The map, for which blocks are real (and, for a SparseForest, which nodes
+            the thresholds list).
 
         Returns
         -------
         kept, created : ndarray of int64
             The leaves that stay, and the new leaves.
         """
-        if isinstance(grid, VolumeGrid):
-            return _grow_volume(np.asarray(leaves, dtype=np.int64), self.rank, count, grid)
-        return _descend(leaves, self.rank, count, _NONE_MARKED, False, grid)
+        if isinstance(grid, Grid):
+            return _descend(leaves, self.rank, count, _NONE_MARKED, False, grid)
+        return _grow_volume(np.asarray(leaves, dtype=np.int64), self.rank, count, grid)
 
     def leaf_holding(self, cell: tuple[int, int], count: int) -> int:
         """The leaf holding a cell in the tree expanding the first ``count`` nodes of the order."""
@@ -246,7 +292,7 @@ class ExpansionThresholds:
             node = node_id(depth, row >> shift, col >> shift, layout)
         return int(node)
 
-    def leaves(self, beta: float, grid: Grid | VolumeGrid) -> np.ndarray:
+    def leaves(self, beta: float, grid: Grid | VolumeGrid | SparseForest) -> np.ndarray:
         """Node ids of the real leaves of T_beta (the threshold cut)."""
         return np.concatenate(self.grow(tile_roots(grid), self.expanded_count(beta), grid))
 
@@ -255,16 +301,15 @@ _NONE_MARKED = np.zeros(0, dtype=np.bool_)
 
 
 def _grow_volume(
-    leaves: np.ndarray, rank: np.ndarray, count: int, grid: VolumeGrid
+    leaves: np.ndarray, rank: np.ndarray, count: int, grid: VolumeGrid | SparseForest
 ) -> tuple[np.ndarray, np.ndarray]:
-    """:meth:`ExpansionThresholds.grow` in d dimensions, a depth of new leaves at a time."""
-    forest = grid.forest
-    n_interior = int(forest_offsets(forest)[forest.levels])
+    """:meth:`ExpansionThresholds.grow` in d dimensions, a depth of new leaves at a time;
+    ``rank`` is over the grid's :meth:`~VolumeGrid.positions`."""
 
     def opening(nodes):
-        interior = nodes < n_interior
+        at, listed = grid.positions(nodes)
         opens = np.zeros(nodes.shape, dtype=bool)
-        opens[interior] = rank[nodes[interior]] < count
+        opens[listed] = rank[at[listed]] < count
         return opens
 
     opens = opening(leaves)
@@ -446,6 +491,48 @@ def expansion_thresholds(tables: InformationTables) -> ExpansionThresholds:
     return _thresholds(
         beta_star, node_beta, order, np.full(beta_star.shape, NEVER, dtype=np.int32), tables.layout
     )
+
+
+def listed_thresholds(
+    nodes: np.ndarray, delta_y: np.ndarray, delta_x: np.ndarray, forest: Forest
+) -> ExpansionThresholds:
+    """:func:`expansion_thresholds` for a forest given by a list of its nodes, indexed by
+    their positions in the list.
+
+    Parameters
+    ----------
+    nodes : ndarray of int64
+        Node ids, ascending, holding every non-uniform node; the parent of a listed node
+        is listed (:class:`planner_core.sparse.SparseForest`). The others are uniform:
+        never expanded, and their blobs add nothing a listed node would absorb.
+    delta_y, delta_x : ndarray of float64
+        The listed nodes' tables (eq. 11).
+    forest : Forest
+
+    Returns
+    -------
+    ExpansionThresholds
+        Every array over positions in ``nodes``.
+    """
+    roots = int(forest_offsets(forest)[1])
+    below = nodes >= roots
+    parent = np.full(nodes.size, -1, dtype=np.int64)
+    parent[below] = np.searchsorted(nodes, forest_parents(nodes[below], forest))
+    listed = np.flatnonzero(below)
+    by_parent = listed[np.argsort(parent[listed], kind="stable")]
+    child_start = np.zeros(nodes.size + 1, dtype=np.int64)
+    np.cumsum(np.bincount(parent[listed], minlength=nodes.size), out=child_start[1:])
+    with KERNEL_LOCK:
+        node_beta = _listed_betas(delta_y, delta_x, child_start, by_parent)
+    beta_star = node_beta.copy()
+    bounds = np.searchsorted(nodes, forest_offsets(forest))
+    for depth in range(1, forest.levels + 1):  # parents before children
+        at = np.arange(bounds[depth], bounds[depth + 1])
+        beta_star[at] = np.maximum(beta_star[at], beta_star[parent[at]])
+    finite = np.flatnonzero(np.isfinite(beta_star))
+    order = finite[np.argsort(beta_star[finite], kind="stable")].astype(np.int32)
+    rank = np.full(nodes.size, NEVER, dtype=np.int32)
+    return _thresholds(beta_star, node_beta, order, rank, forest)
 
 
 def _thresholds(beta_star, node_beta, order, rank, layout) -> ExpansionThresholds:

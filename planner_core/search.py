@@ -25,7 +25,7 @@ same exact labels.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numba
 import numpy as np
@@ -41,6 +41,9 @@ from planner_core.graph import (
     neighbours,
 )
 from planner_core.grid import VolumeGrid
+
+if TYPE_CHECKING:
+    from planner_core.sparse import SparseCosts, SparseForest
 from planner_core.heap import heap_empty, heap_pop, heap_push, heap_reserve
 from planner_core.numbering import Layout, level_offsets, node_holding
 from planner_core.paths import Path, predecessor_chain
@@ -272,8 +275,8 @@ def _dijkstra(indptr, indices, infeasible, units, source, target):
 
 def volume_shortest_path(
     leaves: np.ndarray,
-    costs: BlockCosts,
-    grid: VolumeGrid,
+    costs: BlockCosts | SparseCosts,
+    grid: VolumeGrid | SparseForest,
     start: tuple[int, ...],
     goal: tuple[int, ...],
 ) -> tuple[Path, int]:
@@ -283,9 +286,10 @@ def volume_shortest_path(
     ----------
     leaves : ndarray of int64
         Node ids of the tree's real leaves.
-    costs : BlockCosts
-        Block costs of the grid (:func:`planner_core.costs.volume_block_costs`).
-    grid : VolumeGrid
+    costs : BlockCosts or SparseCosts
+        Block costs of the grid (:func:`planner_core.costs.volume_block_costs`,
+        :func:`planner_core.sparse.sparse_costs`).
+    grid : VolumeGrid or SparseForest
     start, goal : tuple of int
         Real cells; the path runs between the leaves holding them (connected: every leaf
         graph of a grid is).
@@ -301,8 +305,7 @@ def volume_shortest_path(
     chain, found_k, found_u, settled = _dijkstra(
         indptr,
         indices,
-        costs.infeasible[leaves].astype(np.int64),
-        costs.units[leaves],
+        *costs.of(leaves),
         holding_leaf(leaves, start, grid),
         holding_leaf(leaves, goal, grid),
     )

@@ -16,13 +16,15 @@ import pytest
 from planner_core.anytime import volume_refinements
 from planner_core.costs import CostParameters, block_costs, volume_block_costs
 from planner_core.errors import InvalidInputError
+from planner_core.finest import sparse_finest_path
 from planner_core.graph import face_graph, holding_leaf
-from planner_core.grid import VolumeGrid, finest_leaves, make_grid, make_volume
+from planner_core.grid import VolumeGrid, finest_leaves, make_grid, make_volume, real_volumes
 from planner_core.information import information_tables, volume_information_tables
 from planner_core.numbering import forest_blocks, forest_children, forest_offsets, forest_parents
 from planner_core.qtree import expansion_thresholds
 from planner_core.search import volume_shortest_path
-from planner_core.trees import TreeKind
+from planner_core.sparse import sparse_costs, sparse_forest, sparse_thresholds
+from planner_core.trees import MIXED_ON_PATH, TreeKind
 from tests import reference as ref
 
 BETAS = [0.05, 0.5, 1.0, 1.5, 2.0, 3.0, 5.0, 10.0, 30.0, 100.0, 1e3, 1e4, 1e6]
@@ -265,3 +267,141 @@ def test_anytime_loop_refines_to_the_scipy_optimum(shape):
     assert last.path.feasible
     steps = np.abs(np.diff(last.path.blocks[:, :-1], axis=0)).sum(axis=1)
     assert (steps == 1).all()
+
+
+@pytest.mark.parametrize("wall", ["closed", "start inside"])
+def test_anytime_loop_without_a_feasible_path(wall):
+    """With no feasible path every refinement costs at least M (Prop. 2) and J still never
+    rises; the rule stops once the path runs through epsilon-pure blocks only, and T_W's
+    optimum is the reference's (the fewest obstacle cells, then the cheapest)."""
+    occ = _occupancy((12, 10, 9), seed=5, free=0.7) * 0.4
+    start, goal = (0, 0, 0), (11, 9, 8)
+    if wall == "closed":
+        occ[6] = 0.9  # no way around
+    else:
+        occ[start] = 0.8
+    grid, thresholds = _prepared(occ)
+    costs = volume_block_costs(grid, PARAMS)
+    refinements = list(volume_refinements(grid, thresholds, costs, start, goal))
+    assert all(not r.path.feasible and r.path.cost >= costs.big_m for r in refinements)
+    assert [r.path.exact_cost for r in refinements] == sorted(
+        (r.path.exact_cost for r in refinements), reverse=True
+    )
+    assert any(r.tree.rule == MIXED_ON_PATH for r in refinements)
+    cell_costs, _ = ref.reference_cell_costs(occ, PARAMS.epsilon, PARAMS.lambda1, PARAMS.lambda2)
+    optimum = ref.reference_finest_cost(cell_costs, start, goal)
+    assert refinements[-1].optimal
+    assert refinements[-1].path.cost == pytest.approx(optimum, rel=1e-12)
+    assert refinements[-1].path.exact_cost[0] == 1  # one wall layer, or the start alone
+
+
+def _block_map(shape: tuple[int, ...], default: float, seed: int, tries: int = 60):
+    """Random disjoint aligned blocks (sides 1 to 8, some past the box's far faces) with
+    their values, and the dense occupancy they make."""
+    rng = np.random.default_rng(seed)
+    occ = np.full(shape, default)
+    taken = np.zeros(shape, dtype=bool)
+    blocks, values = [], []
+    for _ in range(tries):
+        log_side = int(rng.integers(0, 4))
+        side = 1 << log_side
+        corner = tuple(int(rng.integers(0, n)) // side * side for n in shape)
+        cube = tuple(slice(c, c + side) for c in corner)
+        if taken[cube].any():
+            continue
+        taken[cube] = True
+        value = float(rng.choice([0.0, 0.2, 0.9, 1.0, rng.uniform()]))
+        occ[cube] = value
+        blocks.append((*corner, log_side))
+        values.append(value)
+    return np.array(blocks, dtype=np.int64), np.array(values), occ
+
+
+@pytest.mark.parametrize("shape", [(8, 8, 8), (5, 3, 6), (16, 9, 12), (13, 13, 7), (6, 10)])
+@pytest.mark.parametrize("default", [0.0, 0.3])
+def test_sparse_forest_is_the_dense_one(shape, default):
+    """The explicit nodes (the blocks and their ancestors) carry the dense tables and
+    thresholds; every other real node is uniform, never expanded; the trees are the same
+    at every beta; memory is per explicit node."""
+    blocks, values, occ = _block_map(shape, default, seed=sum(shape) + int(10 * default))
+    sparse = sparse_forest(blocks, values, default, shape)
+    grid, thresholds = _prepared(occ)
+    tables = volume_information_tables(grid)
+    n_interior = tables.delta_i_y.size
+    interior = sparse.nodes < n_interior
+    ids = sparse.nodes[interior]
+    np.testing.assert_allclose(sparse.delta_i_y[interior], tables.delta_i_y[ids], atol=1e-14)
+    mixed = interior & np.isnan(sparse.value)
+    assert not tables.uniform[sparse.nodes[mixed]].any()
+    assert tables.uniform[sparse.nodes[interior & ~np.isnan(sparse.value)]].all()
+    np.testing.assert_allclose(
+        sparse.delta_i_x[mixed], tables.delta_i_x[sparse.nodes[mixed]], atol=1e-14
+    )
+    others = np.setdiff1d(np.arange(n_interior), sparse.nodes)
+    others = others[real_volumes(others, grid.forest, grid.shape) > 0]
+    assert tables.uniform[others].all() and np.isinf(thresholds.beta_star[others]).all()
+    listed = sparse_thresholds(sparse)
+    np.testing.assert_allclose(listed.beta_star[interior], thresholds.beta_star[ids], rtol=1e-12)
+    for beta in BETAS:
+        assert sorted(listed.leaves(beta, sparse)) == sorted(thresholds.leaves(beta, grid))
+    assert sparse.nbytes == 32 * sparse.nodes.size
+
+
+def test_sparse_blocks_larger_than_a_tile_are_cut():
+    """A block of side 8 on a map whose tiles have side 2 is the tiles it covers."""
+    shape = (3, 9, 4)
+    blocks = np.array([[0, 0, 0, 3]])
+    sparse = sparse_forest(blocks, np.array([0.7]), 0.0, shape)
+    occ = np.zeros(shape)
+    occ[:, :8, :] = 0.7
+    grid, thresholds = _prepared(occ)
+    listed = sparse_thresholds(sparse)
+    for beta in BETAS:
+        assert sorted(listed.leaves(beta, sparse)) == sorted(thresholds.leaves(beta, grid))
+    with pytest.raises(InvalidInputError) as caught:
+        sparse_forest(blocks, np.array([1.5]), 0.0, shape)
+    assert caught.value.field == "occupancy"
+
+
+@pytest.mark.parametrize("shape", [(8, 8, 8), (16, 9, 12), (13, 13, 7), (6, 10)])
+@pytest.mark.parametrize("default", [0.0, 0.3, 0.8])
+def test_sparse_costs_searches_and_loop_are_the_dense_ones(shape, default):
+    """A sparse map's block costs are the dense ones, exactly, for every node; its T_W
+    search (labels in hash maps) finds the scipy optimum; the loop on it refines as the
+    dense loop does (Theorem 1, Prop. 2) and ends at the same optimum."""
+    blocks, values, occ = _block_map(shape, default, seed=3 * sum(shape) + int(10 * default))
+    sparse = sparse_forest(blocks, values, default, shape)
+    grid = make_volume(occ)
+    dense = volume_block_costs(grid, PARAMS)
+    costs = sparse_costs(sparse, PARAMS)
+    every = np.arange(dense.infeasible.size)
+    real = every[real_volumes(every, grid.forest, grid.shape) > 0]
+    infeasible, units = costs.of(real)
+    np.testing.assert_array_equal(infeasible, dense.infeasible[real])
+    np.testing.assert_array_equal(units, dense.units[real])
+    assert (costs.big_m, costs.quantum, costs.unit_floor) == (
+        dense.big_m,
+        dense.quantum,
+        dense.unit_floor,
+    )
+    cell_costs, _ = ref.reference_cell_costs(occ, PARAMS.epsilon, PARAMS.lambda1, PARAMS.lambda2)
+    rng = np.random.default_rng(sum(shape))
+    for _ in range(3):
+        start, goal = (tuple(int(rng.integers(0, n)) for n in shape) for _ in range(2))
+        path, settled = sparse_finest_path(costs, start, goal)
+        assert path.cost == pytest.approx(ref.reference_finest_cost(cell_costs, start, goal))
+        assert path.feasible == (path.cost < costs.big_m) and settled >= len(path.nodes)
+        refinements = list(
+            volume_refinements(sparse, sparse_thresholds(sparse), costs, start, goal)
+        )
+        exact = [r.path.exact_cost for r in refinements]
+        assert exact == sorted(exact, reverse=True)
+        assert all(r.path.feasible == (r.path.cost < costs.big_m) for r in refinements)
+        assert refinements[-1].optimal and refinements[-1].path.exact_cost == path.exact_cost
+        assert refinements[-1].vertices == grid.real_cells
+        assert refinements[-1].epsilon_obstacles == int((occ > PARAMS.epsilon).sum())
+        for refinement in refinements[:-1]:
+            blocks_now = _blocks(refinement.leaves, grid)
+            assert refinement.path.cost == pytest.approx(
+                ref.reference_abstract_cost(blocks_now, cell_costs, start, goal), rel=1e-12
+            )

@@ -1,0 +1,370 @@
+"""A map in d dimensions held by its non-uniform nodes: memory that follows the structure.
+
+Paper, Def. ``def:nodeHyperCube`` and eq. 11 (``eq:node-wiseDeltaL``): a node whose real
+cells all have one occupancy has ``Delta I_Y = 0`` below it, so Q-tree search never
+expands it (Prop. ``thm:convQtreeSearch``), and its cost is its volume times one cell's.
+A voxel map such as Moving AI's A1 (896 x 390 x 255 = 89 M voxels, 123 k blocked) is
+nearly all such nodes. So a :class:`SparseForest` keeps only the *explicit* nodes: the
+map's own blocks (aligned cubes with one probability each, as :mod:`mapio` reads them)
+and their ancestors, which are the only nodes that can be non-uniform. Every other node
+holds the map's default probability throughout.
+
+Built bottom-up, a depth at a time: the explicit nodes of a depth are its blocks and
+the parents of the explicit nodes below; a parent's sums (eq. 11's ``p(n)``,
+``sum p(x) p(y|x)``, ``E(n) = p(n) h(p(y|n))`` and the children's ``F(c) = -p(c) log2
+p(c)``) are its explicit children's plus, for the others, the default's times their real
+volume. The work and memory are the explicit nodes' (a few per blocked voxel), never the
+box's: the uniform prior over the real cells (the paper's example) is the only prior.
+
+The numbering is the forest's (:mod:`planner_core.numbering`); explicit nodes are kept
+sorted by id, and tables over them are indexed by position (``np.searchsorted``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner_core.costs import CostParameters, cell_tables, cost_quantum
+from planner_core.errors import InvalidInputError
+from planner_core.grid import real_volumes, tile_forest
+from planner_core.numbering import (
+    Forest,
+    forest_children,
+    forest_offsets,
+    forest_parents,
+)
+from planner_core.qtree import ExpansionThresholds, listed_thresholds
+
+__all__ = ["SparseCosts", "SparseForest", "sparse_costs", "sparse_forest", "sparse_thresholds"]
+
+
+def _binary_entropies(q: np.ndarray) -> np.ndarray:
+    inside = (q > 0.0) & (q < 1.0)
+    safe = np.where(inside, q, 0.5)
+    return np.where(inside, -(safe * np.log2(safe) + (1.0 - safe) * np.log2(1.0 - safe)), 0.0)
+
+
+def _mass_entropies(m: np.ndarray) -> np.ndarray:
+    return np.where(m > 0.0, -m * np.log2(np.where(m > 0.0, m, 1.0)), 0.0)
+
+
+@dataclass(frozen=True, eq=False)
+class SparseForest:
+    """The explicit nodes of a d-dimensional map and their information tables.
+
+    Attributes
+    ----------
+    forest : Forest
+        The tiles (:func:`planner_core.grid.tile_forest` of ``shape``).
+    shape : tuple of int
+        The map's cells along each axis.
+    default : float
+        p(occupied) of every cell no explicit node gives another value.
+    nodes : ndarray of int64
+        The explicit nodes' ids, ascending.
+    value : ndarray of float64
+        Per explicit node, its cells' occupancy when it is uniform, NaN when not.
+    delta_i_y, delta_i_x : ndarray of float64
+        Eq. 11's tables per explicit node (0 for uniform nodes and cells), in bits.
+    """
+
+    forest: Forest
+    shape: tuple[int, ...]
+    default: float
+    nodes: np.ndarray
+    value: np.ndarray
+    delta_i_y: np.ndarray
+    delta_i_x: np.ndarray
+
+    @property
+    def real_cells(self) -> int:
+        return int(np.prod(self.shape))
+
+    @property
+    def nbytes(self) -> int:
+        return sum(a.nbytes for a in (self.nodes, self.value, self.delta_i_y, self.delta_i_x))
+
+    def positions(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Where node ids sit among the explicit nodes, and which of them are explicit."""
+        ids = np.asarray(ids, dtype=np.int64)
+        at = np.minimum(np.searchsorted(self.nodes, ids), max(self.nodes.size - 1, 0))
+        found = self.nodes[at] == ids if self.nodes.size else np.zeros(ids.shape, dtype=bool)
+        return at, found
+
+
+def _tile_sized(
+    blocks: np.ndarray, values: np.ndarray, levels: int, shape: tuple[int, ...]
+) -> tuple[np.ndarray, np.ndarray]:
+    """The blocks with each one larger than a tile cut into the tiles it covers in the box."""
+    large = blocks[:, -1] > levels
+    if not large.any():
+        return blocks, values
+    pieces, piece_values = [blocks[~large]], [values[~large]]
+    side = 1 << levels
+    for block, value in zip(blocks[large], values[large], strict=True):
+        corner, size = block[:-1], 1 << int(block[-1])
+        ends = np.minimum(corner + size, shape)
+        axes = [np.arange(c, e, side) for c, e in zip(corner, ends, strict=True)]
+        corners = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(shape))
+        pieces.append(np.column_stack([corners, np.full(len(corners), levels)]))
+        piece_values.append(np.full(len(corners), value))
+    return np.concatenate(pieces).astype(np.int64), np.concatenate(piece_values)
+
+
+def sparse_forest(
+    blocks: np.ndarray, values: np.ndarray, default: float, shape: tuple[int, ...]
+) -> SparseForest:
+    """The explicit nodes of a map given as disjoint aligned blocks, and their tables.
+
+    Parameters
+    ----------
+    blocks : ndarray of int64, shape (n, d + 1)
+        Rows ``(corner_1, ..., corner_d, log2_side)``: cubes of side ``2^log2_side`` whose
+        corners are multiples of the side, inside the box, disjoint (``mapio``'s
+        ``VoxelMap.blocks`` in 3-D).
+    values : ndarray of float64, shape (n,)
+        p(occupied) of each block's cells, in [0, 1].
+    default : float
+        p(occupied) of every other cell.
+    shape : tuple of int
+        The map's cells along each axis.
+
+    Returns
+    -------
+    SparseForest
+
+    Raises
+    ------
+    InvalidInputError
+        ``field="occupancy"`` for a value outside [0, 1].
+    """
+    shape = tuple(int(n) for n in shape)
+    forest = tile_forest(shape)
+    levels = forest.levels
+    offsets = forest_offsets(forest)
+    blocks = np.asarray(blocks, dtype=np.int64).reshape(-1, len(shape) + 1)
+    values = np.asarray(values, dtype=np.float64)
+    if not (np.all(values >= 0.0) and np.all(values <= 1.0) and 0.0 <= default <= 1.0):
+        raise InvalidInputError("occupancy", "occupancies must be finite and in [0, 1]")
+    blocks, values = _tile_sized(blocks, values, levels, shape)
+    log_sides = blocks[:, -1]
+    real = float(np.prod(shape))
+    depth_of_block = levels - log_sides
+    # Per depth: explicit ids and their sums (mass, occupied, own E, own F, lo, hi).
+    by_depth: dict[int, tuple[np.ndarray, ...]] = {}
+    below = None
+    for depth in range(levels, -1, -1):
+        mine = depth_of_block == depth
+        corner = blocks[mine, :-1] >> (levels - depth)
+        block_ids = offsets[depth] + np.ravel_multi_index(
+            tuple(corner.T), forest.level_shape(depth)
+        )
+        block_mass = real_volumes(block_ids, forest, shape) / real
+        block_value = values[mine]
+        stats = [
+            block_mass,
+            block_mass * block_value,
+            block_mass * _binary_entropies(block_value),
+            _mass_entropies(block_mass),
+            block_value.copy(),
+            block_value.copy(),
+        ]
+        ids = block_ids
+        dy = np.zeros(ids.size)
+        dx = np.zeros(ids.size)
+        if below is not None and below[0].size:
+            parents = np.unique(forest_parents(below[0], forest))
+            children = forest_children(parents, forest)  # (p, 2^d)
+            child_mass = real_volumes(children, forest, shape) / real
+            at = np.searchsorted(below[0], children)
+            at = np.minimum(at, below[0].size - 1)
+            explicit = below[0][at] == children
+            implicit_mass = np.where(explicit, 0.0, child_mass)
+            implicit = implicit_mass.sum(axis=1)
+            # Explicit children's sums, per parent (the children of one parent are
+            # contiguous among the sorted ids below).
+            group = np.searchsorted(parents, forest_parents(below[0], forest))
+            sums = [np.bincount(group, weights=s, minlength=parents.size) for s in below[1:5]]
+            mass = sums[0] + implicit
+            occupied = sums[1] + implicit * default
+            child_info = sums[2] + implicit * _binary_entropies(np.array(default))
+            child_spread = sums[3] + _mass_entropies(implicit_mass).sum(axis=1)
+            lo = np.full(parents.size, np.inf)
+            hi = np.full(parents.size, -np.inf)
+            np.minimum.at(lo, group, below[5])
+            np.maximum.at(hi, group, below[6])
+            has_default = (implicit_mass > 0.0).any(axis=1)
+            lo = np.where(has_default, np.minimum(lo, default), lo)
+            hi = np.where(has_default, np.maximum(hi, default), hi)
+            q = np.clip(np.divide(occupied, mass, out=np.zeros_like(mass), where=mass > 0.0), 0, 1)
+            own_info = mass * _binary_entropies(q)
+            own_spread = _mass_entropies(mass)
+            same = lo == hi
+            relevant = np.where(same | (own_info - child_info < 0.0), 0.0, own_info - child_info)
+            split = np.maximum(child_spread - own_spread, 0.0)
+            parent_stats = [mass, occupied, own_info, own_spread, lo, hi]
+            ids = np.concatenate([block_ids, parents])
+            stats = [np.concatenate([a, b]) for a, b in zip(stats, parent_stats, strict=True)]
+            dy = np.concatenate([dy, np.minimum(relevant, split)])
+            dx = np.concatenate([dx, split])
+        order = np.argsort(ids, kind="stable")
+        ids = ids[order]
+        stats = [s[order] for s in stats]
+        by_depth[depth] = (ids, dy[order], dx[order], stats[4], stats[5])
+        below = (ids, *stats)
+    nodes = np.concatenate([by_depth[k][0] for k in range(levels + 1)])
+    delta_y = np.concatenate([by_depth[k][1] for k in range(levels + 1)])
+    delta_x = np.concatenate([by_depth[k][2] for k in range(levels + 1)])
+    lo = np.concatenate([by_depth[k][3] for k in range(levels + 1)])
+    hi = np.concatenate([by_depth[k][4] for k in range(levels + 1)])
+    value = np.where(lo == hi, lo, np.nan)
+    return SparseForest(
+        forest=forest,
+        shape=shape,
+        default=float(default),
+        nodes=nodes,
+        value=value,
+        delta_i_y=delta_y,
+        delta_i_x=delta_x,
+    )
+
+
+def sparse_thresholds(sparse: SparseForest) -> ExpansionThresholds:
+    """``beta*_n`` for the explicit nodes (eqs. 12-13), indexed by their positions in
+    :attr:`SparseForest.nodes`; every other node is uniform, and never expanded
+    (:func:`planner_core.qtree.listed_thresholds`)."""
+    return listed_thresholds(sparse.nodes, sparse.delta_i_y, sparse.delta_i_x, sparse.forest)
+
+
+@dataclass(frozen=True, eq=False)
+class SparseCosts:
+    """Block costs (eq. 15) of a :class:`SparseForest` for one (epsilon, lambda): exact pairs
+    ``(infeasible cells, feasible quanta)`` per explicit node, and one cell's for the rest
+    (:class:`planner_core.costs.BlockCosts`'s meaning, its attributes where they agree).
+
+    Attributes
+    ----------
+    infeasible, units : ndarray of int64
+        Per explicit node (positions in :attr:`SparseForest.nodes`).
+    cell_infeasible, cell_units : ndarray of int64
+        Per explicit node, one of its cells' when it is uniform (0 when mixed).
+    default_infeasible, default_units : int
+        One default cell's.
+    unit_floor : int
+        The cheapest feasible cell, in quanta (0 when none is).
+    params : CostParameters
+    big_m, quantum : float
+    layout : Forest
+    shape : tuple of int
+    """
+
+    sparse: SparseForest
+    infeasible: np.ndarray
+    units: np.ndarray
+    cell_infeasible: np.ndarray
+    cell_units: np.ndarray
+    default_infeasible: int
+    default_units: int
+    unit_floor: int
+    params: CostParameters
+    big_m: float
+    quantum: float
+
+    @property
+    def layout(self) -> Forest:
+        return self.sparse.forest
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return self.sparse.shape
+
+    def of(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(infeasible, units)`` of any nodes, int64: an explicit node's own; otherwise its
+        real volume of one cell's, that of its nearest explicit ancestor when that is
+        uniform, the default's when there is none."""
+        ids = np.asarray(ids, dtype=np.int64)
+        at, explicit = self.sparse.positions(ids)
+        volume = real_volumes(ids, self.sparse.forest, self.sparse.shape)
+        infeasible = np.where(explicit, self.infeasible[at], volume * self.default_infeasible)
+        units = np.where(explicit, self.units[at], volume * self.default_units)
+        inside = np.flatnonzero(~explicit & (ids >= forest_offsets(self.sparse.forest)[1]))
+        above = ids[inside]
+        while inside.size:  # up to the nearest explicit ancestor, if any
+            above = forest_parents(above, self.sparse.forest)
+            up, found = self.sparse.positions(above)
+            uniform = found.copy()
+            uniform[found] = ~np.isnan(self.sparse.value[up[found]])  # else: the default's
+            held = inside[uniform]
+            infeasible[held] = volume[held] * self.cell_infeasible[up[uniform]]
+            units[held] = volume[held] * self.cell_units[up[uniform]]
+            keep = ~found & (above >= forest_offsets(self.sparse.forest)[1])
+            inside, above = inside[keep], above[keep]
+        return infeasible, units
+
+    def obstacle(self, ids: np.ndarray) -> np.ndarray:
+        """Whether each block is an epsilon-obstacle (Prop. ``prop:vEpsAndObs``)."""
+        return self.of(ids)[0] > 0
+
+
+def sparse_costs(sparse: SparseForest, params: CostParameters) -> SparseCosts:
+    """The block costs of every explicit node, summed exactly from the uniform ones up.
+
+    A uniform node costs its real volume times its cell's cost; a mixed one the sum over
+    its explicit children and its other cells (the default's), a depth at a time from the
+    deepest.
+    """
+    quantum = cost_quantum(sparse.real_cells)
+    nodes, forest = sparse.nodes, sparse.forest
+    volume = real_volumes(nodes, forest, sparse.shape)
+    uniform = ~np.isnan(sparse.value)
+    cell_infeasible, cell_units = (
+        a.astype(np.int64) for a in cell_tables(np.nan_to_num(sparse.value), params, quantum)
+    )
+    (default_infeasible,), (default_units,) = (
+        a.astype(np.int64) for a in cell_tables(np.array([sparse.default]), params, quantum)
+    )
+    infeasible = np.where(uniform, volume * cell_infeasible, 0)
+    units = np.where(uniform, volume * cell_units, 0)
+    roots = int(forest_offsets(forest)[1])
+    parent = np.full(nodes.size, -1, dtype=np.int64)
+    below = nodes >= roots
+    parent[below] = np.searchsorted(nodes, forest_parents(nodes[below], forest))
+    bounds = np.searchsorted(nodes, forest_offsets(forest))
+    for depth in range(forest.levels - 1, -1, -1):
+        at = np.arange(bounds[depth], bounds[depth + 1])
+        mixed = at[~uniform[at]]
+        children = np.arange(bounds[depth + 1], bounds[depth + 2])
+        sums = []
+        for values in (volume, infeasible, units):
+            total = np.zeros(nodes.size, dtype=np.int64)
+            np.add.at(total, parent[children], values[children])  # integers: exact
+            sums.append(total[mixed])
+        rest = volume[mixed] - sums[0]
+        infeasible[mixed] = sums[1] + rest * default_infeasible
+        units[mixed] = sums[2] + rest * default_units
+    # The cheapest feasible cell, of the values covering a real cell: the largest uniform
+    # explicit nodes' and, where they leave cells, the default's.
+    largest = uniform & (volume > 0)
+    largest[below] &= ~uniform[parent[below]]
+    present = cell_units[largest]
+    if int(volume[largest].sum()) < sparse.real_cells:
+        present = np.append(present, default_units)
+    feasible_units = present[present > 0]
+    mixed = ~uniform
+    cell_infeasible[mixed] = 0
+    cell_units[mixed] = 0
+    return SparseCosts(
+        sparse=sparse,
+        infeasible=infeasible,
+        units=units,
+        cell_infeasible=cell_infeasible,
+        cell_units=cell_units,
+        default_infeasible=int(default_infeasible),
+        default_units=int(default_units),
+        unit_floor=int(feasible_units.min()) if feasible_units.size else 0,
+        params=params,
+        big_m=params.big_m(int(np.prod(forest.level_shape(forest.levels)))),
+        quantum=quantum,
+    )
