@@ -1,43 +1,39 @@
-"""3-D: Moving AI's voxel benchmark, the peer's side of issue 23's table.
+"""3-D: Moving AI's voxel benchmark, issue 23's table, the peer measured in the same run.
 
 Run from the repository root::
 
-    python bench/anytime3d_bench.py [--pairs 3] [--scales 4 2] [--full-peer] [--map FILE.3dmap]
+    python bench/anytime3d_bench.py [--pairs 3] [--scales 4 2 1] [--map FILE.3dmap]
                                     [--save FILE]
 
 The map (default ``../shared/maps/movingai3d/A1.3dmap``, 896 x 390 x 255 voxels,
-123 k blocked; see ``../shared/maps/SOURCES.md``) is read with :mod:`mapio` and made
-dense (``VoxelMap.dense``) for the peer. Its pairs come from the map's ``.3dscen``:
-both ends in the largest free component of the 6-connected voxel graph, the longest
-first by the scenario's length. Those lengths are for 26-connected moves, so they
-choose pairs and nothing else; the paper's costs are 6-connected.
+123 k blocked; see ``../shared/maps/SOURCES.md``) is read with :mod:`mapio` and prepared
+for the planner from its blocks (:mod:`planner_core.sparse`: the blocks and their
+ancestors, never the box), with the time, bytes and peak resident memory that takes; then
+made dense (``VoxelMap.dense``) for the peer. Pairs come from the map's ``.3dscen``: both
+ends in the largest free component of the 6-connected voxel graph, the longest first by
+the scenario's length. Those lengths are for 26-connected moves, so they choose pairs
+and nothing else; the paper's costs are 6-connected.
 
 The peer is scikit-image's ``MCP`` (Dijkstra on an N-dimensional array) restricted to
 the six face offsets, on c(x) of eq. 3 at the default :class:`CostParameters`
 (:func:`planner_core.occupancy_costs`), with the cells above epsilon impassable: where
 a feasible path exists its optimum is the planner's (Prop. 2: J < M exactly then).
-Its set-up (``MCP(...)``, once per map) is reported apart from each pair's search
-(``find_costs`` to the goal, then ``traceback``), as the planner's preparation is
-apart from its runs. Per pair: the search's time, the optimal cost (start and goal
-included, as the planner counts them), the path's voxels and the voxels the search
-settled. Peak resident memory is reported after the read and after the peer.
+Its set-up (``MCP(...)``, once per map) is apart from each pair's search (``find_costs``
+to the goal, then ``traceback``), as the planner's preparation is apart from its runs.
 
-The planner (:func:`planner_core.anytime.volume_refinements` on a
-:class:`~planner_core.grid.VolumeGrid`) is dense today: its tables hold every voxel of the
-padded box, which A1 at full size (89 M voxels) does not fit in the issue's 1 GiB. So the
-planner's table is measured on A1 at ``1/F`` of its resolution (``--scales``): a coarse
-voxel is blocked when any of its ``F^3`` voxels is (obstacles only grow, so a path there is
-a path at full size), the pairs are the ``.3dscen`` pairs divided by F, again the longest
-with both ends in the largest free component. Per pair, in the same run: the planner's
-first feasible path (J < M) and whole run to the optimum, its own T_W search alone, and
-MCP on the same coarse volume; the optimum must equal MCP's.
+The table is made at ``1/F`` of the map's resolution for each F of ``--scales`` (1: the
+map as read): a coarse voxel is blocked when any of its ``F^3`` voxels is, the pairs are
+the ``.3dscen`` pairs divided by F, again the longest in the largest free component. Per
+pair: the planner's first feasible path (J < M) and whole run to the optimum
+(:func:`planner_core.anytime.volume_refinements`), its own T_W search alone
+(:func:`planner_core.finest.sparse_finest_path`), and MCP; the optimum must equal MCP's.
 
 The paper's hypothesis (Sec. DISCUSSION: the benefit grows with the dimension) is put as
 the ratio first feasible / T_W search in 3-D beside the same ratio in 2-D, on a 2-D map of
-the same cells and occupancy: the coarse volume's z-slices laid side by side in a grid of
-tiles, every slice's cells as they are (so the two maps have the same number of cells and
-of blocked cells), planned by the same code with d = 2; each 3-D pair's ends are put at
-their places in their slices. ``--full-peer`` adds MCP on A1 at full size (~9 GB, ~8 min).
+the same cells and occupancy: the volume's z-slices laid side by side in a grid of tiles,
+every slice's cells as they are (so the two maps have the same number of blocked cells),
+planned by the same code with d = 2; each 3-D pair's ends are put at their places in
+their slices. At full size MCP needs ~9 GB and ~100 s a pair.
 """
 
 from __future__ import annotations
@@ -56,11 +52,8 @@ from skimage.graph import MCP
 from mapio import VoxelMap, read_voxel_map
 from planner_core import CostParameters, occupancy_costs
 from planner_core.anytime import volume_refinements
-from planner_core.costs import volume_block_costs
-from planner_core.finest import volume_finest_path
-from planner_core.grid import make_volume
-from planner_core.information import volume_information_tables
-from planner_core.qtree import expansion_thresholds
+from planner_core.finest import sparse_finest_path
+from planner_core.sparse import sparse_costs, sparse_forest, sparse_thresholds
 
 A1 = MAPS_DIR / "movingai3d" / "A1.3dmap"
 PARAMS = CostParameters()
@@ -143,37 +136,45 @@ def in_slices(voxel: Voxel, x: int, y: int, per_row: int) -> tuple[int, int]:
 
 
 class Prepared:
-    """A map prepared for the planner (any dimension), with what preparing it took."""
+    """A map prepared for the planner (any dimension, held sparsely: its blocks and their
+    ancestors), with what preparing it took."""
 
-    def __init__(self, blocked: np.ndarray) -> None:
+    def __init__(self, blocks: np.ndarray, values: np.ndarray, shape: tuple[int, ...]) -> None:
         began = time.perf_counter()
-        self.grid = make_volume(blocked.astype(np.float64))
-        tables = volume_information_tables(self.grid)
-        self.thresholds = expansion_thresholds(tables)
-        self.costs = volume_block_costs(self.grid, PARAMS)
+        self.sparse = sparse_forest(blocks, values, 0.0, shape)
+        self.thresholds = sparse_thresholds(self.sparse)
+        self.costs = sparse_costs(self.sparse, PARAMS)
         self.seconds = time.perf_counter() - began
-        self.nbytes = (
-            tables.delta_i_y.nbytes
-            + tables.delta_i_x.nbytes
-            + tables.uniform.nbytes
-            + self.thresholds.beta_star.nbytes
-            + self.thresholds.node_beta.nbytes
-            + self.thresholds.order.nbytes
-            + self.thresholds.rank.nbytes
-            + self.costs.nbytes
+        held = (
+            self.thresholds.beta_star,
+            self.thresholds.node_beta,
+            self.thresholds.order,
+            self.thresholds.rank,
+            self.costs.infeasible,
+            self.costs.units,
+            self.costs.cell_infeasible,
+            self.costs.cell_units,
         )
+        self.nbytes = self.sparse.nbytes + sum(a.nbytes for a in held)
+
+    @classmethod
+    def of_blocked(cls, blocked: np.ndarray) -> Prepared:
+        """From a boolean array: every blocked cell a block of its own."""
+        cells = np.argwhere(blocked)
+        blocks = np.column_stack([cells, np.zeros(len(cells), dtype=np.int64)])
+        return cls(blocks, np.ones(len(cells)), blocked.shape)
 
     def run(self, start: tuple[int, ...], goal: tuple[int, ...]) -> dict[str, float]:
         """The anytime run (first feasible, whole), then the T_W search alone."""
         began = time.perf_counter()
         first = first_vertices = None
-        for refinement in volume_refinements(self.grid, self.thresholds, self.costs, start, goal):
+        for refinement in volume_refinements(self.sparse, self.thresholds, self.costs, start, goal):
             if first is None and refinement.path.feasible:
                 first = time.perf_counter() - began
                 first_vertices = refinement.vertices
         whole = time.perf_counter() - began
         began = time.perf_counter()
-        optimum, settled = volume_finest_path(self.costs, self.grid, start, goal)
+        optimum, settled = sparse_finest_path(self.costs, start, goal)
         finest = time.perf_counter() - began
         assert refinement.path.exact_cost == optimum.exact_cost
         assert first is not None, "the pairs are in one free component"
@@ -202,9 +203,17 @@ def peer_search(
     return seconds, optimum, int(np.count_nonzero(np.isfinite(cumulative)))
 
 
-def planner_table(report: Report, blocked: np.ndarray, scenario: Path, scale: int, n: int) -> None:
+def planner_table(
+    report: Report,
+    blocked: np.ndarray,
+    scenario: Path,
+    scale: int,
+    n: int,
+    prepared: Prepared | None = None,
+) -> None:
     """The issue's table on the map at ``1/scale``: the planner, its T_W search and MCP in
-    3-D, and the same planner on the slices side by side in 2-D."""
+    3-D, and the same planner on the slices side by side in 2-D. ``prepared``: the map as
+    read, at full size (otherwise prepared here from ``blocked``)."""
     volume = coarse(blocked, scale)
     x, y, z = volume.shape
     pairs = long_pairs(scenario, ~volume, n, scale)
@@ -212,24 +221,24 @@ def planner_table(report: Report, blocked: np.ndarray, scenario: Path, scale: in
         f"A1 at 1/{scale}: {x} x {y} x {z} = {volume.size:,} voxels, {int(volume.sum()):,} "
         f"blocked ({volume.mean():.2%}); {len(pairs)} pairs"
     )
-    prepared = Prepared(volume)
-    report(
-        f"  planner prepared in {prepared.seconds:.1f} s, {prepared.nbytes / 2**20:,.0f} MiB "
-        f"({prepared.nbytes / volume.size:.1f} bytes per voxel; dense: every voxel of the "
-        f"padded box); peak RSS {peak_rss_mib():,.0f} MiB"
-    )
+    if prepared is None:
+        prepared = Prepared.of_blocked(volume)
+        report(
+            f"  planner prepared in {prepared.seconds:.2f} s: {prepared.sparse.nodes.size:,} "
+            f"nodes, {prepared.nbytes / 2**20:,.1f} MiB"
+        )
     costs = occupancy_costs(volume.astype(np.float64), PARAMS, np.inf)
     began = time.perf_counter()
     peer = MCP(costs, offsets=FACE_OFFSETS)
     report(f"  MCP set-up {time.perf_counter() - began:.1f} s")
     flat, per_row = slices_side_by_side(volume)
-    flat_prepared = Prepared(flat)
+    flat_prepared = Prepared.of_blocked(flat)
     flat_free = largest_component(~flat)
     report(
         f"  2-D counterpart: the {z} slices side by side, {flat.shape[0]} x {flat.shape[1]} = "
         f"{flat.size:,} cells ({flat.size - volume.size:,} of padding, blocked), "
         f"{int(flat.sum()) - (flat.size - volume.size):,} blocked; prepared in "
-        f"{flat_prepared.seconds:.1f} s"
+        f"{flat_prepared.seconds:.2f} s"
     )
     report(
         f"  {'start':>12} {'goal':>12} {'first ms':>9} {'(vert.)':>8} {'whole ms':>9} "
@@ -276,9 +285,8 @@ def main() -> None:
     parser.add_argument("--map", type=Path, default=A1, help="a Moving AI .3dmap (A1)")
     parser.add_argument("--save", type=Path, help="also write the report to this file")
     parser.add_argument(
-        "--scales", type=int, nargs="*", default=[4, 2], help="planner table at 1/F (4 2)"
+        "--scales", type=int, nargs="*", default=[4, 2, 1], help="the table at 1/F (4 2 1)"
     )
-    parser.add_argument("--full-peer", action="store_true", help="MCP on the map at full size")
     args = parser.parse_args()
     report = Report()
     for line in describe_machine():
@@ -288,6 +296,9 @@ def main() -> None:
     data = args.map.read_bytes()
     voxel_map = read_voxel_map(data, max_voxels=None, max_blocks=None)
     read_s = time.perf_counter() - began
+    prepared = Prepared(voxel_map.blocks, voxel_map.probabilities, voxel_map.shape)
+    assert voxel_map.default == 0.0, "a .3dmap's unlisted voxels are free"
+    prepared_rss = peak_rss_mib()
     began = time.perf_counter()
     occupancy = voxel_map.dense(voxel_map.total_voxels)
     dense_s = time.perf_counter() - began
@@ -300,6 +311,13 @@ def main() -> None:
         f"peak RSS {peak_rss_mib():,.0f} MiB"
     )
 
+    report(
+        f"planner: read and prepared (sparse: the blocks and their ancestors) in "
+        f"{read_s + prepared.seconds:.2f} s, {prepared.sparse.nodes.size:,} nodes, "
+        f"{prepared.nbytes / 2**20:,.1f} MiB ({prepared.nbytes / voxels:.3f} bytes per voxel, "
+        f"{prepared.nbytes / prepared.sparse.nodes.size:.0f} per node); peak RSS after "
+        f"reading and preparing {prepared_rss:,.0f} MiB"
+    )
     for side in (16, 32, 64):
         held, tiles = tiles_with_blocked_voxels(voxel_map, side)
         report(
@@ -309,39 +327,12 @@ def main() -> None:
     report()
     blocked = occupancy > PARAMS.epsilon
     scenario = Path(f"{args.map}.3dscen")
+    del occupancy
     for scale in args.scales:
-        planner_table(report, blocked, scenario, scale, args.pairs)
-    if args.full_peer:
-        full_peer(report, occupancy, scenario, args.pairs)
+        full = prepared if scale == 1 else None
+        planner_table(report, blocked, scenario, scale, args.pairs, full)
     if args.save:
         report.save(args.save)
-
-
-def full_peer(report: Report, occupancy: np.ndarray, scenario: Path, n: int) -> None:
-    """MCP on the map at full size: what the planner's full-size table will be set against."""
-    voxels = occupancy.size
-    pairs = long_pairs(scenario, occupancy <= PARAMS.epsilon, n)
-    costs = occupancy_costs(occupancy, PARAMS, np.inf)
-    began = time.perf_counter()
-    peer = MCP(costs, offsets=FACE_OFFSETS)
-    report(f"full size: MCP set-up {time.perf_counter() - began:.1f} s")
-    report(
-        f"{'start':>15} {'goal':>15} {'26-len':>7} {'MCP s':>7} {'optimal cost':>13} "
-        f"{'settled':>10}"
-    )
-    seconds = []
-    for start, goal, length in pairs:
-        mcp_s, optimum, settled = peer_search(peer, costs, start, goal)
-        seconds.append(mcp_s)
-        report(
-            f"{','.join(map(str, start)):>15} {','.join(map(str, goal)):>15} {length:7.1f} "
-            f"{mcp_s:7.1f} {optimum:13.6f} {settled:10,d}"
-        )
-    report(
-        f"MCP per pair: median {statistics.median(seconds):.1f} s, worst {max(seconds):.1f} s; "
-        f"peak RSS {peak_rss_mib():,.0f} MiB ({peak_rss_mib() * 2**20 / voxels:.0f} bytes "
-        f"per voxel)"
-    )
 
 
 if __name__ == "__main__":

@@ -76,11 +76,12 @@ from planner_core.corridor import CorridorSearch
 from planner_core.costs import BlockCosts
 from planner_core.feasibility import mixed_blocks
 from planner_core.finest import (
+    FOUND,
     NO_BOUND,
     RUNNING,
     FinestSearch,
     LeastObstacleSearch,
-    sparse_finest_path,
+    SparseFinestSearch,
     volume_finest_path,
 )
 from planner_core.graph import LeafRaster, paint_leaves
@@ -618,11 +619,16 @@ def volume_refinements(
     betas = default_schedule(thresholds) if schedule is None else checked_betas(schedule)
     leaves = tile_roots(grid)
     best = None
+    finest = SparseFinestSearch(costs, start, goal) if isinstance(grid, SparseForest) else None
     for beta in itertools.chain([1.0], betas):  # T_1: the tile roots
         kept, created = thresholds.grow(leaves, thresholds.expanded_count(beta), grid)
         leaves = np.sort(np.concatenate([kept, created]))
         label = TreeLabel(TreeKind.T_BETA, beta)
         while True:
+            # The T_W search first, as much work as the tree's search will do.
+            if finest is not None and finest.advance(max(FINEST_SLICE, leaves.size)) == FOUND:
+                yield _finest_volume_refinement(finest.path(), costs, grid, began)
+                return
             path, _ = volume_shortest_path(leaves, costs, grid, start, goal)
             if best is None or path.exact_cost < best:
                 best = path.exact_cost
@@ -635,13 +641,20 @@ def volume_refinements(
             split = real_child_nodes(mixed, grid)
             leaves = np.sort(np.concatenate([np.setdiff1d(leaves, mixed), split]))
             label = TreeLabel(TreeKind.REFINED, beta, MIXED_ON_PATH)
-    if isinstance(grid, SparseForest):
-        path, _ = sparse_finest_path(costs, start, goal)
-        cells = np.empty(0, dtype=np.int64)  # every cell: not listed on a sparse map
+    if finest is not None:
+        finest.advance(NO_BOUND)
+        path = finest.path()
     else:
         path, _ = volume_finest_path(costs, grid, start, goal)
-        cells = finest_leaves(grid)
-    yield _volume_refinement(TreeLabel(TreeKind.T_W), cells, path, costs, grid, began)
+    yield _finest_volume_refinement(path, costs, grid, began)
+
+
+def _finest_volume_refinement(
+    path: Path, costs: BlockCosts | SparseCosts, grid: VolumeGrid | SparseForest, began: float
+) -> Refinement:
+    """T_W's optimum; a sparse map's T_W lists no leaves (they are its cells)."""
+    cells = np.empty(0, dtype=np.int64) if isinstance(grid, SparseForest) else finest_leaves(grid)
+    return _volume_refinement(TreeLabel(TreeKind.T_W), cells, path, costs, grid, began)
 
 
 def _obstacle_leaves(

@@ -80,6 +80,7 @@ __all__ = [
     "FinestSearch",
     "FinestWorkspace",
     "LeastObstacleSearch",
+    "SparseFinestSearch",
     "finest_path",
     "sparse_finest_path",
     "volume_finest_path",
@@ -694,6 +695,8 @@ def _cell_astar(infeasible, units, shape, unit_floor, source, target):
     keys, items = heap_empty(1024)
     best_k[source], best_u[source] = infeasible[source], units[source]
     size = heap_push(keys, items, 0, best_k[source], best_u[source], source)
+    # An obstacle goal is entered last and carries no units (see _sparse_advance).
+    goal_k = min(infeasible[target], 1)
     settled = 0
     while size > 0:
         _, _, v, size = heap_pop(keys, items, size)
@@ -726,7 +729,9 @@ def _cell_astar(infeasible, units, shape, unit_floor, source, target):
                     ahead = distance + (
                         1 if abs(along - goal[axis]) > abs(here[axis] - goal[axis]) else -1
                     )
-                    size = heap_push(keys, items, size, wk, wu + unit_floor * ahead, w)
+                    obstacles = goal_k if w != target else 0
+                    units_ahead = unit_floor * max(ahead - goal_k, 0)
+                    size = heap_push(keys, items, size, wk + obstacles, wu + units_ahead, w)
     return predecessor_chain(pred, target), best_k[target], best_u[target], settled
 
 
@@ -792,51 +797,75 @@ def _cell_cost(
     return default_k, default_u
 
 
+class _SparseCells(NamedTuple):
+    """What a cell's cost is read from on a sparse map (:func:`_cell_cost`), and the box."""
+
+    shape: tuple
+    strides: np.ndarray
+    nodes: np.ndarray
+    mixed: np.ndarray
+    cell_k: np.ndarray
+    cell_u: np.ndarray
+    default_k: int
+    default_u: int
+    levels: int
+    tiles: tuple
+    unit_floor: int
+
+
+@numba.njit(cache=True, inline="always")
+def _cost_of(cell, cells):
+    return _cell_cost(
+        cell, cells.strides, cells.nodes, cells.mixed, cells.cell_k, cells.cell_u,
+        cells.default_k, cells.default_u, cells.levels, cells.tiles,
+    )  # fmt: skip
+
+
 @numba.njit(cache=True, nogil=True)
-def _sparse_astar(
-    shape, nodes, mixed, cell_k, cell_u, default_k, default_u, levels, tiles, unit_floor,
-    source, target, feasible_only,
-):  # fmt: skip
-    """A* over the real cells of a sparse map, labels in hash maps. ``feasible_only``: never
-    enter an epsilon-obstacle, keys ``(g + h, -g)`` on units alone; otherwise exact pairs
-    ``(infeasible, units + h)``."""
+def _sparse_begin(cells, source, target, feasible_only):
+    """A fresh search's labels (hash maps) and heap, the source pushed."""
+    best_k = Dict.empty(key_type=types.int64, value_type=types.int64)
+    best_u = Dict.empty(key_type=types.int64, value_type=types.int64)
+    pred = Dict.empty(key_type=types.int64, value_type=types.int64)
+    closed = Dict.empty(key_type=types.int64, value_type=types.boolean)
+    keys, items = heap_empty(1024)
+    k0, u0 = _cost_of(source, cells)
+    best_k[source], best_u[source], pred[source] = k0, u0, -1
+    if feasible_only:
+        # An obstacle end: no feasible path, and the search would flood the free space.
+        ends_free = k0 == 0 and _cost_of(target, cells)[0] == 0
+        size = heap_push(keys, items, 0, u0, -u0, source) if ends_free else 0
+    else:
+        size = heap_push(keys, items, 0, k0, u0, source)
+    return best_k, best_u, pred, closed, keys, items, size
+
+
+@numba.njit(cache=True, nogil=True)
+def _sparse_advance(cells, target, feasible_only, budget, labels, keys, items, size):
+    """Settle up to ``budget`` cells; return the state (RUNNING, FOUND or EXHAUSTED), the
+    cells settled and the heap (its arrays may have grown)."""
+    best_k, best_u, pred, closed = labels
+    shape = cells.shape
+    strides = cells.strides
     ndim = len(shape)
-    strides = np.empty(ndim, dtype=np.int64)
-    stride = 1
-    for axis in range(ndim - 1, -1, -1):
-        strides[axis] = stride
-        stride *= shape[axis]
     goal = np.empty(ndim, dtype=np.int64)
     here = np.empty(ndim, dtype=np.int64)
     rest = target
     for axis in range(ndim):
         goal[axis] = rest // strides[axis]
         rest -= goal[axis] * strides[axis]
-    best_k = Dict.empty(key_type=types.int64, value_type=types.int64)
-    best_u = Dict.empty(key_type=types.int64, value_type=types.int64)
-    pred = Dict.empty(key_type=types.int64, value_type=types.int64)
-    closed = Dict.empty(key_type=types.int64, value_type=types.boolean)
-    keys, items = heap_empty(1024)
-    k0, u0 = _cell_cost(
-        source, strides, nodes, mixed, cell_k, cell_u, default_k, default_u, levels, tiles
-    )
-    best_k[source], best_u[source], pred[source] = k0, u0, -1
-    size = (
-        heap_push(keys, items, 0, k0, u0, source)
-        if not feasible_only
-        else heap_push(keys, items, 0, u0, -u0, source)
-    )
+    # An obstacle goal is entered last and carries no units: one obstacle cell ahead of
+    # every other label, and one cell fewer of units (so the estimate stays consistent).
+    goal_k = 0 if feasible_only else min(_cost_of(target, cells)[0], 1)
     settled = 0
-    found = False
-    while size > 0:
+    while size > 0 and settled < budget:
         _, _, v, size = heap_pop(keys, items, size)
         if v in closed:
             continue
         closed[v] = True
         settled += 1
         if v == target:
-            found = True
-            break
+            return FOUND, settled, keys, items, size
         if size + 2 * ndim > items.shape[0]:
             keys, items = heap_reserve(keys, items, size, 2 * ndim)
         rest = v
@@ -854,9 +883,7 @@ def _sparse_astar(
                 w = v + step * strides[axis]
                 if w in closed:
                     continue
-                ck, cu = _cell_cost(
-                    w, strides, nodes, mixed, cell_k, cell_u, default_k, default_u, levels, tiles
-                )
+                ck, cu = _cost_of(w, cells)
                 if feasible_only and ck > 0:
                     continue
                 wk, wu = vk + ck, vu + cu
@@ -864,13 +891,18 @@ def _sparse_astar(
                     continue
                 best_k[w], best_u[w], pred[w] = wk, wu, v
                 closer = abs(along - goal[axis]) < abs(here[axis] - goal[axis])
-                estimate = unit_floor * (distance - 1 if closer else distance + 1)
+                ahead = distance - 1 if closer else distance + 1
                 if feasible_only:
-                    size = heap_push(keys, items, size, wu + estimate, -wu, w)
+                    size = heap_push(keys, items, size, wu + cells.unit_floor * ahead, -wu, w)
                 else:
-                    size = heap_push(keys, items, size, wk, wu + estimate, w)
-    if not found:
-        return np.empty(0, dtype=np.int64), 0, 0, settled, False
+                    obstacles = goal_k if w != target else 0
+                    units_ahead = cells.unit_floor * max(ahead - goal_k, 0)
+                    size = heap_push(keys, items, size, wk + obstacles, wu + units_ahead, w)
+    return (RUNNING if size > 0 else EXHAUSTED), settled, keys, items, size
+
+
+@numba.njit(cache=True, nogil=True)
+def _sparse_chain(pred, target):
     count = 0
     v = target
     while v >= 0:
@@ -881,13 +913,76 @@ def _sparse_astar(
     for at in range(count - 1, -1, -1):
         chain[at] = v
         v = pred[v]
-    return chain, best_k[target], best_u[target], settled, True
+    return chain
+
+
+class SparseFinestSearch:
+    """The T_W search (eq. 1) on a sparse map, in slices of settled cells.
+
+    A feasible-only A* first (keys ``(g + h, -g)``); if it exhausts without the goal, no
+    feasible path exists (or an end is an epsilon-obstacle), and the least-obstacle search
+    with exact pairs runs instead. :meth:`advance` settles up to a budget of cells and
+    says RUNNING, FOUND or EXHAUSTED (only when the goal cannot be reached at all).
+    """
+
+    def __init__(self, costs: SparseCosts, start: tuple[int, ...], goal: tuple[int, ...]) -> None:
+        sparse = costs.sparse
+        forest = sparse.forest
+        strides = np.cumprod((1,) + sparse.shape[:0:-1])[::-1].astype(np.int64)
+        self.costs = costs
+        self.cells = _SparseCells(
+            sparse.shape, np.ascontiguousarray(strides), sparse.nodes, np.isnan(sparse.value),
+            costs.cell_infeasible, costs.cell_units, costs.default_infeasible,
+            costs.default_units, forest.levels, forest.tiles, costs.unit_floor,
+        )  # fmt: skip
+        self.source, self.target = (
+            int(np.ravel_multi_index(cell, sparse.shape)) for cell in (start, goal)
+        )
+        self.feasible_only = True
+        self.settled = 0
+        self.state = RUNNING
+        self._begin()
+
+    def _begin(self) -> None:
+        *labels, self.keys, self.items, self.size = _sparse_begin(
+            self.cells, self.source, self.target, self.feasible_only
+        )
+        self.labels = tuple(labels)
+
+    def advance(self, budget: int) -> int:
+        """Settle up to ``budget`` more cells; the search's state after."""
+        while self.state == RUNNING and budget > 0:
+            state, settled, self.keys, self.items, self.size = _sparse_advance(
+                self.cells, self.target, self.feasible_only, budget, self.labels,
+                self.keys, self.items, self.size,
+            )  # fmt: skip
+            self.settled += settled
+            budget -= settled
+            if state == EXHAUSTED and self.feasible_only:
+                self.feasible_only = False  # no feasible path: the fewest obstacle cells
+                self._begin()
+                state = RUNNING
+            self.state = state
+        return self.state
+
+    def path(self) -> Path:
+        """The optimum, once FOUND."""
+        best_k, best_u, pred, _ = self.labels
+        chain = _sparse_chain(pred, self.target)
+        forest = self.costs.sparse.forest
+        padded = np.ravel_multi_index(
+            np.unravel_index(chain, self.costs.sparse.shape), forest.level_shape(forest.levels)
+        )
+        nodes = level_offsets(forest)[forest.levels] + padded
+        exact = (int(best_k[self.target]), int(best_u[self.target]))
+        return Path.of(nodes, exact, self.costs)
 
 
 def sparse_finest_path(
     costs: SparseCosts, start: tuple[int, ...], goal: tuple[int, ...]
 ) -> tuple[Path, int]:
-    """The optimal path on T_W (eq. 1) of a sparse map, and the cells settled.
+    """The optimal path on T_W (eq. 1) of a sparse map, and the cells settled
+    (:class:`SparseFinestSearch` run to its end).
 
     Parameters
     ----------
@@ -903,21 +998,6 @@ def sparse_finest_path(
     settled : int
         Over both searches, when the feasible one could not reach the goal.
     """
-    sparse = costs.sparse
-    forest = sparse.forest
-    mixed = np.isnan(sparse.value)
-    cell_k, cell_u = costs.cell_infeasible, costs.cell_units
-    ends = [int(np.ravel_multi_index(cell, sparse.shape)) for cell in (start, goal)]
-    arguments = (
-        sparse.shape, sparse.nodes, mixed, cell_k, cell_u, costs.default_infeasible,
-        costs.default_units, forest.levels, forest.tiles, costs.unit_floor, *ends,
-    )  # fmt: skip
-    chain, found_k, found_u, settled, found = _sparse_astar(*arguments, True)
-    if not found:
-        chain, found_k, found_u, more, found = _sparse_astar(*arguments, False)
-        settled += more
-    padded = np.ravel_multi_index(
-        np.unravel_index(chain, sparse.shape), forest.level_shape(forest.levels)
-    )
-    nodes = level_offsets(forest)[forest.levels] + padded
-    return Path.of(nodes, (int(found_k), int(found_u)), costs), int(settled)
+    search = SparseFinestSearch(costs, start, goal)
+    search.advance(NO_BOUND)
+    return search.path(), search.settled

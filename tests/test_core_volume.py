@@ -14,9 +14,15 @@ import numpy as np
 import pytest
 
 from planner_core.anytime import volume_refinements
+from planner_core.budget import FINEST_SLICE
 from planner_core.costs import CostParameters, block_costs, volume_block_costs
 from planner_core.errors import InvalidInputError
-from planner_core.finest import sparse_finest_path
+from planner_core.finest import (
+    RUNNING,
+    SparseFinestSearch,
+    sparse_finest_path,
+    volume_finest_path,
+)
 from planner_core.graph import face_graph, holding_leaf
 from planner_core.grid import VolumeGrid, finest_leaves, make_grid, make_volume, real_volumes
 from planner_core.information import information_tables, volume_information_tables
@@ -405,3 +411,86 @@ def test_sparse_costs_searches_and_loop_are_the_dense_ones(shape, default):
             assert refinement.path.cost == pytest.approx(
                 ref.reference_abstract_cost(blocks_now, cell_costs, start, goal), rel=1e-12
             )
+
+
+def _wall_map(shape: tuple[int, int, int], gap: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Blocks of one voxel each: a wall across x = n/2 (with a 2 x 2 hole at the far
+    corner when ``gap``)."""
+    x = shape[0] // 2
+    wall = np.zeros(shape[1:], dtype=bool)
+    wall[:, :] = True
+    if gap:
+        wall[-2:, -2:] = False
+    cells = np.argwhere(wall)
+    blocks = np.column_stack([np.full(len(cells), x), cells, np.zeros(len(cells), dtype=int)])
+    return blocks, np.ones(len(cells))
+
+
+def test_sparse_loop_races_the_finest_search():
+    """On a sparse map the T_W search advances before each tree by as much work as the
+    tree's search: in open space it ends first and is the only refinement; behind a wall
+    it needs more, the trees' paths come first, and J still never rises to the optimum."""
+    shape = (64, 64, 64)
+    open_blocks = np.array([[40, 5, 5, 0]])
+    sparse = sparse_forest(open_blocks, np.ones(1), 0.0, shape)
+    costs = sparse_costs(sparse, PARAMS)
+    start, goal = (1, 60, 2), (62, 3, 61)
+    refinements = list(volume_refinements(sparse, sparse_thresholds(sparse), costs, start, goal))
+    assert [r.optimal for r in refinements] == [True]
+    assert (
+        refinements[0].path.exact_cost[0] == 0
+        and len(refinements[0].path.nodes) == 1 + 61 + 57 + 59
+    )
+
+    blocks, values = _wall_map(shape, gap=True)
+    sparse = sparse_forest(blocks, values, 0.0, shape)
+    costs = sparse_costs(sparse, PARAMS)
+    start, goal = (10, 2, 2), (54, 3, 3)  # the hole is at y, z in {62, 63}
+    refinements = list(volume_refinements(sparse, sparse_thresholds(sparse), costs, start, goal))
+    search = SparseFinestSearch(costs, start, goal)
+    assert search.advance(FINEST_SLICE) == RUNNING  # more than one slice
+    assert not refinements[0].optimal and refinements[-1].optimal
+    assert any(r.path.feasible and not r.optimal for r in refinements)
+    exact = [r.path.exact_cost for r in refinements]
+    assert exact == sorted(exact, reverse=True)
+    optimum, _ = sparse_finest_path(costs, start, goal)
+    assert refinements[-1].path.exact_cost == optimum.exact_cost
+    # Around the wall through the hole: 44 steps in x, 60 + 59 in each of y and z.
+    assert len(optimum.nodes) == 1 + 44 + 2 * (60 + 59)
+
+
+def test_sparse_search_with_an_obstacle_end_does_not_flood():
+    """A goal inside an obstacle has no feasible path: the least-obstacle search runs at
+    once (it enters the obstacle once), without flooding the free space first."""
+    shape = (64, 64, 64)
+    blocks, values = _wall_map(shape, gap=False)
+    sparse = sparse_forest(blocks, values, 0.0, shape)
+    costs = sparse_costs(sparse, PARAMS)
+    path, settled = sparse_finest_path(costs, (2, 2, 2), (32, 2, 2))
+    assert path.exact_cost[0] == 1 and not path.feasible
+    assert len(path.nodes) == 31  # straight in
+    assert settled < 64 * 64  # the free side holds 32 x 64 x 64 cells
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_finest_searches_into_obstacles_are_optimal(seed):
+    """Goals (and starts) inside epsilon-obstacles: both T_W searches, dense and sparse,
+    find the reference's least-obstacle optimum (the fewest obstacle cells, then the
+    cheapest), whose last cell carries no units: the estimate must allow for it."""
+    shape = (12, 10, 9)
+    blocks, values, occ = _block_map(shape, 0.2, seed=100 + seed, tries=120)
+    grid = make_volume(occ)
+    dense = volume_block_costs(grid, PARAMS)
+    costs = sparse_costs(sparse_forest(blocks, values, 0.2, shape), PARAMS)
+    cell_costs, _ = ref.reference_cell_costs(occ, PARAMS.epsilon, PARAMS.lambda1, PARAMS.lambda2)
+    walls = np.argwhere(occ > PARAMS.epsilon)
+    free = np.argwhere(occ <= PARAMS.epsilon)
+    rng = np.random.default_rng(seed)
+    for ends in ((free, walls), (walls, walls), (walls, free)):
+        start, goal = (tuple(int(v) for v in e[rng.integers(len(e))]) for e in ends)
+        expected = ref.reference_finest_cost(cell_costs, start, goal)
+        for path, _ in (
+            volume_finest_path(dense, grid, start, goal),
+            sparse_finest_path(costs, start, goal),
+        ):
+            assert path.cost == pytest.approx(expected, rel=1e-12)
