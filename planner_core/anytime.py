@@ -74,6 +74,7 @@ from planner_core.budget import (
 )
 from planner_core.corridor import CorridorSearch
 from planner_core.costs import BlockCosts
+from planner_core.errors import InvalidInputError
 from planner_core.feasibility import mixed_blocks
 from planner_core.finest import (
     FOUND,
@@ -607,14 +608,26 @@ def volume_refinements(
         :func:`planner_core.sparse.sparse_costs`). On a sparse map the T_W refinement lists
         no leaves (they are its cells); its ``vertices`` counts them.
     start, goal : tuple of int
-        Real cells (checked by the caller: :meth:`VolumeGrid.contains`).
+        Real cells.
     schedule : iterable of float, optional
         Increasing betas; :func:`~planner_core.schedule.default_schedule` when omitted.
 
     Yields
     ------
     Refinement
+
+    Raises
+    ------
+    InvalidInputError
+        ``field="start"`` or ``"goal"`` for a point that is not a cell of the map;
+        ``field="schedule"`` for a beta that is not > 0.
     """
+    for field, cell in (("start", start), ("goal", goal)):
+        if not grid.contains(tuple(cell)):
+            shape = " x ".join(map(str, grid.shape))
+            raise InvalidInputError(
+                field, f"{field} {tuple(cell)} is not a cell of the {shape} map"
+            )
     began = time.monotonic()
     betas = default_schedule(thresholds) if schedule is None else checked_betas(schedule)
     leaves = tile_roots(grid)
@@ -625,8 +638,11 @@ def volume_refinements(
         leaves = np.sort(np.concatenate([kept, created]))
         label = TreeLabel(TreeKind.T_BETA, beta)
         while True:
-            # The T_W search first, as much work as the tree's search will do.
-            if finest is not None and finest.advance(max(FINEST_SLICE, leaves.size)) == FOUND:
+            # The T_W search first, as much work (cells settled) as the tree's search will
+            # do (about its leaves), after a head start of FINEST_SLICE cells: where it is
+            # quick, its optimum is the first answer.
+            budget = leaves.size + (FINEST_SLICE if best is None else 0)
+            if finest is not None and finest.advance(budget) == FOUND:
                 yield _finest_volume_refinement(finest.path(), costs, grid, began)
                 return
             path, _ = volume_shortest_path(leaves, costs, grid, start, goal)

@@ -22,10 +22,10 @@ class InvalidInputError(ValueError):
         Why it is invalid, for people; the message is ``"{field}: {reason}"``
         only when the reason does not already start with the field's name.
     cell : tuple of int, optional
-        The first offending ``(row, col)`` of a grid input.
+        The first offending cell of a grid input: ``(row, col)``, or ``(x, y, z)`` in 3-D.
     """
 
-    def __init__(self, field: str, reason: str, cell: tuple[int, int] | None = None) -> None:
+    def __init__(self, field: str, reason: str, cell: tuple[int, ...] | None = None) -> None:
         super().__init__(reason if reason.startswith(field) else f"{field}: {reason}")
         self.field = field
         self.reason = reason

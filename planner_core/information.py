@@ -43,9 +43,12 @@ from planner_core.parallel import KERNEL_LOCK
 
 __all__ = [
     "InformationTables",
+    "binary_entropies",
     "information_tables",
     "kept_depth",
     "kept_nodes",
+    "mass_entropies",
+    "node_sums",
     "patched_tables",
     "volume_information_tables",
 ]
@@ -398,8 +401,8 @@ def volume_information_tables(grid: VolumeGrid) -> InformationTables:
     hi = np.full(grid.padded_shape, -np.inf)
     lo[real] = hi[real] = grid.occupancy
     occupied = mass * occupancy
-    info = mass * _binary_entropies(occupancy)
-    spread = _mass_entropies(mass)
+    info = mass * binary_entropies(occupancy)
+    spread = mass_entropies(mass)
     ndim = forest.ndim
     child_axes = tuple(range(1, 2 * ndim, 2))
     for depth in range(levels - 1, -1, -1):
@@ -408,29 +411,60 @@ def volume_information_tables(grid: VolumeGrid) -> InformationTables:
             a.reshape(blocks).sum(axis=child_axes) for a in (mass, occupied, info, spread)
         )
         lo, hi = lo.reshape(blocks).min(axis=child_axes), hi.reshape(blocks).max(axis=child_axes)
-        q = np.divide(occupied_c, mass_c, out=np.zeros_like(mass_c), where=mass_c > 0.0)
-        q = np.clip(q, 0.0, 1.0)
-        own_info = mass_c * _binary_entropies(q)
-        own_spread = _mass_entropies(mass_c)
-        same = lo == hi
-        relevant = np.where(same | (own_info - info_c < 0.0), 0.0, own_info - info_c)
-        split = np.maximum(spread_c - own_spread, 0.0)
+        own_info, own_spread, relevant, split = node_sums(
+            mass_c, occupied_c, info_c, spread_c, lo, hi
+        )
         nodes = slice(offsets[depth], offsets[depth + 1])
-        delta_y[nodes] = np.minimum(relevant, split).ravel()
+        delta_y[nodes] = relevant.ravel()
         delta_x[nodes] = split.ravel()
-        uniform[nodes] = same.ravel()
+        uniform[nodes] = (lo == hi).ravel()
         mass, occupied, info, spread = mass_c, occupied_c, own_info, own_spread
     return _tables(delta_y, delta_x, uniform, np.zeros((6, 0)), forest)
 
 
-def _binary_entropies(q: np.ndarray) -> np.ndarray:
+def node_sums(
+    mass: np.ndarray,
+    occupied: np.ndarray,
+    child_info: np.ndarray,
+    child_spread: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Nodes finished from their children's sums (numpy counterpart of :func:`_store`).
+
+    Parameters
+    ----------
+    mass, occupied : ndarray
+        ``p(n)`` and ``sum p(x) p(y|x)`` over each node's cells.
+    child_info, child_spread : ndarray
+        The sums of the children's ``E(c)`` and ``F(c)``.
+    lo, hi : ndarray
+        The least and largest occupancy of each node's real cells.
+
+    Returns
+    -------
+    own_info, own_spread : ndarray
+        The nodes' own ``E(n)`` and ``F(n)``.
+    delta_i_y, delta_i_x : ndarray
+        Eq. 11's tables: 0 relevant information for a uniform node, and never more than
+        the split's entropy (``JS_pi <= H(pi)``).
+    """
+    q = np.clip(np.divide(occupied, mass, out=np.zeros_like(mass), where=mass > 0.0), 0.0, 1.0)
+    own_info = mass * binary_entropies(q)
+    own_spread = mass_entropies(mass)
+    relevant = np.where((lo == hi) | (own_info - child_info < 0.0), 0.0, own_info - child_info)
+    split = np.maximum(child_spread - own_spread, 0.0)
+    return own_info, own_spread, np.minimum(relevant, split), split
+
+
+def binary_entropies(q: np.ndarray) -> np.ndarray:
     """h(q) in bits, elementwise, 0 at 0 and 1 (numpy counterpart of :func:`_binary_entropy`)."""
     inside = (q > 0.0) & (q < 1.0)
     safe = np.where(inside, q, 0.5)
     return np.where(inside, -(safe * np.log2(safe) + (1.0 - safe) * np.log2(1.0 - safe)), 0.0)
 
 
-def _mass_entropies(m: np.ndarray) -> np.ndarray:
+def mass_entropies(m: np.ndarray) -> np.ndarray:
     """-m log2 m, elementwise, 0 at 0 (numpy counterpart of :func:`_mass_entropy`)."""
     return np.where(m > 0.0, -m * np.log2(np.where(m > 0.0, m, 1.0)), 0.0)
 

@@ -29,6 +29,7 @@ import numpy as np
 from planner_core.costs import CostParameters, cell_tables, cost_quantum
 from planner_core.errors import InvalidInputError
 from planner_core.grid import real_volumes, tile_forest
+from planner_core.information import binary_entropies, mass_entropies, node_sums
 from planner_core.numbering import (
     Forest,
     forest_children,
@@ -38,16 +39,6 @@ from planner_core.numbering import (
 from planner_core.qtree import ExpansionThresholds, listed_thresholds
 
 __all__ = ["SparseCosts", "SparseForest", "sparse_costs", "sparse_forest", "sparse_thresholds"]
-
-
-def _binary_entropies(q: np.ndarray) -> np.ndarray:
-    inside = (q > 0.0) & (q < 1.0)
-    safe = np.where(inside, q, 0.5)
-    return np.where(inside, -(safe * np.log2(safe) + (1.0 - safe) * np.log2(1.0 - safe)), 0.0)
-
-
-def _mass_entropies(m: np.ndarray) -> np.ndarray:
-    return np.where(m > 0.0, -m * np.log2(np.where(m > 0.0, m, 1.0)), 0.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -85,6 +76,12 @@ class SparseForest:
     @property
     def nbytes(self) -> int:
         return sum(a.nbytes for a in (self.nodes, self.value, self.delta_i_y, self.delta_i_x))
+
+    def contains(self, cell: tuple[int, ...]) -> bool:
+        """Whether a d-tuple is a real cell of the map."""
+        return len(cell) == len(self.shape) and all(
+            0 <= i < n for i, n in zip(cell, self.shape, strict=True)
+        )
 
     def positions(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Where node ids sit among the explicit nodes, and which of them are explicit."""
@@ -138,7 +135,8 @@ def sparse_forest(
     Raises
     ------
     InvalidInputError
-        ``field="occupancy"`` for a value outside [0, 1].
+        ``field="occupancy"`` for a value outside [0, 1], or blocks that are not aligned,
+        start outside the map or overlap.
     """
     shape = tuple(int(n) for n in shape)
     forest = tile_forest(shape)
@@ -148,6 +146,16 @@ def sparse_forest(
     values = np.asarray(values, dtype=np.float64)
     if not (np.all(values >= 0.0) and np.all(values <= 1.0) and 0.0 <= default <= 1.0):
         raise InvalidInputError("occupancy", "occupancies must be finite and in [0, 1]")
+    corners, log_sides = blocks[:, :-1], blocks[:, -1]
+    if not (
+        np.all(log_sides >= 0)
+        and np.all(corners >= 0)
+        and np.all(corners < np.array(shape))
+        and np.all(corners % (1 << np.maximum(log_sides, 0))[:, None] == 0)
+    ):
+        raise InvalidInputError(
+            "occupancy", "blocks must start inside the map, at multiples of their side"
+        )
     blocks, values = _tile_sized(blocks, values, levels, shape)
     log_sides = blocks[:, -1]
     real = float(np.prod(shape))
@@ -166,16 +174,20 @@ def sparse_forest(
         stats = [
             block_mass,
             block_mass * block_value,
-            block_mass * _binary_entropies(block_value),
-            _mass_entropies(block_mass),
+            block_mass * binary_entropies(block_value),
+            mass_entropies(block_mass),
             block_value.copy(),
             block_value.copy(),
         ]
         ids = block_ids
         dy = np.zeros(ids.size)
         dx = np.zeros(ids.size)
+        if np.unique(block_ids).size < block_ids.size:
+            raise InvalidInputError("occupancy", "blocks must be disjoint: one is given twice")
         if below is not None and below[0].size:
             parents = np.unique(forest_parents(below[0], forest))
+            if np.isin(block_ids, parents).any():
+                raise InvalidInputError("occupancy", "blocks must be disjoint: one holds another")
             children = forest_children(parents, forest)  # (p, 2^d)
             child_mass = real_volumes(children, forest, shape) / real
             at = np.searchsorted(below[0], children)
@@ -183,14 +195,13 @@ def sparse_forest(
             explicit = below[0][at] == children
             implicit_mass = np.where(explicit, 0.0, child_mass)
             implicit = implicit_mass.sum(axis=1)
-            # Explicit children's sums, per parent (the children of one parent are
-            # contiguous among the sorted ids below).
+            # Explicit children's sums, per parent.
             group = np.searchsorted(parents, forest_parents(below[0], forest))
             sums = [np.bincount(group, weights=s, minlength=parents.size) for s in below[1:5]]
             mass = sums[0] + implicit
             occupied = sums[1] + implicit * default
-            child_info = sums[2] + implicit * _binary_entropies(np.array(default))
-            child_spread = sums[3] + _mass_entropies(implicit_mass).sum(axis=1)
+            child_info = sums[2] + implicit * binary_entropies(np.array(default))
+            child_spread = sums[3] + mass_entropies(implicit_mass).sum(axis=1)
             lo = np.full(parents.size, np.inf)
             hi = np.full(parents.size, -np.inf)
             np.minimum.at(lo, group, below[5])
@@ -198,16 +209,13 @@ def sparse_forest(
             has_default = (implicit_mass > 0.0).any(axis=1)
             lo = np.where(has_default, np.minimum(lo, default), lo)
             hi = np.where(has_default, np.maximum(hi, default), hi)
-            q = np.clip(np.divide(occupied, mass, out=np.zeros_like(mass), where=mass > 0.0), 0, 1)
-            own_info = mass * _binary_entropies(q)
-            own_spread = _mass_entropies(mass)
-            same = lo == hi
-            relevant = np.where(same | (own_info - child_info < 0.0), 0.0, own_info - child_info)
-            split = np.maximum(child_spread - own_spread, 0.0)
+            own_info, own_spread, relevant, split = node_sums(
+                mass, occupied, child_info, child_spread, lo, hi
+            )
             parent_stats = [mass, occupied, own_info, own_spread, lo, hi]
             ids = np.concatenate([block_ids, parents])
             stats = [np.concatenate([a, b]) for a, b in zip(stats, parent_stats, strict=True)]
-            dy = np.concatenate([dy, np.minimum(relevant, split)])
+            dy = np.concatenate([dy, relevant])
             dx = np.concatenate([dx, split])
         order = np.argsort(ids, kind="stable")
         ids = ids[order]

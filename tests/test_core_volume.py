@@ -230,6 +230,16 @@ def test_volume_inputs_are_checked_naming_the_voxel():
     with pytest.raises(InvalidInputError) as caught:
         make_volume(np.zeros((2, 2, 2)), prior=np.zeros((2, 2, 2)))
     assert caught.value.field == "prior"
+    grid, thresholds = _prepared(np.zeros((3, 4, 5)))
+    costs = volume_block_costs(grid, PARAMS)
+    sparse = sparse_forest(np.zeros((0, 4), dtype=np.int64), np.zeros(0), 0.0, (3, 4, 5))
+    maps = [(grid, thresholds, costs)]
+    maps.append((sparse, sparse_thresholds(sparse), sparse_costs(sparse, PARAMS)))
+    for field, start, goal in (("start", (3, 0, 0), (0, 0, 0)), ("goal", (0, 0, 0), (0, 4))):
+        for planned in maps:
+            with pytest.raises(InvalidInputError) as caught:
+                next(volume_refinements(*planned, start, goal))
+            assert caught.value.field == field
 
 
 @pytest.mark.parametrize("shape", [(8, 8, 8), (16, 9, 12), (32, 32, 32), (24, 40)])
@@ -364,9 +374,16 @@ def test_sparse_blocks_larger_than_a_tile_are_cut():
     listed = sparse_thresholds(sparse)
     for beta in BETAS:
         assert sorted(listed.leaves(beta, sparse)) == sorted(thresholds.leaves(beta, grid))
-    with pytest.raises(InvalidInputError) as caught:
-        sparse_forest(blocks, np.array([1.5]), 0.0, shape)
-    assert caught.value.field == "occupancy"
+    for bad, value in (
+        (blocks, 1.5),  # not a probability
+        (np.array([[1, 0, 0, 1]]), 0.5),  # side 2 at an odd corner
+        (np.array([[3, 0, 0, 0]]), 0.5),  # outside the map
+        (np.array([[0, 0, 0, 1], [1, 1, 1, 0]]), 0.5),  # one inside the other
+        (np.array([[2, 2, 2, 0], [2, 2, 2, 0]]), 0.5),  # twice
+    ):
+        with pytest.raises(InvalidInputError) as caught:
+            sparse_forest(bad, np.full(len(bad), value), 0.0, shape)
+        assert caught.value.field == "occupancy"
 
 
 @pytest.mark.parametrize("shape", [(8, 8, 8), (16, 9, 12), (13, 13, 7), (6, 10)])
@@ -427,9 +444,10 @@ def _wall_map(shape: tuple[int, int, int], gap: bool) -> tuple[np.ndarray, np.nd
 
 
 def test_sparse_loop_races_the_finest_search():
-    """On a sparse map the T_W search advances before each tree by as much work as the
-    tree's search: in open space it ends first and is the only refinement; behind a wall
-    it needs more, the trees' paths come first, and J still never rises to the optimum."""
+    """On a sparse map the T_W search advances before each tree by about the tree's work
+    (its leaves), after a head start: in open space it ends first and is the only
+    refinement; behind a wall it needs more, the trees' paths come first, and J still
+    never rises to the optimum."""
     shape = (64, 64, 64)
     open_blocks = np.array([[40, 5, 5, 0]])
     sparse = sparse_forest(open_blocks, np.ones(1), 0.0, shape)

@@ -67,3 +67,13 @@ def test_the_python_client_example_prints_what_the_readme_shows(server: Server) 
         return [re.sub(r"[\d.]+ ms", "_ ms", line) for line in lines]
 
     assert untimed(printed.getvalue().splitlines()) == untimed(shown)
+
+
+def test_the_voxel_map_example_prints_what_the_readme_shows() -> None:
+    (example,) = re.findall(r"```python\n(.*?)```", section("Voxel maps (3-D)"), re.S)
+    code = "\n".join(line for line in example.splitlines() if not line.startswith("# "))
+    shown = [line[2:] for line in example.splitlines() if line.startswith("# ")]
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        exec(code.replace('"tests/data/', f'"{README.parent}/tests/data/'), {})
+    assert printed.getvalue().splitlines() == shown
