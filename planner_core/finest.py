@@ -46,9 +46,8 @@ face-connected cells (6-connected voxels) with the exact pair labels of
 its heuristic, in one call; its moves through uniform blocks are to come.
 On a :class:`~planner_core.sparse.SparseForest` (:func:`sparse_finest_path`) the
 labels live in hash maps, so the search holds what it touches, not the box: a
-feasible-only A* with keys ``(g + h, -g)`` first (its optimum is the problem's
-when it reaches the goal: any feasible path costs less than M), and the
-least-obstacle search with exact pairs only when it cannot.
+feasible-only A* with keys ``(g + h, -g)`` when the ends share a free component,
+the least-obstacle search with exact pairs when they do not.
 """
 
 from __future__ import annotations
@@ -811,6 +810,28 @@ class _SparseCells(NamedTuple):
     levels: int
     tiles: tuple
     unit_floor: int
+    pure: np.ndarray
+    component: np.ndarray
+
+
+@numba.njit(cache=True, inline="always")
+def _component_at(rest_cell, cells):
+    """A cell's free component (0 for an obstacle): the T_eps leaf holding it is its
+    ancestor among ``cells.pure``, searched from the tile root down."""
+    ndim = len(cells.tiles)
+    for depth in range(cells.levels + 1):
+        shift = cells.levels - depth
+        local = 0
+        rest = rest_cell
+        for axis in range(ndim):
+            position = rest // cells.strides[axis]
+            rest -= position * cells.strides[axis]
+            local = local * (cells.tiles[axis] << depth) + (position >> shift)
+        index = forest_first(depth, cells.tiles) + local
+        at = np.searchsorted(cells.pure, index)
+        if at < cells.pure.shape[0] and cells.pure[at] == index:
+            return cells.component[at]
+    return 0
 
 
 @numba.njit(cache=True, inline="always")
@@ -822,7 +843,7 @@ def _cost_of(cell, cells):
 
 
 @numba.njit(cache=True, nogil=True)
-def _sparse_begin(cells, source, target, feasible_only):
+def _sparse_begin(cells, source, feasible_only):
     """A fresh search's labels (hash maps) and heap, the source pushed."""
     best_k = Dict.empty(key_type=types.int64, value_type=types.int64)
     best_u = Dict.empty(key_type=types.int64, value_type=types.int64)
@@ -832,9 +853,7 @@ def _sparse_begin(cells, source, target, feasible_only):
     k0, u0 = _cost_of(source, cells)
     best_k[source], best_u[source], pred[source] = k0, u0, -1
     if feasible_only:
-        # An obstacle end: no feasible path, and the search would flood the free space.
-        ends_free = k0 == 0 and _cost_of(target, cells)[0] == 0
-        size = heap_push(keys, items, 0, u0, -u0, source) if ends_free else 0
+        size = heap_push(keys, items, 0, u0, -u0, source)
     else:
         size = heap_push(keys, items, 0, k0, u0, source)
     return best_k, best_u, pred, closed, keys, items, size
@@ -854,9 +873,11 @@ def _sparse_advance(cells, target, feasible_only, budget, labels, keys, items, s
     for axis in range(ndim):
         goal[axis] = rest // strides[axis]
         rest -= goal[axis] * strides[axis]
-    # An obstacle goal is entered last and carries no units: one obstacle cell ahead of
-    # every other label, and one cell fewer of units (so the estimate stays consistent).
+    # Obstacle cells ahead, a lower bound (2-D's rule): for an obstacle goal, one for
+    # every other cell (it is entered last and carries no units, so one cell fewer of
+    # units); for a feasible goal, one for a feasible cell outside its free component.
     goal_k = 0 if feasible_only else min(_cost_of(target, cells)[0], 1)
+    goal_component = _component_at(target, cells)
     settled = 0
     while size > 0 and settled < budget:
         _, _, v, size = heap_pop(keys, items, size)
@@ -895,8 +916,11 @@ def _sparse_advance(cells, target, feasible_only, budget, labels, keys, items, s
                 if feasible_only:
                     size = heap_push(keys, items, size, wu + cells.unit_floor * ahead, -wu, w)
                 else:
-                    obstacles = goal_k if w != target else 0
-                    units_ahead = cells.unit_floor * max(ahead - goal_k, 0)
+                    if goal_k:
+                        obstacles = 1 if w != target else 0
+                    else:
+                        obstacles = int(ck == 0 and _component_at(w, cells) != goal_component)
+                    units_ahead = cells.unit_floor * max(ahead - obstacles, 0)
                     size = heap_push(keys, items, size, wk + obstacles, wu + units_ahead, w)
     return (RUNNING if size > 0 else EXHAUSTED), settled, keys, items, size
 
@@ -919,10 +943,10 @@ def _sparse_chain(pred, target):
 class SparseFinestSearch:
     """The T_W search (eq. 1) on a sparse map, in slices of settled cells.
 
-    A feasible-only A* first (keys ``(g + h, -g)``); if it exhausts without the goal, no
-    feasible path exists (or an end is an epsilon-obstacle), and the least-obstacle search
-    with exact pairs runs instead. :meth:`advance` settles up to a budget of cells and
-    says RUNNING, FOUND or EXHAUSTED (only when the goal cannot be reached at all).
+    When both ends lie in one free component (:class:`~planner_core.sparse.SparseFeasibility`)
+    the optimum is feasible (Cor. ``cor:epsFeasibleFRP``): a feasible-only A* with keys
+    ``(g + h, -g)``; otherwise the least-obstacle search with exact pairs.
+    :meth:`advance` settles up to a budget of cells and says RUNNING or FOUND.
     """
 
     def __init__(self, costs: SparseCosts, start: tuple[int, ...], goal: tuple[int, ...]) -> None:
@@ -934,18 +958,22 @@ class SparseFinestSearch:
             sparse.shape, np.ascontiguousarray(strides), sparse.nodes, np.isnan(sparse.value),
             costs.cell_infeasible, costs.cell_units, costs.default_infeasible,
             costs.default_units, forest.levels, forest.tiles, costs.unit_floor,
+            costs.feasibility.leaves, costs.feasibility.component,
         )  # fmt: skip
         self.source, self.target = (
             int(np.ravel_multi_index(cell, sparse.shape)) for cell in (start, goal)
         )
-        self.feasible_only = True
+        # Feasible-only when a feasible path exists: both ends in one free component (the
+        # search would otherwise flood the start's before giving up).
+        components = [costs.feasibility.component_of(cell, sparse) for cell in (start, goal)]
+        self.feasible_only = components[0] > 0 and components[0] == components[1]
         self.settled = 0
         self.state = RUNNING
         self._begin()
 
     def _begin(self) -> None:
         *labels, self.keys, self.items, self.size = _sparse_begin(
-            self.cells, self.source, self.target, self.feasible_only
+            self.cells, self.source, self.feasible_only
         )
         self.labels = tuple(labels)
 
@@ -958,10 +986,6 @@ class SparseFinestSearch:
             )  # fmt: skip
             self.settled += settled
             budget -= settled
-            if state == EXHAUSTED and self.feasible_only:
-                self.feasible_only = False  # no feasible path: the fewest obstacle cells
-                self._begin()
-                state = RUNNING
             self.state = state
         return self.state
 
@@ -996,7 +1020,6 @@ def sparse_finest_path(
     path : Path
         Its blocks are cells; J counts start and goal.
     settled : int
-        Over both searches, when the feasible one could not reach the goal.
     """
     search = SparseFinestSearch(costs, start, goal)
     search.advance(NO_BOUND)

@@ -58,6 +58,7 @@ __all__ = [
     "UniformBlocks",
     "block_distance",
     "face_graph",
+    "free_components",
     "holding_leaf",
     "leaf_edges",
     "maximal_blocks",
@@ -608,3 +609,33 @@ def holding_leaf(leaves: np.ndarray, cell: tuple[int, ...], grid: VolumeGrid) ->
     ancestors = offsets[depths] + local
     at = np.minimum(np.searchsorted(leaves, ancestors), leaves.size - 1)
     return int(at[np.flatnonzero(leaves[at] == ancestors)[0]])
+
+
+@numba.njit(cache=True, nogil=True)
+def _components(indptr, indices, free):
+    labels = np.zeros(free.shape[0], dtype=np.int64)
+    stack = np.empty(free.shape[0], dtype=np.int64)
+    count = 0
+    for seed in range(free.shape[0]):
+        if not free[seed] or labels[seed]:
+            continue
+        count += 1
+        labels[seed] = count
+        top = 1
+        stack[0] = seed
+        while top:
+            top -= 1
+            v = stack[top]
+            for at in range(indptr[v], indptr[v + 1]):
+                w = indices[at]
+                if free[w] and not labels[w]:
+                    labels[w] = count
+                    stack[top] = w
+                    top += 1
+    return labels
+
+
+def free_components(indptr: np.ndarray, indices: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """The connected components of a CSR graph's free vertices (:func:`face_graph`): a label
+    per vertex, 1, 2, ... for the free ones and 0 for the rest."""
+    return _components(indptr, indices, np.ascontiguousarray(free, dtype=np.bool_))

@@ -22,13 +22,16 @@ sorted by id, and tables over them are indexed by position (``np.searchsorted``)
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
 from planner_core.costs import CostParameters, cell_tables, cost_quantum
 from planner_core.errors import InvalidInputError
-from planner_core.grid import real_volumes, tile_forest
+from planner_core.feasibility import mixed_blocks
+from planner_core.graph import face_graph, free_components, holding_leaf
+from planner_core.grid import real_child_nodes, real_volumes, tile_forest, tile_roots
 from planner_core.information import binary_entropies, mass_entropies, node_sums
 from planner_core.numbering import (
     Forest,
@@ -38,7 +41,14 @@ from planner_core.numbering import (
 )
 from planner_core.qtree import ExpansionThresholds, listed_thresholds
 
-__all__ = ["SparseCosts", "SparseForest", "sparse_costs", "sparse_forest", "sparse_thresholds"]
+__all__ = [
+    "SparseCosts",
+    "SparseFeasibility",
+    "SparseForest",
+    "sparse_costs",
+    "sparse_forest",
+    "sparse_thresholds",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -247,6 +257,45 @@ def sparse_thresholds(sparse: SparseForest) -> ExpansionThresholds:
 
 
 @dataclass(frozen=True, eq=False)
+class SparseFeasibility:
+    """Where epsilon-feasible paths can go on a sparse map (Prop. 2, Cor. 1): the leaves of
+    T_eps (every leaf free or an epsilon-obstacle throughout) and the free components.
+
+    Attributes
+    ----------
+    leaves : ndarray of int64
+        T_eps's real leaves, ascending ids.
+    component : ndarray of int64
+        Per leaf, its free component (1, 2, ...; face-connected free leaves), 0 for an
+        epsilon-obstacle.
+    """
+
+    leaves: np.ndarray
+    component: np.ndarray
+
+    def component_of(self, cell: tuple[int, ...], sparse: SparseForest) -> int:
+        """The free component holding a real cell, 0 for an epsilon-obstacle cell."""
+        return int(self.component[holding_leaf(self.leaves, cell, sparse)])
+
+
+_NOT_YET = SparseFeasibility(np.empty(0, dtype=np.int64), np.empty(0, dtype=np.int64))
+
+
+def _feasibility(sparse: SparseForest, costs: SparseCosts) -> SparseFeasibility:
+    """T_eps down from the tile roots (the mixed blocks split), and its free components."""
+    leaves = []
+    frontier = tile_roots(sparse)
+    while frontier.size:
+        mixed = mixed_blocks(frontier, costs.of(frontier)[0], sparse)
+        leaves.append(frontier[~mixed])
+        frontier = real_child_nodes(frontier[mixed], sparse)
+    pure = np.sort(np.concatenate(leaves))
+    indptr, indices = face_graph(pure, sparse)
+    free = costs.of(pure)[0] == 0
+    return SparseFeasibility(pure, free_components(indptr, indices, free))
+
+
+@dataclass(frozen=True, eq=False)
 class SparseCosts:
     """Block costs (eq. 15) of a :class:`SparseForest` for one (epsilon, lambda): exact pairs
     ``(infeasible cells, feasible quanta)`` per explicit node, and one cell's for the rest
@@ -264,6 +313,8 @@ class SparseCosts:
         The cheapest feasible cell, in quanta (0 when none is).
     params : CostParameters
     big_m, quantum : float
+    feasibility : SparseFeasibility
+        T_eps and the free components, for these costs' epsilon.
     layout : Forest
     shape : tuple of int
     """
@@ -279,6 +330,7 @@ class SparseCosts:
     params: CostParameters
     big_m: float
     quantum: float
+    feasibility: SparseFeasibility
 
     @property
     def layout(self) -> Forest:
@@ -295,8 +347,10 @@ class SparseCosts:
         ids = np.asarray(ids, dtype=np.int64)
         at, explicit = self.sparse.positions(ids)
         volume = real_volumes(ids, self.sparse.forest, self.sparse.shape)
-        infeasible = np.where(explicit, self.infeasible[at], volume * self.default_infeasible)
-        units = np.where(explicit, self.units[at], volume * self.default_units)
+        infeasible = volume * self.default_infeasible
+        units = volume * self.default_units
+        infeasible[explicit] = self.infeasible[at[explicit]]
+        units[explicit] = self.units[at[explicit]]
         inside = np.flatnonzero(~explicit & (ids >= forest_offsets(self.sparse.forest)[1]))
         above = ids[inside]
         while inside.size:  # up to the nearest explicit ancestor, if any
@@ -363,7 +417,7 @@ def sparse_costs(sparse: SparseForest, params: CostParameters) -> SparseCosts:
     mixed = ~uniform
     cell_infeasible[mixed] = 0
     cell_units[mixed] = 0
-    return SparseCosts(
+    costs = SparseCosts(
         sparse=sparse,
         infeasible=infeasible,
         units=units,
@@ -375,4 +429,7 @@ def sparse_costs(sparse: SparseForest, params: CostParameters) -> SparseCosts:
         params=params,
         big_m=params.big_m(int(np.prod(forest.level_shape(forest.levels)))),
         quantum=quantum,
+        feasibility=_NOT_YET,
     )
+    # T_eps and the free components are found with the costs of any node, made above.
+    return dataclasses.replace(costs, feasibility=_feasibility(sparse, costs))

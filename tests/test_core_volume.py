@@ -12,6 +12,7 @@ import itertools
 
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from planner_core.anytime import volume_refinements
 from planner_core.budget import FINEST_SLICE
@@ -512,3 +513,45 @@ def test_finest_searches_into_obstacles_are_optimal(seed):
             sparse_finest_path(costs, start, goal),
         ):
             assert path.cost == pytest.approx(expected, rel=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_sparse_free_components_are_scipys(seed):
+    """T_eps's leaves partition the cells into pure blocks, and two free cells share a
+    component exactly when scipy's labelling of the 6-connected free voxels says so."""
+    shape = (16, 9, 12)
+    blocks, values, occ = _block_map(shape, 0.0, seed=200 + seed, tries=150)
+    sparse = sparse_forest(blocks, values, 0.0, shape)
+    feasibility = sparse_costs(sparse, PARAMS).feasibility
+    free = occ <= PARAMS.epsilon
+    expected, _ = ndimage.label(free, structure=ndimage.generate_binary_structure(3, 1))
+    found = np.array(
+        [feasibility.component_of(cell, sparse) for cell in np.ndindex(*shape)]
+    ).reshape(shape)
+    assert ((found == 0) == ~free).all()
+    pairs = np.unique(np.stack([expected[free], found[free]], axis=1), axis=0)
+    # One-to-one: each scipy label is one of ours and back.
+    assert len(np.unique(pairs[:, 0])) == len(np.unique(pairs[:, 1])) == len(pairs)
+    volumes = real_volumes(feasibility.leaves, sparse.forest, shape)
+    assert volumes.sum() == occ.size
+
+
+def test_sparse_search_into_a_closed_pocket_does_not_flood():
+    """A goal in free space walled off from the start has no feasible path: the ends lie in
+    two free components, so the least-obstacle search runs at once, not after a feasible
+    search has flooded the start's component."""
+    shape = (64, 64, 64)
+    shell = np.zeros(shape, dtype=bool)
+    shell[40:47, 40:47, 40:47] = True
+    shell[41:46, 41:46, 41:46] = False  # a hollow box, the goal inside
+    cells = np.argwhere(shell)
+    blocks = np.column_stack([cells, np.zeros(len(cells), dtype=int)])
+    sparse = sparse_forest(blocks, np.ones(len(cells)), 0.0, shape)
+    costs = sparse_costs(sparse, PARAMS)
+    start, goal = (2, 2, 2), (43, 43, 43)
+    assert costs.feasibility.component_of(start, sparse) != costs.feasibility.component_of(
+        goal, sparse
+    )
+    path, settled = sparse_finest_path(costs, start, goal)
+    assert path.exact_cost[0] == 1 and not path.feasible
+    assert settled < 64**3 // 8
