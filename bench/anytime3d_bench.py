@@ -154,6 +154,8 @@ class Prepared:
             self.costs.units,
             self.costs.cell_infeasible,
             self.costs.cell_units,
+            self.costs.feasibility.leaves,
+            self.costs.feasibility.component,
         )
         self.nbytes = self.sparse.nbytes + sum(a.nbytes for a in held)
 
@@ -313,7 +315,8 @@ def main() -> None:
     )
 
     report(
-        f"planner: read and prepared (sparse: the blocks and their ancestors) in "
+        f"planner: read and prepared (sparse: the blocks and their ancestors; tables, "
+        f"thresholds, costs, free components) in "
         f"{read_s + prepared.seconds:.2f} s, {prepared.sparse.nodes.size:,} nodes, "
         f"{prepared.nbytes / 2**20:,.1f} MiB ({prepared.nbytes / voxels:.3f} bytes per voxel, "
         f"{prepared.nbytes / prepared.sparse.nodes.size:.0f} per node); peak RSS after "
