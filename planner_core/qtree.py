@@ -246,6 +246,12 @@ class ExpansionThresholds:
     sorted_finite: np.ndarray
     layout: Layout | Forest
 
+    @property
+    def nbytes(self) -> int:
+        """Memory held by the thresholds."""
+        held = (self.beta_star, self.node_beta, self.order, self.rank, self.sorted_finite)
+        return sum(a.nbytes for a in held)
+
     def expanded_count(self, beta: float) -> int:
         """Number of interior nodes of T_beta."""
         return int(np.searchsorted(self.sorted_finite, beta, side="left"))

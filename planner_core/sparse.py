@@ -337,6 +337,13 @@ class SparseCosts:
         return self.sparse.forest
 
     @property
+    def nbytes(self) -> int:
+        """Memory held by the tables and the free components."""
+        held = (self.infeasible, self.units, self.cell_infeasible, self.cell_units)
+        feasibility = (self.feasibility.leaves, self.feasibility.component)
+        return sum(a.nbytes for a in held + feasibility)
+
+    @property
     def shape(self) -> tuple[int, ...]:
         return self.sparse.shape
 

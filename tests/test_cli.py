@@ -9,9 +9,11 @@ last refinement of the service's own stream on the same map.
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import pty
+import re
 import subprocess
 import sys
 import threading
@@ -27,7 +29,7 @@ from live import SOURCE_ROOT, Server, free_port, live_server, run_command_line
 from PIL import Image
 
 from app.cli.drawing import START_COLOUR
-from mapio import WorldFrame, read_map, read_voxel_map
+from mapio import VoxelMap, WorldFrame, read_map, read_voxel_map
 from planner_core import CostParameters, prepare_map
 
 pytestmark = pytest.mark.slow  # processes of their own: see pyproject's marker
@@ -358,14 +360,56 @@ def test_inspect_says_what_was_read_and_what_preparing_costs() -> None:
     assert len(lines) == 20
 
 
+def _octree_counts(voxels: VoxelMap, side: int = 4) -> tuple[int, int, int]:
+    """On the dense box of a map of single voxels, tiles of ``side``: the nodes holding a
+    block (the blocks and their ancestors), those of them whose real voxels differ, and
+    the leaves of the tree split wherever blocked and free voxels mix."""
+    assert (voxels.blocks[:, 3] == 0).all()
+    dense = voxels.dense(voxels.total_voxels)
+    blocked = dense > 0.5
+    nodes = mixed = 0
+    size = side
+    while size:
+        for corner in {tuple(int(c) for c in v) for v in voxels.blocks[:, :3] // size * size}:
+            box = dense[tuple(slice(c, c + size) for c in corner)]
+            nodes += 1
+            mixed += int(box.min() != box.max())
+        size //= 2
+
+    def pure_leaves(corner: tuple[int, ...], size: int) -> int:
+        box = blocked[tuple(slice(c, c + size) for c in corner)]
+        if box.size == 0:
+            return 0
+        if box.all() or not box.any():
+            return 1
+        half = size // 2
+        return sum(
+            pure_leaves(tuple(c + o for c, o in zip(corner, offset, strict=True)), half)
+            for offset in itertools.product((0, half), repeat=3)
+        )
+
+    pure = sum(
+        pure_leaves(corner, side)
+        for corner in itertools.product(*(range(0, n, side) for n in voxels.shape))
+    )
+    return nodes, mixed, pure
+
+
 def test_inspect_says_what_a_voxel_map_holds() -> None:
     # small.3dmap: 13 blocked voxels in a 6 x 5 x 4 box, listed once each (one twice).
     result = qtree_planner("inspect", DATA / "small.3dmap")
     assert result.returncode == 0, result.stderr
+    nodes, mixed, pure = _octree_counts(
+        read_voxel_map((DATA / "small.3dmap").read_bytes(), max_voxels=None, max_blocks=None)
+    )
     tenths = [
         f"  {k / 10:.1f} <= p < {(k + 1) / 10:.1f}            0    0.0 %" for k in range(1, 10)
     ]
-    assert result.stdout.splitlines() == [
+    shown = [
+        re.sub(r"[\d.]+ s, [\d.]+ [KMG]?i?B", "_ s, _", line) for line in result.stdout.splitlines()
+    ]
+    shown = [re.sub(r"cost table [\d.]+ [KMG]?i?B", "cost table _", line) for line in shown]
+    assert shown == [
         f"map:        {DATA / 'small.3dmap'}",
         "format:     movingai3d",
         "size:       6 x 5 x 4 voxels (120)",
@@ -379,7 +423,10 @@ def test_inspect_says_what_a_voxel_map_holds() -> None:
         "0.5 KiB, 4.33 bytes per voxel of the box",
         "octree:     tiles holding more than one value: 16^3 1 of 1 (100.0 %), "
         "32^3 1 of 1 (100.0 %), 64^3 1 of 1 (100.0 %)",
-        "plan:       not yet: the planner takes 2-D maps only so far",
+        f"prepare:    _ s, _ ({nodes} nodes: the blocks and their ancestors, {mixed} mixed), "
+        f"cost table _ ({pure} epsilon-pure blocks, 1 free component)",
+        "plan:       with the library (planner_core.anytime.volume_refinements); the service "
+        "and `plan` take 2-D maps so far",
     ]
 
 

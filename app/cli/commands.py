@@ -7,7 +7,8 @@ the shell.
 progress line per refinement on stderr and prints the last refinement as a
 plan on stdout, in the schema of ``POST /maps/{id}/plan``. ``inspect`` says
 what was read from a map file and what preparing it costs; of a 3-D voxel map
-(:func:`mapio.read_voxel_map`), how much of its box is structure.
+(:func:`mapio.read_voxel_map`), how much of its box is structure, and what preparing
+it sparsely (:mod:`planner_core.sparse`) costs.
 
 Exit statuses: 0 done, 2 bad arguments or input (one line on stderr, the
 parser's message or the problem's detail), 1 any other failure.
@@ -50,6 +51,14 @@ from mapio import (
     read_voxel_map,
 )
 from planner_core import AnytimePlanner, CostParameters, Termination, prepare_map
+from planner_core.qtree import ExpansionThresholds
+from planner_core.sparse import (
+    SparseCosts,
+    SparseForest,
+    sparse_costs,
+    sparse_forest,
+    sparse_thresholds,
+)
 
 __all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "EXIT_OK", "CommandError", "run"]
 
@@ -449,11 +458,33 @@ def _inspect_voxels(args: argparse.Namespace, data: bytes) -> None:
     for side in OCTREE_TILE_SIDES:
         mixed, count = voxels.mixed_tiles(side.bit_length() - 1)
         tiles.append(f"{side}^3 {mixed} of {count} ({100.0 * mixed / count:.1f} %)")
+    # Compile the kernels on a tiny map first, so the times below are the map's own.
+    _prepare_voxels(np.zeros((0, 4), dtype=np.int64), np.zeros(0), 0.0, (2, 2, 2))
+    began = time.perf_counter()
+    sparse, thresholds, costs = _prepare_voxels(
+        voxels.blocks, voxels.probabilities, voxels.default, voxels.shape
+    )
+    prepared = time.perf_counter() - began
+    mixed_nodes = int(np.isnan(sparse.value).sum())
+    feasibility = costs.feasibility
+    components = int(feasibility.component.max(initial=0))
     lines += [
         "octree:     tiles holding more than one value: " + ", ".join(tiles),
-        "plan:       not yet: the planner takes 2-D maps only so far",
+        f"prepare:    {prepared:.3f} s, {_size(sparse.nbytes + thresholds.nbytes)} "
+        f"({sparse.nodes.size} nodes: the blocks and their ancestors, {mixed_nodes} mixed), "
+        f"cost table {_size(costs.nbytes)} ({feasibility.leaves.size} epsilon-pure blocks, "
+        f"{components} free component{'' if components == 1 else 's'})",
+        "plan:       with the library (planner_core.anytime.volume_refinements); the service "
+        "and `plan` take 2-D maps so far",
     ]
     print("\n".join(lines))
+
+
+def _prepare_voxels(
+    blocks: np.ndarray, values: np.ndarray, default: float, shape: tuple[int, ...]
+) -> tuple[SparseForest, ExpansionThresholds, SparseCosts]:
+    sparse = sparse_forest(blocks, values, default, shape)
+    return sparse, sparse_thresholds(sparse), sparse_costs(sparse, CostParameters())
 
 
 COMMANDS: dict[str, Callable[[argparse.Namespace], None]] = {
