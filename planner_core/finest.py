@@ -66,7 +66,13 @@ from planner_core.graph import MAX_MOVES, move_buffers, uniform_moves
 from planner_core.grid import VolumeGrid
 from planner_core.heap import heap_empty, heap_pop, heap_push, heap_reserve
 from planner_core.landmarks import end_distances, landmark_bound
-from planner_core.numbering import cell_nodes, forest_first, level_offsets, level_view
+from planner_core.numbering import (
+    cell_nodes,
+    forest_first,
+    level_offsets,
+    level_view,
+    row_major_strides,
+)
 from planner_core.paths import Path, predecessor_chain
 
 if TYPE_CHECKING:
@@ -668,25 +674,41 @@ def finest_path(
     return search.path()
 
 
+@numba.njit(cache=True, inline="always")
+def _unravel(cell, strides, out):
+    """A flat row-major cell index as its position along each axis, into ``out``."""
+    rest = cell
+    for axis in range(out.shape[0]):
+        out[axis] = rest // strides[axis]
+        rest -= out[axis] * strides[axis]
+
+
+@numba.njit(cache=True, inline="always")
+def _l1(a, b):
+    distance = 0
+    for axis in range(a.shape[0]):
+        distance += abs(a[axis] - b[axis])
+    return distance
+
+
+@numba.njit(cache=True, inline="always")
+def _steps_after(distance, along, here, goal):
+    """The L1 distance to the goal from a face neighbour (``along`` on the axis where it
+    differs from ``here``), given the distance from ``here``."""
+    return distance - 1 if abs(along - goal) < abs(here - goal) else distance + 1
+
+
 @numba.njit(cache=True, nogil=True)
-def _cell_astar(infeasible, units, shape, unit_floor, source, target):
+def _cell_astar(infeasible, units, shape, strides, unit_floor, source, target):
     """A* over the cells of a grid in d dimensions (flat row-major indices), face neighbours
     only. Labels are exact ``(infeasible, units)`` pairs; the estimate adds ``unit_floor``
     per L1 step to the goal to the units: every step enters a cell costing at least that
     (or an obstacle, which raises the first member), so the estimate is consistent."""
     ndim = len(shape)
     n = infeasible.shape[0]
-    strides = np.empty(ndim, dtype=np.int64)
-    stride = 1
-    for axis in range(ndim - 1, -1, -1):
-        strides[axis] = stride
-        stride *= shape[axis]
     goal = np.empty(ndim, dtype=np.int64)
     here = np.empty(ndim, dtype=np.int64)
-    rest = target
-    for axis in range(ndim):
-        goal[axis] = rest // strides[axis]
-        rest -= goal[axis] * strides[axis]
+    _unravel(target, strides, goal)
     best_k = np.full(n, NO_BOUND, dtype=np.int64)
     best_u = np.full(n, NO_BOUND, dtype=np.int64)
     pred = np.full(n, -1, dtype=np.int64)
@@ -707,12 +729,8 @@ def _cell_astar(infeasible, units, shape, unit_floor, source, target):
             break
         if size + 2 * ndim > items.shape[0]:
             keys, items = heap_reserve(keys, items, size, 2 * ndim)
-        rest = v
-        distance = 0
-        for axis in range(ndim):
-            here[axis] = rest // strides[axis]
-            rest -= here[axis] * strides[axis]
-            distance += abs(here[axis] - goal[axis])
+        _unravel(v, strides, here)
+        distance = _l1(here, goal)
         for axis in range(ndim):
             for step in (-1, 1):
                 along = here[axis] + step
@@ -725,9 +743,7 @@ def _cell_astar(infeasible, units, shape, unit_floor, source, target):
                 wu = best_u[v] + units[w]
                 if wk < best_k[w] or (wk == best_k[w] and wu < best_u[w]):
                     best_k[w], best_u[w], pred[w] = wk, wu, v
-                    ahead = distance + (
-                        1 if abs(along - goal[axis]) > abs(here[axis] - goal[axis]) else -1
-                    )
+                    ahead = _steps_after(distance, along, here[axis], goal[axis])
                     obstacles = goal_k if w != target else 0
                     units_ahead = unit_floor * max(ahead - goal_k, 0)
                     size = heap_push(keys, items, size, wk + obstacles, wu + units_ahead, w)
@@ -763,6 +779,7 @@ def volume_finest_path(
         cells[0],
         cells[1],
         grid.shape,
+        row_major_strides(grid.shape),
         costs.unit_floor,
         int(np.ravel_multi_index(start, grid.shape)),
         int(np.ravel_multi_index(goal, grid.shape)),
@@ -772,32 +789,9 @@ def volume_finest_path(
     return Path.of(nodes, (int(found_k), int(found_u)), costs), int(settled)
 
 
-@numba.njit(cache=True, inline="always")
-def _cell_cost(
-    rest_cell, strides, nodes, mixed, cell_k, cell_u, default_k, default_u, levels, tiles
-):
-    """A cell's ``(infeasible, units)`` on a sparse map: down from its tile root through the
-    explicit mixed nodes holding it, to the uniform node that does (explicit or not)."""
-    ndim = len(tiles)
-    for depth in range(levels + 1):
-        shift = levels - depth
-        local = 0
-        rest = rest_cell
-        for axis in range(ndim):
-            position = rest // strides[axis]
-            rest -= position * strides[axis]
-            local = local * (tiles[axis] << depth) + (position >> shift)
-        index = forest_first(depth, tiles) + local
-        at = np.searchsorted(nodes, index)
-        if at == nodes.shape[0] or nodes[at] != index:
-            return default_k, default_u
-        if not mixed[at]:
-            return cell_k[at], cell_u[at]
-    return default_k, default_u
-
-
 class _SparseCells(NamedTuple):
-    """What a cell's cost is read from on a sparse map (:func:`_cell_cost`), and the box."""
+    """What a cell's cost and free component are read from on a sparse map (:func:`_cost_of`,
+    :func:`_component_at`), and the box."""
 
     shape: tuple
     strides: np.ndarray
@@ -815,31 +809,42 @@ class _SparseCells(NamedTuple):
 
 
 @numba.njit(cache=True, inline="always")
-def _component_at(rest_cell, cells):
+def _holding_node(cell, depth, cells):
+    """The id of the node of a depth whose block holds a cell (a flat row-major index)."""
+    shift = cells.levels - depth
+    local = 0
+    rest = cell
+    for axis in range(len(cells.tiles)):
+        position = rest // cells.strides[axis]
+        rest -= position * cells.strides[axis]
+        local = local * (cells.tiles[axis] << depth) + (position >> shift)
+    return forest_first(depth, cells.tiles) + local
+
+
+@numba.njit(cache=True, inline="always")
+def _component_at(cell, cells):
     """A cell's free component (0 for an obstacle): the T_eps leaf holding it is its
     ancestor among ``cells.pure``, searched from the tile root down."""
-    ndim = len(cells.tiles)
     for depth in range(cells.levels + 1):
-        shift = cells.levels - depth
-        local = 0
-        rest = rest_cell
-        for axis in range(ndim):
-            position = rest // cells.strides[axis]
-            rest -= position * cells.strides[axis]
-            local = local * (cells.tiles[axis] << depth) + (position >> shift)
-        index = forest_first(depth, cells.tiles) + local
-        at = np.searchsorted(cells.pure, index)
-        if at < cells.pure.shape[0] and cells.pure[at] == index:
+        node = _holding_node(cell, depth, cells)
+        at = np.searchsorted(cells.pure, node)
+        if at < cells.pure.shape[0] and cells.pure[at] == node:
             return cells.component[at]
     return 0
 
 
 @numba.njit(cache=True, inline="always")
 def _cost_of(cell, cells):
-    return _cell_cost(
-        cell, cells.strides, cells.nodes, cells.mixed, cells.cell_k, cells.cell_u,
-        cells.default_k, cells.default_u, cells.levels, cells.tiles,
-    )  # fmt: skip
+    """A cell's ``(infeasible, units)`` on a sparse map: down from its tile root through the
+    explicit mixed nodes holding it, to the uniform node that does (explicit or not)."""
+    for depth in range(cells.levels + 1):
+        node = _holding_node(cell, depth, cells)
+        at = np.searchsorted(cells.nodes, node)
+        if at == cells.nodes.shape[0] or cells.nodes[at] != node:
+            break
+        if not cells.mixed[at]:
+            return cells.cell_k[at], cells.cell_u[at]
+    return cells.default_k, cells.default_u
 
 
 @numba.njit(cache=True, nogil=True)
@@ -869,10 +874,7 @@ def _sparse_advance(cells, target, feasible_only, budget, labels, keys, items, s
     ndim = len(shape)
     goal = np.empty(ndim, dtype=np.int64)
     here = np.empty(ndim, dtype=np.int64)
-    rest = target
-    for axis in range(ndim):
-        goal[axis] = rest // strides[axis]
-        rest -= goal[axis] * strides[axis]
+    _unravel(target, strides, goal)
     # Obstacle cells ahead, a lower bound (2-D's rule): for an obstacle goal, one for
     # every other cell (it is entered last and carries no units, so one cell fewer of
     # units); for a feasible goal, one for a feasible cell outside its free component.
@@ -889,12 +891,8 @@ def _sparse_advance(cells, target, feasible_only, budget, labels, keys, items, s
             return FOUND, settled, keys, items, size
         if size + 2 * ndim > items.shape[0]:
             keys, items = heap_reserve(keys, items, size, 2 * ndim)
-        rest = v
-        distance = 0
-        for axis in range(ndim):
-            here[axis] = rest // strides[axis]
-            rest -= here[axis] * strides[axis]
-            distance += abs(here[axis] - goal[axis])
+        _unravel(v, strides, here)
+        distance = _l1(here, goal)
         vk, vu = best_k[v], best_u[v]
         for axis in range(ndim):
             for step in (-1, 1):
@@ -911,8 +909,7 @@ def _sparse_advance(cells, target, feasible_only, budget, labels, keys, items, s
                 if w in best_k and (best_k[w] < wk or (best_k[w] == wk and best_u[w] <= wu)):
                     continue
                 best_k[w], best_u[w], pred[w] = wk, wu, v
-                closer = abs(along - goal[axis]) < abs(here[axis] - goal[axis])
-                ahead = distance - 1 if closer else distance + 1
+                ahead = _steps_after(distance, along, here[axis], goal[axis])
                 if feasible_only:
                     size = heap_push(keys, items, size, wu + cells.unit_floor * ahead, -wu, w)
                 else:
@@ -923,21 +920,6 @@ def _sparse_advance(cells, target, feasible_only, budget, labels, keys, items, s
                     units_ahead = cells.unit_floor * max(ahead - obstacles, 0)
                     size = heap_push(keys, items, size, wk + obstacles, wu + units_ahead, w)
     return (RUNNING if size > 0 else EXHAUSTED), settled, keys, items, size
-
-
-@numba.njit(cache=True, nogil=True)
-def _sparse_chain(pred, target):
-    count = 0
-    v = target
-    while v >= 0:
-        count += 1
-        v = pred[v]
-    chain = np.empty(count, dtype=np.int64)
-    v = target
-    for at in range(count - 1, -1, -1):
-        chain[at] = v
-        v = pred[v]
-    return chain
 
 
 class SparseFinestSearch:
@@ -952,10 +934,9 @@ class SparseFinestSearch:
     def __init__(self, costs: SparseCosts, start: tuple[int, ...], goal: tuple[int, ...]) -> None:
         sparse = costs.sparse
         forest = sparse.forest
-        strides = np.cumprod((1,) + sparse.shape[:0:-1])[::-1].astype(np.int64)
         self.costs = costs
         self.cells = _SparseCells(
-            sparse.shape, np.ascontiguousarray(strides), sparse.nodes, np.isnan(sparse.value),
+            sparse.shape, row_major_strides(sparse.shape), sparse.nodes, np.isnan(sparse.value),
             costs.cell_infeasible, costs.cell_units, costs.default_infeasible,
             costs.default_units, forest.levels, forest.tiles, costs.unit_floor,
             costs.feasibility.leaves, costs.feasibility.component,
@@ -992,7 +973,7 @@ class SparseFinestSearch:
     def path(self) -> Path:
         """The optimum, once FOUND."""
         best_k, best_u, pred, _ = self.labels
-        chain = _sparse_chain(pred, self.target)
+        chain = predecessor_chain(pred, self.target)
         forest = self.costs.sparse.forest
         padded = np.ravel_multi_index(
             np.unravel_index(chain, self.costs.sparse.shape), forest.level_shape(forest.levels)

@@ -78,6 +78,7 @@ __all__ = [
     "real_blocks",
     "real_children",
     "real_end",
+    "row_major_strides",
     "unit_corners",
 ]
 
@@ -247,9 +248,12 @@ def parent_index(local: int, depth: int, tiles: tuple[int, ...]) -> int:
 def corner_offsets(depth: int, forest: Forest) -> np.ndarray:
     """For each corner of the unit cube (row-major), the offset of that child from a node's
     :func:`first_child`, at depth k+1."""
-    shape = forest.level_shape(depth + 1)
-    strides = np.cumprod((1,) + shape[:0:-1])[::-1]
-    return unit_corners(forest.ndim) @ strides
+    return unit_corners(forest.ndim) @ row_major_strides(forest.level_shape(depth + 1))
+
+
+def row_major_strides(shape: tuple[int, ...]) -> np.ndarray:
+    """How far apart, in flat row-major indices, neighbours along each axis are (int64)."""
+    return np.cumprod((1,) + tuple(shape)[:0:-1], dtype=np.int64)[::-1].copy()
 
 
 def unit_corners(ndim: int) -> np.ndarray:

@@ -30,7 +30,8 @@ __all__ = ["Path", "predecessor_chain", "waypoint_indices"]
 
 @numba.njit(cache=True, nogil=True)
 def predecessor_chain(pred: np.ndarray, end: int) -> np.ndarray:
-    """The items from a search's start to ``end``, following ``pred`` (-1 ends the chain)."""
+    """The items from a search's start to ``end``, following ``pred`` (-1 ends the chain):
+    an array by item, or a numba hash map of the items a search touched."""
     count = 0
     item = end
     while item >= 0:
