@@ -130,13 +130,7 @@ def _node_betas(delta_y, delta_x, levels, tiles, corners_by_depth) -> np.ndarray
     while they are denser than what it has gathered. ``corners_by_depth[k]`` holds
     :func:`~planner_core.numbering.corner_offsets` of depth k.
     """
-    n_interior = delta_y.shape[0]
-    key = np.full(n_interior, -np.inf)
-    gathered_y = np.zeros(n_interior)
-    gathered_x = np.zeros(n_interior)
-    child = np.full(n_interior, -1, dtype=np.int64)
-    sibling = np.full(n_interior, -1, dtype=np.int64)
-    beta = np.full(n_interior, np.inf)
+    key, gathered_y, gathered_x, child, sibling, beta = _blobs(delta_y.shape[0])
 
     for depth in range(levels - 1, -1, -1):
         first = forest_first(depth, tiles)
@@ -157,6 +151,19 @@ def _node_betas(delta_y, delta_x, levels, tiles, corners_by_depth) -> np.ndarray
                         heap = _meld(heap, c, key, child, sibling)
             _gather(node, heap, y, x, key, gathered_y, gathered_x, child, sibling, beta)
     return beta
+
+
+@numba.njit(cache=True)
+def _blobs(n):
+    """Horn's merge's arrays for ``n`` nodes: each blob's density (key), its gathered
+    ``dI_Y`` and ``dI_X``, the pairing heaps' links, and ``beta_n`` (inf until found)."""
+    key = np.full(n, -np.inf)
+    gathered_y = np.zeros(n)
+    gathered_x = np.zeros(n)
+    child = np.full(n, -1, dtype=np.int64)
+    sibling = np.full(n, -1, dtype=np.int64)
+    beta = np.full(n, np.inf)
+    return key, gathered_y, gathered_x, child, sibling, beta
 
 
 @numba.njit(cache=True, inline="always")
@@ -180,14 +187,8 @@ def _gather(node, heap, y, x, key, gathered_y, gathered_x, child, sibling, beta)
 def _listed_betas(delta_y, delta_x, child_start, children):
     """:func:`_node_betas` over listed nodes (ascending ids, so children after parents),
     the children of node ``i`` being ``children[child_start[i]:child_start[i + 1]]``."""
-    n = delta_y.shape[0]
-    key = np.full(n, -np.inf)
-    gathered_y = np.zeros(n)
-    gathered_x = np.zeros(n)
-    child = np.full(n, -1, dtype=np.int64)
-    sibling = np.full(n, -1, dtype=np.int64)
-    beta = np.full(n, np.inf)
-    for node in range(n - 1, -1, -1):
+    key, gathered_y, gathered_x, child, sibling, beta = _blobs(delta_y.shape[0])
+    for node in range(delta_y.shape[0] - 1, -1, -1):
         heap = -1
         for at in range(child_start[node], child_start[node + 1]):
             c = children[at]
