@@ -312,59 +312,45 @@ def level_view(table: np.ndarray, depth: int, layout: Layout | Forest) -> np.nda
     return table[..., offsets[depth] : offsets[depth + 1]].reshape(table.shape[:-1] + shape)
 
 
+def _level_positions(ids: np.ndarray, forest: Forest) -> tuple[np.ndarray, np.ndarray]:
+    """The depth of each node id and its position in that depth's grid of nodes, shape
+    ``ids.shape + (d,)``."""
+    depth = node_depths(ids, forest)
+    local = ids - forest_offsets(forest)[depth]
+    index = np.empty(ids.shape + (forest.ndim,), dtype=np.int64)
+    for axis in range(forest.ndim - 1, -1, -1):
+        local, index[..., axis] = np.divmod(local, np.left_shift(forest.tiles[axis], depth))
+    return depth, index
+
+
+def _level_ids(index: np.ndarray, depth: np.ndarray, forest: Forest) -> np.ndarray:
+    """The ids of the nodes at positions ``index`` (last axis: d) of depths ``depth``."""
+    local = np.zeros(index.shape[:-1], dtype=np.int64)
+    for axis in range(forest.ndim):
+        local = local * np.left_shift(forest.tiles[axis], depth) + index[..., axis]
+    return forest_offsets(forest)[depth] + local
+
+
 def forest_blocks(ids: np.ndarray, forest: Forest) -> tuple[np.ndarray, np.ndarray]:
     """Blocks of nodes in d dimensions: corners, shape ``ids.shape + (d,)``, and sides, shape
     ``ids.shape`` (int64; padded cells)."""
-    ids = np.asarray(ids, dtype=np.int64)
-    offsets = forest_offsets(forest)
-    depth = node_depths(ids, forest)
-    local = ids - offsets[depth]
+    depth, index = _level_positions(np.asarray(ids, dtype=np.int64), forest)
     sizes = np.left_shift(1, forest.levels - depth)
-    corners = np.empty(ids.shape + (forest.ndim,), dtype=np.int64)
-    for axis in range(forest.ndim - 1, -1, -1):
-        per_axis = np.left_shift(forest.tiles[axis], depth)
-        local, index = np.divmod(local, per_axis)
-        corners[..., axis] = index * sizes
-    return corners, sizes
+    return index * sizes[..., None], sizes
 
 
 def forest_children(ids: np.ndarray, forest: Forest) -> np.ndarray:
     """The ``2^d`` children of interior nodes, shape ``(n, 2^d)``, row-major over the unit
     cube's corners (padding children included)."""
-    ids = np.asarray(ids, dtype=np.int64)
-    offsets = forest_offsets(forest)
-    depth = node_depths(ids, forest)
-    local = ids - offsets[depth]
-    first = np.zeros_like(local)
-    stride = np.ones_like(local)
-    for axis in range(forest.ndim - 1, -1, -1):
-        per_axis = np.left_shift(forest.tiles[axis], depth)
-        local, index = np.divmod(local, per_axis)
-        first += 2 * index * stride
-        stride *= 2 * per_axis
-    corners = unit_corners(forest.ndim)
-    # A corner's offset from the first child: its bits times the strides of depth k+1.
-    strides = np.empty((ids.size, forest.ndim), dtype=np.int64)
-    step = np.ones_like(local)
-    for axis in range(forest.ndim - 1, -1, -1):
-        strides[:, axis] = step
-        step = step * np.left_shift(forest.tiles[axis], depth + 1)
-    return (offsets[depth + 1] + first)[:, None] + strides @ corners.T
+    depth, index = _level_positions(np.asarray(ids, dtype=np.int64).ravel(), forest)
+    children = 2 * index[:, None, :] + unit_corners(forest.ndim)[None, :, :]
+    return _level_ids(children, depth[:, None] + 1, forest)
 
 
 def forest_parents(ids: np.ndarray, forest: Forest) -> np.ndarray:
     """Parents of nodes below depth 0, in d dimensions."""
-    ids = np.asarray(ids, dtype=np.int64)
-    offsets = forest_offsets(forest)
-    depth = node_depths(ids, forest)
-    local = ids - offsets[depth]
-    parent = np.zeros_like(local)
-    stride = np.ones_like(local)
-    for axis in range(forest.ndim - 1, -1, -1):
-        local, index = np.divmod(local, np.left_shift(forest.tiles[axis], depth))
-        parent += (index >> 1) * stride
-        stride *= np.left_shift(forest.tiles[axis], depth - 1)
-    return offsets[depth - 1] + parent
+    depth, index = _level_positions(np.asarray(ids, dtype=np.int64), forest)
+    return _level_ids(index >> 1, depth - 1, forest)
 
 
 def node_depths(ids: np.ndarray, layout: Layout | Forest) -> np.ndarray:
