@@ -23,6 +23,7 @@ rule for the tile side, and :func:`tile_layout` its case d = 2.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +36,8 @@ __all__ = [
     "Grid",
     "VolumeGrid",
     "finest_leaves",
+    "holds_cell",
+    "leaves_below",
     "make_grid",
     "make_volume",
     "patched_grid",
@@ -173,9 +176,12 @@ class VolumeGrid:
 
     def contains(self, cell: tuple[int, ...]) -> bool:
         """Whether a d-tuple is a real cell of the map."""
-        return len(cell) == self.occupancy.ndim and all(
-            0 <= i < n for i, n in zip(cell, self.shape, strict=True)
-        )
+        return holds_cell(self.shape, cell)
+
+
+def holds_cell(shape: tuple[int, ...], cell: tuple[int, ...]) -> bool:
+    """Whether a tuple is a real cell of a map of this shape (any dimension)."""
+    return len(cell) == len(shape) and all(0 <= i < n for i, n in zip(cell, shape, strict=True))
 
 
 def _first_offender(bad: np.ndarray) -> tuple[int, ...]:
@@ -363,6 +369,21 @@ def real_child_nodes(ids: np.ndarray, grid: VolumeGrid) -> np.ndarray:
     children = forest_children(ids, grid.forest).ravel()
     corners, _ = forest_blocks(children, grid.forest)
     return children[(corners < np.array(grid.shape)).all(axis=1)]
+
+
+def leaves_below(
+    nodes: np.ndarray, opens: Callable[[np.ndarray], np.ndarray], grid: VolumeGrid
+) -> np.ndarray:
+    """The leaves of the tree below ``nodes`` in which a node is split exactly when
+    ``opens`` (a mask over an array of ids) says so: a depth of real children at a time.
+    ``grid`` is anything with a ``forest`` and a ``shape``."""
+    leaves = [np.empty(0, dtype=np.int64)]
+    frontier = np.asarray(nodes, dtype=np.int64)
+    while frontier.size:
+        split = opens(frontier)
+        leaves.append(frontier[~split])
+        frontier = real_child_nodes(frontier[split], grid)
+    return np.concatenate(leaves)
 
 
 def real_volumes(ids: np.ndarray, forest: Forest, shape: tuple[int, ...]) -> np.ndarray:

@@ -32,7 +32,7 @@ import numba
 import numpy as np
 
 from planner_core.arrays import patch_target, read_only
-from planner_core.grid import Grid, VolumeGrid, real_child_nodes, tile_roots
+from planner_core.grid import Grid, VolumeGrid, leaves_below, real_child_nodes, tile_roots
 
 if TYPE_CHECKING:
     from planner_core.sparse import SparseForest
@@ -320,14 +320,7 @@ def _grow_volume(
         return opens
 
     opens = opening(leaves)
-    frontier = leaves[opens]
-    created = [np.empty(0, dtype=np.int64)]
-    while frontier.size:
-        children = real_child_nodes(frontier, grid)
-        child_opens = opening(children)
-        created.append(children[~child_opens])
-        frontier = children[child_opens]
-    return leaves[~opens], np.concatenate(created)
+    return leaves[~opens], leaves_below(real_child_nodes(leaves[opens], grid), opening, grid)
 
 
 @numba.njit(cache=True, nogil=True)

@@ -31,7 +31,7 @@ from planner_core.costs import CostParameters, cell_tables, cost_quantum
 from planner_core.errors import InvalidInputError
 from planner_core.feasibility import mixed_blocks
 from planner_core.graph import face_graph, free_components, holding_leaf
-from planner_core.grid import real_child_nodes, real_volumes, tile_forest, tile_roots
+from planner_core.grid import holds_cell, leaves_below, real_volumes, tile_forest, tile_roots
 from planner_core.information import binary_entropies, mass_entropies, node_sums
 from planner_core.numbering import (
     Forest,
@@ -89,9 +89,7 @@ class SparseForest:
 
     def contains(self, cell: tuple[int, ...]) -> bool:
         """Whether a d-tuple is a real cell of the map."""
-        return len(cell) == len(self.shape) and all(
-            0 <= i < n for i, n in zip(cell, self.shape, strict=True)
-        )
+        return holds_cell(self.shape, cell)
 
     def positions(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Where node ids sit among the explicit nodes, and which of them are explicit."""
@@ -283,13 +281,11 @@ _NOT_YET = SparseFeasibility(np.empty(0, dtype=np.int64), np.empty(0, dtype=np.i
 
 def _feasibility(sparse: SparseForest, costs: SparseCosts) -> SparseFeasibility:
     """T_eps down from the tile roots (the mixed blocks split), and its free components."""
-    leaves = []
-    frontier = tile_roots(sparse)
-    while frontier.size:
-        mixed = mixed_blocks(frontier, costs.of(frontier)[0], sparse)
-        leaves.append(frontier[~mixed])
-        frontier = real_child_nodes(frontier[mixed], sparse)
-    pure = np.sort(np.concatenate(leaves))
+
+    def mixed(ids: np.ndarray) -> np.ndarray:
+        return mixed_blocks(ids, costs.of(ids)[0], sparse)
+
+    pure = np.sort(leaves_below(tile_roots(sparse), mixed, sparse))
     indptr, indices = face_graph(pure, sparse)
     free = costs.of(pure)[0] == 0
     return SparseFeasibility(pure, free_components(indptr, indices, free))
