@@ -41,10 +41,11 @@ from planner_core.numbering import (
     Layout,
     aligned,
     block_of,
+    cell_ancestors,
     depth_of,
+    find_sorted,
     first_id,
     forest_first,
-    level_offsets,
     meeting_nodes,
     node_holding,
     parents_of,
@@ -599,16 +600,8 @@ def face_graph(leaves: np.ndarray, grid: VolumeGrid) -> tuple[np.ndarray, np.nda
 def holding_leaf(leaves: np.ndarray, cell: tuple[int, ...], grid: VolumeGrid) -> int:
     """The index in ``leaves`` (ascending node ids of a tree's leaves) of the leaf holding a
     real cell: of the cell's ancestors, the one among the leaves."""
-    forest = grid.forest
-    offsets = level_offsets(forest)
-    depths = np.arange(forest.levels + 1)
-    shifts = forest.levels - depths
-    local = np.zeros(depths.size, dtype=np.int64)
-    for axis, position in enumerate(cell):
-        local = local * np.left_shift(forest.tiles[axis], depths) + (int(position) >> shifts)
-    ancestors = offsets[depths] + local
-    at = np.minimum(np.searchsorted(leaves, ancestors), leaves.size - 1)
-    return int(at[np.flatnonzero(leaves[at] == ancestors)[0]])
+    at, found = find_sorted(leaves, cell_ancestors(cell, grid.forest))
+    return int(at[np.flatnonzero(found)[0]])
 
 
 @numba.njit(cache=True, nogil=True)

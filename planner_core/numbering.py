@@ -51,10 +51,12 @@ __all__ = [
     "aligned_cells",
     "as_forest",
     "block_of",
+    "cell_ancestors",
     "cell_node",
     "cell_nodes",
     "corner_offsets",
     "depth_of",
+    "find_sorted",
     "first_child",
     "first_id",
     "forest_blocks",
@@ -64,6 +66,7 @@ __all__ = [
     "forest_parents",
     "level_offsets",
     "level_view",
+    "listed_parents",
     "meeting_nodes",
     "meeting_ranges",
     "node_at",
@@ -345,6 +348,32 @@ def forest_children(ids: np.ndarray, forest: Forest) -> np.ndarray:
     depth, index = _level_positions(np.asarray(ids, dtype=np.int64).ravel(), forest)
     children = 2 * index[:, None, :] + unit_corners(forest.ndim)[None, :, :]
     return _level_ids(children, depth[:, None] + 1, forest)
+
+
+def cell_ancestors(cell: tuple[int, ...], forest: Forest) -> np.ndarray:
+    """The ids of the nodes holding a cell, one per depth from 0 (its tile root) to l."""
+    depths = np.arange(forest.levels + 1)
+    index = np.asarray(cell, dtype=np.int64)[None, :] >> (forest.levels - depths)[:, None]
+    return _level_ids(index, depths, forest)
+
+
+def find_sorted(sorted_ids: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where ids sit in an ascending array of ids (a position within it), and which of them
+    are there."""
+    ids = np.asarray(ids, dtype=np.int64)
+    if not sorted_ids.size:
+        return np.zeros(ids.shape, dtype=np.int64), np.zeros(ids.shape, dtype=bool)
+    at = np.minimum(np.searchsorted(sorted_ids, ids), sorted_ids.size - 1)
+    return at, sorted_ids[at] == ids
+
+
+def listed_parents(nodes: np.ndarray, forest: Forest) -> np.ndarray:
+    """For ascending node ids that list every listed node's parent, each one's parent's
+    position in the list (-1 for tile roots)."""
+    parent = np.full(nodes.size, -1, dtype=np.int64)
+    below = nodes >= forest_offsets(forest)[1]
+    parent[below] = np.searchsorted(nodes, forest_parents(nodes[below], forest))
+    return parent
 
 
 def forest_parents(ids: np.ndarray, forest: Forest) -> np.ndarray:

@@ -47,8 +47,8 @@ from planner_core.numbering import (
     first_id,
     forest_first,
     forest_offsets,
-    forest_parents,
     level_offsets,
+    listed_parents,
     meeting_nodes,
     node_id,
     parent_index,
@@ -514,11 +514,8 @@ def listed_thresholds(
     ExpansionThresholds
         Every array over positions in ``nodes``.
     """
-    roots = int(forest_offsets(forest)[1])
-    below = nodes >= roots
-    parent = np.full(nodes.size, -1, dtype=np.int64)
-    parent[below] = np.searchsorted(nodes, forest_parents(nodes[below], forest))
-    listed = np.flatnonzero(below)
+    parent = listed_parents(nodes, forest)
+    listed = np.flatnonzero(parent >= 0)
     by_parent = listed[np.argsort(parent[listed], kind="stable")]
     child_start = np.zeros(nodes.size + 1, dtype=np.int64)
     np.cumsum(np.bincount(parent[listed], minlength=nodes.size), out=child_start[1:])

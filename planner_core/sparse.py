@@ -35,9 +35,11 @@ from planner_core.grid import holds_cell, leaves_below, real_volumes, tile_fores
 from planner_core.information import binary_entropies, mass_entropies, node_sums
 from planner_core.numbering import (
     Forest,
+    find_sorted,
     forest_children,
     forest_offsets,
     forest_parents,
+    listed_parents,
 )
 from planner_core.qtree import ExpansionThresholds, listed_thresholds
 
@@ -93,10 +95,7 @@ class SparseForest:
 
     def positions(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Where node ids sit among the explicit nodes, and which of them are explicit."""
-        ids = np.asarray(ids, dtype=np.int64)
-        at = np.minimum(np.searchsorted(self.nodes, ids), max(self.nodes.size - 1, 0))
-        found = self.nodes[at] == ids if self.nodes.size else np.zeros(ids.shape, dtype=bool)
-        return at, found
+        return find_sorted(self.nodes, ids)
 
 
 def _tile_sized(
@@ -193,18 +192,15 @@ def sparse_forest(
         if np.unique(block_ids).size < block_ids.size:
             raise InvalidInputError("occupancy", "blocks must be disjoint: one is given twice")
         if below is not None and below[0].size:
-            parents = np.unique(forest_parents(below[0], forest))
+            parents, group = np.unique(forest_parents(below[0], forest), return_inverse=True)
             if np.isin(block_ids, parents).any():
                 raise InvalidInputError("occupancy", "blocks must be disjoint: one holds another")
             children = forest_children(parents, forest)  # (p, 2^d)
             child_mass = real_volumes(children, forest, shape) / real
-            at = np.searchsorted(below[0], children)
-            at = np.minimum(at, below[0].size - 1)
-            explicit = below[0][at] == children
+            _, explicit = find_sorted(below[0], children)
             implicit_mass = np.where(explicit, 0.0, child_mass)
             implicit = implicit_mass.sum(axis=1)
             # Explicit children's sums, per parent.
-            group = np.searchsorted(parents, forest_parents(below[0], forest))
             sums = [np.bincount(group, weights=s, minlength=parents.size) for s in below[1:5]]
             mass = sums[0] + implicit
             occupied = sums[1] + implicit * default
@@ -392,10 +388,8 @@ def sparse_costs(sparse: SparseForest, params: CostParameters) -> SparseCosts:
     )
     infeasible = np.where(uniform, volume * cell_infeasible, 0)
     units = np.where(uniform, volume * cell_units, 0)
-    roots = int(forest_offsets(forest)[1])
-    parent = np.full(nodes.size, -1, dtype=np.int64)
-    below = nodes >= roots
-    parent[below] = np.searchsorted(nodes, forest_parents(nodes[below], forest))
+    parent = listed_parents(nodes, forest)
+    below = parent >= 0
     bounds = np.searchsorted(nodes, forest_offsets(forest))
     for depth in range(forest.levels - 1, -1, -1):
         at = np.arange(bounds[depth], bounds[depth + 1])
