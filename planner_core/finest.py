@@ -68,8 +68,8 @@ from planner_core.heap import heap_empty, heap_pop, heap_push, heap_reserve
 from planner_core.landmarks import end_distances, landmark_bound
 from planner_core.numbering import (
     cell_nodes,
+    forest_cell_nodes,
     forest_first,
-    level_offsets,
     level_view,
     row_major_strides,
 )
@@ -784,8 +784,7 @@ def volume_finest_path(
         int(np.ravel_multi_index(start, grid.shape)),
         int(np.ravel_multi_index(goal, grid.shape)),
     )
-    padded = np.ravel_multi_index(np.unravel_index(chain, grid.shape), grid.padded_shape)
-    nodes = level_offsets(forest)[forest.levels] + padded
+    nodes = forest_cell_nodes(chain, grid.shape, forest)
     return Path.of(nodes, (int(found_k), int(found_u)), costs), int(settled)
 
 
@@ -974,11 +973,7 @@ class SparseFinestSearch:
         """The optimum, once FOUND."""
         best_k, best_u, pred, _ = self.labels
         chain = predecessor_chain(pred, self.target)
-        forest = self.costs.sparse.forest
-        padded = np.ravel_multi_index(
-            np.unravel_index(chain, self.costs.sparse.shape), forest.level_shape(forest.levels)
-        )
-        nodes = level_offsets(forest)[forest.levels] + padded
+        nodes = forest_cell_nodes(chain, self.costs.sparse.shape, self.costs.sparse.forest)
         exact = (int(best_k[self.target]), int(best_u[self.target]))
         return Path.of(nodes, exact, self.costs)
 

@@ -60,6 +60,7 @@ __all__ = [
     "first_child",
     "first_id",
     "forest_blocks",
+    "forest_cell_nodes",
     "forest_children",
     "forest_first",
     "forest_offsets",
@@ -348,6 +349,14 @@ def forest_children(ids: np.ndarray, forest: Forest) -> np.ndarray:
     depth, index = _level_positions(np.asarray(ids, dtype=np.int64).ravel(), forest)
     children = 2 * index[:, None, :] + unit_corners(forest.ndim)[None, :, :]
     return _level_ids(children, depth[:, None] + 1, forest)
+
+
+def forest_cell_nodes(cells: np.ndarray, shape: tuple[int, ...], forest: Forest) -> np.ndarray:
+    """Node ids of cells given as flat row-major indices over a map of ``shape``, in d
+    dimensions (:func:`cell_nodes` in 2-D)."""
+    at = np.unravel_index(np.asarray(cells, dtype=np.int64), shape)
+    padded = forest.level_shape(forest.levels)
+    return forest_offsets(forest)[forest.levels] + np.ravel_multi_index(at, padded)
 
 
 def cell_ancestors(cell: tuple[int, ...], forest: Forest) -> np.ndarray:
