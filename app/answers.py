@@ -36,7 +36,7 @@ from app.schemas import (
     clean_cost,
     clean_metres,
 )
-from mapio import WorldFrame
+from mapio import VoxelFrame, WorldFrame
 from planner_core import BlockCosts, PlanningMap, Refinement
 from planner_core.paths import waypoint_indices
 
@@ -103,6 +103,28 @@ def _path_json(blocks: np.ndarray, frame: WorldFrame | None) -> bytes:
     return ("[" + ",".join(items) + "]").encode()
 
 
+def _voxel_centres(blocks: np.ndarray, frame: VoxelFrame | None) -> list | None:
+    """The blocks' centres ``[x, y, z]`` in metres as **VoxelBlock** has them, or None where
+    the map has no frame."""
+    if frame is None or not len(blocks):
+        return None
+    return [[clean_metres(v) for v in centre] for centre in frame.block_centres(blocks).tolist()]
+
+
+def _voxel_path_json(blocks: np.ndarray, frame: VoxelFrame | None) -> bytes:
+    """The JSON of a voxel map's path as a **VoxelBlock** list (written here, as
+    :func:`_path_json`)."""
+    corners = blocks.tolist()
+    centres = _voxel_centres(blocks, frame)
+    if centres is None:
+        block = '{"voxel":[%d,%d,%d],"size":%d,"centre":null}'
+        items = (block % tuple(b) for b in corners)
+    else:
+        block = '{"voxel":[%d,%d,%d],"size":%d,"centre":[%r,%r,%r]}'
+        items = (block % (*b, *c) for b, c in zip(corners, centres, strict=True))
+    return ("[" + ",".join(items) + "]").encode()
+
+
 def _path_blocks(blocks: np.ndarray, frame: WorldFrame | None) -> list[Block]:
     xs, ys = _centres(blocks, frame)
     return [
@@ -145,10 +167,11 @@ def stream_refinement_json(
 
 
 def _with_path(
-    answer: Plan, blocks: np.ndarray, frame: WorldFrame | None, shape: PathShape
+    answer: Plan, blocks: np.ndarray, frame: WorldFrame | VoxelFrame | None, shape: PathShape
 ) -> bytes:
     """The JSON of ``answer`` (a **Plan** or a **StreamRefinement** with an empty path) with
-    the path ``blocks`` in ``shape``.
+    the path ``blocks`` in ``shape``: **Block** rows ``(row, col, size)``, or on a voxel map
+    (a :class:`~mapio.VoxelFrame`, or rows ``(x, y, z, size)``) **VoxelBlock** ones.
 
     The waypoints are the path's ends and turns
     (:func:`planner_core.paths.waypoint_indices`): the same path, so the cost
@@ -156,12 +179,24 @@ def _with_path(
     """
     if shape.waypoints and len(blocks):
         blocks = blocks[waypoint_indices(blocks)]
+    voxel_frame = frame if isinstance(frame, VoxelFrame) else None
+    world_frame = frame if isinstance(frame, WorldFrame) else None
+    voxels = blocks.shape[1] == 4
     if shape.format == "plan":
         # The key's one place: in a JSON string its quotes would be escaped.
         head = answer.model_dump_json().encode()
-        return head.replace(b'"path":[]', b'"path":' + _path_json(blocks, frame), 1)
+        if voxels:
+            path_json = _voxel_path_json(blocks, voxel_frame)
+        else:
+            path_json = _path_json(blocks, world_frame)
+        return head.replace(b'"path":[]', b'"path":' + path_json, 1)
     kind = NavPathStreamRefinement if isinstance(answer, StreamRefinement) else NavPathPlan
-    nav = kind(**{**dict(answer), "path": nav_path(_path_blocks(blocks, frame))})
+    if voxels:
+        centres = _voxel_centres(blocks, voxel_frame) or []
+        path = _nav_path([RosPoint(x=x, y=y, z=z) for x, y, z in centres])
+    else:
+        path = nav_path(_path_blocks(blocks, world_frame))
+    nav = kind(**{**dict(answer), "path": path})
     return nav.model_dump_json().encode()
 
 
@@ -175,12 +210,11 @@ def nav_path(blocks: list[Block]) -> NavPath:
     """
     if any(block.x is None or block.y is None for block in blocks):
         raise ValueError("a nav_msgs/Path needs the blocks' x, y; the map has no world frame")
-    return NavPath(
-        poses=[
-            RosPoseStamped(pose=RosPose(position=RosPoint(x=block.x, y=block.y)))
-            for block in blocks
-        ]
-    )
+    return _nav_path([RosPoint(x=block.x, y=block.y) for block in blocks])
+
+
+def _nav_path(positions: list[RosPoint]) -> NavPath:
+    return NavPath(poses=[RosPoseStamped(pose=RosPose(position=p)) for p in positions])
 
 
 def _blocks(pmap: PlanningMap, leaves: np.ndarray) -> dict[str, list[int]]:

@@ -14,23 +14,44 @@ from dataclasses import dataclass
 
 from app.errors import InputError, Location
 from app.schemas import PathFormat, PathShape, WorldPoint
-from mapio import WorldFrame
+from mapio import VoxelFrame, WorldFrame
 from planner_core import CostParameters, InvalidInputError, PlanningProblem
 
-Endpoint = tuple[int, int] | WorldPoint
-"""A start or goal as the request gave it: a cell, or a point in metres."""
+Endpoint = tuple[int, ...] | WorldPoint
+"""A start or goal as the request gave it: a cell (``(row, col)``, a voxel ``(x, y, z)``), or
+a point in metres."""
 
 
 @dataclass(frozen=True)
 class MapGeometry:
     """What a request's points are checked against: a map's size and world frame, and the id
-    and format that messages name it by."""
+    and format that messages name it by. A voxel map has a ``depth`` (its cells are voxels
+    ``(x, y, z)`` of a box ``height x width x depth``) and a :class:`~mapio.VoxelFrame`."""
 
     map_id: str
     source_format: str
     height: int
     width: int
-    frame: WorldFrame | None
+    frame: WorldFrame | VoxelFrame | None
+    depth: int | None = None
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Cells along each axis."""
+        if self.depth is None:
+            return self.height, self.width
+        return self.height, self.width, self.depth
+
+
+def require_grid(geometry: MapGeometry, what: str) -> None:
+    """Refuse (422 naming ``map_id``) what takes 2-D grids only, on a voxel map."""
+    if geometry.depth is not None:
+        raise InputError.at(
+            "map_id",
+            f"map {geometry.map_id!r} is a 3-D voxel map ({geometry.source_format}); "
+            f"{what} takes 2-D grids only so far",
+            "path",
+        )
 
 
 def frame_problem(geometry: MapGeometry) -> str | None:
@@ -40,6 +61,8 @@ def frame_problem(geometry: MapGeometry) -> str | None:
         return (
             f"map {geometry.map_id!r} ({geometry.source_format}) has no world frame (no resolution)"
         )
+    if isinstance(frame, VoxelFrame):
+        return None
     if not frame.converts_points:
         return (
             f"map {geometry.map_id!r} has an origin yaw of {frame.origin[2]:g} rad and only "
@@ -54,14 +77,23 @@ def world_cell(
     point: WorldPoint,
     location: Location,
     instead: str = "give cells as row, col",
-) -> tuple[int, int]:
-    """The ``(row, col)`` of the cell holding a point in metres (:meth:`WorldFrame.to_cell`);
-    422 naming ``name`` if the map has no such cell, saying to ``instead`` on a map without
-    positions in metres."""
+) -> tuple[int, ...]:
+    """The ``(row, col)`` of the cell holding a point in metres (:meth:`WorldFrame.to_cell`),
+    or the voxel ``(x, y, z)`` on a voxel map (:meth:`VoxelFrame.to_voxel`); 422 naming
+    ``name`` if the map has no such cell, saying to ``instead`` on a map without positions
+    in metres."""
     problem = frame_problem(geometry)
     frame = geometry.frame
     if problem is not None or frame is None:
+        if geometry.depth is not None:
+            instead = "give voxels as x, y, z"
         raise InputError.at(name, f"{name} is given in metres, but {problem}; {instead}", location)
+    if isinstance(frame, VoxelFrame):
+        return _world_voxel(frame, name, point, location)
+    if point.z is not None:
+        raise InputError.at(
+            name, f"{name} has a z, but map {geometry.map_id!r} is 2-D; give x and y", location
+        )
     cell = frame.to_cell(point.x, point.y)
     if cell is None:
         x0, x1, y0, y1 = frame.extent
@@ -74,19 +106,48 @@ def world_cell(
     return cell
 
 
+def _world_voxel(
+    frame: VoxelFrame, name: str, point: WorldPoint, location: Location
+) -> tuple[int, int, int]:
+    """The voxel holding a point in metres on a voxel map (422 naming ``name``)."""
+    if point.z is None:
+        raise InputError.at(name, f"{name} needs a z on a voxel map: give x, y and z", location)
+    voxel = frame.to_voxel(point.x, point.y, point.z)
+    if voxel is None:
+        x0, x1, y0, y1, z0, z1 = frame.extent
+        raise InputError.at(
+            name,
+            f"{name} ({point.x:g}, {point.y:g}, {point.z:g}) m is outside the map, which covers "
+            f"x in [{x0:g}, {x1:g}), y in [{y0:g}, {y1:g}) and z in [{z0:g}, {z1:g}) m",
+            location,
+        )
+    return voxel
+
+
 def cell_of(
     geometry: MapGeometry, name: str, point: Endpoint, location: Location
-) -> tuple[int, int]:
+) -> tuple[int, ...]:
     """A start or goal as a cell of the map (422 naming ``name`` when it is off the map)."""
     if isinstance(point, WorldPoint):
         return world_cell(geometry, name, point, location)
-    height, width = geometry.height, geometry.width
-    row, col = int(point[0]), int(point[1])
-    if not (0 <= row < height and 0 <= col < width):
+    shape = geometry.shape
+    if len(point) != len(shape):
+        axes = "row, col" if geometry.depth is None else "x, y, z"
         raise InputError.at(
-            name, f"{name} {(row, col)} is outside the map of {height} x {width} cells", location
+            name,
+            f"{name} has {len(point)} numbers, but map {geometry.map_id!r} is "
+            f"{len(shape)}-D: give {axes}",
+            location,
         )
-    return row, col
+    cell = tuple(int(n) for n in point)
+    if not all(0 <= n < size for n, size in zip(cell, shape, strict=True)):
+        unit = "cells" if geometry.depth is None else "voxels"
+        raise InputError.at(
+            name,
+            f"{name} {cell} is outside the map of {' x '.join(map(str, shape))} {unit}",
+            location,
+        )
+    return cell
 
 
 def planning_problem(

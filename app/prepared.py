@@ -42,6 +42,11 @@ __all__ = [
 GRID_FILE = "grid.npy"
 """The occupancy grid as uploaded, which a planner process prepares from."""
 
+VOXELS_FILE = "voxels.npy"
+"""A voxel map's blocks as uploaded (:meth:`mapio.VoxelMap.to_table`), in place of the grid:
+each planner process prepares it in its memory (:class:`planner_core.sparse.SparseMap`, about
+a second for Moving AI's A1), so nothing else is written for it."""
+
 IMAGE_FILE = "image.png"
 """The grid as a grey picture (:func:`mapio.render.occupancy_png`), made on first request."""
 
@@ -62,12 +67,14 @@ KEPT_VERSIONS = 2
 mapping it while the newest is written."""
 
 
-def content_key(occupancy: np.ndarray) -> str:
+def content_key(occupancy: np.ndarray, volume: bool = False) -> str:
     """A name for a grid's content: the same grid, the same key, on every replica.
 
-    SHA-256 over the shape and the float64 values; 32 hex digits.
+    SHA-256 over the shape and the float64 values; 32 hex digits. A voxel map's table
+    (``volume``) is hashed after a tag, so it never shares a key with a grid of the same
+    numbers.
     """
-    digest = hashlib.sha256()
+    digest = hashlib.sha256(b"voxels" if volume else b"")
     digest.update(np.asarray(occupancy.shape, dtype=np.int64).tobytes())
     digest.update(np.ascontiguousarray(occupancy, dtype=np.float64))  # its buffer, no copy
     return digest.hexdigest()[:32]
@@ -131,6 +138,9 @@ class PreparedFiles:
     def grid_path(self, key: str) -> Path:
         return self.folder(key) / GRID_FILE
 
+    def voxels_path(self, key: str) -> Path:
+        return self.folder(key) / VOXELS_FILE
+
     def map_folder(self, key: str, map_id: str = "", version: int = 1) -> Path:
         """The prepared map's arrays at a version (1, or one :meth:`written_version` lists)."""
         return self._version_folder(key, map_id, version) / _MAP_DIR
@@ -185,7 +195,9 @@ class PreparedFiles:
         )
 
     def is_prepared(self, key: str) -> bool:
-        return self.map_folder(key).is_dir()
+        """Whether a map's prepared arrays are here (a voxel map's blocks: see
+        :data:`VOXELS_FILE`)."""
+        return self.map_folder(key).is_dir() or self.voxels_path(key).is_file()
 
     def image_path(self, key: str, map_id: str, version: int) -> Path:
         if version == 1:
@@ -220,9 +232,10 @@ class PreparedFiles:
         """Drop a map's patches (it was deleted)."""
         shutil.rmtree(self._patches_folder(key, map_id), ignore_errors=True)
 
-    def write_grid(self, key: str, occupancy: np.ndarray) -> None:
-        """Put a grid where a planner process prepares it from (atomic, once per key)."""
-        path = self.grid_path(key)
+    def write_grid(self, key: str, occupancy: np.ndarray, volume: bool = False) -> None:
+        """Put a grid (a voxel map's table, ``volume``) where a planner process prepares it
+        from (atomic, once per key)."""
+        path = self.voxels_path(key) if volume else self.grid_path(key)
         if not path.exists():
             grid = np.ascontiguousarray(occupancy, dtype=np.float64)
             write_file(path, lambda file: np.save(file, grid, allow_pickle=False))
@@ -247,5 +260,10 @@ class PreparedFiles:
     def prepared_keys(self) -> list[str]:
         """The keys of the maps prepared here, oldest preparation first."""
         folders = [p for p in self.root.iterdir() if not is_temporary(p.name) and p.is_dir()]
-        prepared = [p for p in folders if (p / _MAP_DIR).is_dir()]
-        return [p.name for p in sorted(prepared, key=lambda p: (p / _MAP_DIR).stat().st_mtime)]
+        prepared = [p for p in folders if self.is_prepared(p.name)]
+
+        def prepared_at(folder: Path) -> float:
+            marks = (folder / _MAP_DIR, folder / VOXELS_FILE)
+            return next(mark for mark in marks if mark.exists()).stat().st_mtime
+
+        return [p.name for p in sorted(prepared, key=prepared_at)]

@@ -78,6 +78,9 @@ class MapVersion:
     key: str
     map_id: str
     version: int = 1
+    volume: bool = False
+    """A 3-D voxel map (:meth:`app.prepared.PreparedFiles.voxels_path`), which has no
+    later versions."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -137,9 +140,11 @@ class GridPatch:
 @dataclass(frozen=True)
 class PrepareJob:
     """Prepare a map from its grid file: tables, thresholds, and the default cost table.
-    Answered with the bytes of its prepared files."""
+    Answered with the bytes of its prepared files. A voxel map (``volume``) is prepared
+    in the process's memory from its blocks (:meth:`app.prepared.PreparedFiles.voxels_path`)."""
 
     key: str
+    volume: bool = False
 
 
 @dataclass(frozen=True)

@@ -339,7 +339,17 @@ class MapFileUpload(BaseModel):
     )
 
 
-SourceFormat = Literal["json", "ros_map_server", "occupancy_grid_json", "image", "movingai", "npy"]
+SourceFormat = Literal[
+    "json",
+    "ros_map_server",
+    "occupancy_grid_json",
+    "image",
+    "movingai",
+    "npy",
+    "movingai3d",
+    "octomap_ot",
+    "octomap_bt",
+]
 
 _EXAMPLE_MAP_INFO = {
     "id": "demo",
@@ -353,6 +363,21 @@ _EXAMPLE_MAP_INFO = {
     "origin": None,
     "source_format": "npy",
     "created_at": "2025-01-01T12:00:00Z",
+    "prepared": True,
+}
+_EXAMPLE_VOXEL_MAP_INFO = {
+    "id": "a1",
+    "version": 1,
+    "name": "A1.3dmap",
+    "height": 896,
+    "width": 390,
+    "depth": 255,
+    "levels": 8,
+    "tiles": [4, 2, 1],
+    "resolution": None,
+    "origin": None,
+    "source_format": "movingai3d",
+    "created_at": "2025-01-01T12:10:00Z",
     "prepared": True,
 }
 _EXAMPLE_ROS_MAP_INFO = {
@@ -375,7 +400,9 @@ class MapInfo(BaseModel):
     """A stored map."""
 
     model_config = ConfigDict(
-        json_schema_extra={"examples": [_EXAMPLE_ROS_MAP_INFO, _EXAMPLE_MAP_INFO]}
+        json_schema_extra={
+            "examples": [_EXAMPLE_ROS_MAP_INFO, _EXAMPLE_MAP_INFO, _EXAMPLE_VOXEL_MAP_INFO]
+        }
     )
 
     id: str = Field(description="The map's id, as in /maps/{id}.")
@@ -385,14 +412,31 @@ class MapInfo(BaseModel):
         "`ETag` (`If-Match` makes a patch conditional).",
     )
     name: str | None = Field(description="The label given at upload, or null.")
-    height: int = Field(description="Rows of the grid.")
-    width: int = Field(description="Columns of the grid.")
+    height: int = Field(description="Rows of the grid; on a voxel map, voxels along x.")
+    width: int = Field(description="Columns of the grid; on a voxel map, voxels along y.")
+    depth: int | None = Field(
+        None,
+        description="Voxels along z on a 3-D voxel map (a .3dmap or an OctoMap file), whose "
+        "cells are voxels (x, y, z) and whose tiles are octrees; absent on a 2-D grid.",
+    )
     levels: int = Field(
         description="Depth l of each quadtree tile: the map is covered by tiles of 2^l x 2^l "
-        "cells (the last row and column of tiles padded where the map ends)."
+        "cells (the last row and column of tiles padded where the map ends); octree tiles of "
+        "2^l x 2^l x 2^l voxels on a voxel map."
     )
-    tiles: Annotated[tuple[int, int], _pair_schema({"type": "integer", "minimum": 1}, 2)] = Field(
-        description="[rows, cols] of the grid of tiles; [1, 1] for a square power-of-two map."
+    tiles: Annotated[
+        tuple[int, ...],
+        WithJsonSchema(
+            {
+                "type": "array",
+                "items": {"type": "integer", "minimum": 1},
+                "minItems": 2,
+                "maxItems": 3,
+            }
+        ),
+    ] = Field(
+        description="[rows, cols] of the grid of tiles; [1, 1] for a square power-of-two map; "
+        "tiles along x, y, z on a voxel map."
     )
     resolution: float | None = Field(
         description="Metres per cell; null when the map has no world frame (JSON grids, "
@@ -402,7 +446,8 @@ class MapInfo(BaseModel):
         Field(
             description="[x, y, yaw] of the lower-left corner of the bottom-left cell, as in ROS "
             "map_server (metres, radians), or null. A map whose yaw is not 0 is stored, but "
-            "coordinates in metres are refused on it (422) and its path blocks have null x, y.",
+            "coordinates in metres are refused on it (422) and its path blocks have null x, y. "
+            "On a voxel map, [x, y, z] of voxel (0, 0, 0)'s lowest corner.",
         )
     )
     source_format: SourceFormat = Field(
@@ -536,9 +581,12 @@ def _pair_schema(items: dict[str, Any], length: int) -> WithJsonSchema:
 
 
 Cell = Annotated[
-    tuple[Annotated[int, Field(strict=True, ge=0)], Annotated[int, Field(strict=True, ge=0)]],
-    _pair_schema({"type": "integer", "minimum": 0}, 2),
-    Field(description="[row, col] of a cell of the map."),
+    tuple[Annotated[int, Field(strict=True, ge=0)], ...],
+    Field(min_length=2, max_length=3),
+    WithJsonSchema(
+        {"type": "array", "items": {"type": "integer", "minimum": 0}, "minItems": 2, "maxItems": 3}
+    ),
+    Field(description="[row, col] of a cell of the map; [x, y, z] of a voxel of a voxel map."),
 ]
 
 
@@ -551,6 +599,7 @@ class WorldPoint(BaseModel):
 
     x: Number = Field(description="Metres; grows with col.")
     y: Number = Field(description="Metres; grows upward (towards row 0).")
+    z: Number | None = Field(None, description="Metres; on voxel maps only, and needed there.")
 
 
 def _point_kind(value: Any) -> str:
@@ -689,6 +738,34 @@ class Block(BaseModel):
     )
 
 
+class VoxelBlock(BaseModel):
+    """An octree block on a path on a voxel map: its lowest voxel and side, and its centre in
+    metres.
+
+    ``centre`` is that of the block's part inside the map, ``origin + (lo + min(lo + size,
+    shape)) / 2 * resolution`` per axis; for a voxel ``origin + (voxel + 0.5) *
+    resolution``.
+    """
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {"voxel": [128, 64, 0], "size": 64, "centre": None},
+                {"voxel": [5, 2, 1], "size": 1, "centre": [0.55, 0.25, 0.15]},
+            ]
+        }
+    )
+
+    voxel: Annotated[tuple[int, int, int], _pair_schema({"type": "integer", "minimum": 0}, 3)]
+    size: int
+    centre: Annotated[tuple[Metres, Metres, Metres], _pair_schema({"type": "number"}, 3)] | None = (
+        Field(
+            description="Metres: centre of the block's real part; null when the map has no "
+            "world frame (a .3dmap)."
+        )
+    )
+
+
 _EXAMPLE_PLAN = {
     "map_version": 1,
     "beta": None,
@@ -805,7 +882,9 @@ class Plan(BaseModel):
         description="When no epsilon-feasible path exists, which end rules it out and why "
         "(the path is then the least-obstacle optimum); null otherwise.",
     )
-    path: list[Block] = Field(description="The path's blocks, start first.")
+    path: list[Block] | list[VoxelBlock] = Field(
+        description="The path's blocks, start first (**VoxelBlock** on a voxel map)."
+    )
 
 
 class StreamRefinement(Plan):
@@ -1110,7 +1189,7 @@ class RosHeader(BaseModel):
 
 
 class RosPoint(BaseModel):
-    """A ``geometry_msgs/Point``: metres in the map frame, z 0."""
+    """A ``geometry_msgs/Point``: metres in the map frame, z 0 on a 2-D map."""
 
     model_config = ConfigDict(json_schema_extra={"examples": [_EXAMPLE_POSITION]})
 

@@ -24,6 +24,20 @@ class Settings(BaseSettings):
     max_cells_per_map: int = Field(
         2048 * 2048, ge=1, description="Largest grid accepted, in cells (height x width)."
     )
+    # mapio's DEFAULT_MAX_VOXELS and DEFAULT_MAX_BLOCKS (tests hold them equal): importing
+    # mapio here would load numpy into every `qtree-planner --help`.
+    max_voxels_per_map: int = Field(
+        2**36,
+        ge=1,
+        description="Largest box of a voxel map accepted, in voxels (X x Y x Z); generous, as "
+        "memory follows the content (max_blocks_per_map).",
+    )
+    max_blocks_per_map: int = Field(
+        2**22,
+        ge=1,
+        description="Most blocks a voxel map may hold (a .3dmap's lines, an OctoMap's leaves): "
+        "what its memory grows with.",
+    )
     max_body_bytes: int = Field(
         64 * 1024 * 1024, ge=1, description="Largest request body accepted, in bytes."
     )

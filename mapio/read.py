@@ -165,9 +165,8 @@ def _read(data: bytes, yaml_text: bytes | None, unknown: float, max_cells: int |
         return LoadedMap(read_movingai(data, max_cells), None, "movingai")
     if is_voxel_map(data):
         raise MapFileError(
-            "the file is a 3-D voxel map (a Moving AI .3dmap or an OctoMap .ot or .bt): "
-            "2-D maps only so far (mapio.read_voxel_map reads it; planning on 3-D maps is "
-            "not built yet)"
+            "the file is a 3-D voxel map (a Moving AI .3dmap or an OctoMap .ot or .bt), not a "
+            "2-D grid: mapio.read_voxel_map reads it"
         )
     if not data:
         raise MapFileError("unrecognised map format: the file is empty")

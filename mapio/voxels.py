@@ -52,6 +52,8 @@ __all__ = [
     "clipped_extents",
     "disjoint_blocks",
     "morton_codes",
+    "table_blocks",
+    "table_shape",
 ]
 
 VOXEL_FORMATS = ("movingai3d", "octomap_ot", "octomap_bt")
@@ -249,6 +251,23 @@ class VoxelFrame:
         """``(x, y, z)`` in metres of voxel ``(i, j, k)``'s centre."""
         (ox, oy, oz), res = self.origin, self.resolution
         return ox + (i + 0.5) * res, oy + (j + 0.5) * res, oz + (k + 0.5) * res
+
+    def block_centres(self, blocks: np.ndarray) -> np.ndarray:
+        """Metres ``(x, y, z)`` of the centre of each block's part inside the box.
+
+        Parameters
+        ----------
+        blocks : ndarray of int, shape (n, 4)
+            Rows ``(i, j, k, side)``: a block's lowest voxel and its side in voxels.
+
+        Returns
+        -------
+        ndarray of float64, shape (n, 3)
+        """
+        blocks = np.asarray(blocks, dtype=np.int64).reshape(-1, 4)
+        lo = blocks[:, :3]
+        hi = np.minimum(lo + blocks[:, 3:], np.asarray(self.shape, dtype=np.int64))
+        return np.asarray(self.origin) + (lo + hi) * (0.5 * self.resolution)
 
     def to_voxel(self, x: float, y: float, z: float) -> tuple[int, int, int] | None:
         """The voxel ``(i, j, k)`` holding a point in metres, or None when it is outside the box.
@@ -463,6 +482,34 @@ class VoxelMap:
         lookup = np.concatenate(([self.default], self.probabilities))
         return lookup[owner[:X, :Y, :Z]]
 
+    def to_table(self) -> np.ndarray:
+        """The map's content as one float64 array of shape (1 + n, 5), for a store.
+
+        Row 0 is ``(X, Y, Z, -1, default)``, then a row ``(x, y, z, log2_side, p)`` per
+        block: integers below 2**21 are exact in float64. :meth:`from_table` reads it back;
+        the frame and the source format are not in it.
+        """
+        table = np.empty((1 + len(self.blocks), 5), dtype=np.float64)
+        table[0] = (*self.shape, -1.0, self.default)
+        table[1:, :4] = self.blocks
+        table[1:, 4] = self.probabilities
+        return table
+
+    @classmethod
+    def from_table(
+        cls, table: np.ndarray, frame: VoxelFrame | None, source_format: str
+    ) -> VoxelMap:
+        """The map :meth:`to_table` wrote, with its frame and source format.
+
+        Raises
+        ------
+        ValueError
+            If ``table`` is not such an array (:func:`table_blocks`), or its blocks are not
+            a map's.
+        """
+        shape, blocks, probabilities, default = table_blocks(table)
+        return cls(shape, blocks, probabilities, default, frame, source_format)
+
     def merged(self) -> VoxelMap:
         """The same map with every full aligned group of 8 equal-p sibling blocks made one block.
 
@@ -498,6 +545,43 @@ class VoxelMap:
             prob = np.concatenate((prob[keep], prob[first]))
         blocks, probabilities = _in_morton_order(xyz, level, prob)
         return replace(self, blocks=blocks, probabilities=probabilities)
+
+
+def table_blocks(
+    table: np.ndarray,
+) -> tuple[tuple[int, int, int], np.ndarray, np.ndarray, float]:
+    """A :meth:`VoxelMap.to_table` array's shape, blocks, probabilities and default.
+
+    Raises
+    ------
+    ValueError
+        If ``table`` is not float64 of shape (1 + n, 5) with the header row
+        ``(X, Y, Z, -1, default)`` and integer corners and sides.
+    """
+    shape = table_shape(table)
+    integral = table[1:, :4]
+    if not np.array_equal(integral, np.trunc(integral)):
+        raise ValueError("a voxel table's block corners and sides must be integers")
+    return shape, integral.astype(np.int64), table[1:, 4].copy(), float(table[0, 4])
+
+
+def table_shape(table: np.ndarray) -> tuple[int, int, int]:
+    """The box ``(X, Y, Z)`` of a :meth:`VoxelMap.to_table` array, from its header row.
+
+    Raises
+    ------
+    ValueError
+        If ``table`` is not float64 of shape (1 + n, 5) whose row 0 is
+        ``(X, Y, Z, -1, default)`` with ``X, Y, Z`` integers.
+    """
+    table = np.asarray(table)
+    if table.dtype != np.float64 or table.ndim != 2 or table.shape[1] != 5 or not len(table):
+        raise ValueError("a voxel table is a float64 array of shape (1 + n, 5)")
+    sizes, mark = table[0, :3], table[0, 3]
+    if mark != -1.0 or not np.array_equal(sizes, np.trunc(sizes)):
+        raise ValueError("a voxel table's row 0 is (X, Y, Z, -1, default)")
+    X, Y, Z = (int(n) for n in sizes)
+    return X, Y, Z
 
 
 def disjoint_blocks(

@@ -100,13 +100,22 @@ from planner_core.rules import (
     path_cells_tree,
     scheduled_tree,
 )
-from planner_core.schedule import checked_betas, default_schedule
+from planner_core.schedule import checked_beta, checked_betas, default_schedule
 from planner_core.search import SearchWorkspace, shortest_path, volume_shortest_path
 from planner_core.sparse import SparseCosts, SparseForest
 from planner_core.termination import Progress, StopReason, Termination
 from planner_core.trees import MIXED_ON_PATH, Tree, TreeKind, TreeLabel
 
-__all__ = ["AnytimePlanner", "Refinement", "plan", "plan_steps", "volume_refinements"]
+__all__ = [
+    "AnytimePlanner",
+    "Refinement",
+    "VolumePlanner",
+    "plan",
+    "plan_steps",
+    "volume_refinements",
+    "volume_steps",
+    "volume_tree_refinement",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -586,6 +595,20 @@ def volume_refinements(
     goal: tuple[int, ...],
     schedule: Iterable[float] | None = None,
 ) -> Iterator[Refinement]:
+    """The refinements of :func:`volume_steps`, without its slices; the same parameters."""
+    for step in volume_steps(grid, thresholds, costs, start, goal, schedule):
+        if step is not None:
+            yield step
+
+
+def volume_steps(
+    grid: VolumeGrid | SparseForest,
+    thresholds: ExpansionThresholds,
+    costs: BlockCosts | SparseCosts,
+    start: tuple[int, ...],
+    goal: tuple[int, ...],
+    schedule: Iterable[float] | None = None,
+) -> Iterator[Refinement | None]:
     """The anytime loop in d dimensions: the schedule's trees T_beta, then T_W.
 
     Each tree is grown from the last: T_beta joined with the splits before it
@@ -614,7 +637,9 @@ def volume_refinements(
 
     Yields
     ------
-    Refinement
+    Refinement or None
+        None after each slice of the sparse T_W search (:data:`FINEST_SLICE` cells), so a
+        caller can check its termination condition between them.
 
     Raises
     ------
@@ -622,12 +647,7 @@ def volume_refinements(
         ``field="start"`` or ``"goal"`` for a point that is not a cell of the map;
         ``field="schedule"`` for a beta that is not > 0.
     """
-    for field, cell in (("start", start), ("goal", goal)):
-        if not grid.contains(tuple(cell)):
-            shape = " x ".join(map(str, grid.shape))
-            raise InvalidInputError(
-                field, f"{field} {tuple(cell)} is not a cell of the {shape} map"
-            )
+    _check_volume_ends(grid, start, goal)
     began = time.monotonic()
     betas = default_schedule(thresholds) if schedule is None else checked_betas(schedule)
     leaves = tile_roots(grid)
@@ -642,7 +662,7 @@ def volume_refinements(
             # do (about its leaves), after a head start of FINEST_SLICE cells: where it is
             # quick, its optimum is the first answer.
             budget = leaves.size + (FINEST_SLICE if best is None else 0)
-            if finest is not None and finest.advance(budget) == FOUND:
+            if finest is not None and (yield from _in_slices(finest, budget)) == FOUND:
                 yield _finest_volume_refinement(finest.path(), costs, grid, began)
                 return
             path, _ = volume_shortest_path(leaves, costs, grid, start, goal)
@@ -658,11 +678,102 @@ def volume_refinements(
             leaves = np.sort(np.concatenate([np.setdiff1d(leaves, mixed), split]))
             label = TreeLabel(TreeKind.REFINED, beta, MIXED_ON_PATH)
     if finest is not None:
-        finest.advance(NO_BOUND)
+        yield from _in_slices(finest, NO_BOUND)
         path = finest.path()
     else:
         path, _ = volume_finest_path(costs, grid, start, goal)
     yield _finest_volume_refinement(path, costs, grid, began)
+
+
+def _check_volume_ends(
+    grid: VolumeGrid | SparseForest, start: tuple[int, ...], goal: tuple[int, ...]
+) -> None:
+    for field, cell in (("start", start), ("goal", goal)):
+        if not grid.contains(tuple(cell)):
+            shape = " x ".join(map(str, grid.shape))
+            raise InvalidInputError(
+                field, f"{field} {tuple(cell)} is not a cell of the {shape} map"
+            )
+
+
+def volume_tree_refinement(
+    grid: VolumeGrid | SparseForest,
+    thresholds: ExpansionThresholds,
+    costs: BlockCosts | SparseCosts,
+    start: tuple[int, ...],
+    goal: tuple[int, ...],
+    beta: float,
+) -> Refinement:
+    """The optimal path on T_beta alone (eq. 16), in d dimensions: one plan, no refinement.
+
+    Parameters are those of :func:`volume_steps`, and ``beta`` > 0.
+
+    Raises
+    ------
+    InvalidInputError
+        As :func:`volume_steps`; ``field="beta"`` for a beta that is not > 0.
+    """
+    _check_volume_ends(grid, start, goal)
+    beta = checked_beta(beta)
+    began = time.monotonic()
+    kept, created = thresholds.grow(tile_roots(grid), thresholds.expanded_count(beta), grid)
+    leaves = np.sort(np.concatenate([kept, created]))
+    path, _ = volume_shortest_path(leaves, costs, grid, start, goal)
+    return _volume_refinement(TreeLabel(TreeKind.T_BETA, beta), leaves, path, costs, grid, began)
+
+
+class VolumePlanner:
+    """The anytime planner in d dimensions, under a termination condition (as OMPL's).
+
+    :func:`volume_steps` for one problem; :meth:`steps` checks ``termination``
+    between its steps (after each refinement, and each slice of the T_W search) and
+    says in :attr:`stop_reason` why it ended: ``optimal`` or ``infeasible`` (the last
+    refinement is T_W's optimum, feasible or not), or the condition's reason.
+
+    Parameters
+    ----------
+    grid, thresholds, costs, start, goal
+        As for :func:`volume_steps`.
+    """
+
+    def __init__(
+        self,
+        grid: VolumeGrid | SparseForest,
+        thresholds: ExpansionThresholds,
+        costs: BlockCosts | SparseCosts,
+        start: tuple[int, ...],
+        goal: tuple[int, ...],
+    ) -> None:
+        self._steps = volume_steps(grid, thresholds, costs, start, goal)
+        self.stop_reason: StopReason | None = None
+
+    def steps(self, termination: Termination | None = None) -> Iterator[Refinement | None]:
+        """The refinements, a None after each slice of work, until the optimum or
+        ``termination``."""
+        progress = Progress(0, None)
+        for step in self._steps:
+            if step is not None:
+                progress = Progress(progress.refinements + 1, step)
+                yield step
+                if step.optimal:
+                    feasible = step.path.feasible
+                    self.stop_reason = StopReason.OPTIMAL if feasible else StopReason.INFEASIBLE
+                    return
+            else:
+                yield None
+            reason = None if termination is None else termination.reason(progress)
+            if reason is not None:
+                self.stop_reason = reason
+                self._steps.close()
+                return
+
+
+def _in_slices(finest: SparseFinestSearch, budget: int) -> Generator[None, None, int]:
+    """Advance a sparse T_W search by ``budget`` cells, a None after each slice; its state."""
+    while finest.advance(min(budget, FINEST_SLICE)) == RUNNING and budget > FINEST_SLICE:
+        budget -= FINEST_SLICE
+        yield None
+    return finest.state
 
 
 def _finest_volume_refinement(

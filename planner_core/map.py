@@ -44,6 +44,7 @@ from planner_core.information import (
 from planner_core.landmarks import landmark_distances, landmark_floods
 from planner_core.numbering import Layout, level_offsets, node_blocks
 from planner_core.qtree import ExpansionThresholds, expansion_thresholds, patched_thresholds
+from planner_core.schedule import checked_beta
 
 __all__ = ["COST_CACHE_SIZE", "LANDMARK_MAX_CELLS", "PlanningMap", "prepare_map"]
 
@@ -253,9 +254,7 @@ class PlanningMap:
         """Node ids of the real leaves of T_beta; T_W for ``beta=None``."""
         if beta is None:
             return self.finest_leaves
-        if not beta > 0.0:
-            raise InvalidInputError("beta", f"beta must be > 0, got {beta!r}")
-        return self.thresholds.leaves(beta, self.grid)
+        return self.thresholds.leaves(checked_beta(beta), self.grid)
 
     @property
     def height(self) -> int:

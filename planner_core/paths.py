@@ -106,9 +106,12 @@ def waypoint_indices(blocks: np.ndarray) -> np.ndarray:
     ``b`` are neighbours on the path. So the waypoints have the path's cost
     and its cells.
 
+    In d dimensions the same holds of blocks ``(corner_1, ..., corner_d, size)``: a step
+    is ``s`` along one axis.
+
     Parameters
     ----------
-    blocks : ndarray of int, shape (n, 3)
+    blocks : ndarray of int, shape (n, 3) or (n, d + 1)
         The path's blocks, start first; ``n >= 1``.
 
     Returns
@@ -119,7 +122,7 @@ def waypoint_indices(blocks: np.ndarray) -> np.ndarray:
     Raises
     ------
     ValueError
-        If ``blocks`` is not a non-empty ``(n, 3)`` array.
+        If ``blocks`` is not a non-empty ``(n, d + 1)`` array with ``d >= 2``.
 
     Examples
     --------
@@ -136,11 +139,13 @@ def waypoint_indices(blocks: np.ndarray) -> np.ndarray:
     [0, 1, 2, 4]
     """
     blocks = np.asarray(blocks)
-    if blocks.ndim != 2 or blocks.shape[1] != 3 or blocks.shape[0] == 0:
-        raise ValueError(f"blocks must be a non-empty (n, 3) array, got shape {blocks.shape}")
+    if blocks.ndim != 2 or blocks.shape[1] < 3 or blocks.shape[0] == 0:
+        raise ValueError(
+            f"blocks must be a non-empty (n, d + 1) array, d >= 2, got shape {blocks.shape}"
+        )
     n = blocks.shape[0]
-    steps = np.diff(blocks[:, :2], axis=0)  # (n - 1, 2): from block i to block i + 1
-    sizes = blocks[:, 2]
+    steps = np.diff(blocks[:, :-1], axis=0)  # (n - 1, d): from block i to block i + 1
+    sizes = blocks[:, -1]
     same_size = (sizes[:-2] == sizes[1:-1]) & (sizes[1:-1] == sizes[2:])
     same_step = (steps[:-1] == steps[1:]).all(axis=1)
     keep = np.ones(n, dtype=bool)

@@ -20,7 +20,7 @@ import numpy as np
 from planner_core.errors import InvalidInputError
 from planner_core.qtree import ExpansionThresholds
 
-__all__ = ["DEFAULT_GROWTH", "checked_betas", "default_schedule"]
+__all__ = ["DEFAULT_GROWTH", "checked_beta", "checked_betas", "default_schedule"]
 
 DEFAULT_GROWTH = 2.0
 """Factor by which each step multiplies the expanded nodes."""
@@ -71,6 +71,13 @@ def default_schedule(
             yield 2.0 * float(ordered[-1])
             return
         yield float(ordered[expanded])
+
+
+def checked_beta(beta: float) -> float:
+    """A tree's beta as a float, checked to be > 0 (``field="beta"`` otherwise)."""
+    if not beta > 0.0:
+        raise InvalidInputError("beta", f"beta must be > 0, got {beta!r}")
+    return float(beta)
 
 
 def checked_betas(betas: Iterable[float]) -> Iterator[float]:

@@ -47,6 +47,8 @@ __all__ = [
     "SparseCosts",
     "SparseFeasibility",
     "SparseForest",
+    "SparseMap",
+    "prepare_sparse",
     "sparse_costs",
     "sparse_forest",
     "sparse_thresholds",
@@ -248,6 +250,34 @@ def sparse_thresholds(sparse: SparseForest) -> ExpansionThresholds:
     :attr:`SparseForest.nodes`; every other node is uniform, and never expanded
     (:func:`planner_core.qtree.listed_thresholds`)."""
     return listed_thresholds(sparse.nodes, sparse.delta_i_y, sparse.delta_i_x, sparse.forest)
+
+
+@dataclass(frozen=True, eq=False)
+class SparseMap:
+    """A map given as blocks, prepared once for many plans: what does not depend on beta or
+    on the cost parameters (its explicit nodes and eq. 11's tables, and beta*_n).
+
+    Attributes
+    ----------
+    forest : SparseForest
+    thresholds : ExpansionThresholds
+        :func:`sparse_thresholds` of ``forest``.
+    """
+
+    forest: SparseForest
+    thresholds: ExpansionThresholds
+
+    @property
+    def nbytes(self) -> int:
+        return self.forest.nbytes + self.thresholds.nbytes
+
+
+def prepare_sparse(
+    blocks: np.ndarray, values: np.ndarray, default: float, shape: tuple[int, ...]
+) -> SparseMap:
+    """:func:`sparse_forest` and its :func:`sparse_thresholds`; the same parameters."""
+    forest = sparse_forest(blocks, values, default, shape)
+    return SparseMap(forest, sparse_thresholds(forest))
 
 
 @dataclass(frozen=True, eq=False)

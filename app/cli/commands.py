@@ -51,14 +51,7 @@ from mapio import (
     read_voxel_map,
 )
 from planner_core import AnytimePlanner, CostParameters, Termination, prepare_map
-from planner_core.qtree import ExpansionThresholds
-from planner_core.sparse import (
-    SparseCosts,
-    SparseForest,
-    sparse_costs,
-    sparse_forest,
-    sparse_thresholds,
-)
+from planner_core.sparse import SparseCosts, SparseMap, prepare_sparse, sparse_costs
 
 __all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "EXIT_OK", "CommandError", "run"]
 
@@ -461,16 +454,17 @@ def _inspect_voxels(args: argparse.Namespace, data: bytes) -> None:
     # Compile the kernels on a tiny map first, so the times below are the map's own.
     _prepare_voxels(np.zeros((0, 4), dtype=np.int64), np.zeros(0), 0.0, (2, 2, 2))
     began = time.perf_counter()
-    sparse, thresholds, costs = _prepare_voxels(
+    prepared, costs = _prepare_voxels(
         voxels.blocks, voxels.probabilities, voxels.default, voxels.shape
     )
-    prepared = time.perf_counter() - began
+    sparse = prepared.forest
+    seconds = time.perf_counter() - began
     mixed_nodes = int(np.isnan(sparse.value).sum())
     feasibility = costs.feasibility
     components = int(feasibility.component.max(initial=0))
     lines += [
         "octree:     tiles holding more than one value: " + ", ".join(tiles),
-        f"prepare:    {prepared:.3f} s, {_size(sparse.nbytes + thresholds.nbytes)} "
+        f"prepare:    {seconds:.3f} s, {_size(prepared.nbytes)} "
         f"({sparse.nodes.size} nodes: the blocks and their ancestors, {mixed_nodes} mixed), "
         f"cost table {_size(costs.nbytes)} ({feasibility.leaves.size} epsilon-pure blocks, "
         f"{components} free component{'' if components == 1 else 's'})",
@@ -482,9 +476,9 @@ def _inspect_voxels(args: argparse.Namespace, data: bytes) -> None:
 
 def _prepare_voxels(
     blocks: np.ndarray, values: np.ndarray, default: float, shape: tuple[int, ...]
-) -> tuple[SparseForest, ExpansionThresholds, SparseCosts]:
-    sparse = sparse_forest(blocks, values, default, shape)
-    return sparse, sparse_thresholds(sparse), sparse_costs(sparse, CostParameters())
+) -> tuple[SparseMap, SparseCosts]:
+    prepared = prepare_sparse(blocks, values, default, shape)
+    return prepared, sparse_costs(prepared.forest, CostParameters())
 
 
 COMMANDS: dict[str, Callable[[argparse.Namespace], None]] = {

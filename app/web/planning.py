@@ -45,7 +45,7 @@ from app.protocol import (
 from app.schemas import MapInfo
 from app.web.pool import PlannerPool, PlannersBusyError
 from app.web.store import DELETED, MapRecord, MapStore, StoreUnavailableError
-from planner_core.grid import tile_layout
+from planner_core.grid import tile_forest
 
 log = logging.getLogger("qtree.planning")
 
@@ -390,15 +390,16 @@ class Planning:
 
     def describe(self, record: MapRecord) -> MapInfo:
         """A map's description, saying whether this process has it prepared."""
-        layout = tile_layout(record.height, record.width)
+        forest = tile_forest(record.geometry.shape)
         return MapInfo(
             id=record.id,
             version=record.version,
             name=record.name,
             height=record.height,
             width=record.width,
-            levels=layout.levels,
-            tiles=(layout.tile_rows, layout.tile_cols),
+            depth=record.depth,
+            levels=forest.levels,
+            tiles=forest.tiles,
             resolution=record.resolution,
             origin=record.origin,
             source_format=record.source_format,
@@ -410,7 +411,8 @@ class Planning:
         """Make a stored map's prepared files if they are missing (read from the store): its
         grid as uploaded, prepared, and the patches that make its version."""
         if not self.files.is_prepared(record.key):
-            await self.prepare(record.key, lambda: self.store.uploaded(record.id))
+            uploaded = functools.partial(self.store.uploaded, record.id)
+            await self.prepare(record.key, uploaded, record.depth is not None)
         else:
             self.prepared.get(record.key)
         if record.version > 1 and not self.files.has_patch(record.key, record.id, record.version):
@@ -418,9 +420,11 @@ class Planning:
             for patch in patches:
                 await run_in_threadpool(self.files.write_patch, record.key, record.id, patch)
 
-    async def prepare(self, key: str, occupancy: np.ndarray | Callable[[], np.ndarray]) -> None:
-        """Prepare a grid (or a grid read on demand) in a planner process, once per key
-        however many ask at a time.
+    async def prepare(
+        self, key: str, occupancy: np.ndarray | Callable[[], np.ndarray], volume: bool = False
+    ) -> None:
+        """Prepare a grid (or a grid read on demand; a voxel map's table, ``volume``) in a
+        planner process, once per key however many ask at a time.
 
         Raises
         ------
@@ -429,18 +433,21 @@ class Planning:
         """
         task = self._preparing.get(key)
         if task is None:
-            task = asyncio.ensure_future(self._prepare(key, occupancy))
+            task = asyncio.ensure_future(self._prepare(key, occupancy, volume))
             self._preparing[key] = task
             task.add_done_callback(lambda _: self._preparing.pop(key, None))
         # A client that goes away stops waiting, not the preparation others wait for.
         await asyncio.shield(task)
 
-    async def _prepare(self, key: str, occupancy: np.ndarray | Callable[[], np.ndarray]) -> None:
+    async def _prepare(
+        self, key: str, occupancy: np.ndarray | Callable[[], np.ndarray], volume: bool
+    ) -> None:
         def write_grid() -> None:
-            self.files.write_grid(key, occupancy() if callable(occupancy) else occupancy)
+            grid = occupancy() if callable(occupancy) else occupancy
+            self.files.write_grid(key, grid, volume)
 
         await run_in_threadpool(write_grid)
-        nbytes = await self.answer(PrepareJob(key), "body")
+        nbytes = await self.answer(PrepareJob(key, volume), "body")
         self.prepared.add(key, nbytes)
 
     async def delete(self, map_id: str) -> None:

@@ -42,7 +42,8 @@ from pydantic import TypeAdapter
 from app.files import is_temporary, write_file, write_folder
 from app.inputs import MapGeometry
 from app.protocol import GridPatch, MapVersion
-from mapio import WorldFrame, excerpt
+from mapio import VoxelFrame, WorldFrame, excerpt
+from mapio.voxels import table_shape
 
 log = logging.getLogger("qtree.store")
 
@@ -118,23 +119,31 @@ class MapRecord:
     """The content key (:func:`app.prepared.content_key`) of the grid as uploaded."""
     version: int = 1
     """1 as uploaded; each patch makes the next (:meth:`MapStore.patch`)."""
+    depth: int | None = None
+    """Voxels along z of a voxel map, whose stored array is its table
+    (:meth:`mapio.VoxelMap.to_table`) and whose box is ``height x width x depth``; None for
+    a grid."""
 
     @property
     def at(self) -> MapVersion:
         """The map at this version, as the planner processes name it."""
-        return MapVersion(self.key, self.id, self.version)
+        return MapVersion(self.key, self.id, self.version, volume=self.depth is not None)
 
     @property
-    def frame(self) -> WorldFrame | None:
+    def frame(self) -> WorldFrame | VoxelFrame | None:
         """The world frame the map's resolution and origin give, or None."""
         if self.resolution is None or self.origin is None:
             return None
+        if self.depth is not None:
+            return VoxelFrame(self.resolution, self.origin, (self.height, self.width, self.depth))
         return WorldFrame(self.resolution, self.origin, self.height, self.width)
 
     @property
     def geometry(self) -> MapGeometry:
         """What a request's points on this map are checked against."""
-        return MapGeometry(self.id, self.source_format, self.height, self.width, self.frame)
+        return MapGeometry(
+            self.id, self.source_format, self.height, self.width, self.frame, self.depth
+        )
 
     def to_json(self) -> bytes:
         return _RECORD.dump_json(self)
@@ -216,10 +225,12 @@ class MapStore(ABC):
         name: str | None,
         *,
         map_id: str | None = None,
-        frame: WorldFrame | None = None,
+        frame: WorldFrame | VoxelFrame | None = None,
         source_format: str = "json",
+        volume: bool = False,
     ) -> MapRecord:
-        """Store a grid under ``map_id`` (a fresh random id when omitted).
+        """Store a grid (a voxel map's table, ``volume``) under ``map_id`` (a fresh random id
+        when omitted).
 
         Raises
         ------
@@ -228,7 +239,11 @@ class MapStore(ABC):
         MapIdTakenError
             If ``map_id`` is given and another map has it; nothing is stored.
         """
-        height, width = (int(n) for n in occupancy.shape)
+        depth = None
+        if volume:
+            height, width, depth = table_shape(occupancy)
+        else:
+            height, width = (int(n) for n in occupancy.shape)
         record = MapRecord(
             id=map_id or secrets.token_hex(MAP_ID_BYTES),
             name=name,
@@ -239,6 +254,7 @@ class MapStore(ABC):
             source_format=source_format,
             created_at=datetime.now(UTC),
             key=key,
+            depth=depth,
         )
         return self._put(record, occupancy, map_id is None)
 

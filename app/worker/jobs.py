@@ -25,6 +25,7 @@ from app.protocol import (
     ImageJob,
     Item,
     Job,
+    MapVersion,
     Optimum,
     PlanJob,
     PrepareJob,
@@ -35,6 +36,7 @@ from app.protocol import (
 from app.worker.maps import LoadedMaps
 from mapio.render import occupancy_png
 from planner_core import AnytimePlanner, Termination, plan_steps
+from planner_core.anytime import VolumePlanner, volume_tree_refinement
 from planner_core.replanning import optimum_holds
 
 __all__ = ["JobState", "PlanOverTimeError", "TooManyLeavesError", "steps"]
@@ -74,8 +76,12 @@ class TooManyLeavesError(Exception):
 def steps(job: Job, maps: LoadedMaps, state: JobState) -> Steps:
     """The steps of ``job``; its failures are raised from ``next()``."""
     match job:
+        case StreamJob(map=MapVersion(volume=True)):
+            return _volume_stream(job, maps, state)
         case StreamJob():
             return _stream(job, maps, state)
+        case PlanJob(map=MapVersion(volume=True)):
+            return _volume_plan(job, maps, state)
         case PlanJob():
             return _plan(job, maps, state)
         case AbstractionJob():
@@ -155,6 +161,56 @@ def _stream(job: StreamJob, maps: LoadedMaps, state: JobState) -> Steps:
     yield Ended(reason, seq, optimum)
 
 
+def _volume_planner(job: StreamJob | PlanJob, maps: LoadedMaps) -> VolumePlanner:
+    volume = maps.volume(job.key)
+    problem = job.problem
+    sparse = volume.prepared
+    costs = volume.cost_table(problem.params)
+    return VolumePlanner(sparse.forest, sparse.thresholds, costs, problem.start, problem.goal)
+
+
+def _volume_stream(job: StreamJob, maps: LoadedMaps, state: JobState) -> Steps:
+    """A stream on a voxel map (version 1 always: voxel maps take no patches): each
+    refinement after the first ``resume_after``, then its end."""
+    planner = _volume_planner(job, maps)
+    termination = Termination(deadline=job.deadline, cancelled=lambda: state.over_time)
+    seq = 0
+    for ref in planner.steps(termination):
+        if ref is None:
+            yield None
+            continue
+        seq += 1
+        if seq <= job.resume_after:
+            continue
+        elapsed = _ms(time.monotonic() - job.began)
+        data = answers.stream_refinement_json(ref, job.frame, 1, seq, elapsed, job.shape)
+        yield Refined(seq, 1, data)
+    yield Ended("time_limit" if state.over_time else str(planner.stop_reason), seq)
+
+
+def _volume_plan(job: PlanJob, maps: LoadedMaps, state: JobState) -> Steps:
+    """One plan on a voxel map: on T_beta, or (``beta=None``) T_W's optimum."""
+    if job.beta is not None:
+        volume = maps.volume(job.key)
+        sparse, problem = volume.prepared, job.problem
+        costs = volume.cost_table(problem.params)
+        ref = volume_tree_refinement(
+            sparse.forest, sparse.thresholds, costs, problem.start, problem.goal, job.beta
+        )
+        yield Answer(answers.plan_json(ref, job.frame, 1, job.shape))
+        return
+    planner = _volume_planner(job, maps)
+    last = None
+    for ref in planner.steps(Termination(cancelled=lambda: state.over_time)):
+        if ref is None:
+            yield None
+        else:
+            last = ref
+    if last is None or not last.optimal:
+        raise PlanOverTimeError
+    yield Answer(answers.plan_json(last, job.frame, 1, job.shape))
+
+
 def _plan(job: PlanJob, maps: LoadedMaps, state: JobState) -> Steps:
     with maps.reading(job.map, job.problem.params) as (held, costs):
         for refinement in plan_steps(held.pmap, job.problem, beta=job.beta, costs=costs):
@@ -194,7 +250,7 @@ def _abstraction(job: AbstractionJob, maps: LoadedMaps) -> Steps:
 
 
 def _prepare(job: PrepareJob, maps: LoadedMaps) -> Steps:
-    yield Answer(maps.prepare(job.key))
+    yield Answer(maps.prepare(job.key, job.volume))
 
 
 def _write_version(job: WriteVersionJob, maps: LoadedMaps) -> Steps:

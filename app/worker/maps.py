@@ -37,11 +37,20 @@ from cachetools import LRUCache
 from app.memory import release_memory
 from app.prepared import PreparedFiles, read_arrays, write_arrays
 from app.protocol import MapVersion
+from mapio.voxels import table_blocks
 from planner_core import BlockCosts, CostParameters, PlanningMap, prepare_map
 from planner_core.costs import patched_costs
 from planner_core.replanning import GridChange
+from planner_core.sparse import SparseCosts, SparseMap, prepare_sparse, sparse_costs
 
-__all__ = ["LOADED_COST_TABLES", "LOADED_MAPS", "LoadedMaps", "Versioned", "cost_table"]
+__all__ = [
+    "LOADED_COST_TABLES",
+    "LOADED_MAPS",
+    "LoadedMaps",
+    "Versioned",
+    "Volume",
+    "cost_table",
+]
 
 log = logging.getLogger("qtree.worker")
 
@@ -102,14 +111,42 @@ class Versioned:
         return since
 
 
+@dataclass
+class Volume:
+    """A voxel map prepared in this process, with the cost tables it has made for it."""
+
+    prepared: SparseMap
+    costs: LRUCache[CostParameters, SparseCosts] = field(
+        default_factory=lambda: LRUCache(LOADED_COST_TABLES)
+    )
+
+    def cost_table(self, params: CostParameters) -> SparseCosts:
+        table = self.costs.get(params)
+        if table is None:
+            table = self.costs[params] = sparse_costs(self.prepared.forest, params)
+        return table
+
+
 class LoadedMaps:
-    """The prepared maps and cost tables a process has mapped, and its patched maps."""
+    """The prepared maps and cost tables a process has mapped, its patched maps, and the
+    voxel maps it has prepared."""
 
     def __init__(self, files: PreparedFiles) -> None:
         self.files = files
         self._maps: LRUCache[str, PlanningMap] = LRUCache(LOADED_MAPS)
         self._costs: LRUCache[tuple[str, CostParameters], BlockCosts] = LRUCache(LOADED_COST_TABLES)
         self._patched: LRUCache[str, Versioned] = LRUCache(LOADED_MAPS)
+        self._volumes: LRUCache[str, Volume] = LRUCache(LOADED_MAPS)
+
+    def volume(self, key: str) -> Volume:
+        """A voxel map prepared from its blocks file (here, once per process), with the cost
+        table of the default parameters."""
+        held = self._volumes.get(key)
+        if held is None:
+            shape, blocks, values, default = table_blocks(np.load(self.files.voxels_path(key)))
+            held = self._volumes[key] = Volume(prepare_sparse(blocks, values, default, shape))
+            held.cost_table(CostParameters())
+        return held
 
     def at(self, ref: MapVersion) -> Versioned:
         """The map at ``ref.version`` or later (this process's latest), patches applied."""
@@ -266,8 +303,12 @@ class LoadedMaps:
             table = held.costs[params] = cost_table(held.pmap, params)
         return held, table
 
-    def prepare(self, key: str) -> int:
-        """Prepare a map from its grid file (unless prepared already); return its bytes."""
+    def prepare(self, key: str, volume: bool = False) -> int:
+        """Prepare a map from its grid file (unless prepared already), or a voxel map from its
+        blocks (``volume``); return its bytes on disk."""
+        if volume:
+            self.volume(key)
+            return self.files.nbytes(key)
         if not self.files.is_prepared(key):
             pmap = prepare_map(np.load(self.files.grid_path(key), mmap_mode="r"))
             write_arrays(self.files.map_folder(key), pmap.to_arrays())
@@ -303,6 +344,7 @@ class LoadedMaps:
             self._patched.pop(map_id, None)
         else:
             self._unmap(key)
+            self._volumes.pop(key, None)
         gc.collect()  # a finished job's frames may hold the maps in a cycle
         release_memory()
 

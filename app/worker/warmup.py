@@ -38,6 +38,8 @@ from app.protocol import (
 )
 from app.worker.jobs import JobState, steps
 from app.worker.maps import LoadedMaps
+from mapio import VoxelMap
+from mapio.voxels import disjoint_blocks
 from planner_core import CostParameters, PlanningProblem
 
 log = logging.getLogger("qtree.warmup")
@@ -138,10 +140,45 @@ def _patch_and_stream(files: PreparedFiles) -> None:
     files.remove_patches(demo.key, demo.map_id)
 
 
-STAGES = (_run_every_kind_of_job, _patch_and_stream)
+def _warm_up_voxels() -> VoxelMap:
+    """A 64 x 64 x 32 voxel map walled at x = 32 but for a gap at its far corner: its T_W
+    search outlasts its head start, so the trees' searches run too."""
+    y, z = np.meshgrid(np.arange(64), np.arange(32), indexing="ij")
+    wall = ~((y >= 56) & (z >= 24))
+    blocks = np.column_stack(
+        [np.full(wall.sum(), 32), y[wall], z[wall], np.zeros(wall.sum(), dtype=np.int64)]
+    ).astype(np.int64)
+    blocks, probabilities = disjoint_blocks(blocks, np.ones(len(blocks)), (64, 64, 32))
+    return VoxelMap((64, 64, 32), blocks, probabilities, 0.0, None, "movingai3d")
+
+
+def _voxel_jobs(files: PreparedFiles) -> None:
+    """Every kind of job a voxel map takes: preparing, streams (feasible; a goal in the
+    wall), plans on T_beta and T_W."""
+    table = _warm_up_voxels().to_table()
+    key = content_key(table, volume=True)
+    files.write_grid(key, table, volume=True)
+    maps = LoadedMaps(files)
+    maps.prepare(key, volume=True)
+    voxels = MapVersion(key, "warm-up-voxels", volume=True)
+    problem = PlanningProblem((0, 0, 0), (63, 0, 0))
+    infeasible = replace(problem, goal=(32, 0, 0))
+    jobs: list[Job] = [
+        PlanJob(voxels, problem, None, None),
+        PlanJob(voxels, problem, 1.0, None),
+        StreamJob(voxels, problem, None, time.monotonic(), None, 0),
+        StreamJob(voxels, infeasible, None, time.monotonic(), None, 0),
+    ]
+    for job in jobs:
+        for _ in steps(job, maps, JobState()):
+            pass
+
+
+STAGES = (_run_every_kind_of_job, _patch_and_stream, _voxel_jobs)
 """What the warm-up runs once the demo map is prepared: mostly kernels of their own (a cold
-cache compiles them in 15 and 13 s here; 31 kernels compile in both), so :func:`main` runs
-them side by side: 45 s for the whole warm-up on 2 cores, against 55 s one after the other."""
+cache compiles the first two in 15 and 13 s here; 31 kernels compile in both), so
+:func:`main` runs them side by side: 45 s for the whole warm-up on 2 cores, against 55 s one
+after the other."""
 
 
 def _stage(index: int, root: str) -> int:

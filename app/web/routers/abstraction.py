@@ -7,6 +7,7 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Query, Response
 
 from app.errors import InputError
+from app.inputs import require_grid
 from app.protocol import AbstractionJob
 from app.schemas import Abstraction, AbstractionColumns, Beta
 from app.web.deps import CostQueryDep, MapRecordDep, PlanningDep, SettingsDep
@@ -78,6 +79,7 @@ async def abstraction(
     A tree with more leaves than `QTREE_MAX_ABSTRACTION_LEAVES` (in the region
     asked for) is refused with 422: ask for a smaller beta or a region.
     """
+    require_grid(record.geometry, "the abstraction route")
     await planning.ensure_prepared(record)
     job = AbstractionJob(
         map=record.at,

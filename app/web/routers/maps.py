@@ -22,7 +22,7 @@ from pydantic import ValidationError
 from starlette.datastructures import UploadFile
 
 from app.errors import GridTooLargeError, InputError, Location, field_errors
-from app.inputs import MapGeometry, world_cell
+from app.inputs import MapGeometry, require_grid, world_cell
 from app.prepared import content_key
 from app.schemas import (
     MAX_NAME_CHARS,
@@ -39,6 +39,7 @@ from app.schemas import (
     WorldPatch,
     first_bad_probability,
 )
+from app.settings import Settings
 from app.web.deps import MapRecordDep, PlanningDep, SettingsDep
 from app.web.planning import Planning
 from app.web.problems import MAP_ERRORS, problem_doc
@@ -49,11 +50,15 @@ from mapio import (
     InvalidValueError,
     MapFileError,
     MapTooLargeError,
+    VoxelFrame,
+    VoxelMapTooLargeError,
     WorldFrame,
     excerpt,
+    is_voxel_map,
     load_npy,
     parse_int,
     read_map,
+    read_voxel_map,
 )
 from mapio.occupancy_grid import occupancy_grid_values
 
@@ -81,12 +86,14 @@ async def _read_json_grid(request: Request, max_cells: int) -> bytes:
 
 @dataclass(frozen=True)
 class Parsed:
-    """An upload, parsed and validated: what the store keeps of it."""
+    """An upload, parsed and validated: what the store keeps of it (for a voxel map,
+    ``volume``, its table: :meth:`mapio.VoxelMap.to_table`)."""
 
     occupancy: np.ndarray
     name: str | None
-    frame: WorldFrame | None = None
+    frame: WorldFrame | VoxelFrame | None = None
     source_format: SourceFormat = "json"
+    volume: bool = False
 
 
 def _parse_json_grid(body: bytes, max_cells: int) -> Parsed:
@@ -149,7 +156,7 @@ async def _read_form(request: Request) -> dict[str, Any]:
     return fields
 
 
-def _parse_map_file(fields: dict[str, Any], max_cells: int) -> Parsed:
+def _parse_map_file(fields: dict[str, Any], settings: Settings) -> Parsed:
     """Decode and validate an uploaded map file (in a thread of the pool)."""
     try:
         upload = MapFileUpload.model_validate(fields)
@@ -159,6 +166,9 @@ def _parse_map_file(fields: dict[str, Any], max_cells: int) -> Parsed:
         ]
         raise InputError(errors) from None
     name = upload.name
+    if is_voxel_map(upload.file):
+        return _parse_voxel_file(upload, fields, settings)
+    max_cells = settings.max_cells_per_map
     try:
         loaded = read_map(upload.file, upload.yaml, unknown=upload.unknown, max_cells=max_cells)
     except MapTooLargeError as exc:
@@ -176,12 +186,40 @@ def _parse_map_file(fields: dict[str, Any], max_cells: int) -> Parsed:
     )
 
 
+def _parse_voxel_file(upload: MapFileUpload, fields: dict[str, Any], settings: Settings) -> Parsed:
+    """Read an uploaded voxel map (a ``.3dmap``, an OctoMap ``.ot`` or ``.bt``) into its
+    table; its box and its blocks are bounded by their own limits, not the grid's cells."""
+    if upload.yaml is not None:
+        raise _form_error("yaml", "a voxel map has no YAML (an OctoMap file has its frame)")
+    try:
+        voxels = read_voxel_map(
+            upload.file,
+            max_voxels=settings.max_voxels_per_map,
+            max_blocks=settings.max_blocks_per_map,
+            unknown=upload.unknown,
+        )
+    except VoxelMapTooLargeError as exc:
+        raise GridTooLargeError(f"{exc.reason}: see QTREE_{exc.limit.upper()}_PER_MAP") from None
+    except MapFileError as exc:
+        raise _form_error(exc.field, exc.reason) from None
+    name = upload.name
+    del upload
+    fields.clear()
+    return Parsed(
+        occupancy=voxels.to_table(),
+        name=name,
+        frame=voxels.frame,
+        source_format=voxels.source_format,  # type: ignore[arg-type]
+        volume=True,
+    )
+
+
 async def _store(parsed: Parsed, planning: Planning) -> MapRecord:
     """Prepare a parsed map in a planner process, then store it (nothing is stored on failure)."""
     occupancy = parsed.occupancy
     planning.store.check_room(grid_bytes(occupancy))
-    key = await run_in_threadpool(content_key, occupancy)
-    await planning.prepare(key, occupancy)
+    key = await run_in_threadpool(content_key, occupancy, parsed.volume)
+    await planning.prepare(key, occupancy, parsed.volume)
     return await run_in_threadpool(
         partial(
             planning.store.add,
@@ -190,6 +228,7 @@ async def _store(parsed: Parsed, planning: Planning) -> MapRecord:
             parsed.name,
             frame=parsed.frame,
             source_format=parsed.source_format,
+            volume=parsed.volume,
         )
     )
 
@@ -243,7 +282,11 @@ async def create_map(
 
     A map file's format is detected from its content; its grid is stored with
     row 0 the top row of the picture, and its `resolution` and `origin` are
-    kept (`GET /maps/{id}/grid.npy` returns the grid as parsed). The grid is
+    kept (`GET /maps/{id}/grid.npy` returns the grid as parsed). A 3-D voxel map
+    (a Moving AI `.3dmap`, an OctoMap `.ot` or `.bt`) is kept as its blocks, within
+    `QTREE_MAX_VOXELS_PER_MAP` (its box) and `QTREE_MAX_BLOCKS_PER_MAP` (its content);
+    its description has a `depth`, and its grid.npy is that table (row 0 `[X, Y, Z,
+    -1, p elsewhere]`, then `[x, y, z, log2 side, p]` per block). The grid is
     validated and its information tables (Delta I_Y, Delta I_X) and expansion
     thresholds are computed here, off the event loop, with the cost table of
     the default parameters; the map is immutable afterwards. Nothing is
@@ -254,7 +297,7 @@ async def create_map(
     max_cells = settings.max_cells_per_map
     if media == "multipart/form-data":
         fields = await _read_form(request)
-        parsed = await run_in_threadpool(_parse_map_file, fields, max_cells)
+        parsed = await run_in_threadpool(_parse_map_file, fields, settings)
     elif media == "application/json" or media.endswith("+json"):
         body = await _read_json_grid(request, max_cells)
         parsed = await run_in_threadpool(_parse_json_grid, body, max_cells)
@@ -546,6 +589,7 @@ async def patch_map(
     stays.
     """
     began = time.monotonic()
+    require_grid(record.geometry, "PATCH")
     expected = _expected_version(if_match)
     media = request.headers.get("content-type", "").split(";", 1)[0].strip().lower()
     body = await request.body()

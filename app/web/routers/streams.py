@@ -10,7 +10,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Depends, Header, Query, Request
 from pydantic import BeforeValidator
 
-from app.errors import InputError
+from app.errors import InputError, Location
 from app.inputs import Endpoint, cost_parameters, planning_problem
 from app.protocol import StreamJob
 from app.schemas import (
@@ -37,8 +37,8 @@ from mapio import (
 )
 from planner_core import PlanningProblem
 
-CELL_PATTERN = list_pattern(NATURAL_PATTERN, 2)
-POINT_PATTERN = list_pattern(NUMBER_PATTERN, 2)
+CELL_PATTERN = f"{list_pattern(NATURAL_PATTERN, 2)}|{list_pattern(NATURAL_PATTERN, 3)}"
+POINT_PATTERN = f"{list_pattern(NUMBER_PATTERN, 2)}|{list_pattern(NUMBER_PATTERN, 3)}"
 QUERY_POINT_CHARS = 100
 
 STREAM_RESPONSES: dict[int | str, dict[str, Any]] = {
@@ -115,10 +115,17 @@ def _stream_job(
     last_event_id: EventId | None,
     tree_changes: bool,
     shape: PathShape,
+    location: Location,
 ) -> tuple[StreamJob, int | None]:
     """A stream's job on the map's version, and the version a resume named if the map is
     no longer at it; the clock starts here, before the map is made ready."""
     began = time.monotonic()
+    if tree_changes and record.depth is not None:
+        raise InputError.at(
+            "tree_changes",
+            f"map {record.id!r} is a 3-D voxel map: tree_changes takes 2-D maps only so far",
+            location,
+        )
     resume_after, moved_from, resumed_seed = 0, None, None
     if last_event_id is not None:
         if last_event_id.version == record.version:
@@ -140,7 +147,8 @@ def _stream_job(
 
 
 def _query_endpoint(name: str, cell: str | None, xy: str | None) -> tuple[str, Endpoint]:
-    """The start or goal of a stream's query: ``name=row,col`` or ``name_xy=x,y``.
+    """The start or goal of a stream's query: ``name=row,col`` or ``name_xy=x,y``; on a voxel
+    map ``name=x,y,z`` (a voxel) or ``name_xy=x,y,z`` (metres).
 
     The patterns of the query parameters admit only ASCII digits; the numbers
     are read by mapio's parsers, like every number of a map file.
@@ -161,12 +169,12 @@ def _query_endpoint(name: str, cell: str | None, xy: str | None) -> tuple[str, E
     field = name if xy is None else f"{name}_xy"
     parse = parse_int if xy is None else parse_float
     try:
-        first, second = (parse(part, field) for part in (cell or xy or "").split(","))
+        numbers = [parse(part, field) for part in (cell or xy or "").split(",")]
     except InvalidValueError as exc:
         raise InputError.at(exc.field, exc.reason, "query") from None
     if xy is None:
-        return field, (int(first), int(second))
-    return field, WorldPoint(x=first, y=second)
+        return field, tuple(int(n) for n in numbers)
+    return field, WorldPoint(x=numbers[0], y=numbers[1], z=numbers[2] if numbers[2:] else None)
 
 
 _XY_HELP = " Maps with a resolution only; not together with `{name}`."
@@ -182,7 +190,7 @@ async def open_query_stream(
         Query(
             pattern=CELL_PATTERN,
             max_length=QUERY_POINT_CHARS,
-            description="Start cell as `row,col`.",
+            description="Start cell as `row,col` (a voxel as `x,y,z` on a voxel map).",
             examples=["4,4"],
         ),
     ] = None,
@@ -191,7 +199,7 @@ async def open_query_stream(
         Query(
             pattern=CELL_PATTERN,
             max_length=QUERY_POINT_CHARS,
-            description="Goal cell as `row,col`.",
+            description="Goal cell as `row,col` (a voxel as `x,y,z` on a voxel map).",
             examples=["123,123"],
         ),
     ] = None,
@@ -200,7 +208,8 @@ async def open_query_stream(
         Query(
             pattern=POINT_PATTERN,
             max_length=QUERY_POINT_CHARS,
-            description="Start in metres as `x,y`." + _XY_HELP.format(name="start"),
+            description="Start in metres as `x,y` (`x,y,z` on a voxel map)."
+            + _XY_HELP.format(name="start"),
             examples=["-2,-0.5"],
         ),
     ] = None,
@@ -209,7 +218,8 @@ async def open_query_stream(
         Query(
             pattern=POINT_PATTERN,
             max_length=QUERY_POINT_CHARS,
-            description="Goal in metres as `x,y`." + _XY_HELP.format(name="goal"),
+            description="Goal in metres as `x,y` (`x,y,z` on a voxel map)."
+            + _XY_HELP.format(name="goal"),
             examples=["1.5,-1.5"],
         ),
     ] = None,
@@ -223,7 +233,9 @@ async def open_query_stream(
     problem = planning_problem(
         record.geometry, start_point, goal_point, params, "query", names=(start_name, goal_name)
     )
-    job, moved_from = _stream_job(record, problem, deadline, last_event_id, tree_changes, shape)
+    job, moved_from = _stream_job(
+        record, problem, deadline, last_event_id, tree_changes, shape, "query"
+    )
     async with open_stream(planning, record, job, follow, moved_from) as opened:
         yield opened  # 503 before this when no slot is free
 
@@ -238,7 +250,7 @@ async def open_body_stream(
     params = cost_parameters(body.epsilon, body.lambda1, body.lambda2, "body")
     problem = planning_problem(record.geometry, body.start, body.goal, params, "body")
     job, moved_from = _stream_job(
-        record, problem, body.deadline, last_event_id, body.tree_changes, shape
+        record, problem, body.deadline, last_event_id, body.tree_changes, shape, "body"
     )
     async with open_stream(planning, record, job, body.follow, moved_from) as opened:
         yield opened

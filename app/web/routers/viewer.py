@@ -7,6 +7,7 @@ from pathlib import Path
 from fastapi import APIRouter, Response
 from fastapi.responses import FileResponse
 
+from app.inputs import require_grid
 from app.protocol import ImageJob
 from app.web.deps import MapRecordDep, PlanningDep
 from app.web.problems import BUSY, MAP_ERRORS
@@ -44,6 +45,7 @@ async def map_image(record: MapRecordDep, planning: PlanningDep) -> FileResponse
     browsers ask again each time (``no-cache``), since a patch changes the picture at
     the same address.
     """
+    require_grid(record.geometry, "image.png")
     await planning.ensure_prepared(record)
     path = await planning.answer(ImageJob(record.at), "path")
     return FileResponse(
