@@ -89,13 +89,19 @@ def field_errors(errors: Sequence[Any], location: Location | None = None) -> lis
         kind = error.get("type")
         if kind == "string_pattern_mismatch" and field in _POINT_FIELDS:
             shown = excerpt(error.get("input"))
-            reason = f"expected row,col (two non-negative integers), got {shown}"
+            reason = (
+                "expected row,col (two non-negative integers; x,y,z on a voxel map), "
+                f"got {shown}"
+            )
         elif kind == "string_pattern_mismatch" and field in ("start_xy", "goal_xy"):
-            reason = f"expected x,y (two numbers, metres), got {excerpt(error.get('input'))}"
+            reason = (
+                "expected x,y (two numbers, metres; x,y,z on a voxel map), "
+                f"got {excerpt(error.get('input'))}"
+            )
         elif kind == "tuple_type" and field in _POINT_FIELDS and len(loc) == 1:
             reason = (
                 'expected [row, col] (two non-negative integers) or {"x": .., "y": ..} '
-                f"(metres), got {excerpt(error.get('input'))}"
+                f"(metres), or three of them on a voxel map, got {excerpt(error.get('input'))}"
             )
         result.append(FieldError(field=field, location=where, pointer=pointer, reason=reason))
     return result

@@ -974,8 +974,14 @@ class SparseFinestSearch:
         best_k, best_u, pred, _ = self.labels
         chain = predecessor_chain(pred, self.target)
         nodes = forest_cell_nodes(chain, self.costs.sparse.shape, self.costs.sparse.forest)
-        exact = (int(best_k[self.target]), int(best_u[self.target]))
-        return Path.of(nodes, exact, self.costs)
+        return Path.of(nodes, _label_of(best_k, best_u, self.target), self.costs)
+
+
+@numba.njit(cache=True, nogil=True)
+def _label_of(best_k, best_u, cell):
+    """A settled cell's exact label ``(obstacle cells, units)``: read in a kernel, as a hash
+    map's Python accessors compile afresh in every process (numba caches kernels only)."""
+    return best_k[cell], best_u[cell]
 
 
 def sparse_finest_path(

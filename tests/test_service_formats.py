@@ -346,7 +346,12 @@ def test_maps_without_a_resolution_have_null_block_centres(client: Client) -> No
         ({"start": TB3_START, "goal": {"x": 0.0, "y": 9.25}}, "goal", "outside the map"),  # top
         ({"start": TB3_START, "goal": {"x": 9.25, "y": 0.0}}, "goal", "x in [-10, 9.2)"),  # right
         ({"start": {"x": 1.0}, "goal": TB3_GOAL}, "start", "required"),
-        ({"start": {"x": 1.0, "y": 2.0, "z": 0}, "goal": TB3_GOAL}, "start", "not permitted"),
+        (
+            {"start": {"x": 1.0, "y": 2.0, "z": 0}, "goal": TB3_GOAL},
+            "start",
+            "is 2-D; give x and y",
+        ),
+        ({"start": {"x": 1.0, "y": 2.0, "w": 0}, "goal": TB3_GOAL}, "start", "not permitted"),
         ({"start": "here", "goal": TB3_GOAL}, "start", '{"x": .., "y": ..}'),
     ],
 )
@@ -466,8 +471,8 @@ BAD_FILES = [
     (movingai(["...", ".."]), None, "file", "line 6: expected 3 columns, found 2"),
     (movingai(["..", ".x"]), None, "file", "(row 1, col 1): unknown character 'x'"),
     (garbage(), None, "file", "unrecognised map format"),
-    ((DATA / "small.3dmap").read_bytes(), None, "file", "the file is a 3-D voxel map"),
-    ((DATA / "room.ot").read_bytes(), None, "file", "the file is a 3-D voxel map"),
+    ((DATA / "small.3dmap").read_bytes(), b"image: x.pgm\n", "yaml", "a voxel map has no YAML"),
+    (b"voxel 2 2 2\n0 0 3\n", None, "file", "line 2"),
     ((ROS / "depot.yaml").read_bytes(), None, "file", "as the YAML and the image it names"),
     (b"", None, "file", "the file is empty"),
     (npy(np.zeros((4, 4)))[:-5], None, "file", ".npy data: corrupt or truncated"),
@@ -542,9 +547,9 @@ def test_an_upload_holds_few_copies_of_the_grid(
     planning = client.app.state.planning
     real_prepare = planning.prepare
 
-    async def spy(key: str, occupancy: np.ndarray) -> None:
+    async def spy(key: str, occupancy: np.ndarray, volume: bool) -> None:
         seen["current"], seen["peak"] = tracemalloc.get_traced_memory()
-        await real_prepare(key, occupancy)
+        await real_prepare(key, occupancy, volume)
 
     monkeypatch.setattr(planning, "prepare", spy)
     tracemalloc.start()

@@ -195,6 +195,7 @@ def test_upload_get_list_and_delete(client: Client) -> None:
         "name",
         "height",
         "width",
+        "depth",
         "levels",
         "tiles",
         "resolution",
@@ -205,7 +206,7 @@ def test_upload_get_list_and_delete(client: Client) -> None:
     }
     assert created.headers["location"] == f"/maps/{info['id']}"
     assert info["name"] == "tiny"
-    assert (info["height"], info["width"], info["levels"]) == (2, 3, 1)
+    assert (info["height"], info["width"], info["depth"], info["levels"]) == (2, 3, None, 1)
     assert info["tiles"] == [1, 2] and info["prepared"] is True
     assert info["version"] == 1
     assert (info["resolution"], info["origin"], info["source_format"]) == (None, None, "json")

@@ -15,6 +15,7 @@ import pytest
 import redis
 from faults import full_disk
 from redis_server import redis_server
+from test_mapfiles import DATA
 
 from app.files import DiskFullError
 from app.prepared import content_key
@@ -29,7 +30,7 @@ from app.web.store import (
     VersionConflictError,
     open_store,
 )
-from mapio import WorldFrame
+from mapio import VoxelMap, WorldFrame, read_voxel_map
 
 LIMIT = 10_000
 
@@ -184,7 +185,25 @@ def test_the_stored_record_is_the_stores_own_plain_json(tmp_path: Path) -> None:
         "created_at": entry.created_at.isoformat().replace("+00:00", "Z"),
         "key": "key-1",
         "version": 1,
+        "depth": None,
     }
+
+
+def test_a_voxel_map_is_kept_as_its_table_and_comes_back_after_a_restart(tmp_path: Path) -> None:
+    voxels = read_voxel_map((DATA / "room.ot").read_bytes(), max_voxels=None, max_blocks=None)
+    table = voxels.to_table()
+    stored = DirectoryStore(tmp_path, table.nbytes)
+    entry = stored.add(
+        table, "key-v", "room", frame=voxels.frame, source_format="octomap_ot", volume=True
+    )
+    assert (entry.height, entry.width, entry.depth) == voxels.shape
+    assert entry.frame == voxels.frame and entry.at.volume
+    reopened = DirectoryStore(tmp_path, table.nbytes)
+    assert reopened.get(entry.id) == entry
+    again = VoxelMap.from_table(reopened.occupancy(entry.id), entry.frame, entry.source_format)
+    assert np.array_equal(again.blocks, voxels.blocks)
+    assert np.array_equal(again.probabilities, voxels.probabilities)
+    assert (again.shape, again.default, again.frame) == (voxels.shape, voxels.default, voxels.frame)
 
 
 def test_a_record_stored_before_the_store_had_its_own_still_loads(tmp_path: Path) -> None:

@@ -107,9 +107,19 @@ def test_a_staircase_turns_at_every_cell() -> None:
 
 
 @pytest.mark.parametrize("shape", [(0, 3), (4,), (2, 2), (1, 3, 1)])
-def test_blocks_must_be_a_non_empty_n_by_3_array(shape: tuple[int, ...]) -> None:
-    with pytest.raises(ValueError, match=r"non-empty \(n, 3\) array"):
+def test_blocks_must_be_a_non_empty_n_by_d_plus_1_array(shape: tuple[int, ...]) -> None:
+    with pytest.raises(ValueError, match=r"non-empty \(n, d \+ 1\) array, d >= 2"):
         waypoint_indices(np.zeros(shape, dtype=np.int64))
+
+
+def test_voxel_paths_turn_where_their_step_changes_axis() -> None:
+    """In 3-D as in 2-D: along x, then z, then y; the middle of each straight run goes."""
+    voxels = np.array(
+        [[0, 0, 0, 1], [1, 0, 0, 1], [2, 0, 0, 1], [2, 0, 1, 1], [2, 0, 2, 1], [2, 1, 2, 1]]
+    )
+    assert waypoint_indices(voxels).tolist() == [0, 2, 4, 5]
+    octants = np.array([[0, 0, 0, 2], [2, 0, 0, 2], [4, 0, 0, 2], [6, 0, 0, 1]])
+    assert waypoint_indices(octants).tolist() == [0, 2, 3]
 
 
 def test_the_docstring_examples_run() -> None:

@@ -145,6 +145,17 @@ class MapRecord:
             self.id, self.source_format, self.height, self.width, self.frame, self.depth
         )
 
+    def check_content(self, grid: np.ndarray) -> None:
+        """Refuse (ValueError) a stored array that is not this map's: a float64 grid of its
+        height and width, or a voxel table of its box."""
+        if grid.dtype != np.float64:
+            raise ValueError(f"its grid is {grid.dtype} {grid.shape}")
+        if self.depth is None:
+            if grid.shape != (self.height, self.width):
+                raise ValueError(f"its grid is {grid.dtype} {grid.shape}")
+        elif table_shape(grid) != (self.height, self.width, self.depth):
+            raise ValueError(f"its voxel table's box is {table_shape(grid)}")
+
     def to_json(self) -> bytes:
         return _RECORD.dump_json(self)
 
@@ -515,8 +526,7 @@ class DirectoryStore(_ProcessStore):
                 if record.id != folder.name:
                     raise ValueError(f"it describes map {record.id!r}")
                 grid = np.load(folder / _GRID_FILE, mmap_mode="r", allow_pickle=False)
-                if grid.shape != (record.height, record.width) or grid.dtype != np.float64:
-                    raise ValueError(f"its grid is {grid.dtype} {grid.shape}")
+                record.check_content(grid)
                 patch_bytes = self._load_patches(folder, record.version)
             except (OSError, ValueError) as exc:  # a ValidationError is a ValueError
                 log.error(

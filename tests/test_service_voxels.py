@@ -1,0 +1,293 @@
+"""3-D voxel maps through the service (issue 23): upload, describe, stream, resume, plan.
+
+Every request goes through the ASGI app in process, with real planner processes. The
+maps are ``.3dmap`` texts made here and the OctoMap files of ``tests/data``; the optimum
+of every stream is checked against scipy's Dijkstra on the 6-connected voxel graph
+(``tests/reference.py``), with the paper's cell costs.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+from test_mapfiles import DATA
+from test_service_maps import Client, assert_invalid, assert_problem, serve
+from test_service_plans import parse_sse
+
+from app.settings import Settings
+from mapio import DEFAULT_MAX_BLOCKS, DEFAULT_MAX_VOXELS, read_voxel_map
+from planner_core import CostParameters
+from tests import reference as ref
+
+SHAPE = (40, 24, 20)
+START, GOAL = (2, 3, 4), (37, 20, 15)
+
+
+def _walled() -> np.ndarray:
+    """A 40 x 24 x 20 volume: a wall at x = 20 with a gap in one corner, a pillar, noise."""
+    blocked = np.zeros(SHAPE, dtype=bool)
+    blocked[20, :, :] = True
+    blocked[20, 18:, 14:] = False
+    blocked[8:12, 4:20, 2:18] = True
+    rng = np.random.default_rng(23)
+    blocked |= rng.uniform(size=SHAPE) < 0.02
+    blocked[START] = blocked[GOAL] = False
+    return blocked
+
+
+def _gapped() -> np.ndarray:
+    """A 64 x 64 x 32 volume walled at x = 32 but for a gap in its far corner: the finest
+    search outlasts its head start from one side to the other, so trees come first."""
+    blocked = np.zeros((64, 64, 32), dtype=bool)
+    blocked[32, :56, :] = blocked[32, 56:, :24] = True
+    return blocked
+
+
+def _movingai3d(blocked: np.ndarray) -> bytes:
+    lines = ["voxel " + " ".join(map(str, blocked.shape))]
+    lines += [f"{x} {y} {z}" for x, y, z in np.argwhere(blocked).tolist()]
+    return ("\n".join(lines) + "\n").encode()
+
+
+def _optimum(blocked: np.ndarray, start: tuple[int, ...], goal: tuple[int, ...]) -> float:
+    params = CostParameters()
+    costs, _ = ref.reference_cell_costs(
+        blocked.astype(float), params.epsilon, params.lambda1, params.lambda2
+    )
+    return ref.reference_finest_cost(costs, start, goal)
+
+
+def _upload(client: Client, data: bytes, filename: str = "walled.3dmap") -> dict[str, Any]:
+    response = client.post("/maps", files={"file": (filename, data, "application/octet-stream")})
+    assert response.status_code == 201, response.text
+    return response.json()
+
+
+def _refinements(text: str) -> list[dict[str, Any]]:
+    return [json.loads(e["data"]) for e in parse_sse(text) if e.get("event") == "refinement"]
+
+
+def _done(text: str) -> dict[str, Any]:
+    (done,) = [json.loads(e["data"]) for e in parse_sse(text) if e.get("event") == "done"]
+    return done
+
+
+def _stream(client: Client, map_id: str, start: tuple, goal: tuple, **headers: str) -> str:
+    query = f"start={','.join(map(str, start))}&goal={','.join(map(str, goal))}"
+    response = client.get(f"/maps/{map_id}/plan/stream?{query}", headers=headers)
+    assert response.status_code == 200, response.text
+    return response.text
+
+
+def _assert_voxel_path(path: list[dict[str, Any]], start: tuple, goal: tuple) -> None:
+    """A T_W path: unit voxels from start to goal, each a face neighbour of the last."""
+    voxels = np.array([block["voxel"] for block in path])
+    assert all(block["size"] == 1 for block in path)
+    assert tuple(voxels[0]) == start and tuple(voxels[-1]) == goal
+    assert (np.abs(np.diff(voxels, axis=0)).sum(axis=1) == 1).all()
+
+
+@pytest.fixture(scope="module")
+def client() -> Iterator[Client]:
+    with serve() as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def walled(client: Client) -> dict[str, Any]:
+    return _upload(client, _movingai3d(_walled()))
+
+
+def test_a_voxel_map_is_described_with_its_depth(client: Client, walled: dict) -> None:
+    assert {k: v for k, v in walled.items() if k not in ("id", "created_at")} == {
+        "version": 1,
+        "name": "walled.3dmap",
+        "height": 40,
+        "width": 24,
+        "depth": 20,
+        "levels": 4,
+        "tiles": [3, 2, 2],
+        "resolution": None,
+        "origin": None,
+        "source_format": "movingai3d",
+        "prepared": True,
+    }
+    assert client.get(f"/maps/{walled['id']}").json() == walled
+    assert walled in client.get("/maps").json()["maps"]
+
+
+def test_the_stream_refines_to_the_scipy_optimum(client: Client, walled: dict) -> None:
+    """Costs never rise (Theorem 1), a path is feasible exactly when J < M (Prop. 2), and
+    the last refinement is T_W's optimum at scipy's cost."""
+    text = _stream(client, walled["id"], START, GOAL)
+    refinements = _refinements(text)
+    costs = [r["cost"] for r in refinements]
+    assert costs == sorted(costs, reverse=True)
+    assert [r["seq"] for r in refinements] == list(range(1, len(refinements) + 1))
+    last = refinements[-1]
+    assert last["optimal"] and last["feasible"] and last["tree"]["kind"] == "T_W"
+    assert last["cost"] == pytest.approx(_optimum(_walled(), START, GOAL), rel=1e-9)
+    assert last["vertices"] == 40 * 24 * 20
+    _assert_voxel_path(last["path"], START, GOAL)
+    params = CostParameters()
+    _, big_m = ref.reference_cell_costs(
+        _walled().astype(float), params.epsilon, params.lambda1, params.lambda2
+    )
+    assert all(r["feasible"] == (r["cost"] < big_m) for r in refinements)
+    assert _done(text)["reason"] == "optimal"
+
+
+def test_trees_come_first_where_the_finest_search_is_long(client: Client) -> None:
+    """Abstract paths on growing trees, then T_W's optimum; the first feasible one well
+    before it, on a tree of far fewer vertices than the map's cells."""
+    gapped = _upload(client, _movingai3d(_gapped()), "gapped.3dmap")
+    start, goal = (0, 0, 0), (63, 0, 0)
+    refinements = _refinements(_stream(client, gapped["id"], start, goal))
+    kinds = [r["tree"]["kind"] for r in refinements]
+    assert kinds[0] == "T_beta" and kinds[-1] == "T_W" and "refined" in kinds
+    costs = [r["cost"] for r in refinements]
+    assert costs == sorted(costs, reverse=True)
+    first = next(r for r in refinements if r["feasible"])
+    assert not first["optimal"] and first["vertices"] < 64 * 64 * 32 // 10
+    assert refinements[-1]["cost"] == pytest.approx(_optimum(_gapped(), start, goal), rel=1e-9)
+    _assert_voxel_path(refinements[-1]["path"], start, goal)
+
+
+def test_a_resumed_stream_sends_the_refinements_after_the_last_event(client: Client) -> None:
+    gapped = _upload(client, _movingai3d(_gapped()), "gapped.3dmap")
+    start, goal = (0, 0, 0), (63, 0, 0)
+    whole = _refinements(_stream(client, gapped["id"], start, goal))
+    resumed = _refinements(_stream(client, gapped["id"], start, goal, **{"Last-Event-ID": "1-3"}))
+    assert len(whole) > 4
+
+    def without_time(refinements: list[dict]) -> list[dict]:
+        return [{k: v for k, v in r.items() if k != "elapsed_ms"} for r in refinements]
+
+    assert without_time(resumed) == without_time(whole[3:])
+
+
+def test_one_plan_on_the_finest_tree_is_the_streams_optimum(client: Client, walled: dict) -> None:
+    body = {"start": list(START), "goal": list(GOAL)}
+    plan = client.post(f"/maps/{walled['id']}/plan", json=body)
+    assert plan.status_code == 200, plan.text
+    plan = plan.json()
+    assert plan["optimal"] and plan["cost"] == pytest.approx(_optimum(_walled(), START, GOAL))
+    _assert_voxel_path(plan["path"], START, GOAL)
+    coarse = client.post(f"/maps/{walled['id']}/plan", json={**body, "beta": 1.0}).json()
+    assert coarse["tree"] == {"kind": "T_beta", "beta": 1.0, "rule": None}
+    assert coarse["vertices"] < plan["vertices"] and not coarse["optimal"]
+    voxels = np.array([block["voxel"] for block in coarse["path"]])
+    sizes = np.array([block["size"] for block in coarse["path"]])
+    assert (voxels % sizes[:, None] == 0).all()  # octree blocks sit on their own grid
+    assert coarse["cost"] >= plan["cost"]
+
+
+def test_no_feasible_path_ends_infeasible_at_the_least_obstacle_optimum(
+    client: Client, walled: dict
+) -> None:
+    blocked = tuple(int(v) for v in np.argwhere(_walled())[0])
+    text = _stream(client, walled["id"], START, blocked)
+    last = _refinements(text)[-1]
+    assert last["optimal"] and not last["feasible"]
+    assert last["cost"] == pytest.approx(_optimum(_walled(), START, blocked), rel=1e-9)
+    assert _done(text)["reason"] == "infeasible"
+
+
+@pytest.mark.parametrize(
+    ("query", "field", "fragment"),
+    [
+        ("start=1,1&goal=2,2,2", "start", "start has 2 numbers, but map"),
+        ("start=1,1,1&goal=40,0,0", "goal", "goal (40, 0, 0) is outside the map of 40 x 24 x 20"),
+        ("start=1,1,1&goal=2,2,2,2", "goal", "x,y,z on a voxel map), got '2,2,2,2'"),
+        ("start_xy=1,1,1&goal=2,2,2", "start_xy", "has no world frame"),
+        ("start=1,1,1&goal=2,2,2&tree_changes=true", "tree_changes", "3-D voxel map"),
+    ],
+)
+def test_bad_points_on_a_voxel_map_are_422(
+    client: Client, walled: dict, query: str, field: str, fragment: str
+) -> None:
+    body = assert_invalid(client.get(f"/maps/{walled['id']}/plan/stream?{query}"), field)
+    assert fragment in json.dumps(body), body
+
+
+def test_a_2d_map_refuses_three_numbers(client: Client) -> None:
+    body = assert_invalid(
+        client.post("/maps/demo/plan", json={"start": [1, 1, 1], "goal": [2, 2]}), "start"
+    )
+    assert body["reason"] == "start has 3 numbers, but map 'demo' is 2-D: give row, col"
+
+
+@pytest.mark.parametrize(
+    ("method", "path"),
+    [
+        ("PATCH", ""),
+        ("GET", "/abstraction"),
+        ("GET", "/image.png"),
+    ],
+)
+def test_what_takes_2d_grids_only_is_refused_on_a_voxel_map(
+    client: Client, walled: dict, method: str, path: str
+) -> None:
+    response = client.request(
+        method, f"/maps/{walled['id']}{path}", json={"top": 0, "left": 0, "values": [[1.0]]}
+    )
+    body = assert_invalid(response, "map_id")
+    assert "3-D voxel map (movingai3d)" in body["reason"]
+    assert client.get(f"/maps/{walled['id']}").json()["version"] == 1
+
+
+def test_an_octomap_plans_in_metres_and_answers_nav_path_with_z(client: Client) -> None:
+    data = (DATA / "room.ot").read_bytes()
+    voxels = read_voxel_map(data, max_voxels=None, max_blocks=None)
+    info = _upload(client, data, "room.ot")
+    frame = voxels.frame
+    assert frame is not None
+    assert (info["depth"], info["resolution"], info["source_format"]) == (
+        voxels.shape[2],
+        frame.resolution,
+        "octomap_ot",
+    )
+    assert info["origin"] == list(frame.origin)
+    free = np.argwhere(voxels.dense(10**6) <= 0.5)
+    start, goal = (tuple(int(v) for v in free[i]) for i in (0, -1))
+    (sx, sy, sz), (gx, gy, gz) = frame.voxel_centre(*start), frame.voxel_centre(*goal)
+    body = {"start": {"x": sx, "y": sy, "z": sz}, "goal": {"x": gx, "y": gy, "z": gz}}
+    plan = client.post(f"/maps/{info['id']}/plan", json=body).json()
+    by_cells = client.post(
+        f"/maps/{info['id']}/plan", json={"start": list(start), "goal": list(goal)}
+    ).json()
+    assert plan == by_cells
+    assert plan["path"][0]["centre"] == pytest.approx([sx, sy, sz])
+    nav = client.post(f"/maps/{info['id']}/plan?format=nav_path", json=body)
+    assert nav.status_code == 200, nav.text
+    poses = [p["pose"]["position"] for p in nav.json()["path"]["poses"]]
+    assert [[p["x"], p["y"], p["z"]] for p in poses] == [b["centre"] for b in plan["path"]]
+    assert_invalid(
+        client.post(
+            f"/maps/{info['id']}/plan", json={"start": {"x": sx, "y": sy}, "goal": body["goal"]}
+        ),
+        "start",
+    )
+
+
+def test_voxel_limits_refuse_before_reading_and_store_nothing() -> None:
+    settings = Settings(max_blocks_per_map=10)
+    with serve(settings) as c:
+        before = c.get("/maps").json()
+        huge = c.post("/maps", files={"file": ("huge.3dmap", b"voxel 100000 100000 100000\n")})
+        assert "over the limit of 68719476736 voxels" in assert_problem(huge, 413)["detail"]
+        many = c.post("/maps", files={"file": ("many.3dmap", _movingai3d(_walled()))})
+        assert "QTREE_MAX_BLOCKS_PER_MAP" in assert_problem(many, 413)["detail"]
+        assert c.get("/maps").json() == before
+
+
+def test_the_voxel_limits_default_to_mapios() -> None:
+    settings = Settings()
+    assert (settings.max_voxels_per_map, settings.max_blocks_per_map) == (
+        DEFAULT_MAX_VOXELS,
+        DEFAULT_MAX_BLOCKS,
+    )
