@@ -90,8 +90,7 @@ def field_errors(errors: Sequence[Any], location: Location | None = None) -> lis
         if kind == "string_pattern_mismatch" and field in _POINT_FIELDS:
             shown = excerpt(error.get("input"))
             reason = (
-                "expected row,col (two non-negative integers; x,y,z on a voxel map), "
-                f"got {shown}"
+                f"expected row,col (two non-negative integers; x,y,z on a voxel map), got {shown}"
             )
         elif kind == "string_pattern_mismatch" and field in ("start_xy", "goal_xy"):
             reason = (
