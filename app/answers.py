@@ -25,6 +25,7 @@ from app.schemas import (
     NavPathPlan,
     NavPathStreamRefinement,
     NewLeaves,
+    NewVoxelLeaves,
     PathShape,
     Plan,
     RosPoint,
@@ -33,12 +34,15 @@ from app.schemas import (
     StreamRefinement,
     Tree,
     TreeChanges,
+    VoxelLeafBlocks,
     clean_cost,
     clean_metres,
 )
 from mapio import VoxelFrame, WorldFrame
 from planner_core import BlockCosts, PlanningMap, Refinement
+from planner_core.numbering import forest_blocks
 from planner_core.paths import waypoint_indices
+from planner_core.sparse import SparseCosts, SparseForest
 
 __all__ = [
     "MAX_TREE_CHANGES",
@@ -217,31 +221,43 @@ def _nav_path(positions: list[RosPoint]) -> NavPath:
     return NavPath(poses=[RosPoseStamped(pose=RosPose(position=p)) for p in positions])
 
 
-def _blocks(pmap: PlanningMap, leaves: np.ndarray) -> dict[str, list[int]]:
+def _blocks(pmap: PlanningMap | SparseForest, leaves: np.ndarray) -> dict[str, list[int]]:
+    """Leaves' blocks as columns: ``row``, ``col``, ``size`` (``x``, ``y``, ``z``, ``size``
+    on a voxel map)."""
+    if isinstance(pmap, SparseForest):
+        corners, sizes = forest_blocks(leaves, pmap.forest)
+        return {**dict(zip("xyz", corners.T.tolist(), strict=True)), "size": sizes.tolist()}
     rows, cols, sizes = pmap.blocks(leaves)
     return {"row": rows.tolist(), "col": cols.tolist(), "size": sizes.tolist()}
 
 
 def tree_changes(
-    pmap: PlanningMap, costs: BlockCosts, before: np.ndarray, after: np.ndarray
+    pmap: PlanningMap | SparseForest,
+    costs: BlockCosts | SparseCosts,
+    before: np.ndarray,
+    after: np.ndarray,
 ) -> TreeChanges:
-    """The leaves new in ``after`` and gone from ``before`` (leaf ids); left out past
-    :data:`MAX_TREE_CHANGES` leaves."""
+    """The leaves new in ``after`` and gone from ``before`` (leaf ids), on a grid or a voxel
+    map; left out past :data:`MAX_TREE_CHANGES` leaves."""
     new = np.setdiff1d(after, before, assume_unique=True)
     removed = np.setdiff1d(before, after, assume_unique=True)
+    voxels = isinstance(pmap, SparseForest)
+    new_kind, removed_kind = (
+        (NewVoxelLeaves, VoxelLeafBlocks) if voxels else (NewLeaves, LeafBlocks)
+    )
     if new.size + removed.size > MAX_TREE_CHANGES:
-        nothing = {"row": [], "col": [], "size": []}
+        nothing = _blocks(pmap, np.empty(0, dtype=np.int64))
         return TreeChanges(
             complete=False,
             omitted=True,
-            new=NewLeaves(**nothing, obstacle=[]),
-            removed=LeafBlocks(**nothing),
+            new=new_kind(**nothing, obstacle=[]),
+            removed=removed_kind(**nothing),
         )
     return TreeChanges(
         complete=before.size == 0,
         omitted=False,
-        new=NewLeaves(**_blocks(pmap, new), obstacle=costs.obstacle(new).tolist()),
-        removed=LeafBlocks(**_blocks(pmap, removed)),
+        new=new_kind(**_blocks(pmap, new), obstacle=costs.obstacle(new).tolist()),
+        removed=removed_kind(**_blocks(pmap, removed)),
     )
 
 

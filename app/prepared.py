@@ -199,7 +199,10 @@ class PreparedFiles:
         :data:`VOXELS_FILE`)."""
         return self.map_folder(key).is_dir() or self.voxels_path(key).is_file()
 
-    def image_path(self, key: str, map_id: str, version: int) -> Path:
+    def image_path(self, key: str, map_id: str, version: int, z: int | None = None) -> Path:
+        """A version's picture; a voxel map's slice at ``z`` (voxel maps have version 1)."""
+        if z is not None:
+            return self.folder(key) / f"image-z{z}.png"
         if version == 1:
             return self.folder(key) / IMAGE_FILE
         return self._patches_folder(key, map_id) / f"image-{version}.png"

@@ -210,7 +210,9 @@ class StreamJob(_OnMap):
 @dataclass(frozen=True)
 class ImageJob(_OnMap):
     """The map's grid as a grey PNG, written once per version next to its prepared files;
-    answered with the file's path."""
+    answered with the file's path. On a voxel map, the slice at ``z``."""
+
+    z: int | None = None
 
 
 @dataclass(frozen=True)

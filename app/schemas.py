@@ -818,6 +818,21 @@ class NewLeaves(LeafBlocks):
     obstacle: list[bool]
 
 
+class VoxelLeafBlocks(BaseModel):
+    """Blocks of an octree as one list per field: lowest voxel and side (a voxel map)."""
+
+    x: list[int]
+    y: list[int]
+    z: list[int]
+    size: list[int]
+
+
+class NewVoxelLeaves(VoxelLeafBlocks):
+    """New octree leaves, with their epsilon-obstacle flags."""
+
+    obstacle: list[bool]
+
+
 class TreeChanges(BaseModel):
     """How a refinement's tree differs from the last one sent: leaves only split, so the
     new leaves cover exactly the removed ones. T_W sends none (every cell is a leaf).
@@ -836,8 +851,10 @@ class TreeChanges(BaseModel):
         description="True when the change was too large to send: `new` and `removed` are "
         "empty; draw the path alone (or a coarser picture).",
     )
-    new: NewLeaves
-    removed: LeafBlocks
+    new: NewLeaves | NewVoxelLeaves = Field(
+        description="The new leaves (**NewVoxelLeaves** on a voxel map: x, y, z, size)."
+    )
+    removed: LeafBlocks | VoxelLeafBlocks
 
 
 class Infeasible(BaseModel):

@@ -359,6 +359,12 @@ def forest_cell_nodes(cells: np.ndarray, shape: tuple[int, ...], forest: Forest)
     return forest_offsets(forest)[forest.levels] + np.ravel_multi_index(at, padded)
 
 
+def nodes_holding(cells: np.ndarray, depth: int, forest: Forest) -> np.ndarray:
+    """The ids of the depth-``depth`` nodes holding cells (rows of an ``(m, d)`` array)."""
+    index = np.asarray(cells, dtype=np.int64) >> (forest.levels - depth)
+    return _level_ids(index, np.int64(depth), forest)
+
+
 def cell_ancestors(cell: tuple[int, ...], forest: Forest) -> np.ndarray:
     """The ids of the nodes holding a cell, one per depth from 0 (its tile root) to l."""
     depths = np.arange(forest.levels + 1)

@@ -40,6 +40,7 @@ from planner_core.numbering import (
     forest_offsets,
     forest_parents,
     listed_parents,
+    nodes_holding,
 )
 from planner_core.qtree import ExpansionThresholds, listed_thresholds
 
@@ -98,6 +99,20 @@ class SparseForest:
     def positions(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Where node ids sit among the explicit nodes, and which of them are explicit."""
         return find_sorted(self.nodes, ids)
+
+    def occupancy_at(self, cells: np.ndarray) -> np.ndarray:
+        """p(occupied) of real cells (rows of an ``(m, d)`` array): the value of the
+        explicit uniform node holding each, else the default; a search a depth."""
+        cells = np.asarray(cells, dtype=np.int64).reshape(-1, len(self.shape))
+        occupancy = np.full(len(cells), self.default)
+        pending = np.arange(len(cells))
+        for depth in range(self.forest.levels + 1):
+            at, explicit = self.positions(nodes_holding(cells[pending], depth, self.forest))
+            value = self.value[at]
+            found = explicit & ~np.isnan(value)
+            occupancy[pending[found]] = value[found]
+            pending = pending[explicit & ~found]  # below an explicit mixed node: look deeper
+        return occupancy
 
 
 def _tile_sized(

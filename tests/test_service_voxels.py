@@ -8,12 +8,14 @@ of every stream is checked against scipy's Dijkstra on the 6-connected voxel gra
 
 from __future__ import annotations
 
+import io
 import json
 from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 import pytest
+from PIL import Image
 from test_mapfiles import DATA
 from test_service_maps import Client, assert_invalid, assert_problem, serve
 from test_service_plans import parse_sse
@@ -157,6 +159,40 @@ def test_trees_come_first_where_the_finest_search_is_long(client: Client) -> Non
     _assert_voxel_path(refinements[-1]["path"], start, goal)
 
 
+def test_tree_changes_rebuild_every_octree_the_stream_sent(client: Client) -> None:
+    """Replaying new and removed leaves gives trees of ``vertices`` leaves that tile the
+    box: octree blocks on their own grid, their volumes summing to the map's voxels."""
+    gapped = _upload(client, _movingai3d(_gapped()), "gapped.3dmap")
+    query = "start=0,0,0&goal=63,0,0&tree_changes=true"
+    text = client.get(f"/maps/{gapped['id']}/plan/stream?{query}").text
+    leaves: set[tuple[int, int, int, int]] = set()
+    trees = [r for r in _refinements(text) if r["tree"]["kind"] != "T_W"]
+    assert trees and trees[0]["tree_changes"]["complete"]
+    for refinement in trees:
+        changes = refinement["tree_changes"]
+        assert not changes["omitted"]
+        new, removed = changes["new"], changes["removed"]
+        gone = set(zip(removed["x"], removed["y"], removed["z"], removed["size"], strict=True))
+        assert gone <= leaves
+        leaves -= gone
+        leaves |= set(zip(new["x"], new["y"], new["z"], new["size"], strict=True))
+        assert len(leaves) == refinement["vertices"]
+        assert all(x % s == y % s == z % s == 0 for x, y, z, s in leaves)
+        volume = sum(min(s, 64 - x) * min(s, 64 - y) * min(s, 32 - z) for x, y, z, s in leaves)
+        assert volume == 64 * 64 * 32
+
+
+def test_a_voxel_maps_picture_is_a_slice(client: Client, walled: dict) -> None:
+    image = client.get(f"/maps/{walled['id']}/image.png?z=5")
+    assert image.status_code == 200, image.text
+    grey = np.asarray(Image.open(io.BytesIO(image.content)))
+    assert grey.shape == (40, 24)
+    assert np.array_equal(grey == 0, _walled()[:, :, 5]) and set(np.unique(grey)) == {0, 255}
+    assert_invalid(client.get(f"/maps/{walled['id']}/image.png"), "z")
+    assert_invalid(client.get(f"/maps/{walled['id']}/image.png?z=20"), "z")
+    assert_invalid(client.get("/maps/demo/image.png?z=0"), "z")
+
+
 def test_a_resumed_stream_sends_the_refinements_after_the_last_event(client: Client) -> None:
     gapped = _upload(client, _movingai3d(_gapped()), "gapped.3dmap")
     start, goal = (0, 0, 0), (63, 0, 0)
@@ -204,7 +240,6 @@ def test_no_feasible_path_ends_infeasible_at_the_least_obstacle_optimum(
         ("start=1,1,1&goal=40,0,0", "goal", "goal (40, 0, 0) is outside the map of 40 x 24 x 20"),
         ("start=1,1,1&goal=2,2,2,2", "goal", "x,y,z on a voxel map), got '2,2,2,2'"),
         ("start_xy=1,1,1&goal=2,2,2", "start_xy", "has no world frame"),
-        ("start=1,1,1&goal=2,2,2&tree_changes=true", "tree_changes", "3-D voxel map"),
     ],
 )
 def test_bad_points_on_a_voxel_map_are_422(
@@ -226,7 +261,6 @@ def test_a_2d_map_refuses_three_numbers(client: Client) -> None:
     [
         ("PATCH", ""),
         ("GET", "/abstraction"),
-        ("GET", "/image.png"),
     ],
 )
 def test_what_takes_2d_grids_only_is_refused_on_a_voxel_map(

@@ -38,6 +38,7 @@ from mapio.render import occupancy_png
 from planner_core import AnytimePlanner, Termination, plan_steps
 from planner_core.anytime import VolumePlanner, volume_tree_refinement
 from planner_core.replanning import optimum_holds
+from planner_core.sparse import SparseCosts, SparseMap
 
 __all__ = ["JobState", "PlanOverTimeError", "TooManyLeavesError", "steps"]
 
@@ -161,20 +162,25 @@ def _stream(job: StreamJob, maps: LoadedMaps, state: JobState) -> Steps:
     yield Ended(reason, seq, optimum)
 
 
-def _volume_planner(job: StreamJob | PlanJob, maps: LoadedMaps) -> VolumePlanner:
+def _volume_planner(
+    job: StreamJob | PlanJob, maps: LoadedMaps
+) -> tuple[VolumePlanner, SparseMap, SparseCosts]:
     volume = maps.volume(job.key)
-    problem = job.problem
-    sparse = volume.prepared
+    problem, prepared = job.problem, volume.prepared
     costs = volume.cost_table(problem.params)
-    return VolumePlanner(sparse.forest, sparse.thresholds, costs, problem.start, problem.goal)
+    planner = VolumePlanner(
+        prepared.forest, prepared.thresholds, costs, problem.start, problem.goal
+    )
+    return planner, prepared, costs
 
 
 def _volume_stream(job: StreamJob, maps: LoadedMaps, state: JobState) -> Steps:
     """A stream on a voxel map (version 1 always: voxel maps take no patches): each
     refinement after the first ``resume_after``, then its end."""
-    planner = _volume_planner(job, maps)
+    planner, prepared, costs = _volume_planner(job, maps)
     termination = Termination(deadline=job.deadline, cancelled=lambda: state.over_time)
     seq = 0
+    sent_leaves = np.empty(0, dtype=np.int64)  # the leaves of the last tree sent
     for ref in planner.steps(termination):
         if ref is None:
             yield None
@@ -182,8 +188,12 @@ def _volume_stream(job: StreamJob, maps: LoadedMaps, state: JobState) -> Steps:
         seq += 1
         if seq <= job.resume_after:
             continue
+        changes = None
+        if job.tree_changes and ref.tree.kind != "T_W":
+            changes = answers.tree_changes(prepared.forest, costs, sent_leaves, ref.leaves)
+            sent_leaves = np.empty(0, dtype=np.int64) if changes.omitted else ref.leaves
         elapsed = _ms(time.monotonic() - job.began)
-        data = answers.stream_refinement_json(ref, job.frame, 1, seq, elapsed, job.shape)
+        data = answers.stream_refinement_json(ref, job.frame, 1, seq, elapsed, job.shape, changes)
         yield Refined(seq, 1, data)
     yield Ended("time_limit" if state.over_time else str(planner.stop_reason), seq)
 
@@ -199,7 +209,7 @@ def _volume_plan(job: PlanJob, maps: LoadedMaps, state: JobState) -> Steps:
         )
         yield Answer(answers.plan_json(ref, job.frame, 1, job.shape))
         return
-    planner = _volume_planner(job, maps)
+    planner, _, _ = _volume_planner(job, maps)
     last = None
     for ref in planner.steps(Termination(cancelled=lambda: state.over_time)):
         if ref is None:
@@ -259,6 +269,12 @@ def _write_version(job: WriteVersionJob, maps: LoadedMaps) -> Steps:
 
 
 def _image(job: ImageJob, maps: LoadedMaps) -> Steps:
+    if job.z is not None:
+        path = maps.files.image_path(job.map.key, job.map.map_id, 1, job.z)
+        if not path.exists():
+            write_file(path, occupancy_png(maps.volume(job.key).slice_at(job.z)))
+        yield Answer(str(path))
+        return
     held = maps.at(job.map)
     path = maps.files.image_path(job.map.key, job.map.map_id, held.version)
     if not path.exists():

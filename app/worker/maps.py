@@ -120,6 +120,14 @@ class Volume:
         default_factory=lambda: LRUCache(LOADED_COST_TABLES)
     )
 
+    def slice_at(self, z: int) -> np.ndarray:
+        """p(occupied) of the voxels at height ``z``, as a grid: row x, column y."""
+        forest = self.prepared.forest
+        X, Y, _ = forest.shape
+        x, y = np.indices((X, Y)).reshape(2, -1)
+        voxels = np.column_stack([x, y, np.full(x.size, z)])
+        return forest.occupancy_at(voxels).reshape(X, Y)
+
     def cost_table(self, params: CostParameters) -> SparseCosts:
         table = self.costs.get(params)
         if table is None:

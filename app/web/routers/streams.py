@@ -10,7 +10,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Depends, Header, Query, Request
 from pydantic import BeforeValidator
 
-from app.errors import InputError, Location
+from app.errors import InputError
 from app.inputs import Endpoint, cost_parameters, planning_problem
 from app.protocol import StreamJob
 from app.schemas import (
@@ -115,17 +115,10 @@ def _stream_job(
     last_event_id: EventId | None,
     tree_changes: bool,
     shape: PathShape,
-    location: Location,
 ) -> tuple[StreamJob, int | None]:
     """A stream's job on the map's version, and the version a resume named if the map is
     no longer at it; the clock starts here, before the map is made ready."""
     began = time.monotonic()
-    if tree_changes and record.depth is not None:
-        raise InputError.at(
-            "tree_changes",
-            f"map {record.id!r} is a 3-D voxel map: tree_changes takes 2-D maps only so far",
-            location,
-        )
     resume_after, moved_from, resumed_seed = 0, None, None
     if last_event_id is not None:
         if last_event_id.version == record.version:
@@ -233,9 +226,7 @@ async def open_query_stream(
     problem = planning_problem(
         record.geometry, start_point, goal_point, params, "query", names=(start_name, goal_name)
     )
-    job, moved_from = _stream_job(
-        record, problem, deadline, last_event_id, tree_changes, shape, "query"
-    )
+    job, moved_from = _stream_job(record, problem, deadline, last_event_id, tree_changes, shape)
     async with open_stream(planning, record, job, follow, moved_from) as opened:
         yield opened  # 503 before this when no slot is free
 
@@ -250,7 +241,7 @@ async def open_body_stream(
     params = cost_parameters(body.epsilon, body.lambda1, body.lambda2, "body")
     problem = planning_problem(record.geometry, body.start, body.goal, params, "body")
     job, moved_from = _stream_job(
-        record, problem, body.deadline, last_event_id, body.tree_changes, shape, "body"
+        record, problem, body.deadline, last_event_id, body.tree_changes, shape
     )
     async with open_stream(planning, record, job, body.follow, moved_from) as opened:
         yield opened

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Annotated
 
-from fastapi import APIRouter, Response
+from fastapi import APIRouter, Query, Response
 from fastapi.responses import FileResponse
 
-from app.inputs import require_grid
+from app.errors import InputError
 from app.protocol import ImageJob
 from app.web.deps import MapRecordDep, PlanningDep
 from app.web.problems import BUSY, MAP_ERRORS
@@ -38,21 +39,41 @@ async def viewer_page() -> FileResponse:
         **BUSY,
     },
 )
-async def map_image(record: MapRecordDep, planning: PlanningDep) -> FileResponse:
-    """The stored grid as a picture, for drawing it once (the viewer's background).
+async def map_image(
+    record: MapRecordDep,
+    planning: PlanningDep,
+    z: Annotated[
+        int | None,
+        Query(
+            ge=0,
+            description="On a voxel map (required there, refused on a grid): the slice of "
+            "voxels at this z, as a grid whose row r and column c are voxel (r, c, z).",
+        ),
+    ] = None,
+) -> FileResponse:
+    """The stored grid as a picture, for drawing it once (the viewer's background); on a
+    voxel map, one slice of it.
 
-    Made once per version of a map by a planner process; its ETag names the version, and
-    browsers ask again each time (``no-cache``), since a patch changes the picture at
-    the same address.
+    Made once per version of a map (per slice) by a planner process; its ETag names the
+    version, and browsers ask again each time (``no-cache``), since a patch changes the
+    picture at the same address.
     """
-    require_grid(record.geometry, "image.png")
+    if record.depth is None and z is not None:
+        raise InputError.at("z", "z is for voxel maps; this map is a 2-D grid", "query")
+    if record.depth is not None and (z is None or z >= record.depth):
+        raise InputError.at(
+            "z",
+            f"a voxel map's picture is a slice: give z in [0, {record.depth})"
+            + ("" if z is None else f", not {z}"),
+            "query",
+        )
     await planning.ensure_prepared(record)
-    path = await planning.answer(ImageJob(record.at), "path")
+    path = await planning.answer(ImageJob(record.at, z), "path")
     return FileResponse(
         path,
         media_type="image/png",
         headers={
-            "ETag": f'"{record.key}-{record.version}"',
+            "ETag": f'"{record.key}-{record.version}' + ("" if z is None else f"-{z}") + '"',
             "Cache-Control": "no-cache",
         },
     )
