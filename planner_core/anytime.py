@@ -53,6 +53,7 @@ T_W True True
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import time
 from collections.abc import Generator, Iterable, Iterator
@@ -89,7 +90,13 @@ from planner_core.graph import LeafRaster, paint_leaves
 from planner_core.grid import VolumeGrid, finest_leaves, real_child_nodes, tile_roots
 from planner_core.map import PlanningMap
 from planner_core.paths import Path
-from planner_core.problem import Infeasibility, PlanningProblem, ResolvedProblem, resolve
+from planner_core.problem import (
+    Infeasibility,
+    PlanningProblem,
+    ResolvedProblem,
+    ends_infeasibility,
+    resolve,
+)
 from planner_core.qtree import ExpansionThresholds
 from planner_core.replanning import kept_path
 from planner_core.rules import (
@@ -779,9 +786,25 @@ def _in_slices(finest: SparseFinestSearch, budget: int) -> Generator[None, None,
 def _finest_volume_refinement(
     path: Path, costs: BlockCosts | SparseCosts, grid: VolumeGrid | SparseForest, began: float
 ) -> Refinement:
-    """T_W's optimum; a sparse map's T_W lists no leaves (they are its cells)."""
-    cells = np.empty(0, dtype=np.int64) if isinstance(grid, SparseForest) else finest_leaves(grid)
-    return _volume_refinement(TreeLabel(TreeKind.T_W), cells, path, costs, grid, began)
+    """T_W's optimum; a sparse map's T_W lists no leaves (they are its cells), and says why
+    no feasible path exists when none does."""
+    if not isinstance(grid, SparseForest):
+        return _volume_refinement(
+            TreeLabel(TreeKind.T_W), finest_leaves(grid), path, costs, grid, began
+        )
+    refinement = _volume_refinement(
+        TreeLabel(TreeKind.T_W), np.empty(0, dtype=np.int64), path, costs, grid, began
+    )
+    if path.feasible:
+        return refinement
+    ends = (tuple(int(v) for v in path.blocks[0, :-1]), tuple(int(v) for v in path.blocks[-1, :-1]))
+    why = ends_infeasibility(
+        *ends,
+        tuple(costs.feasibility.component_of(cell, grid) for cell in ends),
+        tuple(float(p) for p in grid.occupancy_at(np.array(ends))),
+        costs.params.epsilon,
+    )
+    return dataclasses.replace(refinement, infeasibility=why)
 
 
 def _obstacle_leaves(

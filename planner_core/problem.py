@@ -88,17 +88,35 @@ def _infeasibility(
     pmap: PlanningMap, costs: BlockCosts, start: tuple[int, int], goal: tuple[int, int]
 ) -> Infeasibility | None:
     components = costs.feasibility.components
-    epsilon = costs.params.epsilon
-    for end, cell, reason in (
-        ("start", start, InfeasibleReason.START_OCCUPIED),
-        ("goal", goal, InfeasibleReason.GOAL_OCCUPIED),
+    occupancy = pmap.grid.occupancy
+    return ends_infeasibility(
+        start,
+        goal,
+        (int(components[start]), int(components[goal])),
+        (float(occupancy[start]), float(occupancy[goal])),
+        costs.params.epsilon,
+    )
+
+
+def ends_infeasibility(
+    start: tuple[int, ...],
+    goal: tuple[int, ...],
+    components: tuple[int, int],
+    occupancy: tuple[float, float],
+    epsilon: float,
+) -> Infeasibility | None:
+    """Why no epsilon-feasible path joins two cells, in any dimension (Cor.
+    ``cor:epsFeasibleFRP``), from their free components (0 for an epsilon-obstacle) and
+    p(occupied); None when one does (both in one free component)."""
+    for end, cell, component, p, reason in (
+        ("start", start, components[0], occupancy[0], InfeasibleReason.START_OCCUPIED),
+        ("goal", goal, components[1], occupancy[1], InfeasibleReason.GOAL_OCCUPIED),
     ):
-        if not components[cell]:
-            p = float(pmap.grid.occupancy[cell])
+        if not component:
             return Infeasibility(
                 end, reason, f"the {end} {cell} is an obstacle: p = {p:g} > epsilon = {epsilon:g}"
             )
-    if components[start] != components[goal]:
+    if components[0] != components[1]:
         return Infeasibility(
             "goal",
             InfeasibleReason.UNREACHABLE,

@@ -230,7 +230,23 @@ def test_no_feasible_path_ends_infeasible_at_the_least_obstacle_optimum(
     last = _refinements(text)[-1]
     assert last["optimal"] and not last["feasible"]
     assert last["cost"] == pytest.approx(_optimum(_walled(), START, blocked), rel=1e-9)
+    assert last["infeasible"] == {
+        "end": "goal",
+        "reason": "goal_occupied",
+        "detail": f"the goal {blocked} is an obstacle: p = 1 > epsilon = 0.5",
+    }
     assert _done(text)["reason"] == "infeasible"
+
+
+def test_a_goal_walled_in_is_unreachable(client: Client) -> None:
+    pocket = np.zeros((16, 16, 16), dtype=bool)
+    pocket[4:9, 4:9, 4:9] = True
+    pocket[5:8, 5:8, 5:8] = False  # a hollow cube around (6, 6, 6)
+    info = _upload(client, _movingai3d(pocket), "pocket.3dmap")
+    last = _refinements(_stream(client, info["id"], (0, 0, 0), (6, 6, 6)))[-1]
+    assert last["optimal"] and not last["feasible"]
+    assert last["infeasible"]["reason"] == "goal_unreachable"
+    assert last["cost"] == pytest.approx(_optimum(pocket, (0, 0, 0), (6, 6, 6)), rel=1e-9)
 
 
 @pytest.mark.parametrize(
