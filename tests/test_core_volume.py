@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from planner_core.anytime import volume_refinements
+from planner_core import InfeasibleReason, StopReason, Termination
+from planner_core.anytime import VolumePlanner, volume_refinements
 from planner_core.budget import FINEST_SLICE
 from planner_core.costs import CostParameters, block_costs, volume_block_costs
 from planner_core.errors import InvalidInputError
@@ -555,3 +556,55 @@ def test_sparse_search_into_a_closed_pocket_does_not_flood():
     path, settled = sparse_finest_path(costs, start, goal)
     assert path.exact_cost[0] == 1 and not path.feasible
     assert settled < 64**3 // 8
+
+
+def test_the_volume_planner_stops_where_its_termination_says():
+    """VolumePlanner is volume_steps under a Termination: the whole run says optimal; a
+    refinement cap stops after that many; a cancel stops at the next slice, and every step
+    it made before is one of the whole run's."""
+    shape = (64, 64, 64)
+    blocks, values = _wall_map(shape, gap=True)
+    sparse = sparse_forest(blocks, values, 0.0, shape)
+    thresholds, costs = sparse_thresholds(sparse), sparse_costs(sparse, PARAMS)
+    start, goal = (10, 2, 2), (54, 3, 3)
+    whole = VolumePlanner(sparse, thresholds, costs, start, goal)
+    steps = list(whole.steps())
+    refinements = [s for s in steps if s is not None]
+    assert whole.stop_reason == StopReason.OPTIMAL and refinements[-1].optimal
+    assert None in steps  # the T_W search's slices
+    assert [r.path.exact_cost for r in refinements] == [
+        r.path.exact_cost for r in volume_refinements(sparse, thresholds, costs, start, goal)
+    ]
+
+    capped = VolumePlanner(sparse, thresholds, costs, start, goal)
+    first_two = [s for s in capped.steps(Termination(max_refinements=2)) if s is not None]
+    assert capped.stop_reason == StopReason.MAX_REFINEMENTS
+    assert [r.path.exact_cost for r in first_two] == [r.path.exact_cost for r in refinements[:2]]
+
+    polls = iter(range(10**6))
+    cancelled = VolumePlanner(sparse, thresholds, costs, start, goal)
+    made = list(cancelled.steps(Termination(cancelled=lambda: next(polls) >= 3)))
+    assert cancelled.stop_reason == StopReason.CANCELLED
+
+    def costs_of(made_steps: list) -> list:
+        return [None if s is None else s.path.exact_cost for s in made_steps]
+
+    assert costs_of(made) == costs_of(steps[:4]) and len(made) == 4  # checked after each step
+
+
+def test_an_infeasible_sparse_problem_says_which_end_is_at_fault():
+    shape = (32, 32, 32)
+    blocks, values = _wall_map(shape, gap=False)
+    sparse = sparse_forest(blocks, values, 0.0, shape)
+    thresholds, costs = sparse_thresholds(sparse), sparse_costs(sparse, PARAMS)
+    cases = {
+        ((16, 0, 0), (30, 1, 1)): ("start", InfeasibleReason.START_OCCUPIED),
+        ((1, 1, 1), (16, 5, 5)): ("goal", InfeasibleReason.GOAL_OCCUPIED),
+        ((1, 1, 1), (30, 1, 1)): ("goal", InfeasibleReason.UNREACHABLE),
+    }
+    for (start, goal), (end, reason) in cases.items():
+        last = list(volume_refinements(sparse, thresholds, costs, start, goal))[-1]
+        assert last.optimal and not last.path.feasible
+        assert (last.infeasibility.end, last.infeasibility.reason) == (end, reason)
+    feasible = list(volume_refinements(sparse, thresholds, costs, (1, 1, 1), (2, 2, 2)))[-1]
+    assert feasible.path.feasible and feasible.infeasibility is None
