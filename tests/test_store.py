@@ -59,6 +59,18 @@ def grid(seed: int, shape: tuple[int, int] = (6, 9)) -> np.ndarray:
     return np.random.default_rng(seed).random(shape)
 
 
+def test_a_voxel_map_is_stored_as_its_table_in_every_backend(store: MapStore) -> None:
+    voxels = read_voxel_map((DATA / "small.3dmap").read_bytes(), max_voxels=None, max_blocks=None)
+    table = voxels.to_table()
+    key = content_key(table, volume=True)
+    assert key != content_key(table)  # never a grid's key
+    entry = store.add(table, key, "small", source_format="movingai3d", volume=True)
+    assert (entry.height, entry.width, entry.depth) == (6, 5, 4) and entry.at.volume
+    assert store.get(entry.id) == entry
+    np.testing.assert_array_equal(store.occupancy(entry.id), table)
+    assert store.held_bytes() == table.nbytes
+
+
 def test_a_map_is_stored_bit_for_bit_and_listed_oldest_first(store: MapStore) -> None:
     frame = WorldFrame(0.05, (-1.0, 2.5, 0.0), 6, 9)
     first = store.add(grid(1), content_key(grid(1)), "one", frame=frame, source_format="npy")
