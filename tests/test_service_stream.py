@@ -240,8 +240,10 @@ def test_deadline_ends_the_stream_with_the_best_so_far(
     server.wait_idle()
     mark = len(server.logs)
     full, full_done = split(big_run)
-    # A quarter of what the whole plan took, so the deadline falls mid-plan.
-    deadline = max(0.02, full_done.data["elapsed_ms"] / 4000)
+    # A quarter of what the whole plan took, so the deadline falls mid-plan; at most a
+    # quarter of the second it takes warm, as a reference run slowed by a busy machine
+    # (or a compile) would put the deadline past a warm run's end.
+    deadline = min(0.25, max(0.02, full_done.data["elapsed_ms"] / 4000))
     events, _ = stream(
         client,
         "GET",
