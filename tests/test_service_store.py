@@ -27,6 +27,7 @@ from httpx_sse import connect_sse
 from live import Server, live_server
 from redis_server import redis_process, redis_server
 from reference import reference_cell_costs, reference_finest_cost
+from voxel_maps import gapped, movingai3d, voxel_optimum
 
 pytestmark = pytest.mark.slow  # processes of their own: see pyproject's marker
 
@@ -102,6 +103,37 @@ def test_a_map_uploaded_through_one_replica_is_planned_through_the_other(
         streamed = events(via_b, f"/maps/{map_id}/plan/stream", params=QUERY)
         assert streamed[-1][2]["reason"] == "optimal"
         assert streamed[-2][2]["cost"] == plan_a["cost"]
+
+
+def test_a_voxel_map_uploaded_through_one_replica_streams_and_resumes_through_the_other(
+    replicas: tuple[Server, Server],
+) -> None:
+    """The other replica prepares the voxel map from the shared store on first use, and a
+    stream begun on one resumes on the other with the refinements after the last event."""
+    blocked = gapped()
+    blocked[0, 63, 31] = True  # not the warm-up's map, which every replica has prepared
+    with clients(replicas) as (via_a, via_b):
+        created = via_a.post("/maps", files={"file": ("gapped.3dmap", movingai3d(blocked))})
+        assert created.status_code == 201, created.text
+        info = created.json()
+        assert via_b.get(f"/maps/{info['id']}").json() == {**info, "prepared": False}
+        path, query = f"/maps/{info['id']}/plan/stream", {"start": "0,0,0", "goal": "63,0,0"}
+        on_a = events(via_a, path, params=query)
+        last_id = on_a[2][1]
+        resumed = events(via_b, path, params=query, headers={"Last-Event-ID": last_id})
+
+        def refinements(streamed: list) -> list:
+            return [
+                (event_id, {k: v for k, v in data.items() if k != "elapsed_ms"})
+                for event, event_id, data in streamed
+                if event == "refinement"
+            ]
+
+        assert refinements(resumed) == refinements(on_a)[3:]
+        assert resumed[-1][2]["reason"] == on_a[-1][2]["reason"] == "optimal"
+        assert on_a[-2][2]["cost"] == pytest.approx(
+            voxel_optimum(blocked, (0, 0, 0), (63, 0, 0)), rel=1e-9
+        )
 
 
 WALL = {"top": 0, "left": 128, "values": [[1.0]] * 200}

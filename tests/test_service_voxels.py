@@ -15,15 +15,16 @@ from typing import Any
 
 import numpy as np
 import pytest
+import reference
 from PIL import Image
 from test_mapfiles import DATA
 from test_service_maps import Client, assert_invalid, assert_problem, serve
 from test_service_plans import parse_sse
+from voxel_maps import gapped, movingai3d, voxel_optimum
 
 from app.settings import Settings
 from mapio import DEFAULT_MAX_BLOCKS, DEFAULT_MAX_VOXELS, read_voxel_map
 from planner_core import CostParameters
-from tests import reference as ref
 
 SHAPE = (40, 24, 20)
 START, GOAL = (2, 3, 4), (37, 20, 15)
@@ -39,28 +40,6 @@ def _walled() -> np.ndarray:
     blocked |= rng.uniform(size=SHAPE) < 0.02
     blocked[START] = blocked[GOAL] = False
     return blocked
-
-
-def _gapped() -> np.ndarray:
-    """A 64 x 64 x 32 volume walled at x = 32 but for a gap in its far corner: the finest
-    search outlasts its head start from one side to the other, so trees come first."""
-    blocked = np.zeros((64, 64, 32), dtype=bool)
-    blocked[32, :56, :] = blocked[32, 56:, :24] = True
-    return blocked
-
-
-def _movingai3d(blocked: np.ndarray) -> bytes:
-    lines = ["voxel " + " ".join(map(str, blocked.shape))]
-    lines += [f"{x} {y} {z}" for x, y, z in np.argwhere(blocked).tolist()]
-    return ("\n".join(lines) + "\n").encode()
-
-
-def _optimum(blocked: np.ndarray, start: tuple[int, ...], goal: tuple[int, ...]) -> float:
-    params = CostParameters()
-    costs, _ = ref.reference_cell_costs(
-        blocked.astype(float), params.epsilon, params.lambda1, params.lambda2
-    )
-    return ref.reference_finest_cost(costs, start, goal)
 
 
 def _upload(client: Client, data: bytes, filename: str = "walled.3dmap") -> dict[str, Any]:
@@ -101,7 +80,7 @@ def client() -> Iterator[Client]:
 
 @pytest.fixture(scope="module")
 def walled(client: Client) -> dict[str, Any]:
-    return _upload(client, _movingai3d(_walled()))
+    return _upload(client, movingai3d(_walled()))
 
 
 def test_a_voxel_map_is_described_with_its_depth(client: Client, walled: dict) -> None:
@@ -122,7 +101,7 @@ def test_a_voxel_map_is_described_with_its_depth(client: Client, walled: dict) -
     assert walled in client.get("/maps").json()["maps"]
 
 
-def test_the_stream_refines_to_the_scipy_optimum(client: Client, walled: dict) -> None:
+def test_the_stream_refines_to_the_scipyvoxel_optimum(client: Client, walled: dict) -> None:
     """Costs never rise (Theorem 1), a path is feasible exactly when J < M (Prop. 2), and
     the last refinement is T_W's optimum at scipy's cost."""
     text = _stream(client, walled["id"], START, GOAL)
@@ -132,11 +111,11 @@ def test_the_stream_refines_to_the_scipy_optimum(client: Client, walled: dict) -
     assert [r["seq"] for r in refinements] == list(range(1, len(refinements) + 1))
     last = refinements[-1]
     assert last["optimal"] and last["feasible"] and last["tree"]["kind"] == "T_W"
-    assert last["cost"] == pytest.approx(_optimum(_walled(), START, GOAL), rel=1e-9)
+    assert last["cost"] == pytest.approx(voxel_optimum(_walled(), START, GOAL), rel=1e-9)
     assert last["vertices"] == 40 * 24 * 20
     _assert_voxel_path(last["path"], START, GOAL)
     params = CostParameters()
-    _, big_m = ref.reference_cell_costs(
+    _, big_m = reference.reference_cell_costs(
         _walled().astype(float), params.epsilon, params.lambda1, params.lambda2
     )
     assert all(r["feasible"] == (r["cost"] < big_m) for r in refinements)
@@ -146,25 +125,25 @@ def test_the_stream_refines_to_the_scipy_optimum(client: Client, walled: dict) -
 def test_trees_come_first_where_the_finest_search_is_long(client: Client) -> None:
     """Abstract paths on growing trees, then T_W's optimum; the first feasible one well
     before it, on a tree of far fewer vertices than the map's cells."""
-    gapped = _upload(client, _movingai3d(_gapped()), "gapped.3dmap")
+    info = _upload(client, movingai3d(gapped()), "gapped.3dmap")
     start, goal = (0, 0, 0), (63, 0, 0)
-    refinements = _refinements(_stream(client, gapped["id"], start, goal))
+    refinements = _refinements(_stream(client, info["id"], start, goal))
     kinds = [r["tree"]["kind"] for r in refinements]
     assert kinds[0] == "T_beta" and kinds[-1] == "T_W" and "refined" in kinds
     costs = [r["cost"] for r in refinements]
     assert costs == sorted(costs, reverse=True)
     first = next(r for r in refinements if r["feasible"])
     assert not first["optimal"] and first["vertices"] < 64 * 64 * 32 // 10
-    assert refinements[-1]["cost"] == pytest.approx(_optimum(_gapped(), start, goal), rel=1e-9)
+    assert refinements[-1]["cost"] == pytest.approx(voxel_optimum(gapped(), start, goal), rel=1e-9)
     _assert_voxel_path(refinements[-1]["path"], start, goal)
 
 
 def test_tree_changes_rebuild_every_octree_the_stream_sent(client: Client) -> None:
     """Replaying new and removed leaves gives trees of ``vertices`` leaves that tile the
     box: octree blocks on their own grid, their volumes summing to the map's voxels."""
-    gapped = _upload(client, _movingai3d(_gapped()), "gapped.3dmap")
+    info = _upload(client, movingai3d(gapped()), "gapped.3dmap")
     query = "start=0,0,0&goal=63,0,0&tree_changes=true"
-    text = client.get(f"/maps/{gapped['id']}/plan/stream?{query}").text
+    text = client.get(f"/maps/{info['id']}/plan/stream?{query}").text
     leaves: set[tuple[int, int, int, int]] = set()
     trees = [r for r in _refinements(text) if r["tree"]["kind"] != "T_W"]
     assert trees and trees[0]["tree_changes"]["complete"]
@@ -194,10 +173,10 @@ def test_a_voxel_maps_picture_is_a_slice(client: Client, walled: dict) -> None:
 
 
 def test_a_resumed_stream_sends_the_refinements_after_the_last_event(client: Client) -> None:
-    gapped = _upload(client, _movingai3d(_gapped()), "gapped.3dmap")
+    info = _upload(client, movingai3d(gapped()), "gapped.3dmap")
     start, goal = (0, 0, 0), (63, 0, 0)
-    whole = _refinements(_stream(client, gapped["id"], start, goal))
-    resumed = _refinements(_stream(client, gapped["id"], start, goal, **{"Last-Event-ID": "1-3"}))
+    whole = _refinements(_stream(client, info["id"], start, goal))
+    resumed = _refinements(_stream(client, info["id"], start, goal, **{"Last-Event-ID": "1-3"}))
     assert len(whole) > 4
 
     def without_time(refinements: list[dict]) -> list[dict]:
@@ -211,7 +190,7 @@ def test_one_plan_on_the_finest_tree_is_the_streams_optimum(client: Client, wall
     plan = client.post(f"/maps/{walled['id']}/plan", json=body)
     assert plan.status_code == 200, plan.text
     plan = plan.json()
-    assert plan["optimal"] and plan["cost"] == pytest.approx(_optimum(_walled(), START, GOAL))
+    assert plan["optimal"] and plan["cost"] == pytest.approx(voxel_optimum(_walled(), START, GOAL))
     _assert_voxel_path(plan["path"], START, GOAL)
     coarse = client.post(f"/maps/{walled['id']}/plan", json={**body, "beta": 1.0}).json()
     assert coarse["tree"] == {"kind": "T_beta", "beta": 1.0, "rule": None}
@@ -222,14 +201,14 @@ def test_one_plan_on_the_finest_tree_is_the_streams_optimum(client: Client, wall
     assert coarse["cost"] >= plan["cost"]
 
 
-def test_no_feasible_path_ends_infeasible_at_the_least_obstacle_optimum(
+def test_no_feasible_path_ends_infeasible_at_the_least_obstaclevoxel_optimum(
     client: Client, walled: dict
 ) -> None:
     blocked = tuple(int(v) for v in np.argwhere(_walled())[0])
     text = _stream(client, walled["id"], START, blocked)
     last = _refinements(text)[-1]
     assert last["optimal"] and not last["feasible"]
-    assert last["cost"] == pytest.approx(_optimum(_walled(), START, blocked), rel=1e-9)
+    assert last["cost"] == pytest.approx(voxel_optimum(_walled(), START, blocked), rel=1e-9)
     assert last["infeasible"] == {
         "end": "goal",
         "reason": "goal_occupied",
@@ -242,11 +221,11 @@ def test_a_goal_walled_in_is_unreachable(client: Client) -> None:
     pocket = np.zeros((16, 16, 16), dtype=bool)
     pocket[4:9, 4:9, 4:9] = True
     pocket[5:8, 5:8, 5:8] = False  # a hollow cube around (6, 6, 6)
-    info = _upload(client, _movingai3d(pocket), "pocket.3dmap")
+    info = _upload(client, movingai3d(pocket), "pocket.3dmap")
     last = _refinements(_stream(client, info["id"], (0, 0, 0), (6, 6, 6)))[-1]
     assert last["optimal"] and not last["feasible"]
     assert last["infeasible"]["reason"] == "goal_unreachable"
-    assert last["cost"] == pytest.approx(_optimum(pocket, (0, 0, 0), (6, 6, 6)), rel=1e-9)
+    assert last["cost"] == pytest.approx(voxel_optimum(pocket, (0, 0, 0), (6, 6, 6)), rel=1e-9)
 
 
 @pytest.mark.parametrize(
@@ -330,7 +309,7 @@ def test_voxel_limits_refuse_before_reading_and_store_nothing() -> None:
         before = c.get("/maps").json()
         huge = c.post("/maps", files={"file": ("huge.3dmap", b"voxel 100000 100000 100000\n")})
         assert "over the limit of 68719476736 voxels" in assert_problem(huge, 413)["detail"]
-        many = c.post("/maps", files={"file": ("many.3dmap", _movingai3d(_walled()))})
+        many = c.post("/maps", files={"file": ("many.3dmap", movingai3d(_walled()))})
         assert "QTREE_MAX_BLOCKS_PER_MAP" in assert_problem(many, 413)["detail"]
         assert c.get("/maps").json() == before
 
