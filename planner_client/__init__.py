@@ -2,8 +2,8 @@
 
 It needs httpx, httpx-sse and numpy only, none of the service's packages.
 :class:`Client` blocks, :class:`AsyncClient` is its asyncio twin; both
-upload maps (a file's path or bytes, or a numpy grid), plan once, and
-stream refinements that resume by themselves when the connection drops.
+upload maps (a file's path or bytes, or a numpy grid; 3-D voxel maps too), plan
+once, and stream refinements that resume by themselves when the connection drops.
 Answers are dataclasses mirroring the API's schemas
 (:mod:`planner_client.models`); every problem the service answers is an
 :class:`ApiError` with its status, field and detail.
@@ -60,6 +60,8 @@ from planner_client.models import (
     Refinement,
     Settled,
     Tree,
+    Voxel,
+    VoxelBlock,
 )
 
 __all__ = [
@@ -85,4 +87,6 @@ __all__ = [
     "Refinement",
     "Settled",
     "Tree",
+    "Voxel",
+    "VoxelBlock",
 ]

@@ -53,25 +53,33 @@ def map_path(map_id: str, *rest: str) -> str:
 
 
 def point_json(point: Point, name: str) -> list[int] | dict[str, float]:
-    """A start or goal as the API's JSON: ``[row, col]`` or ``{"x": .., "y": ..}``.
+    """A start or goal as the API's JSON: ``[row, col]`` or a voxel's ``[x, y, z]``, or
+    ``{"x": .., "y": ..}`` (with ``"z"`` when the point has one).
 
     Raises
     ------
     TypeError
-        If a cell's row or column is not an integer, or the point is neither form.
+        If a cell's or a voxel's numbers are not integers, or the point is none of the forms.
     """
     if isinstance(point, XY):
-        return {"x": float(point.x), "y": float(point.y)}
+        return _metres(point.x, point.y, point.z)
     if isinstance(point, Mapping):
-        return {"x": float(point["x"]), "y": float(point["y"])}
+        return _metres(point["x"], point["y"], point.get("z"))
     try:
-        row, col = point
-        return [operator.index(row), operator.index(col)]
-    except (TypeError, ValueError):
+        numbers = [operator.index(number) for number in point]
+    except TypeError:
+        numbers = []
+    if len(numbers) not in (2, 3):
         raise TypeError(
-            f'{name} must be (row, col) with integers, XY(x, y) or {{"x": .., "y": ..}}, '
-            f"got {point!r}"
-        ) from None
+            f"{name} must be (row, col) with integers, or (x, y, z) on a voxel map, "
+            f'XY(x, y[, z]) or {{"x": .., "y": ..[, "z": ..]}}, got {point!r}'
+        )
+    return numbers
+
+
+def _metres(x: float, y: float, z: float | None) -> dict[str, float]:
+    metres = {"x": float(x), "y": float(y)}
+    return metres if z is None else {**metres, "z": float(z)}
 
 
 def problem_body(start: Point, goal: Point, **values: float | None) -> dict[str, Any]:

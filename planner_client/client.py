@@ -71,6 +71,16 @@ class Client:
     >>> info.height, info.levels, plan.optimal, len(plan.path)
     (16, 4, True, 31)
 
+    Plan across a 3-D voxel map, a Moving AI ``.3dmap`` (its size, then its blocked voxels),
+    from voxel ``(x, y, z)`` to voxel, over the wall at x = 1:
+
+    >>> with Client(base_url) as client:
+    ...     info = client.upload_map(b"voxel 3 1 2\\n1 0 0\\n", name="wall.3dmap")
+    ...     plan = client.plan(info.id, (0, 0, 0), (2, 0, 0))
+    ...     client.delete_map(info.id)
+    >>> info.depth, [tuple(block.voxel) for block in plan.path]
+    (2, [(0, 0, 0), (0, 0, 1), (1, 0, 1), (2, 0, 1), (2, 0, 0)])
+
     Stream the demo map's refinements, each cheaper than the last, to the optimum:
 
     >>> with Client(base_url) as client:
@@ -120,8 +130,9 @@ class Client:
         ----------
         file : path, bytes or numpy.ndarray
             A map file in any format the service reads (PGM or PNG, with
-            ``yaml`` for ROS map_server; OccupancyGrid JSON; Moving AI; .npy),
-            or a 2-D array of p(occupied) in [0, 1] (sent as ``.npy``).
+            ``yaml`` for ROS map_server; OccupancyGrid JSON; Moving AI; .npy; the
+            3-D voxel maps Moving AI ``.3dmap``, OctoMap ``.ot`` and ``.bt``), or a
+            2-D array of p(occupied) in [0, 1] (sent as ``.npy``).
         yaml : path or bytes, optional
             The ROS map_server YAML of an image ``file``.
         name : str, optional
@@ -196,7 +207,9 @@ class Client:
         map_id : str
         start, goal : Point
             ``(row, col)``, or metres (``XY(x, y)``, ``{"x": .., "y": ..}``) on maps
-            with a world frame.
+            with a world frame. On a voxel map, a voxel ``(x, y, z)`` (a
+            :class:`~planner_client.Voxel`), or metres with a z (``XY(x, y, z)``,
+            ``{"x": .., "y": .., "z": ..}``) on one with a frame (an OctoMap).
         beta : float, optional
             The tree's beta; None plans on T_W (the optimum).
         epsilon, lambda1, lambda2 : float, optional
@@ -216,9 +229,9 @@ class Client:
         Raises
         ------
         ApiError
-            422 naming the field at fault (a point off the map, a parameter out
-            of range, ``format`` on a map without a world frame), 404 for an
-            unknown map, 503 once the retries are spent.
+            422 naming the field at fault (a point off the map, or of two numbers
+            on a voxel map, a parameter out of range, ``format`` on a map without a
+            world frame), 404 for an unknown map, 503 once the retries are spent.
         """
         body = problem_body(
             start, goal, beta=beta, epsilon=epsilon, lambda1=lambda1, lambda2=lambda2

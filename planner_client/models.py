@@ -4,6 +4,10 @@ Each class mirrors the schema of the same name in the service's OpenAPI
 document (``GET /openapi.json``), field for field and in the same order, so
 ``dataclasses.asdict`` gives the JSON the service sent. ``from_json`` reads
 the fields it knows and ignores any the service adds later.
+
+On a 3-D voxel map (a Moving AI ``.3dmap``, an OctoMap ``.ot`` or ``.bt``) a point is
+a voxel ``(x, y, z)`` (:class:`Voxel`) or metres with a ``z`` (``XY(x, y, z)``), the
+map's :class:`MapInfo` has a ``depth``, and a path is a list of :class:`VoxelBlock`.
 """
 
 from __future__ import annotations
@@ -30,6 +34,8 @@ __all__ = [
     "Position",
     "Refinement",
     "Tree",
+    "Voxel",
+    "VoxelBlock",
 ]
 
 
@@ -40,17 +46,28 @@ class Cell(NamedTuple):
     col: int
 
 
+class Voxel(NamedTuple):
+    """A voxel of a 3-D voxel map, ``(x, y, z)``, in the order of the map file's axes."""
+
+    x: int
+    y: int
+    z: int
+
+
 @dataclass(frozen=True)
 class XY:
-    """A point in metres in the map frame (maps with a world frame only)."""
+    """A point in metres in the map frame (maps with a world frame only): ``x``, ``y``,
+    and on a voxel map ``z`` too (None on a 2-D map)."""
 
     x: float
     y: float
+    z: float | None = None
 
 
-Point = Cell | XY | tuple[int, int] | list[int] | Mapping[str, float]
-"""A start or goal: ``(row, col)`` (a :class:`Cell`, a tuple or a list), or metres as
-an :class:`XY` or ``{"x": .., "y": ..}``."""
+Point = Cell | Voxel | XY | tuple[int, int] | tuple[int, int, int] | list[int] | Mapping[str, float]
+"""A start or goal: ``(row, col)`` (a :class:`Cell`, a tuple or a list) or, on a voxel map,
+``(x, y, z)`` (a :class:`Voxel`, a tuple or a list); or metres as an :class:`XY` or
+``{"x": .., "y": ..}``, with a ``z`` on a voxel map."""
 
 
 def _fields(cls: type, data: Mapping[str, Any]) -> dict[str, Any]:
@@ -76,6 +93,25 @@ class Block:
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> Block:
         return cls(**_fields(cls, data))
+
+
+@dataclass(frozen=True)
+class VoxelBlock:
+    """An octree block on a path on a voxel map: its lowest voxel, its side in voxels, and
+    the centre ``(x, y, z)`` in metres of its part inside the map (None without a frame)."""
+
+    voxel: Voxel
+    size: int
+    centre: tuple[float, float, float] | None
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> VoxelBlock:
+        centre = data["centre"]
+        return cls(
+            voxel=Voxel(*data["voxel"]),
+            size=data["size"],
+            centre=None if centre is None else tuple(centre),
+        )
 
 
 @dataclass(frozen=True)
@@ -146,10 +182,13 @@ class NavPath:
         )
 
 
-def _path(data: Any) -> list[Block] | NavPath:
+def _path(data: Any) -> list[Block] | list[VoxelBlock] | NavPath:
     if isinstance(data, Mapping):
         return NavPath.from_json(data)
-    return [Block.from_json(block) for block in data]
+    return [
+        VoxelBlock.from_json(block) if "voxel" in block else Block.from_json(block)
+        for block in data
+    ]
 
 
 @dataclass(frozen=True)
@@ -185,11 +224,12 @@ class Infeasible:
 class Plan:
     """An optimal path on one tree of the map (``POST /maps/{id}/plan``).
 
-    ``path`` is a list of :class:`Block`, or a :class:`NavPath` when asked
-    for with ``format="nav_path"``. When no epsilon-feasible path exists,
-    ``infeasible`` says which end rules it out and why, and the path is the
-    least-obstacle optimum (``feasible`` is False); this client marks such a
-    plan rather than raising, so the path is still there to use or draw.
+    ``path`` is a list of :class:`Block` (of :class:`VoxelBlock` on a voxel map),
+    or a :class:`NavPath` when asked for with ``format="nav_path"``. When no
+    epsilon-feasible path exists, ``infeasible`` says which end rules it out and
+    why, and the path is the least-obstacle optimum (``feasible`` is False); this
+    client marks such a plan rather than raising, so the path is still there to use
+    or draw.
     """
 
     map_version: int
@@ -203,7 +243,7 @@ class Plan:
     optimal: bool
     epsilon_obstacles: int
     infeasible: Infeasible | None
-    path: list[Block] | NavPath
+    path: list[Block] | list[VoxelBlock] | NavPath
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> Plan:
@@ -304,15 +344,22 @@ class MapChanged:
 
 @dataclass(frozen=True)
 class MapInfo:
-    """A stored map (``GET /maps/{id}``)."""
+    """A stored map (``GET /maps/{id}``).
+
+    On a 3-D voxel map ``height``, ``width`` and ``depth`` are its voxels along x, y and
+    z, ``tiles`` has three numbers (octree tiles along x, y, z) and ``origin`` is
+    ``(x, y, z)`` of voxel (0, 0, 0)'s lowest corner; on a 2-D grid ``depth`` is None,
+    ``tiles`` is ``(rows, cols)`` and ``origin`` is ROS map_server's ``(x, y, yaw)``.
+    """
 
     id: str
     version: int
     name: str | None
     height: int
     width: int
+    depth: int | None = dataclasses.field(default=None, kw_only=True)
     levels: int
-    tiles: tuple[int, int]
+    tiles: tuple[int, ...]
     resolution: float | None
     origin: tuple[float, float, float] | None
     source_format: str

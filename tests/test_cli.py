@@ -27,10 +27,22 @@ import pytest
 from httpx_sse import connect_sse
 from live import SOURCE_ROOT, Server, free_port, live_server, run_command_line
 from PIL import Image
+from test_client import (
+    VOXEL_GOAL,
+    VOXEL_START,
+    assert_voxel_path,
+    movingai3d,
+    voxel_optimum,
+    walled_voxels,
+)
 
+import planner_client
+from app.cli import commands
 from app.cli.drawing import START_COLOUR
-from mapio import VoxelMap, WorldFrame, read_map, read_voxel_map
+from mapio import VoxelFrame, VoxelMap, WorldFrame, read_map, read_voxel_map
 from planner_core import CostParameters, prepare_map
+from planner_core.anytime import VolumePlanner
+from planner_core.sparse import prepare_sparse, sparse_costs
 
 pytestmark = pytest.mark.slow  # processes of their own: see pyproject's marker
 
@@ -258,6 +270,143 @@ def test_plan_problems_exit_2_with_the_same_line_here_and_on_a_server(
         assert error_line(remote).endswith(rest)
 
 
+@pytest.fixture(scope="module")
+def walled_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The walled voxel map as a ``.3dmap`` file."""
+    path = tmp_path_factory.mktemp("voxels") / "walled.3dmap"
+    path.write_bytes(movingai3d(walled_voxels()))
+    return path
+
+
+def test_plan_a_voxel_map_here_and_on_a_server_to_the_same_optimum(
+    server: Server, walled_file: Path
+) -> None:
+    before = httpx.get(f"{server.url}/maps").json()
+    ends = ["--start", ",".join(map(str, VOXEL_START)), "--goal", ",".join(map(str, VOXEL_GOAL))]
+    local = qtree_planner("plan", walled_file, *ends)
+    remote = qtree_planner("plan", walled_file, *ends, "--server", server.url)
+    assert local.returncode == remote.returncode == 0, local.stderr + remote.stderr
+    assert local.stdout == remote.stdout
+    plan = json.loads(local.stdout)
+    assert plan["optimal"] and plan["feasible"] and plan["vertices"] == walled_voxels().size
+    assert plan["cost"] == pytest.approx(voxel_optimum(walled_voxels(), VOXEL_START, VOXEL_GOAL))
+    assert {block["size"] for block in plan["path"]} == {1}
+    assert_voxel_path(np.array([b["voxel"] for b in plan["path"]]), VOXEL_START, VOXEL_GOAL)
+    check_progress(local.stderr, plan)
+    check_progress(remote.stderr, plan)
+    assert len(local.stderr.splitlines()) > 2  # refinements before the optimum, as streamed
+    assert httpx.get(f"{server.url}/maps").json() == before
+
+
+def test_plan_an_octomap_in_metres_as_nav_path_here_and_on_a_server(server: Server) -> None:
+    args = ["plan", DATA / "room.ot", "--start-xy=-0.15,-0.15,-0.05", "--goal-xy=0.35,0.25,0.05"]
+    blocks = qtree_planner(*args)
+    assert blocks.returncode == 0, blocks.stderr
+    nav_args = [*args, "--format", "nav-path"]
+    local = qtree_planner(*nav_args)
+    remote = qtree_planner(*nav_args, "--server", server.url)
+    assert local.returncode == remote.returncode == 0, local.stderr + remote.stderr
+    assert local.stdout == remote.stdout
+    plan, nav = json.loads(blocks.stdout), json.loads(local.stdout)
+    assert plan["optimal"] and plan["feasible"]
+    assert_voxel_path(np.array([b["voxel"] for b in plan["path"]]), (2, 2, 1), (7, 6, 2))
+    positions = [pose["pose"]["position"] for pose in nav["path"]["poses"]]
+    assert [[p["x"], p["y"], p["z"]] for p in positions] == [b["centre"] for b in plan["path"]]
+    assert {k: v for k, v in nav.items() if k != "path"} == {
+        k: v for k, v in plan.items() if k != "path"
+    }
+
+
+def test_voxel_plan_problems_exit_2_with_the_same_line_here_and_on_a_server(
+    server: Server, tmp_path: Path
+) -> None:
+    small = DATA / "small.3dmap"
+    cases = [
+        (
+            ["plan", small, "--start", "1,0", "--goal", "5,4,2"],
+            "start: start has 2 numbers, but map '{id}' is 3-D: give x, y, z",
+        ),
+        (
+            ["plan", small, "--start", "1,0,0", "--goal", "6,4,2"],
+            "goal: goal (6, 4, 2) is outside the map of 6 x 5 x 4 voxels",
+        ),
+        (
+            ["plan", small, "--start-xy", "0.1,0.1,0.1", "--goal", "5,4,2"],
+            "start: start is given in metres, but map '{id}' (movingai3d) has no world frame "
+            "(no resolution); give voxels as x, y, z",
+        ),
+        (
+            ["plan", DATA / "room.ot", "--start-xy=0.1,0.1", "--goal", "5,4,2"],
+            "start: start needs a z on a voxel map: give x, y and z",
+        ),
+        (
+            ["plan", MOVINGAI, "--start", "1,1,1", "--goal", "5,5"],
+            "start: start has 3 numbers, but map '{id}' is 2-D: give row, col",
+        ),
+        (
+            ["plan", small, "--start", "1,0,0", "--goal", "5,4,2", "--out", tmp_path / "p.png"],
+            "--out: a 3-D voxel map's plan is not drawn (the picture is of 2-D maps); "
+            "leave --out out",
+        ),
+        (
+            ["plan", small, "--start", "1,0,0", "--goal", "5,4,2", "--yaml", TURTLEBOT_YAML],
+            "--yaml: a voxel map has no YAML (its frame is in the file)",
+        ),
+    ]
+    for args, line in cases:
+        here = qtree_planner(*args)
+        assert (here.returncode, here.stdout) == (2, ""), here.stderr
+        assert error_line(here) == "qtree-planner plan: error: " + line.format(id=args[1].name)
+        remote = qtree_planner(*args, "--server", server.url)
+        assert (remote.returncode, remote.stdout) == (2, ""), remote.stderr
+        prefix, _, rest = line.partition("{id}")
+        assert error_line(remote).startswith("qtree-planner plan: error: " + prefix)
+        assert error_line(remote).endswith(rest)
+    assert not (tmp_path / "p.png").exists()
+
+
+def test_a_voxel_plan_with_no_feasible_path_prints_it_and_exits_1(server: Server) -> None:
+    """Voxel (0, 0, 0) of small.3dmap is blocked: the least-obstacle optimum is printed."""
+    args = ["plan", DATA / "small.3dmap", "--start", "0,0,0", "--goal", "5,4,2"]
+    here = qtree_planner(*args)
+    remote = qtree_planner(*args, "--server", server.url)
+    assert here.returncode == remote.returncode == 1
+    assert here.stdout == remote.stdout
+    plan = json.loads(here.stdout)
+    assert plan["optimal"] and not plan["feasible"]
+    assert plan["path"][0]["voxel"] == [0, 0, 0] and plan["path"][-1]["voxel"] == [5, 4, 2]
+    assert (
+        error_line(here)
+        == error_line(remote)
+        == (
+            "qtree-planner plan: error: no feasible path: the start (0, 0, 0) is an obstacle: "
+            "p = 1 > epsilon = 0.5"
+        )
+    )
+
+
+def test_the_services_voxel_paths_as_arrays_are_the_planners_blocks(server: Server) -> None:
+    """What ``plan --server`` makes of a voxel path (to draw it), as blocks or as a
+    nav_msgs/Path in metres, is the planner's own array: rows ``(x, y, z, size)``."""
+    data = (DATA / "room.ot").read_bytes()
+    voxels = read_voxel_map(data, max_voxels=None, max_blocks=None)
+    prepared = prepare_sparse(voxels.blocks, voxels.probabilities, voxels.default, voxels.shape)
+    costs = sparse_costs(prepared.forest, CostParameters())
+    start, goal = (2, 2, 1), (7, 6, 2)
+    planner = VolumePlanner(prepared.forest, prepared.thresholds, costs, start, goal)
+    *_, optimum = (step for step in planner.steps() if step is not None)
+    with planner_client.Client(server.url) as client:
+        info = client.upload_map(data)
+        blocks, _ = client.stream(info.id, start, goal)
+        nav, _ = client.stream(info.id, start, goal, format="nav_path")
+        client.delete_map(info.id)
+    frame = commands._frame(info)
+    assert isinstance(frame, VoxelFrame)
+    for refinement in (blocks, nav):
+        assert refinement.optimal
+        np.testing.assert_array_equal(commands._path_blocks(refinement, frame), optimum.path.blocks)
+
+
 def test_bad_map_files_exit_2(server: Server, tmp_path: Path) -> None:
     truncated = tmp_path / "truncated.pgm"
     truncated.write_bytes(TURTLEBOT.read_bytes()[:1000])
@@ -279,8 +428,16 @@ def test_bad_map_files_exit_2(server: Server, tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--start", "4;4", "--goal", "5,5"], "argument --start: expected row,col, got '4;4'"),
-        (["--start", "4,-1", "--goal", "5,5"], "argument --start: expected row,col: "),
+        (
+            ["--start", "4;4", "--goal", "5,5"],
+            "argument --start: expected row,col (x,y,z on a voxel map), got '4;4'",
+        ),
+        (["--start", "1,2,3,4", "--goal", "5,5"], "argument --start: expected row,col (x,y,z "),
+        (["--start-xy", "1", "--goal", "5,5"], "argument --start-xy: expected x,y (x,y,z on a "),
+        (
+            ["--start", "4,-1", "--goal", "5,5"],
+            "argument --start: expected row,col (x,y,z on a voxel map): cell must be at least 0",
+        ),
         (["--start", "4,4"], "one of the arguments --goal --goal-xy is required"),
         (["--start", "4,4", "--start-xy=1,1", "--goal", "5,5"], "not allowed with argument"),
         (["--start", "4,4", "--goal", "5,5", "--deadline", "inf"], "argument --deadline: "),
@@ -425,8 +582,8 @@ def test_inspect_says_what_a_voxel_map_holds() -> None:
         "32^3 1 of 1 (100.0 %), 64^3 1 of 1 (100.0 %)",
         f"prepare:    _ s, _ ({nodes} nodes: the blocks and their ancestors, {mixed} mixed), "
         f"cost table _ ({pure} epsilon-pure blocks, 1 free component)",
-        "plan:       with the library (planner_core.anytime.volume_refinements); the service "
-        "and `plan` take 2-D maps so far",
+        "plan:       qtree-planner plan, here or on a service (--server), with voxels --start "
+        "X,Y,Z --goal X,Y,Z; in Python, planner_core.anytime.VolumePlanner",
     ]
 
 
@@ -448,6 +605,11 @@ def test_inspect_an_octomap_and_broken_voxel_maps(tmp_path: Path) -> None:
     assert counts["0.5 <= p < 0.6"] == int(((dense >= 0.5) & (dense < 0.6)).sum())
     assert lines[17].startswith(f"blocks:     {len(room.blocks)} cubes of one probability, ")
     assert f"p = 0.5 in the other {440 - room.count_voxels().in_blocks} voxels" in lines[17]
+    assert lines[-1] == (
+        "plan:       qtree-planner plan, here or on a service (--server), with voxels --start "
+        "X,Y,Z --goal X,Y,Z or metres --start-xy=X,Y,Z --goal-xy=X,Y,Z; in Python, "
+        "planner_core.anytime.VolumePlanner"
+    )
 
     cases = [
         (

@@ -47,8 +47,12 @@ from planner_client import (
     NavPath,
     Plan,
     Refinement,
+    Voxel,
+    VoxelBlock,
 )
 from planner_client._protocol import BUSY_RETRIES
+from planner_core import CostParameters
+from tests import reference
 
 DATA = Path(__file__).parent / "data"
 TURTLEBOT = DATA / "turtlebot3_map.pgm"
@@ -61,6 +65,43 @@ table for other parameters than the defaults has no cost model, so the trees sta
 at the defaults the first refinement is the optimum)."""
 DEMO_QUERY = {"start": "4,4", "goal": "123,123"}
 TURTLEBOT_START, TURTLEBOT_GOAL = {"x": -2.0, "y": -0.5}, {"x": 1.5, "y": -1.5}
+ROOM = DATA / "room.ot"
+ROOM_START, ROOM_GOAL = XY(-0.15, -0.15, -0.05), {"x": 0.35, "y": 0.25, "z": 0.05}
+"""Two free voxels of the OctoMap room (p = 0.4), (2, 2, 1) and (7, 6, 2), in metres."""
+VOXEL_SHAPE = (40, 24, 20)
+VOXEL_START, VOXEL_GOAL = (2, 3, 4), (37, 20, 15)
+
+
+def walled_voxels() -> np.ndarray:
+    """The blocked voxels of a 40 x 24 x 20 box: a wall at x = 20 with a gap in one corner,
+    and a pillar before it; its stream has several refinements, then the optimum."""
+    blocked = np.zeros(VOXEL_SHAPE, dtype=bool)
+    blocked[20] = True
+    blocked[20, -3:, -3:] = False
+    blocked[4:8, 2:22, :19] = True
+    return blocked
+
+
+def movingai3d(blocked: np.ndarray) -> bytes:
+    """A Moving AI ``.3dmap``: its size, then a line per blocked voxel."""
+    lines = ["voxel " + " ".join(map(str, blocked.shape))]
+    lines += [f"{x} {y} {z}" for x, y, z in np.argwhere(blocked).tolist()]
+    return ("\n".join(lines) + "\n").encode()
+
+
+def voxel_optimum(blocked: np.ndarray, start: tuple[int, ...], goal: tuple[int, ...]) -> float:
+    """The optimal 6-connected path's cost at the default parameters (scipy's Dijkstra)."""
+    params = CostParameters()
+    costs, _ = reference.reference_cell_costs(
+        blocked.astype(float), params.epsilon, params.lambda1, params.lambda2
+    )
+    return reference.reference_finest_cost(costs, start, goal)
+
+
+def assert_voxel_path(voxels: np.ndarray, start: tuple[int, ...], goal: tuple[int, ...]) -> None:
+    """Voxels ``(n, 3)`` from start to goal, each a face neighbour of the one before."""
+    assert tuple(voxels[0]) == start and tuple(voxels[-1]) == goal
+    assert (np.abs(np.diff(voxels, axis=0)).sum(axis=1) == 1).all()
 
 
 class Blocking:
@@ -227,7 +268,7 @@ def test_the_docstring_examples_run_against_the_service(server: Server) -> None:
         )
         assert result.failed == 0, module.__name__
         attempted += result.attempted
-    assert attempted == 12
+    assert attempted == 14
 
 
 # -------------------------------------------------------------------------- maps
@@ -298,6 +339,7 @@ def test_get_map(client: Any, raw: httpx.Client) -> None:
         7,
     )
     assert (demo.resolution, demo.origin, demo.source_format) == (None, None, "npy")
+    assert (demo.depth, demo.tiles) == (None, (1, 1))
     with pytest.raises(ApiError) as caught:
         client.get_map("no such map")
     assert (caught.value.status, caught.value.field) == (404, None)
@@ -336,6 +378,32 @@ def test_patch_map_makes_the_next_version_and_plans_say_it(client: Any, raw: htt
     stored = np.load(io.BytesIO(raw.get(f"/maps/{info.id}/grid.npy").content))
     assert stored[2, 3:5].tolist() == [1.0, 0.5] and stored[1, 3] == stored[3, 5] == 0.5
     assert stored.sum() == 1.0 + 3 * 0.5
+
+
+@pytest.fixture(scope="module")
+def walled(server: Server) -> dict[str, Any]:
+    """The walled voxel map stored by a plain multipart upload: its MapInfo JSON."""
+    files = {"file": ("walled.3dmap", movingai3d(walled_voxels()))}
+    response = httpx.post(f"{server.url}/maps", files=files, timeout=60)
+    assert response.status_code == 201, response.text
+    return response.json()
+
+
+def test_upload_voxel_maps_described_with_their_depth(client: Any, raw: httpx.Client) -> None:
+    info = client.upload_map(movingai3d(walled_voxels()), name="walled.3dmap")
+    assert info == MapInfo.from_json(raw.get(f"/maps/{info.id}").json())
+    assert (info.height, info.width, info.depth, info.tiles) == (40, 24, 20, (3, 2, 2))
+    assert (info.source_format, info.resolution, info.origin) == ("movingai3d", None, None)
+    room = client.upload_map(ROOM)
+    assert room == MapInfo.from_json(raw.get(f"/maps/{room.id}").json())
+    assert (room.name, room.source_format, room.height, room.width, room.depth) == (
+        "room.ot",
+        "octomap_ot",
+        11,
+        8,
+        5,
+    )
+    assert (room.resolution, room.origin, len(room.tiles)) == (0.1, (-0.4, -0.4, -0.2), 3)
 
 
 # ------------------------------------------------------------------------- plans
@@ -471,6 +539,75 @@ def test_a_stream_problem_is_an_api_error(client: Any) -> None:
         422,
         "deadline: Input should be greater than 0",
     )
+
+
+def test_a_voxel_stream_refines_to_the_optimal_6_connected_path(
+    client: Any, raw: httpx.Client, walled: dict[str, Any]
+) -> None:
+    """Costs never rise and the last refinement is T_W's optimum at scipy's cost: unit voxels
+    from the start to the goal, face to face; the events are those the service sent."""
+    url = f"/maps/{walled['id']}/plan/stream"
+    body = {"start": list(VOXEL_START), "goal": list(VOXEL_GOAL)}
+    expected = [
+        Refinement.from_json(d) if e == "refinement" else Done.from_json(d)
+        for e, d in raw_events(raw, url, json=body)
+    ]
+    events = list(client.stream(walled["id"], Voxel(*VOXEL_START), list(VOXEL_GOAL)))
+    assert_whole_stream(events, expected)
+    *refinements, done = events
+    assert done.reason == "optimal" and len(refinements) > 1
+    costs = [r.cost for r in refinements]
+    assert costs == sorted(costs, reverse=True)
+    assert all(isinstance(block, VoxelBlock) for r in refinements for block in r.path)
+    last = refinements[-1]
+    assert last.optimal and last.feasible and last.tree.kind == "T_W"
+    assert last.cost == pytest.approx(voxel_optimum(walled_voxels(), VOXEL_START, VOXEL_GOAL))
+    assert {block.size for block in last.path} == {1}
+    assert {block.centre for block in last.path} == {None}  # a .3dmap has no frame
+    assert_voxel_path(np.array([block.voxel for block in last.path]), VOXEL_START, VOXEL_GOAL)
+
+
+def test_a_voxel_plan_in_metres_as_blocks_and_as_nav_path(client: Any, raw: httpx.Client) -> None:
+    room = client.upload_map(ROOM)
+    url = f"/maps/{room.id}/plan"
+    body = {"start": dataclasses.asdict(ROOM_START), "goal": ROOM_GOAL}
+    answer = raw.post(url, json=body).json()
+    blocks = client.plan(room.id, ROOM_START, ROOM_GOAL)
+    assert blocks == Plan.from_json(answer)
+    # The models are the schema's, field for field: VoxelBlock's voxel, size and centre too.
+    assert json.loads(json.dumps(dataclasses.asdict(blocks))) == answer
+    assert blocks.optimal and blocks.feasible
+    voxels = np.array([block.voxel for block in blocks.path])
+    assert_voxel_path(voxels, (2, 2, 1), (7, 6, 2))
+    np.testing.assert_allclose(
+        [block.centre for block in blocks.path], (voxels + 0.5) * 0.1 + (-0.4, -0.4, -0.2)
+    )
+    nav = client.plan(room.id, ROOM_START, ROOM_GOAL, format="nav_path")
+    assert nav == Plan.from_json(raw.post(url, json=body, params={"format": "nav_path"}).json())
+    assert isinstance(nav.path, NavPath)
+    positions = [p.pose.position for p in nav.path.poses]
+    assert [(p.x, p.y, p.z) for p in positions] == [block.centre for block in blocks.path]
+    assert dataclasses.replace(nav, path=blocks.path) == blocks
+
+
+def test_points_of_the_wrong_dimension_are_api_errors_naming_the_field(
+    client: Any, walled: dict[str, Any]
+) -> None:
+    map_id = walled["id"]
+    cases = [
+        (map_id, (2, 3), VOXEL_GOAL, "start", f"map {map_id!r} is 3-D: give x, y, z"),
+        (map_id, VOXEL_START, Cell(1, 1), "goal", f"map {map_id!r} is 3-D: give x, y, z"),
+        ("demo", DEMO_START, Voxel(1, 2, 3), "goal", "map 'demo' is 2-D: give row, col"),
+        (map_id, XY(1.0, 2.0, 3.0), VOXEL_GOAL, "start", "(no resolution); give voxels as"),
+    ]
+    for map_id, start, goal, field, detail in cases:
+        with pytest.raises(ApiError) as caught:
+            client.plan(map_id, start, goal)
+        assert (caught.value.status, caught.value.field) == (422, field)
+        assert caught.value.detail.startswith(f"{field}: ") and detail in caught.value.detail
+        with pytest.raises(ApiError) as caught:
+            next(iter(client.stream(map_id, start, goal)))
+        assert (caught.value.status, caught.value.field) == (422, field)
 
 
 # ----------------------------------------------------------------- reconnections

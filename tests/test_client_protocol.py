@@ -7,6 +7,7 @@ The client's behaviour against real services is tests/test_client.py.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from datetime import UTC, datetime, timedelta
 from email.utils import format_datetime
@@ -15,7 +16,19 @@ import httpx
 import pytest
 from httpx_sse import ServerSentEvent
 
-from planner_client import XY, ApiError, Cell, Done, MapChanged, Refinement, Settled
+from planner_client import (
+    XY,
+    ApiError,
+    Block,
+    Cell,
+    Done,
+    MapChanged,
+    MapInfo,
+    Refinement,
+    Settled,
+    Voxel,
+    VoxelBlock,
+)
 from planner_client._protocol import (
     BUSY_RETRIES,
     MAX_RETRY_AFTER_S,
@@ -186,9 +199,61 @@ def test_points_as_the_api_takes_them() -> None:
     assert point_json(Cell(row=4, col=5), "start") == [4, 5]
     assert point_json(XY(-2, 0.5), "goal") == {"x": -2.0, "y": 0.5}
     assert point_json({"x": 1, "y": 2}, "goal") == {"x": 1.0, "y": 2.0}
-    for wrong in ((4.5, 5), (4,), "4,5", 7):
+    for wrong in ((4.5, 5), (4,), "4,5", 7, (1, 2, 3, 4), (1, 2, 3.0)):
         with pytest.raises(TypeError, match="must be \\(row, col\\) with integers"):
             point_json(wrong, "start")  # type: ignore[arg-type]
+
+
+def test_voxels_and_metres_with_a_z_as_the_api_takes_them() -> None:
+    assert point_json(Voxel(x=4, y=5, z=6), "start") == [4, 5, 6]
+    assert point_json((4, 5, 6), "start") == point_json([4, 5, 6], "start") == [4, 5, 6]
+    assert point_json(XY(-2, 0.5, 1), "goal") == {"x": -2.0, "y": 0.5, "z": 1.0}
+    assert point_json({"x": 1, "y": 2, "z": -3}, "goal") == {"x": 1.0, "y": 2.0, "z": -3.0}
+    with pytest.raises(TypeError, match="or \\(x, y, z\\) on a voxel map"):
+        point_json((4, 5, 6.5), "goal")
+
+
+def test_a_voxel_maps_path_is_voxel_blocks_and_a_grids_is_blocks() -> None:
+    voxel_path = [
+        {"voxel": [0, 0, 0], "size": 1, "centre": [0.05, 0.05, 0.05]},
+        {"voxel": [4, 0, 0], "size": 4, "centre": None, "added_later": 1},
+    ]
+    data = {**PLAN, "path": voxel_path, "tree_changes": None, "seq": 1, "elapsed_ms": 1.0}
+    voxels = Refinement.from_json(data)
+    assert voxels.path == [
+        VoxelBlock(voxel=Voxel(0, 0, 0), size=1, centre=(0.05, 0.05, 0.05)),
+        VoxelBlock(voxel=Voxel(4, 0, 0), size=4, centre=None),
+    ]
+    assert voxels.path[1].voxel.x == 4
+    cells = Refinement.from_json({**data, "path": PLAN["path"]})
+    assert cells.path == [Block(row=0, col=0, size=1, x=None, y=None)]
+
+
+def test_map_info_of_a_voxel_map_and_of_a_grid_from_before_depth_existed() -> None:
+    info = {
+        "id": "a1",
+        "name": None,
+        "height": 896,
+        "width": 390,
+        "levels": 8,
+        "tiles": [4, 2],
+        "resolution": None,
+        "origin": None,
+        "source_format": "movingai",
+        "created_at": "2025-01-01T12:10:00Z",
+        "prepared": True,
+    }
+    grid = MapInfo.from_json(info)
+    assert (grid.version, grid.depth, grid.tiles) == (1, None, (4, 2))
+    voxels = {**info, "depth": 255, "tiles": [4, 2, 1], "origin": [0.5, -1.0, 2.0]}
+    volume = MapInfo.from_json({**voxels, "source_format": "movingai3d"})
+    assert (volume.depth, volume.tiles, volume.origin) == (255, (4, 2, 1), (0.5, -1.0, 2.0))
+    # The fields are the schema's, in its order (depth after width), and a grid's MapInfo
+    # is made as before, without a depth.
+    names = [field.name for field in dataclasses.fields(MapInfo)]
+    assert names[3:7] == ["height", "width", "depth", "levels"]
+    fields = {name: getattr(grid, name) for name in names if name != "depth"}
+    assert MapInfo(**fields) == grid
 
 
 def test_an_error_answer_that_is_not_a_problem() -> None:

@@ -21,24 +21,29 @@ FORMATS = {"plan": "plan", "nav-path": "nav_path"}
 """``--format`` choices and the API's names for them."""
 
 
-def _pair(text: str, parse: Callable[[str], float], shape: str) -> tuple[Any, Any]:
+def _numbers(text: str, parse: Callable[[str], float], shape: str) -> tuple[Any, ...]:
+    """Two or three comma-separated numbers (a 2-D map's point, or a voxel map's)."""
     parts = text.split(",")
-    if len(parts) != 2:
+    if len(parts) not in (2, 3):
         raise argparse.ArgumentTypeError(f"expected {shape}, got {text!r}")
     try:
-        return parse(parts[0]), parse(parts[1])
+        return tuple(parse(part) for part in parts)
     except InvalidValueError as exc:
         raise argparse.ArgumentTypeError(f"expected {shape}: {exc.reason}") from None
 
 
-def cell_argument(text: str) -> tuple[int, int]:
-    """``row,col``: two non-negative integers."""
-    return _pair(text, lambda part: parse_int(part, "cell", minimum=0), "row,col")
+def cell_argument(text: str) -> tuple[int, ...]:
+    """``row,col``, or a voxel ``x,y,z``: non-negative integers."""
+    return _numbers(
+        text, lambda part: parse_int(part, "cell", minimum=0), "row,col (x,y,z on a voxel map)"
+    )
 
 
-def xy_argument(text: str) -> tuple[float, float]:
-    """``x,y``: two numbers, metres."""
-    return _pair(text, lambda part: parse_float(part, "point"), "x,y (metres)")
+def xy_argument(text: str) -> tuple[float, ...]:
+    """``x,y``, or ``x,y,z`` on a voxel map: numbers, metres."""
+    return _numbers(
+        text, lambda part: parse_float(part, "point"), "x,y (x,y,z on a voxel map; metres)"
+    )
 
 
 def number_argument(text: str) -> float:
@@ -58,12 +63,18 @@ def _map_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _endpoint(parser: argparse.ArgumentParser, name: str) -> None:
     group = parser.add_mutually_exclusive_group(required=True)
-    group.add_argument(f"--{name}", type=cell_argument, metavar="ROW,COL", help=f"{name} cell")
+    group.add_argument(
+        f"--{name}",
+        type=cell_argument,
+        metavar="ROW,COL",
+        help=f"{name} cell (a voxel X,Y,Z on a voxel map)",
+    )
     group.add_argument(
         f"--{name}-xy",
         type=xy_argument,
         metavar="X,Y",
-        help=f"{name} in metres, on maps with a world frame (negative: --{name}-xy=-2,-0.5)",
+        help=f"{name} in metres, on maps with a world frame (negative: --{name}-xy=-2,-0.5; "
+        "X,Y,Z on a voxel map)",
     )
 
 
@@ -73,7 +84,9 @@ def add_commands(commands: argparse._SubParsersAction) -> None:
         "plan",
         help="plan on a map file, in this process or on a service",
         description="Plan on a map file and print the last plan as JSON (the schema of "
-        "POST /maps/{id}/plan) on stdout, a progress line per refinement on stderr.",
+        "POST /maps/{id}/plan) on stdout, a progress line per refinement on stderr. A 3-D "
+        "voxel map (.3dmap, OctoMap .ot or .bt) takes voxels --start X,Y,Z --goal X,Y,Z, or "
+        "metres --start-xy X,Y,Z on an OctoMap, and is not drawn (no --out).",
     )
     _map_arguments(plan)
     _endpoint(plan, "start")
@@ -98,7 +111,9 @@ def add_commands(commands: argparse._SubParsersAction) -> None:
     plan.add_argument(
         "--server", metavar="URL", help="plan on this service (the map is uploaded, then deleted)"
     )
-    plan.add_argument("--out", type=Path, metavar="PNG", help="draw the map, tree and path here")
+    plan.add_argument(
+        "--out", type=Path, metavar="PNG", help="draw the map, tree and path here (2-D maps)"
+    )
     plan.add_argument(
         "--format",
         choices=list(FORMATS),

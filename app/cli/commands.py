@@ -2,10 +2,11 @@
 the shell.
 
 ``plan`` plans in this process with :mod:`planner_core` (the map read with
-:func:`mapio.read_map`), or on a service through :mod:`planner_client` with
-``--server``; either way it checks its inputs as the service does, shows a
-progress line per refinement on stderr and prints the last refinement as a
-plan on stdout, in the schema of ``POST /maps/{id}/plan``. ``inspect`` says
+:func:`mapio.read_map`; a 3-D voxel map with :func:`mapio.read_voxel_map`, prepared
+sparsely and planned by :class:`~planner_core.anytime.VolumePlanner`), or on a service
+through :mod:`planner_client` with ``--server``; either way it checks its inputs as the
+service does, shows a progress line per refinement on stderr and prints the last
+refinement as a plan on stdout, in the schema of ``POST /maps/{id}/plan``. ``inspect`` says
 what was read from a map file and what preparing it costs; of a 3-D voxel map
 (:func:`mapio.read_voxel_map`), how much of its box is structure, and what preparing
 it sparsely (:mod:`planner_core.sparse`) costs.
@@ -37,7 +38,7 @@ from app.cli.arguments import FORMATS
 from app.cli.drawing import plan_png
 from app.errors import InputError, field_errors, validation_detail
 from app.inputs import MapGeometry, cost_parameters, path_shape, planning_problem
-from app.schemas import StreamRequest
+from app.schemas import PathShape, StreamRequest
 from app.worker.maps import cost_table
 from mapio import (
     DEFAULT_MAX_BLOCKS,
@@ -45,12 +46,20 @@ from mapio import (
     LoadedMap,
     MapFileError,
     VoxelFrame,
+    VoxelMap,
     WorldFrame,
     is_voxel_map,
     read_map,
     read_voxel_map,
 )
-from planner_core import AnytimePlanner, CostParameters, Termination, prepare_map
+from planner_core import (
+    AnytimePlanner,
+    CostParameters,
+    PlanningProblem,
+    Termination,
+    prepare_map,
+)
+from planner_core.anytime import Refinement, VolumePlanner
 from planner_core.sparse import SparseCosts, SparseMap, prepare_sparse, sparse_costs
 
 __all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "EXIT_OK", "CommandError", "run"]
@@ -100,11 +109,26 @@ def _read_bytes(path: Path, what: str) -> bytes:
         ) from None
 
 
-def _read_map(args: argparse.Namespace, data: bytes | None = None) -> LoadedMap:
-    data = _read_bytes(args.map, "MAP") if data is None else data
+def _read_map(args: argparse.Namespace, data: bytes) -> LoadedMap:
     yaml_text = None if args.yaml is None else _read_bytes(args.yaml, "--yaml")
     try:
         return read_map(data, yaml_text)
+    except MapFileError as exc:
+        raise CommandError(f"{exc.field}: {exc.reason}", EXIT_BAD_INPUT) from None
+
+
+def _no_yaml(args: argparse.Namespace) -> None:
+    """Refuse ``--yaml`` for a voxel map."""
+    if args.yaml is not None:
+        raise CommandError(
+            "--yaml: a voxel map has no YAML (its frame is in the file)", EXIT_BAD_INPUT
+        )
+
+
+def _read_voxels(data: bytes) -> VoxelMap:
+    """A voxel map file's bytes read (:func:`mapio.read_voxel_map`, the default limits)."""
+    try:
+        return read_voxel_map(data, max_voxels=DEFAULT_MAX_VOXELS, max_blocks=DEFAULT_MAX_BLOCKS)
     except MapFileError as exc:
         raise CommandError(f"{exc.field}: {exc.reason}", EXIT_BAD_INPUT) from None
 
@@ -142,15 +166,30 @@ class PlanResult:
     plan: dict[str, Any]
     occupancy: np.ndarray | None
     path: np.ndarray
-    start: tuple[int, int]
-    goal: tuple[int, int]
+    start: tuple[int, ...]
+    goal: tuple[int, ...]
     leaves: np.ndarray | None
 
 
 def run_plan(args: argparse.Namespace) -> None:
     """``qtree-planner plan``."""
     progress = ProgressLine(sys.stderr)
-    result = _plan_on_server(args, progress) if args.server else _plan_here(args, progress)
+    data = _read_bytes(args.map, "MAP")
+    voxels = is_voxel_map(data)
+    if voxels:
+        _no_yaml(args)
+        if args.out is not None:
+            raise CommandError(
+                "--out: a 3-D voxel map's plan is not drawn (the picture is of 2-D maps); "
+                "leave --out out",
+                EXIT_BAD_INPUT,
+            )
+    if args.server:
+        result = _plan_on_server(args, data, progress)
+    elif voxels:
+        result = _plan_voxels_here(args, data, progress)
+    else:
+        result = _plan_here(args, data, progress)
     if args.out is not None:
         assert result.occupancy is not None
         picture = plan_png(result.occupancy, result.path, result.start, result.goal, result.leaves)
@@ -174,9 +213,10 @@ def _no_path(args: argparse.Namespace) -> CommandError:
     )
 
 
-def _point(cell: tuple[int, int] | None, xy: tuple[float, float] | None) -> Any:
-    """A start or goal as the API's JSON: ``[row, col]`` or ``{"x": .., "y": ..}``."""
-    return list(cell) if xy is None else {"x": xy[0], "y": xy[1]}
+def _point(cell: tuple[int, ...] | None, xy: tuple[float, ...] | None) -> Any:
+    """A start or goal as the API's JSON: ``[row, col]`` (a voxel's ``[x, y, z]``) or
+    ``{"x": .., "y": ..}`` (and ``"z"``)."""
+    return list(cell) if xy is None else dict(zip("xyz", xy, strict=False))
 
 
 def _stream_request(args: argparse.Namespace) -> StreamRequest:
@@ -195,29 +235,41 @@ def _stream_request(args: argparse.Namespace) -> StreamRequest:
         raise CommandError(detail, EXIT_BAD_INPUT) from None
 
 
-def _geometry(name: str, loaded: LoadedMap) -> MapGeometry:
-    """The map as the service's checks of a request's inputs see it (named after its file)."""
-    height, width = loaded.occupancy.shape
-    return MapGeometry(name, loaded.source_format, height, width, loaded.frame)
-
-
-def _plan_here(args: argparse.Namespace, progress: ProgressLine) -> PlanResult:
-    loaded = _read_map(args)
+def _checked_inputs(
+    args: argparse.Namespace, geometry: MapGeometry
+) -> tuple[StreamRequest, PathShape, CostParameters, PlanningProblem]:
+    """The request, the paths' shape, the cost parameters and the problem, checked against
+    the map as the service checks them (the same errors)."""
     request = _stream_request(args)
     try:
-        geometry = _geometry(args.map.name, loaded)
         shape = path_shape(geometry, FORMATS[args.format], args.waypoints)
         params = cost_parameters(request.epsilon, request.lambda1, request.lambda2, "body")
         problem = planning_problem(geometry, request.start, request.goal, params, "body")
     except InputError as exc:
         raise CommandError(validation_detail(exc.errors), EXIT_BAD_INPUT) from None
-    pmap = prepare_map(loaded.occupancy)  # after the checks: a bad point is told at once
+    return request, shape, params, problem
+
+
+def _deadline(request: StreamRequest) -> tuple[float, float | None]:
+    """When planning begins (``time.monotonic``), and when its deadline is, if it has one."""
     began = time.monotonic()
-    deadline = None if request.deadline is None else began + request.deadline
-    planner = AnytimePlanner(pmap, problem, costs=cost_table(pmap, params))
+    return began, None if request.deadline is None else began + request.deadline
+
+
+def _run(
+    planner: AnytimePlanner | VolumePlanner,
+    began: float,
+    deadline: float | None,
+    args: argparse.Namespace,
+    progress: ProgressLine,
+) -> Refinement:
+    """The planner's refinements to its end, a progress line each; the last one."""
     last = None
     count = 0
-    for last in planner.refinements(Termination(deadline=deadline)):
+    for step in planner.steps(Termination(deadline=deadline)):
+        if step is None:
+            continue
+        last = step
         count += 1
         path = last.path
         progress.refinement(
@@ -226,6 +278,18 @@ def _plan_here(args: argparse.Namespace, progress: ProgressLine) -> PlanResult:
     progress.done(str(planner.stop_reason), count, (time.monotonic() - began) * 1000)
     if last is None:
         raise _no_path(args)
+    return last
+
+
+def _plan_here(args: argparse.Namespace, data: bytes, progress: ProgressLine) -> PlanResult:
+    loaded = _read_map(args, data)
+    height, width = loaded.occupancy.shape
+    geometry = MapGeometry(args.map.name, loaded.source_format, height, width, loaded.frame)
+    request, shape, params, problem = _checked_inputs(args, geometry)
+    pmap = prepare_map(loaded.occupancy)  # after the checks: a bad point is told at once
+    began, deadline = _deadline(request)
+    planner = AnytimePlanner(pmap, problem, costs=cost_table(pmap, params))
+    last = _run(planner, began, deadline, args, progress)
     return PlanResult(
         plan=json.loads(answers.plan_json(last, loaded.frame, 1, shape)),
         occupancy=loaded.occupancy,
@@ -236,8 +300,30 @@ def _plan_here(args: argparse.Namespace, progress: ProgressLine) -> PlanResult:
     )
 
 
-def _plan_on_server(args: argparse.Namespace, progress: ProgressLine) -> PlanResult:
-    data = _read_bytes(args.map, "MAP")
+def _plan_voxels_here(args: argparse.Namespace, data: bytes, progress: ProgressLine) -> PlanResult:
+    """``plan`` on a voxel map in this process, as a planner process plans on one (its
+    blocks prepared sparsely, the anytime loop in 3-D)."""
+    voxels = _read_voxels(data)
+    x, y, z = voxels.shape
+    geometry = MapGeometry(args.map.name, voxels.source_format, x, y, voxels.frame, z)
+    request, shape, params, problem = _checked_inputs(args, geometry)
+    prepared = prepare_sparse(voxels.blocks, voxels.probabilities, voxels.default, voxels.shape)
+    began, deadline = _deadline(request)
+    costs = sparse_costs(prepared.forest, params)
+    forest, thresholds = prepared.forest, prepared.thresholds
+    planner = VolumePlanner(forest, thresholds, costs, problem.start, problem.goal)
+    last = _run(planner, began, deadline, args, progress)
+    return PlanResult(
+        plan=json.loads(answers.plan_json(last, voxels.frame, 1, shape)),
+        occupancy=None,
+        path=last.path.blocks,
+        start=problem.start,
+        goal=problem.goal,
+        leaves=None,
+    )
+
+
+def _plan_on_server(args: argparse.Namespace, data: bytes, progress: ProgressLine) -> PlanResult:
     yaml_text = None if args.yaml is None else _read_bytes(args.yaml, "--yaml")
     try:
         with planner_client.Client(args.server) as client:
@@ -254,9 +340,7 @@ def _plan_on_server(args: argparse.Namespace, progress: ProgressLine) -> PlanRes
     plan = planner_client.Plan(
         **{f.name: getattr(last, f.name) for f in dataclasses.fields(planner_client.Plan)}
     )
-    frame = None
-    if info.resolution is not None and info.origin is not None:
-        frame = WorldFrame(info.resolution, info.origin, info.height, info.width)
+    frame = _frame(info)
     return PlanResult(
         plan=dataclasses.asdict(plan),
         occupancy=read_map(data, yaml_text).occupancy if args.out is not None else None,
@@ -307,27 +391,50 @@ def _forget(client: planner_client.Client, map_id: str) -> None:
         print(f"qtree-planner plan: warning: map {map_id} not deleted: {exc!r}", file=sys.stderr)
 
 
+def _frame(info: planner_client.MapInfo) -> WorldFrame | VoxelFrame | None:
+    """The world frame of a map the service describes, or None."""
+    if info.resolution is None or info.origin is None:
+        return None
+    if info.depth is not None:
+        return VoxelFrame(info.resolution, info.origin, (info.height, info.width, info.depth))
+    return WorldFrame(info.resolution, info.origin, info.height, info.width)
+
+
 def _cell(
-    cell: tuple[int, int] | None, xy: tuple[float, float] | None, frame: WorldFrame | None
-) -> tuple[int, int]:
-    """The cell of a start or goal the service accepted (so a point in metres has one)."""
+    cell: tuple[int, ...] | None,
+    xy: tuple[float, ...] | None,
+    frame: WorldFrame | VoxelFrame | None,
+) -> tuple[int, ...]:
+    """The cell (a voxel map's voxel) of a start or goal the service accepted (so a point in
+    metres has one)."""
     if xy is None:
         assert cell is not None
         return cell
     assert frame is not None
-    held = frame.to_cell(*xy)
+    held = frame.to_voxel(*xy) if isinstance(frame, VoxelFrame) else frame.to_cell(*xy)
     assert held is not None
     return held
 
 
-def _path_blocks(refinement: planner_client.Refinement, frame: WorldFrame | None) -> np.ndarray:
-    """The path's blocks ``(row, col, size)``; for a nav_msgs/Path, the cells of its poses."""
-    if isinstance(refinement.path, planner_client.NavPath):
+def _path_blocks(
+    refinement: planner_client.Refinement, frame: WorldFrame | VoxelFrame | None
+) -> np.ndarray:
+    """The path's blocks ``(row, col, size)``, on a voxel map ``(x, y, z, size)``; for a
+    nav_msgs/Path, the cells (voxels) of its poses, of size 1."""
+    path = refinement.path
+    if isinstance(path, planner_client.NavPath):
         assert frame is not None
-        poses = [pose.pose.position for pose in refinement.path.poses]
-        cells = [frame.to_cell(position.x, position.y) for position in poses]
+        positions = [pose.pose.position for pose in path.poses]
+        if isinstance(frame, VoxelFrame):
+            cells = [frame.to_voxel(p.x, p.y, p.z) for p in positions]
+        else:
+            cells = [frame.to_cell(p.x, p.y) for p in positions]
         return np.array([(*cell, 1) for cell in cells if cell is not None], dtype=np.int64)
-    return np.array([(b.row, b.col, b.size) for b in refinement.path], dtype=np.int64)
+    rows = [
+        (*b.voxel, b.size) if isinstance(b, planner_client.VoxelBlock) else (b.row, b.col, b.size)
+        for b in path
+    ]
+    return np.array(rows, dtype=np.int64)
 
 
 # -------------------------------------------------------------------------- inspect
@@ -376,7 +483,8 @@ def run_inspect(args: argparse.Namespace) -> None:
     """``qtree-planner inspect``."""
     data = _read_bytes(args.map, "MAP")
     if is_voxel_map(data):
-        _inspect_voxels(args, data)
+        _no_yaml(args)
+        _inspect_voxels(args, _read_voxels(data))
         return
     loaded = _read_map(args, data)
     occupancy = loaded.occupancy
@@ -418,16 +526,8 @@ def _sides(sides: np.ndarray) -> str:
     return f", side {low}" if low == high else f", sides {low} to {high}"
 
 
-def _inspect_voxels(args: argparse.Namespace, data: bytes) -> None:
+def _inspect_voxels(args: argparse.Namespace, voxels: VoxelMap) -> None:
     """``inspect`` of a 3-D voxel map: what was read and how much of its box is structure."""
-    if args.yaml is not None:
-        raise CommandError(
-            "--yaml: a voxel map has no YAML (its frame is in the file)", EXIT_BAD_INPUT
-        )
-    try:
-        voxels = read_voxel_map(data, max_voxels=DEFAULT_MAX_VOXELS, max_blocks=DEFAULT_MAX_BLOCKS)
-    except MapFileError as exc:
-        raise CommandError(f"{exc.field}: {exc.reason}", EXIT_BAD_INPUT) from None
     total = voxels.total_voxels
     volumes = voxels.block_volumes()
     outside = total - int(volumes.sum())
@@ -462,14 +562,17 @@ def _inspect_voxels(args: argparse.Namespace, data: bytes) -> None:
     mixed_nodes = int(np.isnan(sparse.value).sum())
     feasibility = costs.feasibility
     components = int(feasibility.component.max(initial=0))
+    points = "voxels --start X,Y,Z --goal X,Y,Z"
+    if voxels.frame is not None:
+        points += " or metres --start-xy=X,Y,Z --goal-xy=X,Y,Z"
     lines += [
         "octree:     tiles holding more than one value: " + ", ".join(tiles),
         f"prepare:    {seconds:.3f} s, {_size(prepared.nbytes)} "
         f"({sparse.nodes.size} nodes: the blocks and their ancestors, {mixed_nodes} mixed), "
         f"cost table {_size(costs.nbytes)} ({feasibility.leaves.size} epsilon-pure blocks, "
         f"{components} free component{'' if components == 1 else 's'})",
-        "plan:       with the library (planner_core.anytime.volume_refinements); the service "
-        "and `plan` take 2-D maps so far",
+        f"plan:       qtree-planner plan, here or on a service (--server), with {points}; "
+        "in Python, planner_core.anytime.VolumePlanner",
     ]
     print("\n".join(lines))
 
