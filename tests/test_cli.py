@@ -27,14 +27,8 @@ import pytest
 from httpx_sse import connect_sse
 from live import SOURCE_ROOT, Server, free_port, live_server, run_command_line
 from PIL import Image
-from test_client import (
-    VOXEL_GOAL,
-    VOXEL_START,
-    assert_voxel_path,
-    movingai3d,
-    voxel_optimum,
-    walled_voxels,
-)
+from test_client import VOXEL_GOAL, VOXEL_START, assert_voxel_path, walled_voxels
+from voxel_maps import movingai3d, voxel_optimum
 
 import planner_client
 from app.cli import commands

@@ -30,6 +30,7 @@ import pytest
 from cutting_proxy import CuttingProxy
 from httpx_sse import connect_sse
 from live import SOURCE_ROOT, Server, free_port, live_server, paused
+from voxel_maps import movingai3d, voxel_optimum
 
 import planner_client
 import planner_client.aio
@@ -51,8 +52,6 @@ from planner_client import (
     VoxelBlock,
 )
 from planner_client._protocol import BUSY_RETRIES
-from planner_core import CostParameters
-from tests import reference
 
 DATA = Path(__file__).parent / "data"
 TURTLEBOT = DATA / "turtlebot3_map.pgm"
@@ -80,22 +79,6 @@ def walled_voxels() -> np.ndarray:
     blocked[20, -3:, -3:] = False
     blocked[4:8, 2:22, :19] = True
     return blocked
-
-
-def movingai3d(blocked: np.ndarray) -> bytes:
-    """A Moving AI ``.3dmap``: its size, then a line per blocked voxel."""
-    lines = ["voxel " + " ".join(map(str, blocked.shape))]
-    lines += [f"{x} {y} {z}" for x, y, z in np.argwhere(blocked).tolist()]
-    return ("\n".join(lines) + "\n").encode()
-
-
-def voxel_optimum(blocked: np.ndarray, start: tuple[int, ...], goal: tuple[int, ...]) -> float:
-    """The optimal 6-connected path's cost at the default parameters (scipy's Dijkstra)."""
-    params = CostParameters()
-    costs, _ = reference.reference_cell_costs(
-        blocked.astype(float), params.epsilon, params.lambda1, params.lambda2
-    )
-    return reference.reference_finest_cost(costs, start, goal)
 
 
 def assert_voxel_path(voxels: np.ndarray, start: tuple[int, ...], goal: tuple[int, ...]) -> None:
