@@ -162,22 +162,24 @@ def _stream(job: StreamJob, maps: LoadedMaps, state: JobState) -> Steps:
     yield Ended(reason, seq, optimum)
 
 
-def _volume_planner(
-    job: StreamJob | PlanJob, maps: LoadedMaps
-) -> tuple[VolumePlanner, SparseMap, SparseCosts]:
+def _volume_of(job: StreamJob | PlanJob, maps: LoadedMaps) -> tuple[SparseMap, SparseCosts]:
+    """A voxel map's prepared tables, and its cost table of the job's parameters."""
     volume = maps.volume(job.key)
-    problem, prepared = job.problem, volume.prepared
-    costs = volume.cost_table(problem.params)
-    planner = VolumePlanner(
-        prepared.forest, prepared.thresholds, costs, problem.start, problem.goal
-    )
-    return planner, prepared, costs
+    return volume.prepared, volume.cost_table(job.problem.params)
+
+
+def _volume_planner(
+    job: StreamJob | PlanJob, prepared: SparseMap, costs: SparseCosts
+) -> VolumePlanner:
+    problem = job.problem
+    return VolumePlanner(prepared.forest, prepared.thresholds, costs, problem.start, problem.goal)
 
 
 def _volume_stream(job: StreamJob, maps: LoadedMaps, state: JobState) -> Steps:
     """A stream on a voxel map (version 1 always: voxel maps take no patches): each
     refinement after the first ``resume_after``, then its end."""
-    planner, prepared, costs = _volume_planner(job, maps)
+    prepared, costs = _volume_of(job, maps)
+    planner = _volume_planner(job, prepared, costs)
     termination = Termination(deadline=job.deadline, cancelled=lambda: state.over_time)
     seq = 0
     sent_leaves = np.empty(0, dtype=np.int64)  # the leaves of the last tree sent
@@ -200,16 +202,15 @@ def _volume_stream(job: StreamJob, maps: LoadedMaps, state: JobState) -> Steps:
 
 def _volume_plan(job: PlanJob, maps: LoadedMaps, state: JobState) -> Steps:
     """One plan on a voxel map: on T_beta, or (``beta=None``) T_W's optimum."""
+    prepared, costs = _volume_of(job, maps)
+    problem = job.problem
     if job.beta is not None:
-        volume = maps.volume(job.key)
-        sparse, problem = volume.prepared, job.problem
-        costs = volume.cost_table(problem.params)
         ref = volume_tree_refinement(
-            sparse.forest, sparse.thresholds, costs, problem.start, problem.goal, job.beta
+            prepared.forest, prepared.thresholds, costs, problem.start, problem.goal, job.beta
         )
         yield Answer(answers.plan_json(ref, job.frame, 1, job.shape))
         return
-    planner, _, _ = _volume_planner(job, maps)
+    planner = _volume_planner(job, prepared, costs)
     last = None
     for ref in planner.steps(Termination(cancelled=lambda: state.over_time)):
         if ref is None:
