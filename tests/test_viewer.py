@@ -6,12 +6,19 @@ data-cost, data-drawn-seq, data-version, data-paint-pending) and its canvas
 starts), and checked against the service's own answers for the same requests.
 The page's streams follow the map: after the optimum they settle
 (data-state "settled") and stay open.
+
+On voxel maps the canvas also says what its last frame drew (data-z: the
+slice's height; data-leaves: the tree's leaves crossing it; data-path-cells:
+the x-y cells of the path's projection; data-slice-blocks: the path's blocks
+crossing the slice), checked against the stream's own refinements and tree
+changes, and pixels of the screenshot against the page's colours by height.
 """
 
 from __future__ import annotations
 
 import io
 import json
+from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,6 +37,7 @@ from reference import reference_cell_costs, reference_finest_cost
 from scipy import ndimage
 from test_service_stream import big_occupancy
 
+from mapio import read_voxel_map
 from mapio.render import occupancy_png
 
 pytestmark = pytest.mark.slow  # processes of their own: see pyproject's marker
@@ -661,3 +669,288 @@ def test_painted_cells_go_out_as_one_patch_with_null_elsewhere(
         assert marked == cells
     assert np.array(patches[0]["rows"]).all()  # a straight band: no null at all
     assert_no_errors(watched)
+
+
+# ---------------------------------------------------------------- voxel maps
+
+# A 64 x 64 x 32 volume walled at x = 32 but for a gap at y >= 56, z >= 24: from (0, 0, 0)
+# to (63, 0, 0) the stream refines octrees before T_W's optimum, whose path climbs from
+# z = 0 to the gap at z = 24 and back down.
+GAPPED_SHAPE = (64, 64, 32)
+GAP_Z = 24
+CANVAS = "document.getElementById('map-canvas').dataset"  # what its last frame drew, in JS
+OBSTACLE_RGBA = (255, 140, 0, 0.45)  # --obstacle in viewer.css
+
+
+def gapped_volume() -> np.ndarray:
+    blocked = np.zeros(GAPPED_SHAPE, dtype=bool)
+    blocked[32, :56, :] = blocked[32, 56:, :GAP_Z] = True
+    return blocked
+
+
+def movingai3d(blocked: np.ndarray) -> bytes:
+    """A Moving AI ``.3dmap``: its size, then one line per blocked voxel."""
+    lines = ["voxel " + " ".join(map(str, blocked.shape))]
+    lines += [f"{x} {y} {z}" for x, y, z in np.argwhere(blocked).tolist()]
+    return ("\n".join(lines) + "\n").encode()
+
+
+def voxel_refinements(
+    client: httpx.Client, map_id: str, params: dict[str, str]
+) -> list[dict[str, Any]]:
+    """Every refinement of the stream, with its tree's changes."""
+    query = {**params, "tree_changes": "true"}
+    with connect_sse(client, "GET", f"/maps/{map_id}/plan/stream", params=query) as source:
+        assert source.response.status_code == 200
+        return [json.loads(sse.data) for sse in source.iter_sse() if sse.event == "refinement"]
+
+
+def octree(refinements: list[dict[str, Any]], seq: int) -> dict[tuple[int, ...], bool]:
+    """Refinement `seq`'s leaves (x, y, z, size) -> epsilon-obstacle, from the changes."""
+    leaves: dict[tuple[int, ...], bool] = {}
+    for refinement in refinements[:seq]:
+        changes = refinement.get("tree_changes")
+        assert changes is not None and not changes["omitted"]
+        if changes["complete"]:
+            leaves = {}
+        gone, new = changes["removed"], changes["new"]
+        for leaf in zip(gone["x"], gone["y"], gone["z"], gone["size"], strict=True):
+            del leaves[leaf]
+        columns = (new["x"], new["y"], new["z"], new["size"], new["obstacle"])
+        for x, y, z, size, obstacle in zip(*columns, strict=True):
+            leaves[(x, y, z, size)] = obstacle
+    return leaves
+
+
+def crosses(low: int, size: int, z: int) -> bool:
+    """Whether a cube from height `low`, `size` voxels high, crosses the slice at z."""
+    return low <= z < low + size
+
+
+def blocks_at(path: list[dict[str, Any]], z: int) -> int:
+    return sum(crosses(b["voxel"][2], b["size"], z) for b in path)
+
+
+def projection(path: list[dict[str, Any]], shape: tuple[int, ...]) -> set[tuple[int, int]]:
+    """The x-y cells the path's blocks cover, at any height."""
+    cells = set()
+    for block in path:
+        (x, y, _), size = block["voxel"], block["size"]
+        rows, cols = range(x, min(x + size, shape[0])), range(y, min(y + size, shape[1]))
+        cells |= {(r, c) for r in rows for c in cols}
+    return cells
+
+
+def wait_slice(w: Watched, z: int, leaves: bool) -> None:
+    """Until the canvas shows the slice at height z (with a tree's leaves, when `leaves`)."""
+    condition = f"{CANVAS}.z === '{z}'" + (f" && {CANVAS}.leaves !== '0'" if leaves else "")
+    w.page.wait_for_function(f"() => {condition}", timeout=STREAM_TIMEOUT_MS)
+
+
+def click_voxel(w: Watched, xy: tuple[int, int], z: int) -> None:
+    """Hover the voxel's column (the readout names it at the slice's z), click it."""
+    x, y = cell_on_page(w, xy)
+    w.page.mouse.move(x, y)
+    assert w.page.inner_text("#hover").startswith(f"x {xy[0]}, y {xy[1]}, z {z}")
+    w.page.mouse.click(x, y)
+
+
+def height_colour(page: Page, z: float, depth: int) -> tuple[int, ...]:
+    """The page's colour of height z, as RGB."""
+    text = page.evaluate(
+        "async ([z, depth]) => (await import('/static/voxels.js')).heightColour(z, depth)",
+        [z, depth],
+    )
+    return tuple(int(v) for v in text.removeprefix("rgb(").removesuffix(")").split(","))
+
+
+def canvas_shot(page: Page) -> np.ndarray:
+    return np.asarray(
+        Image.open(io.BytesIO(page.locator("#map-canvas").screenshot())).convert("RGB")
+    )
+
+
+def slice_grey(client: httpx.Client, map_id: str, z: int) -> np.ndarray:
+    response = client.get(f"/maps/{map_id}/image.png", params={"z": z})
+    assert response.status_code == 200, response.text
+    return np.asarray(Image.open(io.BytesIO(response.content)))
+
+
+def test_a_voxel_map_shows_a_slice_its_leaves_and_the_paths_projection(
+    watched: Watched, server: Server, client: httpx.Client
+) -> None:
+    w, page = watched, watched.page
+    page.goto(server.url + "/")
+    page.wait_for_selector('#viewer[data-map="demo"]')
+    page.set_input_files(
+        "#upload-file",
+        {
+            "name": "gapped.3dmap",
+            "mimeType": "application/octet-stream",
+            "buffer": movingai3d(gapped_volume()),
+        },
+    )
+    page.click("#upload-button")
+    page.wait_for_function(f"() => !['', 'demo'].includes({ROOT}.map)")
+    map_id = w.attr("map")
+    depth = client.get(f"/maps/{map_id}").json()["depth"]
+    assert depth == GAPPED_SHAPE[2]
+    wait_slice(w, 0, leaves=False)
+    slider = page.locator("#slice-z")
+    assert (slider.get_attribute("min"), slider.get_attribute("max")) == ("0", str(depth - 1))
+    assert (slider.input_value(), page.inner_text("#slice-value")) == ("0", "0")
+    assert page.is_visible("#legend-height") and page.is_hidden("#legend-path")
+    assert page.is_hidden("#edit")  # voxel maps take no patches
+    assert any(url.endswith(f"/maps/{map_id}/image.png?z=0") for url in w.requests)
+
+    # A click sets x, y at the slider's height.
+    start, goal = (0, 0, 0), (63, 0, 0)
+    click_voxel(w, start[:2], 0)
+    click_voxel(w, goal[:2], 0)
+    assert (page.input_value("#start"), page.input_value("#goal")) == ("0,0,0", "63,0,0")
+    page.click("#plan")
+    wait_drawn(w)
+    refinements = voxel_refinements(client, map_id, {"start": "0,0,0", "goal": "63,0,0"})
+    final = refinements[-1]
+    assert final["optimal"] and final["tree"]["kind"] == "T_W"
+    assert int(w.attr("refinements")) == len(refinements)
+
+    # T_W: no leaves, the path's projection across all heights, its blocks at z = 0 counted.
+    path = final["path"]
+    assert w.canvas("leaves") == 0
+    assert w.canvas("path-cells") == len(projection(path, GAPPED_SHAPE))
+    assert w.canvas("slice-blocks") == blocks_at(path, 0)
+    # Coloured by height: a voxel low on the path and one at the gap, each alone on its
+    # x-y cell and away from the markers, show the page's colours of their heights.
+    shot = canvas_shot(page)
+    ends = [np.array(cell_in_canvas(w, end[:2])) for end in (start, goal)]
+    columns = Counter(tuple(b["voxel"][:2]) for b in path)
+
+    def alone(voxel: list[int]) -> bool:
+        at = np.array(cell_in_canvas(w, tuple(voxel[:2])))
+        clear = min(np.hypot(*(at - end)) for end in ends) >= MARKER_CLEARANCE_PX
+        return clear and columns[tuple(voxel[:2])] == 1
+
+    def pixel(voxel: list[int]) -> tuple[int, ...]:
+        x, y = cell_in_canvas(w, tuple(voxel[:2]))
+        return tuple(int(v) for v in shot[int(y), int(x)])
+
+    colours = {}
+    for z in (0, GAP_Z):
+        lone = [b["voxel"] for b in path if b["voxel"][2] == z and alone(b["voxel"])]
+        assert len(lone) > 10
+        expected = height_colour(page, z, depth)
+        for voxel in lone[:: max(len(lone) // 10, 1)]:
+            assert np.abs(np.subtract(pixel(voxel), expected)).max() <= 3, (voxel, expected)
+        colours[z] = expected
+    assert np.abs(np.subtract(colours[0], colours[GAP_Z])).max() > 60
+
+    # The slider draws the slice at the gap's height from what came: no stream again.
+    streams = [url for url in w.requests if "/plan/stream?" in url]
+    slider.fill(str(GAP_Z))
+    wait_slice(w, GAP_Z, leaves=False)
+    assert page.inner_text("#slice-value") == str(GAP_Z)
+    assert any(url.endswith(f"/maps/{map_id}/image.png?z={GAP_Z}") for url in w.requests)
+    assert w.canvas("slice-blocks") == blocks_at(path, GAP_Z) != blocks_at(path, 0)
+    assert w.canvas("path-cells") == len(projection(path, GAPPED_SHAPE))
+
+    # The last tree before T_W, replayed: its leaves crossing each slice the slider picks.
+    seq = max(r["seq"] for r in refinements if r.get("tree_changes"))
+    leaves = octree(refinements, seq)
+    page.locator("#replay").fill(str(seq))
+    page.wait_for_function(f"() => {ROOT}.drawnSeq === '{seq}'")
+    wait_slice(w, GAP_Z, leaves=True)
+    tree_path = refinements[seq - 1]["path"]
+    counts = {}
+    for z in (GAP_Z, 0):
+        slider.fill(str(z))
+        wait_slice(w, z, leaves=True)
+        counts[z] = sum(crosses(low, size, z) for (_, _, low, size) in leaves)
+        assert w.canvas("leaves") == counts[z]
+        assert w.canvas("slice-blocks") == blocks_at(tree_path, z)
+        assert w.canvas("path-cells") == len(projection(tree_path, GAPPED_SHAPE))
+    assert counts[0] != counts[GAP_Z]
+    # Its epsilon-obstacle voxels at z = 0 off the path are shaded as on a grid.
+    shot = canvas_shot(page)
+    grey = slice_grey(client, map_id, 0)
+    on_path = projection(tree_path, GAPPED_SHAPE)
+    shaded = [
+        (x, y)
+        for (x, y, low, size), obstacle in leaves.items()
+        if obstacle and size == 1 and crosses(low, size, 0) and (x, y) not in on_path
+    ]
+    assert len(shaded) > 10
+    *rgb, alpha = OBSTACLE_RGBA
+    for x, y in shaded:
+        expected = np.array(rgb) * alpha + grey[x, y] * (1 - alpha)
+        cx, cy = cell_in_canvas(w, (x, y))
+        assert np.abs(shot[int(cy), int(cx)] - expected).max() <= 4, (x, y)
+
+    assert [url for url in w.requests if "/plan/stream?" in url] == streams
+    assert int(w.attr("refinements")) == len(refinements)
+    assert_only_the_service_was_asked(w, server)
+    assert_no_errors(w)
+
+
+def test_a_link_in_metres_on_an_octomap_draws_its_optimum_alone(
+    watched: Watched, server: Server, client: httpx.Client
+) -> None:
+    """The room OctoMap (11 x 8 x 5 voxels of 0.1 m): its first refinement is T_W's optimum,
+    so there is no tree to draw, only the path; then the demo map, 2-D, as before."""
+    w, page = watched, watched.page
+    data = (DATA / "room.ot").read_bytes()
+    info = upload_files(client, {"file": ("room.ot", data)})
+    shape = (info["height"], info["width"], info["depth"])
+    res, origin = info["resolution"], info["origin"]
+    occupancy = read_voxel_map(data, max_voxels=None, max_blocks=None).dense(10**6)
+    free = np.argwhere(occupancy <= 0.5)
+    start, goal = (tuple(int(v) for v in free[i]) for i in (0, -1))
+
+    def metres(voxel: tuple[int, ...]) -> list[float]:
+        return [o + (v + 0.5) * res for o, v in zip(origin, voxel, strict=True)]
+
+    def text(voxel: tuple[int, ...]) -> str:
+        return ",".join(f"{v:.3f}" for v in metres(voxel))
+
+    query = {"map": info["id"], "start_xy": text(start), "goal_xy": text(goal)}
+    page.goto(f"{server.url}/?{httpx.QueryParams(query)}")
+    wait_drawn(w)
+    assert page.input_value("#units") == "xy"
+    assert page.inner_text("#units").count("metres: x,y,z") == 1
+    assert (page.input_value("#start"), page.input_value("#goal")) == (
+        query["start_xy"],
+        query["goal_xy"],
+    )
+    params = {k: v for k, v in query.items() if k != "map"}
+    final, cost_text, count = last_refinement(client, info["id"], params)
+    assert count == 1 and final["tree"]["kind"] == "T_W"
+    assert (w.attr("refinements"), w.attr("cost")) == ("1", cost_text)
+    assert page.inner_text("#panel-tree") == "T_W"
+    path = final["path"]
+    assert [tuple(b["voxel"]) for b in (path[0], path[-1])] == [start, goal]
+    for z in (0, goal[2]):
+        page.locator("#slice-z").fill(str(z))
+        wait_slice(w, z, leaves=False)
+        assert w.canvas("leaves") == 0
+        assert w.canvas("slice-blocks") == blocks_at(path, z) > 0
+        assert w.canvas("path-cells") == len(projection(path, shape))
+        assert any(url.endswith(f"/image.png?z={z}") for url in w.requests)
+    # The readout names the voxel under the pointer at the slice, and its centre in metres.
+    page.mouse.move(*cell_on_page(w, goal[:2]))
+    readout = page.inner_text("#hover")
+    assert readout.startswith(f"x {goal[0]}, y {goal[1]}, z {goal[2]} · (")
+    shown = [float(v) for v in readout.split("(")[1].removesuffix(") m").split(",")]
+    assert shown == pytest.approx(metres(goal))
+
+    # A grid again (the demo has no world frame): no slider, the map editable, cells row,col.
+    page.select_option("#map-select", "demo")
+    page.wait_for_function(f"() => {ROOT}.map === 'demo'")
+    assert page.is_hidden("#slice") and page.is_visible("#edit")
+    assert page.is_visible("#legend-path") and page.is_hidden("#legend-height")
+    assert page.inner_text("#units").count("cells: row,col") == 1
+    assert (page.input_value("#units"), page.get_attribute("#start", "placeholder")) == (
+        "cell",
+        "row,col",
+    )
+    assert_only_the_service_was_asked(w, server)
+    assert_no_errors(w)

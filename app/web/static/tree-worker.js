@@ -2,11 +2,14 @@
 // of a 4096² map holds up to millions of leaves: grouped and painted on the page's thread
 // they would freeze it for seconds.
 //
-// Asked {id, key, source: {columns}, height, width, obstacleColour}, it answers {id, tree}
-// or {id, error}. A tree is {vertices; row, col, size: Int32Array; order: the leaf indices,
-// grouped; groups: [{size, tile, tileRow, tileCol, start, end}]; mask: an ImageBitmap of the
-// epsilon-obstacle leaves, or null; readMs; prepareMs}. Columns are kept by key, so a tree
-// shown again is not converted again.
+// Asked {id, key, source: {columns, z?}, height, width, obstacleColour}, it answers {id,
+// tree} or {id, error}. A tree is {vertices; row, col, size: Int32Array; order: the leaf
+// indices, grouped; groups: [{size, tile, tileRow, tileCol, start, end}]; mask: an
+// ImageBitmap of the epsilon-obstacle leaves, or null; z: the slice's height, or null on a
+// grid; readMs; prepareMs}. A source with a z is an octree's: its slice at that height is
+// drawn (sliceOf). Columns are kept by key, so a tree shown again is not converted again.
+
+import { sliceOf } from "./leaves.js";
 
 const TILE = 256;
 const MASK_MAX_SIDE = 4096;
@@ -83,7 +86,7 @@ self.onmessage = ({ data }) => {
     const began = performance.now();
     let table = columnsByKey.get(key);
     if (!table) {
-      table = read(source.columns);
+      table = read(source.z === undefined ? source.columns : sliceOf(source.columns, source.z));
       columnsByKey.set(key, table);
     }
     const readAt = performance.now();
@@ -98,6 +101,7 @@ self.onmessage = ({ data }) => {
       order,
       groups,
       mask,
+      z: source.z ?? null,
       readMs: readAt - began,
       prepareMs: performance.now() - readAt,
     };

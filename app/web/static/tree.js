@@ -13,6 +13,8 @@ export class TreeLayer {
     this.height = height;
     this.width = width;
     this.tree = tree;
+    // The height of the slice these leaves cross on a voxel map; null on a grid.
+    this.z = tree.z;
     this.bySize = new Map();
     for (const g of tree.groups) {
       let bySize = this.bySize.get(g.size);

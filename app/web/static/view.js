@@ -4,12 +4,20 @@
 // frame draws it with a transform, so a frame costs the canvas's pixels, not
 // the map's cells. Coordinates inside a frame are cells: x = col, y = row.
 //
+// On a voxel map the picture is one slice (its height z with it), the leaves drawn are
+// those crossing that slice (a layer of another slice waits for its picture), and the
+// path is its projection across all heights (voxels.js). Each frame writes what it drew on
+// the canvas: data-z (the slice; "" on a grid), data-leaves (leaves outlined),
+// data-path-cells (x-y cells of the path's projection) and data-slice-blocks (path blocks
+// crossing the slice), the last two on voxel maps only.
+//
 // A drag pans and a click picks a cell (tool "pan"), or, with the tool "paint", a drag is
 // a stroke: onStroke("down" | "move" | "up", cell) with the cell under the pointer (null
 // outside the map), and the brush's square follows the pointer.
 
 import { brushSquare } from "./paint.js";
 import { niceStep } from "./ticks.js";
+import { drawVoxelPath, isVoxelMap, projectedCells } from "./voxels.js";
 
 const MARGIN = { left: 64, right: 12, top: 10, bottom: 34 };
 const MAX_PX_PER_CELL = 48;
@@ -18,10 +26,40 @@ const CLICK_SLOP_PX = 4;
 const MARKER_RADIUS_PX = 6;
 const PATH_WIDTH_PX = 3;
 const TICK_SPACING_PX = 90;
+const OFF_SLICE_ALPHA = 0.45;
 
-// Whether points on the map can be given in metres (a resolution and an origin yaw of 0).
+// Whether points on the map can be given in metres: a resolution and an origin (of yaw 0 on
+// a grid; a voxel map's origin is x, y, z).
 export function hasFrame(info) {
-  return info.resolution !== null && info.origin !== null && info.origin[2] === 0;
+  if (info.resolution === null || info.origin === null) return false;
+  return isVoxelMap(info) || info.origin[2] === 0;
+}
+
+// The axes' ticks and names: a grid's x with col and y upward in metres (else col and row),
+// a voxel map's y with col and x with row (in metres or voxels).
+function axesOf(info) {
+  const frame = hasFrame(info);
+  const res = info.resolution;
+  // Cells to metres and back along axis k of the origin, or cells as they are.
+  const along = (k) =>
+    frame
+      ? { to: (cell) => info.origin[k] + cell * res, from: (v) => (v - info.origin[k]) / res }
+      : { to: (cell) => cell, from: (v) => v };
+  if (isVoxelMap(info)) {
+    const unit = frame ? " [m]" : "";
+    return {
+      horizontal: { ...along(1), name: `y${unit}` },
+      vertical: { ...along(0), name: `x${unit}` },
+    };
+  }
+  if (!frame) {
+    return { horizontal: { ...along(0), name: "col" }, vertical: { ...along(0), name: "row" } };
+  }
+  const upward = {
+    to: (row) => info.origin[1] + (info.height - row) * res,
+    from: (y) => info.height - (y - info.origin[1]) / res,
+  };
+  return { horizontal: { ...along(0), name: "x [m]" }, vertical: { ...upward, name: "y [m]" } };
 }
 
 export function colours() {
@@ -55,6 +93,8 @@ export class MapView {
     this.bitmap = null;
     this.tree = null;
     this.path = null;
+    this.pathCells = 0;
+    this.z = null;
     this.ends = { start: null, goal: null };
     this.label = null;
     this.scale = 1;
@@ -80,14 +120,19 @@ export class MapView {
     this.fit();
   }
 
-  setPicture(bitmap) {
+  // The map's picture: on a voxel map the slice at height z.
+  setPicture(bitmap, z = null) {
     this.bitmap = bitmap;
+    this.z = z;
     this.requestRender();
   }
 
   // The tree layer, the path's blocks and the label onFrame reports once both are drawn.
   show(tree, path, label) {
     this.tree = tree;
+    if (path !== this.path && path && isVoxelMap(this.info)) {
+      this.pathCells = projectedCells(path, this.info);
+    }
     this.path = path;
     this.label = label;
     this.requestRender();
@@ -251,7 +296,11 @@ export class MapView {
     this.canvas.dataset.scale = String(this.scale);
     this.canvas.dataset.offsetX = String(this.offsetX);
     this.canvas.dataset.offsetY = String(this.offsetY);
-    if (!this.info || !this.bitmap) return;
+    const drawn = { z: "", leaves: "0", pathCells: "", sliceBlocks: "" };
+    if (!this.info || !this.bitmap) {
+      Object.assign(this.canvas.dataset, drawn);
+      return;
+    }
     const box = this.region();
     ctx.save();
     ctx.setTransform(ratio, 0, 0, ratio, 0, 0);
@@ -274,11 +323,23 @@ export class MapView {
       right: (box.right - this.offsetX) / s,
       pxPerCell: s,
     };
-    if (this.tree) {
-      this.tree.drawObstacles(ctx);
-      this.tree.drawOutlines(ctx, visible, this.colours.outline);
+    // A voxel map's leaves are drawn on the picture of their slice only.
+    const tree = this.tree?.z === this.z ? this.tree : null;
+    if (tree) {
+      tree.drawObstacles(ctx);
+      tree.drawOutlines(ctx, visible, this.colours.outline);
+      drawn.leaves = String(tree.tree.vertices);
     }
-    if (this.path) this.drawPath(ctx, s);
+    if (this.z !== null) {
+      drawn.z = String(this.z);
+      if (this.path) {
+        const crossing = drawVoxelPath(ctx, this.path, this.info, this.z, s, PATH_WIDTH_PX);
+        drawn.pathCells = String(this.pathCells);
+        drawn.sliceBlocks = String(crossing);
+      }
+    } else if (this.path) {
+      this.drawPath(ctx, s);
+    }
     if (this.tool === "paint" && this.hovered) this.drawBrush(ctx, s);
     ctx.restore();
     ctx.save();
@@ -286,7 +347,8 @@ export class MapView {
     this.drawEnds(ctx);
     this.drawAxes(ctx, box);
     ctx.restore();
-    this.onFrame(this.label, performance.now() - began);
+    Object.assign(this.canvas.dataset, drawn);
+    this.onFrame(tree === this.tree ? this.label : null, performance.now() - began);
   }
 
   // A block's part inside the map: blocks over the padding are clipped to it.
@@ -343,6 +405,8 @@ export class MapView {
       if (!cell) continue;
       const x = this.offsetX + (cell[1] + 0.5) * this.scale;
       const y = this.offsetY + (cell[0] + 0.5) * this.scale;
+      // On a voxel map an end off the slice is drawn faded.
+      ctx.globalAlpha = this.z !== null && cell[2] !== this.z ? OFF_SLICE_ALPHA : 1;
       ctx.beginPath();
       ctx.arc(x, y, MARKER_RADIUS_PX, 0, 2 * Math.PI);
       ctx.fillStyle = this.colours[name];
@@ -351,17 +415,15 @@ export class MapView {
       ctx.strokeStyle = "white";
       ctx.stroke();
     }
+    ctx.globalAlpha = 1;
   }
 
-  // Ticks in metres on maps with a world frame (x with col, y upward), else in cells.
+  // Ticks in metres on maps with a world frame, else in cells (axesOf), about
+  // TICK_SPACING_PX apart along the map's part in view.
   drawAxes(ctx, box) {
     const info = this.info;
-    const frame = hasFrame(info);
-    const res = frame ? info.resolution : 1;
-    const toX = frame ? (col) => info.origin[0] + col * res : (col) => col;
-    const toY = frame ? (row) => info.origin[1] + (info.height - row) * res : (row) => row;
-    const fromX = frame ? (x) => (x - info.origin[0]) / res : (x) => x;
-    const fromY = frame ? (y) => info.height - (y - info.origin[1]) / res : (y) => y;
+    const { horizontal, vertical } = axesOf(info);
+    const [toX, fromX, toY, fromY] = [horizontal.to, horizontal.from, vertical.to, vertical.from];
     const col0 = Math.max(0, (box.left - this.offsetX) / this.scale);
     const col1 = Math.min(info.width, (box.right - this.offsetX) / this.scale);
     const row0 = Math.max(0, (box.top - this.offsetY) / this.scale);
@@ -378,7 +440,7 @@ export class MapView {
     ctx.stroke();
     if (col1 > col0) {
       const [lo, hi] = [toX(col0), toX(col1)];
-      const step = niceStep(hi - lo, (box.right - box.left) / TICK_SPACING_PX);
+      const step = niceStep(hi - lo, ((col1 - col0) * this.scale) / TICK_SPACING_PX);
       ctx.textAlign = "center";
       ctx.textBaseline = "top";
       ctx.beginPath();
@@ -393,7 +455,7 @@ export class MapView {
     if (row1 > row0) {
       const ends = [toY(row0), toY(row1)];
       const [lo, hi] = [Math.min(...ends), Math.max(...ends)];
-      const step = niceStep(hi - lo, (box.bottom - box.top) / TICK_SPACING_PX);
+      const step = niceStep(hi - lo, ((row1 - row0) * this.scale) / TICK_SPACING_PX);
       ctx.textAlign = "right";
       ctx.textBaseline = "middle";
       ctx.beginPath();
@@ -407,13 +469,13 @@ export class MapView {
     }
     ctx.textAlign = "right";
     ctx.textBaseline = "bottom";
-    ctx.fillText(frame ? "x [m]" : "col", box.right, this.canvas.clientHeight - 2);
+    ctx.fillText(horizontal.name, box.right, this.canvas.clientHeight - 2);
     ctx.save();
     ctx.translate(12, box.top);
     ctx.rotate(-Math.PI / 2);
     ctx.textAlign = "right";
     ctx.textBaseline = "middle";
-    ctx.fillText(frame ? "y [m]" : "row", 0, 0);
+    ctx.fillText(vertical.name, 0, 0);
     ctx.restore();
   }
 }

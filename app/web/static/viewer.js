@@ -22,12 +22,20 @@
 //   canvas shows (0: none yet);
 // - data-paint-pending: cells painted or erased that the service has not yet stored (0
 //   once every PATCH is answered).
+// The canvas says what its last frame drew on a voxel map (view.js: data-z, data-leaves...).
+//
+// A voxel map (its MapInfo has a depth) is shown one slice at a time, at the height the
+// slider chooses: that slice's picture (image.png?z=K) and the leaves of the shown tree
+// crossing it. Points are voxels x,y,z (or metres x,y,z); a click sets x, y at the slider's
+// z. Moving the slider draws the refinements already here again, at the new height.
+// Voxel maps take no patches: the map is not edited there.
 
 import { leavesOf, StreamTree } from "./leaves.js";
 import { Painter } from "./paint.js";
 import { CostPlot } from "./plot.js";
 import { TreeLoader } from "./tree.js";
 import { hasFrame, MapView } from "./view.js";
+import { heightGradient, isVoxelMap, voxelCentre, voxelOf } from "./voxels.js";
 
 const $ = (id) => document.getElementById(id);
 const root = $("viewer");
@@ -53,6 +61,10 @@ const viewer = {
   // The map's picture: the newest version wanted, the one last fetched (the picture is of
   // that version or a later one), and whether a fetch is on its way.
   picture: { wanted: 0, asked: 0, loading: false },
+  // On a voxel map: the slider's height, and the slice whose picture is drawn (null before
+  // the first) with whether a fetch is on its way. z is null on a grid.
+  z: null,
+  slice: { drawn: null, loading: false },
 };
 
 const view = new MapView($("map-canvas"), {
@@ -108,9 +120,13 @@ function formatMetres(value) {
   return String(Math.round(value * 1000) / 1000);
 }
 
-function parsePair(text) {
+// A point's numbers (two on a grid, three on a voxel map), or null.
+function parsePoint(text, count) {
   const parts = text.split(",").map((part) => part.trim());
-  if (parts.length !== 2 || parts.some((part) => part === "" || !Number.isFinite(Number(part)))) {
+  if (
+    parts.length !== count ||
+    parts.some((part) => part === "" || !Number.isFinite(Number(part)))
+  ) {
     return null;
   }
   return parts.map(Number);
@@ -120,11 +136,34 @@ function units() {
   return $("units").value;
 }
 
+// How a point is typed on the map, by the units selector.
+function pointForm() {
+  if (viewer.info && isVoxelMap(viewer.info)) return units() === "xy" ? "x,y,z (m)" : "x,y,z";
+  return units() === "xy" ? "x,y (m)" : "row,col";
+}
+
+function showPointForm() {
+  const voxels = viewer.info && isVoxelMap(viewer.info);
+  $("units").options[0].text = voxels ? "voxels: x,y,z" : "cells: row,col";
+  $("units").options[1].text = voxels ? "metres: x,y,z" : "metres: x,y";
+  $("start").placeholder = pointForm();
+  $("goal").placeholder = pointForm();
+}
+
+// All the map's cells: the plot's compression axis counts vertices of them.
+function cellCount(info) {
+  return info.height * info.width * (info.depth ?? 1);
+}
+
 // ---------------------------------------------------------------------- maps
 
 function describe(info) {
-  const frame = info.resolution === null ? "no world frame" : `${info.resolution} m/cell`;
-  const size = `${info.height}×${info.width}`;
+  const voxels = isVoxelMap(info);
+  const unit = voxels ? "voxel" : "cell";
+  const frame = info.resolution === null ? "no world frame" : `${info.resolution} m/${unit}`;
+  const size = voxels
+    ? `${info.height}×${info.width}×${info.depth} voxels`
+    : `${info.height}×${info.width}`;
   return `${info.name ?? info.id} · ${size} · ${info.source_format} · ${frame}`;
 }
 
@@ -146,11 +185,14 @@ async function selectMap(id) {
   viewer.info = info;
   root.dataset.map = id;
   $("map-select").value = id;
+  const origin = isVoxelMap(info) ? info.origin : info.origin?.slice(0, 2);
   $("map-info").textContent = hasFrame(info)
-    ? `origin (${info.origin[0]}, ${info.origin[1]}) m, ${info.levels} levels`
-    : `${info.levels} levels; points in cells only`;
+    ? `origin (${origin.join(", ")}) m, ${info.levels} levels`
+    : `${info.levels} levels; points in ${isVoxelMap(info) ? "voxels" : "cells"} only`;
   $("units").value = hasFrame(info) ? $("units").value : "cell";
   $("units").disabled = !hasFrame(info);
+  showPointForm();
+  showSlices(info);
   view.setMap(info);
   painter.setMap(info);
   $("paint-error").textContent = "";
@@ -163,6 +205,11 @@ async function selectMap(id) {
   root.dataset.version = String(info.version);
   // The picture is of the map's version when it is fetched: this one's or a later one.
   viewer.picture = { wanted: info.version, asked: info.version, loading: false };
+  if (isVoxelMap(info)) {
+    viewer.firstDrawPending = true;
+    await loadSlice();
+    return;
+  }
   const response = await fetch(`/maps/${encodeURIComponent(id)}/image.png`);
   if (!response.ok) throw new Error(await problemDetail(response));
   const bitmap = await createImageBitmap(await response.blob());
@@ -206,6 +253,64 @@ async function loadPicture(version) {
   }
 }
 
+// The height slider, the legend and the editing controls for the map: a voxel map is shown
+// from its lowest slice, and not edited.
+function showSlices(info) {
+  const voxels = isVoxelMap(info);
+  viewer.z = voxels ? 0 : null;
+  viewer.slice = { drawn: null, loading: false };
+  $("slice").hidden = !voxels;
+  $("edit").hidden = voxels;
+  $("legend-path").hidden = voxels;
+  $("legend-height").hidden = !voxels;
+  $("legend-slice").hidden = !voxels;
+  if (!voxels) return;
+  $("slice-z").max = String(info.depth - 1);
+  $("slice-z").value = "0";
+  $("slice-value").textContent = "0";
+  $("height-scale").style.background = heightGradient();
+  $("height-top").textContent = String(info.depth - 1);
+  document.querySelector('input[name="drag-does"][value="pan"]').checked = true;
+}
+
+// The slice at the slider's height, unless it is drawn or on its way. One fetch at a time:
+// heights chosen while it is on its way get one fetch after it, of the last chosen.
+async function loadSlice() {
+  const info = viewer.info;
+  const slice = viewer.slice;
+  if (slice.loading) return;
+  slice.loading = true;
+  try {
+    while (viewer.slice === slice && slice.drawn !== viewer.z) {
+      const z = viewer.z;
+      const response = await fetch(`/maps/${encodeURIComponent(info.id)}/image.png?z=${z}`);
+      if (!response.ok) throw new Error(await problemDetail(response));
+      const bitmap = await createImageBitmap(await response.blob());
+      if (viewer.slice !== slice) {
+        bitmap.close();
+        return;
+      }
+      slice.drawn = z;
+      view.setPicture(bitmap, z);
+    }
+  } catch (error) {
+    // The slider's next move asks again.
+    if (viewer.slice === slice) {
+      $("message").textContent = `could not get the slice's picture: ${error.message}`;
+    }
+  } finally {
+    slice.loading = false;
+  }
+}
+
+// The slider moved: the slice's picture, and the refinement shown drawn again at z.
+function sliceChosen(z) {
+  viewer.z = z;
+  $("slice-value").textContent = String(z);
+  loadSlice();
+  if (viewer.shown >= 0) show(viewer.shown);
+}
+
 async function upload(event) {
   event.preventDefault();
   const form = new FormData();
@@ -236,8 +341,9 @@ async function upload(event) {
 // -------------------------------------------------------------- start, goal
 
 function pointText(cell) {
-  if (units() === "xy") return cellCentre(viewer.info, cell).map(formatMetres).join(",");
-  return cell.join(",");
+  if (units() !== "xy") return cell.join(",");
+  const centre = isVoxelMap(viewer.info) ? voxelCentre : cellCentre;
+  return centre(viewer.info, cell).map(formatMetres).join(",");
 }
 
 function setEnd(name, cell) {
@@ -246,24 +352,28 @@ function setEnd(name, cell) {
   view.setEnds(viewer.start, viewer.goal);
 }
 
+// A click on cell (row, col): on a voxel map the voxel (x, y) = (row, col) at the slice.
 function pick(cell) {
   const radio = document.querySelector('input[name="click-sets"]:checked');
-  setEnd(radio.value, cell);
+  setEnd(radio.value, viewer.z === null ? cell : [...cell, viewer.z]);
   // Start, then goal, then start again: two clicks set both.
   document.querySelector(
     `input[name="click-sets"][value="${radio.value === "start" ? "goal" : "start"}"]`,
   ).checked = true;
 }
 
-// A typed point: row,col or x,y by the units selector; the marker follows a valid one (the
-// service judges the text itself when the stream starts).
+// A typed point: row,col or x,y by the units selector (x,y,z on a voxel map); the marker
+// follows a valid one (the service judges the text itself when the stream starts).
 function typed(name) {
-  const pair = parsePair($(name).value);
+  const info = viewer.info;
+  const voxels = Boolean(info) && isVoxelMap(info);
+  const point = parsePoint($(name).value, voxels ? 3 : 2);
   let cell = null;
-  if (pair && viewer.info) {
-    cell = units() === "xy" ? cellOf(viewer.info, pair) : pair;
-    const { height, width } = viewer.info;
-    const inside = cell[0] >= 0 && cell[1] >= 0 && cell[0] < height && cell[1] < width;
+  if (point && info) {
+    const inMetres = voxels ? voxelOf : cellOf;
+    cell = units() === "xy" ? inMetres(info, point) : point;
+    const shape = voxels ? [info.height, info.width, info.depth] : [info.height, info.width];
+    const inside = cell.every((v, k) => v >= 0 && v < shape[k]);
     if (!inside || !cell.every(Number.isInteger)) cell = null;
   }
   viewer[name] = cell;
@@ -274,6 +384,13 @@ function hover(cell) {
   const info = viewer.info;
   if (!cell || !info) {
     $("hover").textContent = info ? "outside the map" : "";
+    return;
+  }
+  if (isVoxelMap(info)) {
+    const voxel = [...cell, viewer.z];
+    let text = `x ${voxel[0]}, y ${voxel[1]}, z ${voxel[2]}`;
+    if (hasFrame(info)) text += ` · (${voxelCentre(info, voxel).map(formatMetres).join(", ")}) m`;
+    $("hover").textContent = text;
     return;
   }
   let text = `row ${cell[0]}, col ${cell[1]}`;
@@ -372,7 +489,7 @@ function resetRefinements() {
 
 function resetStream() {
   resetRefinements();
-  if (viewer.info) plot.reset(viewer.info.height * viewer.info.width);
+  if (viewer.info) plot.reset(cellCount(viewer.info));
 }
 
 // The stream plans on map version `version` now: its refinements come from seq 1, the
@@ -381,7 +498,7 @@ function newVersion(version) {
   resetRefinements();
   viewer.version = version;
   root.dataset.version = String(version);
-  viewer.streamTree = new StreamTree();
+  viewer.streamTree = new StreamTree(viewer.info);
   viewer.trees = new TreeLoader(viewer.info, view.colours.obstacle);
   plot.newVersion(version);
 }
@@ -399,10 +516,7 @@ function streamQuery() {
   const query = new URLSearchParams();
   for (const name of ["start", "goal"]) {
     const text = $(name).value.trim();
-    if (!text) {
-      const form = units() === "xy" ? "x,y" : "row,col";
-      throw new Error(`set the ${name}: click the map or type ${form}`);
-    }
+    if (!text) throw new Error(`set the ${name}: click the map or type ${pointForm()}`);
     query.set(units() === "xy" ? `${name}_xy` : name, text.replace(/\s+/g, ""));
   }
   for (const [name, value] of Object.entries(params())) query.set(name, value);
@@ -428,7 +542,7 @@ function plan() {
   resetStream();
   viewer.version = null;
   const id = viewer.info.id;
-  viewer.streamTree = new StreamTree();
+  viewer.streamTree = new StreamTree(viewer.info);
   viewer.trees = new TreeLoader(viewer.info, view.colours.obstacle);
   // The address bar shares the plan: opening it starts the same stream.
   const address = new URLSearchParams({ map: id, ...Object.fromEntries(query) });
@@ -582,7 +696,7 @@ function show(index) {
   plot.select(index);
   showPanel(refinement, undefined);
   replayLabel();
-  const source = leavesOf(refinement);
+  const source = leavesOf(refinement, viewer.z);
   if (!source) {
     // T_W: no leaves to wait for.
     showPanel(refinement, null);
@@ -595,17 +709,21 @@ function show(index) {
   }
 }
 
+// On a voxel map the tree is drawn at the slider's height: a layer made for another height
+// than the slider's when it is ready is dropped too.
 function drawTree(index) {
   const refinement = viewer.refinements[index];
-  const source = leavesOf(refinement);
+  const z = viewer.z;
+  const source = leavesOf(refinement, z);
   view.show(view.tree, refinement.path, null);
   const trees = viewer.trees;
+  const passed = () => viewer.shown !== index || viewer.z !== z;
   viewer.loading = true;
   trees
     .load(source)
     .then(
       (layer) => {
-        if (viewer.trees !== trees || viewer.shown !== index) {
+        if (viewer.trees !== trees || passed()) {
           layer.close();
           return;
         }
@@ -613,7 +731,7 @@ function drawTree(index) {
         showLayer(layer, refinement);
       },
       (error) => {
-        if (viewer.trees !== trees || viewer.shown !== index) return;
+        if (viewer.trees !== trees || passed()) return;
         $("message").textContent = `could not get the tree's leaves: ${error.message}`;
         showLayer(null, refinement);
       },
@@ -621,7 +739,7 @@ function drawTree(index) {
     .finally(() => {
       if (viewer.trees !== trees) return;
       viewer.loading = false;
-      if (viewer.shown !== index) show(viewer.shown);
+      if (passed()) show(viewer.shown);
     });
 }
 
@@ -669,10 +787,9 @@ function wire() {
     for (const name of ["start", "goal"]) {
       $(name).value = viewer[name] ? pointText(viewer[name]) : "";
     }
-    const hint = units() === "xy" ? "x,y (m)" : "row,col";
-    $("start").placeholder = hint;
-    $("goal").placeholder = hint;
+    showPointForm();
   });
+  $("slice-z").addEventListener("input", (event) => sliceChosen(Number(event.target.value)));
   $("replay").addEventListener("input", (event) => {
     const index = Number(event.target.value) - 1;
     viewer.following = index === viewer.refinements.length - 1;
