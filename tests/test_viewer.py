@@ -36,6 +36,7 @@ from playwright.sync_api import Browser, ConsoleMessage, Page, Request
 from reference import reference_cell_costs, reference_finest_cost
 from scipy import ndimage
 from test_service_stream import big_occupancy
+from voxel_maps import gapped, movingai3d
 
 from mapio import read_voxel_map
 from mapio.render import occupancy_png
@@ -673,26 +674,13 @@ def test_painted_cells_go_out_as_one_patch_with_null_elsewhere(
 
 # ---------------------------------------------------------------- voxel maps
 
-# A 64 x 64 x 32 volume walled at x = 32 but for a gap at y >= 56, z >= 24: from (0, 0, 0)
-# to (63, 0, 0) the stream refines octrees before T_W's optimum, whose path climbs from
-# z = 0 to the gap at z = 24 and back down.
+# voxel_maps.gapped(): 64 x 64 x 32 voxels walled at x = 32 but for a gap at y >= 56,
+# z >= 24. From (0, 0, 0) to (63, 0, 0) the stream refines octrees before T_W's optimum,
+# whose path climbs from z = 0 to the gap at z = 24 and back down.
 GAPPED_SHAPE = (64, 64, 32)
 GAP_Z = 24
 CANVAS = "document.getElementById('map-canvas').dataset"  # what its last frame drew, in JS
 OBSTACLE_RGBA = (255, 140, 0, 0.45)  # --obstacle in viewer.css
-
-
-def gapped_volume() -> np.ndarray:
-    blocked = np.zeros(GAPPED_SHAPE, dtype=bool)
-    blocked[32, :56, :] = blocked[32, 56:, :GAP_Z] = True
-    return blocked
-
-
-def movingai3d(blocked: np.ndarray) -> bytes:
-    """A Moving AI ``.3dmap``: its size, then one line per blocked voxel."""
-    lines = ["voxel " + " ".join(map(str, blocked.shape))]
-    lines += [f"{x} {y} {z}" for x, y, z in np.argwhere(blocked).tolist()]
-    return ("\n".join(lines) + "\n").encode()
 
 
 def voxel_refinements(
@@ -787,14 +775,15 @@ def test_a_voxel_map_shows_a_slice_its_leaves_and_the_paths_projection(
         {
             "name": "gapped.3dmap",
             "mimeType": "application/octet-stream",
-            "buffer": movingai3d(gapped_volume()),
+            "buffer": movingai3d(gapped()),
         },
     )
     page.click("#upload-button")
     page.wait_for_function(f"() => !['', 'demo'].includes({ROOT}.map)")
     map_id = w.attr("map")
-    depth = client.get(f"/maps/{map_id}").json()["depth"]
-    assert depth == GAPPED_SHAPE[2]
+    info = client.get(f"/maps/{map_id}").json()
+    assert (info["height"], info["width"], info["depth"]) == GAPPED_SHAPE
+    depth = info["depth"]
     wait_slice(w, 0, leaves=False)
     slider = page.locator("#slice-z")
     assert (slider.get_attribute("min"), slider.get_attribute("max")) == ("0", str(depth - 1))
