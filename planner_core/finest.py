@@ -40,14 +40,20 @@ rather than kept per cell: a cache measured no faster, the landmark bounds of
 a cell being one cache line away.
 
 In d dimensions (:func:`volume_finest_path`, a
-:class:`~planner_core.grid.VolumeGrid`) the T_W search is, for now, A* on the
-face-connected cells (6-connected voxels) with the exact pair labels of
+:class:`~planner_core.grid.VolumeGrid`, the tests' oracle) the T_W search is A* on
+the face-connected cells (6-connected voxels) with the exact pair labels of
 :class:`LeastObstacleSearch` and the L1 distance times the cheapest cell as
-its heuristic, in one call; its moves through uniform blocks are to come.
+its heuristic, in one call.
 On a :class:`~planner_core.sparse.SparseForest` (:func:`sparse_finest_path`) the
 labels live in hash maps, so the search holds what it touches, not the box: a
 feasible-only A* with keys ``(g + h, -g)`` when the ends share a free component,
-the least-obstacle search with exact pairs when they do not.
+the least-obstacle search with exact pairs when they do not. Both move through
+the free uniform blocks as 2-D's search does (eq. 14: each of a block's cells costs
+the same): a path between two cells of such a block costs its L1 length, so only
+the blocks' surface cells (and the two ends) are vertices; from a cell the moves are
+its face steps that stay off the inside of its block, a straight crossing to the
+block's far cell along each axis, and, in the goal's block, one move to the goal.
+Every such path is walked a cell at a time when the path is made (:func:`_walked`).
 """
 
 from __future__ import annotations
@@ -833,17 +839,25 @@ def _component_at(cell, cells):
 
 
 @numba.njit(cache=True, inline="always")
-def _cost_of(cell, cells):
-    """A cell's ``(infeasible, units)`` on a sparse map: down from its tile root through the
-    explicit mixed nodes holding it, to the uniform node that does (explicit or not)."""
+def _uniform_of(cell, cells):
+    """The uniform node holding a cell on a sparse map: its depth and one cell's
+    ``(infeasible, units)``; down from the tile root through the explicit mixed nodes
+    holding the cell, to the uniform node that does (explicit or not)."""
     for depth in range(cells.levels + 1):
         node = _holding_node(cell, depth, cells)
         at = np.searchsorted(cells.nodes, node)
         if at == cells.nodes.shape[0] or cells.nodes[at] != node:
-            break
+            return depth, cells.default_k, cells.default_u
         if not cells.mixed[at]:
-            return cells.cell_k[at], cells.cell_u[at]
-    return cells.default_k, cells.default_u
+            return depth, cells.cell_k[at], cells.cell_u[at]
+    return cells.levels, cells.default_k, cells.default_u
+
+
+@numba.njit(cache=True, inline="always")
+def _cost_of(cell, cells):
+    """A cell's ``(infeasible, units)`` on a sparse map (:func:`_uniform_of`)."""
+    _, k, u = _uniform_of(cell, cells)
+    return k, u
 
 
 @numba.njit(cache=True, nogil=True)
@@ -867,7 +881,7 @@ def _sparse_begin(cells, source, feasible_only):
 def _sparse_advance(cells, target, feasible_only, budget, labels, keys, items, size):
     """Settle up to ``budget`` cells; return the state (RUNNING, FOUND or EXHAUSTED), the
     cells settled and the heap (its arrays may have grown)."""
-    best_k, best_u, pred, closed = labels
+    best_k, best_u, _, closed = labels
     shape = cells.shape
     strides = cells.strides
     ndim = len(shape)
@@ -879,6 +893,9 @@ def _sparse_advance(cells, target, feasible_only, budget, labels, keys, items, s
     # units); for a feasible goal, one for a feasible cell outside its free component.
     goal_k = 0 if feasible_only else min(_cost_of(target, cells)[0], 1)
     goal_component = _component_at(target, cells)
+    lo = np.empty(ndim, dtype=np.int64)
+    hi = np.empty(ndim, dtype=np.int64)
+    there = np.empty(ndim, dtype=np.int64)
     settled = 0
     while size > 0 and settled < budget:
         _, _, v, size = heap_pop(keys, items, size)
@@ -888,11 +905,20 @@ def _sparse_advance(cells, target, feasible_only, budget, labels, keys, items, s
         settled += 1
         if v == target:
             return FOUND, settled, keys, items, size
-        if size + 2 * ndim > items.shape[0]:
-            keys, items = heap_reserve(keys, items, size, 2 * ndim)
+        if size + 4 * ndim + 1 > items.shape[0]:
+            keys, items = heap_reserve(keys, items, size, 4 * ndim + 1)
         _unravel(v, strides, here)
         distance = _l1(here, goal)
         vk, vu = best_k[v], best_u[v]
+        # The free uniform block holding v (eq. 14: every cell costs one cell's units).
+        depth, block_k, block_u = _uniform_of(v, cells)
+        side = 1 << (cells.levels - depth)
+        crossing = block_k == 0 and side > 2
+        holds_goal = crossing
+        for axis in range(ndim):
+            lo[axis] = here[axis] - here[axis] % side
+            hi[axis] = min(lo[axis] + side, shape[axis]) - 1
+            holds_goal = holds_goal and lo[axis] <= goal[axis] <= hi[axis]
         for axis in range(ndim):
             for step in (-1, 1):
                 along = here[axis] + step
@@ -901,24 +927,73 @@ def _sparse_advance(cells, target, feasible_only, budget, labels, keys, items, s
                 w = v + step * strides[axis]
                 if w in closed:
                     continue
+                if crossing and w != target and _inside(here, axis, along, lo, hi):
+                    continue  # the block's inside is crossed in one move, below
                 ck, cu = _cost_of(w, cells)
                 if feasible_only and ck > 0:
                     continue
-                wk, wu = vk + ck, vu + cu
-                if w in best_k and (best_k[w] < wk or (best_k[w] == wk and best_u[w] <= wu)):
-                    continue
-                best_k[w], best_u[w], pred[w] = wk, wu, v
                 ahead = _steps_after(distance, along, here[axis], goal[axis])
-                if feasible_only:
-                    size = heap_push(keys, items, size, wu + cells.unit_floor * ahead, -wu, w)
-                else:
-                    if goal_k:
-                        obstacles = 1 if w != target else 0
-                    else:
-                        obstacles = int(ck == 0 and _component_at(w, cells) != goal_component)
-                    units_ahead = cells.unit_floor * max(ahead - obstacles, 0)
-                    size = heap_push(keys, items, size, wk + obstacles, wu + units_ahead, w)
+                size = _relax(
+                    w, v, vk + ck, vu + cu, ck, ahead, feasible_only, goal_k, goal_component,
+                    target, cells, labels, keys, items, size,
+                )  # fmt: skip
+        if not crossing:
+            continue
+        # Across the block: to the far cell of each line through v, and straight to the goal
+        # when the block holds it; a path inside a uniform block costs its L1 length.
+        for axis in range(ndim):
+            for end in (lo[axis], hi[axis]):
+                steps = abs(end - here[axis])
+                if steps < 2:
+                    continue
+                w = v + (end - here[axis]) * strides[axis]
+                if w in closed:
+                    continue
+                for a in range(ndim):
+                    there[a] = here[a]
+                there[axis] = end
+                size = _relax(
+                    w, v, vk, vu + steps * block_u, 0, _l1(there, goal), feasible_only, goal_k,
+                    goal_component, target, cells, labels, keys, items, size,
+                )  # fmt: skip
+        if holds_goal and distance >= 2 and target not in closed:
+            size = _relax(
+                target, v, vk, vu + distance * block_u, 0, 0, feasible_only, goal_k,
+                goal_component, target, cells, labels, keys, items, size,
+            )  # fmt: skip
     return (RUNNING if size > 0 else EXHAUSTED), settled, keys, items, size
+
+
+@numba.njit(cache=True, inline="always")
+def _inside(here, axis, along, lo, hi):
+    """Whether the face neighbour of ``here`` at ``along`` on ``axis`` is inside the block
+    ``lo..hi``, off its surface."""
+    for a in range(here.shape[0]):
+        position = along if a == axis else here[a]
+        if position <= lo[a] or position >= hi[a]:
+            return False
+    return True
+
+
+@numba.njit(cache=True, inline="always")
+def _relax(
+    w, v, wk, wu, ck, ahead, feasible_only, goal_k, goal_component, target, cells, labels,
+    keys, items, size,
+):  # fmt: skip
+    """Label ``w`` from ``v`` at ``(wk, wu)`` unless it has a label as good; push it with
+    its estimate (``ahead``: L1 steps to the goal; ``ck``: w's own obstacle count)."""
+    best_k, best_u, pred, _ = labels
+    if w in best_k and (best_k[w] < wk or (best_k[w] == wk and best_u[w] <= wu)):
+        return size
+    best_k[w], best_u[w], pred[w] = wk, wu, v
+    if feasible_only:
+        return heap_push(keys, items, size, wu + cells.unit_floor * ahead, -wu, w)
+    if goal_k:
+        obstacles = 1 if w != target else 0
+    else:
+        obstacles = int(ck == 0 and _component_at(w, cells) != goal_component)
+    units_ahead = cells.unit_floor * max(ahead - obstacles, 0)
+    return heap_push(keys, items, size, wk + obstacles, wu + units_ahead, w)
 
 
 class SparseFinestSearch:
@@ -926,8 +1001,10 @@ class SparseFinestSearch:
 
     When both ends lie in one free component (:class:`~planner_core.sparse.SparseFeasibility`)
     the optimum is feasible (Cor. ``cor:epsFeasibleFRP``): a feasible-only A* with keys
-    ``(g + h, -g)``; otherwise the least-obstacle search with exact pairs.
-    :meth:`advance` settles up to a budget of cells and says RUNNING or FOUND.
+    ``(g + h, -g)``; otherwise the least-obstacle search with exact pairs. Free uniform
+    blocks are crossed in one move (see the module's notes), so a block costs the search
+    its surface, not its volume. :meth:`advance` settles up to a budget of cells and says
+    RUNNING or FOUND.
     """
 
     def __init__(self, costs: SparseCosts, start: tuple[int, ...], goal: tuple[int, ...]) -> None:
@@ -972,9 +1049,37 @@ class SparseFinestSearch:
     def path(self) -> Path:
         """The optimum, once FOUND."""
         best_k, best_u, pred, _ = self.labels
-        chain = predecessor_chain(pred, self.target)
+        chain = _walked(predecessor_chain(pred, self.target), self.cells.strides)
         nodes = forest_cell_nodes(chain, self.costs.sparse.shape, self.costs.sparse.forest)
         return Path.of(nodes, _label_of(best_k, best_u, self.target), self.costs)
+
+
+@numba.njit(cache=True, nogil=True)
+def _walked(chain, strides):
+    """A search's chain of cells, each move across a uniform block (a straight line, or a
+    monotone walk to the goal) walked a face step at a time, axis by axis."""
+    ndim = strides.shape[0]
+    a = np.empty(ndim, dtype=np.int64)
+    b = np.empty(ndim, dtype=np.int64)
+    total = 1
+    for k in range(1, chain.shape[0]):
+        _unravel(chain[k - 1], strides, a)
+        _unravel(chain[k], strides, b)
+        total += _l1(a, b)
+    walked = np.empty(total, dtype=np.int64)
+    walked[0] = chain[0]
+    n = 1
+    for k in range(1, chain.shape[0]):
+        _unravel(chain[k - 1], strides, a)
+        _unravel(chain[k], strides, b)
+        cell = chain[k - 1]
+        for axis in range(ndim):
+            step = strides[axis] if b[axis] > a[axis] else -strides[axis]
+            for _ in range(abs(b[axis] - a[axis])):
+                cell += step
+                walked[n] = cell
+                n += 1
+    return walked
 
 
 @numba.njit(cache=True, nogil=True)

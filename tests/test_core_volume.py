@@ -48,6 +48,13 @@ def _occupancy(shape: tuple[int, ...], seed: int, free: float = 0.5) -> np.ndarr
     return occ
 
 
+def _assert_face_path(path, start: tuple[int, ...], goal: tuple[int, ...]) -> None:
+    """A T_W path: unit cells from start to goal, each a face neighbour of the last."""
+    steps = np.abs(np.diff(path.blocks[:, :-1], axis=0)).sum(axis=1)
+    assert (steps == 1).all() and (path.blocks[:, -1] == 1).all()
+    assert tuple(path.blocks[0, :-1]) == start and tuple(path.blocks[-1, :-1]) == goal
+
+
 def _blocks(leaves: np.ndarray, grid: VolumeGrid) -> list[tuple[int, ...]]:
     corners, sizes = forest_blocks(leaves, grid.forest)
     return [
@@ -415,7 +422,8 @@ def test_sparse_costs_searches_and_loop_are_the_dense_ones(shape, default):
         start, goal = (tuple(int(rng.integers(0, n)) for n in shape) for _ in range(2))
         path, settled = sparse_finest_path(costs, start, goal)
         assert path.cost == pytest.approx(ref.reference_finest_cost(cell_costs, start, goal))
-        assert path.feasible == (path.cost < costs.big_m) and settled >= len(path.nodes)
+        assert path.feasible == (path.cost < costs.big_m) and settled > 0
+        _assert_face_path(path, start, goal)
         refinements = list(
             volume_refinements(sparse, sparse_thresholds(sparse), costs, start, goal)
         )
@@ -608,3 +616,32 @@ def test_an_infeasible_sparse_problem_says_which_end_is_at_fault():
         assert (last.infeasibility.end, last.infeasibility.reason) == (end, reason)
     feasible = list(volume_refinements(sparse, thresholds, costs, (1, 1, 1), (2, 2, 2)))[-1]
     assert feasible.path.feasible and feasible.infeasibility is None
+
+
+@pytest.mark.parametrize(
+    ("start", "goal"),
+    [
+        ((10, 2, 2), (54, 3, 3)),  # around the wall, through its hole
+        ((5, 40, 20), (50, 10, 30)),
+        ((0, 0, 0), (63, 63, 63)),  # corner to corner, the hole on the way
+        ((20, 20, 20), (21, 28, 17)),  # both inside one free block
+    ],
+)
+def test_the_sparse_search_crosses_uniform_blocks_in_one_move(start, goal):
+    """Inside a free uniform block every path between two cells costs its L1 length, so
+    the sparse T_W search settles the blocks' surfaces (and the ends), crossing each block
+    in one move: the cell-by-cell A*'s optimum, on a fraction of its cells."""
+    occ = np.zeros((64, 64, 64))
+    occ[32, :, :] = 1.0
+    occ[32, 60:, 60:] = 0.0
+    cells = np.argwhere(occ > 0)
+    blocks = np.column_stack([cells, np.zeros(len(cells), dtype=np.int64)])
+    sparse = sparse_forest(blocks, np.ones(len(cells)), 0.0, occ.shape)
+    path, settled = sparse_finest_path(sparse_costs(sparse, PARAMS), start, goal)
+    grid = make_volume(occ)
+    cell_path, cell_settled = volume_finest_path(
+        volume_block_costs(grid, PARAMS), grid, start, goal
+    )
+    assert path.feasible and path.exact_cost == cell_path.exact_cost
+    _assert_face_path(path, start, goal)
+    assert settled * 4 < cell_settled
