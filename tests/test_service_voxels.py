@@ -25,6 +25,7 @@ from voxel_maps import gapped, movingai3d, voxel_optimum
 from app.settings import Settings
 from mapio import DEFAULT_MAX_BLOCKS, DEFAULT_MAX_VOXELS, read_voxel_map
 from planner_core import CostParameters
+from planner_core.sparse import prepare_sparse, sparse_costs
 
 SHAPE = (40, 24, 20)
 START, GOAL = (2, 3, 4), (37, 20, 15)
@@ -124,17 +125,20 @@ def test_the_stream_refines_to_the_scipyvoxel_optimum(client: Client, walled: di
 
 def test_trees_come_first_where_the_finest_search_is_long(client: Client) -> None:
     """Abstract paths on growing trees, then T_W's optimum; the first feasible one well
-    before it, on a tree of far fewer vertices than the map's cells."""
-    info = _upload(client, movingai3d(gapped()), "gapped.3dmap")
-    start, goal = (0, 0, 0), (63, 0, 0)
+    before it, on a tree of far fewer vertices than the map's cells: a 96 x 96 x 48 box
+    walled at x = 48 but for a gap in its far corner, from one side to the other."""
+    blocked = np.zeros((96, 96, 48), dtype=bool)
+    blocked[48, :88, :] = blocked[48, 88:, :40] = True
+    info = _upload(client, movingai3d(blocked), "detour.3dmap")
+    start, goal = (0, 0, 0), (95, 0, 0)
     refinements = _refinements(_stream(client, info["id"], start, goal))
     kinds = [r["tree"]["kind"] for r in refinements]
     assert kinds[0] == "T_beta" and kinds[-1] == "T_W" and "refined" in kinds
     costs = [r["cost"] for r in refinements]
     assert costs == sorted(costs, reverse=True)
     first = next(r for r in refinements if r["feasible"])
-    assert not first["optimal"] and first["vertices"] < 64 * 64 * 32 // 10
-    assert refinements[-1]["cost"] == pytest.approx(voxel_optimum(gapped(), start, goal), rel=1e-9)
+    assert not first["optimal"] and first["vertices"] < blocked.size // 100
+    assert refinements[-1]["cost"] == pytest.approx(voxel_optimum(blocked, start, goal), rel=1e-9)
     _assert_voxel_path(refinements[-1]["path"], start, goal)
 
 
@@ -320,3 +324,17 @@ def test_the_voxel_limits_default_to_mapios() -> None:
         DEFAULT_MAX_VOXELS,
         DEFAULT_MAX_BLOCKS,
     )
+
+
+def test_a_voxel_map_counts_its_tables_against_the_prepared_budget(
+    client: Client, walled: dict
+) -> None:
+    """QTREE_MAX_PREPARED_BYTES counts a voxel map by its blocks on disk and the tables a
+    planner process holds of it in memory (each prepares it in its own)."""
+    planning = client.app.state.planning
+    key = planning.store.get(walled["id"]).key
+    voxels = read_voxel_map(movingai3d(_walled()), max_voxels=None, max_blocks=None)
+    prepared = prepare_sparse(voxels.blocks, voxels.probabilities, voxels.default, voxels.shape)
+    tables = prepared.nbytes + sparse_costs(prepared.forest, CostParameters()).nbytes
+    on_disk = planning.files.voxels_path(key).stat().st_size
+    assert planning.prepared[key] == on_disk + tables

@@ -104,7 +104,8 @@ def error_of(item: Item, location: Location, retry_after: int) -> Exception:
 
 
 class PreparedMaps(LRUCache[str, int]):
-    """The maps prepared on disk and their bytes, within a byte budget, least recently used out.
+    """The maps prepared on disk and their bytes, within a byte budget, least recently used out
+    (a voxel map counts its blocks on disk and the tables a planner process holds of it).
 
     A map that jobs are using (or waiting for) is refreshed before one is
     dropped, so one goes only when every other is gone; a job whose map was

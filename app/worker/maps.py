@@ -120,6 +120,11 @@ class Volume:
         default_factory=lambda: LRUCache(LOADED_COST_TABLES)
     )
 
+    @property
+    def nbytes(self) -> int:
+        """Memory held in this process: the prepared tables and the cost tables made."""
+        return self.prepared.nbytes + sum(table.nbytes for table in self.costs.values())
+
     def slice_at(self, z: int) -> np.ndarray:
         """p(occupied) of the voxels at height ``z``, as a grid: row x, column y."""
         forest = self.prepared.forest
@@ -313,10 +318,10 @@ class LoadedMaps:
 
     def prepare(self, key: str, volume: bool = False) -> int:
         """Prepare a map from its grid file (unless prepared already), or a voxel map from its
-        blocks (``volume``); return its bytes on disk."""
+        blocks (``volume``); return its bytes on disk (a voxel map's: its blocks, and the
+        tables each planner process holds of it in memory)."""
         if volume:
-            self.volume(key)
-            return self.files.nbytes(key)
+            return self.files.nbytes(key) + self.volume(key).nbytes
         if not self.files.is_prepared(key):
             pmap = prepare_map(np.load(self.files.grid_path(key), mmap_mode="r"))
             write_arrays(self.files.map_folder(key), pmap.to_arrays())
