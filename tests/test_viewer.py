@@ -864,9 +864,13 @@ def test_a_voxel_map_shows_a_slice_its_leaves_and_the_paths_projection(
     grey = slice_grey(client, map_id, 0)
     on_path = projection(tree_path, GAPPED_SHAPE)
     shaded = [
-        (x, y)
+        (x + i, y + j)
         for (x, y, low, size), obstacle in leaves.items()
-        if obstacle and size == 1 and crosses(low, size, 0) and (x, y) not in on_path
+        if obstacle and crosses(low, size, 0)
+        # a unit leaf's voxel, or a larger one's off its outline; inside the box
+        for i in (range(size) if size == 1 else range(1, size - 1))
+        for j in (range(size) if size == 1 else range(1, size - 1))
+        if x + i < GAPPED_SHAPE[0] and y + j < GAPPED_SHAPE[1] and (x + i, y + j) not in on_path
     ]
     assert len(shaded) > 10
     *rgb, alpha = OBSTACLE_RGBA
