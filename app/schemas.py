@@ -297,7 +297,10 @@ class MapFileUpload(BaseModel):
     alone (p = 1 - shade, dark is occupied); a ``nav_msgs/OccupancyGrid`` as
     JSON (its rows run from the bottom: they are flipped); a Moving AI ``.map``;
     a NumPy ``.npy`` 2-D array (floats in [0, 1], booleans, or integers 0/1).
-    Row 0 of the stored grid is always the top row of the picture.
+    Row 0 of the stored grid is always the top row of the picture. A 3-D voxel map
+    (a Moving AI ``.3dmap``, an OctoMap ``.ot`` with its probabilities or ``.bt``) is
+    kept as its blocks, voxel ``(x, y, z)`` as the file numbers it; ``unknown`` is
+    then the p(occupied) of space an OctoMap never observed.
     """
 
     model_config = ConfigDict(
@@ -452,7 +455,8 @@ class MapInfo(BaseModel):
     )
     source_format: SourceFormat = Field(
         description="How the map was read: json (the JSON body of POST /maps), "
-        "ros_map_server (image + YAML), occupancy_grid_json, image, movingai or npy.",
+        "ros_map_server (image + YAML), occupancy_grid_json, image, movingai or npy; a "
+        "voxel map movingai3d, octomap_ot or octomap_bt.",
     )
     created_at: datetime = Field(description="When the map was stored (UTC).")
     prepared: bool = Field(
