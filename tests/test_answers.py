@@ -13,10 +13,19 @@ from hypothesis import strategies as st
 from strategies import cells, grids
 
 from app import answers
-from app.schemas import Block, NavPathStreamRefinement, PathShape, Plan, StreamRefinement
-from mapio import WorldFrame
-from planner_core import AnytimePlanner, PlanningProblem, prepare_map
+from app.schemas import (
+    Block,
+    NavPathStreamRefinement,
+    PathShape,
+    Plan,
+    StreamRefinement,
+    VoxelBlock,
+)
+from mapio import VoxelFrame, WorldFrame
+from planner_core import AnytimePlanner, CostParameters, PlanningProblem, prepare_map
+from planner_core.anytime import VolumePlanner, volume_tree_refinement
 from planner_core.paths import waypoint_indices
+from planner_core.sparse import prepare_sparse, sparse_costs
 
 FRAMES = [
     None,
@@ -92,3 +101,50 @@ def test_a_nav_path_has_a_pose_at_each_block_s_centre() -> None:
     sent = NavPathStreamRefinement.model_validate_json(event)
     positions = [(p.pose.position.x, p.pose.position.y) for p in sent.path.poses]
     assert positions == [(b["x"], b["y"]) for b in _blocks(optimum.path.blocks, frame)]
+
+
+@pytest.mark.parametrize(
+    "frame", [None, VoxelFrame(0.1, (-2.0, 0.35, -0.07), (12, 10, 9))], ids=["no frame", "frame"]
+)
+@pytest.mark.parametrize("waypoints", [False, True])
+def test_every_voxel_refinement_s_path_is_its_blocks_as_models_would_send_them(
+    frame: VoxelFrame | None, waypoints: bool
+) -> None:
+    """The hand-written JSON of a voxel map's paths, octree blocks and cells, is what
+    **VoxelBlock** models send (centres through the model's own rounding)."""
+    blocked = np.zeros((12, 10, 9), dtype=bool)
+    blocked[6, :8, :] = True
+    cells = np.argwhere(blocked)
+    blocks = np.column_stack([cells, np.zeros(len(cells), dtype=np.int64)])
+    prepared = prepare_sparse(blocks, np.ones(len(cells)), 0.0, blocked.shape)
+    costs = sparse_costs(prepared.forest, CostParameters())
+    ends = (0, 0, 0), (11, 0, 0)
+    planner = VolumePlanner(prepared.forest, prepared.thresholds, costs, *ends)
+    refinements = [
+        volume_tree_refinement(prepared.forest, prepared.thresholds, costs, *ends, beta)
+        for beta in (0.5, 2.0)
+    ] + [r for r in planner.steps() if r is not None]
+    assert any(r.path.blocks[:, 3].max() > 1 for r in refinements)  # octree blocks too
+    shape = PathShape(waypoints=waypoints)
+    for seq, ref in enumerate(refinements, start=1):
+        path = ref.path.blocks
+        if waypoints:
+            path = path[waypoint_indices(path)]
+        centres = [None] * len(path) if frame is None else frame.block_centres(path).tolist()
+        expected = [
+            json.loads(VoxelBlock(voxel=tuple(b[:3]), size=b[3], centre=c).model_dump_json())
+            for b, c in zip(path.tolist(), centres, strict=True)
+        ]
+        event = answers.stream_refinement_json(ref, frame, 1, seq, 1.0, shape)
+        assert json.loads(event)["path"] == expected
+        assert StreamRefinement.model_validate_json(event).model_dump(mode="json") == json.loads(
+            event
+        )
+        if frame is not None:
+            nav = answers.plan_json(
+                ref, frame, 1, PathShape(format="nav_path", waypoints=waypoints)
+            )
+            poses = json.loads(nav)["path"]["poses"]
+            assert [[p["pose"]["position"][a] for a in "xyz"] for p in poses] == [
+                e["centre"] for e in expected
+            ]
