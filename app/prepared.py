@@ -43,9 +43,13 @@ GRID_FILE = "grid.npy"
 """The occupancy grid as uploaded, which a planner process prepares from."""
 
 VOXELS_FILE = "voxels.npy"
-"""A voxel map's blocks as uploaded (:meth:`mapio.VoxelMap.to_table`), in place of the grid:
-each planner process prepares it in its memory (:class:`planner_core.sparse.SparseMap`, about
-a second for Moving AI's A1), so nothing else is written for it."""
+"""A voxel map's blocks as uploaded (:meth:`mapio.VoxelMap.to_table`), in place of the grid,
+which a planner process prepares from."""
+
+_VOLUME_DIR = "volume-1"
+"""A voxel map's prepared tables (:meth:`planner_core.sparse.SparseMap.to_arrays`); its cost
+tables (:meth:`planner_core.sparse.SparseCosts.to_arrays`) sit beside them, named as a
+grid's are."""
 
 IMAGE_FILE = "image.png"
 """The grid as a grey picture (:func:`mapio.render.occupancy_png`), made on first request."""
@@ -141,6 +145,10 @@ class PreparedFiles:
     def voxels_path(self, key: str) -> Path:
         return self.folder(key) / VOXELS_FILE
 
+    def volume_folder(self, key: str) -> Path:
+        """A voxel map's prepared tables (voxel maps have version 1 only)."""
+        return self.folder(key) / _VOLUME_DIR
+
     def map_folder(self, key: str, map_id: str = "", version: int = 1) -> Path:
         """The prepared map's arrays at a version (1, or one :meth:`written_version` lists)."""
         return self._version_folder(key, map_id, version) / _MAP_DIR
@@ -195,9 +203,8 @@ class PreparedFiles:
         )
 
     def is_prepared(self, key: str) -> bool:
-        """Whether a map's prepared arrays are here (a voxel map's blocks: see
-        :data:`VOXELS_FILE`)."""
-        return self.map_folder(key).is_dir() or self.voxels_path(key).is_file()
+        """Whether a map's (or a voxel map's) prepared arrays are here."""
+        return self.map_folder(key).is_dir() or self.volume_folder(key).is_dir()
 
     def image_path(self, key: str, map_id: str, version: int, z: int | None = None) -> Path:
         """A version's picture; a voxel map's slice at ``z`` (voxel maps have version 1)."""
@@ -266,7 +273,7 @@ class PreparedFiles:
         prepared = [p for p in folders if self.is_prepared(p.name)]
 
         def prepared_at(folder: Path) -> float:
-            marks = (folder / _MAP_DIR, folder / VOXELS_FILE)
+            marks = (folder / _MAP_DIR, folder / _VOLUME_DIR)
             return next(mark for mark in marks if mark.exists()).stat().st_mtime
 
         return [p.name for p in sorted(prepared, key=prepared_at)]

@@ -23,10 +23,12 @@ sorted by id, and tables over them are indexed by position (``np.searchsorted``)
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
+from planner_core.arrays import stored_array
 from planner_core.costs import CostParameters, cell_tables, cost_quantum
 from planner_core.errors import InvalidInputError
 from planner_core.feasibility import mixed_blocks
@@ -286,6 +288,61 @@ class SparseMap:
     def nbytes(self) -> int:
         return self.forest.nbytes + self.thresholds.nbytes
 
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """The map as named arrays (scalars as small arrays), for :meth:`from_arrays`; the
+        map's own arrays, not copies."""
+        forest, thresholds = self.forest, self.thresholds
+        return {
+            "shape": np.array(forest.shape, dtype=np.int64),
+            "default": np.array([forest.default]),
+            "nodes": forest.nodes,
+            "value": forest.value,
+            "delta_i_y": forest.delta_i_y,
+            "delta_i_x": forest.delta_i_x,
+            "beta_star": thresholds.beta_star,
+            "node_beta": thresholds.node_beta,
+            "order": thresholds.order,
+            "rank": thresholds.rank,
+            "sorted_finite": thresholds.sorted_finite,
+        }
+
+    @classmethod
+    def from_arrays(cls, arrays: Mapping[str, np.ndarray]) -> SparseMap:
+        """Rebuild a map from :meth:`to_arrays`, without copying (read-only memory maps
+        welcome).
+
+        Raises
+        ------
+        InvalidInputError
+            ``field="arrays"``, if an array is missing or has another dtype or shape than a
+            prepared map's.
+        """
+        try:
+            shape = tuple(int(n) for n in stored_array(arrays, "shape", np.int64, None))
+            nodes = stored_array(arrays, "nodes", np.int64, None)
+            per_node = (nodes.shape[0],)
+            forest = tile_forest(shape)
+            sparse = SparseForest(
+                forest=forest,
+                shape=shape,
+                default=float(stored_array(arrays, "default", np.float64, (1,))[0]),
+                nodes=nodes,
+                value=stored_array(arrays, "value", np.float64, per_node),
+                delta_i_y=stored_array(arrays, "delta_i_y", np.float64, per_node),
+                delta_i_x=stored_array(arrays, "delta_i_x", np.float64, per_node),
+            )
+            thresholds = ExpansionThresholds(
+                beta_star=stored_array(arrays, "beta_star", np.float64, per_node),
+                node_beta=stored_array(arrays, "node_beta", np.float64, per_node),
+                order=stored_array(arrays, "order", np.int32, None),
+                rank=stored_array(arrays, "rank", np.int32, per_node),
+                sorted_finite=stored_array(arrays, "sorted_finite", np.float64, None),
+                layout=forest,
+            )
+        except KeyError as exc:
+            raise InvalidInputError("arrays", f"the array {exc.args[0]!r} is missing") from None
+        return cls(sparse, thresholds)
+
 
 def prepare_sparse(
     blocks: np.ndarray, values: np.ndarray, default: float, shape: tuple[int, ...]
@@ -412,6 +469,62 @@ class SparseCosts:
     def obstacle(self, ids: np.ndarray) -> np.ndarray:
         """Whether each block is an epsilon-obstacle (Prop. ``prop:vEpsAndObs``)."""
         return self.of(ids)[0] > 0
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """The table as named arrays (scalars as small arrays), for :meth:`from_arrays`."""
+        params = self.params
+        return {
+            "infeasible": self.infeasible,
+            "units": self.units,
+            "cell_infeasible": self.cell_infeasible,
+            "cell_units": self.cell_units,
+            "defaults": np.array(
+                [self.default_infeasible, self.default_units, self.unit_floor], dtype=np.int64
+            ),
+            "scales": np.array([self.big_m, self.quantum]),
+            "params": np.array([params.epsilon, params.lambda1, params.lambda2]),
+            "leaves": self.feasibility.leaves,
+            "component": self.feasibility.component,
+        }
+
+    @classmethod
+    def from_arrays(cls, arrays: Mapping[str, np.ndarray], sparse: SparseForest) -> SparseCosts:
+        """Rebuild a table of ``sparse`` from :meth:`to_arrays`, without copying.
+
+        Raises
+        ------
+        InvalidInputError
+            ``field="arrays"``, if an array is missing or has another dtype or shape than a
+            cost table's of that map.
+        """
+        per_node = (sparse.nodes.shape[0],)
+        try:
+            tables = [
+                stored_array(arrays, name, np.int64, per_node)
+                for name in ("infeasible", "units", "cell_infeasible", "cell_units")
+            ]
+            default_infeasible, default_units, unit_floor = (
+                int(v) for v in stored_array(arrays, "defaults", np.int64, (3,))
+            )
+            big_m, quantum = (float(v) for v in stored_array(arrays, "scales", np.float64, (2,)))
+            epsilon, lambda1, lambda2 = stored_array(arrays, "params", np.float64, (3,)).tolist()
+            leaves = stored_array(arrays, "leaves", np.int64, None)
+            feasibility = SparseFeasibility(
+                leaves, stored_array(arrays, "component", np.int64, leaves.shape)
+            )
+        except KeyError as exc:
+            raise InvalidInputError("arrays", f"the array {exc.args[0]!r} is missing") from None
+        return cls(
+            sparse,
+            *tables,
+            default_infeasible=default_infeasible,
+            default_units=default_units,
+            unit_floor=unit_floor,
+            params=CostParameters(epsilon=epsilon, lambda1=lambda1, lambda2=lambda2),
+            big_m=big_m,
+            quantum=quantum,
+            feasibility=feasibility,
+        )
 
 
 def sparse_costs(sparse: SparseForest, params: CostParameters) -> SparseCosts:

@@ -22,10 +22,11 @@ from test_service_maps import Client, assert_invalid, assert_problem, serve
 from test_service_plans import parse_sse
 from voxel_maps import gapped, movingai3d, voxel_optimum
 
+from app.prepared import read_arrays
 from app.settings import Settings
 from mapio import DEFAULT_MAX_BLOCKS, DEFAULT_MAX_VOXELS, read_voxel_map
 from planner_core import CostParameters
-from planner_core.sparse import prepare_sparse, sparse_costs
+from planner_core.sparse import SparseCosts, SparseMap, prepare_sparse, sparse_costs
 
 SHAPE = (40, 24, 20)
 START, GOAL = (2, 3, 4), (37, 20, 15)
@@ -326,15 +327,27 @@ def test_the_voxel_limits_default_to_mapios() -> None:
     )
 
 
-def test_a_voxel_map_counts_its_tables_against_the_prepared_budget(
+def test_a_voxel_map_is_prepared_once_into_files_every_process_maps(
     client: Client, walled: dict
 ) -> None:
-    """QTREE_MAX_PREPARED_BYTES counts a voxel map by its blocks on disk and the tables a
-    planner process holds of it in memory (each prepares it in its own)."""
+    """Its tables and default cost table are written beside its blocks, as a grid's are, and
+    read back bit for bit; QTREE_MAX_PREPARED_BYTES counts those files."""
     planning = client.app.state.planning
     key = planning.store.get(walled["id"]).key
+    files = planning.files
     voxels = read_voxel_map(movingai3d(_walled()), max_voxels=None, max_blocks=None)
     prepared = prepare_sparse(voxels.blocks, voxels.probabilities, voxels.default, voxels.shape)
-    tables = prepared.nbytes + sparse_costs(prepared.forest, CostParameters()).nbytes
-    on_disk = planning.files.voxels_path(key).stat().st_size
-    assert planning.prepared[key] == on_disk + tables
+    costs = sparse_costs(prepared.forest, CostParameters())
+    mapped = SparseMap.from_arrays(read_arrays(files.volume_folder(key)))
+    mapped_costs = SparseCosts.from_arrays(
+        read_arrays(files.costs_folder(key, CostParameters())), mapped.forest
+    )
+    for name, array in {**prepared.to_arrays(), **costs.to_arrays()}.items():
+        stored = {**mapped.to_arrays(), **mapped_costs.to_arrays()}[name]
+        np.testing.assert_array_equal(stored, array, err_msg=name)
+    written = [
+        files.voxels_path(key),
+        *files.volume_folder(key).iterdir(),
+        *files.costs_folder(key, CostParameters()).iterdir(),
+    ]
+    assert planning.prepared[key] == sum(path.stat().st_size for path in written)

@@ -38,7 +38,7 @@ from mapio.render import occupancy_png
 from planner_core import AnytimePlanner, Termination, plan_steps
 from planner_core.anytime import VolumePlanner, volume_tree_refinement
 from planner_core.replanning import optimum_holds
-from planner_core.sparse import SparseCosts, SparseMap
+from planner_core.sparse import SparseCosts, SparseForest, SparseMap
 
 __all__ = ["JobState", "PlanOverTimeError", "TooManyLeavesError", "steps"]
 
@@ -164,8 +164,7 @@ def _stream(job: StreamJob, maps: LoadedMaps, state: JobState) -> Steps:
 
 def _volume_of(job: StreamJob | PlanJob, maps: LoadedMaps) -> tuple[SparseMap, SparseCosts]:
     """A voxel map's prepared tables, and its cost table of the job's parameters."""
-    volume = maps.volume(job.key)
-    return volume.prepared, volume.cost_table(job.problem.params)
+    return maps.volume(job.key), maps.volume_costs(job.key, job.problem.params)
 
 
 def _volume_planner(
@@ -269,11 +268,18 @@ def _write_version(job: WriteVersionJob, maps: LoadedMaps) -> Steps:
     yield Answer(0 if version is None else version)
 
 
+def _voxel_slice(forest: SparseForest, z: int) -> np.ndarray:
+    """p(occupied) of the voxels at height ``z``, as a grid: row x, column y."""
+    X, Y, _ = forest.shape
+    x, y = np.indices((X, Y)).reshape(2, -1)
+    return forest.occupancy_at(np.column_stack([x, y, np.full(x.size, z)])).reshape(X, Y)
+
+
 def _image(job: ImageJob, maps: LoadedMaps) -> Steps:
     if job.z is not None:
         path = maps.files.image_path(job.map.key, job.map.map_id, 1, job.z)
         if not path.exists():
-            write_file(path, occupancy_png(maps.volume(job.key).slice_at(job.z)))
+            write_file(path, occupancy_png(_voxel_slice(maps.volume(job.key).forest, job.z)))
         yield Answer(str(path))
         return
     held = maps.at(job.map)

@@ -3,7 +3,9 @@
 Prepared maps and cost tables come from :class:`app.prepared.PreparedFiles`
 as read-only memory maps, so processes share them through the page cache.
 A cost table is cached here only (the maps are opened without planner_core's
-own table cache) and on disk, where it is written once.
+own table cache) and on disk, where it is written once. A voxel map
+(:meth:`LoadedMaps.volume`) is the same: its sparse tables and cost tables
+written once from its blocks, then mapped by every process.
 
 A patched map (version 2 and later, :class:`app.protocol.MapVersion`) lives
 in this process only: version 1 mapped from disk once more, copy-on-write and
@@ -48,7 +50,6 @@ __all__ = [
     "LOADED_MAPS",
     "LoadedMaps",
     "Versioned",
-    "Volume",
     "cost_table",
 ]
 
@@ -111,35 +112,6 @@ class Versioned:
         return since
 
 
-@dataclass
-class Volume:
-    """A voxel map prepared in this process, with the cost tables it has made for it."""
-
-    prepared: SparseMap
-    costs: LRUCache[CostParameters, SparseCosts] = field(
-        default_factory=lambda: LRUCache(LOADED_COST_TABLES)
-    )
-
-    @property
-    def nbytes(self) -> int:
-        """Memory held in this process: the prepared tables and the cost tables made."""
-        return self.prepared.nbytes + sum(table.nbytes for table in self.costs.values())
-
-    def slice_at(self, z: int) -> np.ndarray:
-        """p(occupied) of the voxels at height ``z``, as a grid: row x, column y."""
-        forest = self.prepared.forest
-        X, Y, _ = forest.shape
-        x, y = np.indices((X, Y)).reshape(2, -1)
-        voxels = np.column_stack([x, y, np.full(x.size, z)])
-        return forest.occupancy_at(voxels).reshape(X, Y)
-
-    def cost_table(self, params: CostParameters) -> SparseCosts:
-        table = self.costs.get(params)
-        if table is None:
-            table = self.costs[params] = sparse_costs(self.prepared.forest, params)
-        return table
-
-
 class LoadedMaps:
     """The prepared maps and cost tables a process has mapped, its patched maps, and the
     voxel maps it has prepared."""
@@ -149,17 +121,35 @@ class LoadedMaps:
         self._maps: LRUCache[str, PlanningMap] = LRUCache(LOADED_MAPS)
         self._costs: LRUCache[tuple[str, CostParameters], BlockCosts] = LRUCache(LOADED_COST_TABLES)
         self._patched: LRUCache[str, Versioned] = LRUCache(LOADED_MAPS)
-        self._volumes: LRUCache[str, Volume] = LRUCache(LOADED_MAPS)
+        self._volumes: LRUCache[str, SparseMap] = LRUCache(LOADED_MAPS)
+        self._volume_costs: LRUCache[tuple[str, CostParameters], SparseCosts] = LRUCache(
+            LOADED_COST_TABLES
+        )
 
-    def volume(self, key: str) -> Volume:
-        """A voxel map prepared from its blocks file (here, once per process), with the cost
-        table of the default parameters."""
+    def volume(self, key: str) -> SparseMap:
+        """A voxel map's prepared tables, mapped from the prepared files (made from its
+        blocks and written there first, when no process has yet)."""
         held = self._volumes.get(key)
         if held is None:
-            shape, blocks, values, default = table_blocks(np.load(self.files.voxels_path(key)))
-            held = self._volumes[key] = Volume(prepare_sparse(blocks, values, default, shape))
-            held.cost_table(CostParameters())
+            folder = self.files.volume_folder(key)
+            if not folder.is_dir():
+                table = np.load(self.files.voxels_path(key))
+                shape, blocks, values, default = table_blocks(table)
+                write_arrays(folder, prepare_sparse(blocks, values, default, shape).to_arrays())
+            held = self._volumes[key] = SparseMap.from_arrays(read_arrays(folder))
         return held
+
+    def volume_costs(self, key: str, params: CostParameters) -> SparseCosts:
+        """A voxel map's cost table of ``params``: mapped from disk, or made once and written."""
+        table = self._volume_costs.get((key, params))
+        if table is None:
+            forest = self.volume(key).forest
+            folder = self.files.costs_folder(key, params)
+            if not folder.is_dir():
+                write_arrays(folder, sparse_costs(forest, params).to_arrays())
+            table = SparseCosts.from_arrays(read_arrays(folder), forest)
+            self._volume_costs[(key, params)] = table
+        return table
 
     def at(self, ref: MapVersion) -> Versioned:
         """The map at ``ref.version`` or later (this process's latest), patches applied."""
@@ -318,10 +308,10 @@ class LoadedMaps:
 
     def prepare(self, key: str, volume: bool = False) -> int:
         """Prepare a map from its grid file (unless prepared already), or a voxel map from its
-        blocks (``volume``); return its bytes on disk (a voxel map's: its blocks, and the
-        tables each planner process holds of it in memory)."""
+        blocks (``volume``); return its bytes on disk."""
         if volume:
-            return self.files.nbytes(key) + self.volume(key).nbytes
+            self.volume_costs(key, CostParameters())
+            return self.files.nbytes(key)
         if not self.files.is_prepared(key):
             pmap = prepare_map(np.load(self.files.grid_path(key), mmap_mode="r"))
             write_arrays(self.files.map_folder(key), pmap.to_arrays())
@@ -357,12 +347,13 @@ class LoadedMaps:
             self._patched.pop(map_id, None)
         else:
             self._unmap(key)
-            self._volumes.pop(key, None)
         gc.collect()  # a finished job's frames may hold the maps in a cycle
         release_memory()
 
     def _unmap(self, key: str) -> None:
         """Drop a content key's prepared map and cost tables (jobs using them keep them)."""
         self._maps.pop(key, None)
-        for cached in [k for k in self._costs if k[0] == key]:
-            del self._costs[cached]
+        self._volumes.pop(key, None)
+        for tables in (self._costs, self._volume_costs):
+            for cached in [k for k in tables if k[0] == key]:
+                del tables[cached]
