@@ -31,7 +31,14 @@ from planner_core.information import information_tables, volume_information_tabl
 from planner_core.numbering import forest_blocks, forest_children, forest_offsets, forest_parents
 from planner_core.qtree import expansion_thresholds
 from planner_core.search import volume_shortest_path
-from planner_core.sparse import sparse_costs, sparse_forest, sparse_thresholds
+from planner_core.sparse import (
+    SparseCosts,
+    SparseMap,
+    prepare_sparse,
+    sparse_costs,
+    sparse_forest,
+    sparse_thresholds,
+)
 from planner_core.trees import MIXED_ON_PATH, TreeKind
 from tests import reference as ref
 
@@ -645,3 +652,30 @@ def test_the_sparse_search_crosses_uniform_blocks_in_one_move(start, goal):
     assert path.feasible and path.exact_cost == cell_path.exact_cost
     _assert_face_path(path, start, goal)
     assert settled * 4 < cell_settled
+
+
+def test_a_sparse_map_and_its_costs_come_back_from_their_arrays():
+    """to_arrays / from_arrays: the same tables (no copy), the same refinements; a missing
+    or mistyped array is refused naming ``arrays``."""
+    shape = (24, 16, 12)
+    blocks, values = _wall_map(shape, gap=True)
+    prepared = prepare_sparse(blocks, values, 0.0, shape)
+    costs = sparse_costs(prepared.forest, PARAMS)
+    arrays, cost_arrays = prepared.to_arrays(), costs.to_arrays()
+    again = SparseMap.from_arrays(arrays)
+    again_costs = SparseCosts.from_arrays(cost_arrays, again.forest)
+    assert np.shares_memory(again.forest.nodes, arrays["nodes"])
+    assert again_costs.params == costs.params and again.forest.shape == shape
+    ends = (2, 2, 2), (21, 3, 3)
+
+    def exact(sparse_map: SparseMap, table: SparseCosts) -> list:
+        refinements = volume_refinements(sparse_map.forest, sparse_map.thresholds, table, *ends)
+        return [(r.tree, r.vertices, r.path.exact_cost) for r in refinements]
+
+    assert exact(again, again_costs) == exact(prepared, costs)
+    with pytest.raises(InvalidInputError) as missing:
+        SparseMap.from_arrays({k: v for k, v in arrays.items() if k != "rank"})
+    assert missing.value.field == "arrays" and "'rank'" in missing.value.reason
+    with pytest.raises(InvalidInputError) as mistyped:
+        SparseCosts.from_arrays({**cost_arrays, "units": cost_arrays["units"][:-1]}, again.forest)
+    assert mistyped.value.field == "arrays" and "units" in mistyped.value.reason
