@@ -895,7 +895,6 @@ def _sparse_advance(cells, target, feasible_only, budget, labels, keys, items, s
     goal_component = _component_at(target, cells)
     lo = np.empty(ndim, dtype=np.int64)
     hi = np.empty(ndim, dtype=np.int64)
-    there = np.empty(ndim, dtype=np.int64)
     settled = 0
     while size > 0 and settled < budget:
         _, _, v, size = heap_pop(keys, items, size)
@@ -949,11 +948,9 @@ def _sparse_advance(cells, target, feasible_only, budget, labels, keys, items, s
                 w = v + (end - here[axis]) * strides[axis]
                 if w in closed:
                     continue
-                for a in range(ndim):
-                    there[a] = here[a]
-                there[axis] = end
+                ahead = distance - abs(here[axis] - goal[axis]) + abs(end - goal[axis])
                 size = _relax(
-                    w, v, vk, vu + steps * block_u, 0, _l1(there, goal), feasible_only, goal_k,
+                    w, v, vk, vu + steps * block_u, 0, ahead, feasible_only, goal_k,
                     goal_component, target, cells, labels, keys, items, size,
                 )  # fmt: skip
         if holds_goal and distance >= 2 and target not in closed:

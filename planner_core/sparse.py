@@ -245,11 +245,10 @@ def sparse_forest(
         stats = [s[order] for s in stats]
         by_depth[depth] = (ids, dy[order], dx[order], stats[4], stats[5])
         below = (ids, *stats)
-    nodes = np.concatenate([by_depth[k][0] for k in range(levels + 1)])
-    delta_y = np.concatenate([by_depth[k][1] for k in range(levels + 1)])
-    delta_x = np.concatenate([by_depth[k][2] for k in range(levels + 1)])
-    lo = np.concatenate([by_depth[k][3] for k in range(levels + 1)])
-    hi = np.concatenate([by_depth[k][4] for k in range(levels + 1)])
+    nodes, delta_y, delta_x, lo, hi = (
+        np.concatenate(columns)
+        for columns in zip(*(by_depth[k] for k in range(levels + 1)), strict=True)
+    )
     value = np.where(lo == hi, lo, np.nan)
     return SparseForest(
         forest=forest,
