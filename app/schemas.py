@@ -428,15 +428,7 @@ class MapInfo(BaseModel):
         "2^l x 2^l x 2^l voxels on a voxel map."
     )
     tiles: Annotated[
-        tuple[int, ...],
-        WithJsonSchema(
-            {
-                "type": "array",
-                "items": {"type": "integer", "minimum": 1},
-                "minItems": 2,
-                "maxItems": 3,
-            }
-        ),
+        tuple[int, ...], _pair_schema({"type": "integer", "minimum": 1}, 2, most=3)
     ] = Field(
         description="[rows, cols] of the grid of tiles; [1, 1] for a square power-of-two map; "
         "tiles along x, y, z on a voxel map."
@@ -578,18 +570,18 @@ class MapList(BaseModel):
 # ------------------------------------------------------------------------- requests
 
 
-def _pair_schema(items: dict[str, Any], length: int) -> WithJsonSchema:
-    """A fixed-length array of one item type, as JSON Schema's ``items`` (not ``prefixItems``:
-    some OpenAPI tools still read tuple forms wrongly)."""
-    return WithJsonSchema({"type": "array", "items": items, "minItems": length, "maxItems": length})
+def _pair_schema(items: dict[str, Any], length: int, most: int | None = None) -> WithJsonSchema:
+    """An array of ``length`` items of one type (``length`` to ``most``), as JSON Schema's
+    ``items`` (not ``prefixItems``: some OpenAPI tools still read tuple forms wrongly)."""
+    return WithJsonSchema(
+        {"type": "array", "items": items, "minItems": length, "maxItems": most or length}
+    )
 
 
 Cell = Annotated[
     tuple[Annotated[int, Field(strict=True, ge=0)], ...],
     Field(min_length=2, max_length=3),
-    WithJsonSchema(
-        {"type": "array", "items": {"type": "integer", "minimum": 0}, "minItems": 2, "maxItems": 3}
-    ),
+    _pair_schema({"type": "integer", "minimum": 0}, 2, most=3),
     Field(description="[row, col] of a cell of the map; [x, y, z] of a voxel of a voxel map."),
 ]
 
@@ -619,7 +611,7 @@ Point = Annotated[
     Field(
         description='A cell as [row, col], or a point in metres as {"x": .., "y": ..} '
         "on maps with a world frame (the cell containing it; a cell owns its left and "
-        "bottom edges)."
+        'bottom edges); on a voxel map a voxel [x, y, z], or {"x", "y", "z"} in metres.'
     ),
 ]
 
