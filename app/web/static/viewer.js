@@ -210,12 +210,17 @@ async function selectMap(id) {
     await loadSlice();
     return;
   }
-  const response = await fetch(`/maps/${encodeURIComponent(id)}/image.png`);
-  if (!response.ok) throw new Error(await problemDetail(response));
-  const bitmap = await createImageBitmap(await response.blob());
+  const bitmap = await fetchPicture(`/maps/${encodeURIComponent(id)}/image.png`);
   if (viewer.info !== info) return;
   viewer.firstDrawPending = true;
   view.setPicture(bitmap);
+}
+
+// A map picture as a bitmap; a refused request throws its problem's detail.
+async function fetchPicture(url) {
+  const response = await fetch(url);
+  if (!response.ok) throw new Error(await problemDetail(response));
+  return createImageBitmap(await response.blob());
 }
 
 // The picture of map version `version` or a later one, unless one is drawn or on its way.
@@ -232,10 +237,9 @@ async function loadPicture(version) {
     while (viewer.picture === picture && picture.asked < picture.wanted) {
       const asked = picture.wanted;
       picture.asked = asked;
-      const url = `/maps/${encodeURIComponent(info.id)}/image.png?v=${asked}`;
-      const response = await fetch(url);
-      if (!response.ok) throw new Error(await problemDetail(response));
-      const bitmap = await createImageBitmap(await response.blob());
+      const bitmap = await fetchPicture(
+        `/maps/${encodeURIComponent(info.id)}/image.png?v=${asked}`,
+      );
       if (viewer.picture !== picture) {
         bitmap.close();
         return;
@@ -283,9 +287,7 @@ async function loadSlice() {
   try {
     while (viewer.slice === slice && slice.drawn !== viewer.z) {
       const z = viewer.z;
-      const response = await fetch(`/maps/${encodeURIComponent(info.id)}/image.png?z=${z}`);
-      if (!response.ok) throw new Error(await problemDetail(response));
-      const bitmap = await createImageBitmap(await response.blob());
+      const bitmap = await fetchPicture(`/maps/${encodeURIComponent(info.id)}/image.png?z=${z}`);
       if (viewer.slice !== slice) {
         bitmap.close();
         return;
